@@ -1,0 +1,61 @@
+#!/usr/bin/env python3
+"""One entry point for a fresh clone: `python3 dev.py demo` and `python3 dev.py test`.
+
+Creates (once) and reuses a virtual environment in .venv, installs the project with its test
+extras into it when pyproject.toml changed, then runs the job inside it. Needs only Python 3.11+
+and pip.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+STAMP = VENV / ".dev-stamp"
+BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
+PY = BIN / "python"
+
+JOBS = {
+    "demo": "fly the paper's spiral and print its metrics table (the main job)",
+    "test": "run the whole test suite",
+    "bench": "run every benchmark in benchmarks/",
+}
+
+
+def _ensure_venv() -> None:
+    if not PY.exists():
+        subprocess.check_call([sys.executable, "-m", "venv", str(VENV)])
+    wanted = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    if STAMP.exists() and STAMP.read_text() == wanted:
+        return
+    pip = [str(PY), "-m", "pip", "install", "--disable-pip-version-check", "-q"]
+    subprocess.check_call(pip + ["-e", f"{ROOT}[test,bench]"])
+    STAMP.write_text(wanted)
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] not in JOBS:
+        print("usage: python3 dev.py JOB [ARGS...]\n")
+        for name, what in JOBS.items():
+            print(f"  {name:6s} {what}")
+        return 2
+    job, rest = argv[0], argv[1:]
+    _ensure_venv()
+    if job == "test":
+        rc = subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
+        return 0 if rc == 5 and os.environ.get("FOSMC_ALLOW_EMPTY") else rc
+    if job == "bench":
+        rc = 0
+        for script in sorted((ROOT / "benchmarks").glob("bench_*.py")):
+            print(f"== {script.name}", flush=True)
+            rc |= subprocess.call([str(PY), str(script), *rest], cwd=ROOT)
+        return rc
+    return subprocess.call([str(BIN / "fosmc-sim"), "demo", *rest], cwd=ROOT)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,265 @@
+"""Product-integration banks: the one numerical kernel behind every fractional operator here.
+
+A bank holds S signals sampled every h seconds and returns, at the current sample index n,
+
+    V_n[s] = integral_0^{t_n} K(t_n - tau) f_s(tau) dtau,   K(t) = t^(mu-1)/Gamma(mu),
+
+where f_s is the piecewise-linear interpolant of the samples (Riemann-Liouville integral I^mu,
+product trapezoid rule) or, with difference weights, the L1 Caputo derivative (f' piecewise
+constant). The last `window` intervals are integrated with exact product-integration weights;
+everything older lives in per-exponential accumulators of an SOE table (soe.py), so a step costs
+O(window + size) whatever n is. With `size = 0` and a window as long as the run, the same code is
+the exact full-history method, which the tests use as the reference.
+
+The bank is a NamedTuple of arrays so that numba-compiled loops (the FDE solver, the closed-loop
+vehicle) can own and step it without Python in between. Functions here are the bank's whole
+interface:
+
+    bank_advance(bank)        move the evaluation index from n to n+1 (folds one interval into
+                              the history when it leaves the window)
+    bank_base(bank, out)      V_{n} without the newest sample's term (out: (S,))
+    bank_commit(bank, x)      store the newest sample f_n (x: (S,))
+    bank_value(bank, out)     V_n with every sample stored
+    bank_c0(bank)             the newest sample's weight, so that V_n = base + c0 * f_n
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from .soe import soe_table
+
+__all__ = [
+    "Bank",
+    "integral_bank",
+    "caputo_bank",
+    "bank_advance",
+    "bank_base",
+    "bank_commit",
+    "bank_value",
+    "bank_c0",
+    "bank_reset",
+]
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
+
+
+class Bank(NamedTuple):
+    """State of one product-integration bank (see module docstring).
+
+    decay, aR, aL, bR, bL, p, q: shape (m,), m the SOE size (0 in exact mode).
+    R, L: shape (window,), local weights on the newer/older end of the interval at each lag.
+    A, B: shape (S, m), history accumulators (B only used for 1 < mu < 2).
+    buf: shape (window + 1, S), ring buffer of the newest samples.
+    ctr: int64 (3,): evaluation index n, samples stored (n or n + 1), 1 when B is used.
+    par: float64 (2,): step h (s), last supported evaluation index (horizon / h).
+    """
+
+    decay: np.ndarray
+    aR: np.ndarray
+    aL: np.ndarray
+    bR: np.ndarray
+    bL: np.ndarray
+    p: np.ndarray
+    q: np.ndarray
+    R: np.ndarray
+    L: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    buf: np.ndarray
+    ctr: np.ndarray
+    par: np.ndarray
+
+
+def _gamma_k(z: np.ndarray, k: int) -> np.ndarray:
+    """integral_0^1 v^k e^(-z v) dv for z >= 0, accurate for small and large z."""
+    z = np.asarray(z, dtype=float)
+    out = np.empty_like(z)
+    small = z < 1.0
+    zs = z[small]
+    term = np.ones_like(zs)
+    acc = term / (k + 1)
+    for m in range(1, 30):
+        term = term * (-zs) / m
+        acc = acc + term / (m + k + 1)
+    out[small] = acc
+    zl = z[~small]
+    e = np.exp(-zl)
+    if k == 0:
+        out[~small] = -np.expm1(-zl) / zl
+    elif k == 1:
+        out[~small] = (1.0 - e * (1.0 + zl)) / zl**2
+    else:
+        out[~small] = (2.0 - e * (2.0 + 2.0 * zl + zl**2)) / zl**3
+    return out
+
+
+def _local_weights(mu: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Weights of the newer (R) and older (L) end of the interval at lags 0..n-1, in units of
+    h^mu/Gamma(mu): integral_i^{i+1} u^(mu-1) (i+1-u) du and integral_i^{i+1} u^(mu-1) (u-i) du.
+    """
+    R = np.empty(n)
+    L = np.empty(n)
+    R[0] = 1.0 / (mu * (mu + 1.0))
+    L[0] = 1.0 / (mu + 1.0)
+    if n > 1:
+        i = np.arange(1, n, dtype=float)[:, None]
+        v = 0.5 * (_GL_X + 1.0)  # nodes on [0, 1]
+        u = i + v
+        f = u ** (mu - 1.0) * (0.5 * _GL_W)
+        R[1:] = f @ (1.0 - v)
+        L[1:] = f @ v
+    return R, L
+
+
+def _check_signals(n_signals: int, window: int | None) -> None:
+    if not (isinstance(n_signals, (int, np.integer)) and n_signals >= 1):
+        raise ValueError(f"n_signals={n_signals!r} must be a positive integer")
+    if window is not None and not (isinstance(window, (int, np.integer)) and window >= 1):
+        raise ValueError(f"window={window!r} must be a positive integer number of steps")
+
+
+def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
+    _check_signals(n_signals, window)
+    table = soe_table(mu, h, horizon, tol)  # validates mu, h, horizon, tol
+    if exact:
+        window = int(math.ceil(horizon / h)) + 1
+        m = 0
+    else:
+        window = 16 if window is None else int(window)
+        m = table.size
+    scale = h**mu / math.gamma(mu)
+    R, L = _local_weights(mu, window)
+    R, L = R * scale, L * scale
+    if difference:  # L1: f' = (f_new - f_old)/h on each interval, constant over it
+        W = (R + L) / h
+        R, L = W, -W
+    lam = table.lam if m else np.zeros(0)
+    w = table.w if m else np.zeros(0)
+    z = lam * h
+    g0, g1, g2 = (_gamma_k(z, k) for k in range(3))
+    decay = np.exp(-z)
+    if difference:
+        aR = h * g0 / h
+        aL = -aR
+    else:
+        aR, aL = h * (g0 - g1), h * g1
+    bR, bL = h * h * (g1 - g2), h * h * g2
+    far = w * np.exp(-lam * window * h)  # exponentials read at lag `window`
+    if table.linear and m:
+        p, q = far * window * h, far.copy()
+    else:
+        p, q = far, np.zeros_like(far)
+    ctr = np.zeros(3, dtype=np.int64)
+    ctr[2] = 1 if (table.linear and m) else 0
+    return Bank(
+        decay, aR, aL, bR, bL, p, q, R, L,
+        np.zeros((n_signals, m)), np.zeros((n_signals, m)),
+        np.zeros((window + 1, n_signals)), ctr,
+        np.array([h, math.floor(horizon / h * (1.0 + 1e-12))]),
+    )
+
+
+def integral_bank(mu, h, horizon, n_signals, tol=1e-9, window=None, exact=False) -> Bank:
+    """Bank for the Riemann-Liouville integral I^mu, 0 < mu < 2, of n_signals signals.
+
+    h: step (s); horizon: the longest time (s) the bank is accurate for; tol: relative SOE
+    tolerance; window: steps integrated exactly (default 16); exact: full history instead of SOE.
+    """
+    return _make(mu, h, horizon, tol, n_signals, window, exact, difference=False)
+
+
+def caputo_bank(nu, h, horizon, n_signals, tol=1e-9, window=None, exact=False) -> Bank:
+    """Bank for the Caputo derivative D^nu, 0 < nu < 1, by the L1 scheme (order 2 - nu)."""
+    nu = float(nu)
+    if not (0.0 < nu < 1.0):
+        raise ValueError(f"Caputo order nu={nu!r} is outside 0 < nu < 1 (for 1 < nu < 2 feed "
+                         "the first derivative to a bank of order nu - 1)")
+    return _make(1.0 - nu, h, horizon, tol, n_signals, window, exact, difference=True)
+
+
+@numba.njit(cache=True, fastmath=False)
+def bank_advance(bank):
+    n = bank.ctr[0]
+    win = bank.R.size
+    size = win + 1
+    k = n - win  # the interval [t_k, t_{k+1}] leaves the window when n becomes n + 1
+    if k >= 0 and bank.decay.size > 0:
+        fL = bank.buf[k % size]
+        fR = bank.buf[(k + 1) % size]
+        A, B = bank.A, bank.B
+        m = bank.decay.size
+        use_b = bank.ctr[2] == 1
+        h_step = bank.par[0]
+        for s in range(A.shape[0]):
+            l_val = fL[s]
+            r_val = fR[s]
+            for j in range(m):
+                a_old = A[s, j]
+                d = bank.decay[j]
+                A[s, j] = d * a_old + bank.aR[j] * r_val + bank.aL[j] * l_val
+                if use_b:
+                    B[s, j] = d * (B[s, j] + h_step * a_old) + bank.bR[j] * r_val + bank.bL[j] * l_val
+    bank.ctr[0] = n + 1
+
+
+@numba.njit(cache=True)
+def bank_base(bank, out):
+    n = bank.ctr[0]
+    win = bank.R.size
+    size = win + 1
+    m_loc = min(n, win)
+    S = out.size
+    mh = bank.decay.size
+    use_b = bank.ctr[2] == 1
+    for s in range(S):
+        acc = 0.0
+        if n > win:
+            for j in range(mh):
+                acc += bank.p[j] * bank.A[s, j]
+            if use_b:
+                for j in range(mh):
+                    acc += bank.q[j] * bank.B[s, j]
+        for i in range(m_loc):
+            if i > 0:
+                acc += bank.R[i] * bank.buf[(n - i) % size, s]
+            acc += bank.L[i] * bank.buf[(n - i - 1) % size, s]
+        out[s] = acc
+
+
+@numba.njit(cache=True)
+def bank_commit(bank, x):
+    n = bank.ctr[0]
+    size = bank.R.size + 1
+    slot = n % size
+    for s in range(x.size):
+        bank.buf[slot, s] = x[s]
+    bank.ctr[1] = n + 1
+
+
+@numba.njit(cache=True)
+def bank_c0(bank):
+    return bank.R[0] if bank.ctr[0] > 0 else 0.0
+
+
+@numba.njit(cache=True)
+def bank_value(bank, out):
+    bank_base(bank, out)
+    if bank.ctr[0] > 0:
+        c0 = bank.R[0]
+        slot = bank.ctr[0] % (bank.R.size + 1)
+        for s in range(out.size):
+            out[s] += c0 * bank.buf[slot, s]
+
+
+@numba.njit(cache=True)
+def bank_reset(bank):
+    """Forget every sample: the next commit is f(0) of a new run (lower terminal moves)."""
+    bank.A[:] = 0.0
+    bank.B[:] = 0.0
+    bank.buf[:] = 0.0
+    bank.ctr[0] = 0
+    bank.ctr[1] = 0

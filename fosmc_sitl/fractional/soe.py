@@ -1,0 +1,131 @@
+"""Sum-of-exponentials (SOE) compression of the fractional kernel t^(mu-1)/Gamma(mu).
+
+For 0 < mu < 1 the kernel is completely monotone:
+
+    t^(mu-1)/Gamma(mu) = (sin(pi mu)/pi) * integral over x of exp((1-mu) x - e^x t) dx,
+
+and the trapezoid rule in x (Jiang, Zhang, Zhang, Zhang, CiCP 21:650, 2017) turns it into
+sum_j w_j exp(-lam_j t) with lam_j = e^(x_j). The integrand is analytic in the strip
+|Im x| < pi/2, so the rule converges like exp(-pi^2/dx); its right tail dies like exp(-e^x h)
+and its left tail, where e^x T_max is tiny, is a geometric series that we fold into one exact
+constant term (lam = 0). For 1 < mu < 2 the kernel is t times the (mu-1) kernel divided by
+(mu-1), and the table stores the (mu-1) exponentials with a flag; mu = 1 is the constant 1.
+
+Every table is checked against the kernel on a dense logarithmic grid of [h, T_max] before it
+is returned: the reported `max_rel_error` is measured, not promised.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+__all__ = ["SOETable", "soe_table", "kernel"]
+
+
+@dataclass(frozen=True)
+class SOETable:
+    """Exponentials approximating t^(mu-1)/Gamma(mu) on [h, horizon] to a relative tolerance.
+
+    The approximation is K(t) = t^linear * sum_j w[j] exp(-lam[j] t), where `linear` is 1 for
+    1 < mu < 2 and 0 otherwise. lam, w: shape (size,), lam in 1/s, w in s^(mu-1) (or s^(mu-2)).
+    """
+
+    mu: float
+    h: float
+    horizon: float
+    tol: float
+    lam: np.ndarray
+    w: np.ndarray
+    linear: bool
+    max_rel_error: float
+
+    @property
+    def size(self) -> int:
+        return int(self.lam.size)
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        """Evaluate the approximation at times t (any shape, seconds)."""
+        t = np.asarray(t, dtype=float)
+        s = np.exp(-np.multiply.outer(t, self.lam)) @ self.w
+        return t * s if self.linear else s
+
+
+def kernel(mu: float, t: np.ndarray) -> np.ndarray:
+    """The exact kernel t^(mu-1)/Gamma(mu)."""
+    return np.asarray(t, dtype=float) ** (mu - 1.0) / math.gamma(mu)
+
+
+def _check(mu: float, h: float, horizon: float, tol: float) -> None:
+    if not (0.0 < mu < 2.0) or not math.isfinite(mu):
+        raise ValueError(f"kernel order mu={mu!r} is outside the supported range 0 < mu < 2")
+    if not (h > 0.0 and math.isfinite(h)):
+        raise ValueError(f"step h={h!r} must be a positive finite number of seconds")
+    if not (horizon >= h and math.isfinite(horizon)):
+        raise ValueError(f"horizon={horizon!r} s must be finite and at least the step h={h} s")
+    if not (0.0 < tol < 1e-2):
+        raise ValueError(f"tolerance tol={tol!r} must lie in (0, 1e-2)")
+
+
+def _trapezoid_table(nu: float, h: float, horizon: float, tol: float, dx: float):
+    """Trapezoid nodes for t^(nu-1)/Gamma(nu), 0 < nu < 1, with the left tail folded to lam = 0."""
+    c = math.sin(math.pi * nu) / math.pi
+    # Right end: exp(-e^x h) below tol^2 relative to the kernel at h.
+    x_hi = math.log((2.0 * math.log(1.0 / tol) + 5.0) / h)
+    # Left end: treat exp(-e^x t) as 1 for e^x*T_max below about tol^(1/(2-nu)) / 10.
+    x_lo = math.log(0.1 * tol ** (1.0 / (2.0 - nu)) / horizon)
+    n = int(math.ceil((x_hi - x_lo) / dx))
+    x = x_hi - dx * np.arange(n + 1)[::-1]
+    lam = np.exp(x)
+    w = c * dx * np.exp((1.0 - nu) * x)
+    # Nodes left of x[0], all with exp(-lam t) ~ 1 on [h, T]: a geometric series of weights.
+    q = math.exp(-(1.0 - nu) * dx)
+    tail = c * dx * math.exp((1.0 - nu) * x[0]) * q / (1.0 - q)
+    lam = np.concatenate(([0.0], lam))
+    w = np.concatenate(([tail], w))
+    # Drop exponentials negligible everywhere on [h, T]: the largest share w e^{-lam t} / K(t)
+    # of a node is at t = (1 - nu)/lam, clipped to [h, T].
+    with np.errstate(divide="ignore"):
+        t_peak = np.clip((1.0 - nu) / lam, h, horizon)
+    share = w * np.exp(-lam * t_peak) * t_peak ** (1.0 - nu) * math.gamma(nu)
+    keep = share > 1e-3 * tol
+    return lam[keep], w[keep]
+
+
+@lru_cache(maxsize=256)
+def _build(mu: float, h: float, horizon: float, tol: float) -> SOETable:
+    if mu == 1.0:
+        return SOETable(mu, h, horizon, tol, np.zeros(1), np.ones(1), False, 0.0)
+    linear = mu > 1.0
+    nu = mu - 1.0 if linear else mu
+    scale = 1.0 / nu if linear else 1.0  # t^(mu-1)/Gamma(mu) = t * t^(nu-1)/Gamma(nu) / nu
+    grid = np.geomspace(h, horizon, 4000) if horizon > h else np.array([h])
+    exact = kernel(nu, grid)
+    dx = math.pi**2 / math.log(10.0 / tol)
+    for _ in range(12):
+        lam, w = _trapezoid_table(nu, h, horizon, tol, dx)
+        approx = np.exp(-np.multiply.outer(grid, lam)) @ w
+        err = float(np.max(np.abs(approx - exact) / exact))
+        if err <= tol:
+            break
+        dx *= 0.85
+    else:  # pragma: no cover - the rule converges geometrically; this guards future edits
+        raise RuntimeError(f"SOE build did not reach tol={tol} for mu={mu}, h={h}, T={horizon}")
+    lam.setflags(write=False)
+    w = w * scale
+    w.setflags(write=False)
+    return SOETable(mu, h, horizon, tol, lam, w, linear, err)
+
+
+def soe_table(mu: float, h: float, horizon: float, tol: float = 1e-9) -> SOETable:
+    """Build (or fetch from the in-process cache) the SOE table for (mu, h, horizon, tol).
+
+    mu: kernel order, 0 < mu < 2. h: step (s). horizon: longest kernel argument that must be
+    accurate (s), at least h. tol: relative tolerance on [h, horizon]. Building takes a few
+    milliseconds; the cache makes repeated constructions free.
+    """
+    mu, h, horizon, tol = float(mu), float(h), float(horizon), float(tol)
+    _check(mu, h, horizon, tol)
+    return _build(mu, h, horizon, tol)

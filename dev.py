@@ -26,15 +26,19 @@ JOBS = {
 }
 
 
-def _ensure_venv() -> None:
+def _ensure_venv(extras: str) -> None:
+    """Install the project (editable) with `extras` unless the same install is already there."""
     if not PY.exists():
         subprocess.check_call([sys.executable, "-m", "venv", str(VENV)])
-    wanted = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
-    if STAMP.exists() and STAMP.read_text() == wanted:
+    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    done = set(STAMP.read_text().split()) if STAMP.exists() else set()
+    wanted = f"{digest}:{extras}"
+    if wanted in done:
         return
     pip = [str(PY), "-m", "pip", "install", "--disable-pip-version-check", "-q"]
-    subprocess.check_call(pip + ["-e", f"{ROOT}[test,bench]"])
-    STAMP.write_text(wanted)
+    subprocess.check_call(pip + ["-e", f"{ROOT}[{extras}]" if extras else str(ROOT)])
+    done = {d for d in done if d.startswith(digest)} | {wanted}
+    STAMP.write_text(" ".join(sorted(done)))
 
 
 def main(argv: list[str]) -> int:
@@ -44,10 +48,9 @@ def main(argv: list[str]) -> int:
             print(f"  {name:6s} {what}")
         return 2
     job, rest = argv[0], argv[1:]
-    _ensure_venv()
+    _ensure_venv("" if job == "demo" else "test,bench")
     if job == "test":
-        rc = subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
-        return 0 if rc == 5 and os.environ.get("FOSMC_ALLOW_EMPTY") else rc
+        return subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
     if job == "bench":
         rc = 0
         for script in sorted((ROOT / "benchmarks").glob("bench_*.py")):

@@ -54,6 +54,7 @@ class Bank(NamedTuple):
     R, L: shape (window,), local weights on the newer/older end of the interval at each lag.
     A, B: shape (S, m), history accumulators (B only used for 1 < mu < 2).
     buf: shape (window + 1, S), ring buffer of the newest samples.
+    hist: shape (S,), the history part of the value, refreshed by bank_advance.
     ctr: int64 (3,): evaluation index n, samples stored (n or n + 1), 1 when B is used.
     par: float64 (2,): step h (s), last supported evaluation index (horizon / h).
     """
@@ -70,6 +71,7 @@ class Bank(NamedTuple):
     A: np.ndarray
     B: np.ndarray
     buf: np.ndarray
+    hist: np.ndarray
     ctr: np.ndarray
     par: np.ndarray
 
@@ -124,12 +126,14 @@ def _check_signals(n_signals: int, window: int | None) -> None:
 
 def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
     _check_signals(n_signals, window)
-    table = soe_table(mu, h, horizon, tol)  # validates mu, h, horizon, tol
+    soe_table(mu, h, horizon, tol)  # validates mu, h, horizon and tol with clear messages
     if exact:
         window = int(math.ceil(horizon / h)) + 1
-        m = 0
+        table, m = None, 0
     else:
         window = 16 if window is None else int(window)
+        # History is only read at lags >= window: the table need not be accurate below it.
+        table = soe_table(mu, min(window * h, horizon), horizon, tol)
         m = table.size
     scale = h**mu / math.gamma(mu)
     R, L = _local_weights(mu, window)
@@ -139,6 +143,7 @@ def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
         R, L = W, -W
     lam = table.lam if m else np.zeros(0)
     w = table.w if m else np.zeros(0)
+    linear = bool(table is not None and table.linear)
     z = lam * h
     g0, g1, g2 = (_gamma_k(z, k) for k in range(3))
     decay = np.exp(-z)
@@ -149,16 +154,16 @@ def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
         aR, aL = h * (g0 - g1), h * g1
     bR, bL = h * h * (g1 - g2), h * h * g2
     far = w * np.exp(-lam * window * h)  # exponentials read at lag `window`
-    if table.linear and m:
+    if linear and m:
         p, q = far * window * h, far.copy()
     else:
         p, q = far, np.zeros_like(far)
     ctr = np.zeros(3, dtype=np.int64)
-    ctr[2] = 1 if (table.linear and m) else 0
+    ctr[2] = 1 if (linear and m) else 0
     return Bank(
         decay, aR, aL, bR, bL, p, q, R, L,
         np.zeros((n_signals, m)), np.zeros((n_signals, m)),
-        np.zeros((window + 1, n_signals)), ctr,
+        np.zeros((window + 1, n_signals)), np.zeros(n_signals), ctr,
         np.array([h, math.floor(horizon / h * (1.0 + 1e-12))]),
     )
 
@@ -181,53 +186,62 @@ def caputo_bank(nu, h, horizon, n_signals, tol=1e-9, window=None, exact=False) -
     return _make(1.0 - nu, h, horizon, tol, n_signals, window, exact, difference=True)
 
 
-@numba.njit(cache=True, fastmath=False)
+_FAST = {"reassoc", "contract"}  # lets the j-loops vectorise; no NaN/Inf assumptions
+
+
+@numba.njit(cache=True, fastmath=_FAST)
 def bank_advance(bank):
     n = bank.ctr[0]
     win = bank.R.size
     size = win + 1
     k = n - win  # the interval [t_k, t_{k+1}] leaves the window when n becomes n + 1
-    if k >= 0 and bank.decay.size > 0:
+    m = bank.decay.size
+    if k >= 0 and m > 0:
         fL = bank.buf[k % size]
         fR = bank.buf[(k + 1) % size]
-        A, B = bank.A, bank.B
-        m = bank.decay.size
+        A, B, hist = bank.A, bank.B, bank.hist
+        decay, aR, aL, p = bank.decay, bank.aR, bank.aL, bank.p
         use_b = bank.ctr[2] == 1
         h_step = bank.par[0]
         for s in range(A.shape[0]):
             l_val = fL[s]
             r_val = fR[s]
+            acc = 0.0
+            if use_b:
+                q, bR, bL = bank.q, bank.bR, bank.bL
+                for j in range(m):
+                    b_new = decay[j] * (B[s, j] + h_step * A[s, j]) + bR[j] * r_val + bL[j] * l_val
+                    B[s, j] = b_new
+                    acc += q[j] * b_new
             for j in range(m):
-                a_old = A[s, j]
-                d = bank.decay[j]
-                A[s, j] = d * a_old + bank.aR[j] * r_val + bank.aL[j] * l_val
-                if use_b:
-                    B[s, j] = d * (B[s, j] + h_step * a_old) + bank.bR[j] * r_val + bank.bL[j] * l_val
+                a_new = decay[j] * A[s, j] + aR[j] * r_val + aL[j] * l_val
+                A[s, j] = a_new
+                acc += p[j] * a_new
+            hist[s] = acc
     bank.ctr[0] = n + 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=_FAST)
 def bank_base(bank, out):
     n = bank.ctr[0]
     win = bank.R.size
     size = win + 1
     m_loc = min(n, win)
+    R, L, buf = bank.R, bank.L, bank.buf
     S = out.size
-    mh = bank.decay.size
-    use_b = bank.ctr[2] == 1
     for s in range(S):
-        acc = 0.0
-        if n > win:
-            for j in range(mh):
-                acc += bank.p[j] * bank.A[s, j]
-            if use_b:
-                for j in range(mh):
-                    acc += bank.q[j] * bank.B[s, j]
-        for i in range(m_loc):
-            if i > 0:
-                acc += bank.R[i] * bank.buf[(n - i) % size, s]
-            acc += bank.L[i] * bank.buf[(n - i - 1) % size, s]
-        out[s] = acc
+        out[s] = bank.hist[s]
+    for i in range(m_loc):
+        older = buf[(n - i - 1) % size]
+        li = L[i]
+        if i > 0:
+            newer = buf[(n - i) % size]
+            ri = R[i]
+            for s in range(S):
+                out[s] += ri * newer[s] + li * older[s]
+        else:
+            for s in range(S):
+                out[s] += li * older[s]
 
 
 @numba.njit(cache=True)
@@ -261,5 +275,6 @@ def bank_reset(bank):
     bank.A[:] = 0.0
     bank.B[:] = 0.0
     bank.buf[:] = 0.0
+    bank.hist[:] = 0.0
     bank.ctr[0] = 0
     bank.ctr[1] = 0

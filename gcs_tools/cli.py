@@ -1,0 +1,105 @@
+"""`fosmc-gcs`: ground tools for a running fosmc-sitl (or any PX4-like) vehicle.
+
+    fosmc-gcs fly MISSION [--offboard]     upload and fly a .plan / YAML / JSON mission
+    fosmc-gcs record OUT.tlog [--seconds S] record telemetry
+    fosmc-gcs plot LOG [--out FIG.png]     figures from a .tlog
+
+Every command finds its vehicle by --instance N (PX4's API port 14540 + N, default 0) or an
+explicit --connect address in pymavlink syntax (udpin:127.0.0.1:14540, udpout:..., tcp:...).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["main"]
+
+
+def _connect(args):
+    from .link import GroundLink
+
+    gl = GroundLink.connect(args.connect, instance=args.instance)
+    gl.wait_heartbeat(timeout=args.wait)
+    return gl
+
+
+def _cmd_fly(args) -> int:
+    from .fly import fly_mission, home_of
+    from .mission import load_mission
+
+    with _connect(args) as gl:
+        gl.wait_health()
+        items = load_mission(args.mission, home_of(gl))
+        summary = fly_mission(gl, items, offboard=args.offboard, progress=not args.quiet,
+                              timeout=args.timeout)
+    print(summary.table())
+    return 0 if summary.ok else 1
+
+
+def _cmd_record(args) -> int:
+    from .record import record
+
+    with _connect(args) as gl:
+        n = record(gl, args.out, wall_seconds=args.seconds, sim_seconds=args.sim_seconds)
+    print(f"recorded {n} messages to {args.out}")
+    return 0 if n > 0 else 1
+
+
+def _cmd_plot(args) -> int:
+    from .plot import plot_log
+
+    out = plot_log(args.log, args.out)
+    print(f"wrote {out}")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="fosmc-gcs", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    def with_vehicle(p):
+        p.add_argument("--instance", type=int, default=0,
+                       help="vehicle instance N: listen on UDP 14540+N like PX4 (default 0)")
+        p.add_argument("--connect", default=None,
+                       help="explicit pymavlink address instead of --instance")
+        p.add_argument("--wait", type=float, default=10.0,
+                       help="seconds to wait for the vehicle's heartbeat (default 10)")
+        return p
+
+    p = with_vehicle(sub.add_parser("fly", help="upload and fly a mission"))
+    p.add_argument("mission", help=".plan (QGroundControl), .yaml/.yml or .json mission file")
+    p.add_argument("--offboard", action="store_true",
+                   help="stream the waypoints as offboard setpoints instead of AUTO.MISSION")
+    p.add_argument("--timeout", type=float, default=600.0,
+                   help="wall seconds before the flight is declared failed (default 600)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_cmd_fly)
+
+    p = with_vehicle(sub.add_parser("record", help="record telemetry to a .tlog"))
+    p.add_argument("out", help="output .tlog path")
+    p.add_argument("--seconds", type=float, default=None, help="wall seconds to record")
+    p.add_argument("--sim-seconds", type=float, default=None,
+                   help="simulated seconds to record (from the vehicle's clock)")
+    p.set_defaults(run=_cmd_record)
+
+    p = sub.add_parser("plot", help="figures from a .tlog")
+    p.add_argument("log", help="a .tlog written by the vehicle or by `fosmc-gcs record`")
+    p.add_argument("--out", default=None, help="PNG path (default: LOG with .png)")
+    p.set_defaults(run=_cmd_plot)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from .link import GroundError
+
+    try:
+        return args.run(args)
+    except GroundError as e:
+        print(f"fosmc-gcs {args.command}: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

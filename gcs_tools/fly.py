@@ -1,0 +1,203 @@
+"""Fly a mission end to end and summarise it: the engine behind `fosmc-gcs fly`.
+
+    summary = fly_mission(gl, items, offboard=False, progress=True)
+    print(summary.table())
+
+AUTO.MISSION: upload, arm, switch to MISSION, follow MISSION_CURRENT / MISSION_ITEM_REACHED,
+wait until landed and disarmed (or the last item reached for missions that end in the air).
+`offboard=True` flies the same navigation items as streamed SET_POSITION_TARGET_LOCAL_NED
+setpoints instead: takeoff by command, each waypoint held until within its acceptance radius for
+its hold time (simulated seconds), then NAV_LAND.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+from pymavlink import mavutil
+
+from .link import GroundError, GroundLink
+from .mission import EARTH_RADIUS, MissionItem, upload
+
+mavlink = mavutil.mavlink
+
+__all__ = ["FlightSummary", "fly_mission", "home_of", "global_to_ned"]
+
+
+@dataclass
+class FlightSummary:
+    """What a flight did: durations in simulated seconds, errors in metres, tilt in degrees."""
+
+    ok: bool
+    reason: str
+    duration: float = 0.0
+    arrival_errors: list[tuple[int, float]] = field(default_factory=list)
+    max_tilt_deg: float = 0.0
+    energy_proxy: float = 0.0
+
+    def table(self) -> str:
+        lines = [f"flight: {'OK' if self.ok else 'FAILED'} ({self.reason})",
+                 f"duration          {self.duration:9.2f} s (simulated)",
+                 f"max tilt          {self.max_tilt_deg:9.2f} deg",
+                 f"energy proxy      {self.energy_proxy:9.2f} s (integral of mean throttle)"]
+        for seq, err in self.arrival_errors:
+            lines.append(f"item {seq:3d} arrival error {err:8.3f} m")
+        return "\n".join(lines)
+
+
+def home_of(gl: GroundLink, timeout: float = 5.0) -> tuple[float, float, float]:
+    """The vehicle's home (lat, lon in degrees, alt AMSL in metres)."""
+    m = gl.msg("HOME_POSITION")
+    if m is None:
+        gl.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        m = gl.wait_message("HOME_POSITION", timeout)
+    return m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0
+
+
+def global_to_ned(home, lat: float, lon: float, up: float) -> tuple[float, float, float]:
+    """Local NED (m) of a point given in degrees and metres above home."""
+    north = math.radians(lat - home[0]) * EARTH_RADIUS
+    east = math.radians(lon - home[1]) * EARTH_RADIUS * math.cos(math.radians(home[0]))
+    return north, east, -up
+
+
+class _Monitor:
+    """Accumulates max tilt and the throttle integral from the telemetry the link receives."""
+
+    def __init__(self, gl: GroundLink):
+        self.gl, self.max_tilt, self.energy = gl, 0.0, 0.0
+        self._t = None
+
+    def update(self) -> None:
+        att, servo = self.gl.msg("ATTITUDE"), self.gl.msg("SERVO_OUTPUT_RAW")
+        if att is not None:
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(att.roll) * math.cos(att.pitch)))))
+            self.max_tilt = max(self.max_tilt, tilt)
+        if servo is not None:
+            t = servo.time_usec / 1e6
+            if self._t is not None and t > self._t:
+                pwm = [servo.servo1_raw, servo.servo2_raw, servo.servo3_raw, servo.servo4_raw]
+                thr = sum(max(0.0, (p - 1000) / 1000.0) for p in pwm) / 4.0
+                self.energy += thr * (t - self._t)
+            self._t = t
+
+
+def _position_error(gl: GroundLink, target_ned) -> float:
+    p = gl.position_ned()
+    return math.dist(p, target_ned) if p is not None else math.inf
+
+
+def _targets(items: list[MissionItem], home):
+    """Local NED targets of the navigation items that have a position, by sequence number."""
+    out = {}
+    for seq, it in enumerate(items):
+        if it.command in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TIME):
+            out[seq] = global_to_ned(home, it.x, it.y, it.z)
+    return out
+
+
+def fly_mission(gl: GroundLink, items: list[MissionItem], offboard: bool = False,
+                progress: bool = True, timeout: float = 600.0) -> FlightSummary:
+    """Fly `items` on the connected vehicle; never raises for a failed flight, reports it."""
+    try:
+        gl.wait_health()
+        home = home_of(gl)
+        mon = _Monitor(gl)
+        t_start = gl.sim_time()
+        if offboard:
+            errors = _fly_offboard(gl, items, home, mon, progress, timeout)
+        else:
+            errors = _fly_auto(gl, items, home, mon, progress, timeout)
+        return FlightSummary(True, "mission complete", gl.sim_time() - t_start, errors,
+                             mon.max_tilt, mon.energy)
+    except GroundError as e:
+        return FlightSummary(False, str(e))
+
+
+def _bar(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="item", disable=not enabled, leave=False)
+
+
+def _fly_auto(gl, items, home, mon, progress, timeout):
+    upload(gl, items)
+    targets = _targets(items, home)
+    gl.arm()
+    gl.set_mode("MISSION")
+    errors: list[tuple[int, float]] = []
+    reached: set[int] = set()
+    ends_on_ground = items[-1].command in (mavlink.MAV_CMD_NAV_LAND,
+                                           mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+    t_end = time.monotonic() + timeout
+    with _bar(len(items), progress) as bar:
+        while True:
+            m = gl.poll()
+            mon.update()
+            if m is not None and m.get_type() == "MISSION_ITEM_REACHED" and m.seq not in reached:
+                reached.add(m.seq)
+                bar.update(1)
+                if m.seq in targets:
+                    errors.append((m.seq, _position_error(gl, targets[m.seq])))
+            done_air = not ends_on_ground and len(items) - 1 in reached
+            done_ground = ends_on_ground and reached and not gl.armed \
+                and gl.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            if done_air or done_ground:
+                return errors
+            if gl.mode not in ("MISSION", "LAND", "RTL", "TAKEOFF", "LOITER") and gl.armed:
+                raise GroundError(f"vehicle left the mission: mode {gl.mode}")
+            if time.monotonic() > t_end:
+                raise GroundError(f"mission not finished after {timeout} s "
+                                  f"({len(reached)} of {len(items)} items reached)")
+
+
+def _fly_offboard(gl, items, home, mon, progress, timeout):
+    targets = _targets(items, home)
+    takeoff_alt = next((it.z for it in items if it.command == mavlink.MAV_CMD_NAV_TAKEOFF), None)
+    errors: list[tuple[int, float]] = []
+    current = {"sp": None}
+    last_send, sent = [0.0], [0]
+
+    def stream():
+        now = time.monotonic()
+        if current["sp"] is not None and now - last_send[0] >= 0.05:  # 20 Hz like MAVSDK
+            last_send[0] = now
+            sent[0] += 1
+            gl.send_position_target(*current["sp"])
+
+    gl.arm()
+    if takeoff_alt is not None:
+        gl.takeoff(takeoff_alt)
+        gl.wait(lambda: (gl.position_ned() or (0, 0, 0))[2] < -0.9 * takeoff_alt, timeout,
+                f"takeoff to {takeoff_alt} m")
+    p = gl.position_ned()
+    yaw = gl.msg("ATTITUDE").yaw if gl.msg("ATTITUDE") else 0.0
+    current["sp"] = (p[0], p[1], p[2], yaw)
+    gl.streaming(stream)
+    try:
+        # PX4 refuses OFFBOARD until setpoints are streaming: send a few first.
+        gl.wait(lambda: sent[0] >= 5, 5.0, "the setpoint stream to start")
+        gl.set_mode("OFFBOARD")
+        with _bar(len(targets), progress) as bar:
+            for seq, ned in targets.items():
+                it = items[seq]
+                hold = it.params[0]  # hold time for NAV_WAYPOINT, loiter time for LOITER_TIME
+                radius = it.params[1] if it.params[1] > 0 else 0.1
+                y = it.params[3] if math.isfinite(it.params[3]) else yaw
+                current["sp"] = (*ned, y)
+                gl.wait(lambda: (mon.update(), _position_error(gl, ned) <= radius)[1], timeout,
+                        f"arrival at item {seq} within {radius} m")
+                t_hold = gl.sim_time() + hold
+                gl.wait(lambda: (mon.update(), gl.sim_time() >= t_hold)[1], timeout,
+                        f"hold at item {seq}")
+                errors.append((seq, _position_error(gl, ned)))
+                bar.update(1)
+    finally:
+        gl.streaming(None)
+    if items[-1].command in (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+        gl.land()
+        gl.wait(lambda: (mon.update(), not gl.armed
+                         and gl.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND)[1],
+                timeout, "landed and disarmed")
+    return errors

@@ -1,0 +1,288 @@
+"""A ground-side connection to one vehicle over pymavlink: the core the other tools share.
+
+    with GroundLink.connect(instance=0) as gl:      # or GroundLink.connect("udpin:127.0.0.1:14540")
+        gl.wait_heartbeat()
+        gl.wait_health()
+        gl.arm()
+        gl.set_mode("TAKEOFF")
+
+Every wait is bounded in wall seconds and raises GroundError with what was awaited and what
+was last seen. Waits that are about the vehicle's own progress are also given in simulated
+seconds (from the vehicle's time_boot_ms), so a script behaves the same at any speedup.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from pymavlink import mavutil
+
+__all__ = ["GroundError", "GroundLink", "api_address", "gcs_address", "PX4_MODES"]
+
+mavlink = mavutil.mavlink
+
+# PX4 custom modes (main, sub) by the names pymavlink and PX4 use.
+PX4_MODES = {name: (main, sub) for name, (_, main, sub) in mavutil.px4_map.items()}
+
+
+class GroundError(RuntimeError):
+    """A ground-side operation failed: the message says what was expected and what was seen."""
+
+
+def api_address(instance: int = 0) -> str:
+    """Where a vehicle's offboard/API link sends (PX4: UDP 14540 + instance); we listen there."""
+    return f"udpin:127.0.0.1:{14540 + int(instance)}"
+
+
+def gcs_address(instance: int = 0) -> str:
+    """Where a vehicle's GCS link listens (PX4: UDP 18570 + instance); we send to it."""
+    return f"udpout:127.0.0.1:{18570 + int(instance)}"
+
+
+@dataclass
+class CommandResult:
+    command: int
+    result: int
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mavlink.MAV_RESULT_ACCEPTED
+
+    @property
+    def name(self) -> str:
+        return mavlink.enums["MAV_RESULT"][self.result].name if self.result in \
+            mavlink.enums["MAV_RESULT"] else str(self.result)
+
+
+class GroundLink:
+    """One MAVLink connection to one vehicle, acting as a GCS (sysid 255 by default).
+
+    conn: the pymavlink connection. target: (sysid, compid) of the vehicle, learned from its
+    first autopilot heartbeat. Latest messages by type: `msg(name)`.
+    """
+
+    def __init__(self, conn, source_system: int = 255, heartbeat_period: float = 1.0):
+        self.conn = conn
+        self.source_system = source_system
+        self.target: tuple[int, int] | None = None
+        self.statustexts: list[str] = []
+        self._latest: dict[str, object] = {}
+        self._hb_period = heartbeat_period
+        self._last_hb = 0.0
+        self._tick: Callable[[], None] | None = None
+
+    # --- connection ---------------------------------------------------------------------
+
+    @classmethod
+    def connect(cls, address: str | None = None, instance: int = 0, **kw) -> "GroundLink":
+        """Open `address` (pymavlink syntax), or the API link of PX4-style instance N."""
+        address = address or api_address(instance)
+        conn = mavutil.mavlink_connection(address, source_system=kw.pop("source_system", 255),
+                                          source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER,
+                                          dialect="common", autoreconnect=True)
+        return cls(conn, **kw)
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> "GroundLink":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- receiving ----------------------------------------------------------------------
+
+    def msg(self, name: str):
+        """The newest message of type `name` from the vehicle, or None."""
+        return self._latest.get(name)
+
+    def sim_time(self) -> float:
+        """The vehicle's simulated time in seconds (from its newest timestamped message)."""
+        best = 0.0
+        for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYSTEM_TIME"):
+            m = self._latest.get(name)
+            if m is not None:
+                best = max(best, m.time_boot_ms / 1000.0)
+        return best
+
+    def poll(self, timeout: float = 0.05):
+        """Receive one message (or None after `timeout` wall seconds), keep GCS heartbeats going."""
+        now = time.monotonic()
+        if now - self._last_hb >= self._hb_period:
+            self._last_hb = now
+            self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                         0, 0, mavlink.MAV_STATE_ACTIVE)
+        if self._tick is not None:
+            self._tick()
+        m = self.conn.recv_match(blocking=True, timeout=timeout)
+        if m is None:
+            return None
+        mtype = m.get_type()
+        if mtype == "BAD_DATA":
+            return None
+        if self.target is None and mtype == "HEARTBEAT" and m.type != mavlink.MAV_TYPE_GCS \
+                and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+            self.target = (m.get_srcSystem(), m.get_srcComponent())
+            self.conn.target_system, self.conn.target_component = self.target
+        if self.target is not None and m.get_srcSystem() != self.target[0]:
+            return None
+        self._latest[mtype] = m
+        if mtype == "STATUSTEXT":
+            self.statustexts.append(m.text)
+        return m
+
+    def wait(self, predicate: Callable[[], bool], timeout: float, what: str,
+             sim_timeout: float | None = None) -> None:
+        """Poll until predicate() holds; raise GroundError after `timeout` wall seconds or
+        `sim_timeout` simulated seconds, whichever comes first."""
+        t_end = time.monotonic() + timeout
+        sim_end = None if sim_timeout is None else self.sim_time() + sim_timeout
+        while not predicate():
+            if time.monotonic() > t_end or (sim_end is not None and self.sim_time() > sim_end):
+                last = self.statustexts[-1] if self.statustexts else "no STATUSTEXT"
+                raise GroundError(f"timed out waiting for {what} (last vehicle text: {last!r})")
+            self.poll()
+
+    def wait_message(self, name: str | tuple[str, ...], timeout: float = 5.0, condition=None):
+        """Wait for the next message of type `name` (or any of a tuple of names) satisfying
+        `condition(msg)` if given; raise GroundError after `timeout` wall seconds."""
+        names = (name,) if isinstance(name, str) else tuple(name)
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            m = self.poll()
+            if m is not None and m.get_type() in names and (condition is None or condition(m)):
+                return m
+        raise GroundError(f"no {' or '.join(names)} within {timeout} s")
+
+    def wait_heartbeat(self, timeout: float = 10.0) -> tuple[int, int]:
+        """Wait for the vehicle's first autopilot heartbeat; return its (sysid, compid)."""
+        self.wait(lambda: self.target is not None, timeout, "an autopilot HEARTBEAT")
+        return self.target
+
+    # --- state --------------------------------------------------------------------------
+
+    @property
+    def armed(self) -> bool:
+        hb = self.msg("HEARTBEAT")
+        return bool(hb and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def mode(self) -> str:
+        """PX4 mode name from the newest heartbeat, as pymavlink names it ("OFFBOARD", ...)."""
+        hb = self.msg("HEARTBEAT")
+        return mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode) if hb else "UNKNOWN"
+
+    @property
+    def landed_state(self) -> int:
+        m = self.msg("EXTENDED_SYS_STATE")
+        return m.landed_state if m else mavlink.MAV_LANDED_STATE_UNDEFINED
+
+    def position_ned(self) -> tuple[float, float, float] | None:
+        m = self.msg("LOCAL_POSITION_NED")
+        return (m.x, m.y, m.z) if m else None
+
+    def healthy(self) -> bool:
+        """MAVSDK's health_all_ok: gyro, accel, mag and GPS present, enabled, healthy + home."""
+        s = self.msg("SYS_STATUS")
+        need = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+        if s is None or self.msg("HOME_POSITION") is None:
+            return False
+        return all((f & need) == need for f in (s.onboard_control_sensors_present,
+                                                s.onboard_control_sensors_enabled,
+                                                s.onboard_control_sensors_health))
+
+    def wait_health(self, timeout: float = 15.0) -> None:
+        """Wait until the vehicle reports healthy sensors and a home position."""
+        if self.msg("HOME_POSITION") is None:
+            self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+                         check=False)
+        self.wait(self.healthy, timeout, "healthy sensors and a HOME_POSITION")
+
+    # --- commands -----------------------------------------------------------------------
+
+    def command(self, command: int, *params: float, timeout: float = 1.5, retries: int = 3,
+                check: bool = True) -> CommandResult:
+        """Send COMMAND_LONG and wait for its COMMAND_ACK (retrying as MAVSDK does)."""
+        if self.target is None:
+            raise GroundError("no vehicle yet: call wait_heartbeat() first")
+        p = list(params) + [0.0] * (7 - len(params))
+        for attempt in range(retries + 1):
+            self.conn.mav.command_long_send(*self.target, command, attempt, *p)
+            try:
+                ack = self.wait_message("COMMAND_ACK", timeout,
+                                        condition=lambda m: m.command == command)
+            except GroundError:
+                continue
+            res = CommandResult(command, ack.result)
+            if res.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                ack = self.wait_message("COMMAND_ACK", 10 * timeout,
+                                        condition=lambda m: m.command == command
+                                        and m.result != mavlink.MAV_RESULT_IN_PROGRESS)
+                res = CommandResult(command, ack.result)
+            if check and not res.accepted:
+                reason = self.statustexts[-1] if self.statustexts else ""
+                raise GroundError(f"command {command} refused: {res.name} {reason}".strip())
+            return res
+        raise GroundError(f"no COMMAND_ACK for command {command} after {retries + 1} tries")
+
+    def set_mode(self, name: str) -> CommandResult:
+        """Switch to a PX4 mode by name ("POSCTL", "OFFBOARD", "MISSION", "TAKEOFF", ...)."""
+        if name not in PX4_MODES:
+            raise GroundError(f"unknown PX4 mode {name!r}; known: {', '.join(sorted(PX4_MODES))}")
+        main, sub = PX4_MODES[name]
+        flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE, flags, main, sub)
+
+    def arm(self, force: bool = False) -> CommandResult:
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0)
+
+    def disarm(self, force: bool = False) -> CommandResult:
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0)
+
+    def takeoff(self, altitude: float = math.nan) -> CommandResult:
+        nan = math.nan
+        return self.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, altitude)
+
+    def land(self) -> CommandResult:
+        nan = math.nan
+        return self.command(mavlink.MAV_CMD_NAV_LAND, nan, nan, nan, nan, nan, nan, nan)
+
+    def wait_landed_disarmed(self, timeout: float = 60.0, sim_timeout: float | None = None):
+        self.wait(lambda: not self.armed and self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
+                  timeout, "landed and disarmed", sim_timeout)
+
+    # --- parameters ---------------------------------------------------------------------
+
+    def param_get(self, name: str, timeout: float = 2.0) -> float:
+        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+        m = self.wait_message("PARAM_VALUE", timeout, condition=lambda m: m.param_id == name)
+        return float(m.param_value)
+
+    def param_set(self, name: str, value: float, timeout: float = 2.0) -> float:
+        """Set a parameter; return the value the vehicle reports back (unchanged if refused)."""
+        self.conn.mav.param_set_send(*self.target, name.encode(), float(value),
+                                     mavlink.MAV_PARAM_TYPE_REAL32)
+        m = self.wait_message("PARAM_VALUE", timeout, condition=lambda m: m.param_id == name)
+        return float(m.param_value)
+
+    # --- offboard -----------------------------------------------------------------------
+
+    def send_position_target(self, north: float, east: float, down: float, yaw: float,
+                             velocity: tuple[float, float, float] | None = None) -> None:
+        """One SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED): position + yaw, optional velocity."""
+        mask = 2552 if velocity is None else 2552 & ~(8 | 16 | 32)
+        vx, vy, vz = velocity or (0.0, 0.0, 0.0)
+        self.conn.mav.set_position_target_local_ned_send(
+            int(self.sim_time() * 1000) & 0xFFFFFFFF, *self.target,
+            mavlink.MAV_FRAME_LOCAL_NED, mask, north, east, down, vx, vy, vz,
+            0.0, 0.0, 0.0, yaw, 0.0)
+
+    def streaming(self, tick: Callable[[], None] | None) -> None:
+        """Call `tick` on every poll (e.g. to stream offboard setpoints); None stops it."""
+        self._tick = tick

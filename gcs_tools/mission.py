@@ -1,0 +1,217 @@
+"""Missions on the ground side: load them from files and move them over MAVLink.
+
+Files:
+- a QGroundControl `.plan` (JSON, fileType "Plan"; SimpleItems only: survey and other complex
+  items are refused with their type), or
+- our small YAML/JSON list, metres from home, z up:
+
+      takeoff: 5               # optional altitude (m), first item
+      speed: 2.0               # optional DO_CHANGE_SPEED (m/s)
+      waypoints:
+        - [0, 5, 5]            # north, east, up (m)
+        - {north: 5, east: 5, up: 5, hold: 1.0, acceptance: 0.3}
+        - {lat: 47.3978, lon: 8.5456, alt: 5}     # alt above home
+      end: land                # land | rtl | loiter (default land)
+
+Protocol (MAVLink mission microservice, INT messages): upload answers the vehicle's
+MISSION_REQUEST_INT until its MISSION_ACK; download sends MISSION_REQUEST_LIST and requests each
+item. Timeouts and retries as the devguide suggests (1.5 s per message, 5 retries).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink import mavutil
+
+from .link import GroundError, GroundLink
+
+mavlink = mavutil.mavlink
+
+__all__ = ["MissionItem", "load_mission", "upload", "download", "clear", "local_to_global"]
+
+EARTH_RADIUS = 6378137.0
+
+
+@dataclass
+class MissionItem:
+    """One MISSION_ITEM_INT; x, y in degrees (global frames) and z in metres."""
+
+    command: int
+    frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    params: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    autocontinue: int = 1
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def is_nav(self) -> bool:
+        return self.command < mavlink.MAV_CMD_NAV_LAST
+
+
+def local_to_global(home: tuple[float, float, float], north: float, east: float):
+    """Latitude/longitude of a point `north`, `east` metres from home (local tangent plane)."""
+    lat0, lon0 = math.radians(home[0]), math.radians(home[1])
+    lat = lat0 + north / EARTH_RADIUS
+    lon = lon0 + east / (EARTH_RADIUS * math.cos(lat0))
+    return math.degrees(lat), math.degrees(lon)
+
+
+def _plan_items(doc: dict) -> tuple[list[MissionItem], tuple | None]:
+    mission = doc.get("mission", {})
+    home = mission.get("plannedHomePosition")
+    items = []
+    for k, it in enumerate(mission.get("items", [])):
+        if it.get("type") != "SimpleItem":
+            raise GroundError(f".plan item {k}: {it.get('type')!r} items (e.g. surveys) are not "
+                              "supported; only SimpleItem")
+        p = [math.nan if v is None else float(v) for v in it.get("params", [0] * 7)]
+        p += [0.0] * (7 - len(p))
+        items.append(MissionItem(int(it["command"]), int(it.get("frame", 3)), tuple(p[:4]),
+                                 p[4], p[5], p[6], int(bool(it.get("autoContinue", True)))))
+    return items, tuple(home) if home else None
+
+
+def _list_items(doc: dict, home: tuple[float, float, float]) -> list[MissionItem]:
+    items: list[MissionItem] = []
+    frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    if "takeoff" in doc:
+        items.append(MissionItem(mavlink.MAV_CMD_NAV_TAKEOFF, frame, (0, 0, 0, math.nan),
+                                 home[0], home[1], float(doc["takeoff"])))
+    if "speed" in doc:
+        items.append(MissionItem(mavlink.MAV_CMD_DO_CHANGE_SPEED, frame,
+                                 (1.0, float(doc["speed"]), -1.0, 0.0)))
+    for k, wp in enumerate(doc.get("waypoints", [])):
+        if isinstance(wp, (list, tuple)):
+            if len(wp) != 3:
+                raise GroundError(f"waypoint {k}: expected [north, east, up], got {wp!r}")
+            wp = {"north": wp[0], "east": wp[1], "up": wp[2]}
+        if "lat" in wp:
+            lat, lon, alt = float(wp["lat"]), float(wp["lon"]), float(wp["alt"])
+        elif {"north", "east", "up"} <= set(wp):
+            lat, lon = local_to_global(home, float(wp["north"]), float(wp["east"]))
+            alt = float(wp["up"])
+        else:
+            raise GroundError(f"waypoint {k}: give north/east/up (m) or lat/lon/alt, got {wp!r}")
+        yaw = float(wp.get("yaw", math.nan))
+        items.append(MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, frame,
+                                 (float(wp.get("hold", 0.0)), float(wp.get("acceptance", 0.0)),
+                                  0.0, yaw), lat, lon, alt))
+    end = doc.get("end", "land")
+    ends = {"land": mavlink.MAV_CMD_NAV_LAND, "rtl": mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH}
+    if end in ends:
+        last = items[-1] if items else None
+        x, y = (last.x, last.y) if last is not None and last.is_nav else home[:2]
+        items.append(MissionItem(ends[end], frame, (0, 0, 0, math.nan),
+                                 x if end == "land" else 0.0, y if end == "land" else 0.0, 0.0))
+    elif end != "loiter":
+        raise GroundError(f"end: {end!r} is not one of land, rtl, loiter")
+    return items
+
+
+def load_mission(path: str | Path, home: tuple[float, float, float]) -> list[MissionItem]:
+    """Read a .plan, .yaml/.yml or .json mission file into mission items (home: lat, lon, alt)."""
+    path = Path(path)
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        doc = yaml.safe_load(text)
+    else:
+        doc = json.loads(text)
+    if not isinstance(doc, dict):
+        raise GroundError(f"{path}: expected a mapping at the top level")
+    if doc.get("fileType") == "Plan":
+        items, _ = _plan_items(doc)
+    else:
+        items = _list_items(doc, home)
+    if not items:
+        raise GroundError(f"{path}: the mission has no items")
+    return items
+
+
+def _item_int(gl: GroundLink, seq: int, it: MissionItem, mission_type: int):
+    scale = 1e7 if it.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                mavlink.MAV_FRAME_GLOBAL_INT,
+                                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                                mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT) else 1e4
+    frame = {mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL_INT,
+             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+             mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
+             }.get(it.frame, it.frame)
+    x = 0 if math.isnan(it.x) else int(round(it.x * scale))
+    y = 0 if math.isnan(it.y) else int(round(it.y * scale))
+    return gl.conn.mav.mission_item_int_encode(
+        *gl.target, seq, frame, it.command, 0, it.autocontinue, *it.params, x, y, it.z,
+        mission_type)
+
+
+def upload(gl: GroundLink, items: list[MissionItem], timeout: float = 1.5, retries: int = 5,
+           mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
+    """Upload `items`; raise GroundError with the vehicle's MISSION_ACK result if refused."""
+    for attempt in range(retries + 1):
+        gl.conn.mav.mission_count_send(*gl.target, len(items), mission_type)
+        sent = set()
+        while True:
+            try:
+                m = gl.wait_message(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"),
+                                    timeout)
+            except GroundError:
+                break  # retry from MISSION_COUNT
+            if m.get_type() == "MISSION_ACK":
+                if m.mission_type != mission_type:
+                    continue
+                if m.type == mavlink.MAV_MISSION_ACCEPTED and len(sent) == len(items):
+                    return
+                name = mavlink.enums["MAV_MISSION_RESULT"][m.type].name
+                raise GroundError(f"mission upload refused: {name}")
+            if not 0 <= m.seq < len(items):
+                raise GroundError(f"vehicle asked for item {m.seq} of {len(items)}")
+            gl.conn.mav.send(_item_int(gl, m.seq, items[m.seq], mission_type))
+            sent.add(m.seq)
+    raise GroundError(f"mission upload: no answer after {retries + 1} tries")
+
+
+def download(gl: GroundLink, timeout: float = 1.5, retries: int = 5,
+             mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> list[MissionItem]:
+    """Download the vehicle's mission (or fence/rally list with `mission_type`)."""
+    for _ in range(retries + 1):
+        gl.conn.mav.mission_request_list_send(*gl.target, mission_type)
+        try:
+            count = gl.wait_message("MISSION_COUNT", timeout)
+        except GroundError:
+            continue
+        items: list[MissionItem] = []
+        while len(items) < count.count:
+            seq = len(items)
+            for _ in range(retries + 1):
+                gl.conn.mav.mission_request_int_send(*gl.target, seq, mission_type)
+                try:
+                    m = gl.wait_message("MISSION_ITEM_INT", timeout)
+                except GroundError:
+                    continue
+                if m.seq == seq:
+                    break
+            else:
+                raise GroundError(f"mission download: item {seq} never came")
+            global_frame = m.frame in (mavlink.MAV_FRAME_GLOBAL_INT,
+                                       mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            s = 1e7 if global_frame else 1e4
+            items.append(MissionItem(m.command, m.frame, (m.param1, m.param2, m.param3, m.param4),
+                                     m.x / s, m.y / s, m.z, m.autocontinue))
+        gl.conn.mav.mission_ack_send(*gl.target, mavlink.MAV_MISSION_ACCEPTED, mission_type)
+        return items
+    raise GroundError("mission download: no MISSION_COUNT")
+
+
+def clear(gl: GroundLink, timeout: float = 1.5) -> None:
+    """Clear the vehicle's mission; raise GroundError unless it acknowledges."""
+    gl.conn.mav.mission_clear_all_send(*gl.target, mavlink.MAV_MISSION_TYPE_MISSION)
+    ack = gl.wait_message("MISSION_ACK", timeout)
+    if ack.type != mavlink.MAV_MISSION_ACCEPTED:
+        raise GroundError(f"mission clear refused: {ack.type}")

@@ -1,0 +1,60 @@
+"""Mission files as fosmc-gcs reads them: QGroundControl .plan and our YAML/JSON lists."""
+import json
+import math
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from gcs_tools.fly import global_to_ned
+from gcs_tools.link import GroundError
+from gcs_tools.mission import load_mission, local_to_global
+
+mavlink = mavutil.mavlink
+HOME = (47.397742, 8.545594, 488.0)
+DATA = Path(__file__).parent / "data"
+
+
+def test_qgc_plan_items_keep_command_frame_and_coordinates():
+    items = load_mission(DATA / "square.plan", HOME)
+    assert [it.command for it in items] == [22, 16, 16, 21]
+    assert {it.frame for it in items} == {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}
+    assert items[2].x == pytest.approx(47.39778696) and items[2].y == pytest.approx(8.54566031)
+    assert math.isnan(items[1].params[3])  # yaw left to the vehicle, as QGC writes null
+    # The square's second corner is 5 m north of home, the third 5 m east of that.
+    n, e, d = global_to_ned(HOME, items[1].x, items[1].y, items[1].z)
+    assert (n, e, d) == pytest.approx((5.0, 0.0, -5.0), abs=0.01)
+    n, e, _ = global_to_ned(HOME, items[2].x, items[2].y, items[2].z)
+    assert (n, e) == pytest.approx((5.0, 5.0), abs=0.01)
+
+
+def test_yaml_list_becomes_takeoff_speed_waypoints_and_land(tmp_path):
+    f = tmp_path / "m.yaml"
+    f.write_text("takeoff: 4\nspeed: 2\nwaypoints:\n  - [3, 4, 5]\n"
+                 "  - {north: 0, east: 0, up: 2, hold: 1.5, acceptance: 0.2}\nend: land\n")
+    items = load_mission(f, HOME)
+    assert [it.command for it in items] == [22, 178, 16, 16, 21]
+    assert items[0].z == 4.0 and items[1].params[1] == 2.0
+    assert items[3].params[:2] == (1.5, 0.2)
+    n, e, d = global_to_ned(HOME, items[2].x, items[2].y, items[2].z)
+    assert (n, e, d) == pytest.approx((3.0, 4.0, -5.0), abs=1e-6)
+    assert (items[4].x, items[4].y) == (items[3].x, items[3].y)  # lands where it ends
+
+
+def test_local_to_global_round_trip_is_millimetre_exact_over_a_kilometre():
+    lat, lon = local_to_global(HOME, 800.0, -600.0)
+    assert global_to_ned(HOME, lat, lon, 10.0) == pytest.approx((800.0, -600.0, -10.0), abs=1e-3)
+
+
+@pytest.mark.parametrize("doc, match", [
+    ({"waypoints": [[1, 2]]}, "north, east, up"),
+    ({"waypoints": [{"x": 1}]}, "north/east/up"),
+    ({"waypoints": [[1, 2, 3]], "end": "crash"}, "land, rtl, loiter"),
+    ({"fileType": "Plan", "mission": {"items": [{"type": "ComplexItem"}]}}, "not supported"),
+    ({"fileType": "Plan", "mission": {"items": []}}, "no items"),
+])
+def test_bad_mission_files_say_what_is_wrong(tmp_path, doc, match):
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(doc))
+    with pytest.raises(GroundError, match=match):
+        load_mission(f, HOME)

@@ -32,7 +32,7 @@ mavlink = mavutil.mavlink
 
 __all__ = ["MissionItem", "load_mission", "upload", "download", "clear", "local_to_global"]
 
-EARTH_RADIUS = 6378137.0
+EARTH_RADIUS = 6371000.0  # m, as PX4 (CONSTANTS_RADIUS_OF_EARTH)
 
 
 @dataclass

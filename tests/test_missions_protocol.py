@@ -1,0 +1,196 @@
+"""The mission protocol over a real loopback UDP socket: vehicle-side MissionService against
+the ground-side client in gcs_tools (and raw pymavlink for the error cases)."""
+import math
+import threading
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from gcs_tools import mission as gm
+from gcs_tools.link import GroundError, GroundLink
+from vehicle.frames import LocalTangentPlane
+from vehicle.link import Connection, LinkConfig
+from vehicle.missions import Done, Goto, Land, MissionRunner, MissionService, Takeoff
+
+mavlink = mavutil.mavlink
+HOME = (47.397742, 8.545594, 488.0)
+
+
+class Endpoint:
+    """A Connection + MissionService served by a thread, heartbeating like an autopilot."""
+
+    def __init__(self, item_timeout=0.2, retries=2):
+        self.conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
+        self.port = self.conn.links[0].sock.getsockname()[1]
+        self.service = MissionService(self.conn, item_timeout=item_timeout, retries=retries)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        last = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now - last > 0.2:
+                last = now
+                self.conn.send(self.conn.packer.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, 0, 3))
+            self.conn.poll()
+            self.service.update()
+            self.conn.flush()
+            self.conn.wait(0.005)
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2)
+        self.conn.close()
+
+
+@pytest.fixture
+def vehicle_and_gcs():
+    ep = Endpoint()
+    gl = GroundLink.connect(f"udpout:127.0.0.1:{ep.port}", source_system=245)
+    gl.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    gl.wait_heartbeat(5.0)
+    yield ep, gl
+    gl.close()
+    ep.close()
+
+
+def square(alt=5.0):
+    items = [gm.MissionItem(mavlink.MAV_CMD_NAV_TAKEOFF, 6, (0, 0, 0, math.nan), *HOME[:2], alt)]
+    for n, e in [(5, 0), (5, 5), (0, 5)]:
+        lat, lon = gm.local_to_global(HOME, n, e)
+        items.append(gm.MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, 6, (1.0, 0.3, 0, math.nan),
+                                    lat, lon, alt))
+    items.append(gm.MissionItem(mavlink.MAV_CMD_NAV_LAND, 6, (0, 0, 0, math.nan), 0, 0, 0))
+    return items
+
+
+def test_upload_then_download_returns_the_same_items(vehicle_and_gcs):
+    ep, gl = vehicle_and_gcs
+    gm.upload(gl, square())
+    assert len(ep.service.items) == 5
+    back = gm.download(gl)
+    assert [it.command for it in back] == [22, 16, 16, 16, 21]
+    for a, b in zip(square(), back):
+        assert (b.x, b.y, b.z) == pytest.approx((a.x, a.y, a.z), abs=1e-7)
+        assert b.params[:2] == pytest.approx(a.params[:2])
+
+
+def test_clear_empties_the_mission_and_download_says_zero(vehicle_and_gcs):
+    ep, gl = vehicle_and_gcs
+    gm.upload(gl, square())
+    gm.clear(gl)
+    assert ep.service.items == []
+    assert gm.download(gl) == []
+
+
+@pytest.mark.parametrize("mission_type", [mavlink.MAV_MISSION_TYPE_FENCE,
+                                          mavlink.MAV_MISSION_TYPE_RALLY])
+def test_fence_and_rally_answer_an_empty_list_and_refuse_uploads(vehicle_and_gcs, mission_type):
+    _, gl = vehicle_and_gcs
+    assert gm.download(gl, mission_type=mission_type) == []
+    with pytest.raises(GroundError, match="MAV_MISSION_UNSUPPORTED"):
+        gm.upload(gl, square(), mission_type=mission_type)
+
+
+def test_unsupported_command_is_refused_and_the_old_mission_kept(vehicle_and_gcs):
+    ep, gl = vehicle_and_gcs
+    gm.upload(gl, square())
+    bad = square()
+    bad[2] = gm.MissionItem(mavlink.MAV_CMD_DO_SET_SERVO, 6, (1, 1500, 0, 0), 0, 0, 0)
+    with pytest.raises(GroundError, match="MAV_MISSION_UNSUPPORTED"):
+        gm.upload(gl, bad)
+    assert len(ep.service.items) == 5 and ep.service.items[2].command == 16
+
+
+def test_unsupported_frame_is_refused(vehicle_and_gcs):
+    _, gl = vehicle_and_gcs
+    bad = square()
+    bad[1] = gm.MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_BODY_FRD,
+                            (0, 0, 0, 0), 0.001, 0.001, 5)
+    with pytest.raises(GroundError, match="UNSUPPORTED_FRAME"):
+        gm.upload(gl, bad)
+
+
+def _raw_upload_start(gl, count):
+    gl.conn.mav.mission_count_send(*gl.target, count, 0)
+    return gl.wait_message("MISSION_REQUEST_INT", 2.0)
+
+
+def _item(gl, seq, lat=47.3978, lon=8.5456):
+    gl.conn.mav.mission_item_int_send(*gl.target, seq, 6, 16, 0, 1, 0, 0, 0, math.nan,
+                                      int(lat * 1e7), int(lon * 1e7), 5.0, 0)
+
+
+def test_out_of_order_item_ends_the_transfer_with_invalid_sequence(vehicle_and_gcs):
+    _, gl = vehicle_and_gcs
+    assert _raw_upload_start(gl, 3).seq == 0
+    _item(gl, 2)
+    ack = gl.wait_message("MISSION_ACK", 2.0)
+    assert ack.type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+
+
+def test_a_repeated_item_is_a_retransmission_and_the_upload_completes(vehicle_and_gcs):
+    ep, gl = vehicle_and_gcs
+    _raw_upload_start(gl, 2)
+    _item(gl, 0)
+    assert gl.wait_message("MISSION_REQUEST_INT", 2.0).seq == 1
+    _item(gl, 0)  # duplicate of the item just sent
+    _item(gl, 1)
+    ack = gl.wait_message("MISSION_ACK", 2.0)
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and len(ep.service.items) == 2
+
+
+def test_a_silent_ground_station_is_asked_again_then_cancelled(vehicle_and_gcs):
+    ep, gl = vehicle_and_gcs
+    _raw_upload_start(gl, 2)
+    asks = 1
+    while True:
+        m = gl.wait_message(("MISSION_REQUEST_INT", "MISSION_ACK"), 3.0)
+        if m.get_type() == "MISSION_ACK":
+            break
+        asks += 1
+    assert asks == 1 + ep.service.retries  # the first request and every retry, each for seq 0
+    assert m.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert ep.service.items == []
+
+
+def test_too_many_items_are_refused_with_no_space(vehicle_and_gcs):
+    _, gl = vehicle_and_gcs
+    gl.conn.mav.mission_count_send(*gl.target, 60_000, 0)
+    assert gl.wait_message("MISSION_ACK", 2.0).type == mavlink.MAV_MISSION_NO_SPACE
+
+
+# --- The runner, stepped by hand ----------------------------------------------------------
+
+def test_runner_walks_takeoff_waypoints_with_hold_and_land():
+    ep = Endpoint()
+    try:
+        ltp = LocalTangentPlane(*HOME)
+        gl_items = square(alt=5.0)
+        from vehicle.missions import Item
+
+        ep.service.items = [Item(k, 6, it.command, 1, *it.params, int(round(it.x * 1e7)),
+                                 int(round(it.y * 1e7)), it.z) for k, it in enumerate(gl_items)]
+        run = MissionRunner(ep.service, ltp, acceptance=0.25)
+        assert run.start()
+        assert run.update((0.0, 0.0, 0.0), 0.0, landed=True) == Takeoff(5.0)
+        a = run.update((0.0, 0.0, -4.9), 1.0, landed=False)
+        # degE7 coordinates resolve 1.1 cm of latitude: that is the tolerance.
+        assert isinstance(a, Goto) and a.position == pytest.approx((5.0, 0.0, -5.0), abs=0.012)
+        # Inside the 0.3 m radius: the 1 s hold starts, the item is not yet reached.
+        assert isinstance(run.update((4.8, 0.0, -5.0), 2.0, landed=False), Goto)
+        assert run.seq == 1
+        b = run.update((4.8, 0.0, -5.0), 3.0, landed=False)
+        assert run.seq == 2 and b.position == pytest.approx((5.0, 5.0, -5.0), abs=0.012)
+        run.update((5.0, 5.0, -5.0), 4.0, landed=False)
+        run.update((5.0, 5.0, -5.0), 5.0, landed=False)
+        run.update((0.0, 5.0, -5.0), 6.0, landed=False)
+        land = run.update((0.0, 5.0, -5.0), 7.0, landed=False)
+        assert isinstance(land, Land) and math.isnan(land.north)
+        assert run.update((0.0, 5.0, 0.0), 9.0, landed=True) == Done()
+    finally:
+        ep.close()

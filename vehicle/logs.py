@@ -1,0 +1,116 @@
+"""Flight logs written with --log-dir: the link's .tlog and the full-rate onboard log.
+
+- `<stem>.tlog`: every MAVLink frame the vehicle sent or received, each preceded by a 64-bit
+  big-endian timestamp in microseconds (pymavlink's telemetry-log format, which mavlogdump.py,
+  MAVExplorer and QGroundControl replay). Timestamps are the vehicle's simulated Unix time, so a
+  log written at --speedup 10 replays on the simulated clock.
+- `<stem>.npz`: one float64 array per column at the control rate (numpy.load gives a mapping
+  name -> array), plus `columns` (names in order), `units` and `meta` (JSON text: alpha, dt,
+  controller, surface, speedup, instance). While the vehicle runs the rows go to
+  `<stem>.onboard.f64` (raw little-endian float64 rows, column list in `<stem>.onboard.json`);
+  `close()` packs them into the .npz and removes both. A vehicle killed without a chance to close
+  still leaves the raw file and its header, which `load_raw` reads.
+Both files are flushed and closed on normal exit, Ctrl-C and SIGTERM (the process's handlers
+call close()).
+"""
+from __future__ import annotations
+
+import json
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["TlogWriter", "OnboardLog", "load_raw", "log_stem"]
+
+
+def log_stem(log_dir: str | Path, instance: int) -> Path:
+    """A new, sortable file stem in log_dir: YYYY-MM-DD_HH-MM-SS_iN."""
+    log_dir = Path(log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    base = time.strftime("%Y-%m-%d_%H-%M-%S", time.localtime())
+    stem = log_dir / f"{base}_i{instance}"
+    k = 1
+    while stem.with_suffix(".tlog").exists() or stem.with_suffix(".npz").exists():
+        k += 1
+        stem = log_dir / f"{base}_i{instance}_{k}"
+    return stem
+
+
+class TlogWriter:
+    """Appends timestamped MAVLink frames to a .tlog; `usec()` gives the timestamp to use."""
+
+    def __init__(self, path: str | Path, usec):
+        self.path = Path(path)
+        self._f = open(self.path, "wb")
+        self._usec = usec
+        self.frames = 0
+
+    def write(self, frame: bytes) -> None:
+        if self._f.closed:
+            return
+        self._f.write(struct.pack(">Q", int(self._usec())) + frame)
+        self.frames += 1
+
+    def flush(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+
+
+class OnboardLog:
+    """Full-rate onboard log: append (k, n_columns) blocks, close() into an .npz."""
+
+    def __init__(self, stem: str | Path, columns: list[str], units: dict[str, str],
+                 meta: dict):
+        self.stem = Path(stem)
+        self.columns = list(columns)
+        self.units = dict(units)
+        self.meta = dict(meta)
+        self.raw_path = self.stem.with_suffix(".onboard.f64")
+        self.header_path = self.stem.with_suffix(".onboard.json")
+        self.header_path.write_text(json.dumps({"columns": self.columns, "units": self.units,
+                                                "meta": self.meta, "dtype": "<f8"}))
+        self._f = open(self.raw_path, "wb")
+        self.rows = 0
+
+    def append(self, block: np.ndarray) -> None:
+        if self._f.closed or block.size == 0:
+            return
+        if block.ndim != 2 or block.shape[1] != len(self.columns):
+            raise ValueError(f"onboard log block of shape {block.shape}; expected "
+                             f"(k, {len(self.columns)})")
+        self._f.write(np.ascontiguousarray(block, dtype="<f8").tobytes())
+        self.rows += block.shape[0]
+
+    def flush(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+
+    def close(self) -> Path | None:
+        """Pack the rows into <stem>.npz and remove the raw files; returns the .npz path."""
+        if self._f.closed:
+            return None
+        self._f.close()
+        data = load_raw(self.header_path)
+        out = self.stem.with_suffix(".npz")
+        np.savez(out, columns=np.array(self.columns), units=json.dumps(self.units),
+                 meta=json.dumps(self.meta), **{c: data[c] for c in self.columns})
+        self.raw_path.unlink(missing_ok=True)
+        self.header_path.unlink(missing_ok=True)
+        return out
+
+
+def load_raw(header_path: str | Path) -> dict[str, np.ndarray]:
+    """Read an unpacked onboard log (`<stem>.onboard.json` + `.f64`) into column -> array."""
+    header_path = Path(header_path)
+    head = json.loads(header_path.read_text())
+    raw = header_path.with_suffix("").with_suffix(".onboard.f64")
+    flat = np.fromfile(raw, dtype=head["dtype"]).astype(float)
+    n = len(head["columns"])
+    rows = flat[: flat.size - flat.size % n].reshape(-1, n)
+    return {c: rows[:, k] for k, c in enumerate(head["columns"])}

@@ -1,0 +1,58 @@
+"""frames.py: the paper's ENU/FLU against MAVLink's NED/FRD, and the local tangent plane."""
+import math
+
+import numpy as np
+import pytest
+
+from vehicle import frames
+
+T_WORLD = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])   # ENU -> NED
+T_BODY = np.diag([1.0, -1.0, -1.0])                                        # FRD -> FLU
+
+
+def test_enu_north_is_ned_x():
+    assert frames.enu_to_ned([0.0, 1.0, 0.0]).tolist() == [1.0, 0.0, 0.0]
+    assert frames.enu_to_ned([1.0, 0.0, 0.0]).tolist() == [0.0, 1.0, 0.0]
+    assert frames.enu_to_ned([0.0, 0.0, 2.0]).tolist() == [0.0, 0.0, -2.0]
+    assert frames.ned_to_enu(frames.enu_to_ned([1.0, 2.0, 3.0])).tolist() == [1.0, 2.0, 3.0]
+
+
+def test_yaw_east_is_ninety_degrees():
+    # psi = 0 points east in the paper; MAVLink's yaw of east is +90 deg.
+    assert frames.yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)
+    assert frames.yaw_enu_to_ned(math.pi / 2) == pytest.approx(0.0)
+    assert frames.yaw_ned_to_enu(frames.yaw_enu_to_ned(0.3)) == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("phi,theta,psi", [(0.1, 0.0, 0.0), (0.0, 0.2, 0.0), (0.0, 0.0, 0.7),
+                                           (0.15, -0.25, 2.0), (-0.3, 0.4, -1.2)])
+def test_euler_conversion_is_the_same_rotation(phi, theta, psi):
+    R_enu_flu = frames.rotation_from_euler(phi, theta, psi)
+    R_ned_frd = T_WORLD @ R_enu_flu @ T_BODY
+    roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
+    np.testing.assert_allclose(frames.rotation_from_euler(roll, pitch, yaw), R_ned_frd, atol=1e-12)
+
+
+def test_quaternion_matches_rotation():
+    roll, pitch, yaw = 0.2, -0.1, 1.0
+    w, x, y, z = frames.quaternion_from_euler(roll, pitch, yaw)
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    np.testing.assert_allclose(R, frames.rotation_from_euler(roll, pitch, yaw), atol=1e-12)
+
+
+def test_body_rates_flip_with_the_body_axes():
+    assert frames.rates_flu_to_frd(0.1, 0.2, 0.3) == (0.1, -0.2, -0.3)
+
+
+def test_tangent_plane_round_trip_and_scale():
+    ltp = frames.LocalTangentPlane(47.397742, 8.545594, 488.0)
+    lat, lon, alt = ltp.to_global(100.0, 0.0, 0.0)
+    # Due north, 100 m is 100 / (R pi / 180) degrees of latitude.
+    assert lat - 47.397742 == pytest.approx(100.0 / (frames.EARTH_RADIUS * math.pi / 180), rel=1e-9)
+    assert lon == pytest.approx(8.545594, abs=1e-12)
+    lat, lon, alt = ltp.to_global(100.0, -50.0, -10.0)
+    assert lon < 8.545594 and alt == pytest.approx(498.0)
+    n, e, d = ltp.to_local(lat, lon, alt)
+    assert (n, e, d) == pytest.approx((100.0, -50.0, -10.0), abs=1e-6)

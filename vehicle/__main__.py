@@ -1,0 +1,140 @@
+"""fosmc-sitl: one simulated FO-SMC quadrotor that MAVLink ground stations fly like PX4 SITL.
+
+    fosmc-sitl                        # instance 0: sysid 1, QGC on udp 14550, MAVSDK on 14540
+    fosmc-sitl --instance 1 --speedup 10
+    python -m vehicle --speedup max --alpha 0.8
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from .app import PX4_HOME, Vehicle, VehicleOptions, install_signal_handlers
+from .clock import parse_speedup
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--home {text!r}: expected LAT,LON,ALT "
+                                         "(degrees, degrees, metres AMSL)") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"--home {text!r}: lat in [-90, 90], lon in [-180, 180]")
+    return lat, lon, alt
+
+
+def _remote(text: str) -> tuple[str, int] | None:
+    if text.lower() == "off":
+        return None
+    host, _, port = text.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT, :PORT or off") from None
+    if not 0 < p < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r}: port must be in 1..65535")
+    return host or "127.0.0.1", p
+
+
+def _speedup(text: str):
+    try:
+        return parse_speedup(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=NUMBER") from None
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows defaults, except where the help text already explains a computed one."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, argparse.SUPPRESS) or action.default == []:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="fosmc-sitl",
+        description="A MAVLink 2 SITL quadrotor flying the fractional-order sliding-mode "
+                    "controller; MAVSDK, QGroundControl, MAVProxy and pymavlink connect to it "
+                    "as to PX4 SITL (sysid 1+N, compid 1, PX4 ports and modes).",
+        formatter_class=_Help)
+    ap.add_argument("--instance", "-i", type=int, default=0,
+                    help="instance N: sysid 1+N, GCS link bound to 18570+N, API link to 14580+N")
+    ap.add_argument("--speedup", type=_speedup, default=1.0, metavar="X|max",
+                    help="simulated seconds per wall second; 'max' runs as fast as possible")
+    ap.add_argument("--alpha", type=float, default=0.6,
+                    help="fractional order of the plant and controller, 0 < alpha <= 1")
+    ap.add_argument("--controller", choices=("fosmc", "twisting"), default="fosmc",
+                    help="onboard controller")
+    ap.add_argument("--surface", choices=("corrected", "printed"), default="corrected",
+                    help="FO-SMC sliding surface (the printed eq. 14 cannot take off)")
+    ap.add_argument("--dt", type=float, default=1e-3, help="control period, s")
+    ap.add_argument("--tick", type=float, default=0.01,
+                    help="simulated seconds per loop iteration (link and telemetry granularity)")
+    ap.add_argument("--home", type=_home, default=",".join(str(v) for v in PX4_HOME), metavar="LAT,LON,ALT",
+                    help="home and local origin: degrees, degrees, metres AMSL")
+    ap.add_argument("--bind", default="127.0.0.1",
+                    help="address both links bind to (0.0.0.0 for ground stations elsewhere)")
+    ap.add_argument("--gcs-port", type=int, default=None,
+                    help="GCS link bind port (default 18570+N)")
+    ap.add_argument("--api-port", type=int, default=None,
+                    help="API link bind port (default 14580+N)")
+    ap.add_argument("--gcs-remote", type=_remote, default="127.0.0.1:14550",
+                    metavar="HOST:PORT|off",
+                    help="where the GCS link sends until a client talks to it")
+    ap.add_argument("--api-remote", type=_remote, default=argparse.SUPPRESS,
+                    metavar="HOST:PORT|off",
+                    help="where the API link sends until a client talks to it "
+                         "(default 127.0.0.1:14540+N)")
+    ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                    help="set a parameter at start (repeatable)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="stop after this many simulated seconds (default: run until stopped)")
+    ap.add_argument("--log-dir", type=Path, default=None,
+                    help="write vehicle-N.log and a 10 Hz flight-N.csv here (default: no files)")
+    ap.add_argument("--verbose", "-v", action="store_true", help="debug logging")
+    return ap
+
+
+def options_from(args: argparse.Namespace) -> VehicleOptions:
+    given = hasattr(args, "api_remote")     # absent: PX4's default 127.0.0.1:14540+N
+    return VehicleOptions(
+        instance=args.instance, speedup=args.speedup, alpha=args.alpha, dt=args.dt,
+        tick=args.tick, controller=args.controller, surface=args.surface, home=args.home,
+        bind=args.bind, gcs_port=args.gcs_port, api_port=args.api_port,
+        gcs_remote=args.gcs_remote, api_remote=args.api_remote if given else None,
+        api_remote_off=given and args.api_remote is None, log_dir=args.log_dir, duration=args.duration,
+        params=dict(args.param))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = parser()
+    args = ap.parse_args(argv)
+    if not 0 <= args.instance <= 200:
+        ap.error(f"--instance {args.instance}: use 0..200 (sysid 1+N must fit in 1..255)")
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        vehicle = Vehicle(options_from(args))
+    except (OSError, ValueError) as exc:
+        print(f"fosmc-sitl: {exc}", file=sys.stderr)
+        return 2
+    install_signal_handlers(vehicle)
+    vehicle.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

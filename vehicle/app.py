@@ -1,0 +1,242 @@
+"""One simulated vehicle: the modules wired over one connection, and the loop that paces them.
+
+Each tick (default 10 ms of simulated time, 10 control periods at 1 kHz):
+
+    receive and dispatch everything waiting   (link -> commands, params, offboard, commander)
+    commander.update(state) -> Reference       (modes, failsafes, landed detection)
+    plant.step(tick)                           (the science, compiled)
+    telemetry.update()                         (due streams), flush the links
+
+and the tick is released when the wall clock reaches its simulated time / speedup; while
+waiting the links are served, so commands are answered within one wait.
+"""
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .clock import SimClock
+from .commander import Commander
+from .commands import CommandService
+from .frames import LocalTangentPlane
+from .link import Connection, LinkConfig, mavlink
+from .offboard import Offboard
+from .params import ParamService
+from .state import VehicleState
+
+__all__ = ["VehicleOptions", "Vehicle", "PX4_HOME"]
+
+log = logging.getLogger("vehicle")
+
+PX4_HOME = (47.397742, 8.545594, 488.0)
+
+
+@dataclass
+class VehicleOptions:
+    """Everything the command line can set; defaults are PX4 SITL's where PX4 has one."""
+
+    instance: int = 0
+    speedup: float | None = 1.0          # None: as fast as possible
+    alpha: float = 0.6
+    dt: float = 1e-3                     # s, control period
+    tick: float = 0.01                   # s of simulated time per loop iteration
+    controller: str = "fosmc"
+    surface: str = "corrected"
+    home: tuple[float, float, float] = PX4_HOME
+    bind: str = "127.0.0.1"
+    gcs_port: int | None = None          # bind port; None: 18570 + instance
+    api_port: int | None = None          # bind port; None: 14580 + instance
+    gcs_remote: tuple[str, int] | None = ("127.0.0.1", 14550)
+    api_remote: tuple[str, int] | None = None   # None here means 127.0.0.1:14540+instance
+    api_remote_off: bool = False
+    log_dir: Path | None = None
+    duration: float | None = None        # s of simulated time, then exit
+    params: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def sysid(self) -> int:
+        return 1 + self.instance
+
+
+class _BootHeartbeat(threading.Thread):
+    """Heartbeats (MAV_STATE_BOOT) while the compiled plant loads, so clients see us at once."""
+
+    def __init__(self, conn: Connection):
+        super().__init__(name="boot-heartbeat", daemon=True)
+        self.conn = conn
+        self.done = threading.Event()
+
+    def beat(self) -> None:
+        self.conn.send(self.conn.packer.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink.MAV_STATE_BOOT))
+        self.conn.flush()
+
+    def run(self) -> None:
+        while not self.done.wait(1.0):
+            self.beat()
+
+
+class Vehicle:
+    """The vehicle process's contents; `run()` flies until stopped."""
+
+    def __init__(self, opts: VehicleOptions):
+        self.opts = opts
+        self.t_start = time.perf_counter()
+        n = opts.instance
+        api_remote = None if opts.api_remote_off else (opts.api_remote or ("127.0.0.1", 14540 + n))
+        self.conn = Connection([
+            LinkConfig("gcs", (opts.bind, opts.gcs_port or 18570 + n), opts.gcs_remote),
+            LinkConfig("api", (opts.bind, opts.api_port or 14580 + n), api_remote),
+        ], sysid=opts.sysid)
+        boot = _BootHeartbeat(self.conn)
+        boot.beat()
+        self.first_heartbeat_s = time.perf_counter() - self.t_start
+        boot.start()
+        try:
+            self._build()
+        finally:
+            boot.done.set()
+            boot.join()
+        self.ready_s = time.perf_counter() - self.t_start
+        self._stop = threading.Event()
+
+    def _build(self) -> None:
+        from .param_defs import build_table     # imports the science
+        from .plant import Plant
+        opts = self.opts
+        self.ltp = LocalTangentPlane(*opts.home)
+        self.plant = Plant(alpha=opts.alpha, dt=opts.dt, controller=opts.controller,
+                           surface=opts.surface)
+        self.plant.reset((0.0, 0.0, 0.0), 0.0)
+        self.plant.armed = False
+        if not math.isclose(round(opts.tick / opts.dt) * opts.dt, opts.tick, rel_tol=1e-9):
+            raise ValueError(f"tick {opts.tick} s must be a whole number of control periods "
+                             f"({opts.dt} s)")
+        self.tick_steps = max(1, round(opts.tick / opts.dt))
+        self.clock = SimClock(opts.dt, opts.speedup)
+        self.state: VehicleState = self.plant.state()
+        self.commands = CommandService(self.conn)
+        self.offboard = Offboard(self.conn, self.clock, self)
+        self.table = build_table(self.plant)
+        self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
+                                   self.ltp, self.state, self.report, self._set_armed)
+        self.param_service = ParamService(self.conn, self.table)
+        from .telemetry import Telemetry
+        self.telemetry = Telemetry(self.conn, self.commands, self.clock, self,
+                                   self.tick_steps * opts.dt)
+        for name, value in opts.params.items():
+            if name not in self.table:
+                raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")
+            self.table.set(name, value)
+        self._flight_log = None
+        self._last_nonfinite = -math.inf
+        if opts.log_dir is not None:
+            opts.log_dir.mkdir(parents=True, exist_ok=True)
+            handler = logging.FileHandler(opts.log_dir / f"vehicle-{opts.instance}.log")
+            handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+            logging.getLogger().addHandler(handler)
+            self._flight_file = open(opts.log_dir / f"flight-{opts.instance}.csv", "w", newline="")
+            self._flight_log = csv.writer(self._flight_file)
+            self._flight_log.writerow(["t", "mode", "armed", "landed_state", "x", "y", "z", "vx",
+                                       "vy", "vz", "roll", "pitch", "yaw", "ref_x", "ref_y",
+                                       "ref_z", "ref_yaw"])
+            self._next_log = 0.0
+
+    # -- callbacks for the commander --------------------------------------------------------------
+    def report(self, severity: int, text: str) -> None:
+        """A STATUSTEXT to every link and a log line."""
+        log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO,
+                "[t=%.2f] %s", self.clock.t, text)
+        self.conn.statustext(severity, text)
+
+    def _set_armed(self, on: bool) -> None:
+        # On the ground the science keeps the controller's fractional memory cleared until
+        # liftoff, so arming needs no reset here.
+        self.plant.armed = on
+        self.state = self.plant.state()
+
+    # -- the loop -----------------------------------------------------------------------------------
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> None:
+        clock, conn, tick = self.clock, self.conn, self.tick_steps
+        dt_tick = tick * clock.dt
+        end_steps = None if self.opts.duration is None else round(self.opts.duration / clock.dt)
+        log.info("sysid %d ready after %.2f s (first heartbeat at %.3f s); speedup %s",
+                 self.opts.sysid, self.ready_s, self.first_heartbeat_s,
+                 "max" if clock.speedup is None else f"{clock.speedup:g}")
+        clock._anchor_wall = clock._wall()   # simulated time starts now
+        self.telemetry.update()
+        conn.flush()
+        while not self._stop.is_set():
+            if end_steps is not None and clock.steps >= end_steps:
+                break
+            budget = clock.wait_budget(clock.steps + tick)
+            while budget > 0.0 and not self._stop.is_set():
+                conn.wait(budget)
+                conn.poll()
+                conn.flush()
+                budget = clock.wait_budget(clock.steps + tick)
+            conn.poll()
+            ref = self.commander.update(self.state, dt_tick)
+            self.plant.set_reference(ref)
+            status = self.plant.step(tick)
+            clock.advance(tick)
+            self.state = self.plant.state()
+            if status.name != "OK":
+                self._plant_status(status)
+            self.telemetry.update()
+            conn.flush()
+            if self._flight_log is not None and clock.t >= self._next_log:
+                self._log_row()
+            lag = clock.check_lag()
+            if lag is not None:
+                self.report(mavlink.MAV_SEVERITY_WARNING,
+                            f"SIM cannot keep up: {lag.lag:.2f}s behind, "
+                            f"{lag.achieved:.1f}x of {clock.speedup:g}x")
+        self.close()
+
+    def _plant_status(self, status) -> None:
+        if status.name == "NONFINITE_CONTROL":     # still flying on the last finite command
+            if self.clock.t - self._last_nonfinite >= 1.0:
+                self._last_nonfinite = self.clock.t
+                self.report(mavlink.MAV_SEVERITY_WARNING, "Controller output non-finite: held")
+            return
+        s = self.state
+        self.commander.plant_failed(status.value)
+        x = float(s.position[0]) if math.isfinite(s.position[0]) else 0.0
+        y = float(s.position[1]) if math.isfinite(s.position[1]) else 0.0
+        self.plant.reset((x, y, 0.0), 0.0)
+        self.plant.armed = False
+        self.state = self.plant.state()
+
+    def _log_row(self) -> None:
+        s, c, r = self.state, self.commander, self.commander.reference
+        self._flight_log.writerow([f"{self.clock.t:.3f}", c.nav.name, int(c.armed), c.landed_state,
+                                   *(f"{v:.4f}" for v in (*s.position, *s.velocity, s.roll,
+                                                          s.pitch, s.yaw, *r.position, r.yaw))])
+        self._next_log += 0.1
+
+    def close(self) -> None:
+        c = self.clock
+        log.info("stopped at t=%.2f s sim; pacing: worst lead %.4f s, worst lag %.4f s; "
+                 "%d bad frames, %d handler errors", c.t, c.worst_lead, c.worst_lag,
+                 sum(lk.rx_bad for lk in self.conn.links), self.conn.handler_errors)
+        self.conn.close()
+        if self._flight_log is not None:
+            self._flight_file.close()
+
+
+def install_signal_handlers(vehicle: Vehicle) -> None:
+    def _handler(signum, frame):
+        vehicle.stop()
+    signal.signal(signal.SIGTERM, _handler)
+    signal.signal(signal.SIGINT, _handler)

@@ -1,0 +1,109 @@
+"""Simulated time and its pacing against the wall clock.
+
+Simulated time is an integer count of control periods, so it never accumulates rounding.
+Every MAVLink timestamp and every timeout of the vehicle is read from here, never from the
+wall clock: at --speedup 10 a 1 s setpoint-loss timeout is 1 s of simulated flight.
+
+Pacing: the step that ends at simulated time t is released when the wall clock reaches
+epoch + t / speedup. If the machine falls behind by more than `max_lag` simulated seconds the
+clock says so once (the caller turns that into a STATUSTEXT and a log line) and re-anchors its
+epoch, so that it continues at the requested rate instead of bursting to catch up.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+__all__ = ["SimClock", "parse_speedup"]
+
+
+def parse_speedup(text: str) -> float | None:
+    """'max' -> None (as fast as possible); a positive number -> that factor."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"speedup {text!r} is neither a number nor 'max'") from None
+    if not (value > 0.0 and value < 1e6):
+        raise ValueError(f"speedup {value} out of range: use a factor in (0, 1e6) or 'max'")
+    return value
+
+
+@dataclass
+class LagReport:
+    """The loop fell behind the requested speedup."""
+
+    sim_time: float     # s, when it was noticed
+    lag: float          # simulated seconds behind speedup x wall time
+    achieved: float     # achieved speedup since the last anchor
+
+
+class SimClock:
+    """Simulated time since boot in whole control periods of `dt` seconds."""
+
+    def __init__(self, dt: float, speedup: float | None, max_lag: float = 0.1,
+                 wall=time.monotonic):
+        if not dt > 0.0:
+            raise ValueError(f"control period dt={dt} must be positive")
+        self.dt = dt
+        self.speedup = speedup
+        self.max_lag = max_lag
+        self._wall = wall
+        self.steps = 0
+        self.unix_at_boot = time.time()
+        self._anchor_wall = wall()
+        self._anchor_steps = 0
+        self.worst_lead = 0.0   # s of sim time ahead of speedup*wall seen at release points
+        self.worst_lag = 0.0    # s of sim time behind, while keeping up (below max_lag)
+
+    @property
+    def t(self) -> float:
+        """Simulated seconds since boot."""
+        return self.steps * self.dt
+
+    @property
+    def time_boot_ms(self) -> int:
+        return (self.steps * round(self.dt * 1e6)) // 1000
+
+    @property
+    def time_usec(self) -> int:
+        return self.steps * round(self.dt * 1e6)
+
+    @property
+    def unix_usec(self) -> int:
+        """Wall-clock Unix time at boot plus simulated time: SYSTEM_TIME's view of 'now'."""
+        return int(self.unix_at_boot * 1e6) + self.time_usec
+
+    def advance(self, n_steps: int) -> None:
+        self.steps += n_steps
+
+    def release_wall_time(self, steps: int) -> float:
+        """Wall-clock time (monotonic) at which simulated step count `steps` is due."""
+        if self.speedup is None:
+            return self._wall()
+        return self._anchor_wall + (steps - self._anchor_steps) * self.dt / self.speedup
+
+    def wait_budget(self, steps: int) -> float:
+        """Wall seconds left before `steps` is due (<= 0: due now); 0 at max speed."""
+        if self.speedup is None:
+            return 0.0
+        return self.release_wall_time(steps) - self._wall()
+
+    def check_lag(self) -> LagReport | None:
+        """Call once per released tick: records the pacing error, reports falling behind."""
+        if self.speedup is None:
+            return None
+        wall = self._wall()
+        ideal_steps = self._anchor_steps + (wall - self._anchor_wall) * self.speedup / self.dt
+        lag = (ideal_steps - self.steps) * self.dt
+        if lag <= self.max_lag:
+            self.worst_lag = max(self.worst_lag, lag)
+            self.worst_lead = max(self.worst_lead, -lag)
+            return None
+        elapsed = wall - self._anchor_wall
+        achieved = (self.steps - self._anchor_steps) * self.dt / elapsed if elapsed > 0 else 0.0
+        report = LagReport(self.t, lag, achieved)
+        self._anchor_wall = wall
+        self._anchor_steps = self.steps
+        return report

@@ -1,0 +1,478 @@
+"""The commander: arming, flight modes and failsafes as one explicit state machine (PX4 style).
+
+States are PX4's navigation states with PX4's custom_mode numbers (main << 16 | sub << 24):
+
+    POSCTL        3/0   hold the position where the mode was entered (there are no sticks)
+    OFFBOARD      6/0   follow SET_POSITION_TARGET_LOCAL_NED (offboard.py)
+    AUTO.TAKEOFF  4/2   climb to the takeoff altitude above the current point, then AUTO.LOITER
+    AUTO.LOITER   4/3   hold a point (set on entry, moved by DO_REPOSITION)
+    AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there
+    AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
+
+Landed detection: in the air once above 0.2 m; landed again when below 0.1 m, slower than
+0.25 m/s and commanded to the ground, for 0.5 s. Failsafe: in OFFBOARD, no valid setpoint for
+COM_OF_LOSS_T -> hold (AUTO.LOITER); setpoints returning within COM_OBL_HOLD_T resume OFFBOARD,
+otherwise AUTO.LAND. All times are simulated seconds.
+
+The commander never touches the link or the plant directly: it reads a VehicleState, returns a
+Reference, and acts through two callables given at construction (report, set_armed).
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Callable
+
+from .clock import SimClock
+from .commands import Command, CommandService, Result, accepted, denied, rejected
+from .frames import LocalTangentPlane, wrap_pi
+from .link import mavlink
+from .offboard import Offboard
+from .params import ParamTable
+from .state import Reference, VehicleState
+
+__all__ = ["Commander", "NavState", "custom_mode_of", "nav_state_of"]
+
+log = logging.getLogger("vehicle.commander")
+
+FORCE_MAGIC = 21196        # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips checks
+
+IN_AIR_ABOVE = 0.2         # m: armed vehicle higher than this is flying
+LANDED_BELOW = 0.1         # m
+LANDED_SPEED = 0.25        # m/s
+LANDED_FOR = 0.5           # s
+TAKEOFF_DONE_WITHIN = 0.15  # fraction of the climb (and at most 0.3 m) left when takeoff ends
+RTL_ARRIVED_WITHIN = 0.5   # m
+
+
+class NavState(Enum):
+    """PX4 navigation states this vehicle flies, valued (main mode, sub mode)."""
+
+    POSCTL = (3, 0)
+    OFFBOARD = (6, 0)
+    AUTO_TAKEOFF = (4, 2)
+    AUTO_LOITER = (4, 3)
+    AUTO_RTL = (4, 5)
+    AUTO_LAND = (4, 6)
+
+
+_BY_MODE = {s.value: s for s in NavState}
+_MODE_NAMES = {1: "MANUAL", 2: "ALTCTL", 5: "ACRO", 7: "STABILIZED", 8: "RATTITUDE"}
+
+
+def custom_mode_of(state: NavState) -> int:
+    main, sub = state.value
+    return (main << 16) | (sub << 24)
+
+
+def nav_state_of(custom_mode: int) -> tuple[int, int]:
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+class Failsafe(Enum):
+    NONE = "none"
+    OFFBOARD_HOLD = "offboard lost: holding"
+    OFFBOARD_LAND = "offboard lost: landing"
+
+
+class RtlPhase(Enum):
+    CLIMB = 1
+    RETURN = 2
+    DESCEND = 3
+
+
+@dataclass
+class Home:
+    """Home in LOCAL_NED (m); the local origin itself stays where the vehicle booted."""
+
+    position: tuple[float, float, float]
+
+
+class Commander:
+    """Arming, modes, failsafes; turns the vehicle's situation into a Reference each tick."""
+
+    def __init__(self, commands: CommandService, clock: SimClock, params: ParamTable,
+                 offboard: Offboard, ltp: LocalTangentPlane, state: VehicleState,
+                 report: Callable[[int, str], None], set_armed: Callable[[bool], None]):
+        self.clock = clock
+        self.params = params
+        self.offboard = offboard
+        self.ltp = ltp
+        self._report = report
+        self._set_armed = set_armed
+        self.armed = False
+        self.nav = NavState.AUTO_LOITER
+        self.landed = True
+        self.failsafe = Failsafe.NONE
+        self.plant_ok = True
+        self.home = Home((float(state.position[0]), float(state.position[1]),
+                          float(state.position[2])))
+        self.reference = _hold(state)
+        self._state = state
+        self._took_off = False
+        self._armed_at = 0.0
+        self._landed_at = 0.0
+        self._low_since: float | None = None
+        self._failsafe_at = 0.0
+        self._takeoff_alt = 0.0
+        self._rtl_phase = RtlPhase.CLIMB
+        self._rtl_alt = 0.0
+        for cmd_id, handler in (
+                (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, self._cmd_arm),
+                (mavlink.MAV_CMD_NAV_TAKEOFF, self._cmd_takeoff),
+                (mavlink.MAV_CMD_NAV_LAND, self._cmd_land),
+                (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, self._cmd_rtl),
+                (mavlink.MAV_CMD_DO_SET_MODE, self._cmd_set_mode),
+                (mavlink.MAV_CMD_DO_REPOSITION, self._cmd_reposition),
+                (mavlink.MAV_CMD_DO_SET_HOME, self._cmd_set_home)):
+            commands.register(cmd_id, handler)
+        self._sysid = commands.conn.sysid
+        commands.conn.subscribe("SET_MODE", self._on_set_mode)
+
+    # -- what the link reports ---------------------------------------------------------------
+    @property
+    def custom_mode(self) -> int:
+        return custom_mode_of(self.nav)
+
+    @property
+    def base_mode(self) -> int:
+        return mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+
+    @property
+    def system_status(self) -> int:
+        if not self.plant_ok or self.failsafe is not Failsafe.NONE:
+            return mavlink.MAV_STATE_CRITICAL
+        return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+
+    @property
+    def landed_state(self) -> int:
+        if self.landed:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.nav is NavState.AUTO_TAKEOFF:
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.nav is NavState.AUTO_LAND or (self.nav is NavState.AUTO_RTL
+                                              and self._rtl_phase is RtlPhase.DESCEND):
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    @property
+    def armable(self) -> bool:
+        return self._arm_refusal() is None
+
+    # -- the tick ------------------------------------------------------------------------------
+    def update(self, state: VehicleState, dt: float) -> Reference:
+        """Advance the state machine to now; the Reference for the next `dt` simulated seconds."""
+        self._state = state
+        now = self.clock.t
+        if self.armed:
+            self._detect_landing(state, now)
+            self._check_offboard_loss(state, now)
+            self._auto_disarm(now)
+        ref = self._reference(state, dt)
+        self.reference = ref
+        return ref
+
+    def _detect_landing(self, state: VehicleState, now: float) -> None:
+        height = state.altitude    # the ground is the plane z = 0 of the local frame
+        if self.landed:
+            if height > IN_AIR_ABOVE:
+                self.landed = False
+                self._took_off = True
+                self._low_since = None
+            return
+        commanded_down = -self.reference.position[2] < LANDED_BELOW
+        speed = math.sqrt(float(state.velocity @ state.velocity))
+        if height < LANDED_BELOW and speed < LANDED_SPEED and commanded_down:
+            if self._low_since is None:
+                self._low_since = now
+            elif now - self._low_since >= LANDED_FOR:
+                self.landed = True
+                self._landed_at = now
+                self._report(mavlink.MAV_SEVERITY_INFO, "Landing detected")
+        else:
+            self._low_since = None
+
+    def _check_offboard_loss(self, state: VehicleState, now: float) -> None:
+        loss_t = self.params["COM_OF_LOSS_T"]
+        if self.nav is NavState.OFFBOARD and not self.offboard.streaming(loss_t):
+            self.failsafe = Failsafe.OFFBOARD_HOLD
+            self._failsafe_at = now
+            self._enter(NavState.AUTO_LOITER, state)
+            self._report(mavlink.MAV_SEVERITY_CRITICAL,
+                         f"Failsafe: no offboard setpoint for {loss_t:g} s, holding")
+        elif self.failsafe is Failsafe.OFFBOARD_HOLD:
+            if self.offboard.last_valid_time > self._failsafe_at:
+                self.failsafe = Failsafe.NONE
+                self._enter(NavState.OFFBOARD, state)
+                self._report(mavlink.MAV_SEVERITY_INFO, "Offboard setpoints back: offboard")
+            elif now - self._failsafe_at >= self.params["COM_OBL_HOLD_T"]:
+                self.failsafe = Failsafe.OFFBOARD_LAND
+                self._enter(NavState.AUTO_LAND, state)
+                self._report(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard still lost, landing")
+
+    def _auto_disarm(self, now: float) -> None:
+        if not self.landed:
+            return
+        if self._took_off:
+            limit = self.params["COM_DISARM_LAND"]
+            if limit > 0 and now - self._landed_at >= limit:
+                self._disarm("Disarmed after landing")
+        else:
+            limit = self.params["COM_DISARM_PRFLT"]
+            if limit > 0 and now - self._armed_at >= limit:
+                self._disarm("Disarmed: no takeoff after arming")
+
+    def _reference(self, state: VehicleState, dt: float) -> Reference:
+        nav = self.nav
+        if nav is NavState.OFFBOARD:
+            return self.offboard.reference(state, dt)
+        if nav is NavState.AUTO_TAKEOFF:
+            x, y, _ = self.reference.position
+            if self.armed and state.altitude >= self._takeoff_alt - min(
+                    0.3, TAKEOFF_DONE_WITHIN * self._takeoff_alt):
+                self.nav = NavState.AUTO_LOITER
+                self._report(mavlink.MAV_SEVERITY_INFO, "Takeoff complete")
+            return Reference((x, y, -self._takeoff_alt), self.reference.yaw)
+        if nav is NavState.AUTO_LAND:
+            return self._descend(self.reference, dt)
+        if nav is NavState.AUTO_RTL:
+            return self._rtl(state, dt)
+        return self.reference      # POSCTL, LOITER: the hold point set on entry
+
+    def _descend(self, ref: Reference, dt: float) -> Reference:
+        x, y, z = ref.position
+        speed = self.params["MPC_LAND_SPEED"]
+        z = min(0.0, z + speed * dt)
+        return Reference((x, y, z), ref.yaw, (0.0, 0.0, speed if z < 0.0 else 0.0))
+
+    def _rtl(self, state: VehicleState, dt: float) -> Reference:
+        ref = self.reference
+        hx, hy, hz = self.home.position
+        if self._rtl_phase is RtlPhase.CLIMB:
+            target = (ref.position[0], ref.position[1], hz - self._rtl_alt)
+            if state.altitude >= self._rtl_alt - RTL_ARRIVED_WITHIN:
+                self._rtl_phase = RtlPhase.RETURN
+            return Reference(target, ref.yaw)
+        if self._rtl_phase is RtlPhase.RETURN:
+            target = (hx, hy, hz - self._rtl_alt)
+            if math.hypot(state.position[0] - hx, state.position[1] - hy) < RTL_ARRIVED_WITHIN:
+                self._rtl_phase = RtlPhase.DESCEND
+            return Reference(target, ref.yaw)
+        return self._descend(ref, dt)
+
+    # -- transitions ---------------------------------------------------------------------------
+    def _enter(self, nav: NavState, state: VehicleState) -> None:
+        """Switch navigation state; sets the new state's initial reference."""
+        if nav is NavState.OFFBOARD:
+            self.offboard.begin(state)
+        elif nav in (NavState.POSCTL, NavState.AUTO_LOITER):
+            self.reference = _hold(state)
+        elif nav is NavState.AUTO_LAND:
+            self.reference = _hold(state)
+        elif nav is NavState.AUTO_RTL:
+            self._rtl_phase = RtlPhase.CLIMB
+            self._rtl_alt = max(state.altitude, self.params["RTL_RETURN_ALT"])
+            self.reference = _hold(state)
+        if nav is not self.nav:
+            log.info("mode %s -> %s", self.nav.name, nav.name)
+        self.nav = nav
+
+    def request_mode(self, nav: NavState) -> Result:
+        """A mode change asked by a client: accepted, or refused with the reason."""
+        if nav is self.nav:
+            return accepted()
+        if nav is NavState.OFFBOARD and not self.offboard.streaming(self.params["COM_OF_LOSS_T"]):
+            return rejected("Offboard denied: no setpoints streaming")
+        if nav is NavState.AUTO_TAKEOFF:
+            return self.takeoff(self.params["MIS_TAKEOFF_ALT"], math.nan)
+        if nav in (NavState.AUTO_LAND, NavState.AUTO_RTL) and (not self.armed or self.landed):
+            return denied(f"{nav.name} denied: not flying")
+        self.failsafe = Failsafe.NONE
+        self._enter(nav, self._state)
+        return accepted()
+
+    def takeoff(self, altitude: float, yaw: float) -> Result:
+        """Climb to `altitude` m above the current ground point, then hold."""
+        if not self.armed:
+            return rejected("Takeoff denied: disarmed")
+        if not (0.5 <= altitude <= 1000.0):
+            return denied(f"Takeoff altitude {altitude:g} m outside [0.5, 1000]")
+        state = self._state
+        self.failsafe = Failsafe.NONE
+        self._takeoff_alt = altitude
+        x, y, _ = state.position
+        self.reference = Reference((float(x), float(y), -altitude),
+                                   yaw if math.isfinite(yaw) else state.yaw)
+        self.nav = NavState.AUTO_TAKEOFF
+        return accepted()
+
+    def _arm_refusal(self) -> str | None:
+        if not self.plant_ok:
+            return "Arming denied: vehicle not healthy"
+        if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL):
+            return f"Arming denied: not in {self.nav.name}"
+        if self.nav is NavState.OFFBOARD and not self.offboard.streaming(
+                self.params["COM_OF_LOSS_T"]):
+            return "Arming denied: offboard without setpoints"
+        return None
+
+    def arm(self, force: bool = False) -> Result:
+        if self.armed:
+            return accepted()
+        reason = None if force else self._arm_refusal()
+        if reason:
+            return denied(reason)
+        self.armed = True
+        self.landed = True
+        self._took_off = False
+        self._armed_at = self.clock.t
+        self._low_since = None
+        self._set_armed(True)
+        if self.nav is not NavState.OFFBOARD:
+            self.reference = _hold(self._state)
+        self._report(mavlink.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
+        return accepted()
+
+    def disarm(self, force: bool = False) -> Result:
+        if not self.armed:
+            return accepted()
+        if not self.landed and not force:
+            return denied("Disarming denied: not landed")
+        self._disarm("Disarmed" + (" (forced)" if force else ""))
+        return accepted()
+
+    def _disarm(self, text: str) -> None:
+        self.armed = False
+        self.landed = True
+        self.failsafe = Failsafe.NONE
+        self._set_armed(False)
+        if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.AUTO_TAKEOFF):
+            self.nav = NavState.AUTO_LOITER
+        self._report(mavlink.MAV_SEVERITY_INFO, text)
+
+    def plant_failed(self, message: str) -> None:
+        """The plant diverged and is being reset on the ground: report and disarm."""
+        self._report(mavlink.MAV_SEVERITY_EMERGENCY, f"Vehicle lost: {message}")
+        if self.armed:
+            self._disarm("Disarmed: vehicle lost")
+        self.nav = NavState.AUTO_LOITER
+
+    # -- command handlers ----------------------------------------------------------------------
+    def _cmd_arm(self, cmd: Command) -> Result:
+        force = cmd.p2 == FORCE_MAGIC
+        if cmd.p1 == 1:
+            return self.arm(force)
+        if cmd.p1 == 0:
+            return self.disarm(force)
+        return denied(f"Arm/disarm param1 {cmd.p1:g}: use 1 (arm) or 0 (disarm)")
+
+    def _cmd_takeoff(self, cmd: Command) -> Result:
+        # PX4: param7 is AMSL altitude; NaN means MIS_TAKEOFF_ALT above the ground here.
+        # Altitudes here are above the ground plane (z = 0), which is at the origin's AMSL.
+        if math.isfinite(cmd.p7):
+            if cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                altitude = cmd.p7 - self.home.position[2]
+            else:
+                altitude = cmd.p7 - self.ltp.alt
+        else:
+            altitude = self.params["MIS_TAKEOFF_ALT"]
+        yaw = math.radians(cmd.p4) if math.isfinite(cmd.p4) else math.nan
+        return self.takeoff(altitude, yaw)
+
+    def _cmd_land(self, cmd: Command) -> Result:
+        if not self.armed:
+            return denied("Land denied: disarmed")
+        self.failsafe = Failsafe.NONE
+        self._enter(NavState.AUTO_LAND, self._state)
+        x, y, z = self.reference.position
+        if math.isfinite(cmd.p5) and math.isfinite(cmd.p6):
+            if not (-90 <= cmd.p5 <= 90 and -180 <= cmd.p6 <= 180):
+                return denied(f"Land point ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
+            x, y, _ = self.ltp.to_local(cmd.p5, cmd.p6, self.ltp.alt)
+        yaw = math.radians(cmd.p4) if math.isfinite(cmd.p4) else self.reference.yaw
+        self.reference = Reference((x, y, z), wrap_pi(yaw))
+        return accepted()
+
+    def _cmd_rtl(self, cmd: Command) -> Result:
+        return self.request_mode(NavState.AUTO_RTL)
+
+    def _cmd_set_mode(self, cmd: Command) -> Result:
+        if not (math.isfinite(cmd.p1) and math.isfinite(cmd.p2) and math.isfinite(cmd.p3)):
+            return denied("Set mode: NaN parameter")
+        if not int(cmd.p1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return denied("Set mode: only PX4 custom modes (param1 bit 1) are supported")
+        return self._mode_by_number(int(cmd.p2), int(cmd.p3))
+
+    def _mode_by_number(self, main: int, sub: int) -> Result:
+        if main in (3, 6):
+            sub = 0
+        nav = _BY_MODE.get((main, sub))
+        if nav is None:
+            if main == 4 and sub == 4:
+                return denied("Mission mode not available: missions are not implemented yet")
+            if main in _MODE_NAMES:
+                return denied(f"{_MODE_NAMES[main]} not available: it needs RC input")
+            return denied(f"Mode {main}/{sub} unknown or not supported")
+        return self.request_mode(nav)
+
+    def _on_set_mode(self, msg, link) -> None:
+        if msg.target_system not in (0, self._sysid):
+            return
+        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self._report(mavlink.MAV_SEVERITY_WARNING, "SET_MODE: only PX4 custom modes")
+            return
+        result = self._mode_by_number(*nav_state_of(msg.custom_mode))
+        if result.reason:
+            self._report(mavlink.MAV_SEVERITY_WARNING, result.reason)
+
+    def _cmd_reposition(self, cmd: Command) -> Result:
+        if not self.armed or self.landed:
+            return denied("Reposition denied: not flying")
+        change_mode = math.isfinite(cmd.p2) and int(cmd.p2) & 1
+        if not change_mode and self.nav not in (NavState.AUTO_LOITER, NavState.POSCTL):
+            return denied("Reposition denied: not in hold (set param2 bit 1 to switch)")
+        here = self.reference if self.nav in (NavState.AUTO_LOITER, NavState.POSCTL) \
+            else _hold(self._state)
+        x, y, z = here.position
+        if math.isfinite(cmd.p5) and math.isfinite(cmd.p6):
+            if not (-90 <= cmd.p5 <= 90 and -180 <= cmd.p6 <= 180):
+                return denied(f"Reposition ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
+            x, y, _ = self.ltp.to_local(cmd.p5, cmd.p6, self.ltp.alt)
+        if math.isfinite(cmd.p7):
+            if cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                z = self.home.position[2] - cmd.p7
+            else:
+                z = self.ltp.alt - cmd.p7
+        if not (math.hypot(x, y) <= 10_000.0 and -1000.0 <= z <= 0.0):
+            return denied(f"Reposition target ({x:.0f}, {y:.0f}, {z:.0f}) m NED out of range")
+        yaw = math.radians(cmd.p4) if math.isfinite(cmd.p4) else here.yaw
+        self.failsafe = Failsafe.NONE
+        self.nav = NavState.AUTO_LOITER
+        self.reference = Reference((x, y, z), wrap_pi(yaw))
+        return accepted()
+
+    def _cmd_set_home(self, cmd: Command) -> Result:
+        if cmd.p1 == 1:
+            s = self._state
+            self.home = Home((float(s.position[0]), float(s.position[1]), float(s.position[2])))
+            return accepted()
+        if not all(math.isfinite(v) for v in (cmd.p5, cmd.p6, cmd.p7)):
+            return denied("Set home: lat, lon and alt must be finite")
+        if not (-90 <= cmd.p5 <= 90 and -180 <= cmd.p6 <= 180):
+            return denied(f"Set home ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
+        x, y, z = self.ltp.to_local(cmd.p5, cmd.p6, cmd.p7)
+        if math.hypot(x, y) > 10_000.0:
+            return denied("Set home: more than 10 km from the origin")
+        self.home = Home((x, y, z))
+        return accepted()
+
+
+def _hold(state: VehicleState) -> Reference:
+    """Hold where the vehicle is, never below the ground."""
+    x, y, z = (float(v) for v in state.position)
+    return Reference((x, y, min(z, 0.0)), state.yaw)

@@ -1,0 +1,191 @@
+"""The offboard microservice: SET_POSITION_TARGET_LOCAL_NED in, a Reference out.
+
+type_mask bits (set = ignore): X 1, Y 2, Z 4, VX 8, VY 16, VZ 32, AX 64, AY 128, AZ 256,
+FORCE 512, YAW 1024, YAW_RATE 2048. Per axis: a position (with the velocity as feed-forward
+when both are given), else a velocity (integrated into the position reference), else hold.
+Yaw: an angle, else a rate (integrated), else hold. Acceleration feed-forward is accepted but
+not used (the science's reference has no acceleration input); acceleration-only and force
+setpoints are refused.
+
+Frames: LOCAL_NED (1) as is; LOCAL_OFFSET_NED (7) position relative to the vehicle;
+BODY_NED (8) and BODY_OFFSET_NED (9) rotated by the current heading, position relative to the
+vehicle (MAVSDK's body velocity uses 8 with forward, right, down).
+
+A setpoint with a non-finite used field, or out of range, is refused with a STATUSTEXT (at most
+one per simulated second) and the last valid one stays in force. Arrival times are simulated
+time: the commander's COM_OF_LOSS_T failsafe reads `last_valid_time`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .clock import SimClock
+from .link import Connection, Link, mavlink
+from .state import Reference, VehicleState
+
+__all__ = ["Setpoint", "Offboard", "parse_setpoint"]
+
+IGNORE_X, IGNORE_Y, IGNORE_Z = 1, 2, 4
+IGNORE_VX, IGNORE_VY, IGNORE_VZ = 8, 16, 32
+IGNORE_AX, IGNORE_AY, IGNORE_AZ = 64, 128, 256
+FORCE = 512
+IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
+
+MAX_HORIZONTAL = 10_000.0   # m from the local origin
+MAX_ALTITUDE = 1_000.0      # m above the origin
+MAX_SPEED = 30.0            # m/s, any axis
+MAX_YAW_RATE = 2.0 * math.pi  # rad/s
+CARROT_LEAD = 2.0           # m: a velocity reference may lead the vehicle by at most this
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A validated setpoint in LOCAL_NED; NaN marks what is not controlled."""
+
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    yaw: float
+    yaw_rate: float
+
+
+class SetpointError(ValueError):
+    pass
+
+
+def parse_setpoint(msg, state: VehicleState) -> Setpoint:
+    """A SET_POSITION_TARGET_LOCAL_NED as a LOCAL_NED Setpoint, or SetpointError saying why."""
+    mask = msg.type_mask
+    frame = msg.coordinate_frame
+    if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+                     mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
+        raise SetpointError(f"frame {frame} unsupported: use 1, 7, 8 or 9")
+    pos = [math.nan if mask & bit else v
+           for bit, v in ((IGNORE_X, msg.x), (IGNORE_Y, msg.y), (IGNORE_Z, msg.z))]
+    vel = [math.nan if mask & bit else v
+           for bit, v in ((IGNORE_VX, msg.vx), (IGNORE_VY, msg.vy), (IGNORE_VZ, msg.vz))]
+    acc_used = any(not (mask & bit) for bit in (IGNORE_AX, IGNORE_AY, IGNORE_AZ))
+    yaw = math.nan if mask & IGNORE_YAW else msg.yaw
+    yaw_rate = math.nan if mask & IGNORE_YAW_RATE else msg.yaw_rate
+    for name, used, value in (("x", not mask & IGNORE_X, msg.x), ("y", not mask & IGNORE_Y, msg.y),
+                              ("z", not mask & IGNORE_Z, msg.z),
+                              ("vx", not mask & IGNORE_VX, msg.vx),
+                              ("vy", not mask & IGNORE_VY, msg.vy),
+                              ("vz", not mask & IGNORE_VZ, msg.vz),
+                              ("yaw", not mask & IGNORE_YAW, msg.yaw),
+                              ("yaw_rate", not mask & IGNORE_YAW_RATE, msg.yaw_rate)):
+        if used and not math.isfinite(value):
+            raise SetpointError(f"{name} is {value}")
+    if acc_used and mask & FORCE:
+        raise SetpointError("force setpoints unsupported")
+    if all(math.isnan(v) for v in pos + vel) and math.isnan(yaw) and math.isnan(yaw_rate):
+        raise SetpointError("acceleration-only or empty setpoint unsupported"
+                            if acc_used else f"type_mask {mask} ignores everything")
+    if frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
+        pos[:2] = _body_to_local(pos[0], pos[1], state.yaw)
+        vel[:2] = _body_to_local(vel[0], vel[1], state.yaw)
+    if frame != mavlink.MAV_FRAME_LOCAL_NED:
+        pos = [p + float(state.position[i]) for i, p in enumerate(pos)]
+    for i, p in enumerate(pos[:2]):
+        if math.isfinite(p) and abs(p) > MAX_HORIZONTAL:
+            raise SetpointError(f"{'xy'[i]} = {p:.1f} m beyond {MAX_HORIZONTAL:.0f} m")
+    if math.isfinite(pos[2]) and not (-MAX_ALTITUDE <= pos[2] <= 0.0):
+        raise SetpointError(f"z = {pos[2]:.2f} m outside [{-MAX_ALTITUDE:.0f}, 0] (NED, ground 0)")
+    for i, v in enumerate(vel):
+        if math.isfinite(v) and abs(v) > MAX_SPEED:
+            raise SetpointError(f"v{'xyz'[i]} = {v:.1f} m/s beyond {MAX_SPEED:.0f} m/s")
+    if math.isfinite(yaw_rate) and abs(yaw_rate) > MAX_YAW_RATE:
+        raise SetpointError(f"yaw_rate {yaw_rate:.2f} rad/s beyond {MAX_YAW_RATE:.2f}")
+    return Setpoint(tuple(pos), tuple(vel), yaw, yaw_rate)
+
+
+class Offboard:
+    """Receives setpoints and, while the commander is in OFFBOARD, turns them into references."""
+
+    def __init__(self, conn: Connection, clock: SimClock, vehicle):
+        """`vehicle` provides .state (VehicleState) at the time a setpoint arrives."""
+        self.conn = conn
+        self.clock = clock
+        self.vehicle = vehicle
+        self.setpoint: Setpoint | None = None
+        self.last_valid_time = -math.inf   # s, simulated
+        self.received = 0
+        self.refused = 0
+        self.acc_ignored = 0
+        self._last_report = -math.inf
+        self._carrot = np.zeros(3)
+        self._carrot_yaw = 0.0
+        conn.subscribe("SET_POSITION_TARGET_LOCAL_NED", self._on_setpoint)
+
+    def streaming(self, timeout: float) -> bool:
+        """A valid setpoint arrived within the last `timeout` simulated seconds."""
+        return self.clock.t - self.last_valid_time <= timeout
+
+    def _on_setpoint(self, msg, link: Link) -> None:
+        if not self.conn.is_for_us(msg):
+            return
+        self.received += 1
+        try:
+            sp = parse_setpoint(msg, self.vehicle.state)
+        except SetpointError as exc:
+            self.refused += 1
+            if self.clock.t - self._last_report >= 1.0:
+                self._last_report = self.clock.t
+                self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                     f"Offboard setpoint refused: {exc}", link)
+            return
+        if any(not (msg.type_mask & b) for b in (IGNORE_AX, IGNORE_AY, IGNORE_AZ)):
+            self.acc_ignored += 1
+        self.setpoint = sp
+        self.last_valid_time = self.clock.t
+
+    def begin(self, state: VehicleState) -> None:
+        """Entering OFFBOARD: uncontrolled axes hold where the vehicle is now."""
+        self._carrot = np.array(state.position, dtype=float)
+        self._carrot_yaw = state.yaw
+
+    def reference(self, state: VehicleState, dt: float) -> Reference:
+        """The reference for the next `dt` simulated seconds from the latest setpoint."""
+        sp = self.setpoint
+        if sp is None:
+            return Reference(tuple(self._carrot), self._carrot_yaw)
+        ff = [0.0, 0.0, 0.0]
+        any_ff = False
+        for i in range(3):
+            p, v = sp.position[i], sp.velocity[i]
+            if math.isfinite(p):
+                self._carrot[i] = p
+                if math.isfinite(v):
+                    ff[i] = v
+                    any_ff = True
+            elif math.isfinite(v):
+                lead = self._carrot[i] + v * dt - float(state.position[i])
+                lead = max(-CARROT_LEAD, min(CARROT_LEAD, lead))
+                self._carrot[i] = float(state.position[i]) + lead
+                ff[i] = v
+                any_ff = True
+        if self._carrot[2] > 0.0:
+            self._carrot[2] = 0.0
+        if math.isfinite(sp.yaw):
+            self._carrot_yaw = sp.yaw
+        elif math.isfinite(sp.yaw_rate):
+            self._carrot_yaw = _wrap(self._carrot_yaw + sp.yaw_rate * dt)
+        return Reference(tuple(float(c) for c in self._carrot), self._carrot_yaw,
+                         tuple(ff) if any_ff else None)
+
+
+def _body_to_local(fwd: float, right: float, yaw: float) -> list[float]:
+    """A horizontal body (forward, right) vector in north, east; one given component means the
+    other is 0, none given means none."""
+    if math.isnan(fwd) and math.isnan(right):
+        return [math.nan, math.nan]
+    fwd = 0.0 if math.isnan(fwd) else fwd
+    right = 0.0 if math.isnan(right) else right
+    c, s = math.cos(yaw), math.sin(yaw)
+    return [c * fwd - s * right, s * fwd + c * right]
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi

@@ -1,0 +1,183 @@
+"""The parameter microservice over one typed table.
+
+Protocol (MAVLink param protocol, PX4 flavour): PARAM_REQUEST_LIST answers every parameter with
+the right param_count and param_index; PARAM_REQUEST_READ by index or by name; PARAM_SET checks
+type, finiteness and range, applies the value (an `apply` callback may refuse with ValueError,
+e.g. when the science rejects it), and answers PARAM_VALUE with the value now in force. A refused
+set is answered with the unchanged value plus a STATUSTEXT saying why. Integer parameters use
+PX4's bytewise encoding: the int32's four bytes travel in the float field.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import struct
+from dataclasses import dataclass, field
+from typing import Callable
+
+from .link import Connection, Link, mavlink
+
+__all__ = ["Param", "ParamTable", "ParamService", "REAL32", "INT32"]
+
+log = logging.getLogger("vehicle.params")
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+
+@dataclass
+class Param:
+    """One parameter: a name of at most 16 characters, a type, its range and what it does."""
+
+    name: str
+    default: float
+    min: float
+    max: float
+    doc: str
+    unit: str = ""
+    type: int = REAL32
+    apply: Callable[[float], None] | None = None   # raise ValueError to refuse
+    value: float = field(init=False)
+
+    def __post_init__(self):
+        if not (1 <= len(self.name) <= 16):
+            raise ValueError(f"parameter name {self.name!r} must have 1..16 characters")
+        if not (self.min <= self.default <= self.max):
+            raise ValueError(f"{self.name}: default {self.default} outside [{self.min}, {self.max}]")
+        self.value = int(self.default) if self.type == INT32 else float(self.default)
+
+
+def encode_value(param: Param) -> float:
+    """The float that carries `param` on the wire (bytewise for integers, as PX4)."""
+    if param.type == INT32:
+        return struct.unpack("<f", struct.pack("<i", int(param.value)))[0]
+    return float(param.value)
+
+
+def decode_value(raw: float, param_type: int) -> float:
+    """Inverse of encode_value for an incoming PARAM_SET."""
+    if param_type in (INT32, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT16,
+                      mavlink.MAV_PARAM_TYPE_UINT16, mavlink.MAV_PARAM_TYPE_INT8,
+                      mavlink.MAV_PARAM_TYPE_UINT8):
+        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+    return float(raw)
+
+
+class ParamTable:
+    """Ordered, typed parameters: the index on the wire is the registration order."""
+
+    def __init__(self):
+        self._params: list[Param] = []
+        self._by_name: dict[str, int] = {}
+
+    def add(self, param: Param) -> Param:
+        if param.name in self._by_name:
+            raise ValueError(f"parameter {param.name} defined twice")
+        self._by_name[param.name] = len(self._params)
+        self._params.append(param)
+        return param
+
+    def __len__(self) -> int:
+        return len(self._params)
+
+    def __iter__(self):
+        return iter(self._params)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._by_name
+
+    def __getitem__(self, name: str) -> float:
+        return self._params[self._by_name[name]].value
+
+    def index(self, name: str) -> int:
+        return self._by_name[name]
+
+    def at(self, index: int) -> Param:
+        return self._params[index]
+
+    def param(self, name: str) -> Param:
+        return self._params[self._by_name[name]]
+
+    def set(self, name: str, value: float) -> Param:
+        """Check and apply one value; ValueError (unchanged table) says what is accepted."""
+        p = self.param(name)
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: {value} is not a finite number")
+        if p.type == INT32 and value != int(value):
+            raise ValueError(f"{name}: {value} is not an integer")
+        if not (p.min <= value <= p.max):
+            raise ValueError(f"{name}: {value:g} outside [{p.min:g}, {p.max:g}]")
+        new = int(value) if p.type == INT32 else float(value)
+        if p.apply is not None:
+            p.apply(new)
+        p.value = new
+        return p
+
+
+class ParamService:
+    """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over a ParamTable."""
+
+    def __init__(self, conn: Connection, table: ParamTable):
+        self.conn = conn
+        self.table = table
+        conn.subscribe("PARAM_REQUEST_LIST", self._on_list)
+        conn.subscribe("PARAM_REQUEST_READ", self._on_read)
+        conn.subscribe("PARAM_SET", self._on_set)
+
+    def _value_msg(self, index: int):
+        p = self.table.at(index)
+        return self.conn.packer.param_value_encode(p.name.encode(), encode_value(p), p.type,
+                                                   len(self.table), index)
+
+    def _for_us(self, msg) -> bool:
+        return msg.target_system in (0, self.conn.sysid) and msg.target_component in (
+            0, self.conn.compid)
+
+    def _on_list(self, msg, link: Link) -> None:
+        if not self._for_us(msg):
+            return
+        for i in range(len(self.table)):
+            self.conn.send(self._value_msg(i), link)
+
+    @staticmethod
+    def _name(msg) -> str:
+        pid = msg.param_id
+        if isinstance(pid, bytes):
+            pid = pid.decode("ascii", "replace")
+        return pid.split("\x00", 1)[0]
+
+    def _on_read(self, msg, link: Link) -> None:
+        if not self._for_us(msg):
+            return
+        if msg.param_index >= 0:
+            if msg.param_index >= len(self.table):
+                self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                     f"Param index {msg.param_index} out of range", link)
+                return
+            self.conn.send(self._value_msg(msg.param_index), link)
+            return
+        name = self._name(msg)
+        if name not in self.table:
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown param {name[:30]}", link)
+            return
+        self.conn.send(self._value_msg(self.table.index(name)), link)
+
+    def _on_set(self, msg, link: Link) -> None:
+        if not self._for_us(msg):
+            return
+        name = self._name(msg)
+        if name not in self.table:
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown param {name[:30]}", link)
+            return
+        p = self.table.param(name)
+        try:
+            value = decode_value(msg.param_value, msg.param_type if msg.param_type else p.type)
+            if p.type == INT32 and msg.param_type == REAL32:
+                # A client that sent a plain float for an integer parameter (C-cast style).
+                value = float(msg.param_value)
+            self.table.set(name, value)
+            log.info("param %s = %s", name, p.value)
+            self.conn.send(self._value_msg(self.table.index(name)))   # every link learns it
+        except ValueError as exc:
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param refused: {exc}", link)
+            self.conn.send(self._value_msg(self.table.index(name)), link)

@@ -1,0 +1,82 @@
+"""The one seam between the vehicle and the science: fosmc_sitl.sim.ClosedLoop.
+
+The closed loop (fractional plant + FO-SMC + reference shaping + mixer) lives in the paper's
+frame. This adapter speaks LOCAL_NED / FRD to the rest of the vehicle, converting through
+frames.py, and nothing else in vehicle/ imports the science's simulator.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import frames
+from .state import Reference, VehicleState
+
+__all__ = ["Plant"]
+
+
+class Plant:
+    """A ClosedLoop behind MAVLink conventions."""
+
+    def __init__(self, **config):
+        """`config`: LoopConfig fields (alpha, dt, horizon, controller, surface, ...)."""
+        from fosmc_sitl.sim import ClosedLoop, LoopConfig   # heavy (numba): imported on demand
+        self.config = LoopConfig(**config)
+        self.loop = ClosedLoop(self.config)
+        self.dt = float(self.config.dt)
+        self._ref: Reference | None = None
+        self._max_total_thrust = 4.0 * float(self.config.vehicle.max_motor_thrust)
+
+    # -- commands in ---------------------------------------------------------------------------
+    def reset(self, position_ned=(0.0, 0.0, 0.0), yaw_ned: float = 0.0) -> None:
+        """At rest at this pose, fractional memory cleared (on arming and after a crash)."""
+        self.loop.reset(position=tuple(frames.ned_to_enu(position_ned)),
+                        yaw=frames.yaw_ned_to_enu(yaw_ned))
+        self._ref = None
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.loop.armed)
+
+    @armed.setter
+    def armed(self, on: bool) -> None:
+        self.loop.armed = bool(on)
+
+    def set_reference(self, ref: Reference) -> None:
+        """Send a new reference to the loop (the science shapes it); repeats are skipped."""
+        if ref.same_as(self._ref):
+            return
+        self._ref = ref
+        velocity = None if ref.velocity is None else tuple(frames.ned_to_enu(ref.velocity))
+        self.loop.set_reference(tuple(frames.ned_to_enu(ref.position)),
+                                frames.yaw_ned_to_enu(ref.yaw), velocity=velocity)
+
+    def update(self, **changes) -> None:
+        """Change loop parameters in flight; ValueError (loop unchanged) if refused."""
+        self.loop.update(**changes)
+
+    def step(self, n_steps: int):
+        """Advance n control periods; the science's ExitStatus (OK, NONFINITE_CONTROL: still
+        flying on the last finite command; DIVERGED, HORIZON: the loop stopped)."""
+        return self.loop.step(n_steps)
+
+    # -- state out -------------------------------------------------------------------------------
+    def state(self) -> VehicleState:
+        s = self.loop.state
+        o = self.loop.outputs
+        phi, theta, psi = (float(a) for a in s.attitude)
+        roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
+        dphi, dtheta, dpsi = (float(a) for a in s.rates)
+        p, q, r = frames.euler_rates_to_body(phi, theta, dphi, dtheta, dpsi)
+        rates = np.array(frames.rates_flu_to_frd(p, q, r))
+        thrust = float(o.thrust)
+        return VehicleState(
+            position=frames.enu_to_ned(s.position),
+            velocity=frames.enu_to_ned(s.velocity),
+            roll=roll, pitch=pitch, yaw=yaw, rates=rates,
+            quaternion=frames.quaternion_from_euler(roll, pitch, yaw),
+            pwm=np.asarray(o.pwm, dtype=float),
+            thrust_fraction=thrust / self._max_total_thrust if math.isfinite(thrust) else 0.0,
+            armed=self.armed,
+        )

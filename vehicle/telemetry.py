@@ -1,0 +1,329 @@
+"""The telemetry microservice: message streams at rates in simulated time, on request.
+
+Default rates are PX4's onboard-link rates (mavlink_main.cpp, MAVLINK_MODE_ONBOARD). One schedule
+serves every link. MAV_CMD_SET_MESSAGE_INTERVAL (511) changes a rate (-1 disables, 0 restores the
+default), MAV_CMD_GET_MESSAGE_INTERVAL (510) answers MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE
+(512) sends any message below once, and the legacy MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520)
+sends AUTOPILOT_VERSION. TIMESYNC requests are answered with simulated time in nanoseconds.
+
+Streams are checked once per tick, so the highest achievable rate is one message per tick
+(100 Hz at the default 10 ms tick); a schedule that accumulates its period keeps the average
+rate exact for any rate below that.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+from . import frames
+from .clock import SimClock
+from .commands import Command, CommandService, accepted, denied, unsupported
+from .link import Connection, Link, mavlink
+from .state import VehicleState
+
+__all__ = ["Telemetry", "DEFAULT_RATES", "CAPABILITIES"]
+
+# What this vehicle implements, and nothing more: no missions (MISSION_INT/FLOAT), no FTP,
+# no attitude targets, no fence/rally, no flight termination yet.
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+# Hz of simulated time. PX4 onboard-link defaults; ACTUATOR_OUTPUT_STATUS and GPS_RAW_INT are not
+# in that list and get the rates PX4's normal link uses for comparable messages.
+DEFAULT_RATES = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 5.0,
+    "ATTITUDE": 100.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "GPS_RAW_INT": 5.0,
+    "HOME_POSITION": 0.5,
+    "EXTENDED_SYS_STATE": 5.0,
+    "POSITION_TARGET_LOCAL_NED": 10.0,
+    "SERVO_OUTPUT_RAW": 10.0,
+    "ACTUATOR_OUTPUT_STATUS": 10.0,
+    "VFR_HUD": 10.0,
+    "SYSTEM_TIME": 1.0,
+    "BATTERY_STATUS": 0.5,
+    "TIMESYNC": 10.0,
+}
+
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
+            | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+_PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+
+# POSITION_TARGET_LOCAL_NED type_mask for "position + yaw" and "position + velocity + yaw".
+_TM_POS_YAW = 64 | 128 | 256 | 512 | 2048 | 8 | 16 | 32
+_TM_POS_VEL_YAW = 64 | 128 | 256 | 512 | 2048
+
+_BATTERY_CELLS = 4
+_BATTERY_VOLTAGE = 16.2   # V, constant: the battery is not simulated
+
+
+@dataclass
+class _Stream:
+    name: str
+    msg_id: int
+    build: Callable[[], object]
+    default_hz: float
+    period: float = 0.0       # s of sim time; 0 = disabled
+    next_due: float = 0.0
+
+    def set_rate(self, hz: float, now: float) -> None:
+        self.period = 1.0 / hz if hz > 0 else 0.0
+        self.next_due = now
+
+
+class Telemetry:
+    """Builds every message the vehicle reports and streams them on schedule."""
+
+    def __init__(self, conn: Connection, commands: CommandService, clock: SimClock, vehicle,
+                 tick: float, version: tuple[int, int, int] = (0, 1, 0)):
+        """`vehicle` provides .state (VehicleState), .commander and .ltp (LocalTangentPlane)."""
+        self.conn = conn
+        self.clock = clock
+        self.vehicle = vehicle
+        self.tick = tick
+        self.version = version
+        p = conn.packer
+        builders = {
+            "HEARTBEAT": self.heartbeat, "SYS_STATUS": self.sys_status,
+            "ATTITUDE": self.attitude, "ATTITUDE_QUATERNION": self.attitude_quaternion,
+            "LOCAL_POSITION_NED": self.local_position_ned,
+            "GLOBAL_POSITION_INT": self.global_position_int, "GPS_RAW_INT": self.gps_raw_int,
+            "HOME_POSITION": self.home_position, "EXTENDED_SYS_STATE": self.extended_sys_state,
+            "POSITION_TARGET_LOCAL_NED": self.position_target_local_ned,
+            "SERVO_OUTPUT_RAW": self.servo_output_raw,
+            "ACTUATOR_OUTPUT_STATUS": self.actuator_output_status, "VFR_HUD": self.vfr_hud,
+            "SYSTEM_TIME": self.system_time, "BATTERY_STATUS": self.battery_status,
+            "TIMESYNC": self.timesync_request,
+        }
+        ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
+        self.streams = [_Stream(name, ids[name], builders[name], DEFAULT_RATES[name])
+                        for name in builders]
+        for s in self.streams:
+            s.set_rate(s.default_hz, 0.0)
+        self._by_id = {s.msg_id: s for s in self.streams}
+        # Messages that exist only on request.
+        self._on_request = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version}
+        del p
+        commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._cmd_set_interval)
+        commands.register(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, self._cmd_get_interval)
+        commands.register(mavlink.MAV_CMD_REQUEST_MESSAGE, self._cmd_request_message)
+        commands.register(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, self._cmd_request_caps)
+        commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._cmd_get_home)
+        conn.subscribe("TIMESYNC", self._on_timesync)
+
+    # -- schedule ----------------------------------------------------------------------------
+    def update(self) -> None:
+        """Send every stream that is due at the current simulated time."""
+        now = self.clock.t + 1e-9
+        for s in self.streams:
+            if s.period == 0.0 or now < s.next_due:
+                continue
+            self.conn.send(s.build())
+            s.next_due += s.period
+            if s.next_due < now - s.period:   # after a rate change or a stall: no burst
+                s.next_due = now + s.period
+
+    def interval_us(self, msg_id: int) -> int:
+        s = self._by_id[msg_id]
+        return -1 if s.period == 0.0 else round(s.period * 1e6)
+
+    # -- commands ----------------------------------------------------------------------------
+    def _cmd_set_interval(self, cmd: Command):
+        msg_id, interval = cmd.p1, cmd.p2
+        if not (math.isfinite(msg_id) and math.isfinite(interval)):
+            return denied("Message interval: NaN message id or interval")
+        s = self._by_id.get(int(msg_id))
+        if s is None:
+            return unsupported()
+        if interval == -1:
+            s.set_rate(0.0, self.clock.t)
+        elif interval == 0:
+            s.set_rate(s.default_hz, self.clock.t)
+        elif interval > 0:
+            s.set_rate(1e6 / max(interval, 1.0), self.clock.t)
+        else:
+            return denied(f"Message interval {interval:g} us invalid: use -1, 0 or > 0")
+        return accepted()
+
+    def _cmd_get_interval(self, cmd: Command):
+        msg_id = int(cmd.p1) if math.isfinite(cmd.p1) else -1
+        if msg_id not in self._by_id:
+            return unsupported()
+        link = cmd.link
+        return accepted(lambda: self.conn.send(
+            self.conn.packer.message_interval_encode(msg_id, self.interval_us(msg_id)), link))
+
+    def _cmd_request_message(self, cmd: Command):
+        msg_id = int(cmd.p1) if math.isfinite(cmd.p1) else -1
+        build = self._on_request.get(msg_id)
+        if build is None and msg_id in self._by_id:
+            build = self._by_id[msg_id].build
+        if build is None:
+            return unsupported()
+        link = cmd.link
+        return accepted(lambda: self.conn.send(build(), link))
+
+    def _cmd_request_caps(self, cmd: Command):
+        link = cmd.link
+        if cmd.p1 != 1:
+            return accepted()
+        return accepted(lambda: self.conn.send(self.autopilot_version(), link))
+
+    def _cmd_get_home(self, cmd: Command):
+        link = cmd.link
+        return accepted(lambda: self.conn.send(self.home_position(), link))
+
+    def _on_timesync(self, msg, link: Link) -> None:
+        if msg.tc1 == 0:   # a request: answer with our (simulated) time in ns
+            self.conn.send(self.conn.packer.timesync_encode(self.clock.time_usec * 1000, msg.ts1),
+                           link)
+
+    # -- message builders --------------------------------------------------------------------
+    @property
+    def _s(self) -> VehicleState:
+        return self.vehicle.state
+
+    def heartbeat(self):
+        c = self.vehicle.commander
+        return self.conn.packer.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode, c.custom_mode,
+            c.system_status)
+
+    def sys_status(self):
+        c = self.vehicle.commander
+        present = _SENSORS | _PREARM
+        health = _SENSORS | (_PREARM if c.armable else 0)
+        return self.conn.packer.sys_status_encode(
+            present, present, health, 0, round(_BATTERY_VOLTAGE * 1000), -1, 100,
+            0, 0, 0, 0, 0, 0)
+
+    def attitude(self):
+        s = self._s
+        return self.conn.packer.attitude_encode(self.clock.time_boot_ms, s.roll, s.pitch, s.yaw,
+                                                s.rates[0], s.rates[1], s.rates[2])
+
+    def attitude_quaternion(self):
+        s = self._s
+        w, x, y, z = s.quaternion
+        return self.conn.packer.attitude_quaternion_encode(
+            self.clock.time_boot_ms, w, x, y, z, s.rates[0], s.rates[1], s.rates[2])
+
+    def local_position_ned(self):
+        s = self._s
+        p, v = s.position, s.velocity
+        return self.conn.packer.local_position_ned_encode(
+            self.clock.time_boot_ms, p[0], p[1], p[2], v[0], v[1], v[2])
+
+    def _global(self):
+        p = self._s.position
+        return self.vehicle.ltp.to_global(p[0], p[1], p[2])
+
+    def _heading_cdeg(self) -> int:
+        return round(math.degrees(self._s.yaw) * 100.0) % 36000
+
+    def global_position_int(self):
+        s = self._s
+        lat, lon, alt = self._global()
+        home = self.vehicle.commander.home
+        v = s.velocity
+        return self.conn.packer.global_position_int_encode(
+            self.clock.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+            round((home.position[2] - s.position[2]) * 1000),
+            _cm(v[0]), _cm(v[1]), _cm(v[2]), self._heading_cdeg())
+
+    def gps_raw_int(self):
+        s = self._s
+        lat, lon, alt = self._global()
+        vel = round(s.ground_speed * 100)
+        cog = (round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) * 100) % 36000
+               if vel > 0 else 65535)
+        return self.conn.packer.gps_raw_int_encode(
+            self.clock.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7), round(lon * 1e7),
+            round(alt * 1000), 70, 100, min(vel, 65534), cog, 16,
+            round(alt * 1000), 300, 500, 100, 0)
+
+    def home_position(self):
+        home = self.vehicle.commander.home
+        x, y, z = home.position
+        lat, lon, alt = self.vehicle.ltp.to_global(x, y, z)
+        return self.conn.packer.home_position_encode(
+            round(lat * 1e7), round(lon * 1e7), round(alt * 1000), x, y, z, (1.0, 0.0, 0.0, 0.0),
+            0.0, 0.0, 0.0, self.clock.time_usec)
+
+    def extended_sys_state(self):
+        return self.conn.packer.extended_sys_state_encode(
+            mavlink.MAV_VTOL_STATE_UNDEFINED, self.vehicle.commander.landed_state)
+
+    def position_target_local_ned(self):
+        ref = self.vehicle.commander.reference
+        x, y, z = ref.position
+        if ref.velocity is None:
+            mask, (vx, vy, vz) = _TM_POS_YAW, (0.0, 0.0, 0.0)
+        else:
+            mask, (vx, vy, vz) = _TM_POS_VEL_YAW, ref.velocity
+        return self.conn.packer.position_target_local_ned_encode(
+            self.clock.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz,
+            0.0, 0.0, 0.0, ref.yaw, 0.0)
+
+    def servo_output_raw(self):
+        pwm = self._s.pwm
+        return self.conn.packer.servo_output_raw_encode(
+            self.clock.time_usec & 0xFFFFFFFF, 0, _pwm(pwm[0]), _pwm(pwm[1]), _pwm(pwm[2]),
+            _pwm(pwm[3]), 0, 0, 0, 0)
+
+    def actuator_output_status(self):
+        pwm = self._s.pwm
+        values = [float(pwm[i]) for i in range(4)] + [0.0] * 28
+        return self.conn.packer.actuator_output_status_encode(self.clock.time_usec, 4, values)
+
+    def vfr_hud(self):
+        s = self._s
+        _, _, alt = self._global()
+        return self.conn.packer.vfr_hud_encode(
+            s.ground_speed, s.ground_speed, self._heading_cdeg() // 100,
+            round(100.0 * min(max(s.thrust_fraction, 0.0), 1.0)), alt, -float(s.velocity[2]))
+
+    def system_time(self):
+        return self.conn.packer.system_time_encode(self.clock.unix_usec, self.clock.time_boot_ms)
+
+    def battery_status(self):
+        cell = round(_BATTERY_VOLTAGE / _BATTERY_CELLS * 1000)
+        voltages = [cell] * _BATTERY_CELLS + [65535] * (10 - _BATTERY_CELLS)
+        return self.conn.packer.battery_status_encode(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
+            -1, -1, -1, 100)
+
+    def timesync_request(self):
+        return self.conn.packer.timesync_encode(0, self.clock.time_usec * 1000)
+
+    def autopilot_version(self):
+        major, minor, patch = self.version
+        # PX4 encodes flight_sw_version as major<<24 | minor<<16 | patch<<8 | type (255 release).
+        sw = (major << 24) | (minor << 16) | (patch << 8) | 255
+        uid = 0x4F534D43_00000000 | self.conn.sysid    # "FOSMC"-ish, unique per instance
+        return self.conn.packer.autopilot_version_encode(
+            CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid)
+
+
+def _cm(v: float) -> int:
+    """m/s to the int16 cm/s of GLOBAL_POSITION_INT, saturated."""
+    return max(-32767, min(32767, round(v * 100.0)))
+
+
+def _pwm(v: float) -> int:
+    return max(0, min(65535, round(float(v)))) if math.isfinite(v) else 0

@@ -1,0 +1,847 @@
+"""The onboard closed loop: plant (3) + reference shaping + FO-SMC/twisting + mixer, compiled.
+
+    loop = ClosedLoop(LoopConfig(alpha=0.6, dt=1e-3))
+    loop.reset(position=(0, 0, 0), yaw=0.0)   # at rest on the ground
+    loop.armed = True
+    loop.set_reference(position=(0, 0, 1.25), yaw=0.0)
+    status = loop.step(1000)                   # 1 s in one compiled call -> ExitStatus
+    loop.state.position, loop.outputs.pwm
+
+One `step(n)` runs n control periods inside one numba function; each period is
+
+  1. reference: a setpoint approached at the speed limits and smoothed by a critically damped
+     second-order filter, or a scripted trajectory (references.py). Either gives q_d, q_d',
+     q_d'' exactly, and D^a q_d, D^a D^a q_d follow from them by product integration (never
+     by differentiating a sampled signal). A fractional filter is not used here: its
+     Mittag-Leffler tail left a 1.25 m step 7 cm short after 10 s at alpha = 0.6;
+  2. position FO-SMC -> eqs. (4)-(5) with tilt/thrust limits -> attitude command filter ->
+     attitude FO-SMC with the coupling cancelled (controllers.py);
+  3. Quad-X mixer with motor limits and optional lag; the plant gets the wrench the rotors
+     really produce (mixer.py); non-finite commands are never applied (the last finite
+     command is held and the status says so);
+  4. the plant (3) by the fractional Adams-Bashforth-Moulton PECE on SOE banks, with the
+     control held over the step (zero-order hold, see _plant_step).
+
+Ground (z = 0): while disarmed, or armed but with a reference at ground level, a vehicle on the
+ground is held at rest and the controller's fractional memory is cleared every period. It
+lifts off when the rotors' thrust exceeds its weight; the plant's Caputo lower terminal is the
+liftoff time. Touching z <= 0 while descending puts it back at rest on the ground (attitude
+levelled) and restarts the controller's memory. The controller's lower terminal is the first
+period it runs after such a restart (arming, reset, touchdown).
+
+Horizon: every fractional history is built for LoopConfig.horizon seconds since its lower
+terminal; reaching it stops the run with ExitStatus.HORIZON instead of stepping on with a
+degraded kernel.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numba
+import numpy as np
+
+from .controllers import CONTROLLERS, G_DELTA, G_EPS, G_BETA, G_GAMMA, G_K1, G_K2, G_K3, G_K4, \
+    G_R1, G_R2, L_DIVERGE, L_VXY, L_VZ, L_YAWRATE, S_ATT_W, S_ATT_Z, S_POS_W, S_POS_Z, \
+    SURFACES, Gains, Limits, Shaping, extract_attitude, reaching_law, sgn, surface_term
+from .fractional.bank import bank_advance, bank_base, bank_c0, bank_commit, bank_reset, \
+    bank_value, caputo_bank, integral_bank
+from .mixer import mix_jit, pwm_jit, unmix_jit
+from .model import V_G, V_JX, V_JY, V_JZ, V_M, V_TAU, Disturbances, VehicleParams, \
+    disturbance_at, plant_rhs
+from .references import Trajectory, scripted_at
+
+__all__ = ["LoopConfig", "ClosedLoop", "ExitStatus", "VehicleState", "Outputs", "REC_COLUMNS"]
+
+
+class ExitStatus(Enum):
+    """How a call to ClosedLoop.step ended; `.value` is the message a user reads."""
+
+    OK = "ok"
+    DIVERGED = "the state diverged (non-finite or beyond limits.divergence); reset() to fly again"
+    HORIZON = ("a fractional history reached LoopConfig.horizon; use a longer horizon or "
+               "reset()")
+    NONFINITE_CONTROL = ("a non-finite control output was computed and never applied: the last "
+                         "finite command was held")
+
+    @property
+    def message(self) -> str:
+        return self.value
+
+
+_CODES = {0: ExitStatus.OK, 1: ExitStatus.DIVERGED, 2: ExitStatus.HORIZON}
+
+# Integer flags, I (int64)
+I_N, I_GROUND, I_ARMED, I_MODE, I_CTRL, I_SURF, I_CFRESH, I_PFRESH, I_AONE, I_USEGROUND, \
+    I_NONFINITE, I_HASVEL = range(12)
+# Floats, F
+F_H, F_ALPHA, F_TCTRL0, F_G22 = range(4)
+# Setpoint vector, SP
+SP_CARROT, SP_YAW, SP_TARGET, SP_VEL, SP_YAWT = 0, 3, 4, 7, 10
+
+REC_COLUMNS = (
+    ["t"] + ["x", "y", "z", "phi", "theta", "psi"]
+    + ["x_d", "y_d", "z_d", "phi_d", "theta_d", "psi_d"]
+    + ["u_mu", "u_phi", "u_theta", "u_psi"]
+    + ["U_mu", "U_phi", "U_theta", "U_psi"]
+    + ["s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi"]
+    + ["on_ground"]
+)
+N_REC = len(REC_COLUMNS)
+
+
+@numba.njit(cache=True)
+def _filter_rhs(y, r, w, z, out):
+    """nc fractional second-order command filters: y = (xi1 (nc), xi2 (nc)), input r (nc)."""
+    nc = y.size // 2
+    for i in range(nc):
+        out[i] = y[nc + i]
+        out[nc + i] = w * w * (r[i] - y[i]) - 2.0 * z * w * y[nc + i]
+
+
+@numba.njit(cache=True)
+def _filter_start(bank, fs, start, r, w, z):
+    """Restart a command filter at rest at `start` (nc,): fs rows y0, y, f."""
+    bank_reset(bank)
+    nc = fs.shape[1] // 2
+    for i in range(nc):
+        fs[0, i] = start[i]
+        fs[0, nc + i] = 0.0
+    fs[1, :] = fs[0, :]
+    tmp = np.empty(2 * nc)
+    _filter_rhs(fs[1], r, w, z, tmp)
+    fs[2, :] = tmp
+    bank_commit(bank, tmp)
+
+
+@numba.njit(cache=True)
+def _filter_step(bank, fs, r, w, z):
+    """One PECE step of the command filter towards input r (3,)."""
+    bank_advance(bank)
+    n2 = fs.shape[1]
+    base = np.empty(n2)
+    bank_base(bank, base)
+    c0 = bank.R[0]
+    yp = np.empty(n2)
+    fp = np.empty(n2)
+    for i in range(n2):
+        yp[i] = fs[0, i] + base[i] + c0 * fs[2, i]
+    _filter_rhs(yp, r, w, z, fp)
+    for i in range(n2):
+        yp[i] = fs[0, i] + base[i] + c0 * fp[i]
+    _filter_rhs(yp, r, w, z, fp)
+    fs[1, :] = yp
+    fs[2, :] = fp
+    bank_commit(bank, fp)
+
+
+@numba.njit(cache=True)
+def _setpoint_filter(fp, c, w, z, h):
+    """One Heun step of xi'' = w^2 (c - xi) - 2 z w xi' per axis (fp rows xi, xi'; c held)."""
+    for i in range(fp.shape[1]):
+        x, v = fp[0, i], fp[1, i]
+        a0 = w * w * (c[i] - x) - 2.0 * z * w * v
+        xp, vp = x + h * v, v + h * a0
+        a1 = w * w * (c[i] - xp) - 2.0 * z * w * vp
+        fp[0, i] = x + 0.5 * h * (v + vp)
+        fp[1, i] = v + 0.5 * h * (a0 + a1)
+
+
+@numba.njit(cache=True)
+def _slew(cur, target, rate, h):
+    d = target - cur
+    step = rate * h
+    if abs(d) <= step:
+        return target
+    return cur + step * (1.0 if d > 0 else -1.0)
+
+
+@numba.njit(cache=True)
+def _controller_restart(I, F, t, cm, bI, bD, bQ, bR3):
+    bank_reset(bI)
+    bank_reset(bD)
+    bank_reset(bQ)
+    bank_reset(bR3)
+    cm[:, :] = 0.0
+    I[I_CFRESH] = 1
+    F[F_TCTRL0] = t
+
+
+@numba.njit(cache=True)
+def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, refs, aux,
+         VC, VP, G, L, S, D, TR, rec, bp, bpw, bI, bD, bQ, bR3, bA):
+    """Advance n_steps control periods. Returns (code, steps taken): 0 OK, 1 DIVERGED,
+    2 HORIZON. Arrays are the ClosedLoop's state, updated in place."""
+    h = F[F_H]
+    alpha = F[F_ALPHA]
+    aone = I[I_AONE] == 1
+    mode = I[I_MODE]
+    dist = np.empty(6)
+    a = np.empty(12)
+    fpred = np.empty(12)
+    yb = np.empty(12)
+    ynew = np.empty(12)
+    base18 = np.empty(18)
+    pwv = np.empty(6)
+    baseI = np.empty(bI.buf.shape[1])
+    baseD = np.empty(bD.buf.shape[1])
+    baseR3 = np.empty(bR3.buf.shape[1])
+    baseQ = np.empty(bQ.buf.shape[1])
+    q = np.empty(4)
+    dq = np.empty(4)
+    ddq = np.empty(4)
+    ext = np.empty(6)
+    att_in = np.empty(2)
+    v = np.empty(6)
+    e2v = np.empty(6)
+    gv = np.empty(6)
+    Ucmd = np.empty(4)
+    sampleI = np.empty(bI.buf.shape[1])
+    tmp = np.empty(4)
+    m_c, g_c = VC[V_M], VC[V_G]
+    for k in range(n_steps):
+        n = I[I_N]
+        t = n * h
+        armed = I[I_ARMED] == 1
+        grounded = I[I_USEGROUND] == 1 and I[I_GROUND] == 1
+
+        # ---- 1. references (positions) -------------------------------------------------
+        if mode == 0:
+            if not armed:
+                for i in range(3):
+                    sp[SP_CARROT + i] = y[i]
+                sp[SP_YAW] = y[5]
+                I[I_PFRESH] = 1
+            else:
+                if I[I_HASVEL] == 1:
+                    for i in range(3):
+                        sp[SP_TARGET + i] += sp[SP_VEL + i] * h
+                dx = sp[SP_TARGET] - sp[SP_CARROT]
+                dy = sp[SP_TARGET + 1] - sp[SP_CARROT + 1]
+                dist_xy = math.sqrt(dx * dx + dy * dy)
+                step_xy = L[L_VXY] * h
+                if dist_xy <= step_xy:
+                    sp[SP_CARROT] = sp[SP_TARGET]
+                    sp[SP_CARROT + 1] = sp[SP_TARGET + 1]
+                else:
+                    sp[SP_CARROT] += dx / dist_xy * step_xy
+                    sp[SP_CARROT + 1] += dy / dist_xy * step_xy
+                sp[SP_CARROT + 2] = _slew(sp[SP_CARROT + 2], sp[SP_TARGET + 2], L[L_VZ], h)
+                sp[SP_YAW] = _slew(sp[SP_YAW], sp[SP_YAWT], L[L_YAWRATE], h)
+            # sp[SP_CARROT:SP_CARROT + 4] is (x, y, z, yaw): SP_YAW follows the carrot
+            if I[I_PFRESH] == 1:
+                for i in range(4):
+                    fp[0, i] = sp[SP_CARROT + i]
+                    fp[1, i] = 0.0
+                I[I_PFRESH] = 0
+            else:
+                _setpoint_filter(fp, sp[SP_CARROT:SP_CARROT + 4], S[S_POS_W], S[S_POS_Z], h)
+            w, zeta = S[S_POS_W], S[S_POS_Z]
+            for i in range(4):
+                q[i] = fp[0, i]
+                dq[i] = fp[1, i]
+                ddq[i] = w * w * (sp[SP_CARROT + i] - fp[0, i]) - 2.0 * zeta * w * fp[1, i]
+            z_ref = q[2]
+        else:
+            scripted_at(TR, t - F[F_TCTRL0], q, dq, ddq)
+            z_ref = q[2]
+
+        # ---- 2. controller memory: idle on the ground or when disarmed ---------------------
+        idle = (not armed) or (grounded and z_ref <= 0.01)
+        if idle:
+            _controller_restart(I, F, t, cm, bI, bD, bQ, bR3)
+        fresh = I[I_CFRESH] == 1
+        if not fresh:
+            if bI.ctr[0] + 1 > bI.par[1] or bA.ctr[0] + 1 > bA.par[1]:
+                return 2, k
+            if not aone:
+                bank_advance(bI)
+                bank_advance(bD)
+                bank_advance(bQ)
+                bank_advance(bR3)
+        tr = t - F[F_TCTRL0]
+        if mode == 1:
+            scripted_at(TR, tr, q, dq, ddq)
+            z_ref = q[2]
+        if fresh:
+            for i in range(4):
+                cm[2, i] = dq[i]  # q_d'(terminal), for the t^(1-2a) term below
+        for i in range(4):  # references of x, y, z and psi (channel 5)
+            ch = i if i < 3 else 5
+            refs[0, ch] = q[i]
+        if aone:
+            for i in range(4):
+                ch = i if i < 3 else 5
+                refs[1, ch] = dq[i]
+                refs[2, ch] = ddq[i]
+        else:
+            bank_base(bI, baseI)
+            bank_base(bD, baseD)
+            bank_base(bQ, baseQ)
+            bank_base(bR3, baseR3)
+            c0I = bank_c0(bI)
+            c0D = bank_c0(bD)
+            c0R = bank_c0(bR3)
+            # D^a q_d = I^(1-a) q_d';  D^a D^a q_d = I^(2-2a) q_d'' + q_d'(0) t^(1-2a)/G(2-2a).
+            # At t = 0 the power is read at t = h (it is singular there for a > 1/2).
+            tp = max(tr, h) ** (1.0 - 2.0 * alpha) * F[F_G22]
+            for i in range(4):
+                ch = i if i < 3 else 5
+                refs[1, ch] = baseQ[i] + c0I * dq[i]
+                refs[2, ch] = baseR3[i] + c0R * ddq[i] + cm[2, i] * tp
+            bank_commit(bQ, dq)
+            bank_commit(bR3, ddq)
+
+        # ---- 3. position channels -> thrust and attitude references (4)-(5) --------------
+        printed = I[I_SURF] == 1
+        twisting = I[I_CTRL] == 1
+        for i in range(6):
+            if i == 3:
+                extract_attitude(v[0], v[1], v[2], refs[0, 5], m_c, g_c, L, ext)
+                for j in range(6):
+                    aux[j] = ext[j]
+                att_in[0] = ext[1]
+                att_in[1] = ext[2]
+                if fresh:
+                    _filter_start(bA, fa, y[3:5], att_in, S[S_ATT_W], S[S_ATT_Z])
+                else:
+                    _filter_step(bA, fa, att_in, S[S_ATT_W], S[S_ATT_Z])
+                for j in range(2):
+                    refs[0, 3 + j] = fa[1, j]
+                    refs[1, 3 + j] = fa[1, 2 + j]
+                    refs[2, 3 + j] = fa[2, 2 + j]
+            e1 = y[i] - refs[0, i]
+            e2 = y[6 + i] - refs[1, i]
+            e2v[i] = e2
+            if aone:
+                dv = e2
+            else:
+                dv = baseD[i] + c0D * e2
+            g = surface_term(printed, aone, e1, e2, dv, G[G_K1, i], G[G_K2, i], G[G_BETA, i])
+            gv[i] = g
+            if aone:
+                Ig, Ie2 = g, e2
+            else:
+                Ig = baseI[6 + i] + c0I * g
+                Ie2 = baseI[i] + c0I * e2
+            # I^(2-a) g = integral of I^(1-a) g (semigroup), trapezoid in time
+            if not fresh:
+                cm[0, i] += 0.5 * h * (cm[1, i] + Ig)
+            cm[1, i] = Ig
+            s = Ie2 + cm[0, i]
+            sv[i] = s
+            if twisting:
+                v[i] = refs[2, i] - G[G_R1, i] * sgn(e1) - G[G_R2, i] * sgn(e2)
+            else:
+                v[i] = reaching_law(s, G[G_K3, i], G[G_K4, i], G[G_GAMMA, i], G[G_DELTA, i],
+                                    G[G_EPS, i]) + refs[2, i] - Ig
+        p2, t2, s2 = y[9], y[10], y[11]
+        Jx, Jy, Jz = VC[V_JX], VC[V_JY], VC[V_JZ]
+        Ucmd[0] = ext[0]
+        Ucmd[1] = Jx * (v[3] - t2 * s2 * (Jy - Jz) / Jx)
+        Ucmd[2] = Jy * (v[4] - p2 * s2 * (Jz - Jx) / Jy)
+        Ucmd[3] = Jz * (v[5] - p2 * t2 * (Jx - Jy) / Jz)
+        if not aone:
+            for i in range(6):
+                sampleI[i] = e2v[i]
+                sampleI[6 + i] = gv[i]
+            bank_commit(bI, sampleI)
+            bank_commit(bD, e2v)
+        I[I_CFRESH] = 0
+
+        # ---- 4. actuators: never let a non-finite command through ------------------------
+        finite = True
+        for i in range(4):
+            if not math.isfinite(Ucmd[i]):
+                finite = False
+        if finite:
+            for i in range(4):
+                act[0, i] = Ucmd[i]
+        else:
+            I[I_NONFINITE] += 1
+        if armed:
+            mix_jit(act[0], VC, act[2])
+        else:
+            for i in range(4):
+                act[2, i] = 0.0
+        tau = VP[V_TAU]
+        blend = 1.0 if tau <= 0.0 else -math.expm1(-h / tau)
+        for i in range(4):
+            act[3, i] += blend * (act[2, i] - act[3, i])
+        unmix_jit(act[3], VP, act[1])
+        pwm_jit(act[2], VC, armed, act[4])
+
+        if rec.shape[0] > 0:
+            rec[k, 0] = t
+            for i in range(6):
+                rec[k, 1 + i] = y[i]
+                rec[k, 7 + i] = refs[0, i]
+                rec[k, 21 + i] = sv[i]
+            for i in range(4):
+                rec[k, 13 + i] = act[0, i]
+                rec[k, 17 + i] = act[1, i]
+            rec[k, 27] = 1.0 if grounded else 0.0
+
+        # ---- 5. plant -------------------------------------------------------------------
+        disturbance_at(D, t, dist)
+        if grounded:
+            if armed and act[1, 0] > VP[V_M] * VP[V_G]:
+                I[I_GROUND] = 0  # liftoff: the plant's lower terminal is now
+                bank_reset(bp)
+                bank_reset(bpw)
+                for i in range(12):
+                    y0[i] = y[i]
+                plant_rhs(y, act[1], dist, VP, a)
+                for i in range(12):
+                    fs[i] = a[i]
+                for i in range(6):
+                    fs[12 + i] = 0.0
+                    zc[i] = 0.0
+                    Zc[i] = 0.0
+                    pw[i] = 0.0
+                bank_commit(bp, fs)
+                bank_commit(bpw, Zc)
+            else:
+                for i in range(6):
+                    qprev[i] = y[i]
+                I[I_N] = n + 1
+                continue
+        if bp.ctr[0] + 1 > bp.par[1]:
+            return 2, k
+        _plant_step(aone, h, t, y, y0, fs, zc, Zc, pw, act[1], dist, D, VP, bp, bpw,
+                    a, fpred, yb, ynew, base18, pwv)
+        for i in range(6):
+            qprev[i] = y[i]
+        bad = False
+        for i in range(12):
+            if not (math.isfinite(ynew[i]) and abs(ynew[i]) <= L[L_DIVERGE]):
+                bad = True
+        if bad:
+            for i in range(12):
+                y[i] = ynew[i]
+            I[I_N] = n + 1
+            return 1, k + 1
+        if I[I_USEGROUND] == 1 and ynew[2] <= 0.0 and ynew[2] < y[2]:
+            # touchdown: at rest on the ground, level, controller memory restarted
+            I[I_GROUND] = 1
+            ynew[2] = 0.0
+            ynew[3] = 0.0
+            ynew[4] = 0.0
+            for i in range(6, 12):
+                ynew[i] = 0.0
+            _controller_restart(I, F, t + h, cm, bI, bD, bQ, bR3)
+        for i in range(12):
+            y[i] = ynew[i]
+        I[I_N] = n + 1
+    return 0, n_steps
+
+
+@numba.njit(cache=True)
+def _plant_step(aone, h, t, y, y0, fs, zc, Zc, pw, U, dist, D, VP, bp, bpw,
+                a, fpred, yb, ynew, base18, pwv):
+    """One PECE step of (3) with U held over [t, t + h] (zero-order hold), result in ynew.
+
+    The bank interpolates f linearly between samples, but with a held control f jumps at
+    every sample: on [t_j, t_j+1] it runs from a_j = f(y_j, U_j) to b_j = f(y_j+1, U_j). The
+    bank stores a_j; the jumps delta_j = b_j-1 - a_j are summed in z and the missing
+    R-weighted part sum_j R_j (z_j+1 - z_j) = I^a[z interpolated] - I^a[z held] is added:
+    the plant bank carries z as 6 extra signals, the held part comes from a difference bank
+    fed with the running integral Z of z (or a plain sum at alpha = 1). With it the step is
+    exactly Heun's method with a held input at alpha = 1.
+    """
+    plant_rhs(y, U, dist, VP, a)
+    for i in range(6):
+        zc[i] += fs[6 + i] - a[6 + i]
+    for i in range(12):
+        fs[i] = a[i]
+    for i in range(6):
+        fs[12 + i] = zc[i]
+    bank_commit(bp, fs)  # overwrites sample n with the held input's value
+    bank_advance(bp)
+    bank_base(bp, base18)
+    c0 = bp.R[0]
+    if aone:
+        for i in range(6):
+            pw[i] += h * zc[i]
+            pwv[i] = pw[i]
+    else:
+        bank_advance(bpw)
+        for i in range(6):
+            Zc[i] += h * zc[i]
+        bank_commit(bpw, Zc)
+        bank_value(bpw, pwv)
+    for i in range(12):
+        yb[i] = y0[i] + base18[i]
+    for i in range(6):
+        yb[6 + i] += base18[12 + i] + c0 * zc[i] - pwv[i]
+    for i in range(12):
+        ynew[i] = yb[i] + c0 * a[i]
+    disturbance_at(D, t + h, dist)
+    plant_rhs(ynew, U, dist, VP, fpred)
+    for i in range(12):
+        ynew[i] = yb[i] + c0 * fpred[i]
+    plant_rhs(ynew, U, dist, VP, fpred)
+    for i in range(12):
+        fs[i] = fpred[i]
+    bank_commit(bp, fs)
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Everything that defines one onboard loop (frozen; change a running loop with update()).
+
+    alpha: Caputo order of the plant and controller, 0 < alpha <= 1 (1 = ordinary quadrotor).
+    dt: control period = integration step (s). horizon: longest time (s) any fractional
+    history must stay accurate since its lower terminal (liftoff, arming). controller:
+    "fosmc" or "twisting"; surface: "corrected" (default) or "printed" (eq. 14 literally).
+    vehicle: the controller's model and the mixer; plant: the real airframe (None = vehicle;
+    a different one is parametric model uncertainty). tol: SOE tolerance of the plant's
+    history; operator_tol: of the controller's operators and filters. exact: full-history
+    banks (O(n) per step, the reference; needs a short horizon). ground: z = 0 is solid.
+    """
+
+    alpha: float = 0.6
+    dt: float = 1e-3
+    horizon: float = 1e6
+    controller: str = "fosmc"
+    surface: str = "corrected"
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    plant: VehicleParams | None = None
+    gains: Gains = field(default_factory=Gains)
+    limits: Limits = field(default_factory=Limits)
+    shaping: Shaping = field(default_factory=Shaping)
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    tol: float = 1e-9
+    operator_tol: float = 1e-6
+    exact: bool = False
+    ground: bool = True
+
+    def __post_init__(self):
+        a = self.alpha
+        if not (isinstance(a, (int, float)) and 0.0 < a <= 1.0):
+            raise ValueError(f"alpha={a!r} is outside the accepted range 0 < alpha <= 1")
+        if not (isinstance(self.dt, (int, float)) and 0.0 < self.dt <= 0.02):
+            raise ValueError(f"dt={self.dt!r} s is outside the accepted range (0, 0.02]")
+        if not (isinstance(self.horizon, (int, float)) and self.dt <= self.horizon <= 1e8):
+            raise ValueError(f"horizon={self.horizon!r} s must lie in [dt, 1e8]")
+        if self.exact and self.horizon / self.dt > 2e6:
+            raise ValueError(f"exact=True keeps horizon/dt = {self.horizon / self.dt:.3g} "
+                             "samples per signal; at most 2e6 are accepted")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller={self.controller!r} is not one of {CONTROLLERS}")
+        if self.surface not in SURFACES:
+            raise ValueError(f"surface={self.surface!r} is not one of {SURFACES}")
+        for name, typ in (("vehicle", VehicleParams), ("gains", Gains), ("limits", Limits),
+                          ("shaping", Shaping), ("disturbances", Disturbances)):
+            if not isinstance(getattr(self, name), typ):
+                raise ValueError(f"{name} must be a {typ.__name__}, got "
+                                 f"{type(getattr(self, name)).__name__}")
+        if self.plant is not None and not isinstance(self.plant, VehicleParams):
+            raise ValueError(f"plant must be a VehicleParams or None, got {self.plant!r}")
+
+    @property
+    def plant_params(self) -> VehicleParams:
+        return self.vehicle if self.plant is None else self.plant
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Plant state in the paper frame. position (3,) m, velocity (3,) m/s (backward
+    difference of position: x2 = D^a x is not a velocity when alpha < 1), attitude (3,) rad
+    (phi, theta, psi), rates (3,) rad/s (backward difference of attitude), fractional (6,) =
+    q2 = D^a (x, y, z, phi, theta, psi), on_ground."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    attitude: np.ndarray
+    rates: np.ndarray
+    fractional: np.ndarray
+    on_ground: bool
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """Actuation of the last period. thrust N and torques (3,) N m actually applied,
+    rotor_forces (4,) N commanded (ArduPilot order), pwm (4,) us, s (6,) sliding variables,
+    u (4,) controller command (u_mu N, u_phi, u_theta, u_psi N m) before the mixer,
+    references (3, 6): q_d, D^a q_d, D^a D^a q_d for x, y, z, phi, theta, psi."""
+
+    thrust: float
+    torques: np.ndarray
+    rotor_forces: np.ndarray
+    pwm: np.ndarray
+    s: np.ndarray
+    u: np.ndarray
+    references: np.ndarray
+
+
+_RUNTIME_FIELDS = ("controller", "surface", "vehicle", "plant", "gains", "limits", "shaping",
+                   "disturbances")
+
+
+class ClosedLoop:
+    """The onboard loop a vehicle process runs: reset, set_reference, step, read state."""
+
+    def __init__(self, config: LoopConfig | None = None):
+        self.config = LoopConfig() if config is None else config
+        c = self.config
+        a, h, T = float(c.alpha), float(c.dt), float(c.horizon)
+        self._aone = a == 1.0
+        ex = c.exact
+        self._bp = integral_bank(a, h, T, 18, c.tol, exact=ex)
+        self._bA = integral_bank(a, h, T, 4, c.operator_tol, exact=ex)
+        if self._aone:  # I^0, D^0 are identities: tiny placeholders, never stepped
+            dummy = lambda s: integral_bank(0.5, h, h, s, 1e-3)  # noqa: E731
+            self._bpw, self._bI, self._bD = dummy(6), dummy(12), dummy(6)
+            self._bQ, self._bR3 = dummy(4), dummy(4)
+        else:
+            ot = c.operator_tol
+            self._bpw = caputo_bank(1.0 - a, h, T, 6, ot, exact=ex)
+            self._bI = integral_bank(1.0 - a, h, T, 12, ot, exact=ex)
+            self._bQ = integral_bank(1.0 - a, h, T, 4, ot, exact=ex)
+            self._bD = caputo_bank(1.0 - a, h, T, 6, ot, exact=ex)
+            self._bR3 = integral_bank(2.0 - 2.0 * a, h, T, 4, ot, exact=ex)
+        self._I = np.zeros(12, dtype=np.int64)
+        self._F = np.zeros(4)
+        self._F[F_H], self._F[F_ALPHA] = h, a
+        self._F[F_G22] = 0.0 if self._aone else 1.0 / math.gamma(2.0 - 2.0 * a)
+        self._I[I_AONE] = 1 if self._aone else 0
+        self._I[I_USEGROUND] = 1 if c.ground else 0
+        self._y, self._y0 = np.zeros(12), np.zeros(12)
+        self._fs = np.zeros(18)
+        self._zc, self._Zc, self._pw = np.zeros(6), np.zeros(6), np.zeros(6)
+        self._qprev = np.zeros(6)
+        self._fa, self._fp = np.zeros((3, 4)), np.zeros((2, 4))
+        self._cm = np.zeros((3, 6))
+        self._act = np.zeros((5, 4))
+        self._sp = np.zeros(11)
+        self._sv = np.zeros(6)
+        self._refs = np.zeros((3, 6))
+        self._aux = np.zeros(6)
+        self._TR = Trajectory().packed()
+        self._no_rec = np.zeros((0, N_REC))
+        self._diverged = False
+        self._pack()
+        self.reset()
+
+    # ---- configuration ----------------------------------------------------------------
+    def _pack(self):
+        c = self.config
+        self._VC = c.vehicle.packed()
+        self._VP = c.plant_params.packed()
+        self._G = c.gains.packed(c.alpha)
+        self._L = c.limits.packed(4.0 * c.vehicle.max_motor_thrust)
+        self._S = c.shaping.packed(c.alpha)
+        self._D = c.disturbances.packed()
+        self._I[I_CTRL] = CONTROLLERS.index(c.controller)
+        self._I[I_SURF] = SURFACES.index(c.surface)
+
+    def update(self, **changes) -> None:
+        """Change controller, surface, vehicle, plant, gains, limits, shaping or disturbances
+        in the running loop, effective from the next period. Raises ValueError on anything else
+        or on an invalid value (the message names it and the accepted range)."""
+        bad = sorted(set(changes) - set(_RUNTIME_FIELDS))
+        if bad:
+            raise ValueError(f"cannot change {', '.join(bad)} in a running loop (accepted: "
+                             f"{', '.join(_RUNTIME_FIELDS)}); alpha, dt, horizon, tolerances "
+                             "and ground need a new ClosedLoop")
+        self.config = dataclasses.replace(self.config, **changes)
+        self._pack()
+
+    def set_gains(self, **gains) -> None:
+        """Change some gains (fields of Gains, e.g. k3=(...)) in the running loop."""
+        self.update(gains=dataclasses.replace(self.config.gains, **gains))
+
+    # ---- commands -----------------------------------------------------------------------
+    def reset(self, position=(0.0, 0.0, 0.0), yaw: float = 0.0) -> None:
+        """Put the vehicle at rest at `position` (m, paper frame) and `yaw` (rad), disarmed,
+        and forget every fractional history. On the ground when position z <= 0."""
+        p = _vector("position", position, 3)
+        yaw = _scalar("yaw", yaw)
+        if self.config.ground and p[2] < 0.0:
+            raise ValueError(f"position z={p[2]!r} m is below the ground (z >= 0 is accepted)")
+        self._y[:] = 0.0
+        self._y[0:3] = p
+        self._y[5] = yaw
+        self._y0[:] = self._y
+        self._qprev[:] = self._y[0:6]
+        self._I[I_N] = 0
+        self._I[I_ARMED] = 0
+        self._I[I_GROUND] = 1 if (self.config.ground and p[2] <= 0.0) else 0
+        self._I[I_NONFINITE] = 0
+        self._I[I_HASVEL] = 0
+        self._I[I_PFRESH] = 1
+        self._I[I_MODE] = 0
+        self._sp[:] = 0.0
+        self._sp[SP_CARROT:SP_CARROT + 3] = p
+        self._sp[SP_TARGET:SP_TARGET + 3] = p
+        self._sp[SP_YAW] = self._sp[SP_YAWT] = yaw
+        for b in (self._bp, self._bpw, self._bI, self._bD, self._bQ, self._bR3, self._bA):
+            bank_reset(b)
+        self._fa[:] = 0.0
+        self._fp[:] = 0.0
+        self._fp[0, 0:3] = p
+        self._fp[0, 3] = yaw
+        self._refs[:] = 0.0
+        self._refs[0, 0:3] = p
+        self._refs[0, 5] = yaw
+        self._act[:] = 0.0
+        self._cm[:] = 0.0
+        self._sv[:] = 0.0
+        self._zc[:] = self._Zc[:] = self._pw[:] = 0.0
+        self._fs[:] = 0.0
+        self._I[I_CFRESH] = 1
+        self._F[F_TCTRL0] = 0.0
+        self._diverged = False
+        if not self._I[I_GROUND]:
+            self._start_airborne()
+
+    def _start_airborne(self):
+        """Free flight from rest: the plant's terminal is now, with the hover thrust held."""
+        self._act[1, 0] = self._act[0, 0] = self.config.plant_params.weight
+        dist = np.zeros(6)
+        a = np.zeros(12)
+        disturbance_at(self._D, self.t, dist)
+        plant_rhs(self._y, self._act[1], dist, self._VP, a)
+        bank_reset(self._bp)
+        bank_reset(self._bpw)
+        self._y0[:] = self._y
+        self._fs[:12] = a
+        self._fs[12:] = 0.0
+        bank_commit(self._bp, self._fs)
+        bank_commit(self._bpw, self._Zc)
+
+    def set_reference(self, position=None, yaw=None, velocity=None) -> None:
+        """New setpoint in the paper frame: position (3,) m approached at the speed limits and
+        smoothed by the fractional command filter; yaw rad (unwrapped to the nearest turn);
+        velocity (3,) m/s moves the setpoint at that speed (clipped to the limits) until the
+        next call. Leaves a scripted trajectory."""
+        if self._I[I_MODE] == 1:
+            self._I[I_MODE] = 0
+            self._I[I_PFRESH] = 1
+            self._sp[SP_CARROT:SP_CARROT + 3] = self._refs[0, 0:3]
+            self._sp[SP_TARGET:SP_TARGET + 3] = self._refs[0, 0:3]
+            self._sp[SP_YAW] = self._sp[SP_YAWT] = self._refs[0, 5]
+        if position is not None:
+            self._sp[SP_TARGET:SP_TARGET + 3] = _vector("position", position, 3)
+        if yaw is not None:
+            yaw = _scalar("yaw", yaw)
+            cur = self._sp[SP_YAW]
+            self._sp[SP_YAWT] = cur + math.remainder(yaw - cur, 2.0 * math.pi)
+        if velocity is not None:
+            vel = _vector("velocity", velocity, 3)
+            lim = self.config.limits
+            vxy = math.hypot(vel[0], vel[1])
+            if vxy > lim.max_speed_xy:
+                vel[0:2] *= lim.max_speed_xy / vxy
+            vel[2] = min(lim.max_speed_z, max(-lim.max_speed_z, vel[2]))
+            self._sp[SP_VEL:SP_VEL + 3] = vel
+            self._I[I_HASVEL] = 1 if np.any(vel != 0.0) else 0
+            if position is None:
+                self._sp[SP_TARGET:SP_TARGET + 3] = self._sp[SP_CARROT:SP_CARROT + 3]
+        else:
+            self._I[I_HASVEL] = 0
+
+    def set_trajectory(self, trajectory: Trajectory) -> None:
+        """Fly a scripted trajectory (references.py); its time origin is the controller's
+        lower terminal (the next arming, or now if the controller is running)."""
+        if not isinstance(trajectory, Trajectory):
+            raise ValueError(f"trajectory must be a references.Trajectory, got {trajectory!r}")
+        self._TR = trajectory.packed()
+        self._I[I_MODE] = 1
+        self._I[I_CFRESH] = 1
+        _controller_restart(self._I, self._F, self.t, self._cm, self._bI, self._bD, self._bQ,
+                            self._bR3)
+
+    @property
+    def armed(self) -> bool:
+        """Armed: rotors follow the controller. Disarmed: rotors off (PWM_min)."""
+        return bool(self._I[I_ARMED])
+
+    @armed.setter
+    def armed(self, value: bool) -> None:
+        self._I[I_ARMED] = 1 if value else 0
+
+    # ---- stepping -----------------------------------------------------------------------
+    def step(self, n_steps: int = 1) -> ExitStatus:
+        """Run n_steps control periods in compiled code; the ExitStatus says how it ended."""
+        return self._step(n_steps, self._no_rec)[0]
+
+    def run(self, n_steps: int) -> tuple[ExitStatus, np.ndarray]:
+        """Like step, and return the log: shape (steps taken, len(REC_COLUMNS)), one row per
+        period with the state and references at its start and the inputs it computed."""
+        rec = np.empty((int(n_steps), N_REC))
+        status, taken = self._step(n_steps, rec)
+        return status, rec[:taken]
+
+    def _step(self, n_steps, rec):
+        if not (isinstance(n_steps, (int, np.integer)) and n_steps >= 0):
+            raise ValueError(f"n_steps={n_steps!r} must be a non-negative integer")
+        if self._diverged:
+            return ExitStatus.DIVERGED, 0
+        self._I[I_NONFINITE] = 0
+        code, taken = _run(int(n_steps), self._I, self._F, self._y, self._y0, self._fs,
+                           self._zc, self._Zc, self._pw, self._qprev, self._fa, self._fp,
+                           self._cm, self._act, self._sp, self._sv, self._refs, self._aux,
+                           self._VC, self._VP, self._G, self._L, self._S, self._D, self._TR,
+                           rec, self._bp, self._bpw, self._bI, self._bD, self._bQ, self._bR3,
+                           self._bA)
+        status = _CODES[code]
+        if status is ExitStatus.DIVERGED:
+            self._diverged = True
+        elif status is ExitStatus.OK and self._I[I_NONFINITE] > 0:
+            status = ExitStatus.NONFINITE_CONTROL
+        return status, taken
+
+    # ---- reading ------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulated seconds since reset."""
+        return int(self._I[I_N]) * self._F[F_H]
+
+    @property
+    def on_ground(self) -> bool:
+        return bool(self._I[I_GROUND]) and self.config.ground
+
+    @property
+    def state(self) -> VehicleState:
+        y, h = self._y, self._F[F_H]
+        rate = (y[0:6] - self._qprev) / h
+        return VehicleState(position=y[0:3].copy(), velocity=rate[0:3].copy(),
+                            attitude=y[3:6].copy(), rates=rate[3:6].copy(),
+                            fractional=y[6:12].copy(), on_ground=self.on_ground)
+
+    @property
+    def outputs(self) -> Outputs:
+        act = self._act
+        return Outputs(thrust=float(act[1, 0]), torques=act[1, 1:4].copy(),
+                       rotor_forces=act[2].copy(), pwm=act[4].copy(), s=self._sv.copy(),
+                       u=act[0].copy(), references=self._refs.copy())
+
+    @property
+    def history_horizon(self) -> float:
+        """Seconds the plant's history can still run before ExitStatus.HORIZON."""
+        b = self._bp
+        return (float(b.par[1]) - float(b.ctr[0])) * self._F[F_H]
+
+
+def _vector(name, value, n):
+    try:
+        v = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} must be {n} numbers") from None
+    if v.size != n or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}={value!r} must be {n} finite numbers")
+    return v
+
+
+def _scalar(name, value):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} must be a finite number") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name}={value!r} must be a finite number")
+    return v

@@ -33,16 +33,8 @@ def mix_jit(U, V, f):
     r = U[1] / (4.0 * lxy)
     p = U[2] / (4.0 * lxy)
     yw = U[3] / (4.0 * c)
-    rp = np.empty(4)
-    rp[0] = base0 - r - p
-    rp[1] = base0 + r + p
-    rp[2] = base0 + r - p
-    rp[3] = base0 - r + p
-    ysign = np.empty(4)
-    ysign[0] = -1.0
-    ysign[1] = -1.0
-    ysign[2] = 1.0
-    ysign[3] = 1.0
+    rp = (base0 - r - p, base0 + r + p, base0 + r - p, base0 - r + p)
+    ysign = (-1.0, -1.0, 1.0, 1.0)
     # Largest yaw share k in [0, 1] keeping every motor in range (if roll/pitch/thrust fit).
     k = 1.0
     for i in range(4):

@@ -103,17 +103,16 @@ def _filter_rhs(y, r, w, z, out):
 
 @numba.njit(cache=True)
 def _filter_start(bank, fs, start, r, w, z):
-    """Restart a command filter at rest at `start` (nc,): fs rows y0, y, f."""
+    """Restart a command filter at rest at `start` (nc,): fs rows y0, y, f, 3 scratch rows."""
     bank_reset(bank)
     nc = fs.shape[1] // 2
     for i in range(nc):
         fs[0, i] = start[i]
         fs[0, nc + i] = 0.0
-    fs[1, :] = fs[0, :]
-    tmp = np.empty(2 * nc)
-    _filter_rhs(fs[1], r, w, z, tmp)
-    fs[2, :] = tmp
-    bank_commit(bank, tmp)
+        fs[1, i] = start[i]
+        fs[1, nc + i] = 0.0
+    _filter_rhs(fs[1], r, w, z, fs[2])
+    bank_commit(bank, fs[2])
 
 
 @numba.njit(cache=True)
@@ -121,19 +120,18 @@ def _filter_step(bank, fs, r, w, z):
     """One PECE step of the command filter towards input r (3,)."""
     bank_advance(bank)
     n2 = fs.shape[1]
-    base = np.empty(n2)
+    base, yp, fp = fs[3], fs[4], fs[5]
     bank_base(bank, base)
     c0 = bank.R[0]
-    yp = np.empty(n2)
-    fp = np.empty(n2)
     for i in range(n2):
         yp[i] = fs[0, i] + base[i] + c0 * fs[2, i]
     _filter_rhs(yp, r, w, z, fp)
     for i in range(n2):
         yp[i] = fs[0, i] + base[i] + c0 * fp[i]
     _filter_rhs(yp, r, w, z, fp)
-    fs[1, :] = yp
-    fs[2, :] = fp
+    for i in range(n2):
+        fs[1, i] = yp[i]
+        fs[2, i] = fp[i]
     bank_commit(bank, fp)
 
 
@@ -159,10 +157,9 @@ def _slew(cur, target, rate, h):
 
 
 @numba.njit(cache=True)
-def _controller_restart(I, F, t, cm, bI, bD, bQ, bR3):
+def _controller_restart(I, F, t, cm, bI, bD, bR3):
     bank_reset(bI)
     bank_reset(bD)
-    bank_reset(bQ)
     bank_reset(bR3)
     cm[:, :] = 0.0
     I[I_CFRESH] = 1
@@ -171,7 +168,7 @@ def _controller_restart(I, F, t, cm, bI, bD, bQ, bR3):
 
 @numba.njit(cache=True)
 def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, refs, aux,
-         VC, VP, G, L, S, D, TR, rec, bp, bpw, bI, bD, bQ, bR3, bA):
+         VC, VP, G, L, S, D, TR, rec, bp, bpw, bI, bD, bR3, bA):
     """Advance n_steps control periods. Returns (code, steps taken): 0 OK, 1 DIVERGED,
     2 HORIZON. Arrays are the ClosedLoop's state, updated in place."""
     h = F[F_H]
@@ -188,7 +185,6 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
     baseI = np.empty(bI.buf.shape[1])
     baseD = np.empty(bD.buf.shape[1])
     baseR3 = np.empty(bR3.buf.shape[1])
-    baseQ = np.empty(bQ.buf.shape[1])
     q = np.empty(4)
     dq = np.empty(4)
     ddq = np.empty(4)
@@ -199,7 +195,6 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
     gv = np.empty(6)
     Ucmd = np.empty(4)
     sampleI = np.empty(bI.buf.shape[1])
-    tmp = np.empty(4)
     m_c, g_c = VC[V_M], VC[V_G]
     for k in range(n_steps):
         n = I[I_N]
@@ -251,7 +246,7 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
         # ---- 2. controller memory: idle on the ground or when disarmed ---------------------
         idle = (not armed) or (grounded and z_ref <= 0.01)
         if idle:
-            _controller_restart(I, F, t, cm, bI, bD, bQ, bR3)
+            _controller_restart(I, F, t, cm, bI, bD, bR3)
         fresh = I[I_CFRESH] == 1
         if not fresh:
             if bI.ctr[0] + 1 > bI.par[1] or bA.ctr[0] + 1 > bA.par[1]:
@@ -259,7 +254,6 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
             if not aone:
                 bank_advance(bI)
                 bank_advance(bD)
-                bank_advance(bQ)
                 bank_advance(bR3)
         tr = t - F[F_TCTRL0]
         if mode == 1:
@@ -279,7 +273,6 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
         else:
             bank_base(bI, baseI)
             bank_base(bD, baseD)
-            bank_base(bQ, baseQ)
             bank_base(bR3, baseR3)
             c0I = bank_c0(bI)
             c0D = bank_c0(bD)
@@ -289,9 +282,8 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
             tp = max(tr, h) ** (1.0 - 2.0 * alpha) * F[F_G22]
             for i in range(4):
                 ch = i if i < 3 else 5
-                refs[1, ch] = baseQ[i] + c0I * dq[i]
+                refs[1, ch] = baseI[12 + i] + c0I * dq[i]
                 refs[2, ch] = baseR3[i] + c0R * ddq[i] + cm[2, i] * tp
-            bank_commit(bQ, dq)
             bank_commit(bR3, ddq)
 
         # ---- 3. position channels -> thrust and attitude references (4)-(5) --------------
@@ -347,6 +339,8 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
             for i in range(6):
                 sampleI[i] = e2v[i]
                 sampleI[6 + i] = gv[i]
+            for i in range(4):
+                sampleI[12 + i] = dq[i]
             bank_commit(bI, sampleI)
             bank_commit(bD, e2v)
         I[I_CFRESH] = 0
@@ -431,7 +425,7 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
             ynew[4] = 0.0
             for i in range(6, 12):
                 ynew[i] = 0.0
-            _controller_restart(I, F, t + h, cm, bI, bD, bQ, bR3)
+            _controller_restart(I, F, t + h, cm, bI, bD, bR3)
         for i in range(12):
             y[i] = ynew[i]
         I[I_N] = n + 1
@@ -594,13 +588,12 @@ class ClosedLoop:
         self._bA = integral_bank(a, h, T, 4, c.operator_tol, exact=ex)
         if self._aone:  # I^0, D^0 are identities: tiny placeholders, never stepped
             dummy = lambda s: integral_bank(0.5, h, h, s, 1e-3)  # noqa: E731
-            self._bpw, self._bI, self._bD = dummy(6), dummy(12), dummy(6)
-            self._bQ, self._bR3 = dummy(4), dummy(4)
+            self._bpw, self._bI, self._bD = dummy(6), dummy(16), dummy(6)
+            self._bR3 = dummy(4)
         else:
             ot = c.operator_tol
             self._bpw = caputo_bank(1.0 - a, h, T, 6, ot, exact=ex)
-            self._bI = integral_bank(1.0 - a, h, T, 12, ot, exact=ex)
-            self._bQ = integral_bank(1.0 - a, h, T, 4, ot, exact=ex)
+            self._bI = integral_bank(1.0 - a, h, T, 16, ot, exact=ex)
             self._bD = caputo_bank(1.0 - a, h, T, 6, ot, exact=ex)
             self._bR3 = integral_bank(2.0 - 2.0 * a, h, T, 4, ot, exact=ex)
         self._I = np.zeros(12, dtype=np.int64)
@@ -613,7 +606,7 @@ class ClosedLoop:
         self._fs = np.zeros(18)
         self._zc, self._Zc, self._pw = np.zeros(6), np.zeros(6), np.zeros(6)
         self._qprev = np.zeros(6)
-        self._fa, self._fp = np.zeros((3, 4)), np.zeros((2, 4))
+        self._fa, self._fp = np.zeros((6, 4)), np.zeros((2, 4))
         self._cm = np.zeros((3, 6))
         self._act = np.zeros((5, 4))
         self._sp = np.zeros(11)
@@ -678,7 +671,7 @@ class ClosedLoop:
         self._sp[SP_CARROT:SP_CARROT + 3] = p
         self._sp[SP_TARGET:SP_TARGET + 3] = p
         self._sp[SP_YAW] = self._sp[SP_YAWT] = yaw
-        for b in (self._bp, self._bpw, self._bI, self._bD, self._bQ, self._bR3, self._bA):
+        for b in (self._bp, self._bpw, self._bI, self._bD, self._bR3, self._bA):
             bank_reset(b)
         self._fa[:] = 0.0
         self._fp[:] = 0.0
@@ -752,8 +745,7 @@ class ClosedLoop:
         self._TR = trajectory.packed()
         self._I[I_MODE] = 1
         self._I[I_CFRESH] = 1
-        _controller_restart(self._I, self._F, self.t, self._cm, self._bI, self._bD, self._bQ,
-                            self._bR3)
+        _controller_restart(self._I, self._F, self.t, self._cm, self._bI, self._bD, self._bR3)
 
     @property
     def armed(self) -> bool:
@@ -786,8 +778,7 @@ class ClosedLoop:
                            self._zc, self._Zc, self._pw, self._qprev, self._fa, self._fp,
                            self._cm, self._act, self._sp, self._sv, self._refs, self._aux,
                            self._VC, self._VP, self._G, self._L, self._S, self._D, self._TR,
-                           rec, self._bp, self._bpw, self._bI, self._bD, self._bQ, self._bR3,
-                           self._bA)
+                           rec, self._bp, self._bpw, self._bI, self._bD, self._bR3, self._bA)
         status = _CODES[code]
         if status is ExitStatus.DIVERGED:
             self._diverged = True

@@ -118,3 +118,119 @@ def start_vehicle(tmp_path):
     yield start
     for v in procs:
         v.stop()
+
+
+class Client:
+    """A pymavlink ground station on a vehicle's API link, keeping the vehicle's sim clock.
+
+    `t` is the vehicle's simulated time (s) from the newest time_boot_ms seen; every wait is
+    bounded in wall seconds only as a safety net, the conditions are about simulated time.
+    """
+
+    def __init__(self, vehicle: VehicleProcess):
+        self.v = vehicle
+        self.mav = vehicle.mav
+        self.sysid = vehicle.sysid
+        self.t = 0.0
+        self.last: dict[str, object] = {}
+        self.texts: list[str] = []
+        self.acks: list[object] = []
+        self.heartbeats: list[tuple[float, object]] = []
+
+    def _note(self, m) -> None:
+        if m.get_srcSystem() != self.sysid:
+            return
+        typ = m.get_type()
+        tb = getattr(m, "time_boot_ms", None)
+        if tb is not None:
+            self.t = max(self.t, tb / 1000.0)
+        self.last[typ] = m
+        if typ == "STATUSTEXT":
+            self.texts.append(m.text)
+        elif typ == "COMMAND_ACK":
+            self.acks.append(m)
+        elif typ == "HEARTBEAT":
+            self.heartbeats.append((self.t, m))
+
+    def recv(self, timeout: float = 0.5):
+        m = self.mav.recv_match(blocking=True, timeout=timeout)
+        if m is not None and m.get_type() != "BAD_DATA":
+            self._note(m)
+        return m
+
+    def pump(self, wall: float) -> None:
+        """Receive everything for `wall` seconds."""
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            self.recv(max(0.0, min(0.2, end - time.monotonic())))
+
+    def wait(self, cond, wall: float = 30.0, what: str = "condition"):
+        """Receive until cond(msg) is true for a received message; returns that message."""
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            m = self.recv(0.2)
+            if m is not None and m.get_srcSystem() == self.sysid and cond(m):
+                return m
+        raise AssertionError(f"timed out waiting for {what} (sim t={self.t:.2f}); "
+                             f"last texts {self.texts[-5:]}")
+
+    def wait_type(self, typ: str, cond=lambda m: True, wall: float = 30.0):
+        return self.wait(lambda m: m.get_type() == typ and cond(m), wall, typ)
+
+    def sim_sleep(self, seconds: float, wall: float = 60.0) -> None:
+        """Receive until `seconds` of simulated time have passed."""
+        target = self.t + seconds
+        self.wait(lambda m: self.t >= target, wall, f"sim t >= {target:.2f}")
+
+    def heartbeat(self) -> None:
+        self.mav.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def command(self, cmd: int, *params: float, target: int | None = None, wall: float = 5.0):
+        """COMMAND_LONG; returns its COMMAND_ACK."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.acks.clear()
+        self.mav.mav.command_long_send(self.sysid if target is None else target, 1, cmd, 0, *p)
+        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, wall,
+                         f"COMMAND_ACK {cmd}")
+
+    def set_mode(self, main: int, sub: int = 0):
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, main, sub)
+
+    def mode(self) -> int:
+        return self.wait_type("HEARTBEAT").custom_mode
+
+    def arm(self, force: bool = False):
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0)
+
+    def position(self):
+        m = self.wait_type("LOCAL_POSITION_NED")
+        return m.x, m.y, m.z
+
+    def takeoff(self, wall: float = 30.0):
+        """Arm, NAV_TAKEOFF with NaN altitude, wait for AUTO.LOITER."""
+        assert self.arm().result == mavlink.MAV_RESULT_ACCEPTED
+        nan = float("nan")
+        ack = self.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
+        self.wait_type("HEARTBEAT", lambda m: m.custom_mode == LOITER, wall)
+
+    def setpoint(self, x=0.0, y=0.0, z=0.0, yaw=0.0, vx=0.0, vy=0.0, vz=0.0, yaw_rate=0.0,
+                 mask=2552, frame=None):
+        self.mav.mav.set_position_target_local_ned_send(
+            int(self.t * 1000) & 0xFFFFFFFF, self.sysid, 1,
+            mavlink.MAV_FRAME_LOCAL_NED if frame is None else frame, mask, x, y, z, vx, vy, vz,
+            0.0, 0.0, 0.0, yaw, yaw_rate)
+
+
+# PX4 custom_mode numbers (main << 16 | sub << 24).
+POSCTL, OFFBOARD = 3 << 16, 6 << 16
+TAKEOFF, LOITER, MISSION, RTL, LAND = [(4 << 16) | (s << 24) for s in (2, 3, 4, 5, 6)]
+
+
+@pytest.fixture
+def client(start_vehicle):
+    """A ready vehicle at --speedup 10 and a pymavlink Client on its API link."""
+    v = start_vehicle()
+    c = Client(v)
+    c.heartbeat()
+    return c

@@ -1,0 +1,341 @@
+"""The vehicle process seen by a pymavlink ground station over loopback UDP.
+
+Identity, streams, message intervals, commands and their ACKs, the parameter protocol, and the
+commander's refusals, each against the MAVLink/PX4 behaviour REFERENCE.md §4 lists.
+"""
+import math
+import struct
+from collections import Counter
+
+import pytest
+
+from conftest import LAND, LOITER, MISSION, OFFBOARD, POSCTL, RTL, mavlink
+
+NAN = float("nan")
+
+DEFAULT_RATES = {   # Hz of simulated time (PX4 onboard link)
+    "HEARTBEAT": 1, "SYS_STATUS": 5, "ATTITUDE": 100, "ATTITUDE_QUATERNION": 50,
+    "LOCAL_POSITION_NED": 30, "GLOBAL_POSITION_INT": 50, "GPS_RAW_INT": 5, "HOME_POSITION": 0.5,
+    "EXTENDED_SYS_STATE": 5, "POSITION_TARGET_LOCAL_NED": 10, "SERVO_OUTPUT_RAW": 10,
+    "ACTUATOR_OUTPUT_STATUS": 10, "VFR_HUD": 10, "SYSTEM_TIME": 1, "BATTERY_STATUS": 0.5,
+    "TIMESYNC": 10,
+}
+
+
+def count_over(client, sim_seconds):
+    """Messages of each type received over a window of `sim_seconds` of simulated time."""
+    client.wait_type("LOCAL_POSITION_NED")
+    start = client.t
+    counts = Counter()
+    while True:
+        m = client.recv(1.0)
+        if m is None or m.get_srcSystem() != client.sysid:
+            continue
+        if client.t >= start + sim_seconds:
+            return counts, client.t - start
+        counts[m.get_type()] += 1
+
+
+def test_heartbeat_identifies_a_px4_quadrotor(client):
+    hb = client.wait_type("HEARTBEAT")
+    assert hb.get_srcSystem() == client.v.sysid == 1 + client.v.instance
+    assert hb.get_srcComponent() == 1
+    assert hb.type == mavlink.MAV_TYPE_QUADROTOR
+    assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == LOITER
+    assert hb.system_status == mavlink.MAV_STATE_STANDBY
+    assert client.mav.mavlink20()
+
+
+def test_every_stream_at_its_px4_rate_in_simulated_time(client):
+    counts, window = count_over(client, 30.0)
+    for name, hz in DEFAULT_RATES.items():
+        assert counts[name] / window == pytest.approx(hz, rel=0.2), name
+
+
+def test_message_interval_can_be_set_read_disabled_and_restored(client):
+    att = mavlink.MAVLINK_MSG_ID_ATTITUDE
+    ack = client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, 50_000)   # 20 Hz
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    client.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, att)
+    mi = client.wait_type("MESSAGE_INTERVAL", lambda m: m.message_id == att)
+    assert mi.interval_us == 50_000
+    counts, window = count_over(client, 5.0)
+    assert counts["ATTITUDE"] / window == pytest.approx(20, rel=0.2)
+
+    client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, -1)
+    client.sim_sleep(0.2)
+    counts, window = count_over(client, 3.0)
+    assert counts["ATTITUDE"] == 0
+    client.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, att)
+    assert client.wait_type("MESSAGE_INTERVAL", lambda m: m.message_id == att).interval_us == -1
+
+    client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, 0)    # PX4: 0 = default
+    counts, window = count_over(client, 3.0)
+    assert counts["ATTITUDE"] / window == pytest.approx(100, rel=0.2)
+
+
+def test_set_message_interval_of_an_unknown_message_is_unsupported(client):
+    ack = client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 100_000)
+    assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+
+
+@pytest.mark.parametrize("request_cmd", [
+    (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+    (mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)])
+def test_autopilot_version_claims_exactly_what_is_implemented(client, request_cmd):
+    ack = client.command(*request_cmd)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    av = client.wait_type("AUTOPILOT_VERSION")
+    expected = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+    assert av.capabilities == expected
+    assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    assert av.uid != 0
+
+
+def test_request_message_sends_home_position_once(client):
+    ack = client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    home = client.wait_type("HOME_POSITION")
+    assert (home.latitude, home.longitude, home.altitude) == (473977420, 85455940, 488000)
+
+
+def test_every_command_gets_exactly_one_ack_from_the_vehicle(client):
+    cmds = [
+        (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e6),
+        (mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3),
+        (mavlink.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN),   # disarmed: refused
+        (mavlink.MAV_CMD_NAV_LAND,), (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,),
+        (mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, NAN, NAN, NAN),
+        (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0), (31010,), (mavlink.MAV_CMD_DO_SET_HOME, 1),
+        (mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE),
+    ]
+    for cmd in cmds:
+        p = list(cmd[1:]) + [0.0] * (7 - len(cmd) + 1)
+        client.mav.mav.command_long_send(client.sysid, 1, cmd[0], 0, *p)
+    # COMMAND_INT too, with a lat/lon in degE7
+    client.mav.mav.command_int_send(client.sysid, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                    mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, NAN,
+                                    473977420, 85455940, 5.0)
+    client.acks.clear()
+    client.sim_sleep(3.0)
+    got = Counter(a.command for a in client.acks)
+    for cmd in cmds:
+        assert got[cmd[0]] == (2 if cmd[0] == mavlink.MAV_CMD_DO_REPOSITION else 1), cmd[0]
+    assert len(client.acks) == len(cmds) + 1
+    by_cmd = {a.command: a.result for a in client.acks}
+    assert by_cmd[31010] == mavlink.MAV_RESULT_UNSUPPORTED
+    assert by_cmd[mavlink.MAV_CMD_NAV_TAKEOFF] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert by_cmd[mavlink.MAV_CMD_NAV_LAND] == mavlink.MAV_RESULT_DENIED
+    for a in client.acks:
+        assert (a.get_srcSystem(), a.get_srcComponent()) == (client.sysid, 1)
+        assert (a.target_system, a.target_component) == (245, 190)
+    assert any("Takeoff denied" in t for t in client.texts)
+
+
+def test_commands_for_another_system_are_not_answered(client):
+    client.acks.clear()
+    client.mav.mav.command_long_send(client.sysid + 1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                     0, 1, 21196, 0, 0, 0, 0, 0)
+    client.mav.mav.command_long_send(client.sysid, 7, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                     0, 1, 21196, 0, 0, 0, 0, 0)
+    client.sim_sleep(2.0)
+    assert client.acks == []
+    assert not client.wait_type("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def _param_list(client):
+    client.mav.mav.param_request_list_send(client.sysid, 1)
+    params = {}
+    count = None
+    while count is None or len(params) < count:
+        m = client.wait_type("PARAM_VALUE", wall=10.0)
+        count = m.param_count
+        params[m.param_index] = m
+    return count, params
+
+
+def test_param_list_is_complete_with_consistent_count_and_index(client):
+    count, params = _param_list(client)
+    assert sorted(params) == list(range(count))
+    names = {m.param_id for m in params.values()}
+    assert len(names) == count
+    for name in ["MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX",
+                 "MPC_TILTMAX_AIR", "FOS_ALPHA", "FOS_CTRL", "UNC_MASS", "DIST_Z_AMP"]:
+        assert name in names
+    for g in ("K1", "K2", "K3", "K4", "BETA", "GAMMA", "DELTA1", "DELTA2", "EPS"):
+        for ch in ("X", "Y", "Z", "PHI", "THE", "PSI"):
+            assert f"FOS_{g}_{ch}" in names
+    alpha = next(m for m in params.values() if m.param_id == "FOS_ALPHA")
+    assert alpha.param_value == pytest.approx(0.6)
+
+
+def _set(client, name, value, ptype=mavlink.MAV_PARAM_TYPE_REAL32):
+    client.mav.mav.param_set_send(client.sysid, 1, name.encode(), value, ptype)
+    return client.wait_type("PARAM_VALUE", lambda m: m.param_id == name)
+
+
+def _read(client, name):
+    client.mav.mav.param_request_read_send(client.sysid, 1, name.encode(), -1)
+    return client.wait_type("PARAM_VALUE", lambda m: m.param_id == name)
+
+
+def test_param_set_float_takes_effect_and_reads_back(client):
+    assert _set(client, "FOS_K3_Z", 7.5).param_value == 7.5
+    assert _read(client, "FOS_K3_Z").param_value == 7.5
+
+
+def test_integer_params_use_px4_bytewise_encoding(client):
+    m = _read(client, "FOS_CTRL")
+    assert m.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", m.param_value))[0] == 0
+    one = struct.unpack("<f", struct.pack("<i", 1))[0]
+    m = _set(client, "FOS_CTRL", one, mavlink.MAV_PARAM_TYPE_INT32)
+    assert struct.unpack("<i", struct.pack("<f", m.param_value))[0] == 1
+
+
+@pytest.mark.parametrize("name,value", [("MIS_TAKEOFF_ALT", -3.0), ("FOS_BETA_Z", 1.5),
+                                        ("COM_OF_LOSS_T", NAN), ("FOS_ALPHA", 0.9)])
+def test_out_of_range_param_set_is_refused_with_the_unchanged_value(client, name, value):
+    before = _read(client, name).param_value
+    client.texts.clear()
+    after = _set(client, name, value).param_value
+    assert after == before
+    client.sim_sleep(0.1)
+    assert any(t.startswith("Param refused") for t in client.texts)
+
+
+def test_param_read_by_index_matches_by_name(client):
+    m = _read(client, "COM_OF_LOSS_T")
+    client.mav.mav.param_request_read_send(client.sysid, 1, b"", m.param_index)
+    again = client.wait_type("PARAM_VALUE", lambda x: x.param_index == m.param_index)
+    assert again.param_id == "COM_OF_LOSS_T" and again.param_value == 1.0
+
+
+def test_offboard_is_refused_without_a_setpoint_stream(client):
+    ack = client.set_mode(6)
+    assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert any("no setpoints" in t for t in client.texts)
+    assert client.mode() == LOITER
+
+
+@pytest.mark.parametrize("main,sub", [(4, 4), (1, 0), (7, 0), (9, 9)])
+def test_modes_that_are_not_implemented_are_denied(client, main, sub):
+    ack = client.set_mode(main, sub)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert client.texts
+    assert client.mode() == LOITER
+
+
+def test_set_mode_message_switches_to_posctl(client):
+    client.mav.mav.set_mode_send(client.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, POSCTL)
+    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == POSCTL)
+
+
+def test_takeoff_with_nan_altitude_climbs_to_mis_takeoff_alt(client):
+    _set(client, "MIS_TAKEOFF_ALT", 4.0)
+    client.takeoff()
+    client.sim_sleep(10.0)
+    x, y, z = client.position()
+    assert -z == pytest.approx(4.0, abs=0.1)
+    assert math.hypot(x, y) < 0.05
+    ess = client.wait_type("EXTENDED_SYS_STATE")
+    assert ess.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+    hb = client.wait_type("HEARTBEAT")
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+
+
+def test_disarm_in_flight_is_denied_without_force(client):
+    client.takeoff()
+    ack = client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert client.wait_type("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_land_touches_down_reports_landed_and_disarms(client):
+    client.takeoff()
+    assert client.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, NAN, NAN, NAN, NAN).result == \
+        mavlink.MAV_RESULT_ACCEPTED
+    client.wait_type("EXTENDED_SYS_STATE",
+                     lambda m: m.landed_state == mavlink.MAV_LANDED_STATE_LANDING)
+    client.wait_type("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert client.wait_type("EXTENDED_SYS_STATE").landed_state == \
+        mavlink.MAV_LANDED_STATE_ON_GROUND
+    assert abs(client.position()[2]) < 0.05
+    assert any("Landing detected" in t for t in client.texts)
+
+
+def test_rtl_flies_home_and_lands(client):
+    client.command(mavlink.MAV_CMD_DO_SET_HOME, 1)     # home = here, on the ground
+    client.takeoff()
+    _set(client, "RTL_RETURN_ALT", 4.0)
+    ack = client.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, NAN, NAN, NAN)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    client.mav.mav.command_int_send(client.sysid, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                    mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, NAN,
+                                    473977420 + 270, 85455940, 3.0)    # ~3 m north
+    client.sim_sleep(8.0)
+    x, y, z = client.position()
+    assert (x, y, z) == pytest.approx((3.0, 0.0, -3.0), abs=0.15)
+    assert client.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == \
+        mavlink.MAV_RESULT_ACCEPTED
+    assert client.mode() == RTL
+    client.wait_type("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                     wall=60)
+    x, y, z = client.position()
+    assert math.hypot(x, y) < 0.3 and abs(z) < 0.05
+
+
+def test_setpoint_loss_holds_after_com_of_loss_t_then_lands(client):
+    """COM_OF_LOSS_T = 1 s and COM_OBL_HOLD_T = 3 s of simulated time, whatever the speedup."""
+    client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 20_000)
+    client.takeoff()
+    for _ in range(20):
+        client.setpoint(0.0, 0.0, -2.5)
+        client.pump(0.02)
+    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
+    for _ in range(50):                       # stream for a while in OFFBOARD (50 Hz wall)
+        client.setpoint(1.0, 0.0, -2.5)
+        client.pump(0.02)
+    assert client.mode() == OFFBOARD
+    client.pump(0.05)
+    client.setpoint(1.0, 0.0, -2.5)
+    t_last = client.t                         # the vehicle's time when the last one arrived
+    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LOITER, wall=20)
+    t_hold = client.t
+    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LAND, wall=20)
+    t_land = client.t
+    print(f"hold {t_hold - t_last:.3f} s after the last setpoint, land {t_land - t_hold:.3f} s "
+          "after hold (simulated)")
+    assert t_hold - t_last == pytest.approx(1.0, abs=0.1)
+    assert t_land - t_hold == pytest.approx(3.0, abs=0.1)
+    assert any("Failsafe" in t for t in client.texts)
+    client.wait_type("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                     wall=30)
+
+
+def test_non_finite_setpoint_is_refused_and_last_valid_reference_kept(client):
+    client.takeoff()
+    for _ in range(10):
+        client.setpoint(2.0, 0.0, -2.5)
+        client.pump(0.02)
+    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
+    client.texts.clear()
+    for _ in range(100):
+        client.setpoint(NAN, 0.0, -2.5)               # x used but NaN
+        client.setpoint(2.0, 0.0, 5.0)                # 5 m below the ground
+        client.setpoint(2.0, 0.0, -2.5, mask=1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048)  # accel only
+        client.pump(0.02)
+        client.setpoint(2.0, 0.0, -2.5)               # keep the stream alive
+    assert any("refused" in t for t in client.texts)
+    pt = client.wait_type("POSITION_TARGET_LOCAL_NED")
+    assert (pt.x, pt.y, pt.z) == pytest.approx((2.0, 0.0, -2.5))
+    assert client.mode() == OFFBOARD

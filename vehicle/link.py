@@ -79,8 +79,6 @@ class Link:
             except OSError:
                 # ICMP port-unreachable from an earlier send surfaces here on some systems.
                 return out
-            self.remote = addr
-            self.heard_from = True
             try:
                 msgs = self.parser.parse_buffer(data) or []
             except Exception:   # pymavlink raises on a few malformed inputs even when robust
@@ -88,12 +86,18 @@ class Link:
                 self.parser.buf = bytearray()
                 self.parser.buf_index = 0
                 continue
+            good = 0
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     self.rx_bad += 1
                 else:
-                    self.rx_messages += 1
+                    good += 1
                     out.append(m)
+            self.rx_messages += good
+            if good:
+                # Answer whoever sent the last valid MAVLink: garbage must not steal the link.
+                self.remote = addr
+                self.heard_from = True
 
     def queue(self, frame: bytes) -> None:
         if self.remote is None:

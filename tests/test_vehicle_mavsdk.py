@@ -1,0 +1,81 @@
+"""A real MAVSDK client (the native `mavsdk` package) flies the vehicle like PX4 SITL.
+
+Discover, health, takeoff altitude through the param protocol, arm, takeoff, a 5 m offboard
+square at alpha = 0.6 ending within 10 cm of every corner, land, disarmed; at --speedup 5.
+"""
+import math
+import time
+
+import pytest
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.plugins.action import Action  # noqa: E402
+from mavsdk.plugins.offboard import Offboard, PositionNedYaw  # noqa: E402
+from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+
+ALT = 3.0
+CORNERS = [(5.0, 0.0), (5.0, 5.0), (0.0, 5.0), (0.0, 0.0)]
+
+
+def poll(cond, wall, what):
+    end = time.monotonic() + wall
+    while time.monotonic() < end:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture
+def drone(start_vehicle):
+    v = start_vehicle("--alpha", "0.6", speedup="5", client=False)
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    m.add_any_connection(f"udpin://127.0.0.1:{v.client_port}")
+    system = m.first_autopilot(20.0)
+    assert system is not None, v.log()
+    yield v, system
+    m.destroy()
+
+
+def test_mavsdk_flies_takeoff_offboard_square_and_land(drone):
+    v, system = drone
+    tel, action, offboard = Telemetry(system), Action(system), Offboard(system)
+    poll(tel.health_all_ok, 10, "health_all_ok")
+    action.set_takeoff_altitude(ALT)                       # PARAM_SET MIS_TAKEOFF_ALT
+    assert action.get_takeoff_altitude() == pytest.approx(ALT)
+
+    action.arm()
+    poll(tel.armed, 5, "armed")
+    action.takeoff()
+    poll(lambda: tel.in_air() and -tel.position_velocity_ned().position.down_m > ALT - 0.1,
+         30, "takeoff altitude")
+
+    offboard.set_position_ned(PositionNedYaw(0.0, 0.0, -ALT, 0.0))
+    offboard.start()
+    errors = []
+    for north, east in CORNERS:
+        offboard.set_position_ned(PositionNedYaw(north, east, -ALT, 0.0))
+
+        def settled():
+            pv = tel.position_velocity_ned()
+            p, vel = pv.position, pv.velocity
+            err = math.dist((p.north_m, p.east_m, p.down_m), (north, east, -ALT))
+            speed = math.hypot(vel.north_m_s, vel.east_m_s, vel.down_m_s)
+            return err if err < 0.1 and speed < 0.05 else None
+
+        poll(settled, 30, f"corner ({north}, {east})")
+        time.sleep(0.2)    # one more simulated second at the corner
+        p = tel.position_velocity_ned().position
+        errors.append(math.dist((p.north_m, p.east_m, p.down_m), (north, east, -ALT)))
+    print("corner errors (m):", ", ".join(f"{e:.4f}" for e in errors))
+    assert max(errors) < 0.10
+    assert abs(tel.attitude_euler().yaw_deg) < 2.0
+
+    offboard.stop()
+    action.land()
+    poll(lambda: not tel.armed(), 60, "disarmed after landing")
+    assert not tel.in_air()
+    assert abs(tel.position_velocity_ned().position.down_m) < 0.05
+    assert v.alive()

@@ -70,7 +70,9 @@ class Gains:
     Ours (the paper gives none; values that flew, REFERENCE.md §1): gamma = 0.5,
     delta1 + delta2 = 0.3, k3 = 5 / 10 and k4 = 2 / 5 (positions / attitude); boundary layer
     eps = 0.01 when alpha < 1 and 0.1 at alpha = 1 (None picks by alpha; 0 = pure sign).
-    Twisting: r1 = 3, r2 = 1.5 (positions, m/s^2), r1 = 10, r2 = 5 (attitude, rad/s^2).
+    Twisting: r1 = 0.6, r2 = 0.3 (positions, m/s^2: r2 > 0.2 and r1 - r2 > 0.2, the bound of
+    the paper's 0.2 sin t disturbance), r1 = 15, r2 = 7.5 (attitude, rad/s^2). Larger position
+    gains (1.5..3 in REFERENCE.md) tracked 1.5-3 times worse at alpha = 1 and no better at 0.6.
     """
 
     k1: tuple = (2.0, 2.0, 2.0, 1.2, 1.2, 1.4)
@@ -82,8 +84,8 @@ class Gains:
     delta1: tuple = 0.15
     delta2: tuple = 0.15
     boundary: tuple | None = None
-    r1: tuple = (3.0, 3.0, 3.0, 10.0, 10.0, 10.0)
-    r2: tuple = (1.5, 1.5, 1.5, 5.0, 5.0, 5.0)
+    r1: tuple = (0.6, 0.6, 0.6, 15.0, 15.0, 15.0)
+    r2: tuple = (0.3, 0.3, 0.3, 7.5, 7.5, 7.5)
 
     def __post_init__(self):
         checks = {"k1": (0, 1e4, True), "k2": (0, 1e4, True), "k3": (0, 1e4, False),
@@ -162,9 +164,10 @@ class Shaping:
     position_omega (rad/s), position_zeta: the setpoint filter xi'' = w^2 (c - xi) - 2 z w xi'
     (classical; c the speed-limited setpoint). Attitude: the fractional filter
     D^a xi1 = xi2, D^a xi2 = w^2 (r - xi1) - 2 z w xi2 (REFERENCE.md §1) on the references
-    from eqs. (4)-(5) and on yaw; attitude_omega (rad/s^alpha; None = 20 if
-    alpha < 1 else 50, the values that flew; 100 breaks the explicit integrator at alpha = 0.6),
-    attitude_zeta.
+    from eqs. (4)-(5); attitude_omega (rad/s^alpha; None = 50 for FO-SMC at alpha = 1, else 20:
+    the values that flew; 100 breaks the explicit integrator at alpha = 0.6; the twisting
+    law's switching attitude references through w = 50 saturated the mixer at alpha = 1 and
+    lost the vehicle), attitude_zeta.
     """
 
     position_omega: float = 3.0
@@ -181,9 +184,9 @@ class Shaping:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
                 raise ValueError(f"shaping.{f.name}={v!r} is outside the accepted range (0, {hi}]")
 
-    def packed(self, alpha: float) -> np.ndarray:
+    def packed(self, alpha: float, controller: str = "fosmc") -> np.ndarray:
         wa = self.attitude_omega if self.attitude_omega is not None else (
-            20.0 if alpha < 1 else 50.0)
+            50.0 if (alpha == 1 and controller == "fosmc") else 20.0)
         return np.array([self.position_omega, self.position_zeta, wa, self.attitude_zeta])
 
 

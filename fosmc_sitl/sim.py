@@ -626,7 +626,7 @@ class ClosedLoop:
         self._VP = c.plant_params.packed()
         self._G = c.gains.packed(c.alpha)
         self._L = c.limits.packed(4.0 * c.vehicle.max_motor_thrust)
-        self._S = c.shaping.packed(c.alpha)
+        self._S = c.shaping.packed(c.alpha, c.controller)
         self._D = c.disturbances.packed()
         self._I[I_CTRL] = CONTROLLERS.index(c.controller)
         self._I[I_SURF] = SURFACES.index(c.surface)

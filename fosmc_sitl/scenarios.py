@@ -1,0 +1,94 @@
+"""The paper's two scenarios, run headless on the ClosedLoop, with their metrics.
+
+hover (§7.1): take off from rest on the ground at the origin to z_d = 1.25 m (a step at t = 0,
+as in the paper) and hold; 0.2 sin(t - t0) m/s^2 disturbances enter x at 10 s, y at 15 s and
+z at 20 s. spiral (§7.2): x_d = sin(0.15 t), y_d = 2 cos(0.2 t), z_d = 1.5 + 0.1 t from rest
+at the origin (see references.spiral_trajectory for why not 1.5 t).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .metrics import AXES, INPUTS, input_metrics, tracking_metrics
+from .model import Disturbance, Disturbances
+from .references import hover_trajectory, spiral_trajectory
+from .sim import REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
+
+__all__ = ["SCENARIOS", "ScenarioResult", "run_scenario", "hover_disturbances"]
+
+SCENARIOS = ("hover", "spiral")
+DEFAULT_DURATION = {"hover": 30.0, "spiral": 60.0}
+# Settling bands: 1 cm and 0.01 rad.
+_BAND = {"x": 0.01, "y": 0.01, "z": 0.01, "phi": 0.01, "theta": 0.01, "psi": 0.01}
+
+
+def hover_disturbances(amplitude=0.2, starts=(10.0, 15.0, 20.0)) -> Disturbances:
+    """amplitude sin(t - t0) in x, y, z from t0 = starts (s), zero at onset."""
+    terms = [Disturbance("sinusoid", amplitude, 1.0, -t0, start=t0) for t0 in starts]
+    return Disturbances(x=(terms[0],), y=(terms[1],), z=(terms[2],))
+
+
+@dataclass
+class ScenarioResult:
+    """A logged run: log (steps, len(REC_COLUMNS)), its status and the config flown."""
+
+    scenario: str
+    config: LoopConfig
+    status: ExitStatus
+    log: np.ndarray
+
+    def column(self, name: str) -> np.ndarray:
+        return self.log[:, REC_COLUMNS.index(name)]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.column("t")
+
+    def error(self, axis: str) -> np.ndarray:
+        """Tracking error q - q_d of one axis."""
+        return self.column(axis) - self.column(axis + "_d")
+
+    def metrics(self, late_from: float | None = None) -> dict:
+        """{"metrics": {AXIS: ...}, "inputs": {INPUT: ...}, "final": {AXIS: value}} over
+        t >= late_from (all of the run when None)."""
+        sel = slice(None) if late_from is None else self.t >= late_from
+        t = self.t[sel]
+        if t.size < 2:
+            raise ValueError(f"late_from={late_from!r} s leaves fewer than 2 samples of a "
+                             f"{self.t[-1] if self.t.size else 0.0:.3g} s run")
+        out = {"metrics": {}, "inputs": {}, "final": {}}
+        for ax in AXES:
+            out["metrics"][ax] = tracking_metrics(t, self.error(ax)[sel], _BAND[ax])
+            out["final"][ax] = float(self.column(ax)[-1])
+        for name, col in zip(INPUTS, ("u_mu", "u_phi", "u_theta", "u_psi")):
+            out["inputs"][name] = input_metrics(t, self.column(col)[sel])
+        return out
+
+
+def run_scenario(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
+                 surface: str = "corrected", duration: float | None = None,
+                 dt: float = 1e-3, **config) -> ScenarioResult:
+    """Fly `scenario` ("hover" or "spiral") and return the log. Extra keyword arguments go to
+    LoopConfig (e.g. gains=..., ground=False); hover gets its disturbances unless given."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario={scenario!r} is not one of {SCENARIOS}")
+    duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
+    n = int(round(duration / dt))
+    if n < 2:
+        raise ValueError(f"duration={duration!r} s is shorter than two steps of dt={dt!r} s")
+    if scenario == "hover":
+        config.setdefault("disturbances", hover_disturbances())
+        traj = hover_trajectory(1.25)
+    else:
+        traj = spiral_trajectory()
+    config.setdefault("horizon", max(duration, dt) * 1.001)
+    cfg = LoopConfig(alpha=alpha, dt=dt, controller=controller, surface=surface, **config)
+    loop = ClosedLoop(cfg)
+    loop.reset(position=(0.0, 0.0, 0.0), yaw=0.0)
+    loop.set_trajectory(traj)
+    loop.armed = True
+    status, log = loop.run(n)
+    return ScenarioResult(scenario, dataclasses.replace(cfg), status, log)

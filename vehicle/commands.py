@@ -2,8 +2,8 @@
 
 Other modules register a handler per MAV_CMD id; a handler gets a decoded `Command` and returns
 a `Result` (MAV_RESULT plus an optional reason, which goes out as a STATUSTEXT just before the
-ACK, as PX4 does). Commands nobody registered are answered UNSUPPORTED; a handler that raises
-is answered FAILED. Commands addressed to another system or component get no answer at all.
+ACK, as PX4 does). Commands nobody registered are answered UNSUPPORTED, commands with an
+infinite parameter DENIED (NaN is MAVLink's "not set"); a handler that raises is answered FAILED. Commands addressed to another system or component get no answer at all.
 """
 from __future__ import annotations
 
@@ -112,8 +112,13 @@ class CommandService:
 
     def _run(self, cmd: Command) -> None:
         handler = self._handlers.get(cmd.id)
+        params = (cmd.p1, cmd.p2, cmd.p3, cmd.p4, cmd.p5, cmd.p6, cmd.p7)
+        infinite = [i + 1 for i, v in enumerate(params) if math.isinf(v)]
         if handler is None:
             result = unsupported()
+        elif infinite:
+            # NaN means "not set" in MAVLink commands; an infinity is never a valid value.
+            result = denied(f"Command {cmd.id}: param{infinite[0]} is infinite")
         else:
             try:
                 result = handler(cmd)

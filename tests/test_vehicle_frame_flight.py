@@ -1,0 +1,76 @@
+"""Frame conventions end to end: fly north, east, up, yaw east, then forward in the body frame,
+and check where LOCAL_POSITION_NED, GLOBAL_POSITION_INT and ATTITUDE say the vehicle ended.
+
+Inside, the science flies the paper's ENU/FLU frame; only vehicle/frames.py converts. A sign or
+axis swap anywhere would end the vehicle in the wrong place here.
+"""
+import math
+
+import pytest
+
+from conftest import OFFBOARD, mavlink
+
+HOME_LAT, HOME_LON, HOME_ALT = 47.397742, 8.545594, 488.0
+M_PER_DEG_LAT = 6371000.0 * math.pi / 180.0
+BODY_VELOCITY_YAWRATE = 1479     # MAVSDK's set_velocity_body type_mask
+
+
+def fly_to(client, x, y, z, yaw, sim_seconds=10.0):
+    """Stream a LOCAL_NED position+yaw setpoint for `sim_seconds` of simulated time."""
+    end = client.t + sim_seconds
+    while client.t < end:
+        client.setpoint(x, y, z, yaw)
+        client.pump(0.02)
+
+
+def test_north_east_up_and_yaw_east_end_where_they_should(client):
+    client.takeoff()
+    for _ in range(10):
+        client.setpoint(0.0, 0.0, -2.5, 0.0)
+        client.pump(0.02)
+    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
+
+    fly_to(client, 4.0, 0.0, -2.5, 0.0)                       # north
+    p = client.wait_type("LOCAL_POSITION_NED")
+    assert (p.x, p.y, p.z) == pytest.approx((4.0, 0.0, -2.5), abs=0.05)
+    g = client.wait_type("GLOBAL_POSITION_INT")
+    assert (g.lat / 1e7 - HOME_LAT) * M_PER_DEG_LAT == pytest.approx(4.0, abs=0.05)
+    assert g.lon / 1e7 == pytest.approx(HOME_LON, abs=2e-7)
+
+    fly_to(client, 4.0, 3.0, -2.5, 0.0)                       # east
+    p = client.wait_type("LOCAL_POSITION_NED")
+    assert (p.x, p.y) == pytest.approx((4.0, 3.0), abs=0.05)
+    g = client.wait_type("GLOBAL_POSITION_INT")
+    east = (g.lon / 1e7 - HOME_LON) * M_PER_DEG_LAT * math.cos(math.radians(HOME_LAT))
+    assert east == pytest.approx(3.0, abs=0.05)
+
+    fly_to(client, 4.0, 3.0, -5.0, 0.0)                       # up
+    p = client.wait_type("LOCAL_POSITION_NED")
+    assert p.z == pytest.approx(-5.0, abs=0.05)
+    g = client.wait_type("GLOBAL_POSITION_INT")
+    assert g.relative_alt == pytest.approx(5000, abs=50)
+    assert g.alt == pytest.approx((HOME_ALT + 5.0) * 1000, abs=50)
+
+    fly_to(client, 4.0, 3.0, -5.0, math.pi / 2)               # yaw east
+    a = client.wait_type("ATTITUDE")
+    assert a.yaw == pytest.approx(math.pi / 2, abs=0.02)
+    assert abs(a.roll) < 0.02 and abs(a.pitch) < 0.02
+    g = client.wait_type("GLOBAL_POSITION_INT")
+    assert g.hdg == pytest.approx(9000, abs=100)
+    p = client.wait_type("LOCAL_POSITION_NED")
+    assert (p.x, p.y, p.z) == pytest.approx((4.0, 3.0, -5.0), abs=0.05)
+
+    # Forward at 1 m/s in the body frame for 2 s while facing east: 2 m further east.
+    end = client.t + 2.0
+    while client.t < end:
+        client.setpoint(vx=1.0, mask=BODY_VELOCITY_YAWRATE, frame=mavlink.MAV_FRAME_BODY_NED)
+        client.pump(0.02)
+    end = client.t + 8.0
+    while client.t < end:
+        client.setpoint(vx=0.0, mask=BODY_VELOCITY_YAWRATE, frame=mavlink.MAV_FRAME_BODY_NED)
+        client.pump(0.02)
+    p = client.wait_type("LOCAL_POSITION_NED")
+    assert p.x == pytest.approx(4.0, abs=0.1)
+    assert p.y == pytest.approx(5.0, abs=0.3)
+    assert p.z == pytest.approx(-5.0, abs=0.1)
+    assert client.wait_type("HEARTBEAT").custom_mode == OFFBOARD

@@ -119,7 +119,10 @@ L_TILT, L_FLOOR, L_TMAX, L_VXY, L_VZ, L_YAWRATE, L_DIVERGE = range(7)
 class Limits:
     """Safety limits of the onboard loop.
 
-    max_tilt (rad) bounds the attitude references; min_lift (m/s^2) is the floor on u_z1 + g
+    max_tilt (rad) bounds the attitude references (the vehicle's tilt exceeds it only by the
+    attitude filter's overshoot and tracking error: 16.0 deg at a 15 deg limit in a hard
+    transient at alpha = 1); while a limit is active the surface's I^(2-a) g term of that
+    channel is held (anti-windup). min_lift (m/s^2) is the floor on u_z1 + g
     (keeps the extraction (4)-(5) defined and the vehicle upright); max_thrust (N, None = all
     motors at full) caps u_mu; max_speed_xy / max_speed_z (m/s) and max_yaw_rate (rad/s) limit
     how fast a setpoint is approached; divergence (m or rad) ends a run as DIVERGED.

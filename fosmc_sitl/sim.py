@@ -294,6 +294,8 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
                 extract_attitude(v[0], v[1], v[2], refs[0, 5], m_c, g_c, L, ext)
                 for j in range(6):
                     aux[j] = ext[j]
+                for j in range(3):
+                    cm[3, j] = 0.0 if abs(ext[3 + j] - v[j]) <= 1e-9 * (1.0 + abs(v[j])) else 1.0
                 att_in[0] = ext[1]
                 att_in[1] = ext[2]
                 if fresh:
@@ -318,8 +320,9 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
             else:
                 Ig = baseI[6 + i] + c0I * g
                 Ie2 = baseI[i] + c0I * e2
-            # I^(2-a) g = integral of I^(1-a) g (semigroup), trapezoid in time
-            if not fresh:
+            # I^(2-a) g = integral of I^(1-a) g (semigroup), trapezoid in time; held while
+            # the channel's output is limited (tilt, lift floor, max thrust): anti-windup
+            if not fresh and cm[3, i] == 0.0:
                 cm[0, i] += 0.5 * h * (cm[1, i] + Ig)
             cm[1, i] = Ig
             s = Ie2 + cm[0, i]
@@ -607,7 +610,7 @@ class ClosedLoop:
         self._zc, self._Zc, self._pw = np.zeros(6), np.zeros(6), np.zeros(6)
         self._qprev = np.zeros(6)
         self._fa, self._fp = np.zeros((6, 4)), np.zeros((2, 4))
-        self._cm = np.zeros((3, 6))
+        self._cm = np.zeros((4, 6))
         self._act = np.zeros((5, 4))
         self._sp = np.zeros(11)
         self._sv = np.zeros(6)

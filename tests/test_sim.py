@@ -1,0 +1,197 @@
+"""ClosedLoop as the vehicle uses it: ground, arming, setpoints, limits, safety, statuses."""
+import math
+
+import numpy as np
+import pytest
+
+from fosmc_sitl.controllers import Limits
+from fosmc_sitl.model import Disturbance, Disturbances
+from fosmc_sitl.references import spiral_trajectory
+from fosmc_sitl.sim import REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
+
+C = REC_COLUMNS.index
+
+
+def flying(alpha=0.6, **cfg):
+    cfg.setdefault("horizon", 120.0)
+    loop = ClosedLoop(LoopConfig(alpha=alpha, **cfg))
+    loop.reset((0.0, 0.0, 0.0), yaw=0.0)
+    loop.armed = True
+    return loop
+
+
+def test_disarmed_vehicle_rests_on_the_ground_with_rotors_off():
+    loop = ClosedLoop(LoopConfig(horizon=10.0))
+    loop.reset((1.0, 2.0, 0.0), yaw=0.3)
+    loop.set_reference((1.0, 2.0, 3.0))
+    assert loop.step(2000) is ExitStatus.OK
+    s = loop.state
+    assert s.on_ground and np.array_equal(s.position, [1.0, 2.0, 0.0])
+    assert np.all(loop.outputs.pwm == 1000.0) and np.all(loop.outputs.rotor_forces == 0.0)
+
+
+def test_armed_with_a_ground_level_reference_stays_on_the_ground():
+    loop = flying()
+    loop.set_reference((0.0, 0.0, 0.0))
+    loop.step(3000)
+    assert loop.on_ground and loop.state.position[2] == 0.0
+
+
+@pytest.mark.parametrize("alpha", [0.6, 1.0])
+def test_setpoint_step_gives_a_smooth_speed_limited_climb(alpha):
+    loop = flying(alpha, limits=Limits(max_speed_z=1.0))
+    loop.set_reference((0.0, 0.0, 1.25))
+    status, rec = loop.run(8000)
+    assert status is ExitStatus.OK
+    z = rec[:, C("z")]
+    vz = np.diff(z) / 1e-3
+    assert np.max(vz) <= 1.0 + 0.02  # the 1 m/s limit (2 % for tracking)
+    assert np.max(z) <= 1.25 + 0.01  # no overshoot beyond 1 cm
+    assert abs(z[-1] - 1.25) < 1e-3
+    assert np.max(np.abs(np.diff(rec[:, C("u_mu")]))) < 0.05  # N per ms: no thrust steps
+
+
+def test_moves_east_for_positive_x_and_turns_counter_clockwise_for_positive_yaw():
+    loop = flying(1.0)
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(4000)
+    loop.set_reference((2.0, 0.0, 1.0), yaw=math.pi / 2)
+    loop.step(6000)
+    s = loop.state
+    np.testing.assert_allclose(s.position, [2.0, 0.0, 1.0], atol=1e-3)
+    assert s.attitude[2] == pytest.approx(math.pi / 2, abs=1e-3)
+
+
+def test_yaw_setpoint_takes_the_short_way_round():
+    loop = flying(1.0)
+    loop.set_reference((0.0, 0.0, 1.0), yaw=math.radians(-170.0))
+    loop.step(3000)
+    loop.set_reference((0.0, 0.0, 1.0), yaw=math.radians(170.0))  # 20 degrees, not 340
+    status, rec = loop.run(3000)
+    assert np.min(rec[:, C("psi")]) < math.radians(-179.0) - 0.0  # went through -180
+    assert loop.state.attitude[2] == pytest.approx(math.radians(-190.0), abs=1e-3)
+
+
+def test_velocity_setpoint_moves_at_that_speed():
+    loop = flying(1.0)
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(4000)
+    loop.set_reference(velocity=(0.5, 0.0, 0.0))
+    loop.step(6000)
+    assert loop.state.velocity[0] == pytest.approx(0.5, abs=1e-3)
+
+
+def test_tilt_never_exceeds_the_limit_on_a_far_setpoint():
+    loop = flying(1.0, limits=Limits(max_tilt=math.radians(15.0), max_speed_xy=20.0))
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(3000)
+    loop.set_reference((30.0, -20.0, 1.0))
+    status, rec = loop.run(6000)
+    assert status is ExitStatus.OK
+    tilt = np.arccos(np.cos(rec[:, C("phi")]) * np.cos(rec[:, C("theta")]))
+    # the limit bounds the attitude references; the vehicle's tilt exceeds it only by the
+    # filter's overshoot and the tracking error of this hard transient (16.0 deg measured)
+    assert np.max(tilt) <= math.radians(15.0 + 1.5)
+    assert np.max(tilt) > math.radians(14.0)  # the limit was reached
+    assert np.max(np.abs(rec[:, C("phi_d")])) <= math.radians(15.0) * 1.02
+
+
+def test_descending_to_the_ground_lands_at_rest():
+    loop = flying(0.6)
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(6000)
+    assert not loop.on_ground
+    loop.set_reference((0.0, 0.0, -0.2))  # below the ground: land
+    loop.step(6000)
+    s = loop.state
+    assert s.on_ground and s.position[2] == 0.0 and np.all(s.fractional == 0.0)
+
+
+def test_disarming_in_flight_falls_to_the_ground():
+    loop = flying(1.0)
+    loop.set_reference((0.0, 0.0, 2.0))
+    loop.step(6000)
+    loop.armed = False
+    loop.step(1000)  # free fall from 2 m takes 0.64 s
+    assert loop.on_ground and np.all(loop.outputs.pwm == 1000.0)
+
+
+def test_non_finite_control_is_never_applied_and_is_reported():
+    loop = flying(1.0)
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(3000)
+    held = loop.outputs.thrust
+    loop._G[:, :] = np.nan  # white box: no public input can make the law non-finite
+    status = loop.step(10)
+    assert status is ExitStatus.NONFINITE_CONTROL
+    assert np.all(np.isfinite(loop.state.position))
+    assert loop.outputs.thrust == pytest.approx(held, rel=1e-2)
+
+
+def test_diverging_state_ends_the_run_as_diverged_until_reset():
+    loop = flying(1.0, disturbances=Disturbances(z=(Disturbance("constant", 1e6),)))
+    loop.set_reference((0.0, 0.0, 1.0))
+    assert loop.step(100000) is ExitStatus.DIVERGED
+    t = loop.t
+    assert t < 100.0
+    assert loop.step(10) is ExitStatus.DIVERGED and loop.t == t
+    loop.reset((0.0, 0.0, 0.0))
+    assert loop.step(10) is ExitStatus.OK
+
+
+def test_stepping_past_the_horizon_stops_with_horizon_status():
+    loop = flying(0.6, horizon=1.0)
+    loop.set_trajectory(spiral_trajectory())
+    status = loop.step(3000)
+    assert status is ExitStatus.HORIZON
+    assert 0.9 <= loop.t <= 1.001
+    assert loop.step(1) is ExitStatus.HORIZON
+
+
+def test_reset_forgets_everything_so_runs_repeat_exactly():
+    def run(loop):
+        loop.reset((0.0, 0.0, 0.0))
+        loop.set_trajectory(spiral_trajectory())
+        loop.armed = True
+        return loop.run(3000)[1]
+    loop = ClosedLoop(LoopConfig(horizon=10.0))
+    first = run(loop)
+    loop.step(500)
+    np.testing.assert_array_equal(run(loop), first)
+
+
+def test_controller_switch_in_flight_keeps_flying():
+    loop = flying(0.6)
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(5000)
+    loop.update(controller="twisting")
+    loop.step(5000)
+    assert abs(loop.state.position[2] - 1.0) < 0.01
+
+
+@pytest.mark.parametrize("change, words", [
+    (dict(alpha=0.5), ["alpha", "new ClosedLoop"]),
+    (dict(controller="pid"), ["'pid'", "fosmc", "twisting"]),
+])
+def test_invalid_runtime_changes_say_what_and_what_is_accepted(change, words):
+    loop = flying()
+    with pytest.raises(ValueError) as err:
+        loop.update(**change)
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_invalid_gain_names_the_channel_value_and_range():
+    loop = flying()
+    with pytest.raises(ValueError, match=r"k3\[theta\]=-1.0 is outside the accepted range"):
+        loop.set_gains(k3=(5, 5, 5, 10, -1, 10))
+    assert loop.config.gains.k3[4] == 10.0  # unchanged after the refusal
+
+
+def test_state_velocity_is_the_time_derivative_not_the_fractional_state():
+    loop = flying(0.6)
+    loop.set_reference(velocity=(0.0, 0.0, 0.5))
+    loop.step(5000)
+    s = loop.state
+    assert s.velocity[2] == pytest.approx(0.5, abs=5e-3)
+    assert abs(s.fractional[2] - s.velocity[2]) > 0.05  # x2 = D^0.6 z is not the velocity

@@ -59,7 +59,7 @@ __all__ = ["LoopConfig", "ClosedLoop", "ExitStatus", "VehicleState", "Outputs", 
 class ExitStatus(Enum):
     """How a call to ClosedLoop.step ended; `.value` is the message a user reads."""
 
-    OK = "ok"
+    OK = "the run completed"
     DIVERGED = "the state diverged (non-finite or beyond limits.divergence); reset() to fly again"
     HORIZON = ("a fractional history reached LoopConfig.horizon; use a longer horizon or "
                "reset()")

@@ -1,0 +1,93 @@
+"""Scenario runner, metrics and the fosmc-sim command line (its JSON is a contract)."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from fosmc_sitl.cli import main
+from fosmc_sitl.metrics import input_metrics, settling_time, tracking_metrics
+from fosmc_sitl.references import spiral_trajectory
+from fosmc_sitl.scenarios import hover_disturbances, run_scenario
+
+AXES = ["x", "y", "z", "phi", "theta", "psi"]
+INPUTS = ["u_mu", "u_phi", "u_theta", "u_psi"]
+
+
+def test_tracking_metrics_of_a_known_error():
+    t = np.arange(0.0, 10.0, 1e-3)
+    e = np.where(t < 4.0, 0.5, 0.001)
+    m = tracking_metrics(t, e, band=0.01)
+    assert m["max_error"] == 0.5
+    assert m["iae"] == pytest.approx(0.5 * 4.0 + 0.001 * 6.0, rel=1e-3)
+    assert m["rmse"] == pytest.approx(math.sqrt((0.25 * 4 + 1e-6 * 6) / 10), rel=1e-3)
+    assert m["itae"] == pytest.approx(0.5 * 8.0 + 0.001 * (50 - 8) / 1, rel=1e-3)
+    assert m["settling_time"] == pytest.approx(4.0)
+
+
+def test_settling_time_is_none_when_the_error_ends_outside_the_band():
+    t = np.linspace(0, 1, 11)
+    assert settling_time(t, np.ones(11), 0.1) is None
+
+
+def test_input_metrics_of_a_sine_and_a_square_wave():
+    t = np.arange(0.0, 10.0, 1e-3)
+    slow = input_metrics(t, 2.0 + np.sin(2 * np.pi * 1.0 * t))
+    fast = input_metrics(t, np.sign(np.sin(2 * np.pi * 50.0 * t)))
+    assert slow["tv"] == pytest.approx(4 * 10, rel=1e-3)  # 4 amplitudes per period
+    assert slow["energy"] == pytest.approx((4 + 0.5) * 10, rel=1e-3)
+    assert slow["hf_share"] < 1e-6 and fast["hf_share"] > 0.99
+
+
+def test_hover_disturbances_start_at_zero_at_their_onset():
+    D = hover_disturbances().packed()
+    assert D[0, 0, 3] == -10.0 and D[1, 0, 4] == 15.0 and D[2, 0, 4] == 20.0
+
+
+def test_spiral_reference_is_the_flyable_reading():
+    tr = spiral_trajectory()
+    t = np.array([0.0, 10.0, 60.0])
+    np.testing.assert_allclose(tr.position(t)[:, 0], np.sin(0.15 * t))
+    np.testing.assert_allclose(tr.position(t)[:, 1], 2 * np.cos(0.2 * t), atol=1e-12)
+    np.testing.assert_allclose(tr.position(t)[:, 2], 1.5 + 0.1 * t)
+
+
+def test_late_from_restricts_the_metrics_window():
+    r = run_scenario("hover", alpha=1.0, duration=12.0)
+    whole, late = r.metrics(), r.metrics(late_from=10.0)
+    assert late["metrics"]["z"]["max_error"] < 0.01 < whole["metrics"]["z"]["max_error"]
+    with pytest.raises(ValueError, match="late_from=50.0"):
+        r.metrics(late_from=50.0)
+
+
+def test_cli_json_has_the_documented_schema(capsys):
+    rc = main(["spiral", "--alpha", "1", "--duration", "25", "--late-from", "20", "--json"])
+    assert rc == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert set(obj) == {"scenario", "controller", "surface", "alpha", "dt", "duration",
+                        "late_from", "exit_status", "metrics", "inputs", "final"}
+    assert (obj["scenario"], obj["controller"], obj["surface"]) == ("spiral", "fosmc",
+                                                                    "corrected")
+    assert obj["alpha"] == 1.0 and obj["dt"] == 1e-3 and obj["duration"] == 25.0
+    assert obj["late_from"] == 20.0 and obj["exit_status"] == "OK"
+    assert list(obj["metrics"]) == AXES and list(obj["final"]) == AXES
+    for ax in AXES:
+        assert set(obj["metrics"][ax]) == {"rmse", "iae", "itae", "max_error", "settling_time"}
+    assert list(obj["inputs"]) == INPUTS
+    for name in INPUTS:
+        assert set(obj["inputs"][name]) == {"tv", "energy", "hf_share"}
+    assert obj["metrics"]["y"]["rmse"] < 0.01
+    assert obj["final"]["z"] == pytest.approx(1.5 + 0.1 * 25.0, abs=0.01)
+
+
+def test_cli_table_and_plot(tmp_path, capsys):
+    png = tmp_path / "hover.png"
+    rc = main(["hover", "--alpha", "0.6", "--duration", "8", "--compare", "--plot", str(png)])
+    out = capsys.readouterr().out
+    assert rc == 0 and "fosmc" in out and "twisting" in out and "settling_time" in out
+    assert png.stat().st_size > 20000
+
+
+def test_cli_rejects_an_invalid_order_with_the_accepted_range(capsys):
+    assert main(["hover", "--alpha", "1.5"]) == 2
+    assert "0 < alpha <= 1" in capsys.readouterr().err

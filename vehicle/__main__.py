@@ -81,8 +81,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--surface", choices=("corrected", "printed"), default="corrected",
                     help="FO-SMC sliding surface (the printed eq. 14 cannot take off)")
     ap.add_argument("--dt", type=float, default=1e-3, help="control period, s")
-    ap.add_argument("--tick", type=float, default=0.01,
-                    help="simulated seconds per loop iteration (link and telemetry granularity)")
+    ap.add_argument("--tick", type=float, default=None,
+                    help="simulated seconds per loop iteration, the link and telemetry "
+                         "granularity (default: about 1 ms of wall time, 1 control period at "
+                         "--speedup 1 up to 10 ms from --speedup 10)")
     ap.add_argument("--home", type=_home, default=",".join(str(v) for v in PX4_HOME), metavar="LAT,LON,ALT",
                     help="home and local origin: degrees, degrees, metres AMSL")
     ap.add_argument("--bind", default="127.0.0.1",

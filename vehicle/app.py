@@ -1,6 +1,7 @@
 """One simulated vehicle: the modules wired over one connection, and the loop that paces them.
 
-Each tick (default 10 ms of simulated time, 10 control periods at 1 kHz):
+Each tick (a whole number of control periods: about 1 ms of wall time, at most 10 ms of
+simulated time, so 1 ms at --speedup 1 and 10 ms from --speedup 10 and at max):
 
     receive and dispatch everything waiting   (link -> commands, params, offboard, commander)
     commander.update(state) -> Reference       (modes, failsafes, landed detection)
@@ -45,7 +46,7 @@ class VehicleOptions:
     speedup: float | None = 1.0          # None: as fast as possible
     alpha: float = 0.6
     dt: float = 1e-3                     # s, control period
-    tick: float = 0.01                   # s of simulated time per loop iteration
+    tick: float | None = None            # s of simulated time per iteration; None: auto
     controller: str = "fosmc"
     surface: str = "corrected"
     home: tuple[float, float, float] = PX4_HOME
@@ -116,10 +117,7 @@ class Vehicle:
                            surface=opts.surface)
         self.plant.reset((0.0, 0.0, 0.0), 0.0)
         self.plant.armed = False
-        if not math.isclose(round(opts.tick / opts.dt) * opts.dt, opts.tick, rel_tol=1e-9):
-            raise ValueError(f"tick {opts.tick} s must be a whole number of control periods "
-                             f"({opts.dt} s)")
-        self.tick_steps = max(1, round(opts.tick / opts.dt))
+        self.tick_steps = tick_steps(opts)
         self.clock = SimClock(opts.dt, opts.speedup)
         self.state: VehicleState = self.plant.state()
         self.commands = CommandService(self.conn)
@@ -173,7 +171,7 @@ class Vehicle:
         log.info("sysid %d ready after %.2f s (first heartbeat at %.3f s); speedup %s",
                  self.opts.sysid, self.ready_s, self.first_heartbeat_s,
                  "max" if clock.speedup is None else f"{clock.speedup:g}")
-        clock._anchor_wall = clock._wall()   # simulated time starts now
+        clock.start()
         self.telemetry.update()
         conn.flush()
         while not self._stop.is_set():
@@ -185,6 +183,11 @@ class Vehicle:
                 conn.poll()
                 conn.flush()
                 budget = clock.wait_budget(clock.steps + tick)
+            lag = clock.check_lag(clock.steps + tick)     # how late this tick is released
+            if lag is not None:
+                self.report(mavlink.MAV_SEVERITY_WARNING,
+                            f"SIM cannot keep up: {lag.lag:.2f}s behind, "
+                            f"{lag.achieved:.1f}x of {clock.speedup:g}x")
             conn.poll()
             ref = self.commander.update(self.state, dt_tick)
             self.plant.set_reference(ref)
@@ -197,11 +200,6 @@ class Vehicle:
             conn.flush()
             if self._flight_log is not None and clock.t >= self._next_log:
                 self._log_row()
-            lag = clock.check_lag()
-            if lag is not None:
-                self.report(mavlink.MAV_SEVERITY_WARNING,
-                            f"SIM cannot keep up: {lag.lag:.2f}s behind, "
-                            f"{lag.achieved:.1f}x of {clock.speedup:g}x")
         self.close()
 
     def _plant_status(self, status) -> None:
@@ -227,12 +225,32 @@ class Vehicle:
 
     def close(self) -> None:
         c = self.clock
-        log.info("stopped at t=%.2f s sim; pacing: worst lead %.4f s, worst lag %.4f s; "
+        log.info("stopped at t=%.2f s sim; pacing: worst lead %.4f s, worst lag %.4f s, "
+                 "%d of %d ticks released more than one control period off; "
                  "%d bad frames, %d handler errors", c.t, c.worst_lead, c.worst_lag,
+                 c.off_by_more_than_dt, c.releases,
                  sum(lk.rx_bad for lk in self.conn.links), self.conn.handler_errors)
         self.conn.close()
         if self._flight_log is not None:
             self._flight_file.close()
+
+
+def tick_steps(opts: VehicleOptions) -> int:
+    """Control periods per loop iteration: about 1 ms of wall time, between 1 period and 10 ms.
+
+    Short ticks keep simulated time close to speedup x wall time; 10 ms is enough for every
+    stream (ATTITUDE at 100 Hz) and keeps the per-iteration cost small at high speedups.
+    """
+    if opts.tick is not None:
+        n = round(opts.tick / opts.dt)
+        if n < 1 or not math.isclose(n * opts.dt, opts.tick, rel_tol=1e-9):
+            raise ValueError(f"tick {opts.tick} s must be a whole number (>= 1) of control "
+                             f"periods ({opts.dt} s)")
+        return n
+    longest = max(1, round(0.01 / opts.dt))
+    if opts.speedup is None:
+        return longest
+    return max(1, min(longest, round(opts.speedup * 1e-3 / opts.dt)))
 
 
 def install_signal_handlers(vehicle: Vehicle) -> None:

@@ -54,8 +54,10 @@ class SimClock:
         self.unix_at_boot = time.time()
         self._anchor_wall = wall()
         self._anchor_steps = 0
-        self.worst_lead = 0.0   # s of sim time ahead of speedup*wall seen at release points
-        self.worst_lag = 0.0    # s of sim time behind, while keeping up (below max_lag)
+        self.worst_lead = 0.0   # s of sim time ahead of speedup*wall at release points
+        self.worst_lag = 0.0    # s of sim time behind there, while keeping up (below max_lag)
+        self.releases = 0
+        self.off_by_more_than_dt = 0   # releases further than one control period from ideal
 
     @property
     def t(self) -> float:
@@ -75,6 +77,11 @@ class SimClock:
         """Wall-clock Unix time at boot plus simulated time: SYSTEM_TIME's view of 'now'."""
         return int(self.unix_at_boot * 1e6) + self.time_usec
 
+    def start(self) -> None:
+        """Simulated time `steps` is due now: pacing counts from here."""
+        self._anchor_wall = self._wall()
+        self._anchor_steps = self.steps
+
     def advance(self, n_steps: int) -> None:
         self.steps += n_steps
 
@@ -90,20 +97,24 @@ class SimClock:
             return 0.0
         return self.release_wall_time(steps) - self._wall()
 
-    def check_lag(self) -> LagReport | None:
-        """Call once per released tick: records the pacing error, reports falling behind."""
+    def check_lag(self, steps: int) -> LagReport | None:
+        """Call when the tick ending at `steps` is released: records how far simulated time is
+        from speedup x wall time there, and reports (then re-anchors) when it fell behind."""
         if self.speedup is None:
             return None
         wall = self._wall()
         ideal_steps = self._anchor_steps + (wall - self._anchor_wall) * self.speedup / self.dt
-        lag = (ideal_steps - self.steps) * self.dt
+        lag = (ideal_steps - steps) * self.dt
+        self.releases += 1
+        if abs(lag) > self.dt:
+            self.off_by_more_than_dt += 1
         if lag <= self.max_lag:
             self.worst_lag = max(self.worst_lag, lag)
             self.worst_lead = max(self.worst_lead, -lag)
             return None
         elapsed = wall - self._anchor_wall
         achieved = (self.steps - self._anchor_steps) * self.dt / elapsed if elapsed > 0 else 0.0
-        report = LagReport(self.t, lag, achieved)
+        report = LagReport(self.steps * self.dt, lag, achieved)
         self._anchor_wall = wall
-        self._anchor_steps = self.steps
+        self._anchor_steps = steps
         return report

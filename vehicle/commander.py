@@ -184,7 +184,7 @@ class Commander:
                 self._low_since = None
             return
         commanded_down = -self.reference.position[2] < LANDED_BELOW
-        speed = math.sqrt(float(state.velocity @ state.velocity))
+        speed = state.speed
         if height < LANDED_BELOW and speed < LANDED_SPEED and commanded_down:
             if self._low_since is None:
                 self._low_since = now

@@ -144,6 +144,7 @@ class Connection:
         except OSError:
             self.close()
             raise
+        self._socks = [lk.sock for lk in self.links]
         self._handlers: dict[str, list[Handler]] = defaultdict(list)
         self.handler_errors = 0
 
@@ -190,14 +191,22 @@ class Connection:
         if timeout <= 0.0:
             return
         try:
-            select.select([lk.sock for lk in self.links], [], [], timeout)
+            select.select(self._socks, [], [], timeout)
         except (InterruptedError, ValueError):
             pass
 
     def poll(self) -> int:
         """Receive and dispatch everything waiting; returns the number of messages handled."""
         n = 0
+        try:
+            readable = select.select(self._socks, [], [], 0.0)[0]
+        except (InterruptedError, ValueError):
+            return 0
+        if not readable:
+            return 0
         for lk in self.links:
+            if lk.sock not in readable:
+                continue
             for msg in lk.receive():
                 n += 1
                 for handler in self._handlers.get(msg.get_type(), ()):

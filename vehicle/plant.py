@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from . import frames
 from .state import Reference, VehicleState
 
@@ -64,20 +62,22 @@ class Plant:
 
     # -- state out -------------------------------------------------------------------------------
     def state(self) -> VehicleState:
+        """The loop's state in MAVLink conventions (plain floats: this runs every tick)."""
         s = self.loop.state
         o = self.loop.outputs
-        phi, theta, psi = (float(a) for a in s.attitude)
+        x, y, z = s.position.tolist()
+        vx, vy, vz = s.velocity.tolist()
+        phi, theta, psi = s.attitude.tolist()
+        dphi, dtheta, dpsi = s.rates.tolist()
         roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
-        dphi, dtheta, dpsi = (float(a) for a in s.rates)
-        p, q, r = frames.euler_rates_to_body(phi, theta, dphi, dtheta, dpsi)
-        rates = np.array(frames.rates_flu_to_frd(p, q, r))
+        p, q, r = frames.rates_flu_to_frd(*frames.euler_rates_to_body(phi, theta, dphi, dtheta,
+                                                                      dpsi))
         thrust = float(o.thrust)
         return VehicleState(
-            position=frames.enu_to_ned(s.position),
-            velocity=frames.enu_to_ned(s.velocity),
-            roll=roll, pitch=pitch, yaw=yaw, rates=rates,
+            position=(y, x, -z), velocity=(vy, vx, -vz),      # frames.enu_to_ned, inlined
+            roll=roll, pitch=pitch, yaw=yaw, rates=(p, q, r),
             quaternion=frames.quaternion_from_euler(roll, pitch, yaw),
-            pwm=np.asarray(o.pwm, dtype=float),
+            pwm=tuple(o.pwm.tolist()),
             thrust_fraction=thrust / self._max_total_thrust if math.isfinite(thrust) else 0.0,
             armed=self.armed,
         )

@@ -8,27 +8,26 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
 
 @dataclass
 class VehicleState:
     """The flying vehicle as the link reports it, in MAVLink conventions.
 
-    position, velocity: LOCAL_NED, m and m/s, shape (3,); roll, pitch, yaw: rad (FRD, yaw from
-    north clockwise); rates: body FRD rad/s, shape (3,); quaternion: (w, x, y, z);
-    pwm: motor outputs in microseconds, shape (4,); thrust_fraction: total thrust over the
-    maximum, 0..1; armed: rotors spinning.
+    position, velocity: LOCAL_NED (north, east, down), m and m/s; roll, pitch, yaw: rad (FRD,
+    yaw from north clockwise); rates: body FRD (p, q, r) rad/s; quaternion: (w, x, y, z);
+    pwm: the four motor outputs in microseconds; thrust_fraction: total thrust over the
+    maximum, 0..1; armed: rotors spinning. Tuples of floats: built every tick, read often.
     """
 
-    position: np.ndarray
-    velocity: np.ndarray
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
     roll: float
     pitch: float
     yaw: float
-    rates: np.ndarray
+    rates: tuple[float, float, float]
     quaternion: tuple[float, float, float, float]
-    pwm: np.ndarray
+    pwm: tuple[float, float, float, float]
     thrust_fraction: float
     armed: bool
 
@@ -39,7 +38,11 @@ class VehicleState:
 
     @property
     def ground_speed(self) -> float:
-        return math.hypot(float(self.velocity[0]), float(self.velocity[1]))
+        return math.hypot(self.velocity[0], self.velocity[1])
+
+    @property
+    def speed(self) -> float:
+        return math.hypot(*self.velocity)
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,6 @@ class Telemetry:
         self.vehicle = vehicle
         self.tick = tick
         self.version = version
-        p = conn.packer
         builders = {
             "HEARTBEAT": self.heartbeat, "SYS_STATUS": self.sys_status,
             "ATTITUDE": self.attitude, "ATTITUDE_QUATERNION": self.attitude_quaternion,
@@ -118,7 +117,8 @@ class Telemetry:
         self._by_id = {s.msg_id: s for s in self.streams}
         # Messages that exist only on request.
         self._on_request = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version}
-        del p
+        self._global_of = None
+        self._global_cache = (0.0, 0.0, 0.0)
         commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._cmd_set_interval)
         commands.register(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, self._cmd_get_interval)
         commands.register(mavlink.MAV_CMD_REQUEST_MESSAGE, self._cmd_request_message)
@@ -230,8 +230,12 @@ class Telemetry:
             self.clock.time_boot_ms, p[0], p[1], p[2], v[0], v[1], v[2])
 
     def _global(self):
-        p = self._s.position
-        return self.vehicle.ltp.to_global(p[0], p[1], p[2])
+        """(lat, lon, alt) of the current state, computed once per state."""
+        s = self._s
+        if self._global_of is not s:
+            self._global_of = s
+            self._global_cache = self.vehicle.ltp.to_global(*s.position)
+        return self._global_cache
 
     def _heading_cdeg(self) -> int:
         return round(math.degrees(self._s.yaw) * 100.0) % 36000
@@ -296,7 +300,7 @@ class Telemetry:
         _, _, alt = self._global()
         return self.conn.packer.vfr_hud_encode(
             s.ground_speed, s.ground_speed, self._heading_cdeg() // 100,
-            round(100.0 * min(max(s.thrust_fraction, 0.0), 1.0)), alt, -float(s.velocity[2]))
+            round(100.0 * min(max(s.thrust_fraction, 0.0), 1.0)), alt, -s.velocity[2])
 
     def system_time(self):
         return self.conn.packer.system_time_encode(self.clock.unix_usec, self.clock.time_boot_ms)

@@ -1,0 +1,225 @@
+"""The vehicle process as a client sees it: startup, pacing, and speed at --speedup max.
+
+1. Startup: wall seconds from spawning `python -m vehicle` to its first HEARTBEAT and to the
+   first heartbeat of the flying loop (compiled caches warm), a few runs.
+2. Pacing at --speedup 1 and 10: the vehicle's simulated clock (SYSTEM_TIME.time_boot_ms and
+   ATTITUDE) against speedup x wall time seen by the client, after the first message.
+3. --speedup max, default streams to a connected client (this script: it heartbeats, receives
+   and parses every frame): arm, take off, hover for --hover simulated seconds (default 600);
+   prints the achieved speedup and the wall time per simulated second early vs late as a ratio.
+
+Not a test: nothing here asserts; it prints figures to compare side by side.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_instance() -> int:
+    for n in range(150, 250):
+        ok = True
+        for port in (18570 + n, 14580 + n, 14540 + n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                ok = False
+            finally:
+                s.close()
+        if ok:
+            return n
+    raise RuntimeError("no free instance")
+
+
+class RawClient:
+    """A minimal ground station: one UDP socket, pymavlink parsing of every frame."""
+
+    def __init__(self, instance: int):
+        self.sysid = 1 + instance
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        self.sock.bind(("127.0.0.1", 14540 + instance))
+        self.sock.settimeout(0.2)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.packer = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        self.vehicle_addr = None
+        self.frames = 0
+        self.bytes = 0
+        self.sim_t = None       # s, newest time_boot_ms
+        self.last_hb = None
+
+    def poll(self):
+        """One datagram's messages (may be empty)."""
+        try:
+            data, addr = self.sock.recvfrom(65535)
+        except socket.timeout:
+            return []
+        self.vehicle_addr = addr
+        self.bytes += len(data)
+        msgs = [m for m in self.parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+        self.frames += len(msgs)
+        for m in msgs:
+            tb = getattr(m, "time_boot_ms", None)
+            if tb is not None:
+                self.sim_t = tb / 1000.0
+            if m.get_type() == "HEARTBEAT":
+                self.last_hb = m
+        return msgs
+
+    def send(self, msg):
+        if self.vehicle_addr is not None:
+            self.sock.sendto(msg.pack(self.packer), self.vehicle_addr)
+
+    def heartbeat(self):
+        self.send(self.packer.heartbeat_encode(mavlink.MAV_TYPE_GCS,
+                                               mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+
+    def command(self, cmd, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        self.send(self.packer.command_long_encode(self.sysid, 1, cmd, 0, *p))
+
+    def close(self):
+        self.sock.close()
+
+
+def spawn(instance: int, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "vehicle", "--instance", str(instance),
+                             "--gcs-remote", "off", *args], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def stop(proc: subprocess.Popen) -> list[str]:
+    """Stop the vehicle; its log lines about pacing and falling behind."""
+    proc.terminate()
+    try:
+        _, err = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return [ln.split(" INFO ", 1)[-1].split(" WARNING ", 1)[-1] for ln in err.splitlines()
+            if "pacing" in ln or "keep up" in ln]
+
+
+def startup(runs: int) -> None:
+    print("== startup (wall s from spawn): first HEARTBEAT / first flying-loop HEARTBEAT")
+    for _ in range(runs):
+        n = free_instance()
+        c = RawClient(n)
+        t0 = time.perf_counter()
+        proc = spawn(n)
+        first = ready = None
+        while ready is None and time.perf_counter() - t0 < 60:
+            for m in c.poll():
+                if m.get_type() == "HEARTBEAT":
+                    now = time.perf_counter() - t0
+                    first = first or now
+                    if m.system_status != mavlink.MAV_STATE_BOOT:
+                        ready = now
+        stop(proc)
+        c.close()
+        print(f"   {first:.3f} s / {ready:.3f} s")
+
+
+def pacing(speedup: float, wall: float) -> None:
+    n = free_instance()
+    c = RawClient(n)
+    proc = spawn(n, "--speedup", f"{speedup:g}")
+    while c.sim_t is None:
+        c.poll()
+    c.heartbeat()
+    t0_wall, t0_sim = time.perf_counter(), c.sim_t
+    worst = 0.0
+    while time.perf_counter() - t0_wall < wall:
+        for m in c.poll():
+            if m.get_type() in ("ATTITUDE", "SYSTEM_TIME"):
+                ideal = t0_sim + speedup * (time.perf_counter() - t0_wall)
+                worst = max(worst, abs(c.sim_t - ideal))
+    sim = c.sim_t - t0_sim
+    lines = stop(proc)
+    c.close()
+    print(f"== pacing at --speedup {speedup:g}: {sim:.3f} sim s in {wall:.1f} wall s "
+          f"(achieved {sim / wall:.3f}x); worst |sim - speedup*wall| seen by the client "
+          f"{worst * 1000:.2f} ms (incl. the client's own delays)")
+    for ln in lines:
+        print(f"   vehicle: {ln}")
+
+
+def hover_max(hover: float) -> None:
+    n = free_instance()
+    c = RawClient(n)
+    proc = spawn(n, "--speedup", "max")
+    while c.last_hb is None or c.last_hb.system_status == mavlink.MAV_STATE_BOOT:
+        c.poll()
+    c.heartbeat()
+    c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    nan = float("nan")
+    c.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+    # Sim-second marks: wall time at which each whole simulated second was first seen.
+    marks = {}
+    t0_sim = None
+    last_beat = time.perf_counter()
+    wall0 = time.perf_counter()
+    while True:
+        c.poll()
+        now = time.perf_counter()
+        if now - last_beat > 1.0:
+            c.heartbeat()
+            last_beat = now
+        if c.sim_t is None:
+            continue
+        if t0_sim is None:
+            t0_sim = c.sim_t
+        sec = int(c.sim_t - t0_sim)
+        if sec not in marks:
+            marks[sec] = now
+        if sec >= hover:
+            break
+    wall = time.perf_counter() - wall0
+    armed = bool(c.last_hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    lines = stop(proc)
+    c.close()
+    secs = sorted(marks)
+    per = {s: marks[s + 1] - marks[s] for s in secs[:-1] if s + 1 in marks}
+    early = [per[s] for s in per if 10 <= s < 70]
+    late = [per[s] for s in per if s >= hover - 60]
+    e = sum(early) / len(early)
+    lt = sum(late) / len(late)
+    print(f"== --speedup max, hover {hover:.0f} sim s, default streams to this client "
+          f"(armed={armed}, {c.frames} frames, {c.bytes / 1e6:.1f} MB received)")
+    print(f"   {hover:.0f} sim s in {wall:.1f} wall s: {hover / wall:.1f}x real time")
+    print(f"   wall per sim second: early (s 10-70) {e * 1000:.2f} ms, late (last 60 s) "
+          f"{lt * 1000:.2f} ms, late/early = {lt / e:.3f}")
+    print(f"   frames per wall second: {c.frames / wall:.0f}")
+    for ln in lines:
+        print(f"   vehicle: {ln}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hover", type=float, default=600.0, help="simulated seconds of hover")
+    ap.add_argument("--startup-runs", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="60 s hover, 1 startup run")
+    args = ap.parse_args()
+    if args.quick:
+        args.hover, args.startup_runs = 60.0, 1
+    print(f"machine: {os.cpu_count()} CPUs, python {sys.version.split()[0]}")
+    startup(args.startup_runs)
+    pacing(1.0, 5.0)
+    pacing(10.0, 5.0)
+    hover_max(args.hover)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

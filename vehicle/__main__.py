@@ -105,7 +105,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, default=None,
                     help="stop after this many simulated seconds (default: run until stopped)")
     ap.add_argument("--log-dir", type=Path, default=None,
-                    help="write vehicle-N.log and a 10 Hz flight-N.csv here (default: no files)")
+                    help="write <date>_iN.log (events), .tlog (every MAVLink frame, simulated time) "
+                         "and .npz (the onboard loop at the control rate) here (default: none)")
     ap.add_argument("--verbose", "-v", action="store_true", help="debug logging")
     return ap
 

@@ -13,7 +13,6 @@ waiting the links are served, so commands are answered within one wait.
 """
 from __future__ import annotations
 
-import csv
 import logging
 import math
 import signal
@@ -21,6 +20,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from .clock import SimClock
 from .commander import Commander
@@ -133,19 +134,29 @@ class Vehicle:
             if name not in self.table:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")
             self.table.set(name, value)
-        self._flight_log = None
         self._last_nonfinite = -math.inf
+        self.tlog = self.onboard_log = None
         if opts.log_dir is not None:
-            opts.log_dir.mkdir(parents=True, exist_ok=True)
-            handler = logging.FileHandler(opts.log_dir / f"vehicle-{opts.instance}.log")
-            handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
-            logging.getLogger().addHandler(handler)
-            self._flight_file = open(opts.log_dir / f"flight-{opts.instance}.csv", "w", newline="")
-            self._flight_log = csv.writer(self._flight_file)
-            self._flight_log.writerow(["t", "mode", "armed", "landed_state", "x", "y", "z", "vx",
-                                       "vy", "vz", "roll", "pitch", "yaw", "ref_x", "ref_y",
-                                       "ref_z", "ref_yaw"])
-            self._next_log = 0.0
+            self._open_logs(opts)
+
+    def _open_logs(self, opts: VehicleOptions) -> None:
+        """--log-dir: <stem>.log (events), <stem>.tlog (every frame, simulated Unix time) and
+        <stem>.npz (the onboard loop at the control rate); see vehicle/logs.py."""
+        from fosmc_sitl.sim import REC_COLUMNS
+        from .logs import OnboardLog, TlogWriter, log_stem
+        stem = log_stem(opts.log_dir, opts.instance)
+        handler = logging.FileHandler(stem.with_suffix(".log"))
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+        logging.getLogger().addHandler(handler)
+        self.tlog = TlogWriter(stem.with_suffix(".tlog"), lambda: self.clock.unix_usec)
+        self.conn.tap = self.tlog.write
+        columns = ["time_boot"] + list(REC_COLUMNS)
+        self.onboard_log = OnboardLog(stem, columns, _units(columns), {
+            "alpha": opts.alpha, "dt": opts.dt, "controller": opts.controller,
+            "surface": opts.surface, "instance": opts.instance, "sysid": opts.sysid,
+            "speedup": "max" if opts.speedup is None else opts.speedup,
+            "home": list(opts.home)})
+        log.info("logging to %s.{log,tlog,npz}", stem)
 
     # -- callbacks for the commander --------------------------------------------------------------
     def report(self, severity: int, text: str) -> None:
@@ -191,15 +202,18 @@ class Vehicle:
             conn.poll()
             ref = self.commander.update(self.state, dt_tick)
             self.plant.set_reference(ref)
-            status = self.plant.step(tick)
+            if self.onboard_log is None:
+                status = self.plant.step(tick)
+            else:
+                status, rec = self.plant.run(tick)
+                boot = (clock.steps + 1 + np.arange(rec.shape[0])) * clock.dt
+                self.onboard_log.append(np.column_stack([boot, rec]))
             clock.advance(tick)
             self.state = self.plant.state()
             if status.name != "OK":
                 self._plant_status(status)
             self.telemetry.update()
             conn.flush()
-            if self._flight_log is not None and clock.t >= self._next_log:
-                self._log_row()
         self.close()
 
     def _plant_status(self, status) -> None:
@@ -216,13 +230,6 @@ class Vehicle:
         self.plant.armed = False
         self.state = self.plant.state()
 
-    def _log_row(self) -> None:
-        s, c, r = self.state, self.commander, self.commander.reference
-        self._flight_log.writerow([f"{self.clock.t:.3f}", c.nav.name, int(c.armed), c.landed_state,
-                                   *(f"{v:.4f}" for v in (*s.position, *s.velocity, s.roll,
-                                                          s.pitch, s.yaw, *r.position, r.yaw))])
-        self._next_log += 0.1
-
     def close(self) -> None:
         c = self.clock
         log.info("stopped at t=%.2f s sim; pacing: worst lead %.4f s, worst lag %.4f s, "
@@ -231,8 +238,29 @@ class Vehicle:
                  c.off_by_more_than_dt, c.releases,
                  sum(lk.rx_bad for lk in self.conn.links), self.conn.handler_errors)
         self.conn.close()
-        if self._flight_log is not None:
-            self._flight_file.close()
+        if self.tlog is not None:
+            self.tlog.close()
+            out = self.onboard_log.close()
+            log.info("onboard log written to %s", out)
+
+
+def _units(columns: list[str]) -> dict[str, str]:
+    units = {}
+    for c in columns:
+        base = c[:-2] if c.endswith("_d") else c
+        if c in ("t", "time_boot"):
+            units[c] = "s"
+        elif base in ("x", "y", "z"):
+            units[c] = "m"
+        elif base in ("phi", "theta", "psi"):
+            units[c] = "rad"
+        elif c in ("u_mu", "U_mu"):
+            units[c] = "N"
+        elif c.startswith(("u_", "U_")):
+            units[c] = "N m"
+        else:
+            units[c] = ""
+    return units
 
 
 def tick_steps(opts: VehicleOptions) -> int:

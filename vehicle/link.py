@@ -145,6 +145,7 @@ class Connection:
             self.close()
             raise
         self._socks = [lk.sock for lk in self.links]
+        self.tap: Callable[[bytes], None] | None = None   # sees every frame sent and received
         self._handlers: dict[str, list[Handler]] = defaultdict(list)
         self.handler_errors = 0
 
@@ -164,6 +165,8 @@ class Connection:
     def send(self, msg, link: Link | None = None) -> None:
         """Pack `msg` (a pymavlink message object) once and queue it on `link` or on all links."""
         frame = msg.pack(self.packer)
+        if self.tap is not None:
+            self.tap(frame)
         if link is not None:
             link.queue(frame)
         else:
@@ -209,6 +212,8 @@ class Connection:
                 continue
             for msg in lk.receive():
                 n += 1
+                if self.tap is not None:
+                    self.tap(bytes(msg.get_msgbuf()))
                 for handler in self._handlers.get(msg.get_type(), ()):
                     try:
                         handler(msg, lk)

@@ -60,6 +60,10 @@ class Plant:
         flying on the last finite command; DIVERGED, HORIZON: the loop stopped)."""
         return self.loop.step(n_steps)
 
+    def run(self, n_steps: int):
+        """Like step, also returning the science's per-period record (REC_COLUMNS)."""
+        return self.loop.run(n_steps)
+
     # -- state out -------------------------------------------------------------------------------
     def state(self) -> VehicleState:
         """The loop's state in MAVLink conventions (plain floats: this runs every tick)."""

@@ -88,12 +88,16 @@ def _position_error(gl: GroundLink, target_ned) -> float:
     return math.dist(p, target_ned) if p is not None else math.inf
 
 
+_AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+
+
 def _targets(items: list[MissionItem], home):
     """Local NED targets of the navigation items that have a position, by sequence number."""
     out = {}
     for seq, it in enumerate(items):
         if it.command in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_TIME):
-            out[seq] = global_to_ned(home, it.x, it.y, it.z)
+            up = it.z - home[2] if it.frame in _AMSL_FRAMES else it.z
+            out[seq] = global_to_ned(home, it.x, it.y, up)
     return out
 
 
@@ -154,7 +158,10 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
 
 def _fly_offboard(gl, items, home, mon, progress, timeout):
     targets = _targets(items, home)
-    takeoff_alt = next((it.z for it in items if it.command == mavlink.MAV_CMD_NAV_TAKEOFF), None)
+    takeoff = next((it for it in items if it.command == mavlink.MAV_CMD_NAV_TAKEOFF), None)
+    takeoff_alt = None
+    if takeoff is not None:  # metres above home; NAV_TAKEOFF's param 7 is AMSL
+        takeoff_alt = takeoff.z - home[2] if takeoff.frame in _AMSL_FRAMES else takeoff.z
     errors: list[tuple[int, float]] = []
     current = {"sp": None}
     last_send, sent = [0.0], [0]
@@ -168,7 +175,7 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
 
     gl.arm()
     if takeoff_alt is not None:
-        gl.takeoff(takeoff_alt)
+        gl.takeoff(home[2] + takeoff_alt)
         gl.wait(lambda: (gl.position_ned() or (0, 0, 0))[2] < -0.9 * takeoff_alt, timeout,
                 f"takeoff to {takeoff_alt} m")
     p = gl.position_ned()

@@ -22,12 +22,14 @@ One `step(n)` runs n control periods inside one numba function; each period is
   4. the plant (3) by the fractional Adams-Bashforth-Moulton PECE on SOE banks, with the
      control held over the step (zero-order hold, see _plant_step).
 
-Ground (z = 0): while disarmed, or armed but with a reference at ground level, a vehicle on the
-ground is held at rest and the controller's fractional memory is cleared every period. It
-lifts off when the rotors' thrust exceeds its weight; the plant's Caputo lower terminal is the
-liftoff time. Touching z <= 0 while descending puts it back at rest on the ground (attitude
-levelled) and restarts the controller's memory. The controller's lower terminal is the first
-period it runs after such a restart (arming, reset, touchdown).
+Ground (z = 0): while disarmed, or armed with a reference at ground level and not rising, a
+vehicle on the ground is held at rest and every fractional history (plant, controller,
+filters) restarts each period: the lower terminal of the Caputo derivatives is the end of
+that idle phase. Armed and commanded up, the vehicle stays at rest (zero slopes enter the
+histories, so the plant's history is exactly that of a terminal at liftoff) until the rotors'
+thrust exceeds its weight. Touching z <= 0 while descending puts it back at rest on the ground
+(attitude levelled) and restarts every history. One terminal for all histories lets banks of
+the same kernel share one bank (four banks per period in all).
 
 Horizon: every fractional history is built for LoopConfig.horizon seconds since its lower
 terminal; reaching it stops the run with ExitStatus.HORIZON instead of stepping on with a
@@ -77,7 +79,7 @@ _CODES = {0: ExitStatus.OK, 1: ExitStatus.DIVERGED, 2: ExitStatus.HORIZON}
 I_N, I_GROUND, I_ARMED, I_MODE, I_CTRL, I_SURF, I_CFRESH, I_PFRESH, I_AONE, I_USEGROUND, \
     I_NONFINITE, I_HASVEL = range(12)
 # Floats, F
-F_H, F_ALPHA, F_TCTRL0, F_G22 = range(4)
+F_H, F_ALPHA, F_TCTRL0, F_G22, F_TTRAJ = range(5)
 # Setpoint vector, SP
 SP_CARROT, SP_YAW, SP_TARGET, SP_VEL, SP_YAWT = 0, 3, 4, 7, 10
 
@@ -92,47 +94,46 @@ REC_COLUMNS = (
 N_REC = len(REC_COLUMNS)
 
 
+# Signals of the order-alpha bank bA: plant slopes f (12), jump sums z (6), attitude filter (4).
+A_F, A_Z, A_AF, N_A = 0, 12, 18, 22
+# Signals of the L1 (Caputo D^(1-alpha)) bank bC: running integral Z of z (6), e2 (6).
+C_Z, C_E2, N_C = 0, 6, 12
+# Signals of the I^(1-alpha) bank bI: e2 (6), g (6), q_d' (4); of the I^(2-2alpha) bank: q_d''.
+B_E2, B_G, B_DQ, N_I = 0, 6, 12, 16
+
+
 @numba.njit(cache=True)
 def _filter_rhs(y, r, w, z, out):
-    """nc fractional second-order command filters: y = (xi1 (nc), xi2 (nc)), input r (nc)."""
-    nc = y.size // 2
-    for i in range(nc):
-        out[i] = y[nc + i]
-        out[nc + i] = w * w * (r[i] - y[i]) - 2.0 * z * w * y[nc + i]
+    """Two fractional second-order command filters: y = (xi1 (2), xi2 (2)), input r (2)."""
+    for i in range(2):
+        out[i] = y[2 + i]
+        out[2 + i] = w * w * (r[i] - y[i]) - 2.0 * z * w * y[2 + i]
 
 
 @numba.njit(cache=True)
-def _filter_start(bank, fs, start, r, w, z):
-    """Restart a command filter at rest at `start` (nc,): fs rows y0, y, f, 3 scratch rows."""
-    bank_reset(bank)
-    nc = fs.shape[1] // 2
-    for i in range(nc):
-        fs[0, i] = start[i]
-        fs[0, nc + i] = 0.0
-        fs[1, i] = start[i]
-        fs[1, nc + i] = 0.0
-    _filter_rhs(fs[1], r, w, z, fs[2])
-    bank_commit(bank, fs[2])
+def _filter_start(fa, start, r, w, z):
+    """Restart the attitude filter at rest at `start` (2,): fa rows y0, y, f, scratch."""
+    for i in range(2):
+        fa[0, i] = start[i]
+        fa[0, 2 + i] = 0.0
+        fa[1, i] = start[i]
+        fa[1, 2 + i] = 0.0
+    _filter_rhs(fa[1], r, w, z, fa[2])
 
 
 @numba.njit(cache=True)
-def _filter_step(bank, fs, r, w, z):
-    """One PECE step of the command filter towards input r (3,)."""
-    bank_advance(bank)
-    n2 = fs.shape[1]
-    base, yp, fp = fs[3], fs[4], fs[5]
-    bank_base(bank, base)
-    c0 = bank.R[0]
-    for i in range(n2):
-        yp[i] = fs[0, i] + base[i] + c0 * fs[2, i]
+def _filter_step(fa, base, c0, r, w, z):
+    """One PECE step of the attitude filter; base (4,): its history at the new index."""
+    yp, fp = fa[3], fa[4]
+    for i in range(4):
+        yp[i] = fa[0, i] + base[i] + c0 * fa[2, i]
     _filter_rhs(yp, r, w, z, fp)
-    for i in range(n2):
-        yp[i] = fs[0, i] + base[i] + c0 * fp[i]
+    for i in range(4):
+        yp[i] = fa[0, i] + base[i] + c0 * fp[i]
     _filter_rhs(yp, r, w, z, fp)
-    for i in range(n2):
-        fs[1, i] = yp[i]
-        fs[2, i] = fp[i]
-    bank_commit(bank, fp)
+    for i in range(4):
+        fa[1, i] = yp[i]
+        fa[2, i] = fp[i]
 
 
 @numba.njit(cache=True)
@@ -157,44 +158,59 @@ def _slew(cur, target, rate, h):
 
 
 @numba.njit(cache=True)
-def _controller_restart(I, F, t, cm, bI, bD, bR3):
-    bank_reset(bI)
-    bank_reset(bD)
-    bank_reset(bR3)
-    cm[:, :] = 0.0
+def _restart(I, F, t, y, y0, mem, bA, bC, bI, bR3):
+    """New lower terminal for every fractional history (plant and controller) at time t,
+    with the vehicle at rest at y: on the ground, at reset, at touchdown. Banks that hold no
+    more than the sample at index 0 only need that sample overwritten."""
+    if bA.ctr[0] > 0 or bI.ctr[0] > 0:
+        bank_reset(bA)
+        bank_reset(bC)
+        bank_reset(bI)
+        bank_reset(bR3)
+    for i in range(12):
+        y0[i] = y[i]
+    mem[:, :] = 0.0
     I[I_CFRESH] = 1
     F[F_TCTRL0] = t
+    if I[I_MODE] == 1:
+        F[F_TTRAJ] = t
+
+
+# Rows of `mem` (float (8, 22)): per-period memory of the compiled loop.
+M_SA, M_SC, M_BASEA, M_BASEC, M_JG, M_IG, M_DQ0, M_SAT = range(8)
 
 
 @numba.njit(cache=True)
-def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, refs, aux,
-         VC, VP, G, L, S, D, TR, rec, bp, bpw, bI, bD, bR3, bA):
+def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
+         VC, VP, G, L, S, D, TR, rec, bA, bC, bI, bR3):
     """Advance n_steps control periods. Returns (code, steps taken): 0 OK, 1 DIVERGED,
-    2 HORIZON. Arrays are the ClosedLoop's state, updated in place."""
+    2 HORIZON. Arrays are the ClosedLoop's state, updated in place.
+
+    All fractional histories share one lower terminal (the last _restart). mem rows: sA, sC
+    (the newest sample rows of bA, bC being assembled), baseA, baseC (their histories at the
+    current index, computed by the previous period's plant step), Jg = I^(2-a) g, I^(1-a) g
+    of the previous period, q_d' at the terminal, and per-channel limit flags."""
     h = F[F_H]
     alpha = F[F_ALPHA]
     aone = I[I_AONE] == 1
     mode = I[I_MODE]
+    sA, sC = mem[M_SA], mem[M_SC, :N_C]
+    baseA, baseC = mem[M_BASEA], mem[M_BASEC, :N_C]
     dist = np.empty(6)
     a = np.empty(12)
     fpred = np.empty(12)
     yb = np.empty(12)
     ynew = np.empty(12)
-    base18 = np.empty(18)
-    pwv = np.empty(6)
-    baseI = np.empty(bI.buf.shape[1])
-    baseD = np.empty(bD.buf.shape[1])
-    baseR3 = np.empty(bR3.buf.shape[1])
+    baseI = np.empty(N_I)
+    baseR3 = np.empty(4)
+    sampleI = np.empty(N_I)
     q = np.empty(4)
     dq = np.empty(4)
     ddq = np.empty(4)
     ext = np.empty(6)
     att_in = np.empty(2)
     v = np.empty(6)
-    e2v = np.empty(6)
-    gv = np.empty(6)
     Ucmd = np.empty(4)
-    sampleI = np.empty(bI.buf.shape[1])
     m_c, g_c = VC[V_M], VC[V_G]
     for k in range(n_steps):
         n = I[I_N]
@@ -202,7 +218,7 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
         armed = I[I_ARMED] == 1
         grounded = I[I_USEGROUND] == 1 and I[I_GROUND] == 1
 
-        # ---- 1. references (positions) -------------------------------------------------
+        # ---- 1. references (positions and yaw) ------------------------------------------
         if mode == 0:
             if not armed:
                 for i in range(3):
@@ -225,7 +241,7 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
                     sp[SP_CARROT + 1] += dy / dist_xy * step_xy
                 sp[SP_CARROT + 2] = _slew(sp[SP_CARROT + 2], sp[SP_TARGET + 2], L[L_VZ], h)
                 sp[SP_YAW] = _slew(sp[SP_YAW], sp[SP_YAWT], L[L_YAWRATE], h)
-            # sp[SP_CARROT:SP_CARROT + 4] is (x, y, z, yaw): SP_YAW follows the carrot
+            # sp[SP_CARROT:SP_CARROT + 4] is (x, y, z, yaw)
             if I[I_PFRESH] == 1:
                 for i in range(4):
                     fp[0, i] = sp[SP_CARROT + i]
@@ -238,33 +254,31 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
                 q[i] = fp[0, i]
                 dq[i] = fp[1, i]
                 ddq[i] = w * w * (sp[SP_CARROT + i] - fp[0, i]) - 2.0 * zeta * w * fp[1, i]
-            z_ref = q[2]
         else:
-            scripted_at(TR, t - F[F_TCTRL0], q, dq, ddq)
-            z_ref = q[2]
+            scripted_at(TR, t - F[F_TTRAJ], q, dq, ddq)
 
-        # ---- 2. controller memory: idle on the ground or when disarmed ---------------------
-        idle = (not armed) or (grounded and z_ref <= 0.01)
+        # ---- 2. idle on the ground: at rest, every history restarted --------------------
+        idle = grounded and ((not armed) or (q[2] <= 0.01 and dq[2] <= 0.0))
         if idle:
-            _controller_restart(I, F, t, cm, bI, bD, bR3)
+            _restart(I, F, t, y, y0, mem, bA, bC, bI, bR3)
+            if mode == 1:
+                scripted_at(TR, 0.0, q, dq, ddq)
         fresh = I[I_CFRESH] == 1
         if not fresh:
-            if bI.ctr[0] + 1 > bI.par[1] or bA.ctr[0] + 1 > bA.par[1]:
+            if bI.ctr[0] + 1 > bI.par[1]:
                 return 2, k
             if not aone:
                 bank_advance(bI)
-                bank_advance(bD)
                 bank_advance(bR3)
-        tr = t - F[F_TCTRL0]
-        if mode == 1:
-            scripted_at(TR, tr, q, dq, ddq)
-            z_ref = q[2]
         if fresh:
             for i in range(4):
-                cm[2, i] = dq[i]  # q_d'(terminal), for the t^(1-2a) term below
+                mem[M_DQ0, i] = dq[i]  # q_d' at the terminal, for the t^(1-2a) term below
         for i in range(4):  # references of x, y, z and psi (channel 5)
             ch = i if i < 3 else 5
             refs[0, ch] = q[i]
+        c0A = bank_c0(bA)
+        c0C = bank_c0(bC)
+        c0I = bank_c0(bI)
         if aone:
             for i in range(4):
                 ch = i if i < 3 else 5
@@ -272,18 +286,15 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
                 refs[2, ch] = ddq[i]
         else:
             bank_base(bI, baseI)
-            bank_base(bD, baseD)
             bank_base(bR3, baseR3)
-            c0I = bank_c0(bI)
-            c0D = bank_c0(bD)
             c0R = bank_c0(bR3)
             # D^a q_d = I^(1-a) q_d';  D^a D^a q_d = I^(2-2a) q_d'' + q_d'(0) t^(1-2a)/G(2-2a).
             # At t = 0 the power is read at t = h (it is singular there for a > 1/2).
-            tp = max(tr, h) ** (1.0 - 2.0 * alpha) * F[F_G22]
+            tp = max(t - F[F_TCTRL0], h) ** (1.0 - 2.0 * alpha) * F[F_G22]
             for i in range(4):
                 ch = i if i < 3 else 5
-                refs[1, ch] = baseI[12 + i] + c0I * dq[i]
-                refs[2, ch] = baseR3[i] + c0R * ddq[i] + cm[2, i] * tp
+                refs[1, ch] = baseI[B_DQ + i] + c0I * dq[i]
+                refs[2, ch] = baseR3[i] + c0R * ddq[i] + mem[M_DQ0, i] * tp
             bank_commit(bR3, ddq)
 
         # ---- 3. position channels -> thrust and attitude references (4)-(5) --------------
@@ -295,37 +306,39 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
                 for j in range(6):
                     aux[j] = ext[j]
                 for j in range(3):
-                    cm[3, j] = 0.0 if abs(ext[3 + j] - v[j]) <= 1e-9 * (1.0 + abs(v[j])) else 1.0
+                    limited = abs(ext[3 + j] - v[j]) > 1e-9 * (1.0 + abs(v[j]))
+                    mem[M_SAT, j] = 1.0 if limited else 0.0
                 att_in[0] = ext[1]
                 att_in[1] = ext[2]
                 if fresh:
-                    _filter_start(bA, fa, y[3:5], att_in, S[S_ATT_W], S[S_ATT_Z])
+                    _filter_start(fa, y[3:5], att_in, S[S_ATT_W], S[S_ATT_Z])
                 else:
-                    _filter_step(bA, fa, att_in, S[S_ATT_W], S[S_ATT_Z])
+                    _filter_step(fa, baseA[A_AF:A_AF + 4], c0A, att_in, S[S_ATT_W],
+                                 S[S_ATT_Z])
+                for j in range(4):
+                    sA[A_AF + j] = fa[2, j]
                 for j in range(2):
                     refs[0, 3 + j] = fa[1, j]
                     refs[1, 3 + j] = fa[1, 2 + j]
                     refs[2, 3 + j] = fa[2, 2 + j]
             e1 = y[i] - refs[0, i]
             e2 = y[6 + i] - refs[1, i]
-            e2v[i] = e2
-            if aone:
-                dv = e2
-            else:
-                dv = baseD[i] + c0D * e2
+            dv = e2 if aone else baseC[C_E2 + i] + c0C * e2  # D^(1-a) e2
             g = surface_term(printed, aone, e1, e2, dv, G[G_K1, i], G[G_K2, i], G[G_BETA, i])
-            gv[i] = g
             if aone:
                 Ig, Ie2 = g, e2
             else:
-                Ig = baseI[6 + i] + c0I * g
-                Ie2 = baseI[i] + c0I * e2
+                Ig = baseI[B_G + i] + c0I * g
+                Ie2 = baseI[B_E2 + i] + c0I * e2
+            sampleI[B_E2 + i] = e2
+            sampleI[B_G + i] = g
+            sC[C_E2 + i] = e2
             # I^(2-a) g = integral of I^(1-a) g (semigroup), trapezoid in time; held while
-            # the channel's output is limited (tilt, lift floor, max thrust): anti-windup
-            if not fresh and cm[3, i] == 0.0:
-                cm[0, i] += 0.5 * h * (cm[1, i] + Ig)
-            cm[1, i] = Ig
-            s = Ie2 + cm[0, i]
+            # the channel's output is limited or the rotors are off (anti-windup)
+            if not fresh and mem[M_SAT, i] == 0.0 and armed:
+                mem[M_JG, i] += 0.5 * h * (mem[M_IG, i] + Ig)
+            mem[M_IG, i] = Ig
+            s = Ie2 + mem[M_JG, i]
             sv[i] = s
             if twisting:
                 v[i] = refs[2, i] - G[G_R1, i] * sgn(e1) - G[G_R2, i] * sgn(e2)
@@ -339,13 +352,11 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
         Ucmd[2] = Jy * (v[4] - p2 * s2 * (Jz - Jx) / Jy)
         Ucmd[3] = Jz * (v[5] - p2 * t2 * (Jx - Jy) / Jz)
         if not aone:
-            for i in range(6):
-                sampleI[i] = e2v[i]
-                sampleI[6 + i] = gv[i]
             for i in range(4):
-                sampleI[12 + i] = dq[i]
+                sampleI[B_DQ + i] = dq[i]
             bank_commit(bI, sampleI)
-            bank_commit(bD, e2v)
+            bank_commit(bC, sC)
+        bank_commit(bA, sA)
         I[I_CFRESH] = 0
 
         # ---- 4. actuators: never let a non-finite command through ------------------------
@@ -382,97 +393,103 @@ def _run(n_steps, I, F, y, y0, fs, zc, Zc, pw, qprev, fa, fp, cm, act, sp, sv, r
             rec[k, 27] = 1.0 if grounded else 0.0
 
         # ---- 5. plant -------------------------------------------------------------------
-        disturbance_at(D, t, dist)
-        if grounded:
-            if armed and act[1, 0] > VP[V_M] * VP[V_G]:
-                I[I_GROUND] = 0  # liftoff: the plant's lower terminal is now
-                bank_reset(bp)
-                bank_reset(bpw)
-                for i in range(12):
-                    y0[i] = y[i]
-                plant_rhs(y, act[1], dist, VP, a)
-                for i in range(12):
-                    fs[i] = a[i]
-                for i in range(6):
-                    fs[12 + i] = 0.0
-                    zc[i] = 0.0
-                    Zc[i] = 0.0
-                    pw[i] = 0.0
-                bank_commit(bp, fs)
-                bank_commit(bpw, Zc)
-            else:
-                for i in range(6):
-                    qprev[i] = y[i]
-                I[I_N] = n + 1
-                continue
-        if bp.ctr[0] + 1 > bp.par[1]:
+        if idle:  # the next period is sample 0 again
+            for i in range(6):
+                qprev[i] = y[i]
+            I[I_N] = n + 1
+            continue
+        if bA.ctr[0] + 1 > bA.par[1]:
             return 2, k
-        _plant_step(aone, h, t, y, y0, fs, zc, Zc, pw, act[1], dist, D, VP, bp, bpw,
-                    a, fpred, yb, ynew, base18, pwv)
+        if grounded and not (armed and act[1, 0] > VP[V_M] * VP[V_G]):
+            # held at rest by the ground: slopes are zero, so the history stays that of a
+            # plant whose lower terminal is the liftoff
+            _ground_step(aone, h, y, qprev, mem, bA, bC)
+            I[I_N] = n + 1
+            continue
+        I[I_GROUND] = 0
+        disturbance_at(D, t, dist)
+        _plant_step(aone, h, t, y, y0, mem, act[1], dist, D, VP, bA, bC, a, fpred, yb, ynew)
         for i in range(6):
             qprev[i] = y[i]
         bad = False
         for i in range(12):
             if not (math.isfinite(ynew[i]) and abs(ynew[i]) <= L[L_DIVERGE]):
                 bad = True
-        if bad:
-            for i in range(12):
-                y[i] = ynew[i]
-            I[I_N] = n + 1
-            return 1, k + 1
-        if I[I_USEGROUND] == 1 and ynew[2] <= 0.0 and ynew[2] < y[2]:
-            # touchdown: at rest on the ground, level, controller memory restarted
-            I[I_GROUND] = 1
-            ynew[2] = 0.0
-            ynew[3] = 0.0
-            ynew[4] = 0.0
-            for i in range(6, 12):
-                ynew[i] = 0.0
-            _controller_restart(I, F, t + h, cm, bI, bD, bR3)
         for i in range(12):
             y[i] = ynew[i]
         I[I_N] = n + 1
+        if bad:
+            return 1, k + 1
+        if I[I_USEGROUND] == 1 and y[2] <= 0.0 and y[2] < qprev[2]:
+            # touchdown: at rest on the ground, level; every history restarts
+            I[I_GROUND] = 1
+            y[2] = 0.0
+            y[3] = 0.0
+            y[4] = 0.0
+            for i in range(6, 12):
+                y[i] = 0.0
+            _restart(I, F, t + h, y, y0, mem, bA, bC, bI, bR3)
     return 0, n_steps
 
 
 @numba.njit(cache=True)
-def _plant_step(aone, h, t, y, y0, fs, zc, Zc, pw, U, dist, D, VP, bp, bpw,
-                a, fpred, yb, ynew, base18, pwv):
+def _ground_step(aone, h, y, qprev, mem, bA, bC):
+    """One period at rest on the ground while armed: zero slopes into the histories."""
+    sA, sC = mem[M_SA], mem[M_SC, :N_C]
+    for i in range(A_AF):
+        sA[i] = 0.0
+    bank_commit(bA, sA)
+    bank_advance(bA)
+    bank_base(bA, mem[M_BASEA])
+    bank_commit(bA, sA)
+    if not aone:
+        bank_advance(bC)
+        bank_base(bC, mem[M_BASEC, :N_C])
+        bank_commit(bC, sC)  # Z stays 0: no jumps happen at rest
+    for i in range(6):
+        qprev[i] = y[i]
+
+
+@numba.njit(cache=True)
+def _plant_step(aone, h, t, y, y0, mem, U, dist, D, VP, bA, bC, a, fpred, yb, ynew):
     """One PECE step of (3) with U held over [t, t + h] (zero-order hold), result in ynew.
 
     The bank interpolates f linearly between samples, but with a held control f jumps at
     every sample: on [t_j, t_j+1] it runs from a_j = f(y_j, U_j) to b_j = f(y_j+1, U_j). The
     bank stores a_j; the jumps delta_j = b_j-1 - a_j are summed in z and the missing
     R-weighted part sum_j R_j (z_j+1 - z_j) = I^a[z interpolated] - I^a[z held] is added:
-    the plant bank carries z as 6 extra signals, the held part comes from a difference bank
-    fed with the running integral Z of z (or a plain sum at alpha = 1). With it the step is
-    exactly Heun's method with a held input at alpha = 1.
+    the order-alpha bank carries z as 6 extra signals, the held part comes from the L1 bank
+    fed with the running integral Z of z (a plain sum at alpha = 1, kept in sC). With it the
+    step is exactly Heun's method with a held input at alpha = 1.
     """
+    sA, sC = mem[M_SA], mem[M_SC, :N_C]
+    baseA, baseC = mem[M_BASEA], mem[M_BASEC, :N_C]
     plant_rhs(y, U, dist, VP, a)
     for i in range(6):
-        zc[i] += fs[6 + i] - a[6 + i]
+        sA[A_Z + i] += sA[A_F + 6 + i] - a[6 + i]  # z_n = z_n-1 + (b_n-1 - a_n)
     for i in range(12):
-        fs[i] = a[i]
+        sA[A_F + i] = a[i]
+    bank_commit(bA, sA)  # sample n now holds the held input's value
+    bank_advance(bA)
+    bank_base(bA, baseA)
+    c0 = bA.R[0]
+    # held part of the jump integral: Z_n+1 = Z_n + h z_n
     for i in range(6):
-        fs[12 + i] = zc[i]
-    bank_commit(bp, fs)  # overwrites sample n with the held input's value
-    bank_advance(bp)
-    bank_base(bp, base18)
-    c0 = bp.R[0]
+        sC[C_Z + i] += h * sA[A_Z + i]
     if aone:
         for i in range(6):
-            pw[i] += h * zc[i]
-            pwv[i] = pw[i]
+            yb[6 + i] = sC[C_Z + i]
     else:
-        bank_advance(bpw)
+        bank_advance(bC)
+        bank_base(bC, baseC)
+        bank_commit(bC, sC)
+        c0C = bC.R[0]
         for i in range(6):
-            Zc[i] += h * zc[i]
-        bank_commit(bpw, Zc)
-        bank_value(bpw, pwv)
-    for i in range(12):
-        yb[i] = y0[i] + base18[i]
+            yb[6 + i] = baseC[C_Z + i] + c0C * sC[C_Z + i]
     for i in range(6):
-        yb[6 + i] += base18[12 + i] + c0 * zc[i] - pwv[i]
+        yb[6 + i] = y0[6 + i] + baseA[A_F + 6 + i] + baseA[A_Z + i] + c0 * sA[A_Z + i] \
+            - yb[6 + i]
+        yb[i] = y0[i] + baseA[A_F + i]
     for i in range(12):
         ynew[i] = yb[i] + c0 * a[i]
     disturbance_at(D, t + h, dist)
@@ -481,8 +498,8 @@ def _plant_step(aone, h, t, y, y0, fs, zc, Zc, pw, U, dist, D, VP, bp, bpw,
         ynew[i] = yb[i] + c0 * fpred[i]
     plant_rhs(ynew, U, dist, VP, fpred)
     for i in range(12):
-        fs[i] = fpred[i]
-    bank_commit(bp, fs)
+        sA[A_F + i] = fpred[i]
+    bank_commit(bA, sA)  # provisional sample n+1 (b_n); the attitude filter's part too
 
 
 @dataclass(frozen=True)
@@ -587,30 +604,27 @@ class ClosedLoop:
         a, h, T = float(c.alpha), float(c.dt), float(c.horizon)
         self._aone = a == 1.0
         ex = c.exact
-        self._bp = integral_bank(a, h, T, 18, c.tol, exact=ex)
-        self._bA = integral_bank(a, h, T, 4, c.operator_tol, exact=ex)
+        # One lower terminal for all histories (see _restart), so banks of the same kernel
+        # share one bank: fewer calls per period.
+        self._bA = integral_bank(a, h, T, N_A, c.tol, exact=ex)
         if self._aone:  # I^0, D^0 are identities: tiny placeholders, never stepped
             dummy = lambda s: integral_bank(0.5, h, h, s, 1e-3)  # noqa: E731
-            self._bpw, self._bI, self._bD = dummy(6), dummy(16), dummy(6)
-            self._bR3 = dummy(4)
+            self._bC, self._bI, self._bR3 = dummy(N_C), dummy(N_I), dummy(4)
         else:
             ot = c.operator_tol
-            self._bpw = caputo_bank(1.0 - a, h, T, 6, ot, exact=ex)
-            self._bI = integral_bank(1.0 - a, h, T, 16, ot, exact=ex)
-            self._bD = caputo_bank(1.0 - a, h, T, 6, ot, exact=ex)
+            self._bC = caputo_bank(1.0 - a, h, T, N_C, ot, exact=ex)
+            self._bI = integral_bank(1.0 - a, h, T, N_I, ot, exact=ex)
             self._bR3 = integral_bank(2.0 - 2.0 * a, h, T, 4, ot, exact=ex)
         self._I = np.zeros(12, dtype=np.int64)
-        self._F = np.zeros(4)
+        self._F = np.zeros(5)
         self._F[F_H], self._F[F_ALPHA] = h, a
         self._F[F_G22] = 0.0 if self._aone else 1.0 / math.gamma(2.0 - 2.0 * a)
         self._I[I_AONE] = 1 if self._aone else 0
         self._I[I_USEGROUND] = 1 if c.ground else 0
         self._y, self._y0 = np.zeros(12), np.zeros(12)
-        self._fs = np.zeros(18)
-        self._zc, self._Zc, self._pw = np.zeros(6), np.zeros(6), np.zeros(6)
+        self._mem = np.zeros((8, N_A))
         self._qprev = np.zeros(6)
         self._fa, self._fp = np.zeros((6, 4)), np.zeros((2, 4))
-        self._cm = np.zeros((4, 6))
         self._act = np.zeros((5, 4))
         self._sp = np.zeros(11)
         self._sv = np.zeros(6)
@@ -674,7 +688,7 @@ class ClosedLoop:
         self._sp[SP_CARROT:SP_CARROT + 3] = p
         self._sp[SP_TARGET:SP_TARGET + 3] = p
         self._sp[SP_YAW] = self._sp[SP_YAWT] = yaw
-        for b in (self._bp, self._bpw, self._bI, self._bD, self._bR3, self._bA):
+        for b in (self._bA, self._bC, self._bI, self._bR3):
             bank_reset(b)
         self._fa[:] = 0.0
         self._fp[:] = 0.0
@@ -684,30 +698,11 @@ class ClosedLoop:
         self._refs[0, 0:3] = p
         self._refs[0, 5] = yaw
         self._act[:] = 0.0
-        self._cm[:] = 0.0
         self._sv[:] = 0.0
-        self._zc[:] = self._Zc[:] = self._pw[:] = 0.0
-        self._fs[:] = 0.0
+        self._mem[:] = 0.0
         self._I[I_CFRESH] = 1
-        self._F[F_TCTRL0] = 0.0
+        self._F[F_TCTRL0] = self._F[F_TTRAJ] = 0.0
         self._diverged = False
-        if not self._I[I_GROUND]:
-            self._start_airborne()
-
-    def _start_airborne(self):
-        """Free flight from rest: the plant's terminal is now, with the hover thrust held."""
-        self._act[1, 0] = self._act[0, 0] = self.config.plant_params.weight
-        dist = np.zeros(6)
-        a = np.zeros(12)
-        disturbance_at(self._D, self.t, dist)
-        plant_rhs(self._y, self._act[1], dist, self._VP, a)
-        bank_reset(self._bp)
-        bank_reset(self._bpw)
-        self._y0[:] = self._y
-        self._fs[:12] = a
-        self._fs[12:] = 0.0
-        bank_commit(self._bp, self._fs)
-        bank_commit(self._bpw, self._Zc)
 
     def set_reference(self, position=None, yaw=None, velocity=None) -> None:
         """New setpoint in the paper frame: position (3,) m approached at the speed limits and
@@ -741,14 +736,14 @@ class ClosedLoop:
             self._I[I_HASVEL] = 0
 
     def set_trajectory(self, trajectory: Trajectory) -> None:
-        """Fly a scripted trajectory (references.py); its time origin is the controller's
-        lower terminal (the next arming, or now if the controller is running)."""
+        """Fly a scripted trajectory (references.py). Its time origin is now, and moves with
+        every new lower terminal (each idle period on the ground, touchdown), so a trajectory
+        set before arming starts when the vehicle starts."""
         if not isinstance(trajectory, Trajectory):
             raise ValueError(f"trajectory must be a references.Trajectory, got {trajectory!r}")
         self._TR = trajectory.packed()
         self._I[I_MODE] = 1
-        self._I[I_CFRESH] = 1
-        _controller_restart(self._I, self._F, self.t, self._cm, self._bI, self._bD, self._bR3)
+        self._F[F_TTRAJ] = self.t
 
     @property
     def armed(self) -> bool:
@@ -777,11 +772,11 @@ class ClosedLoop:
         if self._diverged:
             return ExitStatus.DIVERGED, 0
         self._I[I_NONFINITE] = 0
-        code, taken = _run(int(n_steps), self._I, self._F, self._y, self._y0, self._fs,
-                           self._zc, self._Zc, self._pw, self._qprev, self._fa, self._fp,
-                           self._cm, self._act, self._sp, self._sv, self._refs, self._aux,
+        code, taken = _run(int(n_steps), self._I, self._F, self._y, self._y0, self._qprev,
+                           self._mem, self._fa, self._fp, self._act, self._sp, self._sv,
+                           self._refs, self._aux,
                            self._VC, self._VP, self._G, self._L, self._S, self._D, self._TR,
-                           rec, self._bp, self._bpw, self._bI, self._bD, self._bR3, self._bA)
+                           rec, self._bA, self._bC, self._bI, self._bR3)
         status = _CODES[code]
         if status is ExitStatus.DIVERGED:
             self._diverged = True
@@ -817,7 +812,7 @@ class ClosedLoop:
     @property
     def history_horizon(self) -> float:
         """Seconds the plant's history can still run before ExitStatus.HORIZON."""
-        b = self._bp
+        b = self._bA
         return (float(b.par[1]) - float(b.ctr[0])) * self._F[F_H]
 
 

@@ -339,3 +339,30 @@ def test_non_finite_setpoint_is_refused_and_last_valid_reference_kept(client):
     pt = client.wait_type("POSITION_TARGET_LOCAL_NED")
     assert (pt.x, pt.y, pt.z) == pytest.approx((2.0, 0.0, -2.5))
     assert client.mode() == OFFBOARD
+
+
+def test_timesync_is_answered_in_simulated_nanoseconds(client):
+    client.wait_type("ATTITUDE")
+    client.mav.mav.timesync_send(0, 123456789)
+    reply = client.wait_type("TIMESYNC", lambda m: m.ts1 == 123456789)
+    assert reply.tc1 / 1e9 == pytest.approx(client.t, abs=0.1)
+
+
+def test_ping_request_is_echoed_to_its_sender(client):
+    client.mav.mav.ping_send(42_000_000, 7, 0, 0)
+    pong = client.wait_type("PING", lambda m: m.seq == 7)
+    assert (pong.time_usec, pong.target_system, pong.target_component) == (42_000_000, 245, 190)
+
+
+def test_data_link_loss_is_timed_in_simulated_seconds_and_acts(client):
+    client.takeoff()                               # within the default 10 s of our heartbeat
+    client.heartbeat()
+    _set(client, "COM_DL_LOSS_T", 2.0)
+    _set(client, "NAV_DLL_ACT", 3)                 # land
+    client.heartbeat()
+    t_beat = client.t
+    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LAND, wall=20)
+    assert client.t - t_beat == pytest.approx(2.0, abs=1.1)      # heartbeats are 1 Hz
+    assert "Data link lost" in client.texts
+    client.heartbeat()
+    client.wait_type("STATUSTEXT", lambda m: m.text == "Data link regained")

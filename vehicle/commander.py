@@ -10,9 +10,10 @@ States are PX4's navigation states with PX4's custom_mode numbers (main << 16 | 
     AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
 
 Landed detection: in the air once above 0.2 m; landed again when below 0.1 m, slower than
-0.25 m/s and commanded to the ground, for 0.5 s. Failsafe: in OFFBOARD, no valid setpoint for
+0.25 m/s and commanded to the ground, for 0.5 s. Failsafes: in OFFBOARD, no valid setpoint for
 COM_OF_LOSS_T -> hold (AUTO.LOITER); setpoints returning within COM_OBL_HOLD_T resume OFFBOARD,
-otherwise AUTO.LAND. All times are simulated seconds.
+otherwise AUTO.LAND. No GCS heartbeat for COM_DL_LOSS_T -> "Data link lost" and the NAV_DLL_ACT
+action (none by default, as PX4). All times are simulated seconds.
 
 The commander never touches the link or the plant directly: it reads a VehicleState, returns a
 Reference, and acts through two callables given at construction (report, set_armed).
@@ -75,6 +76,7 @@ class Failsafe(Enum):
     NONE = "none"
     OFFBOARD_HOLD = "offboard lost: holding"
     OFFBOARD_LAND = "offboard lost: landing"
+    DATALINK = "ground station lost"
 
 
 class RtlPhase(Enum):
@@ -129,7 +131,10 @@ class Commander:
                 (mavlink.MAV_CMD_DO_SET_HOME, self._cmd_set_home)):
             commands.register(cmd_id, handler)
         self._sysid = commands.conn.sysid
+        self._gcs_seen_at: float | None = None
+        self.link_lost = False
         commands.conn.subscribe("SET_MODE", self._on_set_mode)
+        commands.conn.subscribe("HEARTBEAT", self._on_heartbeat)
 
     # -- what the link reports ---------------------------------------------------------------
     @property
@@ -167,6 +172,7 @@ class Commander:
         """Advance the state machine to now; the Reference for the next `dt` simulated seconds."""
         self._state = state
         now = self.clock.t
+        self._check_datalink(state, now)
         if self.armed:
             self._detect_landing(state, now)
             self._check_offboard_loss(state, now)
@@ -212,6 +218,31 @@ class Commander:
                 self.failsafe = Failsafe.OFFBOARD_LAND
                 self._enter(NavState.AUTO_LAND, state)
                 self._report(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard still lost, landing")
+
+    def _on_heartbeat(self, msg, link) -> None:
+        if msg.type == mavlink.MAV_TYPE_GCS and msg.get_srcSystem() != self._sysid:
+            self._gcs_seen_at = self.clock.t
+
+    def _check_datalink(self, state: VehicleState, now: float) -> None:
+        """No GCS heartbeat for COM_DL_LOSS_T (simulated) seconds: report, act per NAV_DLL_ACT
+        (0 none, as PX4's default; 1 hold; 2 return; 3 land) when flying."""
+        if self._gcs_seen_at is None:
+            return
+        lost = now - self._gcs_seen_at > self.params["COM_DL_LOSS_T"]
+        if lost == self.link_lost:
+            return
+        self.link_lost = lost
+        if not lost:
+            self._report(mavlink.MAV_SEVERITY_INFO, "Data link regained")
+            return
+        action = int(self.params["NAV_DLL_ACT"])
+        self._report(mavlink.MAV_SEVERITY_CRITICAL, "Data link lost")
+        if action == 0 or not self.armed or self.landed:
+            return
+        nav = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}[action]
+        self._enter(nav, state)
+        self.failsafe = Failsafe.DATALINK
+        self._report(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe: data link lost, {nav.name}")
 
     def _auto_disarm(self, now: float) -> None:
         if not self.landed:

@@ -46,6 +46,11 @@ def build_table(plant) -> ParamTable:
                 "offboard setpoint loss timeout (simulated time) before holding", "s"))
     t.add(Param("COM_OBL_HOLD_T", 3.0, 0.0, 600.0,
                 "hold after offboard loss before landing (simulated time)", "s"))
+    t.add(Param("COM_DL_LOSS_T", 10.0, 1.0, 300.0,
+                "ground station heartbeat loss timeout (simulated time)", "s"))
+    t.add(Param("NAV_DLL_ACT", 0, 0, 3,
+                "action on data link loss when flying: 0 none, 1 hold, 2 return, 3 land",
+                type=INT32))
     t.add(Param("COM_DISARM_LAND", 2.0, -1.0, 60.0,
                 "auto-disarm this long after landing (-1: never)", "s"))
     t.add(Param("COM_DISARM_PRFLT", 10.0, -1.0, 600.0,

@@ -4,7 +4,8 @@ Default rates are PX4's onboard-link rates (mavlink_main.cpp, MAVLINK_MODE_ONBOA
 serves every link. MAV_CMD_SET_MESSAGE_INTERVAL (511) changes a rate (-1 disables, 0 restores the
 default), MAV_CMD_GET_MESSAGE_INTERVAL (510) answers MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE
 (512) sends any message below once, and the legacy MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520)
-sends AUTOPILOT_VERSION. TIMESYNC requests are answered with simulated time in nanoseconds.
+sends AUTOPILOT_VERSION. TIMESYNC requests are answered with simulated time in nanoseconds;
+PING requests are echoed to their sender.
 
 Streams are checked once per tick, so the highest achievable rate is one message per tick
 (100 Hz at the default 10 ms tick); a schedule that accumulates its period keeps the average
@@ -125,6 +126,7 @@ class Telemetry:
         commands.register(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, self._cmd_request_caps)
         commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._cmd_get_home)
         conn.subscribe("TIMESYNC", self._on_timesync)
+        conn.subscribe("PING", self._on_ping)
 
     # -- schedule ----------------------------------------------------------------------------
     def update(self) -> None:
@@ -192,6 +194,12 @@ class Telemetry:
         if msg.tc1 == 0:   # a request: answer with our (simulated) time in ns
             self.conn.send(self.conn.packer.timesync_encode(self.clock.time_usec * 1000, msg.ts1),
                            link)
+
+    def _on_ping(self, msg, link: Link) -> None:
+        if msg.target_system == 0 and msg.target_component == 0:   # a request: echo it back
+            self.conn.send(self.conn.packer.ping_encode(msg.time_usec, msg.seq,
+                                                        msg.get_srcSystem(),
+                                                        msg.get_srcComponent()), link)
 
     # -- message builders --------------------------------------------------------------------
     @property

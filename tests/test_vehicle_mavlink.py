@@ -366,3 +366,25 @@ def test_data_link_loss_is_timed_in_simulated_seconds_and_acts(client):
     assert "Data link lost" in client.texts
     client.heartbeat()
     client.wait_type("STATUSTEXT", lambda m: m.text == "Data link regained")
+
+
+def _max_speed_flying_to(client, north, sim_seconds):
+    client.mav.mav.command_int_send(client.sysid, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                    mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, NAN,
+                                    473977420 + round(north / 0.0111195), 85455940, 2.5)
+    end = client.t + sim_seconds
+    top = 0.0
+    while client.t < end:
+        m = client.wait_type("LOCAL_POSITION_NED")
+        top = max(top, math.hypot(m.vx, m.vy))
+    return top, m.x
+
+
+def test_speed_limit_parameter_takes_effect_in_flight(client):
+    client.takeoff()
+    _set(client, "MPC_XY_VEL_MAX", 0.5)
+    top, x = _max_speed_flying_to(client, 4.0, 14.0)
+    assert 0.4 < top < 0.55 and x == pytest.approx(4.0, abs=0.1)
+    _set(client, "MPC_XY_VEL_MAX", 2.0)
+    top, x = _max_speed_flying_to(client, 0.0, 8.0)
+    assert 1.6 < top < 2.2 and x == pytest.approx(0.0, abs=0.1)

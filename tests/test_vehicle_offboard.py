@@ -1,0 +1,98 @@
+"""SET_POSITION_TARGET_LOCAL_NED semantics (offboard.parse_setpoint): type_mask bits, frames,
+refusals. Pure: a message object and a vehicle state in, a LOCAL_NED Setpoint out."""
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from vehicle.offboard import SetpointError, parse_setpoint
+from vehicle.state import VehicleState
+
+NAN = float("nan")
+POS_YAW = 2552          # MAVSDK set_position_ned
+VEL_YAW = 2503          # MAVSDK set_velocity_ned
+BODY_VEL_YAWRATE = 1479  # MAVSDK set_velocity_body (frame 8)
+POS_VEL_YAW = 2496      # position + velocity feed-forward + yaw
+
+
+def state(x=10.0, y=20.0, z=-5.0, yaw=0.0):
+    return VehicleState(position=(x, y, z), velocity=(0.0, 0.0, 0.0), roll=0.0, pitch=0.0,
+                        yaw=yaw, rates=(0.0, 0.0, 0.0), quaternion=(1.0, 0.0, 0.0, 0.0),
+                        pwm=(1500.0,) * 4, thrust_fraction=0.35, armed=True)
+
+
+def msg(mask, frame=mavlink.MAV_FRAME_LOCAL_NED, x=1.0, y=2.0, z=-3.0, vx=0.5, vy=-0.5, vz=0.1,
+        afx=0.0, afy=0.0, afz=0.0, yaw=0.3, yaw_rate=0.2):
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, frame, mask, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate)
+
+
+def nan_equal(a, b):
+    return all((math.isnan(p) and math.isnan(q)) or p == pytest.approx(q) for p, q in zip(a, b))
+
+
+def test_position_and_yaw_ignores_velocity_and_yaw_rate():
+    sp = parse_setpoint(msg(POS_YAW, vx=NAN, yaw_rate=NAN), state())
+    assert sp.position == (1.0, 2.0, -3.0) and sp.yaw == 0.3
+    assert all(math.isnan(v) for v in sp.velocity) and math.isnan(sp.yaw_rate)
+
+
+def test_velocity_and_yaw_leaves_position_uncontrolled():
+    sp = parse_setpoint(msg(VEL_YAW, x=NAN), state())
+    assert all(math.isnan(p) for p in sp.position)
+    assert sp.velocity == pytest.approx((0.5, -0.5, 0.1)) and sp.yaw == 0.3
+
+
+def test_position_with_velocity_feed_forward():
+    sp = parse_setpoint(msg(POS_VEL_YAW), state())
+    assert sp.position == (1.0, 2.0, -3.0) and sp.velocity == pytest.approx((0.5, -0.5, 0.1))
+
+
+def test_yaw_rate_when_yaw_is_ignored():
+    sp = parse_setpoint(msg(BODY_VEL_YAWRATE, yaw=NAN), state())       # LOCAL_NED frame
+    assert math.isnan(sp.yaw) and sp.yaw_rate == pytest.approx(0.2)
+
+
+def test_body_velocity_is_rotated_by_the_heading():
+    # Facing east (yaw 90 deg), forward 1 m/s, right 0.5 m/s: east 1, south 0.5.
+    sp = parse_setpoint(msg(BODY_VEL_YAWRATE, frame=mavlink.MAV_FRAME_BODY_NED, vx=1.0, vy=0.5,
+                            vz=0.0), state(yaw=math.pi / 2))
+    assert sp.velocity == pytest.approx((-0.5, 1.0, 0.0), abs=1e-12)
+    assert sp.yaw_rate == pytest.approx(0.2)
+
+
+def test_body_and_offset_positions_are_relative_to_the_vehicle():
+    sp = parse_setpoint(msg(POS_YAW, frame=mavlink.MAV_FRAME_BODY_OFFSET_NED, x=2.0, y=0.0,
+                            z=-1.0), state(yaw=math.pi / 2))
+    assert sp.position == pytest.approx((10.0, 22.0, -6.0))
+    sp = parse_setpoint(msg(POS_YAW, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED, x=2.0, y=0.0,
+                            z=-1.0), state(yaw=math.pi / 2))
+    assert sp.position == pytest.approx((12.0, 20.0, -6.0))
+
+
+def test_only_some_axes_given():
+    sp = parse_setpoint(msg(4095 & ~4, z=-7.0), state())   # z position only
+    assert nan_equal(sp.position, (NAN, NAN, -7.0))
+
+
+@pytest.mark.parametrize("kwargs,why", [
+    (dict(mask=POS_YAW, x=NAN), "x is nan"),
+    (dict(mask=POS_YAW, yaw=math.inf), "yaw is inf"),
+    (dict(mask=VEL_YAW, vz=NAN), "vz is nan"),
+    (dict(mask=POS_YAW, z=2.0), "outside"),                      # below the ground
+    (dict(mask=POS_YAW, x=2e4), "beyond"),
+    (dict(mask=VEL_YAW, vx=50.0), "beyond"),
+    (dict(mask=1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048), "acceleration-only"),
+    (dict(mask=1 | 2 | 4 | 8 | 16 | 32 | 512 | 1024 | 2048), "force"),
+    (dict(mask=0xFFF), "ignores everything"),
+    (dict(mask=POS_YAW, frame=mavlink.MAV_FRAME_GLOBAL_INT), "frame"),
+])
+def test_bad_setpoints_are_refused_with_a_reason(kwargs, why):
+    mask = kwargs.pop("mask")
+    with pytest.raises(SetpointError, match=why):
+        parse_setpoint(msg(mask, **kwargs), state())
+
+
+def test_nan_in_an_ignored_field_is_fine():
+    sp = parse_setpoint(msg(POS_YAW, vx=NAN, vy=NAN, vz=NAN, afx=NAN, yaw_rate=NAN), state())
+    assert sp.position == (1.0, 2.0, -3.0)

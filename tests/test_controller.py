@@ -102,3 +102,25 @@ def test_extraction_keeps_tilt_and_lift_within_the_limits():
     assert out[5] + 9.81 >= 1.0 - 1e-12
     extract_attitude(0.0, 0.0, 100.0, 0.0, 1.0, 9.81, L, out)
     assert out[0] <= 28.0 + 1e-12
+
+
+@pytest.mark.parametrize("alpha", [0.6, 1.0])
+def test_parametric_model_uncertainty_is_rejected(alpha):
+    """The plant is 10 % heavier with 20 % more inertia than the controller's model."""
+    from fosmc_sitl.model import VehicleParams
+    heavy = VehicleParams(mass=1.1, Jx=2.0e-2, Jy=2.0e-2, Jz=2.8e-2)
+    r = run_scenario("hover", alpha=alpha, plant=heavy)
+    late = r.t >= 10.0
+    for axis in ("x", "y", "z"):
+        assert np.max(np.abs(r.error(axis)[late])) <= 5e-3, axis
+
+
+def test_motor_lag_delays_the_applied_thrust_and_the_loop_still_holds():
+    from fosmc_sitl.model import VehicleParams
+    tau = 0.02
+    r = run_scenario("hover", alpha=1.0, vehicle=VehicleParams(motor_time_constant=tau))
+    first = r.column("U_mu")[0] / r.column("u_mu")[0]
+    assert first == pytest.approx(1.0 - math.exp(-1e-3 / tau), rel=1e-9)  # from rest
+    late = r.t >= 10.0
+    for axis in ("x", "y", "z"):
+        assert np.max(np.abs(r.error(axis)[late])) <= 5e-3, axis

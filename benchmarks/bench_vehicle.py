@@ -201,6 +201,9 @@ def hover_max(hover: float) -> None:
     print(f"   wall per sim second: early (s 10-70) {e * 1000:.2f} ms, late (last 60 s) "
           f"{lt * 1000:.2f} ms, late/early = {lt / e:.3f}")
     print(f"   frames per wall second: {c.frames / wall:.0f}")
+    minutes = [[per[s] for s in per if 60 * k <= s < 60 * (k + 1)] for k in range(int(hover // 60))]
+    print("   wall ms per sim second, minute by minute: "
+          + " ".join(f"{1000 * sum(m) / len(m):.2f}" for m in minutes if m))
     for ln in lines:
         print(f"   vehicle: {ln}")
 

@@ -128,8 +128,7 @@ class Vehicle:
                                    self.ltp, self.state, self.report, self._set_armed)
         self.param_service = ParamService(self.conn, self.table)
         from .telemetry import Telemetry
-        self.telemetry = Telemetry(self.conn, self.commands, self.clock, self,
-                                   self.tick_steps * opts.dt)
+        self.telemetry = Telemetry(self.conn, self.commands, self.clock, self)
         for name, value in opts.params.items():
             if name not in self.table:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")

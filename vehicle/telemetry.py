@@ -8,7 +8,7 @@ sends AUTOPILOT_VERSION. TIMESYNC requests are answered with simulated time in n
 PING requests are echoed to their sender.
 
 Streams are checked once per tick, so the highest achievable rate is one message per tick
-(100 Hz at the default 10 ms tick); a schedule that accumulates its period keeps the average
+(100 Hz with 10 ms ticks, the longest the loop uses); a schedule that accumulates its period keeps the average
 rate exact for any rate below that.
 """
 from __future__ import annotations
@@ -91,12 +91,11 @@ class Telemetry:
     """Builds every message the vehicle reports and streams them on schedule."""
 
     def __init__(self, conn: Connection, commands: CommandService, clock: SimClock, vehicle,
-                 tick: float, version: tuple[int, int, int] = (0, 1, 0)):
+                 version: tuple[int, int, int] = (0, 1, 0)):
         """`vehicle` provides .state (VehicleState), .commander and .ltp (LocalTangentPlane)."""
         self.conn = conn
         self.clock = clock
         self.vehicle = vehicle
-        self.tick = tick
         self.version = version
         builders = {
             "HEARTBEAT": self.heartbeat, "SYS_STATUS": self.sys_status,

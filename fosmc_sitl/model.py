@@ -17,7 +17,7 @@ channel; a plant whose VehicleParams differ from the controller's is the paramet
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numba
 import numpy as np

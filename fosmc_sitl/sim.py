@@ -49,7 +49,7 @@ from .controllers import CONTROLLERS, G_DELTA, G_EPS, G_BETA, G_GAMMA, G_K1, G_K
     G_R1, G_R2, L_DIVERGE, L_VXY, L_VZ, L_YAWRATE, S_ATT_W, S_ATT_Z, S_POS_W, S_POS_Z, \
     SURFACES, Gains, Limits, Shaping, extract_attitude, reaching_law, sgn, surface_term
 from .fractional.bank import bank_advance, bank_base, bank_c0, bank_commit, bank_reset, \
-    bank_value, caputo_bank, integral_bank
+    caputo_bank, integral_bank
 from .mixer import mix_jit, pwm_jit, unmix_jit
 from .model import V_G, V_JX, V_JY, V_JZ, V_M, V_TAU, Disturbances, VehicleParams, \
     disturbance_at, plant_rhs
@@ -564,13 +564,15 @@ class LoopConfig:
 class VehicleState:
     """Plant state in the paper frame. position (3,) m, velocity (3,) m/s (backward
     difference of position: x2 = D^a x is not a velocity when alpha < 1), attitude (3,) rad
-    (phi, theta, psi), rates (3,) rad/s (backward difference of attitude), fractional (6,) =
-    q2 = D^a (x, y, z, phi, theta, psi), on_ground."""
+    (phi, theta, psi), rates (3,) rad/s (backward difference of the Euler angles),
+    body_rates (3,) rad/s (p, q, r about the forward-left-up body axes, from the Euler rates),
+    fractional (6,) = q2 = D^a (x, y, z, phi, theta, psi), on_ground."""
 
     position: np.ndarray
     velocity: np.ndarray
     attitude: np.ndarray
     rates: np.ndarray
+    body_rates: np.ndarray
     fractional: np.ndarray
     on_ground: bool
 
@@ -798,8 +800,14 @@ class ClosedLoop:
     def state(self) -> VehicleState:
         y, h = self._y, self._F[F_H]
         rate = (y[0:6] - self._qprev) / h
+        phi, theta = y[3], y[4]
+        dphi, dtheta, dpsi = rate[3:6]
+        body = np.array([
+            dphi - dpsi * math.sin(theta),
+            dtheta * math.cos(phi) + dpsi * math.cos(theta) * math.sin(phi),
+            -dtheta * math.sin(phi) + dpsi * math.cos(theta) * math.cos(phi)])
         return VehicleState(position=y[0:3].copy(), velocity=rate[0:3].copy(),
-                            attitude=y[3:6].copy(), rates=rate[3:6].copy(),
+                            attitude=y[3:6].copy(), rates=rate[3:6].copy(), body_rates=body,
                             fractional=y[6:12].copy(), on_ground=self.on_ground)
 
     @property

@@ -195,3 +195,17 @@ def test_state_velocity_is_the_time_derivative_not_the_fractional_state():
     s = loop.state
     assert s.velocity[2] == pytest.approx(0.5, abs=5e-3)
     assert abs(s.fractional[2] - s.velocity[2]) > 0.05  # x2 = D^0.6 z is not the velocity
+
+
+def test_body_rates_are_the_euler_rates_mapped_to_the_body_axes():
+    loop = flying(1.0)
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(3000)
+    loop.set_reference((0.0, 0.0, 1.0), yaw=1.0)  # a pure yaw turn at level attitude
+    loop.step(500)
+    s = loop.state
+    assert s.rates[2] > 0.1
+    assert s.body_rates[2] == pytest.approx(s.rates[2] * math.cos(s.attitude[0])
+                                            * math.cos(s.attitude[1])
+                                            - s.rates[1] * math.sin(s.attitude[0]), rel=1e-9)
+    assert abs(s.body_rates[0]) < 1e-2 and abs(s.body_rates[1]) < 1e-2

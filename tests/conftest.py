@@ -108,12 +108,23 @@ def start_vehicle(tmp_path):
     procs: list[VehicleProcess] = []
 
     def start(*args: str, speedup: str = "10", client: bool = True, wait: bool = True):
-        v = VehicleProcess(tmp_path / f"vehicle-{len(procs)}.log", *args, speedup=speedup,
-                           client=client)
-        procs.append(v)
-        if wait and client:
-            v.wait_ready()
-        return v
+        for attempt in range(3):   # another run may take the probed ports in between
+            try:
+                v = VehicleProcess(tmp_path / f"vehicle-{len(procs)}.log", *args,
+                                   speedup=speedup, client=client)
+            except OSError:
+                continue
+            procs.append(v)
+            if wait and client:
+                try:
+                    v.wait_ready()
+                except AssertionError:
+                    if v.alive() or "cannot bind" not in v.log() or attempt == 2:
+                        raise
+                    v.stop()
+                    continue
+            return v
+        raise RuntimeError("could not start a vehicle on free ports")
 
     yield start
     for v in procs:

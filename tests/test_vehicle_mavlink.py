@@ -9,7 +9,7 @@ from collections import Counter
 
 import pytest
 
-from conftest import LAND, LOITER, MISSION, OFFBOARD, POSCTL, RTL, mavlink
+from conftest import LAND, LOITER, OFFBOARD, POSCTL, RTL, Client, mavlink
 
 NAN = float("nan")
 
@@ -388,3 +388,14 @@ def test_speed_limit_parameter_takes_effect_in_flight(client):
     _set(client, "MPC_XY_VEL_MAX", 2.0)
     top, x = _max_speed_flying_to(client, 0.0, 8.0)
     assert 1.6 < top < 2.2 and x == pytest.approx(0.0, abs=0.1)
+
+
+def test_heartbeat_stays_at_1_hz_of_wall_time_below_real_time(start_vehicle):
+    import time
+    v = start_vehicle(speedup="0.25")
+    c = Client(v)
+    c.wait_type("HEARTBEAT")
+    start = time.monotonic()
+    c.pump(3.2)
+    beats = [hb for _, hb in c.heartbeats]
+    assert len(beats) >= 3, f"{len(beats)} heartbeats in {time.monotonic() - start:.1f} wall s"

@@ -181,6 +181,12 @@ class Vehicle:
         log.info("sysid %d ready after %.2f s (first heartbeat at %.3f s); speedup %s",
                  self.opts.sysid, self.ready_s, self.first_heartbeat_s,
                  "max" if clock.speedup is None else f"{clock.speedup:g}")
+        if clock.speedup is None or clock.speedup > 10:
+            log.warning("MAVSDK streams offboard setpoints at 20 Hz of wall time: at this speedup "
+                        "that is %s of simulated time, so OFFBOARD will fail safe after "
+                        "COM_OF_LOSS_T=%g s; raise it (--param COM_OF_LOSS_T=...) to fly offboard",
+                        "well under 1 Hz" if clock.speedup is None
+                        else f"{20 / clock.speedup:.2g} Hz", self.table["COM_OF_LOSS_T"])
         clock.start()
         self.telemetry.update()
         conn.flush()

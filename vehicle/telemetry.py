@@ -82,8 +82,10 @@ class _Stream:
     period: float = 0.0       # s of sim time; 0 = disabled
     next_due: float = 0.0
 
+    longest: float = math.inf  # s of sim time; a cap on the period (HEARTBEAT below 1x)
+
     def set_rate(self, hz: float, now: float) -> None:
-        self.period = 1.0 / hz if hz > 0 else 0.0
+        self.period = min(1.0 / hz, self.longest) if hz > 0 else 0.0
         self.next_due = now
 
 
@@ -112,6 +114,10 @@ class Telemetry:
         ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
         self.streams = [_Stream(name, ids[name], builders[name], DEFAULT_RATES[name])
                         for name in builders]
+        if clock.speedup is not None and clock.speedup < 1.0:
+            # Slower than real time, 1 Hz of simulated time would be slower than the 3 s
+            # after which MAVSDK and QGC drop a vehicle: keep heartbeats at 1 Hz of wall time.
+            next(s for s in self.streams if s.name == "HEARTBEAT").longest = clock.speedup
         for s in self.streams:
             s.set_rate(s.default_hz, 0.0)
         self._by_id = {s.msg_id: s for s in self.streams}

@@ -91,3 +91,11 @@ def test_cli_table_and_plot(tmp_path, capsys):
 def test_cli_rejects_an_invalid_order_with_the_accepted_range(capsys):
     assert main(["hover", "--alpha", "1.5"]) == 2
     assert "0 < alpha <= 1" in capsys.readouterr().err
+
+
+def test_demo_prints_the_comparison_and_writes_the_figure(tmp_path, capsys):
+    png = tmp_path / "demo.png"
+    assert main(["demo", "--duration", "25", "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "fosmc" in out and "twisting" in out and "t >= 20.0 s" in out
+    assert png.stat().st_size > 20000

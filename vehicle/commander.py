@@ -108,7 +108,6 @@ class Commander:
         self.nav = NavState.AUTO_LOITER
         self.landed = True
         self.failsafe = Failsafe.NONE
-        self.plant_ok = True
         self.home = Home((float(state.position[0]), float(state.position[1]),
                           float(state.position[2])))
         self.reference = _hold(state)
@@ -148,7 +147,7 @@ class Commander:
 
     @property
     def system_status(self) -> int:
-        if not self.plant_ok or self.failsafe is not Failsafe.NONE:
+        if self.failsafe is not Failsafe.NONE:
             return mavlink.MAV_STATE_CRITICAL
         return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
 
@@ -299,10 +298,8 @@ class Commander:
         """Switch navigation state; sets the new state's initial reference."""
         if nav is NavState.OFFBOARD:
             self.offboard.begin(state)
-        elif nav in (NavState.POSCTL, NavState.AUTO_LOITER):
-            self.reference = _hold(state)
-        elif nav is NavState.AUTO_LAND:
-            self.reference = _hold(state)
+        elif nav in (NavState.POSCTL, NavState.AUTO_LOITER, NavState.AUTO_LAND):
+            self.reference = _hold(state)     # LAND descends from here
         elif nav is NavState.AUTO_RTL:
             self._rtl_phase = RtlPhase.CLIMB
             self._rtl_alt = max(state.altitude, self.params["RTL_RETURN_ALT"])
@@ -341,10 +338,8 @@ class Commander:
         return accepted()
 
     def _arm_refusal(self) -> str | None:
-        if not self.plant_ok:
-            return "Arming denied: vehicle not healthy"
         if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL):
-            return f"Arming denied: not in {self.nav.name}"
+            return f"Arming denied in {self.nav.name}: switch to a hold mode"
         if self.nav is NavState.OFFBOARD and not self.offboard.streaming(
                 self.params["COM_OF_LOSS_T"]):
             return "Arming denied: offboard without setpoints"

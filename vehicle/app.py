@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .clock import SimClock
+from .clock import LAG_BINS, SimClock
 from .commander import Commander
 from .commands import CommandService
 from .frames import LocalTangentPlane
@@ -237,10 +237,13 @@ class Vehicle:
 
     def close(self) -> None:
         c = self.clock
+        hist = ", ".join(f"<={e}: {n}" for e, n in zip(LAG_BINS, c.lag_histogram)) + \
+            f", more: {c.lag_histogram[-1]}"
         log.info("stopped at t=%.2f s sim; pacing: worst lead %.4f s, worst lag %.4f s, "
-                 "%d of %d ticks released more than one control period off; "
-                 "%d bad frames, %d handler errors", c.t, c.worst_lead, c.worst_lag,
-                 c.off_by_more_than_dt, c.releases,
+                 "%d of %d ticks released more than one control period off (by control "
+                 "periods %s; %d fell-behind reports); %d bad frames, %d handler errors",
+                 c.t, c.worst_lead, c.worst_lag, c.off_by_more_than_dt, c.releases, hist,
+                 c.reports,
                  sum(lk.rx_bad for lk in self.conn.links), self.conn.handler_errors)
         self.conn.close()
         if self.tlog is not None:

@@ -14,7 +14,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-__all__ = ["SimClock", "parse_speedup"]
+__all__ = ["SimClock", "parse_speedup", "LAG_BINS"]
+
+LAG_BINS = (1, 2, 5, 10, 100)   # control periods: histogram edges of the pacing error
 
 
 def parse_speedup(text: str) -> float | None:
@@ -57,7 +59,9 @@ class SimClock:
         self.worst_lead = 0.0   # s of sim time ahead of speedup*wall at release points
         self.worst_lag = 0.0    # s of sim time behind there, while keeping up (below max_lag)
         self.releases = 0
+        self.reports = 0
         self.off_by_more_than_dt = 0   # releases further than one control period from ideal
+        self.lag_histogram = [0] * (len(LAG_BINS) + 1)   # releases by |lag| in control periods
 
     @property
     def t(self) -> float:
@@ -108,6 +112,13 @@ class SimClock:
         self.releases += 1
         if abs(lag) > self.dt:
             self.off_by_more_than_dt += 1
+        periods = abs(lag) / self.dt
+        for i, edge in enumerate(LAG_BINS):
+            if periods <= edge:
+                self.lag_histogram[i] += 1
+                break
+        else:
+            self.lag_histogram[-1] += 1
         if lag <= self.max_lag:
             self.worst_lag = max(self.worst_lag, lag)
             self.worst_lead = max(self.worst_lead, -lag)
@@ -115,6 +126,7 @@ class SimClock:
         elapsed = wall - self._anchor_wall
         achieved = (self.steps - self._anchor_steps) * self.dt / elapsed if elapsed > 0 else 0.0
         report = LagReport(self.steps * self.dt, lag, achieved)
+        self.reports += 1
         self._anchor_wall = wall
         self._anchor_steps = steps
         return report

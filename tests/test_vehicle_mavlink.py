@@ -399,3 +399,15 @@ def test_heartbeat_stays_at_1_hz_of_wall_time_below_real_time(start_vehicle):
     c.pump(3.2)
     beats = [hb for _, hb in c.heartbeats]
     assert len(beats) >= 3, f"{len(beats)} heartbeats in {time.monotonic() - start:.1f} wall s"
+
+
+@pytest.mark.parametrize("args", [("--alpha", "1.0"), ("--alpha", "0.8"),
+                                  ("--controller", "twisting")])
+def test_other_orders_and_the_twisting_baseline_take_off_and_hover(start_vehicle, args):
+    v = start_vehicle(*args)
+    c = Client(v)
+    c.heartbeat()
+    c.takeoff()
+    c.sim_sleep(8.0)
+    x, y, z = c.position()
+    assert math.dist((x, y, z), (0.0, 0.0, -2.5)) < 0.1

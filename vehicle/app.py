@@ -103,9 +103,13 @@ class Vehicle:
         boot.start()
         try:
             self._build()
-        finally:
+        except BaseException:
             boot.done.set()
             boot.join()
+            self.conn.close()
+            raise
+        boot.done.set()
+        boot.join()
         self.ready_s = time.perf_counter() - self.t_start
         self._stop = threading.Event()
 

@@ -411,3 +411,22 @@ def test_other_orders_and_the_twisting_baseline_take_off_and_hover(start_vehicle
     c.sim_sleep(8.0)
     x, y, z = c.position()
     assert math.dist((x, y, z), (0.0, 0.0, -2.5)) < 0.1
+
+
+@pytest.mark.parametrize("mission_type", [mavlink.MAV_MISSION_TYPE_MISSION,
+                                          mavlink.MAV_MISSION_TYPE_FENCE,
+                                          mavlink.MAV_MISSION_TYPE_RALLY])
+def test_connect_time_mission_downloads_are_answered_empty(client, mission_type):
+    # QGC downloads mission, fence and rally on connect; silence would make it retry and warn.
+    client.mav.mav.mission_request_list_send(client.sysid, 1, mission_type)
+    count = client.wait_type("MISSION_COUNT", lambda m: m.mission_type == mission_type)
+    assert count.count == 0
+
+
+def test_autopilot_version_reads_as_a_supported_px4_release_to_qgc(client):
+    client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    av = client.wait_type("AUTOPILOT_VERSION")
+    v = av.flight_sw_version
+    assert (v >> 24, (v >> 16) & 0xFF, (v >> 8) & 0xFF) >= (1, 4, 1)   # QGC's minimum
+    assert bytes(av.flight_custom_version).startswith(b"fosmc")
+    assert _read(client, "SYS_AUTOSTART").param_type == mavlink.MAV_PARAM_TYPE_INT32

@@ -131,6 +131,11 @@ class Vehicle:
         self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
                                    self.ltp, self.state, self.report, self._set_armed)
         self.param_service = ParamService(self.conn, self.table)
+        # The mission protocol answers QGC's connect-time downloads (mission, fence, rally) and
+        # stores uploads; flying them (AUTO.MISSION) and the MISSION_INT capability bit come
+        # with the missions issue.
+        from .missions import MissionService
+        self.missions = MissionService(self.conn)
         from .telemetry import Telemetry
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, self)
         for name, value in opts.params.items():
@@ -222,6 +227,7 @@ class Vehicle:
             if status.name != "OK":
                 self._plant_status(status)
             self.telemetry.update()
+            self.missions.update()
             conn.flush()
         self.close()
 

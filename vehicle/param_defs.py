@@ -41,6 +41,9 @@ def build_table(plant) -> ParamTable:
     cfg = loop.config
 
     # -- PX4's own (read by the commander) ---------------------------------------------------
+    t.add(Param("SYS_AUTOSTART", 4001, 4001, 4001,
+                "PX4 airframe id, read-only: 4001 generic quadcopter (QGC's airframe page "
+                "requires the parameter)", type=INT32))
     t.add(Param("MIS_TAKEOFF_ALT", 2.5, 0.5, 1000.0, "takeoff altitude above ground", "m"))
     t.add(Param("COM_OF_LOSS_T", 1.0, 0.1, 60.0,
                 "offboard setpoint loss timeout (simulated time) before holding", "s"))

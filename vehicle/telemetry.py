@@ -69,6 +69,8 @@ _PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 _TM_POS_YAW = 64 | 128 | 256 | 512 | 2048 | 8 | 16 | 32
 _TM_POS_VEL_YAW = 64 | 128 | 256 | 512 | 2048
 
+PX4_COMPAT = (1, 15, 0)    # the PX4 release whose MAVLink behaviour is followed (REFERENCE §4)
+
 _BATTERY_CELLS = 4
 _BATTERY_VOLTAGE = 16.2   # V, constant: the battery is not simulated
 
@@ -329,12 +331,16 @@ class Telemetry:
         return self.conn.packer.timesync_encode(0, self.clock.time_usec * 1000)
 
     def autopilot_version(self):
-        major, minor, patch = self.version
-        # PX4 encodes flight_sw_version as major<<24 | minor<<16 | patch<<8 | type (255 release).
+        # flight_sw_version (major<<24 | minor<<16 | patch<<8 | type, 255 = release) names the
+        # PX4 release whose MAVLink behaviour this vehicle follows: QGC's PX4 plugin raises a
+        # modal "upgrade your firmware" below 1.4.1, and 0 reads as "unknown" (-1.-1.-1).
+        # This project's own version travels in flight_custom_version as ASCII.
+        major, minor, patch = PX4_COMPAT
         sw = (major << 24) | (minor << 16) | (patch << 8) | 255
-        uid = 0x4F534D43_00000000 | self.conn.sysid    # "FOSMC"-ish, unique per instance
+        own = ("fosmc" + "".join(str(v) for v in self.version)).encode()[:8].ljust(8, b"\0")
+        uid = 0x464F534D_00000000 | self.conn.sysid    # "FOSM", unique per instance
         return self.conn.packer.autopilot_version_encode(
-            CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid)
+            CAPABILITIES, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
 
 
 def _cm(v: float) -> int:

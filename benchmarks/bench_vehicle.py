@@ -93,9 +93,10 @@ class RawClient:
         self.sock.close()
 
 
-def spawn(instance: int, *args: str) -> subprocess.Popen:
+def spawn(instance: int, *args: str, gcs: bool = False) -> subprocess.Popen:
+    """The vehicle; its GCS link sends nowhere unless `gcs` (then to 14550, PX4's default)."""
     return subprocess.Popen([sys.executable, "-m", "vehicle", "--instance", str(instance),
-                             "--gcs-remote", "off", *args], cwd=ROOT,
+                             *([] if gcs else ["--gcs-remote", "off"]), *args], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
@@ -155,10 +156,10 @@ def pacing(speedup: float, wall: float) -> None:
         print(f"   vehicle: {ln}")
 
 
-def hover_max(hover: float) -> None:
+def hover_max(hover: float, gcs: bool = False) -> float:
     n = free_instance()
     c = RawClient(n)
-    proc = spawn(n, "--speedup", "max")
+    proc = spawn(n, "--speedup", "max", gcs=gcs)
     while c.last_hb is None or c.last_hb.system_status == mavlink.MAV_STATE_BOOT:
         c.poll()
     c.heartbeat()
@@ -196,6 +197,7 @@ def hover_max(hover: float) -> None:
     e = sum(early) / len(early)
     lt = sum(late) / len(late)
     print(f"== --speedup max, hover {hover:.0f} sim s, default streams to this client "
+          f"{'and to 14550 (GCS link default) ' if gcs else ''}"
           f"(armed={armed}, {c.frames} frames, {c.bytes / 1e6:.1f} MB received)")
     print(f"   {hover:.0f} sim s in {wall:.1f} wall s: {hover / wall:.1f}x real time")
     print(f"   wall per sim second: early (s 10-70) {e * 1000:.2f} ms, late (last 60 s) "
@@ -206,6 +208,7 @@ def hover_max(hover: float) -> None:
           + " ".join(f"{1000 * sum(m) / len(m):.2f}" for m in minutes if m))
     for ln in lines:
         print(f"   vehicle: {ln}")
+    return hover / wall
 
 
 def main() -> int:
@@ -220,7 +223,10 @@ def main() -> int:
     startup(args.startup_runs)
     pacing(1.0, 5.0)
     pacing(10.0, 5.0)
-    hover_max(args.hover)
+    api_only = hover_max(args.hover)
+    both = hover_max(args.hover, gcs=True)
+    print(f"== real-time factor with the GCS link also sending / API link only: "
+          f"{both:.1f}x / {api_only:.1f}x = {both / api_only:.3f}")
     return 0
 
 

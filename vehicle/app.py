@@ -211,8 +211,9 @@ class Vehicle:
             lag = clock.check_lag(clock.steps + tick)     # how late this tick is released
             if lag is not None:
                 self.report(mavlink.MAV_SEVERITY_WARNING,
-                            f"SIM cannot keep up: {lag.lag:.2f}s behind, "
-                            f"{lag.achieved:.1f}x of {clock.speedup:g}x")
+                            f"SIM cannot keep up with {clock.speedup:g}x"
+                            + (f": {lag.achieved:.1f}x over the last "
+                               f"{clock.report_every:g} s" if lag.achieved else ""))
             conn.poll()
             ref = self.commander.update(self.state, dt_tick)
             self.plant.set_reference(ref)
@@ -251,9 +252,9 @@ class Vehicle:
             f", more: {c.lag_histogram[-1]}"
         log.info("stopped at t=%.2f s sim; pacing: worst lead %.4f s, worst lag %.4f s, "
                  "%d of %d ticks released more than one control period off (by control "
-                 "periods %s; %d fell-behind reports); %d bad frames, %d handler errors",
+                 "periods %s; fell behind %d times); %d bad frames, %d handler errors",
                  c.t, c.worst_lead, c.worst_lag, c.off_by_more_than_dt, c.releases, hist,
-                 c.reports,
+                 c.fell_behind,
                  sum(lk.rx_bad for lk in self.conn.links), self.conn.handler_errors)
         self.conn.close()
         if self.tlog is not None:

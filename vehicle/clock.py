@@ -5,9 +5,10 @@ Every MAVLink timestamp and every timeout of the vehicle is read from here, neve
 wall clock: at --speedup 10 a 1 s setpoint-loss timeout is 1 s of simulated flight.
 
 Pacing: the step that ends at simulated time t is released when the wall clock reaches
-epoch + t / speedup. If the machine falls behind by more than `max_lag` simulated seconds the
-clock says so once (the caller turns that into a STATUSTEXT and a log line) and re-anchors its
-epoch, so that it continues at the requested rate instead of bursting to catch up.
+epoch + t / speedup. If the machine falls behind by more than max(max_lag simulated seconds,
+max_lag_wall wall seconds) the clock re-anchors its epoch, so that it continues at the
+requested rate instead of bursting to catch up, and says so at most every `report_every` wall
+seconds with the speedup it achieved (the caller turns that into a STATUSTEXT and a log line).
 """
 from __future__ import annotations
 
@@ -45,12 +46,14 @@ class SimClock:
     """Simulated time since boot in whole control periods of `dt` seconds."""
 
     def __init__(self, dt: float, speedup: float | None, max_lag: float = 0.1,
-                 wall=time.monotonic):
+                 max_lag_wall: float = 0.05, report_every: float = 5.0, wall=time.monotonic):
         if not dt > 0.0:
             raise ValueError(f"control period dt={dt} must be positive")
         self.dt = dt
         self.speedup = speedup
-        self.max_lag = max_lag
+        self.max_lag = max_lag if speedup is None else max(max_lag, max_lag_wall * speedup)
+        self.report_every = report_every
+        self._last_report = (-float("inf"), 0)   # (wall, steps)
         self._wall = wall
         self.steps = 0
         self.unix_at_boot = time.time()
@@ -60,6 +63,7 @@ class SimClock:
         self.worst_lag = 0.0    # s of sim time behind there, while keeping up (below max_lag)
         self.releases = 0
         self.reports = 0
+        self.fell_behind = 0
         self.off_by_more_than_dt = 0   # releases further than one control period from ideal
         self.lag_histogram = [0] * (len(LAG_BINS) + 1)   # releases by |lag| in control periods
 
@@ -123,10 +127,15 @@ class SimClock:
             self.worst_lag = max(self.worst_lag, lag)
             self.worst_lead = max(self.worst_lead, -lag)
             return None
-        elapsed = wall - self._anchor_wall
-        achieved = (self.steps - self._anchor_steps) * self.dt / elapsed if elapsed > 0 else 0.0
-        report = LagReport(self.steps * self.dt, lag, achieved)
-        self.reports += 1
+        self.fell_behind += 1
         self._anchor_wall = wall
         self._anchor_steps = steps
-        return report
+        last_wall, last_steps = self._last_report
+        if wall - last_wall < self.report_every:
+            return None
+        elapsed = wall - last_wall
+        achieved = ((self.steps - last_steps) * self.dt / elapsed
+                    if elapsed != float("inf") else 0.0)
+        self._last_report = (wall, self.steps)
+        self.reports += 1
+        return LagReport(self.steps * self.dt, lag, achieved)

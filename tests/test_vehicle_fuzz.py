@@ -1,6 +1,6 @@
 """Bad input while hovering: the vehicle keeps flying, heartbeating and answering.
 
-Garbage datagrams, truncated and CRC-broken frames, frames with unknown message ids, valid
+Garbage datagrams (and a flood of them), truncated and CRC-broken frames, frames with unknown message ids, valid
 messages with NaN/Inf fields, and commands for another system, all on the client's own link.
 """
 import math
@@ -40,6 +40,10 @@ def test_vehicle_keeps_hovering_and_heartbeating_through_bad_input(client):
         send(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
         if rng.random() < 0.1:
             send(b"\xfd" + bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40))))
+    client.pump(0.1)
+    junk = bytes(rng.randrange(256) for _ in range(200))
+    for _ in range(5000):                                     # a flood
+        send(junk)
     client.pump(0.1)
     send(bytes(60000))                                        # one huge datagram
     good = frames(packer)
@@ -89,7 +93,7 @@ def test_vehicle_keeps_hovering_and_heartbeating_through_bad_input(client):
     x, y, z = client.position()
     assert math.dist((x, y, z), (x0, y0, z0)) < 0.05
     # Exactly the six commands addressed to us were answered, none accepted.
-    assert len(client.acks) == 6
+    assert len(client.acks) == 6, [(a.command, a.result) for a in client.acks]
     assert all(a.result != mavlink.MAV_RESULT_ACCEPTED for a in client.acks)
     # Params untouched, and the vehicle still answers.
     client.mav.mav.param_request_read_send(sysid, 1, b"FOS_K3_Z", -1)

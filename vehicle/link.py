@@ -68,10 +68,11 @@ class Link:
         self.tx_bytes = 0
         self.tx_errors = 0
 
-    def receive(self) -> list:
-        """Every message waiting on the socket; garbage is counted, never raised."""
+    def receive(self, max_datagrams: int = 256) -> list:
+        """The messages waiting on the socket, from at most `max_datagrams` datagrams (a flood
+        is served over several ticks instead of stalling one); garbage is counted, never raised."""
         out = []
-        while True:
+        for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -79,12 +80,13 @@ class Link:
             except OSError:
                 # ICMP port-unreachable from an earlier send surfaces here on some systems.
                 return out
+            # Over UDP a frame never spans datagrams: start each one with an empty parser, so
+            # a truncated frame cannot swallow the valid frames of the next datagram.
+            self._reset_parser()
             try:
                 msgs = self.parser.parse_buffer(data) or []
             except Exception:   # pymavlink raises on a few malformed inputs even when robust
                 self.rx_bad += 1
-                self.parser.buf = bytearray()
-                self.parser.buf_index = 0
                 continue
             good = 0
             for m in msgs:
@@ -98,6 +100,17 @@ class Link:
                 # Answer whoever sent the last valid MAVLink: garbage must not steal the link.
                 self.remote = addr
                 self.heard_from = True
+        return out
+
+    def _reset_parser(self) -> None:
+        p = self.parser
+        if p.buf_len() or p.buf_index:
+            if p.buf_len():
+                self.rx_bad += 1            # the rest of a truncated frame
+            p.buf = bytearray()
+            p.buf_index = 0
+            p.expected_length = mavlink.HEADER_LEN_V1 + 2
+            p.have_prefix_error = False
 
     def queue(self, frame: bytes) -> None:
         if self.remote is None:

@@ -48,7 +48,7 @@ import numpy as np
 from .controllers import CONTROLLERS, G_DELTA, G_EPS, G_BETA, G_GAMMA, G_K1, G_K2, G_K3, G_K4, \
     G_R1, G_R2, L_DIVERGE, L_VXY, L_VZ, L_YAWRATE, S_ATT_W, S_ATT_Z, S_POS_W, S_POS_Z, \
     SURFACES, Gains, Limits, Shaping, extract_attitude, reaching_law, sgn, surface_term
-from .fractional.bank import bank_advance, bank_base, bank_c0, bank_commit, bank_reset, \
+from .fractional.bank import bank_advance, bank_base, bank_commit, bank_reset, \
     caputo_bank, integral_bank
 from .mixer import mix_jit, pwm_jit, unmix_jit
 from .model import V_G, V_JX, V_JY, V_JZ, V_M, V_TAU, Disturbances, VehicleParams, \
@@ -102,48 +102,52 @@ C_Z, C_E2, N_C = 0, 6, 12
 B_E2, B_G, B_DQ, N_I = 0, 6, 12, 16
 
 
+# The hot loop indexes rows of 2-D arrays instead of taking row views: every view (and
+# every bank.field read) costs an atomic reference-count pair, which dominated a period.
+
+
 @numba.njit(cache=True)
-def _filter_rhs(y, r, w, z, out):
-    """Two fractional second-order command filters: y = (xi1 (2), xi2 (2)), input r (2)."""
+def _filter_rhs(fa, src, r, w, z, dst):
+    """Two fractional second-order command filters: fa[src] = (xi1 (2), xi2 (2)), input r (2),
+    slopes into fa[dst]."""
     for i in range(2):
-        out[i] = y[2 + i]
-        out[2 + i] = w * w * (r[i] - y[i]) - 2.0 * z * w * y[2 + i]
+        fa[dst, i] = fa[src, 2 + i]
+        fa[dst, 2 + i] = w * w * (r[i] - fa[src, i]) - 2.0 * z * w * fa[src, 2 + i]
 
 
 @numba.njit(cache=True)
-def _filter_start(fa, start, r, w, z):
-    """Restart the attitude filter at rest at `start` (2,): fa rows y0, y, f, scratch."""
-    for i in range(2):
-        fa[0, i] = start[i]
-        fa[0, 2 + i] = 0.0
-        fa[1, i] = start[i]
-        fa[1, 2 + i] = 0.0
-    _filter_rhs(fa[1], r, w, z, fa[2])
+def _filter_start(fa, phi, theta, r, w, z):
+    """Restart the attitude filter at rest at (phi, theta): fa rows y0, y, f, 2 scratch."""
+    fa[0, 0] = fa[1, 0] = phi
+    fa[0, 1] = fa[1, 1] = theta
+    for i in range(2, 4):
+        fa[0, i] = fa[1, i] = 0.0
+    _filter_rhs(fa, 1, r, w, z, 2)
 
 
 @numba.njit(cache=True)
-def _filter_step(fa, base, c0, r, w, z):
-    """One PECE step of the attitude filter; base (4,): its history at the new index."""
-    yp, fp = fa[3], fa[4]
+def _filter_step(fa, base, off, c0, r, w, z):
+    """One PECE step of the attitude filter; base[off:off + 4]: its history at the new index."""
     for i in range(4):
-        yp[i] = fa[0, i] + base[i] + c0 * fa[2, i]
-    _filter_rhs(yp, r, w, z, fp)
+        fa[3, i] = fa[0, i] + base[off + i] + c0 * fa[2, i]
+    _filter_rhs(fa, 3, r, w, z, 4)
     for i in range(4):
-        yp[i] = fa[0, i] + base[i] + c0 * fp[i]
-    _filter_rhs(yp, r, w, z, fp)
+        fa[3, i] = fa[0, i] + base[off + i] + c0 * fa[4, i]
+    _filter_rhs(fa, 3, r, w, z, 4)
     for i in range(4):
-        fa[1, i] = yp[i]
-        fa[2, i] = fp[i]
+        fa[1, i] = fa[3, i]
+        fa[2, i] = fa[4, i]
 
 
 @numba.njit(cache=True)
-def _setpoint_filter(fp, c, w, z, h):
-    """One Heun step of xi'' = w^2 (c - xi) - 2 z w xi' per axis (fp rows xi, xi'; c held)."""
+def _setpoint_filter(fp, c, off, w, z, h):
+    """One Heun step of xi'' = w^2 (c - xi) - 2 z w xi' per axis (fp rows xi, xi'; input
+    c[off:off + 4] held)."""
     for i in range(fp.shape[1]):
         x, v = fp[0, i], fp[1, i]
-        a0 = w * w * (c[i] - x) - 2.0 * z * w * v
+        a0 = w * w * (c[off + i] - x) - 2.0 * z * w * v
         xp, vp = x + h * v, v + h * a0
-        a1 = w * w * (c[i] - xp) - 2.0 * z * w * vp
+        a1 = w * w * (c[off + i] - xp) - 2.0 * z * w * vp
         fp[0, i] = x + 0.5 * h * (v + vp)
         fp[1, i] = v + 0.5 * h * (a0 + a1)
 
@@ -181,21 +185,25 @@ M_SA, M_SC, M_BASEA, M_BASEC, M_JG, M_IG, M_DQ0, M_SAT = range(8)
 
 
 @numba.njit(cache=True)
-def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
-         VC, VP, G, L, S, D, TR, rec, bA, bC, bI, bR3):
+def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, u_app, f_cmd,
+         f_mot, pwm, sp, sv, refs, aux, VC, VP, G, L, S, D, TR, rec, bA, bC, bI, bR3):
     """Advance n_steps control periods. Returns (code, steps taken): 0 OK, 1 DIVERGED,
     2 HORIZON. Arrays are the ClosedLoop's state, updated in place.
 
     All fractional histories share one lower terminal (the last _restart). mem rows: sA, sC
     (the newest sample rows of bA, bC being assembled), baseA, baseC (their histories at the
     current index, computed by the previous period's plant step), Jg = I^(2-a) g, I^(1-a) g
-    of the previous period, q_d' at the terminal, and per-channel limit flags."""
+    of the previous period, q_d' at the terminal, and per-channel limit flags; sA, sC, baseA,
+    baseC are its first rows (views made once by the caller). u_cmd, u_app: wrench commanded
+    and applied; f_cmd, f_mot: rotor forces commanded and produced; pwm (us)."""
     h = F[F_H]
     alpha = F[F_ALPHA]
     aone = I[I_AONE] == 1
     mode = I[I_MODE]
-    sA, sC = mem[M_SA], mem[M_SC, :N_C]
-    baseA, baseC = mem[M_BASEA], mem[M_BASEC, :N_C]
+    # bank fields read once per call (see the note above _filter_rhs)
+    ctrA, ctrI = bA.ctr, bI.ctr
+    limA, limI = bA.par[1], bI.par[1]
+    RA0, RC0, RI0, RR0 = bA.R[0], bC.R[0], bI.R[0], bR3.R[0]
     dist = np.empty(6)
     a = np.empty(12)
     fpred = np.empty(12)
@@ -248,7 +256,7 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
                     fp[1, i] = 0.0
                 I[I_PFRESH] = 0
             else:
-                _setpoint_filter(fp, sp[SP_CARROT:SP_CARROT + 4], S[S_POS_W], S[S_POS_Z], h)
+                _setpoint_filter(fp, sp, SP_CARROT, S[S_POS_W], S[S_POS_Z], h)
             w, zeta = S[S_POS_W], S[S_POS_Z]
             for i in range(4):
                 q[i] = fp[0, i]
@@ -265,7 +273,7 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
                 scripted_at(TR, 0.0, q, dq, ddq)
         fresh = I[I_CFRESH] == 1
         if not fresh:
-            if bI.ctr[0] + 1 > bI.par[1]:
+            if ctrI[0] + 1 > limI:
                 return 2, k
             if not aone:
                 bank_advance(bI)
@@ -276,9 +284,9 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
         for i in range(4):  # references of x, y, z and psi (channel 5)
             ch = i if i < 3 else 5
             refs[0, ch] = q[i]
-        c0A = bank_c0(bA)
-        c0C = bank_c0(bC)
-        c0I = bank_c0(bI)
+        c0A = RA0 if ctrA[0] > 0 else 0.0  # bank_c0 (bC shares bA's index, bR3 bI's)
+        c0C = RC0 if ctrA[0] > 0 else 0.0
+        c0I = RI0 if ctrI[0] > 0 else 0.0
         if aone:
             for i in range(4):
                 ch = i if i < 3 else 5
@@ -287,7 +295,7 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
         else:
             bank_base(bI, baseI)
             bank_base(bR3, baseR3)
-            c0R = bank_c0(bR3)
+            c0R = RR0 if ctrI[0] > 0 else 0.0
             # D^a q_d = I^(1-a) q_d';  D^a D^a q_d = I^(2-2a) q_d'' + q_d'(0) t^(1-2a)/G(2-2a).
             # At t = 0 the power is read at t = h (it is singular there for a > 1/2).
             tp = max(t - F[F_TCTRL0], h) ** (1.0 - 2.0 * alpha) * F[F_G22]
@@ -311,10 +319,9 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
                 att_in[0] = ext[1]
                 att_in[1] = ext[2]
                 if fresh:
-                    _filter_start(fa, y[3:5], att_in, S[S_ATT_W], S[S_ATT_Z])
+                    _filter_start(fa, y[3], y[4], att_in, S[S_ATT_W], S[S_ATT_Z])
                 else:
-                    _filter_step(fa, baseA[A_AF:A_AF + 4], c0A, att_in, S[S_ATT_W],
-                                 S[S_ATT_Z])
+                    _filter_step(fa, baseA, A_AF, c0A, att_in, S[S_ATT_W], S[S_ATT_Z])
                 for j in range(4):
                     sA[A_AF + j] = fa[2, j]
                 for j in range(2):
@@ -366,20 +373,20 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
                 finite = False
         if finite:
             for i in range(4):
-                act[0, i] = Ucmd[i]
+                u_cmd[i] = Ucmd[i]
         else:
             I[I_NONFINITE] += 1
         if armed:
-            mix_jit(act[0], VC, act[2])
+            mix_jit(u_cmd, VC, f_cmd)
         else:
             for i in range(4):
-                act[2, i] = 0.0
+                f_cmd[i] = 0.0
         tau = VP[V_TAU]
         blend = 1.0 if tau <= 0.0 else -math.expm1(-h / tau)
         for i in range(4):
-            act[3, i] += blend * (act[2, i] - act[3, i])
-        unmix_jit(act[3], VP, act[1])
-        pwm_jit(act[2], VC, armed, act[4])
+            f_mot[i] += blend * (f_cmd[i] - f_mot[i])
+        unmix_jit(f_mot, VP, u_app)
+        pwm_jit(f_cmd, VC, armed, pwm)
 
         if rec.shape[0] > 0:
             rec[k, 0] = t
@@ -388,8 +395,8 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
                 rec[k, 7 + i] = refs[0, i]
                 rec[k, 21 + i] = sv[i]
             for i in range(4):
-                rec[k, 13 + i] = act[0, i]
-                rec[k, 17 + i] = act[1, i]
+                rec[k, 13 + i] = u_cmd[i]
+                rec[k, 17 + i] = u_app[i]
             rec[k, 27] = 1.0 if grounded else 0.0
 
         # ---- 5. plant -------------------------------------------------------------------
@@ -398,17 +405,18 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
                 qprev[i] = y[i]
             I[I_N] = n + 1
             continue
-        if bA.ctr[0] + 1 > bA.par[1]:
+        if ctrA[0] + 1 > limA:
             return 2, k
-        if grounded and not (armed and act[1, 0] > VP[V_M] * VP[V_G]):
+        if grounded and not (armed and u_app[0] > VP[V_M] * VP[V_G]):
             # held at rest by the ground: slopes are zero, so the history stays that of a
             # plant whose lower terminal is the liftoff
-            _ground_step(aone, h, y, qprev, mem, bA, bC)
+            _ground_step(aone, y, qprev, sA, sC, baseA, baseC, bA, bC)
             I[I_N] = n + 1
             continue
         I[I_GROUND] = 0
         disturbance_at(D, t, dist)
-        _plant_step(aone, h, t, y, y0, mem, act[1], dist, D, VP, bA, bC, a, fpred, yb, ynew)
+        _plant_step(aone, h, t, y, y0, sA, sC, baseA, baseC, RA0, RC0, u_app, dist, D, VP,
+                    bA, bC, a, fpred, yb, ynew)
         for i in range(6):
             qprev[i] = y[i]
         bad = False
@@ -433,25 +441,25 @@ def _run(n_steps, I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux,
 
 
 @numba.njit(cache=True)
-def _ground_step(aone, h, y, qprev, mem, bA, bC):
+def _ground_step(aone, y, qprev, sA, sC, baseA, baseC, bA, bC):
     """One period at rest on the ground while armed: zero slopes into the histories."""
-    sA, sC = mem[M_SA], mem[M_SC, :N_C]
     for i in range(A_AF):
         sA[i] = 0.0
     bank_commit(bA, sA)
     bank_advance(bA)
-    bank_base(bA, mem[M_BASEA])
+    bank_base(bA, baseA)
     bank_commit(bA, sA)
     if not aone:
         bank_advance(bC)
-        bank_base(bC, mem[M_BASEC, :N_C])
+        bank_base(bC, baseC)
         bank_commit(bC, sC)  # Z stays 0: no jumps happen at rest
     for i in range(6):
         qprev[i] = y[i]
 
 
 @numba.njit(cache=True)
-def _plant_step(aone, h, t, y, y0, mem, U, dist, D, VP, bA, bC, a, fpred, yb, ynew):
+def _plant_step(aone, h, t, y, y0, sA, sC, baseA, baseC, c0, c0C, U, dist, D, VP, bA, bC,
+                a, fpred, yb, ynew):
     """One PECE step of (3) with U held over [t, t + h] (zero-order hold), result in ynew.
 
     The bank interpolates f linearly between samples, but with a held control f jumps at
@@ -462,8 +470,6 @@ def _plant_step(aone, h, t, y, y0, mem, U, dist, D, VP, bA, bC, a, fpred, yb, yn
     fed with the running integral Z of z (a plain sum at alpha = 1, kept in sC). With it the
     step is exactly Heun's method with a held input at alpha = 1.
     """
-    sA, sC = mem[M_SA], mem[M_SC, :N_C]
-    baseA, baseC = mem[M_BASEA], mem[M_BASEC, :N_C]
     plant_rhs(y, U, dist, VP, a)
     for i in range(6):
         sA[A_Z + i] += sA[A_F + 6 + i] - a[6 + i]  # z_n = z_n-1 + (b_n-1 - a_n)
@@ -472,7 +478,6 @@ def _plant_step(aone, h, t, y, y0, mem, U, dist, D, VP, bA, bC, a, fpred, yb, yn
     bank_commit(bA, sA)  # sample n now holds the held input's value
     bank_advance(bA)
     bank_base(bA, baseA)
-    c0 = bA.R[0]
     # held part of the jump integral: Z_n+1 = Z_n + h z_n
     for i in range(6):
         sC[C_Z + i] += h * sA[A_Z + i]
@@ -483,7 +488,6 @@ def _plant_step(aone, h, t, y, y0, mem, U, dist, D, VP, bA, bC, a, fpred, yb, yn
         bank_advance(bC)
         bank_base(bC, baseC)
         bank_commit(bC, sC)
-        c0C = bC.R[0]
         for i in range(6):
             yb[6 + i] = baseC[C_Z + i] + c0C * sC[C_Z + i]
     for i in range(6):
@@ -774,9 +778,11 @@ class ClosedLoop:
         if self._diverged:
             return ExitStatus.DIVERGED, 0
         self._I[I_NONFINITE] = 0
+        mem, act = self._mem, self._act
         code, taken = _run(int(n_steps), self._I, self._F, self._y, self._y0, self._qprev,
-                           self._mem, self._fa, self._fp, self._act, self._sp, self._sv,
-                           self._refs, self._aux,
+                           mem, mem[M_SA], mem[M_SC, :N_C], mem[M_BASEA], mem[M_BASEC, :N_C],
+                           self._fa, self._fp, act[0], act[1], act[2], act[3], act[4],
+                           self._sp, self._sv, self._refs, self._aux,
                            self._VC, self._VP, self._G, self._L, self._S, self._D, self._TR,
                            rec, self._bA, self._bC, self._bI, self._bR3)
         status = _CODES[code]

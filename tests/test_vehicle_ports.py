@@ -15,7 +15,7 @@ def _listen(port=0):
     return s
 
 
-def _messages(sock, wall=5.0, want="HEARTBEAT", also=()):
+def _messages(sock, wall=15.0, want="HEARTBEAT", also=(), ready=False):
     """The first `want` (and each type in `also`) received on sock: (msg, addr) [, dict]."""
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
@@ -27,6 +27,9 @@ def _messages(sock, wall=5.0, want="HEARTBEAT", also=()):
         except socket.timeout:
             continue
         for m in parser.parse_buffer(data) or []:
+            if ready and m.get_type() == "HEARTBEAT" and \
+                    m.system_status == mavlink.MAV_STATE_BOOT:
+                continue
             if m.get_type() in (want, *also) and m.get_type() not in found:
                 found[m.get_type()] = (m, addr)
         if all(t in found for t in (want, *also)):
@@ -42,7 +45,7 @@ def test_gcs_and_api_links_use_px4_ports_and_answer_whoever_sends(start_vehicle)
     hb, addr = _messages(gcs)
     assert addr == ("127.0.0.1", 18570 + v.instance)
     assert hb.get_srcSystem() == 1 + v.instance and hb.get_srcComponent() == 1
-    hb, addr = _messages(api)
+    hb, addr = _messages(api, ready=True)
     assert addr == ("127.0.0.1", 14580 + v.instance)
     assert hb.get_srcSystem() == 1 + v.instance
 

@@ -51,3 +51,30 @@ def test_garbage_does_not_become_the_remote_but_a_valid_sender_does():
     assert link.remote == peer.getsockname()
     conn.close()
     peer.close()
+
+
+def test_each_link_numbers_its_frames_without_gaps():
+    conn = Connection([LinkConfig("a", ("127.0.0.1", 0), None),
+                       LinkConfig("b", ("127.0.0.1", 0), None)], sysid=1)
+    peers = []
+    for link in conn.links:
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.bind(("127.0.0.1", 0))
+        peer.settimeout(1.0)
+        link.remote = peer.getsockname()
+        peers.append(peer)
+    p = conn.packer
+    for k in range(300):
+        conn.send(p.heartbeat_encode(2, 12, 1, 0, 3))          # both links
+        if k % 3 == 0:
+            conn.send(p.system_time_encode(k, k), conn.links[0])   # link a only
+    conn.flush()
+    for peer, expected in zip(peers, (400, 300)):
+        parser = mavlink.MAVLink(None)
+        seqs = []
+        while len(seqs) < expected:
+            data = peer.recv(65535)
+            seqs += [m.get_seq() for m in parser.parse_buffer(data) or []]
+        assert seqs == [k % 256 for k in range(expected)]
+        peer.close()
+    conn.close()

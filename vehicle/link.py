@@ -8,9 +8,10 @@ PX4 SITL's ports: the GCS link is bound to 18570+N and sends to 14550, the API (
 is bound to 14580+N and sends to 14540+N. Each link answers whoever last sent to it, and until
 then sends to its default remote, which can be switched off (remote None).
 
-Outgoing messages are packed once by pymavlink and queued; `flush()` sends each link's queue as
-a few datagrams of whole MAVLink frames (as PX4 does), which keeps system calls per simulated
-tick constant. Received bytes go through a per-link pymavlink parser in robust mode: bad CRCs,
+Outgoing messages are packed by pymavlink with each link's own sequence number (as PX4 keeps
+one per channel, so a client's loss count stays 0) and queued; `flush()` sends each link's
+queue as a few datagrams of whole MAVLink frames (as PX4 does), which keeps system calls per
+simulated tick constant. Received bytes go through a per-link pymavlink parser in robust mode: bad CRCs,
 truncated frames and garbage are counted and dropped, never raised.
 """
 from __future__ import annotations
@@ -44,8 +45,9 @@ class LinkConfig:
 class Link:
     """One bound UDP socket with its own parser and queue."""
 
-    def __init__(self, config: LinkConfig):
+    def __init__(self, config: LinkConfig, sysid: int = 1, compid: int = 1):
         self.name = config.name
+        self.packer = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -112,6 +114,15 @@ class Link:
             p.expected_length = mavlink.HEADER_LEN_V1 + 2
             p.have_prefix_error = False
 
+    def pack(self, msg, again: bool = False) -> bytes:
+        """`msg` framed with this link's next sequence number. again=True when `msg` was
+        already packed for another link: pymavlink then reuses its payload and only redoes
+        the header and CRC."""
+        p = self.packer
+        frame = msg._pack(p, msg.crc_extra, msg._payload) if again else msg.pack(p)
+        p.seq = (p.seq + 1) % 256
+        return frame
+
     def queue(self, frame: bytes) -> None:
         if self.remote is None:
             return
@@ -153,7 +164,7 @@ class Connection:
         self.links: list[Link] = []
         try:
             for cfg in links:
-                self.links.append(Link(cfg))
+                self.links.append(Link(cfg, sysid, compid))
         except OSError:
             self.close()
             raise
@@ -176,15 +187,17 @@ class Connection:
 
     # -- sending -----------------------------------------------------------------------------
     def send(self, msg, link: Link | None = None) -> None:
-        """Pack `msg` (a pymavlink message object) once and queue it on `link` or on all links."""
-        frame = msg.pack(self.packer)
+        """Queue `msg` (a pymavlink message object, e.g. from packer.xxx_encode) on `link`, or
+        on every link that has a remote."""
+        first = None
+        for lk in (self.links if link is None else (link,)):
+            if lk.remote is None:
+                continue
+            frame = lk.pack(msg, again=first is not None)
+            first = first or frame
+            lk.queue(frame)
         if self.tap is not None:
-            self.tap(frame)
-        if link is not None:
-            link.queue(frame)
-        else:
-            for lk in self.links:
-                lk.queue(frame)
+            self.tap(first if first is not None else msg.pack(self.packer))
 
     def statustext(self, severity: int, text: str, link: Link | None = None) -> None:
         """A STATUSTEXT (PX4 style: at most 50 characters per message, longer text chunked)."""

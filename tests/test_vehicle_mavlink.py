@@ -430,3 +430,18 @@ def test_autopilot_version_reads_as_a_supported_px4_release_to_qgc(client):
     assert (v >> 24, (v >> 16) & 0xFF, (v >> 8) & 0xFF) >= (1, 4, 1)   # QGC's minimum
     assert bytes(av.flight_custom_version).startswith(b"fosmc")
     assert _read(client, "SYS_AUTOSTART").param_type == mavlink.MAV_PARAM_TYPE_INT32
+
+
+def test_servo_outputs_are_the_mixers_pwm(client):
+    idle = client.wait_type("SERVO_OUTPUT_RAW")
+    assert [idle.servo1_raw, idle.servo2_raw, idle.servo3_raw, idle.servo4_raw] == [1000] * 4
+    client.takeoff()
+    client.sim_sleep(8.0)
+    m = client.wait_type("SERVO_OUTPUT_RAW")
+    pwm = [m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw]
+    # REFERENCE §3: 1 kg on four 7 N motors hovers at 2.45 N per motor, 1560 us.
+    assert all(abs(p - 1560) <= 10 for p in pwm), pwm
+    a = client.wait_type("ACTUATOR_OUTPUT_STATUS")
+    assert a.active == 4 and all(abs(v - 1560) <= 10 for v in a.actuator[:4])
+    hud = client.wait_type("VFR_HUD")
+    assert hud.throttle == pytest.approx(100 * 9.81 / 28.0, abs=2)

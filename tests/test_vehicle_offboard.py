@@ -18,7 +18,7 @@ POS_VEL_YAW = 2496      # position + velocity feed-forward + yaw
 def state(x=10.0, y=20.0, z=-5.0, yaw=0.0):
     return VehicleState(position=(x, y, z), velocity=(0.0, 0.0, 0.0), roll=0.0, pitch=0.0,
                         yaw=yaw, rates=(0.0, 0.0, 0.0), quaternion=(1.0, 0.0, 0.0, 0.0),
-                        pwm=(1500.0,) * 4, thrust_fraction=0.35, armed=True)
+                        armed=True)
 
 
 def msg(mask, frame=mavlink.MAV_FRAME_LOCAL_NED, x=1.0, y=2.0, z=-3.0, vx=0.5, vy=-0.5, vz=0.1,

@@ -143,6 +143,7 @@ class Vehicle:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")
             self.table.set(name, value)
         self._last_nonfinite = -math.inf
+        self._actuators, self._actuators_at = None, -1
         self.tlog = self.onboard_log = None
         if opts.log_dir is not None:
             self._open_logs(opts)
@@ -173,6 +174,13 @@ class Vehicle:
                 "[t=%.2f] %s", self.clock.t, text)
         self.conn.statustext(severity, text)
 
+    def actuators(self):
+        """The mixer's outputs now (fetched from the plant at most once per tick)."""
+        if self._actuators_at != self.clock.steps or self._actuators is None:
+            self._actuators = self.plant.actuators()
+            self._actuators_at = self.clock.steps
+        return self._actuators
+
     def _set_armed(self, on: bool) -> None:
         # On the ground the science keeps the controller's fractional memory cleared until
         # liftoff, so arming needs no reset here.
@@ -196,9 +204,7 @@ class Vehicle:
                         "COM_OF_LOSS_T=%g s; raise it (--param COM_OF_LOSS_T=...) to fly offboard",
                         "well under 1 Hz" if clock.speedup is None
                         else f"{20 / clock.speedup:.2g} Hz", self.table["COM_OF_LOSS_T"])
-        clock.start()
-        self.telemetry.update()
-        conn.flush()
+        clock.start()        # every stream is due at the end of the first tick
         while not self._stop.is_set():
             if end_steps is not None and clock.steps >= end_steps:
                 break

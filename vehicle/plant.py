@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 from . import frames
-from .state import Reference, VehicleState
+from .state import Actuators, Reference, VehicleState
 
 __all__ = ["Plant"]
 
@@ -68,7 +68,6 @@ class Plant:
     def state(self) -> VehicleState:
         """The loop's state in MAVLink conventions (plain floats: this runs every tick)."""
         s = self.loop.state
-        o = self.loop.outputs
         x, y, z = s.position.tolist()
         vx, vy, vz = s.velocity.tolist()
         phi, theta, psi = s.attitude.tolist()
@@ -76,12 +75,15 @@ class Plant:
         roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
         p, q, r = frames.rates_flu_to_frd(*frames.euler_rates_to_body(phi, theta, dphi, dtheta,
                                                                       dpsi))
-        thrust = float(o.thrust)
         return VehicleState(
             position=(y, x, -z), velocity=(vy, vx, -vz),      # frames.enu_to_ned, inlined
             roll=roll, pitch=pitch, yaw=yaw, rates=(p, q, r),
             quaternion=frames.quaternion_from_euler(roll, pitch, yaw),
-            pwm=tuple(o.pwm.tolist()),
-            thrust_fraction=thrust / self._max_total_thrust if math.isfinite(thrust) else 0.0,
             armed=self.armed,
         )
+
+    def actuators(self) -> Actuators:
+        o = self.loop.outputs
+        thrust = float(o.thrust)
+        return Actuators(tuple(o.pwm.tolist()),
+                         thrust / self._max_total_thrust if math.isfinite(thrust) else 0.0)

@@ -16,8 +16,7 @@ class VehicleState:
 
     position, velocity: LOCAL_NED (north, east, down), m and m/s; roll, pitch, yaw: rad (FRD,
     yaw from north clockwise); rates: body FRD (p, q, r) rad/s; quaternion: (w, x, y, z);
-    pwm: the four motor outputs in microseconds; thrust_fraction: total thrust over the
-    maximum, 0..1; armed: rotors spinning. Tuples of floats: built every tick, read often.
+    armed: rotors spinning. Tuples of floats: built every tick, read often.
     """
 
     position: tuple[float, float, float]
@@ -27,8 +26,6 @@ class VehicleState:
     yaw: float
     rates: tuple[float, float, float]
     quaternion: tuple[float, float, float, float]
-    pwm: tuple[float, float, float, float]
-    thrust_fraction: float
     armed: bool
 
     @property
@@ -43,6 +40,15 @@ class VehicleState:
     @property
     def speed(self) -> float:
         return math.hypot(*self.velocity)
+
+
+@dataclass(frozen=True)
+class Actuators:
+    """The mixer's outputs: pwm of the four motors (microseconds, ArduPilot order) and the total
+    thrust over its maximum (0..1). Read only by the 10 Hz streams, so fetched on demand."""
+
+    pwm: tuple[float, float, float, float]
+    thrust_fraction: float
 
 
 @dataclass(frozen=True)

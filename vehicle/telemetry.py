@@ -96,7 +96,8 @@ class Telemetry:
 
     def __init__(self, conn: Connection, commands: CommandService, clock: SimClock, vehicle,
                  version: tuple[int, int, int] = (0, 1, 0)):
-        """`vehicle` provides .state (VehicleState), .commander and .ltp (LocalTangentPlane)."""
+        """`vehicle` provides .state (VehicleState), .actuators() (state.Actuators),
+        .commander and .ltp (LocalTangentPlane)."""
         self.conn = conn
         self.clock = clock
         self.vehicle = vehicle
@@ -300,13 +301,13 @@ class Telemetry:
             0.0, 0.0, 0.0, ref.yaw, 0.0)
 
     def servo_output_raw(self):
-        pwm = self._s.pwm
+        pwm = self.vehicle.actuators().pwm
         return self.conn.packer.servo_output_raw_encode(
             self.clock.time_usec & 0xFFFFFFFF, 0, _pwm(pwm[0]), _pwm(pwm[1]), _pwm(pwm[2]),
             _pwm(pwm[3]), 0, 0, 0, 0)
 
     def actuator_output_status(self):
-        pwm = self._s.pwm
+        pwm = self.vehicle.actuators().pwm
         values = [float(pwm[i]) for i in range(4)] + [0.0] * 28
         return self.conn.packer.actuator_output_status_encode(self.clock.time_usec, 4, values)
 
@@ -315,7 +316,8 @@ class Telemetry:
         _, _, alt = self._global()
         return self.conn.packer.vfr_hud_encode(
             s.ground_speed, s.ground_speed, self._heading_cdeg() // 100,
-            round(100.0 * min(max(s.thrust_fraction, 0.0), 1.0)), alt, -s.velocity[2])
+            round(100.0 * min(max(self.vehicle.actuators().thrust_fraction, 0.0), 1.0)), alt,
+            -s.velocity[2])
 
     def system_time(self):
         return self.conn.packer.system_time_encode(self.clock.unix_usec, self.clock.time_boot_ms)

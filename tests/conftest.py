@@ -70,8 +70,9 @@ class VehicleProcess:
              "--speedup", speedup, "--gcs-remote", "off", *args],
             cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT)
 
-    def wait_ready(self, timeout: float = 30.0):
-        """The first heartbeat of the flying loop (after MAV_STATE_BOOT)."""
+    def wait_ready(self, timeout: float = 180.0):
+        """The first heartbeat of the flying loop (after MAV_STATE_BOOT). Generous: with cold
+        numba caches (a fresh clone, or the science just changed) the first start compiles."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             hb = self.mav.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)

@@ -42,7 +42,7 @@ def drone(start_vehicle):
 def test_mavsdk_flies_takeoff_offboard_square_and_land(drone):
     v, system = drone
     tel, action, offboard = Telemetry(system), Action(system), Offboard(system)
-    poll(tel.health_all_ok, 10, "health_all_ok")
+    poll(tel.health_all_ok, 180, "health_all_ok")   # generous: a cold numba cache compiles
     action.set_takeoff_altitude(ALT)                       # PARAM_SET MIS_TAKEOFF_ALT
     assert action.get_takeoff_altitude() == pytest.approx(ALT)
 

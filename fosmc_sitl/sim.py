@@ -203,7 +203,7 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
     # bank fields read once per call (see the note above _filter_rhs)
     ctrA, ctrI = bA.ctr, bI.ctr
     limA, limI = bA.par[1], bI.par[1]
-    RA0, RC0, RI0, RR0 = bA.R[0], bC.R[0], bI.R[0], bR3.R[0]
+    RA0, RC0, RI0, RR0 = bA.loc[0, 0], bC.loc[0, 0], bI.loc[0, 0], bR3.loc[0, 0]
     dist = np.empty(6)
     a = np.empty(12)
     fpred = np.empty(12)

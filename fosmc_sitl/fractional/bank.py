@@ -21,6 +21,7 @@ interface:
     bank_commit(bank, x)      store the newest sample f_n (x: (S,))
     bank_value(bank, out)     V_n with every sample stored
     bank_c0(bank)             the newest sample's weight, so that V_n = base + c0 * f_n
+                              (the constant bank.loc[0, 0] once a sample is stored)
 """
 from __future__ import annotations
 
@@ -47,33 +48,42 @@ __all__ = [
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
 
 
-class Bank(NamedTuple):
-    """State of one product-integration bank (see module docstring).
+# Rows of Bank.coef, per exponential j.
+C_DECAY, C_AR, C_AL, C_BR, C_BL, C_P, C_Q = range(7)
 
-    decay, aR, aL, bR, bL, p, q: shape (m,), m the SOE size (0 in exact mode).
-    R, L: shape (window,), local weights on the newer/older end of the interval at each lag.
-    A, B: shape (S, m), history accumulators (B only used for 1 < mu < 2).
-    buf: shape (window + 1, S), ring buffer of the newest samples.
-    hist: shape (S,), the history part of the value, refreshed by bank_advance.
+
+class Bank(NamedTuple):
+    """State of one product-integration bank (see module docstring), in few arrays because a
+    compiled call pays a reference-count pair for every field it reads.
+
+    coef: (7, m), per exponential j (m = SOE size, 0 in exact mode): decay e^(-lam h), the
+      interval weights aR, aL (and bR, bL for 1 < mu < 2) of the newer/older sample, the read
+      weights p (and q) at lag `window` (rows C_DECAY, C_AR, ...).
+    loc: (2, window), local weights of the newer (row 0, "R") and older (row 1, "L") end of the
+      interval at each lag; loc[0, 0] is the newest sample's weight c0.
+    acc: (2, S, m), history accumulators A (and B, used only for 1 < mu < 2).
+    buf: (window + 1, S), ring buffer of the newest samples.
+    hist: (S,), the history part of the value, refreshed by bank_advance.
     ctr: int64 (3,): evaluation index n, samples stored (n or n + 1), 1 when B is used.
     par: float64 (2,): step h (s), last supported evaluation index (horizon / h).
     """
 
-    decay: np.ndarray
-    aR: np.ndarray
-    aL: np.ndarray
-    bR: np.ndarray
-    bL: np.ndarray
-    p: np.ndarray
-    q: np.ndarray
-    R: np.ndarray
-    L: np.ndarray
-    A: np.ndarray
-    B: np.ndarray
+    coef: np.ndarray
+    loc: np.ndarray
+    acc: np.ndarray
     buf: np.ndarray
     hist: np.ndarray
     ctr: np.ndarray
     par: np.ndarray
+
+    @property
+    def size(self) -> int:
+        """Number of exponentials (0 in exact mode)."""
+        return self.coef.shape[1]
+
+    @property
+    def window(self) -> int:
+        return self.loc.shape[1]
 
 
 def _gamma_k(z: np.ndarray, k: int) -> np.ndarray:
@@ -131,7 +141,9 @@ def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
         window = int(math.ceil(horizon / h)) + 1
         table, m = None, 0
     else:
-        window = 16 if window is None else int(window)
+        if window is None:  # order 1: the single exponential (lam = 0) is exact at any lag
+            window = 1 if mu == 1.0 else 16
+        window = int(window)
         # History is only read at lags >= window: the table need not be accurate below it.
         table = soe_table(mu, min(window * h, horizon), horizon, tol)
         m = table.size
@@ -160,9 +172,9 @@ def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
         p, q = far, np.zeros_like(far)
     ctr = np.zeros(3, dtype=np.int64)
     ctr[2] = 1 if (linear and m) else 0
+    coef = np.ascontiguousarray(np.vstack([decay, aR, aL, bR, bL, p, q]).reshape(7, m))
     return Bank(
-        decay, aR, aL, bR, bL, p, q, R, L,
-        np.zeros((n_signals, m)), np.zeros((n_signals, m)),
+        coef, np.ascontiguousarray(np.vstack([R, L])), np.zeros((2, n_signals, m)),
         np.zeros((window + 1, n_signals)), np.zeros(n_signals), ctr,
         np.array([h, math.floor(horizon / h * (1.0 + 1e-12))]),
     )
@@ -172,7 +184,7 @@ def integral_bank(mu, h, horizon, n_signals, tol=1e-9, window=None, exact=False)
     """Bank for the Riemann-Liouville integral I^mu, 0 < mu < 2, of n_signals signals.
 
     h: step (s); horizon: the longest time (s) the bank is accurate for; tol: relative SOE
-    tolerance; window: steps integrated exactly (default 16); exact: full history instead of SOE.
+    tolerance; window: steps integrated exactly (default 16; 1 for mu = 1); exact: full history instead of SOE.
     """
     return _make(mu, h, horizon, tol, n_signals, window, exact, difference=False)
 
@@ -191,89 +203,99 @@ _FAST = {"reassoc", "contract"}  # lets the j-loops vectorise; no NaN/Inf assump
 
 @numba.njit(cache=True, fastmath=_FAST)
 def bank_advance(bank):
-    n = bank.ctr[0]
-    win = bank.R.size
-    size = win + 1
+    coef, acc, buf, hist, ctr = bank.coef, bank.acc, bank.buf, bank.hist, bank.ctr
+    n = ctr[0]
+    size = buf.shape[0]
+    win = size - 1
     k = n - win  # the interval [t_k, t_{k+1}] leaves the window when n becomes n + 1
-    m = bank.decay.size
+    m = coef.shape[1]
     if k >= 0 and m > 0:
-        fL = bank.buf[k % size]
-        fR = bank.buf[(k + 1) % size]
-        A, B, hist = bank.A, bank.B, bank.hist
-        decay, aR, aL, p = bank.decay, bank.aR, bank.aL, bank.p
-        use_b = bank.ctr[2] == 1
-        h_step = bank.par[0]
-        for s in range(A.shape[0]):
-            l_val = fL[s]
-            r_val = fR[s]
-            acc = 0.0
-            if use_b:
-                q, bR, bL = bank.q, bank.bR, bank.bL
+        iL = k % size
+        iR = (k + 1) % size
+        if ctr[2] == 1:
+            h_step = bank.par[0]
+            for s in range(acc.shape[1]):
+                l_val = buf[iL, s]
+                r_val = buf[iR, s]
+                total = 0.0
                 for j in range(m):
-                    b_new = decay[j] * (B[s, j] + h_step * A[s, j]) + bR[j] * r_val + bL[j] * l_val
-                    B[s, j] = b_new
-                    acc += q[j] * b_new
-            for j in range(m):
-                a_new = decay[j] * A[s, j] + aR[j] * r_val + aL[j] * l_val
-                A[s, j] = a_new
-                acc += p[j] * a_new
-            hist[s] = acc
-    bank.ctr[0] = n + 1
+                    b_new = coef[C_DECAY, j] * (acc[1, s, j] + h_step * acc[0, s, j]) \
+                        + coef[C_BR, j] * r_val + coef[C_BL, j] * l_val
+                    acc[1, s, j] = b_new
+                    total += coef[C_Q, j] * b_new
+                for j in range(m):
+                    a_new = coef[C_DECAY, j] * acc[0, s, j] + coef[C_AR, j] * r_val \
+                        + coef[C_AL, j] * l_val
+                    acc[0, s, j] = a_new
+                    total += coef[C_P, j] * a_new
+                hist[s] = total
+        else:
+            for s in range(acc.shape[1]):
+                l_val = buf[iL, s]
+                r_val = buf[iR, s]
+                total = 0.0
+                for j in range(m):
+                    a_new = coef[C_DECAY, j] * acc[0, s, j] + coef[C_AR, j] * r_val \
+                        + coef[C_AL, j] * l_val
+                    acc[0, s, j] = a_new
+                    total += coef[C_P, j] * a_new
+                hist[s] = total
+    ctr[0] = n + 1
 
 
 @numba.njit(cache=True, fastmath=_FAST)
 def bank_base(bank, out):
+    loc, buf, hist = bank.loc, bank.buf, bank.hist
     n = bank.ctr[0]
-    win = bank.R.size
-    size = win + 1
-    m_loc = min(n, win)
-    R, L, buf = bank.R, bank.L, bank.buf
+    size = buf.shape[0]
+    m_loc = min(n, size - 1)
     S = out.size
     for s in range(S):
-        out[s] = bank.hist[s]
+        out[s] = hist[s]
     for i in range(m_loc):
-        older = buf[(n - i - 1) % size]
-        li = L[i]
+        io = (n - i - 1) % size
+        li = loc[1, i]
         if i > 0:
-            newer = buf[(n - i) % size]
-            ri = R[i]
+            inew = (n - i) % size
+            ri = loc[0, i]
             for s in range(S):
-                out[s] += ri * newer[s] + li * older[s]
+                out[s] += ri * buf[inew, s] + li * buf[io, s]
         else:
             for s in range(S):
-                out[s] += li * older[s]
+                out[s] += li * buf[io, s]
 
 
 @numba.njit(cache=True)
 def bank_commit(bank, x):
-    n = bank.ctr[0]
-    size = bank.R.size + 1
-    slot = n % size
+    buf, ctr = bank.buf, bank.ctr
+    n = ctr[0]
+    slot = n % buf.shape[0]
     for s in range(x.size):
-        bank.buf[slot, s] = x[s]
-    bank.ctr[1] = n + 1
+        buf[slot, s] = x[s]
+    ctr[1] = n + 1
 
 
 @numba.njit(cache=True)
 def bank_c0(bank):
-    return bank.R[0] if bank.ctr[0] > 0 else 0.0
+    return bank.loc[0, 0] if bank.ctr[0] > 0 else 0.0
 
 
 @numba.njit(cache=True)
 def bank_value(bank, out):
     bank_base(bank, out)
-    if bank.ctr[0] > 0:
-        c0 = bank.R[0]
-        slot = bank.ctr[0] % (bank.R.size + 1)
+    n = bank.ctr[0]
+    if n > 0:
+        c0 = bank.loc[0, 0]
+        buf = bank.buf
+        slot = n % buf.shape[0]
         for s in range(out.size):
-            out[s] += c0 * bank.buf[slot, s]
+            out[s] += c0 * buf[slot, s]
 
 
 @numba.njit(cache=True)
 def bank_reset(bank):
     """Forget every sample: the next commit is f(0) of a new run (lower terminal moves)."""
-    bank.A[:] = 0.0
-    bank.B[:] = 0.0
+    bank.acc[:] = 0.0
     bank.buf[:] = 0.0
     bank.hist[:] = 0.0
     bank.ctr[0] = 0

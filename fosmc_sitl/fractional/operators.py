@@ -56,7 +56,7 @@ class _Streaming:
     def history_size(self) -> int:
         """Floats held per signal: accumulators plus the local window (bounded, not growing)."""
         b = self.bank
-        return b.A.shape[1] * (2 if b.ctr[2] else 1) + b.buf.shape[0]
+        return b.size * (2 if b.ctr[2] else 1) + b.buf.shape[0]
 
     def _push(self, x: np.ndarray) -> np.ndarray:
         if self.n > 0:

@@ -56,7 +56,7 @@ def _steps_jit(fun, bank, t0, h, y0, y, f, n_steps, passes, record):
         idx = bank.ctr[0]
         t = t0 + idx * h
         bank_base(bank, base)
-        c0 = bank.R[0]
+        c0 = bank.loc[0, 0]
         for i in range(n):
             y_new[i] = y0[i] + base[i] + c0 * f[i]
         for _ in range(passes):
@@ -160,7 +160,7 @@ class FDESolver:
         t = self.t
         base = np.empty(self.y.size)
         bank_base(self.bank, base)
-        c0 = self.bank.R[0]
+        c0 = self.bank.loc[0, 0]
         rhs = self.y0 + base
         y = rhs + c0 * self.f
         if self.implicit:

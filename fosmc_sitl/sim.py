@@ -81,7 +81,7 @@ I_N, I_GROUND, I_ARMED, I_MODE, I_CTRL, I_SURF, I_CFRESH, I_PFRESH, I_AONE, I_US
 # Floats, F
 F_H, F_ALPHA, F_TCTRL0, F_G22, F_TTRAJ = range(5)
 # Setpoint vector, SP
-SP_CARROT, SP_YAW, SP_TARGET, SP_VEL, SP_YAWT = 0, 3, 4, 7, 10
+SP_CARROT, SP_YAW, SP_TARGET, SP_VEL, SP_YAWT, SP_CVEL = 0, 3, 4, 7, 10, 11
 
 REC_COLUMNS = (
     ["t"] + ["x", "y", "z", "phi", "theta", "psi"]
@@ -140,14 +140,15 @@ def _filter_step(fa, base, off, c0, r, w, z):
 
 
 @numba.njit(cache=True)
-def _setpoint_filter(fp, c, off, w, z, h):
-    """One Heun step of xi'' = w^2 (c - xi) - 2 z w xi' per axis (fp rows xi, xi'; input
-    c[off:off + 4] held)."""
+def _setpoint_filter(fp, c, off, voff, w, z, h):
+    """One Heun step of xi'' = w^2 (c - xi) + 2 z w (c' - xi') per axis (fp rows xi, xi';
+    input c[off:off + 4] held, its rate c' = c[voff:voff + 3] for x, y, z and 0 for yaw)."""
     for i in range(fp.shape[1]):
         x, v = fp[0, i], fp[1, i]
-        a0 = w * w * (c[off + i] - x) - 2.0 * z * w * v
+        vff = c[voff + i] if i < 3 else 0.0
+        a0 = w * w * (c[off + i] - x) + 2.0 * z * w * (vff - v)
         xp, vp = x + h * v, v + h * a0
-        a1 = w * w * (c[off + i] - xp) - 2.0 * z * w * vp
+        a1 = w * w * (c[off + i] - xp) + 2.0 * z * w * (vff - vp)
         fp[0, i] = x + 0.5 * h * (v + vp)
         fp[1, i] = v + 0.5 * h * (a0 + a1)
 
@@ -237,6 +238,7 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                 if I[I_HASVEL] == 1:
                     for i in range(3):
                         sp[SP_TARGET + i] += sp[SP_VEL + i] * h
+                        sp[SP_CVEL + i] = sp[SP_CARROT + i]  # rate of the carrot, below
                 dx = sp[SP_TARGET] - sp[SP_CARROT]
                 dy = sp[SP_TARGET + 1] - sp[SP_CARROT + 1]
                 dist_xy = math.sqrt(dx * dx + dy * dy)
@@ -249,6 +251,13 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                     sp[SP_CARROT + 1] += dy / dist_xy * step_xy
                 sp[SP_CARROT + 2] = _slew(sp[SP_CARROT + 2], sp[SP_TARGET + 2], L[L_VZ], h)
                 sp[SP_YAW] = _slew(sp[SP_YAW], sp[SP_YAWT], L[L_YAWRATE], h)
+                # A setpoint with a velocity is a moving target: the filter is fed its rate
+                # too, so it follows a ramp without lag (otherwise 2 zeta / w seconds behind).
+                for i in range(3):
+                    if I[I_HASVEL] == 1:
+                        sp[SP_CVEL + i] = (sp[SP_CARROT + i] - sp[SP_CVEL + i]) / h
+                    else:
+                        sp[SP_CVEL + i] = 0.0
             # sp[SP_CARROT:SP_CARROT + 4] is (x, y, z, yaw)
             if I[I_PFRESH] == 1:
                 for i in range(4):
@@ -256,12 +265,13 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                     fp[1, i] = 0.0
                 I[I_PFRESH] = 0
             else:
-                _setpoint_filter(fp, sp, SP_CARROT, S[S_POS_W], S[S_POS_Z], h)
+                _setpoint_filter(fp, sp, SP_CARROT, SP_CVEL, S[S_POS_W], S[S_POS_Z], h)
             w, zeta = S[S_POS_W], S[S_POS_Z]
             for i in range(4):
+                vff = sp[SP_CVEL + i] if i < 3 else 0.0
                 q[i] = fp[0, i]
                 dq[i] = fp[1, i]
-                ddq[i] = w * w * (sp[SP_CARROT + i] - fp[0, i]) - 2.0 * zeta * w * fp[1, i]
+                ddq[i] = w * w * (sp[SP_CARROT + i] - fp[0, i]) + 2.0 * zeta * w * (vff - fp[1, i])
         else:
             scripted_at(TR, t - F[F_TTRAJ], q, dq, ddq)
 
@@ -632,7 +642,7 @@ class ClosedLoop:
         self._qprev = np.zeros(6)
         self._fa, self._fp = np.zeros((6, 4)), np.zeros((2, 4))
         self._act = np.zeros((5, 4))
-        self._sp = np.zeros(11)
+        self._sp = np.zeros(15)
         self._sv = np.zeros(6)
         self._refs = np.zeros((3, 6))
         self._aux = np.zeros(6)

@@ -81,6 +81,24 @@ def test_velocity_setpoint_moves_at_that_speed():
     assert loop.state.velocity[0] == pytest.approx(0.5, abs=1e-3)
 
 
+@pytest.mark.parametrize("alpha", [0.6, 1.0])
+def test_streamed_position_and_velocity_setpoints_track_a_ramp_without_filter_lag(alpha):
+    # 5 Hz of position + velocity setpoints on a 0.5 m/s ramp, as MAVSDK streams at 10x
+    # speedup. Without feed-forward the w = 3, zeta = 0.8 filter would trail by
+    # 2 zeta / w * v = 0.27 m.
+    loop = flying(alpha)
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(5000)
+    errors = []
+    for k in range(60):
+        t = 0.2 * k
+        loop.set_reference((0.5 * t, 0.0, 1.0), 0.0, (0.5, 0.0, 0.0))
+        loop.step(200)
+        if t >= 6.0:
+            errors.append(loop.state.position[0] - 0.5 * (t + 0.2))
+    assert max(abs(e) for e in errors) < 0.01
+
+
 def test_tilt_never_exceeds_the_limit_on_a_far_setpoint():
     loop = flying(1.0, limits=Limits(max_tilt=math.radians(15.0), max_speed_xy=20.0))
     loop.set_reference((0.0, 0.0, 1.0))

@@ -10,8 +10,9 @@ from conftest import ROOT, free_instance
 
 def test_log_dir_holds_tlog_and_onboard_log_of_the_run(tmp_path):
     n = free_instance()
+    # The API link sends to 14540+N (nobody listens): the .tlog holds what was sent.
     subprocess.run([sys.executable, "-m", "vehicle", "--instance", str(n), "--gcs-remote", "off",
-                    "--api-remote", "off", "--speedup", "max", "--duration", "3",
+                    "--speedup", "max", "--duration", "3",
                     "--log-dir", str(tmp_path)], cwd=ROOT, check=True, timeout=60,
                    capture_output=True)
     npz = list(tmp_path.glob("*.npz"))

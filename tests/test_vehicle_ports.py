@@ -72,3 +72,25 @@ def test_two_instances_fly_side_by_side_with_their_own_sysid(start_vehicle):
     for v in (a, b):
         hb = v.wait_ready()
         assert hb.get_srcSystem() == 1 + v.instance
+
+
+def test_message_intervals_are_per_link(start_vehicle):
+    """MAVSDK slowing a stream on the API link leaves QGC's GCS link at the default rate."""
+    gcs = _listen()
+    v = start_vehicle("--gcs-remote", f"127.0.0.1:{gcs.getsockname()[1]}")
+    v.mav.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                mavlink.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0)
+    v.mav.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+    time.sleep(0.3)                                  # 3 s of simulated time
+    while v.mav.recv_match(blocking=False) is not None:
+        pass                                         # drop what was queued before the change
+    api_types = set()
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        m = v.mav.recv_match(blocking=True, timeout=0.1)
+        if m is not None:
+            api_types.add(m.get_type())
+    assert "LOCAL_POSITION_NED" in api_types and "ATTITUDE" not in api_types
+    (att, _), _ = _messages(gcs, want="ATTITUDE", also=("LOCAL_POSITION_NED",))
+    assert att.get_srcSystem() == v.sysid
+    gcs.close()

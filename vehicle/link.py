@@ -114,12 +114,11 @@ class Link:
             p.expected_length = mavlink.HEADER_LEN_V1 + 2
             p.have_prefix_error = False
 
-    def pack(self, msg, again: bool = False) -> bytes:
-        """`msg` framed with this link's next sequence number. again=True when `msg` was
-        already packed for another link: pymavlink then reuses its payload and only redoes
-        the header and CRC."""
+    def pack(self, msg) -> bytes:
+        """`msg` framed with this link's next sequence number. A message already packed for
+        another link keeps its payload: pymavlink only redoes the header and CRC."""
         p = self.packer
-        frame = msg._pack(p, msg.crc_extra, msg._payload) if again else msg.pack(p)
+        frame = msg.pack(p) if msg._payload is None else msg._pack(p, msg.crc_extra, msg._payload)
         p.seq = (p.seq + 1) % 256
         return frame
 
@@ -189,14 +188,15 @@ class Connection:
     def send(self, msg, link: Link | None = None) -> None:
         """Queue `msg` (a pymavlink message object, e.g. from packer.xxx_encode) on `link`, or
         on every link that has a remote."""
+        fresh = msg._payload is None      # not sent on any link yet: the log sees it once
         first = None
         for lk in (self.links if link is None else (link,)):
             if lk.remote is None:
                 continue
-            frame = lk.pack(msg, again=first is not None)
+            frame = lk.pack(msg)
             first = first or frame
             lk.queue(frame)
-        if self.tap is not None:
+        if self.tap is not None and fresh:
             self.tap(first if first is not None else msg.pack(self.packer))
 
     def statustext(self, severity: int, text: str, link: Link | None = None) -> None:

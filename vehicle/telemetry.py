@@ -1,15 +1,16 @@
 """The telemetry microservice: message streams at rates in simulated time, on request.
 
-Default rates are PX4's onboard-link rates (mavlink_main.cpp, MAVLINK_MODE_ONBOARD). One schedule
-serves every link. MAV_CMD_SET_MESSAGE_INTERVAL (511) changes a rate (-1 disables, 0 restores the
-default), MAV_CMD_GET_MESSAGE_INTERVAL (510) answers MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE
-(512) sends any message below once, and the legacy MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520)
-sends AUTOPILOT_VERSION. TIMESYNC requests are answered with simulated time in nanoseconds;
-PING requests are echoed to their sender.
+Default rates are PX4's onboard-link rates (mavlink_main.cpp, MAVLINK_MODE_ONBOARD) on every
+link. Each link keeps its own schedule, as PX4 does: MAV_CMD_SET_MESSAGE_INTERVAL (511) changes
+a rate only on the link it came from (-1 disables, 0 restores the default) and
+MAV_CMD_GET_MESSAGE_INTERVAL (510) answers that link's MESSAGE_INTERVAL.
+MAV_CMD_REQUEST_MESSAGE (512) sends any message below once, the legacy
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520) sends AUTOPILOT_VERSION. TIMESYNC requests are
+answered with simulated time in nanoseconds; PING requests are echoed to their sender.
 
 Streams are checked once per tick, so the highest achievable rate is one message per tick
-(100 Hz with 10 ms ticks, the longest the loop uses); a schedule that accumulates its period keeps the average
-rate exact for any rate below that.
+(100 Hz with 10 ms ticks, the longest the loop uses); a schedule that accumulates its period
+keeps the average rate exact for any rate below that.
 """
 from __future__ import annotations
 
@@ -77,17 +78,25 @@ _BATTERY_VOLTAGE = 16.2   # V, constant: the battery is not simulated
 
 @dataclass
 class _Stream:
+    """A message the vehicle streams: how to build it and its default rate."""
+
     name: str
     msg_id: int
     build: Callable[[], object]
     default_hz: float
+    longest: float = math.inf  # s of sim time; a cap on the period (HEARTBEAT below 1x)
+
+
+@dataclass
+class _Slot:
+    """One stream's schedule on one link (PX4 keeps message intervals per link)."""
+
+    stream: _Stream
     period: float = 0.0       # s of sim time; 0 = disabled
     next_due: float = 0.0
 
-    longest: float = math.inf  # s of sim time; a cap on the period (HEARTBEAT below 1x)
-
     def set_rate(self, hz: float, now: float) -> None:
-        self.period = min(1.0 / hz, self.longest) if hz > 0 else 0.0
+        self.period = min(1.0 / hz, self.stream.longest) if hz > 0 else 0.0
         self.next_due = now
 
 
@@ -121,9 +130,13 @@ class Telemetry:
             # Slower than real time, 1 Hz of simulated time would be slower than the 3 s
             # after which MAVSDK and QGC drop a vehicle: keep heartbeats at 1 Hz of wall time.
             next(s for s in self.streams if s.name == "HEARTBEAT").longest = clock.speedup
-        for s in self.streams:
-            s.set_rate(s.default_hz, 0.0)
         self._by_id = {s.msg_id: s for s in self.streams}
+        self._slots = {}
+        for link in conn.links:
+            slots = {s.msg_id: _Slot(s) for s in self.streams}
+            for slot in slots.values():
+                slot.set_rate(slot.stream.default_hz, 0.0)
+            self._slots[link] = slots
         # Messages that exist only on request.
         self._on_request = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version}
         self._global_of = None
@@ -138,34 +151,43 @@ class Telemetry:
 
     # -- schedule ----------------------------------------------------------------------------
     def update(self) -> None:
-        """Send every stream that is due at the current simulated time."""
+        """Send every stream that is due at the current simulated time, link by link; a
+        message due on both links is built once."""
         now = self.clock.t + 1e-9
-        for s in self.streams:
-            if s.period == 0.0 or now < s.next_due:
+        built = {}
+        for link, slots in self._slots.items():
+            if link.remote is None:
                 continue
-            self.conn.send(s.build())
-            s.next_due += s.period
-            if s.next_due < now - s.period:   # after a rate change or a stall: no burst
-                s.next_due = now + s.period
+            for slot in slots.values():
+                if slot.period == 0.0 or now < slot.next_due:
+                    continue
+                msg_id = slot.stream.msg_id
+                msg = built.get(msg_id)
+                if msg is None:
+                    msg = built[msg_id] = slot.stream.build()
+                self.conn.send(msg, link)
+                slot.next_due += slot.period
+                if slot.next_due < now - slot.period:   # after a rate change or a stall
+                    slot.next_due = now + slot.period
 
-    def interval_us(self, msg_id: int) -> int:
-        s = self._by_id[msg_id]
-        return -1 if s.period == 0.0 else round(s.period * 1e6)
+    def interval_us(self, msg_id: int, link: Link) -> int:
+        slot = self._slots[link][msg_id]
+        return -1 if slot.period == 0.0 else round(slot.period * 1e6)
 
     # -- commands ----------------------------------------------------------------------------
     def _cmd_set_interval(self, cmd: Command):
         msg_id, interval = cmd.p1, cmd.p2
         if not (math.isfinite(msg_id) and math.isfinite(interval)):
             return denied("Message interval: NaN message id or interval")
-        s = self._by_id.get(int(msg_id))
-        if s is None:
+        slot = self._slots[cmd.link].get(int(msg_id))
+        if slot is None:
             return unsupported()
         if interval == -1:
-            s.set_rate(0.0, self.clock.t)
+            slot.set_rate(0.0, self.clock.t)
         elif interval == 0:
-            s.set_rate(s.default_hz, self.clock.t)
+            slot.set_rate(slot.stream.default_hz, self.clock.t)
         elif interval > 0:
-            s.set_rate(1e6 / max(interval, 1.0), self.clock.t)
+            slot.set_rate(1e6 / max(interval, 1.0), self.clock.t)
         else:
             return denied(f"Message interval {interval:g} us invalid: use -1, 0 or > 0")
         return accepted()
@@ -176,7 +198,8 @@ class Telemetry:
             return unsupported()
         link = cmd.link
         return accepted(lambda: self.conn.send(
-            self.conn.packer.message_interval_encode(msg_id, self.interval_us(msg_id)), link))
+            self.conn.packer.message_interval_encode(msg_id, self.interval_us(msg_id, link)),
+            link))
 
     def _cmd_request_message(self, cmd: Command):
         msg_id = int(cmd.p1) if math.isfinite(cmd.p1) else -1

@@ -20,7 +20,7 @@ BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 
 JOBS = {
-    "demo": "fly the paper's spiral and print its metrics table (the main job)",
+    "demo": "start a vehicle, fly the paper's spiral through MAVLink, print its metrics",
     "test": "run the whole test suite",
     "bench": "run every benchmark in benchmarks/",
 }
@@ -57,7 +57,7 @@ def main(argv: list[str]) -> int:
             print(f"== {script.name}", flush=True)
             rc |= subprocess.call([str(PY), str(script), *rest], cwd=ROOT)
         return rc
-    return subprocess.call([str(BIN / "fosmc-sim"), "demo", *rest], cwd=ROOT)
+    return subprocess.call([str(BIN / "fosmc-gcs"), "demo", *rest], cwd=ROOT)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@
     fosmc-gcs fly MISSION [--offboard]     upload and fly a .plan / YAML / JSON mission
     fosmc-gcs record OUT.tlog [--seconds S] record telemetry
     fosmc-gcs plot LOG [--out FIG.png]     figures from a .tlog
+    fosmc-gcs demo                         start a vehicle, fly the paper's spiral, metrics
+    fosmc-gcs compare                      the same with FO-SMC and with twisting
 
-Every command finds its vehicle by --instance N (PX4's API port 14540 + N, default 0) or an
+fly, record and plot find their vehicle by --instance N (PX4's API port 14540 + N, default 0) or an
 explicit --connect address in pymavlink syntax (udpin:127.0.0.1:14540, udpout:..., tcp:...).
 """
 from __future__ import annotations
@@ -53,6 +55,14 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _cmd_demo(args) -> int:
+    from .demo import main_compare, main_demo
+
+    run = main_compare if args.command == "compare" else main_demo
+    return run(args.out, alpha=args.alpha, duration=args.duration, speedup=args.speedup,
+               work_dir=args.work_dir, instance=args.instance)
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="fosmc-gcs", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -82,6 +92,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--sim-seconds", type=float, default=None,
                    help="simulated seconds to record (from the vehicle's clock)")
     p.set_defaults(run=_cmd_record)
+
+    for name, what, png in (("demo", "start a vehicle and fly the paper's spiral through "
+                             "MAVLink (FO-SMC): metrics table and figure", "fosmc-spiral.png"),
+                            ("compare", "fly the spiral with FO-SMC, then with the twisting "
+                             "controller (parameter FOS_CTRL): both metric tables",
+                             "fosmc-compare.png")):
+        p = sub.add_parser(name, help=what)
+        p.add_argument("--alpha", type=float, default=0.6, help="fractional order (default 0.6)")
+        p.add_argument("--duration", type=float, default=60.0,
+                       help="simulated seconds of spiral (default 60)")
+        p.add_argument("--speedup", type=float, default=10.0,
+                       help="vehicle speedup; setpoints stream at 50 Hz of wall time (default 10)")
+        p.add_argument("--instance", type=int, default=None,
+                       help="vehicle instance (default: the first with free ports)")
+        p.add_argument("--work-dir", default=None, help="where logs go (default: a temp folder)")
+        p.add_argument("--out", default=png, help=f"figure path (default {png})")
+        p.set_defaults(run=_cmd_demo)
 
     p = sub.add_parser("plot", help="figures from a .tlog")
     p.add_argument("log", help="a .tlog written by the vehicle or by `fosmc-gcs record`")

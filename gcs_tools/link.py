@@ -13,6 +13,7 @@ seconds (from the vehicle's time_boot_ms), so a script behaves the same at any s
 from __future__ import annotations
 
 import math
+import struct
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -22,6 +23,10 @@ from pymavlink import mavutil
 __all__ = ["GroundError", "GroundLink", "api_address", "gcs_address", "PX4_MODES"]
 
 mavlink = mavutil.mavlink
+
+_INT_PARAM_TYPES = {mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32,
+                    mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT16,
+                    mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT8}
 
 # PX4 custom modes (main, sub) by the names pymavlink and PX4 use.
 PX4_MODES = {name: (main, sub) for name, (_, main, sub) in mavutil.px4_map.items()}
@@ -72,6 +77,9 @@ class GroundLink:
         self._hb_period = heartbeat_period
         self._last_hb = 0.0
         self._tick: Callable[[], None] | None = None
+        self._clock: tuple[float, float] | None = None   # (sim s, wall s) of the newest sample
+        self._clock_ref: tuple[float, float] = (0.0, 0.0)
+        self._rate: float | None = None
 
     # --- connection ---------------------------------------------------------------------
 
@@ -108,6 +116,30 @@ class GroundLink:
                 best = max(best, m.time_boot_ms / 1000.0)
         return best
 
+    def sim_now(self) -> float:
+        """The vehicle's simulated time now: the newest timestamp carried forward at the
+        measured rate of simulated to wall seconds (its speedup), for setpoints that must be
+        computed for the moment they arrive."""
+        if self._clock is None:
+            return self.sim_time()
+        (t_sim, t_wall), rate = self._clock, self._rate
+        return t_sim + (time.monotonic() - t_wall) * rate
+
+    def _track_clock(self, m) -> None:
+        t_sim, t_wall = m.time_boot_ms / 1000.0, time.monotonic()
+        if self._clock is not None and t_sim > self._clock[0]:
+            # Rate over spans of at least 0.2 s of wall time, smoothed.
+            ref_sim, ref_wall = self._clock_ref
+            if t_wall - ref_wall >= 0.2:
+                rate = (t_sim - ref_sim) / (t_wall - ref_wall)
+                self._rate = rate if self._rate is None else 0.7 * self._rate + 0.3 * rate
+                self._clock_ref = (t_sim, t_wall)
+        else:
+            self._clock_ref = (t_sim, t_wall)
+        if self._rate is None:
+            self._rate = 1.0
+        self._clock = (t_sim, t_wall)
+
     def poll(self, timeout: float = 0.05):
         """Receive one message (or None after `timeout` wall seconds), keep GCS heartbeats going."""
         now = time.monotonic()
@@ -130,6 +162,8 @@ class GroundLink:
         if self.target is not None and m.get_srcSystem() != self.target[0]:
             return None
         self._latest[mtype] = m
+        if mtype == "ATTITUDE":
+            self._track_clock(m)
         if mtype == "STATUSTEXT":
             self.statustexts.append(m.text)
         return m
@@ -259,17 +293,30 @@ class GroundLink:
 
     # --- parameters ---------------------------------------------------------------------
 
+    @staticmethod
+    def param_value(m) -> float:
+        """The number a PARAM_VALUE carries: PX4 sends integer types bytewise in the float."""
+        if m.param_type in _INT_PARAM_TYPES:
+            return float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
+        return float(m.param_value)
+
     def param_get(self, name: str, timeout: float = 2.0) -> float:
         self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
         m = self.wait_message("PARAM_VALUE", timeout, condition=lambda m: m.param_id == name)
-        return float(m.param_value)
+        return self.param_value(m)
 
     def param_set(self, name: str, value: float, timeout: float = 2.0) -> float:
-        """Set a parameter; return the value the vehicle reports back (unchanged if refused)."""
-        self.conn.mav.param_set_send(*self.target, name.encode(), float(value),
-                                     mavlink.MAV_PARAM_TYPE_REAL32)
+        """Set a parameter; return the value the vehicle reports back (unchanged if refused).
+
+        The parameter's type is read first, so integers go out bytewise as PX4 expects."""
+        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
+        cur = self.wait_message("PARAM_VALUE", timeout, condition=lambda m: m.param_id == name)
+        raw = float(value)
+        if cur.param_type in _INT_PARAM_TYPES:
+            raw = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        self.conn.mav.param_set_send(*self.target, name.encode(), raw, cur.param_type)
         m = self.wait_message("PARAM_VALUE", timeout, condition=lambda m: m.param_id == name)
-        return float(m.param_value)
+        return self.param_value(m)
 
     # --- offboard -----------------------------------------------------------------------
 

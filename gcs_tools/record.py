@@ -2,6 +2,7 @@
 read them (each message preceded by its 64-bit big-endian microsecond timestamp)."""
 from __future__ import annotations
 
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,26 +22,26 @@ def record(gl: GroundLink, path: str | Path, wall_seconds: float | None = None,
     Returns the number of messages recorded. At least one limit, or Ctrl-C, ends it.
     """
     path = Path(path)
-    gl.conn.setup_logfile(str(path), mode="wb")
     count = 0
     t_end = None if wall_seconds is None else time.monotonic() + wall_seconds
     sim_end = None
-    try:
-        while True:
-            m = gl.poll(timeout=0.1)
-            if m is not None:
-                count += 1
-                if sim_seconds is not None and sim_end is None and gl.sim_time() > 0:
-                    sim_end = gl.sim_time() + sim_seconds
-            if t_end is not None and time.monotonic() > t_end:
-                break
-            if sim_end is not None and gl.sim_time() >= sim_end:
-                break
-    except KeyboardInterrupt:
-        pass
-    finally:
-        gl.conn.logfile.close()
-        gl.conn.logfile = None
+    # pymavlink's UDP connections do not log what they receive, so frames are written here,
+    # stamped with the wall clock as MAVProxy and QGroundControl stamp theirs.
+    with open(path, "wb") as f:
+        try:
+            while True:
+                m = gl.poll(timeout=0.1)
+                if m is not None:
+                    f.write(struct.pack(">Q", int(time.time() * 1e6)) + m.get_msgbuf())
+                    count += 1
+                    if sim_seconds is not None and sim_end is None and gl.sim_time() > 0:
+                        sim_end = gl.sim_time() + sim_seconds
+                if t_end is not None and time.monotonic() > t_end:
+                    break
+                if sim_end is not None and gl.sim_time() >= sim_end:
+                    break
+        except KeyboardInterrupt:
+            pass
     return count
 
 

@@ -1,0 +1,78 @@
+"""`fosmc-gcs demo` and the ground tools end to end, against real vehicle processes."""
+import math
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import free_instance
+
+from gcs_tools.demo import fly_spirals
+from gcs_tools.plot import plot_log
+from gcs_tools.record import read_tlog
+
+
+def _metric(text: str, axis: str, key: str) -> float:
+    m = re.search(rf"^{axis}\s+{key}\s+(\S+)", text, re.M)
+    assert m, f"no {axis} {key} row in:\n{text}"
+    return float(m.group(1))
+
+
+def test_demo_flies_the_spiral_through_mavlink_and_prints_the_metrics(tmp_path):
+    fig = tmp_path / "spiral.png"
+    out = subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", "demo", "--duration", "25", "--instance",
+         str(free_instance()), "--work-dir", str(tmp_path), "--out", str(fig)],
+        capture_output=True, text=True, timeout=400)
+    assert out.returncode == 0, out.stdout + out.stderr
+    for axis in ("x", "y", "z"):
+        assert _metric(out.stdout, axis, "rmse") < 0.02  # metres, against the analytic spiral
+    assert _metric(out.stdout, "u_mu", "energy") > 0.0
+    assert fig.stat().st_size > 50_000
+
+
+def test_spiral_logs_are_complete_and_agree_with_each_other(tmp_path):
+    flight, = fly_spirals(("fosmc",), duration=21.0, work_dir=tmp_path, instance=free_instance())
+    r = flight.result
+    # The onboard log holds every control period of the spiral.
+    assert r.log.shape[0] == pytest.approx(21.0 / 1e-3, abs=2)
+    assert np.all(np.diff(r.t) == pytest.approx(1e-3))
+    # The .tlog (telemetry, NED) says the same as the onboard log (paper frame, ENU).
+    track = read_tlog(flight.tlog)
+    k = len(track.t_pos) // 2
+    t_boot = track.t_pos[k]
+    d = np.load(flight.onboard)
+    j = int(np.argmin(np.abs(d["time_boot"] - t_boot)))
+    assert track.pos_ned[k] == pytest.approx((d["y"][j], d["x"][j], -d["z"][j]), abs=0.01)
+    assert len(track.t_pwm) > 10 and np.all((track.pwm >= 1000) & (track.pwm <= 2000))
+    png = plot_log(flight.tlog, tmp_path / "flight.png")
+    assert png.stat().st_size > 50_000
+
+
+def test_compare_switches_the_controller_by_parameter(tmp_path):
+    fosmc, twisting = fly_spirals(("fosmc", "twisting"), duration=21.0, work_dir=tmp_path,
+                                  instance=free_instance())
+    assert fosmc.result.config.controller == "fosmc"
+    assert twisting.result.config.controller == "twisting"
+    tv = {name: f.result.metrics()["inputs"]["u_phi"]["tv"]
+          for name, f in (("fosmc", fosmc), ("twisting", twisting))}
+    # The twisting law switches sign(e1), sign(e2) every period: far more variation.
+    assert tv["twisting"] > 10 * tv["fosmc"]
+    assert all(math.isfinite(v) for v in tv.values())
+
+
+def test_record_writes_a_tlog_that_mavlogdump_reads(start_vehicle, tmp_path):
+    v = start_vehicle(client=False, wait=False)
+    out = tmp_path / "rec.tlog"
+    rec = subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", "record", str(out), "--instance",
+         str(v.instance), "--sim-seconds", "3", "--wait", "180"],
+        capture_output=True, text=True, timeout=300)
+    assert rec.returncode == 0, rec.stdout + rec.stderr
+    track = read_tlog(out)
+    assert track.t_att[-1] - track.t_att[0] == pytest.approx(3.0, abs=0.3)
+    dump = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types",
+                           "HEARTBEAT", str(out)], capture_output=True, text=True, timeout=60)
+    beats = [ln for ln in dump.stdout.splitlines() if "HEARTBEAT" in ln]
+    assert dump.returncode == 0 and len(beats) >= 3  # 1 Hz for 3 simulated seconds

@@ -51,6 +51,7 @@ def test_heartbeat_identifies_a_px4_quadrotor(client):
 
 def test_every_stream_at_its_px4_rate_in_simulated_time(client):
     counts, window = count_over(client, 30.0)
+    print("measured Hz (sim):", ", ".join(f"{n} {counts[n] / window:.2f}" for n in DEFAULT_RATES))
     for name, hz in DEFAULT_RATES.items():
         assert counts[name] / window == pytest.approx(hz, rel=0.2), name
 

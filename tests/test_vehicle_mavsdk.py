@@ -79,3 +79,52 @@ def test_mavsdk_flies_takeoff_offboard_square_and_land(drone):
     assert not tel.in_air()
     assert abs(tel.position_velocity_ned().position.down_m) < 0.05
     assert v.alive()
+
+
+def test_mavsdk_params_goto_body_velocity_and_return_to_launch(drone):
+    from mavsdk.plugins.offboard import VelocityBodyYawspeed
+    from mavsdk.plugins.param import Param
+
+    v, system = drone
+    tel, action, offboard, param = (Telemetry(system), Action(system), Offboard(system),
+                                    Param(system))
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    # The whole table through MAVSDK's param plugin (PX4 bytewise integers).
+    everything = param.get_all_params()
+    names = {p.name for p in everything.float_params} | {p.name for p in everything.int_params}
+    assert {"MIS_TAKEOFF_ALT", "FOS_K1_Z", "FOS_CTRL", "NAV_DLL_ACT"} <= names
+    assert param.get_param_int("FOS_CTRL") == 0
+    assert param.get_param_int("SYS_AUTOSTART") == 4001
+    param.set_param_float("RTL_RETURN_ALT", 4.0)
+    assert param.get_param_float("RTL_RETURN_ALT") == pytest.approx(4.0)
+
+    action.arm()
+    action.takeoff()
+    poll(lambda: -tel.position_velocity_ned().position.down_m > 2.4, 30, "takeoff")
+    home = tel.home()
+    # goto_location: DO_REPOSITION as COMMAND_INT, AMSL altitude; ~4 m east.
+    east_deg = 4.0 / (6371000.0 * math.cos(math.radians(home.latitude_deg)) * math.pi / 180)
+    action.goto_location(home.latitude_deg, home.longitude_deg + east_deg,
+                         home.absolute_altitude_m + 3.0, 90.0)
+
+    def at_goto():
+        p = tel.position_velocity_ned().position
+        return math.dist((p.north_m, p.east_m, p.down_m), (0.0, 4.0, -3.0)) < 0.1
+
+    poll(at_goto, 30, "goto location")
+    poll(lambda: abs(tel.attitude_euler().yaw_deg - 90.0) < 2.0, 20, "yaw east")
+
+    # Body velocity: forward while facing east moves east.
+    offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
+    offboard.start()
+    offboard.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 0.0))
+    poll(lambda: tel.position_velocity_ned().position.east_m > 6.0, 20, "moving east")
+    offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
+    p = tel.position_velocity_ned().position
+    assert abs(p.north_m) < 0.2
+    offboard.stop()
+
+    action.return_to_launch()
+    poll(lambda: not tel.armed(), 90, "landed and disarmed at home")
+    p = tel.position_velocity_ned().position
+    assert math.hypot(p.north_m, p.east_m) < 0.3 and abs(p.down_m) < 0.05

@@ -406,7 +406,7 @@ class Commander:
                 altitude = cmd.p7 - self.ltp.alt
         else:
             altitude = self.params["MIS_TAKEOFF_ALT"]
-        yaw = math.radians(cmd.p4) if math.isfinite(cmd.p4) else math.nan
+        yaw = cmd.p4 if math.isfinite(cmd.p4) else math.nan     # rad, as PX4 reads it
         return self.takeoff(altitude, yaw)
 
     def _cmd_land(self, cmd: Command) -> Result:
@@ -419,7 +419,7 @@ class Commander:
             if not (-90 <= cmd.p5 <= 90 and -180 <= cmd.p6 <= 180):
                 return denied(f"Land point ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
             x, y, _ = self.ltp.to_local(cmd.p5, cmd.p6, self.ltp.alt)
-        yaw = math.radians(cmd.p4) if math.isfinite(cmd.p4) else self.reference.yaw
+        yaw = cmd.p4 if math.isfinite(cmd.p4) else self.reference.yaw   # rad (PX4)
         self.reference = Reference((x, y, z), wrap_pi(yaw))
         return accepted()
 
@@ -476,7 +476,8 @@ class Commander:
                 z = self.ltp.alt - cmd.p7
         if not (math.hypot(x, y) <= 10_000.0 and -1000.0 <= z <= 0.0):
             return denied(f"Reposition target ({x:.0f}, {y:.0f}, {z:.0f}) m NED out of range")
-        yaw = math.radians(cmd.p4) if math.isfinite(cmd.p4) else here.yaw
+        # param4 in radians: PX4's navigator reads it so and MAVSDK's goto_location sends so
+        yaw = cmd.p4 if math.isfinite(cmd.p4) else here.yaw
         self.failsafe = Failsafe.NONE
         self.nav = NavState.AUTO_LOITER
         self.reference = Reference((x, y, z), wrap_pi(yaw))

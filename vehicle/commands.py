@@ -127,8 +127,9 @@ class CommandService:
                 result = Result(mavlink.MAV_RESULT_FAILED, f"Command {cmd.id} failed: {exc}")
         if log.isEnabledFor(logging.DEBUG):
             entry = mavlink.enums["MAV_CMD"].get(cmd.id)
-            log.debug("command %d (%s) from %d/%d -> result %d %s", cmd.id,
-                      entry.name if entry else "unknown", cmd.source[0], cmd.source[1],
+            log.debug("command %d (%s) %s from %d/%d -> result %d %s", cmd.id,
+                      entry.name if entry else "unknown",
+                      " ".join(f"{v:.7g}" for v in params), cmd.source[0], cmd.source[1],
                       result.code, result.reason)
         if result.reason:
             severity = (mavlink.MAV_SEVERITY_INFO if result.code == mavlink.MAV_RESULT_ACCEPTED

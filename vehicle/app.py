@@ -28,9 +28,11 @@ from .commander import Commander
 from .commands import CommandService
 from .frames import LocalTangentPlane
 from .link import Connection, LinkConfig, mavlink
+from .missions import MissionService
 from .offboard import Offboard
 from .params import ParamService
 from .state import VehicleState
+from .telemetry import Telemetry
 
 __all__ = ["VehicleOptions", "Vehicle", "PX4_HOME"]
 
@@ -114,8 +116,8 @@ class Vehicle:
         self._stop = threading.Event()
 
     def _build(self) -> None:
-        from .param_defs import build_table     # imports the science
-        from .plant import Plant
+        from .param_defs import build_table     # these two import the science (numba): after
+        from .plant import Plant                # the first heartbeat is out
         opts = self.opts
         self.ltp = LocalTangentPlane(*opts.home)
         self.plant = Plant(alpha=opts.alpha, dt=opts.dt, controller=opts.controller,
@@ -134,9 +136,7 @@ class Vehicle:
         # The mission protocol answers QGC's connect-time downloads (mission, fence, rally) and
         # stores uploads; flying them (AUTO.MISSION) and the MISSION_INT capability bit come
         # with the missions issue.
-        from .missions import MissionService
         self.missions = MissionService(self.conn)
-        from .telemetry import Telemetry
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, self)
         for name, value in opts.params.items():
             if name not in self.table:

@@ -446,3 +446,26 @@ def test_servo_outputs_are_the_mixers_pwm(client):
     assert a.active == 4 and all(abs(v - 1560) <= 10 for v in a.actuator[:4])
     hud = client.wait_type("VFR_HUD")
     assert hud.throttle == pytest.approx(100 * 9.81 / 28.0, abs=2)
+
+
+def test_arming_checks_refuse_and_force_overrides(client):
+    for _ in range(10):
+        client.setpoint(0.0, 0.0, -2.0)
+        client.pump(0.02)
+    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED   # disarmed, streaming
+    client.sim_sleep(1.5)                                              # stream stopped
+    ack = client.arm()
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert any("Arming denied" in t for t in client.texts)
+    assert client.arm(force=True).result == mavlink.MAV_RESULT_ACCEPTED
+    assert client.wait_type("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_forced_disarm_in_flight_drops_to_the_ground(client):
+    client.takeoff()
+    ack = client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    client.sim_sleep(3.0)
+    assert abs(client.position()[2]) < 0.05
+    assert client.wait_type("EXTENDED_SYS_STATE").landed_state == \
+        mavlink.MAV_LANDED_STATE_ON_GROUND

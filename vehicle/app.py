@@ -142,7 +142,7 @@ class Vehicle:
             if name not in self.table:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")
             self.table.set(name, value)
-        self._last_nonfinite = -math.inf
+        self._last_nonfinite = self._last_refused = -math.inf
         self._actuators, self._actuators_at = None, -1
         self.tlog = self.onboard_log = None
         if opts.log_dir is not None:
@@ -222,7 +222,12 @@ class Vehicle:
                                f"{clock.report_every:g} s" if lag.achieved else ""))
             conn.poll()
             ref = self.commander.update(self.state, dt_tick)
-            self.plant.set_reference(ref)
+            try:
+                self.plant.set_reference(ref)
+            except ValueError as exc:     # a safety net: references are validated upstream
+                if self.clock.t - self._last_refused >= 1.0:
+                    self._last_refused = self.clock.t
+                    self.report(mavlink.MAV_SEVERITY_ERROR, f"Reference refused: {exc}")
             if self.onboard_log is None:
                 status = self.plant.step(tick)
             else:

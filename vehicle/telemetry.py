@@ -14,6 +14,7 @@ keeps the average rate exact for any rate below that.
 """
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -25,6 +26,8 @@ from .link import Connection, Link, mavlink
 from .state import VehicleState
 
 __all__ = ["Telemetry", "DEFAULT_RATES", "CAPABILITIES"]
+
+log = logging.getLogger("vehicle.telemetry")
 
 # What this vehicle implements, and nothing more: no missions (MISSION_INT/FLOAT), no FTP,
 # no attitude targets, no fence/rally, no flight termination yet.
@@ -139,6 +142,7 @@ class Telemetry:
             self._slots[link] = slots
         # Messages that exist only on request.
         self._on_request = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version}
+        self.build_errors = 0
         self._global_of = None
         self._global_cache = (0.0, 0.0, 0.0)
         commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._cmd_set_interval)
@@ -164,7 +168,14 @@ class Telemetry:
                 msg_id = slot.stream.msg_id
                 msg = built.get(msg_id)
                 if msg is None:
-                    msg = built[msg_id] = slot.stream.build()
+                    try:
+                        msg = built[msg_id] = slot.stream.build()
+                    except (ValueError, OverflowError) as exc:   # e.g. a non-finite state
+                        self.build_errors += 1
+                        if self.build_errors <= 10:
+                            log.error("cannot build %s: %s", slot.stream.name, exc)
+                        slot.next_due += slot.period
+                        continue
                 self.conn.send(msg, link)
                 slot.next_due += slot.period
                 if slot.next_due < now - slot.period:   # after a rate change or a stall

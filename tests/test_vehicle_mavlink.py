@@ -469,3 +469,13 @@ def test_forced_disarm_in_flight_drops_to_the_ground(client):
     assert abs(client.position()[2]) < 0.05
     assert client.wait_type("EXTENDED_SYS_STATE").landed_state == \
         mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+def test_takeoff_below_mis_takeoff_alt_climbs_to_it_as_px4(client):
+    assert client.arm().result == mavlink.MAV_RESULT_ACCEPTED
+    ack = client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 488.0 + 1.0)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED                 # 1 m AMSL above home
+    assert any("minimum takeoff altitude: 2.50" in t for t in client.texts)
+    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LOITER)
+    client.sim_sleep(6.0)
+    assert -client.position()[2] == pytest.approx(2.5, abs=0.1)

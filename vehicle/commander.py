@@ -323,11 +323,17 @@ class Commander:
         return accepted()
 
     def takeoff(self, altitude: float, yaw: float) -> Result:
-        """Climb to `altitude` m above the current ground point, then hold."""
+        """Climb to `altitude` m above the current ground point, then hold. Like PX4, a
+        request below MIS_TAKEOFF_ALT climbs to MIS_TAKEOFF_ALT (and says so)."""
         if not self.armed:
             return rejected("Takeoff denied: disarmed")
-        if not (0.5 <= altitude <= 1000.0):
-            return denied(f"Takeoff altitude {altitude:g} m outside [0.5, 1000]")
+        if not altitude <= 1000.0:
+            return denied(f"Takeoff altitude {altitude:g} m above the 1000 m limit")
+        minimum = self.params["MIS_TAKEOFF_ALT"]
+        if altitude < minimum:
+            altitude = minimum
+            self._report(mavlink.MAV_SEVERITY_INFO,
+                         f"Using minimum takeoff altitude: {minimum:.2f} m")
         state = self._state
         self.failsafe = Failsafe.NONE
         self._takeoff_alt = altitude

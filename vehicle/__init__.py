@@ -8,7 +8,7 @@ One module per MAVLink microservice over one connection core, as MAVSDK is organ
     offboard.py    SET_POSITION_TARGET_LOCAL_NED -> a reference
     telemetry.py   streams at PX4 rates in simulated time, message intervals, AUTOPILOT_VERSION
     params.py      the parameter protocol over a typed table (param_defs.py: the table itself)
-    missions.py    the mission protocol (not wired into the vehicle yet)
+    missions.py    the mission protocol (transfers wired; flying AUTO.MISSION comes later)
     clock.py       simulated time and its pacing against the wall clock
     frames.py      the paper's ENU/FLU <-> MAVLink NED/FRD and WGS-84     -- the only converter
     plant.py       the one seam to the science (fosmc_sitl.sim.ClosedLoop)

@@ -39,6 +39,7 @@ __all__ = ["VehicleOptions", "Vehicle", "PX4_HOME"]
 log = logging.getLogger("vehicle")
 
 PX4_HOME = (47.397742, 8.545594, 488.0)
+SPIN = 2e-4     # s of wall time spent polling instead of sleeping before each release
 
 
 @dataclass
@@ -204,13 +205,17 @@ class Vehicle:
                         "COM_OF_LOSS_T=%g s; raise it (--param COM_OF_LOSS_T=...) to fly offboard",
                         "well under 1 Hz" if clock.speedup is None
                         else f"{20 / clock.speedup:.2g} Hz", self.table["COM_OF_LOSS_T"])
+        # select() wakes 0.05-0.2 ms late: within a control period at 1x, but one or two of
+        # them from 5x up. There, sleep until just before each release and poll for the rest.
+        spin = SPIN if clock.speedup is not None and clock.speedup >= 2.0 else 0.0
         clock.start()        # every stream is due at the end of the first tick
         while not self._stop.is_set():
             if end_steps is not None and clock.steps >= end_steps:
                 break
             budget = clock.wait_budget(clock.steps + tick)
             while budget > 0.0 and not self._stop.is_set():
-                conn.wait(budget)
+                if budget > spin:
+                    conn.wait(budget - spin)
                 conn.poll()
                 conn.flush()
                 budget = clock.wait_budget(clock.steps + tick)

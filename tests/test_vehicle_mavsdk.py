@@ -1,7 +1,8 @@
 """A real MAVSDK client (the native `mavsdk` package) flies the vehicle like PX4 SITL.
 
 Discover, health, takeoff altitude through the param protocol, arm, takeoff, a 5 m offboard
-square at alpha = 0.6 ending within 10 cm of every corner, land, disarmed; at --speedup 5.
+square at alpha = 0.6 ending within 10 cm of every corner, land, disarmed; at --speedup 5 and
+10 (MAVSDK's 20 Hz of wall-time setpoints are then 2 Hz of simulated time, PX4's minimum).
 """
 import math
 import time
@@ -28,9 +29,9 @@ def poll(cond, wall, what):
     raise AssertionError(f"timed out waiting for {what}")
 
 
-@pytest.fixture
-def drone(start_vehicle):
-    v = start_vehicle("--alpha", "0.6", speedup="5", client=False)
+@pytest.fixture(params=["5"])
+def drone(start_vehicle, request):
+    v = start_vehicle("--alpha", "0.6", speedup=request.param, client=False)
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     m.add_any_connection(f"udpin://127.0.0.1:{v.client_port}")
     system = m.first_autopilot(20.0)
@@ -39,6 +40,7 @@ def drone(start_vehicle):
     m.destroy()
 
 
+@pytest.mark.parametrize("drone", ["5", "10"], indirect=True)
 def test_mavsdk_flies_takeoff_offboard_square_and_land(drone):
     v, system = drone
     tel, action, offboard = Telemetry(system), Action(system), Offboard(system)

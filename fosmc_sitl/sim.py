@@ -81,7 +81,8 @@ I_N, I_GROUND, I_ARMED, I_MODE, I_CTRL, I_SURF, I_CFRESH, I_PFRESH, I_AONE, I_US
 # Floats, F
 F_H, F_ALPHA, F_TCTRL0, F_G22, F_TTRAJ = range(5)
 # Setpoint vector, SP
-SP_CARROT, SP_YAW, SP_TARGET, SP_VEL, SP_YAWT, SP_CVEL = 0, 3, 4, 7, 10, 11
+SP_CARROT, SP_YAW, SP_TARGET, SP_VEL, SP_YAWT, SP_CVEL, SP_ACC, SP_AFF = \
+    0, 3, 4, 7, 10, 11, 14, 17
 
 REC_COLUMNS = (
     ["t"] + ["x", "y", "z", "phi", "theta", "psi"]
@@ -140,15 +141,17 @@ def _filter_step(fa, base, off, c0, r, w, z):
 
 
 @numba.njit(cache=True)
-def _setpoint_filter(fp, c, off, voff, w, z, h):
-    """One Heun step of xi'' = w^2 (c - xi) + 2 z w (c' - xi') per axis (fp rows xi, xi';
-    input c[off:off + 4] held, its rate c' = c[voff:voff + 3] for x, y, z and 0 for yaw)."""
+def _setpoint_filter(fp, c, off, voff, aoff, w, z, h):
+    """One Heun step of xi'' = w^2 (c - xi) + 2 z w (c' - xi') + c'' per axis (fp rows xi,
+    xi'; input c[off:off + 4] held, its rate c' = c[voff:voff + 3] and acceleration
+    c'' = c[aoff:aoff + 3] for x, y, z, both 0 for yaw)."""
     for i in range(fp.shape[1]):
         x, v = fp[0, i], fp[1, i]
         vff = c[voff + i] if i < 3 else 0.0
-        a0 = w * w * (c[off + i] - x) + 2.0 * z * w * (vff - v)
+        aff = c[aoff + i] if i < 3 else 0.0
+        a0 = w * w * (c[off + i] - x) + 2.0 * z * w * (vff - v) + aff
         xp, vp = x + h * v, v + h * a0
-        a1 = w * w * (c[off + i] - xp) + 2.0 * z * w * (vff - vp)
+        a1 = w * w * (c[off + i] - xp) + 2.0 * z * w * (vff - vp) + aff
         fp[0, i] = x + 0.5 * h * (v + vp)
         fp[1, i] = v + 0.5 * h * (a0 + a1)
 
@@ -237,7 +240,8 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
             else:
                 if I[I_HASVEL] == 1:
                     for i in range(3):
-                        sp[SP_TARGET + i] += sp[SP_VEL + i] * h
+                        sp[SP_TARGET + i] += (sp[SP_VEL + i] + 0.5 * sp[SP_ACC + i] * h) * h
+                        sp[SP_VEL + i] += sp[SP_ACC + i] * h
                         sp[SP_CVEL + i] = sp[SP_CARROT + i]  # rate of the carrot, below
                 dx = sp[SP_TARGET] - sp[SP_CARROT]
                 dy = sp[SP_TARGET + 1] - sp[SP_CARROT + 1]
@@ -253,11 +257,16 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                 sp[SP_YAW] = _slew(sp[SP_YAW], sp[SP_YAWT], L[L_YAWRATE], h)
                 # A setpoint with a velocity is a moving target: the filter is fed its rate
                 # too, so it follows a ramp without lag (otherwise 2 zeta / w seconds behind).
+                # Its acceleration is fed forward while the carrot is on the target (not
+                # while the speed limits hold the carrot back).
                 for i in range(3):
                     if I[I_HASVEL] == 1:
                         sp[SP_CVEL + i] = (sp[SP_CARROT + i] - sp[SP_CVEL + i]) / h
+                        on_target = sp[SP_CARROT + i] == sp[SP_TARGET + i]
+                        sp[SP_AFF + i] = sp[SP_ACC + i] if on_target else 0.0
                     else:
                         sp[SP_CVEL + i] = 0.0
+                        sp[SP_AFF + i] = 0.0
             # sp[SP_CARROT:SP_CARROT + 4] is (x, y, z, yaw)
             if I[I_PFRESH] == 1:
                 for i in range(4):
@@ -265,13 +274,15 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                     fp[1, i] = 0.0
                 I[I_PFRESH] = 0
             else:
-                _setpoint_filter(fp, sp, SP_CARROT, SP_CVEL, S[S_POS_W], S[S_POS_Z], h)
+                _setpoint_filter(fp, sp, SP_CARROT, SP_CVEL, SP_AFF, S[S_POS_W], S[S_POS_Z], h)
             w, zeta = S[S_POS_W], S[S_POS_Z]
             for i in range(4):
                 vff = sp[SP_CVEL + i] if i < 3 else 0.0
+                aff = sp[SP_AFF + i] if i < 3 else 0.0
                 q[i] = fp[0, i]
                 dq[i] = fp[1, i]
-                ddq[i] = w * w * (sp[SP_CARROT + i] - fp[0, i]) + 2.0 * zeta * w * (vff - fp[1, i])
+                ddq[i] = w * w * (sp[SP_CARROT + i] - fp[0, i]) \
+                    + 2.0 * zeta * w * (vff - fp[1, i]) + aff
         else:
             scripted_at(TR, t - F[F_TTRAJ], q, dq, ddq)
 
@@ -642,7 +653,7 @@ class ClosedLoop:
         self._qprev = np.zeros(6)
         self._fa, self._fp = np.zeros((6, 4)), np.zeros((2, 4))
         self._act = np.zeros((5, 4))
-        self._sp = np.zeros(15)
+        self._sp = np.zeros(20)
         self._sv = np.zeros(6)
         self._refs = np.zeros((3, 6))
         self._aux = np.zeros(6)
@@ -720,11 +731,13 @@ class ClosedLoop:
         self._F[F_TCTRL0] = self._F[F_TTRAJ] = 0.0
         self._diverged = False
 
-    def set_reference(self, position=None, yaw=None, velocity=None) -> None:
+    def set_reference(self, position=None, yaw=None, velocity=None, acceleration=None) -> None:
         """New setpoint in the paper frame: position (3,) m approached at the speed limits and
         smoothed by the fractional command filter; yaw rad (unwrapped to the nearest turn);
         velocity (3,) m/s moves the setpoint at that speed (clipped to the limits) until the
-        next call. Leaves a scripted trajectory."""
+        next call, and acceleration (3,) m/s^2 (only with a velocity) changes that velocity;
+        both are fed forward to the filter, so a setpoint stream that carries them is tracked
+        without the filter's lag. Leaves a scripted trajectory."""
         if self._I[I_MODE] == 1:
             self._I[I_MODE] = 0
             self._I[I_PFRESH] = 1
@@ -744,11 +757,16 @@ class ClosedLoop:
             if vxy > lim.max_speed_xy:
                 vel[0:2] *= lim.max_speed_xy / vxy
             vel[2] = min(lim.max_speed_z, max(-lim.max_speed_z, vel[2]))
+            acc = np.zeros(3) if acceleration is None else _vector("acceleration", acceleration, 3)
             self._sp[SP_VEL:SP_VEL + 3] = vel
-            self._I[I_HASVEL] = 1 if np.any(vel != 0.0) else 0
+            self._sp[SP_ACC:SP_ACC + 3] = acc
+            self._I[I_HASVEL] = 1 if np.any(vel != 0.0) or np.any(acc != 0.0) else 0
             if position is None:
                 self._sp[SP_TARGET:SP_TARGET + 3] = self._sp[SP_CARROT:SP_CARROT + 3]
         else:
+            if acceleration is not None:
+                raise ValueError("an acceleration needs a velocity to feed forward with; "
+                                 f"got acceleration={acceleration!r} and no velocity")
             self._I[I_HASVEL] = 0
 
     def set_trajectory(self, trajectory: Trajectory) -> None:

@@ -5,7 +5,8 @@
 starts a vehicle process (`python -m vehicle`, --log-dir in a work folder), connects on its API
 link as MAVSDK would, arms, takes off to 1.5 m, moves to the spiral's start and streams the
 spiral x = sin(0.15 t), y = 2 cos(0.2 t), z = 1.5 + 0.1 t (paper frame: x east, y north, z up)
-as OFFBOARD position + velocity setpoints at 50 Hz of wall time, each computed for the
+as OFFBOARD position setpoints with velocity and acceleration feed-forward, at 50 Hz of wall
+time, each computed for the
 vehicle's simulated time. Then it lands, stops the vehicle and reads the onboard log (every
 control period). Several controllers fly one after another on the same vehicle, switched by
 its FOS_CTRL parameter between flights. Metrics are those of the science package: positions against the analytic
@@ -39,10 +40,12 @@ SPIRAL = spiral_trajectory()
 START_ENU = tuple(float(v) for v in SPIRAL.position(0.0))
 
 
-def _spiral_velocity(t: float) -> tuple[float, float, float]:
-    """d/dt of the spiral in the paper frame (m/s)."""
+def _spiral_rates(t: float):
+    """First and second time derivatives of the spiral in the paper frame (m/s, m/s^2)."""
     ax = [SPIRAL.x, SPIRAL.y, SPIRAL.z]
-    return tuple(a.slope + a.amplitude * a.omega * math.cos(a.omega * t + a.phase) for a in ax)
+    vel = tuple(a.slope + a.amplitude * a.omega * math.cos(a.omega * t + a.phase) for a in ax)
+    acc = tuple(-a.amplitude * a.omega**2 * math.sin(a.omega * t + a.phase) for a in ax)
+    return vel, acc
 
 
 def _udp_free(port: int) -> bool:
@@ -103,8 +106,8 @@ def _stream_until(gl: GroundLink, setpoint, done, timeout: float, what: str) -> 
         now = time.monotonic()
         if now - last[0] >= 0.02:
             last[0] = now
-            north, east, down, yaw, vel = setpoint(gl.sim_now())
-            gl.send_position_target(north, east, down, yaw, vel)
+            north, east, down, yaw, vel, acc = setpoint(gl.sim_now())
+            gl.send_position_target(north, east, down, yaw, vel, acc)
 
     gl.streaming(tick)
     try:
@@ -122,7 +125,7 @@ def _fly(gl: GroundLink, duration: float, timeout: float) -> tuple[float, float]
     gl.wait(lambda: (gl.position_ned() or (0, 0, 0))[2] < -0.95 * START_ENU[2], timeout,
             "takeoff to 1.5 m")
     start = _enu_to_ned(START_ENU)
-    hold = (*start, math.pi / 2, None)  # yaw_ned pi/2 = psi 0 (facing east, the paper's x)
+    hold = (*start, math.pi / 2, None, None)  # yaw_ned pi/2 = psi 0 (facing east, paper's x)
     sent = [0]
 
     def hold_sp(_t):
@@ -145,8 +148,8 @@ def _fly(gl: GroundLink, duration: float, timeout: float) -> tuple[float, float]
     def spiral_sp(t):
         tau = max(t - t0, 0.0)
         n, e, d = _enu_to_ned(SPIRAL.position(tau))
-        vx, vy, vz = _spiral_velocity(tau)
-        return n, e, d, math.pi / 2, (vy, vx, -vz)
+        vel, acc = _spiral_rates(tau)
+        return n, e, d, math.pi / 2, _enu_to_ned(vel), _enu_to_ned(acc)
 
     _stream_until(gl, spiral_sp, lambda: gl.sim_time() >= t0 + duration, timeout,
                   f"{duration} s of spiral")

@@ -321,14 +321,21 @@ class GroundLink:
     # --- offboard -----------------------------------------------------------------------
 
     def send_position_target(self, north: float, east: float, down: float, yaw: float,
-                             velocity: tuple[float, float, float] | None = None) -> None:
-        """One SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED): position + yaw, optional velocity."""
-        mask = 2552 if velocity is None else 2552 & ~(8 | 16 | 32)
+                             velocity: tuple[float, float, float] | None = None,
+                             acceleration: tuple[float, float, float] | None = None) -> None:
+        """One SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED): position + yaw, with optional
+        velocity and acceleration feed-forward (m/s, m/s^2, NED)."""
+        mask = 2552  # position + yaw (MAVSDK's set_position_ned)
+        if velocity is not None:
+            mask &= ~(8 | 16 | 32)
+        if acceleration is not None:
+            mask &= ~(64 | 128 | 256)
         vx, vy, vz = velocity or (0.0, 0.0, 0.0)
+        ax, ay, az = acceleration or (0.0, 0.0, 0.0)
         self.conn.mav.set_position_target_local_ned_send(
             int(self.sim_time() * 1000) & 0xFFFFFFFF, *self.target,
             mavlink.MAV_FRAME_LOCAL_NED, mask, north, east, down, vx, vy, vz,
-            0.0, 0.0, 0.0, yaw, 0.0)
+            ax, ay, az, yaw, 0.0)
 
     def streaming(self, tick: Callable[[], None] | None) -> None:
         """Call `tick` on every poll (e.g. to stream offboard setpoints); None stops it."""

@@ -99,6 +99,35 @@ def test_streamed_position_and_velocity_setpoints_track_a_ramp_without_filter_la
     assert max(abs(e) for e in errors) < 0.01
 
 
+def test_acceleration_feed_forward_tracks_a_curve_that_velocity_alone_trails():
+    # The spiral's y = 2 cos(0.2 t) streamed at 5 Hz: with velocity only, the filter trails
+    # the curve by about a / w^2 (9 mm at a = 0.08 m/s^2, w = 3); with acceleration too it
+    # follows within a millimetre.
+    worst = {}
+    for with_acc in (False, True):
+        loop = flying(0.6)
+        loop.set_reference((0.0, 2.0, 1.0))
+        loop.step(8000)
+        errors = []
+        for k in range(150):
+            t = 0.2 * k
+            y, vy, ay = 2 * math.cos(0.2 * t), -0.4 * math.sin(0.2 * t), -0.08 * math.cos(0.2 * t)
+            loop.set_reference((0.0, y, 1.0), 0.0, (0.0, vy, 0.0),
+                               (0.0, ay, 0.0) if with_acc else None)
+            loop.step(200)
+            if t >= 10.0:
+                errors.append(abs(loop.state.position[1] - 2 * math.cos(0.2 * (t + 0.2))))
+        worst[with_acc] = max(errors)
+    assert worst[True] < 1.5e-3
+    assert worst[False] > 4 * worst[True]
+
+
+def test_an_acceleration_without_a_velocity_is_refused():
+    loop = flying(1.0)
+    with pytest.raises(ValueError, match="needs a velocity"):
+        loop.set_reference((0.0, 0.0, 1.0), 0.0, None, (0.1, 0.0, 0.0))
+
+
 def test_tilt_never_exceeds_the_limit_on_a_far_setpoint():
     loop = flying(1.0, limits=Limits(max_tilt=math.radians(15.0), max_speed_xy=20.0))
     loop.set_reference((0.0, 0.0, 1.0))

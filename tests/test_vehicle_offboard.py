@@ -13,6 +13,7 @@ POS_YAW = 2552          # MAVSDK set_position_ned
 VEL_YAW = 2503          # MAVSDK set_velocity_ned
 BODY_VEL_YAWRATE = 1479  # MAVSDK set_velocity_body (frame 8)
 POS_VEL_YAW = 2496      # position + velocity feed-forward + yaw
+POS_VEL_ACC_YAW = 2048  # position + velocity and acceleration feed-forward + yaw
 
 
 def state(x=10.0, y=20.0, z=-5.0, yaw=0.0):
@@ -46,6 +47,18 @@ def test_velocity_and_yaw_leaves_position_uncontrolled():
 def test_position_with_velocity_feed_forward():
     sp = parse_setpoint(msg(POS_VEL_YAW), state())
     assert sp.position == (1.0, 2.0, -3.0) and sp.velocity == pytest.approx((0.5, -0.5, 0.1))
+
+
+def test_position_with_velocity_and_acceleration_feed_forward():
+    sp = parse_setpoint(msg(POS_VEL_ACC_YAW, afx=0.2, afy=-0.1, afz=0.05), state())
+    assert sp.acceleration == pytest.approx((0.2, -0.1, 0.05))
+    assert sp.velocity == pytest.approx((0.5, -0.5, 0.1))
+
+
+def test_body_acceleration_is_rotated_by_the_heading():
+    sp = parse_setpoint(msg(POS_VEL_ACC_YAW, frame=mavlink.MAV_FRAME_BODY_NED, afx=1.0, afy=0.0,
+                            afz=0.0), state(yaw=math.pi / 2))
+    assert sp.acceleration == pytest.approx((0.0, 1.0, 0.0), abs=1e-12)
 
 
 def test_yaw_rate_when_yaw_is_ignored():
@@ -82,6 +95,8 @@ def test_only_some_axes_given():
     (dict(mask=POS_YAW, z=2.0), "outside"),                      # below the ground
     (dict(mask=POS_YAW, x=2e4), "beyond"),
     (dict(mask=VEL_YAW, vx=50.0), "beyond"),
+    (dict(mask=POS_VEL_ACC_YAW, afy=NAN), "afy is nan"),
+    (dict(mask=POS_VEL_ACC_YAW, afz=100.0), "afz = 100.0"),
     (dict(mask=1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048), "acceleration-only"),
     (dict(mask=1 | 2 | 4 | 8 | 16 | 32 | 512 | 1024 | 2048), "force"),
     (dict(mask=0xFFF), "ignores everything"),

@@ -3,9 +3,9 @@
 type_mask bits (set = ignore): X 1, Y 2, Z 4, VX 8, VY 16, VZ 32, AX 64, AY 128, AZ 256,
 FORCE 512, YAW 1024, YAW_RATE 2048. Per axis: a position (with the velocity as feed-forward
 when both are given), else a velocity (integrated into the position reference), else hold.
-Yaw: an angle, else a rate (integrated), else hold. Acceleration feed-forward is accepted but
-not used (the science's reference has no acceleration input); acceleration-only and force
-setpoints are refused.
+Yaw: an angle, else a rate (integrated), else hold. An acceleration on an axis that also has a
+position or a velocity is fed forward with it (the science's reference shaping then follows a
+curved setpoint stream without lag); acceleration-only and force setpoints are refused.
 
 Frames: LOCAL_NED (1) as is; LOCAL_OFFSET_NED (7) position relative to the vehicle;
 BODY_NED (8) and BODY_OFFSET_NED (9) rotated by the current heading, position relative to the
@@ -38,6 +38,7 @@ MAX_HORIZONTAL = 10_000.0   # m from the local origin
 MAX_ALTITUDE = 1_000.0      # m above the origin
 MAX_SPEED = 30.0            # m/s, any axis
 MAX_YAW_RATE = 2.0 * math.pi  # rad/s
+MAX_ACCELERATION = 20.0     # m/s^2, any axis
 CARROT_LEAD = 2.0           # m: a velocity reference may lead the vehicle by at most this
 
 
@@ -49,6 +50,7 @@ class Setpoint:
     velocity: tuple[float, float, float]
     yaw: float
     yaw_rate: float
+    acceleration: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
 
 class SetpointError(ValueError):
@@ -66,6 +68,8 @@ def parse_setpoint(msg, state: VehicleState) -> Setpoint:
            for bit, v in ((IGNORE_X, msg.x), (IGNORE_Y, msg.y), (IGNORE_Z, msg.z))]
     vel = [math.nan if mask & bit else v
            for bit, v in ((IGNORE_VX, msg.vx), (IGNORE_VY, msg.vy), (IGNORE_VZ, msg.vz))]
+    acc = [math.nan if mask & bit else v
+           for bit, v in ((IGNORE_AX, msg.afx), (IGNORE_AY, msg.afy), (IGNORE_AZ, msg.afz))]
     acc_used = any(not (mask & bit) for bit in (IGNORE_AX, IGNORE_AY, IGNORE_AZ))
     yaw = math.nan if mask & IGNORE_YAW else msg.yaw
     yaw_rate = math.nan if mask & IGNORE_YAW_RATE else msg.yaw_rate
@@ -74,6 +78,9 @@ def parse_setpoint(msg, state: VehicleState) -> Setpoint:
                               ("vx", not mask & IGNORE_VX, msg.vx),
                               ("vy", not mask & IGNORE_VY, msg.vy),
                               ("vz", not mask & IGNORE_VZ, msg.vz),
+                              ("afx", not mask & IGNORE_AX and not mask & FORCE, msg.afx),
+                              ("afy", not mask & IGNORE_AY and not mask & FORCE, msg.afy),
+                              ("afz", not mask & IGNORE_AZ and not mask & FORCE, msg.afz),
                               ("yaw", not mask & IGNORE_YAW, msg.yaw),
                               ("yaw_rate", not mask & IGNORE_YAW_RATE, msg.yaw_rate)):
         if used and not math.isfinite(value):
@@ -86,6 +93,7 @@ def parse_setpoint(msg, state: VehicleState) -> Setpoint:
     if frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
         pos[:2] = _body_to_local(pos[0], pos[1], state.yaw)
         vel[:2] = _body_to_local(vel[0], vel[1], state.yaw)
+        acc[:2] = _body_to_local(acc[0], acc[1], state.yaw)
     if frame != mavlink.MAV_FRAME_LOCAL_NED:
         pos = [p + float(state.position[i]) for i, p in enumerate(pos)]
     for i, p in enumerate(pos[:2]):
@@ -98,7 +106,10 @@ def parse_setpoint(msg, state: VehicleState) -> Setpoint:
             raise SetpointError(f"v{'xyz'[i]} = {v:.1f} m/s beyond {MAX_SPEED:.0f} m/s")
     if math.isfinite(yaw_rate) and abs(yaw_rate) > MAX_YAW_RATE:
         raise SetpointError(f"yaw_rate {yaw_rate:.2f} rad/s beyond {MAX_YAW_RATE:.2f}")
-    return Setpoint(tuple(pos), tuple(vel), yaw, yaw_rate)
+    for i, a in enumerate(acc):
+        if math.isfinite(a) and abs(a) > MAX_ACCELERATION:
+            raise SetpointError(f"af{'xyz'[i]} = {a:.1f} m/s^2 beyond {MAX_ACCELERATION:.0f}")
+    return Setpoint(tuple(pos), tuple(vel), yaw, yaw_rate, tuple(acc))
 
 
 class Offboard:
@@ -113,7 +124,7 @@ class Offboard:
         self.last_valid_time = -math.inf   # s, simulated
         self.received = 0
         self.refused = 0
-        self.acc_ignored = 0
+        self.acc_fed = 0   # setpoints whose acceleration was fed forward
         self._last_report = -math.inf
         self._carrot = np.zeros(3)
         self._carrot_yaw = 0.0
@@ -136,8 +147,8 @@ class Offboard:
                 self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
                                      f"Offboard setpoint refused: {exc}", link)
             return
-        if any(not (msg.type_mask & b) for b in (IGNORE_AX, IGNORE_AY, IGNORE_AZ)):
-            self.acc_ignored += 1
+        if any(math.isfinite(a) for a in sp.acceleration):
+            self.acc_fed += 1
         self.setpoint = sp
         self.last_valid_time = self.clock.t
 
@@ -152,9 +163,13 @@ class Offboard:
         if sp is None:
             return Reference(tuple(self._carrot), self._carrot_yaw)
         ff = [0.0, 0.0, 0.0]
-        any_ff = False
+        aff = [0.0, 0.0, 0.0]
+        any_ff = any_aff = False
         for i in range(3):
-            p, v = sp.position[i], sp.velocity[i]
+            p, v, a = sp.position[i], sp.velocity[i], sp.acceleration[i]
+            if math.isfinite(a) and (math.isfinite(p) or math.isfinite(v)):
+                aff[i] = a
+                any_aff = True
             if math.isfinite(p):
                 self._carrot[i] = p
                 if math.isfinite(v):
@@ -173,7 +188,8 @@ class Offboard:
         elif math.isfinite(sp.yaw_rate):
             self._carrot_yaw = _wrap(self._carrot_yaw + sp.yaw_rate * dt)
         return Reference(tuple(float(c) for c in self._carrot), self._carrot_yaw,
-                         tuple(ff) if any_ff else None)
+                         tuple(ff) if (any_ff or any_aff) else None,
+                         tuple(aff) if any_aff else None)
 
 
 def _body_to_local(fwd: float, right: float, yaw: float) -> list[float]:

@@ -48,8 +48,12 @@ class Plant:
             return
         self._ref = ref
         velocity = None if ref.velocity is None else tuple(frames.ned_to_enu(ref.velocity))
+        acceleration = None
+        if ref.velocity is not None and ref.acceleration is not None:
+            acceleration = tuple(frames.ned_to_enu(ref.acceleration))
         self.loop.set_reference(tuple(frames.ned_to_enu(ref.position)),
-                                frames.yaw_ned_to_enu(ref.yaw), velocity=velocity)
+                                frames.yaw_ned_to_enu(ref.yaw), velocity=velocity,
+                                acceleration=acceleration)
 
     def update(self, **changes) -> None:
         """Change loop parameters in flight; ValueError (loop unchanged) if refused."""

@@ -55,13 +55,15 @@ class Actuators:
 class Reference:
     """What the commander asks of the controller: a LOCAL_NED pose, with optional velocity ff.
 
-    position: m, shape (3,); yaw: rad from north; velocity: m/s feed-forward, shape (3,) or None.
+    position: m, shape (3,); yaw: rad from north; velocity: m/s feed-forward, shape (3,) or None;
+    acceleration: m/s^2 feed-forward (only with a velocity), shape (3,) or None.
     """
 
     position: tuple[float, float, float]
     yaw: float
     velocity: tuple[float, float, float] | None = None
+    acceleration: tuple[float, float, float] | None = None
 
     def same_as(self, other: "Reference | None") -> bool:
         return (other is not None and self.position == other.position and self.yaw == other.yaw
-                and self.velocity == other.velocity)
+                and self.velocity == other.velocity and self.acceleration == other.acceleration)

@@ -126,12 +126,17 @@ def _bar(total: int, enabled: bool):
 
 
 def _fly_auto(gl, items, home, mon, progress, timeout):
+    """AUTO.MISSION. A waypoint's arrival error is its closest approach while it was the
+    current item, up to the first position sample after its MISSION_ITEM_REACHED: the vehicle
+    judges arrival on its own state, and the last sample before the announcement can be one
+    stream period (33 ms at LOCAL_POSITION_NED's 30 Hz) older than the arrival."""
     upload(gl, items)
     targets = _targets(items, home)
     gl.arm()
     gl.set_mode("MISSION")
-    errors: list[tuple[int, float]] = []
-    reached: set[int] = set()
+    closest: dict[int, float] = {}
+    reached: list[int] = []
+    closing: set[int] = set()     # reached, waiting for one more position sample
     ends_on_ground = items[-1].command in (mavlink.MAV_CMD_NAV_LAND,
                                            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
     t_end = time.monotonic() + timeout
@@ -139,16 +144,23 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
         while True:
             m = gl.poll()
             mon.update()
-            if m is not None and m.get_type() == "MISSION_ITEM_REACHED" and m.seq not in reached:
-                reached.add(m.seq)
+            typ = m.get_type() if m is not None else None
+            if typ == "LOCAL_POSITION_NED":
+                p = (m.x, m.y, m.z)
+                active = next((k for k in targets if k not in reached), None)
+                for k in closing | ({active} if active is not None else set()):
+                    closest[k] = min(closest.get(k, math.inf), math.dist(p, targets[k]))
+                closing.clear()
+            elif typ == "MISSION_ITEM_REACHED" and m.seq not in reached:
+                reached.append(m.seq)
                 bar.update(1)
                 if m.seq in targets:
-                    errors.append((m.seq, _position_error(gl, targets[m.seq])))
-            done_air = not ends_on_ground and len(items) - 1 in reached
+                    closing.add(m.seq)
+            done_air = not ends_on_ground and len(items) - 1 in reached and not closing
             done_ground = ends_on_ground and reached and not gl.armed \
                 and gl.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
             if done_air or done_ground:
-                return errors
+                return [(k, closest.get(k, math.inf)) for k in targets if k in reached]
             if gl.mode not in ("MISSION", "LAND", "RTL", "TAKEOFF", "LOITER") and gl.armed:
                 raise GroundError(f"vehicle left the mission: mode {gl.mode}")
             if time.monotonic() > t_end:

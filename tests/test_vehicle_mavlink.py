@@ -94,9 +94,9 @@ def test_autopilot_version_claims_exactly_what_is_implemented(client, request_cm
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)   # AUTO.MISSION flies uploads
     assert av.capabilities == expected
-    assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     assert av.uid != 0
 
 

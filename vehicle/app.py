@@ -28,7 +28,7 @@ from .commander import Commander
 from .commands import CommandService
 from .frames import LocalTangentPlane
 from .link import Connection, LinkConfig, mavlink
-from .missions import MissionService
+from .missions import MissionRunner, MissionService
 from .offboard import Offboard
 from .params import ParamService
 from .state import VehicleState
@@ -131,13 +131,14 @@ class Vehicle:
         self.commands = CommandService(self.conn)
         self.offboard = Offboard(self.conn, self.clock, self)
         self.table = build_table(self.plant)
-        self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
-                                   self.ltp, self.state, self.report, self._set_armed)
-        self.param_service = ParamService(self.conn, self.table)
         # The mission protocol answers QGC's connect-time downloads (mission, fence, rally) and
-        # stores uploads; flying them (AUTO.MISSION) and the MISSION_INT capability bit come
-        # with the missions issue.
+        # stores uploads; the runner flies them in AUTO.MISSION for the commander.
         self.missions = MissionService(self.conn)
+        self.mission_runner = MissionRunner(self.missions, self.ltp)
+        self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
+                                   self.ltp, self.state, self.report, self._set_armed,
+                                   self.mission_runner)
+        self.param_service = ParamService(self.conn, self.table)
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, self)
         for name, value in opts.params.items():
             if name not in self.table:

@@ -6,6 +6,9 @@ States are PX4's navigation states with PX4's custom_mode numbers (main << 16 | 
     OFFBOARD      6/0   follow SET_POSITION_TARGET_LOCAL_NED (offboard.py)
     AUTO.TAKEOFF  4/2   climb to the takeoff altitude above the current point, then AUTO.LOITER
     AUTO.LOITER   4/3   hold a point (set on entry, moved by DO_REPOSITION)
+    AUTO.MISSION  4/4   fly the stored mission item by item (missions.MissionRunner); leaving
+                        it pauses (PX4: LOITER holds), entering again resumes at the current
+                        item; the end lands if the last item is LAND/RTL, else holds there
     AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there
     AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
 
@@ -30,6 +33,7 @@ from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, rejected
 from .frames import LocalTangentPlane, wrap_pi
 from .link import mavlink
+from .missions import Done, Goto, Land, MissionRunner, ReturnToLaunch, Takeoff
 from .offboard import Offboard
 from .params import ParamTable
 from .state import Reference, VehicleState
@@ -55,6 +59,7 @@ class NavState(Enum):
     OFFBOARD = (6, 0)
     AUTO_TAKEOFF = (4, 2)
     AUTO_LOITER = (4, 3)
+    AUTO_MISSION = (4, 4)
     AUTO_RTL = (4, 5)
     AUTO_LAND = (4, 6)
 
@@ -97,7 +102,8 @@ class Commander:
 
     def __init__(self, commands: CommandService, clock: SimClock, params: ParamTable,
                  offboard: Offboard, ltp: LocalTangentPlane, state: VehicleState,
-                 report: Callable[[int, str], None], set_armed: Callable[[bool], None]):
+                 report: Callable[[int, str], None], set_armed: Callable[[bool], None],
+                 mission: MissionRunner | None = None):
         self.clock = clock
         self.params = params
         self.offboard = offboard
@@ -120,6 +126,13 @@ class Commander:
         self._takeoff_alt = 0.0
         self._rtl_phase = RtlPhase.CLIMB
         self._rtl_alt = 0.0
+        self.mission = mission
+        self._mis_seq = -1            # the item the mission state below belongs to
+        self._mis_origin = (0.0, 0.0, 0.0)
+        self._mis_landing = False
+        self._mis_started = False
+        if mission is not None:
+            mission.service.on_change = self._mission_changed
         for cmd_id, handler in (
                 (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, self._cmd_arm),
                 (mavlink.MAV_CMD_NAV_TAKEOFF, self._cmd_takeoff),
@@ -127,7 +140,8 @@ class Commander:
                 (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, self._cmd_rtl),
                 (mavlink.MAV_CMD_DO_SET_MODE, self._cmd_set_mode),
                 (mavlink.MAV_CMD_DO_REPOSITION, self._cmd_reposition),
-                (mavlink.MAV_CMD_DO_SET_HOME, self._cmd_set_home)):
+                (mavlink.MAV_CMD_DO_SET_HOME, self._cmd_set_home),
+                (mavlink.MAV_CMD_MISSION_START, self._cmd_mission_start)):
             commands.register(cmd_id, handler)
         self._sysid = commands.conn.sysid
         self._gcs_seen_at: float | None = None
@@ -158,7 +172,8 @@ class Commander:
         if self.nav is NavState.AUTO_TAKEOFF:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
         if self.nav is NavState.AUTO_LAND or (self.nav is NavState.AUTO_RTL
-                                              and self._rtl_phase is RtlPhase.DESCEND):
+                                              and self._rtl_phase is RtlPhase.DESCEND) or (
+                self.nav is NavState.AUTO_MISSION and self._mis_landing):
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
@@ -178,6 +193,7 @@ class Commander:
             self._auto_disarm(now)
         ref = self._reference(state, dt)
         self.reference = ref
+        self._publish_mission_state()
         return ref
 
     def _detect_landing(self, state: VehicleState, now: float) -> None:
@@ -270,7 +286,111 @@ class Commander:
             return self._descend(self.reference, dt)
         if nav is NavState.AUTO_RTL:
             return self._rtl(state, dt)
+        if nav is NavState.AUTO_MISSION and self.armed:
+            return self._mission_reference(state, dt)
         return self.reference      # POSCTL, LOITER: the hold point set on entry
+
+    # -- AUTO.MISSION ----------------------------------------------------------------------------
+    def _mission_reference(self, state: VehicleState, dt: float) -> Reference:
+        """The current item's action as a reference; the runner advances through the items."""
+        run = self.mission
+        run.acceptance = self.params["NAV_ACC_RAD"]
+        action = run.update(state.position, self.clock.t, self.landed, self.home.position[2])
+        ref = self.reference
+        if run.seq != self._mis_seq:           # a new item starts here
+            self._mis_seq = run.seq
+            self._mis_origin = tuple(float(v) for v in state.position)
+            self._mis_landing = False
+            if isinstance(action, ReturnToLaunch):
+                self._rtl_phase = RtlPhase.CLIMB
+                self._rtl_alt = max(state.altitude, self.params["RTL_RETURN_ALT"])
+            if isinstance(action, Done):
+                self._report(mavlink.MAV_SEVERITY_INFO, "Mission finished"
+                             + (", landed" if self.landed else ", holding"))
+        ox, oy, _ = self._mis_origin
+        if isinstance(action, Takeoff):
+            return Reference((ox, oy, self.home.position[2] - action.altitude), ref.yaw)
+        if isinstance(action, Goto):
+            x, y, z = action.position
+            yaw = wrap_pi(action.yaw) if math.isfinite(action.yaw) else ref.yaw
+            if self.landed:                    # no takeoff item: climb here first (as PX4)
+                return Reference((ox, oy, z), yaw)
+            return self._toward((x, y, z), yaw, action.speed, dt)
+        if isinstance(action, Land):
+            x = ox if math.isnan(action.north) else action.north
+            y = oy if math.isnan(action.east) else action.east
+            if not self._mis_landing:          # fly to the land point at this altitude first
+                if math.hypot(state.position[0] - x, state.position[1] - y) \
+                        > self.params["NAV_ACC_RAD"]:
+                    return self._toward((x, y, ref.position[2]), ref.yaw, run.speed, dt)
+                self._mis_landing = True
+                ref = Reference((x, y, ref.position[2]), ref.yaw)
+            return self._descend(ref, dt)
+        if isinstance(action, ReturnToLaunch):
+            self._mis_landing = self._rtl_phase is RtlPhase.DESCEND
+            return self._rtl(state, dt)
+        return Reference(ref.position, ref.yaw)   # Done: hold (on the ground after LAND/RTL)
+
+    def _toward(self, target, yaw: float, speed: float | None, dt: float) -> Reference:
+        """The target, approached horizontally at `speed` (DO_CHANGE_SPEED) when that is below
+        MPC_XY_VEL_MAX: the reference moves along the line, with its velocity as feed-forward;
+        otherwise the science's shaping approaches it at MPC_XY_VEL_MAX."""
+        if speed is None or speed >= self.params["MPC_XY_VEL_MAX"]:
+            return Reference(tuple(target), yaw)
+        cx, cy, _ = self.reference.position
+        dx, dy = target[0] - cx, target[1] - cy
+        dist, step = math.hypot(dx, dy), speed * dt
+        if dist <= step:
+            return Reference(tuple(target), yaw)
+        ux, uy = dx / dist, dy / dist
+        return Reference((cx + ux * step, cy + uy * step, target[2]), yaw,
+                         (ux * speed, uy * speed, 0.0))
+
+    def _mission_changed(self, items) -> None:
+        """A new mission (or a clear) was stored: it starts from its first item."""
+        if self.mission is None:
+            return
+        self.mission.restart()
+        self._mis_seq = -1
+        self._mis_started = False
+        if self.nav is NavState.AUTO_MISSION:
+            if items:
+                self._report(mavlink.MAV_SEVERITY_INFO, "New mission: restarting at item 0")
+            else:
+                self._enter(NavState.AUTO_LOITER, self._state)
+                self._report(mavlink.MAV_SEVERITY_WARNING, "Mission cleared: holding")
+
+    def _publish_mission_state(self) -> None:
+        run = self.mission
+        if run is None:
+            return
+        in_mode = self.nav is NavState.AUTO_MISSION
+        if run.finished:
+            st = mavlink.MISSION_STATE_COMPLETE
+        elif in_mode and self.armed:
+            st = mavlink.MISSION_STATE_ACTIVE
+        elif self._mis_started:
+            st = mavlink.MISSION_STATE_PAUSED
+        else:
+            st = mavlink.MISSION_STATE_NOT_STARTED
+        run.service.set_state(st, in_mode)
+
+    def _start_mission(self) -> Result:
+        run = self.mission
+        if run is None or not run.service.items:
+            return denied("Mission denied: no mission uploaded")
+        if run.finished and self.landed:      # flown and landed: fly it again from the start
+            run.restart()
+        elif run.finished:
+            return denied("Mission denied: already finished (upload or set an item first)")
+        run.start()
+        self._mis_seq = -1
+        self._mis_started = True
+        self.failsafe = Failsafe.NONE
+        if self.nav is not NavState.AUTO_MISSION:
+            log.info("mode %s -> AUTO_MISSION at item %d", self.nav.name, run.seq)
+        self.nav = NavState.AUTO_MISSION
+        return accepted()
 
     def _descend(self, ref: Reference, dt: float) -> Reference:
         x, y, z = ref.position
@@ -316,6 +436,8 @@ class Commander:
             return rejected("Offboard denied: no setpoints streaming")
         if nav is NavState.AUTO_TAKEOFF:
             return self.takeoff(self.params["MIS_TAKEOFF_ALT"], math.nan)
+        if nav is NavState.AUTO_MISSION:
+            return self._start_mission()
         if nav in (NavState.AUTO_LAND, NavState.AUTO_RTL) and (not self.armed or self.landed):
             return denied(f"{nav.name} denied: not flying")
         self.failsafe = Failsafe.NONE
@@ -383,6 +505,11 @@ class Commander:
         self._set_armed(False)
         if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.AUTO_TAKEOFF):
             self.nav = NavState.AUTO_LOITER
+        if self.nav is NavState.AUTO_MISSION:
+            self.nav = NavState.AUTO_LOITER
+            if self.mission.finished:        # as PX4: a flown mission starts over next time
+                self.mission.restart()
+                self._mis_started = False
         self._report(mavlink.MAV_SEVERITY_INFO, text)
 
     def plant_failed(self, message: str) -> None:
@@ -429,6 +556,19 @@ class Commander:
         self.reference = Reference((x, y, z), wrap_pi(yaw))
         return accepted()
 
+    def _cmd_mission_start(self, cmd: Command) -> Result:
+        """MAV_CMD_MISSION_START: param1 the first item (NaN or 0: the current one)."""
+        run = self.mission
+        if run is None or not run.service.items:
+            return denied("Mission denied: no mission uploaded")
+        first = cmd.p1
+        if math.isfinite(first) and first != 0:
+            if not (first == int(first) and 0 <= first < len(run.service.items)):
+                return denied(f"Mission start: no item {first:g} "
+                              f"({len(run.service.items)} items)")
+            run.service.set_current(int(first))
+        return self.request_mode(NavState.AUTO_MISSION)
+
     def _cmd_rtl(self, cmd: Command) -> Result:
         return self.request_mode(NavState.AUTO_RTL)
 
@@ -444,8 +584,6 @@ class Commander:
             sub = 0
         nav = _BY_MODE.get((main, sub))
         if nav is None:
-            if main == 4 and sub == 4:
-                return denied("Mission mode not available: missions are not implemented yet")
             if main in _MODE_NAMES:
                 return denied(f"{_MODE_NAMES[main]} not available: it needs RC input")
             return denied(f"Mode {main}/{sub} unknown or not supported")

@@ -92,14 +92,15 @@ class Item:
             return mavlink.MAV_MISSION_INVALID_PARAM6_Y
         return mavlink.MAV_MISSION_ACCEPTED
 
-    def local(self, ltp: LocalTangentPlane) -> tuple[float, float, float]:
-        """LOCAL_NED target (m); a zero lat/lon means "here" and gives NaN north/east."""
+    def local(self, ltp: LocalTangentPlane, home_down: float = 0.0) -> tuple[float, float, float]:
+        """LOCAL_NED target (m); a zero lat/lon means "here" and gives NaN north/east.
+        Relative altitudes are above home (`home_down`, m NED), absolute ones AMSL."""
         if self.x == 0 and self.y == 0:
             north = east = math.nan
         else:
             north, east, _ = ltp.to_local(self.x / 1e7, self.y / 1e7, ltp.alt)
         relative = _GLOBAL_FRAMES.get(self.frame, True)
-        down = -self.z if relative else ltp.alt - self.z
+        down = home_down - self.z if relative else ltp.alt - self.z
         return north, east, down
 
 
@@ -121,6 +122,8 @@ class MissionService:
         self.on_change = on_change
         self.items: list[Item] = []
         self.current = 0
+        self.state = mavlink.MISSION_STATE_NOT_STARTED    # MISSION_CURRENT.mission_state
+        self.in_mission_mode = False
         self._rx: list[Item] | None = None   # upload in progress
         self._rx_count = 0
         self._rx_link: Link | None = None
@@ -158,12 +161,21 @@ class MissionService:
     def _end_upload(self) -> None:
         self._rx, self._rx_link = None, None
 
-    def send_current(self, link: Link | None = None) -> None:
+    def current_message(self):
+        """MISSION_CURRENT now: streamed at 1 Hz by telemetry and sent on every change."""
         total = len(self.items)
-        self.conn.send(self.conn.packer.mission_current_encode(
-            min(self.current, max(total - 1, 0)), total,
-            mavlink.MISSION_STATE_NOT_STARTED if total else mavlink.MISSION_STATE_NO_MISSION),
-            link)
+        state = self.state if total else mavlink.MISSION_STATE_NO_MISSION
+        return self.conn.packer.mission_current_encode(
+            min(self.current, max(total - 1, 0)), total, state, int(self.in_mission_mode))
+
+    def send_current(self, link: Link | None = None) -> None:
+        self.conn.send(self.current_message(), link)
+
+    def set_state(self, state: int, in_mission_mode: bool) -> None:
+        """The commander's view of the mission (MISSION_STATE_*); sent at once when it changes."""
+        if (state, in_mission_mode) != (self.state, self.in_mission_mode):
+            self.state, self.in_mission_mode = state, in_mission_mode
+            self.send_current()
 
     def set_current(self, seq: int) -> bool:
         if not (0 <= seq < max(len(self.items), 1)):
@@ -325,22 +337,27 @@ class Done:
 class MissionRunner:
     """Steps through the stored items for AUTO.MISSION; the commander performs each action.
 
-    update(position_ned, t, landed) returns the action for the current item and advances when it
-    is complete: a waypoint when the vehicle is within its acceptance radius (param2, or
-    `acceptance` when 0) and its hold time (param1, simulated s) has passed; a takeoff when
-    within `acceptance` of its altitude; LOITER_TIME after param1 seconds there; LAND once
-    landed. Reached items are announced with MISSION_ITEM_REACHED.
+    update(position_ned, t, landed, home_down) returns the action for the current item and
+    advances when it is complete: a waypoint when the vehicle is within its acceptance radius
+    (param2, or `acceptance` when 0: the commander keeps it at NAV_ACC_RAD) and its hold time
+    (param1, simulated s) has passed; a takeoff when within `acceptance` of its altitude;
+    LOITER_TIME after param1 seconds there; LAND and RETURN_TO_LAUNCH once landed.
+    Every reached item is announced with MISSION_ITEM_REACHED.
     """
 
     def __init__(self, service: MissionService, ltp: LocalTangentPlane, acceptance: float = 0.25):
         self.service, self.ltp, self.acceptance = service, ltp, acceptance
         self.speed: float | None = None
         self._arrived_at: float | None = None
-        self._announced: set[int] = set()
+        self._seq_seen = -1
 
     @property
     def seq(self) -> int:
         return self.service.current
+
+    @property
+    def finished(self) -> bool:
+        return bool(self.service.items) and self.seq >= len(self.service.items)
 
     def start(self) -> bool:
         """Begin (or resume) at the current item; False when there is no mission."""
@@ -348,26 +365,30 @@ class MissionRunner:
         return bool(self.service.items)
 
     def _reached(self, seq: int) -> None:
-        if seq not in self._announced:
-            self._announced.add(seq)
-            self.service.conn.send(self.service.conn.packer.mission_item_reached_encode(seq))
+        self.service.conn.send(self.service.conn.packer.mission_item_reached_encode(seq))
         self._arrived_at = None
         if seq + 1 < len(self.service.items):
             self.service.set_current(seq + 1)
         else:
             self.service.current = len(self.service.items)
+            self.service.send_current()
 
-    def update(self, position, t: float, landed: bool):
+    def update(self, position, t: float, landed: bool, home_down: float = 0.0):
         items = self.service.items
         while self.seq < len(items):
+            if self.seq != self._seq_seen:      # advanced, or moved by MISSION_SET_CURRENT
+                self._seq_seen, self._arrived_at = self.seq, None
             it = items[self.seq]
             if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
                 self.speed = None if it.param2 == -1.0 else float(it.param2)
                 self._reached(self.seq)
                 continue
             if it.command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                if landed:
+                    self._reached(self.seq)
+                    continue
                 return ReturnToLaunch()
-            north, east, down = it.local(self.ltp)
+            north, east, down = it.local(self.ltp, home_down)
             if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
                 if abs(-position[2] - (-down)) <= self.acceptance:
                     self._reached(self.seq)
@@ -394,7 +415,6 @@ class MissionRunner:
 
     def restart(self) -> None:
         """From the first item again (a new upload or a mission restart)."""
-        self._announced.clear()
         self._arrived_at = None
         self.speed = None
         self.service.current = 0

@@ -58,6 +58,9 @@ def build_table(plant) -> ParamTable:
                 "auto-disarm this long after landing (-1: never)", "s"))
     t.add(Param("COM_DISARM_PRFLT", 10.0, -1.0, 600.0,
                 "auto-disarm when armed this long without taking off (-1: never)", "s"))
+    t.add(Param("NAV_ACC_RAD", 0.5, 0.05, 200.0,
+                "mission waypoint acceptance radius when the item gives none (PX4's default "
+                "10 m is sized for fixed wings; 0.5 m suits metre-scale missions)", "m"))
     t.add(Param("MPC_LAND_SPEED", 0.7, 0.1, 5.0, "landing descent speed", "m/s"))
     t.add(Param("RTL_RETURN_ALT", 30.0, 1.0, 500.0,
                 "return altitude above ground (PX4's default is 60)", "m"))

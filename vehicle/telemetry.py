@@ -29,13 +29,14 @@ __all__ = ["Telemetry", "DEFAULT_RATES", "CAPABILITIES"]
 
 log = logging.getLogger("vehicle.telemetry")
 
-# What this vehicle implements, and nothing more: no missions (MISSION_INT/FLOAT), no FTP,
-# no attitude targets, no fence/rally, no flight termination yet.
+# What this vehicle implements, and nothing more: missions with the INT messages only (no
+# MISSION_FLOAT), no FTP, no attitude targets, no fence/rally, no flight termination yet.
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)   # uploads flown in AUTO.MISSION
 
 # Hz of simulated time. PX4 onboard-link defaults; ACTUATOR_OUTPUT_STATUS and GPS_RAW_INT are not
 # in that list and get the rates PX4's normal link uses for comparable messages.
@@ -56,6 +57,7 @@ DEFAULT_RATES = {
     "SYSTEM_TIME": 1.0,
     "BATTERY_STATUS": 0.5,
     "TIMESYNC": 10.0,
+    "MISSION_CURRENT": 1.0,    # PX4 ~1 Hz, and on every change (missions.py)
 }
 
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -125,6 +127,7 @@ class Telemetry:
             "ACTUATOR_OUTPUT_STATUS": self.actuator_output_status, "VFR_HUD": self.vfr_hud,
             "SYSTEM_TIME": self.system_time, "BATTERY_STATUS": self.battery_status,
             "TIMESYNC": self.timesync_request,
+            "MISSION_CURRENT": lambda: vehicle.missions.current_message(),
         }
         ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
         self.streams = [_Stream(name, ids[name], builders[name], DEFAULT_RATES[name])

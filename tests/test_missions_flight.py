@@ -1,0 +1,220 @@
+"""AUTO.MISSION flown by real vehicle processes at --speedup 10: `fosmc-gcs fly` on a QGC .plan,
+MISSION_CURRENT / MISSION_ITEM_REACHED, pause (LOITER) and resume, DO_CHANGE_SPEED, an RTL item,
+and refusals without a mission. Times are simulated seconds unless a name says wall."""
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from conftest import LOITER, MISSION, ROOT, Client
+from vehicle.frames import LocalTangentPlane
+
+mavlink = mavutil.mavlink
+HOME = (47.397742, 8.545594, 488.0)
+LTP = LocalTangentPlane(*HOME)
+DATA = Path(__file__).parent / "data"
+NAV_ACC_RAD = 0.5      # the vehicle's default acceptance radius (param_defs.py)
+
+TAKEOFF, WAYPOINT, LAND, RTL_ = (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_WAYPOINT,
+                                 mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+SPEED = mavlink.MAV_CMD_DO_CHANGE_SPEED
+REL = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+
+
+def item(command, north=0.0, east=0.0, up=0.0, p1=0.0, p2=0.0, frame=REL):
+    """(command, frame, params, lat degE7, lon degE7, z) for a point `north`, `east` m from home."""
+    lat, lon, _ = LTP.to_global(north, east, 0.0)
+    return command, frame, (p1, p2, 0.0, math.nan), round(lat * 1e7), round(lon * 1e7), up
+
+
+def upload(c: Client, items) -> None:
+    """The mission protocol as a ground station speaks it (answer each MISSION_REQUEST_INT)."""
+    c.mav.mav.mission_count_send(c.sysid, 1, len(items), 0)
+    while True:
+        m = c.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), 5.0,
+                   "mission request or ack")
+        if m.get_type() == "MISSION_ACK":
+            assert m.type == mavlink.MAV_MISSION_ACCEPTED, m
+            return
+        cmd, frame, p, x, y, z = items[m.seq]
+        c.mav.mav.mission_item_int_send(c.sysid, 1, m.seq, frame, cmd, 0, 1, *p, x, y, z, 0)
+
+
+class Recorder:
+    """Watches a flight: MISSION_CURRENT, MISSION_ITEM_REACHED, positions per current item."""
+
+    def __init__(self, c: Client):
+        self.c = c
+        self.current: list[tuple[float, int, int]] = []   # (t, seq, mission_state)
+        self.reached: list[int] = []
+        self.positions: list[tuple[float, int, tuple]] = []  # (t, current seq, (n, e, d))
+
+    def step(self):
+        m = self.c.recv(0.2)
+        if m is None or m.get_srcSystem() != self.c.sysid:
+            return m
+        typ = m.get_type()
+        if typ == "MISSION_CURRENT":
+            self.current.append((self.c.t, m.seq, m.mission_state))
+        elif typ == "MISSION_ITEM_REACHED":
+            self.reached.append(m.seq)
+        elif typ == "LOCAL_POSITION_NED":
+            seq = self.current[-1][1] if self.current else -1
+            self.positions.append((self.c.t, seq, (m.x, m.y, m.z, m.vx, m.vy)))
+        return m
+
+    def until(self, cond, wall: float, what: str):
+        import time
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            self.step()
+            if cond():
+                return
+        raise AssertionError(f"timed out waiting for {what} (sim t={self.c.t:.1f}); "
+                             f"reached {self.reached}, texts {self.c.texts[-5:]}")
+
+    def landed_disarmed(self) -> bool:
+        hb, ext = self.c.last.get("HEARTBEAT"), self.c.last.get("EXTENDED_SYS_STATE")
+        return (hb is not None and ext is not None
+                and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                and ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND)
+
+
+def _start(c: Client) -> None:
+    assert c.arm().result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.set_mode(4, 4).result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_qgc_square_plan_flies_with_fosmc_gcs_fly_and_ends_landed(start_vehicle):
+    v = start_vehicle(client=False)
+    out = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "fly", str(DATA / "square.plan"),
+                          "--instance", str(v.instance), "--quiet", "--wait", "60",
+                          "--timeout", "120"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=180)
+    print(out.stdout, out.stderr[-2000:])
+    assert out.returncode == 0, out.stdout + out.stderr[-2000:]
+    assert "flight: OK" in out.stdout
+    errors = {int(k): float(e) for k, e in re.findall(r"item\s+(\d+) arrival error\s+([\d.]+)",
+                                                      out.stdout)}
+    assert sorted(errors) == [1, 2]            # the two waypoints of the square
+    assert all(e <= NAV_ACC_RAD for e in errors.values()), errors
+    log = v.log()
+    assert "Mission finished, landed" in log and "Disarmed after landing" in log
+
+
+def test_progress_is_reported_with_mission_current_and_item_reached(client):
+    c = client
+    items = [item(TAKEOFF, up=3.0), item(WAYPOINT, 3.0, 0.0, 3.0, p1=1.0),
+             item(WAYPOINT, 3.0, 3.0, 3.0), item(LAND, 3.0, 3.0)]
+    upload(c, items)
+    r = Recorder(c)
+    r.until(lambda: r.current and r.current[-1][2] == mavlink.MISSION_STATE_NOT_STARTED, 5.0,
+            "MISSION_CURRENT before the start")
+    _start(c)
+    r.until(lambda: r.reached == [0, 1, 2, 3] and r.landed_disarmed(), 90.0, "the landing")
+    states = [st for _, _, st in r.current]
+    assert mavlink.MISSION_STATE_ACTIVE in states and mavlink.MISSION_STATE_COMPLETE in states
+    done = states.index(mavlink.MISSION_STATE_COMPLETE)
+    seqs = [s for _, s, _ in r.current[:done]]
+    assert seqs == sorted(seqs) and set(seqs) == {0, 1, 2, 3}
+    # As PX4, a mission flown to its landing starts over at item 0 once disarmed.
+    r.until(lambda: r.current[-1][1:] == (0, mavlink.MISSION_STATE_NOT_STARTED), 5.0,
+            "the mission reset after disarming")
+    # MISSION_CURRENT at PX4's ~1 Hz (and more on changes): no gap above 1 s of simulated time
+    times = [t for t, _, _ in r.current if t > 0]
+    assert max(b - a for a, b in zip(times, times[1:])) <= 1.05
+    # The hold of item 1: 1 s inside the radius before item 2 became current
+    at1 = [t for t, s, p in r.positions
+           if s == 1 and math.dist(p[:3], (3.0, 0.0, -3.0)) <= NAV_ACC_RAD]
+    assert at1 and at1[-1] - at1[0] >= 0.9
+    # Landed where the LAND item says
+    x, y, z = c.position()
+    assert math.hypot(x - 3.0, y - 3.0) <= NAV_ACC_RAD and z > -0.1
+
+
+def test_loiter_pauses_and_mission_resumes_at_the_current_item(client):
+    c = client
+    items = [item(TAKEOFF, up=3.0), item(WAYPOINT, 12.0, 0.0, 3.0), item(LAND, 12.0, 0.0)]
+    upload(c, items)
+    r = Recorder(c)
+    _start(c)
+    r.until(lambda: r.positions and r.positions[-1][1] == 1 and r.positions[-1][2][0] > 4.0,
+            60.0, "half the leg")
+    assert c.set_mode(4, 3).result == mavlink.MAV_RESULT_ACCEPTED      # pause: LOITER
+    c.sim_sleep(3.0)          # stop from 2 m/s
+    p0 = c.position()
+    c.sim_sleep(3.0)
+    p1 = c.position()
+    assert math.dist(p0, p1) < 0.1, (p0, p1)       # holding, not flying on
+    assert p1[0] < 11.0
+    paused = c.wait_type("MISSION_CURRENT")
+    assert paused.seq == 1 and paused.mission_state == mavlink.MISSION_STATE_PAUSED
+    assert c.set_mode(4, 4).result == mavlink.MAV_RESULT_ACCEPTED      # resume
+    r.reached.clear()
+    r.until(lambda: r.reached[:1] == [1], 60.0, "the waypoint after resuming")
+    r.until(lambda: r.landed_disarmed(), 60.0, "the landing")
+    assert r.reached == [1, 2]                      # continued, not restarted at item 0
+    x, y, _ = c.position()
+    assert math.hypot(x - 12.0, y) <= NAV_ACC_RAD
+
+
+def test_do_change_speed_slows_the_next_leg(client):
+    c = client
+    items = [item(TAKEOFF, up=3.0), item(SPEED, p1=1.0, p2=0.6), item(WAYPOINT, 6.0, 0.0, 3.0),
+             item(SPEED, p1=1.0, p2=-1.0), item(WAYPOINT, 0.0, 0.0, 3.0), item(LAND)]
+    upload(c, items)
+    r = Recorder(c)
+    _start(c)
+    r.until(lambda: r.landed_disarmed() and 5 in r.reached, 120.0, "the landing")
+
+    def leg(seq):
+        pts = [(t, p) for t, s, p in r.positions if s == seq]
+        return max(math.hypot(p[3], p[4]) for _, p in pts), pts[-1][0] - pts[0][0]
+
+    slow, t_slow = leg(2)
+    fast, t_fast = leg(4)
+    print(f"DO_CHANGE_SPEED 0.6 m/s leg: max {slow:.2f} m/s, {t_slow:.1f} s; "
+          f"default leg: max {fast:.2f} m/s, {t_fast:.1f} s")
+    assert slow <= 0.6 * 1.25            # the command filter overshoots the ramp a little
+    assert t_slow >= 0.95 * (6.0 - NAV_ACC_RAD) / 0.6    # the leg at 0.6 m/s, to the radius
+    assert fast >= 1.5                   # MPC_XY_VEL_MAX (2 m/s) again after speed -1
+
+
+def test_rtl_item_returns_home_and_lands(start_vehicle):
+    c = Client(start_vehicle("--param", "RTL_RETURN_ALT=5"))
+    c.heartbeat()
+    items = [item(TAKEOFF, up=3.0), item(WAYPOINT, 0.0, 5.0, 3.0), item(RTL_)]
+    upload(c, items)
+    r = Recorder(c)
+    _start(c)
+    r.until(lambda: r.landed_disarmed() and 2 in r.reached, 90.0, "the landing at home")
+    assert r.reached == [0, 1, 2]
+    climbed = max(-p[2] for _, s, p in r.positions if s == 2)
+    assert climbed >= 5.0 - 0.3                    # RTL_RETURN_ALT before returning
+    x, y, z = c.position()
+    assert math.hypot(x, y) <= 0.5 and z > -0.1
+
+
+def test_mission_mode_and_mission_start_are_refused_without_a_mission(client):
+    c = client
+    ack = c.set_mode(4, 4)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert any("no mission" in t for t in c.texts)
+    ack = c.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert c.mode() == LOITER
+
+
+def test_mission_start_at_an_item_that_does_not_exist_is_refused(client):
+    c = client
+    upload(c, [item(TAKEOFF, up=3.0), item(LAND)])
+    ack = c.command(mavlink.MAV_CMD_MISSION_START, 7, 0)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert c.mode() == LOITER
+    ack = c.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.mode() == MISSION

@@ -22,23 +22,13 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs_tools.link import free_instance as _free_instance
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_instance() -> int:
-    for n in range(150, 250):
-        ok = True
-        for port in (18570 + n, 14580 + n, 14540 + n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                ok = False
-            finally:
-                s.close()
-        if ok:
-            return n
-    raise RuntimeError("no free instance")
+    return _free_instance(150, 249)
 
 
 class RawClient:

@@ -15,8 +15,6 @@ spiral, attitude against the references the vehicle computed, inputs as applied.
 from __future__ import annotations
 
 import math
-import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,7 +28,7 @@ from fosmc_sitl.references import spiral_trajectory
 from fosmc_sitl.scenarios import ScenarioResult
 from fosmc_sitl.sim import REC_COLUMNS, ExitStatus, LoopConfig
 
-from .link import GroundError, GroundLink, api_address
+from .link import GroundError, GroundLink, api_address, free_instance
 
 __all__ = ["SpiralFlight", "fly_spirals", "free_instance"]
 
@@ -46,25 +44,6 @@ def _spiral_rates(t: float):
     vel = tuple(a.slope + a.amplitude * a.omega * math.cos(a.omega * t + a.phase) for a in ax)
     acc = tuple(-a.amplitude * a.omega**2 * math.sin(a.omega * t + a.phase) for a in ax)
     return vel, acc
-
-
-def _udp_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
-def free_instance(first: int = 0, last: int = 99) -> int:
-    """The lowest PX4-style instance N in [first, last] whose three UDP ports are free."""
-    for n in range(first, last + 1):
-        if all(_udp_free(p) for p in (18570 + n, 14580 + n, 14540 + n)):
-            return n
-    raise GroundError(f"no free vehicle instance in {first}..{last}: ports in use")
 
 
 @dataclass

@@ -13,6 +13,7 @@ seconds (from the vehicle's time_boot_ms), so a script behaves the same at any s
 from __future__ import annotations
 
 import math
+import socket
 import struct
 import time
 from dataclasses import dataclass
@@ -20,7 +21,8 @@ from typing import Callable
 
 from pymavlink import mavutil
 
-__all__ = ["GroundError", "GroundLink", "api_address", "gcs_address", "PX4_MODES"]
+__all__ = ["GroundError", "GroundLink", "api_address", "gcs_address", "instance_ports_free",
+           "free_instance", "PX4_MODES"]
 
 mavlink = mavutil.mavlink
 
@@ -39,6 +41,28 @@ class GroundError(RuntimeError):
 def api_address(instance: int = 0) -> str:
     """Where a vehicle's offboard/API link sends (PX4: UDP 14540 + instance); we listen there."""
     return f"udpin:127.0.0.1:{14540 + int(instance)}"
+
+
+def instance_ports_free(instance: int) -> bool:
+    """True when the three loopback UDP ports of PX4-style instance N can be bound now: the
+    vehicle's GCS bind (18570+N), API bind (14580+N) and its client's port (14540+N)."""
+    for port in (18570 + instance, 14580 + instance, 14540 + instance):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        finally:
+            s.close()
+    return True
+
+
+def free_instance(first: int = 0, last: int = 99) -> int:
+    """The lowest instance N in [first, last] whose ports are free (instance_ports_free)."""
+    for n in range(first, last + 1):
+        if instance_ports_free(n):
+            return n
+    raise GroundError(f"no free vehicle instance in {first}..{last}: ports in use")
 
 
 def gcs_address(instance: int = 0) -> str:

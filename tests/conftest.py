@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import random
-import socket
 import subprocess
 import sys
 import time
@@ -17,19 +16,10 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from gcs_tools.link import instance_ports_free
+
 ROOT = Path(__file__).resolve().parents[1]
 mavlink = mavutil.mavlink
-
-
-def _udp_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
 
 
 _used: set[int] = set()
@@ -43,7 +33,7 @@ def free_instance() -> int:
     for n in candidates:
         if n in _used:
             continue
-        if all(_udp_free(p) for p in (18570 + n, 14580 + n, 14540 + n)):
+        if instance_ports_free(n):
             _used.add(n)
             return n
     raise RuntimeError("no free instance number (ports 18580..18769 / 14550..14739 in use)")

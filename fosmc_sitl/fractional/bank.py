@@ -212,34 +212,24 @@ def bank_advance(bank):
     if k >= 0 and m > 0:
         iL = k % size
         iR = (k + 1) % size
-        if ctr[2] == 1:
-            h_step = bank.par[0]
-            for s in range(acc.shape[1]):
-                l_val = buf[iL, s]
-                r_val = buf[iR, s]
-                total = 0.0
+        use_b = ctr[2] == 1
+        h_step = bank.par[0]
+        for s in range(acc.shape[1]):
+            l_val = buf[iL, s]
+            r_val = buf[iR, s]
+            total = 0.0
+            if use_b:  # 1 < mu < 2: B needs A before its own update
                 for j in range(m):
                     b_new = coef[C_DECAY, j] * (acc[1, s, j] + h_step * acc[0, s, j]) \
                         + coef[C_BR, j] * r_val + coef[C_BL, j] * l_val
                     acc[1, s, j] = b_new
                     total += coef[C_Q, j] * b_new
-                for j in range(m):
-                    a_new = coef[C_DECAY, j] * acc[0, s, j] + coef[C_AR, j] * r_val \
-                        + coef[C_AL, j] * l_val
-                    acc[0, s, j] = a_new
-                    total += coef[C_P, j] * a_new
-                hist[s] = total
-        else:
-            for s in range(acc.shape[1]):
-                l_val = buf[iL, s]
-                r_val = buf[iR, s]
-                total = 0.0
-                for j in range(m):
-                    a_new = coef[C_DECAY, j] * acc[0, s, j] + coef[C_AR, j] * r_val \
-                        + coef[C_AL, j] * l_val
-                    acc[0, s, j] = a_new
-                    total += coef[C_P, j] * a_new
-                hist[s] = total
+            for j in range(m):
+                a_new = coef[C_DECAY, j] * acc[0, s, j] + coef[C_AR, j] * r_val \
+                    + coef[C_AL, j] * l_val
+                acc[0, s, j] = a_new
+                total += coef[C_P, j] * a_new
+            hist[s] = total
     ctr[0] = n + 1
 
 

@@ -1,0 +1,121 @@
+"""MAVSDK (PyPI `mavsdk`, the native core) flies a mission like it flies PX4 SITL: param plugin
+read and set, mission upload, download, start, progress to the end, return and land, disarmed.
+At --speedup 5 and 10: MAVSDK's own timeouts are wall time."""
+import math
+import threading
+import time
+
+import pytest
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.plugins.param import Param  # noqa: E402
+from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+
+from vehicle.frames import LocalTangentPlane  # noqa: E402
+
+HOME = (47.397742, 8.545594, 488.0)
+LTP = LocalTangentPlane(*HOME)
+ALT = 3.0
+CORNERS = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0)]     # north, east (m from home)
+
+
+def poll(cond, wall, what):
+    end = time.monotonic() + wall
+    while time.monotonic() < end:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _item(north, east, action):
+    lat, lon, _ = LTP.to_global(north, east, 0.0)
+    nan = float("nan")
+    return MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=ALT,
+                       speed_m_s=nan, is_fly_through=False, gimbal_pitch_deg=nan,
+                       gimbal_yaw_deg=nan, camera_action=MissionItem.CameraAction.NONE,
+                       loiter_time_s=nan, camera_photo_interval_s=nan,
+                       acceptance_radius_m=0.3, yaw_deg=nan, camera_photo_distance_m=nan,
+                       vehicle_action=action)
+
+
+@pytest.fixture(params=["5"])
+def drone(start_vehicle, request):
+    v = start_vehicle(speedup=request.param, client=False)
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    m.add_any_connection(f"udpin://127.0.0.1:{v.client_port}")
+    system = m.first_autopilot(20.0)
+    assert system is not None, v.log()
+    yield v, system
+    m.destroy()
+
+
+@pytest.mark.parametrize("drone", ["5", "10"], indirect=True)
+def test_mavsdk_uploads_downloads_and_flies_a_mission_to_the_end(drone):
+    v, system = drone
+    tel, mission, param = Telemetry(system), Mission(system), Param(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+
+    # Param plugin: read, set, read back (RTL low so that the return is quick).
+    assert param.get_param_float("NAV_ACC_RAD") == pytest.approx(0.5)
+    param.set_param_float("RTL_RETURN_ALT", 4.0)
+    assert param.get_param_float("RTL_RETURN_ALT") == pytest.approx(4.0)
+
+    actions = [MissionItem.VehicleAction.TAKEOFF, MissionItem.VehicleAction.NONE,
+               MissionItem.VehicleAction.NONE]
+    plan = MissionPlan([_item(n, e, a) for (n, e), a in zip(CORNERS, actions)])
+    mission.set_return_to_launch_after_mission(True)
+    mission.upload_mission(plan)
+
+    back = mission.download_mission()
+    assert mission.get_return_to_launch_after_mission()     # the RTL item came back
+    assert len(back.mission_items) == len(CORNERS)
+    for got, (n, e) in zip(back.mission_items, CORNERS):
+        lat, lon, _ = LTP.to_global(n, e, 0.0)
+        assert got.latitude_deg == pytest.approx(lat, abs=2e-7)
+        assert got.longitude_deg == pytest.approx(lon, abs=2e-7)
+        assert got.relative_altitude_m == pytest.approx(ALT)
+
+    progress, lock = [], threading.Lock()
+
+    def on_progress(p, _):
+        with lock:
+            progress.append((p.current, p.total))
+
+    mission.subscribe_mission_progress(on_progress)
+    from mavsdk.plugins.action import Action
+    Action(system).arm()
+    mission.start_mission()
+
+    # Every corner within its 0.3 m acceptance radius while MAVSDK's progress moves on.
+    closest = [math.inf] * len(CORNERS)
+
+    def watch():
+        p = tel.position_velocity_ned().position
+        with lock:
+            cur = progress[-1][0] if progress else 0
+        for k, (n, e) in enumerate(CORNERS):
+            if k <= cur:
+                closest[k] = min(closest[k], math.dist((p.north_m, p.east_m, p.down_m),
+                                                       (n, e, -ALT)))
+        return mission.is_mission_finished()
+
+    poll(watch, 120, "MAVSDK's is_mission_finished")
+    poll(lambda: not tel.armed(), 60, "disarmed after the return")
+    with lock:
+        seen = list(progress)
+    print("MAVSDK progress:", seen, "closest approach (m):",
+          ", ".join(f"{c:.3f}" for c in closest))
+    currents = [c for c, _ in seen]
+    total = seen[-1][1]
+    assert total == len(CORNERS)                # MAVSDK counts its items, not MAVLink's
+    assert max(currents) == total               # MAVSDK counts a finished mission as total
+    assert currents[:currents.index(total)] == sorted(currents[:currents.index(total)])
+    assert max(closest) <= 0.3
+    p = tel.position_velocity_ned().position
+    assert math.hypot(p.north_m, p.east_m) < 0.5 and abs(p.down_m) < 0.1
+    assert not tel.in_air()
+    assert v.alive()

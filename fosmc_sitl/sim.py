@@ -91,6 +91,8 @@ REC_COLUMNS = (
     + ["U_mu", "U_phi", "U_theta", "U_psi"]
     + ["s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi"]
     + ["on_ground"]
+    + ["f_1", "f_2", "f_3", "f_4"]          # rotor forces produced (N), ArduPilot motor order
+    + ["pwm_1", "pwm_2", "pwm_3", "pwm_4"]  # commanded PWM (us)
 )
 N_REC = len(REC_COLUMNS)
 
@@ -419,6 +421,9 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                 rec[k, 13 + i] = u_cmd[i]
                 rec[k, 17 + i] = u_app[i]
             rec[k, 27] = 1.0 if grounded else 0.0
+            for i in range(4):
+                rec[k, 28 + i] = f_mot[i]
+                rec[k, 32 + i] = pwm[i]
 
         # ---- 5. plant -------------------------------------------------------------------
         if idle:  # the next period is sample 0 again

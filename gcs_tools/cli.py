@@ -2,7 +2,7 @@
 
     fosmc-gcs fly MISSION [--offboard]     upload and fly a .plan / YAML / JSON mission
     fosmc-gcs record OUT.tlog [--seconds S] record telemetry
-    fosmc-gcs plot LOG [--out FIG.png]     figures from a .tlog
+    fosmc-gcs plot LOG [--out FIG.png]     figures from a .tlog or an onboard .npz log
     fosmc-gcs demo                         start a vehicle, fly the paper's spiral, metrics
     fosmc-gcs compare                      the same with FO-SMC and with twisting
 
@@ -50,8 +50,8 @@ def _cmd_record(args) -> int:
 def _cmd_plot(args) -> int:
     from .plot import plot_log
 
-    out = plot_log(args.log, args.out)
-    print(f"wrote {out}")
+    for path in plot_log(args.log, args.out):
+        print(f"wrote {path}")
     return 0
 
 
@@ -110,8 +110,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--out", default=png, help=f"figure path (default {png})")
         p.set_defaults(run=_cmd_demo)
 
-    p = sub.add_parser("plot", help="figures from a .tlog")
-    p.add_argument("log", help="a .tlog written by the vehicle or by `fosmc-gcs record`")
+    p = sub.add_parser("plot", help="figures from a .tlog or an onboard .npz log")
+    p.add_argument("log", help="a .tlog (the vehicle's or `fosmc-gcs record`'s) or the "
+                               "vehicle's onboard .npz")
     p.add_argument("--out", default=None, help="PNG path (default: LOG with .png)")
     p.set_defaults(run=_cmd_plot)
     return ap

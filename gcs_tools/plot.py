@@ -1,4 +1,6 @@
-"""Figures of a flight from its .tlog: 3-D path, tracking errors, attitude, PWM per motor."""
+"""Figures of a flight from its .tlog (3-D path, tracking errors, attitude, PWM per motor) or
+from the vehicle's onboard .npz log (the paper's panels at the control rate, and a second figure
+of rotor forces and PWM per motor)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,7 +9,7 @@ import numpy as np
 
 from .record import Track, read_tlog
 
-__all__ = ["plot_track", "plot_log"]
+__all__ = ["plot_track", "plot_onboard", "plot_log"]
 
 
 def plot_track(track: Track, out: str | Path, title: str = "") -> Path:
@@ -62,7 +64,49 @@ def plot_track(track: Track, out: str | Path, title: str = "") -> Path:
     return out
 
 
-def plot_log(path: str | Path, out: str | Path | None = None) -> Path:
-    """Figures from a .tlog; `out` defaults to the log's name with .png."""
+def plot_onboard(path: str | Path, out: str | Path) -> list[Path]:
+    """Figures of an onboard .npz log: the science's panels (path, x/y/z, attitude, sliding
+    variables, inputs) and, beside it, rotor forces and PWM per motor (<out>-motors.png)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from fosmc_sitl.plots import plot_result
+    from fosmc_sitl.scenarios import ScenarioResult
+    from fosmc_sitl.sim import REC_COLUMNS, ExitStatus, LoopConfig
+
+    d = np.load(path)
+    missing = [c for c in REC_COLUMNS if c not in d.files]
+    if missing:
+        raise ValueError(f"{path}: not an onboard log of this version (no {', '.join(missing)})")
+    log = np.column_stack([d[c] for c in REC_COLUMNS])
+    log[:, REC_COLUMNS.index("t")] = d["time_boot"]
+    meta = __import__("json").loads(str(d["meta"]))
+    cfg = LoopConfig(alpha=meta.get("alpha", 0.6), controller=meta.get("controller", "fosmc"))
+    out = Path(out)
+    plot_result(ScenarioResult("onboard", cfg, ExitStatus.OK, log), str(out),
+                title=f"{Path(path).name} (references as the vehicle computed them)")
+    fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    for i in range(4):
+        axes[0].plot(d["time_boot"], d[f"f_{i + 1}"], lw=0.8, label=f"motor {i + 1}")
+        axes[1].plot(d["time_boot"], d[f"pwm_{i + 1}"], lw=0.8, label=f"motor {i + 1}")
+    axes[0].set_ylabel("rotor force (N)")
+    axes[1].set_ylabel("PWM (us)")
+    axes[1].set_xlabel("simulated time since boot (s)")
+    for ax in axes:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    motors = out.with_name(f"{out.stem}-motors{out.suffix}")
+    fig.savefig(motors, dpi=110)
+    plt.close(fig)
+    return [out, motors]
+
+
+def plot_log(path: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Figures from a .tlog or an onboard .npz; `out` defaults to the log's name with .png."""
     path = Path(path)
-    return plot_track(read_tlog(path), out or path.with_suffix(".png"), title=path.name)
+    out = Path(out) if out else path.with_suffix(".png")
+    if path.suffix == ".npz":
+        return plot_onboard(path, out)
+    return [plot_track(read_tlog(path), out, title=path.name)]

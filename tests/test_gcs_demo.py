@@ -46,8 +46,13 @@ def test_spiral_logs_are_complete_and_agree_with_each_other(tmp_path):
     j = int(np.argmin(np.abs(d["time_boot"] - t_boot)))
     assert track.pos_ned[k] == pytest.approx((d["y"][j], d["x"][j], -d["z"][j]), abs=0.01)
     assert len(track.t_pwm) > 10 and np.all((track.pwm >= 1000) & (track.pwm <= 2000))
-    png = plot_log(flight.tlog, tmp_path / "flight.png")
+    png, = plot_log(flight.tlog, tmp_path / "flight.png")
     assert png.stat().st_size > 50_000
+    # Rotor forces and PWM are logged at the control rate: hover is 2.45 N / 1560 us a motor.
+    assert np.median(r.column("f_1")) == pytest.approx(2.45, rel=0.05)
+    assert np.median(r.column("pwm_3")) == pytest.approx(1560, abs=15)
+    panels, motors = plot_log(flight.onboard, tmp_path / "onboard.png")
+    assert panels.stat().st_size > 50_000 and motors.stat().st_size > 20_000
 
 
 def test_compare_switches_the_controller_by_parameter(tmp_path):

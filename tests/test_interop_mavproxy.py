@@ -1,0 +1,159 @@
+"""MAVProxy (PyPI `MAVProxy`), headless with commands piped to its stdin, against a vehicle at
+--speedup 10: it sees a PX4 quadrotor with PX4's mode names, loads every parameter, uploads a
+QGC WPL 110 waypoint file with `wp load`, arms, switches modes and flies the mission.
+
+MAVProxy 1.8.75's `mode NAME` cannot switch a PX4 vehicle (it hands pymavlink's (base, main,
+sub) tuple to set_mode as one number: "required argument is not a float"), so modes are set with
+its `long MAV_CMD_DO_SET_MODE` command, which is what a MAVProxy user does for PX4.
+"""
+import queue
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from conftest import ROOT
+
+mavlink = mavutil.mavlink
+MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
+pytestmark = pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed")
+
+# PX4 convention: item 0 is the first item flown (not ArduPilot's home slot).
+WAYPOINTS = """QGC WPL 110
+0\t0\t3\t22\t0\t0\t0\t0\t47.397742\t8.545594\t3.0\t1
+1\t0\t3\t16\t0\t0\t0\t0\t47.3977690\t8.545594\t3.0\t1
+2\t0\t3\t21\t0\t0\t0\t0\t47.3977690\t8.545594\t0.0\t1
+"""
+
+
+class MavProxy:
+    """A mavproxy.py process: lines in on stdin, output collected by a reader thread."""
+
+    def __init__(self, master: str, cwd: Path):
+        # Heartbeats at 5 Hz of wall time: at 10x the default 1 Hz is 10 simulated seconds
+        # apart, which the vehicle's COM_DL_LOSS_T (10 s, simulated) reads as a lost link.
+        self.proc = subprocess.Popen(
+            [sys.executable, "-u", MAVPROXY, f"--master={master}", "--no-state",
+             "--heartbeat-rate=5", "--source-system=255"],
+            cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, bufsize=1)
+        self.lines: list[str] = []
+        self._q: queue.Queue[str] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self._q.put(line.rstrip("\n"))
+
+    def send(self, line: str) -> None:
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def expect(self, pattern: str, wall: float = 20.0) -> re.Match:
+        """The first new output line matching `pattern` (regex)."""
+        rx = re.compile(pattern)
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            try:
+                line = self._q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.lines.append(line)
+            m = rx.search(line)
+            if m:
+                return m
+        raise AssertionError(f"MAVProxy never printed /{pattern}/; last output:\n"
+                             + "\n".join(self.lines[-30:]))
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.send("exit")
+                self.proc.wait(5)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.terminate()
+                try:
+                    self.proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait(5)
+
+
+def _param_count(instance: int) -> int:
+    """The vehicle's own param_count, asked on its GCS link (it answers whoever sends)."""
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}",
+                                     source_system=254, source_component=190)
+    try:
+        for _ in range(20):
+            gcs.mav.param_request_read_send(1 + instance, 1, b"", 0)
+            m = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if m is not None:
+                return m.param_count
+    finally:
+        gcs.close()
+    raise AssertionError("no PARAM_VALUE on the GCS link")
+
+
+@pytest.fixture
+def mavproxy(start_vehicle, tmp_path):
+    v = start_vehicle(client=False)
+    mp = MavProxy(f"udpin:127.0.0.1:{v.client_port}", tmp_path)
+    yield v, mp
+    mp.stop()
+    print("\n".join(mp.lines[-40:]))
+
+
+def test_mavproxy_connects_loads_params_uploads_waypoints_arms_and_flies(mavproxy, tmp_path):
+    v, mp = mavproxy
+    mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
+    mp.expect(r"Mode LOITER")                        # PX4 custom_mode 4/3 by its name
+    received = int(mp.expect(r"Received (\d+) parameters", wall=30).group(1))
+    expected = _param_count(v.instance)
+    print(f"MAVProxy received {received} parameters; the vehicle has {expected}")
+    assert received == expected
+
+    mp.send("param show MIS_TAKEOFF_ALT")
+    assert float(mp.expect(r"MIS_TAKEOFF_ALT\s+([\d.]+)").group(1)) == pytest.approx(2.5)
+    mp.send("param set NAV_ACC_RAD 0.4")
+    for _ in range(10):           # `param show` reads MAVProxy's cache: until the PARAM_VALUE
+        mp.send("param show NAV_ACC_RAD")
+        if float(mp.expect(r"NAV_ACC_RAD\s+([\d.]+)").group(1)) == pytest.approx(0.4):
+            break
+        time.sleep(0.3)
+    else:
+        raise AssertionError("NAV_ACC_RAD set by MAVProxy never read back as 0.4")
+
+    mp.send("mode")
+    modes = mp.expect(r"Available modes:\s*(.*)").group(1)
+    assert {"POSCTL", "LOITER", "MISSION", "RTL", "LAND", "OFFBOARD", "TAKEOFF"} <= \
+        {m.strip() for m in modes.split(",")}
+
+    wp = tmp_path / "square.txt"
+    wp.write_text(WAYPOINTS)
+    mp.send(f"wp load {wp}")
+    mp.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED")
+    mp.send("wp list")
+    listed = [mp.expect(r"^(16|21|22) 3 47\.39") for _ in range(3)]
+    assert [m.group(1) for m in listed] == ["22", "16", "21"]
+
+    mp.send("arm throttle")
+    mp.expect(r"^ARMED")
+    mp.send("long MAV_CMD_DO_SET_MODE 129 4 4")     # custom | armed, AUTO, MISSION
+    mp.expect(r"Mode MISSION")
+    mp.expect(r"waypoint 1", wall=30)               # MISSION_CURRENT: the takeoff is done
+    mp.send("long MAV_CMD_DO_SET_MODE 129 4 3")     # pause: LOITER
+    mp.expect(r"Mode LOITER|LOITER>")
+    mp.send("long MAV_CMD_DO_SET_MODE 129 4 4")     # resume at item 1, then land (item 2)
+    resumed = mp.expect(r"Mode MISSION|MISSION>")   # the prompt names the mode
+    if "waypoint 2" not in resumed.string:
+        mp.expect(r"waypoint 2", wall=30)
+    mp.expect(r"^DISARMED", wall=60)
+    assert not any("Data link lost" in line for line in mp.lines)
+    assert v.alive()

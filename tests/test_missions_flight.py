@@ -108,8 +108,10 @@ def test_qgc_square_plan_flies_with_fosmc_gcs_fly_and_ends_landed(start_vehicle)
 
 def test_progress_is_reported_with_mission_current_and_item_reached(client):
     c = client
+    # item 2 in AMSL altitude: 491 m is 3 m above the 488 m home
     items = [item(TAKEOFF, up=3.0), item(WAYPOINT, 3.0, 0.0, 3.0, p1=1.0),
-             item(WAYPOINT, 3.0, 3.0, 3.0), item(LAND, 3.0, 3.0)]
+             item(WAYPOINT, 3.0, 3.0, HOME[2] + 3.0, p1=1.0, frame=mavlink.MAV_FRAME_GLOBAL_INT),
+             item(LAND, 3.0, 3.0)]
     upload(c, items)
     r = Recorder(c)
     r.until(lambda: r.current and r.current[-1][2] == mavlink.MISSION_STATE_NOT_STARTED, 5.0,
@@ -128,9 +130,10 @@ def test_progress_is_reported_with_mission_current_and_item_reached(client):
     times = [t for t, _, _ in r.current if t > 0]
     assert max(b - a for a, b in zip(times, times[1:])) <= 1.05
     # The hold of item 1: 1 s inside the radius before item 2 became current
-    at1 = [t for t, s, p in r.positions
-           if s == 1 and math.dist(p[:3], (3.0, 0.0, -3.0)) <= NAV_ACC_RAD]
-    assert at1 and at1[-1] - at1[0] >= 0.9
+    for seq, target in ((1, (3.0, 0.0, -3.0)), (2, (3.0, 3.0, -3.0))):
+        inside = [t for t, s, p in r.positions
+                  if s == seq and math.dist(p[:3], target) <= NAV_ACC_RAD]
+        assert inside and inside[-1] - inside[0] >= 0.9, seq
     # Landed where the LAND item says
     x, y, z = c.position()
     assert math.hypot(x - 3.0, y - 3.0) <= NAV_ACC_RAD and z > -0.1
@@ -207,6 +210,29 @@ def test_mission_mode_and_mission_start_are_refused_without_a_mission(client):
     ack = c.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
     assert ack.result == mavlink.MAV_RESULT_DENIED
     assert c.mode() == LOITER
+
+
+def test_an_item_out_of_range_is_not_flown_and_the_vehicle_holds(client):
+    c = client
+    far = item(WAYPOINT, 0.0, 0.0, 3.0)
+    far = far[:3] + (far[3], far[4], 5000.0)     # 5 km up: beyond the 1000 m bound
+    upload(c, [item(TAKEOFF, up=3.0), far, item(LAND)])
+    _start(c)
+    c.wait_type("STATUSTEXT", lambda m: "out of range" in m.text, wall=30)
+    c.wait_type("HEARTBEAT", lambda m: m.custom_mode == LOITER, wall=5)
+    _, _, z = c.position()
+    assert abs(z + 3.0) < 0.6                    # holding after the takeoff
+    assert c.v.alive()
+
+
+def test_do_set_mission_current_moves_the_current_item(client):
+    c = client
+    upload(c, [item(TAKEOFF, up=3.0), item(WAYPOINT, 2.0, 0.0, 3.0), item(LAND)])
+    ack = c.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 2)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    c.wait_type("MISSION_CURRENT", lambda m: m.seq == 2)
+    assert c.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 3).result == \
+        mavlink.MAV_RESULT_DENIED
 
 
 def test_mission_start_at_an_item_that_does_not_exist_is_refused(client):

@@ -8,7 +8,11 @@ States are PX4's navigation states with PX4's custom_mode numbers (main << 16 | 
     AUTO.LOITER   4/3   hold a point (set on entry, moved by DO_REPOSITION)
     AUTO.MISSION  4/4   fly the stored mission item by item (missions.MissionRunner); leaving
                         it pauses (PX4: LOITER holds), entering again resumes at the current
-                        item; the end lands if the last item is LAND/RTL, else holds there
+                        item; the end lands if the last item is LAND/RTL, else holds there.
+                        Entered by DO_SET_MODE / SET_MODE 4/4 or MISSION_START (param1: the
+                        first item); refused without a mission; DO_SET_MISSION_CURRENT moves
+                        the current item, in flight too. Disarming after a finished mission
+                        resets it to item 0 (PX4).
     AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there
     AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
 
@@ -141,7 +145,8 @@ class Commander:
                 (mavlink.MAV_CMD_DO_SET_MODE, self._cmd_set_mode),
                 (mavlink.MAV_CMD_DO_REPOSITION, self._cmd_reposition),
                 (mavlink.MAV_CMD_DO_SET_HOME, self._cmd_set_home),
-                (mavlink.MAV_CMD_MISSION_START, self._cmd_mission_start)):
+                (mavlink.MAV_CMD_MISSION_START, self._cmd_mission_start),
+                (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, self._cmd_set_mission_current)):
             commands.register(cmd_id, handler)
         self._sysid = commands.conn.sysid
         self._gcs_seen_at: float | None = None
@@ -308,6 +313,13 @@ class Commander:
                 self._report(mavlink.MAV_SEVERITY_INFO, "Mission finished"
                              + (", landed" if self.landed else ", holding"))
         ox, oy, _ = self._mis_origin
+        bad = _out_of_range(action)
+        if bad:
+            log.warning("mission item %d: %s", run.seq, bad)
+            self._report(mavlink.MAV_SEVERITY_CRITICAL,    # one STATUSTEXT: under 50 chars
+                         f"Mission item {run.seq} out of range: holding")
+            self._enter(NavState.AUTO_LOITER, state)
+            return self.reference
         if isinstance(action, Takeoff):
             return Reference((ox, oy, self.home.position[2] - action.altitude), ref.yaw)
         if isinstance(action, Goto):
@@ -569,6 +581,16 @@ class Commander:
             run.service.set_current(int(first))
         return self.request_mode(NavState.AUTO_MISSION)
 
+    def _cmd_set_mission_current(self, cmd: Command) -> Result:
+        """MAV_CMD_DO_SET_MISSION_CURRENT: param1 the item to continue from (in flight too)."""
+        run = self.mission
+        n = len(run.service.items) if run is not None else 0
+        seq = cmd.p1
+        if not (math.isfinite(seq) and seq == int(seq) and 0 <= seq < n):
+            return denied(f"Set mission current: no item {seq:g} ({n} items)")
+        run.service.set_current(int(seq))
+        return accepted()
+
     def _cmd_rtl(self, cmd: Command) -> Result:
         return self.request_mode(NavState.AUTO_RTL)
 
@@ -641,6 +663,24 @@ class Commander:
             return denied("Set home: more than 10 km from the origin")
         self.home = Home((x, y, z))
         return accepted()
+
+
+def _out_of_range(action) -> str | None:
+    """Why a mission action cannot be flown (a reason), or None: the same bounds as
+    DO_REPOSITION, 10 km from the origin and 1000 m of altitude."""
+    if isinstance(action, Goto):
+        x, y, z = action.position
+    elif isinstance(action, Takeoff):
+        x, y, z = 0.0, 0.0, -action.altitude
+    elif isinstance(action, Land):
+        x = 0.0 if math.isnan(action.north) else action.north
+        y = 0.0 if math.isnan(action.east) else action.east
+        z = 0.0
+    else:
+        return None
+    if not (math.hypot(x, y) <= 10_000.0 and -1000.0 <= z <= 0.0):
+        return f"target ({x:.0f}, {y:.0f}, {z:.0f}) m NED out of range"
+    return None
 
 
 def _hold(state: VehicleState) -> Reference:

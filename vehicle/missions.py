@@ -9,7 +9,7 @@ Protocol (https://mavlink.io/en/services/mission.html), vehicle side:
   out-of-sequence item ends the transfer with INVALID_SEQUENCE.
 - download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT (or legacy
   MISSION_REQUEST) -> MISSION_ITEM_INT.
-- MISSION_CLEAR_ALL, MISSION_SET_CURRENT and MAV_CMD_DO_SET_MISSION_CURRENT.
+- MISSION_CLEAR_ALL and MISSION_SET_CURRENT (MAV_CMD_DO_SET_MISSION_CURRENT: commander.py).
 - Fence and rally lists: downloads answer an empty list, clears are accepted, uploads of a
   non-empty list are refused with MAV_MISSION_UNSUPPORTED (we have no geofence or rally points).
 Protocol timeouts are wall seconds (they are about the ground station's replies); everything the

@@ -27,7 +27,11 @@ __all__ = ["FlightSummary", "fly_mission", "home_of", "global_to_ned"]
 
 @dataclass
 class FlightSummary:
-    """What a flight did: durations in simulated seconds, errors in metres, tilt in degrees."""
+    """What a flight did: durations in simulated seconds, errors in metres, tilt in degrees.
+
+    arrival_errors: (seq, m) per waypoint / LOITER_TIME item. In AUTO.MISSION the closest
+    approach while the item was current (a fly-through waypoint is left at its acceptance
+    radius); offboard, the distance after the hold."""
 
     ok: bool
     reason: str

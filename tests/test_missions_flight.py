@@ -244,3 +244,20 @@ def test_mission_start_at_an_item_that_does_not_exist_is_refused(client):
     ack = c.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     assert c.mode() == MISSION
+
+
+def test_a_nan_hold_time_is_no_hold():
+    """QGC and MAVSDK send NaN for unset params; a NaN hold must not stall the mission."""
+    from vehicle.link import Connection, LinkConfig
+    from vehicle.missions import Done, Item, MissionRunner, MissionService
+
+    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
+    try:
+        svc = MissionService(conn)
+        cmd, frame, _, x, y, z = item(WAYPOINT, 2.0, 0.0, 3.0)
+        svc.items = [Item(0, frame, cmd, 1, math.nan, math.nan, 0.0, math.nan, x, y, z)]
+        run = MissionRunner(svc, LTP, acceptance=NAV_ACC_RAD)
+        assert run.start()
+        assert run.update((2.0, 0.1, -3.0), 10.0, landed=False) == Done()
+    finally:
+        conn.close()

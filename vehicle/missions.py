@@ -406,7 +406,8 @@ class MissionRunner:
             dist = math.dist(position, (north, east, down))
             if self._arrived_at is None and dist <= radius:
                 self._arrived_at = t
-            if self._arrived_at is not None and t - self._arrived_at >= max(it.param1, 0.0):
+            hold = it.param1 if math.isfinite(it.param1) and it.param1 > 0.0 else 0.0
+            if self._arrived_at is not None and t - self._arrived_at >= hold:
                 self._reached(self.seq)
                 continue
             return Goto((north, east, down), it.param4 if math.isfinite(it.param4) else math.nan,

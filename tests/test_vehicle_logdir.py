@@ -1,8 +1,11 @@
 """--log-dir: the vehicle leaves an event log, a .tlog of its frames and the onboard .npz."""
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
+import pytest
 from pymavlink import mavutil
 
 from conftest import ROOT, free_instance
@@ -28,3 +31,27 @@ def test_log_dir_holds_tlog_and_onboard_log_of_the_run(tmp_path):
     while (m := log.recv_match(type="ATTITUDE")) is not None:
         times.append(m.time_boot_ms)
     assert len(times) > 250 and times == sorted(times)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_logs_are_complete_after_sigterm_or_ctrl_c(start_vehicle, tmp_path, sig):
+    logs = tmp_path / "logs"
+    v = start_vehicle("--log-dir", str(logs))
+    t_ready = time.monotonic()
+    while time.monotonic() - t_ready < 1.0:   # about 10 simulated seconds at 10x
+        v.mav.recv_match(blocking=True, timeout=0.1)
+    v.proc.send_signal(sig)
+    assert v.proc.wait(20) == 0
+    npz, = logs.glob("*.npz")
+    tlog, = logs.glob("*.tlog")
+    assert not list(logs.glob("*.onboard.*"))     # packed, the raw rows removed
+    d = np.load(npz)
+    t = d["time_boot"]
+    assert t.size > 5000 and np.allclose(np.diff(t), 1e-3)
+    assert set(d["mode"]) == {50593792.0}   # PX4 AUTO.LOITER, the mode on the ground
+    assert np.all(d["armed"] == 0.0)
+    log = mavutil.mavlink_connection(str(tlog))
+    last = None
+    while (m := log.recv_match(type="SYSTEM_TIME")) is not None:
+        last = m.time_boot_ms
+    assert last is not None and last / 1000.0 > t[-1] - 1.5  # the tlog runs to the end too

@@ -161,7 +161,7 @@ class Vehicle:
         logging.getLogger().addHandler(handler)
         self.tlog = TlogWriter(stem.with_suffix(".tlog"), lambda: self.clock.unix_usec)
         self.conn.tap = self.tlog.write
-        columns = ["time_boot"] + list(REC_COLUMNS)
+        columns = ["time_boot"] + list(REC_COLUMNS) + ["mode", "armed"]
         self.onboard_log = OnboardLog(stem, columns, _units(columns), {
             "alpha": opts.alpha, "dt": opts.dt, "controller": opts.controller,
             "surface": opts.surface, "instance": opts.instance, "sysid": opts.sysid,
@@ -239,7 +239,9 @@ class Vehicle:
             else:
                 status, rec = self.plant.run(tick)
                 boot = (clock.steps + 1 + np.arange(rec.shape[0])) * clock.dt
-                self.onboard_log.append(np.column_stack([boot, rec]))
+                mode = np.full(rec.shape[0], float(self.commander.custom_mode))
+                armed = np.full(rec.shape[0], 1.0 if self.plant.armed else 0.0)
+                self.onboard_log.append(np.column_stack([boot, rec, mode, armed]))
             clock.advance(tick)
             self.state = self.plant.state()
             if status.name != "OK":
@@ -294,6 +296,12 @@ def _units(columns: list[str]) -> dict[str, str]:
             units[c] = "N"
         elif c.startswith(("u_", "U_")):
             units[c] = "N m"
+        elif c.startswith("f_"):
+            units[c] = "N"
+        elif c.startswith("pwm_"):
+            units[c] = "us"
+        elif c == "mode":
+            units[c] = "PX4 custom_mode"
         else:
             units[c] = ""
     return units

@@ -119,3 +119,33 @@ def test_mavsdk_uploads_downloads_and_flies_a_mission_to_the_end(drone):
     assert math.hypot(p.north_m, p.east_m) < 0.5 and abs(p.down_m) < 0.1
     assert not tel.in_air()
     assert v.alive()
+
+
+def test_mavsdk_pause_holds_and_start_resumes_the_mission(drone):
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.telemetry import FlightMode
+
+    v, system = drone
+    tel, mission = Telemetry(system), Mission(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    plan = MissionPlan([_item(0.0, 0.0, MissionItem.VehicleAction.TAKEOFF),
+                        _item(10.0, 0.0, MissionItem.VehicleAction.LAND)])
+    mission.set_return_to_launch_after_mission(False)
+    mission.upload_mission(plan)
+    Action(system).arm()
+    mission.start_mission()
+    poll(lambda: tel.position_velocity_ned().position.north_m > 3.0, 60, "half the leg")
+    mission.pause_mission()                       # PX4: HOLD (AUTO.LOITER)
+    poll(lambda: tel.flight_mode() == FlightMode.HOLD, 10, "HOLD")
+    time.sleep(0.6)                               # 3 s simulated at 5x: stopped
+    p0 = tel.position_velocity_ned().position
+    time.sleep(0.6)
+    p1 = tel.position_velocity_ned().position
+    print(f"paused at north {p0.north_m:.2f} m, drift {abs(p1.north_m - p0.north_m):.3f} m")
+    assert abs(p1.north_m - p0.north_m) < 0.1 and p1.north_m < 9.0
+    mission.start_mission()                       # resume at the current item
+    poll(lambda: tel.flight_mode() == FlightMode.MISSION, 10, "MISSION again")
+    poll(mission.is_mission_finished, 60, "the mission's end")
+    poll(lambda: not tel.armed(), 60, "disarmed after landing")
+    p = tel.position_velocity_ned().position
+    assert math.hypot(p.north_m - 10.0, p.east_m) < 0.5 and abs(p.down_m) < 0.1

@@ -18,7 +18,6 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from conftest import ROOT
 
 mavlink = mavutil.mavlink
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))

@@ -19,7 +19,7 @@ from gcs_tools.fly import fly_mission
 from gcs_tools.link import GroundLink
 from gcs_tools.mission import load_mission
 
-from test_missions_flight import DATA, NAV_ACC_RAD, item, LTP  # noqa: F401
+from test_missions_flight import DATA, NAV_ACC_RAD, item
 
 mavlink = mavutil.mavlink
 HOME = (47.397742, 8.545594, 488.0)

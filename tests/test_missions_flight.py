@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from pymavlink import mavutil
 
 from conftest import LOITER, MISSION, ROOT, Client

@@ -50,6 +50,7 @@ class Recorder:
         self.c = c
         self.current: list[tuple[float, int, int]] = []   # (t, seq, mission_state)
         self.reached: list[int] = []
+        self.landed_states: set[int] = set()
         self.positions: list[tuple[float, int, tuple]] = []  # (t, current seq, (n, e, d))
 
     def step(self):
@@ -61,6 +62,8 @@ class Recorder:
             self.current.append((self.c.t, m.seq, m.mission_state))
         elif typ == "MISSION_ITEM_REACHED":
             self.reached.append(m.seq)
+        elif typ == "EXTENDED_SYS_STATE":
+            self.landed_states.add(m.landed_state)
         elif typ == "LOCAL_POSITION_NED":
             seq = self.current[-1][1] if self.current else -1
             self.positions.append((self.c.t, seq, (m.x, m.y, m.z, m.vx, m.vy)))
@@ -117,6 +120,8 @@ def test_progress_is_reported_with_mission_current_and_item_reached(client):
             "MISSION_CURRENT before the start")
     _start(c)
     r.until(lambda: r.reached == [0, 1, 2, 3] and r.landed_disarmed(), 90.0, "the landing")
+    assert {mavlink.MAV_LANDED_STATE_TAKEOFF, mavlink.MAV_LANDED_STATE_IN_AIR,
+            mavlink.MAV_LANDED_STATE_LANDING} <= r.landed_states
     states = [st for _, _, st in r.current]
     assert mavlink.MISSION_STATE_ACTIVE in states and mavlink.MISSION_STATE_COMPLETE in states
     done = states.index(mavlink.MISSION_STATE_COMPLETE)

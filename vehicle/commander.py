@@ -134,6 +134,7 @@ class Commander:
         self._mis_seq = -1            # the item the mission state below belongs to
         self._mis_origin = (0.0, 0.0, 0.0)
         self._mis_landing = False
+        self._mis_taking_off = False
         self._mis_started = False
         if mission is not None:
             mission.service.on_change = self._mission_changed
@@ -174,8 +175,9 @@ class Commander:
     def landed_state(self) -> int:
         if self.landed:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.nav is NavState.AUTO_TAKEOFF:
-            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.nav is NavState.AUTO_TAKEOFF or (self.nav is NavState.AUTO_MISSION
+                                                 and self._mis_taking_off):
+            return mavlink.MAV_LANDED_STATE_TAKEOFF    # PX4: a takeoff setpoint, also in MISSION
         if self.nav is NavState.AUTO_LAND or (self.nav is NavState.AUTO_RTL
                                               and self._rtl_phase is RtlPhase.DESCEND) or (
                 self.nav is NavState.AUTO_MISSION and self._mis_landing):
@@ -313,6 +315,7 @@ class Commander:
                 self._report(mavlink.MAV_SEVERITY_INFO, "Mission finished"
                              + (", landed" if self.landed else ", holding"))
         ox, oy, _ = self._mis_origin
+        self._mis_taking_off = isinstance(action, Takeoff)
         bad = _out_of_range(action)
         if bad:
             log.warning("mission item %d: %s", run.seq, bad)

@@ -236,3 +236,30 @@ def client(start_vehicle):
     c = Client(v)
     c.heartbeat()
     return c
+
+
+def poll(cond, wall, what):
+    """cond()'s first truthy value, checked every 50 ms for `wall` seconds (MAVSDK's calls
+    are synchronous and their timeouts are wall time)."""
+    end = time.monotonic() + wall
+    while time.monotonic() < end:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture(params=["5"])
+def drone(start_vehicle, request):
+    """(VehicleProcess, mavsdk System) of a vehicle at --speedup request.param (alpha 0.6),
+    discovered by a real MAVSDK ground station on its API link."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+
+    v = start_vehicle("--alpha", "0.6", speedup=request.param, client=False)
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    m.add_any_connection(f"udpin://127.0.0.1:{v.client_port}")
+    system = m.first_autopilot(20.0)
+    assert system is not None, v.log()
+    yield v, system
+    m.destroy()

@@ -6,9 +6,9 @@ import threading
 import time
 
 import pytest
+from conftest import poll
 
 mavsdk = pytest.importorskip("mavsdk")
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
 from mavsdk.plugins.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
@@ -21,16 +21,6 @@ ALT = 3.0
 CORNERS = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0)]     # north, east (m from home)
 
 
-def poll(cond, wall, what):
-    end = time.monotonic() + wall
-    while time.monotonic() < end:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 def _item(north, east, action):
     lat, lon, _ = LTP.to_global(north, east, 0.0)
     nan = float("nan")
@@ -40,17 +30,6 @@ def _item(north, east, action):
                        loiter_time_s=nan, camera_photo_interval_s=nan,
                        acceptance_radius_m=0.3, yaw_deg=nan, camera_photo_distance_m=nan,
                        vehicle_action=action)
-
-
-@pytest.fixture(params=["5"])
-def drone(start_vehicle, request):
-    v = start_vehicle(speedup=request.param, client=False)
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    m.add_any_connection(f"udpin://127.0.0.1:{v.client_port}")
-    system = m.first_autopilot(20.0)
-    assert system is not None, v.log()
-    yield v, system
-    m.destroy()
 
 
 @pytest.mark.parametrize("drone", ["5", "10"], indirect=True)

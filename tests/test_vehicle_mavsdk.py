@@ -8,36 +8,15 @@ import math
 import time
 
 import pytest
+from conftest import poll
 
 mavsdk = pytest.importorskip("mavsdk")
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.offboard import Offboard, PositionNedYaw  # noqa: E402
 from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
 
 ALT = 3.0
 CORNERS = [(5.0, 0.0), (5.0, 5.0), (0.0, 5.0), (0.0, 0.0)]
-
-
-def poll(cond, wall, what):
-    end = time.monotonic() + wall
-    while time.monotonic() < end:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-@pytest.fixture(params=["5"])
-def drone(start_vehicle, request):
-    v = start_vehicle("--alpha", "0.6", speedup=request.param, client=False)
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    m.add_any_connection(f"udpin://127.0.0.1:{v.client_port}")
-    system = m.first_autopilot(20.0)
-    assert system is not None, v.log()
-    yield v, system
-    m.destroy()
 
 
 @pytest.mark.parametrize("drone", ["5", "10"], indirect=True)

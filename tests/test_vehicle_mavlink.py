@@ -358,15 +358,30 @@ def test_ping_request_is_echoed_to_its_sender(client):
 def test_data_link_loss_is_timed_in_simulated_seconds_and_acts(client):
     client.takeoff()                               # within the default 10 s of our heartbeat
     client.heartbeat()
-    _set(client, "COM_DL_LOSS_T", 2.0)
+    # 20 simulated s are 2 wall s at 10x: past the 1.5 wall-second guard, so the simulated
+    # timeout decides.
+    _set(client, "COM_DL_LOSS_T", 20.0)
     _set(client, "NAV_DLL_ACT", 3)                 # land
     client.heartbeat()
     t_beat = client.t
     client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LAND, wall=20)
-    assert client.t - t_beat == pytest.approx(2.0, abs=1.1)      # heartbeats are 1 Hz
+    assert client.t - t_beat == pytest.approx(20.0, abs=1.1)     # heartbeats are 1 Hz
     assert "Data link lost" in client.texts
     client.heartbeat()
     client.wait_type("STATUSTEXT", lambda m: m.text == "Data link regained")
+
+
+def test_a_ground_station_beating_at_1_hz_of_wall_time_is_never_lost_at_10x(client):
+    client.takeoff()
+    _set(client, "COM_DL_LOSS_T", 2.0)             # 2 simulated s: 0.2 wall s at 10x
+    _set(client, "NAV_DLL_ACT", 3)
+    t0 = client.t
+    for _ in range(4):                             # 4 wall s, 40 simulated s, like QGC does
+        client.heartbeat()
+        client.pump(1.0)
+    assert client.t - t0 > 30.0
+    assert "Data link lost" not in client.texts
+    assert client.last["HEARTBEAT"].custom_mode != LAND
 
 
 def _max_speed_flying_to(client, north, sim_seconds):

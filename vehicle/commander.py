@@ -20,7 +20,9 @@ Landed detection: in the air once above 0.2 m; landed again when below 0.1 m, sl
 0.25 m/s and commanded to the ground, for 0.5 s. Failsafes: in OFFBOARD, no valid setpoint for
 COM_OF_LOSS_T -> hold (AUTO.LOITER); setpoints returning within COM_OBL_HOLD_T resume OFFBOARD,
 otherwise AUTO.LAND. No GCS heartbeat for COM_DL_LOSS_T -> "Data link lost" and the NAV_DLL_ACT
-action (none by default, as PX4). All times are simulated seconds.
+action (none by default, as PX4). All times are simulated seconds, but for one guard: a link is
+only lost after 1.5 s of wall-clock silence too, since ground stations heartbeat at 1 Hz of wall
+time at any speedup.
 
 The commander never touches the link or the plant directly: it reads a VehicleState, returns a
 Reference, and acts through two callables given at construction (report, set_armed).
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 from enum import Enum
 from typing import Callable
@@ -43,6 +46,8 @@ from .params import ParamTable
 from .state import Reference, VehicleState
 
 __all__ = ["Commander", "NavState", "custom_mode_of", "nav_state_of"]
+
+GCS_BEAT_GRACE = 1.5  # wall s: one missed 1 Hz ground-station heartbeat
 
 log = logging.getLogger("vehicle.commander")
 
@@ -151,6 +156,7 @@ class Commander:
             commands.register(cmd_id, handler)
         self._sysid = commands.conn.sysid
         self._gcs_seen_at: float | None = None
+        self._gcs_seen_wall = 0.0
         self.link_lost = False
         commands.conn.subscribe("SET_MODE", self._on_set_mode)
         commands.conn.subscribe("HEARTBEAT", self._on_heartbeat)
@@ -244,13 +250,20 @@ class Commander:
     def _on_heartbeat(self, msg, link) -> None:
         if msg.type == mavlink.MAV_TYPE_GCS and msg.get_srcSystem() != self._sysid:
             self._gcs_seen_at = self.clock.t
+            self._gcs_seen_wall = time.monotonic()
 
     def _check_datalink(self, state: VehicleState, now: float) -> None:
         """No GCS heartbeat for COM_DL_LOSS_T (simulated) seconds: report, act per NAV_DLL_ACT
-        (0 none, as PX4's default; 1 hold; 2 return; 3 land) when flying."""
+        (0 none, as PX4's default; 1 hold; 2 return; 3 land) when flying.
+
+        Ground stations heartbeat at 1 Hz of wall time whatever the speedup, so at 10x their
+        beats are 10 simulated seconds apart: a link also needs GCS_BEAT_GRACE wall seconds of
+        silence (a missed beat) before it counts as lost, and one that keeps beating is never
+        lost at any speedup."""
         if self._gcs_seen_at is None:
             return
-        lost = now - self._gcs_seen_at > self.params["COM_DL_LOSS_T"]
+        lost = (now - self._gcs_seen_at > self.params["COM_DL_LOSS_T"]
+                and time.monotonic() - self._gcs_seen_wall > GCS_BEAT_GRACE)
         if lost == self.link_lost:
             return
         self.link_lost = lost

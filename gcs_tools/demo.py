@@ -34,6 +34,13 @@ __all__ = ["SpiralFlight", "fly_spirals", "free_instance"]
 
 CONTROLLER_PARAM = {"fosmc": 0, "twisting": 1}  # FOS_CTRL
 
+LEAVE_RUNNING = """\
+To fly a vehicle yourself, leave one running:  .venv/bin/fosmc-sitl   (add --speedup 5, -i N)
+  QGroundControl: just start it (the vehicle sends to UDP 14550, as PX4 SITL does)
+  MAVSDK:         udpin://0.0.0.0:14540   (instance N: 14540+N)
+  MAVProxy:       mavproxy.py --master=udpin:127.0.0.1:14540
+  fosmc-gcs:      .venv/bin/fosmc-gcs fly tests/data/square.plan"""
+
 SPIRAL = spiral_trajectory()
 START_ENU = tuple(float(v) for v in SPIRAL.position(0.0))
 
@@ -216,6 +223,7 @@ def main_demo(out_png: str = "fosmc-spiral-mavlink.png", **kw) -> int:
     plot_result(flight.result, out_png, title="Spiral flown through MAVLink (FO-SMC)")
     print(f"figure: {out_png}\nlogs: {flight.tlog} (open with mavlogdump.py or MAVExplorer), "
           f"{flight.onboard}")
+    print(LEAVE_RUNNING)
     return 0
 
 

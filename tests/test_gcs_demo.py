@@ -29,6 +29,7 @@ def test_demo_flies_the_spiral_through_mavlink_and_prints_the_metrics(tmp_path):
     for axis in ("x", "y", "z"):
         assert _metric(out.stdout, axis, "rmse") < 0.02  # metres, against the analytic spiral
     assert _metric(out.stdout, "u_mu", "energy") > 0.0
+    assert "udpin://0.0.0.0:14540" in out.stdout and "QGroundControl" in out.stdout
     assert fig.stat().st_size > 50_000
 
 

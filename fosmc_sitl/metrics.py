@@ -16,6 +16,16 @@ AXES = ("x", "y", "z", "phi", "theta", "psi")
 INPUTS = ("u_mu", "u_phi", "u_theta", "u_psi")
 
 
+def _series(t, x, name: str):
+    """t and x as float arrays of one shape (at least 2 samples) and the step of t."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if t.size < 2 or t.shape != x.shape:
+        raise ValueError(f"need matching t and {name} with at least 2 samples, got {t.shape}, "
+                         f"{x.shape}")
+    return t, x, float(t[1] - t[0])
+
+
 def settling_time(t: np.ndarray, err: np.ndarray, band: float) -> float | None:
     """First time after which |err| <= band until the end (None if the last sample is out)."""
     out = np.abs(err) > band
@@ -27,12 +37,7 @@ def settling_time(t: np.ndarray, err: np.ndarray, band: float) -> float | None:
 
 def tracking_metrics(t, err, band=0.01) -> dict:
     """Metrics of one error signal err(t) (same units as err; t in s, uniform steps)."""
-    t = np.asarray(t, dtype=float)
-    e = np.asarray(err, dtype=float)
-    if t.size < 2 or t.shape != e.shape:
-        raise ValueError(f"need matching t and err with at least 2 samples, got {t.shape}, "
-                         f"{e.shape}")
-    dt = float(t[1] - t[0])
+    t, e, dt = _series(t, err, "err")
     a = np.abs(e)
     return {
         "rmse": float(np.sqrt(np.mean(e * e))),
@@ -45,12 +50,7 @@ def tracking_metrics(t, err, band=0.01) -> dict:
 
 def input_metrics(t, u, f_cut=5.0) -> dict:
     """TV, energy and share of power above f_cut (Hz) of one input u(t)."""
-    t = np.asarray(t, dtype=float)
-    u = np.asarray(u, dtype=float)
-    if t.size < 2 or t.shape != u.shape:
-        raise ValueError(f"need matching t and u with at least 2 samples, got {t.shape}, "
-                         f"{u.shape}")
-    dt = float(t[1] - t[0])
+    t, u, dt = _series(t, u, "u")
     ac = u - np.mean(u)
     spec = np.abs(np.fft.rfft(ac)) ** 2
     freq = np.fft.rfftfreq(u.size, dt)

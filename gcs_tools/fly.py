@@ -219,7 +219,10 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
     finally:
         gl.streaming(None)
     if items[-1].command in (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-        gl.land()
+        if items[-1].command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            gl.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        else:
+            gl.land()
         gl.wait(lambda: (mon.update(), not gl.armed
                          and gl.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND)[1],
                 timeout, "landed and disarmed")

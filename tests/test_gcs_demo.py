@@ -82,3 +82,25 @@ def test_record_writes_a_tlog_that_mavlogdump_reads(start_vehicle, tmp_path):
                            "HEARTBEAT", str(out)], capture_output=True, text=True, timeout=60)
     beats = [ln for ln in dump.stdout.splitlines() if "HEARTBEAT" in ln]
     assert dump.returncode == 0 and len(beats) >= 3  # 1 Hz for 3 simulated seconds
+
+
+def test_fly_offboard_streams_a_yaml_mission_and_returns_home(start_vehicle, tmp_path):
+    v = start_vehicle(client=False, wait=False)
+    plan = tmp_path / "m.yaml"
+    plan.write_text("takeoff: 3\nwaypoints:\n  - [4, 0, 3]\n"
+                    "  - {north: 4, east: 4, up: 3, hold: 1.0, acceptance: 0.2}\nend: rtl\n")
+    out = subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", "fly", str(plan), "--offboard", "--quiet",
+         "--instance", str(v.instance), "--wait", "180"],
+        capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr + v.log()
+    errors = [float(e) for e in re.findall(r"arrival error\s+(\S+) m", out.stdout)]
+    assert len(errors) == 2 and errors[1] <= 0.2 and errors[0] <= 0.1
+    # Back at home, on the ground: ask the vehicle where it is.
+    from gcs_tools.link import GroundLink, api_address
+
+    with GroundLink.connect(api_address(v.instance)) as gl:
+        gl.wait_heartbeat(10.0)
+        m = gl.wait_message("LOCAL_POSITION_NED", 5.0)
+        assert math.hypot(m.x, m.y) < 0.5 and abs(m.z) < 0.05
+        assert not gl.armed

@@ -30,7 +30,7 @@ from fosmc_sitl.sim import REC_COLUMNS, ExitStatus, LoopConfig
 
 from .link import GroundError, GroundLink, api_address, free_instance
 
-__all__ = ["SpiralFlight", "fly_spirals", "free_instance"]
+__all__ = ["SpiralFlight", "fly_spirals", "free_instance", "stop_process"]
 
 CONTROLLER_PARAM = {"fosmc": 0, "twisting": 1}  # FOS_CTRL
 
@@ -74,11 +74,13 @@ def _start_vehicle(instance: int, speedup: float, alpha: float, log_dir: Path, o
     return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
 
 
-def _stop(proc) -> None:
+def stop_process(proc, grace: float = 15.0) -> None:
+    """SIGTERM `proc` (a subprocess.Popen) and wait `grace` s for it (the vehicle packs its
+    logs on SIGTERM), then kill it."""
     if proc.poll() is None:
         proc.terminate()
         try:
-            proc.wait(15)
+            proc.wait(grace)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
@@ -194,7 +196,7 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
         raise GroundError(f"{e}; vehicle output in {vehicle_out.name}") from None
     finally:
         gl.close()
-        _stop(proc)
+        stop_process(proc)
         vehicle_out.close()
     onboard = next(iter(sorted(log_dir.glob("*.npz"))), None)
     tlog = next(iter(sorted(log_dir.glob("*.tlog"))), None)

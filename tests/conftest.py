@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from gcs_tools.demo import stop_process
 from gcs_tools.link import instance_ports_free
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,13 +82,7 @@ class VehicleProcess:
         return self.proc.poll() is None
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        stop_process(self.proc, grace=10.0)
         self._log.close()
         if self.mav is not None:
             self.mav.close()

@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from gcs_tools.demo import stop_process
+
 
 mavlink = mavutil.mavlink
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
@@ -77,12 +79,7 @@ class MavProxy:
                 self.send("exit")
                 self.proc.wait(5)
             except (OSError, subprocess.TimeoutExpired):
-                self.proc.terminate()
-                try:
-                    self.proc.wait(5)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait(5)
+                stop_process(self.proc, grace=5.0)
 
 
 def _param_count(instance: int) -> int:

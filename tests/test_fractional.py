@@ -78,21 +78,13 @@ def test_soe_table_rejects_bad_arguments_with_the_value(args, match):
 
 # --- Fast history against exact history ----------------------------------------------------
 
-@pytest.mark.parametrize("mu", [0.3, 0.6, 0.9, 1.3, 1.6])
-def test_fast_integral_matches_exact_history_to_1e_9(mu):
+@pytest.mark.parametrize("operator, order", [(RLIntegral, mu) for mu in (0.3, 0.6, 0.9, 1.3, 1.6)]
+                         + [(CaputoDerivative, nu) for nu in (0.3, 0.6, 0.9)])
+def test_fast_operator_matches_exact_history_to_1e_9(operator, order):
     n, h = 3000, 1e-3
     sig = lambda t: np.array([math.sin(3.0 * t), math.cos(t) + 0.5 * t])
-    fast = stream(RLIntegral(mu, h, n * h, 2), sig, n)
-    exact = stream(RLIntegral(mu, h, n * h, 2, exact=True), sig, n)
-    assert np.max(np.abs(fast - exact)) <= 1e-9 * np.max(np.abs(exact))
-
-
-@pytest.mark.parametrize("nu", [0.3, 0.6, 0.9])
-def test_fast_caputo_derivative_matches_exact_history_to_1e_9(nu):
-    n, h = 3000, 1e-3
-    sig = lambda t: np.array([math.sin(3.0 * t), math.cos(t) + 0.5 * t])
-    fast = stream(CaputoDerivative(nu, h, n * h, 2), sig, n)
-    exact = stream(CaputoDerivative(nu, h, n * h, 2, exact=True), sig, n)
+    fast = stream(operator(order, h, n * h, 2), sig, n)
+    exact = stream(operator(order, h, n * h, 2, exact=True), sig, n)
     assert np.max(np.abs(fast - exact)) <= 1e-9 * np.max(np.abs(exact))
 
 

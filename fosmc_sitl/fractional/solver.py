@@ -189,12 +189,11 @@ class FDESolver:
             return rec[:taken] if record else None
         rows = []
         for _ in range(n_steps):
-            if self.step() is not Status.RUNNING and self.status is Status.DIVERGED:
-                if record:
-                    rows.append(self.y.copy())
-                break
+            status = self.step()
             if record:
                 rows.append(self.y.copy())
+            if status is not Status.RUNNING:
+                break
         return np.array(rows).reshape(-1, self.y.size) if record else None
 
 

@@ -18,7 +18,9 @@ from dataclasses import dataclass, field
 from pymavlink import mavutil
 
 from .link import GroundError, GroundLink
-from .mission import EARTH_RADIUS, MissionItem, upload
+from vehicle.frames import LocalTangentPlane
+
+from .mission import MissionItem, upload
 
 mavlink = mavutil.mavlink
 
@@ -60,10 +62,9 @@ def home_of(gl: GroundLink, timeout: float = 5.0) -> tuple[float, float, float]:
 
 
 def global_to_ned(home, lat: float, lon: float, up: float) -> tuple[float, float, float]:
-    """Local NED (m) of a point given in degrees and metres above home."""
-    north = math.radians(lat - home[0]) * EARTH_RADIUS
-    east = math.radians(lon - home[1]) * EARTH_RADIUS * math.cos(math.radians(home[0]))
-    return north, east, -up
+    """Local NED (m) of a point given in degrees and metres above home (the vehicle's
+    projection, vehicle.frames.LocalTangentPlane)."""
+    return LocalTangentPlane(*home).to_local(lat, lon, home[2] + up)
 
 
 class _Monitor:

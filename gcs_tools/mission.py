@@ -26,14 +26,13 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from vehicle.frames import LocalTangentPlane
+
 from .link import GroundError, GroundLink
 
 mavlink = mavutil.mavlink
 
 __all__ = ["MissionItem", "load_mission", "upload", "download", "clear", "local_to_global"]
-
-EARTH_RADIUS = 6371000.0  # m, as PX4 (CONSTANTS_RADIUS_OF_EARTH)
-
 
 @dataclass
 class MissionItem:
@@ -54,11 +53,10 @@ class MissionItem:
 
 
 def local_to_global(home: tuple[float, float, float], north: float, east: float):
-    """Latitude/longitude of a point `north`, `east` metres from home (local tangent plane)."""
-    lat0, lon0 = math.radians(home[0]), math.radians(home[1])
-    lat = lat0 + north / EARTH_RADIUS
-    lon = lon0 + east / (EARTH_RADIUS * math.cos(lat0))
-    return math.degrees(lat), math.degrees(lon)
+    """Latitude/longitude of a point `north`, `east` metres from home, in the projection the
+    vehicle uses (PX4's azimuthal equidistant, vehicle.frames.LocalTangentPlane)."""
+    lat, lon, _ = LocalTangentPlane(*home).to_global(north, east, 0.0)
+    return lat, lon
 
 
 def _plan_items(doc: dict) -> tuple[list[MissionItem], tuple | None]:

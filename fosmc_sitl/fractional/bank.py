@@ -59,8 +59,9 @@ class Bank(NamedTuple):
     coef: (7, m), per exponential j (m = SOE size, 0 in exact mode): decay e^(-lam h), the
       interval weights aR, aL (and bR, bL for 1 < mu < 2) of the newer/older sample, the read
       weights p (and q) at lag `window` (rows C_DECAY, C_AR, ...).
-    loc: (2, window), local weights of the newer (row 0, "R") and older (row 1, "L") end of the
-      interval at each lag; loc[0, 0] is the newest sample's weight c0.
+    loc: (3, window), local weights of the newer (row 0, "R") and older (row 1, "L") end of the
+      interval at each lag; loc[0, 0] is the newest sample's weight c0. Row 2: the weight of
+      the sample at lag l + 1 once the window is full, R[l + 1] + L[l] (R[window] = 0).
     acc: (2, S, m), history accumulators A (and B, used only for 1 < mu < 2).
     buf: (window + 1, S), ring buffer of the newest samples.
     hist: (S,), the history part of the value, refreshed by bank_advance.
@@ -172,9 +173,10 @@ def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
         p, q = far, np.zeros_like(far)
     ctr = np.zeros(3, dtype=np.int64)
     ctr[2] = 1 if (linear and m) else 0
+    full = L + np.append(R[1:], 0.0)  # sample at lag l + 1 ends intervals l and l + 1
     coef = np.ascontiguousarray(np.vstack([decay, aR, aL, bR, bL, p, q]).reshape(7, m))
     return Bank(
-        coef, np.ascontiguousarray(np.vstack([R, L])), np.zeros((2, n_signals, m)),
+        coef, np.ascontiguousarray(np.vstack([R, L, full])), np.zeros((2, n_signals, m)),
         np.zeros((window + 1, n_signals)), np.zeros(n_signals), ctr,
         np.array([h, math.floor(horizon / h * (1.0 + 1e-12))]),
     )
@@ -211,7 +213,7 @@ def bank_advance(bank):
     m = coef.shape[1]
     if k >= 0 and m > 0:
         iL = k % size
-        iR = (k + 1) % size
+        iR = iL + 1 if iL + 1 < size else 0
         use_b = ctr[2] == 1
         h_step = bank.par[0]
         for s in range(acc.shape[1]):
@@ -238,21 +240,33 @@ def bank_base(bank, out):
     loc, buf, hist = bank.loc, bank.buf, bank.hist
     n = bank.ctr[0]
     size = buf.shape[0]
-    m_loc = min(n, size - 1)
+    win = size - 1
     S = out.size
     for s in range(S):
         out[s] = hist[s]
-    for i in range(m_loc):
-        io = (n - i - 1) % size
+    if n == 0:
+        return
+    # ring-buffer slots walked down from the newest sample, without a modulo per lag
+    inew = n % size
+    io = inew - 1 if inew > 0 else win
+    if n >= win:  # full window: one combined weight per sample (lags 1..win)
+        for i in range(win):
+            wi = loc[2, i]
+            for s in range(S):
+                out[s] += wi * buf[io, s]
+            io = io - 1 if io > 0 else win
+        return
+    for i in range(n):  # filling up: interval i has the samples at lags i and i + 1
         li = loc[1, i]
         if i > 0:
-            inew = (n - i) % size
             ri = loc[0, i]
             for s in range(S):
                 out[s] += ri * buf[inew, s] + li * buf[io, s]
         else:
             for s in range(S):
                 out[s] += li * buf[io, s]
+        inew = io
+        io = io - 1 if io > 0 else win
 
 
 @numba.njit(cache=True)

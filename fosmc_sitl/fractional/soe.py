@@ -8,11 +8,20 @@ and the trapezoid rule in x (Jiang, Zhang, Zhang, Zhang, CiCP 21:650, 2017) turn
 sum_j w_j exp(-lam_j t) with lam_j = e^(x_j). The integrand is analytic in the strip
 |Im x| < pi/2, so the rule converges like exp(-pi^2/dx); its right tail dies like exp(-e^x h)
 and its left tail, where e^x T_max is tiny, is a geometric series that we fold into one exact
-constant term (lam = 0). For 1 < mu < 2 the kernel is t times the (mu-1) kernel divided by
-(mu-1), and the table stores the (mu-1) exponentials with a flag; mu = 1 is the constant 1.
+constant term (lam = 0).
 
-Every table is checked against the kernel on a dense logarithmic grid of [h, T_max] before it
-is returned: the reported `max_rel_error` is measured, not promised.
+The trapezoid rule spends about half its nodes on the slow exponentials, lam T_max below a
+few units, where every exp(-lam t), t <= T_max, is a smooth function of lam: their sum is the
+integral of exp(-lam t) against a discrete measure on [0, 4/T_max], and the n-point Gauss rule
+of that measure (Golub-Welsch on the Jacobi matrix from Lanczos) reproduces it to about
+(4 t/T_max)^(2n)/(2n)!. n is the smallest (from 2) that meets the tolerance; the tables come
+out 30-55% smaller than the plain rule, and every step of a bank costs in proportion.
+
+For 1 < mu < 2 the kernel is t times the (mu-1) kernel divided by (mu-1), and the table stores
+the (mu-1) exponentials with a flag; mu = 1 is the constant 1.
+
+Every table is checked against the kernel on a dense logarithmic grid of [h, T_max] and must
+meet half the tolerance there: the reported `max_rel_error` is measured, not promised.
 """
 from __future__ import annotations
 
@@ -21,6 +30,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg import eigh_tridiagonal
 
 __all__ = ["SOETable", "soe_table", "kernel"]
 
@@ -72,10 +82,11 @@ def _check(mu: float, h: float, horizon: float, tol: float) -> None:
 def _trapezoid_table(nu: float, h: float, horizon: float, tol: float, dx: float):
     """Trapezoid nodes for t^(nu-1)/Gamma(nu), 0 < nu < 1, with the left tail folded to lam = 0."""
     c = math.sin(math.pi * nu) / math.pi
-    # Right end: exp(-e^x h) below tol^2 relative to the kernel at h.
-    x_hi = math.log((2.0 * math.log(1.0 / tol) + 5.0) / h)
-    # Left end: treat exp(-e^x t) as 1 for e^x*T_max below about tol^(1/(2-nu)) / 10.
-    x_lo = math.log(0.1 * tol ** (1.0 / (2.0 - nu)) / horizon)
+    # Right end: exp(-e^x h) below tol e^-3.
+    x_hi = math.log((math.log(1.0 / tol) + 3.0) / h)
+    # Left end: treat exp(-e^x t) as 1 for e^x*T_max below about tol^(1/(2-nu)) / 1000 (these
+    # nodes cost nothing: the Gauss step below replaces all the slow ones).
+    x_lo = math.log(1e-3 * tol ** (1.0 / (2.0 - nu)) / horizon)
     n = int(math.ceil((x_hi - x_lo) / dx))
     x = x_hi - dx * np.arange(n + 1)[::-1]
     lam = np.exp(x)
@@ -94,6 +105,40 @@ def _trapezoid_table(nu: float, h: float, horizon: float, tol: float, dx: float)
     return lam[keep], w[keep]
 
 
+def _gauss_rule(lam: np.ndarray, w: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The n-point Gauss rule (nodes, weights) of the measure sum_k w_k delta(lam - lam_k),
+    w_k > 0: Lanczos on diag(lam) from sqrt(w) (with full reorthogonalisation) gives the Jacobi
+    matrix, whose eigenpairs are the rule (Golub-Welsch). Fewer nodes if the measure has them."""
+    scale = float(lam.max())
+    d = lam / scale
+    mass = float(w.sum())
+    Q = np.zeros((n, lam.size))
+    Q[0] = np.sqrt(w / mass)
+    diag, off = np.zeros(n), np.zeros(n - 1)
+    for j in range(n):
+        v = d * Q[j]
+        diag[j] = Q[j] @ v
+        v -= Q[: j + 1].T @ (Q[: j + 1] @ v)
+        if j + 1 == n:
+            break
+        off[j] = np.linalg.norm(v)
+        if off[j] <= 1e-13:  # the measure has only j + 1 points (to rounding)
+            n = j + 1
+            break
+        Q[j + 1] = v / off[j]
+    nodes, vecs = eigh_tridiagonal(diag[:n], off[: n - 1])
+    return np.clip(nodes, 0.0, None) * scale, mass * vecs[0] ** 2
+
+
+def _compressed(lam, w, n_gauss, horizon):
+    """The table with its slow exponentials (lam T_max <= 4) replaced by their Gauss rule."""
+    slow = lam * horizon <= 4.0
+    if np.count_nonzero(slow) <= n_gauss:
+        return lam, w
+    gl, gw = _gauss_rule(lam[slow], w[slow], n_gauss)
+    return np.concatenate((gl, lam[~slow])), np.concatenate((gw, w[~slow]))
+
+
 @lru_cache(maxsize=256)
 def _build(mu: float, h: float, horizon: float, tol: float) -> SOETable:
     if mu == 1.0:
@@ -105,10 +150,14 @@ def _build(mu: float, h: float, horizon: float, tol: float) -> SOETable:
     exact = kernel(nu, grid)
     dx = math.pi**2 / math.log(10.0 / tol)
     for _ in range(12):
-        lam, w = _trapezoid_table(nu, h, horizon, tol, dx)
-        approx = np.exp(-np.multiply.outer(grid, lam)) @ w
-        err = float(np.max(np.abs(approx - exact) / exact))
-        if err <= tol:
+        lam_t, w_t = _trapezoid_table(nu, h, horizon, tol, dx)
+        for n_gauss in range(2, 13):
+            lam, w = _compressed(lam_t, w_t, n_gauss, horizon)
+            approx = np.exp(-np.multiply.outer(grid, lam)) @ w
+            err = float(np.max(np.abs(approx - exact) / exact))
+            if err <= 0.5 * tol:
+                break
+        if err <= 0.5 * tol:
             break
         dx *= 0.85
     else:  # pragma: no cover - the rule converges geometrically; this guards future edits

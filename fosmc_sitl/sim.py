@@ -20,7 +20,7 @@ One `step(n)` runs n control periods inside one numba function; each period is
      really produce (mixer.py); non-finite commands are never applied (the last finite
      command is held and the status says so);
   4. the plant (3) by the fractional Adams-Bashforth-Moulton PECE on SOE banks, with the
-     control held over the step (zero-order hold, see _plant_step).
+     control held over the step (zero-order hold, see _plant_slopes).
 
 Ground (z = 0): while disarmed, or armed with a reference at ground level and not rising, a
 vehicle on the ground is held at rest and every fractional history (plant, controller,
@@ -48,8 +48,8 @@ import numpy as np
 from .controllers import CONTROLLERS, G_DELTA, G_EPS, G_BETA, G_GAMMA, G_K1, G_K2, G_K3, G_K4, \
     G_R1, G_R2, L_DIVERGE, L_VXY, L_VZ, L_YAWRATE, S_ATT_W, S_ATT_Z, S_POS_W, S_POS_Z, \
     SURFACES, Gains, Limits, Shaping, extract_attitude, reaching_law, sgn, surface_term
-from .fractional.bank import bank_advance, bank_base, bank_commit, bank_reset, \
-    caputo_bank, integral_bank
+from .fractional.bank import advance_raw, base_raw, bank_reset, caputo_bank, commit_raw, \
+    integral_bank
 from .mixer import mix_jit, pwm_jit, unmix_jit
 from .model import V_G, V_JX, V_JY, V_JZ, V_M, V_TAU, Disturbances, VehicleParams, \
     disturbance_at, plant_rhs
@@ -206,10 +206,13 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
     alpha = F[F_ALPHA]
     aone = I[I_AONE] == 1
     mode = I[I_MODE]
-    # bank fields read once per call (see the note above _filter_rhs)
-    ctrA, ctrI = bA.ctr, bI.ctr
-    limA, limI = bA.par[1], bI.par[1]
-    RA0, RC0, RI0, RR0 = bA.loc[0, 0], bC.loc[0, 0], bI.loc[0, 0], bR3.loc[0, 0]
+    # bank fields read once per call (see the note above _filter_rhs): the *_raw forms
+    cfA, lcA, acA, bfA, hsA, ctrA, paA = bA
+    cfC, lcC, acC, bfC, hsC, ctrC, paC = bC
+    cfI, lcI, acI, bfI, hsI, ctrI, paI = bI
+    cfR, lcR, acR, bfR, hsR, ctrR, paR = bR3
+    limA, limI = paA[1], paI[1]
+    RA0, RC0, RI0, RR0 = lcA[0, 0], lcC[0, 0], lcI[0, 0], lcR[0, 0]
     dist = np.empty(6)
     a = np.empty(12)
     fpred = np.empty(12)
@@ -299,8 +302,8 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
             if ctrI[0] + 1 > limI:
                 return 2, k
             if not aone:
-                bank_advance(bI)
-                bank_advance(bR3)
+                advance_raw(cfI, acI, bfI, hsI, ctrI, paI)
+                advance_raw(cfR, acR, bfR, hsR, ctrR, paR)
         if fresh:
             for i in range(4):
                 mem[M_DQ0, i] = dq[i]  # q_d' at the terminal, for the t^(1-2a) term below
@@ -316,8 +319,8 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                 refs[1, ch] = dq[i]
                 refs[2, ch] = ddq[i]
         else:
-            bank_base(bI, baseI)
-            bank_base(bR3, baseR3)
+            base_raw(lcI, bfI, hsI, ctrI, baseI)
+            base_raw(lcR, bfR, hsR, ctrR, baseR3)
             c0R = RR0 if ctrI[0] > 0 else 0.0
             # D^a q_d = I^(1-a) q_d';  D^a D^a q_d = I^(2-2a) q_d'' + q_d'(0) t^(1-2a)/G(2-2a).
             # At t = 0 the power is read at t = h (it is singular there for a > 1/2).
@@ -326,7 +329,7 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                 ch = i if i < 3 else 5
                 refs[1, ch] = baseI[B_DQ + i] + c0I * dq[i]
                 refs[2, ch] = baseR3[i] + c0R * ddq[i] + mem[M_DQ0, i] * tp
-            bank_commit(bR3, ddq)
+            commit_raw(bfR, ctrR, ddq)
 
         # ---- 3. position channels -> thrust and attitude references (4)-(5) --------------
         printed = I[I_SURF] == 1
@@ -384,9 +387,9 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
         if not aone:
             for i in range(4):
                 sampleI[B_DQ + i] = dq[i]
-            bank_commit(bI, sampleI)
-            bank_commit(bC, sC)
-        bank_commit(bA, sA)
+            commit_raw(bfI, ctrI, sampleI)
+            commit_raw(bfC, ctrC, sC)
+        commit_raw(bfA, ctrA, sA)
         I[I_CFRESH] = 0
 
         # ---- 4. actuators: never let a non-finite command through ------------------------
@@ -435,14 +438,35 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
             return 2, k
         if grounded and not (armed and u_app[0] > VP[V_M] * VP[V_G]):
             # held at rest by the ground: slopes are zero, so the history stays that of a
-            # plant whose lower terminal is the liftoff
-            _ground_step(aone, y, qprev, sA, sC, baseA, baseC, bA, bC)
+            # plant whose lower terminal is the liftoff (Z stays 0: no jumps happen at rest)
+            for i in range(A_AF):
+                sA[i] = 0.0
+            commit_raw(bfA, ctrA, sA)
+            advance_raw(cfA, acA, bfA, hsA, ctrA, paA)
+            base_raw(lcA, bfA, hsA, ctrA, baseA)
+            commit_raw(bfA, ctrA, sA)
+            if not aone:
+                advance_raw(cfC, acC, bfC, hsC, ctrC, paC)
+                base_raw(lcC, bfC, hsC, ctrC, baseC)
+                commit_raw(bfC, ctrC, sC)
+            for i in range(6):
+                qprev[i] = y[i]
             I[I_N] = n + 1
             continue
         I[I_GROUND] = 0
+        # one PECE step of (3) with u_app held over [t, t + h] (see _plant_slopes)
         disturbance_at(D, t, dist)
-        _plant_step(aone, h, t, y, y0, sA, sC, baseA, baseC, RA0, RC0, u_app, dist, D, VP,
-                    bA, bC, a, fpred, yb, ynew)
+        _plant_slopes(h, y, u_app, dist, VP, a, sA, sC)
+        commit_raw(bfA, ctrA, sA)  # sample n now holds the held input's value
+        advance_raw(cfA, acA, bfA, hsA, ctrA, paA)
+        base_raw(lcA, bfA, hsA, ctrA, baseA)
+        if not aone:
+            advance_raw(cfC, acC, bfC, hsC, ctrC, paC)
+            base_raw(lcC, bfC, hsC, ctrC, baseC)
+            commit_raw(bfC, ctrC, sC)
+        _plant_correct(aone, t + h, y0, sA, sC, baseA, baseC, RA0, RC0, u_app, dist, D, VP,
+                       a, fpred, yb, ynew)
+        commit_raw(bfA, ctrA, sA)  # provisional sample n+1 (b_n); the attitude filter's too
         for i in range(6):
             qprev[i] = y[i]
         bad = False
@@ -467,26 +491,10 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
 
 
 @numba.njit(cache=True)
-def _ground_step(aone, y, qprev, sA, sC, baseA, baseC, bA, bC):
-    """One period at rest on the ground while armed: zero slopes into the histories."""
-    for i in range(A_AF):
-        sA[i] = 0.0
-    bank_commit(bA, sA)
-    bank_advance(bA)
-    bank_base(bA, baseA)
-    bank_commit(bA, sA)
-    if not aone:
-        bank_advance(bC)
-        bank_base(bC, baseC)
-        bank_commit(bC, sC)  # Z stays 0: no jumps happen at rest
-    for i in range(6):
-        qprev[i] = y[i]
-
-
-@numba.njit(cache=True)
-def _plant_step(aone, h, t, y, y0, sA, sC, baseA, baseC, c0, c0C, U, dist, D, VP, bA, bC,
-                a, fpred, yb, ynew):
-    """One PECE step of (3) with U held over [t, t + h] (zero-order hold), result in ynew.
+def _plant_slopes(h, y, U, dist, VP, a, sA, sC):
+    """First half of one PECE step of (3) with U held over [t, t + h] (zero-order hold): the
+    slopes a = f(y_n, U_n) into the newest sample sA of the order-alpha bank, and the jump
+    sums. The caller then commits sA, advances both banks and calls _plant_correct.
 
     The bank interpolates f linearly between samples, but with a held control f jumps at
     every sample: on [t_j, t_j+1] it runs from a_j = f(y_j, U_j) to b_j = f(y_j+1, U_j). The
@@ -501,35 +509,28 @@ def _plant_step(aone, h, t, y, y0, sA, sC, baseA, baseC, c0, c0C, U, dist, D, VP
         sA[A_Z + i] += sA[A_F + 6 + i] - a[6 + i]  # z_n = z_n-1 + (b_n-1 - a_n)
     for i in range(12):
         sA[A_F + i] = a[i]
-    bank_commit(bA, sA)  # sample n now holds the held input's value
-    bank_advance(bA)
-    bank_base(bA, baseA)
-    # held part of the jump integral: Z_n+1 = Z_n + h z_n
-    for i in range(6):
+    for i in range(6):  # held part of the jump integral: Z_n+1 = Z_n + h z_n
         sC[C_Z + i] += h * sA[A_Z + i]
-    if aone:
-        for i in range(6):
-            yb[6 + i] = sC[C_Z + i]
-    else:
-        bank_advance(bC)
-        bank_base(bC, baseC)
-        bank_commit(bC, sC)
-        for i in range(6):
-            yb[6 + i] = baseC[C_Z + i] + c0C * sC[C_Z + i]
+
+
+@numba.njit(cache=True)
+def _plant_correct(aone, t1, y0, sA, sC, baseA, baseC, c0, c0C, U, dist, D, VP, a, fpred, yb,
+                   ynew):
+    """Second half of the PECE step: with baseA, baseC the banks' histories at the new index
+    t1 = t + h, predict and correct y_n+1 into ynew; the corrected slopes b_n go to sA."""
     for i in range(6):
-        yb[6 + i] = y0[6 + i] + baseA[A_F + 6 + i] + baseA[A_Z + i] + c0 * sA[A_Z + i] \
-            - yb[6 + i]
+        held = sC[C_Z + i] if aone else baseC[C_Z + i] + c0C * sC[C_Z + i]
+        yb[6 + i] = y0[6 + i] + baseA[A_F + 6 + i] + baseA[A_Z + i] + c0 * sA[A_Z + i] - held
         yb[i] = y0[i] + baseA[A_F + i]
     for i in range(12):
         ynew[i] = yb[i] + c0 * a[i]
-    disturbance_at(D, t + h, dist)
+    disturbance_at(D, t1, dist)
     plant_rhs(ynew, U, dist, VP, fpred)
     for i in range(12):
         ynew[i] = yb[i] + c0 * fpred[i]
     plant_rhs(ynew, U, dist, VP, fpred)
     for i in range(12):
         sA[A_F + i] = fpred[i]
-    bank_commit(bA, sA)  # provisional sample n+1 (b_n); the attitude filter's part too
 
 
 @dataclass(frozen=True)

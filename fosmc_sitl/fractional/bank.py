@@ -22,6 +22,13 @@ interface:
     bank_value(bank, out)     V_n with every sample stored
     bank_c0(bank)             the newest sample's weight, so that V_n = base + c0 * f_n
                               (the constant bank.loc[0, 0] once a sample is stored)
+    bank_reset(bank)          forget every sample (a new lower terminal)
+
+Reading a NamedTuple field inside a compiled call costs an atomic reference-count pair; a
+bank_advance pays about 100 ns for it, as much as its arithmetic on a small bank. A hot loop
+that owns several banks therefore unpacks each once (`coef, loc, acc, buf, hist, ctr, par =
+bank`) and calls the array forms advance_raw, base_raw, commit_raw, reset_raw, which the
+functions above wrap.
 """
 from __future__ import annotations
 
@@ -43,6 +50,10 @@ __all__ = [
     "bank_value",
     "bank_c0",
     "bank_reset",
+    "advance_raw",
+    "base_raw",
+    "commit_raw",
+    "reset_raw",
 ]
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
@@ -204,8 +215,7 @@ _FAST = {"reassoc", "contract"}  # lets the j-loops vectorise; no NaN/Inf assump
 
 
 @numba.njit(cache=True, fastmath=_FAST)
-def bank_advance(bank):
-    coef, acc, buf, hist, ctr = bank.coef, bank.acc, bank.buf, bank.hist, bank.ctr
+def advance_raw(coef, acc, buf, hist, ctr, par):
     n = ctr[0]
     size = buf.shape[0]
     win = size - 1
@@ -215,7 +225,7 @@ def bank_advance(bank):
         iL = k % size
         iR = iL + 1 if iL + 1 < size else 0
         use_b = ctr[2] == 1
-        h_step = bank.par[0]
+        h_step = par[0]
         for s in range(acc.shape[1]):
             l_val = buf[iL, s]
             r_val = buf[iR, s]
@@ -236,9 +246,8 @@ def bank_advance(bank):
 
 
 @numba.njit(cache=True, fastmath=_FAST)
-def bank_base(bank, out):
-    loc, buf, hist = bank.loc, bank.buf, bank.hist
-    n = bank.ctr[0]
+def base_raw(loc, buf, hist, ctr, out):
+    n = ctr[0]
     size = buf.shape[0]
     win = size - 1
     S = out.size
@@ -270,13 +279,36 @@ def bank_base(bank, out):
 
 
 @numba.njit(cache=True)
-def bank_commit(bank, x):
-    buf, ctr = bank.buf, bank.ctr
+def commit_raw(buf, ctr, x):
     n = ctr[0]
     slot = n % buf.shape[0]
     for s in range(x.size):
         buf[slot, s] = x[s]
     ctr[1] = n + 1
+
+
+@numba.njit(cache=True)
+def reset_raw(acc, buf, hist, ctr):
+    acc[:] = 0.0
+    buf[:] = 0.0
+    hist[:] = 0.0
+    ctr[0] = 0
+    ctr[1] = 0
+
+
+@numba.njit(cache=True)
+def bank_advance(bank):
+    advance_raw(bank.coef, bank.acc, bank.buf, bank.hist, bank.ctr, bank.par)
+
+
+@numba.njit(cache=True)
+def bank_base(bank, out):
+    base_raw(bank.loc, bank.buf, bank.hist, bank.ctr, out)
+
+
+@numba.njit(cache=True)
+def bank_commit(bank, x):
+    commit_raw(bank.buf, bank.ctr, x)
 
 
 @numba.njit(cache=True)
@@ -299,8 +331,4 @@ def bank_value(bank, out):
 @numba.njit(cache=True)
 def bank_reset(bank):
     """Forget every sample: the next commit is f(0) of a new run (lower terminal moves)."""
-    bank.acc[:] = 0.0
-    bank.buf[:] = 0.0
-    bank.hist[:] = 0.0
-    bank.ctr[0] = 0
-    bank.ctr[1] = 0
+    reset_raw(bank.acc, bank.buf, bank.hist, bank.ctr)

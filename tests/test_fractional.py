@@ -51,8 +51,17 @@ def test_soe_table_meets_its_tolerance_at_points_it_was_not_checked_on(mu):
 
 def test_soe_table_for_a_million_second_horizon_stays_small():
     tab = soe_table(0.6, 1e-3, 1e6, 1e-9)
-    assert tab.size <= 120
+    assert tab.size <= 64  # the trapezoid rule alone: over 100 terms
     assert tab.max_rel_error <= 1e-9
+
+
+@pytest.mark.parametrize("mu, horizon", [(0.05, 1e8), (0.4, 1e6), (0.95, 1e6), (1.5, 1e8)])
+def test_soe_table_gauss_part_keeps_a_positive_sum_accurate_to_the_horizon(mu, horizon):
+    tab = soe_table(mu, 1e-3, horizon, 1e-9)
+    assert np.all(tab.lam > 0) and np.all(tab.w > 0)  # completely monotone, like the kernel
+    t = np.geomspace(horizon / 50, horizon, 2000)  # where only the slow (Gauss) terms matter
+    rel = np.abs(tab(t) - kernel(mu, t)) / kernel(mu, t)
+    assert rel.max() <= 1e-9
 
 
 def test_soe_table_is_built_once_per_key():

@@ -6,6 +6,7 @@ simulated time, so 1 ms at --speedup 1 and 10 ms from --speedup 10 and at max):
     receive and dispatch everything waiting   (link -> commands, params, offboard, commander)
     commander.update(state) -> Reference       (modes, failsafes, landed detection)
     plant.step(tick)                           (the science, compiled)
+    battery.update(t, armed, thrust)           (the simulated battery, at 10 Hz)
     telemetry.update()                         (due streams), flush the links
 
 and the tick is released when the wall clock reaches its simulated time / speedup; while
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .battery import Battery
 from .clock import LAG_BINS, SimClock
 from .commander import Commander
 from .commands import CommandService
@@ -40,6 +42,10 @@ log = logging.getLogger("vehicle")
 
 PX4_HOME = (47.397742, 8.545594, 488.0)
 SPIN = 2e-4     # s of wall time spent polling instead of sleeping before each release
+# s of simulated time between battery updates: 10 Hz, in step with the 10 Hz actuator streams so
+# that both use one fetch of the mixer's outputs (every tick would cost ~6% at --speedup max);
+# the charge is linear in time, so the period only sets the 0.1 s resolution of arming.
+BATTERY_PERIOD = 0.1
 
 
 @dataclass
@@ -139,6 +145,7 @@ class Vehicle:
                                    self.ltp, self.state, self.report, self._set_armed,
                                    self.mission_runner)
         self.param_service = ParamService(self.conn, self.table)
+        self.battery = Battery(self.table)
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, self)
         for name, value in opts.params.items():
             if name not in self.table:
@@ -246,6 +253,8 @@ class Vehicle:
             self.state = self.plant.state()
             if status.name != "OK":
                 self._plant_status(status)
+            if clock.t >= self.battery.t + BATTERY_PERIOD - 1e-9:
+                self.battery.update(clock.t, self.plant.armed, self.actuators().thrust_fraction)
             self.telemetry.update()
             self.missions.update()
             conn.flush()

@@ -193,4 +193,10 @@ def build_table(plant) -> ParamTable:
         t.add(Param(f"DIST_{sfx}_OMEGA", 1.0, 0.0, 1000.0,
                     f"sinusoid frequency in {CHANNELS[ch]}", "rad/s",
                     apply=disturbance(ch, "OMEGA")))
+
+    # -- the simulated battery (vehicle/battery.py reads these at every update) ----------------
+    t.add(Param("SIM_BAT_DRAIN", 60.0, 1.0, 86400.0,
+                "time a full battery takes to drain while armed (simulated time)", "s"))
+    t.add(Param("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0,
+                "lowest state of charge the simulated battery drains to", "%"))
     return t

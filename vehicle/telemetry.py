@@ -77,9 +77,6 @@ _TM_POS_VEL_YAW = 64 | 128 | 256 | 512 | 2048
 
 PX4_COMPAT = (1, 15, 0)    # the PX4 release whose MAVLink behaviour is followed (REFERENCE §4)
 
-_BATTERY_CELLS = 4
-_BATTERY_VOLTAGE = 16.2   # V, constant: the battery is not simulated
-
 
 @dataclass
 class _Stream:
@@ -111,7 +108,7 @@ class Telemetry:
     def __init__(self, conn: Connection, commands: CommandService, clock: SimClock, vehicle,
                  version: tuple[int, int, int] = (0, 1, 0)):
         """`vehicle` provides .state (VehicleState), .actuators() (state.Actuators),
-        .commander and .ltp (LocalTangentPlane)."""
+        .battery (battery.Battery), .commander and .ltp (LocalTangentPlane)."""
         self.conn = conn
         self.clock = clock
         self.vehicle = vehicle
@@ -261,9 +258,10 @@ class Telemetry:
         c = self.vehicle.commander
         present = _SENSORS | _PREARM
         health = _SENSORS | (_PREARM if c.armable else 0)
+        b = self.vehicle.battery
         return self.conn.packer.sys_status_encode(
-            present, present, health, 0, round(_BATTERY_VOLTAGE * 1000), -1, 100,
-            0, 0, 0, 0, 0, 0)
+            present, present, health, 0, round(b.voltage * 1000), _ca(b.current),
+            _percent(b.remaining), 0, 0, 0, 0, 0, 0)
 
     def attitude(self):
         s = self._s
@@ -360,11 +358,16 @@ class Telemetry:
         return self.conn.packer.system_time_encode(self.clock.unix_usec, self.clock.time_boot_ms)
 
     def battery_status(self):
-        cell = round(_BATTERY_VOLTAGE / _BATTERY_CELLS * 1000)
-        voltages = [cell] * _BATTERY_CELLS + [65535] * (10 - _BATTERY_CELLS)
+        b = self.vehicle.battery
+        cells = b.config.cells
+        # 65535: no such cell; the pack voltage is the sum of the cells shown.
+        voltages = [round(b.cell_voltage * 1000)] * cells + [65535] * (10 - cells)
+        left = b.time_remaining
         return self.conn.packer.battery_status_encode(
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
-            -1, -1, -1, 100)
+            _ca(b.current), round(b.consumed_mah), round(b.energy_j / 100.0),   # hJ
+            _percent(b.remaining), 0 if left is None else max(1, round(left)),   # 0: no estimate
+            int(b.charge_state))
 
     def timesync_request(self):
         return self.conn.packer.timesync_encode(0, self.clock.time_usec * 1000)
@@ -385,6 +388,17 @@ class Telemetry:
 def _cm(v: float) -> int:
     """m/s to the int16 cm/s of GLOBAL_POSITION_INT, saturated."""
     return max(-32767, min(32767, round(v * 100.0)))
+
+
+def _ca(amps: float) -> int:
+    """A to the int16 cA of SYS_STATUS and BATTERY_STATUS, saturated."""
+    return max(0, min(32767, round(amps * 100.0)))
+
+
+def _percent(fraction: float) -> int:
+    """State of charge 0..1 to MAVLink's battery_remaining %, to the nearest per cent (as
+    recent PX4; older releases round up)."""
+    return max(0, min(100, round(fraction * 100.0)))
 
 
 def _pwm(v: float) -> int:

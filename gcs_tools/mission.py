@@ -2,7 +2,9 @@
 
 Files:
 - a QGroundControl `.plan` (JSON, fileType "Plan"; SimpleItems only: survey and other complex
-  items are refused with their type), or
+  items are refused with their type). Items pass through as written but for DO_JUMP (177),
+  whose param1 in a .plan is the target's "doJumpId": it becomes the target's sequence number,
+  as QGroundControl does when it loads the file and uploads to PX4 (no home item), or
 - our small YAML/JSON list, metres from home, z up:
 
       takeoff: 5               # optional altitude (m), first item
@@ -63,14 +65,24 @@ def _plan_items(doc: dict) -> tuple[list[MissionItem], tuple | None]:
     mission = doc.get("mission", {})
     home = mission.get("plannedHomePosition")
     items = []
+    seq_of_jump_id = {}
     for k, it in enumerate(mission.get("items", [])):
         if it.get("type") != "SimpleItem":
             raise GroundError(f".plan item {k}: {it.get('type')!r} items (e.g. surveys) are not "
                               "supported; only SimpleItem")
+        if "doJumpId" in it:
+            seq_of_jump_id[it["doJumpId"]] = k
         p = [math.nan if v is None else float(v) for v in it.get("params", [0] * 7)]
         p += [0.0] * (7 - len(p))
         items.append(MissionItem(int(it["command"]), int(it.get("frame", 3)), tuple(p[:4]),
                                  p[4], p[5], p[6], int(bool(it.get("autoContinue", True)))))
+    for k, it in enumerate(items):
+        if it.command == mavlink.MAV_CMD_DO_JUMP:
+            target = it.params[0]
+            if target not in seq_of_jump_id:
+                raise GroundError(f".plan item {k}: DO_JUMP to doJumpId {target:g}, which no "
+                                  "item has")
+            it.params = (float(seq_of_jump_id[target]),) + it.params[1:]
     return items, tuple(home) if home else None
 
 

@@ -9,6 +9,8 @@ States are PX4's navigation states with PX4's custom_mode numbers (main << 16 | 
     AUTO.MISSION  4/4   fly the stored mission item by item (missions.MissionRunner); leaving
                         it pauses (PX4: LOITER holds), entering again resumes at the current
                         item; the end lands if the last item is LAND/RTL, else holds there.
+                        Items without a yaw face where they fly to (MPC_YAW_MODE 0) or keep
+                        the heading (5); the runner takes DO_JUMPs between items.
                         Entered by DO_SET_MODE / SET_MODE 4/4 or MISSION_START (param1: the
                         first item); refused without a mission; DO_SET_MISSION_CURRENT moves
                         the current item, in flight too. Disarming after a finished mission
@@ -315,6 +317,7 @@ class Commander:
         """The current item's action as a reference; the runner advances through the items."""
         run = self.mission
         run.acceptance = self.params["NAV_ACC_RAD"]
+        run.yaw_mode = int(self.params["MPC_YAW_MODE"])
         action = run.update(state.position, self.clock.t, self.landed, self.home.position[2])
         ref = self.reference
         if run.seq != self._mis_seq:           # a new item starts here
@@ -347,13 +350,14 @@ class Commander:
         if isinstance(action, Land):
             x = ox if math.isnan(action.north) else action.north
             y = oy if math.isnan(action.east) else action.east
+            yaw = wrap_pi(action.yaw) if math.isfinite(action.yaw) else ref.yaw
             if not self._mis_landing:          # fly to the land point at this altitude first
                 if math.hypot(state.position[0] - x, state.position[1] - y) \
                         > self.params["NAV_ACC_RAD"]:
-                    return self._toward((x, y, ref.position[2]), ref.yaw, run.speed, dt)
+                    return self._toward((x, y, ref.position[2]), yaw, run.speed, dt)
                 self._mis_landing = True
-                ref = Reference((x, y, ref.position[2]), ref.yaw)
-            return self._descend(ref, dt)
+                ref = Reference((x, y, ref.position[2]), yaw)
+            return self._descend(Reference(ref.position, yaw), dt)
         if isinstance(action, ReturnToLaunch):
             self._mis_landing = self._rtl_phase is RtlPhase.DESCEND
             return self._rtl(state, dt)

@@ -12,6 +12,7 @@ import math
 
 from fosmc_sitl.model import CHANNELS, Disturbance, Disturbances
 
+from .missions import YAW_FIXED, YAW_TOWARDS_WAYPOINT
 from .params import INT32, Param, ParamTable
 
 __all__ = ["build_table", "SUFFIX"]
@@ -32,6 +33,8 @@ _GAINS = {   # Gains field -> (doc, min, max)
     "r2": ("twisting gain r2", 1e-6, 1e4),
 }
 _DIST_KINDS = ("none", "constant", "sinusoid", "random")
+_PX4_YAW_MODES = {1: "towards home", 2: "away from home", 3: "along trajectory",
+                  4: "towards waypoint, yaw first"}
 
 
 def build_table(plant) -> ParamTable:
@@ -64,6 +67,18 @@ def build_table(plant) -> ParamTable:
     t.add(Param("MPC_LAND_SPEED", 0.7, 0.1, 5.0, "landing descent speed", "m/s"))
     t.add(Param("RTL_RETURN_ALT", 30.0, 1.0, 500.0,
                 "return altitude above ground (PX4's default is 60)", "m"))
+
+    def yaw_mode(v):
+        # The range is PX4's, so a value PX4 knows but we do not fly (1-4) is refused by name.
+        if v not in (YAW_TOWARDS_WAYPOINT, YAW_FIXED):
+            raise ValueError(f"MPC_YAW_MODE {v} ({_PX4_YAW_MODES.get(v, '?')}) is not "
+                             f"simulated: use {YAW_TOWARDS_WAYPOINT} (towards waypoint) or "
+                             f"{YAW_FIXED} (yaw fixed)")
+
+    t.add(Param("MPC_YAW_MODE", YAW_TOWARDS_WAYPOINT, 0, 5,
+                "mission heading when an item gives none: 0 towards the waypoint (held inside "
+                "the acceptance radius), 5 yaw fixed (the heading the vehicle has)",
+                type=INT32, apply=yaw_mode))
 
     # -- speed and tilt limits of the reference shaping (LoopConfig.limits) ---------------------
     def limit(field, scale=1.0):

@@ -8,11 +8,21 @@ import math
 
 import pytest
 
-from conftest import OFFBOARD, mavlink
+from conftest import OFFBOARD, Client, mavlink
 
 HOME_LAT, HOME_LON, HOME_ALT = 47.397742, 8.545594, 488.0
 M_PER_DEG_LAT = 6371000.0 * math.pi / 180.0
 BODY_VELOCITY_YAWRATE = 1479     # MAVSDK's set_velocity_body type_mask
+
+
+@pytest.fixture
+def client(start_vehicle):
+    """The vehicle at --speedup 10 with 5 simulated s of setpoint-loss tolerance: this client
+    streams setpoints every 20 ms of wall time, and on a loaded machine one stall of 0.1 s wall
+    would otherwise trip the failsafe (COM_OF_LOSS_T = 1 s) this test is not about."""
+    c = Client(start_vehicle("--param", "COM_OF_LOSS_T=5"))
+    c.heartbeat()
+    return c
 
 
 def fly_to(client, x, y, z, yaw, sim_seconds=10.0):

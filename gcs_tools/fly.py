@@ -7,7 +7,9 @@ AUTO.MISSION: upload, arm, switch to MISSION, follow MISSION_CURRENT / MISSION_I
 wait until landed and disarmed (or the last item reached for missions that end in the air).
 `offboard=True` flies the same navigation items as streamed SET_POSITION_TARGET_LOCAL_NED
 setpoints instead: takeoff by command, each waypoint held until within its acceptance radius for
-its hold time (simulated seconds), then NAV_LAND.
+its hold time (simulated seconds), in the order the vehicle would fly them (DO_JUMP loops
+unrolled: mission.visit_order), then NAV_LAND. A waypoint's yaw (param4, degrees) is sent;
+without one the heading is held.
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from pymavlink import mavutil
 from .link import GroundError, GroundLink
 from vehicle.frames import LocalTangentPlane
 
-from .mission import MissionItem, upload
+from .mission import MissionItem, upload, visit_order
 
 mavlink = mavutil.mavlink
 
@@ -145,7 +147,8 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
     ends_on_ground = items[-1].command in (mavlink.MAV_CMD_NAV_LAND,
                                            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
     t_end = time.monotonic() + timeout
-    with _bar(len(items), progress) as bar:
+    # a DO_JUMP is never announced as reached (PX4), nor is an item a second time
+    with _bar(sum(it.command != mavlink.MAV_CMD_DO_JUMP for it in items), progress) as bar:
         while True:
             m = gl.poll()
             mon.update()
@@ -175,6 +178,7 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
 
 def _fly_offboard(gl, items, home, mon, progress, timeout):
     targets = _targets(items, home)
+    visits = [seq for seq in visit_order(items) if seq in targets]
     takeoff = next((it for it in items if it.command == mavlink.MAV_CMD_NAV_TAKEOFF), None)
     takeoff_alt = None
     if takeoff is not None:  # metres above home; NAV_TAKEOFF's param 7 is AMSL
@@ -203,12 +207,14 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
         # PX4 refuses OFFBOARD until setpoints are streaming: send a few first.
         gl.wait(lambda: sent[0] >= 5, 5.0, "the setpoint stream to start")
         gl.set_mode("OFFBOARD")
-        with _bar(len(targets), progress) as bar:
-            for seq, ned in targets.items():
-                it = items[seq]
+        with _bar(len(visits), progress) as bar:
+            for seq in visits:
+                it, ned = items[seq], targets[seq]
                 hold = it.params[0]  # hold time for NAV_WAYPOINT, loiter time for LOITER_TIME
                 radius = it.params[1] if it.params[1] > 0 else 0.1
-                y = it.params[3] if math.isfinite(it.params[3]) else yaw
+                # param4 is a heading in degrees for a waypoint; LOITER_TIME's is an exit flag
+                given = it.command == mavlink.MAV_CMD_NAV_WAYPOINT and math.isfinite(it.params[3])
+                y = math.radians(it.params[3]) if given else yaw
                 current["sp"] = (*ned, y)
                 gl.wait(lambda: (mon.update(), _position_error(gl, ned) <= radius)[1], timeout,
                         f"arrival at item {seq} within {radius} m")

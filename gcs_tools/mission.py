@@ -11,7 +11,7 @@ Files:
       speed: 2.0               # optional DO_CHANGE_SPEED (m/s)
       waypoints:
         - [0, 5, 5]            # north, east, up (m)
-        - {north: 5, east: 5, up: 5, hold: 1.0, acceptance: 0.3}
+        - {north: 5, east: 5, up: 5, hold: 1.0, acceptance: 0.3, yaw: 90}  # yaw: deg from north
         - {lat: 47.3978, lon: 8.5456, alt: 5}     # alt above home
       end: land                # land | rtl | loiter (default land)
 
@@ -34,7 +34,8 @@ from .link import GroundError, GroundLink
 
 mavlink = mavutil.mavlink
 
-__all__ = ["MissionItem", "load_mission", "upload", "download", "clear", "local_to_global"]
+__all__ = ["MissionItem", "load_mission", "visit_order", "upload", "download", "clear",
+           "local_to_global"]
 
 @dataclass
 class MissionItem:
@@ -142,6 +143,33 @@ def load_mission(path: str | Path, home: tuple[float, float, float]) -> list[Mis
     if not items:
         raise GroundError(f"{path}: the mission has no items")
     return items
+
+
+def visit_order(items: list[MissionItem], most: int = 10000) -> list[int]:
+    """Sequence numbers of the items in the order a PX4 vehicle flies them: a DO_JUMP sends the
+    mission back to its target (param1) param2 times, then on to the next item; the jumps
+    themselves are not in the list. Raises GroundError for a jump PX4 would not fly (target not
+    an earlier item) or an order longer than `most` items (65535 repeats of a loop)."""
+    order: list[int] = []
+    taken: dict[int, int] = {}
+    seq = 0
+    while seq < len(items):
+        it = items[seq]
+        if it.command != mavlink.MAV_CMD_DO_JUMP:
+            order.append(seq)
+            if len(order) > most:
+                raise GroundError(f"the mission's jumps make it longer than {most} items")
+            seq += 1
+            continue
+        target, repeat = it.params[0], it.params[1]
+        if not (target == int(target) and 0 <= target < seq):
+            raise GroundError(f"item {seq}: DO_JUMP to {target:g} is not an earlier item")
+        if taken.get(seq, 0) < repeat:
+            taken[seq] = taken.get(seq, 0) + 1
+            seq = int(target)
+        else:
+            seq += 1
+    return order
 
 
 def _item_int(gl: GroundLink, seq: int, it: MissionItem, mission_type: int):

@@ -3,6 +3,7 @@ import math
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -104,3 +105,31 @@ def test_fly_offboard_streams_a_yaml_mission_and_returns_home(start_vehicle, tmp
         m = gl.wait_message("LOCAL_POSITION_NED", 5.0)
         assert math.hypot(m.x, m.y) < 0.5 and abs(m.z) < 0.05
         assert not gl.armed
+
+
+def test_fly_offboard_unrolls_do_jump_loops_and_flies_yaw_in_degrees(start_vehicle, tmp_path):
+    # jump.plan: takeoff, waypoints 1 and 2, DO_JUMP back to 1 twice, land at 2; then a YAML
+    # waypoint with yaw: 90 (degrees, as MAVLink's param4) on the same vehicle
+    v = start_vehicle(client=False, wait=False)
+    plan = Path(__file__).parent / "data" / "jump.plan"
+    out = subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", "fly", str(plan), "--offboard", "--quiet",
+         "--instance", str(v.instance), "--wait", "180"],
+        capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr + v.log()
+    visited = [int(s) for s in re.findall(r"item\s+(\d+) arrival error", out.stdout)]
+    assert visited == [1, 2, 1, 2, 1, 2]
+    east = tmp_path / "east.yaml"
+    east.write_text("takeoff: 2\nwaypoints:\n  - {north: 0, east: 2, up: 2, yaw: 90, hold: 2}\n"
+                    "end: land\n")
+    out = subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", "fly", str(east), "--offboard", "--quiet",
+         "--instance", str(v.instance), "--wait", "180"],
+        capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr + v.log()
+    from gcs_tools.link import GroundLink, api_address
+
+    with GroundLink.connect(api_address(v.instance)) as gl:
+        gl.wait_heartbeat(10.0)
+        a = gl.wait_message("ATTITUDE", 5.0)
+        assert a.yaw == pytest.approx(math.pi / 2, abs=0.05)  # landed facing east

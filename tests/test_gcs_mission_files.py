@@ -8,7 +8,7 @@ from pymavlink import mavutil
 
 from gcs_tools.fly import global_to_ned
 from gcs_tools.link import GroundError
-from gcs_tools.mission import load_mission, local_to_global
+from gcs_tools.mission import MissionItem, load_mission, local_to_global, visit_order
 
 mavlink = mavutil.mavlink
 HOME = (47.397742, 8.545594, 488.0)
@@ -58,3 +58,30 @@ def test_bad_mission_files_say_what_is_wrong(tmp_path, doc, match):
     f.write_text(json.dumps(doc))
     with pytest.raises(GroundError, match=match):
         load_mission(f, HOME)
+
+
+def _jump(target, repeat):
+    return MissionItem(mavlink.MAV_CMD_DO_JUMP, mavlink.MAV_FRAME_MISSION,
+                       (float(target), float(repeat), 0.0, 0.0))
+
+
+def test_visit_order_unrolls_a_qgc_jump_as_px4_flies_it():
+    # jump.plan: takeoff, two waypoints, DO_JUMP to the first waypoint twice, land
+    items = load_mission(DATA / "jump.plan", HOME)
+    assert visit_order(items) == [0, 1, 2, 1, 2, 1, 2, 4]
+
+
+def test_visit_order_with_nested_jumps_repeats_the_inner_loop_each_time_round():
+    wp = MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT)
+    items = [wp, wp, _jump(1, 1), wp, _jump(0, 1)]
+    # the inner jump's count is not reset by the outer loop (PX4 counts per jump item)
+    assert visit_order(items) == [0, 1, 1, 3, 0, 1, 3]
+
+
+@pytest.mark.parametrize("items, match", [
+    ([MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT), _jump(1, 1)], "not an earlier item"),
+    ([MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT), _jump(0, 65535)], "longer than"),
+])
+def test_visit_order_refuses_jumps_it_cannot_fly(items, match):
+    with pytest.raises(GroundError, match=match):
+        visit_order(items)

@@ -33,7 +33,10 @@ def _ensure_venv(extras: str) -> None:
     digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
     done = set(STAMP.read_text().split()) if STAMP.exists() else set()
     wanted = f"{digest}:{extras}"
-    if wanted in done:
+    need = set(filter(None, extras.split(",")))
+    # an install with more extras serves a job that needs fewer (test,bench serves the demo)
+    if any(d.startswith(f"{digest}:") and need <= set(filter(None, d.split(":", 1)[1].split(",")))
+           for d in done):
         return
     pip = [str(PY), "-m", "pip", "install", "--disable-pip-version-check", "-q"]
     subprocess.check_call(pip + ["-e", f"{ROOT}[{extras}]" if extras else str(ROOT)])

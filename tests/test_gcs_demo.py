@@ -85,16 +85,22 @@ def test_record_writes_a_tlog_that_mavlogdump_reads(start_vehicle, tmp_path):
     assert dump.returncode == 0 and len(beats) >= 3  # 1 Hz for 3 simulated seconds
 
 
-def test_fly_offboard_streams_a_yaml_mission_and_returns_home(start_vehicle, tmp_path):
-    v = start_vehicle(client=False, wait=False)
-    plan = tmp_path / "m.yaml"
-    plan.write_text("takeoff: 3\nwaypoints:\n  - [4, 0, 3]\n"
-                    "  - {north: 4, east: 4, up: 3, hold: 1.0, acceptance: 0.2}\nend: rtl\n")
+def _fly_offboard(plan, v):
+    """`fosmc-gcs fly PLAN --offboard` against vehicle `v`; the finished process (asserted OK)."""
     out = subprocess.run(
         [sys.executable, "-m", "gcs_tools.cli", "fly", str(plan), "--offboard", "--quiet",
          "--instance", str(v.instance), "--wait", "180"],
         capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr + v.log()
+    return out
+
+
+def test_fly_offboard_streams_a_yaml_mission_and_returns_home(start_vehicle, tmp_path):
+    v = start_vehicle(client=False, wait=False)
+    plan = tmp_path / "m.yaml"
+    plan.write_text("takeoff: 3\nwaypoints:\n  - [4, 0, 3]\n"
+                    "  - {north: 4, east: 4, up: 3, hold: 1.0, acceptance: 0.2}\nend: rtl\n")
+    out = _fly_offboard(plan, v)
     errors = [float(e) for e in re.findall(r"arrival error\s+(\S+) m", out.stdout)]
     assert len(errors) == 2 and errors[1] <= 0.2 and errors[0] <= 0.1
     # Back at home, on the ground: ask the vehicle where it is.
@@ -112,21 +118,13 @@ def test_fly_offboard_unrolls_do_jump_loops_and_flies_yaw_in_degrees(start_vehic
     # waypoint with yaw: 90 (degrees, as MAVLink's param4) on the same vehicle
     v = start_vehicle(client=False, wait=False)
     plan = Path(__file__).parent / "data" / "jump.plan"
-    out = subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", "fly", str(plan), "--offboard", "--quiet",
-         "--instance", str(v.instance), "--wait", "180"],
-        capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stdout + out.stderr + v.log()
+    out = _fly_offboard(plan, v)
     visited = [int(s) for s in re.findall(r"item\s+(\d+) arrival error", out.stdout)]
     assert visited == [1, 2, 1, 2, 1, 2]
     east = tmp_path / "east.yaml"
     east.write_text("takeoff: 2\nwaypoints:\n  - {north: 0, east: 2, up: 2, yaw: 90, hold: 2}\n"
                     "end: land\n")
-    out = subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", "fly", str(east), "--offboard", "--quiet",
-         "--instance", str(v.instance), "--wait", "180"],
-        capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stdout + out.stderr + v.log()
+    out = _fly_offboard(east, v)
     from gcs_tools.link import GroundLink, api_address
 
     with GroundLink.connect(api_address(v.instance)) as gl:

@@ -14,7 +14,7 @@ from conftest import Client
 from gcs_tools import mission as gm
 from gcs_tools.link import GroundError, GroundLink
 from test_missions_flight import DATA, HOME, LTP, NAV_ACC_RAD, Recorder, item, upload
-from test_missions_protocol import Endpoint
+from test_missions_protocol import vehicle_and_gcs  # noqa: F401 (a fixture)
 
 mavlink = mavutil.mavlink
 TAKEOFF, WAYPOINT, LAND = (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_WAYPOINT,
@@ -124,17 +124,6 @@ def J(target, repeat):
     return _gm(*jump(target, repeat))
 
 
-@pytest.fixture
-def endpoint_and_gcs():
-    ep = Endpoint()
-    gl = GroundLink.connect(f"udpout:127.0.0.1:{ep.port}", source_system=245)
-    gl.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-    gl.wait_heartbeat(5.0)
-    yield ep, gl
-    gl.close()
-    ep.close()
-
-
 @pytest.mark.parametrize("items, result, reason", [
     ([T, W1, W2, J(7, 1), L], PARAM1, "DO_JUMP 3->7: only 5 items"),
     ([T, W1, W2, J(3, 1), L], PARAM1, "DO_JUMP 3->3: not an earlier item"),
@@ -152,9 +141,9 @@ def endpoint_and_gcs():
 ], ids=["beyond", "itself", "forward", "negative", "nan", "fraction", "repeat-1",
         "repeat0.5", "repeat65536", "loop-without-waypoint", "onto-a-jump",
         "speed-loop", "third-loop"])
-def test_a_jump_px4_would_not_fly_is_refused_with_the_reason(endpoint_and_gcs, items, result,
+def test_a_jump_px4_would_not_fly_is_refused_with_the_reason(vehicle_and_gcs, items, result,
                                                              reason):
-    ep, gl = endpoint_and_gcs
+    ep, gl = vehicle_and_gcs
     good = [T, W1, W2, J(1, 2), L]
     gm.upload(gl, good)
     name = mavlink.enums["MAV_MISSION_RESULT"][result].name
@@ -170,16 +159,16 @@ def test_a_jump_px4_would_not_fly_is_refused_with_the_reason(endpoint_and_gcs, i
     [T, W1, J(1, 1), W2, J(3, 1), L],              # two loops in a row
     [W1, J(0, 3)],                                 # to item 0, the mission ending in the air
 ], ids=["repeat0", "to-a-speed-change", "two-loops", "to-item-0"])
-def test_jumps_px4_flies_are_accepted(endpoint_and_gcs, items):
-    ep, gl = endpoint_and_gcs
+def test_jumps_px4_flies_are_accepted(vehicle_and_gcs, items):
+    ep, gl = vehicle_and_gcs
     gm.upload(gl, items)
     assert [it.command for it in ep.service.items] == [it.command for it in items]
 
 
-def test_a_qgc_plan_jump_targets_the_item_with_its_do_jump_id(endpoint_and_gcs, tmp_path):
+def test_a_qgc_plan_jump_targets_the_item_with_its_do_jump_id(vehicle_and_gcs, tmp_path):
     # QGC's .plan gives DO_JUMP param1 as the target's doJumpId (2: the first waypoint, seq 1);
     # the rest passes through: repeat count, MAV_FRAME_MISSION, no position.
-    ep, gl = endpoint_and_gcs
+    ep, gl = vehicle_and_gcs
     items = gm.load_mission(DATA / "jump.plan", HOME)
     assert [it.command for it in items] == [22, 16, 16, 177, 21]
     assert items[3] == gm.MissionItem(DO_JUMP, mavlink.MAV_FRAME_MISSION, (1.0, 2.0, 0.0, 0.0))

@@ -436,27 +436,18 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
             continue
         if ctrA[0] + 1 > limA:
             return 2, k
-        if grounded and not (armed and u_app[0] > VP[V_M] * VP[V_G]):
-            # held at rest by the ground: slopes are zero, so the history stays that of a
-            # plant whose lower terminal is the liftoff (Z stays 0: no jumps happen at rest)
+        # Held at rest by the ground: slopes are zero, so the history stays that of a plant
+        # whose lower terminal is the liftoff (Z stays 0: no jumps happen at rest). Otherwise
+        # one PECE step of (3) with u_app held over [t, t + h] (see _plant_slopes). Both move
+        # the plant's banks on by one sample the same way.
+        at_rest = grounded and not (armed and u_app[0] > VP[V_M] * VP[V_G])
+        if at_rest:
             for i in range(A_AF):
                 sA[i] = 0.0
-            commit_raw(bfA, ctrA, sA)
-            advance_raw(cfA, acA, bfA, hsA, ctrA, paA)
-            base_raw(lcA, bfA, hsA, ctrA, baseA)
-            commit_raw(bfA, ctrA, sA)
-            if not aone:
-                advance_raw(cfC, acC, bfC, hsC, ctrC, paC)
-                base_raw(lcC, bfC, hsC, ctrC, baseC)
-                commit_raw(bfC, ctrC, sC)
-            for i in range(6):
-                qprev[i] = y[i]
-            I[I_N] = n + 1
-            continue
-        I[I_GROUND] = 0
-        # one PECE step of (3) with u_app held over [t, t + h] (see _plant_slopes)
-        disturbance_at(D, t, dist)
-        _plant_slopes(h, y, u_app, dist, VP, a, sA, sC)
+        else:
+            I[I_GROUND] = 0
+            disturbance_at(D, t, dist)
+            _plant_slopes(h, y, u_app, dist, VP, a, sA, sC)
         commit_raw(bfA, ctrA, sA)  # sample n now holds the held input's value
         advance_raw(cfA, acA, bfA, hsA, ctrA, paA)
         base_raw(lcA, bfA, hsA, ctrA, baseA)
@@ -464,9 +455,15 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
             advance_raw(cfC, acC, bfC, hsC, ctrC, paC)
             base_raw(lcC, bfC, hsC, ctrC, baseC)
             commit_raw(bfC, ctrC, sC)
-        _plant_correct(aone, t + h, y0, sA, sC, baseA, baseC, RA0, RC0, u_app, dist, D, VP,
-                       a, fpred, yb, ynew)
+        if not at_rest:
+            _plant_correct(aone, t + h, y0, sA, sC, baseA, baseC, RA0, RC0, u_app, dist, D,
+                           VP, a, fpred, yb, ynew)
         commit_raw(bfA, ctrA, sA)  # provisional sample n+1 (b_n); the attitude filter's too
+        if at_rest:
+            for i in range(6):
+                qprev[i] = y[i]
+            I[I_N] = n + 1
+            continue
         for i in range(6):
             qprev[i] = y[i]
         bad = False

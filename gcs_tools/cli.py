@@ -2,7 +2,8 @@
 
     fosmc-gcs fly MISSION [--offboard]     upload and fly a .plan / YAML / JSON mission
     fosmc-gcs record OUT.tlog [--seconds S] record telemetry
-    fosmc-gcs plot LOG [--out FIG.png]     figures from a .tlog or an onboard .npz log
+    fosmc-gcs plot LOG [--out FIG.png]     figures from a .tlog or an onboard log (.npz or raw)
+    fosmc-gcs pack STEM.onboard.json       raw onboard log of a killed vehicle -> STEM.npz
     fosmc-gcs demo                         start a vehicle, fly the paper's spiral, metrics
     fosmc-gcs compare                      the same with FO-SMC and with twisting
 
@@ -17,10 +18,14 @@ import sys
 __all__ = ["main"]
 
 
+def _say(line: str) -> None:
+    print(f"fosmc-gcs: {line}", file=sys.stderr, flush=True)
+
+
 def _connect(args):
     from .link import GroundLink
 
-    gl = GroundLink.connect(args.connect, instance=args.instance)
+    gl = GroundLink.connect(args.connect, instance=args.instance, progress=_say)
     gl.wait_heartbeat(timeout=args.wait)
     return gl
 
@@ -52,6 +57,14 @@ def _cmd_plot(args) -> int:
 
     for path in plot_log(args.log, args.out):
         print(f"wrote {path}")
+    return 0
+
+
+def _cmd_pack(args) -> int:
+    from vehicle.logs import pack_raw
+
+    for log in args.logs:
+        print(f"wrote {pack_raw(log)}")
     return 0
 
 
@@ -115,6 +128,11 @@ def _parser() -> argparse.ArgumentParser:
                                "vehicle's onboard .npz")
     p.add_argument("--out", default=None, help="PNG path (default: LOG with .png)")
     p.set_defaults(run=_cmd_plot)
+
+    p = sub.add_parser("pack", help="turn the raw onboard log a killed vehicle left "
+                                    "(STEM.onboard.json + .f64) into the usual STEM.npz")
+    p.add_argument("logs", nargs="+", help="STEM.onboard.json (or STEM.onboard.f64) files")
+    p.set_defaults(run=_cmd_pack)
     return ap
 
 
@@ -127,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     except GroundError as e:
         print(f"fosmc-gcs {args.command}: {e}", file=sys.stderr)
         return 1
+    except (OSError, ValueError) as e:      # a missing or unreadable log file
+        print(f"fosmc-gcs {args.command}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -74,6 +74,10 @@ def _start_vehicle(instance: int, speedup: float, alpha: float, log_dir: Path, o
     return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
 
 
+def _say(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
 def stop_process(proc, grace: float = 15.0) -> None:
     """SIGTERM `proc` (a subprocess.Popen) and wait `grace` s for it (the vehicle packs its
     logs on SIGTERM), then kill it."""
@@ -180,7 +184,7 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
     n = free_instance() if instance is None else instance
     log_dir = work / f"logs-i{n}"
     vehicle_out = open(work / f"vehicle-i{n}.txt", "wb")
-    gl = GroundLink.connect(api_address(n))
+    gl = GroundLink.connect(api_address(n), progress=_say, boot_timeout=timeout)
     proc = _start_vehicle(n, speedup, alpha, log_dir, vehicle_out)
     windows = []
     try:

@@ -92,8 +92,14 @@ class GroundLink:
     first autopilot heartbeat. Latest messages by type: `msg(name)`.
     """
 
-    def __init__(self, conn, source_system: int = 255, heartbeat_period: float = 1.0):
+    def __init__(self, conn, source_system: int = 255, heartbeat_period: float = 1.0,
+                 progress: Callable[[str], None] | None = None, boot_timeout: float = 300.0):
+        """progress: called with a line whenever the link starts waiting for something the
+        user should know about (the vehicle booting). boot_timeout: wall s to wait for a
+        booting vehicle (a first run compiles its loop: 10-30 s on 2 cores)."""
         self.conn = conn
+        self.progress = progress
+        self.boot_timeout = boot_timeout
         self.source_system = source_system
         self.target: tuple[int, int] | None = None
         self.statustexts: list[str] = []
@@ -215,10 +221,34 @@ class GroundLink:
                 return m
         raise GroundError(f"no {' or '.join(names)} within {timeout} s")
 
-    def wait_heartbeat(self, timeout: float = 10.0) -> tuple[int, int]:
-        """Wait for the vehicle's first autopilot heartbeat; return its (sysid, compid)."""
+    def wait_heartbeat(self, timeout: float = 10.0, ready: bool = True) -> tuple[int, int]:
+        """Wait for the vehicle's first autopilot heartbeat; return its (sysid, compid).
+
+        ready: also wait (up to boot_timeout) until it has booted (wait_ready)."""
         self.wait(lambda: self.target is not None, timeout, "an autopilot HEARTBEAT")
+        if ready:
+            self.wait_ready()
         return self.target
+
+    @property
+    def booting(self) -> bool:
+        """The vehicle's newest heartbeat says MAV_STATE_BOOT (PX4 and we: not yet flying)."""
+        hb = self.msg("HEARTBEAT")
+        return hb is not None and hb.system_status == mavlink.MAV_STATE_BOOT
+
+    def wait_ready(self, timeout: float | None = None) -> None:
+        """Wait until the vehicle's heartbeat leaves MAV_STATE_BOOT (STANDBY: it can be
+        commanded), telling `progress` what it waits for."""
+        if not self.booting:
+            return
+        if self.progress is not None:
+            self.progress(f"waiting for vehicle {self.target[0]} to boot (MAV_STATE_BOOT; on a "
+                          "first run it compiles its flight loop)...")
+        t0 = time.monotonic()
+        self.wait(lambda: not self.booting, self.boot_timeout if timeout is None else timeout,
+                  "the vehicle to finish booting (MAV_STATE_BOOT)")
+        if self.progress is not None:
+            self.progress(f"vehicle {self.target[0]} ready after {time.monotonic() - t0:.1f} s")
 
     # --- state --------------------------------------------------------------------------
 
@@ -267,6 +297,7 @@ class GroundLink:
         """Send COMMAND_LONG and wait for its COMMAND_ACK (retrying as MAVSDK does)."""
         if self.target is None:
             raise GroundError("no vehicle yet: call wait_heartbeat() first")
+        self.wait_ready()
         p = list(params) + [0.0] * (7 - len(params))
         for attempt in range(retries + 1):
             self.conn.mav.command_long_send(*self.target, command, attempt, *p)
@@ -281,6 +312,9 @@ class GroundLink:
                                         condition=lambda m: m.command == command
                                         and m.result != mavlink.MAV_RESULT_IN_PROGRESS)
                 res = CommandResult(command, ack.result)
+            if res.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and self.booting:
+                self.wait_ready()       # sent just before its heartbeat said BOOT: try again
+                continue
             if check and not res.accepted:
                 reason = self.statustexts[-1] if self.statustexts else ""
                 raise GroundError(f"command {command} refused: {res.name} {reason}".strip())

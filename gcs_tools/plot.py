@@ -65,7 +65,8 @@ def plot_track(track: Track, out: str | Path, title: str = "") -> Path:
 
 
 def plot_onboard(path: str | Path, out: str | Path) -> list[Path]:
-    """Figures of an onboard .npz log: the science's panels (path, x/y/z, attitude, sliding
+    """Figures of an onboard log (.npz, or the raw STEM.onboard.json/.f64 a killed vehicle
+    leaves): the science's panels (path, x/y/z, attitude, sliding
     variables, inputs) and, beside it, rotor forces and PWM per motor (<out>-motors.png)."""
     import matplotlib
 
@@ -76,13 +77,16 @@ def plot_onboard(path: str | Path, out: str | Path) -> list[Path]:
     from fosmc_sitl.scenarios import ScenarioResult
     from fosmc_sitl.sim import REC_COLUMNS, ExitStatus, LoopConfig
 
-    d = np.load(path)
-    missing = [c for c in REC_COLUMNS if c not in d.files]
+    from vehicle.logs import load_onboard
+
+    d, meta = load_onboard(path)
+    missing = [c for c in REC_COLUMNS if c not in d]
     if missing:
         raise ValueError(f"{path}: not an onboard log of this version (no {', '.join(missing)})")
+    if len(d["time_boot"]) < 2:
+        raise ValueError(f"{path}: holds {len(d['time_boot'])} rows, nothing to plot")
     log = np.column_stack([d[c] for c in REC_COLUMNS])
     log[:, REC_COLUMNS.index("t")] = d["time_boot"]
-    meta = __import__("json").loads(str(d["meta"]))
     cfg = LoopConfig(alpha=meta.get("alpha", 0.6), controller=meta.get("controller", "fosmc"))
     out = Path(out)
     plot_result(ScenarioResult("onboard", cfg, ExitStatus.OK, log), str(out),
@@ -106,6 +110,9 @@ def plot_onboard(path: str | Path, out: str | Path) -> list[Path]:
 def plot_log(path: str | Path, out: str | Path | None = None) -> list[Path]:
     """Figures from a .tlog or an onboard .npz; `out` defaults to the log's name with .png."""
     path = Path(path)
+    if path.name.endswith((".onboard.json", ".onboard.f64")):
+        out = Path(out) if out else path.with_name(path.name.split(".onboard.")[0] + ".png")
+        return plot_onboard(path, out)
     out = Path(out) if out else path.with_suffix(".png")
     if path.suffix == ".npz":
         return plot_onboard(path, out)

@@ -55,3 +55,49 @@ def test_logs_are_complete_after_sigterm_or_ctrl_c(start_vehicle, tmp_path, sig)
     while (m := log.recv_match(type="SYSTEM_TIME")) is not None:
         last = m.time_boot_ms
     assert last is not None and last / 1000.0 > t[-1] - 1.5  # the tlog runs to the end too
+
+
+def test_a_killed_vehicle_loses_at_most_the_last_second_and_its_log_plots_and_packs(
+        start_vehicle, tmp_path):
+    logs = tmp_path / "logs"
+    v = start_vehicle("--log-dir", str(logs))
+    last_seen = 0.0
+    end = time.monotonic() + 1.5          # about 15 simulated seconds at 10x
+    while time.monotonic() < end:
+        m = v.mav.recv_match(type="SYSTEM_TIME", blocking=True, timeout=0.2)
+        if m is not None:
+            last_seen = max(last_seen, m.time_boot_ms / 1000.0)
+    v.proc.send_signal(signal.SIGKILL)
+    v.proc.wait(10)
+    assert not list(logs.glob("*.npz"))                 # nobody packed it
+    header, = logs.glob("*.onboard.json")
+    tlog, = logs.glob("*.tlog")
+
+    # Flushed once per simulated second: at most the last second (and one tick) is lost.
+    from vehicle.logs import load_raw
+    rows = load_raw(header)
+    assert last_seen > 10.0
+    assert rows["time_boot"][-1] >= last_seen - 1.0 - 0.011
+    assert np.allclose(np.diff(rows["time_boot"]), 1e-3)
+    log = mavutil.mavlink_connection(str(tlog))
+    tlog_last = 0.0
+    while (m := log.recv_match(type="SYSTEM_TIME")) is not None:
+        tlog_last = m.time_boot_ms / 1000.0
+    assert tlog_last >= last_seen - 1.0 - 0.011
+
+    # What it left plots as it is, and packs into the usual .npz with one command.
+    gcs = [sys.executable, "-m", "gcs_tools.cli"]
+    plot = subprocess.run(gcs + ["plot", str(header), "--out", str(tmp_path / "raw.png")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert plot.returncode == 0, plot.stderr
+    assert (tmp_path / "raw.png").stat().st_size > 10_000
+    pack = subprocess.run(gcs + ["pack", str(header)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60)
+    assert pack.returncode == 0, pack.stderr
+    npz, = logs.glob("*.npz")
+    assert str(npz) in pack.stdout and not list(logs.glob("*.onboard.*"))
+    d = np.load(npz)
+    assert np.array_equal(d["time_boot"], rows["time_boot"]) and "meta" in d.files
+    again = subprocess.run(gcs + ["pack", str(header)], cwd=ROOT, capture_output=True,
+                           text=True, timeout=60)
+    assert again.returncode == 2 and again.stderr.count("\n") == 1   # one clear line

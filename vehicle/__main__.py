@@ -11,7 +11,8 @@ import logging
 import sys
 from pathlib import Path
 
-from .app import PX4_HOME, Vehicle, VehicleOptions, install_signal_handlers
+from .app import (PX4_HOME, Stopped, Vehicle, VehicleOptions, install_boot_signal_handlers,
+                  install_signal_handlers)
 from .clock import parse_speedup
 
 
@@ -129,11 +130,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--instance {args.instance}: use 0..200 (sysid 1+N must fit in 1..255)")
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    install_boot_signal_handlers()
     try:
         vehicle = Vehicle(options_from(args))
     except (OSError, ValueError) as exc:
         print(f"fosmc-sitl: {exc}", file=sys.stderr)
         return 2
+    except Stopped as stop:
+        print(f"fosmc-sitl: stopped by {stop} while booting", file=sys.stderr)
+        return 128 + stop.signum
     install_signal_handlers(vehicle)
     vehicle.run()
     return 0

@@ -36,7 +36,8 @@ from .params import ParamService
 from .state import VehicleState
 from .telemetry import Telemetry
 
-__all__ = ["VehicleOptions", "Vehicle", "PX4_HOME"]
+__all__ = ["VehicleOptions", "Vehicle", "PX4_HOME", "Stopped", "install_boot_signal_handlers",
+           "install_signal_handlers"]
 
 log = logging.getLogger("vehicle")
 
@@ -46,6 +47,9 @@ SPIN = 2e-4     # s of wall time spent polling instead of sleeping before each r
 # that both use one fetch of the mixer's outputs (every tick would cost ~6% at --speedup max);
 # the charge is linear in time, so the period only sets the 0.1 s resolution of arming.
 BATTERY_PERIOD = 0.1
+# s of simulated and of wall time between log flushes (whichever comes first): a SIGKILL
+# loses at most this much of the .tlog and the onboard log.
+LOG_FLUSH_PERIOD = 1.0
 
 
 @dataclass
@@ -75,13 +79,32 @@ class VehicleOptions:
         return 1 + self.instance
 
 
-class _BootHeartbeat(threading.Thread):
-    """Heartbeats (MAV_STATE_BOOT) while the compiled plant loads, so clients see us at once."""
+# What a command sent while the loop loads is told (with MAV_RESULT_TEMPORARILY_REJECTED).
+BOOT_REASON = "booting: compiling the flight loop, first run only"
+# Commands answered while booting: they only ask for information or set stream rates.
+BOOT_COMMANDS = (
+    mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+    mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_GET_HOME_POSITION,
+)
+
+
+class _Boot(threading.Thread):
+    """The link while the vehicle boots (HEARTBEAT system_status MAV_STATE_BOOT, as PX4).
+
+    Heartbeats at 1 Hz of wall time from the first moment, so clients see the vehicle at once.
+    Once the services exist (`serve()`), it also receives and dispatches: parameters, missions
+    and requested messages are answered, and every other command is refused
+    TEMPORARILY_REJECTED with BOOT_REASON (CommandService.hold), while the main thread loads,
+    or on a first run compiles, the flying loop. Numba's compiler lets this thread run at least
+    every 0.4 s (measured), well inside the 3 s after which MAVSDK drops a vehicle.
+    """
 
     def __init__(self, conn: Connection):
-        super().__init__(name="boot-heartbeat", daemon=True)
+        super().__init__(name="boot", daemon=True)
         self.conn = conn
         self.done = threading.Event()
+        self._serving = threading.Event()
 
     def beat(self) -> None:
         self.conn.send(self.conn.packer.heartbeat_encode(
@@ -89,9 +112,26 @@ class _BootHeartbeat(threading.Thread):
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink.MAV_STATE_BOOT))
         self.conn.flush()
 
+    def serve(self) -> None:
+        self._serving.set()
+
     def run(self) -> None:
-        while not self.done.wait(1.0):
-            self.beat()
+        next_beat = time.monotonic() + 1.0
+        while not self.done.is_set():
+            wait = max(0.0, min(0.05, next_beat - time.monotonic()))
+            if self._serving.is_set():
+                self.conn.wait(wait)
+                self.conn.poll()
+                self.conn.flush()
+            else:
+                self.done.wait(wait)
+            if time.monotonic() >= next_beat and not self.done.is_set():
+                next_beat += 1.0
+                self.beat()
+
+    def finish(self) -> None:
+        self.done.set()
+        self.join()
 
 
 class Vehicle:
@@ -106,19 +146,24 @@ class Vehicle:
             LinkConfig("gcs", (opts.bind, opts.gcs_port or 18570 + n), opts.gcs_remote),
             LinkConfig("api", (opts.bind, opts.api_port or 14580 + n), api_remote),
         ], sysid=opts.sysid)
-        boot = _BootHeartbeat(self.conn)
+        boot = _Boot(self.conn)
         boot.beat()
         self.first_heartbeat_s = time.perf_counter() - self.t_start
         boot.start()
+        self.tlog = self.onboard_log = self._log_handler = None
         try:
             self._build()
+            self.commands.hold(BOOT_REASON, BOOT_COMMANDS)
+            boot.serve()
+            # The one slow step (seconds on a first run): the link is served meanwhile.
+            self.plant.warm_up()
         except BaseException:
-            boot.done.set()
-            boot.join()
+            boot.finish()
+            self.close_logs()
             self.conn.close()
             raise
-        boot.done.set()
-        boot.join()
+        boot.finish()
+        self.commands.release()
         self.ready_s = time.perf_counter() - self.t_start
         self._stop = threading.Event()
 
@@ -153,7 +198,6 @@ class Vehicle:
             self.table.set(name, value)
         self._last_nonfinite = self._last_refused = -math.inf
         self._actuators, self._actuators_at = None, -1
-        self.tlog = self.onboard_log = None
         if opts.log_dir is not None:
             self._open_logs(opts)
 
@@ -166,6 +210,7 @@ class Vehicle:
         handler = logging.FileHandler(stem.with_suffix(".log"))
         handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
         logging.getLogger().addHandler(handler)
+        self._log_handler = handler
         self.tlog = TlogWriter(stem.with_suffix(".tlog"), lambda: self.clock.unix_usec)
         self.conn.tap = self.tlog.write
         columns = ["time_boot"] + list(REC_COLUMNS) + ["mode", "armed"]
@@ -217,6 +262,7 @@ class Vehicle:
         # them from 5x up. There, sleep until just before each release and poll for the rest.
         spin = SPIN if clock.speedup is not None and clock.speedup >= 2.0 else 0.0
         clock.start()        # every stream is due at the end of the first tick
+        self._flushed = (clock.t, time.monotonic())
         while not self._stop.is_set():
             if end_steps is not None and clock.steps >= end_steps:
                 break
@@ -258,6 +304,10 @@ class Vehicle:
             self.telemetry.update()
             self.missions.update()
             conn.flush()
+            if self.tlog is not None and (clock.t - self._flushed[0] >= LOG_FLUSH_PERIOD
+                                          or time.monotonic() - self._flushed[1]
+                                          >= LOG_FLUSH_PERIOD):
+                self.flush_logs()
         self.close()
 
     def _plant_status(self, status) -> None:
@@ -285,10 +335,25 @@ class Vehicle:
                  c.fell_behind,
                  sum(lk.rx_bad for lk in self.conn.links), self.conn.handler_errors)
         self.conn.close()
+        self.close_logs()
+
+    def close_logs(self) -> None:
+        """Pack the onboard log into its .npz, close the .tlog and the event log."""
         if self.tlog is not None:
             self.tlog.close()
             out = self.onboard_log.close()
             log.info("onboard log written to %s", out)
+        if self._log_handler is not None:
+            logging.getLogger().removeHandler(self._log_handler)
+            self._log_handler.close()
+            self._log_handler = None
+
+    def flush_logs(self) -> None:
+        """Write what the logs hold to disk, so a SIGKILL loses at most the time since."""
+        if self.tlog is not None:
+            self.tlog.flush()
+            self.onboard_log.flush()
+        self._flushed = (self.clock.t, time.monotonic())
 
 
 def _units(columns: list[str]) -> dict[str, str]:
@@ -334,7 +399,28 @@ def tick_steps(opts: VehicleOptions) -> int:
     return max(1, min(longest, round(opts.speedup * 1e-3 / opts.dt)))
 
 
+class Stopped(BaseException):
+    """SIGTERM or SIGINT arrived before the loop flew (while booting): stop at once.
+
+    Numba writes each compiled function's cache files under a temporary name and renames them,
+    so stopping mid-compile leaves every finished function cached and none half-written: the
+    next start is never worse off than a cold one."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def install_boot_signal_handlers() -> None:
+    """Until the vehicle exists, SIGTERM and SIGINT raise Stopped in the main thread."""
+    def _handler(signum, frame):
+        raise Stopped(signum)
+    signal.signal(signal.SIGTERM, _handler)
+    signal.signal(signal.SIGINT, _handler)
+
+
 def install_signal_handlers(vehicle: Vehicle) -> None:
+    """Once it flies, SIGTERM and SIGINT stop the loop, which then closes the logs."""
     def _handler(signum, frame):
         vehicle.stop()
     signal.signal(signal.SIGTERM, _handler)

@@ -78,6 +78,10 @@ class CommandService:
         self.conn = conn
         self._handlers: dict[int, Callable[[Command], Result]] = {}
         self.acks_sent = 0
+        # While the vehicle boots, commands outside `_held_allow` are answered
+        # TEMPORARILY_REJECTED with this reason (see hold()).
+        self._held: str | None = None
+        self._held_allow: frozenset[int] = frozenset()
         conn.subscribe("COMMAND_LONG", self._on_long)
         conn.subscribe("COMMAND_INT", self._on_int)
 
@@ -85,6 +89,14 @@ class CommandService:
         if cmd_id in self._handlers:
             raise ValueError(f"MAV_CMD {cmd_id} has two handlers")
         self._handlers[cmd_id] = handler
+
+    def hold(self, reason: str, allow=()) -> None:
+        """Answer every command but those in `allow` TEMPORARILY_REJECTED, saying `reason`
+        (as PX4 refuses commands while it boots); release() ends it."""
+        self._held, self._held_allow = reason, frozenset(allow)
+
+    def release(self) -> None:
+        self._held, self._held_allow = None, frozenset()
 
     def _for_us(self, msg) -> bool:
         return (msg.target_system in (0, self.conn.sysid)
@@ -114,7 +126,9 @@ class CommandService:
         handler = self._handlers.get(cmd.id)
         params = (cmd.p1, cmd.p2, cmd.p3, cmd.p4, cmd.p5, cmd.p6, cmd.p7)
         infinite = [i + 1 for i, v in enumerate(params) if math.isinf(v)]
-        if handler is None:
+        if self._held is not None and cmd.id not in self._held_allow:
+            result = rejected(self._held)
+        elif handler is None:
             result = unsupported()
         elif infinite:
             # NaN means "not set" in MAVLink commands; an infinity is never a valid value.

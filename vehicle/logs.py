@@ -8,10 +8,12 @@
   name -> array), plus `columns` (names in order), `units` and `meta` (JSON text: alpha, dt,
   controller, surface, speedup, instance). While the vehicle runs the rows go to
   `<stem>.onboard.f64` (raw little-endian float64 rows, column list in `<stem>.onboard.json`);
-  `close()` packs them into the .npz and removes both. A vehicle killed without a chance to close
-  still leaves the raw file and its header, which `load_raw` reads.
-Both files are flushed and closed on normal exit, Ctrl-C and SIGTERM (the process's handlers
-call close()).
+  `close()` packs them into the .npz and removes both. A vehicle killed without a chance to
+  close (SIGKILL, a crash) leaves the raw file and its header: `fosmc-gcs plot` draws them as
+  they are, and `fosmc-gcs pack STEM.onboard.json` (`pack_raw`) turns them into the usual .npz.
+Both files are flushed at least once per simulated second and once per wall second while
+flying, so a SIGKILL loses at most the last second; they are closed on normal exit, Ctrl-C and
+SIGTERM (the process's handlers call close()).
 """
 from __future__ import annotations
 
@@ -22,7 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TlogWriter", "OnboardLog", "load_raw", "log_stem"]
+# Large write buffers (few system calls at --speedup max); the vehicle flushes them every
+# second (vehicle.app.LOG_FLUSH_PERIOD), which bounds what a kill can lose.
+_BUFFER = 1 << 20
+
+__all__ = ["TlogWriter", "OnboardLog", "load_raw", "load_onboard", "pack_raw", "log_stem"]
 
 
 def log_stem(log_dir: str | Path, instance: int) -> Path:
@@ -43,7 +49,7 @@ class TlogWriter:
 
     def __init__(self, path: str | Path, usec):
         self.path = Path(path)
-        self._f = open(self.path, "wb")
+        self._f = open(self.path, "wb", buffering=_BUFFER)
         self._usec = usec
         self.frames = 0
 
@@ -75,7 +81,7 @@ class OnboardLog:
         self.header_path = self.stem.with_suffix(".onboard.json")
         self.header_path.write_text(json.dumps({"columns": self.columns, "units": self.units,
                                                 "meta": self.meta, "dtype": "<f8"}))
-        self._f = open(self.raw_path, "wb")
+        self._f = open(self.raw_path, "wb", buffering=_BUFFER)
         self.rows = 0
 
     def append(self, block: np.ndarray) -> None:
@@ -96,21 +102,56 @@ class OnboardLog:
         if self._f.closed:
             return None
         self._f.close()
-        data = load_raw(self.header_path)
-        out = self.stem.with_suffix(".npz")
-        np.savez(out, columns=np.array(self.columns), units=json.dumps(self.units),
-                 meta=json.dumps(self.meta), **{c: data[c] for c in self.columns})
-        self.raw_path.unlink(missing_ok=True)
-        self.header_path.unlink(missing_ok=True)
-        return out
+        return pack_raw(self.header_path)
+
+
+def _header_of(path: str | Path) -> Path:
+    """The `<stem>.onboard.json` of an unpacked log named by its header or its .f64 file."""
+    path = Path(path)
+    if path.name.endswith(".onboard.f64"):
+        return path.with_name(path.name[: -len(".f64")] + ".json")
+    if not path.name.endswith(".onboard.json"):
+        raise ValueError(f"{path}: not an unpacked onboard log (expected STEM.onboard.json or "
+                         "STEM.onboard.f64)")
+    return path
 
 
 def load_raw(header_path: str | Path) -> dict[str, np.ndarray]:
-    """Read an unpacked onboard log (`<stem>.onboard.json` + `.f64`) into column -> array."""
-    header_path = Path(header_path)
+    """Read an unpacked onboard log (`<stem>.onboard.json` + `.f64`, or either path) into
+    column -> array. A row cut short by a kill is dropped."""
+    header_path = _header_of(header_path)
     head = json.loads(header_path.read_text())
-    raw = header_path.with_suffix("").with_suffix(".onboard.f64")
-    flat = np.fromfile(raw, dtype=head["dtype"]).astype(float)
+    raw = header_path.with_name(header_path.name[: -len(".json")] + ".f64")
+    dtype = np.dtype(head["dtype"])
     n = len(head["columns"])
-    rows = flat[: flat.size - flat.size % n].reshape(-1, n)
+    data = raw.read_bytes() if raw.exists() else b""
+    row = n * dtype.itemsize
+    rows = np.frombuffer(data[: len(data) - len(data) % row], dtype=dtype).astype(float)
+    rows = rows.reshape(-1, n)
     return {c: rows[:, k] for k, c in enumerate(head["columns"])}
+
+
+def pack_raw(header_path: str | Path) -> Path:
+    """Turn an unpacked onboard log (what a killed vehicle leaves) into `<stem>.npz`, the same
+    file a normal stop writes, and remove the raw files; returns the .npz path."""
+    header_path = _header_of(header_path)
+    head = json.loads(header_path.read_text())
+    data = load_raw(header_path)
+    stem = header_path.with_name(header_path.name[: -len(".onboard.json")])
+    out = stem.with_suffix(".npz")
+    np.savez(out, columns=np.array(head["columns"]), units=json.dumps(head["units"]),
+             meta=json.dumps(head["meta"]), **{c: data[c] for c in head["columns"]})
+    header_path.with_name(header_path.name[: -len(".json")] + ".f64").unlink(missing_ok=True)
+    header_path.unlink(missing_ok=True)
+    return out
+
+
+def load_onboard(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
+    """An onboard log as (column -> array, meta), from its .npz or, unpacked, its raw files."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        d = np.load(path)
+        return ({c: d[c] for c in d.files if c not in ("columns", "units", "meta")},
+                json.loads(str(d["meta"])))
+    head = json.loads(_header_of(path).read_text())
+    return load_raw(path), head["meta"]

@@ -25,7 +25,11 @@ class Plant:
         self.dt = float(self.config.dt)
         self._ref: Reference | None = None
         self._max_total_thrust = 4.0 * float(self.config.vehicle.max_motor_thrust)
-        self.loop.step(0)   # load the compiled step now, not in the first paced tick
+
+    def warm_up(self) -> None:
+        """Load the compiled flying loop (from numba's cache; on a first run, compile it:
+        seconds), so that the first paced tick does not pay for it."""
+        self.loop.step(0)
 
     # -- commands in ---------------------------------------------------------------------------
     def reset(self, position_ned=(0.0, 0.0, 0.0), yaw_ned: float = 0.0) -> None:

@@ -23,6 +23,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.link import free_instance as _free_instance
+from vehicle.ports import instance_ports
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,7 +39,7 @@ class RawClient:
         self.sysid = 1 + instance
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        self.sock.bind(("127.0.0.1", 14540 + instance))
+        self.sock.bind(("127.0.0.1", instance_ports(instance).api_remote))
         self.sock.settimeout(0.2)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True

@@ -21,6 +21,8 @@ from typing import Callable
 
 from pymavlink import mavutil
 
+from vehicle.ports import instance_ports
+
 __all__ = ["GroundError", "GroundLink", "api_address", "gcs_address", "instance_ports_free",
            "free_instance", "PX4_MODES"]
 
@@ -39,14 +41,15 @@ class GroundError(RuntimeError):
 
 
 def api_address(instance: int = 0) -> str:
-    """Where a vehicle's offboard/API link sends (PX4: UDP 14540 + instance); we listen there."""
-    return f"udpin:127.0.0.1:{14540 + int(instance)}"
+    """Where a vehicle's offboard/API link sends (PX4: UDP 14540 + instance for 0..9; see
+    vehicle.ports for the rest); we listen there."""
+    return f"udpin:127.0.0.1:{instance_ports(int(instance)).api_remote}"
 
 
 def instance_ports_free(instance: int) -> bool:
     """True when the three loopback UDP ports of PX4-style instance N can be bound now: the
-    vehicle's GCS bind (18570+N), API bind (14580+N) and its client's port (14540+N)."""
-    for port in (18570 + instance, 14580 + instance, 14540 + instance):
+    vehicle's GCS bind, API bind and its API client's port (vehicle.ports)."""
+    for port in instance_ports(instance).own:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             s.bind(("127.0.0.1", port))
@@ -67,7 +70,7 @@ def free_instance(first: int = 0, last: int = 99) -> int:
 
 def gcs_address(instance: int = 0) -> str:
     """Where a vehicle's GCS link listens (PX4: UDP 18570 + instance); we send to it."""
-    return f"udpout:127.0.0.1:{18570 + int(instance)}"
+    return f"udpout:127.0.0.1:{instance_ports(int(instance)).gcs_bind}"
 
 
 @dataclass

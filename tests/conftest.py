@@ -1,7 +1,7 @@
 """Fixtures that start real vehicle processes on loopback and stop them afterwards.
 
-Each vehicle gets an instance number whose three ports (GCS bind 18570+N, API bind 14580+N,
-client 14540+N) are free at start, probed from a per-process offset so parallel test runs do
+Each vehicle gets an instance number whose three ports (GCS bind, API bind and API client,
+vehicle/ports.py) are free at start, probed from a per-process offset so parallel test runs do
 not collide. The GCS link is switched off (no traffic to 14550 from tests).
 """
 from __future__ import annotations
@@ -18,6 +18,7 @@ from pymavlink import mavutil
 
 from gcs_tools.demo import stop_process
 from gcs_tools.link import instance_ports_free
+from vehicle.ports import instance_ports
 
 ROOT = Path(__file__).resolve().parents[1]
 mavlink = mavutil.mavlink
@@ -46,8 +47,9 @@ class VehicleProcess:
     def __init__(self, log_path: Path, *args: str, speedup: str = "10", client: bool = True):
         self.instance = free_instance()
         self.sysid = 1 + self.instance
-        self.client_port = 14540 + self.instance
-        self.api_port = 14580 + self.instance
+        ports = instance_ports(self.instance)
+        self.client_port = ports.api_remote
+        self.api_port = ports.api_bind
         self.log_path = log_path
         self.mav = None
         if client:

@@ -90,7 +90,7 @@ def _first_boot_heartbeat(mav, sysid: int, wall: float = 30.0) -> None:
 def test_a_vehicle_stopped_mid_compile_leaves_the_next_start_able_to_fly(tmp_path, sig):
     n = free_instance()
     cache = tmp_path / "numba-cache"
-    mav = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + n}", source_system=245)
+    mav = mavutil.mavlink_connection(api_address(n), source_system=245)
     try:
         proc = _spawn(n, cache, tmp_path / "vehicle.log")
         try:

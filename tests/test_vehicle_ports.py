@@ -6,6 +6,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from conftest import free_instance
+from vehicle.ports import instance_ports
 
 
 def _listen(port=0):
@@ -41,12 +42,13 @@ def test_gcs_and_api_links_use_px4_ports_and_answer_whoever_sends(start_vehicle)
     gcs = _listen()                       # stands in for QGC's 14550
     gcs_port = gcs.getsockname()[1]
     v = start_vehicle("--gcs-remote", f"127.0.0.1:{gcs_port}", client=False)
-    api = _listen(14540 + v.instance)     # MAVSDK's udpin://:14540+N
+    ports = instance_ports(v.instance)
+    api = _listen(ports.api_remote)       # MAVSDK's udpin://:14540+N (the layout's from 10 on)
     hb, addr = _messages(gcs)
     assert addr == ("127.0.0.1", 18570 + v.instance)
     assert hb.get_srcSystem() == 1 + v.instance and hb.get_srcComponent() == 1
     hb, addr = _messages(api, ready=True)
-    assert addr == ("127.0.0.1", 14580 + v.instance)
+    assert addr == ("127.0.0.1", ports.api_bind)
     assert hb.get_srcSystem() == 1 + v.instance
 
     # A client nobody configured talks to the GCS port and is answered there.

@@ -2,6 +2,7 @@
 
     fosmc-sitl                        # instance 0: sysid 1, QGC on udp 14550, MAVSDK on 14540
     fosmc-sitl --instance 1 --speedup 10
+    fosmc-sitl --count 16 --spacing 3   # 16 vehicles in one process: sysid 1..16
     python -m vehicle --speedup max --alpha 0.8
 """
 from __future__ import annotations
@@ -14,6 +15,8 @@ from pathlib import Path
 from .app import (PX4_HOME, Stopped, Vehicle, VehicleOptions, install_boot_signal_handlers,
                   install_signal_handlers)
 from .clock import parse_speedup
+from .ports import MAX_INSTANCE
+from .swarm import Swarm
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -72,7 +75,16 @@ def parser() -> argparse.ArgumentParser:
                     "as to PX4 SITL (sysid 1+N, compid 1, PX4 ports and modes).",
         formatter_class=_Help)
     ap.add_argument("--instance", "-i", type=int, default=0,
-                    help="instance N: sysid 1+N, GCS link bound to 18570+N, API link to 14580+N")
+                    help="instance N: sysid 1+N, GCS link bound to 18570+N; API link bound to "
+                         "14580+N sending to 14540+N as PX4 for N < 10, to 30000+N sending to "
+                         "40000+N from 10 on (vehicle/ports.py)")
+    ap.add_argument("--count", "-n", type=int, default=1,
+                    help="fly this many vehicles in one process on one clock: instances "
+                         "N..N+count-1, each with its own links, parameters and logs")
+    ap.add_argument("--spacing", type=float, default=5.0,
+                    help="with --count: metres between homes, eastwards on a line")
+    ap.add_argument("--grid", action="store_true",
+                    help="with --count: homes on a square grid instead of a line")
     ap.add_argument("--speedup", type=_speedup, default=1.0, metavar="X|max",
                     help="simulated seconds per wall second; 'max' runs as fast as possible")
     ap.add_argument("--alpha", type=float, default=0.6,
@@ -126,13 +138,18 @@ def options_from(args: argparse.Namespace) -> VehicleOptions:
 def main(argv: list[str] | None = None) -> int:
     ap = parser()
     args = ap.parse_args(argv)
-    if not 0 <= args.instance <= 200:
-        ap.error(f"--instance {args.instance}: use 0..200 (sysid 1+N must fit in 1..255)")
+    if not 0 <= args.instance <= MAX_INSTANCE:
+        ap.error(f"--instance {args.instance}: use 0..{MAX_INSTANCE}")
+    if not 1 <= args.count <= MAX_INSTANCE + 1 - args.instance:
+        ap.error(f"--count {args.count}: use 1..{MAX_INSTANCE + 1 - args.instance} "
+                 f"from instance {args.instance}")
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     install_boot_signal_handlers()
     try:
-        vehicle = Vehicle(options_from(args))
+        opts = options_from(args)
+        vehicle = (Vehicle(opts) if args.count == 1 else
+                   Swarm(opts, args.count, spacing=args.spacing, grid=args.grid))
     except (OSError, ValueError) as exc:
         print(f"fosmc-sitl: {exc}", file=sys.stderr)
         return 2

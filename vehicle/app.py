@@ -32,6 +32,7 @@ from .frames import LocalTangentPlane
 from .link import Connection, LinkConfig, mavlink
 from .missions import MissionRunner, MissionService
 from .offboard import Offboard
+from .ports import DISTINCT_SYSIDS, instance_ports, sysid_of
 from .params import ParamService
 from .state import VehicleState
 from .telemetry import Telemetry
@@ -76,7 +77,7 @@ class VehicleOptions:
 
     @property
     def sysid(self) -> int:
-        return 1 + self.instance
+        return sysid_of(self.instance)
 
 
 # What a command sent while the loop loads is told (with MAV_RESULT_TEMPORARILY_REJECTED).
@@ -90,84 +91,116 @@ BOOT_COMMANDS = (
 
 
 class _Boot(threading.Thread):
-    """The link while the vehicle boots (HEARTBEAT system_status MAV_STATE_BOOT, as PX4).
+    """The links while vehicles boot (HEARTBEAT system_status MAV_STATE_BOOT, as PX4).
 
-    Heartbeats at 1 Hz of wall time from the first moment, so clients see the vehicle at once.
-    Once the services exist (`serve()`), it also receives and dispatches: parameters, missions
-    and requested messages are answered, and every other command is refused
-    TEMPORARILY_REJECTED with BOOT_REASON (CommandService.hold), while the main thread loads,
-    or on a first run compiles, the flying loop. Numba's compiler lets this thread run at least
-    every 0.4 s (measured), well inside the 3 s after which MAVSDK drops a vehicle.
+    Heartbeats at 1 Hz of wall time from the moment a connection is added, so clients see the
+    vehicle at once. Once a vehicle's services exist (`serve(conn)`), its connection is also
+    received and dispatched: parameters, missions and requested messages are answered, and
+    every other command is refused TEMPORARILY_REJECTED with BOOT_REASON
+    (CommandService.hold), while the main thread loads, or on a first run compiles, the flying
+    loop. Numba's compiler lets this thread run at least every 0.4 s (measured), well inside
+    the 3 s after which MAVSDK drops a vehicle. One thread serves every vehicle of a swarm
+    until all of them are built.
     """
 
-    def __init__(self, conn: Connection):
+    def __init__(self):
         super().__init__(name="boot", daemon=True)
-        self.conn = conn
         self.done = threading.Event()
-        self._serving = threading.Event()
+        self._lock = threading.Lock()
+        self._beating: list[Connection] = []
+        self._serving: list[Connection] = []
 
-    def beat(self) -> None:
-        self.conn.send(self.conn.packer.heartbeat_encode(
+    def add(self, conn: Connection) -> None:
+        """Heartbeat on `conn` from now on (one at once)."""
+        self._beat(conn)
+        with self._lock:
+            self._beating.append(conn)
+
+    def serve(self, conn: Connection) -> None:
+        with self._lock:
+            self._serving.append(conn)
+
+    def remove(self, conn: Connection) -> None:
+        with self._lock:
+            self._beating = [c for c in self._beating if c is not conn]
+            self._serving = [c for c in self._serving if c is not conn]
+
+    @staticmethod
+    def _beat(conn: Connection) -> None:
+        conn.send(conn.packer.heartbeat_encode(
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink.MAV_STATE_BOOT))
-        self.conn.flush()
-
-    def serve(self) -> None:
-        self._serving.set()
+        conn.flush()
 
     def run(self) -> None:
         next_beat = time.monotonic() + 1.0
         while not self.done.is_set():
+            with self._lock:
+                beating, serving = list(self._beating), list(self._serving)
             wait = max(0.0, min(0.05, next_beat - time.monotonic()))
-            if self._serving.is_set():
-                self.conn.wait(wait)
-                self.conn.poll()
-                self.conn.flush()
+            if len(serving) == 1:
+                serving[0].wait(wait)
             else:
-                self.done.wait(wait)
+                self.done.wait(wait if not serving else min(wait, 0.01))
+            for conn in serving:
+                conn.poll()
+                conn.flush()
             if time.monotonic() >= next_beat and not self.done.is_set():
                 next_beat += 1.0
-                self.beat()
+                for conn in beating:
+                    self._beat(conn)
 
     def finish(self) -> None:
         self.done.set()
-        self.join()
+        if self.is_alive():
+            self.join()
 
 
 class Vehicle:
     """The vehicle process's contents; `run()` flies until stopped."""
 
-    def __init__(self, opts: VehicleOptions):
+    def __init__(self, opts: VehicleOptions, clock: SimClock | None = None,
+                 boot: _Boot | None = None):
+        """clock, boot: shared by the vehicles of a swarm (vehicle.swarm), which then calls
+        ready() once all are built; alone, the vehicle makes its own and is ready on return."""
         self.opts = opts
         self.t_start = time.perf_counter()
-        n = opts.instance
-        api_remote = None if opts.api_remote_off else (opts.api_remote or ("127.0.0.1", 14540 + n))
+        ports = instance_ports(opts.instance)
+        api_remote = None if opts.api_remote_off else (
+            opts.api_remote or ("127.0.0.1", ports.api_remote))
         self.conn = Connection([
-            LinkConfig("gcs", (opts.bind, opts.gcs_port or 18570 + n), opts.gcs_remote),
-            LinkConfig("api", (opts.bind, opts.api_port or 14580 + n), api_remote),
+            LinkConfig("gcs", (opts.bind, opts.gcs_port or ports.gcs_bind), opts.gcs_remote),
+            LinkConfig("api", (opts.bind, opts.api_port or ports.api_bind), api_remote),
         ], sysid=opts.sysid)
-        boot = _Boot(self.conn)
-        boot.beat()
+        own_boot = boot is None
+        boot = _Boot() if own_boot else boot
+        boot.add(self.conn)
         self.first_heartbeat_s = time.perf_counter() - self.t_start
-        boot.start()
+        if own_boot:
+            boot.start()
         self.tlog = self.onboard_log = self._log_handler = None
+        self._stop = threading.Event()
         try:
-            self._build()
+            self._build(clock)
             self.commands.hold(BOOT_REASON, BOOT_COMMANDS)
-            boot.serve()
+            boot.serve(self.conn)
             # The one slow step (seconds on a first run): the link is served meanwhile.
             self.plant.warm_up()
         except BaseException:
-            boot.finish()
+            boot.finish() if own_boot else boot.remove(self.conn)
             self.close_logs()
             self.conn.close()
             raise
-        boot.finish()
+        if own_boot:
+            boot.finish()
+            self.ready()
+
+    def ready(self) -> None:
+        """Boot is over (the boot thread no longer serves this vehicle): take commands."""
         self.commands.release()
         self.ready_s = time.perf_counter() - self.t_start
-        self._stop = threading.Event()
 
-    def _build(self) -> None:
+    def _build(self, clock: SimClock | None = None) -> None:
         from .param_defs import build_table     # these two import the science (numba): after
         from .plant import Plant                # the first heartbeat is out
         opts = self.opts
@@ -177,7 +210,7 @@ class Vehicle:
         self.plant.reset((0.0, 0.0, 0.0), 0.0)
         self.plant.armed = False
         self.tick_steps = tick_steps(opts)
-        self.clock = SimClock(opts.dt, opts.speedup)
+        self.clock = SimClock(opts.dt, opts.speedup) if clock is None else clock
         self.state: VehicleState = self.plant.state()
         self.commands = CommandService(self.conn)
         self.offboard = Offboard(self.conn, self.clock, self)
@@ -247,7 +280,6 @@ class Vehicle:
 
     def run(self) -> None:
         clock, conn, tick = self.clock, self.conn, self.tick_steps
-        dt_tick = tick * clock.dt
         end_steps = None if self.opts.duration is None else round(self.opts.duration / clock.dt)
         log.info("sysid %d ready after %.2f s (first heartbeat at %.3f s); speedup %s",
                  self.opts.sysid, self.ready_s, self.first_heartbeat_s,
@@ -262,7 +294,7 @@ class Vehicle:
         # them from 5x up. There, sleep until just before each release and poll for the rest.
         spin = SPIN if clock.speedup is not None and clock.speedup >= 2.0 else 0.0
         clock.start()        # every stream is due at the end of the first tick
-        self._flushed = (clock.t, time.monotonic())
+        self.begin()
         while not self._stop.is_set():
             if end_steps is not None and clock.steps >= end_steps:
                 break
@@ -275,40 +307,60 @@ class Vehicle:
                 budget = clock.wait_budget(clock.steps + tick)
             lag = clock.check_lag(clock.steps + tick)     # how late this tick is released
             if lag is not None:
-                self.report(mavlink.MAV_SEVERITY_WARNING,
-                            f"SIM cannot keep up with {clock.speedup:g}x"
-                            + (f": {lag.achieved:.1f}x over the last "
-                               f"{clock.report_every:g} s" if lag.achieved else ""))
-            conn.poll()
-            ref = self.commander.update(self.state, dt_tick)
-            try:
-                self.plant.set_reference(ref)
-            except ValueError as exc:     # a safety net: references are validated upstream
-                if self.clock.t - self._last_refused >= 1.0:
-                    self._last_refused = self.clock.t
-                    self.report(mavlink.MAV_SEVERITY_ERROR, f"Reference refused: {exc}")
-            if self.onboard_log is None:
-                status = self.plant.step(tick)
-            else:
-                status, rec = self.plant.run(tick)
-                boot = (clock.steps + 1 + np.arange(rec.shape[0])) * clock.dt
-                mode = np.full(rec.shape[0], float(self.commander.custom_mode))
-                armed = np.full(rec.shape[0], 1.0 if self.plant.armed else 0.0)
-                self.onboard_log.append(np.column_stack([boot, rec, mode, armed]))
+                self.report_lag(lag)
+            self.control(tick)
             clock.advance(tick)
-            self.state = self.plant.state()
-            if status.name != "OK":
-                self._plant_status(status)
-            if clock.t >= self.battery.t + BATTERY_PERIOD - 1e-9:
-                self.battery.update(clock.t, self.plant.armed, self.actuators().thrust_fraction)
-            self.telemetry.update()
-            self.missions.update()
-            conn.flush()
-            if self.tlog is not None and (clock.t - self._flushed[0] >= LOG_FLUSH_PERIOD
-                                          or time.monotonic() - self._flushed[1]
-                                          >= LOG_FLUSH_PERIOD):
-                self.flush_logs()
+            self.publish()
         self.close()
+
+    # -- one tick, in the two halves a swarm interleaves with its shared clock ------------------
+    def begin(self) -> None:
+        """Called once when the clock starts."""
+        self._flushed = (self.clock.t, time.monotonic())
+
+    def report_lag(self, lag) -> None:
+        self.report(mavlink.MAV_SEVERITY_WARNING,
+                    f"SIM cannot keep up with {self.clock.speedup:g}x"
+                    + (f": {lag.achieved:.1f}x over the last "
+                       f"{self.clock.report_every:g} s" if lag.achieved else ""))
+
+    def control(self, tick: int, poll: bool = True) -> None:
+        """Receive (unless the caller already did), decide, and fly `tick` control periods;
+        the clock is advanced by the caller, then publish()."""
+        clock = self.clock
+        if poll:
+            self.conn.poll()
+        ref = self.commander.update(self.state, tick * clock.dt)
+        try:
+            self.plant.set_reference(ref)
+        except ValueError as exc:     # a safety net: references are validated upstream
+            if clock.t - self._last_refused >= 1.0:
+                self._last_refused = clock.t
+                self.report(mavlink.MAV_SEVERITY_ERROR, f"Reference refused: {exc}")
+        if self.onboard_log is None:
+            self._status = self.plant.step(tick)
+        else:
+            self._status, rec = self.plant.run(tick)
+            boot = (clock.steps + 1 + np.arange(rec.shape[0])) * clock.dt
+            mode = np.full(rec.shape[0], float(self.commander.custom_mode))
+            armed = np.full(rec.shape[0], 1.0 if self.plant.armed else 0.0)
+            self.onboard_log.append(np.column_stack([boot, rec, mode, armed]))
+
+    def publish(self) -> None:
+        """After the clock advanced: the new state, failures, battery, streams, logs."""
+        clock = self.clock
+        self.state = self.plant.state()
+        if self._status.name != "OK":
+            self._plant_status(self._status)
+        if clock.t >= self.battery.t + BATTERY_PERIOD - 1e-9:
+            self.battery.update(clock.t, self.plant.armed, self.actuators().thrust_fraction)
+        self.telemetry.update()
+        self.missions.update()
+        self.conn.flush()
+        if self.tlog is not None and (clock.t - self._flushed[0] >= LOG_FLUSH_PERIOD
+                                      or time.monotonic() - self._flushed[1]
+                                      >= LOG_FLUSH_PERIOD):
+            self.flush_logs()
 
     def _plant_status(self, status) -> None:
         if status.name == "NONFINITE_CONTROL":     # still flying on the last finite command

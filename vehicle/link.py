@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import errno
 import logging
-import select
+import selectors
 import socket
 from collections import defaultdict
 from dataclasses import dataclass
@@ -167,7 +167,11 @@ class Connection:
         except OSError:
             self.close()
             raise
-        self._socks = [lk.sock for lk in self.links]
+        # selectors (epoll here), not select(): a swarm's process holds thousands of sockets,
+        # and select() cannot watch a descriptor above 1023.
+        self._selector = selectors.DefaultSelector()
+        for lk in self.links:
+            self._selector.register(lk.sock, selectors.EVENT_READ, lk)
         self.tap: Callable[[bytes], None] | None = None   # sees every frame sent and received
         self._handlers: dict[str, list[Handler]] = defaultdict(list)
         self.handler_errors = 0
@@ -220,22 +224,18 @@ class Connection:
         if timeout <= 0.0:
             return
         try:
-            select.select(self._socks, [], [], timeout)
-        except (InterruptedError, ValueError):
+            self._selector.select(timeout)
+        except (InterruptedError, ValueError, OSError):
             pass
+
+    @property
+    def sockets(self) -> list[socket.socket]:
+        return [lk.sock for lk in self.links]
 
     def poll(self) -> int:
         """Receive and dispatch everything waiting; returns the number of messages handled."""
         n = 0
-        try:
-            readable = select.select(self._socks, [], [], 0.0)[0]
-        except (InterruptedError, ValueError):
-            return 0
-        if not readable:
-            return 0
-        for lk in self.links:
-            if lk.sock not in readable:
-                continue
+        for lk in self.links:      # a non-blocking receive costs no more than asking first
             for msg in lk.receive():
                 n += 1
                 if self.tap is not None:
@@ -250,5 +250,6 @@ class Connection:
         return n
 
     def close(self) -> None:
+        self._selector.close()
         for lk in self.links:
             lk.close()

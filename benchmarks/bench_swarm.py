@@ -1,0 +1,161 @@
+"""How many vehicles one `fosmc-sitl --count N` process holds in real time.
+
+For each N: start N vehicles at --speedup 1 with default telemetry; a client on every API link
+(this script: one UDP socket per vehicle, every datagram read and every MAVLink 2 frame in it
+counted) also heartbeats to each vehicle, so every vehicle streams as it would to MAVSDK. Over
+the measuring window it prints, side by side for each N:
+
+- the achieved rate (simulated s per wall s, from ATTITUDE.time_boot_ms of every vehicle, the
+  slowest vehicle's figure), and the worst pacing error (sim time behind wall time, s);
+- frames and kB per second received over all links;
+- the process's CPU share (user + sys over wall, 2 cores = 200 %).
+
+N is held in real time when the slowest rate is at least 0.99 and the worst lag below 0.1 s.
+Not a test: nothing here asserts.
+
+    python benchmarks/bench_swarm.py [--sizes 1,10,25,50,100] [--seconds 20]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import selectors
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs_tools.demo import stop_process
+from gcs_tools.link import instance_ports_free
+from vehicle.ports import instance_ports
+
+ROOT = Path(__file__).resolve().parents[1]
+ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+
+
+def free_block(count: int) -> int:
+    # GCS links are off here, so repeated sysids from instance 254 on do not matter.
+    rng = random.Random(os.getpid())
+    for _ in range(100):
+        i0 = rng.randrange(1000, 9999 - count)
+        if all(instance_ports_free(i0 + k) for k in range(count)):
+            return i0
+    raise RuntimeError(f"no block of {count} free instances")
+
+
+def frames_of(data: bytes):
+    """(msgid, payload) of each MAVLink 2 frame in a datagram (no CRC check: counting only)."""
+    i, n = 0, len(data)
+    while i + 12 <= n:
+        if data[i] != 0xFD:
+            i += 1
+            continue
+        length, incompat = data[i + 1], data[i + 2]
+        msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        end = i + 10 + length + 2 + (13 if incompat & 1 else 0)
+        yield msgid, data[i + 10:i + 10 + length]
+        i = end
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def measure(count: int, seconds: float, warmup: float = 5.0) -> dict:
+    i0 = free_block(count)
+    sel = selectors.DefaultSelector()
+    socks = []
+    for k in range(count):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        s.bind(("127.0.0.1", instance_ports(i0 + k).api_remote))
+        s.setblocking(False)
+        sel.register(s, selectors.EVENT_READ, k)
+        socks.append(s)
+    log = open(f"/tmp/bench_swarm_{count}.log", "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "vehicle", "--instance", str(i0), "--count",
+                             str(count), "--speedup", "1", "--gcs-remote", "off"], cwd=ROOT,
+                            stdout=log, stderr=subprocess.STDOUT)
+    packer = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    hb = packer.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                 0).pack(packer)
+    first: dict[int, tuple[float, float]] = {}
+    last: dict[int, tuple[float, float]] = {}
+    worst_lag = 0.0
+    frames = nbytes = 0
+    addrs: dict[int, tuple] = {}
+    t_start = time.monotonic()
+    t_hb = 0.0
+    cpu0 = None
+    try:
+        while True:
+            now = time.monotonic()
+            if now - t_hb >= 1.0:
+                t_hb = now
+                for k, addr in addrs.items():
+                    socks[k].sendto(hb, addr)
+            ready = len(first) == count
+            if ready and cpu0 is None:
+                t_ready, cpu0 = now, cpu_seconds(proc.pid)
+            if cpu0 is not None and now - t_ready >= warmup + seconds:
+                break
+            if now - t_start > 300 or proc.poll() is not None:
+                raise RuntimeError(f"swarm of {count} did not come up; see {log.name}")
+            for key, _ in sel.select(0.05):
+                k, s = key.data, key.fileobj
+                while True:
+                    try:
+                        data, addr = s.recvfrom(65535)
+                    except BlockingIOError:
+                        break
+                    addrs[k] = addr
+                    measuring = cpu0 is not None and now - t_ready >= warmup
+                    if measuring:
+                        nbytes += len(data)
+                    for msgid, payload in frames_of(data):
+                        if measuring:
+                            frames += 1
+                        if msgid != ATTITUDE or len(payload) < 4:
+                            continue
+                        sim = struct.unpack_from("<I", payload)[0] / 1000.0
+                        wall = time.monotonic()
+                        if k not in first or not measuring:
+                            first[k] = (wall, sim)
+                        else:
+                            w0, s0 = first[k]
+                            worst_lag = max(worst_lag, (wall - w0) - (sim - s0))
+                        last[k] = (wall, sim)
+        cpu = cpu_seconds(proc.pid) - cpu0
+    finally:
+        stop_process(proc)
+        log.close()
+        for s in socks:
+            s.close()
+    rates = [(last[k][1] - first[k][1]) / (last[k][0] - first[k][0]) for k in range(count)]
+    return {"n": count, "rate": min(rates), "lag": worst_lag, "frames_s": frames / seconds,
+            "kB_s": nbytes / seconds / 1e3, "cpu": 100.0 * cpu / (warmup + seconds)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="1,10,25,50,100")
+    ap.add_argument("--seconds", type=float, default=20.0)
+    args = ap.parse_args()
+    print(f"{'N':>5s} {'slowest rate':>13s} {'worst lag s':>12s} {'frames/s':>10s} "
+          f"{'kB/s':>8s} {'CPU %':>6s}  held")
+    for n in (int(v) for v in args.sizes.split(",")):
+        r = measure(n, args.seconds)
+        held = r["rate"] >= 0.99 and r["lag"] < 0.1
+        print(f"{r['n']:5d} {r['rate']:13.3f} {r['lag']:12.3f} {r['frames_s']:10.0f} "
+              f"{r['kB_s']:8.0f} {r['cpu']:6.0f}  {'yes' if held else 'no'}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

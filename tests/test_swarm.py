@@ -1,0 +1,347 @@
+"""`fosmc-sitl --count N`: N vehicles in one process on one clock, each with its own links,
+sysid, home, commander and logs; one bad vehicle never stops the others."""
+import math
+import os
+import random
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from conftest import ROOT, poll
+from gcs_tools.demo import stop_process
+from gcs_tools.link import instance_ports_free
+from vehicle.frames import LocalTangentPlane
+from vehicle.ports import (DISTINCT_SYSIDS, GCS_REMOTE_PORT, MAX_INSTANCE, instance_ports,
+                           sysid_of)
+from vehicle.swarm import spread_homes
+
+mavlink = mavutil.mavlink
+HOME = (47.397742, 8.545594, 488.0)
+
+
+def test_the_port_layout_is_px4s_for_the_first_ten_and_collides_nowhere_up_to_10000():
+    assert instance_ports(0).own == (18570, 14580, 14540)
+    assert instance_ports(9).own == (18579, 14589, 14549)
+    seen = {}
+    for n in range(MAX_INSTANCE + 1):
+        for port in instance_ports(n).own:
+            assert port not in seen, f"instance {n} port {port} is instance {seen[port]}'s"
+            assert port != GCS_REMOTE_PORT and 1024 < port < 65536
+            seen[port] = n
+    assert len(seen) == 3 * (MAX_INSTANCE + 1)
+    assert [sysid_of(n) for n in (0, 1, 253, 254)] == [1, 2, 254, 1]
+    with pytest.raises(ValueError, match="0..9999"):
+        instance_ports(MAX_INSTANCE + 1)
+
+
+def test_homes_spread_east_on_a_line_or_row_by_row_on_a_grid():
+    ltp = LocalTangentPlane(*HOME)
+    line = [ltp.to_local(*h) for h in spread_homes(HOME, 4, 3.0)]
+    assert [round(e, 6) for _, e, _ in line] == [0.0, 3.0, 6.0, 9.0]
+    assert all(abs(n) < 1e-6 for n, _, _ in line)
+    grid = [ltp.to_local(*h) for h in spread_homes(HOME, 5, 2.0, grid=True)]
+    assert [(round(n, 6), round(e, 6)) for n, e, _ in grid] == \
+        [(0.0, 0.0), (0.0, 2.0), (0.0, 4.0), (2.0, 0.0), (2.0, 2.0)]
+    with pytest.raises(ValueError, match="spacing"):
+        spread_homes(HOME, 2, float("nan"))
+
+
+def _free_block(count: int) -> int:
+    """A first instance i0 >= 10 such that instances i0..i0+count-1 all have free ports (and
+    distinct sysids, so all of them have a GCS link)."""
+    rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(200):
+        i0 = rng.randrange(10, DISTINCT_SYSIDS - count)
+        if all(instance_ports_free(i0 + k) for k in range(count)):
+            return i0
+    raise RuntimeError(f"no block of {count} free instances")
+
+
+class Swarm:
+    """A `--count N` process with a socket listening as its ground station (the GCS remote)."""
+
+    def __init__(self, tmp_path, count: int, *args: str, speedup: str = "10"):
+        self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.gcs.bind(("127.0.0.1", 0))
+        self.gcs.settimeout(0.2)
+        self.i0 = _free_block(count)
+        self.count = count
+        self.log = open(tmp_path / "swarm.log", "wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "vehicle", "--instance", str(self.i0), "--count", str(count),
+             "--speedup", speedup, "--gcs-remote", f"127.0.0.1:{self.gcs.getsockname()[1]}",
+             *args], cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT)
+        self.log_path = tmp_path / "swarm.log"
+
+    def instances(self):
+        return range(self.i0, self.i0 + self.count)
+
+    def stop(self):
+        stop_process(self.proc)
+        self.log.close()
+        self.gcs.close()
+
+
+@pytest.fixture
+def swarm(tmp_path):
+    started = []
+
+    def start(count, *args, speedup="10"):
+        s = Swarm(tmp_path, count, *args, speedup=speedup)
+        started.append(s)
+        return s
+
+    yield start
+    for s in started:
+        s.stop()
+
+
+def _gcs_heartbeats(s: Swarm, wall: float = 120.0) -> dict[int, tuple[object, tuple]]:
+    """Flying-loop heartbeats on the shared GCS port until every sysid has sent one."""
+    parser = mavlink.MAVLink(None)
+    want = {sysid_of(n) for n in s.instances()}
+    got = {}
+    end = time.monotonic() + wall
+    while time.monotonic() < end and set(got) != want:
+        try:
+            data, addr = s.gcs.recvfrom(65535)
+        except socket.timeout:
+            assert s.proc.poll() is None, s.log_path.read_text()[-3000:]
+            continue
+        for m in parser.parse_buffer(data) or []:
+            if m.get_type() == "HEARTBEAT" and m.system_status != mavlink.MAV_STATE_BOOT:
+                got.setdefault(m.get_srcSystem(), (m, addr))
+    assert set(got) == want, f"heard {sorted(got)}, wanted {sorted(want)}"
+    return got
+
+
+def test_count_16_gives_every_vehicle_its_sysid_its_gcs_port_and_its_api_ports(swarm):
+    s = swarm(16)
+    heard = _gcs_heartbeats(s)
+    # QGC's one port sees 16 distinct autopilots, each from its own GCS bind port.
+    for n in s.instances():
+        hb, addr = heard[sysid_of(n)]
+        assert addr == ("127.0.0.1", instance_ports(n).gcs_bind)
+        assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR
+
+    uids = set()
+    packer = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    for n in s.instances():
+        ports = instance_ports(n)
+        api = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports.api_remote}")
+        try:
+            hb = api.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+            assert hb is not None and hb.get_srcSystem() == sysid_of(n)
+            # Commands to the vehicle's own GCS port come back from that vehicle.
+            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            probe.settimeout(5)
+            probe.sendto(packer.command_long_encode(
+                sysid_of(n), 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0).pack(packer),
+                ("127.0.0.1", ports.gcs_bind))
+            reply = mavlink.MAVLink(None)
+            version = None
+            end = time.monotonic() + 10
+            while version is None and time.monotonic() < end:
+                data, addr = probe.recvfrom(65535)
+                for m in reply.parse_buffer(data) or []:
+                    if m.get_type() == "AUTOPILOT_VERSION":
+                        version = m
+            probe.close()
+            assert version is not None and version.get_srcSystem() == sysid_of(n)
+            uids.add(version.uid)
+        finally:
+            api.close()
+    assert len(uids) == 16
+    assert s.proc.poll() is None
+
+
+def _mavsdk(port: int):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    m.add_any_connection(f"udpin://127.0.0.1:{port}")
+    system = m.first_autopilot(60.0)
+    assert system is not None
+    return m, system
+
+
+@pytest.mark.slow
+def test_four_mavsdk_clients_fly_four_vehicles_of_one_process_at_once(swarm):
+    pytest.importorskip("mavsdk")
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
+    from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+    from mavsdk.plugins.telemetry import Telemetry
+
+    s = swarm(4, "--spacing", "4", speedup="5")
+    _gcs_heartbeats(s)
+    homes = spread_homes(HOME, 4, 4.0)
+    results, errors = {}, []
+
+    def offboard_square(k, system):
+        tel, action, off = Telemetry(system), Action(system), Offboard(system)
+        poll(tel.health_all_ok, 60, "health")
+        action.set_takeoff_altitude(3.0)
+        action.arm()
+        action.takeoff()
+        poll(lambda: -tel.position_velocity_ned().position.down_m > 2.9, 60, "takeoff")
+        off.set_position_ned(PositionNedYaw(0.0, 0.0, -3.0, 0.0))
+        off.start()
+        target = (3.0, 2.0 * k, -3.0)
+        off.set_position_ned(PositionNedYaw(*target, 0.0))
+
+        def there():
+            p = tel.position_velocity_ned().position
+            return math.dist((p.north_m, p.east_m, p.down_m), target) < 0.1
+
+        poll(there, 60, "offboard target")
+        p = tel.position_velocity_ned().position
+        off.stop()
+        return p.north_m, p.east_m, p.down_m
+
+    def mission(k, system):
+        tel, mis = Telemetry(system), Mission(system)
+        poll(tel.health_all_ok, 60, "health")
+        ltp = LocalTangentPlane(*homes[k])
+        nan = float("nan")
+
+        def item(north, east, action):
+            lat, lon, _ = ltp.to_global(north, east, 0.0)
+            return MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=3.0,
+                               speed_m_s=nan, is_fly_through=False, gimbal_pitch_deg=nan,
+                               gimbal_yaw_deg=nan, camera_action=MissionItem.CameraAction.NONE,
+                               loiter_time_s=nan, camera_photo_interval_s=nan,
+                               acceptance_radius_m=0.3, yaw_deg=nan,
+                               camera_photo_distance_m=nan, vehicle_action=action)
+
+        mis.upload_mission(MissionPlan([item(0.0, 0.0, MissionItem.VehicleAction.TAKEOFF),
+                                        item(3.0, 0.0, MissionItem.VehicleAction.NONE),
+                                        item(3.0, 1.0, MissionItem.VehicleAction.LAND)]))
+        Action(system).arm()
+        mis.start_mission()
+        poll(lambda: -tel.position_velocity_ned().position.down_m > 2.5, 60, "mission takeoff")
+        poll(lambda: not tel.armed(), 120, "mission flown to its landing, disarmed")
+        p = tel.position_velocity_ned().position
+        return p.north_m, p.east_m, p.down_m
+
+    def fly(k):
+        m, system = _mavsdk(instance_ports(s.i0 + k).api_remote)
+        try:
+            results[k] = (offboard_square if k % 2 == 0 else mission)(k, system)
+        except BaseException as exc:
+            errors.append((k, exc))
+        finally:
+            m.destroy()
+
+    threads = [threading.Thread(target=fly, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(300)
+    assert not errors, errors
+    # Each vehicle's LOCAL_POSITION_NED is from its own home.
+    for k in (0, 2):
+        assert math.dist(results[k], (3.0, 2.0 * k, -3.0)) < 0.1
+    for k in (1, 3):
+        assert math.dist(results[k][:2], (3.0, 1.0)) < 0.3 and abs(results[k][2]) < 0.05
+    assert s.proc.poll() is None
+
+
+def test_a_flooded_vehicle_and_a_failsafe_never_disturb_their_neighbour(swarm):
+    s = swarm(3)
+    _gcs_heartbeats(s)
+    a, b, c = s.instances()
+    conns = {n: mavutil.mavlink_connection(f"udpin:127.0.0.1:{instance_ports(n).api_remote}",
+                                           source_system=245) for n in (a, b, c)}
+    try:
+        def command(n, cmd, *p):
+            while conns[n].recv_match(blocking=False) is not None:
+                pass                              # what queued up while we were not reading
+            p = list(p) + [0.0] * (7 - len(p))
+            conns[n].mav.command_long_send(sysid_of(n), 1, cmd, 0, *p)
+            ack = conns[n].recv_match(type="COMMAND_ACK", blocking=True, timeout=10,
+                                      condition=f"COMMAND_ACK.command=={cmd}")
+            assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
+
+        for n in (b, c):
+            conns[n].recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+            command(n, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            command(n, mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7)
+        time.sleep(1.5)                           # 15 simulated s: both hover at 2.5 m
+
+        # b: OFFBOARD with a setpoint stream that stops, so it fails safe and lands.
+        for _ in range(10):
+            conns[b].mav.set_position_target_local_ned_send(
+                0, sysid_of(b), 1, mavlink.MAV_FRAME_LOCAL_NED, 2552, 0, 0, -2.5, 0, 0, 0,
+                0, 0, 0, 0, 0)
+            time.sleep(0.02)
+        command(b, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+
+        # a: flooded from another port with garbage and valid frames.
+        flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        junk = mavlink.MAVLink(None, srcSystem=99, srcComponent=1)
+        frame = junk.heartbeat_encode(6, 8, 0, 0, 0).pack(junk)
+        rng = random.Random(3)
+        while conns[c].recv_match(blocking=False) is not None:
+            pass
+        t_end = time.monotonic() + 3.0
+        sent = 0
+        c_alt, c_times = [], []
+        while time.monotonic() < t_end:
+            for _ in range(100):
+                data = frame if sent % 2 else bytes(rng.getrandbits(8) for _ in range(40))
+                flood.sendto(data, ("127.0.0.1", instance_ports(a).api_bind))
+                sent += 1
+            while (m := conns[c].recv_match(type="LOCAL_POSITION_NED", blocking=False)):
+                c_alt.append(-m.z)
+                c_times.append(time.monotonic())
+            time.sleep(0.005)
+        flood.close()
+        assert sent > 10_000
+        # c held its altitude throughout, and its telemetry never paused for half the 3 s of
+        # wall time after which MAVSDK and QGC drop a vehicle.
+        assert len(c_alt) > 50
+        assert max(abs(z - 2.5) for z in c_alt) < 0.05
+        assert max(b2 - b1 for b1, b2 in zip(c_times, c_times[1:])) < 1.5
+
+        # b failed safe on its own (landing or landed), a still answers, all three alive.
+        texts = []
+        end = time.monotonic() + 5
+        while time.monotonic() < end:
+            m = conns[b].recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+            if m is not None:
+                texts.append(m.text)
+            if any("offboard" in t.lower() for t in texts):
+                break
+        assert any("offboard" in t.lower() for t in texts), texts
+        command(a, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        assert s.proc.poll() is None
+    finally:
+        for m in conns.values():
+            m.close()
+
+
+def test_a_vehicle_whose_tick_raises_is_taken_out_and_the_others_fly_on(tmp_path):
+    from vehicle.app import VehicleOptions
+    from vehicle.swarm import Swarm as InProcessSwarm
+
+    i0 = _free_block(3)
+    sw = InProcessSwarm(VehicleOptions(instance=i0, speedup=None, duration=2.0, gcs_remote=None,
+                                       api_remote_off=True), 3)
+    bad = sw.vehicles[1]
+
+    def broken():
+        raise RuntimeError("injected")
+
+    bad.publish = broken
+    sw.run()
+    assert sw.failed == [(i0 + 1, "RuntimeError('injected')")]
+    assert sw.clock.t == pytest.approx(2.0)
+    assert [v.opts.instance for v in sw.vehicles] == [i0, i0 + 2]
+    assert all(v.state.position is not None for v in sw.vehicles)

@@ -1,0 +1,58 @@
+"""Where instance N of the vehicle listens and sends: the one port layout everything uses.
+
+PX4's `sitl_multiple_run.sh` gives instance N a GCS link bound to 18570+N that sends to 14550,
+and an API (offboard) link bound to 14580+N that sends to 14540+N. Uncapped, that layout runs
+into itself: instance 10's API link would send to QGroundControl's 14550, and from N = 40 on
+14540+N is another instance's API bind port 14580+(N-40). PX4 caps the API remote at 14549 from
+N = 10, so its instances from 10 on share one port.
+
+Here, instances 0..9 are PX4's exactly (MAVSDK's `udpin://0.0.0.0:14540+N` works as with PX4);
+from N = 10 on the API link moves to a block of its own, bound to 30000+N and sending to
+40000+N. The GCS link stays PX4's (18570+N, to 14550) for every instance. Up to MAX_INSTANCE
+no two ports of any two instances are the same, and none is 14550.
+
+MAVLink system ids are 8 bits: instance N is sysid 1 + N mod 254, so one ground station tells
+254 vehicles apart. Instances from 254 on repeat sysids; their GCS links are off unless a
+remote is given, and each keeps its own API link.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["InstancePorts", "instance_ports", "sysid_of", "GCS_REMOTE_PORT", "MAX_INSTANCE",
+           "DISTINCT_SYSIDS"]
+
+GCS_REMOTE_PORT = 14550      # QGroundControl listens here
+PX4_INSTANCES = 10           # 0..9 keep PX4's API ports
+HIGH_API_BIND, HIGH_API_REMOTE = 30000, 40000
+MAX_INSTANCE = 9999
+DISTINCT_SYSIDS = 254        # 1..254; 255 is the usual ground station
+
+
+@dataclass(frozen=True)
+class InstancePorts:
+    """UDP ports of one instance on loopback: its two bind ports and its API client's port."""
+
+    gcs_bind: int
+    api_bind: int
+    api_remote: int        # where a MAVSDK/pymavlink client of this instance listens
+    gcs_remote: int = GCS_REMOTE_PORT
+
+    @property
+    def own(self) -> tuple[int, int, int]:
+        """The ports this instance and its API client bind (what must be free to start it)."""
+        return self.gcs_bind, self.api_bind, self.api_remote
+
+
+def instance_ports(n: int) -> InstancePorts:
+    """The ports of instance n (0 <= n <= MAX_INSTANCE)."""
+    if not 0 <= n <= MAX_INSTANCE:
+        raise ValueError(f"instance {n}: use 0..{MAX_INSTANCE}")
+    if n < PX4_INSTANCES:
+        return InstancePorts(18570 + n, 14580 + n, 14540 + n)
+    return InstancePorts(18570 + n, HIGH_API_BIND + n, HIGH_API_REMOTE + n)
+
+
+def sysid_of(n: int) -> int:
+    """MAVLink system id of instance n: 1 + n for the first 254, then repeating."""
+    return 1 + n % DISTINCT_SYSIDS

@@ -1,0 +1,181 @@
+"""N vehicles in one process on one simulated clock (`fosmc-sitl --count N`).
+
+Each vehicle is a whole `Vehicle`: its own links (vehicle.ports: instance i is sysid
+1 + i, GCS link 18570+i to 14550, API link as the layout says), commander, parameters,
+missions, failsafes, logs. They share one SimClock: every tick each vehicle receives, decides
+and flies its control periods, the clock advances once, then each publishes. `--speedup`
+paces them together, and at `--speedup max` they advance together.
+
+One bad vehicle never stops the others: a vehicle whose tick raises is reported, closed (its
+logs packed) and left out; its failsafes and crashes are its own commander's business; a flood
+on one link is served at most `Link.receive`'s datagrams per tick, like any vehicle's.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import selectors
+import threading
+import time
+
+from .app import SPIN, Vehicle, VehicleOptions, _Boot, tick_steps
+from .clock import SimClock
+from .frames import LocalTangentPlane
+from .link import mavlink
+from .ports import DISTINCT_SYSIDS, MAX_INSTANCE
+
+__all__ = ["Swarm", "spread_homes"]
+
+log = logging.getLogger("vehicle.swarm")
+
+
+def spread_homes(home: tuple[float, float, float], count: int, spacing: float,
+                 grid: bool = False) -> list[tuple[float, float, float]]:
+    """Homes of `count` vehicles: `spacing` m apart eastwards on a line from `home` (as
+    ArduPilot's --auto-offset-line), or row by row northwards on a square grid."""
+    if not (math.isfinite(spacing) and spacing >= 0.0):
+        raise ValueError(f"spacing {spacing!r} m: use a finite number >= 0")
+    ltp = LocalTangentPlane(*home)
+    cols = max(1, math.ceil(math.sqrt(count))) if grid else count
+    return [ltp.to_global(spacing * (k // cols), spacing * (k % cols), 0.0)
+            for k in range(count)]
+
+
+def swarm_tick_steps(opts: VehicleOptions, count: int) -> int:
+    """Control periods per tick: a vehicle's own choice, stretched towards 10 ms as the swarm
+    grows, so that the per-tick cost of N vehicles stays a small share of each tick."""
+    single = tick_steps(opts)
+    if opts.tick is not None:
+        return single
+    longest = max(1, round(0.01 / opts.dt))
+    return max(single, min(longest, count))
+
+
+class Swarm:
+    """`count` vehicles from instance opts.instance on; `run()` flies them until stopped."""
+
+    def __init__(self, opts: VehicleOptions, count: int, spacing: float = 5.0,
+                 grid: bool = False):
+        if count < 1:
+            raise ValueError(f"--count {count}: use 1 or more")
+        last = opts.instance + count - 1
+        if last > MAX_INSTANCE:
+            raise ValueError(f"--count {count} from instance {opts.instance} reaches instance "
+                             f"{last}; the port layout ends at {MAX_INSTANCE}")
+        if count > 1 and (opts.gcs_port or opts.api_port or opts.api_remote):
+            raise ValueError("--gcs-port, --api-port and --api-remote name one vehicle's ports: "
+                             "with --count the layout of vehicle/ports.py gives each its own")
+        self.opts = opts
+        self.clock = SimClock(opts.dt, opts.speedup)
+        self.tick = swarm_tick_steps(opts, count)
+        homes = spread_homes(opts.home, count, spacing, grid)
+        boot = _Boot()
+        boot.start()
+        self.vehicles: list[Vehicle] = []
+        try:
+            for k in range(count):
+                n = opts.instance + k
+                gcs_remote = opts.gcs_remote if n < DISTINCT_SYSIDS else None
+                self.vehicles.append(Vehicle(dataclasses.replace(
+                    opts, instance=n, home=homes[k], gcs_remote=gcs_remote), self.clock, boot))
+        except BaseException:
+            boot.finish()
+            for v in self.vehicles:
+                v.close()
+            raise
+        boot.finish()
+        for v in self.vehicles:
+            v.ready()
+        self.failed: list[tuple[int, str]] = []
+        self._stop = threading.Event()
+        self._sel = selectors.DefaultSelector()
+        for v in self.vehicles:
+            for sock in v.conn.sockets:
+                self._sel.register(sock, selectors.EVENT_READ, v)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _fail(self, v: Vehicle, exc: BaseException) -> None:
+        """Take a vehicle whose tick raised out of the swarm; the others fly on."""
+        log.exception("sysid %d failed; the other vehicles fly on", v.opts.sysid)
+        self.failed.append((v.opts.instance, repr(exc)))
+        try:
+            v.report(mavlink.MAV_SEVERITY_EMERGENCY, f"Vehicle failed: {exc}"[:200])
+            v.conn.flush()
+        except Exception:
+            pass
+        for sock in v.conn.sockets:
+            try:
+                self._sel.unregister(sock)
+            except (KeyError, ValueError):
+                pass
+        try:
+            v.close()
+        except Exception:
+            log.exception("closing failed sysid %d", v.opts.sysid)
+        self.vehicles.remove(v)
+
+    def _serve(self, timeout: float) -> set[Vehicle]:
+        """Wait up to `timeout` wall s for datagrams; receive and answer them at once."""
+        served = set()
+        try:
+            events = self._sel.select(timeout)
+        except (InterruptedError, OSError):
+            return served
+        for key, _ in events:
+            v = key.data
+            if v in served:
+                continue
+            served.add(v)
+            try:
+                v.conn.poll()
+                v.conn.flush()
+            except Exception as exc:        # a handler error is caught inside poll already
+                self._fail(v, exc)
+        return served
+
+    def run(self) -> None:
+        clock, tick = self.clock, self.tick
+        end_steps = None if self.opts.duration is None else round(self.opts.duration / clock.dt)
+        log.info("%d vehicles (sysid %d..%d) ready; speedup %s, %d control periods per tick",
+                 len(self.vehicles), self.vehicles[0].opts.sysid, self.vehicles[-1].opts.sysid,
+                 "max" if clock.speedup is None else f"{clock.speedup:g}", tick)
+        spin = SPIN if clock.speedup is not None and clock.speedup >= 2.0 else 0.0
+        clock.start()
+        for v in self.vehicles:
+            v.begin()
+        while not self._stop.is_set() and self.vehicles:
+            if end_steps is not None and clock.steps >= end_steps:
+                break
+            budget = clock.wait_budget(clock.steps + tick)
+            while budget > 0.0 and not self._stop.is_set():
+                self._serve(max(0.0, budget - spin) if budget > spin else 0.0)
+                budget = clock.wait_budget(clock.steps + tick)
+            lag = clock.check_lag(clock.steps + tick)
+            self._serve(0.0)
+            for v in list(self.vehicles):
+                try:
+                    if lag is not None:
+                        v.report_lag(lag)
+                    v.control(tick, poll=False)
+                except Exception as exc:
+                    self._fail(v, exc)
+            clock.advance(tick)
+            for v in list(self.vehicles):
+                try:
+                    v.publish()
+                except Exception as exc:
+                    self._fail(v, exc)
+        self.close()
+
+    def close(self) -> None:
+        for v in list(self.vehicles):
+            try:
+                v.close()
+            except Exception:
+                log.exception("closing sysid %d", v.opts.sysid)
+        self._sel.close()
+        log.info("swarm stopped at t=%.2f s sim; %d vehicles failed%s", self.clock.t,
+                 len(self.failed), "".join(f"; instance {n}: {e}" for n, e in self.failed))

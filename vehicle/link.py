@@ -250,6 +250,7 @@ class Connection:
         return n
 
     def close(self) -> None:
-        self._selector.close()
+        if hasattr(self, "_selector"):      # not yet there when a bind failed
+            self._selector.close()
         for lk in self.links:
             lk.close()

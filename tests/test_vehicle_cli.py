@@ -27,7 +27,8 @@ def test_help_documents_options_and_px4_defaults():
     (("--speedup", "fast"), "neither a number nor 'max'"),
     (("--home", "1,2"), "LAT,LON,ALT"),
     (("--gcs-remote", "here"), "HOST:PORT"),
-    (("--instance", "300"), "0..200"),
+    (("--instance", "10000"), "0..9999"),
+    (("--count", "0"), "--count 0"),
     (("--alpha", "0", "--duration", "0.1"), "alpha"),
     (("--param", "NOPE=1", "--duration", "0.1"), "no such parameter"),
 ])

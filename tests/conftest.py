@@ -1,106 +1,96 @@
-"""Fixtures that start real vehicle processes on loopback and stop them afterwards.
+"""Fixtures that start real vehicle processes on loopback and stop them afterwards, built on
+the pytest plugin's launcher (gcs_tools.pytest_plugin, also loaded here by its entry point).
 
-Each vehicle gets an instance number whose three ports (GCS bind 18570+N, API bind 14580+N,
-client 14540+N) are free at start, probed from a per-process offset so parallel test runs do
-not collide. The GCS link is switched off (no traffic to 14550 from tests).
+Each vehicle is a PX4-style instance whose three ports (GCS bind 18570+N, API bind 14580+N,
+client 14540+N) are free at start and locked by this process (see reserve_instance), so
+parallel runs, other developers' included, do not collide. The GCS link is switched off (no
+traffic to 14550 from tests).
 """
 from __future__ import annotations
 
-import os
-import random
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
 
-from gcs_tools.demo import stop_process
-from gcs_tools.link import instance_ports_free
+from gcs_tools.pytest_plugin import Reservation, Sitl, SitlError, attach, reserve_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 mavlink = mavutil.mavlink
 
+pytest_plugins = ["pytester"]   # tests/test_pytest_plugin.py runs generated suites
 
-_used: set[int] = set()
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: an end-to-end flight of several wall seconds")
+
+
+_held: list[Reservation] = []
 
 
 def free_instance() -> int:
-    """An instance N in 10..199 whose ports are free now (and not handed out before here)."""
-    rng = random.Random(os.getpid() ^ int(time.time() * 1000))
-    candidates = list(range(10, 200))
-    rng.shuffle(candidates)
-    for n in candidates:
-        if n in _used:
-            continue
-        if instance_ports_free(n):
-            _used.add(n)
-            return n
-    raise RuntimeError("no free instance number (ports 18580..18769 / 14550..14739 in use)")
+    """An instance N whose ports are free now, reserved for the rest of this test process
+    (for tests that start `python -m vehicle` themselves)."""
+    r = reserve_instance()
+    _held.append(r)
+    return r.instance
 
 
-class VehicleProcess:
-    """One `python -m vehicle` process and a pymavlink client on its API link."""
+class VehicleProcess(Sitl):
+    """One `python -m vehicle` process (the plugin's Sitl) and, unless client=False, a
+    pymavlink client `mav` on its API link, listening before the vehicle starts so its first
+    heartbeat is not lost."""
 
     def __init__(self, log_path: Path, *args: str, speedup: str = "10", client: bool = True):
-        self.instance = free_instance()
-        self.sysid = 1 + self.instance
-        self.client_port = 14540 + self.instance
-        self.api_port = 14580 + self.instance
+        super().__init__(speedup=speedup, args=args, console=log_path)
         self.log_path = log_path
         self.mav = None
         if client:
-            # Listen before the vehicle starts, so its first heartbeat is not lost.
-            self.mav = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.client_port}",
-                                                  source_system=245, source_component=190)
-        self._log = open(log_path, "wb")
-        self.started = time.monotonic()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "vehicle", "--instance", str(self.instance),
-             "--speedup", speedup, "--gcs-remote", "off", *args],
-            cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT)
+            try:
+                self.mav = mavutil.mavlink_connection(self.pymavlink_url,
+                                                      source_system=245, source_component=190)
+            except OSError:
+                self._reservation.release()
+                raise
+        self.start()
 
     def wait_ready(self, timeout: float = 180.0):
-        """The first heartbeat of the flying loop (after MAV_STATE_BOOT). Generous: with cold
-        numba caches (a fresh clone, or the science just changed) the first start compiles."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            hb = self.mav.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
-            if hb is not None and hb.get_srcSystem() == self.sysid and \
-                    hb.system_status != mavlink.MAV_STATE_BOOT:
-                return hb
-            if self.proc.poll() is not None:
-                break
-        raise AssertionError(f"vehicle {self.instance} not ready; log:\n{self.log()}")
+        """The first heartbeat of the flying loop (after MAV_STATE_BOOT), on `mav`."""
+        try:
+            return super().wait_ready(
+                lambda t: self.mav.recv_match(type="HEARTBEAT", blocking=True, timeout=t),
+                wall=timeout)
+        except SitlError as exc:
+            raise AssertionError(str(exc)) from None
 
     def log(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")[-4000:]
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
+        return self.console_text()
 
     def stop(self) -> None:
-        stop_process(self.proc, grace=10.0)
-        self._log.close()
+        super().stop(grace=10.0)
         if self.mav is not None:
             self.mav.close()
+            self.mav = None
 
 
 @pytest.fixture
-def start_vehicle(tmp_path):
-    """start_vehicle(*args, speedup='10', client=True) -> a ready VehicleProcess."""
+def start_vehicle(request, tmp_path):
+    """start_vehicle(*args, speedup='10', client=True, wait=True) -> a VehicleProcess, ready
+    (first flying-loop heartbeat on its client) when it has a client and wait is true."""
     procs: list[VehicleProcess] = []
 
     def start(*args: str, speedup: str = "10", client: bool = True, wait: bool = True):
-        for attempt in range(3):   # another run may take the probed ports in between
+        for attempt in range(3):   # another program may bind the probed ports in between
             try:
                 v = VehicleProcess(tmp_path / f"vehicle-{len(procs)}.log", *args,
                                    speedup=speedup, client=client)
-            except OSError:
+            except (OSError, SitlError):
+                if attempt == 2:
+                    raise
                 continue
             procs.append(v)
+            attach(request.node, v)
             if wait and client:
                 try:
                     v.wait_ready()

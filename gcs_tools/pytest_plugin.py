@@ -1,0 +1,462 @@
+"""pytest plugin `fosmc` (installed with the package): simulated vehicles for your own tests.
+
+    def test_takeoff(sitl):
+        v = sitl(params={"MIS_TAKEOFF_ALT": 3.0}, state="hovering")
+        north, east, down = v.link.position_ned()      # v.link: a connected GroundLink
+        assert abs(-down - 3.0) < 0.3
+
+`sitl(...)` starts a `python -m vehicle` process and returns it ready (a `Sitl`); `sitl_vehicle`
+is one ready vehicle with the command-line defaults (`--sitl-speedup`, `--sitl-alpha`,
+`--sitl-personality`, `--sitl-keep-logs DIR`). Every vehicle a test started is stopped when the
+test ends, whether it passed, failed or was interrupted; a failed test's report names the
+vehicle's .tlog and onboard log.
+
+Ports: each vehicle is a PX4-style instance N (ports 18570+N, 14580+N, 14540+N). N is taken
+only when all three ports can be bound now (so a vehicle you left running is avoided) and after
+this process holds a lock file for each port (so parallel pytest processes, pytest-xdist
+workers included, never pick the same one).
+"""
+from __future__ import annotations
+
+import atexit
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from .link import GroundError, GroundLink, PX4_MODES, instance_ports_free, mavlink
+
+__all__ = ["Sitl", "SitlError", "Reservation", "reserve_instance", "check_personality",
+           "launch", "attach", "PERSONALITIES", "STATES"]
+
+PERSONALITIES = ("px4",)
+# Named so that asking for them says why they are refused, rather than "unknown".
+_NOT_YET = {"ardupilot": "the ArduPilot personality (issue 12 section 2) is not available yet"}
+STATES = ("landed", "hovering")
+
+# Instance numbers handed out: sysid 12..200. Instance 10 is left out on purpose: its client
+# port is 14550, where every vehicle's GCS link sends by default (QGC's port).
+INSTANCES = range(11, 200)
+
+# Wall-clock safety limits; the conditions themselves are about the vehicle's own clock.
+READY_WALL_S = 180.0        # the first start after a change to the science compiles for 10-20 s
+HOVER_SIM_S = 60.0          # simulated seconds from the takeoff command to a steady hover
+HOVER_WALL_S = 300.0
+HOVER_TOL_M = 0.1           # |altitude - MIS_TAKEOFF_ALT| (m) and |vz| (m/s) for "holding"
+
+_LOCK_DIR = Path(tempfile.gettempdir()) / "fosmc-sitl-ports"
+
+
+class SitlError(RuntimeError):
+    """A simulated vehicle could not be started or brought to the state asked for."""
+
+
+def check_personality(name: str) -> str:
+    """`name` if the vehicle can take that personality, else ValueError saying what can."""
+    if name in PERSONALITIES:
+        return name
+    if name in _NOT_YET:
+        raise ValueError(f"personality {name!r}: {_NOT_YET[name]}; "
+                         f"available: {', '.join(PERSONALITIES)}")
+    raise ValueError(f"personality {name!r} unknown; available: {', '.join(PERSONALITIES)}")
+
+
+# --- ports ------------------------------------------------------------------------------
+
+def instance_ports(instance: int) -> tuple[int, int, int]:
+    """The three loopback UDP ports of instance N: GCS bind, API bind, API client."""
+    return 18570 + instance, 14580 + instance, 14540 + instance
+
+
+class Reservation:
+    """Lock files on the three ports of one instance, held until release() (or process exit:
+    the kernel drops flock locks with the process, so a crashed run leaves nothing held)."""
+
+    def __init__(self, instance: int, files: list):
+        self.instance = instance
+        self._files = files
+
+    def release(self) -> None:
+        for f in self._files:
+            f.close()
+        self._files = []
+
+
+def _lock_port(port: int):
+    """An open, exclusively flock-ed file for `port`, or None if another process holds it."""
+    try:
+        import fcntl
+    except ImportError:         # no flock (Windows): the bind probe alone decides
+        return open(os.devnull, "rb")
+    _LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    try:
+        f = open(_LOCK_DIR / f"udp-{port}.lock", "a+b")
+    except OSError:             # e.g. another user's lock file: treat the port as taken
+        return None
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        return None
+    return f
+
+
+def reserve_instance(candidates=None) -> Reservation:
+    """Reserve an instance N (from `candidates`, default 11..199, tried in an order of this
+    process's own) whose three ports no pytest process holds and that can be bound now.
+
+    Instances overlap (14580+N is 14540+(N+40)), so locks are per port, not per instance."""
+    order = list(INSTANCES if candidates is None else candidates)
+    random.Random(os.getpid() ^ time.monotonic_ns()).shuffle(order)
+    for n in order:
+        files = []
+        for port in instance_ports(n):
+            f = _lock_port(port)
+            if f is None:
+                break
+            files.append(f)
+        res = Reservation(n, files)
+        if len(files) == 3 and instance_ports_free(n):
+            return res
+        res.release()
+    raise SitlError(f"no free vehicle instance among {len(order)} candidates "
+                    f"(ports 18570+N, 14580+N, 14540+N all in use or locked)")
+
+
+# --- one vehicle process ----------------------------------------------------------------
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the parent dies (Linux), so even a SIGKILLed
+    pytest leaves no vehicle behind. Its own session keeps a terminal's Ctrl-C for pytest,
+    which then stops the vehicle itself (with its logs packed)."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+_live: list["Sitl"] = []
+
+
+@atexit.register
+def _stop_all() -> None:
+    for v in list(_live):
+        v.stop()
+
+
+class Sitl:
+    """One simulated vehicle process on loopback, PX4-style instance `instance`.
+
+    Connect your own client to `pymavlink_url`, `mavsdk_url` or `mavproxy_master` (its API
+    link, as for PX4 SITL); `link` is a GroundLink of the plugin's own on the vehicle's GCS
+    link, so it never competes with yours for the API port.
+    """
+
+    def __init__(self, *, speedup: float | str = 10, alpha: float | None = None,
+                 params: dict[str, float] | None = None, personality: str = "px4",
+                 log_dir: str | Path | None = None, args: tuple[str, ...] = (),
+                 console: str | Path | None = None, reservation: Reservation | None = None):
+        check_personality(personality)
+        self.personality = personality
+        self.speedup = str(speedup)
+        self.alpha = alpha
+        self.params = {}
+        for name, value in (params or {}).items():
+            try:
+                self.params[str(name)] = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"params[{name!r}] = {value!r}: expected a number") from None
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        self.args = tuple(str(a) for a in args)
+        self._reservation = reservation or reserve_instance()
+        self.instance = self._reservation.instance
+        self.sysid = 1 + self.instance
+        self.gcs_port, self.api_port, self.client_port = instance_ports(self.instance)
+        self.console = Path(console) if console is not None else None
+        self.proc: subprocess.Popen | None = None
+        self._link: GroundLink | None = None
+        self._out = None
+
+    # --- addresses a user's own client takes ---
+    @property
+    def pymavlink_url(self) -> str:
+        return f"udpin:127.0.0.1:{self.client_port}"
+
+    @property
+    def mavproxy_master(self) -> str:
+        return f"udpin:127.0.0.1:{self.client_port}"
+
+    @property
+    def mavsdk_url(self) -> str:
+        return f"udpin://0.0.0.0:{self.client_port}"
+
+    def command_line(self) -> list[str]:
+        cmd = [sys.executable, "-m", "vehicle", "--instance", str(self.instance),
+               "--speedup", self.speedup, "--gcs-remote", "off"]
+        if self.alpha is not None:
+            cmd += ["--alpha", str(self.alpha)]
+        for name, value in self.params.items():
+            cmd += ["--param", f"{name}={value!r}"]
+        if self.log_dir is not None:
+            cmd += ["--log-dir", str(self.log_dir)]
+        return cmd + list(self.args)
+
+    def start(self) -> "Sitl":
+        """Spawn the process (not yet ready: see wait_ready)."""
+        if self.console is not None:
+            self.console.parent.mkdir(parents=True, exist_ok=True)
+            self._out = open(self.console, "wb")
+        self.started = time.monotonic()
+        self.proc = subprocess.Popen(
+            self.command_line(), stdout=self._out or subprocess.DEVNULL,
+            stderr=subprocess.STDOUT, start_new_session=True,
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        _live.append(self)
+        return self
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def console_text(self, tail: int = 4000) -> str:
+        if self.console is None or not self.console.exists():
+            return ""
+        if self._out is not None and not self._out.closed:
+            self._out.flush()
+        return self.console.read_text(errors="replace")[-tail:]
+
+    def wait_ready(self, recv=None, wall: float = READY_WALL_S):
+        """Return the vehicle's first HEARTBEAT whose system_status is past MAV_STATE_BOOT (its
+        flying loop runs). `recv(timeout)` gives the next message from a client of the caller
+        (default: this vehicle's `link`). Wall-bounded: nothing simulated runs before this."""
+        if recv is None:
+            recv = self.link.poll
+        deadline = time.monotonic() + wall
+        while time.monotonic() < deadline:
+            m = recv(0.5)
+            if m is not None and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == self.sysid \
+                    and m.system_status != mavlink.MAV_STATE_BOOT:
+                return m
+            if not self.alive():
+                break
+        what = "exited" if not self.alive() else f"not ready after {wall:.0f} s"
+        raise SitlError(f"vehicle instance {self.instance} {what}; console:\n{self.console_text()}")
+
+    @property
+    def link(self) -> GroundLink:
+        """A GroundLink (sysid 255, heartbeating) on this vehicle's GCS link, opened on first use."""
+        if self._link is None:
+            self._link = GroundLink.connect(f"udpout:127.0.0.1:{self.gcs_port}")
+            # Answer to this vehicle only, even before its first heartbeat arrives.
+            self._link.target = (self.sysid, 1)
+            self._link.conn.target_system, self._link.conn.target_component = self._link.target
+        return self._link
+
+    # --- states ---
+    def hover(self, sim_timeout: float = HOVER_SIM_S, wall: float = HOVER_WALL_S) -> None:
+        """Arm, take off to MIS_TAKEOFF_ALT and return once the vehicle holds there (LOITER,
+        altitude within HOVER_TOL_M, vertical speed below HOVER_TOL_M per s), by its telemetry."""
+        gl = self.link
+        gl.wait_health(timeout=wall)
+        alt = self.params.get("MIS_TAKEOFF_ALT")
+        if alt is None:
+            alt = gl.param_get("MIS_TAKEOFF_ALT", timeout=10.0)
+        gl.arm()
+        gl.takeoff()
+        loiter = PX4_MODES["LOITER"]
+
+        def holding() -> bool:
+            hb, pos = gl.msg("HEARTBEAT"), gl.msg("LOCAL_POSITION_NED")
+            return (hb is not None and pos is not None and gl.armed
+                    and ((hb.custom_mode >> 16) & 0xFF, hb.custom_mode >> 24) == loiter
+                    and abs(-pos.z - alt) < HOVER_TOL_M and abs(pos.vz) < HOVER_TOL_M)
+
+        try:
+            gl.wait(holding, wall, f"a hover at {alt} m (LOITER, armed)", sim_timeout=sim_timeout)
+        except GroundError as exc:
+            pos = gl.position_ned()
+            raise SitlError(f"vehicle instance {self.instance}: {exc}; mode {gl.mode}, "
+                            f"position NED {pos}") from None
+
+    # --- logs ---
+    def log_files(self) -> dict[str, Path]:
+        """Where this vehicle's logs are: tlog, onboard (.npz, complete once stopped), events,
+        console. Only those that exist or will exist are given."""
+        files: dict[str, Path] = {}
+        if self.log_dir is not None:
+            tlogs = sorted(self.log_dir.glob(f"*_i{self.instance}*.tlog"))
+            if tlogs:
+                stem = tlogs[-1].with_suffix("")
+                files["tlog"] = tlogs[-1]
+                files["onboard"] = stem.with_suffix(".npz")
+                files["events"] = stem.with_suffix(".log")
+        if self.console is not None:
+            files["console"] = self.console
+        return files
+
+    def stop(self, grace: float = 10.0) -> None:
+        """SIGTERM the vehicle's process group (the vehicle packs its logs), SIGKILL after
+        `grace` s; close the link and free the ports. Safe to call more than once."""
+        if self._link is not None:
+            self._link.close()
+            self._link = None
+        if self.proc is not None:
+            _signal_group(self.proc, signal.SIGTERM)
+            try:
+                self.proc.wait(grace)
+            except subprocess.TimeoutExpired:
+                _signal_group(self.proc, signal.SIGKILL)
+                self.proc.wait(5)
+        if self._out is not None:
+            self._out.close()
+        self._reservation.release()
+        if self in _live:
+            _live.remove(self)
+
+    def __repr__(self) -> str:
+        return f"<Sitl instance {self.instance} sysid {self.sysid} {self.pymavlink_url}>"
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)        # its own session: the group id is its pid
+    except (ProcessLookupError, PermissionError):
+        pass
+    except AttributeError:              # no process groups (Windows)
+        if proc.poll() is None:
+            proc.terminate() if sig == signal.SIGTERM else proc.kill()
+
+
+def launch(*, state: str = "landed", attempts: int = 3, **kw) -> Sitl:
+    """Start a vehicle and bring it to `state`; see Sitl for the keywords. Retries on other
+    ports if another program bound the probed ones between the probe and the vehicle's bind."""
+    if state not in STATES:
+        raise ValueError(f"state {state!r}: expected one of {', '.join(STATES)}")
+    check_personality(kw.get("personality", "px4"))
+    for attempt in range(attempts):
+        v = Sitl(**kw).start()
+        try:
+            v.wait_ready()
+            if state == "hovering":
+                v.hover()
+            return v
+        except BaseException as exc:
+            lost_port = isinstance(exc, SitlError) and not v.alive() and \
+                "cannot bind" in v.console_text()
+            v.stop()
+            if not lost_port or attempt == attempts - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
+# --- pytest hooks and fixtures ----------------------------------------------------------
+
+def pytest_addoption(parser) -> None:
+    g = parser.getgroup("fosmc", "fosmc-sitl simulated vehicles (fixtures sitl, sitl_vehicle)")
+    g.addoption("--sitl-speedup", default="10", metavar="X|max",
+                help="simulated seconds per wall second of every vehicle (default 10)")
+    g.addoption("--sitl-alpha", type=float, default=None,
+                help="fractional order of the vehicles' plant and controller (vehicle default 0.6)")
+    g.addoption("--sitl-personality", default="px4",
+                help="autopilot the vehicles act as: px4 (ardupilot is not available yet)")
+    g.addoption("--sitl-keep-logs", default=None, metavar="DIR",
+                help="write every vehicle's .tlog, onboard log and console to DIR/<test>/ "
+                     "(default: the test's tmp_path)")
+
+
+def pytest_configure(config) -> None:
+    try:
+        check_personality(config.getoption("sitl_personality"))
+    except ValueError as exc:
+        raise pytest.UsageError(f"--sitl-personality: {exc}") from None
+    alpha = config.getoption("sitl_alpha")
+    if alpha is not None and not 0.0 < alpha <= 1.0:
+        raise pytest.UsageError(f"--sitl-alpha {alpha}: expected 0 < alpha <= 1")
+    speedup = config.getoption("sitl_speedup")
+    try:
+        ok = speedup == "max" or float(speedup) > 0
+    except ValueError:
+        ok = False
+    if not ok:
+        raise pytest.UsageError(f"--sitl-speedup {speedup!r}: expected a number > 0 or 'max'")
+
+
+_VEHICLES = pytest.StashKey[list]()
+
+
+def attach(node, vehicle: Sitl) -> None:
+    """Name `vehicle`'s logs in the report of test `node` (a pytest item) if it fails."""
+    node.stash.setdefault(_VEHICLES, []).append(vehicle)
+
+
+def _test_dir(request, tmp_path: Path) -> Path:
+    keep = request.config.getoption("sitl_keep_logs")
+    if keep is None:
+        return tmp_path
+    name = re.sub(r"[^\w.-]+", "_", request.node.nodeid).strip("_")[:150]
+    return Path(keep).resolve() / name
+
+
+@pytest.fixture
+def sitl(request, tmp_path):
+    """Factory of started vehicles: `sitl(speedup=10, params={...}, personality="px4",
+    state="landed", log_dir=None, alpha=None, args=())` returns a ready `Sitl`. Defaults come
+    from --sitl-speedup / --sitl-alpha / --sitl-personality; logs go to log_dir, else to
+    --sitl-keep-logs DIR/<test>/sitl-K, else tmp_path/sitl-K. All are stopped after the test."""
+    cfg = request.config
+    vehicles: list[Sitl] = []
+    base = _test_dir(request, tmp_path)
+
+    def start(speedup=None, params=None, personality=None, state="landed", log_dir=None,
+              alpha=None, args=()):
+        k = len(vehicles)
+        log_dir = Path(log_dir) if log_dir is not None else base / f"sitl-{k}"
+        v = launch(speedup=cfg.getoption("sitl_speedup") if speedup is None else speedup,
+                   alpha=cfg.getoption("sitl_alpha") if alpha is None else alpha,
+                   params=params, state=state, log_dir=log_dir, args=args,
+                   personality=cfg.getoption("sitl_personality") if personality is None
+                   else personality,
+                   console=log_dir / "console.txt")
+        vehicles.append(v)
+        attach(request.node, v)
+        return v
+
+    try:
+        yield start
+    finally:
+        for v in vehicles:
+            v.stop()
+
+
+@pytest.fixture
+def sitl_vehicle(sitl) -> Sitl:
+    """One ready vehicle on the ground, with the --sitl-* options' defaults."""
+    return sitl()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    vehicles = item.stash.get(_VEHICLES, None)
+    if not vehicles or not report.failed:
+        return
+    lines = []
+    for v in vehicles:
+        lines.append(f"vehicle instance {v.instance} (sysid {v.sysid}, {v.pymavlink_url}):")
+        files = v.log_files()
+        if "tlog" not in files:
+            lines.append(f"  no .tlog in {v.log_dir}")
+        for what, path in files.items():
+            note = "" if path.exists() else "  (written when the vehicle stops)"
+            lines.append(f"  {what:8s} {path}{note}")
+            # junitxml reads the report's copy of the item's properties
+            report.user_properties.append((f"sitl-{v.instance}-{what}", str(path)))
+    report.sections.append(("fosmc-sitl logs", "\n".join(lines)))

@@ -1,0 +1,206 @@
+"""The pytest plugin `fosmc` as a user's suite meets it: generated test files run by pytester in
+a fresh pytest process (the plugin loaded from its pytest11 entry point, as after pip install),
+plus the fixture and the port reservation used directly."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from gcs_tools.pytest_plugin import Reservation, SitlError, reserve_instance
+
+mavlink = mavutil.mavlink
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is dead for our purpose
+    stat = Path(f"/proc/{pid}/stat")
+    return not (stat.exists() and stat.read_text().split(") ", 1)[1].startswith("Z"))
+
+
+@pytest.mark.slow
+def test_hovering_vehicle_holds_takeoff_altitude(pytester):
+    pytester.makepyfile("""
+        import json
+        from pymavlink import mavutil
+
+        def test_hover(sitl):
+            v = sitl(params={"MIS_TAKEOFF_ALT": 3.0}, state="hovering")
+            north, east, down = v.link.position_ned()
+            pos = v.link.msg("LOCAL_POSITION_NED")
+            # a user's own client on the advertised URL sees this vehicle
+            mav = mavutil.mavlink_connection(v.pymavlink_url)
+            hb = mav.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+            mav.close()
+            json.dump({"alt": -down, "vz": pos.vz, "armed": v.link.armed, "mode": v.link.mode,
+                       "landed_state": v.link.landed_state, "sysid": v.sysid,
+                       "hb_sysid": hb.get_srcSystem(), "url": v.pymavlink_url,
+                       "mavsdk": v.mavsdk_url, "instance": v.instance}, open("out.json", "w"))
+    """)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=1)
+    out = json.loads((pytester.path / "out.json").read_text())
+    assert abs(out["alt"] - 3.0) < 0.1
+    assert abs(out["vz"]) < 0.1
+    assert out["armed"] and out["mode"] == "LOITER"
+    assert out["landed_state"] == mavlink.MAV_LANDED_STATE_IN_AIR
+    assert out["hb_sysid"] == out["sysid"] == 1 + out["instance"]
+    assert out["url"] == f"udpin:127.0.0.1:{14540 + out['instance']}"
+    assert out["mavsdk"] == f"udpin://0.0.0.0:{14540 + out['instance']}"
+
+
+@pytest.mark.slow
+def test_failed_test_report_names_its_logs_and_the_vehicle_is_stopped(pytester):
+    pytester.makepyfile("""
+        def test_fails(sitl_vehicle):
+            open("pid.txt", "w").write(str(sitl_vehicle.proc.pid))
+            assert sitl_vehicle.link.armed, "the mission script forgot to arm"
+    """)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(failed=1)
+    text = result.stdout.str()
+    assert "fosmc-sitl logs" in text
+    tlog = Path(re.search(r"^\s+tlog\s+(\S+)", text, re.M).group(1))
+    onboard = Path(re.search(r"^\s+onboard\s+(\S+)", text, re.M).group(1))
+    assert tlog.suffix == ".tlog" and tlog.stat().st_size > 0
+    # complete after the stop: the vehicle was stopped gracefully and packed its log
+    assert len(np.load(onboard)["time_boot"]) > 0
+    assert not _alive(int((pytester.path / "pid.txt").read_text()))
+
+
+@pytest.mark.slow
+def test_options_reach_the_vehicle_and_keep_logs(pytester, tmp_path):
+    keep = tmp_path / "kept"
+    pytester.makepyfile("""
+        import json
+        def test_options(sitl_vehicle):
+            v = sitl_vehicle
+            cmd = open(f"/proc/{v.proc.pid}/cmdline").read().split("\\0")
+            json.dump({"alpha": v.link.param_get("FOS_ALPHA"),
+                       "speedup": cmd[cmd.index("--speedup") + 1],
+                       "log_dir": str(v.log_dir)}, open("out.json", "w"))
+    """)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--sitl-speedup", "7",
+                                           "--sitl-alpha", "0.8", "--sitl-keep-logs", str(keep))
+    result.assert_outcomes(passed=1)
+    out = json.loads((pytester.path / "out.json").read_text())
+    assert out["alpha"] == pytest.approx(0.8, abs=1e-6)
+    assert out["speedup"] == "7"
+    assert Path(out["log_dir"]).is_relative_to(keep)
+    assert len(list(keep.rglob("*.tlog"))) == 1 and len(list(keep.rglob("*.npz"))) == 1
+
+
+def test_ardupilot_personality_is_refused_with_one_clear_error(pytester):
+    pytester.makepyfile("def test_nothing(): pass")
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider",
+                                           "--sitl-personality", "ardupilot")
+    assert result.ret == pytest.ExitCode.USAGE_ERROR
+    result.stderr.fnmatch_lines(["*--sitl-personality: personality 'ardupilot':*not available "
+                                 "yet*available: px4*"])
+
+
+def test_ardupilot_personality_in_the_call_is_refused_before_starting(sitl):
+    with pytest.raises(ValueError, match="'ardupilot'.*not available yet.*available: px4"):
+        sitl(personality="ardupilot")
+
+
+@pytest.mark.slow
+def test_two_vehicles_in_one_test_get_their_own_ports_and_sysids(sitl):
+    a, b = sitl(), sitl()
+    assert a.instance != b.instance
+    for v in (a, b):
+        mav = mavutil.mavlink_connection(v.pymavlink_url)
+        try:
+            hb = mav.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+        finally:
+            mav.close()
+        assert hb is not None and hb.get_srcSystem() == v.sysid == 1 + v.instance
+
+
+def test_an_instance_with_a_port_in_use_is_skipped():
+    # a vehicle left running holds its API bind port 14580+N: bind that port here
+    held = reserve_instance()
+    n = held.instance
+    held.release()
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 14580 + n))
+    try:
+        with pytest.raises(SitlError, match="no free vehicle instance"):
+            reserve_instance([n])
+    finally:
+        s.close()
+    r = reserve_instance([n])
+    assert r.instance == n
+    r.release()
+
+
+def test_a_reservation_is_seen_by_another_process():
+    r: Reservation = reserve_instance()
+    other = reserve_instance()
+    other.release()     # free, and known to be bindable: the child may take it
+    try:
+        code = ("from gcs_tools.pytest_plugin import reserve_instance\n"
+                f"print(reserve_instance([{r.instance}, {other.instance}]).instance)")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             timeout=60, check=True).stdout
+        assert int(out) == other.instance
+    finally:
+        r.release()
+
+
+@pytest.mark.slow
+def test_xdist_workers_take_distinct_instances(pytester):
+    pytester.makepyfile("""
+        import os, pytest
+        @pytest.mark.parametrize("k", [0, 1])
+        def test_one(sitl_vehicle, k):
+            open(f"inst-{k}.txt", "w").write(
+                f"{sitl_vehicle.instance} {os.environ['PYTEST_XDIST_WORKER']}")
+    """)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-n", "2")
+    result.assert_outcomes(passed=2)
+    (i0, w0), (i1, w1) = [(pytester.path / f"inst-{k}.txt").read_text().split() for k in (0, 1)]
+    assert w0 != w1 and i0 != i1
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_vehicle_with_its_logs(pytester):
+    pytester.makepyfile("""
+        import time
+        def test_waits(sitl_vehicle):
+            open("pid.txt", "w").write(str(sitl_vehicle.proc.pid))
+            time.sleep(120)
+    """)
+    proc = subprocess.Popen([sys.executable, "-m", "pytest", "-p", "no:cacheprovider",
+                             f"--basetemp={pytester.path / 'tmp'}"], cwd=pytester.path,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    pid_file = pytester.path / "pid.txt"
+    try:
+        deadline = time.monotonic() + 180
+        while not pid_file.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert pid_file.exists(), proc.communicate(timeout=30)[0]
+        time.sleep(0.3)     # the pid is written; let the test reach its sleep
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=60)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "KeyboardInterrupt" in out
+    assert not _alive(int(pid_file.read_text()))
+    assert len(list((pytester.path / "tmp").rglob("*.npz"))) == 1, out

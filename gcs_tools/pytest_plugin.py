@@ -31,6 +31,8 @@ from pathlib import Path
 
 import pytest
 
+from pymavlink import mavutil
+
 from .link import GroundError, GroundLink, PX4_MODES, instance_ports_free, mavlink
 
 __all__ = ["Sitl", "SitlError", "Reservation", "reserve_instance", "check_personality",
@@ -183,6 +185,7 @@ class Sitl:
         self.console = Path(console) if console is not None else None
         self.proc: subprocess.Popen | None = None
         self._link: GroundLink | None = None
+        self._listener = None
         self._out = None
 
     # --- addresses a user's own client takes ---
@@ -209,8 +212,11 @@ class Sitl:
             cmd += ["--log-dir", str(self.log_dir)]
         return cmd + list(self.args)
 
-    def start(self) -> "Sitl":
-        """Spawn the process (not yet ready: see wait_ready)."""
+    def start(self, listen: bool = False) -> "Sitl":
+        """Spawn the process (not yet ready: see wait_ready). listen: first bind a listener on
+        the API client port for wait_ready, so the vehicle's first heartbeats are not lost."""
+        if listen:
+            self._listener = mavutil.mavlink_connection(self.pymavlink_url)
         if self.console is not None:
             self.console.parent.mkdir(parents=True, exist_ok=True)
             self._out = open(self.console, "wb")
@@ -234,15 +240,30 @@ class Sitl:
 
     def wait_ready(self, recv=None, wall: float = READY_WALL_S):
         """Return the vehicle's first HEARTBEAT whose system_status is past MAV_STATE_BOOT (its
-        flying loop runs). `recv(timeout)` gives the next message from a client of the caller
-        (default: this vehicle's `link`). Wall-bounded: nothing simulated runs before this."""
-        if recv is None:
-            recv = self.link.poll
+        flying loop runs). `recv(timeout)` gives the next message from a client of the caller;
+        by default the listener of start(listen=True), closed afterwards to leave the API port
+        to the user, and then `link` is connected. Wall-bounded: nothing simulated runs yet."""
+        own = recv is None
+        if own:
+            if self._listener is None:
+                raise SitlError("wait_ready() without recv needs start(listen=True)")
+            recv = lambda t: self._listener.recv_match(type="HEARTBEAT", blocking=True, timeout=t)
+        try:
+            hb = self._wait_heartbeat(recv, wall, lambda m: m.system_status != mavlink.MAV_STATE_BOOT)
+        finally:
+            if own:
+                self._listener.close()
+                self._listener = None
+        if own:     # the GCS link answers once our first heartbeat reached it
+            self._wait_heartbeat(self.link.poll, 10.0, lambda m: True)
+        return hb
+
+    def _wait_heartbeat(self, recv, wall: float, ok):
         deadline = time.monotonic() + wall
         while time.monotonic() < deadline:
             m = recv(0.5)
             if m is not None and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == self.sysid \
-                    and m.system_status != mavlink.MAV_STATE_BOOT:
+                    and ok(m):
                 return m
             if not self.alive():
                 break
@@ -304,9 +325,10 @@ class Sitl:
     def stop(self, grace: float = 10.0) -> None:
         """SIGTERM the vehicle's process group (the vehicle packs its logs), SIGKILL after
         `grace` s; close the link and free the ports. Safe to call more than once."""
-        if self._link is not None:
-            self._link.close()
-            self._link = None
+        for conn in (self._link, self._listener):
+            if conn is not None:
+                conn.close()
+        self._link = self._listener = None
         if self.proc is not None:
             _signal_group(self.proc, signal.SIGTERM)
             try:
@@ -341,15 +363,18 @@ def launch(*, state: str = "landed", attempts: int = 3, **kw) -> Sitl:
         raise ValueError(f"state {state!r}: expected one of {', '.join(STATES)}")
     check_personality(kw.get("personality", "px4"))
     for attempt in range(attempts):
-        v = Sitl(**kw).start()
+        v = Sitl(**kw)
         try:
+            v.start(listen=True)
             v.wait_ready()
             if state == "hovering":
                 v.hover()
             return v
         except BaseException as exc:
-            lost_port = isinstance(exc, SitlError) and not v.alive() and \
-                "cannot bind" in v.console_text()
+            # our listener's bind failed, or the vehicle's (it exits saying "cannot bind")
+            lost_port = isinstance(exc, OSError) or (isinstance(exc, SitlError) and
+                                                     not v.alive() and
+                                                     "cannot bind" in v.console_text())
             v.stop()
             if not lost_port or attempt == attempts - 1:
                 raise

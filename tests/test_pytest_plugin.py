@@ -204,3 +204,13 @@ def test_ctrl_c_stops_the_vehicle_with_its_logs(pytester):
     assert "KeyboardInterrupt" in out
     assert not _alive(int(pid_file.read_text()))
     assert len(list((pytester.path / "tmp").rglob("*.npz"))) == 1, out
+
+
+@pytest.mark.slow
+def test_readme_ci_example_passes_as_written(pytester):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## Test your mission script in CI", 1)[1]
+    example = section.split("```python\n", 1)[1].split("```", 1)[0]
+    pytester.makepyfile(test_my_mission=example)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2)

@@ -134,15 +134,25 @@ def reserve_instance(candidates=None) -> Reservation:
 
 # --- one vehicle process ----------------------------------------------------------------
 
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the parent dies (Linux), so even a SIGKILLed
-    pytest leaves no vehicle behind. Its own session keeps a terminal's Ctrl-C for pytest,
-    which then stops the vehicle itself (with its logs packed)."""
+def _parent_death_signal():
+    """prctl, looked up once here: the child between fork and exec must not load libraries."""
+    if not sys.platform.startswith("linux"):
+        return None
     try:
         import ctypes
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+        return ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
-        pass
+        return None
+
+
+_PRCTL = _parent_death_signal()
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the parent dies (Linux PR_SET_PDEATHSIG), so even
+    a SIGKILLed pytest leaves no vehicle behind. The child's own session keeps a terminal's
+    Ctrl-C for pytest, which then stops the vehicle itself (with its logs packed)."""
+    _PRCTL(1, int(signal.SIGTERM))
 
 
 _live: list["Sitl"] = []
@@ -224,7 +234,7 @@ class Sitl:
         self.proc = subprocess.Popen(
             self.command_line(), stdout=self._out or subprocess.DEVNULL,
             stderr=subprocess.STDOUT, start_new_session=True,
-            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+            preexec_fn=_die_with_parent if _PRCTL is not None else None)
         _live.append(self)
         return self
 

@@ -214,3 +214,21 @@ def test_readme_ci_example_passes_as_written(pytester):
     pytester.makepyfile(test_my_mission=example)
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
     result.assert_outcomes(passed=2)
+
+
+@pytest.mark.slow
+def test_a_killed_test_process_leaves_no_vehicle_behind():
+    code = ("import os, signal\n"
+            "from gcs_tools.pytest_plugin import launch\n"
+            "print(launch().proc.pid, flush=True)\n"
+            "os.kill(os.getpid(), signal.SIGKILL)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=240).stdout
+    pid = int(out)
+    deadline = time.monotonic() + 30     # it was sent SIGTERM: let it pack its logs
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    alive = _alive(pid)
+    if alive:
+        os.kill(pid, signal.SIGKILL)
+    assert not alive

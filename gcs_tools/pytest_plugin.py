@@ -212,6 +212,7 @@ class Sitl:
         return f"udpin://0.0.0.0:{self.client_port}"
 
     def command_line(self) -> list[str]:
+        # personality: px4 is the vehicle's only identity so far, so it adds no option yet
         cmd = [sys.executable, "-m", "vehicle", "--instance", str(self.instance),
                "--speedup", self.speedup, "--gcs-remote", "off"]
         if self.alpha is not None:

@@ -110,6 +110,11 @@ def start_vehicle(request, tmp_path):
 class Client:
     """A pymavlink ground station on a vehicle's API link, keeping the vehicle's sim clock.
 
+    Kept beside GroundLink on purpose: it heartbeats only when told (the data-link-loss tests
+    need a silent client) and sends each COMMAND_LONG once, returning the raw ACK (the command
+    tests check exactly what the vehicle answered to one request); GroundLink retries as MAVSDK
+    does and heartbeats by itself. New tests that only need to fly use the plugin's `sitl`.
+
     `t` is the vehicle's simulated time (s) from the newest time_boot_ms seen; every wait is
     bounded in wall seconds only as a safety net, the conditions are about simulated time.
     """

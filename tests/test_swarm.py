@@ -1,7 +1,6 @@
 """`fosmc-sitl --count N`: N vehicles in one process on one clock, each with its own links,
 sysid, home, commander and logs; one bad vehicle never stops the others."""
 import math
-import os
 import random
 import socket
 import subprocess
@@ -14,9 +13,9 @@ from pymavlink import mavutil
 
 from conftest import ROOT, poll
 from gcs_tools.demo import stop_process
-from gcs_tools.link import instance_ports_free
+from gcs_tools.pytest_plugin import Reservation, reserve_instances
 from vehicle.frames import LocalTangentPlane
-from vehicle.ports import (DISTINCT_SYSIDS, GCS_REMOTE_PORT, MAX_INSTANCE, instance_ports,
+from vehicle.ports import (GCS_REMOTE_PORT, MAX_INSTANCE, instance_ports,
                            sysid_of)
 from vehicle.swarm import spread_homes
 
@@ -51,15 +50,10 @@ def test_homes_spread_east_on_a_line_or_row_by_row_on_a_grid():
         spread_homes(HOME, 2, float("nan"))
 
 
-def _free_block(count: int) -> int:
-    """A first instance i0 >= 10 such that instances i0..i0+count-1 all have free ports (and
-    distinct sysids, so all of them have a GCS link)."""
-    rng = random.Random(os.getpid() ^ time.monotonic_ns())
-    for _ in range(200):
-        i0 = rng.randrange(10, DISTINCT_SYSIDS - count)
-        if all(instance_ports_free(i0 + k) for k in range(count)):
-            return i0
-    raise RuntimeError(f"no block of {count} free instances")
+def _free_block(count: int) -> Reservation:
+    """Instances i0..i0+count-1 (i0 >= 10, distinct sysids so each has a GCS link) with free
+    ports, locked against other test processes until released."""
+    return reserve_instances(count)
 
 
 class Swarm:
@@ -69,7 +63,8 @@ class Swarm:
         self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.gcs.bind(("127.0.0.1", 0))
         self.gcs.settimeout(0.2)
-        self.i0 = _free_block(count)
+        self.reservation = _free_block(count)
+        self.i0 = self.reservation.instance
         self.count = count
         self.log = open(tmp_path / "swarm.log", "wb")
         self.proc = subprocess.Popen(
@@ -85,6 +80,7 @@ class Swarm:
         stop_process(self.proc)
         self.log.close()
         self.gcs.close()
+        self.reservation.release()
 
 
 @pytest.fixture
@@ -331,7 +327,8 @@ def test_a_vehicle_whose_tick_raises_is_taken_out_and_the_others_fly_on(tmp_path
     from vehicle.app import VehicleOptions
     from vehicle.swarm import Swarm as InProcessSwarm
 
-    i0 = _free_block(3)
+    block = _free_block(3)
+    i0 = block.instance
     sw = InProcessSwarm(VehicleOptions(instance=i0, speedup=None, duration=2.0, gcs_remote=None,
                                        api_remote_off=True), 3)
     bad = sw.vehicles[1]
@@ -340,7 +337,10 @@ def test_a_vehicle_whose_tick_raises_is_taken_out_and_the_others_fly_on(tmp_path
         raise RuntimeError("injected")
 
     bad.publish = broken
-    sw.run()
+    try:
+        sw.run()
+    finally:
+        block.release()
     assert sw.failed == [(i0 + 1, "RuntimeError('injected')")]
     assert sw.clock.t == pytest.approx(2.0)
     assert [v.opts.instance for v in sw.vehicles] == [i0, i0 + 2]

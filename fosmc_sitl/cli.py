@@ -2,8 +2,10 @@
 
     fosmc-sim hover|spiral [--controller fosmc|twisting] [--surface corrected|printed]
               [--alpha A] [--duration T] [--dt H] [--late-from T0] [--plot FILE.png]
-              [--json] [--compare]
+              [--json] [--compare] [--param NAME=VALUE ...] [--params FILE]
     fosmc-sim demo [--plot FILE.png]   # spiral at alpha = 0.6, FO-SMC vs twisting, one figure
+    fosmc-sim sweep SPEC.yaml --out DIR   # robustness sweep on Dask (fosmc-sim sweep --help)
+    fosmc-sim tune SPEC.yaml --out DIR    # gain tuning with Optuna on Dask (tune --help)
 
 The exit code is 0 when the run ended OK, 1 when it diverged or reached its horizon, 2 on a
 usage error. --json prints one object (schema in the issue, documented in main's help).
@@ -17,16 +19,28 @@ import sys
 
 from .controllers import CONTROLLERS, SURFACES
 from .metrics import AXES, INPUTS
-from .scenarios import DEFAULT_DURATION, SCENARIOS, run_scenario
+from .parameters import parse_params_text
+from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, run_scenario, \
+    scenario_defaults
 
-__all__ = ["main", "metrics_table", "result_json"]
+__all__ = ["main", "metrics_table", "result_json", "read_params_file"]
 
 _JSON_DOC = """--json prints {"scenario", "controller", "surface", "alpha", "dt", "duration",
 "late_from", "exit_status", "metrics": {AXIS: {"rmse", "iae", "itae", "max_error",
-"settling_time"}}, "inputs": {INPUT: {"tv", "energy", "hf_share"}}, "final": {AXIS: value}}
-with AXIS in x, y, z, phi, theta, psi (m, rad) and INPUT in u_mu, u_phi, u_theta, u_psi;
-settling_time (1 cm / 0.01 rad band) is null when the error never settles, any non-finite
-number is null."""
+"settling_time"}}, "inputs": {INPUT: {"tv", "energy", "hf_share"}}, "final": {AXIS: value},
+"params": {NAME: value}} with AXIS in x, y, z, phi, theta, psi (m, rad) and INPUT in u_mu,
+u_phi, u_theta, u_psi; settling_time (1 cm / 0.01 rad band) is null when the error never
+settles, any non-finite number is null; "params" holds every --param/--params value that
+differs from the scenario's own ({} when none does).
+
+--param NAME=VALUE takes the vehicle's science parameters with its ranges and messages:
+FOS_ALPHA, FOS_CTRL, FOS_SURFACE, FOS_<K1|K2|K3|K4|BETA|GAMMA|DELTA1|DELTA2|R1|R2|EPS>_<ch>,
+FOS_POS_OMEGA/ZETA, FOS_ATT_OMEGA/ZETA, MPC_XY_VEL_MAX, MPC_Z_VEL_MAX, MPC_TILTMAX_AIR,
+MPC_YAWRAUTO_MAX, UNC_MASS, UNC_INERTIA, UNC_MOTOR_TAU, DIST_<ch>_<KIND|AMP|OMEGA|T0>, ch in
+X Y Z PHI THE PSI. The scenario's own disturbances are the DIST_* defaults (hover: 0.2 sin in
+x, y, z from 10, 15, 20 s), so DIST_Z_AMP=1.0 scales the hover's z disturbance. --params FILE
+reads NAME VALUE lines (QGC's parameter files too; what `fosmc-sim tune` writes); --param
+values override the file's."""
 
 
 def _finite(v):
@@ -37,7 +51,9 @@ def _finite(v):
     return v
 
 
-def result_json(result, late_from) -> dict:
+def result_json(result, late_from, params: dict | None = None) -> dict:
+    """The --json object of one run; `params`: the values set that differ from the
+    scenario's own (scenarios.changed_params)."""
     cfg = result.config
     m = result.metrics(late_from)
     return _finite({
@@ -45,7 +61,29 @@ def result_json(result, late_from) -> dict:
         "alpha": cfg.alpha, "dt": cfg.dt, "duration": float(result.log.shape[0] * cfg.dt),
         "late_from": late_from, "exit_status": result.status.name,
         "metrics": m["metrics"], "inputs": m["inputs"], "final": m["final"],
+        "params": dict(params or {}),
     })
+
+
+def read_params_file(path) -> dict[str, float]:
+    """{NAME: value} of a parameter file (parameters.parse_params_text); ValueError on a bad
+    line or an unreadable file."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except OSError as exc:
+        raise ValueError(f"--params {path}: {exc.strerror}") from None
+    return parse_params_text(text, source=f"--params {path}")
+
+
+def _param_arg(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep:
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=NUMBER") from None
 
 
 def _fmt(v):
@@ -87,31 +125,47 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead")
     p.add_argument("--compare", action="store_true",
                    help="also fly the twisting controller at the same dt, table side by side")
+    p.add_argument("--param", type=_param_arg, action="append", default=[],
+                   metavar="NAME=VALUE", help="set a science parameter (repeatable; see below)")
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="read parameters from FILE (NAME VALUE lines, e.g. tune's best.params)")
     return p
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("sweep", "tune"):
+        from . import sweep
+        return sweep.main(argv)
     args = _parser().parse_args(argv)
     out = sys.stdout
     try:
+        params = read_params_file(args.params) if args.params else {}
+        params.update(dict(args.param))
         if args.scenario == "demo":
+            if params:
+                raise ValueError("--param/--params apply to hover and spiral, not demo")
             return _demo(args, out)
-        result = run_scenario(args.scenario, alpha=args.alpha, controller=args.controller,
-                              surface=args.surface, duration=args.duration, dt=args.dt)
-        results = [result]
+        flight = dict(alpha=args.alpha, surface=args.surface, duration=args.duration,
+                      dt=args.dt)
+        runs = [args.controller]
         if args.compare:
-            other = "twisting" if args.controller == "fosmc" else "fosmc"
-            results.append(run_scenario(args.scenario, alpha=args.alpha, controller=other,
-                                        surface=args.surface, duration=args.duration,
-                                        dt=args.dt))
+            runs.append("twisting" if args.controller == "fosmc" else "fosmc")
+        results, set_params = [], []
+        for controller in runs:
+            defaults = scenario_defaults(args.scenario, controller=controller, **flight)
+            results.append(run_scenario(args.scenario, controller=controller, params=params,
+                                        **flight))
+            set_params.append(changed_params(defaults, params))
+        result = results[0]
     except ValueError as err:
         print(f"fosmc-sim: error: {err}", file=sys.stderr)
         return 2
     late = args.late_from
     if args.json:
-        obj = result_json(result, late)
+        obj = result_json(result, late, set_params[0])
         if args.compare:
-            obj = [result_json(r, late) for r in results]
+            obj = [result_json(r, late, p) for r, p in zip(results, set_params)]
         json.dump(obj, out, indent=1)
         out.write("\n")
     else:

@@ -4,6 +4,10 @@ hover (§7.1): take off from rest on the ground at the origin to z_d = 1.25 m (a
 as in the paper) and hold; 0.2 sin(t - t0) m/s^2 disturbances enter x at 10 s, y at 15 s and
 z at 20 s. spiral (§7.2): x_d = sin(0.15 t), y_d = 2 cos(0.2 t), z_d = 1.5 + 0.1 t from rest
 at the origin (see references.spiral_trajectory for why not 1.5 t).
+
+A scenario's own disturbances are the defaults of its DIST_* parameters
+(fosmc_sitl.parameters), so `params={"DIST_Z_AMP": 1.0}` scales the hover's own z disturbance
+and leaves its onset at 20 s.
 """
 from __future__ import annotations
 
@@ -13,11 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .metrics import AXES, INPUTS, input_metrics, tracking_metrics
-from .model import Disturbance, Disturbances
+from .model import Disturbances
+from .parameters import SUFFIX, apply_params, param_values
 from .references import hover_trajectory, spiral_trajectory
 from .sim import REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
 
-__all__ = ["SCENARIOS", "ScenarioResult", "run_scenario", "hover_disturbances"]
+__all__ = ["SCENARIOS", "ScenarioResult", "run_scenario", "scenario_config",
+           "scenario_defaults", "changed_params", "hover_disturbances"]
 
 SCENARIOS = ("hover", "spiral")
 DEFAULT_DURATION = {"hover": 30.0, "spiral": 60.0}
@@ -25,10 +31,18 @@ DEFAULT_DURATION = {"hover": 30.0, "spiral": 60.0}
 _BAND = {"x": 0.01, "y": 0.01, "z": 0.01, "phi": 0.01, "theta": 0.01, "psi": 0.01}
 
 
+def hover_disturbance_params(amplitude=0.2, starts=(10.0, 15.0, 20.0)) -> dict:
+    """The hover's DIST_* values: amplitude sin(t - t0) in x, y, z from t0 = starts (s)."""
+    out = {}
+    for sfx, t0 in zip(SUFFIX, starts):
+        out.update({f"DIST_{sfx}_KIND": 2, f"DIST_{sfx}_AMP": amplitude,
+                    f"DIST_{sfx}_OMEGA": 1.0, f"DIST_{sfx}_T0": t0})
+    return out
+
+
 def hover_disturbances(amplitude=0.2, starts=(10.0, 15.0, 20.0)) -> Disturbances:
     """amplitude sin(t - t0) in x, y, z from t0 = starts (s), zero at onset."""
-    terms = [Disturbance("sinusoid", amplitude, 1.0, -t0, start=t0) for t0 in starts]
-    return Disturbances(x=(terms[0],), y=(terms[1],), z=(terms[2],))
+    return apply_params(LoopConfig(), hover_disturbance_params(amplitude, starts)).disturbances
 
 
 @dataclass
@@ -68,27 +82,57 @@ class ScenarioResult:
         return out
 
 
-def run_scenario(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
-                 surface: str = "corrected", duration: float | None = None,
-                 dt: float = 1e-3, **config) -> ScenarioResult:
-    """Fly `scenario` ("hover" or "spiral") and return the log. Extra keyword arguments go to
-    LoopConfig (e.g. gains=..., ground=False); hover gets its disturbances unless given."""
-    if scenario not in SCENARIOS:
-        raise ValueError(f"scenario={scenario!r} is not one of {SCENARIOS}")
-    duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
+def _steps(duration, dt) -> int:
     n = int(round(duration / dt))
     if n < 2:
         raise ValueError(f"duration={duration!r} s is shorter than two steps of dt={dt!r} s")
+    return n
+
+
+def scenario_config(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
+                    surface: str = "corrected", duration: float | None = None,
+                    dt: float = 1e-3, params: dict | None = None, **config) -> LoopConfig:
+    """The LoopConfig `run_scenario` flies: the scenario's own (hover: its disturbances, unless
+    `disturbances` is given), then the science parameters `params` {NAME: value} over it
+    (ValueError names an unknown parameter or a value out of range)."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario={scenario!r} is not one of {SCENARIOS}")
+    duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
+    _steps(duration, dt)
+    config.setdefault("horizon", max(duration, dt) * 1.001)
+    cfg = LoopConfig(alpha=alpha, dt=dt, controller=controller, surface=surface, **config)
+    if scenario == "hover" and "disturbances" not in config:
+        cfg = apply_params(cfg, hover_disturbance_params())
+    return apply_params(cfg, params) if params else cfg
+
+
+def scenario_defaults(scenario: str, **kwargs) -> dict:
+    """Every science parameter's value in `scenario` before any `params` (same keywords as
+    scenario_config)."""
+    kwargs.pop("params", None)
+    return param_values(scenario_config(scenario, **kwargs))
+
+
+def changed_params(defaults: dict, params: dict | None) -> dict:
+    """The entries of `params` that differ from `defaults` (what a result reports as set)."""
+    return {k: v for k, v in (params or {}).items() if v != defaults[k]}
+
+
+def run_scenario(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
+                 surface: str = "corrected", duration: float | None = None,
+                 dt: float = 1e-3, params: dict | None = None, **config) -> ScenarioResult:
+    """Fly `scenario` ("hover" or "spiral") and return the log. `params`: science parameters
+    {NAME: value} (fosmc_sitl.parameters) over the scenario's own; extra keyword arguments go
+    to LoopConfig (e.g. gains=..., ground=False); hover gets its disturbances unless given."""
+    cfg = scenario_config(scenario, alpha, controller, surface, duration, dt, params, **config)
+    duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
     if scenario == "hover":
-        config.setdefault("disturbances", hover_disturbances())
         traj = hover_trajectory(1.25)
     else:
         traj = spiral_trajectory()
-    config.setdefault("horizon", max(duration, dt) * 1.001)
-    cfg = LoopConfig(alpha=alpha, dt=dt, controller=controller, surface=surface, **config)
     loop = ClosedLoop(cfg)
     loop.reset(position=(0.0, 0.0, 0.0), yaw=0.0)
     loop.set_trajectory(traj)
     loop.armed = True
-    status, log = loop.run(n)
+    status, log = loop.run(_steps(duration, dt))
     return ScenarioResult(scenario, dataclasses.replace(cfg), status, log)

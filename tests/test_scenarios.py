@@ -65,10 +65,11 @@ def test_cli_json_has_the_documented_schema(capsys):
     assert rc == 0
     obj = json.loads(capsys.readouterr().out)
     assert set(obj) == {"scenario", "controller", "surface", "alpha", "dt", "duration",
-                        "late_from", "exit_status", "metrics", "inputs", "final"}
+                        "late_from", "exit_status", "metrics", "inputs", "final", "params"}
     assert (obj["scenario"], obj["controller"], obj["surface"]) == ("spiral", "fosmc",
                                                                     "corrected")
     assert obj["alpha"] == 1.0 and obj["dt"] == 1e-3 and obj["duration"] == 25.0
+    assert obj["params"] == {}
     assert obj["late_from"] == 20.0 and obj["exit_status"] == "OK"
     assert list(obj["metrics"]) == AXES and list(obj["final"]) == AXES
     for ax in AXES:

@@ -54,6 +54,17 @@ def _param(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=NUMBER") from None
 
 
+def _params_file(path: str) -> dict[str, float]:
+    from fosmc_sitl.parameters import parse_params_text   # light: no compiled code
+    try:
+        with open(path, encoding="utf-8") as f:
+            return parse_params_text(f.read(), source=f"--params {path}")
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"--params {path}: {exc.strerror}") from None
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 class _Help(argparse.ArgumentDefaultsHelpFormatter):
     """Shows defaults, except where the help text already explains a computed one."""
 
@@ -101,7 +112,10 @@ def parser() -> argparse.ArgumentParser:
                     help="where the API link sends until a client talks to it "
                          "(default 127.0.0.1:14540+N)")
     ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
-                    help="set a parameter at start (repeatable)")
+                    help="set a parameter at start (repeatable; overrides --params)")
+    ap.add_argument("--params", type=_params_file, default={}, metavar="FILE",
+                    help="set the parameters of FILE at start: NAME VALUE lines or QGC's "
+                         "parameter file (e.g. fosmc-sim tune's best.params)")
     ap.add_argument("--duration", type=float, default=None,
                     help="stop after this many simulated seconds (default: run until stopped)")
     ap.add_argument("--log-dir", type=Path, default=None,
@@ -119,7 +133,7 @@ def options_from(args: argparse.Namespace) -> VehicleOptions:
         bind=args.bind, gcs_port=args.gcs_port, api_port=args.api_port,
         gcs_remote=args.gcs_remote, api_remote=args.api_remote if given else None,
         api_remote_off=given and args.api_remote is None, log_dir=args.log_dir, duration=args.duration,
-        params=dict(args.param))
+        params={**args.params, **dict(args.param)})
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,10 +10,11 @@ PX4's bytewise encoding: the int32's four bytes travel in the float field.
 from __future__ import annotations
 
 import logging
-import math
 import struct
 from dataclasses import dataclass, field
 from typing import Callable
+
+from fosmc_sitl.parameters import check_value
 
 from .link import Connection, Link, mavlink
 
@@ -101,13 +102,7 @@ class ParamTable:
     def set(self, name: str, value: float) -> Param:
         """Check and apply one value; ValueError (unchanged table) says what is accepted."""
         p = self.param(name)
-        if not math.isfinite(value):
-            raise ValueError(f"{name}: {value} is not a finite number")
-        if p.type == INT32 and value != int(value):
-            raise ValueError(f"{name}: {value} is not an integer")
-        if not (p.min <= value <= p.max):
-            raise ValueError(f"{name}: {value:g} outside [{p.min:g}, {p.max:g}]")
-        new = int(value) if p.type == INT32 else float(value)
+        new = check_value(name, value, p.min, p.max, integer=p.type == INT32)
         if p.apply is not None:
             p.apply(new)
         p.value = new

@@ -38,7 +38,8 @@ if TYPE_CHECKING:   # pragma: no cover
     from .sim import LoopConfig
 
 __all__ = ["ParamDef", "DEFINITIONS", "SUFFIX", "check_value", "apply_params",
-           "config_changes", "param_values", "group_of", "parse_params_text", "format_params"]
+           "config_changes", "param_values", "group_of", "definition", "parse_params_text",
+           "format_params"]
 
 SUFFIX = ("X", "Y", "Z", "PHI", "THE", "PSI")   # channels x, y, z, phi, theta, psi
 _CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
@@ -177,10 +178,11 @@ _ORDER = ("alpha", "controller", "surface")
 
 def group_of(name: str) -> tuple[str, ...]:
     """The names applied together with `name` (itself included)."""
-    return _GROUPS[_definition(name).group]
+    return _GROUPS[definition(name).group]
 
 
-def _definition(name: str) -> ParamDef:
+def definition(name: str) -> ParamDef:
+    """The definition of `name`; ValueError (with the nearest names) if there is none."""
     try:
         return DEFINITIONS[name]
     except KeyError:
@@ -199,7 +201,7 @@ def param_values(config: "LoopConfig") -> dict[str, float]:
 def _checked(values: dict) -> dict:
     out = {}
     for name, value in values.items():
-        d = _definition(name)
+        d = definition(name)
         out[name] = check_value(name, value, d.min, d.max, d.integer)
     return out
 

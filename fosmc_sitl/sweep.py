@@ -1,0 +1,828 @@
+"""fosmc-sim sweep / tune: thousands of closed-loop flights as Dask tasks.
+
+    fosmc-sim sweep SPEC.yaml --out DIR [--scheduler ADDRESS] [--workers N] [--yes]
+    fosmc-sim tune SPEC.yaml --out DIR [--scheduler ADDRESS] [--workers N]
+
+Every flight is the standalone `fosmc-sim SCENARIO --json --param ... --duration ...
+--late-from ...` (the same function, `fly`), so a sweep point equals that command's output.
+Flights go to Dask in chunks (`run_chunk`, the one place a batched loop will plug in); the
+workers import this module by name, and numba's on-disk cache (cache=True) lets each worker
+process load the compiled loop instead of compiling it again (REFERENCE.md §5).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import itertools
+import logging
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .metrics import AXES, INPUTS
+from .parameters import apply_params, check_value, definition, format_params
+from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, scenario_config, \
+    scenario_defaults
+
+__all__ = ["SweepSpec", "TuneSpec", "load_sweep_spec", "load_tune_spec", "fly", "run_chunk",
+           "VARIABLES", "main"]
+
+TRACKING = ("rmse", "iae", "itae", "max_error", "settling_time")
+INPUT_METRICS = ("tv", "energy", "hf_share")
+# The float variables of a run, in the order run_chunk returns them.
+VARIABLES = tuple(f"{m}_{a}" for m in TRACKING for a in AXES) + \
+    tuple(f"{m}_{i}" for m in INPUT_METRICS for i in INPUTS)
+MAX_RUNS = 10 ** 6
+_PENALTY = 1e6   # tune: the cost of a flight that did not end OK
+
+SWEEP_DOC = """SPEC (YAML):
+
+  scenario: hover          # hover | spiral
+  duration: 30             # s (default: the scenario's)
+  late_from: 10            # metrics and success over t >= late_from (default: whole run)
+  controller: fosmc        # optional, as fosmc-sim
+  compare: false           # true: every run also with the other controller (dimension
+                           #   "controller", first)
+  success_m: 0.05          # success: status OK and max error < success_m on x, y and z
+  fixed: {FOS_ALPHA: 0.6}  # --param values for every run
+  grid:                    # full factorial: one dimension per name, in this order
+    UNC_MASS: [0.8, 1.0, 1.25]
+    DIST_Z_AMP: [0.2, 1.0, 3.0]
+  random:                  # optional Monte Carlo: dimension "sample"
+    samples: 200
+    seed: 1
+    UNC_INERTIA: {uniform: [0.7, 1.3]}
+    DIST_X_AMP: {normal: [0.2, 0.05]}
+
+Names are fosmc-sim's --param names (the vehicle's), with their ranges. DIR/results.nc
+(netCDF, xarray) has dimensions [controller,] grid names, [sample]; variables
+<rmse|iae|itae|max_error|settling_time>_<x|y|z|phi|theta|psi>,
+<tv|energy|hf_share>_<u_mu|u_phi|u_theta|u_psi>, exit_status, success, and each random
+parameter's draws on "sample"; the SPEC text and the package version are attributes.
+DIR/robustness.png draws success rate and error quantiles against each swept parameter.
+Re-run with the same SPEC and DIR, a sweep flies only the runs that are missing (DIR/parts/).
+Exit 0 when the sweep ran (failed flights are data), 2 for a bad SPEC (nothing runs)."""
+
+TUNE_DOC = """SPEC (YAML):
+
+  scenario: hover
+  duration: 20
+  late_from: null          # ITAE and TV(u) over t >= late_from (default: whole run)
+  fixed: {FOS_ALPHA: 0.6}
+  gains:                   # the FO-SMC parameters searched, NAME: [low, high]
+    FOS_K3_Z: [0.5, 20]
+    FOS_K4_Z: [0.1, 10]
+  samples:                 # the uncertainty and disturbance samples a trial's cost averages
+    n: 4
+    seed: 1
+    UNC_MASS: {uniform: [0.8, 1.25]}
+    DIST_Z_AMP: {uniform: [0.1, 1.0]}
+  lambda: 1.0e-4           # cost = mean over samples of ITAE(x)+ITAE(y)+ITAE(z) + lambda TV(u)
+  trials: 40
+  seed: 1                  # Optuna TPE seed
+  batch: null              # trials in flight at once (default: the cluster's workers)
+  held_out: 16             # samples (drawn with seed + 1) to compare tuned and default gains
+
+TV(u) is the sum of the four inputs' total variations. A flight that does not end OK costs
+1e6. Writes DIR/best.params (NAME VALUE lines: fosmc-sim --params, fosmc-sitl --params),
+DIR/trials.csv, DIR/convergence.png, DIR/heldout.csv. The same SPEC and batch size give the
+same trials (batch 1 on one worker is fully sequential)."""
+
+
+class SpecError(ValueError):
+    """A SPEC that cannot run: the message is the one line the user reads."""
+
+
+# ---------------------------------------------------------------------------------------
+# SPEC parsing: everything is checked before anything runs
+# ---------------------------------------------------------------------------------------
+def _mapping(value, where):
+    if not isinstance(value, dict):
+        raise SpecError(f"{where}: expected a mapping NAME: ..., got {value!r}")
+    return value
+
+
+def _number(value, where, lo=-math.inf, hi=math.inf, integer=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise SpecError(f"{where}: {value!r} is not a finite number")
+    if integer and value != int(value):
+        raise SpecError(f"{where}: {value!r} is not an integer")
+    if not lo <= value <= hi:
+        raise SpecError(f"{where}: {value!r} outside [{lo:g}, {hi:g}]")
+    return int(value) if integer else float(value)
+
+
+def _keys(spec, allowed, where):
+    bad = [k for k in spec if k not in allowed]
+    if bad:
+        raise SpecError(f"{where}: unknown key {bad[0]!r} (accepted: {', '.join(allowed)})")
+
+
+def _known(name, where):
+    try:
+        return definition(name)
+    except ValueError as exc:
+        raise SpecError(f"{where}: {exc}") from None
+
+
+def _param_value(base, name, value, where):
+    """A value checked by the parameter's own rule (and the science's, on `base`)."""
+    d = _known(name, where)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{where}: {name}={value!r} is not a number")
+    try:
+        v = check_value(name, value, d.min, d.max, d.integer)
+        apply_params(base, {name: v})
+    except ValueError as exc:
+        raise SpecError(f"{where}: {exc}") from None
+    return v
+
+
+@dataclass
+class Flight:
+    """What every run of a spec shares (the standalone fosmc-sim options)."""
+
+    scenario: str
+    duration: float
+    late_from: float | None
+    controller: str
+    fixed: dict
+
+    def kwargs(self, controller=None) -> dict:
+        return dict(controller=controller or self.controller, duration=self.duration)
+
+
+def _flight(spec: dict, where: str) -> Flight:
+    if "scenario" not in spec:
+        raise SpecError(f"{where}: 'scenario' is required ({' | '.join(SCENARIOS)})")
+    scenario = spec["scenario"]
+    if scenario not in SCENARIOS:
+        raise SpecError(f"{where}: scenario {scenario!r} is not one of {' | '.join(SCENARIOS)}")
+    duration = spec.get("duration")
+    duration = DEFAULT_DURATION[scenario] if duration is None else \
+        _number(duration, f"{where}: duration", 0.002, 1e5)
+    late = spec.get("late_from")
+    late = None if late is None else _number(late, f"{where}: late_from", 0.0, duration)
+    controller = spec.get("controller", "fosmc")
+    if controller not in ("fosmc", "twisting"):
+        raise SpecError(f"{where}: controller {controller!r} is not one of fosmc | twisting")
+    base = scenario_config(scenario, controller=controller, duration=duration)
+    fixed = {n: _param_value(base, n, v, f"{where}: fixed")
+             for n, v in _mapping(spec.get("fixed") or {}, f"{where}: fixed").items()}
+    return Flight(scenario, duration, late, controller, fixed)
+
+
+def _draws(section: dict, base, where: str, count_key: str):
+    """{NAME: array of draws} of a random section ({count, seed, NAME: {dist: [a, b]}})."""
+    if count_key not in section:
+        raise SpecError(f"{where}: '{count_key}' is required")
+    n = _number(section[count_key], f"{where}: {count_key}", 1, MAX_RUNS, integer=True)
+    seed = _number(section.get("seed", 0), f"{where}: seed", 0, 2 ** 63 - 1, integer=True)
+    rng = np.random.default_rng(seed)
+    draws = {}
+    for name, law in section.items():
+        if name in (count_key, "seed"):
+            continue
+        d = _known(name, where)
+        if d.integer:
+            raise SpecError(f"{where}: {name} is an integer parameter; draw only real ones "
+                            "(put it in grid)")
+        law = _mapping(law, f"{where}: {name}")
+        if len(law) != 1 or next(iter(law)) not in ("uniform", "normal"):
+            raise SpecError(f"{where}: {name}: expected {{uniform: [low, high]}} or "
+                            f"{{normal: [mean, std]}}, got {law!r}")
+        (kind, args), = law.items()
+        if not (isinstance(args, list) and len(args) == 2):
+            raise SpecError(f"{where}: {name}: {kind} takes [a, b], got {args!r}")
+        a, b = (_number(x, f"{where}: {name}: {kind}") for x in args)
+        if kind == "uniform" and not a < b:
+            raise SpecError(f"{where}: {name}: uniform [{a:g}, {b:g}] needs low < high")
+        if kind == "normal" and not b >= 0:
+            raise SpecError(f"{where}: {name}: normal std {b:g} must be >= 0")
+        x = rng.uniform(a, b, n) if kind == "uniform" else rng.normal(a, b, n)
+        out = x[(x < d.min) | (x > d.max)]
+        if out.size:
+            raise SpecError(f"{where}: {name}: {kind} {[a, b]} drew {out[0]:g} outside "
+                            f"[{d.min:g}, {d.max:g}] ({out.size} of {n} draws)")
+        for v in (x.min(), x.max()):
+            _param_value(base, name, float(v), where)
+        draws[name] = x
+    return n, seed, draws
+
+
+@dataclass
+class SweepSpec:
+    """A parsed sweep SPEC: the runs are the product of the dimensions."""
+
+    text: str
+    flight: Flight
+    grid: dict = field(default_factory=dict)          # NAME -> list of values
+    samples: int = 0                                    # 0: no random section
+    draws: dict = field(default_factory=dict)           # NAME -> (samples,) draws
+    compare: bool = False
+    success_m: float = 0.05
+
+    @property
+    def controllers(self) -> tuple:
+        c = self.flight.controller
+        return (c, "twisting" if c == "fosmc" else "fosmc") if self.compare else (c,)
+
+    @property
+    def dims(self) -> tuple:
+        return (("controller",) if self.compare else ()) + tuple(self.grid) + \
+            (("sample",) if self.samples else ())
+
+    @property
+    def shape(self) -> tuple:
+        return (((len(self.controllers),) if self.compare else ())
+                + tuple(len(v) for v in self.grid.values())
+                + ((self.samples,) if self.samples else ()))
+
+    @property
+    def n_runs(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
+
+    def run(self, index: int) -> tuple[int, str, dict]:
+        """Run `index` (C order over dims): (index, controller, {NAME: value})."""
+        pos = dict(zip(self.dims, np.unravel_index(index, self.shape)))
+        params = dict(self.flight.fixed)
+        for name, values in self.grid.items():
+            params[name] = values[pos[name]]
+        for name, x in self.draws.items():
+            params[name] = float(x[pos["sample"]])
+        controller = self.controllers[pos["controller"]] if self.compare else \
+            self.flight.controller
+        return int(index), controller, params
+
+
+def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
+    """Parse and check a sweep SPEC (SWEEP_DOC); SpecError says the first thing wrong."""
+    spec = _yaml(text)
+    _keys(spec, ("scenario", "duration", "late_from", "controller", "fixed", "grid", "random",
+                 "compare", "success_m"), "SPEC")
+    flight = _flight(spec, "SPEC")
+    base = scenario_config(flight.scenario, controller=flight.controller,
+                           duration=flight.duration)
+    base = apply_params(base, flight.fixed)
+    grid = {}
+    raw_grid = _mapping(spec.get("grid") or {}, "SPEC: grid")
+    if "grid" in spec and not raw_grid:
+        raise SpecError("SPEC: grid is empty: give NAME: [values, ...]")
+    for name, values in raw_grid.items():
+        if not isinstance(values, list) or not values:
+            raise SpecError(f"SPEC: grid: {name}: expected a non-empty list of values, got "
+                            f"{values!r}")
+        if name in flight.fixed:
+            raise SpecError(f"SPEC: grid: {name} is also in fixed")
+        grid[name] = [_param_value(base, name, v, "SPEC: grid") for v in values]
+        if len(set(grid[name])) != len(grid[name]):
+            raise SpecError(f"SPEC: grid: {name} repeats a value: {values!r}")
+    samples, draws = 0, {}
+    if spec.get("random") is not None:
+        section = _mapping(spec["random"], "SPEC: random")
+        for name in section:
+            if name in grid or name in flight.fixed:
+                raise SpecError(f"SPEC: random: {name} is also in "
+                                f"{'grid' if name in grid else 'fixed'}")
+        samples, _, draws = _draws(section, base, "SPEC: random", "samples")
+    if not grid and not samples:
+        raise SpecError("SPEC: nothing to sweep: give a grid or a random section")
+    compare = spec.get("compare", False)
+    if not isinstance(compare, bool):
+        raise SpecError(f"SPEC: compare: {compare!r} is not true or false")
+    success = _number(spec.get("success_m", 0.05), "SPEC: success_m", 1e-9, 1e6)
+    out = SweepSpec(text, flight, grid, samples, draws, compare, success)
+    if out.n_runs > MAX_RUNS and not yes:
+        raise SpecError(f"SPEC: {out.n_runs:,} runs is more than {MAX_RUNS:,}; pass --yes "
+                        "to run them anyway")
+    return out
+
+
+def _yaml(text: str) -> dict:
+    try:
+        spec = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise SpecError(f"SPEC is not YAML: {str(exc).splitlines()[0]}") from None
+    return _mapping(spec, "SPEC")
+
+
+# ---------------------------------------------------------------------------------------
+# The flights (what the workers run)
+# ---------------------------------------------------------------------------------------
+def fly(scenario: str, controller: str, params: dict, duration: float,
+        late_from: float | None) -> dict:
+    """One flight: exactly `fosmc-sim SCENARIO --json --controller C --param ...
+    --duration D --late-from L` (the JSON object it prints)."""
+    from .cli import result_json
+    from .scenarios import run_scenario
+    defaults = scenario_defaults(scenario, controller=controller, duration=duration)
+    result = run_scenario(scenario, controller=controller, duration=duration, params=params)
+    return result_json(result, late_from, changed_params(defaults, params))
+
+
+def _row(obj: dict) -> np.ndarray:
+    out = np.empty(len(VARIABLES))
+    k = 0
+    for m in TRACKING:
+        for a in AXES:
+            out[k] = _nan(obj["metrics"][a][m])
+            k += 1
+    for m in INPUT_METRICS:
+        for i in INPUTS:
+            out[k] = _nan(obj["inputs"][i][m])
+            k += 1
+    return out
+
+
+def _nan(v):
+    return math.nan if v is None else float(v)
+
+
+def run_chunk(flight: dict, runs: list) -> tuple[np.ndarray, np.ndarray, list]:
+    """Fly `runs` [(index, controller, params)] of `flight` (Flight fields as a dict): the
+    indices (k,), the VARIABLES (k, len(VARIABLES)) and the exit statuses (k strings).
+
+    A combination of values the science refuses (e.g. r1 <= r2) is the status "REFUSED".
+    This is the one place a batched loop (many vehicles per compiled call) goes."""
+    idx = np.array([r[0] for r in runs], dtype=np.int64)
+    rows = np.full((len(runs), len(VARIABLES)), math.nan)
+    status = []
+    for k, (_, controller, params) in enumerate(runs):
+        try:
+            obj = fly(flight["scenario"], controller, params, flight["duration"],
+                      flight["late_from"])
+        except ValueError:
+            status.append("REFUSED")
+            continue
+        rows[k] = _row(obj)
+        status.append(obj["exit_status"])
+    return idx, rows, status
+
+
+def _flight_dict(f: Flight) -> dict:
+    return {"scenario": f.scenario, "duration": f.duration, "late_from": f.late_from}
+
+
+# ---------------------------------------------------------------------------------------
+# The cluster
+# ---------------------------------------------------------------------------------------
+@contextlib.contextmanager
+def cluster(scheduler: str | None = None, workers: int | None = None):
+    """A distributed.Client: on `scheduler` (an address), or on an embedded LocalCluster of
+    `workers` processes (default: one per core), one thread each."""
+    from distributed import Client, LocalCluster
+    if scheduler:
+        with Client(scheduler) as client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=logging.ERROR) as lc, \
+            Client(lc) as client:
+        yield client
+
+
+def _n_workers(client) -> int:
+    return max(1, len(client.scheduler_info().get("workers", {})))
+
+
+# ---------------------------------------------------------------------------------------
+# sweep: resume from DIR/parts, results.nc, robustness.png, summary
+# ---------------------------------------------------------------------------------------
+def _done(parts: Path) -> dict[int, tuple]:
+    done = {}
+    for f in sorted(parts.glob("part-*.npz")):
+        with np.load(f) as z:
+            for i, row, st in zip(z["index"], z["values"], z["status"]):
+                done[int(i)] = (row, str(st))
+    return done
+
+
+def _save_part(parts: Path, idx, rows, status) -> None:
+    name = parts / f"part-{int(idx[0]):09d}-{len(idx)}.npz"
+    tmp = name.with_suffix(".tmp.npz")
+    np.savez(tmp, index=idx, values=rows, status=np.array(status, dtype="U32"))
+    os.replace(tmp, name)   # a part is there whole or not at all (an interrupt mid-write)
+
+
+def chunk_size(n_missing: int, n_workers: int) -> int:
+    """Runs per task: about 8 tasks per worker for load balance, at most 50 runs."""
+    return max(1, min(50, math.ceil(n_missing / (8 * n_workers))))
+
+
+def run_sweep(spec: SweepSpec, out: Path, client, progress=True, chunk: int | None = None):
+    """Fly the missing runs of `spec` into `out`/parts and return the Dataset."""
+    from distributed import as_completed
+    from tqdm import tqdm
+    parts = out / "parts"
+    parts.mkdir(parents=True, exist_ok=True)
+    done = _done(parts)
+    missing = [i for i in range(spec.n_runs) if i not in done]
+    if missing:
+        size = chunk or chunk_size(len(missing), _n_workers(client))
+        fl = client.scatter(_flight_dict(spec.flight), broadcast=True)
+        futures = [client.submit(run_chunk, fl, [spec.run(i) for i in missing[k:k + size]],
+                                 pure=False)
+                   for k in range(0, len(missing), size)]
+        with tqdm(total=spec.n_runs, initial=spec.n_runs - len(missing), unit="flight",
+                  disable=not progress, file=sys.stderr, desc="sweep") as bar:
+            for fut in as_completed(futures):
+                idx, rows, status = fut.result()
+                _save_part(parts, idx, rows, status)
+                bar.update(len(idx))
+        done = _done(parts)
+    return _dataset(spec, done)
+
+
+def _dataset(spec: SweepSpec, done: dict):
+    import xarray as xr
+
+    from . import __version__
+    n = spec.n_runs
+    values = np.full((n, len(VARIABLES)), math.nan)
+    status = np.empty(n, dtype=object)
+    for i in range(n):
+        values[i], status[i] = done[i]
+    shape, dims = spec.shape, spec.dims
+    data = {name: (dims, values[:, k].reshape(shape)) for k, name in enumerate(VARIABLES)}
+    data["exit_status"] = (dims, status.reshape(shape).astype(str))
+    ok = status == "OK"
+    pos = [VARIABLES.index(f"max_error_{a}") for a in ("x", "y", "z")]
+    with np.errstate(invalid="ignore"):
+        within = np.all(values[:, pos] < spec.success_m, axis=1)
+    data["success"] = (dims, (ok & within).reshape(shape))
+    coords = {name: values_ for name, values_ in spec.grid.items()}
+    if spec.compare:
+        coords["controller"] = list(spec.controllers)
+    if spec.samples:
+        coords["sample"] = np.arange(spec.samples)
+        for name, x in spec.draws.items():
+            coords[name] = ("sample", x)
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs.update({"spec": spec.text, "fosmc_sitl_version": __version__,
+                     "scenario": spec.flight.scenario, "success_m": spec.success_m,
+                     "late_from": "none" if spec.flight.late_from is None
+                     else spec.flight.late_from})
+    for name in VARIABLES:
+        ds[name].attrs["units"] = _unit(name)
+    return ds
+
+
+def _unit(var: str) -> str:
+    metric, _, target = var.partition("_")
+    if var.startswith("max_error_"):
+        metric, target = "max_error", var[len("max_error_"):]
+    elif var.startswith("settling_time_"):
+        metric, target = "settling_time", var[len("settling_time_"):]
+    elif var.startswith("hf_share_"):
+        return "1"
+    base = "m" if target in ("x", "y", "z") else ("rad" if target in AXES else
+                                                 ("N" if target == "u_mu" else "N m"))
+    return {"rmse": base, "max_error": base, "iae": f"{base} s", "itae": f"{base} s^2",
+            "settling_time": "s", "tv": base, "energy": f"{base}^2 s"}[metric]
+
+
+def position_error(ds):
+    """Largest max error of x, y, z per run (m)."""
+    return np.maximum(np.maximum(ds["max_error_x"], ds["max_error_y"]), ds["max_error_z"])
+
+
+def _by_param(ds, name, reduce_dims):
+    """(values, success rate, error q50, q90) of the runs grouped by parameter `name`."""
+    err = position_error(ds)
+    if name in ds.dims:
+        other = [d for d in reduce_dims if d != name]
+        x = ds[name].values
+        rate = ds["success"].mean(other).values
+        q = err.fillna(np.inf).quantile([0.5, 0.9], dim=other).values
+        return x, rate, q[0], q[1]
+    # a random parameter: quantile bins of its draws
+    draws = ds[name].values
+    edges = np.unique(np.quantile(draws, np.linspace(0, 1, 9)))
+    which = np.clip(np.searchsorted(edges, draws, side="right") - 1, 0, len(edges) - 2)
+    xs, rates, q50, q90 = [], [], [], []
+    succ = ds["success"].transpose(..., "sample").values
+    e = err.fillna(np.inf).transpose(..., "sample").values
+    for b in range(len(edges) - 1):
+        sel = which == b
+        if not sel.any():
+            continue
+        xs.append(draws[sel].mean())
+        rates.append(succ[..., sel].mean())
+        q50.append(np.quantile(e[..., sel], 0.5))
+        q90.append(np.quantile(e[..., sel], 0.9))
+    return np.array(xs), np.array(rates), np.array(q50), np.array(q90)
+
+
+def plot_robustness(ds, spec: SweepSpec, path: Path) -> None:
+    """Success rate (top) and error quantiles (bottom) against each swept parameter."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = list(spec.grid) + list(spec.draws)
+    fig, axes = plt.subplots(2, len(names), figsize=(4.2 * len(names), 6.5), squeeze=False,
+                             constrained_layout=True)
+    for controller in spec.controllers:
+        sub = ds.sel(controller=controller) if spec.compare else ds
+        dims = [d for d in sub["success"].dims]
+        for j, name in enumerate(names):
+            x, rate, q50, q90 = _by_param(sub, name, dims)
+            line, = axes[0, j].plot(x, rate, "o-", label=controller)
+            axes[1, j].semilogy(x, np.where(np.isfinite(q50), q50, np.nan), "o-",
+                                color=line.get_color(), label=f"{controller} median")
+            axes[1, j].semilogy(x, np.where(np.isfinite(q90), q90, np.nan), "s--",
+                                color=line.get_color(), label=f"{controller} 90 %")
+            axes[0, j].set_title(name)
+            axes[1, j].set_xlabel(name)
+    axes[0, 0].set_ylabel("success rate")
+    axes[1, 0].set_ylabel(f"max position error (m){'' if spec.flight.late_from is None else f', t >= {spec.flight.late_from:g} s'}")
+    for ax in axes[0]:
+        ax.set_ylim(-0.05, 1.05)
+        ax.axhline(1.0, color="0.8", lw=0.8)
+    for ax in axes[1]:
+        ax.axhline(spec.success_m, color="r", lw=0.8, ls=":")
+    axes[0, 0].legend()
+    axes[1, 0].legend(fontsize=7)
+    fig.suptitle(f"{spec.flight.scenario}, {spec.flight.duration:g} s, fixed "
+                 f"{spec.flight.fixed or '{}'}: success = OK and max error < "
+                 f"{spec.success_m:g} m on x, y, z")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def summary(ds, spec: SweepSpec) -> str:
+    """The table printed after a sweep: per controller, then per grid value."""
+    lines = [f"{spec.n_runs} runs of {spec.flight.scenario} ({spec.flight.duration:g} s), "
+             f"success = OK and max |error| < {spec.success_m:g} m on x, y, z"
+             + ("" if spec.flight.late_from is None else
+                f" over t >= {spec.flight.late_from:g} s")]
+    head = f"{'':24s}{'runs':>7s}{'success':>9s}{'not OK':>8s}{'err q50':>11s}" \
+           f"{'err q90':>11s}{'err max':>11s}{'itae_z q50':>12s}"
+    lines.append(head)
+
+    def row(label, sub):
+        err = position_error(sub).values.ravel()
+        n = err.size
+        bad = int((sub["exit_status"].values != "OK").sum())
+        fin = np.where(np.isfinite(err), err, np.inf)
+        itae = np.nanmedian(sub["itae_z"].values) if np.isfinite(sub["itae_z"].values).any() \
+            else math.nan
+        lines.append(f"{label:24s}{n:7d}{float(sub['success'].mean()):9.1%}{bad:8d}"
+                     f"{np.quantile(fin, 0.5):11.3e}{np.quantile(fin, 0.9):11.3e}"
+                     f"{fin.max():11.3e}{itae:12.3e}")
+
+    for controller in spec.controllers:
+        sub = ds.sel(controller=controller) if spec.compare else ds
+        row(controller, sub)
+        for name, values in spec.grid.items():
+            for v in values:
+                row(f"  {name}={v:g}", sub.sel({name: v}))
+    return "\n".join(lines)
+
+
+def _write_nc(ds, path: Path) -> None:
+    tmp = path.with_suffix(".tmp.nc")
+    ds.to_netcdf(tmp, engine="scipy")   # netCDF3 needs no HDF5; xarray reads it back
+    os.replace(tmp, path)
+
+
+def _same_spec(out: Path, spec_text: str) -> None:
+    saved = out / "spec.yaml"
+    if saved.exists():
+        if yaml.safe_load(saved.read_text()) != yaml.safe_load(spec_text):
+            raise SpecError(f"{out} holds a sweep of another SPEC ({saved}); use another --out "
+                            "or remove it")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        saved.write_text(spec_text)
+
+
+# ---------------------------------------------------------------------------------------
+# tune
+# ---------------------------------------------------------------------------------------
+@dataclass
+class TuneSpec:
+    text: str
+    flight: Flight
+    bounds: dict             # NAME -> (low, high)
+    samples: list            # [{NAME: value}] the cost averages over
+    held_out: list           # [{NAME: value}] for the final comparison
+    lam: float
+    trials: int
+    seed: int
+    batch: int | None
+
+
+def load_tune_spec(text: str) -> TuneSpec:
+    """Parse and check a tune SPEC (TUNE_DOC); SpecError says the first thing wrong."""
+    spec = _yaml(text)
+    _keys(spec, ("scenario", "duration", "late_from", "controller", "fixed", "gains",
+                 "samples", "lambda", "trials", "seed", "batch", "held_out"), "SPEC")
+    flight = _flight(spec, "SPEC")
+    base = apply_params(scenario_config(flight.scenario, controller=flight.controller,
+                                        duration=flight.duration), flight.fixed)
+    gains = _mapping(spec.get("gains") or {}, "SPEC: gains")
+    if not gains:
+        raise SpecError("SPEC: gains is empty: give NAME: [low, high] for the gains to tune")
+    bounds = {}
+    for name, b in gains.items():
+        if not name.startswith("FOS_") or name in ("FOS_ALPHA", "FOS_CTRL", "FOS_SURFACE"):
+            raise SpecError(f"SPEC: gains: {name} is not an FO-SMC gain (FOS_<GAIN>_<ch>, "
+                            "FOS_EPS_<ch>, FOS_POS_/ATT_OMEGA/ZETA)")
+        if name in flight.fixed:
+            raise SpecError(f"SPEC: gains: {name} is also in fixed")
+        if not (isinstance(b, list) and len(b) == 2):
+            raise SpecError(f"SPEC: gains: {name}: expected [low, high], got {b!r}")
+        lo, hi = (_param_value(base, name, v, "SPEC: gains") for v in b)
+        if not lo < hi:
+            raise SpecError(f"SPEC: gains: {name}: [{lo:g}, {hi:g}] needs low < high")
+        bounds[name] = (lo, hi)
+    section = _mapping(spec.get("samples") or {"n": 1}, "SPEC: samples")
+    for name in section:
+        if name in bounds or name in flight.fixed:
+            raise SpecError(f"SPEC: samples: {name} is also in gains or fixed")
+    n, seed, draws = _draws(section, base, "SPEC: samples", "n")
+    held = _number(spec.get("held_out", 0), "SPEC: held_out", 0, 10 ** 5, integer=True)
+    held_draws = {}
+    if held:
+        _, _, held_draws = _draws({**section, "n": held, "seed": seed + 1}, base,
+                                  "SPEC: held_out", "n")
+    lam = _number(spec.get("lambda", 0.0), "SPEC: lambda", 0.0, 1e9)
+    trials = _number(spec.get("trials", 20), "SPEC: trials", 1, 10 ** 5, integer=True)
+    tseed = _number(spec.get("seed", 0), "SPEC: seed", 0, 2 ** 32 - 1, integer=True)
+    batch = spec.get("batch")
+    batch = None if batch is None else _number(batch, "SPEC: batch", 1, 10 ** 4, integer=True)
+
+    def rows(d, k):
+        return [{name: float(x[i]) for name, x in d.items()} for i in range(k)]
+    return TuneSpec(text, flight, bounds, rows(draws, n), rows(held_draws, held), lam,
+                    trials, tseed, batch)
+
+
+def _cost(rows, status, lam) -> tuple[float, float, float]:
+    """(cost, mean ITAE x+y+z, mean TV(u)) of a trial's flights."""
+    itae = rows[:, [VARIABLES.index(f"itae_{a}") for a in ("x", "y", "z")]].sum(axis=1)
+    tv = rows[:, [VARIABLES.index(f"tv_{i}") for i in INPUTS]].sum(axis=1)
+    per = itae + lam * tv
+    per = np.where((np.array(status) == "OK") & np.isfinite(per), per, _PENALTY)
+    return float(per.mean()), float(np.nanmean(itae)), float(np.nanmean(tv))
+
+
+def _trial_runs(spec: TuneSpec, gains: dict, samples: list) -> list:
+    return [(k, spec.flight.controller, {**spec.flight.fixed, **s, **gains})
+            for k, s in enumerate(samples)]
+
+
+def run_tune(spec: TuneSpec, out: Path, client, progress=True):
+    """Optuna TPE over spec.bounds, `batch` trials at a time on the cluster; returns
+    (study, best gains, held-out table rows)."""
+    import optuna
+    from tqdm import tqdm
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.TPESampler(seed=spec.seed)
+    study = optuna.create_study(direction="minimize", sampler=sampler)
+    batch = spec.batch or _n_workers(client)
+    fl = client.scatter(_flight_dict(spec.flight), broadcast=True)
+    records = []
+    with tqdm(total=spec.trials, unit="trial", disable=not progress, file=sys.stderr,
+              desc="tune") as bar:
+        while len(records) < spec.trials:
+            asked = [study.ask() for _ in range(min(batch, spec.trials - len(records)))]
+            gains = [{n: t.suggest_float(n, lo, hi) for n, (lo, hi) in spec.bounds.items()}
+                     for t in asked]
+            futures = [client.submit(run_chunk, fl, _trial_runs(spec, g, spec.samples),
+                                     pure=False) for g in gains]
+            # told in the order asked: the same SPEC and batch give the same study
+            for t, g, fut in zip(asked, gains, futures):
+                _, rows, status = fut.result()
+                cost, itae, tv = _cost(rows, status, spec.lam)
+                study.tell(t, cost)
+                records.append({"trial": t.number, "cost": cost, "itae_xyz": itae,
+                                "tv_u": tv, "ok": sum(s == "OK" for s in status), **g})
+                bar.update(1)
+    best = dict(study.best_trial.params)
+    held = []
+    if spec.held_out:
+        futs = {label: client.submit(run_chunk, fl, _trial_runs(spec, g, spec.held_out),
+                                     pure=False)
+                for label, g in (("default", {}), ("tuned", best))}
+        for label, fut in futs.items():
+            _, rows, status = fut.result()
+            cost, itae, tv = _cost(rows, status, spec.lam)
+            held.append({"gains": label, "cost": cost, "itae_xyz": itae, "tv_u": tv,
+                         "ok": sum(s == "OK" for s in status), "n": len(status)})
+    return study, records, best, held
+
+
+def _write_csv(path: Path, records: list) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(records[0]))
+        w.writeheader()
+        w.writerows(records)
+
+
+def plot_convergence(records: list, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    cost = np.array([r["cost"] for r in records])
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    ax.semilogy(np.arange(len(cost)), cost, ".", color="0.6", label="trial")
+    ax.semilogy(np.arange(len(cost)), np.minimum.accumulate(cost), "-", label="best so far")
+    ax.set_xlabel("trial")
+    ax.set_ylabel("cost: ITAE(x+y+z) + lambda TV(u), mean over samples")
+    ax.legend()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------------------
+def _parser(command: str) -> argparse.ArgumentParser:
+    doc = SWEEP_DOC if command == "sweep" else TUNE_DOC
+    what = ("robustness sweep: a grid and/or Monte Carlo of closed-loop flights on Dask"
+            if command == "sweep" else "tune FO-SMC gains with Optuna TPE on Dask")
+    p = argparse.ArgumentParser(prog=f"fosmc-sim {command}", description=what, epilog=doc,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("spec", metavar="SPEC.yaml")
+    p.add_argument("--out", metavar="DIR", required=True, type=Path, help="output directory")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run on this Dask scheduler (e.g. tcp://host:8786) instead of an "
+                        "embedded LocalCluster")
+    p.add_argument("--workers", type=int, default=None,
+                   help="embedded cluster: worker processes (default: one per core)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    if command == "sweep":
+        p.add_argument("--yes", action="store_true",
+                       help=f"run a SPEC of more than {MAX_RUNS:,} flights")
+        p.add_argument("--chunk", type=int, default=None,
+                       help="flights per Dask task (default: about 8 tasks per worker, <= 50)")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    command, rest = argv[0], argv[1:]
+    args = _parser(command).parse_args(rest)
+    try:
+        try:
+            text = Path(args.spec).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise SpecError(f"{args.spec}: {exc.strerror}") from None
+        if args.workers is not None and args.workers < 1:
+            raise SpecError(f"--workers {args.workers}: use 1 or more")
+        if command == "sweep":
+            spec = load_sweep_spec(text, yes=args.yes)
+            if args.chunk is not None and args.chunk < 1:
+                raise SpecError(f"--chunk {args.chunk}: use 1 or more")
+            _same_spec(args.out, text)
+        else:
+            spec = load_tune_spec(text)
+            args.out.mkdir(parents=True, exist_ok=True)
+    except SpecError as exc:
+        print(f"fosmc-sim {command}: error: {exc}", file=sys.stderr)
+        return 2
+    with cluster(args.scheduler, args.workers) as client:
+        if command == "sweep":
+            return _sweep(spec, args, client)
+        return _tune(spec, args, client)
+
+
+def _sweep(spec: SweepSpec, args, client) -> int:
+    ds = run_sweep(spec, args.out, client, progress=not args.no_progress, chunk=args.chunk)
+    _write_nc(ds, args.out / "results.nc")
+    plot_robustness(ds, spec, args.out / "robustness.png")
+    print(summary(ds, spec))
+    print(f"wrote {args.out / 'results.nc'} and {args.out / 'robustness.png'}")
+    return 0
+
+
+def _tune(spec: TuneSpec, args, client) -> int:
+    out = args.out
+    study, records, best, held = run_tune(spec, out, client, progress=not args.no_progress)
+    _write_csv(out / "trials.csv", records)
+    plot_convergence(records, out / "convergence.png")
+    (out / "best.params").write_text(format_params(
+        best, comment=f"fosmc-sim tune: best of {len(records)} trials (trial "
+                      f"{study.best_trial.number}), cost {study.best_value:.6g}\n"
+                      f"scenario {spec.flight.scenario}, {spec.flight.duration:g} s; "
+                      "load with fosmc-sim --params FILE or fosmc-sitl --params FILE"))
+    print(f"best of {len(records)} trials: cost {study.best_value:.6g} (trial "
+          f"{study.best_trial.number})")
+    for name, v in best.items():
+        print(f"  {name} {v:.6g}")
+    if held:
+        print(f"held-out samples ({held[0]['n']}, not seen by tuning):")
+        print(f"{'gains':10s}{'cost':>12s}{'ITAE x+y+z':>13s}{'TV(u)':>12s}{'OK':>6s}")
+        for h in held:
+            print(f"{h['gains']:10s}{h['cost']:12.5g}{h['itae_xyz']:13.5g}{h['tv_u']:12.5g}"
+                  f"{h['ok']:6d}")
+        _write_csv(out / "heldout.csv", held)
+    print(f"wrote {out / 'best.params'}, {out / 'trials.csv'}, {out / 'convergence.png'}")
+    return 0

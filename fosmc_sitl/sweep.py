@@ -182,7 +182,7 @@ def _draws(section: dict, base, where: str, count_key: str):
     """{NAME: array of draws} of a random section ({count, seed, NAME: {dist: [a, b]}})."""
     if count_key not in section:
         raise SpecError(f"{where}: '{count_key}' is required")
-    n = _number(section[count_key], f"{where}: {count_key}", 1, MAX_RUNS, integer=True)
+    n = _number(section[count_key], f"{where}: {count_key}", 1, 10 * MAX_RUNS, integer=True)
     seed = _number(section.get("seed", 0), f"{where}: seed", 0, 2 ** 63 - 1, integer=True)
     rng = np.random.default_rng(seed)
     draws = {}
@@ -383,7 +383,7 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
         return
     n = workers or os.cpu_count() or 1
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=None, silence_logs=logging.ERROR) as lc, \
+                      dashboard_address=":0", silence_logs=logging.ERROR) as lc, \
             Client(lc) as client:
         yield client
 
@@ -500,7 +500,8 @@ def _by_param(ds, name, reduce_dims):
         other = [d for d in reduce_dims if d != name]
         x = ds[name].values
         rate = ds["success"].mean(other).values
-        q = err.fillna(np.inf).quantile([0.5, 0.9], dim=other).values
+        # a failed flight counts as an infinite error; "nearest" keeps inf out of arithmetic
+        q = err.fillna(np.inf).quantile([0.5, 0.9], dim=other, method="nearest").values
         return x, rate, q[0], q[1]
     # a random parameter: quantile bins of its draws
     draws = ds[name].values
@@ -515,8 +516,8 @@ def _by_param(ds, name, reduce_dims):
             continue
         xs.append(draws[sel].mean())
         rates.append(succ[..., sel].mean())
-        q50.append(np.quantile(e[..., sel], 0.5))
-        q90.append(np.quantile(e[..., sel], 0.9))
+        q50.append(np.quantile(e[..., sel], 0.5, method="nearest"))
+        q90.append(np.quantile(e[..., sel], 0.9, method="nearest"))
     return np.array(xs), np.array(rates), np.array(q50), np.array(q90)
 
 
@@ -574,7 +575,8 @@ def summary(ds, spec: SweepSpec) -> str:
         itae = np.nanmedian(sub["itae_z"].values) if np.isfinite(sub["itae_z"].values).any() \
             else math.nan
         lines.append(f"{label:24s}{n:7d}{float(sub['success'].mean()):9.1%}{bad:8d}"
-                     f"{np.quantile(fin, 0.5):11.3e}{np.quantile(fin, 0.9):11.3e}"
+                     f"{np.quantile(fin, 0.5, method='nearest'):11.3e}"
+                     f"{np.quantile(fin, 0.9, method='nearest'):11.3e}"
                      f"{fin.max():11.3e}{itae:12.3e}")
 
     for controller in spec.controllers:

@@ -1,0 +1,278 @@
+"""fosmc-sim sweep / tune on a real Dask LocalCluster, with real files (short flights)."""
+import csv
+import json
+import math
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from fosmc_sitl import __version__, cli
+from fosmc_sitl.sweep import VARIABLES
+
+SPEC = textwrap.dedent("""\
+    scenario: hover
+    duration: 2
+    late_from: 1.5
+    fixed: {FOS_ALPHA: 0.6}
+    grid:
+      UNC_MASS: [0.9, 1.2]
+      DIST_Z_AMP: [0.2, 2.0]
+    random:
+      samples: 2
+      seed: 5
+      UNC_INERTIA: {uniform: [0.7, 1.3]}
+    success_m: 0.328   # between the late z errors of the two masses (0.3274, 0.3293 m)
+    """)
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    """A real two-process LocalCluster (one thread each), shared by this module's tests."""
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as lc:
+        yield lc.scheduler_address
+
+
+def _write(tmp_path, text, name="spec.yaml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+def _sweep(spec_path, out, scheduler, *extra):
+    return cli.main(["sweep", spec_path, "--out", str(out), "--scheduler", scheduler,
+                     "--no-progress", *extra])
+
+
+@pytest.fixture(scope="module")
+def swept(scheduler, tmp_path_factory):
+    d = tmp_path_factory.mktemp("sweep")
+    spec = _write(d, SPEC)
+    assert _sweep(spec, d / "out", scheduler, "--chunk", "3") == 0
+    return d / "out", xr.open_dataset(d / "out" / "results.nc", engine="scipy").load()
+
+
+def test_results_have_the_documented_dims_coords_variables_and_attributes(swept):
+    _, ds = swept
+    assert list(ds["rmse_x"].dims) == ["UNC_MASS", "DIST_Z_AMP", "sample"]
+    assert ds["rmse_x"].shape == (2, 2, 2)
+    assert list(ds["UNC_MASS"].values) == [0.9, 1.2]
+    assert list(ds["DIST_Z_AMP"].values) == [0.2, 2.0]
+    draws = ds["UNC_INERTIA"]
+    assert draws.dims == ("sample",) and np.all((draws > 0.7) & (draws < 1.3))
+    expected = {f"{m}_{a}" for m in ("rmse", "iae", "itae", "max_error", "settling_time")
+                for a in ("x", "y", "z", "phi", "theta", "psi")} | \
+        {f"{m}_{i}" for m in ("tv", "energy", "hf_share")
+         for i in ("u_mu", "u_phi", "u_theta", "u_psi")} | {"exit_status", "success"}
+    assert set(ds.data_vars) == expected
+    assert ds["success"].dtype == bool and set(np.unique(ds["exit_status"])) == {"OK"}
+    assert ds.attrs["spec"] == SPEC and ds.attrs["fosmc_sitl_version"] == __version__
+
+
+def test_success_is_ok_and_the_late_max_error_under_success_m(swept):
+    _, ds = swept
+    err = np.maximum(np.maximum(ds.max_error_x, ds.max_error_y), ds.max_error_z)
+    assert np.array_equal(ds["success"].values, (err < 0.328).values & (ds.exit_status == "OK"))
+    assert 0 < int(ds["success"].sum()) < ds["success"].size   # the threshold splits this grid
+
+
+def test_a_sweep_point_equals_the_standalone_fosmc_sim(swept):
+    _, ds = swept
+    point = ds.sel(UNC_MASS=1.2, DIST_Z_AMP=2.0, sample=1)
+    inertia = float(point["UNC_INERTIA"])
+    proc = subprocess.run(
+        [sys.executable, "-m", "fosmc_sitl.cli", "hover", "--json", "--duration", "2",
+         "--late-from", "1.5", "--param", "FOS_ALPHA=0.6", "--param", "UNC_MASS=1.2",
+         "--param", "DIST_Z_AMP=2.0", "--param", f"UNC_INERTIA={inertia!r}"],
+        capture_output=True, text=True, check=True)
+    obj = json.loads(proc.stdout)
+    assert obj["params"]["UNC_INERTIA"] == inertia
+    assert str(point["exit_status"].values) == obj["exit_status"]
+    compared = 0
+    for var in VARIABLES:
+        metric, target = _split(var)
+        ref = (obj["metrics"] if target in obj["metrics"] else obj["inputs"])[target][metric]
+        got = float(point[var])
+        if ref is None:
+            assert math.isnan(got), var
+        else:
+            assert got == pytest.approx(ref, rel=1e-12, abs=0.0), var
+            compared += 1
+    assert compared >= 40
+
+
+def _split(var):
+    for m in ("max_error", "settling_time", "hf_share", "rmse", "iae", "itae", "tv", "energy"):
+        if var.startswith(m + "_"):
+            return m, var[len(m) + 1:]
+    raise AssertionError(var)
+
+
+def test_a_rerun_flies_only_the_missing_runs(swept, scheduler, tmp_path):
+    out, before = swept
+    parts = sorted((out / "parts").glob("part-*.npz"))
+    assert len(parts) == 3                              # 8 runs in chunks of 3
+    victim = parts[1]
+    kept = {p.name: p.stat().st_mtime_ns for p in parts if p != victim}
+    with np.load(victim) as z:
+        lost = sorted(z["index"].tolist())
+    victim.unlink()
+    assert _sweep(_write(tmp_path, SPEC), out, scheduler, "--chunk", "3") == 0
+    now = sorted((out / "parts").glob("part-*.npz"))
+    new = [p for p in now if p.name not in kept]
+    assert {p.name: p.stat().st_mtime_ns for p in now if p.name in kept} == kept
+    assert len(new) == 1
+    with np.load(new[0]) as z:
+        assert sorted(z["index"].tolist()) == lost
+    after = xr.open_dataset(out / "results.nc", engine="scipy").load()
+    for var in VARIABLES:
+        np.testing.assert_array_equal(after[var].values, before[var].values)
+
+
+def test_a_dir_of_another_spec_is_refused(swept, scheduler, tmp_path, capsys):
+    out, _ = swept
+    rc = _sweep(_write(tmp_path, SPEC.replace("seed: 5", "seed: 6")), out, scheduler)
+    err = capsys.readouterr().err
+    assert rc == 2 and "holds a sweep of another SPEC" in err and err.count("\n") == 1
+
+
+def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, tmp_path):
+    # r1 <= r2 is refused by the science for one combination: a REFUSED run, exit 0
+    spec = _write(tmp_path, textwrap.dedent("""\
+        scenario: hover
+        duration: 1
+        compare: true
+        grid:
+          FOS_R1_Z: [0.4, 5.0]     # each value alone is accepted with the default other
+          FOS_R2_Z: [0.3, 0.5]
+        """))
+    assert _sweep(spec, tmp_path / "out", scheduler) == 0
+    ds = xr.open_dataset(tmp_path / "out" / "results.nc", engine="scipy").load()
+    assert list(ds["controller"].values) == ["fosmc", "twisting"]
+    assert ds["success"].dims == ("controller", "FOS_R1_Z", "FOS_R2_Z")
+    status = ds["exit_status"].sel(FOS_R1_Z=0.4, FOS_R2_Z=0.5).values
+    assert list(status) == ["REFUSED", "REFUSED"]
+    assert not ds["success"].sel(FOS_R1_Z=0.4, FOS_R2_Z=0.5).any()
+    assert np.isnan(ds["rmse_z"].sel(FOS_R1_Z=0.4, FOS_R2_Z=0.5)).all()
+    assert (ds["exit_status"].sel(FOS_R1_Z=5.0) == "OK").all()
+    # twisting flies with other inputs than FO-SMC on the same point
+    tw, fo = (float(ds["tv_u_mu"].sel(controller=c, FOS_R1_Z=5.0, FOS_R2_Z=0.3))
+              for c in ("twisting", "fosmc"))
+    assert tw != fo
+    assert (tmp_path / "out" / "robustness.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("text, message", [
+    ("scenario: hover\ngrid: {UNC_MASS: [1.0]}\nsamplez: 3\n", "unknown key 'samplez'"),
+    ("scenario: hover\ngrid: {UNC_MAS: [1.0]}\n", "UNC_MAS: no such parameter"),
+    ("scenario: hover\ngrid: {UNC_MASS: [1.0, 3.0]}\n", "UNC_MASS: 3 outside [0.5, 2]"),
+    ("scenario: hover\nfixed: {FOS_K3_Z: -1}\ngrid: {UNC_MASS: [1.0]}\n",
+     "FOS_K3_Z: -1 outside [0, 10000]"),
+    ("scenario: hover\ngrid: {}\n", "grid is empty"),
+    ("scenario: hover\ngrid: {UNC_MASS: []}\n", "expected a non-empty list"),
+    ("scenario: hover\nrandom: {samples: 2000000, UNC_MASS: {uniform: [0.9, 1.1]}}\n",
+     "2,000,000 runs is more than 1,000,000; pass --yes"),
+    ("scenario: hover\nrandom: {samples: 50, seed: 1, UNC_MASS: {normal: [1.0, 1.0]}}\n",
+     "outside [0.5, 2]"),
+    ("scenario: hoover\ngrid: {UNC_MASS: [1.0]}\n", "scenario 'hoover' is not one of"),
+    ("scenario: hover\ngrid:\n  UNC_MASS: [%s]\n  UNC_INERTIA: [%s]\n"
+     % (", ".join(str(0.5 + i * 1e-3) for i in range(1001)),
+        ", ".join(str(0.5 + i * 1e-3) for i in range(1000))),
+     "1,001,000 runs is more than 1,000,000; pass --yes"),
+])
+def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, text,
+                                                              message):
+    out = tmp_path / "out"
+    rc = cli.main(["sweep", _write(tmp_path, text), "--out", str(out), "--no-progress"])
+    captured = capsys.readouterr()
+    assert rc == 2 and captured.out == ""
+    assert captured.err.startswith("fosmc-sim sweep: error: SPEC")
+    assert captured.err.count("\n") == 1 and message in captured.err
+    assert not out.exists()
+
+
+TUNE = textwrap.dedent("""\
+    scenario: hover
+    duration: 2
+    fixed: {FOS_ALPHA: 0.6}
+    gains:
+      FOS_K3_Z: [1, 10]
+      FOS_K4_Z: [0.5, 5]
+    samples:
+      n: 2
+      seed: 1
+      UNC_MASS: {uniform: [0.9, 1.1]}
+    lambda: 1.0e-3
+    trials: 5
+    seed: 3
+    batch: 1
+    held_out: 1
+    """)
+
+
+def test_tune_is_reproducible_with_its_seed_and_writes_loadable_best_params(scheduler,
+                                                                            tmp_path, capsys):
+    spec = _write(tmp_path, TUNE)
+    rc1 = cli.main(["tune", spec, "--out", str(tmp_path / "a"), "--workers", "1",
+                    "--no-progress"])
+    rc2 = cli.main(["tune", spec, "--out", str(tmp_path / "b"), "--scheduler", scheduler,
+                    "--no-progress"])
+    capsys.readouterr()
+    assert rc1 == rc2 == 0
+    a = list(csv.DictReader(open(tmp_path / "a" / "trials.csv")))
+    b = list(csv.DictReader(open(tmp_path / "b" / "trials.csv")))
+    assert len(a) == 5 and a == b
+    assert len({r["FOS_K3_Z"] for r in a}) == 5                 # five different trials
+    best = min(a, key=lambda r: float(r["cost"]))
+    text = (tmp_path / "a" / "best.params").read_text()
+    assert f"FOS_K3_Z {best['FOS_K3_Z']}" in text and f"FOS_K4_Z {best['FOS_K4_Z']}" in text
+    # the cost of a trial is its flights' ITAE(x+y+z) + lambda TV(u), reproduced by fosmc-sim
+    assert cli.main(["hover", "--json", "--duration", "2", "--params",
+                     str(tmp_path / "a" / "best.params")]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["params"] == {"FOS_K3_Z": float(best["FOS_K3_Z"]),
+                             "FOS_K4_Z": float(best["FOS_K4_Z"])}
+    assert (tmp_path / "a" / "convergence.png").exists()
+    held = list(csv.DictReader(open(tmp_path / "a" / "heldout.csv")))
+    assert [h["gains"] for h in held] == ["default", "tuned"]
+
+
+def test_tune_cost_is_the_mean_itae_plus_lambda_tv(scheduler, tmp_path, capsys):
+    spec = _write(tmp_path, TUNE.replace("trials: 5", "trials: 1"))
+    assert cli.main(["tune", spec, "--out", str(tmp_path / "c"), "--scheduler", scheduler,
+                     "--no-progress"]) == 0
+    capsys.readouterr()
+    (row,) = csv.DictReader(open(tmp_path / "c" / "trials.csv"))
+    from fosmc_sitl.sweep import load_tune_spec
+    samples = load_tune_spec(TUNE).samples
+    costs = []
+    for s in samples:
+        params = {"FOS_ALPHA": 0.6, **s, "FOS_K3_Z": float(row["FOS_K3_Z"]),
+                  "FOS_K4_Z": float(row["FOS_K4_Z"])}
+        argv = ["hover", "--json", "--duration", "2"]
+        for k, v in params.items():
+            argv += ["--param", f"{k}={v!r}"]
+        assert cli.main(argv) == 0
+        obj = json.loads(capsys.readouterr().out)
+        itae = sum(obj["metrics"][a]["itae"] for a in "xyz")
+        tv = sum(obj["inputs"][i]["tv"] for i in ("u_mu", "u_phi", "u_theta", "u_psi"))
+        costs.append(itae + 1e-3 * tv)
+    assert float(row["cost"]) == pytest.approx(np.mean(costs), rel=1e-12)
+
+
+@pytest.mark.parametrize("text, message", [
+    (TUNE.replace("FOS_K3_Z: [1, 10]", "UNC_MASS: [0.9, 1.1]"), "UNC_MASS is not an FO-SMC gain"),
+    (TUNE.replace("FOS_K3_Z: [1, 10]", "FOS_K3_Z: [10, 1]"), "needs low < high"),
+    (TUNE.replace("lambda:", "lamda:"), "unknown key 'lamda'"),
+])
+def test_a_bad_tune_spec_gets_one_line_and_exit_2(tmp_path, capsys, text, message):
+    rc = cli.main(["tune", _write(tmp_path, text), "--out", str(tmp_path / "o"),
+                   "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and message in err
+    assert not (tmp_path / "o").exists()

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -34,17 +35,28 @@ def _spec(flights: int, duration: float) -> str:
             f"  UNC_MASS: {{uniform: [0.95, 1.05]}}\n")
 
 
-def serial(n: int, duration: float) -> float:
-    """Mean wall seconds of one `fosmc-sim hover --json --duration D` process."""
+def serial(n: int, duration: float) -> tuple[float, float]:
+    """Mean wall and CPU seconds of one `fosmc-sim hover --json --duration D` process."""
     exe = [sys.executable, "-m", "fosmc_sitl.cli", "hover", "--json", "--duration",
            str(duration), "--late-from", str(duration / 2), "--param"]
     walls = []
+    cpu0 = _children_cpu()
     for k in range(n):
         t = time.perf_counter()
         subprocess.run(exe + [f"UNC_MASS={0.95 + 0.1 * k / max(1, n - 1)!r}"], check=True,
                        stdout=subprocess.DEVNULL)
         walls.append(time.perf_counter() - t)
-    return sum(walls) / n
+    return sum(walls) / n, (_children_cpu() - cpu0) / n
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _workers_cpu(client) -> float:
+    """CPU seconds the cluster's worker processes have used so far."""
+    return sum(client.run(time.process_time).values())
 
 
 def overhead_per_task(client, n: int = 400) -> float:
@@ -72,8 +84,10 @@ def main() -> None:
         t0 = time.perf_counter()
         with cluster(workers=args.workers) as client:
             t1 = time.perf_counter()
+            c1 = _workers_cpu(client)
             ds = run_sweep(spec, Path(tmp), client, progress=False)
             t2 = time.perf_counter()
+            cpu_flight = (_workers_cpu(client) - c1) / n
             ds.to_netcdf(Path(tmp) / "results.nc", engine="scipy")
             t3 = time.perf_counter()
             per_task = overhead_per_task(client)
@@ -82,10 +96,13 @@ def main() -> None:
     print(f"sweep: {sweep_wall:.1f} s wall (cluster start {t1 - t0:.1f} s, flights "
           f"{t2 - t1:.1f} s, results.nc {t3 - t2:.2f} s), {ok}/{n} OK; aggregate "
           f"{n * d / sweep_wall:.0f}x real time ({n * d / (t2 - t1):.0f}x over the flights)")
-    one = serial(args.serial, d)
+    one, one_cpu = serial(args.serial, d)
     serial_total = one * n
     print(f"serial fosmc-sim: {one:.2f} s per process ({args.serial} measured) -> "
           f"{serial_total:.0f} s for {n}; sweep / serial = 1 / {serial_total / sweep_wall:.2f}")
+    print(f"CPU per flight: {cpu_flight:.2f} s in the sweep's workers, {one_cpu:.2f} s per "
+          f"serial process (a busy machine stretches wall time, not these); on "
+          f"{args.workers} idle cores the flights would take {cpu_flight * n / args.workers:.0f} s")
     chunks = -(-n // max(1, min(50, -(-n // (8 * args.workers)))))
     print(f"scheduler overhead: {per_task * 1e3:.2f} ms per task (empty tasks); "
           f"{chunks} tasks in this sweep -> {per_task * chunks:.2f} s in all, "
@@ -93,8 +110,10 @@ def main() -> None:
     if n != 1000 or d != 600.0:
         scale = 1000 * 600.0 / (n * d)
         est = t1 - t0 + (t2 - t1) * scale
+        idle = t1 - t0 + cpu_flight * 1000 * (600.0 / d) / args.workers
         print(f"extrapolated to 1,000 x 600 s: about {est:.0f} s (flights phase x "
-              f"{scale:g}, plus the cluster start)")
+              f"{scale:g}, plus the cluster start); {idle:.0f} s from the CPU per flight on "
+              f"{args.workers} idle cores")
     else:
         est = sweep_wall
     print(f"goal: 1,000 x 600 s in <= {GOAL_S:.0f} s (2,000x aggregate): "

@@ -23,7 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from fosmc_sitl.sweep import _flight_dict, cluster, load_sweep_spec, run_chunk, run_sweep
+from fosmc_sitl.sweep import _flight_dict, chunk_size, cluster, load_sweep_spec, run_chunk, \
+    run_sweep
 
 GOAL_S = 300.0
 
@@ -100,10 +101,11 @@ def main() -> None:
     serial_total = one * n
     print(f"serial fosmc-sim: {one:.2f} s per process ({args.serial} measured) -> "
           f"{serial_total:.0f} s for {n}; sweep / serial = 1 / {serial_total / sweep_wall:.2f}")
+    idle_s = cpu_flight * n / args.workers
     print(f"CPU per flight: {cpu_flight:.2f} s in the sweep's workers, {one_cpu:.2f} s per "
           f"serial process (a busy machine stretches wall time, not these); on "
-          f"{args.workers} idle cores the flights would take {cpu_flight * n / args.workers:.0f} s")
-    chunks = -(-n // max(1, min(50, -(-n // (8 * args.workers)))))
+          f"{args.workers} idle cores the flights would take {idle_s:.0f} s")
+    chunks = -(-n // chunk_size(n, args.workers))
     print(f"scheduler overhead: {per_task * 1e3:.2f} ms per task (empty tasks); "
           f"{chunks} tasks in this sweep -> {per_task * chunks:.2f} s in all, "
           f"{per_task * chunks / n * 1e3:.2f} ms per flight")

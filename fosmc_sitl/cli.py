@@ -25,8 +25,8 @@ from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, run_scenario
 
 __all__ = ["main", "metrics_table", "result_json", "read_params_file"]
 
-_JSON_DOC = """fosmc-sim sweep SPEC.yaml --out DIR and fosmc-sim tune SPEC.yaml --out DIR run robustness
-sweeps and gain tuning on Dask: `fosmc-sim sweep --help`, `fosmc-sim tune --help`.
+_JSON_DOC = """fosmc-sim sweep SPEC.yaml --out DIR and fosmc-sim tune SPEC.yaml --out DIR run
+robustness sweeps and gain tuning on Dask: `fosmc-sim sweep --help`, `fosmc-sim tune --help`.
 
 --json prints {"scenario", "controller", "surface", "alpha", "dt", "duration",
 "late_from", "exit_status", "metrics": {AXIS: {"rmse", "iae", "itae", "max_error",

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
-import itertools
 import logging
 import math
 import os
@@ -153,9 +152,6 @@ class Flight:
     late_from: float | None
     controller: str
     fixed: dict
-
-    def kwargs(self, controller=None) -> dict:
-        return dict(controller=controller or self.controller, duration=self.duration)
 
 
 def _flight(spec: dict, where: str) -> Flight:
@@ -542,7 +538,8 @@ def plot_robustness(ds, spec: SweepSpec, path: Path) -> None:
             axes[0, j].set_title(name)
             axes[1, j].set_xlabel(name)
     axes[0, 0].set_ylabel("success rate")
-    axes[1, 0].set_ylabel(f"max position error (m){'' if spec.flight.late_from is None else f', t >= {spec.flight.late_from:g} s'}")
+    late = spec.flight.late_from
+    axes[1, 0].set_ylabel("max position error (m)" + ("" if late is None else f", t >= {late:g} s"))
     for ax in axes[0]:
         ax.set_ylim(-0.05, 1.05)
         ax.axhline(1.0, color="0.8", lw=0.8)
@@ -681,9 +678,9 @@ def _trial_runs(spec: TuneSpec, gains: dict, samples: list) -> list:
             for k, s in enumerate(samples)]
 
 
-def run_tune(spec: TuneSpec, out: Path, client, progress=True):
+def run_tune(spec: TuneSpec, client, progress=True):
     """Optuna TPE over spec.bounds, `batch` trials at a time on the cluster; returns
-    (study, best gains, held-out table rows)."""
+    (study, trial records, best gains, held-out table rows)."""
     import optuna
     from tqdm import tqdm
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -808,7 +805,7 @@ def _sweep(spec: SweepSpec, args, client) -> int:
 
 def _tune(spec: TuneSpec, args, client) -> int:
     out = args.out
-    study, records, best, held = run_tune(spec, out, client, progress=not args.no_progress)
+    study, records, best, held = run_tune(spec, client, progress=not args.no_progress)
     _write_csv(out / "trials.csv", records)
     plot_convergence(records, out / "convergence.png")
     (out / "best.params").write_text(format_params(

@@ -788,10 +788,16 @@ def main(argv: list[str]) -> int:
     except SpecError as exc:
         print(f"fosmc-sim {command}: error: {exc}", file=sys.stderr)
         return 2
-    with cluster(args.scheduler, args.workers) as client:
-        if command == "sweep":
-            return _sweep(spec, args, client)
-        return _tune(spec, args, client)
+    try:
+        with cluster(args.scheduler, args.workers) as client:
+            if command == "sweep":
+                return _sweep(spec, args, client)
+            return _tune(spec, args, client)
+    except KeyboardInterrupt:
+        saved = " (finished chunks are in DIR/parts: the same command continues)" \
+            if command == "sweep" else ""
+        print(f"fosmc-sim {command}: interrupted{saved}", file=sys.stderr)
+        return 130
 
 
 def _sweep(spec: SweepSpec, args, client) -> int:

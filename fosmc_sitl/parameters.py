@@ -214,13 +214,11 @@ def _group_changes(config, group: str, v: dict) -> dict:
         return {"controller": ("fosmc", "twisting")[v["FOS_CTRL"]]}
     if group == "surface":
         return {"surface": ("corrected", "printed")[v["FOS_SURFACE"]]}
-    if group.startswith("gains."):
+    if group.startswith("gains."):   # Gains fields: replaced together by config_changes
         field = group.split(".", 1)[1]
-        values = tuple(v[f"FOS_{field.upper()}_{s}"] for s in SUFFIX)
-        return {"gains": dataclasses.replace(config.gains, **{field: values})}
+        return {field: tuple(v[f"FOS_{field.upper()}_{s}"] for s in SUFFIX)}
     if group == "eps":
-        return {"gains": dataclasses.replace(config.gains,
-                                             boundary=tuple(v[f"FOS_EPS_{s}"] for s in SUFFIX))}
+        return {"boundary": tuple(v[f"FOS_EPS_{s}"] for s in SUFFIX)}
     if group == "shaping":
         return {"shaping": dataclasses.replace(
             config.shaping, **{field: v[name] for name, field, _, _ in _SHAPING})}
@@ -258,15 +256,21 @@ def config_changes(config: "LoopConfig", values: dict) -> dict:
     value out of range; the science's own checks (e.g. r1 > r2) raise from the new field."""
     values = _checked(values)
     groups = sorted({DEFINITIONS[n].group for n in values},
-                    key=lambda g: _ORDER.index(g) if g in _ORDER else len(_ORDER))
+                    key=lambda g: (_ORDER.index(g) if g in _ORDER else len(_ORDER), g))
     changes: dict = {}
+    gains: dict = {}
     current = config
     for group in groups:
         members = _GROUPS[group]
         full = {n: values[n] if n in values else DEFINITIONS[n].read(current) for n in members}
         step = _group_changes(current, group, full)
+        if group.startswith("gains.") or group == "eps":
+            gains.update(step)    # one new Gains: r1 and r2 set together are checked together
+            continue
         current = dataclasses.replace(current, **step)
         changes.update(step)
+    if gains:
+        changes["gains"] = dataclasses.replace(config.gains, **gains)
     return changes
 
 

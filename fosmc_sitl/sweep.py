@@ -130,17 +130,18 @@ def _known(name, where):
         raise SpecError(f"{where}: {exc}") from None
 
 
-def _param_value(base, name, value, where):
-    """A value checked by the parameter's own rule (and the science's, on `base`)."""
+def _param_value(name, value, where):
+    """A value checked by the parameter's own rule (the vehicle's range and message).
+
+    The science's joint checks (e.g. r1 > r2) are left to each run: a grid may pair values
+    that are valid only together, and a refused pair is the run's status REFUSED."""
     d = _known(name, where)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SpecError(f"{where}: {name}={value!r} is not a number")
     try:
-        v = check_value(name, value, d.min, d.max, d.integer)
-        apply_params(base, {name: v})
+        return check_value(name, value, d.min, d.max, d.integer)
     except ValueError as exc:
         raise SpecError(f"{where}: {exc}") from None
-    return v
 
 
 @dataclass
@@ -168,13 +169,16 @@ def _flight(spec: dict, where: str) -> Flight:
     controller = spec.get("controller", "fosmc")
     if controller not in ("fosmc", "twisting"):
         raise SpecError(f"{where}: controller {controller!r} is not one of fosmc | twisting")
-    base = scenario_config(scenario, controller=controller, duration=duration)
-    fixed = {n: _param_value(base, n, v, f"{where}: fixed")
+    fixed = {n: _param_value(n, v, f"{where}: fixed")
              for n, v in _mapping(spec.get("fixed") or {}, f"{where}: fixed").items()}
+    try:   # every run has all of fixed: they must be valid together
+        apply_params(scenario_config(scenario, controller=controller, duration=duration), fixed)
+    except ValueError as exc:
+        raise SpecError(f"{where}: fixed: {exc}") from None
     return Flight(scenario, duration, late, controller, fixed)
 
 
-def _draws(section: dict, base, where: str, count_key: str):
+def _draws(section: dict, where: str, count_key: str):
     """{NAME: array of draws} of a random section ({count, seed, NAME: {dist: [a, b]}})."""
     if count_key not in section:
         raise SpecError(f"{where}: '{count_key}' is required")
@@ -206,8 +210,6 @@ def _draws(section: dict, base, where: str, count_key: str):
         if out.size:
             raise SpecError(f"{where}: {name}: {kind} {[a, b]} drew {out[0]:g} outside "
                             f"[{d.min:g}, {d.max:g}] ({out.size} of {n} draws)")
-        for v in (x.min(), x.max()):
-            _param_value(base, name, float(v), where)
         draws[name] = x
     return n, seed, draws
 
@@ -263,9 +265,6 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
     _keys(spec, ("scenario", "duration", "late_from", "controller", "fixed", "grid", "random",
                  "compare", "success_m"), "SPEC")
     flight = _flight(spec, "SPEC")
-    base = scenario_config(flight.scenario, controller=flight.controller,
-                           duration=flight.duration)
-    base = apply_params(base, flight.fixed)
     grid = {}
     raw_grid = _mapping(spec.get("grid") or {}, "SPEC: grid")
     if "grid" in spec and not raw_grid:
@@ -276,7 +275,7 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
                             f"{values!r}")
         if name in flight.fixed:
             raise SpecError(f"SPEC: grid: {name} is also in fixed")
-        grid[name] = [_param_value(base, name, v, "SPEC: grid") for v in values]
+        grid[name] = [_param_value(name, v, "SPEC: grid") for v in values]
         if len(set(grid[name])) != len(grid[name]):
             raise SpecError(f"SPEC: grid: {name} repeats a value: {values!r}")
     samples, draws = 0, {}
@@ -286,7 +285,7 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
             if name in grid or name in flight.fixed:
                 raise SpecError(f"SPEC: random: {name} is also in "
                                 f"{'grid' if name in grid else 'fixed'}")
-        samples, _, draws = _draws(section, base, "SPEC: random", "samples")
+        samples, _, draws = _draws(section, "SPEC: random", "samples")
     if not grid and not samples:
         raise SpecError("SPEC: nothing to sweep: give a grid or a random section")
     compare = spec.get("compare", False)
@@ -624,8 +623,6 @@ def load_tune_spec(text: str) -> TuneSpec:
     _keys(spec, ("scenario", "duration", "late_from", "controller", "fixed", "gains",
                  "samples", "lambda", "trials", "seed", "batch", "held_out"), "SPEC")
     flight = _flight(spec, "SPEC")
-    base = apply_params(scenario_config(flight.scenario, controller=flight.controller,
-                                        duration=flight.duration), flight.fixed)
     gains = _mapping(spec.get("gains") or {}, "SPEC: gains")
     if not gains:
         raise SpecError("SPEC: gains is empty: give NAME: [low, high] for the gains to tune")
@@ -638,7 +635,7 @@ def load_tune_spec(text: str) -> TuneSpec:
             raise SpecError(f"SPEC: gains: {name} is also in fixed")
         if not (isinstance(b, list) and len(b) == 2):
             raise SpecError(f"SPEC: gains: {name}: expected [low, high], got {b!r}")
-        lo, hi = (_param_value(base, name, v, "SPEC: gains") for v in b)
+        lo, hi = (_param_value(name, v, "SPEC: gains") for v in b)
         if not lo < hi:
             raise SpecError(f"SPEC: gains: {name}: [{lo:g}, {hi:g}] needs low < high")
         bounds[name] = (lo, hi)
@@ -646,11 +643,11 @@ def load_tune_spec(text: str) -> TuneSpec:
     for name in section:
         if name in bounds or name in flight.fixed:
             raise SpecError(f"SPEC: samples: {name} is also in gains or fixed")
-    n, seed, draws = _draws(section, base, "SPEC: samples", "n")
+    n, seed, draws = _draws(section, "SPEC: samples", "n")
     held = _number(spec.get("held_out", 0), "SPEC: held_out", 0, 10 ** 5, integer=True)
     held_draws = {}
     if held:
-        _, _, held_draws = _draws({**section, "n": held, "seed": seed + 1}, base,
+        _, _, held_draws = _draws({**section, "n": held, "seed": seed + 1},
                                   "SPEC: held_out", "n")
     lam = _number(spec.get("lambda", 0.0), "SPEC: lambda", 0.0, 1e9)
     trials = _number(spec.get("trials", 20), "SPEC: trials", 1, 10 ** 5, integer=True)

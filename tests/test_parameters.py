@@ -100,3 +100,11 @@ def test_alpha_and_controller_apply_before_what_depends_on_them():
     cfg = apply_params(LoopConfig(alpha=0.6), {"FOS_EPS_X": 0.5, "FOS_ALPHA": 1.0})
     # the other channels' boundary layers are those in force at the new alpha (0.1 at 1)
     assert cfg.alpha == 1.0 and cfg.gains.boundary == (0.5, 0.1, 0.1, 0.1, 0.1, 0.1)
+
+
+def test_gains_set_together_are_checked_together():
+    # each alone breaks r1 > r2 against the other's default (0.6, 0.3); together they hold
+    cfg = apply_params(LoopConfig(), {"FOS_R1_Z": 0.2, "FOS_R2_Z": 0.1})
+    assert (cfg.gains.r1[2], cfg.gains.r2[2]) == (0.2, 0.1)
+    with pytest.raises(ValueError, match="r1 > r2"):
+        apply_params(LoopConfig(), {"FOS_R1_Z": 0.2})

@@ -142,14 +142,15 @@ def test_a_dir_of_another_spec_is_refused(swept, scheduler, tmp_path, capsys):
 
 
 def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, tmp_path):
-    # r1 <= r2 is refused by the science for one combination: a REFUSED run, exit 0
+    # r1 <= r2 is refused by the science: REFUSED runs, exit 0 (r2 = 2 is refused with the
+    # default r1 = 0.6 alone, yet flies with r1 = 5: a grid may pair values valid together)
     spec = _write(tmp_path, textwrap.dedent("""\
         scenario: hover
         duration: 1
         compare: true
         grid:
-          FOS_R1_Z: [0.4, 5.0]     # each value alone is accepted with the default other
-          FOS_R2_Z: [0.3, 0.5]
+          FOS_R1_Z: [0.4, 5.0]
+          FOS_R2_Z: [0.3, 0.5, 2.0]
         """))
     assert _sweep(spec, tmp_path / "out", scheduler) == 0
     ds = xr.open_dataset(tmp_path / "out" / "results.nc", engine="scipy").load()
@@ -160,6 +161,7 @@ def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, t
     assert not ds["success"].sel(FOS_R1_Z=0.4, FOS_R2_Z=0.5).any()
     assert np.isnan(ds["rmse_z"].sel(FOS_R1_Z=0.4, FOS_R2_Z=0.5)).all()
     assert (ds["exit_status"].sel(FOS_R1_Z=5.0) == "OK").all()
+    assert (ds["exit_status"].sel(FOS_R1_Z=0.4, FOS_R2_Z=2.0) == "REFUSED").all()
     # twisting flies with other inputs than FO-SMC on the same point
     tw, fo = (float(ds["tv_u_mu"].sel(controller=c, FOS_R1_Z=5.0, FOS_R2_Z=0.3))
               for c in ("twisting", "fosmc"))
@@ -173,6 +175,8 @@ def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, t
     ("scenario: hover\ngrid: {UNC_MASS: [1.0, 3.0]}\n", "UNC_MASS: 3 outside [0.5, 2]"),
     ("scenario: hover\nfixed: {FOS_K3_Z: -1}\ngrid: {UNC_MASS: [1.0]}\n",
      "FOS_K3_Z: -1 outside [0, 10000]"),
+    ("scenario: hover\nfixed: {FOS_R2_Z: 2.0}\ngrid: {UNC_MASS: [1.0]}\n",
+     "fixed: twisting gains r1[z]=0.6 and r2[z]=2.0: r1 > r2 is required"),
     ("scenario: hover\ngrid: {}\n", "grid is empty"),
     ("scenario: hover\ngrid: {UNC_MASS: []}\n", "expected a non-empty list"),
     ("scenario: hover\nrandom: {samples: 2000000, UNC_MASS: {uniform: [0.9, 1.1]}}\n",

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from vehicle import jumps
 from vehicle.frames import LocalTangentPlane
 
 from .link import GroundError, GroundLink
@@ -146,30 +147,14 @@ def load_mission(path: str | Path, home: tuple[float, float, float]) -> list[Mis
 
 
 def visit_order(items: list[MissionItem], most: int = 10000) -> list[int]:
-    """Sequence numbers of the items in the order a PX4 vehicle flies them: a DO_JUMP sends the
-    mission back to its target (param1) param2 times, then on to the next item; the jumps
-    themselves are not in the list. Raises GroundError for a jump PX4 would not fly (target not
-    an earlier item) or an order longer than `most` items (65535 repeats of a loop)."""
-    order: list[int] = []
-    taken: dict[int, int] = {}
-    seq = 0
-    while seq < len(items):
-        it = items[seq]
-        if it.command != mavlink.MAV_CMD_DO_JUMP:
-            order.append(seq)
-            if len(order) > most:
-                raise GroundError(f"the mission's jumps make it longer than {most} items")
-            seq += 1
-            continue
-        target, repeat = it.params[0], it.params[1]
-        if not (target == int(target) and 0 <= target < seq):
-            raise GroundError(f"item {seq}: DO_JUMP to {target:g} is not an earlier item")
-        if taken.get(seq, 0) < repeat:
-            taken[seq] = taken.get(seq, 0) + 1
-            seq = int(target)
-        else:
-            seq += 1
-    return order
+    """Sequence numbers of the items in the order the vehicle flies them (vehicle.jumps: the
+    one DO_JUMP implementation). GroundError for a jump the vehicle would refuse, or an order
+    longer than `most` items (65535 repeats of a loop)."""
+    try:
+        return jumps.visit_order([(it.command, it.params[0], it.params[1]) for it in items],
+                                 most)
+    except ValueError as exc:
+        raise GroundError(f"mission: {exc}") from None
 
 
 def _item_int(gl: GroundLink, seq: int, it: MissionItem, mission_type: int):

@@ -250,18 +250,52 @@ def test_mission_start_at_an_item_that_does_not_exist_is_refused(client):
     assert c.mode() == MISSION
 
 
+class RunnerOnItems:
+    """A MissionRunner (pure: no socket) over a mission of its own, applying the runner's events
+    to it as the navigator (vehicle/nav/mission.py) applies them to the mission store."""
+
+    def __init__(self, items=(), acceptance: float = NAV_ACC_RAD):
+        from vehicle.missions import MissionRunner, YAW_TOWARDS_WAYPOINT
+        self.runner = MissionRunner(LTP)
+        self.items, self.seq, self.reached = list(items), 0, []
+        self.acceptance, self.yaw_mode = acceptance, YAW_TOWARDS_WAYPOINT
+
+    @property
+    def finished(self) -> bool:
+        return bool(self.items) and self.seq >= len(self.items)
+
+    def start(self) -> bool:
+        self.runner.start()
+        return bool(self.items)
+
+    def restart(self) -> None:
+        self.runner.restart()
+        self.seq = 0
+
+    def set_current(self, seq: int) -> None:
+        self.seq = seq
+
+    def jumps_taken(self, seq: int) -> int:
+        return self.runner.jumps_taken(seq)
+
+    def update(self, position, t: float, landed: bool, home_down: float = 0.0):
+        from vehicle.missions import Current, Reached
+        step = self.runner.update(self.items, self.seq, position, t, landed, home_down,
+                                  self.acceptance, self.yaw_mode)
+        for event in step.events:
+            if isinstance(event, Reached):
+                self.reached.append(event.seq)
+            elif isinstance(event, Current):
+                self.seq = event.seq
+        return step.action
+
+
 def test_a_nan_hold_time_is_no_hold():
     """QGC and MAVSDK send NaN for unset params; a NaN hold must not stall the mission."""
-    from vehicle.link import Connection, LinkConfig
-    from vehicle.missions import Done, Item, MissionRunner, MissionService
+    from vehicle.missions import Done, Item
 
-    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
-    try:
-        svc = MissionService(conn)
-        cmd, frame, _, x, y, z = item(WAYPOINT, 2.0, 0.0, 3.0)
-        svc.items = [Item(0, frame, cmd, 1, math.nan, math.nan, 0.0, math.nan, x, y, z)]
-        run = MissionRunner(svc, LTP, acceptance=NAV_ACC_RAD)
-        assert run.start()
-        assert run.update((2.0, 0.1, -3.0), 10.0, landed=False) == Done()
-    finally:
-        conn.close()
+    cmd, frame, _, x, y, z = item(WAYPOINT, 2.0, 0.0, 3.0)
+    run = RunnerOnItems([Item(0, frame, cmd, 1, math.nan, math.nan, 0.0, math.nan, x, y, z)])
+    assert run.start()
+    assert run.update((2.0, 0.1, -3.0), 10.0, landed=False) == Done()
+    assert run.reached == [0]

@@ -13,7 +13,7 @@ from pymavlink import mavutil
 from conftest import Client
 from gcs_tools import mission as gm
 from gcs_tools.link import GroundError, GroundLink
-from test_missions_flight import DATA, HOME, LTP, NAV_ACC_RAD, Recorder, item, upload
+from test_missions_flight import DATA, HOME, NAV_ACC_RAD, Recorder, RunnerOnItems, item, upload
 from test_missions_protocol import vehicle_and_gcs  # noqa: F401 (a fixture)
 
 mavlink = mavutil.mavlink
@@ -211,15 +211,10 @@ def _walk(run, steps: int = 200) -> list[int]:
 
 @pytest.fixture
 def runner():
-    from vehicle.link import Connection, LinkConfig
-    from vehicle.missions import Item, MissionRunner, MissionService
+    from vehicle.missions import Item
 
-    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
-    svc = MissionService(conn)
-    svc.items = [Item(k, frame, cmd, 1, *p, x, y, z)
-                 for k, (cmd, frame, p, x, y, z) in enumerate(LOOP)]
-    yield MissionRunner(svc, LTP, acceptance=NAV_ACC_RAD)
-    conn.close()
+    return RunnerOnItems([Item(k, frame, cmd, 1, *p, x, y, z)
+                          for k, (cmd, frame, p, x, y, z) in enumerate(LOOP)])
 
 
 def test_runner_takes_the_jump_repeat_times_and_restart_clears_the_count(runner):
@@ -233,10 +228,10 @@ def test_runner_takes_the_jump_repeat_times_and_restart_clears_the_count(runner)
 
 def test_runner_made_current_at_a_jump_goes_to_its_target_and_counts_it(runner):
     # MISSION_SET_CURRENT may name the jump itself; moving the current item keeps the count
-    runner.service.set_current(3)
+    runner.set_current(3)
     assert runner.start()
     goto = runner.update((2.0, 2.0, -3.0), 0.0, landed=False)
     assert runner.seq == 1 and runner.jumps_taken(3) == 1
     assert goto.position == pytest.approx((2.0, 0.0, -3.0), abs=0.012)
-    runner.service.set_current(1)
+    runner.set_current(1)
     assert runner.jumps_taken(3) == 1

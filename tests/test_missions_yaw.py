@@ -10,7 +10,7 @@ import pytest
 from pymavlink import mavutil
 
 from conftest import Client
-from test_missions_flight import LTP, NAV_ACC_RAD, Recorder, item, upload
+from test_missions_flight import NAV_ACC_RAD, Recorder, RunnerOnItems, item, upload
 from vehicle.frames import wrap_pi
 
 mavlink = mavutil.mavlink
@@ -116,19 +116,13 @@ def test_a_finite_param4_is_held_in_degrees_on_the_leg_and_at_the_waypoint(clien
 
 @pytest.fixture
 def runner():
-    from vehicle.link import Connection, LinkConfig
-    from vehicle.missions import MissionRunner, MissionService
-
-    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
-    svc = MissionService(conn)
-    yield MissionRunner(svc, LTP, acceptance=NAV_ACC_RAD)
-    conn.close()
+    return RunnerOnItems()
 
 
 def _store(run, *items):
     from vehicle.missions import Item
 
-    run.service.items = [Item(k, frame, cmd, 1, *p, x, y, z)
+    run.items = [Item(k, frame, cmd, 1, *p, x, y, z)
                          for k, (cmd, frame, p, x, y, z) in enumerate(items)]
     run.restart()
 

@@ -6,7 +6,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from vehicle.offboard import SetpointError, parse_setpoint
-from vehicle.state import VehicleState
+from vehicle.state import NedState
 
 NAN = float("nan")
 POS_YAW = 2552          # MAVSDK set_position_ned
@@ -17,7 +17,7 @@ POS_VEL_ACC_YAW = 2048  # position + velocity and acceleration feed-forward + ya
 
 
 def state(x=10.0, y=20.0, z=-5.0, yaw=0.0):
-    return VehicleState(position=(x, y, z), velocity=(0.0, 0.0, 0.0), roll=0.0, pitch=0.0,
+    return NedState(position=(x, y, z), velocity=(0.0, 0.0, 0.0), roll=0.0, pitch=0.0,
                         yaw=yaw, rates=(0.0, 0.0, 0.0), quaternion=(1.0, 0.0, 0.0, 0.0),
                         armed=True)
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from .app import PX4_HOME, Vehicle, VehicleOptions, install_signal_handlers
 from .clock import parse_speedup
+from .limits import is_lat_lon
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -21,7 +22,7 @@ def _home(text: str) -> tuple[float, float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--home {text!r}: expected LAT,LON,ALT "
                                          "(degrees, degrees, metres AMSL)") from None
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+    if not is_lat_lon(lat, lon):
         raise argparse.ArgumentTypeError(f"--home {text!r}: lat in [-90, 90], lon in [-180, 180]")
     return lat, lon, alt
 

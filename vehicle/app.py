@@ -33,8 +33,8 @@ from .link import Connection, LinkConfig, mavlink
 from .missions import MissionRunner, MissionService
 from .offboard import Offboard
 from .params import ParamService
-from .state import VehicleState
-from .telemetry import Telemetry
+from .state import NedState
+from .telemetry import Sources, Telemetry
 
 __all__ = ["VehicleOptions", "Vehicle", "PX4_HOME"]
 
@@ -133,42 +133,43 @@ class Vehicle:
         self.plant.armed = False
         self.tick_steps = tick_steps(opts)
         self.clock = SimClock(opts.dt, opts.speedup)
-        self.state: VehicleState = self.plant.state()
+        self.state: NedState = self.plant.state()
         self.commands = CommandService(self.conn)
-        self.offboard = Offboard(self.conn, self.clock, self)
+        self.offboard = Offboard(self.conn, self.clock, lambda: self.state)
         self.table = build_table(self.plant)
         # The mission protocol answers QGC's connect-time downloads (mission, fence, rally) and
         # stores uploads; the runner flies them in AUTO.MISSION for the commander.
         self.missions = MissionService(self.conn)
-        self.mission_runner = MissionRunner(self.missions, self.ltp)
         self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
                                    self.ltp, self.state, self.report, self._set_armed,
-                                   self.mission_runner)
+                                   self.missions, MissionRunner(self.ltp))
         self.param_service = ParamService(self.conn, self.table)
         self.battery = Battery(self.table)
-        self.telemetry = Telemetry(self.conn, self.commands, self.clock, self)
+        self.telemetry = Telemetry(self.conn, self.commands, self.clock, Sources(
+            state=lambda: self.state, actuators=self.actuators, battery=self.battery,
+            status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message))
         for name, value in opts.params.items():
             if name not in self.table:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")
             self.table.set(name, value)
         self._last_nonfinite = self._last_refused = -math.inf
         self._actuators, self._actuators_at = None, -1
-        self.tlog = self.onboard_log = None
+        self.tlog = self.onboard_log = self._log_handler = None
         if opts.log_dir is not None:
             self._open_logs(opts)
 
     def _open_logs(self, opts: VehicleOptions) -> None:
         """--log-dir: <stem>.log (events), <stem>.tlog (every frame, simulated Unix time) and
         <stem>.npz (the onboard loop at the control rate); see vehicle/logs.py."""
-        from fosmc_sitl.sim import REC_COLUMNS
         from .logs import OnboardLog, TlogWriter, log_stem
         stem = log_stem(opts.log_dir, opts.instance)
         handler = logging.FileHandler(stem.with_suffix(".log"))
         handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
         logging.getLogger().addHandler(handler)
+        self._log_handler = handler
         self.tlog = TlogWriter(stem.with_suffix(".tlog"), lambda: self.clock.unix_usec)
         self.conn.tap = self.tlog.write
-        columns = ["time_boot"] + list(REC_COLUMNS) + ["mode", "armed"]
+        columns = ["time_boot"] + list(self.plant.columns) + ["mode", "armed"]
         self.onboard_log = OnboardLog(stem, columns, _units(columns), {
             "alpha": opts.alpha, "dt": opts.dt, "controller": opts.controller,
             "surface": opts.surface, "instance": opts.instance, "sysid": opts.sysid,
@@ -289,6 +290,10 @@ class Vehicle:
             self.tlog.close()
             out = self.onboard_log.close()
             log.info("onboard log written to %s", out)
+        if self._log_handler is not None:    # the root logger outlives this vehicle
+            logging.getLogger().removeHandler(self._log_handler)
+            self._log_handler.close()
+            self._log_handler = None
 
 
 def _units(columns: list[str]) -> dict[str, str]:

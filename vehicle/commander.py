@@ -1,32 +1,24 @@
-"""The commander: arming, flight modes and failsafes as one explicit state machine (PX4 style).
+"""The commander: arming, the intended flight mode, and the one switch every mode change goes
+through (PX4's commander). What each mode flies is the navigator's (nav/), when a failsafe acts is
+failsafe.py's, whether the vehicle flies is the land detector's (land_detector.py).
 
-States are PX4's navigation states with PX4's custom_mode numbers (main << 16 | sub << 24):
+Modes are PX4's navigation states with PX4's custom_mode numbers (main << 16 | sub << 24):
 
     POSCTL        3/0   hold the position where the mode was entered (there are no sticks)
     OFFBOARD      6/0   follow SET_POSITION_TARGET_LOCAL_NED (offboard.py)
     AUTO.TAKEOFF  4/2   climb to the takeoff altitude above the current point, then AUTO.LOITER
     AUTO.LOITER   4/3   hold a point (set on entry, moved by DO_REPOSITION)
-    AUTO.MISSION  4/4   fly the stored mission item by item (missions.MissionRunner); leaving
-                        it pauses (PX4: LOITER holds), entering again resumes at the current
-                        item; the end lands if the last item is LAND/RTL, else holds there.
-                        Items without a yaw face where they fly to (MPC_YAW_MODE 0) or keep
-                        the heading (5); the runner takes DO_JUMPs between items.
-                        Entered by DO_SET_MODE / SET_MODE 4/4 or MISSION_START (param1: the
-                        first item); refused without a mission; DO_SET_MISSION_CURRENT moves
-                        the current item, in flight too. Disarming after a finished mission
-                        resets it to item 0 (PX4).
+    AUTO.MISSION  4/4   fly the stored mission (nav/mission.py). Entered by DO_SET_MODE /
+                        SET_MODE 4/4 or MISSION_START (param1: the first item); refused
+                        without a mission; DO_SET_MISSION_CURRENT moves the current item, in
+                        flight too. Disarming after a finished mission resets it to item 0 (PX4).
     AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there
     AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
 
-Landed detection: in the air once above 0.2 m; landed again when below 0.1 m, slower than
-0.25 m/s and commanded to the ground, for 0.5 s. Failsafes: in OFFBOARD, no valid setpoint for
-COM_OF_LOSS_T -> hold (AUTO.LOITER); setpoints returning within COM_OBL_HOLD_T resume OFFBOARD,
-otherwise AUTO.LAND. No GCS heartbeat for COM_DL_LOSS_T -> "Data link lost" and the NAV_DLL_ACT
-action (none by default, as PX4). All times are simulated seconds, but for one guard: a link is
-only lost after 1.5 s of wall-clock silence too, since ground stations heartbeat at 1 Hz of wall
-time at any speedup.
+Armed and never taking off, the vehicle disarms after COM_DISARM_PRFLT. All times are simulated
+seconds (the one wall-clock guard is the data-link grace, failsafe.py).
 
-The commander never touches the link or the plant directly: it reads a VehicleState, returns a
+The commander never touches the link or the plant directly: it reads a NedState, returns a
 Reference, and acts through two callables given at construction (report, set_armed).
 """
 from __future__ import annotations
@@ -35,70 +27,29 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from enum import Enum
 from typing import Callable
 
+from . import failsafe
 from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, rejected
+from .failsafe import Failsafe
 from .frames import LocalTangentPlane, wrap_pi
+from .land_detector import LandDetector, LandEvent
+from .limits import FORCE_ARM_MAGIC, MAX_ALTITUDE, MAX_HORIZONTAL, is_lat_lon, out_of_range
 from .link import mavlink
-from .missions import Done, Goto, Land, MissionRunner, ReturnToLaunch, Takeoff
+from .missions import MissionRunner, MissionService
+from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Rtl, Situation, Takeoff,
+                  custom_mode_of, hold, nav_state_of)
 from .offboard import Offboard
 from .params import ParamTable
-from .state import Reference, VehicleState
+from .state import NedState, Reference
 
 __all__ = ["Commander", "NavState", "custom_mode_of", "nav_state_of"]
 
-GCS_BEAT_GRACE = 1.5  # wall s: one missed 1 Hz ground-station heartbeat
-
 log = logging.getLogger("vehicle.commander")
-
-FORCE_MAGIC = 21196        # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips checks
-
-IN_AIR_ABOVE = 0.2         # m: armed vehicle higher than this is flying
-LANDED_BELOW = 0.1         # m
-LANDED_SPEED = 0.25        # m/s
-LANDED_FOR = 0.5           # s
-TAKEOFF_DONE_WITHIN = 0.15  # fraction of the climb (and at most 0.3 m) left when takeoff ends
-RTL_ARRIVED_WITHIN = 0.5   # m
-
-
-class NavState(Enum):
-    """PX4 navigation states this vehicle flies, valued (main mode, sub mode)."""
-
-    POSCTL = (3, 0)
-    OFFBOARD = (6, 0)
-    AUTO_TAKEOFF = (4, 2)
-    AUTO_LOITER = (4, 3)
-    AUTO_MISSION = (4, 4)
-    AUTO_RTL = (4, 5)
-    AUTO_LAND = (4, 6)
-
 
 _BY_MODE = {s.value: s for s in NavState}
 _MODE_NAMES = {1: "MANUAL", 2: "ALTCTL", 5: "ACRO", 7: "STABILIZED", 8: "RATTITUDE"}
-
-
-def custom_mode_of(state: NavState) -> int:
-    main, sub = state.value
-    return (main << 16) | (sub << 24)
-
-
-def nav_state_of(custom_mode: int) -> tuple[int, int]:
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-
-
-class Failsafe(Enum):
-    NONE = "none"
-    OFFBOARD_HOLD = "offboard lost: holding"
-    OFFBOARD_LAND = "offboard lost: landing"
-    DATALINK = "ground station lost"
-
-
-class RtlPhase(Enum):
-    CLIMB = 1
-    RETURN = 2
-    DESCEND = 3
 
 
 @dataclass
@@ -112,9 +63,9 @@ class Commander:
     """Arming, modes, failsafes; turns the vehicle's situation into a Reference each tick."""
 
     def __init__(self, commands: CommandService, clock: SimClock, params: ParamTable,
-                 offboard: Offboard, ltp: LocalTangentPlane, state: VehicleState,
+                 offboard: Offboard, ltp: LocalTangentPlane, state: NedState,
                  report: Callable[[int, str], None], set_armed: Callable[[bool], None],
-                 mission: MissionRunner | None = None):
+                 missions: MissionService | None = None, runner: MissionRunner | None = None):
         self.clock = clock
         self.params = params
         self.offboard = offboard
@@ -123,28 +74,24 @@ class Commander:
         self._set_armed = set_armed
         self.armed = False
         self.nav = NavState.AUTO_LOITER
-        self.landed = True
+        self.detector = LandDetector()
         self.failsafe = Failsafe.NONE
+        self._failsafe_at = 0.0
         self.home = Home((float(state.position[0]), float(state.position[1]),
                           float(state.position[2])))
-        self.reference = _hold(state)
+        self.reference = hold(state)
         self._state = state
-        self._took_off = False
         self._armed_at = 0.0
-        self._landed_at = 0.0
-        self._low_since: float | None = None
-        self._failsafe_at = 0.0
-        self._takeoff_alt = 0.0
-        self._rtl_phase = RtlPhase.CLIMB
-        self._rtl_alt = 0.0
-        self.mission = mission
-        self._mis_seq = -1            # the item the mission state below belongs to
-        self._mis_origin = (0.0, 0.0, 0.0)
-        self._mis_landing = False
-        self._mis_taking_off = False
-        self._mis_started = False
-        if mission is not None:
-            mission.service.on_change = self._mission_changed
+        self.missions = missions
+        self._mission_generation = 0 if missions is None else missions.generation
+        self.mission = None if missions is None else MissionMode(
+            runner or MissionRunner(ltp), missions, params, report)
+        self.modes: dict[NavState, Mode] = {
+            NavState.POSCTL: Loiter(NavState.POSCTL), NavState.AUTO_LOITER: Loiter(),
+            NavState.OFFBOARD: OffboardMode(offboard), NavState.AUTO_TAKEOFF: Takeoff(),
+            NavState.AUTO_LAND: Land(params), NavState.AUTO_RTL: Rtl(params)}
+        if self.mission is not None:
+            self.modes[NavState.AUTO_MISSION] = self.mission
         for cmd_id, handler in (
                 (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, self._cmd_arm),
                 (mavlink.MAV_CMD_NAV_TAKEOFF, self._cmd_takeoff),
@@ -165,6 +112,14 @@ class Commander:
 
     # -- what the link reports ---------------------------------------------------------------
     @property
+    def mode(self) -> Mode:
+        return self.modes[self.nav]
+
+    @property
+    def landed(self) -> bool:
+        return self.detector.landed
+
+    @property
     def custom_mode(self) -> int:
         return custom_mode_of(self.nav)
 
@@ -183,12 +138,9 @@ class Commander:
     def landed_state(self) -> int:
         if self.landed:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self.nav is NavState.AUTO_TAKEOFF or (self.nav is NavState.AUTO_MISSION
-                                                 and self._mis_taking_off):
+        if self.mode.taking_off:
             return mavlink.MAV_LANDED_STATE_TAKEOFF    # PX4: a takeoff setpoint, also in MISSION
-        if self.nav is NavState.AUTO_LAND or (self.nav is NavState.AUTO_RTL
-                                              and self._rtl_phase is RtlPhase.DESCEND) or (
-                self.nav is NavState.AUTO_MISSION and self._mis_landing):
+        if self.mode.landing:
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
@@ -197,265 +149,115 @@ class Commander:
         return self._arm_refusal() is None
 
     # -- the tick ------------------------------------------------------------------------------
-    def update(self, state: VehicleState, dt: float) -> Reference:
+    def update(self, state: NedState, dt: float) -> Reference:
         """Advance the state machine to now; the Reference for the next `dt` simulated seconds."""
         self._state = state
         now = self.clock.t
-        self._check_datalink(state, now)
+        self._check_mission_store()
+        self._apply(failsafe.evaluate(self._failsafe_inputs(now), failsafe.Params.of(self.params)))
         if self.armed:
-            self._detect_landing(state, now)
-            self._check_offboard_loss(state, now)
+            event = self.detector.update(state, now, -self.reference.position[2])
+            if event is LandEvent.LANDED:
+                self._report(mavlink.MAV_SEVERITY_INFO, "Landing detected")
             self._auto_disarm(now)
-        ref = self._reference(state, dt)
+        mode = self.mode
+        ref = mode.reference(Situation(state, dt, self.reference, now, self.armed, self.landed,
+                                       self.home.position))
         self.reference = ref
+        if mode.finished:
+            if isinstance(mode, Takeoff):
+                self._report(mavlink.MAV_SEVERITY_INFO, "Takeoff complete")
+            self._switch(mode.then, at=ref)
         self._publish_mission_state()
         return ref
 
-    def _detect_landing(self, state: VehicleState, now: float) -> None:
-        height = state.altitude    # the ground is the plane z = 0 of the local frame
-        if self.landed:
-            if height > IN_AIR_ABOVE:
-                self.landed = False
-                self._took_off = True
-                self._low_since = None
-            return
-        commanded_down = -self.reference.position[2] < LANDED_BELOW
-        speed = state.speed
-        if height < LANDED_BELOW and speed < LANDED_SPEED and commanded_down:
-            if self._low_since is None:
-                self._low_since = now
-            elif now - self._low_since >= LANDED_FOR:
-                self.landed = True
-                self._landed_at = now
-                self._report(mavlink.MAV_SEVERITY_INFO, "Landing detected")
-        else:
-            self._low_since = None
+    def _failsafe_inputs(self, now: float) -> failsafe.Inputs:
+        return failsafe.Inputs(
+            t=now, nav=self.nav, armed=self.armed, landed=self.landed, active=self.failsafe,
+            active_since=self._failsafe_at, offboard_last=self.offboard.last_valid_time,
+            gcs_seen=self._gcs_seen_at, gcs_silent_wall=time.monotonic() - self._gcs_seen_wall,
+            link_lost=self.link_lost)
 
-    def _check_offboard_loss(self, state: VehicleState, now: float) -> None:
-        loss_t = self.params["COM_OF_LOSS_T"]
-        if self.nav is NavState.OFFBOARD and not self.offboard.streaming(loss_t):
-            self.failsafe = Failsafe.OFFBOARD_HOLD
-            self._failsafe_at = now
-            self._enter(NavState.AUTO_LOITER, state)
-            self._report(mavlink.MAV_SEVERITY_CRITICAL,
-                         f"Failsafe: no offboard setpoint for {loss_t:g} s, holding")
-        elif self.failsafe is Failsafe.OFFBOARD_HOLD:
-            if self.offboard.last_valid_time > self._failsafe_at:
-                self.failsafe = Failsafe.NONE
-                self._enter(NavState.OFFBOARD, state)
-                self._report(mavlink.MAV_SEVERITY_INFO, "Offboard setpoints back: offboard")
-            elif now - self._failsafe_at >= self.params["COM_OBL_HOLD_T"]:
-                self.failsafe = Failsafe.OFFBOARD_LAND
-                self._enter(NavState.AUTO_LAND, state)
-                self._report(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard still lost, landing")
+    def _apply(self, action: failsafe.Action | None) -> None:
+        """Carry out what the failsafe decided (one action per tick)."""
+        if action is None:
+            return
+        if action.link_lost is not None:
+            self.link_lost = action.link_lost
+        for severity, text in action.texts[:1]:
+            self._report(severity, text)
+        if action.nav is not None:
+            self._switch(action.nav)
+        if action.failsafe is not self.failsafe:
+            self.failsafe = action.failsafe
+            self._failsafe_at = self.clock.t
+        for severity, text in action.texts[1:]:
+            self._report(severity, text)
 
     def _on_heartbeat(self, msg, link) -> None:
         if msg.type == mavlink.MAV_TYPE_GCS and msg.get_srcSystem() != self._sysid:
             self._gcs_seen_at = self.clock.t
             self._gcs_seen_wall = time.monotonic()
 
-    def _check_datalink(self, state: VehicleState, now: float) -> None:
-        """No GCS heartbeat for COM_DL_LOSS_T (simulated) seconds: report, act per NAV_DLL_ACT
-        (0 none, as PX4's default; 1 hold; 2 return; 3 land) when flying.
-
-        Ground stations heartbeat at 1 Hz of wall time whatever the speedup, so at 10x their
-        beats are 10 simulated seconds apart: a link also needs GCS_BEAT_GRACE wall seconds of
-        silence (a missed beat) before it counts as lost, and one that keeps beating is never
-        lost at any speedup."""
-        if self._gcs_seen_at is None:
-            return
-        lost = (now - self._gcs_seen_at > self.params["COM_DL_LOSS_T"]
-                and time.monotonic() - self._gcs_seen_wall > GCS_BEAT_GRACE)
-        if lost == self.link_lost:
-            return
-        self.link_lost = lost
-        if not lost:
-            self._report(mavlink.MAV_SEVERITY_INFO, "Data link regained")
-            return
-        action = int(self.params["NAV_DLL_ACT"])
-        self._report(mavlink.MAV_SEVERITY_CRITICAL, "Data link lost")
-        if action == 0 or not self.armed or self.landed:
-            return
-        nav = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}[action]
-        self._enter(nav, state)
-        self.failsafe = Failsafe.DATALINK
-        self._report(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe: data link lost, {nav.name}")
-
     def _auto_disarm(self, now: float) -> None:
         if not self.landed:
             return
-        if self._took_off:
+        if self.detector.took_off:
             limit = self.params["COM_DISARM_LAND"]
-            if limit > 0 and now - self._landed_at >= limit:
+            if limit > 0 and now - self.detector.landed_at >= limit:
                 self._disarm("Disarmed after landing")
         else:
             limit = self.params["COM_DISARM_PRFLT"]
             if limit > 0 and now - self._armed_at >= limit:
                 self._disarm("Disarmed: no takeoff after arming")
 
-    def _reference(self, state: VehicleState, dt: float) -> Reference:
-        nav = self.nav
-        if nav is NavState.OFFBOARD:
-            return self.offboard.reference(state, dt)
-        if nav is NavState.AUTO_TAKEOFF:
-            x, y, _ = self.reference.position
-            if self.armed and state.altitude >= self._takeoff_alt - min(
-                    0.3, TAKEOFF_DONE_WITHIN * self._takeoff_alt):
-                self.nav = NavState.AUTO_LOITER
-                self._report(mavlink.MAV_SEVERITY_INFO, "Takeoff complete")
-            return Reference((x, y, -self._takeoff_alt), self.reference.yaw)
-        if nav is NavState.AUTO_LAND:
-            return self._descend(self.reference, dt)
-        if nav is NavState.AUTO_RTL:
-            return self._rtl(state, dt)
-        if nav is NavState.AUTO_MISSION and self.armed:
-            return self._mission_reference(state, dt)
-        return self.reference      # POSCTL, LOITER: the hold point set on entry
-
-    # -- AUTO.MISSION ----------------------------------------------------------------------------
-    def _mission_reference(self, state: VehicleState, dt: float) -> Reference:
-        """The current item's action as a reference; the runner advances through the items."""
-        run = self.mission
-        run.acceptance = self.params["NAV_ACC_RAD"]
-        run.yaw_mode = int(self.params["MPC_YAW_MODE"])
-        action = run.update(state.position, self.clock.t, self.landed, self.home.position[2])
-        ref = self.reference
-        if run.seq != self._mis_seq:           # a new item starts here
-            self._mis_seq = run.seq
-            self._mis_origin = tuple(float(v) for v in state.position)
-            self._mis_landing = False
-            if isinstance(action, ReturnToLaunch):
-                self._rtl_phase = RtlPhase.CLIMB
-                self._rtl_alt = max(state.altitude, self.params["RTL_RETURN_ALT"])
-            if isinstance(action, Done):
-                self._report(mavlink.MAV_SEVERITY_INFO, "Mission finished"
-                             + (", landed" if self.landed else ", holding"))
-        ox, oy, _ = self._mis_origin
-        self._mis_taking_off = isinstance(action, Takeoff)
-        bad = _out_of_range(action)
-        if bad:
-            log.warning("mission item %d: %s", run.seq, bad)
-            self._report(mavlink.MAV_SEVERITY_CRITICAL,    # one STATUSTEXT: under 50 chars
-                         f"Mission item {run.seq} out of range: holding")
-            self._enter(NavState.AUTO_LOITER, state)
-            return self.reference
-        if isinstance(action, Takeoff):
-            return Reference((ox, oy, self.home.position[2] - action.altitude), ref.yaw)
-        if isinstance(action, Goto):
-            x, y, z = action.position
-            yaw = wrap_pi(action.yaw) if math.isfinite(action.yaw) else ref.yaw
-            if self.landed:                    # no takeoff item: climb here first (as PX4)
-                return Reference((ox, oy, z), yaw)
-            return self._toward((x, y, z), yaw, action.speed, dt)
-        if isinstance(action, Land):
-            x = ox if math.isnan(action.north) else action.north
-            y = oy if math.isnan(action.east) else action.east
-            yaw = wrap_pi(action.yaw) if math.isfinite(action.yaw) else ref.yaw
-            if not self._mis_landing:          # fly to the land point at this altitude first
-                if math.hypot(state.position[0] - x, state.position[1] - y) \
-                        > self.params["NAV_ACC_RAD"]:
-                    return self._toward((x, y, ref.position[2]), yaw, run.speed, dt)
-                self._mis_landing = True
-                ref = Reference((x, y, ref.position[2]), yaw)
-            return self._descend(Reference(ref.position, yaw), dt)
-        if isinstance(action, ReturnToLaunch):
-            self._mis_landing = self._rtl_phase is RtlPhase.DESCEND
-            return self._rtl(state, dt)
-        return Reference(ref.position, ref.yaw)   # Done: hold (on the ground after LAND/RTL)
-
-    def _toward(self, target, yaw: float, speed: float | None, dt: float) -> Reference:
-        """The target, approached horizontally at `speed` (DO_CHANGE_SPEED) when that is below
-        MPC_XY_VEL_MAX: the reference moves along the line, with its velocity as feed-forward;
-        otherwise the science's shaping approaches it at MPC_XY_VEL_MAX."""
-        if speed is None or speed >= self.params["MPC_XY_VEL_MAX"]:
-            return Reference(tuple(target), yaw)
-        cx, cy, _ = self.reference.position
-        dx, dy = target[0] - cx, target[1] - cy
-        dist, step = math.hypot(dx, dy), speed * dt
-        if dist <= step:
-            return Reference(tuple(target), yaw)
-        ux, uy = dx / dist, dy / dist
-        return Reference((cx + ux * step, cy + uy * step, target[2]), yaw,
-                         (ux * speed, uy * speed, 0.0))
-
-    def _mission_changed(self, items) -> None:
-        """A new mission (or a clear) was stored: it starts from its first item."""
-        if self.mission is None:
+    # -- the mission store -----------------------------------------------------------------------
+    def _check_mission_store(self) -> None:
+        """A new mission (or a clear) was stored since the last tick: it starts from item 0."""
+        if self.missions is None or self.missions.generation == self._mission_generation:
             return
+        self._mission_generation = self.missions.generation
         self.mission.restart()
-        self._mis_seq = -1
-        self._mis_started = False
         if self.nav is NavState.AUTO_MISSION:
-            if items:
+            if self.missions.items:
                 self._report(mavlink.MAV_SEVERITY_INFO, "New mission: restarting at item 0")
             else:
-                self._enter(NavState.AUTO_LOITER, self._state)
+                self._switch(NavState.AUTO_LOITER)
                 self._report(mavlink.MAV_SEVERITY_WARNING, "Mission cleared: holding")
 
     def _publish_mission_state(self) -> None:
-        run = self.mission
-        if run is None:
+        if self.mission is None:
             return
         in_mode = self.nav is NavState.AUTO_MISSION
-        if run.finished:
+        if self.mission.mission_finished:
             st = mavlink.MISSION_STATE_COMPLETE
         elif in_mode and self.armed:
             st = mavlink.MISSION_STATE_ACTIVE
-        elif self._mis_started:
+        elif self.mission.started:
             st = mavlink.MISSION_STATE_PAUSED
         else:
             st = mavlink.MISSION_STATE_NOT_STARTED
-        run.service.set_state(st, in_mode)
+        self.missions.set_state(st, in_mode)
 
     def _start_mission(self) -> Result:
-        run = self.mission
-        if run is None or not run.service.items:
+        self._check_mission_store()      # an upload in the same batch of messages comes first
+        if self.mission is None or not self.missions.items:
             return denied("Mission denied: no mission uploaded")
-        if run.finished and self.landed:      # flown and landed: fly it again from the start
-            run.restart()
-        elif run.finished:
+        if self.mission.mission_finished and self.landed:   # flown and landed: again from 0
+            self.mission.restart()
+        elif self.mission.mission_finished:
             return denied("Mission denied: already finished (upload or set an item first)")
-        run.start()
-        self._mis_seq = -1
-        self._mis_started = True
         self.failsafe = Failsafe.NONE
-        if self.nav is not NavState.AUTO_MISSION:
-            log.info("mode %s -> AUTO_MISSION at item %d", self.nav.name, run.seq)
-        self.nav = NavState.AUTO_MISSION
+        self._switch(NavState.AUTO_MISSION)
         return accepted()
 
-    def _descend(self, ref: Reference, dt: float) -> Reference:
-        x, y, z = ref.position
-        speed = self.params["MPC_LAND_SPEED"]
-        z = min(0.0, z + speed * dt)
-        return Reference((x, y, z), ref.yaw, (0.0, 0.0, speed if z < 0.0 else 0.0))
-
-    def _rtl(self, state: VehicleState, dt: float) -> Reference:
-        ref = self.reference
-        hx, hy, hz = self.home.position
-        if self._rtl_phase is RtlPhase.CLIMB:
-            target = (ref.position[0], ref.position[1], hz - self._rtl_alt)
-            if state.altitude >= self._rtl_alt - RTL_ARRIVED_WITHIN:
-                self._rtl_phase = RtlPhase.RETURN
-            return Reference(target, ref.yaw)
-        if self._rtl_phase is RtlPhase.RETURN:
-            target = (hx, hy, hz - self._rtl_alt)
-            if math.hypot(state.position[0] - hx, state.position[1] - hy) < RTL_ARRIVED_WITHIN:
-                self._rtl_phase = RtlPhase.DESCEND
-            return Reference(target, ref.yaw)
-        return self._descend(ref, dt)
-
-    # -- transitions ---------------------------------------------------------------------------
-    def _enter(self, nav: NavState, state: VehicleState) -> None:
-        """Switch navigation state; sets the new state's initial reference."""
-        if nav is NavState.OFFBOARD:
-            self.offboard.begin(state)
-        elif nav in (NavState.POSCTL, NavState.AUTO_LOITER, NavState.AUTO_LAND):
-            self.reference = _hold(state)     # LAND descends from here
-        elif nav is NavState.AUTO_RTL:
-            self._rtl_phase = RtlPhase.CLIMB
-            self._rtl_alt = max(state.altitude, self.params["RTL_RETURN_ALT"])
-            self.reference = _hold(state)
+    # -- the one switch ------------------------------------------------------------------------
+    def _switch(self, nav: NavState, at: Reference | None = None) -> None:
+        """Every mode change: the new mode is entered (from `at` when given, else from where
+        the vehicle is, as that mode starts) and its entry reference takes effect."""
+        ref = self.modes[nav].enter(self._state, at)
+        if ref is not None:
+            self.reference = ref
         if nav is not self.nav:
             log.info("mode %s -> %s", self.nav.name, nav.name)
         self.nav = nav
@@ -473,7 +275,7 @@ class Commander:
         if nav in (NavState.AUTO_LAND, NavState.AUTO_RTL) and (not self.armed or self.landed):
             return denied(f"{nav.name} denied: not flying")
         self.failsafe = Failsafe.NONE
-        self._enter(nav, self._state)
+        self._switch(nav)
         return accepted()
 
     def takeoff(self, altitude: float, yaw: float) -> Result:
@@ -481,8 +283,8 @@ class Commander:
         request below MIS_TAKEOFF_ALT climbs to MIS_TAKEOFF_ALT (and says so)."""
         if not self.armed:
             return rejected("Takeoff denied: disarmed")
-        if not altitude <= 1000.0:
-            return denied(f"Takeoff altitude {altitude:g} m above the 1000 m limit")
+        if not altitude <= MAX_ALTITUDE:
+            return denied(f"Takeoff altitude {altitude:g} m above the {MAX_ALTITUDE:g} m limit")
         minimum = self.params["MIS_TAKEOFF_ALT"]
         if altitude < minimum:
             altitude = minimum
@@ -490,11 +292,9 @@ class Commander:
                          f"Using minimum takeoff altitude: {minimum:.2f} m")
         state = self._state
         self.failsafe = Failsafe.NONE
-        self._takeoff_alt = altitude
-        x, y, _ = state.position
-        self.reference = Reference((float(x), float(y), -altitude),
-                                   yaw if math.isfinite(yaw) else state.yaw)
-        self.nav = NavState.AUTO_TAKEOFF
+        takeoff = self.modes[NavState.AUTO_TAKEOFF]
+        self._switch(NavState.AUTO_TAKEOFF, at=takeoff.start(
+            state, altitude, yaw if math.isfinite(yaw) else state.yaw))
         return accepted()
 
     def _arm_refusal(self) -> str | None:
@@ -512,13 +312,11 @@ class Commander:
         if reason:
             return denied(reason)
         self.armed = True
-        self.landed = True
-        self._took_off = False
+        self.detector.reset()
         self._armed_at = self.clock.t
-        self._low_since = None
         self._set_armed(True)
         if self.nav is not NavState.OFFBOARD:
-            self.reference = _hold(self._state)
+            self.reference = hold(self._state)
         self._report(mavlink.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
         return accepted()
 
@@ -532,16 +330,14 @@ class Commander:
 
     def _disarm(self, text: str) -> None:
         self.armed = False
-        self.landed = True
+        self.detector.landed = True
         self.failsafe = Failsafe.NONE
         self._set_armed(False)
-        if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.AUTO_TAKEOFF):
-            self.nav = NavState.AUTO_LOITER
-        if self.nav is NavState.AUTO_MISSION:
-            self.nav = NavState.AUTO_LOITER
-            if self.mission.finished:        # as PX4: a flown mission starts over next time
-                self.mission.restart()
-                self._mis_started = False
+        if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.AUTO_TAKEOFF,
+                        NavState.AUTO_MISSION):
+            if self.nav is NavState.AUTO_MISSION and self.mission.mission_finished:
+                self.mission.restart()       # as PX4: a flown mission starts over next time
+            self._switch(NavState.AUTO_LOITER, at=self.reference)
         self._report(mavlink.MAV_SEVERITY_INFO, text)
 
     def plant_failed(self, message: str) -> None:
@@ -549,11 +345,11 @@ class Commander:
         self._report(mavlink.MAV_SEVERITY_EMERGENCY, f"Vehicle lost: {message}")
         if self.armed:
             self._disarm("Disarmed: vehicle lost")
-        self.nav = NavState.AUTO_LOITER
+        self._switch(NavState.AUTO_LOITER, at=self.reference)
 
     # -- command handlers ----------------------------------------------------------------------
     def _cmd_arm(self, cmd: Command) -> Result:
-        force = cmd.p2 == FORCE_MAGIC
+        force = cmd.p2 == FORCE_ARM_MAGIC
         if cmd.p1 == 1:
             return self.arm(force)
         if cmd.p1 == 0:
@@ -577,38 +373,37 @@ class Commander:
     def _cmd_land(self, cmd: Command) -> Result:
         if not self.armed:
             return denied("Land denied: disarmed")
-        self.failsafe = Failsafe.NONE
-        self._enter(NavState.AUTO_LAND, self._state)
-        x, y, z = self.reference.position
-        if math.isfinite(cmd.p5) and math.isfinite(cmd.p6):
-            if not (-90 <= cmd.p5 <= 90 and -180 <= cmd.p6 <= 180):
-                return denied(f"Land point ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
+        point = math.isfinite(cmd.p5) and math.isfinite(cmd.p6)
+        if point and not is_lat_lon(cmd.p5, cmd.p6):
+            return denied(f"Land point ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
+        here = hold(self._state)            # AUTO.LAND descends from here, or over the point
+        x, y, z = here.position
+        if point:
             x, y, _ = self.ltp.to_local(cmd.p5, cmd.p6, self.ltp.alt)
-        yaw = cmd.p4 if math.isfinite(cmd.p4) else self.reference.yaw   # rad (PX4)
-        self.reference = Reference((x, y, z), wrap_pi(yaw))
+        yaw = cmd.p4 if math.isfinite(cmd.p4) else here.yaw   # rad (PX4)
+        self.failsafe = Failsafe.NONE
+        self._switch(NavState.AUTO_LAND, at=Reference((x, y, z), wrap_pi(yaw)))
         return accepted()
 
     def _cmd_mission_start(self, cmd: Command) -> Result:
         """MAV_CMD_MISSION_START: param1 the first item (NaN or 0: the current one)."""
-        run = self.mission
-        if run is None or not run.service.items:
+        store = self.missions
+        if store is None or not store.items:
             return denied("Mission denied: no mission uploaded")
         first = cmd.p1
         if math.isfinite(first) and first != 0:
-            if not (first == int(first) and 0 <= first < len(run.service.items)):
-                return denied(f"Mission start: no item {first:g} "
-                              f"({len(run.service.items)} items)")
-            run.service.set_current(int(first))
+            if not (first == int(first) and 0 <= first < len(store.items)):
+                return denied(f"Mission start: no item {first:g} ({len(store.items)} items)")
+            store.set_current(int(first))
         return self.request_mode(NavState.AUTO_MISSION)
 
     def _cmd_set_mission_current(self, cmd: Command) -> Result:
         """MAV_CMD_DO_SET_MISSION_CURRENT: param1 the item to continue from (in flight too)."""
-        run = self.mission
-        n = len(run.service.items) if run is not None else 0
+        n = len(self.missions.items) if self.missions is not None else 0
         seq = cmd.p1
         if not (math.isfinite(seq) and seq == int(seq) and 0 <= seq < n):
             return denied(f"Set mission current: no item {seq:g} ({n} items)")
-        run.service.set_current(int(seq))
+        self.missions.set_current(int(seq))
         return accepted()
 
     def _cmd_rtl(self, cmd: Command) -> Result:
@@ -648,10 +443,10 @@ class Commander:
         if not change_mode and self.nav not in (NavState.AUTO_LOITER, NavState.POSCTL):
             return denied("Reposition denied: not in hold (set param2 bit 1 to switch)")
         here = self.reference if self.nav in (NavState.AUTO_LOITER, NavState.POSCTL) \
-            else _hold(self._state)
+            else hold(self._state)
         x, y, z = here.position
         if math.isfinite(cmd.p5) and math.isfinite(cmd.p6):
-            if not (-90 <= cmd.p5 <= 90 and -180 <= cmd.p6 <= 180):
+            if not is_lat_lon(cmd.p5, cmd.p6):
                 return denied(f"Reposition ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
             x, y, _ = self.ltp.to_local(cmd.p5, cmd.p6, self.ltp.alt)
         if math.isfinite(cmd.p7):
@@ -660,13 +455,13 @@ class Commander:
                 z = self.home.position[2] - cmd.p7
             else:
                 z = self.ltp.alt - cmd.p7
-        if not (math.hypot(x, y) <= 10_000.0 and -1000.0 <= z <= 0.0):
-            return denied(f"Reposition target ({x:.0f}, {y:.0f}, {z:.0f}) m NED out of range")
+        bad = out_of_range(x, y, z)
+        if bad:
+            return denied(f"Reposition {bad}")
         # param4 in radians: PX4's navigator reads it so and MAVSDK's goto_location sends so
         yaw = cmd.p4 if math.isfinite(cmd.p4) else here.yaw
         self.failsafe = Failsafe.NONE
-        self.nav = NavState.AUTO_LOITER
-        self.reference = Reference((x, y, z), wrap_pi(yaw))
+        self._switch(NavState.AUTO_LOITER, at=Reference((x, y, z), wrap_pi(yaw)))
         return accepted()
 
     def _cmd_set_home(self, cmd: Command) -> Result:
@@ -676,34 +471,10 @@ class Commander:
             return accepted()
         if not all(math.isfinite(v) for v in (cmd.p5, cmd.p6, cmd.p7)):
             return denied("Set home: lat, lon and alt must be finite")
-        if not (-90 <= cmd.p5 <= 90 and -180 <= cmd.p6 <= 180):
+        if not is_lat_lon(cmd.p5, cmd.p6):
             return denied(f"Set home ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
         x, y, z = self.ltp.to_local(cmd.p5, cmd.p6, cmd.p7)
-        if math.hypot(x, y) > 10_000.0:
-            return denied("Set home: more than 10 km from the origin")
+        if math.hypot(x, y) > MAX_HORIZONTAL:
+            return denied(f"Set home: more than {MAX_HORIZONTAL / 1000:g} km from the origin")
         self.home = Home((x, y, z))
         return accepted()
-
-
-def _out_of_range(action) -> str | None:
-    """Why a mission action cannot be flown (a reason), or None: the same bounds as
-    DO_REPOSITION, 10 km from the origin and 1000 m of altitude."""
-    if isinstance(action, Goto):
-        x, y, z = action.position
-    elif isinstance(action, Takeoff):
-        x, y, z = 0.0, 0.0, -action.altitude
-    elif isinstance(action, Land):
-        x = 0.0 if math.isnan(action.north) else action.north
-        y = 0.0 if math.isnan(action.east) else action.east
-        z = 0.0
-    else:
-        return None
-    if not (math.hypot(x, y) <= 10_000.0 and -1000.0 <= z <= 0.0):
-        return f"target ({x:.0f}, {y:.0f}, {z:.0f}) m NED out of range"
-    return None
-
-
-def _hold(state: VehicleState) -> Reference:
-    """Hold where the vehicle is, never below the ground."""
-    x, y, z = (float(v) for v in state.position)
-    return Reference((x, y, min(z, 0.0)), state.yaw)

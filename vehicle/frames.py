@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from .limits import is_lat_lon
+
 __all__ = [
     "enu_to_ned", "ned_to_enu", "euler_enu_to_ned", "euler_ned_to_enu", "rates_flu_to_frd",
     "euler_rates_to_body", "quaternion_from_euler", "euler_from_rotation", "rotation_from_euler",
@@ -115,7 +117,7 @@ class LocalTangentPlane:
     """
 
     def __init__(self, lat_deg: float, lon_deg: float, alt_m: float):
-        if not (-90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0 and math.isfinite(alt_m)):
+        if not (is_lat_lon(lat_deg, lon_deg) and math.isfinite(alt_m)):
             raise ValueError(f"origin ({lat_deg}, {lon_deg}, {alt_m}) is not a valid lat, lon (deg), "
                              "alt (m): lat in [-90, 90], lon in [-180, 180], alt finite")
         self.lat, self.lon, self.alt = lat_deg, lon_deg, alt_m

@@ -42,6 +42,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+from . import jumps
 from .frames import LocalTangentPlane
 from .link import Connection, Link, mavlink
 
@@ -67,8 +68,7 @@ _GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT: False, mavlink.MAV_FRAME_GLOBAL_
 _INT_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 _NO_POSITION = {mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
                 mavlink.MAV_CMD_DO_JUMP}
-DO_JUMP = mavlink.MAV_CMD_DO_JUMP
-MAX_JUMP_REPEAT = 65535       # PX4 keeps the count in a uint16
+DO_JUMP = jumps.DO_JUMP
 
 # MPC_YAW_MODE values this vehicle flies, in PX4's numbering (multicopter_autonomous_params.c).
 YAW_TOWARDS_WAYPOINT = 0
@@ -131,32 +131,11 @@ class Item:
         return north, east, down
 
 
-def _jump_refusal(it: Item, earlier: list[Item], count: int) -> tuple[int, str] | None:
-    """Why the DO_JUMP `it` cannot be stored, as (MAV_MISSION_RESULT, reason), or None.
+_JUMP_RESULT = {1: mavlink.MAV_MISSION_INVALID_PARAM1, 2: mavlink.MAV_MISSION_INVALID_PARAM2}
 
-    `earlier` are the items before it (seq 0..it.seq-1), `count` the size of the mission. The
-    rules are PX4's, so that a plan PX4 flies flies here and one it refuses is refused: the
-    target is an earlier item, and from it the mission meets a position item before any
-    DO_JUMP, which rules out a jump onto a jump and a loop that never moves (it would spend all
-    its repeats at once). Reasons fit one STATUSTEXT after "Mission refused: "."""
-    seq, target, repeat = it.seq, it.param1, it.param2
-    if not (math.isfinite(repeat) and repeat == int(repeat) and 0 <= repeat <= MAX_JUMP_REPEAT):
-        return (mavlink.MAV_MISSION_INVALID_PARAM2,
-                f"DO_JUMP {seq} repeat {repeat:g}: 0..{MAX_JUMP_REPEAT}")
-    if not (math.isfinite(target) and target == int(target) and target >= 0):
-        return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq} to {target:g}: no such item"
-    target = int(target)
-    if target >= count:
-        return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq}->{target}: only {count} items"
-    if target >= seq:
-        return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq}->{target}: not an earlier item"
-    for k in range(target, seq):
-        if earlier[k].command < mavlink.MAV_CMD_NAV_LAST:    # a NAV_* item: somewhere to fly
-            return None
-        if earlier[k].command == DO_JUMP:
-            what = "lands on a DO_JUMP" if k == target else f"no waypoint before {k}"
-            return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq}->{target}: {what}"
-    return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq}->{target}: no waypoint in loop"
+
+def _triple(it: "Item") -> jumps.Triple:
+    return it.command, it.param1, it.param2
 
 
 def _result_name(code: int) -> str:
@@ -166,15 +145,16 @@ def _result_name(code: int) -> str:
 class MissionService:
     """Mission protocol handlers over the vehicle's connection; `items` is the stored mission.
 
-    update() must be called from the vehicle loop (it re-requests overdue items). on_change is
-    called with the new item list after a successful upload or clear.
+    It only stores and transfers: the navigator (nav/mission.py) flies the items and reports
+    its progress back through move_to() and item_reached(). update() must be called from the
+    vehicle loop (it re-requests overdue items). `generation` counts the stored missions: it
+    changes with every successful upload or clear, so a reader sees that a new one arrived.
     """
 
     def __init__(self, conn: Connection, item_timeout: float = 1.5, retries: int = 5,
-                 wall: Callable[[], float] = time.monotonic,
-                 on_change: Callable[[list[Item]], None] | None = None):
+                 wall: Callable[[], float] = time.monotonic):
         self.conn, self.item_timeout, self.retries, self.wall = conn, item_timeout, retries, wall
-        self.on_change = on_change
+        self.generation = 0
         self.items: list[Item] = []
         self.current = 0
         self.state = mavlink.MISSION_STATE_NOT_STARTED    # MISSION_CURRENT.mission_state
@@ -234,11 +214,24 @@ class MissionService:
             self.send_current()
 
     def set_current(self, seq: int) -> bool:
+        """A client moves the current item; False (unchanged) when there is no such item."""
         if not (0 <= seq < max(len(self.items), 1)):
             return False
         self.current = seq
         self.send_current()
         return True
+
+    def move_to(self, seq: int) -> None:
+        """The navigator's progress: `seq` is current now (len(items): the mission is done)."""
+        self.current = min(seq, len(self.items))
+        self.send_current()
+
+    def rewind(self) -> None:
+        """Back to the first item (the mission starts over), announced with the next change."""
+        self.current = 0
+
+    def item_reached(self, seq: int) -> None:
+        self.conn.send(self.conn.packer.mission_item_reached_encode(seq))
 
     # -- upload --------------------------------------------------------------------------------
     def _on_count(self, m, link: Link) -> None:
@@ -282,7 +275,10 @@ class MissionService:
         item = Item.from_msg(m)
         result, reason = item.check(), None
         if result == mavlink.MAV_MISSION_ACCEPTED and item.command == DO_JUMP:
-            result, reason = _jump_refusal(item, self._rx, self._rx_count) or (result, None)
+            bad = jumps.refusal(m.seq, [_triple(it) for it in self._rx] + [_triple(item)],
+                                self._rx_count)
+            if bad:
+                result, reason = _JUMP_RESULT[bad[0]], bad[1]
         if result != mavlink.MAV_MISSION_ACCEPTED:
             log.warning("mission item %d (command %d, frame %d) refused: %s%s", m.seq,
                         m.command, m.frame, _result_name(result), f" ({reason})" if reason else "")
@@ -302,9 +298,8 @@ class MissionService:
     def _store(self, items: list[Item]) -> None:
         self.items = list(items)
         self.current = 0
+        self.generation += 1
         log.info("mission of %d items stored", len(items))
-        if self.on_change is not None:
-            self.on_change(self.items)
         self.send_current()
 
     def update(self) -> None:
@@ -393,147 +388,151 @@ class Done:
     pass
 
 
-class MissionRunner:
-    """Steps through the stored items for AUTO.MISSION; the commander performs each action.
+@dataclass(frozen=True)
+class Reached:
+    """Event: item `seq` was reached (MISSION_ITEM_REACHED)."""
+    seq: int
 
-    update(position_ned, t, landed, home_down) returns the action for the current item and
-    advances when it is complete: a waypoint when the vehicle is within its acceptance radius
-    (param2, or `acceptance` when 0: the commander keeps it at NAV_ACC_RAD) and its hold time
-    (param1, simulated s) has passed; a takeoff when within `acceptance` of its altitude;
-    LOITER_TIME after param1 seconds there; LAND and RETURN_TO_LAUNCH once landed.
-    Every reached item is announced with MISSION_ITEM_REACHED; a DO_JUMP is taken on the way
-    from one item to the next and never announced.
+
+@dataclass(frozen=True)
+class Current:
+    """Event: item `seq` is current now (len(items): the mission is done)."""
+    seq: int
+
+
+@dataclass(frozen=True)
+class Step:
+    """What MissionRunner.update says: the action to fly and the progress made, in order."""
+    action: object
+    events: tuple
+
+
+class MissionRunner:
+    """Steps through mission items for AUTO.MISSION; the navigator performs each action.
+
+    update(items, current, position_ned, t, landed, home_down, acceptance, yaw_mode) returns a
+    Step: the action for the current item, and the events (Reached, Current) of advancing when
+    items complete: a waypoint when the vehicle is within its acceptance radius (param2, or
+    `acceptance`, NAV_ACC_RAD, when 0) and its hold time (param1, simulated s) has passed; a
+    takeoff when within `acceptance` of its altitude; LOITER_TIME after param1 seconds there;
+    LAND and RETURN_TO_LAUNCH once landed. A DO_JUMP is taken on the way from one item to the
+    next and never reported as reached. The runner holds no mission and sends nothing: the
+    caller gives it the items and the current item, and applies the events.
 
     Yaw of Goto and Land (rad from north, NaN keeps the one in force): param4 (deg) of a
-    waypoint or land item when finite; else with `yaw_mode` (MPC_YAW_MODE, kept by the
-    commander) YAW_TOWARDS_WAYPOINT the bearing to the item's horizontal target while farther
-    than max(radius, YAW_HOLD_WITHIN), NaN closer in (the last bearing is held), and with
-    YAW_FIXED always NaN. LOITER_TIME's param4 is not a heading (MAVLink: loiter exit).
+    waypoint or land item when finite; else with `yaw_mode` (MPC_YAW_MODE)
+    YAW_TOWARDS_WAYPOINT the bearing to the item's horizontal target while farther than
+    max(radius, YAW_HOLD_WITHIN), NaN closer in (the last bearing is held), and with YAW_FIXED
+    always NaN. LOITER_TIME's param4 is not a heading (MAVLink: loiter exit).
     """
 
-    def __init__(self, service: MissionService, ltp: LocalTangentPlane, acceptance: float = 0.25):
-        self.service, self.ltp, self.acceptance = service, ltp, acceptance
-        self.yaw_mode = YAW_TOWARDS_WAYPOINT
+    def __init__(self, ltp: LocalTangentPlane):
+        self.ltp = ltp
         self.speed: float | None = None
         self._arrived_at: float | None = None
         self._seq_seen = -1
         self._jumps: dict[int, int] = {}     # DO_JUMP seq -> jumps taken since the start
 
-    @property
-    def seq(self) -> int:
-        return self.service.current
-
-    @property
-    def finished(self) -> bool:
-        return bool(self.service.items) and self.seq >= len(self.service.items)
-
     def jumps_taken(self, seq: int) -> int:
         """How often the DO_JUMP at `seq` has jumped since the mission started."""
         return self._jumps.get(seq, 0)
 
-    def start(self) -> bool:
-        """Begin (or resume) at the current item; False when there is no mission."""
+    def start(self) -> None:
+        """Begin (or resume) at the current item."""
         self._arrived_at = None
-        return bool(self.service.items)
 
-    def _reached(self, seq: int) -> bool:
-        """Announce `seq` reached and move on; True when a DO_JUMP was taken on the way."""
-        self.service.conn.send(self.service.conn.packer.mission_item_reached_encode(seq))
-        return self._advance(seq + 1)
-
-    def _advance(self, seq: int) -> bool:
-        """Make the first item from `seq` on that is not a DO_JUMP current, taking each jump
-        that has repeats left; True when one was taken. Upload checks make every target a
-        non-jump item, so this takes at most one jump."""
-        items = self.service.items
-        jumped = False
-        while seq < len(items) and items[seq].command == DO_JUMP:
-            it = items[seq]
-            taken = self._jumps.get(seq, 0)
-            if taken < it.param2:
-                self._jumps[seq] = taken + 1
-                log.info("DO_JUMP at item %d to item %d (%d of %d)", seq, int(it.param1),
-                         taken + 1, int(it.param2))
-                seq, jumped = int(it.param1), True
-            else:
-                seq += 1
+    def _advance(self, items: list[Item], seq: int, events: list) -> tuple[int, bool]:
+        """Make the next item to fly from `seq` on current (jumps.advance)."""
+        start = seq
+        seq, jumped = jumps.advance([_triple(it) for it in items], seq, self._jumps)
+        if jumped:
+            log.info("DO_JUMP from item %d to item %d", start, seq)
         self._arrived_at = None
-        if seq < len(items):
-            self.service.set_current(seq)
-        else:
-            self.service.current = len(items)
-            self.service.send_current()
-        return jumped
+        events.append(Current(seq))
+        return seq, jumped
 
-    def update(self, position, t: float, landed: bool, home_down: float = 0.0):
-        items = self.service.items
+    def update(self, items: list[Item], current: int, position, t: float, landed: bool,
+               home_down: float = 0.0, acceptance: float = 0.25,
+               yaw_mode: int = YAW_TOWARDS_WAYPOINT) -> Step:
+        events: list = []
+        seq = current
         # An item reached through a jump completes on a later call at the earliest: a loop over
         # points where the vehicle already is then goes round once per tick, not all its
         # repeats (up to 65535) in one call.
         jumped = False
-        while self.seq < len(items):
-            if self.seq != self._seq_seen:      # advanced, or moved by MISSION_SET_CURRENT
-                self._seq_seen, self._arrived_at = self.seq, None
-            it = items[self.seq]
+        while seq < len(items):
+            if seq != self._seq_seen:           # advanced, or moved by MISSION_SET_CURRENT
+                self._seq_seen, self._arrived_at = seq, None
+            it = items[seq]
             if it.command == DO_JUMP:           # current by MISSION_SET_CURRENT, or item 0
-                jumped |= self._advance(self.seq)
+                seq, j = self._advance(items, seq, events)
+                jumped |= j
                 continue
             if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
                 self.speed = None if it.param2 == -1.0 else float(it.param2)
-                jumped |= self._reached(self.seq)
+                events.append(Reached(seq))
+                seq, j = self._advance(items, seq + 1, events)
+                jumped |= j
                 continue
-            if not jumped and self._complete(it, position, t, landed, home_down):
-                jumped |= self._reached(self.seq)
+            if not jumped and self._complete(it, position, t, landed, home_down, acceptance):
+                events.append(Reached(seq))
+                seq, j = self._advance(items, seq + 1, events)
+                jumped |= j
                 continue
-            return self._action(it, position, home_down)
-        return Done()
+            return Step(self._action(it, position, home_down, acceptance, yaw_mode),
+                        tuple(events))
+        return Step(Done(), tuple(events))
 
-    def _radius(self, it: Item) -> float:
+    @staticmethod
+    def _radius(it: Item, acceptance: float) -> float:
         return it.param2 if it.command == mavlink.MAV_CMD_NAV_WAYPOINT and it.param2 > 0 \
-            else self.acceptance
+            else acceptance
 
-    def _complete(self, it: Item, position, t: float, landed: bool, home_down: float) -> bool:
+    def _complete(self, it: Item, position, t: float, landed: bool, home_down: float,
+                  acceptance: float) -> bool:
         """Whether the position item `it` is done; starts a waypoint's hold on arrival."""
         if it.command in (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_NAV_LAND):
             return landed
         north, east, down = it.local(self.ltp, home_down)
         if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            return abs(position[2] - down) <= self.acceptance
+            return abs(position[2] - down) <= acceptance
         north = position[0] if math.isnan(north) else north
         east = position[1] if math.isnan(east) else east
         if self._arrived_at is None and math.dist(position, (north, east, down)) <= \
-                self._radius(it):
+                self._radius(it, acceptance):
             self._arrived_at = t
         hold = it.param1 if math.isfinite(it.param1) and it.param1 > 0.0 else 0.0
         return self._arrived_at is not None and t - self._arrived_at >= hold
 
-    def _action(self, it: Item, position, home_down: float):
+    def _action(self, it: Item, position, home_down: float, acceptance: float, yaw_mode: int):
         if it.command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return ReturnToLaunch()
         north, east, down = it.local(self.ltp, home_down)
         if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
             return Takeoff(-down)
+        heading = self._heading(it, position, north, east, acceptance, yaw_mode)
         if it.command == mavlink.MAV_CMD_NAV_LAND:
-            return Land(north, east, self._heading(it, position, north, east))
+            return Land(north, east, heading)
         north = position[0] if math.isnan(north) else north
         east = position[1] if math.isnan(east) else east
-        return Goto((north, east, down), self._heading(it, position, north, east), self.speed)
+        return Goto((north, east, down), heading, self.speed)
 
-    def _heading(self, it: Item, position, north: float, east: float) -> float:
+    def _heading(self, it: Item, position, north: float, east: float, acceptance: float,
+                 yaw_mode: int) -> float:
         """The yaw to fly item `it` with (rad from north, NaN: keep the current one)."""
         if it.command in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LAND) \
                 and math.isfinite(it.param4):
             return math.radians(it.param4)
-        if self.yaw_mode != YAW_TOWARDS_WAYPOINT or math.isnan(north):
+        if yaw_mode != YAW_TOWARDS_WAYPOINT or math.isnan(north):
             return math.nan
         d_north, d_east = north - position[0], east - position[1]
-        if math.hypot(d_north, d_east) <= max(self._radius(it), YAW_HOLD_WITHIN):
+        if math.hypot(d_north, d_east) <= max(self._radius(it, acceptance), YAW_HOLD_WITHIN):
             return math.nan
         return math.atan2(d_east, d_north)
 
     def restart(self) -> None:
-        """From the first item again (a new upload or a mission restart), jump counts cleared."""
+        """From the first item again (a new upload or a mission restart), jump counts cleared;
+        the caller rewinds the store."""
         self._arrived_at = None
         self.speed = None
         self._jumps.clear()
-        self.service.current = 0

@@ -19,12 +19,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from .clock import SimClock
+from .limits import MAX_ALTITUDE, MAX_HORIZONTAL
 from .link import Connection, Link, mavlink
-from .state import Reference, VehicleState
+from .state import Reference, NedState
 
 __all__ = ["Setpoint", "Offboard", "parse_setpoint"]
 
@@ -34,8 +36,6 @@ IGNORE_AX, IGNORE_AY, IGNORE_AZ = 64, 128, 256
 FORCE = 512
 IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
 
-MAX_HORIZONTAL = 10_000.0   # m from the local origin
-MAX_ALTITUDE = 1_000.0      # m above the origin
 MAX_SPEED = 30.0            # m/s, any axis
 MAX_YAW_RATE = 2.0 * math.pi  # rad/s
 MAX_ACCELERATION = 20.0     # m/s^2, any axis
@@ -57,7 +57,7 @@ class SetpointError(ValueError):
     pass
 
 
-def parse_setpoint(msg, state: VehicleState) -> Setpoint:
+def parse_setpoint(msg, state: NedState) -> Setpoint:
     """A SET_POSITION_TARGET_LOCAL_NED as a LOCAL_NED Setpoint, or SetpointError saying why."""
     mask = msg.type_mask
     frame = msg.coordinate_frame
@@ -115,11 +115,11 @@ def parse_setpoint(msg, state: VehicleState) -> Setpoint:
 class Offboard:
     """Receives setpoints and, while the commander is in OFFBOARD, turns them into references."""
 
-    def __init__(self, conn: Connection, clock: SimClock, vehicle):
-        """`vehicle` provides .state (VehicleState) at the time a setpoint arrives."""
+    def __init__(self, conn: Connection, clock: SimClock, state: Callable[[], NedState]):
+        """`state()`: the vehicle's state now (body frames are rotated by its heading)."""
         self.conn = conn
         self.clock = clock
-        self.vehicle = vehicle
+        self._state = state
         self.setpoint: Setpoint | None = None
         self.last_valid_time = -math.inf   # s, simulated
         self.received = 0
@@ -139,7 +139,7 @@ class Offboard:
             return
         self.received += 1
         try:
-            sp = parse_setpoint(msg, self.vehicle.state)
+            sp = parse_setpoint(msg, self._state())
         except SetpointError as exc:
             self.refused += 1
             if self.clock.t - self._last_report >= 1.0:
@@ -152,12 +152,12 @@ class Offboard:
         self.setpoint = sp
         self.last_valid_time = self.clock.t
 
-    def begin(self, state: VehicleState) -> None:
+    def begin(self, state: NedState) -> None:
         """Entering OFFBOARD: uncontrolled axes hold where the vehicle is now."""
         self._carrot = np.array(state.position, dtype=float)
         self._carrot_yaw = state.yaw
 
-    def reference(self, state: VehicleState, dt: float) -> Reference:
+    def reference(self, state: NedState, dt: float) -> Reference:
         """The reference for the next `dt` simulated seconds from the latest setpoint."""
         sp = self.setpoint
         if sp is None:

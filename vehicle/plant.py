@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 from . import frames
-from .state import Actuators, Reference, VehicleState
+from .state import Actuators, Reference, NedState
 
 __all__ = ["Plant"]
 
@@ -19,8 +19,9 @@ class Plant:
 
     def __init__(self, **config):
         """`config`: LoopConfig fields (alpha, dt, horizon, controller, surface, ...)."""
-        from fosmc_sitl.sim import ClosedLoop, LoopConfig   # heavy (numba): imported on demand
+        from fosmc_sitl.sim import REC_COLUMNS, ClosedLoop, LoopConfig   # heavy (numba)
         self.config = LoopConfig(**config)
+        self.columns: tuple[str, ...] = tuple(REC_COLUMNS)   # of run()'s record, in order
         self.loop = ClosedLoop(self.config)
         self.dt = float(self.config.dt)
         self._ref: Reference | None = None
@@ -65,11 +66,11 @@ class Plant:
         return self.loop.step(n_steps)
 
     def run(self, n_steps: int):
-        """Like step, also returning the science's per-period record (REC_COLUMNS)."""
+        """Like step, also returning the science's per-period record (`columns`)."""
         return self.loop.run(n_steps)
 
     # -- state out -------------------------------------------------------------------------------
-    def state(self) -> VehicleState:
+    def state(self) -> NedState:
         """The loop's state in MAVLink conventions (plain floats: this runs every tick)."""
         s = self.loop.state
         x, y, z = s.position.tolist()
@@ -79,7 +80,7 @@ class Plant:
         roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
         p, q, r = frames.rates_flu_to_frd(*frames.euler_rates_to_body(phi, theta, dphi, dtheta,
                                                                       dpsi))
-        return VehicleState(
+        return NedState(
             position=(y, x, -z), velocity=(vy, vx, -vz),      # frames.enu_to_ned, inlined
             roll=roll, pitch=pitch, yaw=yaw, rates=(p, q, r),
             quaternion=frames.quaternion_from_euler(roll, pitch, yaw),

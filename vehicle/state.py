@@ -1,6 +1,6 @@
 """Plain data passed between the vehicle's modules (MAVLink frames: LOCAL_NED, body FRD).
 
-The plant adapter produces a `VehicleState` once per tick; the commander produces a `Reference`.
+The plant adapter produces a `NedState` once per tick; the commander produces a `Reference`.
 Modules read these instead of each other's internals.
 """
 from __future__ import annotations
@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 
 @dataclass
-class VehicleState:
-    """The flying vehicle as the link reports it, in MAVLink conventions.
+class NedState:
+    """The flying vehicle as the link reports it, in MAVLink conventions (NED; the science's
+    own ENU state is fosmc_sitl.sim.VehicleState).
 
     position, velocity: LOCAL_NED (north, east, down), m and m/s; roll, pitch, yaw: rad (FRD,
     yaw from north clockwise); rates: body FRD (p, q, r) rad/s; quaternion: (w, x, y, z);

@@ -23,9 +23,9 @@ from . import frames
 from .clock import SimClock
 from .commands import Command, CommandService, accepted, denied, unsupported
 from .link import Connection, Link, mavlink
-from .state import VehicleState
+from .state import NedState
 
-__all__ = ["Telemetry", "DEFAULT_RATES", "CAPABILITIES"]
+__all__ = ["Telemetry", "Sources", "DEFAULT_RATES", "CAPABILITIES"]
 
 log = logging.getLogger("vehicle.telemetry")
 
@@ -102,16 +102,32 @@ class _Slot:
         self.next_due = now
 
 
+@dataclass(frozen=True)
+class Sources:
+    """What telemetry reports, each as narrow as it can be.
+
+    state(): the vehicle now (NedState); actuators(): the mixer's outputs (state.Actuators);
+    battery: the simulated battery (battery.Battery); status: the commander's public view
+    (base_mode, custom_mode, system_status, landed_state, armable, home, reference); ltp: the
+    local frame's origin (frames.LocalTangentPlane); mission_current(): MISSION_CURRENT now."""
+
+    state: Callable[[], NedState]
+    actuators: Callable[[], object]
+    battery: object
+    status: object
+    ltp: object
+    mission_current: Callable[[], object]
+
+
 class Telemetry:
     """Builds every message the vehicle reports and streams them on schedule."""
 
-    def __init__(self, conn: Connection, commands: CommandService, clock: SimClock, vehicle,
-                 version: tuple[int, int, int] = (0, 1, 0)):
-        """`vehicle` provides .state (VehicleState), .actuators() (state.Actuators),
-        .battery (battery.Battery), .commander and .ltp (LocalTangentPlane)."""
+    def __init__(self, conn: Connection, commands: CommandService, clock: SimClock,
+                 sources: "Sources", version: tuple[int, int, int] = (0, 1, 0)):
+        """`sources`: what the streams report (each one only what it needs)."""
         self.conn = conn
         self.clock = clock
-        self.vehicle = vehicle
+        self.src = sources
         self.version = version
         builders = {
             "HEARTBEAT": self.heartbeat, "SYS_STATUS": self.sys_status,
@@ -124,7 +140,7 @@ class Telemetry:
             "ACTUATOR_OUTPUT_STATUS": self.actuator_output_status, "VFR_HUD": self.vfr_hud,
             "SYSTEM_TIME": self.system_time, "BATTERY_STATUS": self.battery_status,
             "TIMESYNC": self.timesync_request,
-            "MISSION_CURRENT": lambda: vehicle.missions.current_message(),
+            "MISSION_CURRENT": sources.mission_current,
         }
         ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
         self.streams = [_Stream(name, ids[name], builders[name], DEFAULT_RATES[name])
@@ -245,20 +261,20 @@ class Telemetry:
 
     # -- message builders --------------------------------------------------------------------
     @property
-    def _s(self) -> VehicleState:
-        return self.vehicle.state
+    def _s(self) -> NedState:
+        return self.src.state()
 
     def heartbeat(self):
-        c = self.vehicle.commander
+        c = self.src.status
         return self.conn.packer.heartbeat_encode(
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode, c.custom_mode,
             c.system_status)
 
     def sys_status(self):
-        c = self.vehicle.commander
+        c = self.src.status
         present = _SENSORS | _PREARM
         health = _SENSORS | (_PREARM if c.armable else 0)
-        b = self.vehicle.battery
+        b = self.src.battery
         return self.conn.packer.sys_status_encode(
             present, present, health, 0, round(b.voltage * 1000), _ca(b.current),
             _percent(b.remaining), 0, 0, 0, 0, 0, 0)
@@ -285,7 +301,7 @@ class Telemetry:
         s = self._s
         if self._global_of is not s:
             self._global_of = s
-            self._global_cache = self.vehicle.ltp.to_global(*s.position)
+            self._global_cache = self.src.ltp.to_global(*s.position)
         return self._global_cache
 
     def _heading_cdeg(self) -> int:
@@ -294,7 +310,7 @@ class Telemetry:
     def global_position_int(self):
         s = self._s
         lat, lon, alt = self._global()
-        home = self.vehicle.commander.home
+        home = self.src.status.home
         v = s.velocity
         return self.conn.packer.global_position_int_encode(
             self.clock.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
@@ -313,19 +329,19 @@ class Telemetry:
             round(alt * 1000), 300, 500, 100, 0)
 
     def home_position(self):
-        home = self.vehicle.commander.home
+        home = self.src.status.home
         x, y, z = home.position
-        lat, lon, alt = self.vehicle.ltp.to_global(x, y, z)
+        lat, lon, alt = self.src.ltp.to_global(x, y, z)
         return self.conn.packer.home_position_encode(
             round(lat * 1e7), round(lon * 1e7), round(alt * 1000), x, y, z, (1.0, 0.0, 0.0, 0.0),
             0.0, 0.0, 0.0, self.clock.time_usec)
 
     def extended_sys_state(self):
         return self.conn.packer.extended_sys_state_encode(
-            mavlink.MAV_VTOL_STATE_UNDEFINED, self.vehicle.commander.landed_state)
+            mavlink.MAV_VTOL_STATE_UNDEFINED, self.src.status.landed_state)
 
     def position_target_local_ned(self):
-        ref = self.vehicle.commander.reference
+        ref = self.src.status.reference
         x, y, z = ref.position
         if ref.velocity is None:
             mask, (vx, vy, vz) = _TM_POS_YAW, (0.0, 0.0, 0.0)
@@ -336,13 +352,13 @@ class Telemetry:
             0.0, 0.0, 0.0, ref.yaw, 0.0)
 
     def servo_output_raw(self):
-        pwm = self.vehicle.actuators().pwm
+        pwm = self.src.actuators().pwm
         return self.conn.packer.servo_output_raw_encode(
             self.clock.time_usec & 0xFFFFFFFF, 0, _pwm(pwm[0]), _pwm(pwm[1]), _pwm(pwm[2]),
             _pwm(pwm[3]), 0, 0, 0, 0)
 
     def actuator_output_status(self):
-        pwm = self.vehicle.actuators().pwm
+        pwm = self.src.actuators().pwm
         values = [float(pwm[i]) for i in range(4)] + [0.0] * 28
         return self.conn.packer.actuator_output_status_encode(self.clock.time_usec, 4, values)
 
@@ -351,14 +367,14 @@ class Telemetry:
         _, _, alt = self._global()
         return self.conn.packer.vfr_hud_encode(
             s.ground_speed, s.ground_speed, self._heading_cdeg() // 100,
-            round(100.0 * min(max(self.vehicle.actuators().thrust_fraction, 0.0), 1.0)), alt,
+            round(100.0 * min(max(self.src.actuators().thrust_fraction, 0.0), 1.0)), alt,
             -s.velocity[2])
 
     def system_time(self):
         return self.conn.packer.system_time_encode(self.clock.unix_usec, self.clock.time_boot_ms)
 
     def battery_status(self):
-        b = self.vehicle.battery
+        b = self.src.battery
         cells = b.config.cells
         # 65535: no such cell; the pack voltage is the sum of the cells shown.
         voltages = [round(b.cell_voltage * 1000)] * cells + [65535] * (10 - cells)

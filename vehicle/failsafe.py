@@ -1,0 +1,126 @@
+"""The failsafes, as one pure function: evaluate(inputs, params) -> Action | None.
+
+As PX4's commander/failsafe (tested by failsafe_test.cpp with a table of cases): the commander
+gathers what the failsafes look at into `Inputs` each tick, calls evaluate(), and applies the
+Action it returns (a mode change, the failsafe now in force, STATUSTEXTs). Nothing here reads
+a clock, the link or the plant; all times are simulated seconds but one (`gcs_silent_wall`).
+
+- Offboard loss: in OFFBOARD, no valid setpoint for COM_OF_LOSS_T -> hold (AUTO.LOITER);
+  setpoints returning within COM_OBL_HOLD_T resume OFFBOARD, otherwise AUTO.LAND.
+- Data link loss: no GCS heartbeat for COM_DL_LOSS_T -> "Data link lost" and, when flying,
+  NAV_DLL_ACT (0 none, as PX4's default; 1 hold; 2 return; 3 land). Ground stations heartbeat at
+  1 Hz of wall time at any speedup, so a link also needs GCS_BEAT_GRACE wall seconds of silence
+  (a missed beat) before it counts as lost; one that keeps beating is never lost.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Mapping
+
+from .nav.base import NavState
+
+__all__ = ["Failsafe", "Inputs", "Params", "Action", "evaluate", "GCS_BEAT_GRACE"]
+
+GCS_BEAT_GRACE = 1.5  # wall s: one missed 1 Hz ground-station heartbeat
+
+# MAV_SEVERITY numbers (kept here so the module needs no pymavlink)
+CRITICAL, WARNING, INFO = 2, 4, 6
+
+
+class Failsafe(Enum):
+    """The failsafe in force (what SYS_STATUS calls CRITICAL)."""
+
+    NONE = "none"
+    OFFBOARD_HOLD = "offboard lost: holding"
+    OFFBOARD_LAND = "offboard lost: landing"
+    DATALINK = "ground station lost"
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What the failsafes look at, at simulated time `t` (s).
+
+    active, active_since: the failsafe in force and when it engaged; offboard_last: when the
+    last valid offboard setpoint arrived (-inf: never); gcs_seen: when the last GCS heartbeat
+    arrived (None: never), gcs_silent_wall: wall s since then; link_lost: the data link is
+    already declared lost."""
+
+    t: float
+    nav: NavState
+    armed: bool
+    landed: bool
+    active: Failsafe = Failsafe.NONE
+    active_since: float = 0.0
+    offboard_last: float = -math.inf
+    gcs_seen: float | None = None
+    gcs_silent_wall: float = 0.0
+    link_lost: bool = False
+
+
+@dataclass(frozen=True)
+class Params:
+    """The failsafe parameters, PX4's names (s, or PX4's action numbers)."""
+
+    COM_OF_LOSS_T: float = 1.0
+    COM_OBL_HOLD_T: float = 5.0
+    COM_DL_LOSS_T: float = 10.0
+    NAV_DLL_ACT: int = 0
+
+    @classmethod
+    def of(cls, table: Mapping[str, float]) -> "Params":
+        return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"], table["COM_DL_LOSS_T"],
+                   int(table["NAV_DLL_ACT"]))
+
+
+@dataclass(frozen=True)
+class Action:
+    """What the commander does: switch to `nav` (None: stay), put `failsafe` in force, send
+    `texts` ((MAV_SEVERITY, text) pairs) and, when not None, set the link state."""
+
+    failsafe: Failsafe
+    nav: NavState | None = None
+    texts: tuple[tuple[int, str], ...] = ()
+    link_lost: bool | None = None
+
+
+_DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
+
+
+def evaluate(i: Inputs, p: Params) -> Action | None:
+    """The first failsafe that acts now, or None. The commander applies the Action and calls
+    again (the Action changes the inputs) until None."""
+    return _datalink(i, p) or _offboard(i, p)
+
+
+def _datalink(i: Inputs, p: Params) -> Action | None:
+    if i.gcs_seen is None:
+        return None
+    lost = i.t - i.gcs_seen > p.COM_DL_LOSS_T and i.gcs_silent_wall > GCS_BEAT_GRACE
+    if lost == i.link_lost:
+        return None
+    if not lost:
+        return Action(i.active, texts=((INFO, "Data link regained"),), link_lost=False)
+    lost_text = (CRITICAL, "Data link lost")
+    if p.NAV_DLL_ACT not in _DLL_NAV or not i.armed or i.landed:
+        return Action(i.active, texts=(lost_text,), link_lost=True)
+    nav = _DLL_NAV[p.NAV_DLL_ACT]
+    return Action(Failsafe.DATALINK, nav,
+                  (lost_text, (CRITICAL, f"Failsafe: data link lost, {nav.name}")), True)
+
+
+def _offboard(i: Inputs, p: Params) -> Action | None:
+    if not i.armed:
+        return None
+    if i.nav is NavState.OFFBOARD and not i.t - i.offboard_last <= p.COM_OF_LOSS_T:
+        return Action(Failsafe.OFFBOARD_HOLD, NavState.AUTO_LOITER, (
+            (CRITICAL, f"Failsafe: no offboard setpoint for {p.COM_OF_LOSS_T:g} s, holding"),))
+    if i.active is Failsafe.OFFBOARD_HOLD:
+        if i.offboard_last > i.active_since:
+            return Action(Failsafe.NONE, NavState.OFFBOARD,
+                          ((INFO, "Offboard setpoints back: offboard"),))
+        if i.t - i.active_since >= p.COM_OBL_HOLD_T:
+            return Action(Failsafe.OFFBOARD_LAND, NavState.AUTO_LAND,
+                          ((CRITICAL, "Failsafe: offboard still lost, landing"),))
+    return None

@@ -1,0 +1,89 @@
+"""What every navigation mode shares: PX4's navigation states, the per-tick situation, and the
+two references several modes fly (hold here, descend from there)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+from ..state import NedState, Reference
+
+__all__ = ["NavState", "Situation", "Mode", "custom_mode_of", "nav_state_of", "hold", "descend"]
+
+
+class NavState(Enum):
+    """PX4 navigation states this vehicle flies, valued (main mode, sub mode)."""
+
+    POSCTL = (3, 0)
+    OFFBOARD = (6, 0)
+    AUTO_TAKEOFF = (4, 2)
+    AUTO_LOITER = (4, 3)
+    AUTO_MISSION = (4, 4)
+    AUTO_RTL = (4, 5)
+    AUTO_LAND = (4, 6)
+
+
+def custom_mode_of(state: NavState) -> int:
+    """HEARTBEAT custom_mode of a navigation state (PX4: main << 16 | sub << 24)."""
+    main, sub = state.value
+    return (main << 16) | (sub << 24)
+
+
+def nav_state_of(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) of a PX4 custom_mode."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+@dataclass(frozen=True)
+class Situation:
+    """What a mode sees each tick.
+
+    state: the vehicle now; dt: s of simulated time the reference is for; prev: the reference
+    in force (the one the last tick returned); t: simulated s; home: LOCAL_NED (m)."""
+
+    state: NedState
+    dt: float
+    prev: Reference
+    t: float
+    armed: bool
+    landed: bool
+    home: tuple[float, float, float]
+
+
+class Mode:
+    """A navigation mode (see the package docstring)."""
+
+    nav: NavState
+    then: NavState = NavState.AUTO_LOITER
+
+    def __init__(self) -> None:
+        self.finished = False
+
+    @property
+    def taking_off(self) -> bool:
+        return False
+
+    @property
+    def landing(self) -> bool:
+        return False
+
+    def enter(self, state: NedState, at: Reference | None) -> Reference | None:
+        """Start the mode; `at`, when given, is where the caller wants it to start from."""
+        self.finished = False
+        return at if at is not None else hold(state)
+
+    def reference(self, s: Situation) -> Reference:
+        raise NotImplementedError
+
+
+def hold(state: NedState) -> Reference:
+    """Hold where the vehicle is, never below the ground."""
+    x, y, z = (float(v) for v in state.position)
+    return Reference((x, y, min(z, 0.0)), state.yaw)
+
+
+def descend(ref: Reference, dt: float, speed: float) -> Reference:
+    """`ref` moved down at `speed` (m/s, MPC_LAND_SPEED) for dt, with that velocity fed
+    forward, stopping at the ground plane z = 0."""
+    x, y, z = ref.position
+    z = min(0.0, z + speed * dt)
+    return Reference((x, y, z), ref.yaw, (0.0, 0.0, speed if z < 0.0 else 0.0))

@@ -1,0 +1,155 @@
+"""AUTO.MISSION: fly the stored mission item by item.
+
+The runner (missions.MissionRunner) says which action the current item asks for and which
+items were reached; this mode flies the action and hands the progress to the mission store
+(MISSION_CURRENT, MISSION_ITEM_REACHED). Leaving the mode pauses; entering it again resumes at
+the current item. The end lands if the last item is LAND or RTL, else holds there.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from typing import Callable, Mapping
+
+from ..frames import wrap_pi
+from ..limits import out_of_range
+from ..link import mavlink
+from ..missions import Current, Done, Goto, Land, MissionRunner, MissionService, Reached, \
+    ReturnToLaunch, Takeoff
+from ..state import NedState, Reference
+from .base import Mode, NavState, Situation, descend, hold
+from .rtl import Rtl, RtlPhase
+
+__all__ = ["MissionMode"]
+
+log = logging.getLogger("vehicle.nav.mission")
+
+
+class MissionMode(Mode):
+    nav = NavState.AUTO_MISSION
+
+    def __init__(self, runner: MissionRunner, store: MissionService,
+                 params: Mapping[str, float], report: Callable[[int, str], None]):
+        super().__init__()
+        self.runner, self.store, self.params, self._report = runner, store, params, report
+        self.rtl = Rtl(params)        # flies RETURN_TO_LAUNCH items
+        self.started = False          # flown (or paused) since the last upload or restart
+        self._seq = -1                # the item the fields below belong to
+        self._origin = (0.0, 0.0, 0.0)
+        self._landing = False
+        self._taking_off = False
+
+    @property
+    def taking_off(self) -> bool:
+        return self._taking_off
+
+    @property
+    def landing(self) -> bool:
+        return self._landing
+
+    @property
+    def mission_finished(self) -> bool:
+        return bool(self.store.items) and self.store.current >= len(self.store.items)
+
+    def restart(self) -> None:
+        """From the first item again (a new upload, or flying a finished mission again)."""
+        self.runner.restart()
+        self.store.rewind()
+        self._seq = -1
+        self.started = False
+
+    def enter(self, state: NedState, at: Reference | None) -> Reference | None:
+        """Resume at the current item, from the reference in force."""
+        self.finished = False
+        self.runner.start()
+        self._seq = -1
+        self.started = True
+        return at
+
+    def reference(self, s: Situation) -> Reference:
+        if not s.armed:
+            return s.prev
+        state, ref = s.state, s.prev
+        step = self.runner.update(self.store.items, self.store.current, state.position, s.t,
+                                  s.landed, s.home[2], acceptance=self.params["NAV_ACC_RAD"],
+                                  yaw_mode=int(self.params["MPC_YAW_MODE"]))
+        for event in step.events:
+            if isinstance(event, Reached):
+                self.store.item_reached(event.seq)
+            elif isinstance(event, Current):
+                self.store.move_to(event.seq)
+        action, seq = step.action, self.store.current
+        if seq != self._seq:                   # a new item starts here
+            self._seq = seq
+            self._origin = tuple(float(v) for v in state.position)
+            self._landing = False
+            if isinstance(action, ReturnToLaunch):
+                self.rtl.start(state)
+            if isinstance(action, Done):
+                self._report(mavlink.MAV_SEVERITY_INFO, "Mission finished"
+                             + (", landed" if s.landed else ", holding"))
+        ox, oy, _ = self._origin
+        self._taking_off = isinstance(action, Takeoff)
+        bad = _action_out_of_range(action)
+        if bad:
+            log.warning("mission item %d: %s", seq, bad)
+            self._report(mavlink.MAV_SEVERITY_CRITICAL,    # one STATUSTEXT: under 50 chars
+                         f"Mission item {seq} out of range: holding")
+            self.finished = True                # the commander holds here in AUTO.LOITER
+            return hold(state)
+        if isinstance(action, Takeoff):
+            return Reference((ox, oy, s.home[2] - action.altitude), ref.yaw)
+        if isinstance(action, Goto):
+            x, y, z = action.position
+            yaw = wrap_pi(action.yaw) if math.isfinite(action.yaw) else ref.yaw
+            if s.landed:                       # no takeoff item: climb here first (as PX4)
+                return Reference((ox, oy, z), yaw)
+            return self._toward(ref, (x, y, z), yaw, action.speed, s.dt)
+        if isinstance(action, Land):
+            x = ox if math.isnan(action.north) else action.north
+            y = oy if math.isnan(action.east) else action.east
+            yaw = wrap_pi(action.yaw) if math.isfinite(action.yaw) else ref.yaw
+            if not self._landing:              # fly to the land point at this altitude first
+                if math.hypot(state.position[0] - x, state.position[1] - y) \
+                        > self.params["NAV_ACC_RAD"]:
+                    return self._toward(ref, (x, y, ref.position[2]), yaw, self.runner.speed,
+                                        s.dt)
+                self._landing = True
+                ref = Reference((x, y, ref.position[2]), yaw)
+            return descend(Reference(ref.position, yaw), s.dt, self.params["MPC_LAND_SPEED"])
+        if isinstance(action, ReturnToLaunch):
+            self._landing = self.rtl.phase is RtlPhase.DESCEND
+            return self.rtl.reference(s)
+        return Reference(ref.position, ref.yaw)   # Done: hold (on the ground after LAND/RTL)
+
+    def _toward(self, ref: Reference, target, yaw: float, speed: float | None,
+                dt: float) -> Reference:
+        """The target, approached horizontally at `speed` (DO_CHANGE_SPEED) when that is below
+        MPC_XY_VEL_MAX: the reference moves along the line, with its velocity as feed-forward;
+        otherwise the science's shaping approaches it at MPC_XY_VEL_MAX."""
+        if speed is None or speed >= self.params["MPC_XY_VEL_MAX"]:
+            return Reference(tuple(target), yaw)
+        cx, cy, _ = ref.position
+        dx, dy = target[0] - cx, target[1] - cy
+        dist, step = math.hypot(dx, dy), speed * dt
+        if dist <= step:
+            return Reference(tuple(target), yaw)
+        ux, uy = dx / dist, dy / dist
+        return Reference((cx + ux * step, cy + uy * step, target[2]), yaw,
+                         (ux * speed, uy * speed, 0.0))
+
+
+def _action_out_of_range(action) -> str | None:
+    """Why a mission action cannot be flown (a reason), or None: the same bounds as
+    DO_REPOSITION (limits.py)."""
+    if isinstance(action, Goto):
+        x, y, z = action.position
+    elif isinstance(action, Takeoff):
+        x, y, z = 0.0, 0.0, -action.altitude
+    elif isinstance(action, Land):
+        x = 0.0 if math.isnan(action.north) else action.north
+        y = 0.0 if math.isnan(action.east) else action.east
+        z = 0.0
+    else:
+        return None
+    return out_of_range(x, y, z)

@@ -1,0 +1,60 @@
+"""AUTO.RTL: climb to RTL_RETURN_ALT (or stay higher), fly home at that altitude, land there."""
+from __future__ import annotations
+
+import math
+from enum import Enum
+from typing import Mapping
+
+from ..state import NedState, Reference
+from .base import Mode, NavState, Situation, descend, hold
+
+__all__ = ["Rtl", "RtlPhase", "RTL_ARRIVED_WITHIN"]
+
+RTL_ARRIVED_WITHIN = 0.5   # m: a phase's target counts as reached this close
+
+
+class RtlPhase(Enum):
+    CLIMB = 1
+    RETURN = 2
+    DESCEND = 3
+
+
+class Rtl(Mode):
+    """Also flies a mission's RETURN_TO_LAUNCH item (MissionMode holds one of its own)."""
+
+    nav = NavState.AUTO_RTL
+
+    def __init__(self, params: Mapping[str, float]):
+        super().__init__()
+        self.params = params
+        self.phase = RtlPhase.CLIMB
+        self.altitude = 0.0      # m: the return altitude above the ground plane
+
+    @property
+    def landing(self) -> bool:
+        return self.phase is RtlPhase.DESCEND
+
+    def start(self, state: NedState) -> None:
+        """Begin at the climb, to at least RTL_RETURN_ALT and never lower than now."""
+        self.phase = RtlPhase.CLIMB
+        self.altitude = max(state.altitude, self.params["RTL_RETURN_ALT"])
+
+    def enter(self, state: NedState, at: Reference | None) -> Reference:
+        self.finished = False
+        self.start(state)
+        return hold(state)
+
+    def reference(self, s: Situation) -> Reference:
+        ref, state = s.prev, s.state
+        hx, hy, hz = s.home
+        if self.phase is RtlPhase.CLIMB:
+            target = (ref.position[0], ref.position[1], hz - self.altitude)
+            if state.altitude >= self.altitude - RTL_ARRIVED_WITHIN:
+                self.phase = RtlPhase.RETURN
+            return Reference(target, ref.yaw)
+        if self.phase is RtlPhase.RETURN:
+            target = (hx, hy, hz - self.altitude)
+            if math.hypot(state.position[0] - hx, state.position[1] - hy) < RTL_ARRIVED_WITHIN:
+                self.phase = RtlPhase.DESCEND
+            return Reference(target, ref.yaw)
+        return descend(ref, s.dt, self.params["MPC_LAND_SPEED"])

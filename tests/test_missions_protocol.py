@@ -9,9 +9,8 @@ from pymavlink import mavutil
 
 from gcs_tools import mission as gm
 from gcs_tools.link import GroundError, GroundLink
-from vehicle.frames import LocalTangentPlane
 from vehicle.link import Connection, LinkConfig
-from vehicle.missions import Done, Goto, Land, MissionRunner, MissionService, Takeoff
+from vehicle.missions import Done, Goto, Land, MissionService, Takeoff
 
 mavlink = mavutil.mavlink
 HOME = (47.397742, 8.545594, 488.0)
@@ -167,30 +166,27 @@ def test_too_many_items_are_refused_with_no_space(vehicle_and_gcs):
 # --- The runner, stepped by hand ----------------------------------------------------------
 
 def test_runner_walks_takeoff_waypoints_with_hold_and_land():
-    ep = Endpoint()
-    try:
-        ltp = LocalTangentPlane(*HOME)
-        gl_items = square(alt=5.0)
-        from vehicle.missions import Item
+    from test_missions_flight import RunnerOnItems
+    from vehicle.missions import Item
 
-        ep.service.items = [Item(k, 6, it.command, 1, *it.params, int(round(it.x * 1e7)),
-                                 int(round(it.y * 1e7)), it.z) for k, it in enumerate(gl_items)]
-        run = MissionRunner(ep.service, ltp, acceptance=0.25)
-        assert run.start()
-        assert run.update((0.0, 0.0, 0.0), 0.0, landed=True) == Takeoff(5.0)
-        a = run.update((0.0, 0.0, -4.9), 1.0, landed=False)
-        # degE7 coordinates resolve 1.1 cm of latitude: that is the tolerance.
-        assert isinstance(a, Goto) and a.position == pytest.approx((5.0, 0.0, -5.0), abs=0.012)
-        # Inside the 0.3 m radius: the 1 s hold starts, the item is not yet reached.
-        assert isinstance(run.update((4.8, 0.0, -5.0), 2.0, landed=False), Goto)
-        assert run.seq == 1
-        b = run.update((4.8, 0.0, -5.0), 3.0, landed=False)
-        assert run.seq == 2 and b.position == pytest.approx((5.0, 5.0, -5.0), abs=0.012)
-        run.update((5.0, 5.0, -5.0), 4.0, landed=False)
-        run.update((5.0, 5.0, -5.0), 5.0, landed=False)
-        run.update((0.0, 5.0, -5.0), 6.0, landed=False)
-        land = run.update((0.0, 5.0, -5.0), 7.0, landed=False)
-        assert isinstance(land, Land) and math.isnan(land.north)
-        assert run.update((0.0, 5.0, 0.0), 9.0, landed=True) == Done()
-    finally:
-        ep.close()
+    gl_items = square(alt=5.0)
+    run = RunnerOnItems([Item(k, 6, it.command, 1, *it.params, int(round(it.x * 1e7)),
+                              int(round(it.y * 1e7)), it.z) for k, it in enumerate(gl_items)],
+                        acceptance=0.25)
+    assert run.start()
+    assert run.update((0.0, 0.0, 0.0), 0.0, landed=True) == Takeoff(5.0)
+    a = run.update((0.0, 0.0, -4.9), 1.0, landed=False)
+    # degE7 coordinates resolve 1.1 cm of latitude: that is the tolerance.
+    assert isinstance(a, Goto) and a.position == pytest.approx((5.0, 0.0, -5.0), abs=0.012)
+    # Inside the 0.3 m radius: the 1 s hold starts, the item is not yet reached.
+    assert isinstance(run.update((4.8, 0.0, -5.0), 2.0, landed=False), Goto)
+    assert run.seq == 1
+    b = run.update((4.8, 0.0, -5.0), 3.0, landed=False)
+    assert run.seq == 2 and b.position == pytest.approx((5.0, 5.0, -5.0), abs=0.012)
+    run.update((5.0, 5.0, -5.0), 4.0, landed=False)
+    run.update((5.0, 5.0, -5.0), 5.0, landed=False)
+    run.update((0.0, 5.0, -5.0), 6.0, landed=False)
+    land = run.update((0.0, 5.0, -5.0), 7.0, landed=False)
+    assert isinstance(land, Land) and math.isnan(land.north)
+    assert run.update((0.0, 5.0, 0.0), 9.0, landed=True) == Done()
+    assert run.reached == [0, 1, 2, 3, 4]

@@ -380,6 +380,8 @@ class Commander:
         x, y, z = here.position
         if point:
             x, y, _ = self.ltp.to_local(cmd.p5, cmd.p6, self.ltp.alt)
+            if out_of_range(x, y, z):        # one STATUSTEXT: under 50 characters
+                return denied(f"Land point {math.hypot(x, y) / 1000:.0f} km off: out of range")
         yaw = cmd.p4 if math.isfinite(cmd.p4) else here.yaw   # rad (PX4)
         self.failsafe = Failsafe.NONE
         self._switch(NavState.AUTO_LAND, at=Reference((x, y, z), wrap_pi(yaw)))

@@ -1,0 +1,122 @@
+"""The commander, navigator and land detector in flight, in process (tests/bench.py): real UDP,
+the real plant, simulated time stepped by hand, so every timing is exact.
+"""
+import math
+
+import pytest
+
+from bench import Bench, mavlink
+from vehicle.frames import LocalTangentPlane
+from vehicle.nav import NavState
+
+HOME = (47.397742, 8.545594, 488.0)
+LTP = LocalTangentPlane(*HOME)
+
+
+@pytest.fixture
+def bench():
+    b = Bench()
+    yield b
+    b.close()
+
+
+def test_do_set_home_with_coordinates_moves_home_and_rtl_lands_there(bench):
+    bench.fly_to_hover()
+    lat, lon, _ = LTP.to_global(6.0, -4.0, 0.0)
+    # COMMAND_INT: degE7 (COMMAND_LONG's float32 latitude resolves only ~0.4 m)
+    ack = bench.command(mavlink.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, HOME[2], use_int=True,
+                        frame=mavlink.MAV_FRAME_GLOBAL)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert bench.commander.home.position == pytest.approx((6.0, -4.0, 0.0), abs=0.01)
+    bench.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+    bench.exchange()
+    hp = bench.last("HOME_POSITION")
+    assert (hp.x, hp.y) == pytest.approx((6.0, -4.0), abs=0.01)
+    assert bench.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == \
+        mavlink.MAV_RESULT_ACCEPTED
+    bench.run_until(lambda: not bench.commander.armed, 120, "disarmed at the new home")
+    n, e, d = bench.v.state.position
+    assert math.hypot(n - 6.0, e + 4.0) < 0.1 and abs(d) < 0.05
+
+
+@pytest.mark.parametrize("lat, lon, why", [(91.0, 8.5, "is not a lat, lon"),
+                                           (47.5, 8.5, "more than 10 km")])
+def test_do_set_home_refuses_a_point_off_the_earth_or_too_far(bench, lat, lon, why):
+    ack = bench.command(mavlink.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, HOME[2])
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert why in bench.texts[-1][1]
+    assert bench.commander.home.position == (0.0, 0.0, 0.0)
+
+
+def test_armed_without_takeoff_disarms_after_com_disarm_prflt():
+    b = Bench(COM_DISARM_PRFLT=4.0)
+    try:
+        b.run(1.0)
+        t_arm = b.t
+        assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
+        t_off = b.run_until(lambda: not b.commander.armed, 10, "auto-disarm")
+        assert t_off - t_arm == pytest.approx(4.0, abs=b.tick_steps * 1e-3 + 1e-9)
+        assert b.texts[-1][1] == "Disarmed: no takeoff after arming"
+    finally:
+        b.close()
+
+
+def test_com_disarm_prflt_zero_never_disarms():
+    b = Bench(COM_DISARM_PRFLT=0.0)
+    try:
+        b.arm()
+        b.run(15.0)
+        assert b.commander.armed
+    finally:
+        b.close()
+
+
+def test_every_mode_change_goes_through_the_one_switch(bench, monkeypatch):
+    seen = []
+    switch = bench.commander._switch
+    monkeypatch.setattr(bench.commander, "_switch",
+                        lambda nav, at=None: (seen.append(nav), switch(nav, at)))
+    bench.fly_to_hover()
+    lat, lon, _ = LTP.to_global(2.0, 0.0, 0.0)
+    bench.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, HOME[2] + 2.5,
+                  use_int=True, frame=mavlink.MAV_FRAME_GLOBAL)
+    bench.run(1.0)
+    bench.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    bench.run_until(lambda: not bench.commander.armed, 60, "landed")
+    assert seen == [NavState.AUTO_TAKEOFF, NavState.AUTO_LOITER, NavState.AUTO_LOITER,
+                    NavState.AUTO_LAND, NavState.AUTO_LOITER]
+
+
+@pytest.mark.parametrize("lat, lon, why", [(95.0, 8.5, "is not a lat, lon"),
+                                           (0.0, 0.0, "out of range")])
+def test_land_at_a_bad_point_is_denied_and_changes_nothing(bench, lat, lon, why):
+    bench.fly_to_hover()
+    ack = bench.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, lat, lon, 0)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert why in bench.texts[-1][1]
+    assert bench.commander.nav is NavState.AUTO_LOITER
+
+
+def test_offboard_loss_holds_then_lands_timed_in_simulated_seconds():
+    b = Bench(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=3.0)
+    try:
+        b.fly_to_hover()
+        for k in range(8):                            # 4 Hz of simulated time, then silence
+            b.mav.mav.set_position_target_local_ned_send(
+                0, b.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000101111111000,
+                0.0, 0.0, -2.5, 0, 0, 0, 0, 0, 0, 0.0, 0)
+            b.exchange()
+            if k == 0:
+                assert b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
+                    mavlink.MAV_RESULT_ACCEPTED
+            b.run(0.25)
+        t_last = b.commander.offboard.last_valid_time
+        t_hold = b.run_until(lambda: b.commander.nav is NavState.AUTO_LOITER, 5, "hold")
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 10, "land")
+        tick = b.tick_steps * 1e-3
+        # declared at the first tick past COM_OF_LOSS_T (1.01 s), in force after that tick
+        assert t_hold - t_last == pytest.approx(1.0 + 2 * tick, abs=1e-9)
+        assert t_land - t_hold == pytest.approx(3.0, abs=1e-9)       # COM_OBL_HOLD_T
+        assert b.commander.system_status == mavlink.MAV_STATE_CRITICAL
+    finally:
+        b.close()

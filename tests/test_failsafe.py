@@ -1,0 +1,94 @@
+"""The failsafe as a table of cases (as PX4's failsafe_test.cpp): inputs, parameters, the action.
+
+Pure: no vehicle, no socket, no clock. Every failsafe the vehicle has is a row here; each also
+has a flight over UDP (test_commander.py, test_vehicle_mavlink.py).
+"""
+import math
+
+import pytest
+
+from vehicle.failsafe import Failsafe, Inputs, Params, evaluate
+from vehicle.nav import NavState
+
+OFFB, LOITER, LAND, RTL = (NavState.OFFBOARD, NavState.AUTO_LOITER, NavState.AUTO_LAND,
+                           NavState.AUTO_RTL)
+P = Params(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=5.0, COM_DL_LOSS_T=10.0, NAV_DLL_ACT=0)
+FLYING = dict(armed=True, landed=False)
+
+
+def _with(**kw):
+    return Params(**{**P.__dict__, **kw})
+
+
+# (name, inputs, params, (failsafe after, mode switched to, first text) or None)
+CASES = [
+    ("offboard streaming: nothing", Inputs(20.0, OFFB, offboard_last=19.5, **FLYING), P, None),
+    ("offboard silent exactly COM_OF_LOSS_T: still fine",
+     Inputs(20.0, OFFB, offboard_last=19.0, **FLYING), P, None),
+    ("offboard silent past COM_OF_LOSS_T: hold",
+     Inputs(20.01, OFFB, offboard_last=19.0, **FLYING), P,
+     (Failsafe.OFFBOARD_HOLD, LOITER, "Failsafe: no offboard setpoint for 1 s, holding")),
+    ("offboard never streamed: hold", Inputs(1.0, OFFB, **FLYING), P,
+     (Failsafe.OFFBOARD_HOLD, LOITER, "Failsafe: no offboard setpoint for 1 s, holding")),
+    ("COM_OF_LOSS_T follows the parameter",
+     Inputs(20.01, OFFB, offboard_last=19.0, **FLYING), _with(COM_OF_LOSS_T=2.0), None),
+    ("offboard silent but disarmed: nothing", Inputs(20.0, OFFB, False, True), P, None),
+    ("holding, setpoints back: offboard again",
+     Inputs(22.0, LOITER, active=Failsafe.OFFBOARD_HOLD, active_since=20.0, offboard_last=21.5,
+            **FLYING), P, (Failsafe.NONE, OFFB, "Offboard setpoints back: offboard")),
+    ("holding less than COM_OBL_HOLD_T: keep holding",
+     Inputs(24.99, LOITER, active=Failsafe.OFFBOARD_HOLD, active_since=20.0, offboard_last=19.0,
+            **FLYING), P, None),
+    ("holding COM_OBL_HOLD_T: land",
+     Inputs(25.0, LOITER, active=Failsafe.OFFBOARD_HOLD, active_since=20.0, offboard_last=19.0,
+            **FLYING), P, (Failsafe.OFFBOARD_LAND, LAND, "Failsafe: offboard still lost, landing")),
+    ("landing after offboard loss: nothing more",
+     Inputs(40.0, LAND, active=Failsafe.OFFBOARD_LAND, active_since=25.0, **FLYING), P, None),
+    ("no ground station ever: no data-link failsafe", Inputs(100.0, LOITER, **FLYING), P, None),
+    ("GCS silent COM_DL_LOSS_T but beat within the wall grace: not lost",
+     Inputs(30.0, LOITER, gcs_seen=10.0, gcs_silent_wall=1.0, **FLYING), P, None),
+    ("GCS silent in sim but not past COM_DL_LOSS_T: not lost",
+     Inputs(20.0, LOITER, gcs_seen=10.0, gcs_silent_wall=9.0, **FLYING), P, None),
+    ("GCS lost, NAV_DLL_ACT 0: report only",
+     Inputs(20.01, LOITER, gcs_seen=10.0, gcs_silent_wall=2.0, **FLYING), P,
+     (Failsafe.NONE, None, "Data link lost")),
+    ("GCS lost, NAV_DLL_ACT 1: hold",
+     Inputs(20.01, OFFB, offboard_last=20.0, gcs_seen=10.0, gcs_silent_wall=2.0, **FLYING),
+     _with(NAV_DLL_ACT=1), (Failsafe.DATALINK, LOITER, "Data link lost")),
+    ("GCS lost, NAV_DLL_ACT 2: return",
+     Inputs(20.01, LOITER, gcs_seen=10.0, gcs_silent_wall=2.0, **FLYING), _with(NAV_DLL_ACT=2),
+     (Failsafe.DATALINK, RTL, "Data link lost")),
+    ("GCS lost, NAV_DLL_ACT 3: land",
+     Inputs(20.01, LOITER, gcs_seen=10.0, gcs_silent_wall=2.0, **FLYING), _with(NAV_DLL_ACT=3),
+     (Failsafe.DATALINK, LAND, "Data link lost")),
+    ("GCS lost on the ground: report, no action",
+     Inputs(20.01, LOITER, True, True, gcs_seen=10.0, gcs_silent_wall=2.0), _with(NAV_DLL_ACT=2),
+     (Failsafe.NONE, None, "Data link lost")),
+    ("GCS lost and already reported: nothing",
+     Inputs(30.0, RTL, active=Failsafe.DATALINK, gcs_seen=10.0, gcs_silent_wall=5.0,
+            link_lost=True, **FLYING), _with(NAV_DLL_ACT=2), None),
+    ("GCS back: regained, the failsafe in force stays",
+     Inputs(31.0, RTL, active=Failsafe.DATALINK, gcs_seen=31.0, gcs_silent_wall=0.0,
+            link_lost=True, **FLYING), _with(NAV_DLL_ACT=2),
+     (Failsafe.DATALINK, None, "Data link regained")),
+]
+
+
+@pytest.mark.parametrize("name, inputs, params, expected", CASES, ids=[c[0] for c in CASES])
+def test_failsafe_table(name, inputs, params, expected):
+    action = evaluate(inputs, params)
+    got = None if action is None else (action.failsafe, action.nav, action.texts[0][1])
+    assert got == expected
+
+
+def test_a_data_link_action_names_the_mode_in_a_second_text():
+    action = evaluate(Inputs(20.01, LOITER, gcs_seen=10.0, gcs_silent_wall=2.0, **FLYING),
+                      _with(NAV_DLL_ACT=2))
+    assert [t for _, t in action.texts] == ["Data link lost", "Failsafe: data link lost, AUTO_RTL"]
+    assert action.link_lost is True
+
+
+def test_the_data_link_failsafe_comes_before_the_offboard_one_in_the_same_tick():
+    both = Inputs(20.01, OFFB, offboard_last=-math.inf, gcs_seen=10.0, gcs_silent_wall=2.0,
+                  **FLYING)
+    assert evaluate(both, _with(NAV_DLL_ACT=3)).nav is LAND

@@ -101,8 +101,14 @@ class Gains:
                 raise ValueError(f"twisting gains r1[{ch}]={a} and r2[{ch}]={b}: r1 > r2 is "
                                  "required for convergence")
 
+    def boundary_in_force(self, alpha: float) -> tuple[float, ...]:
+        """The six boundary layers the loop flies with at order `alpha` (None picks by alpha)."""
+        if self.boundary is not None:
+            return tuple(float(v) for v in self.boundary)
+        return ((0.01 if alpha < 1 else 0.1),) * 6
+
     def packed(self, alpha: float) -> np.ndarray:
-        eps = self.boundary if self.boundary is not None else ((0.01 if alpha < 1 else 0.1),) * 6
+        eps = self.boundary_in_force(alpha)
         G = np.zeros((N_GAIN_ROWS, 6))
         G[G_K1], G[G_K2], G[G_K3], G[G_K4] = self.k1, self.k2, self.k3, self.k4
         G[G_BETA], G[G_GAMMA] = self.beta, self.gamma
@@ -187,9 +193,14 @@ class Shaping:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
                 raise ValueError(f"shaping.{f.name}={v!r} is outside the accepted range (0, {hi}]")
 
+    def attitude_omega_in_force(self, alpha: float, controller: str = "fosmc") -> float:
+        """The attitude filter's omega the loop flies with (None picks by alpha, controller)."""
+        if self.attitude_omega is not None:
+            return float(self.attitude_omega)
+        return 50.0 if (alpha == 1 and controller == "fosmc") else 20.0
+
     def packed(self, alpha: float, controller: str = "fosmc") -> np.ndarray:
-        wa = self.attitude_omega if self.attitude_omega is not None else (
-            50.0 if (alpha == 1 and controller == "fosmc") else 20.0)
+        wa = self.attitude_omega_in_force(alpha, controller)
         return np.array([self.position_omega, self.position_zeta, wa, self.attitude_zeta])
 
 

@@ -1,5 +1,6 @@
 """The parameter table against the real ClosedLoop: every parameter applies, or is refused
 with a ValueError that leaves the table unchanged; PX4's bytewise integer encoding."""
+import dataclasses
 import math
 import struct
 
@@ -22,23 +23,59 @@ def test_names_fit_mavlink_and_defaults_are_in_range(plant):
         assert p.min <= p.value <= p.max
 
 
+# Parameters the vehicle reads itself (commander, navigator, battery): a set changes the table,
+# never the loop's configuration.
+VEHICLE_SIDE = {"MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "COM_OBL_HOLD_T", "COM_DL_LOSS_T",
+                "NAV_DLL_ACT", "COM_DISARM_LAND", "COM_DISARM_PRFLT", "NAV_ACC_RAD",
+                "MPC_LAND_SPEED", "RTL_RETURN_ALT", "SIM_BAT_DRAIN", "SIM_BAT_MIN_PCT",
+                "MPC_YAW_MODE"}
+# Values in the parameter's range that the science or the vehicle refuses, and why.
+REFUSED = [("FOS_R2_X", 1.6, "r1 > r2 is required"),       # twisting: r1 (0.6) > r2
+           ("FOS_R1_PHI", 7.0, "r1 > r2 is required"),     # below r2 (7.5)
+           ("MPC_YAW_MODE", 3, "is not simulated")]
+
+
+def _in_force(cfg):
+    """The configuration with the defaults picked by alpha written out: setting FOS_EPS_X to
+    its default and back leaves boundary=(0.01,)*6 where None was, the same loop."""
+    return dataclasses.replace(
+        cfg, gains=dataclasses.replace(cfg.gains, boundary=cfg.gains.boundary_in_force(cfg.alpha)),
+        shaping=dataclasses.replace(cfg.shaping, attitude_omega=cfg.shaping.attitude_omega_in_force(
+            cfg.alpha, cfg.controller)))
+
+
+def _target(p):
+    target = p.max if p.type == INT32 else p.min + 0.37 * (min(p.max, p.value * 2 + 1) - p.min)
+    return int(target) if p.type == INT32 else target
+
+
 def test_every_parameter_applies_to_the_running_loop(plant):
+    """A set changes the loop's configuration (and setting it back restores it), or is one of
+    the vehicle's own parameters, which leave the configuration alone."""
     table = build_table(plant)
-    for p in table:
-        if p.min == p.max:
-            continue                                  # read-only
-        target = p.max if p.type == INT32 else p.min + 0.37 * (min(p.max, p.value * 2 + 1) - p.min)
-        target = int(target) if p.type == INT32 else target
-        before = p.value
-        try:
-            table.set(p.name, target)
-        except ValueError as exc:                     # the science refused: table unchanged
-            assert p.value == before, p.name
-            assert str(exc)
-            continue
+    for axis in ("X", "Y", "Z", "PHI", "THE", "PSI"):   # amplitude and omega act on a term
+        table.set(f"DIST_{axis}_KIND", 2)                 # that is on: a sinusoid
+    writable = [p for p in table if p.min != p.max]
+    assert VEHICLE_SIDE <= {p.name for p in writable}
+    for p in writable:
+        before, config = p.value, _in_force(plant.loop.config)
+        target = _target(p)
+        assert target != before, p.name
+        table.set(p.name, target)
         assert p.value == target, p.name
-        table.set(p.name, before)                     # and back
+        assert (_in_force(plant.loop.config) == config) == (p.name in VEHICLE_SIDE), p.name
+        table.set(p.name, before)
+        assert _in_force(plant.loop.config) == config, p.name
     plant.step(10)
+
+
+@pytest.mark.parametrize("name, value, why", REFUSED)
+def test_values_the_loop_cannot_fly_are_refused_and_change_nothing(plant, name, value, why):
+    table = build_table(plant)
+    before, config = table[name], plant.loop.config
+    with pytest.raises(ValueError, match=why):
+        table.set(name, value)
+    assert table[name] == before and plant.loop.config == config
 
 
 def test_gain_change_reaches_the_loop(plant):

@@ -121,13 +121,12 @@ def build_table(plant) -> ParamTable:
         for ch, sfx in enumerate(SUFFIX):
             t.add(Param(f"FOS_{name}_{sfx}", getattr(gains, field)[ch], lo, hi,
                         f"{doc}, channel {CHANNELS[ch]}", apply=gain(field, ch)))
-    eps = gains.packed(cfg.alpha)[7]   # the boundary layer in force (default picked by alpha)
+    eps = gains.boundary_in_force(cfg.alpha)
 
     def boundary(ch):
         def apply(v):
             current = loop.config.gains
-            values = list(current.boundary if current.boundary is not None
-                          else current.packed(loop.config.alpha)[7])
+            values = list(current.boundary_in_force(loop.config.alpha))
             values[ch] = v
             loop.set_gains(boundary=tuple(values))
         return apply
@@ -142,14 +141,14 @@ def build_table(plant) -> ParamTable:
             loop.update(shaping=dataclasses.replace(loop.config.shaping, **{field: v}))
         return apply
 
-    sh = cfg.shaping.packed(cfg.alpha)
-    t.add(Param("FOS_POS_OMEGA", float(sh[0]), 1e-3, 80.0, "position command filter omega",
-                apply=shaping("position_omega")))
-    t.add(Param("FOS_POS_ZETA", float(sh[1]), 1e-3, 5.0, "position command filter zeta",
-                apply=shaping("position_zeta")))
-    t.add(Param("FOS_ATT_OMEGA", float(sh[2]), 1e-3, 80.0, "attitude command filter omega",
-                apply=shaping("attitude_omega")))
-    t.add(Param("FOS_ATT_ZETA", float(sh[3]), 1e-3, 5.0, "attitude command filter zeta",
+    sh = cfg.shaping
+    t.add(Param("FOS_POS_OMEGA", float(sh.position_omega), 1e-3, 80.0,
+                "position command filter omega", apply=shaping("position_omega")))
+    t.add(Param("FOS_POS_ZETA", float(sh.position_zeta), 1e-3, 5.0,
+                "position command filter zeta", apply=shaping("position_zeta")))
+    t.add(Param("FOS_ATT_OMEGA", sh.attitude_omega_in_force(cfg.alpha, cfg.controller), 1e-3,
+                80.0, "attitude command filter omega", apply=shaping("attitude_omega")))
+    t.add(Param("FOS_ATT_ZETA", float(sh.attitude_zeta), 1e-3, 5.0, "attitude command filter zeta",
                 apply=shaping("attitude_zeta")))
 
     # -- model uncertainty: the real airframe differs from the controller's model --------------

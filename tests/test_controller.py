@@ -12,6 +12,7 @@ from fosmc_sitl.controllers import Gains, extract_attitude, surface_term
 from fosmc_sitl.controllers import Limits
 from fosmc_sitl.metrics import INPUTS, settling_time
 from fosmc_sitl.scenarios import run_scenario
+from fosmc_sitl.sim import ExitStatus
 
 
 @lru_cache(maxsize=None)
@@ -60,6 +61,8 @@ def test_fosmc_total_variation_is_below_twisting_on_all_four_inputs(alpha):
 def test_printed_surface_does_not_take_off(alpha, ground):
     """Eq. (14) as printed: from rest e2 = 0, so g = (...) sign(e2) = 0 and s stays 0."""
     r = flight("hover", alpha, surface="printed", duration=20.0, ground=ground)
+    # the whole 20 s flown (a run that diverged or stopped early would also end "low")
+    assert r.status is ExitStatus.OK and r.t[-1] == pytest.approx(20.0, abs=2e-3)
     assert r.column("z")[-1] < 0.1
     assert np.max(r.column("z")) < 0.1
 

@@ -17,14 +17,26 @@ def ardupilot_pwm(f, fmax=7.0, e=0.65, spin_min=0.15, spin_max=0.95, lo=1000.0, 
     return lo + (hi - lo) * (spin_min + (spin_max - spin_min) * a)
 
 
+def _rotor_forces(U):
+    """The unsaturated forces of the docstring's mixing matrix, inverted independently."""
+    lxy, c = V.arm_length / math.sqrt(2.0), V.yaw_coefficient
+    M = np.array([[1, 1, 1, 1], [-lxy, lxy, lxy, -lxy], [-lxy, lxy, -lxy, lxy], [-c, -c, c, c]])
+    return np.linalg.solve(M, U)
+
+
 def test_round_trip_is_exact_within_the_motor_limits():
+    """Demands drawn inside the motor limits (every rotor force strictly between 0 and the
+    maximum, checked by the exact inverse of the X mixing matrix) come back exactly."""
     rng = np.random.default_rng(1)
-    for _ in range(200):
+    inside = 0
+    while inside < 200:
         U = np.array([rng.uniform(4.0, 24.0), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3),
                       rng.uniform(-0.02, 0.02)])
-        f = mix(U)
-        if np.all((f > 0) & (f < V.max_motor_thrust)):
-            np.testing.assert_allclose(unmix(f), U, rtol=0, atol=1e-12)
+        if not np.all((_rotor_forces(U) > 0) & (_rotor_forces(U) < V.max_motor_thrust)):
+            continue                         # would saturate: test_saturated_demand_... covers it
+        inside += 1
+        np.testing.assert_allclose(mix(U), _rotor_forces(U), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(unmix(mix(U)), U, rtol=0, atol=1e-12)
 
 
 def test_saturated_demand_keeps_every_motor_in_range_and_reports_what_is_applied():

@@ -80,7 +80,9 @@ def test_message_intervals_are_per_link(start_vehicle):
     v = start_vehicle("--gcs-remote", f"127.0.0.1:{gcs.getsockname()[1]}")
     v.mav.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                 mavlink.MAVLINK_MSG_ID_ATTITUDE, -1, 0, 0, 0, 0, 0)
-    v.mav.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+    ack = v.mav.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+    assert ack is not None and (ack.command, ack.result) == (
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_RESULT_ACCEPTED)
     time.sleep(0.3)                                  # 3 s of simulated time
     while v.mav.recv_match(blocking=False) is not None:
         pass                                         # drop what was queued before the change

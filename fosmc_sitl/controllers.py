@@ -3,7 +3,7 @@
 Channels in the order x, y, z, phi, theta, psi. For each, with e1 = q1 - q1_d, e2 = q2 - D^a q1_d
 and sig(v) = (|v| + |v|^beta) sign(v):
 
-    corrected (REFERENCE.md §1):  g = k1 sig(e1) + k2 sig(D^(1-a) e2)   (alpha < 1)
+    corrected (docs/notes.md §1):  g = k1 sig(e1) + k2 sig(D^(1-a) e2)   (alpha < 1)
                                   g = k1 sig(e1) + k2 sig(e2)           (alpha = 1)
     printed (eq. 14 literally):   g = [k1(|e1|+|e1|^b) + k2(|e2|+|e2|^b) + sign(e1) D^(1-a) e2] sign(e2)
 
@@ -67,12 +67,12 @@ class Gains:
     """Every controller gain, per channel (x, y, z, phi, theta, psi); a scalar means all six.
 
     From the paper (§7): k1 = k2 = 2 (positions), 1.2 (phi, theta), 1.4 (psi); beta = 0.7.
-    Ours (the paper gives none; values that flew, REFERENCE.md §1): gamma = 0.5,
+    Ours (the paper gives none; values that flew, docs/notes.md §1): gamma = 0.5,
     delta1 + delta2 = 0.3, k3 = 5 / 10 and k4 = 2 / 5 (positions / attitude); boundary layer
     eps = 0.01 when alpha < 1 and 0.1 at alpha = 1 (None picks by alpha; 0 = pure sign).
     Twisting: r1 = 0.6, r2 = 0.3 (positions, m/s^2: r2 > 0.2 and r1 - r2 > 0.2, the bound of
     the paper's 0.2 sin t disturbance), r1 = 15, r2 = 7.5 (attitude, rad/s^2). Larger position
-    gains (1.5..3 in REFERENCE.md) tracked 1.5-3 times worse at alpha = 1 and no better at 0.6.
+    gains (1.5..3 in docs/notes.md §1) tracked 1.5-3 times worse at alpha = 1 and no better at 0.6.
     """
 
     k1: tuple = (2.0, 2.0, 2.0, 1.2, 1.2, 1.4)
@@ -172,7 +172,7 @@ class Shaping:
 
     position_omega (rad/s), position_zeta: the setpoint filter xi'' = w^2 (c - xi) - 2 z w xi'
     (classical; c the speed-limited setpoint). Attitude: the fractional filter
-    D^a xi1 = xi2, D^a xi2 = w^2 (r - xi1) - 2 z w xi2 (REFERENCE.md §1) on the references
+    D^a xi1 = xi2, D^a xi2 = w^2 (r - xi1) - 2 z w xi2 (docs/notes.md §1) on the references
     from eqs. (4)-(5); attitude_omega (rad/s^alpha; None = 50 for FO-SMC at alpha = 1, else 20:
     the values that flew; 100 breaks the explicit integrator at alpha = 0.6; the twisting
     law's switching attitude references through w = 50 saturated the mixer at alpha = 1 and
@@ -247,7 +247,7 @@ def extract_attitude(ux, uy, uz, psi_d, m, g, L, out):
     """Eqs. (4)-(5) with limits: out = (u_mu N, phi_d, theta_d, limited ux, uy, uz).
 
     u_z1 + g is kept >= min_lift, the horizontal demand is scaled to the tilt limit and the
-    thrust to max_thrust; theta_d by atan2 (exact for the model, REFERENCE.md §1).
+    thrust to max_thrust; theta_d by atan2 (exact for the model, docs/notes.md §1).
     """
     lift = max(uz + g, L[L_FLOOR])
     horiz = math.sqrt(ux * ux + uy * uy)

@@ -1,4 +1,4 @@
-"""Tracking and chattering metrics of a logged run (REFERENCE.md §1, "metrics").
+"""Tracking and chattering metrics of a logged run (docs/notes.md §1, "metrics").
 
 Tracking, per axis: RMSE, IAE = integral |e| dt, ITAE = integral t |e| dt, max |e|, and the
 settling time: the first t after which |e| stays within `band` (None if it never does).

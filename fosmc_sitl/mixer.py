@@ -1,6 +1,6 @@
 """Quad-X mixer in ArduPilot motor order, motor limits and lag, and the thrust-to-PWM map.
 
-Motors (REFERENCE.md §3): M1 front-right CCW, M2 back-left CCW, M3 front-left CW, M4 back-right
+Motors (docs/notes.md §3): M1 front-right CCW, M2 back-left CCW, M3 front-left CW, M4 back-right
 CW, body axes forward-left-up, l_xy = arm / sqrt(2), c = k_m / k_f (m). A CCW rotor pushes the
 body clockwise (negative yaw torque about z up):
 

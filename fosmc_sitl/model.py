@@ -11,7 +11,7 @@ model's "rates"; at alpha = 1 the ordinary velocities and Euler rates). Applied 
     D^alpha q2 = a(q1, q2, U) + d(t)                                           (3)
 
 with the gyroscopic coupling written with both rates (theta2 psi2 etc.; the paper prints
-theta-dot psi, REFERENCE.md §1). Model uncertainty and external disturbances enter d(t) per
+theta-dot psi, docs/notes.md §1). Model uncertainty and external disturbances enter d(t) per
 channel; a plant whose VehicleParams differ from the controller's is the parametric uncertainty.
 """
 from __future__ import annotations

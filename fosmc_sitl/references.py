@@ -70,7 +70,7 @@ def spiral_trajectory() -> Trajectory:
     """§7.2 as flown: x = sin(0.15 t), y = 2 cos(0.2 t), z = 1.5 + 0.1 t.
 
     The text prints z_d = 1.5 t (90 m in 60 s, 27 N on a 1 kg vehicle) and x_d = "01" sin; we
-    fly z = 1.5 + 0.1 t and x = sin (REFERENCE.md §1).
+    fly z = 1.5 + 0.1 t and x = sin (docs/notes.md §1).
     """
     return Trajectory(x=Axis(amplitude=1.0, omega=0.15),
                       y=Axis(amplitude=2.0, omega=0.2, phase=math.pi / 2),

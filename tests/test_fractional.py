@@ -1,6 +1,6 @@
 """The fractional engine against exact solutions, its own exact-history mode and scipy.
 
-Exact solutions are from REFERENCE.md §2; Mittag-Leffler values come from pymittagleffler
+Exact solutions are from docs/notes.md §2; Mittag-Leffler values come from pymittagleffler
 (Garrappa's algorithm), an implementation independent of ours.
 """
 import math

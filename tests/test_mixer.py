@@ -1,4 +1,4 @@
-"""Quad-X mixer (ArduPilot order) and the thrust-to-PWM map, against REFERENCE.md §3."""
+"""Quad-X mixer (ArduPilot order) and the thrust-to-PWM map, against docs/notes.md §3."""
 import math
 
 import numpy as np
@@ -12,7 +12,7 @@ V = VehicleParams()
 
 
 def ardupilot_pwm(f, fmax=7.0, e=0.65, spin_min=0.15, spin_max=0.95, lo=1000.0, hi=2000.0):
-    """REFERENCE.md §3, written out independently of the package."""
+    """docs/notes.md §3, written out independently of the package."""
     a = ((e - 1) + math.sqrt((1 - e) ** 2 + 4 * e * f / fmax)) / (2 * e)
     return lo + (hi - lo) * (spin_min + (spin_max - spin_min) * a)
 
@@ -68,7 +68,7 @@ def test_hover_pwm_is_1560_us_and_the_map_value():
     per_motor = V.weight / 4.0
     pwm = thrust_to_pwm([per_motor] * 4)
     assert abs(pwm[0] - ardupilot_pwm(per_motor)) < 1e-9
-    assert abs(pwm[0] - 1560.0) < 10.0  # REFERENCE.md §3: 2.45 N per motor = 1560 us
+    assert abs(pwm[0] - 1560.0) < 10.0  # docs/notes.md §3: 2.45 N per motor = 1560 us
 
 
 def test_hovering_loop_reports_pwm_within_10_us_of_the_map():

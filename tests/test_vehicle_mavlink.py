@@ -1,7 +1,7 @@
 """The vehicle process seen by a pymavlink ground station over loopback UDP.
 
 Identity, streams, message intervals, commands and their ACKs, the parameter protocol, and the
-commander's refusals, each against the MAVLink/PX4 behaviour REFERENCE.md §4 lists.
+commander's refusals, each against the MAVLink/PX4 behaviour docs/notes.md §4 lists.
 """
 import math
 import struct

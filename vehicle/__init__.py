@@ -2,16 +2,23 @@
 
 One module per MAVLink microservice over one connection core, as MAVSDK is organised:
 
-    link.py        UDP links (PX4 ports), pymavlink framing, subscriptions   -- the only sockets
-    commands.py    COMMAND_LONG / COMMAND_INT -> handlers, exactly one COMMAND_ACK each
-    commander.py   arming, PX4 modes, failsafes, landed detection            -- the state machine
-    offboard.py    SET_POSITION_TARGET_LOCAL_NED -> a reference
-    telemetry.py   streams at PX4 rates in simulated time, message intervals, AUTOPILOT_VERSION
-    params.py      the parameter protocol over a typed table (param_defs.py: the table itself)
-    missions.py    the mission protocol (transfers wired; flying AUTO.MISSION comes later)
-    clock.py       simulated time and its pacing against the wall clock
-    frames.py      the paper's ENU/FLU <-> MAVLink NED/FRD and WGS-84     -- the only converter
-    plant.py       the one seam to the science (fosmc_sitl.sim.ClosedLoop)
-    logs.py        --log-dir files (.tlog, onboard .npz)
-    app.py         wiring and the paced loop; __main__.py the command line (fosmc-sitl)
+    link.py           UDP links (PX4 ports), pymavlink framing, subscriptions   -- the only sockets
+    commands.py       COMMAND_LONG / COMMAND_INT -> handlers, exactly one COMMAND_ACK each
+    commander.py      arming, the intended mode, the one mode switch            -- the state machine
+    nav/              one class per flight mode (takeoff, loiter, mission, land, rtl, offboard)
+    failsafe.py       the failsafes as one pure function evaluate(inputs, params) -> Action
+    land_detector.py  in the air or on the ground
+    offboard.py       SET_POSITION_TARGET_LOCAL_NED -> a reference
+    telemetry.py      streams at PX4 rates in simulated time, message intervals, AUTOPILOT_VERSION
+    params.py         the parameter protocol over a typed table (param_defs.py: the table itself)
+    missions.py       the mission protocol (store and transfer) and the mission runner
+    jumps.py          DO_JUMP rules, shared with the ground tools
+    limits.py         range limits, the lat/lon check, the force-arm code
+    battery.py        the simulated battery (PX4 SITL's)
+    clock.py          simulated time and its pacing against the wall clock
+    frames.py         the paper's ENU/FLU <-> MAVLink NED/FRD and WGS-84     -- the only converter
+    plant.py          the one seam to the science (fosmc_sitl.sim.ClosedLoop)
+    state.py          NedState, Reference, Actuators: the data passed between modules
+    logs.py           --log-dir files (.tlog, onboard .npz)
+    app.py            wiring and the paced loop; __main__.py the command line (fosmc-sitl)
 """

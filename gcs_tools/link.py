@@ -21,6 +21,8 @@ from typing import Callable
 
 from pymavlink import mavutil
 
+from vehicle.limits import FORCE_ARM_MAGIC
+
 __all__ = ["GroundError", "GroundLink", "api_address", "gcs_address", "instance_ports_free",
            "free_instance", "PX4_MODES"]
 
@@ -298,10 +300,10 @@ class GroundLink:
         return self.command(mavlink.MAV_CMD_DO_SET_MODE, flags, main, sub)
 
     def arm(self, force: bool = False) -> CommandResult:
-        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0)
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, FORCE_ARM_MAGIC if force else 0)
 
     def disarm(self, force: bool = False) -> CommandResult:
-        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0)
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC if force else 0)
 
     def takeoff(self, altitude: float = math.nan) -> CommandResult:
         nan = math.nan

@@ -18,6 +18,7 @@ from pymavlink import mavutil
 
 from gcs_tools.demo import stop_process
 from gcs_tools.link import instance_ports_free
+from vehicle.limits import FORCE_ARM_MAGIC
 
 ROOT = Path(__file__).resolve().parents[1]
 mavlink = mavutil.mavlink
@@ -197,7 +198,7 @@ class Client:
         return self.wait_type("HEARTBEAT").custom_mode
 
     def arm(self, force: bool = False):
-        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0)
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, FORCE_ARM_MAGIC if force else 0)
 
     def position(self):
         m = self.wait_type("LOCAL_POSITION_NED")

@@ -9,6 +9,7 @@ import random
 import pytest
 
 from conftest import LOITER, mavlink
+from vehicle.limits import FORCE_ARM_MAGIC
 
 NAN, INF = float("nan"), float("inf")
 
@@ -76,7 +77,7 @@ def test_vehicle_keeps_hovering_and_heartbeating_through_bad_input(client):
         mav.set_position_target_local_ned_send(0, sysid, 1, 1, 2552, NAN, INF, -INF, 0, 0, 0,
                                                0, 0, 0, NAN, 0)
     # Commands for somebody else: never answered, never applied.
-    mav.command_long_send(sysid + 1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196,
+    mav.command_long_send(sysid + 1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, FORCE_ARM_MAGIC,
                           0, 0, 0, 0, 0)
     mav.command_long_send(sysid + 1, 1, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
     mav.set_mode_send(sysid + 1, 1, 6 << 16)

@@ -10,6 +10,7 @@ from collections import Counter
 import pytest
 
 from conftest import LAND, LOITER, OFFBOARD, POSCTL, RTL, Client, mavlink
+from vehicle.limits import FORCE_ARM_MAGIC
 
 NAN = float("nan")
 
@@ -144,9 +145,9 @@ def test_every_command_gets_exactly_one_ack_from_the_vehicle(client):
 def test_commands_for_another_system_are_not_answered(client):
     client.acks.clear()
     client.mav.mav.command_long_send(client.sysid + 1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                                     0, 1, 21196, 0, 0, 0, 0, 0)
+                                     0, 1, FORCE_ARM_MAGIC, 0, 0, 0, 0, 0)
     client.mav.mav.command_long_send(client.sysid, 7, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                                     0, 1, 21196, 0, 0, 0, 0, 0)
+                                     0, 1, FORCE_ARM_MAGIC, 0, 0, 0, 0, 0)
     client.sim_sleep(2.0)
     assert client.acks == []
     assert not client.wait_type("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -478,7 +479,7 @@ def test_arming_checks_refuse_and_force_overrides(client):
 
 def test_forced_disarm_in_flight_drops_to_the_ground(client):
     client.takeoff()
-    ack = client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+    ack = client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     client.sim_sleep(3.0)
     assert abs(client.position()[2]) < 0.05

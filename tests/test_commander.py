@@ -120,3 +120,53 @@ def test_offboard_loss_holds_then_lands_timed_in_simulated_seconds():
         assert b.commander.system_status == mavlink.MAV_STATE_CRITICAL
     finally:
         b.close()
+
+
+LOW, EMERGENCY = mavlink.MAV_BATTERY_CHARGE_STATE_LOW, mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY
+
+
+def _charge_states(b):
+    return [m.charge_state for m in b.received if m.get_type() == "BATTERY_STATUS"]
+
+
+def test_battery_levels_warn_return_at_critical_and_land_at_emergency():
+    """COM_LOW_BAT_ACT 3 with a 40 s pack drained to 0 %: low at 85 % of the drain (34 s after
+    arming), critical at 93 % (37.2 s: return), emergency at 95 % (38 s: land)."""
+    b = Bench(SIM_BAT_DRAIN=40.0, SIM_BAT_MIN_PCT=0.0, COM_LOW_BAT_ACT=3, RTL_RETURN_ALT=3.0)
+    try:
+        t_arm = b.t
+        b.fly_to_hover()
+        lat, lon, _ = LTP.to_global(8.0, 0.0, 0.0)   # away from home, so the return shows
+        b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, HOME[2] + 2.5,
+                  use_int=True, frame=mavlink.MAV_FRAME_GLOBAL)
+        b.received.clear()
+        t_rtl = b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 40, "return")
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 5, "land")
+        texts = {text: t for t, text in b.texts}
+        period = 0.1 + b.tick_steps * 1e-3 + 1e-9     # the battery updates at 10 Hz
+        assert texts["Low battery level! Return advised"] - t_arm == pytest.approx(34.0, abs=period)
+        assert t_rtl - t_arm == pytest.approx(37.2, abs=period + 0.01)
+        assert texts["Critical battery level!, executing RTL"] == pytest.approx(t_rtl, abs=0.011)
+        assert t_land - t_arm == pytest.approx(38.0, abs=period + 0.01)
+        assert "Dangerous battery level!, landing" in texts
+        assert LOW in _charge_states(b)       # streamed at 0.5 Hz: the 3.2 s at LOW show
+        b.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS)
+        b.exchange()
+        assert b.last("BATTERY_STATUS").charge_state == EMERGENCY
+        assert b.commander.system_status == mavlink.MAV_STATE_CRITICAL
+    finally:
+        b.close()
+
+
+def test_battery_warning_only_by_default_keeps_holding():
+    b = Bench(SIM_BAT_DRAIN=30.0, SIM_BAT_MIN_PCT=0.0)       # COM_LOW_BAT_ACT 0 (PX4's default)
+    try:
+        b.fly_to_hover()
+        b.run(30.0)
+        assert b.commander.nav is NavState.AUTO_LOITER and b.commander.armed
+        said = [text for _, text in b.texts]
+        assert "Low battery level! Return advised" in said
+        assert "Critical battery level!, landing advised" in said
+        assert "Dangerous battery level!, please land!" in said
+    finally:
+        b.close()

@@ -12,7 +12,9 @@ from vehicle.nav import NavState
 
 OFFB, LOITER, LAND, RTL = (NavState.OFFBOARD, NavState.AUTO_LOITER, NavState.AUTO_LAND,
                            NavState.AUTO_RTL)
-P = Params(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=5.0, COM_DL_LOSS_T=10.0, NAV_DLL_ACT=0)
+P = Params(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=5.0, COM_DL_LOSS_T=10.0, NAV_DLL_ACT=0,
+           COM_LOW_BAT_ACT=0)
+OK, LOW, CRIT, EMERG = 1, 2, 3, 4     # MAV_BATTERY_CHARGE_STATE
 FLYING = dict(armed=True, landed=False)
 
 
@@ -71,13 +73,49 @@ CASES = [
      Inputs(31.0, RTL, active=Failsafe.DATALINK, gcs_seen=31.0, gcs_silent_wall=0.0,
             link_lost=True, **FLYING), _with(NAV_DLL_ACT=2),
      (Failsafe.DATALINK, None, "Data link regained")),
+    ("battery OK: nothing", Inputs(5.0, LOITER, battery=OK, **FLYING), P, None),
+    ("battery low: warn whatever COM_LOW_BAT_ACT",
+     Inputs(5.0, LOITER, battery=LOW, **FLYING), _with(COM_LOW_BAT_ACT=3),
+     (Failsafe.NONE, None, "Low battery level! Return advised")),
+    ("battery low already announced: nothing",
+     Inputs(5.0, LOITER, battery=LOW, battery_warned=LOW, **FLYING), P, None),
+    ("battery low while disarmed: nothing", Inputs(5.0, LOITER, False, True, battery=LOW), P,
+     None),
+    ("battery critical, COM_LOW_BAT_ACT 0: advise",
+     Inputs(5.0, LOITER, battery=CRIT, battery_warned=LOW, **FLYING), P,
+     (Failsafe.NONE, None, "Critical battery level!, landing advised")),
+    ("battery critical, COM_LOW_BAT_ACT 1: return",
+     Inputs(5.0, LOITER, battery=CRIT, battery_warned=LOW, **FLYING), _with(COM_LOW_BAT_ACT=1),
+     (Failsafe.BATTERY, RTL, "Critical battery level!, executing RTL")),
+    ("battery critical, COM_LOW_BAT_ACT 2: land",
+     Inputs(5.0, LOITER, battery=CRIT, battery_warned=LOW, **FLYING), _with(COM_LOW_BAT_ACT=2),
+     (Failsafe.BATTERY, LAND, "Critical battery level!, landing")),
+    ("battery critical, COM_LOW_BAT_ACT 3: return",
+     Inputs(5.0, OFFB, offboard_last=5.0, battery=CRIT, battery_warned=LOW, **FLYING),
+     _with(COM_LOW_BAT_ACT=3), (Failsafe.BATTERY, RTL, "Critical battery level!, executing RTL")),
+    ("battery critical, already returning: no second return",
+     Inputs(5.0, RTL, battery=CRIT, battery_warned=LOW, **FLYING), _with(COM_LOW_BAT_ACT=3),
+     (Failsafe.NONE, None, None)),
+    ("battery emergency, COM_LOW_BAT_ACT 3: land even while returning",
+     Inputs(5.0, RTL, battery=EMERG, battery_warned=CRIT, **FLYING), _with(COM_LOW_BAT_ACT=3),
+     (Failsafe.BATTERY, LAND, "Dangerous battery level!, landing")),
+    ("battery emergency, COM_LOW_BAT_ACT 1: keep returning",
+     Inputs(5.0, RTL, battery=EMERG, battery_warned=CRIT, **FLYING), _with(COM_LOW_BAT_ACT=1),
+     (Failsafe.NONE, None, None)),
+    ("battery emergency, COM_LOW_BAT_ACT 0: please land",
+     Inputs(5.0, LOITER, battery=EMERG, battery_warned=CRIT, **FLYING), P,
+     (Failsafe.NONE, None, "Dangerous battery level!, please land!")),
+    ("battery critical on the ground, armed: advise only",
+     Inputs(5.0, LOITER, True, True, battery=CRIT), _with(COM_LOW_BAT_ACT=2),
+     (Failsafe.NONE, None, "Critical battery level!, landing advised")),
 ]
 
 
 @pytest.mark.parametrize("name, inputs, params, expected", CASES, ids=[c[0] for c in CASES])
 def test_failsafe_table(name, inputs, params, expected):
     action = evaluate(inputs, params)
-    got = None if action is None else (action.failsafe, action.nav, action.texts[0][1])
+    got = None if action is None else (action.failsafe, action.nav,
+                                       action.texts[0][1] if action.texts else None)
     assert got == expected
 
 

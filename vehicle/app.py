@@ -140,11 +140,11 @@ class Vehicle:
         # The mission protocol answers QGC's connect-time downloads (mission, fence, rally) and
         # stores uploads; the runner flies them in AUTO.MISSION for the commander.
         self.missions = MissionService(self.conn)
+        self.battery = Battery(self.table)
         self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
                                    self.ltp, self.state, self.report, self._set_armed,
-                                   self.missions, MissionRunner(self.ltp))
+                                   self.missions, MissionRunner(self.ltp), self.battery)
         self.param_service = ParamService(self.conn, self.table)
-        self.battery = Battery(self.table)
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, Sources(
             state=lambda: self.state, actuators=self.actuators, battery=self.battery,
             status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message))

@@ -118,15 +118,19 @@ class Battery:
         """V of the pack."""
         return self.config.cells * self.cell_voltage
 
+    def _threshold(self, name: str, default: float) -> float:
+        return float(self.params[name]) if name in self.params else default
+
     @property
     def charge_state(self) -> ChargeState:
-        """PX4's battery warning: the state of charge strictly below each threshold."""
+        """PX4's battery warning: the state of charge strictly below each threshold
+        (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR when the table has them, else the config's)."""
         c, r = self.config, self.remaining
-        if r < c.emergency:
+        if r < self._threshold("BAT_EMERGEN_THR", c.emergency):
             return ChargeState.EMERGENCY
-        if r < c.critical:
+        if r < self._threshold("BAT_CRIT_THR", c.critical):
             return ChargeState.CRITICAL
-        if r < c.low:
+        if r < self._threshold("BAT_LOW_THR", c.low):
             return ChargeState.LOW
         return ChargeState.OK
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from . import failsafe
+from .battery import Battery
 from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, rejected
 from .failsafe import Failsafe
@@ -65,7 +66,8 @@ class Commander:
     def __init__(self, commands: CommandService, clock: SimClock, params: ParamTable,
                  offboard: Offboard, ltp: LocalTangentPlane, state: NedState,
                  report: Callable[[int, str], None], set_armed: Callable[[bool], None],
-                 missions: MissionService | None = None, runner: MissionRunner | None = None):
+                 missions: MissionService | None = None, runner: MissionRunner | None = None,
+                 battery: Battery | None = None):
         self.clock = clock
         self.params = params
         self.offboard = offboard
@@ -82,6 +84,8 @@ class Commander:
         self.reference = hold(state)
         self._state = state
         self._armed_at = 0.0
+        self.battery = battery
+        self._battery_warned = 1      # MAV_BATTERY_CHARGE_STATE announced since arming
         self.missions = missions
         self._mission_generation = 0 if missions is None else missions.generation
         self.mission = None if missions is None else MissionMode(
@@ -176,7 +180,9 @@ class Commander:
             t=now, nav=self.nav, armed=self.armed, landed=self.landed, active=self.failsafe,
             active_since=self._failsafe_at, offboard_last=self.offboard.last_valid_time,
             gcs_seen=self._gcs_seen_at, gcs_silent_wall=time.monotonic() - self._gcs_seen_wall,
-            link_lost=self.link_lost)
+            link_lost=self.link_lost,
+            battery=1 if self.battery is None else int(self.battery.charge_state),
+            battery_warned=self._battery_warned)
 
     def _apply(self, action: failsafe.Action | None) -> None:
         """Carry out what the failsafe decided (one action per tick)."""
@@ -184,6 +190,8 @@ class Commander:
             return
         if action.link_lost is not None:
             self.link_lost = action.link_lost
+        if action.battery_warned is not None:
+            self._battery_warned = action.battery_warned
         for severity, text in action.texts[:1]:
             self._report(severity, text)
         if action.nav is not None:
@@ -312,6 +320,7 @@ class Commander:
         if reason:
             return denied(reason)
         self.armed = True
+        self._battery_warned = 1
         self.detector.reset()
         self._armed_at = self.clock.t
         self._set_armed(True)

@@ -11,6 +11,12 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   NAV_DLL_ACT (0 none, as PX4's default; 1 hold; 2 return; 3 land). Ground stations heartbeat at
   1 Hz of wall time at any speedup, so a link also needs GCS_BEAT_GRACE wall seconds of silence
   (a missed beat) before it counts as lost; one that keeps beating is never lost.
+- Low battery (PX4's battery warning, BAT_LOW_THR / BAT_CRIT_THR / BAT_EMERGEN_THR): each new
+  level is announced as PX4 does; COM_LOW_BAT_ACT acts when flying: 0 warn only; 1 return at
+  critical; 2 land at critical; 3 return at critical, land at emergency (PX4's numbers). A
+  return is not started in AUTO.RTL or AUTO.LAND, a landing not in AUTO.LAND.
+
+evaluate() returns at most one Action per call; the commander calls it once per tick.
 """
 from __future__ import annotations
 
@@ -36,6 +42,7 @@ class Failsafe(Enum):
     OFFBOARD_HOLD = "offboard lost: holding"
     OFFBOARD_LAND = "offboard lost: landing"
     DATALINK = "ground station lost"
+    BATTERY = "battery low"
 
 
 @dataclass(frozen=True)
@@ -57,6 +64,8 @@ class Inputs:
     gcs_seen: float | None = None
     gcs_silent_wall: float = 0.0
     link_lost: bool = False
+    battery: int = 1              # MAV_BATTERY_CHARGE_STATE now: 1 OK, 2 LOW, 3 CRITICAL, 4 EMERGENCY
+    battery_warned: int = 1       # the highest level already announced since arming
 
 
 @dataclass(frozen=True)
@@ -67,11 +76,12 @@ class Params:
     COM_OBL_HOLD_T: float = 5.0
     COM_DL_LOSS_T: float = 10.0
     NAV_DLL_ACT: int = 0
+    COM_LOW_BAT_ACT: int = 0
 
     @classmethod
     def of(cls, table: Mapping[str, float]) -> "Params":
         return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"], table["COM_DL_LOSS_T"],
-                   int(table["NAV_DLL_ACT"]))
+                   int(table["NAV_DLL_ACT"]), int(table["COM_LOW_BAT_ACT"]))
 
 
 @dataclass(frozen=True)
@@ -83,6 +93,7 @@ class Action:
     nav: NavState | None = None
     texts: tuple[tuple[int, str], ...] = ()
     link_lost: bool | None = None
+    battery_warned: int | None = None
 
 
 _DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
@@ -91,7 +102,7 @@ _DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND
 def evaluate(i: Inputs, p: Params) -> Action | None:
     """The first failsafe that acts now, or None. The commander applies the Action and calls
     again (the Action changes the inputs) until None."""
-    return _datalink(i, p) or _offboard(i, p)
+    return _datalink(i, p) or _battery(i, p) or _offboard(i, p)
 
 
 def _datalink(i: Inputs, p: Params) -> Action | None:
@@ -124,3 +135,35 @@ def _offboard(i: Inputs, p: Params) -> Action | None:
             return Action(Failsafe.OFFBOARD_LAND, NavState.AUTO_LAND,
                           ((CRITICAL, "Failsafe: offboard still lost, landing"),))
     return None
+
+
+LOW, CRITICAL_LEVEL, EMERGENCY_LEVEL = 2, 3, 4       # MAV_BATTERY_CHARGE_STATE
+EMERGENCY = 0                                         # MAV_SEVERITY_EMERGENCY
+# COM_LOW_BAT_ACT -> the mode at (critical, emergency); None: warn only
+_BAT_NAV = {0: (None, None), 1: (NavState.AUTO_RTL, NavState.AUTO_RTL),
+            2: (NavState.AUTO_LAND, NavState.AUTO_LAND),
+            3: (NavState.AUTO_RTL, NavState.AUTO_LAND)}
+_ADVICE = {CRITICAL_LEVEL: "Critical battery level!, landing advised",
+           EMERGENCY_LEVEL: "Dangerous battery level!, please land!"}
+_NAME = {CRITICAL_LEVEL: "Critical battery level!", EMERGENCY_LEVEL: "Dangerous battery level!"}
+
+
+def _battery(i: Inputs, p: Params) -> Action | None:
+    """PX4's texts (commander's battery_failsafe): one per new level, while armed."""
+    if not i.armed or i.battery <= i.battery_warned:
+        return None
+    level = i.battery
+    if level == LOW:
+        return Action(i.active, texts=((CRITICAL, "Low battery level! Return advised"),),
+                      battery_warned=level)
+    nav = _BAT_NAV.get(p.COM_LOW_BAT_ACT, (None, None))[level == EMERGENCY_LEVEL]
+    busy = ((NavState.AUTO_RTL, NavState.AUTO_LAND) if nav is NavState.AUTO_RTL
+            else (NavState.AUTO_LAND,))
+    if nav is None or i.landed:
+        return Action(i.active, texts=((EMERGENCY if level == EMERGENCY_LEVEL else CRITICAL,
+                                        _ADVICE[level]),), battery_warned=level)
+    if i.nav in busy:
+        return Action(i.active, battery_warned=level)
+    what = "executing RTL" if nav is NavState.AUTO_RTL else "landing"
+    return Action(Failsafe.BATTERY, nav, ((EMERGENCY if nav is NavState.AUTO_LAND else CRITICAL,
+                                           f"{_NAME[level]}, {what}"),), battery_warned=level)

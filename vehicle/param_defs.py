@@ -212,5 +212,15 @@ def build_table(plant) -> ParamTable:
     t.add(Param("SIM_BAT_DRAIN", 60.0, 1.0, 86400.0,
                 "time a full battery takes to drain while armed (simulated time)", "s"))
     t.add(Param("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0,
-                "lowest state of charge the simulated battery drains to", "%"))
+                "lowest state of charge the simulated battery drains to (below BAT_*_THR "
+                "to reach the warning levels)", "%"))
+    # PX4's battery warning levels (state of charge) and the action on them (failsafe.py).
+    t.add(Param("BAT_LOW_THR", 0.15, 0.12, 0.5, "low battery level: warn", "norm"))
+    t.add(Param("BAT_CRIT_THR", 0.07, 0.05, 0.25,
+                "critical battery level: COM_LOW_BAT_ACT acts", "norm"))
+    t.add(Param("BAT_EMERGEN_THR", 0.05, 0.03, 0.1,
+                "emergency battery level: land (COM_LOW_BAT_ACT 3)", "norm"))
+    t.add(Param("COM_LOW_BAT_ACT", 0, 0, 3,
+                "battery failsafe: 0 warning, 1 return, 2 land at critical, 3 return at "
+                "critical and land at emergency", type=INT32))
     return t

@@ -192,7 +192,7 @@ M_SA, M_SC, M_BASEA, M_BASEC, M_JG, M_IG, M_DQ0, M_SAT = range(8)
 
 @numba.njit(cache=True)
 def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, u_app, f_cmd,
-         f_mot, pwm, sp, sv, refs, aux, VC, VP, G, L, S, D, TR, rec, bA, bC, bI, bR3):
+         f_mot, pwm, sp, sv, refs, aux, VC, VP, G, L, S, D, TR, rec, bA, bC, bI, bR3, eff):
     """Advance n_steps control periods. Returns (code, steps taken): 0 OK, 1 DIVERGED,
     2 HORIZON. Arrays are the ClosedLoop's state, updated in place.
 
@@ -409,8 +409,8 @@ def _run(n_steps, I, F, y, y0, qprev, mem, sA, sC, baseA, baseC, fa, fp, u_cmd, 
                 f_cmd[i] = 0.0
         tau = VP[V_TAU]
         blend = 1.0 if tau <= 0.0 else -math.expm1(-h / tau)
-        for i in range(4):
-            f_mot[i] += blend * (f_cmd[i] - f_mot[i])
+        for i in range(4):     # eff: each rotor's thrust per commanded thrust (failures)
+            f_mot[i] += blend * (f_cmd[i] * eff[i] - f_mot[i])
         unmix_jit(f_mot, VP, u_app)
         pwm_jit(f_cmd, VC, armed, pwm)
 
@@ -662,6 +662,7 @@ class ClosedLoop:
         self._aux = np.zeros(6)
         self._TR = Trajectory().packed()
         self._no_rec = np.zeros((0, N_REC))
+        self._eff = np.ones(4)
         self._diverged = False
         self._pack()
         self.reset()
@@ -681,7 +682,23 @@ class ClosedLoop:
     def update(self, **changes) -> None:
         """Change controller, surface, vehicle, plant, gains, limits, shaping or disturbances
         in the running loop, effective from the next period. Raises ValueError on anything else
-        or on an invalid value (the message names it and the accepted range)."""
+        or on an invalid value (the message names it and the accepted range).
+
+        motor_efficiency=(e1, e2, e3, e4): each rotor's thrust per commanded thrust (1.0
+        healthy, 0.0 off; ArduPilot motor order), for failure injection; kept across reset()."""
+        if "motor_efficiency" in changes:
+            eff = changes.pop("motor_efficiency")
+            values = np.asarray(eff, dtype=float) if np.ndim(eff) == 1 else None
+            if values is None or values.shape != (4,) or not np.all(
+                    np.isfinite(values) & (values >= 0.0) & (values <= 1.0)):
+                raise ValueError(f"motor_efficiency={eff!r} must be four numbers in [0, 1] "
+                                 "(1 healthy, 0 off; ArduPilot motor order)")
+            if not changes:
+                self._eff[:] = values
+                return
+            self.update(**changes)
+            self._eff[:] = values
+            return
         bad = sorted(set(changes) - set(_RUNTIME_FIELDS))
         if bad:
             raise ValueError(f"cannot change {', '.join(bad)} in a running loop (accepted: "
@@ -815,7 +832,7 @@ class ClosedLoop:
                            self._fa, self._fp, act[0], act[1], act[2], act[3], act[4],
                            self._sp, self._sv, self._refs, self._aux,
                            self._VC, self._VP, self._G, self._L, self._S, self._D, self._TR,
-                           rec, self._bA, self._bC, self._bI, self._bR3)
+                           rec, self._bA, self._bC, self._bI, self._bR3, self._eff)
         status = _CODES[code]
         if status is ExitStatus.DIVERGED:
             self._diverged = True

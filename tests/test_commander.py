@@ -170,3 +170,94 @@ def test_battery_warning_only_by_default_keeps_holding():
         assert "Dangerous battery level!, please land!" in said
     finally:
         b.close()
+
+
+# --- MAV_CMD_INJECT_FAILURE -------------------------------------------------------------------
+
+INJECT = mavlink.MAV_CMD_INJECT_FAILURE
+MOTOR, BATTERY, GPS = (mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_UNIT_SYSTEM_BATTERY,
+                       mavlink.FAILURE_UNIT_SENSOR_GPS)
+OFF, WRONG, SLOW = mavlink.FAILURE_TYPE_OFF, mavlink.FAILURE_TYPE_WRONG, mavlink.FAILURE_TYPE_SLOW
+
+
+def test_failure_injection_is_denied_unless_sys_failure_en(bench):
+    ack = bench.command(INJECT, MOTOR, OFF, 1)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert "SYS_FAILURE_EN" in bench.texts[-1][1]
+    assert bench.v.failures.motors == [1.0] * 4
+
+
+@pytest.mark.parametrize("unit, kind, why", [(1, OFF, "not simulated"),
+                                             (MOTOR, mavlink.FAILURE_TYPE_STUCK, "use 0 OK")])
+def test_failures_not_simulated_are_unsupported_with_what_is(unit, kind, why):
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        ack = b.command(INJECT, unit, kind, 0)
+        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+        assert why in b.texts[-1][1]
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("kind, efficiency", [(SLOW, 0.5), (OFF, 0.0)])
+def test_a_weak_or_dead_motor_takes_its_thrust_away_through_the_mixer(kind, efficiency):
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        assert b.command(INJECT, MOTOR, kind, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        assert b.v.failures.motors == [efficiency, 1.0, 1.0, 1.0]
+        b.run(0.5)
+        o = b.v.plant.loop.outputs
+        produced = b.v.plant.loop.run(1)[1][0]
+        f = [produced[b.v.plant.columns.index(f"f_{i}")] for i in range(1, 5)]
+        # the rotor produces `efficiency` of what the mixer commands it (after the 1st-order lag)
+        assert f[0] == pytest.approx(efficiency * o.rotor_forces[0], abs=0.05)
+        assert b.texts[-1][1] == f"Failure injected: motor 1 {'SLOW' if kind == SLOW else 'OFF'}"
+        assert b.command(INJECT, MOTOR, mavlink.FAILURE_TYPE_OK, 0).result == \
+            mavlink.MAV_RESULT_ACCEPTED
+        assert b.v.failures.motors == [1.0] * 4
+    finally:
+        b.close()
+
+
+def test_a_battery_failure_forces_its_level_and_the_failsafe_acts():
+    b = Bench(SYS_FAILURE_EN=1, COM_LOW_BAT_ACT=2)
+    try:
+        b.fly_to_hover()
+        t0 = b.t
+        ack = b.command(INJECT, BATTERY, WRONG, 0, mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 2, "battery land")
+        assert t_land - t0 <= 0.1 + 2 * b.tick_steps * 1e-3 + 1e-9    # the next battery update
+        assert b.v.battery.remaining == pytest.approx(0.07 - 0.01)
+        assert "Critical battery level!, landing" in [t for _, t in b.texts]
+    finally:
+        b.close()
+
+
+def test_gps_off_stops_the_position_streams_clears_the_fix_and_lands():
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        t0 = b.t
+        assert b.command(INJECT, GPS, OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 1, "GPS-loss land")
+        assert t_land - t0 <= 2 * b.tick_steps * 1e-3 + 1e-9
+        b.received.clear()
+        b.run(2.0)
+        kinds = {m.get_type() for m in b.received}
+        assert "LOCAL_POSITION_NED" not in kinds and "GLOBAL_POSITION_INT" not in kinds
+        assert "ATTITUDE" in kinds
+        assert b.last("GPS_RAW_INT").fix_type == mavlink.GPS_FIX_TYPE_NO_FIX
+        sys_status = b.last("SYS_STATUS")
+        assert sys_status.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        b.run_until(lambda: not b.commander.armed, 30, "landed and disarmed")
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED     # no fix, no arming
+        assert b.command(INJECT, GPS, mavlink.FAILURE_TYPE_OK, 0).result == \
+            mavlink.MAV_RESULT_ACCEPTED
+        b.run(1.0)
+        assert b.last("GPS_RAW_INT").fix_type == mavlink.GPS_FIX_TYPE_3D_FIX
+        assert b.last("LOCAL_POSITION_NED") is not None
+    finally:
+        b.close()

@@ -28,6 +28,7 @@ from .battery import Battery
 from .clock import LAG_BINS, SimClock
 from .commander import Commander
 from .commands import CommandService
+from .failures import Failures
 from .frames import LocalTangentPlane
 from .link import Connection, LinkConfig, mavlink
 from .missions import MissionRunner, MissionService
@@ -141,13 +142,18 @@ class Vehicle:
         # stores uploads; the runner flies them in AUTO.MISSION for the commander.
         self.missions = MissionService(self.conn)
         self.battery = Battery(self.table)
+        self.failures = Failures(self.commands, self.table,
+                                 lambda eff: self.plant.update(motor_efficiency=eff),
+                                 self.battery, self.report)
         self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
                                    self.ltp, self.state, self.report, self._set_armed,
-                                   self.missions, MissionRunner(self.ltp), self.battery)
+                                   self.missions, MissionRunner(self.ltp), self.battery,
+                                   gps_ok=lambda: self.failures.gps_ok)
         self.param_service = ParamService(self.conn, self.table)
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, Sources(
             state=lambda: self.state, actuators=self.actuators, battery=self.battery,
-            status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message))
+            status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message,
+            gps_ok=lambda: self.failures.gps_ok))
         for name, value in opts.params.items():
             if name not in self.table:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")

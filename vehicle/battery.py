@@ -81,6 +81,9 @@ class Battery:
         self.current = config.i_idle
         self.consumed_mah = 0.0
         self.energy_j = 0.0
+        # Failure injection (failures.py): a MAV_BATTERY_CHARGE_STATE the charge is pinned to,
+        # just below that level's threshold (PX4: 0.01 under it), or None.
+        self.forced_level: int | None = None
 
     def update(self, t: float, armed: bool, thrust_fraction: float) -> None:
         """Advance to simulated time `t` (s), having been `armed` since the last update, with the
@@ -106,6 +109,10 @@ class Battery:
             self.remaining = 1.0
             self.consumed_mah = 0.0
             self.energy_j = 0.0
+        if self.forced_level is not None:
+            names = {2: ("BAT_LOW_THR", c.low), 3: ("BAT_CRIT_THR", c.critical),
+                     4: ("BAT_EMERGEN_THR", c.emergency)}[self.forced_level]
+            self.remaining = max(0.0, self._threshold(*names) - 0.01)
 
     @property
     def cell_voltage(self) -> float:

@@ -67,7 +67,7 @@ class Commander:
                  offboard: Offboard, ltp: LocalTangentPlane, state: NedState,
                  report: Callable[[int, str], None], set_armed: Callable[[bool], None],
                  missions: MissionService | None = None, runner: MissionRunner | None = None,
-                 battery: Battery | None = None):
+                 battery: Battery | None = None, gps_ok: Callable[[], bool] = lambda: True):
         self.clock = clock
         self.params = params
         self.offboard = offboard
@@ -85,6 +85,7 @@ class Commander:
         self._state = state
         self._armed_at = 0.0
         self.battery = battery
+        self._gps_ok = gps_ok
         self._battery_warned = 1      # MAV_BATTERY_CHARGE_STATE announced since arming
         self.missions = missions
         self._mission_generation = 0 if missions is None else missions.generation
@@ -182,7 +183,7 @@ class Commander:
             gcs_seen=self._gcs_seen_at, gcs_silent_wall=time.monotonic() - self._gcs_seen_wall,
             link_lost=self.link_lost,
             battery=1 if self.battery is None else int(self.battery.charge_state),
-            battery_warned=self._battery_warned)
+            battery_warned=self._battery_warned, gps_ok=self._gps_ok())
 
     def _apply(self, action: failsafe.Action | None) -> None:
         """Carry out what the failsafe decided (one action per tick)."""
@@ -306,6 +307,8 @@ class Commander:
         return accepted()
 
     def _arm_refusal(self) -> str | None:
+        if not self._gps_ok():
+            return "Arming denied: no GPS fix"
         if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL):
             return f"Arming denied in {self.nav.name}: switch to a hold mode"
         if self.nav is NavState.OFFBOARD and not self.offboard.streaming(

@@ -15,6 +15,8 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   level is announced as PX4 does; COM_LOW_BAT_ACT acts when flying: 0 warn only; 1 return at
   critical; 2 land at critical; 3 return at critical, land at emergency (PX4's numbers). A
   return is not started in AUTO.RTL or AUTO.LAND, a landing not in AUTO.LAND.
+- Position loss (no GPS fix): when flying, land (PX4 descends without a position); nothing
+  else acts until the fix is back.
 
 evaluate() returns at most one Action per call; the commander calls it once per tick.
 """
@@ -43,6 +45,7 @@ class Failsafe(Enum):
     OFFBOARD_LAND = "offboard lost: landing"
     DATALINK = "ground station lost"
     BATTERY = "battery low"
+    POSITION = "position lost"
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class Inputs:
     link_lost: bool = False
     battery: int = 1              # MAV_BATTERY_CHARGE_STATE now: 1 OK, 2 LOW, 3 CRITICAL, 4 EMERGENCY
     battery_warned: int = 1       # the highest level already announced since arming
+    gps_ok: bool = True           # a position fix (false: injected GPS failure)
 
 
 @dataclass(frozen=True)
@@ -102,7 +106,7 @@ _DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND
 def evaluate(i: Inputs, p: Params) -> Action | None:
     """The first failsafe that acts now, or None. The commander applies the Action and calls
     again (the Action changes the inputs) until None."""
-    return _datalink(i, p) or _battery(i, p) or _offboard(i, p)
+    return _datalink(i, p) or _position(i) or _battery(i, p) or _offboard(i, p)
 
 
 def _datalink(i: Inputs, p: Params) -> Action | None:
@@ -167,3 +171,10 @@ def _battery(i: Inputs, p: Params) -> Action | None:
     what = "executing RTL" if nav is NavState.AUTO_RTL else "landing"
     return Action(Failsafe.BATTERY, nav, ((EMERGENCY if nav is NavState.AUTO_LAND else CRITICAL,
                                            f"{_NAME[level]}, {what}"),), battery_warned=level)
+
+
+def _position(i: Inputs) -> Action | None:
+    if i.gps_ok or not i.armed or i.landed or i.active is Failsafe.POSITION:
+        return None
+    return Action(Failsafe.POSITION, NavState.AUTO_LAND,
+                  ((CRITICAL, "Failsafe: position lost (no GPS), landing"),))

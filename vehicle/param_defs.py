@@ -214,6 +214,8 @@ def build_table(plant) -> ParamTable:
     t.add(Param("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0,
                 "lowest state of charge the simulated battery drains to (below BAT_*_THR "
                 "to reach the warning levels)", "%"))
+    t.add(Param("SYS_FAILURE_EN", 0, 0, 1,
+                "failure injection (MAV_CMD_INJECT_FAILURE): 0 refused, 1 taken", type=INT32))
     # PX4's battery warning levels (state of charge) and the action on them (failsafe.py).
     t.add(Param("BAT_LOW_THR", 0.15, 0.12, 0.5, "low battery level: warn", "norm"))
     t.add(Param("BAT_CRIT_THR", 0.07, 0.05, 0.25,

@@ -117,6 +117,10 @@ class Sources:
     status: object
     ltp: object
     mission_current: Callable[[], object]
+    gps_ok: Callable[[], bool] = lambda: True     # False: no fix (injected GPS failure)
+
+
+_UNBUILT = object()
 
 
 class Telemetry:
@@ -182,8 +186,8 @@ class Telemetry:
                 if slot.period == 0.0 or now < slot.next_due:
                     continue
                 msg_id = slot.stream.msg_id
-                msg = built.get(msg_id)
-                if msg is None:
+                msg = built.get(msg_id, _UNBUILT)
+                if msg is _UNBUILT:
                     try:
                         msg = built[msg_id] = slot.stream.build()
                     except (ValueError, OverflowError) as exc:   # e.g. a non-finite state
@@ -192,7 +196,8 @@ class Telemetry:
                             log.error("cannot build %s: %s", slot.stream.name, exc)
                         slot.next_due += slot.period
                         continue
-                self.conn.send(msg, link)
+                if msg is not None:      # None: nothing to report now (no position, no fix)
+                    self.conn.send(msg, link)
                 slot.next_due += slot.period
                 if slot.next_due < now - slot.period:   # after a rate change or a stall
                     slot.next_due = now + slot.period
@@ -273,7 +278,8 @@ class Telemetry:
     def sys_status(self):
         c = self.src.status
         present = _SENSORS | _PREARM
-        health = _SENSORS | (_PREARM if c.armable else 0)
+        health = (_SENSORS & ~(0 if self.src.gps_ok() else mavlink.MAV_SYS_STATUS_SENSOR_GPS)) \
+            | (_PREARM if c.armable else 0)
         b = self.src.battery
         return self.conn.packer.sys_status_encode(
             present, present, health, 0, round(b.voltage * 1000), _ca(b.current),
@@ -291,6 +297,8 @@ class Telemetry:
             self.clock.time_boot_ms, w, x, y, z, s.rates[0], s.rates[1], s.rates[2])
 
     def local_position_ned(self):
+        if not self.src.gps_ok():
+            return None
         s = self._s
         p, v = s.position, s.velocity
         return self.conn.packer.local_position_ned_encode(
@@ -308,6 +316,8 @@ class Telemetry:
         return round(math.degrees(self._s.yaw) * 100.0) % 36000
 
     def global_position_int(self):
+        if not self.src.gps_ok():
+            return None
         s = self._s
         lat, lon, alt = self._global()
         home = self.src.status.home
@@ -323,6 +333,10 @@ class Telemetry:
         vel = round(s.ground_speed * 100)
         cog = (round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) * 100) % 36000
                if vel > 0 else 65535)
+        if not self.src.gps_ok():
+            return self.conn.packer.gps_raw_int_encode(
+                self.clock.time_usec, mavlink.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0,
+                65535, 0, 0, 0, 0, 0, 0)
         return self.conn.packer.gps_raw_int_encode(
             self.clock.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7), round(lon * 1e7),
             round(alt * 1000), 70, 100, min(vel, 65534), cog, 16,

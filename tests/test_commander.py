@@ -213,6 +213,10 @@ def test_a_weak_or_dead_motor_takes_its_thrust_away_through_the_mixer(kind, effi
         # the rotor produces `efficiency` of what the mixer commands it (after the 1st-order lag)
         assert f[0] == pytest.approx(efficiency * o.rotor_forces[0], abs=0.05)
         assert b.texts[-1][1] == f"Failure injected: motor 1 {'SLOW' if kind == SLOW else 'OFF'}"
+        b.run(10.0)                    # docs/failures.md: the FO-SMC holds on 50 %, not on 0 %
+        n, e, d = b.v.state.position
+        error = math.dist((n, e, d), (0.0, 0.0, -2.5))
+        assert (error < 0.15) == (kind == SLOW), (n, e, d)
         assert b.command(INJECT, MOTOR, mavlink.FAILURE_TYPE_OK, 0).result == \
             mavlink.MAV_RESULT_ACCEPTED
         assert b.v.failures.motors == [1.0] * 4

@@ -113,6 +113,31 @@ CASES = [
     ("battery critical while landing without GPS: no return, keep landing",
      Inputs(5.0, LAND, active=Failsafe.POSITION, gps_ok=False, battery=CRIT, battery_warned=LOW,
             **FLYING), _with(COM_LOW_BAT_ACT=3), (Failsafe.POSITION, None, None)),
+    ("inside the fence: nothing", Inputs(5.0, LOITER, **FLYING), P, None),
+    ("fence breached, GF_ACTION 0: nothing said or done",
+     Inputs(5.0, LOITER, fence="outside the inclusion fence", **FLYING), _with(GF_ACTION=0),
+     (Failsafe.NONE, None, None)),
+    ("fence breached, GF_ACTION 1: warn",
+     Inputs(5.0, LOITER, fence="outside the inclusion fence", **FLYING), _with(GF_ACTION=1),
+     (Failsafe.NONE, None, "Geofence breached: outside the inclusion fence")),
+    ("fence breached, GF_ACTION 2 (PX4's default): hold",
+     Inputs(5.0, OFFB, offboard_last=5.0, fence="6 m from home (max 5)", **FLYING), P,
+     (Failsafe.GEOFENCE, LOITER, "Geofence breached: 6 m from home (max 5)")),
+    ("fence breached, GF_ACTION 3: return",
+     Inputs(5.0, LOITER, fence="inside an exclusion fence", **FLYING), _with(GF_ACTION=3),
+     (Failsafe.GEOFENCE, RTL, "Geofence breached: inside an exclusion fence")),
+    ("fence breached, GF_ACTION 4: terminate",
+     Inputs(5.0, LOITER, fence="6 m above home (max 5)", **FLYING), _with(GF_ACTION=4),
+     (Failsafe.GEOFENCE, None, "Geofence breached: 6 m above home (max 5)")),
+    ("fence breached, GF_ACTION 5: land",
+     Inputs(5.0, LOITER, fence="6 m above home (max 5)", **FLYING), _with(GF_ACTION=5),
+     (Failsafe.GEOFENCE, LAND, "Geofence breached: 6 m above home (max 5)")),
+    ("fence breach already acted on: nothing",
+     Inputs(6.0, RTL, active=Failsafe.GEOFENCE, fence="x", fence_warned=True, **FLYING),
+     _with(GF_ACTION=3), None),
+    ("back inside the fence: ready for the next breach",
+     Inputs(9.0, RTL, active=Failsafe.GEOFENCE, fence_warned=True, **FLYING), _with(GF_ACTION=3),
+     (Failsafe.GEOFENCE, None, None)),
     ("battery critical on the ground, armed: advise only",
      Inputs(5.0, LOITER, True, True, battery=CRIT), _with(COM_LOW_BAT_ACT=2),
      (Failsafe.NONE, None, "Critical battery level!, landing advised")),
@@ -138,3 +163,10 @@ def test_the_data_link_failsafe_comes_before_the_offboard_one_in_the_same_tick()
     both = Inputs(20.01, OFFB, offboard_last=-math.inf, gcs_seen=10.0, gcs_silent_wall=2.0,
                   **FLYING)
     assert evaluate(both, _with(NAV_DLL_ACT=3)).nav is LAND
+
+
+def test_terminate_says_so_and_asks_for_the_motors_off():
+    action = evaluate(Inputs(5.0, LOITER, fence="x", **FLYING), _with(GF_ACTION=4))
+    assert action.terminate and action.texts[1][1] == "Flight termination"
+    assert evaluate(Inputs(5.0, LOITER, fence="x", **FLYING), _with(GF_ACTION=3)).terminate \
+        is False

@@ -86,13 +86,65 @@ def test_clear_empties_the_mission_and_download_says_zero(vehicle_and_gcs):
     assert gm.download(gl) == []
 
 
-@pytest.mark.parametrize("mission_type", [mavlink.MAV_MISSION_TYPE_FENCE,
-                                          mavlink.MAV_MISSION_TYPE_RALLY])
-def test_fence_and_rally_answer_an_empty_list_and_refuse_uploads(vehicle_and_gcs, mission_type):
+def test_rally_answers_an_empty_list_and_refuses_uploads(vehicle_and_gcs):
+    rally = mavlink.MAV_MISSION_TYPE_RALLY
     _, gl = vehicle_and_gcs
-    assert gm.download(gl, mission_type=mission_type) == []
+    assert gm.download(gl, mission_type=rally) == []
     with pytest.raises(GroundError, match="MAV_MISSION_UNSUPPORTED"):
-        gm.upload(gl, square(), mission_type=mission_type)
+        gm.upload(gl, square(), mission_type=rally)
+
+
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+
+
+def fence_item(command, p1, north, east):
+    lat, lon = gm.local_to_global(HOME, north, east)
+    return gm.MissionItem(command, mavlink.MAV_FRAME_GLOBAL, (float(p1), 0.0, 0.0, 0.0), lat,
+                          lon, 0.0)
+
+
+def a_fence():
+    """An inclusion square of 20 m, an exclusion triangle and circle inside it, an inclusion
+    circle of 5 m about a point 30 m north."""
+    pin, pex = (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+    return ([fence_item(pin, 4, n, e) for n, e in ((-10, -10), (10, -10), (10, 10), (-10, 10))]
+            + [fence_item(pex, 3, n, e) for n, e in ((2, 2), (6, 2), (2, 6))]
+            + [fence_item(mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 1.5, -5, -5),
+               fence_item(mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 5.0, 30, 0)])
+
+
+def test_a_fence_is_stored_apart_from_the_mission_and_downloads_as_uploaded(vehicle_and_gcs):
+    ep, gl = vehicle_and_gcs
+    gm.upload(gl, square())
+    fence = a_fence()
+    gm.upload(gl, fence, mission_type=FENCE)
+    assert len(ep.service.fence) == 9 and len(ep.service.items) == 5
+    back = gm.download(gl, mission_type=FENCE)
+    assert [(b.command, b.params[0]) for b in back] == [(f.command, f.params[0]) for f in fence]
+    for b, f in zip(back, fence):
+        assert (b.x, b.y) == pytest.approx((f.x, f.y), abs=1.5e-7)
+    assert len(gm.download(gl)) == 5                     # the mission is still the mission
+    gl.conn.mav.mission_clear_all_send(*gl.target, FENCE)
+    assert gl.wait_message("MISSION_ACK", 2.0).type == mavlink.MAV_MISSION_ACCEPTED
+    assert ep.service.fence == [] and len(ep.service.items) == 5
+
+
+@pytest.mark.parametrize("change, why", [
+    (lambda f: f.__setitem__(0, fence_item(f[0].command, 2, -10, -10)), "INVALID_PARAM1"),
+    (lambda f: f.pop(3), "INVALID_PARAM1"),                    # the square cut to 3 of 4
+    (lambda f: f.__setitem__(7, fence_item(f[7].command, 0.0, -5, -5)), "INVALID_PARAM1"),
+    (lambda f: f.__setitem__(8, square()[1]), "MAV_MISSION_UNSUPPORTED"),   # a waypoint
+])
+def test_a_fence_that_is_not_polygons_and_circles_is_refused_and_the_old_kept(
+        vehicle_and_gcs, change, why):
+    ep, gl = vehicle_and_gcs
+    gm.upload(gl, a_fence(), mission_type=FENCE)
+    bad = a_fence()
+    change(bad)
+    with pytest.raises(GroundError, match=why):
+        gm.upload(gl, bad, mission_type=FENCE)
+    assert len(ep.service.fence) == 9
 
 
 def test_unsupported_command_is_refused_and_the_old_mission_kept(vehicle_and_gcs):

@@ -35,6 +35,7 @@ from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, rejected
 from .failsafe import Failsafe
 from .frames import LocalTangentPlane, wrap_pi
+from .geofence import Geofence
 from .land_detector import LandDetector, LandEvent
 from .limits import FORCE_ARM_MAGIC, MAX_ALTITUDE, MAX_HORIZONTAL, is_lat_lon, out_of_range
 from .link import mavlink
@@ -86,6 +87,9 @@ class Commander:
         self._armed_at = 0.0
         self.battery = battery
         self._gps_ok = gps_ok
+        self.geofence = Geofence(ltp)
+        self._fence_generation = 0
+        self._fence_warned = False
         self._battery_warned = 1      # MAV_BATTERY_CHARGE_STATE announced since arming
         self.missions = missions
         self._mission_generation = 0 if missions is None else missions.generation
@@ -183,7 +187,8 @@ class Commander:
             gcs_seen=self._gcs_seen_at, gcs_silent_wall=time.monotonic() - self._gcs_seen_wall,
             link_lost=self.link_lost,
             battery=1 if self.battery is None else int(self.battery.charge_state),
-            battery_warned=self._battery_warned, gps_ok=self._gps_ok())
+            battery_warned=self._battery_warned, gps_ok=self._gps_ok(),
+            fence=self._fence_breach(), fence_warned=self._fence_warned)
 
     def _apply(self, action: failsafe.Action | None) -> None:
         """Carry out what the failsafe decided (one action per tick)."""
@@ -193,6 +198,8 @@ class Commander:
             self.link_lost = action.link_lost
         if action.battery_warned is not None:
             self._battery_warned = action.battery_warned
+        if action.fence_warned is not None:
+            self._fence_warned = action.fence_warned
         for severity, text in action.texts[:1]:
             self._report(severity, text)
         if action.nav is not None:
@@ -202,6 +209,17 @@ class Commander:
             self._failsafe_at = self.clock.t
         for severity, text in action.texts[1:]:
             self._report(severity, text)
+        if action.terminate and self.armed:
+            self._disarm("Disarmed: flight terminated")
+
+    def _fence_breach(self) -> str | None:
+        """Why the vehicle is outside the geofence now (None: inside, or not armed)."""
+        if not self.armed:
+            return None
+        if self.missions is not None and self.missions.fence_generation != self._fence_generation:
+            self._fence_generation = self.missions.fence_generation
+            self.geofence.load(self.missions.fence)
+        return self.geofence.breach(self._state.position, self.home.position, self.params)
 
     def _on_heartbeat(self, msg, link) -> None:
         if msg.type == mavlink.MAV_TYPE_GCS and msg.get_srcSystem() != self._sysid:

@@ -15,6 +15,9 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   level is announced as PX4 does; COM_LOW_BAT_ACT acts when flying: 0 warn only; 1 return at
   critical; 2 land at critical; 3 return at critical, land at emergency (PX4's numbers). A
   return is not started in AUTO.RTL or AUTO.LAND, a landing not in AUTO.LAND.
+- Geofence breach (geofence.py: the fence list, GF_MAX_HOR_DIST, GF_MAX_VER_DIST): said once
+  per breach; GF_ACTION as PX4 numbers it: 0 none, 1 warning, 2 hold, 3 return, 4 terminate
+  (motors off at once), 5 land. Back inside, a new breach is said and acted on again.
 - Position loss (no GPS fix): when flying, land (PX4 descends without a position); nothing
   else acts until the fix is back.
 
@@ -46,6 +49,7 @@ class Failsafe(Enum):
     DATALINK = "ground station lost"
     BATTERY = "battery low"
     POSITION = "position lost"
+    GEOFENCE = "geofence breached"
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,8 @@ class Inputs:
     battery: int = 1              # MAV_BATTERY_CHARGE_STATE now: 1 OK, 2 LOW, 3 CRITICAL, 4 EMERGENCY
     battery_warned: int = 1       # the highest level already announced since arming
     gps_ok: bool = True           # a position fix (false: injected GPS failure)
+    fence: str | None = None      # why the vehicle is outside the geofence (None: inside)
+    fence_warned: bool = False    # this breach was already acted on
 
 
 @dataclass(frozen=True)
@@ -81,11 +87,13 @@ class Params:
     COM_DL_LOSS_T: float = 10.0
     NAV_DLL_ACT: int = 0
     COM_LOW_BAT_ACT: int = 0
+    GF_ACTION: int = 2
 
     @classmethod
     def of(cls, table: Mapping[str, float]) -> "Params":
         return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"], table["COM_DL_LOSS_T"],
-                   int(table["NAV_DLL_ACT"]), int(table["COM_LOW_BAT_ACT"]))
+                   int(table["NAV_DLL_ACT"]), int(table["COM_LOW_BAT_ACT"]),
+                   int(table["GF_ACTION"]))
 
 
 @dataclass(frozen=True)
@@ -98,6 +106,8 @@ class Action:
     texts: tuple[tuple[int, str], ...] = ()
     link_lost: bool | None = None
     battery_warned: int | None = None
+    fence_warned: bool | None = None
+    terminate: bool = False       # flight termination: motors off (GF_ACTION 4)
 
 
 _DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
@@ -106,7 +116,8 @@ _DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND
 def evaluate(i: Inputs, p: Params) -> Action | None:
     """The first failsafe that acts now, or None. The commander applies the Action and calls
     again (the Action changes the inputs) until None."""
-    return _datalink(i, p) or _position(i) or _battery(i, p) or _offboard(i, p)
+    return (_datalink(i, p) or _position(i) or _geofence(i, p) or _battery(i, p)
+            or _offboard(i, p))
 
 
 def _datalink(i: Inputs, p: Params) -> Action | None:
@@ -178,3 +189,24 @@ def _position(i: Inputs) -> Action | None:
         return None
     return Action(Failsafe.POSITION, NavState.AUTO_LAND,
                   ((CRITICAL, "Failsafe: position lost (no GPS), landing"),))
+
+
+_GF_NAV = {2: NavState.AUTO_LOITER, 3: NavState.AUTO_RTL, 5: NavState.AUTO_LAND}
+
+
+def _geofence(i: Inputs, p: Params) -> Action | None:
+    if i.fence is None:
+        return Action(i.active, fence_warned=False) if i.fence_warned else None
+    if i.fence_warned or not i.armed or i.landed:
+        return None
+    act = p.GF_ACTION
+    if act == 0:
+        return Action(i.active, fence_warned=True)
+    text = (CRITICAL, f"Geofence breached: {i.fence}")
+    if act == 4:
+        return Action(Failsafe.GEOFENCE, None, (text, (EMERGENCY, "Flight termination")),
+                      fence_warned=True, terminate=True)
+    nav = _GF_NAV.get(act)
+    if nav is None:                                   # 1 warning (and unknown values)
+        return Action(i.active, texts=(text,), fence_warned=True)
+    return Action(Failsafe.GEOFENCE, nav, (text,), fence_warned=True)

@@ -10,8 +10,10 @@ Protocol (https://mavlink.io/en/services/mission.html), vehicle side:
 - download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT (or legacy
   MISSION_REQUEST) -> MISSION_ITEM_INT.
 - MISSION_CLEAR_ALL and MISSION_SET_CURRENT (MAV_CMD_DO_SET_MISSION_CURRENT: commander.py).
-- Fence and rally lists: downloads answer an empty list, clears are accepted, uploads of a
-  non-empty list are refused with MAV_MISSION_UNSUPPORTED (we have no geofence or rally points).
+- Fence list (MAV_MISSION_TYPE_FENCE): uploaded, stored and downloaded by the same protocol;
+  its items are checked by geofence.py (inclusion/exclusion polygons and circles, 5001-5004)
+  and the geofence reads `fence`. Rally list: downloads answer an empty list, clears are
+  accepted, uploads of a non-empty list are refused with MAV_MISSION_UNSUPPORTED.
 Protocol timeouts are wall seconds (they are about the ground station's replies); everything the
 mission does in flight (hold times) is simulated seconds.
 
@@ -43,6 +45,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from . import jumps
+from .geofence import fence_item_refusal
 from .frames import LocalTangentPlane
 from .link import Connection, Link, mavlink
 
@@ -52,6 +55,7 @@ __all__ = ["Item", "MissionService", "MissionRunner", "Goto", "Takeoff", "Land",
 log = logging.getLogger("vehicle.missions")
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
 MAX_ITEMS = 1000
 
 SUPPORTED_COMMANDS = {
@@ -156,6 +160,9 @@ class MissionService:
         self.conn, self.item_timeout, self.retries, self.wall = conn, item_timeout, retries, wall
         self.generation = 0
         self.items: list[Item] = []
+        self.fence: list[Item] = []           # MAV_MISSION_TYPE_FENCE (geofence.py reads it)
+        self.fence_generation = 0
+        self._rx_type = MISSION
         self.current = 0
         self.state = mavlink.MISSION_STATE_NOT_STARTED    # MISSION_CURRENT.mission_state
         self.in_mission_mode = False
@@ -191,7 +198,7 @@ class MissionService:
     def _request(self) -> None:
         seq = len(self._rx)
         self.conn.send(self.conn.packer.mission_request_int_encode(
-            *self._rx_peer, seq, MISSION), self._rx_link)
+            *self._rx_peer, seq, self._rx_type), self._rx_link)
         self._rx_deadline = self.wall() + self.item_timeout
 
     def _end_upload(self) -> None:
@@ -238,7 +245,7 @@ class MissionService:
         if not self._for_us(m):
             return
         mtype = getattr(m, "mission_type", MISSION)
-        if mtype != MISSION:
+        if mtype not in (MISSION, FENCE):
             result = mavlink.MAV_MISSION_ACCEPTED if m.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
             self._ack(m, link, result, mtype)
             return
@@ -246,10 +253,10 @@ class MissionService:
             self._ack(m, link, mavlink.MAV_MISSION_NO_SPACE, mtype)
             return
         if m.count == 0:
-            self._store([])
+            self._store([], mtype)
             self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
             return
-        self._rx, self._rx_count, self._rx_link = [], m.count, link
+        self._rx, self._rx_count, self._rx_link, self._rx_type = [], m.count, link, mtype
         self._rx_peer = (m.get_srcSystem(), m.get_srcComponent())
         self._rx_tries = 0
         self._request()
@@ -257,24 +264,29 @@ class MissionService:
     def _on_item_legacy(self, m, link: Link) -> None:
         # We ask with MISSION_REQUEST_INT; a float item is refused rather than guessed at.
         if self._for_us(m) and self._rx is not None:
-            self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, MISSION)
+            self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, self._rx_type)
             self._end_upload()
 
     def _on_item_int(self, m, link: Link) -> None:
-        if not self._for_us(m) or getattr(m, "mission_type", MISSION) != MISSION:
+        if not self._for_us(m) or self._rx is None:
+            return  # (or a late retransmission after the transfer ended)
+        mtype = self._rx_type
+        if getattr(m, "mission_type", MISSION) != mtype:
             return
-        if self._rx is None:
-            return  # late retransmission after the transfer ended
         expected = len(self._rx)
         if m.seq == expected - 1:
             return  # the item we already have, sent again
         if m.seq != expected:
-            self._ack(m, link, mavlink.MAV_MISSION_INVALID_SEQUENCE, MISSION)
+            self._ack(m, link, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             self._end_upload()
             return
         item = Item.from_msg(m)
-        result, reason = item.check(), None
-        if result == mavlink.MAV_MISSION_ACCEPTED and item.command == DO_JUMP:
+        if mtype == FENCE:
+            result, reason = fence_item_refusal(item, self._rx, self._rx_count)
+        else:
+            result, reason = item.check(), None
+        if result == mavlink.MAV_MISSION_ACCEPTED and item.command == DO_JUMP and \
+                mtype == MISSION:
             bad = jumps.refusal(m.seq, [_triple(it) for it in self._rx] + [_triple(item)],
                                 self._rx_count)
             if bad:
@@ -282,7 +294,7 @@ class MissionService:
         if result != mavlink.MAV_MISSION_ACCEPTED:
             log.warning("mission item %d (command %d, frame %d) refused: %s%s", m.seq,
                         m.command, m.frame, _result_name(result), f" ({reason})" if reason else "")
-            self._ack(m, link, result, MISSION, reason)
+            self._ack(m, link, result, mtype, reason)
             self._end_upload()
             return
         self._rx.append(item)
@@ -290,12 +302,17 @@ class MissionService:
         if len(self._rx) == self._rx_count:
             items = self._rx
             self._end_upload()
-            self._store(items)
-            self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, MISSION)
+            self._store(items, mtype)
+            self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
         else:
             self._request()
 
-    def _store(self, items: list[Item]) -> None:
+    def _store(self, items: list[Item], mtype: int = MISSION) -> None:
+        if mtype == FENCE:
+            self.fence = list(items)
+            self.fence_generation += 1
+            log.info("fence of %d items stored", len(items))
+            return
         self.items = list(items)
         self.current = 0
         self.generation += 1
@@ -309,7 +326,8 @@ class MissionService:
         if self._rx_tries >= self.retries:
             log.warning("mission upload cancelled: item %d never came", len(self._rx))
             self.conn.send(self.conn.packer.mission_ack_encode(
-                *self._rx_peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, MISSION), self._rx_link)
+                *self._rx_peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, self._rx_type),
+                self._rx_link)
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
                                  f"Mission upload timed out at item {len(self._rx)}", self._rx_link)
             self._end_upload()
@@ -322,7 +340,7 @@ class MissionService:
         if not self._for_us(m):
             return
         mtype = getattr(m, "mission_type", MISSION)
-        count = len(self.items) if mtype == MISSION else 0
+        count = len(self._list(mtype))
         self.conn.send(self.conn.packer.mission_count_encode(
             m.get_srcSystem(), m.get_srcComponent(), count, mtype), link)
 
@@ -330,14 +348,15 @@ class MissionService:
         if not self._for_us(m):
             return
         mtype = getattr(m, "mission_type", MISSION)
-        if mtype != MISSION or not (0 <= m.seq < len(self.items)):
+        items = self._list(mtype)
+        if not (0 <= m.seq < len(items)):
             self._ack(m, link, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
-        it = self.items[m.seq]
+        it = items[m.seq]
         self.conn.send(self.conn.packer.mission_item_int_encode(
             m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command,
-            int(it.seq == self.current), it.autocontinue, it.param1, it.param2, it.param3,
-            it.param4, it.x, it.y, it.z, MISSION), link)
+            int(mtype == MISSION and it.seq == self.current), it.autocontinue, it.param1,
+            it.param2, it.param3, it.param4, it.x, it.y, it.z, mtype), link)
 
     def _on_clear(self, m, link: Link) -> None:
         if not self._for_us(m):
@@ -345,7 +364,12 @@ class MissionService:
         mtype = getattr(m, "mission_type", MISSION)
         if mtype in (MISSION, mavlink.MAV_MISSION_TYPE_ALL):
             self._store([])
+        if mtype in (FENCE, mavlink.MAV_MISSION_TYPE_ALL):
+            self._store([], FENCE)
         self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
+
+    def _list(self, mtype: int) -> list[Item]:
+        return {MISSION: self.items, FENCE: self.fence}.get(mtype, [])
 
     def _on_set_current(self, m, link: Link) -> None:
         if self._for_us(m) and not self.set_current(m.seq):

@@ -214,6 +214,13 @@ def build_table(plant) -> ParamTable:
     t.add(Param("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0,
                 "lowest state of charge the simulated battery drains to (below BAT_*_THR "
                 "to reach the warning levels)", "%"))
+    t.add(Param("GF_ACTION", 2, 0, 5,
+                "geofence breach: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land",
+                type=INT32))
+    t.add(Param("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0,
+                "geofence: largest horizontal distance from home (0: none)", "m"))
+    t.add(Param("GF_MAX_VER_DIST", 0.0, 0.0, 1000.0,
+                "geofence: largest height above home (0: none)", "m"))
     t.add(Param("SYS_FAILURE_EN", 0, 0, 1,
                 "failure injection (MAV_CMD_INJECT_FAILURE): 0 refused, 1 taken", type=INT32))
     # PX4's battery warning levels (state of charge) and the action on them (failsafe.py).

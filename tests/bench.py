@@ -112,6 +112,24 @@ class Bench:
                 return acks[0]
         raise AssertionError(f"no COMMAND_ACK for {cmd}")
 
+    def upload(self, items, mission_type: int = 0) -> int:
+        """Upload MISSION_ITEM_INT field tuples (frame, command, current, autocontinue, p1..p4,
+        x, y, z) by the mission protocol; the MISSION_ACK result."""
+        self.received.clear()
+        self.mav.mav.mission_count_send(self.sysid, 1, len(items), mission_type)
+        answered = 0
+        for _ in range(200):
+            self.exchange()
+            asks = [m for m in self.received if m.get_type() == "MISSION_REQUEST_INT"]
+            for m in asks[answered:]:
+                self.mav.mav.mission_item_int_send(self.sysid, 1, m.seq, *items[m.seq],
+                                                   mission_type)
+            answered = len(asks)
+            ack = self.last("MISSION_ACK")
+            if ack is not None:
+                return ack.type
+        raise AssertionError("mission upload stalled")
+
     def last(self, typ: str):
         """The newest message of this type received, or None."""
         return next((m for m in reversed(self.received) if m.get_type() == typ), None)

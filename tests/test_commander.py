@@ -265,3 +265,70 @@ def test_gps_off_stops_the_position_streams_clears_the_fix_and_lands():
         assert b.last("LOCAL_POSITION_NED") is not None
     finally:
         b.close()
+
+
+# --- the geofence -----------------------------------------------------------------------------
+
+def _fence_square(half: float):
+    """An inclusion square of side 2*half about home, as MISSION_ITEM_INT fields."""
+    cmd = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+    out = []
+    for n, e in ((-half, -half), (half, -half), (half, half), (-half, half)):
+        lat, lon, _ = LTP.to_global(n, e, 0.0)
+        out.append((mavlink.MAV_FRAME_GLOBAL_INT, cmd, 0, 1, 4.0, 0, 0, 0, round(lat * 1e7),
+                    round(lon * 1e7), 0.0))
+    return out
+
+
+def _go_north(b, north: float):
+    lat, lon, _ = LTP.to_global(north, 0.0, 0.0)
+    return b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, HOME[2] + 2.5,
+                     use_int=True, frame=mavlink.MAV_FRAME_GLOBAL)
+
+
+def test_flying_past_gf_max_hor_dist_returns_home_with_gf_action_3():
+    b = Bench(GF_MAX_HOR_DIST=5.0, GF_ACTION=3, RTL_RETURN_ALT=3.0)
+    try:
+        b.fly_to_hover()
+        _go_north(b, 8.0)
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 20, "return on breach")
+        n = b.v.state.position[0]
+        assert 5.0 < n < 5.2                       # caught within a tick of the limit
+        assert ("Geofence breached: 5 m from home (max 5)"
+                in [t for _, t in b.texts])
+        b.run_until(lambda: not b.commander.armed, 60, "landed at home")
+        assert math.hypot(*b.v.state.position[:2]) < 0.1
+    finally:
+        b.close()
+
+
+def test_an_uploaded_inclusion_fence_holds_at_its_edge_with_gf_action_2():
+    b = Bench()                                       # GF_ACTION 2 (hold) is PX4's default
+    try:
+        assert b.upload(_fence_square(4.0), mavlink.MAV_MISSION_TYPE_FENCE) == \
+            mavlink.MAV_MISSION_ACCEPTED
+        b.fly_to_hover()
+        _go_north(b, 8.0)
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_LOITER
+                    and b.commander.failsafe.name == "GEOFENCE", 20, "hold on breach")
+        assert "Geofence breached: outside the inclusion fence" in [t for _, t in b.texts]
+        b.run(5.0)
+        assert 4.0 < b.v.state.position[0] < 5.0   # held just outside, not at 8 m
+        assert b.commander.armed
+    finally:
+        b.close()
+
+
+def test_gf_action_4_terminates_the_flight():
+    b = Bench(GF_MAX_VER_DIST=2.0, GF_ACTION=4)
+    try:
+        b.arm()
+        b.takeoff()                                   # to 2.5 m: breaches at 2 m on the way
+        b.run_until(lambda: not b.commander.armed, 10, "terminated")
+        said = [t for _, t in b.texts]
+        assert "Geofence breached: 2 m above home (max 2)" in said
+        assert "Flight termination" in said and "Disarmed: flight terminated" in said
+        b.run(3.0)
+        assert b.v.state.position[2] > -0.1          # fell to the ground
+    finally:
+        b.close()

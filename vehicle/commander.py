@@ -154,6 +154,11 @@ class Commander:
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     @property
+    def fence_breached(self) -> bool:
+        """Outside the geofence now (SYS_STATUS clears its GEOFENCE health bit)."""
+        return self._fence_warned
+
+    @property
     def armable(self) -> bool:
         return self._arm_refusal() is None
 

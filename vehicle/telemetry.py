@@ -277,9 +277,10 @@ class Telemetry:
 
     def sys_status(self):
         c = self.src.status
-        present = _SENSORS | _PREARM
+        present = _SENSORS | _PREARM | mavlink.MAV_SYS_STATUS_GEOFENCE
         health = (_SENSORS & ~(0 if self.src.gps_ok() else mavlink.MAV_SYS_STATUS_SENSOR_GPS)) \
-            | (_PREARM if c.armable else 0)
+            | (_PREARM if c.armable else 0) \
+            | (0 if c.fence_breached else mavlink.MAV_SYS_STATUS_GEOFENCE)
         b = self.src.battery
         return self.conn.packer.sys_status_encode(
             present, present, health, 0, round(b.voltage * 1000), _ca(b.current),

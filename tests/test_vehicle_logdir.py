@@ -55,3 +55,17 @@ def test_logs_are_complete_after_sigterm_or_ctrl_c(start_vehicle, tmp_path, sig)
     while (m := log.recv_match(type="SYSTEM_TIME")) is not None:
         last = m.time_boot_ms
     assert last is not None and last / 1000.0 > t[-1] - 1.5  # the tlog runs to the end too
+
+
+def test_a_vehicle_closed_in_process_leaves_the_root_logger_as_it_found_it(tmp_path):
+    import logging
+
+    from vehicle.app import Vehicle, VehicleOptions
+
+    before = list(logging.getLogger().handlers)
+    v = Vehicle(VehicleOptions(instance=free_instance(), speedup=None, gcs_remote=None,
+                               api_remote_off=True, log_dir=tmp_path))
+    assert len(logging.getLogger().handlers) == len(before) + 1
+    v.close()
+    assert logging.getLogger().handlers == before
+    assert len(list(tmp_path.glob("*.log"))) == 1

@@ -71,6 +71,15 @@ def test_com_disarm_prflt_zero_never_disarms():
         b.close()
 
 
+def test_land_with_zero_lat_lon_lands_where_the_vehicle_is(bench):
+    """COMMAND_LONG senders (MAVProxy, pymavlink) fill unused params with 0: not Null Island."""
+    bench.fly_to_hover()
+    n, e, _ = bench.v.state.position
+    assert bench.command(mavlink.MAV_CMD_NAV_LAND).result == mavlink.MAV_RESULT_ACCEPTED
+    bench.run_until(lambda: not bench.commander.armed, 30, "landed")
+    assert math.dist(bench.v.state.position[:2], (n, e)) < 0.05
+
+
 def test_every_mode_change_goes_through_the_one_switch(bench, monkeypatch):
     seen = []
     switch = bench.commander._switch
@@ -88,7 +97,7 @@ def test_every_mode_change_goes_through_the_one_switch(bench, monkeypatch):
 
 
 @pytest.mark.parametrize("lat, lon, why", [(95.0, 8.5, "is not a lat, lon"),
-                                           (0.0, 0.0, "out of range")])
+                                           (47.5, 8.5, "out of range")])
 def test_land_at_a_bad_point_is_denied_and_changes_nothing(bench, lat, lon, why):
     bench.fly_to_hover()
     ack = bench.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, lat, lon, 0)

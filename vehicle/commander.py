@@ -408,7 +408,9 @@ class Commander:
     def _cmd_land(self, cmd: Command) -> Result:
         if not self.armed:
             return denied("Land denied: disarmed")
-        point = math.isfinite(cmd.p5) and math.isfinite(cmd.p6)
+        # NaN, or 0/0 as COMMAND_LONG senders fill unused params (the mission items' rule
+        # too, missions.Item.local): land here
+        point = math.isfinite(cmd.p5) and math.isfinite(cmd.p6) and (cmd.p5, cmd.p6) != (0, 0)
         if point and not is_lat_lon(cmd.p5, cmd.p6):
             return denied(f"Land point ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
         here = hold(self._state)            # AUTO.LAND descends from here, or over the point

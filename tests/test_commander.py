@@ -341,3 +341,126 @@ def test_gf_action_4_terminates_the_flight():
         assert b.v.state.position[2] > -0.1          # fell to the ground
     finally:
         b.close()
+
+
+# --- modes, arming, takeoff, land, RTL (moved here from spawned-process tests) --------------
+
+def _mode(b) -> int:
+    b.run(1.0)
+    return b.last("HEARTBEAT").custom_mode
+
+
+LOITER_MODE = 4 << 16 | 3 << 24
+POSCTL_MODE = 3 << 16
+
+
+def test_offboard_is_refused_without_a_setpoint_stream(bench):
+    ack = bench.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert "no setpoints" in bench.texts[-1][1]
+    assert _mode(bench) == LOITER_MODE
+
+
+@pytest.mark.parametrize("main,sub", [(4, 4), (1, 0), (7, 0), (9, 9)])
+def test_modes_that_are_not_implemented_are_denied(bench, main, sub):
+    ack = bench.command(mavlink.MAV_CMD_DO_SET_MODE, 1, main, sub)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert bench.texts
+    assert _mode(bench) == LOITER_MODE
+
+
+def test_set_mode_message_switches_to_posctl(bench):
+    bench.mav.mav.set_mode_send(bench.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                POSCTL_MODE)
+    bench.exchange()
+    assert _mode(bench) == POSCTL_MODE
+
+
+def test_takeoff_with_nan_altitude_climbs_to_mis_takeoff_alt():
+    b = Bench(MIS_TAKEOFF_ALT=4.0)
+    try:
+        b.arm()
+        assert b.takeoff().result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(10.0)
+        x, y, z = b.v.state.position
+        assert -z == pytest.approx(4.0, abs=0.1) and math.hypot(x, y) < 0.05
+        assert b.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+        hb = b.last("HEARTBEAT")
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+    finally:
+        b.close()
+
+
+def test_takeoff_below_mis_takeoff_alt_climbs_to_it_as_px4(bench):
+    bench.arm()
+    ack = bench.takeoff(HOME[2] + 1.0)                 # 1 m AMSL above home
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert "Using minimum takeoff altitude: 2.50 m" in [t for _, t in bench.texts]
+    bench.run_until(lambda: bench.commander.nav is NavState.AUTO_LOITER, 10, "takeoff done")
+    bench.run(6.0)
+    assert -bench.v.state.position[2] == pytest.approx(2.5, abs=0.1)
+
+
+def test_disarm_in_flight_is_denied_without_force_and_forced_drops(bench):
+    bench.fly_to_hover()
+    assert bench.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == \
+        mavlink.MAV_RESULT_DENIED
+    assert bench.commander.armed
+    from vehicle.limits import FORCE_ARM_MAGIC
+    ack = bench.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    bench.run(3.0)
+    assert abs(bench.v.state.position[2]) < 0.05
+    assert bench.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+def test_land_touches_down_reports_landed_and_disarms_after_com_disarm_land(bench):
+    bench.fly_to_hover()
+    assert bench.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
+                         math.nan).result == mavlink.MAV_RESULT_ACCEPTED
+    bench.run(0.5)
+    assert bench.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_LANDING
+    bench.run_until(lambda: bench.commander.landed, 30, "landing detected")
+    t_landed = bench.t
+    t_off = bench.run_until(lambda: not bench.commander.armed, 5, "disarmed")
+    assert t_off - t_landed == pytest.approx(2.0, abs=bench.tick_steps * 1e-3 + 1e-9)
+    bench.run(0.5)
+    assert bench.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    assert abs(bench.v.state.position[2]) < 0.05
+    assert "Landing detected" in [t for _, t in bench.texts]
+
+
+def test_rtl_climbs_flies_home_and_lands():
+    b = Bench(RTL_RETURN_ALT=4.0)
+    try:
+        b.fly_to_hover()
+        _go_north(b, 3.0)
+        b.run(8.0)
+        assert b.v.state.position == pytest.approx((3.0, 0.0, -2.5), abs=0.15)
+        assert b.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == \
+            mavlink.MAV_RESULT_ACCEPTED
+        # climbs over the point first: RETURN starts 0.5 m below RTL_RETURN_ALT
+        b.run_until(lambda: b.v.state.position[2] < -3.4, 20, "climb to RTL_RETURN_ALT")
+        assert b.v.state.position[0] > 2.8
+        b.run_until(lambda: not b.commander.armed, 60, "landed at home")
+        x, y, z = b.v.state.position
+        assert math.hypot(x, y) < 0.3 and abs(z) < 0.05
+    finally:
+        b.close()
+
+
+def test_arming_checks_refuse_and_force_overrides(bench):
+    for _ in range(4):
+        bench.mav.mav.set_position_target_local_ned_send(
+            0, bench.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000101111111000,
+            0.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0.0, 0)
+        bench.exchange()
+        bench.run(0.1)
+    assert bench.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
+        mavlink.MAV_RESULT_ACCEPTED                         # disarmed, streaming
+    bench.run(1.5)                                          # the stream stopped
+    assert bench.arm().result == mavlink.MAV_RESULT_DENIED
+    assert "Arming denied" in bench.texts[-1][1]
+    assert bench.arm(force=True).result == mavlink.MAV_RESULT_ACCEPTED
+    assert bench.commander.armed

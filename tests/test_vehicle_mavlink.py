@@ -1,7 +1,9 @@
 """The vehicle process seen by a pymavlink ground station over loopback UDP.
 
-Identity, streams, message intervals, commands and their ACKs, the parameter protocol, and the
-commander's refusals, each against the MAVLink/PX4 behaviour docs/notes.md §4 lists.
+Identity, streams, message intervals, commands and their ACKs, the parameter protocol and the
+data-link failsafe (wall-clock grace), each against the MAVLink/PX4 behaviour docs/notes.md §4
+lists. The state machine's flights (modes, arming, takeoff, land, RTL, the other failsafes) run
+in process on the bench: test_commander.py.
 """
 import math
 import struct
@@ -9,7 +11,7 @@ from collections import Counter
 
 import pytest
 
-from conftest import LAND, LOITER, OFFBOARD, POSCTL, RTL, Client, mavlink
+from conftest import LAND, LOITER, OFFBOARD, Client, mavlink
 from vehicle.limits import FORCE_ARM_MAGIC
 
 NAN = float("nan")
@@ -221,109 +223,6 @@ def test_param_read_by_index_matches_by_name(client):
     assert again.param_id == "COM_OF_LOSS_T" and again.param_value == 1.0
 
 
-def test_offboard_is_refused_without_a_setpoint_stream(client):
-    ack = client.set_mode(6)
-    assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    assert any("no setpoints" in t for t in client.texts)
-    assert client.mode() == LOITER
-
-
-@pytest.mark.parametrize("main,sub", [(4, 4), (1, 0), (7, 0), (9, 9)])
-def test_modes_that_are_not_implemented_are_denied(client, main, sub):
-    ack = client.set_mode(main, sub)
-    assert ack.result == mavlink.MAV_RESULT_DENIED
-    assert client.texts
-    assert client.mode() == LOITER
-
-
-def test_set_mode_message_switches_to_posctl(client):
-    client.mav.mav.set_mode_send(client.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, POSCTL)
-    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == POSCTL)
-
-
-def test_takeoff_with_nan_altitude_climbs_to_mis_takeoff_alt(client):
-    _set(client, "MIS_TAKEOFF_ALT", 4.0)
-    client.takeoff()
-    client.sim_sleep(10.0)
-    x, y, z = client.position()
-    assert -z == pytest.approx(4.0, abs=0.1)
-    assert math.hypot(x, y) < 0.05
-    ess = client.wait_type("EXTENDED_SYS_STATE")
-    assert ess.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
-    hb = client.wait_type("HEARTBEAT")
-    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert hb.system_status == mavlink.MAV_STATE_ACTIVE
-
-
-def test_disarm_in_flight_is_denied_without_force(client):
-    client.takeoff()
-    ack = client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-    assert ack.result == mavlink.MAV_RESULT_DENIED
-    assert client.wait_type("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-
-
-def test_land_touches_down_reports_landed_and_disarms(client):
-    client.takeoff()
-    assert client.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, NAN, NAN, NAN, NAN).result == \
-        mavlink.MAV_RESULT_ACCEPTED
-    client.wait_type("EXTENDED_SYS_STATE",
-                     lambda m: m.landed_state == mavlink.MAV_LANDED_STATE_LANDING)
-    client.wait_type("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-    assert client.wait_type("EXTENDED_SYS_STATE").landed_state == \
-        mavlink.MAV_LANDED_STATE_ON_GROUND
-    assert abs(client.position()[2]) < 0.05
-    assert any("Landing detected" in t for t in client.texts)
-
-
-def test_rtl_flies_home_and_lands(client):
-    client.command(mavlink.MAV_CMD_DO_SET_HOME, 1)     # home = here, on the ground
-    client.takeoff()
-    _set(client, "RTL_RETURN_ALT", 4.0)
-    ack = client.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, NAN, NAN, NAN)
-    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-    client.mav.mav.command_int_send(client.sysid, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                    mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, NAN,
-                                    473977420 + 270, 85455940, 3.0)    # ~3 m north
-    client.sim_sleep(8.0)
-    x, y, z = client.position()
-    assert (x, y, z) == pytest.approx((3.0, 0.0, -3.0), abs=0.15)
-    assert client.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == \
-        mavlink.MAV_RESULT_ACCEPTED
-    assert client.mode() == RTL
-    client.wait_type("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
-                     wall=60)
-    x, y, z = client.position()
-    assert math.hypot(x, y) < 0.3 and abs(z) < 0.05
-
-
-def test_setpoint_loss_holds_after_com_of_loss_t_then_lands(client):
-    """COM_OF_LOSS_T = 1 s and COM_OBL_HOLD_T = 3 s of simulated time, whatever the speedup."""
-    client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 20_000)
-    client.takeoff()
-    for _ in range(20):
-        client.setpoint(0.0, 0.0, -2.5)
-        client.pump(0.02)
-    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
-    for _ in range(50):                       # stream for a while in OFFBOARD (50 Hz wall)
-        client.setpoint(1.0, 0.0, -2.5)
-        client.pump(0.02)
-    assert client.mode() == OFFBOARD
-    client.pump(0.05)
-    client.setpoint(1.0, 0.0, -2.5)
-    t_last = client.t                         # the vehicle's time when the last one arrived
-    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LOITER, wall=20)
-    t_hold = client.t
-    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LAND, wall=20)
-    t_land = client.t
-    print(f"hold {t_hold - t_last:.3f} s after the last setpoint, land {t_land - t_hold:.3f} s "
-          "after hold (simulated)")
-    assert t_hold - t_last == pytest.approx(1.0, abs=0.1)
-    assert t_land - t_hold == pytest.approx(3.0, abs=0.1)
-    assert any("Failsafe" in t for t in client.texts)
-    client.wait_type("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
-                     wall=30)
-
-
 def test_non_finite_setpoint_is_refused_and_last_valid_reference_kept(client):
     client.takeoff()
     for _ in range(10):
@@ -462,36 +361,3 @@ def test_servo_outputs_are_the_mixers_pwm(client):
     assert a.active == 4 and all(abs(v - 1560) <= 10 for v in a.actuator[:4])
     hud = client.wait_type("VFR_HUD")
     assert hud.throttle == pytest.approx(100 * 9.81 / 28.0, abs=2)
-
-
-def test_arming_checks_refuse_and_force_overrides(client):
-    for _ in range(10):
-        client.setpoint(0.0, 0.0, -2.0)
-        client.pump(0.02)
-    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED   # disarmed, streaming
-    client.sim_sleep(1.5)                                              # stream stopped
-    ack = client.arm()
-    assert ack.result == mavlink.MAV_RESULT_DENIED
-    assert any("Arming denied" in t for t in client.texts)
-    assert client.arm(force=True).result == mavlink.MAV_RESULT_ACCEPTED
-    assert client.wait_type("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-
-
-def test_forced_disarm_in_flight_drops_to_the_ground(client):
-    client.takeoff()
-    ack = client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC)
-    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-    client.sim_sleep(3.0)
-    assert abs(client.position()[2]) < 0.05
-    assert client.wait_type("EXTENDED_SYS_STATE").landed_state == \
-        mavlink.MAV_LANDED_STATE_ON_GROUND
-
-
-def test_takeoff_below_mis_takeoff_alt_climbs_to_it_as_px4(client):
-    assert client.arm().result == mavlink.MAV_RESULT_ACCEPTED
-    ack = client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 488.0 + 1.0)
-    assert ack.result == mavlink.MAV_RESULT_ACCEPTED                 # 1 m AMSL above home
-    assert any("minimum takeoff altitude: 2.50" in t for t in client.texts)
-    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LOITER)
-    client.sim_sleep(6.0)
-    assert -client.position()[2] == pytest.approx(2.5, abs=0.1)

@@ -8,6 +8,8 @@ One module per MAVLink microservice over one connection core, as MAVSDK is organ
     nav/              one class per flight mode (takeoff, loiter, mission, land, rtl, offboard)
     failsafe.py       the failsafes as one pure function evaluate(inputs, params) -> Action
     land_detector.py  in the air or on the ground
+    geofence.py       the fence list (polygons, circles) and PX4's distance limits from home
+    failures.py       MAV_CMD_INJECT_FAILURE (motor, battery, GPS), gated by SYS_FAILURE_EN
     offboard.py       SET_POSITION_TARGET_LOCAL_NED -> a reference
     telemetry.py      streams at PX4 rates in simulated time, message intervals, AUTOPILOT_VERSION
     params.py         the parameter protocol over a typed table (param_defs.py: the table itself)

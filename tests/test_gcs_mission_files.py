@@ -81,6 +81,9 @@ def test_visit_order_with_nested_jumps_repeats_the_inner_loop_each_time_round():
 @pytest.mark.parametrize("items, match", [
     ([MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT), _jump(1, 1)], "not an earlier item"),
     ([MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT), _jump(0, 65535)], "longer than"),
+    # the vehicle's upload rules (vehicle/jumps.py, one implementation): refused alike
+    ([MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT), _jump(0, 1), _jump(1, 1)], "lands on a DO_JUMP"),
+    ([MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT), _jump(0, 1.5)], "repeat 1.5"),
 ])
 def test_visit_order_refuses_jumps_it_cannot_fly(items, match):
     with pytest.raises(GroundError, match=match):

@@ -1,7 +1,6 @@
-"""Fences from real clients: MAVSDK's geofence plugin and MAVProxy's `fence` module upload a
-fence the vehicle stores, gives back on download and flies by (GF_ACTION)."""
-import time
-
+"""Fences and failure injection from real clients: MAVSDK's geofence plugin and MAVProxy's
+`fence` module upload fences the vehicle stores and gives back on download; MAVSDK's failure
+plugin turns the GPS off and on (SYS_FAILURE_EN 1)."""
 import pytest
 from conftest import poll
 from test_interop_mavproxy import mavproxy  # noqa: F401 (a fixture)
@@ -47,8 +46,7 @@ def test_mavsdk_geofence_plugin_uploads_polygons_and_circles_the_vehicle_keeps(d
 def test_mavproxy_fence_load_uploads_a_polygon_the_vehicle_stores_and_lists(mavproxy, tmp_path):
     v, mp = mavproxy
     mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
-    mp.send("module load fence")
-    time.sleep(1.0)
+    mp.expect(r"Received \d+ parameters", wall=60)   # settled: MAVProxy's own start-up done
     # MAVProxy reads a fence as mission items (QGC WPL 110): an inclusion polygon of 4
     # vertices (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, param1 the count), frame 0.
     rows = ["QGC WPL 110"] + [
@@ -60,5 +58,32 @@ def test_mavproxy_fence_load_uploads_a_polygon_the_vehicle_stores_and_lists(mavp
     mp.send(f"fence load {path}")
     mp.expect(r"Got MISSION_ACK: TYPE_FENCE: ACCEPTED", wall=30)
     mp.send("fence list")
-    listed = [mp.expect(r"^\d+ 0 47\.39\d+ 8\.54\d+ 0\.0+ p1=4") for _ in range(4)]
+    listed = [mp.expect(r"^5001 0 47\.39\d+ 8\.54\d+ 0\.0+ p1=4", wall=30) for _ in range(4)]
     assert len(listed) == 4
+
+
+@pytest.mark.slow
+def test_mavsdk_failure_plugin_turns_the_gps_off_and_on_with_sys_failure_en(drone):
+    from mavsdk.plugins.failure import Failure, FailureError, FailureType, FailureUnit
+    from mavsdk.plugins.param import Param
+    from mavsdk.plugins.telemetry import Telemetry
+
+    v, system = drone
+    tel, param = Telemetry(system), Param(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    param.set_param_int("SYS_FAILURE_EN", 1)
+    failure = Failure(system)
+
+    def injected():
+        try:
+            failure.inject(FailureUnit.SENSOR_GPS, FailureType.OFF, 0)
+        except FailureError as exc:            # until MAVSDK has the new SYS_FAILURE_EN
+            assert "DISABLED" in str(exc), exc
+            return False
+        return True
+
+    poll(injected, 20, "an accepted injection")
+    poll(lambda: tel.gps_info().fix_type.name == "NO_FIX", 20, "GPS_RAW_INT fix_type 0")
+    poll(lambda: not tel.health().is_global_position_ok, 20, "global position lost")
+    failure.inject(FailureUnit.SENSOR_GPS, FailureType.OK, 0)
+    poll(lambda: tel.gps_info().fix_type.name == "FIX_3D", 20, "fix back")

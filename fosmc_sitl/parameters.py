@@ -129,9 +129,10 @@ def _definitions() -> dict[str, ParamDef]:
         add(f"FOS_EPS_{sfx}", 0.0, 1e3,
             f"boundary layer of sat(s/eps), channel {_CHANNELS[ch]} (0 = sign)", "eps",
             lambda c, i=ch: float(_eps_in_force(c)[i]))
-    for i, (name, _, doc, hi) in enumerate(_SHAPING):
-        add(name, 1e-3, hi, doc, "shaping",
-            lambda c, i=i: float(c.shaping.packed(c.alpha, c.controller)[i]))
+    for name, field, doc, hi in _SHAPING:
+        read = ((lambda c: c.shaping.attitude_omega_in_force(c.alpha, c.controller))
+                if field == "attitude_omega" else (lambda c, f=field: float(getattr(c.shaping, f))))
+        add(name, 1e-3, hi, doc, "shaping", read)
     add("UNC_MASS", 0.5, 2.0, "real mass / model mass", "plant",
         lambda c: c.plant_params.mass / c.vehicle.mass)
     add("UNC_INERTIA", 0.5, 2.0, "real inertia / model inertia", "plant",
@@ -155,8 +156,7 @@ def _definitions() -> dict[str, ParamDef]:
 
 
 def _eps_in_force(c):
-    from .controllers import G_EPS
-    return c.gains.packed(c.alpha)[G_EPS]
+    return c.gains.boundary_in_force(c.alpha)
 
 
 def _dist_read(c, channel, what):

@@ -15,6 +15,7 @@ import pytest
 from pymavlink import mavutil
 
 from gcs_tools.pytest_plugin import Reservation, Sitl, SitlError, attach, reserve_instance
+from vehicle.limits import FORCE_ARM_MAGIC
 
 ROOT = Path(__file__).resolve().parents[1]
 mavlink = mavutil.mavlink
@@ -192,7 +193,7 @@ class Client:
         return self.wait_type("HEARTBEAT").custom_mode
 
     def arm(self, force: bool = False):
-        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0)
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, FORCE_ARM_MAGIC if force else 0)
 
     def position(self):
         m = self.wait_type("LOCAL_POSITION_NED")

@@ -101,3 +101,17 @@ def test_a_killed_vehicle_loses_at_most_the_last_second_and_its_log_plots_and_pa
     again = subprocess.run(gcs + ["pack", str(header)], cwd=ROOT, capture_output=True,
                            text=True, timeout=60)
     assert again.returncode == 2 and again.stderr.count("\n") == 1   # one clear line
+
+
+def test_a_vehicle_closed_in_process_leaves_the_root_logger_as_it_found_it(tmp_path):
+    import logging
+
+    from vehicle.app import Vehicle, VehicleOptions
+
+    before = list(logging.getLogger().handlers)
+    v = Vehicle(VehicleOptions(instance=free_instance(), speedup=None, gcs_remote=None,
+                               api_remote_off=True, log_dir=tmp_path))
+    assert len(logging.getLogger().handlers) == len(before) + 1
+    v.close()
+    assert logging.getLogger().handlers == before
+    assert len(list(tmp_path.glob("*.log"))) == 1

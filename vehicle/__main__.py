@@ -17,6 +17,7 @@ from .app import (PX4_HOME, Stopped, Vehicle, VehicleOptions, install_boot_signa
 from .clock import parse_speedup
 from .ports import MAX_INSTANCE
 from .swarm import Swarm
+from .limits import is_lat_lon
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -25,7 +26,7 @@ def _home(text: str) -> tuple[float, float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--home {text!r}: expected LAT,LON,ALT "
                                          "(degrees, degrees, metres AMSL)") from None
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+    if not is_lat_lon(lat, lon):
         raise argparse.ArgumentTypeError(f"--home {text!r}: lat in [-90, 90], lon in [-180, 180]")
     return lat, lon, alt
 

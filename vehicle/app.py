@@ -28,14 +28,15 @@ from .battery import Battery
 from .clock import LAG_BINS, SimClock
 from .commander import Commander
 from .commands import CommandService
+from .failures import Failures
 from .frames import LocalTangentPlane
 from .link import Connection, LinkConfig, mavlink
 from .missions import MissionRunner, MissionService
 from .offboard import Offboard
 from .ports import DISTINCT_SYSIDS, instance_ports, sysid_of
 from .params import ParamService
-from .state import VehicleState
-from .telemetry import Telemetry
+from .state import NedState
+from .telemetry import Sources, Telemetry
 
 __all__ = ["VehicleOptions", "Vehicle", "PX4_HOME", "Stopped", "install_boot_signal_handlers",
            "install_signal_handlers"]
@@ -211,20 +212,26 @@ class Vehicle:
         self.plant.armed = False
         self.tick_steps = tick_steps(opts)
         self.clock = SimClock(opts.dt, opts.speedup) if clock is None else clock
-        self.state: VehicleState = self.plant.state()
+        self.state: NedState = self.plant.state()
         self.commands = CommandService(self.conn)
-        self.offboard = Offboard(self.conn, self.clock, self)
+        self.offboard = Offboard(self.conn, self.clock, lambda: self.state)
         self.table = build_table(self.plant)
         # The mission protocol answers QGC's connect-time downloads (mission, fence, rally) and
         # stores uploads; the runner flies them in AUTO.MISSION for the commander.
         self.missions = MissionService(self.conn)
-        self.mission_runner = MissionRunner(self.missions, self.ltp)
+        self.battery = Battery(self.table)
+        self.failures = Failures(self.commands, self.table,
+                                 lambda eff: self.plant.update(motor_efficiency=eff),
+                                 self.battery, self.report)
         self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
                                    self.ltp, self.state, self.report, self._set_armed,
-                                   self.mission_runner)
+                                   self.missions, MissionRunner(self.ltp), self.battery,
+                                   gps_ok=lambda: self.failures.gps_ok)
         self.param_service = ParamService(self.conn, self.table)
-        self.battery = Battery(self.table)
-        self.telemetry = Telemetry(self.conn, self.commands, self.clock, self)
+        self.telemetry = Telemetry(self.conn, self.commands, self.clock, Sources(
+            state=lambda: self.state, actuators=self.actuators, battery=self.battery,
+            status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message,
+            gps_ok=lambda: self.failures.gps_ok))
         for name, value in opts.params.items():
             if name not in self.table:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")
@@ -237,7 +244,6 @@ class Vehicle:
     def _open_logs(self, opts: VehicleOptions) -> None:
         """--log-dir: <stem>.log (events), <stem>.tlog (every frame, simulated Unix time) and
         <stem>.npz (the onboard loop at the control rate); see vehicle/logs.py."""
-        from fosmc_sitl.sim import REC_COLUMNS
         from .logs import OnboardLog, TlogWriter, log_stem
         stem = log_stem(opts.log_dir, opts.instance)
         handler = logging.FileHandler(stem.with_suffix(".log"))
@@ -246,7 +252,7 @@ class Vehicle:
         self._log_handler = handler
         self.tlog = TlogWriter(stem.with_suffix(".tlog"), lambda: self.clock.unix_usec)
         self.conn.tap = self.tlog.write
-        columns = ["time_boot"] + list(REC_COLUMNS) + ["mode", "armed"]
+        columns = ["time_boot"] + list(self.plant.columns) + ["mode", "armed"]
         self.onboard_log = OnboardLog(stem, columns, _units(columns), {
             "alpha": opts.alpha, "dt": opts.dt, "controller": opts.controller,
             "surface": opts.surface, "instance": opts.instance, "sysid": opts.sysid,
@@ -395,7 +401,7 @@ class Vehicle:
             self.tlog.close()
             out = self.onboard_log.close()
             log.info("onboard log written to %s", out)
-        if self._log_handler is not None:
+        if self._log_handler is not None:    # the root logger outlives this vehicle
             logging.getLogger().removeHandler(self._log_handler)
             self._log_handler.close()
             self._log_handler = None

@@ -81,6 +81,9 @@ class Battery:
         self.current = config.i_idle
         self.consumed_mah = 0.0
         self.energy_j = 0.0
+        # Failure injection (failures.py): a MAV_BATTERY_CHARGE_STATE the charge is pinned to,
+        # just below that level's threshold (PX4: 0.01 under it), or None.
+        self.forced_level: int | None = None
 
     def update(self, t: float, armed: bool, thrust_fraction: float) -> None:
         """Advance to simulated time `t` (s), having been `armed` since the last update, with the
@@ -106,6 +109,10 @@ class Battery:
             self.remaining = 1.0
             self.consumed_mah = 0.0
             self.energy_j = 0.0
+        if self.forced_level is not None:
+            names = {2: ("BAT_LOW_THR", c.low), 3: ("BAT_CRIT_THR", c.critical),
+                     4: ("BAT_EMERGEN_THR", c.emergency)}[self.forced_level]
+            self.remaining = max(0.0, self._threshold(*names) - 0.01)
 
     @property
     def cell_voltage(self) -> float:
@@ -118,15 +125,19 @@ class Battery:
         """V of the pack."""
         return self.config.cells * self.cell_voltage
 
+    def _threshold(self, name: str, default: float) -> float:
+        return float(self.params[name]) if name in self.params else default
+
     @property
     def charge_state(self) -> ChargeState:
-        """PX4's battery warning: the state of charge strictly below each threshold."""
+        """PX4's battery warning: the state of charge strictly below each threshold
+        (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR when the table has them, else the config's)."""
         c, r = self.config, self.remaining
-        if r < c.emergency:
+        if r < self._threshold("BAT_EMERGEN_THR", c.emergency):
             return ChargeState.EMERGENCY
-        if r < c.critical:
+        if r < self._threshold("BAT_CRIT_THR", c.critical):
             return ChargeState.CRITICAL
-        if r < c.low:
+        if r < self._threshold("BAT_LOW_THR", c.low):
             return ChargeState.LOW
         return ChargeState.OK
 

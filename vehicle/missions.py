@@ -10,8 +10,10 @@ Protocol (https://mavlink.io/en/services/mission.html), vehicle side:
 - download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT (or legacy
   MISSION_REQUEST) -> MISSION_ITEM_INT.
 - MISSION_CLEAR_ALL and MISSION_SET_CURRENT (MAV_CMD_DO_SET_MISSION_CURRENT: commander.py).
-- Fence and rally lists: downloads answer an empty list, clears are accepted, uploads of a
-  non-empty list are refused with MAV_MISSION_UNSUPPORTED (we have no geofence or rally points).
+- Fence list (MAV_MISSION_TYPE_FENCE): uploaded, stored and downloaded by the same protocol;
+  its items are checked by geofence.py (inclusion/exclusion polygons and circles, 5001-5004)
+  and the geofence reads `fence`. Rally list: downloads answer an empty list, clears are
+  accepted, uploads of a non-empty list are refused with MAV_MISSION_UNSUPPORTED.
 Protocol timeouts are wall seconds (they are about the ground station's replies); everything the
 mission does in flight (hold times) is simulated seconds.
 
@@ -42,6 +44,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+from . import jumps
+from .geofence import fence_item_refusal
 from .frames import LocalTangentPlane
 from .link import Connection, Link, mavlink
 
@@ -51,6 +55,7 @@ __all__ = ["Item", "MissionService", "MissionRunner", "Goto", "Takeoff", "Land",
 log = logging.getLogger("vehicle.missions")
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
 MAX_ITEMS = 1000
 
 SUPPORTED_COMMANDS = {
@@ -67,8 +72,7 @@ _GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT: False, mavlink.MAV_FRAME_GLOBAL_
 _INT_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 _NO_POSITION = {mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
                 mavlink.MAV_CMD_DO_JUMP}
-DO_JUMP = mavlink.MAV_CMD_DO_JUMP
-MAX_JUMP_REPEAT = 65535       # PX4 keeps the count in a uint16
+DO_JUMP = jumps.DO_JUMP
 
 # MPC_YAW_MODE values this vehicle flies, in PX4's numbering (multicopter_autonomous_params.c).
 YAW_TOWARDS_WAYPOINT = 0
@@ -131,32 +135,11 @@ class Item:
         return north, east, down
 
 
-def _jump_refusal(it: Item, earlier: list[Item], count: int) -> tuple[int, str] | None:
-    """Why the DO_JUMP `it` cannot be stored, as (MAV_MISSION_RESULT, reason), or None.
+_JUMP_RESULT = {1: mavlink.MAV_MISSION_INVALID_PARAM1, 2: mavlink.MAV_MISSION_INVALID_PARAM2}
 
-    `earlier` are the items before it (seq 0..it.seq-1), `count` the size of the mission. The
-    rules are PX4's, so that a plan PX4 flies flies here and one it refuses is refused: the
-    target is an earlier item, and from it the mission meets a position item before any
-    DO_JUMP, which rules out a jump onto a jump and a loop that never moves (it would spend all
-    its repeats at once). Reasons fit one STATUSTEXT after "Mission refused: "."""
-    seq, target, repeat = it.seq, it.param1, it.param2
-    if not (math.isfinite(repeat) and repeat == int(repeat) and 0 <= repeat <= MAX_JUMP_REPEAT):
-        return (mavlink.MAV_MISSION_INVALID_PARAM2,
-                f"DO_JUMP {seq} repeat {repeat:g}: 0..{MAX_JUMP_REPEAT}")
-    if not (math.isfinite(target) and target == int(target) and target >= 0):
-        return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq} to {target:g}: no such item"
-    target = int(target)
-    if target >= count:
-        return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq}->{target}: only {count} items"
-    if target >= seq:
-        return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq}->{target}: not an earlier item"
-    for k in range(target, seq):
-        if earlier[k].command < mavlink.MAV_CMD_NAV_LAST:    # a NAV_* item: somewhere to fly
-            return None
-        if earlier[k].command == DO_JUMP:
-            what = "lands on a DO_JUMP" if k == target else f"no waypoint before {k}"
-            return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq}->{target}: {what}"
-    return mavlink.MAV_MISSION_INVALID_PARAM1, f"DO_JUMP {seq}->{target}: no waypoint in loop"
+
+def _triple(it: "Item") -> jumps.Triple:
+    return it.command, it.param1, it.param2
 
 
 def _result_name(code: int) -> str:
@@ -166,16 +149,20 @@ def _result_name(code: int) -> str:
 class MissionService:
     """Mission protocol handlers over the vehicle's connection; `items` is the stored mission.
 
-    update() must be called from the vehicle loop (it re-requests overdue items). on_change is
-    called with the new item list after a successful upload or clear.
+    It only stores and transfers: the navigator (nav/mission.py) flies the items and reports
+    its progress back through move_to() and item_reached(). update() must be called from the
+    vehicle loop (it re-requests overdue items). `generation` counts the stored missions: it
+    changes with every successful upload or clear, so a reader sees that a new one arrived.
     """
 
     def __init__(self, conn: Connection, item_timeout: float = 1.5, retries: int = 5,
-                 wall: Callable[[], float] = time.monotonic,
-                 on_change: Callable[[list[Item]], None] | None = None):
+                 wall: Callable[[], float] = time.monotonic):
         self.conn, self.item_timeout, self.retries, self.wall = conn, item_timeout, retries, wall
-        self.on_change = on_change
+        self.generation = 0
         self.items: list[Item] = []
+        self.fence: list[Item] = []           # MAV_MISSION_TYPE_FENCE (geofence.py reads it)
+        self.fence_generation = 0
+        self._rx_type = MISSION
         self.current = 0
         self.state = mavlink.MISSION_STATE_NOT_STARTED    # MISSION_CURRENT.mission_state
         self.in_mission_mode = False
@@ -211,7 +198,7 @@ class MissionService:
     def _request(self) -> None:
         seq = len(self._rx)
         self.conn.send(self.conn.packer.mission_request_int_encode(
-            *self._rx_peer, seq, MISSION), self._rx_link)
+            *self._rx_peer, seq, self._rx_type), self._rx_link)
         self._rx_deadline = self.wall() + self.item_timeout
 
     def _end_upload(self) -> None:
@@ -234,18 +221,31 @@ class MissionService:
             self.send_current()
 
     def set_current(self, seq: int) -> bool:
+        """A client moves the current item; False (unchanged) when there is no such item."""
         if not (0 <= seq < max(len(self.items), 1)):
             return False
         self.current = seq
         self.send_current()
         return True
 
+    def move_to(self, seq: int) -> None:
+        """The navigator's progress: `seq` is current now (len(items): the mission is done)."""
+        self.current = min(seq, len(self.items))
+        self.send_current()
+
+    def rewind(self) -> None:
+        """Back to the first item (the mission starts over), announced with the next change."""
+        self.current = 0
+
+    def item_reached(self, seq: int) -> None:
+        self.conn.send(self.conn.packer.mission_item_reached_encode(seq))
+
     # -- upload --------------------------------------------------------------------------------
     def _on_count(self, m, link: Link) -> None:
         if not self._for_us(m):
             return
         mtype = getattr(m, "mission_type", MISSION)
-        if mtype != MISSION:
+        if mtype not in (MISSION, FENCE):
             result = mavlink.MAV_MISSION_ACCEPTED if m.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
             self._ack(m, link, result, mtype)
             return
@@ -253,10 +253,10 @@ class MissionService:
             self._ack(m, link, mavlink.MAV_MISSION_NO_SPACE, mtype)
             return
         if m.count == 0:
-            self._store([])
+            self._store([], mtype)
             self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
             return
-        self._rx, self._rx_count, self._rx_link = [], m.count, link
+        self._rx, self._rx_count, self._rx_link, self._rx_type = [], m.count, link, mtype
         self._rx_peer = (m.get_srcSystem(), m.get_srcComponent())
         self._rx_tries = 0
         self._request()
@@ -264,29 +264,37 @@ class MissionService:
     def _on_item_legacy(self, m, link: Link) -> None:
         # We ask with MISSION_REQUEST_INT; a float item is refused rather than guessed at.
         if self._for_us(m) and self._rx is not None:
-            self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, MISSION)
+            self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, self._rx_type)
             self._end_upload()
 
     def _on_item_int(self, m, link: Link) -> None:
-        if not self._for_us(m) or getattr(m, "mission_type", MISSION) != MISSION:
+        if not self._for_us(m) or self._rx is None:
+            return  # (or a late retransmission after the transfer ended)
+        mtype = self._rx_type
+        if getattr(m, "mission_type", MISSION) != mtype:
             return
-        if self._rx is None:
-            return  # late retransmission after the transfer ended
         expected = len(self._rx)
         if m.seq == expected - 1:
             return  # the item we already have, sent again
         if m.seq != expected:
-            self._ack(m, link, mavlink.MAV_MISSION_INVALID_SEQUENCE, MISSION)
+            self._ack(m, link, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             self._end_upload()
             return
         item = Item.from_msg(m)
-        result, reason = item.check(), None
-        if result == mavlink.MAV_MISSION_ACCEPTED and item.command == DO_JUMP:
-            result, reason = _jump_refusal(item, self._rx, self._rx_count) or (result, None)
+        if mtype == FENCE:
+            result, reason = fence_item_refusal(item, self._rx, self._rx_count)
+        else:
+            result, reason = item.check(), None
+        if result == mavlink.MAV_MISSION_ACCEPTED and item.command == DO_JUMP and \
+                mtype == MISSION:
+            bad = jumps.refusal(m.seq, [_triple(it) for it in self._rx] + [_triple(item)],
+                                self._rx_count)
+            if bad:
+                result, reason = _JUMP_RESULT[bad[0]], bad[1]
         if result != mavlink.MAV_MISSION_ACCEPTED:
             log.warning("mission item %d (command %d, frame %d) refused: %s%s", m.seq,
                         m.command, m.frame, _result_name(result), f" ({reason})" if reason else "")
-            self._ack(m, link, result, MISSION, reason)
+            self._ack(m, link, result, mtype, reason)
             self._end_upload()
             return
         self._rx.append(item)
@@ -294,17 +302,21 @@ class MissionService:
         if len(self._rx) == self._rx_count:
             items = self._rx
             self._end_upload()
-            self._store(items)
-            self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, MISSION)
+            self._store(items, mtype)
+            self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
         else:
             self._request()
 
-    def _store(self, items: list[Item]) -> None:
+    def _store(self, items: list[Item], mtype: int = MISSION) -> None:
+        if mtype == FENCE:
+            self.fence = list(items)
+            self.fence_generation += 1
+            log.info("fence of %d items stored", len(items))
+            return
         self.items = list(items)
         self.current = 0
+        self.generation += 1
         log.info("mission of %d items stored", len(items))
-        if self.on_change is not None:
-            self.on_change(self.items)
         self.send_current()
 
     def update(self) -> None:
@@ -314,7 +326,8 @@ class MissionService:
         if self._rx_tries >= self.retries:
             log.warning("mission upload cancelled: item %d never came", len(self._rx))
             self.conn.send(self.conn.packer.mission_ack_encode(
-                *self._rx_peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, MISSION), self._rx_link)
+                *self._rx_peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, self._rx_type),
+                self._rx_link)
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
                                  f"Mission upload timed out at item {len(self._rx)}", self._rx_link)
             self._end_upload()
@@ -327,7 +340,7 @@ class MissionService:
         if not self._for_us(m):
             return
         mtype = getattr(m, "mission_type", MISSION)
-        count = len(self.items) if mtype == MISSION else 0
+        count = len(self._list(mtype))
         self.conn.send(self.conn.packer.mission_count_encode(
             m.get_srcSystem(), m.get_srcComponent(), count, mtype), link)
 
@@ -335,14 +348,15 @@ class MissionService:
         if not self._for_us(m):
             return
         mtype = getattr(m, "mission_type", MISSION)
-        if mtype != MISSION or not (0 <= m.seq < len(self.items)):
+        items = self._list(mtype)
+        if not (0 <= m.seq < len(items)):
             self._ack(m, link, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
-        it = self.items[m.seq]
+        it = items[m.seq]
         self.conn.send(self.conn.packer.mission_item_int_encode(
             m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command,
-            int(it.seq == self.current), it.autocontinue, it.param1, it.param2, it.param3,
-            it.param4, it.x, it.y, it.z, MISSION), link)
+            int(mtype == MISSION and it.seq == self.current), it.autocontinue, it.param1,
+            it.param2, it.param3, it.param4, it.x, it.y, it.z, mtype), link)
 
     def _on_clear(self, m, link: Link) -> None:
         if not self._for_us(m):
@@ -350,7 +364,12 @@ class MissionService:
         mtype = getattr(m, "mission_type", MISSION)
         if mtype in (MISSION, mavlink.MAV_MISSION_TYPE_ALL):
             self._store([])
+        if mtype in (FENCE, mavlink.MAV_MISSION_TYPE_ALL):
+            self._store([], FENCE)
         self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
+
+    def _list(self, mtype: int) -> list[Item]:
+        return {MISSION: self.items, FENCE: self.fence}.get(mtype, [])
 
     def _on_set_current(self, m, link: Link) -> None:
         if self._for_us(m) and not self.set_current(m.seq):
@@ -393,147 +412,151 @@ class Done:
     pass
 
 
-class MissionRunner:
-    """Steps through the stored items for AUTO.MISSION; the commander performs each action.
+@dataclass(frozen=True)
+class Reached:
+    """Event: item `seq` was reached (MISSION_ITEM_REACHED)."""
+    seq: int
 
-    update(position_ned, t, landed, home_down) returns the action for the current item and
-    advances when it is complete: a waypoint when the vehicle is within its acceptance radius
-    (param2, or `acceptance` when 0: the commander keeps it at NAV_ACC_RAD) and its hold time
-    (param1, simulated s) has passed; a takeoff when within `acceptance` of its altitude;
-    LOITER_TIME after param1 seconds there; LAND and RETURN_TO_LAUNCH once landed.
-    Every reached item is announced with MISSION_ITEM_REACHED; a DO_JUMP is taken on the way
-    from one item to the next and never announced.
+
+@dataclass(frozen=True)
+class Current:
+    """Event: item `seq` is current now (len(items): the mission is done)."""
+    seq: int
+
+
+@dataclass(frozen=True)
+class Step:
+    """What MissionRunner.update says: the action to fly and the progress made, in order."""
+    action: object
+    events: tuple
+
+
+class MissionRunner:
+    """Steps through mission items for AUTO.MISSION; the navigator performs each action.
+
+    update(items, current, position_ned, t, landed, home_down, acceptance, yaw_mode) returns a
+    Step: the action for the current item, and the events (Reached, Current) of advancing when
+    items complete: a waypoint when the vehicle is within its acceptance radius (param2, or
+    `acceptance`, NAV_ACC_RAD, when 0) and its hold time (param1, simulated s) has passed; a
+    takeoff when within `acceptance` of its altitude; LOITER_TIME after param1 seconds there;
+    LAND and RETURN_TO_LAUNCH once landed. A DO_JUMP is taken on the way from one item to the
+    next and never reported as reached. The runner holds no mission and sends nothing: the
+    caller gives it the items and the current item, and applies the events.
 
     Yaw of Goto and Land (rad from north, NaN keeps the one in force): param4 (deg) of a
-    waypoint or land item when finite; else with `yaw_mode` (MPC_YAW_MODE, kept by the
-    commander) YAW_TOWARDS_WAYPOINT the bearing to the item's horizontal target while farther
-    than max(radius, YAW_HOLD_WITHIN), NaN closer in (the last bearing is held), and with
-    YAW_FIXED always NaN. LOITER_TIME's param4 is not a heading (MAVLink: loiter exit).
+    waypoint or land item when finite; else with `yaw_mode` (MPC_YAW_MODE)
+    YAW_TOWARDS_WAYPOINT the bearing to the item's horizontal target while farther than
+    max(radius, YAW_HOLD_WITHIN), NaN closer in (the last bearing is held), and with YAW_FIXED
+    always NaN. LOITER_TIME's param4 is not a heading (MAVLink: loiter exit).
     """
 
-    def __init__(self, service: MissionService, ltp: LocalTangentPlane, acceptance: float = 0.25):
-        self.service, self.ltp, self.acceptance = service, ltp, acceptance
-        self.yaw_mode = YAW_TOWARDS_WAYPOINT
+    def __init__(self, ltp: LocalTangentPlane):
+        self.ltp = ltp
         self.speed: float | None = None
         self._arrived_at: float | None = None
         self._seq_seen = -1
         self._jumps: dict[int, int] = {}     # DO_JUMP seq -> jumps taken since the start
 
-    @property
-    def seq(self) -> int:
-        return self.service.current
-
-    @property
-    def finished(self) -> bool:
-        return bool(self.service.items) and self.seq >= len(self.service.items)
-
     def jumps_taken(self, seq: int) -> int:
         """How often the DO_JUMP at `seq` has jumped since the mission started."""
         return self._jumps.get(seq, 0)
 
-    def start(self) -> bool:
-        """Begin (or resume) at the current item; False when there is no mission."""
+    def start(self) -> None:
+        """Begin (or resume) at the current item."""
         self._arrived_at = None
-        return bool(self.service.items)
 
-    def _reached(self, seq: int) -> bool:
-        """Announce `seq` reached and move on; True when a DO_JUMP was taken on the way."""
-        self.service.conn.send(self.service.conn.packer.mission_item_reached_encode(seq))
-        return self._advance(seq + 1)
-
-    def _advance(self, seq: int) -> bool:
-        """Make the first item from `seq` on that is not a DO_JUMP current, taking each jump
-        that has repeats left; True when one was taken. Upload checks make every target a
-        non-jump item, so this takes at most one jump."""
-        items = self.service.items
-        jumped = False
-        while seq < len(items) and items[seq].command == DO_JUMP:
-            it = items[seq]
-            taken = self._jumps.get(seq, 0)
-            if taken < it.param2:
-                self._jumps[seq] = taken + 1
-                log.info("DO_JUMP at item %d to item %d (%d of %d)", seq, int(it.param1),
-                         taken + 1, int(it.param2))
-                seq, jumped = int(it.param1), True
-            else:
-                seq += 1
+    def _advance(self, items: list[Item], seq: int, events: list) -> tuple[int, bool]:
+        """Make the next item to fly from `seq` on current (jumps.advance)."""
+        start = seq
+        seq, jumped = jumps.advance([_triple(it) for it in items], seq, self._jumps)
+        if jumped:
+            log.info("DO_JUMP from item %d to item %d", start, seq)
         self._arrived_at = None
-        if seq < len(items):
-            self.service.set_current(seq)
-        else:
-            self.service.current = len(items)
-            self.service.send_current()
-        return jumped
+        events.append(Current(seq))
+        return seq, jumped
 
-    def update(self, position, t: float, landed: bool, home_down: float = 0.0):
-        items = self.service.items
+    def update(self, items: list[Item], current: int, position, t: float, landed: bool,
+               home_down: float = 0.0, acceptance: float = 0.25,
+               yaw_mode: int = YAW_TOWARDS_WAYPOINT) -> Step:
+        events: list = []
+        seq = current
         # An item reached through a jump completes on a later call at the earliest: a loop over
         # points where the vehicle already is then goes round once per tick, not all its
         # repeats (up to 65535) in one call.
         jumped = False
-        while self.seq < len(items):
-            if self.seq != self._seq_seen:      # advanced, or moved by MISSION_SET_CURRENT
-                self._seq_seen, self._arrived_at = self.seq, None
-            it = items[self.seq]
+        while seq < len(items):
+            if seq != self._seq_seen:           # advanced, or moved by MISSION_SET_CURRENT
+                self._seq_seen, self._arrived_at = seq, None
+            it = items[seq]
             if it.command == DO_JUMP:           # current by MISSION_SET_CURRENT, or item 0
-                jumped |= self._advance(self.seq)
+                seq, j = self._advance(items, seq, events)
+                jumped |= j
                 continue
             if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
                 self.speed = None if it.param2 == -1.0 else float(it.param2)
-                jumped |= self._reached(self.seq)
+                events.append(Reached(seq))
+                seq, j = self._advance(items, seq + 1, events)
+                jumped |= j
                 continue
-            if not jumped and self._complete(it, position, t, landed, home_down):
-                jumped |= self._reached(self.seq)
+            if not jumped and self._complete(it, position, t, landed, home_down, acceptance):
+                events.append(Reached(seq))
+                seq, j = self._advance(items, seq + 1, events)
+                jumped |= j
                 continue
-            return self._action(it, position, home_down)
-        return Done()
+            return Step(self._action(it, position, home_down, acceptance, yaw_mode),
+                        tuple(events))
+        return Step(Done(), tuple(events))
 
-    def _radius(self, it: Item) -> float:
+    @staticmethod
+    def _radius(it: Item, acceptance: float) -> float:
         return it.param2 if it.command == mavlink.MAV_CMD_NAV_WAYPOINT and it.param2 > 0 \
-            else self.acceptance
+            else acceptance
 
-    def _complete(self, it: Item, position, t: float, landed: bool, home_down: float) -> bool:
+    def _complete(self, it: Item, position, t: float, landed: bool, home_down: float,
+                  acceptance: float) -> bool:
         """Whether the position item `it` is done; starts a waypoint's hold on arrival."""
         if it.command in (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_NAV_LAND):
             return landed
         north, east, down = it.local(self.ltp, home_down)
         if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            return abs(position[2] - down) <= self.acceptance
+            return abs(position[2] - down) <= acceptance
         north = position[0] if math.isnan(north) else north
         east = position[1] if math.isnan(east) else east
         if self._arrived_at is None and math.dist(position, (north, east, down)) <= \
-                self._radius(it):
+                self._radius(it, acceptance):
             self._arrived_at = t
         hold = it.param1 if math.isfinite(it.param1) and it.param1 > 0.0 else 0.0
         return self._arrived_at is not None and t - self._arrived_at >= hold
 
-    def _action(self, it: Item, position, home_down: float):
+    def _action(self, it: Item, position, home_down: float, acceptance: float, yaw_mode: int):
         if it.command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return ReturnToLaunch()
         north, east, down = it.local(self.ltp, home_down)
         if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
             return Takeoff(-down)
+        heading = self._heading(it, position, north, east, acceptance, yaw_mode)
         if it.command == mavlink.MAV_CMD_NAV_LAND:
-            return Land(north, east, self._heading(it, position, north, east))
+            return Land(north, east, heading)
         north = position[0] if math.isnan(north) else north
         east = position[1] if math.isnan(east) else east
-        return Goto((north, east, down), self._heading(it, position, north, east), self.speed)
+        return Goto((north, east, down), heading, self.speed)
 
-    def _heading(self, it: Item, position, north: float, east: float) -> float:
+    def _heading(self, it: Item, position, north: float, east: float, acceptance: float,
+                 yaw_mode: int) -> float:
         """The yaw to fly item `it` with (rad from north, NaN: keep the current one)."""
         if it.command in (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LAND) \
                 and math.isfinite(it.param4):
             return math.radians(it.param4)
-        if self.yaw_mode != YAW_TOWARDS_WAYPOINT or math.isnan(north):
+        if yaw_mode != YAW_TOWARDS_WAYPOINT or math.isnan(north):
             return math.nan
         d_north, d_east = north - position[0], east - position[1]
-        if math.hypot(d_north, d_east) <= max(self._radius(it), YAW_HOLD_WITHIN):
+        if math.hypot(d_north, d_east) <= max(self._radius(it, acceptance), YAW_HOLD_WITHIN):
             return math.nan
         return math.atan2(d_east, d_north)
 
     def restart(self) -> None:
-        """From the first item again (a new upload or a mission restart), jump counts cleared."""
+        """From the first item again (a new upload or a mission restart), jump counts cleared;
+        the caller rewinds the store."""
         self._arrived_at = None
         self.speed = None
         self._jumps.clear()
-        self.service.current = 0

@@ -1,0 +1,466 @@
+"""The commander, navigator and land detector in flight, in process (tests/bench.py): real UDP,
+the real plant, simulated time stepped by hand, so every timing is exact.
+"""
+import math
+
+import pytest
+
+from bench import Bench, mavlink
+from vehicle.frames import LocalTangentPlane
+from vehicle.nav import NavState
+
+HOME = (47.397742, 8.545594, 488.0)
+LTP = LocalTangentPlane(*HOME)
+
+
+@pytest.fixture
+def bench():
+    b = Bench()
+    yield b
+    b.close()
+
+
+def test_do_set_home_with_coordinates_moves_home_and_rtl_lands_there(bench):
+    bench.fly_to_hover()
+    lat, lon, _ = LTP.to_global(6.0, -4.0, 0.0)
+    # COMMAND_INT: degE7 (COMMAND_LONG's float32 latitude resolves only ~0.4 m)
+    ack = bench.command(mavlink.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, HOME[2], use_int=True,
+                        frame=mavlink.MAV_FRAME_GLOBAL)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert bench.commander.home.position == pytest.approx((6.0, -4.0, 0.0), abs=0.01)
+    bench.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+    bench.exchange()
+    hp = bench.last("HOME_POSITION")
+    assert (hp.x, hp.y) == pytest.approx((6.0, -4.0), abs=0.01)
+    assert bench.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == \
+        mavlink.MAV_RESULT_ACCEPTED
+    bench.run_until(lambda: not bench.commander.armed, 120, "disarmed at the new home")
+    n, e, d = bench.v.state.position
+    assert math.hypot(n - 6.0, e + 4.0) < 0.1 and abs(d) < 0.05
+
+
+@pytest.mark.parametrize("lat, lon, why", [(91.0, 8.5, "is not a lat, lon"),
+                                           (47.5, 8.5, "more than 10 km")])
+def test_do_set_home_refuses_a_point_off_the_earth_or_too_far(bench, lat, lon, why):
+    ack = bench.command(mavlink.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, HOME[2])
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert why in bench.texts[-1][1]
+    assert bench.commander.home.position == (0.0, 0.0, 0.0)
+
+
+def test_armed_without_takeoff_disarms_after_com_disarm_prflt():
+    b = Bench(COM_DISARM_PRFLT=4.0)
+    try:
+        b.run(1.0)
+        t_arm = b.t
+        assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
+        t_off = b.run_until(lambda: not b.commander.armed, 10, "auto-disarm")
+        assert t_off - t_arm == pytest.approx(4.0, abs=b.tick_steps * 1e-3 + 1e-9)
+        assert b.texts[-1][1] == "Disarmed: no takeoff after arming"
+    finally:
+        b.close()
+
+
+def test_com_disarm_prflt_zero_never_disarms():
+    b = Bench(COM_DISARM_PRFLT=0.0)
+    try:
+        b.arm()
+        b.run(15.0)
+        assert b.commander.armed
+    finally:
+        b.close()
+
+
+def test_land_with_zero_lat_lon_lands_where_the_vehicle_is(bench):
+    """COMMAND_LONG senders (MAVProxy, pymavlink) fill unused params with 0: not Null Island."""
+    bench.fly_to_hover()
+    n, e, _ = bench.v.state.position
+    assert bench.command(mavlink.MAV_CMD_NAV_LAND).result == mavlink.MAV_RESULT_ACCEPTED
+    bench.run_until(lambda: not bench.commander.armed, 30, "landed")
+    assert math.dist(bench.v.state.position[:2], (n, e)) < 0.05
+
+
+def test_every_mode_change_goes_through_the_one_switch(bench, monkeypatch):
+    seen = []
+    switch = bench.commander._switch
+    monkeypatch.setattr(bench.commander, "_switch",
+                        lambda nav, at=None: (seen.append(nav), switch(nav, at)))
+    bench.fly_to_hover()
+    lat, lon, _ = LTP.to_global(2.0, 0.0, 0.0)
+    bench.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, HOME[2] + 2.5,
+                  use_int=True, frame=mavlink.MAV_FRAME_GLOBAL)
+    bench.run(1.0)
+    bench.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    bench.run_until(lambda: not bench.commander.armed, 60, "landed")
+    assert seen == [NavState.AUTO_TAKEOFF, NavState.AUTO_LOITER, NavState.AUTO_LOITER,
+                    NavState.AUTO_LAND, NavState.AUTO_LOITER]
+
+
+@pytest.mark.parametrize("lat, lon, why", [(95.0, 8.5, "is not a lat, lon"),
+                                           (47.5, 8.5, "out of range")])
+def test_land_at_a_bad_point_is_denied_and_changes_nothing(bench, lat, lon, why):
+    bench.fly_to_hover()
+    ack = bench.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, lat, lon, 0)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert why in bench.texts[-1][1]
+    assert bench.commander.nav is NavState.AUTO_LOITER
+
+
+def test_offboard_loss_holds_then_lands_timed_in_simulated_seconds():
+    b = Bench(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=3.0)
+    try:
+        b.fly_to_hover()
+        for k in range(8):                            # 4 Hz of simulated time, then silence
+            b.mav.mav.set_position_target_local_ned_send(
+                0, b.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000101111111000,
+                0.0, 0.0, -2.5, 0, 0, 0, 0, 0, 0, 0.0, 0)
+            b.exchange()
+            if k == 0:
+                assert b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
+                    mavlink.MAV_RESULT_ACCEPTED
+            b.run(0.25)
+        t_last = b.commander.offboard.last_valid_time
+        t_hold = b.run_until(lambda: b.commander.nav is NavState.AUTO_LOITER, 5, "hold")
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 10, "land")
+        tick = b.tick_steps * 1e-3
+        # declared at the first tick past COM_OF_LOSS_T (1.01 s), in force after that tick
+        assert t_hold - t_last == pytest.approx(1.0 + 2 * tick, abs=1e-9)
+        assert t_land - t_hold == pytest.approx(3.0, abs=1e-9)       # COM_OBL_HOLD_T
+        assert b.commander.system_status == mavlink.MAV_STATE_CRITICAL
+    finally:
+        b.close()
+
+
+LOW, EMERGENCY = mavlink.MAV_BATTERY_CHARGE_STATE_LOW, mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY
+
+
+def _charge_states(b):
+    return [m.charge_state for m in b.received if m.get_type() == "BATTERY_STATUS"]
+
+
+def test_battery_levels_warn_return_at_critical_and_land_at_emergency():
+    """COM_LOW_BAT_ACT 3 with a 40 s pack drained to 0 %: low at 85 % of the drain (34 s after
+    arming), critical at 93 % (37.2 s: return), emergency at 95 % (38 s: land)."""
+    b = Bench(SIM_BAT_DRAIN=40.0, SIM_BAT_MIN_PCT=0.0, COM_LOW_BAT_ACT=3, RTL_RETURN_ALT=3.0)
+    try:
+        t_arm = b.t
+        b.fly_to_hover()
+        lat, lon, _ = LTP.to_global(8.0, 0.0, 0.0)   # away from home, so the return shows
+        b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, HOME[2] + 2.5,
+                  use_int=True, frame=mavlink.MAV_FRAME_GLOBAL)
+        b.received.clear()
+        t_rtl = b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 40, "return")
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 5, "land")
+        texts = {text: t for t, text in b.texts}
+        period = 0.1 + b.tick_steps * 1e-3 + 1e-9     # the battery updates at 10 Hz
+        assert texts["Low battery level! Return advised"] - t_arm == pytest.approx(34.0, abs=period)
+        assert t_rtl - t_arm == pytest.approx(37.2, abs=period + 0.01)
+        assert texts["Critical battery level!, executing RTL"] == pytest.approx(t_rtl, abs=0.011)
+        assert t_land - t_arm == pytest.approx(38.0, abs=period + 0.01)
+        assert "Dangerous battery level!, landing" in texts
+        assert LOW in _charge_states(b)       # streamed at 0.5 Hz: the 3.2 s at LOW show
+        b.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS)
+        b.exchange()
+        assert b.last("BATTERY_STATUS").charge_state == EMERGENCY
+        assert b.commander.system_status == mavlink.MAV_STATE_CRITICAL
+    finally:
+        b.close()
+
+
+def test_battery_warning_only_by_default_keeps_holding():
+    b = Bench(SIM_BAT_DRAIN=30.0, SIM_BAT_MIN_PCT=0.0)       # COM_LOW_BAT_ACT 0 (PX4's default)
+    try:
+        b.fly_to_hover()
+        b.run(30.0)
+        assert b.commander.nav is NavState.AUTO_LOITER and b.commander.armed
+        said = [text for _, text in b.texts]
+        assert "Low battery level! Return advised" in said
+        assert "Critical battery level!, landing advised" in said
+        assert "Dangerous battery level!, please land!" in said
+    finally:
+        b.close()
+
+
+# --- MAV_CMD_INJECT_FAILURE -------------------------------------------------------------------
+
+INJECT = mavlink.MAV_CMD_INJECT_FAILURE
+MOTOR, BATTERY, GPS = (mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_UNIT_SYSTEM_BATTERY,
+                       mavlink.FAILURE_UNIT_SENSOR_GPS)
+OFF, WRONG, SLOW = mavlink.FAILURE_TYPE_OFF, mavlink.FAILURE_TYPE_WRONG, mavlink.FAILURE_TYPE_SLOW
+
+
+def test_failure_injection_is_denied_unless_sys_failure_en(bench):
+    ack = bench.command(INJECT, MOTOR, OFF, 1)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert "SYS_FAILURE_EN" in bench.texts[-1][1]
+    assert bench.v.failures.motors == [1.0] * 4
+
+
+@pytest.mark.parametrize("unit, kind, why", [(1, OFF, "not simulated"),
+                                             (MOTOR, mavlink.FAILURE_TYPE_STUCK, "use 0 OK")])
+def test_failures_not_simulated_are_unsupported_with_what_is(unit, kind, why):
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        ack = b.command(INJECT, unit, kind, 0)
+        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+        assert why in b.texts[-1][1]
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("kind, efficiency", [(SLOW, 0.5), (OFF, 0.0)])
+def test_a_weak_or_dead_motor_takes_its_thrust_away_through_the_mixer(kind, efficiency):
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        assert b.command(INJECT, MOTOR, kind, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        assert b.v.failures.motors == [efficiency, 1.0, 1.0, 1.0]
+        b.run(0.5)
+        o = b.v.plant.loop.outputs
+        produced = b.v.plant.loop.run(1)[1][0]
+        f = [produced[b.v.plant.columns.index(f"f_{i}")] for i in range(1, 5)]
+        # the rotor produces `efficiency` of what the mixer commands it (after the 1st-order lag)
+        assert f[0] == pytest.approx(efficiency * o.rotor_forces[0], abs=0.05)
+        assert b.texts[-1][1] == f"Failure injected: motor 1 {'SLOW' if kind == SLOW else 'OFF'}"
+        b.run(10.0)                    # docs/failures.md: the FO-SMC holds on 50 %, not on 0 %
+        n, e, d = b.v.state.position
+        error = math.dist((n, e, d), (0.0, 0.0, -2.5))
+        assert (error < 0.15) == (kind == SLOW), (n, e, d)
+        assert b.command(INJECT, MOTOR, mavlink.FAILURE_TYPE_OK, 0).result == \
+            mavlink.MAV_RESULT_ACCEPTED
+        assert b.v.failures.motors == [1.0] * 4
+    finally:
+        b.close()
+
+
+def test_a_battery_failure_forces_its_level_and_the_failsafe_acts():
+    b = Bench(SYS_FAILURE_EN=1, COM_LOW_BAT_ACT=2)
+    try:
+        b.fly_to_hover()
+        t0 = b.t
+        ack = b.command(INJECT, BATTERY, WRONG, 0, mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 2, "battery land")
+        assert t_land - t0 <= 0.1 + 2 * b.tick_steps * 1e-3 + 1e-9    # the next battery update
+        assert b.v.battery.remaining == pytest.approx(0.07 - 0.01)
+        assert "Critical battery level!, landing" in [t for _, t in b.texts]
+    finally:
+        b.close()
+
+
+def test_gps_off_stops_the_position_streams_clears_the_fix_and_lands():
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        t0 = b.t
+        assert b.command(INJECT, GPS, OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 1, "GPS-loss land")
+        assert t_land - t0 <= 2 * b.tick_steps * 1e-3 + 1e-9
+        b.received.clear()
+        b.run(2.0)
+        kinds = {m.get_type() for m in b.received}
+        assert "LOCAL_POSITION_NED" not in kinds and "GLOBAL_POSITION_INT" not in kinds
+        assert "ATTITUDE" in kinds
+        assert b.last("GPS_RAW_INT").fix_type == mavlink.GPS_FIX_TYPE_NO_FIX
+        sys_status = b.last("SYS_STATUS")
+        assert sys_status.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        b.run_until(lambda: not b.commander.armed, 30, "landed and disarmed")
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED     # no fix, no arming
+        assert b.command(INJECT, GPS, mavlink.FAILURE_TYPE_OK, 0).result == \
+            mavlink.MAV_RESULT_ACCEPTED
+        b.run(1.0)
+        assert b.last("GPS_RAW_INT").fix_type == mavlink.GPS_FIX_TYPE_3D_FIX
+        assert b.last("LOCAL_POSITION_NED") is not None
+    finally:
+        b.close()
+
+
+# --- the geofence -----------------------------------------------------------------------------
+
+def _fence_square(half: float):
+    """An inclusion square of side 2*half about home, as MISSION_ITEM_INT fields."""
+    cmd = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+    out = []
+    for n, e in ((-half, -half), (half, -half), (half, half), (-half, half)):
+        lat, lon, _ = LTP.to_global(n, e, 0.0)
+        out.append((mavlink.MAV_FRAME_GLOBAL_INT, cmd, 0, 1, 4.0, 0, 0, 0, round(lat * 1e7),
+                    round(lon * 1e7), 0.0))
+    return out
+
+
+def _go_north(b, north: float):
+    lat, lon, _ = LTP.to_global(north, 0.0, 0.0)
+    return b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, HOME[2] + 2.5,
+                     use_int=True, frame=mavlink.MAV_FRAME_GLOBAL)
+
+
+def test_flying_past_gf_max_hor_dist_returns_home_with_gf_action_3():
+    b = Bench(GF_MAX_HOR_DIST=5.0, GF_ACTION=3, RTL_RETURN_ALT=3.0)
+    try:
+        b.fly_to_hover()
+        _go_north(b, 8.0)
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 20, "return on breach")
+        n = b.v.state.position[0]
+        assert 5.0 < n < 5.2                       # caught within a tick of the limit
+        assert ("Geofence breached: 5 m from home (max 5)"
+                in [t for _, t in b.texts])
+        b.run_until(lambda: not b.commander.armed, 60, "landed at home")
+        assert math.hypot(*b.v.state.position[:2]) < 0.1
+    finally:
+        b.close()
+
+
+def test_an_uploaded_inclusion_fence_holds_at_its_edge_with_gf_action_2():
+    b = Bench()                                       # GF_ACTION 2 (hold) is PX4's default
+    try:
+        assert b.upload(_fence_square(4.0), mavlink.MAV_MISSION_TYPE_FENCE) == \
+            mavlink.MAV_MISSION_ACCEPTED
+        b.fly_to_hover()
+        _go_north(b, 8.0)
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_LOITER
+                    and b.commander.failsafe.name == "GEOFENCE", 20, "hold on breach")
+        assert "Geofence breached: outside the inclusion fence" in [t for _, t in b.texts]
+        b.run(5.0)
+        assert 4.0 < b.v.state.position[0] < 5.0   # held just outside, not at 8 m
+        assert b.commander.armed
+    finally:
+        b.close()
+
+
+def test_gf_action_4_terminates_the_flight():
+    b = Bench(GF_MAX_VER_DIST=2.0, GF_ACTION=4)
+    try:
+        b.arm()
+        b.takeoff()                                   # to 2.5 m: breaches at 2 m on the way
+        b.run_until(lambda: not b.commander.armed, 10, "terminated")
+        said = [t for _, t in b.texts]
+        assert "Geofence breached: 2 m above home (max 2)" in said
+        assert "Flight termination" in said and "Disarmed: flight terminated" in said
+        b.run(3.0)
+        assert b.v.state.position[2] > -0.1          # fell to the ground
+    finally:
+        b.close()
+
+
+# --- modes, arming, takeoff, land, RTL (moved here from spawned-process tests) --------------
+
+def _mode(b) -> int:
+    b.run(1.0)
+    return b.last("HEARTBEAT").custom_mode
+
+
+LOITER_MODE = 4 << 16 | 3 << 24
+POSCTL_MODE = 3 << 16
+
+
+def test_offboard_is_refused_without_a_setpoint_stream(bench):
+    ack = bench.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert "no setpoints" in bench.texts[-1][1]
+    assert _mode(bench) == LOITER_MODE
+
+
+@pytest.mark.parametrize("main,sub", [(4, 4), (1, 0), (7, 0), (9, 9)])
+def test_modes_that_are_not_implemented_are_denied(bench, main, sub):
+    ack = bench.command(mavlink.MAV_CMD_DO_SET_MODE, 1, main, sub)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert bench.texts
+    assert _mode(bench) == LOITER_MODE
+
+
+def test_set_mode_message_switches_to_posctl(bench):
+    bench.mav.mav.set_mode_send(bench.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                POSCTL_MODE)
+    bench.exchange()
+    assert _mode(bench) == POSCTL_MODE
+
+
+def test_takeoff_with_nan_altitude_climbs_to_mis_takeoff_alt():
+    b = Bench(MIS_TAKEOFF_ALT=4.0)
+    try:
+        b.arm()
+        assert b.takeoff().result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(10.0)
+        x, y, z = b.v.state.position
+        assert -z == pytest.approx(4.0, abs=0.1) and math.hypot(x, y) < 0.05
+        assert b.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+        hb = b.last("HEARTBEAT")
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+    finally:
+        b.close()
+
+
+def test_takeoff_below_mis_takeoff_alt_climbs_to_it_as_px4(bench):
+    bench.arm()
+    ack = bench.takeoff(HOME[2] + 1.0)                 # 1 m AMSL above home
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert "Using minimum takeoff altitude: 2.50 m" in [t for _, t in bench.texts]
+    bench.run_until(lambda: bench.commander.nav is NavState.AUTO_LOITER, 10, "takeoff done")
+    bench.run(6.0)
+    assert -bench.v.state.position[2] == pytest.approx(2.5, abs=0.1)
+
+
+def test_disarm_in_flight_is_denied_without_force_and_forced_drops(bench):
+    bench.fly_to_hover()
+    assert bench.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == \
+        mavlink.MAV_RESULT_DENIED
+    assert bench.commander.armed
+    from vehicle.limits import FORCE_ARM_MAGIC
+    ack = bench.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    bench.run(3.0)
+    assert abs(bench.v.state.position[2]) < 0.05
+    assert bench.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+def test_land_touches_down_reports_landed_and_disarms_after_com_disarm_land(bench):
+    bench.fly_to_hover()
+    assert bench.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
+                         math.nan).result == mavlink.MAV_RESULT_ACCEPTED
+    bench.run(0.5)
+    assert bench.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_LANDING
+    bench.run_until(lambda: bench.commander.landed, 30, "landing detected")
+    t_landed = bench.t
+    t_off = bench.run_until(lambda: not bench.commander.armed, 5, "disarmed")
+    assert t_off - t_landed == pytest.approx(2.0, abs=bench.tick_steps * 1e-3 + 1e-9)
+    bench.run(0.5)
+    assert bench.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    assert abs(bench.v.state.position[2]) < 0.05
+    assert "Landing detected" in [t for _, t in bench.texts]
+
+
+def test_rtl_climbs_flies_home_and_lands():
+    b = Bench(RTL_RETURN_ALT=4.0)
+    try:
+        b.fly_to_hover()
+        _go_north(b, 3.0)
+        b.run(8.0)
+        assert b.v.state.position == pytest.approx((3.0, 0.0, -2.5), abs=0.15)
+        assert b.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == \
+            mavlink.MAV_RESULT_ACCEPTED
+        # climbs over the point first: RETURN starts 0.5 m below RTL_RETURN_ALT
+        b.run_until(lambda: b.v.state.position[2] < -3.4, 20, "climb to RTL_RETURN_ALT")
+        assert b.v.state.position[0] > 2.8
+        b.run_until(lambda: not b.commander.armed, 60, "landed at home")
+        x, y, z = b.v.state.position
+        assert math.hypot(x, y) < 0.3 and abs(z) < 0.05
+    finally:
+        b.close()
+
+
+def test_arming_checks_refuse_and_force_overrides(bench):
+    for _ in range(4):
+        bench.mav.mav.set_position_target_local_ned_send(
+            0, bench.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000101111111000,
+            0.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0.0, 0)
+        bench.exchange()
+        bench.run(0.1)
+    assert bench.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
+        mavlink.MAV_RESULT_ACCEPTED                         # disarmed, streaming
+    bench.run(1.5)                                          # the stream stopped
+    assert bench.arm().result == mavlink.MAV_RESULT_DENIED
+    assert "Arming denied" in bench.texts[-1][1]
+    assert bench.arm(force=True).result == mavlink.MAV_RESULT_ACCEPTED
+    assert bench.commander.armed

@@ -1,0 +1,212 @@
+"""The failsafes, as one pure function: evaluate(inputs, params) -> Action | None.
+
+As PX4's commander/failsafe (tested by failsafe_test.cpp with a table of cases): the commander
+gathers what the failsafes look at into `Inputs` each tick, calls evaluate(), and applies the
+Action it returns (a mode change, the failsafe now in force, STATUSTEXTs). Nothing here reads
+a clock, the link or the plant; all times are simulated seconds but one (`gcs_silent_wall`).
+
+- Offboard loss: in OFFBOARD, no valid setpoint for COM_OF_LOSS_T -> hold (AUTO.LOITER);
+  setpoints returning within COM_OBL_HOLD_T resume OFFBOARD, otherwise AUTO.LAND.
+- Data link loss: no GCS heartbeat for COM_DL_LOSS_T -> "Data link lost" and, when flying,
+  NAV_DLL_ACT (0 none, as PX4's default; 1 hold; 2 return; 3 land). Ground stations heartbeat at
+  1 Hz of wall time at any speedup, so a link also needs GCS_BEAT_GRACE wall seconds of silence
+  (a missed beat) before it counts as lost; one that keeps beating is never lost.
+- Low battery (PX4's battery warning, BAT_LOW_THR / BAT_CRIT_THR / BAT_EMERGEN_THR): each new
+  level is announced as PX4 does; COM_LOW_BAT_ACT acts when flying: 0 warn only; 1 return at
+  critical; 2 land at critical; 3 return at critical, land at emergency (PX4's numbers). A
+  return is not started in AUTO.RTL or AUTO.LAND, a landing not in AUTO.LAND.
+- Geofence breach (geofence.py: the fence list, GF_MAX_HOR_DIST, GF_MAX_VER_DIST): said once
+  per breach; GF_ACTION as PX4 numbers it: 0 none, 1 warning, 2 hold, 3 return, 4 terminate
+  (motors off at once), 5 land. Back inside, a new breach is said and acted on again.
+- Position loss (no GPS fix): when flying, land (PX4 descends without a position); nothing
+  else acts until the fix is back.
+
+evaluate() returns at most one Action per call; the commander calls it once per tick.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Mapping
+
+from .nav.base import NavState
+
+__all__ = ["Failsafe", "Inputs", "Params", "Action", "evaluate", "GCS_BEAT_GRACE"]
+
+GCS_BEAT_GRACE = 1.5  # wall s: one missed 1 Hz ground-station heartbeat
+
+# MAV_SEVERITY numbers (kept here so the module needs no pymavlink)
+CRITICAL, WARNING, INFO = 2, 4, 6
+
+
+class Failsafe(Enum):
+    """The failsafe in force (what SYS_STATUS calls CRITICAL)."""
+
+    NONE = "none"
+    OFFBOARD_HOLD = "offboard lost: holding"
+    OFFBOARD_LAND = "offboard lost: landing"
+    DATALINK = "ground station lost"
+    BATTERY = "battery low"
+    POSITION = "position lost"
+    GEOFENCE = "geofence breached"
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What the failsafes look at, at simulated time `t` (s).
+
+    active, active_since: the failsafe in force and when it engaged; offboard_last: when the
+    last valid offboard setpoint arrived (-inf: never); gcs_seen: when the last GCS heartbeat
+    arrived (None: never), gcs_silent_wall: wall s since then; link_lost: the data link is
+    already declared lost."""
+
+    t: float
+    nav: NavState
+    armed: bool
+    landed: bool
+    active: Failsafe = Failsafe.NONE
+    active_since: float = 0.0
+    offboard_last: float = -math.inf
+    gcs_seen: float | None = None
+    gcs_silent_wall: float = 0.0
+    link_lost: bool = False
+    battery: int = 1              # MAV_BATTERY_CHARGE_STATE now: 1 OK, 2 LOW, 3 CRITICAL, 4 EMERGENCY
+    battery_warned: int = 1       # the highest level already announced since arming
+    gps_ok: bool = True           # a position fix (false: injected GPS failure)
+    fence: str | None = None      # why the vehicle is outside the geofence (None: inside)
+    fence_warned: bool = False    # this breach was already acted on
+
+
+@dataclass(frozen=True)
+class Params:
+    """The failsafe parameters, PX4's names (s, or PX4's action numbers)."""
+
+    COM_OF_LOSS_T: float = 1.0
+    COM_OBL_HOLD_T: float = 5.0
+    COM_DL_LOSS_T: float = 10.0
+    NAV_DLL_ACT: int = 0
+    COM_LOW_BAT_ACT: int = 0
+    GF_ACTION: int = 2
+
+    @classmethod
+    def of(cls, table: Mapping[str, float]) -> "Params":
+        return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"], table["COM_DL_LOSS_T"],
+                   int(table["NAV_DLL_ACT"]), int(table["COM_LOW_BAT_ACT"]),
+                   int(table["GF_ACTION"]))
+
+
+@dataclass(frozen=True)
+class Action:
+    """What the commander does: switch to `nav` (None: stay), put `failsafe` in force, send
+    `texts` ((MAV_SEVERITY, text) pairs) and, when not None, set the link state."""
+
+    failsafe: Failsafe
+    nav: NavState | None = None
+    texts: tuple[tuple[int, str], ...] = ()
+    link_lost: bool | None = None
+    battery_warned: int | None = None
+    fence_warned: bool | None = None
+    terminate: bool = False       # flight termination: motors off (GF_ACTION 4)
+
+
+_DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
+
+
+def evaluate(i: Inputs, p: Params) -> Action | None:
+    """The first failsafe that acts now, or None. The commander applies the Action and calls
+    again (the Action changes the inputs) until None."""
+    return (_datalink(i, p) or _position(i) or _geofence(i, p) or _battery(i, p)
+            or _offboard(i, p))
+
+
+def _datalink(i: Inputs, p: Params) -> Action | None:
+    if i.gcs_seen is None:
+        return None
+    lost = i.t - i.gcs_seen > p.COM_DL_LOSS_T and i.gcs_silent_wall > GCS_BEAT_GRACE
+    if lost == i.link_lost:
+        return None
+    if not lost:
+        return Action(i.active, texts=((INFO, "Data link regained"),), link_lost=False)
+    lost_text = (CRITICAL, "Data link lost")
+    if p.NAV_DLL_ACT not in _DLL_NAV or not i.armed or i.landed:
+        return Action(i.active, texts=(lost_text,), link_lost=True)
+    nav = _DLL_NAV[p.NAV_DLL_ACT]
+    return Action(Failsafe.DATALINK, nav,
+                  (lost_text, (CRITICAL, f"Failsafe: data link lost, {nav.name}")), True)
+
+
+def _offboard(i: Inputs, p: Params) -> Action | None:
+    if not i.armed:
+        return None
+    if i.nav is NavState.OFFBOARD and not i.t - i.offboard_last <= p.COM_OF_LOSS_T:
+        return Action(Failsafe.OFFBOARD_HOLD, NavState.AUTO_LOITER, (
+            (CRITICAL, f"Failsafe: no offboard setpoint for {p.COM_OF_LOSS_T:g} s, holding"),))
+    if i.active is Failsafe.OFFBOARD_HOLD:
+        if i.offboard_last > i.active_since:
+            return Action(Failsafe.NONE, NavState.OFFBOARD,
+                          ((INFO, "Offboard setpoints back: offboard"),))
+        if i.t - i.active_since >= p.COM_OBL_HOLD_T:
+            return Action(Failsafe.OFFBOARD_LAND, NavState.AUTO_LAND,
+                          ((CRITICAL, "Failsafe: offboard still lost, landing"),))
+    return None
+
+
+LOW, CRITICAL_LEVEL, EMERGENCY_LEVEL = 2, 3, 4       # MAV_BATTERY_CHARGE_STATE
+EMERGENCY = 0                                         # MAV_SEVERITY_EMERGENCY
+# COM_LOW_BAT_ACT -> the mode at (critical, emergency); None: warn only
+_BAT_NAV = {0: (None, None), 1: (NavState.AUTO_RTL, NavState.AUTO_RTL),
+            2: (NavState.AUTO_LAND, NavState.AUTO_LAND),
+            3: (NavState.AUTO_RTL, NavState.AUTO_LAND)}
+_ADVICE = {CRITICAL_LEVEL: "Critical battery level!, landing advised",
+           EMERGENCY_LEVEL: "Dangerous battery level!, please land!"}
+_NAME = {CRITICAL_LEVEL: "Critical battery level!", EMERGENCY_LEVEL: "Dangerous battery level!"}
+
+
+def _battery(i: Inputs, p: Params) -> Action | None:
+    """PX4's texts (commander's battery_failsafe): one per new level, while armed."""
+    if not i.armed or i.battery <= i.battery_warned:
+        return None
+    level = i.battery
+    if level == LOW:
+        return Action(i.active, texts=((CRITICAL, "Low battery level! Return advised"),),
+                      battery_warned=level)
+    nav = _BAT_NAV.get(p.COM_LOW_BAT_ACT, (None, None))[level == EMERGENCY_LEVEL]
+    busy = ((NavState.AUTO_RTL, NavState.AUTO_LAND) if nav is NavState.AUTO_RTL
+            else (NavState.AUTO_LAND,))
+    if nav is None or i.landed:
+        return Action(i.active, texts=((EMERGENCY if level == EMERGENCY_LEVEL else CRITICAL,
+                                        _ADVICE[level]),), battery_warned=level)
+    if i.nav in busy:
+        return Action(i.active, battery_warned=level)
+    what = "executing RTL" if nav is NavState.AUTO_RTL else "landing"
+    return Action(Failsafe.BATTERY, nav, ((EMERGENCY if nav is NavState.AUTO_LAND else CRITICAL,
+                                           f"{_NAME[level]}, {what}"),), battery_warned=level)
+
+
+def _position(i: Inputs) -> Action | None:
+    if i.gps_ok or not i.armed or i.landed or i.active is Failsafe.POSITION:
+        return None
+    return Action(Failsafe.POSITION, NavState.AUTO_LAND,
+                  ((CRITICAL, "Failsafe: position lost (no GPS), landing"),))
+
+
+_GF_NAV = {2: NavState.AUTO_LOITER, 3: NavState.AUTO_RTL, 5: NavState.AUTO_LAND}
+
+
+def _geofence(i: Inputs, p: Params) -> Action | None:
+    if i.fence is None:
+        return Action(i.active, fence_warned=False) if i.fence_warned else None
+    if i.fence_warned or not i.armed or i.landed:
+        return None
+    act = p.GF_ACTION
+    if act == 0:
+        return Action(i.active, fence_warned=True)
+    text = (CRITICAL, f"Geofence breached: {i.fence}")
+    if act == 4:
+        return Action(Failsafe.GEOFENCE, None, (text, (EMERGENCY, "Flight termination")),
+                      fence_warned=True, terminate=True)
+    nav = _GF_NAV.get(act)
+    if nav is None:                                   # 1 warning (and unknown values)
+        return Action(i.active, texts=(text,), fence_warned=True)
+    return Action(Failsafe.GEOFENCE, nav, (text,), fence_warned=True)

@@ -1,5 +1,5 @@
 """link.py: one datagram's bad bytes never cost the next datagram its frames, and garbage never
-steals a link's remote."""
+makes a peer."""
 import socket
 import time
 
@@ -19,7 +19,7 @@ def receive(conn, wall=1.0):
     got = []
     while time.monotonic() < end and not got:
         conn.wait(0.05)
-        got = conn.links[0].receive()
+        got = [m for m, _ in conn.links[0].receive()]
     return got
 
 
@@ -38,17 +38,17 @@ def test_a_truncated_frame_does_not_swallow_the_next_datagram():
     peer.close()
 
 
-def test_garbage_does_not_become_the_remote_but_a_valid_sender_does():
+def test_garbage_does_not_become_a_peer_but_a_valid_sender_does():
     conn, addr, peer = make()
     link = conn.links[0]
     peer.sendto(b"\xfd\x00garbage" * 10, addr)
     time.sleep(0.05)
     receive(conn, 0.2)
-    assert link.remote == ("127.0.0.1", 9)
+    assert link.destinations() == [("127.0.0.1", 9)]
     packer = mavlink.MAVLink(None, srcSystem=9, srcComponent=9)
     peer.sendto(packer.heartbeat_encode(6, 8, 0, 0, 0).pack(packer), addr)
     receive(conn)
-    assert link.remote == peer.getsockname()
+    assert link.destinations() == [peer.getsockname()]
     conn.close()
     peer.close()
 

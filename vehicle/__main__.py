@@ -107,6 +107,14 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-dir", type=Path, default=None,
                     help="write <date>_iN.log (events), .tlog (every MAVLink frame, simulated time) "
                          "and .npz (the onboard loop at the control rate) here (default: none)")
+    ap.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                    help="MAVLink 2 signing: the 32-byte key (raw, 64 hex characters or PX4's "
+                         "40-byte file); every frame is signed and unsigned ones are dropped "
+                         "(but HEARTBEAT, RADIO_STATUS). An empty FILE takes the first "
+                         "SETUP_SIGNING's key (default: no signing; a SETUP_SIGNING key is kept "
+                         "for this run only)")
+    ap.add_argument("--new-signing-key", type=Path, default=None, metavar="FILE",
+                    help="write a fresh random signing key to FILE (mode 0600) and exit")
     ap.add_argument("--verbose", "-v", action="store_true", help="debug logging")
     return ap
 
@@ -119,7 +127,7 @@ def options_from(args: argparse.Namespace) -> VehicleOptions:
         bind=args.bind, gcs_port=args.gcs_port, api_port=args.api_port,
         gcs_remote=args.gcs_remote, api_remote=args.api_remote if given else None,
         api_remote_off=given and args.api_remote is None, log_dir=args.log_dir, duration=args.duration,
-        params=dict(args.param))
+        params=dict(args.param), signing_key=args.signing_key)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,6 +135,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not 0 <= args.instance <= 200:
         ap.error(f"--instance {args.instance}: use 0..200 (sysid 1+N must fit in 1..255)")
+    if args.new_signing_key is not None:
+        from .signing import write_new_key
+        try:
+            write_new_key(args.new_signing_key)
+        except OSError as exc:
+            print(f"fosmc-sitl: --new-signing-key: {exc}", file=sys.stderr)
+            return 2
+        print(f"signing key written to {args.new_signing_key} (mode 0600); start with "
+              f"--signing-key {args.new_signing_key}")
+        return 0
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     try:

@@ -69,6 +69,7 @@ class VehicleOptions:
     log_dir: Path | None = None
     duration: float | None = None        # s of simulated time, then exit
     params: dict[str, float] = field(default_factory=dict)
+    signing_key: Path | None = None      # MAVLink 2 signing key file (vehicle/signing.py)
 
     @property
     def sysid(self) -> int:
@@ -126,6 +127,9 @@ class Vehicle:
         from .param_defs import build_table     # these two import the science (numba): after
         from .plant import Plant                # the first heartbeat is out
         opts = self.opts
+        from .signing import Signing            # first, so that boot heartbeats are signed
+        self.signing = Signing(self.conn, opts.signing_key, armed=lambda: self.plant.armed,
+                               now=lambda: self.clock.t)
         self.ltp = LocalTangentPlane(*opts.home)
         self.plant = Plant(alpha=opts.alpha, dt=opts.dt, controller=opts.controller,
                            surface=opts.surface)
@@ -147,6 +151,7 @@ class Vehicle:
         self.param_service = ParamService(self.conn, self.table)
         self.battery = Battery(self.table)
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, self)
+        self.conn.use_params(self.table, lambda: self.clock.t)   # peers' timeout, budgets
         for name, value in opts.params.items():
             if name not in self.table:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")
@@ -280,10 +285,13 @@ class Vehicle:
             f", more: {c.lag_histogram[-1]}"
         log.info("stopped at t=%.2f s sim; pacing: worst lead %.4f s, worst lag %.4f s, "
                  "%d of %d ticks released more than one control period off (by control "
-                 "periods %s; fell behind %d times); %d bad frames, %d handler errors",
+                 "periods %s; fell behind %d times); %d bad frames, %d refused by signing, "
+                 "%d handler errors",
                  c.t, c.worst_lead, c.worst_lag, c.off_by_more_than_dt, c.releases, hist,
                  c.fell_behind,
-                 sum(lk.rx_bad for lk in self.conn.links), self.conn.handler_errors)
+                 sum(lk.rx_bad for lk in self.conn.links), self.signing.refused,
+                 self.conn.handler_errors)
+        self.signing.close()
         self.conn.close()
         if self.tlog is not None:
             self.tlog.close()

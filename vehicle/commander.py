@@ -157,6 +157,7 @@ class Commander:
                 (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, self._cmd_set_mission_current)):
             commands.register(cmd_id, handler)
         self._sysid = commands.conn.sysid
+        self._commands_conn = commands.conn
         self._gcs_seen_at: float | None = None
         self._gcs_seen_wall = 0.0
         self.link_lost = False
@@ -632,7 +633,7 @@ class Commander:
         return self.request_mode(nav)
 
     def _on_set_mode(self, msg, link) -> None:
-        if msg.target_system not in (0, self._sysid):
+        if not self._commands_conn.is_for_us(msg):
             return
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self._report(mavlink.MAV_SEVERITY_WARNING, "SET_MODE: only PX4 custom modes")

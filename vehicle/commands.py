@@ -3,7 +3,10 @@
 Other modules register a handler per MAV_CMD id; a handler gets a decoded `Command` and returns
 a `Result` (MAV_RESULT plus an optional reason, which goes out as a STATUSTEXT just before the
 ACK, as PX4 does). Commands nobody registered are answered UNSUPPORTED, commands with an
-infinite parameter DENIED (NaN is MAVLink's "not set"); a handler that raises is answered FAILED. Commands addressed to another system or component get no answer at all.
+infinite parameter DENIED (NaN is MAVLink's "not set"); a handler that raises is answered FAILED.
+Commands addressed to another system or component get no answer at all, and so do broadcast
+commands (target_system 0) other than the two PX4 takes that way (link.is_for_us). The ACK and
+everything a handler sends go to the peer that asked (link.Connection.send).
 """
 from __future__ import annotations
 
@@ -86,19 +89,15 @@ class CommandService:
             raise ValueError(f"MAV_CMD {cmd_id} has two handlers")
         self._handlers[cmd_id] = handler
 
-    def _for_us(self, msg) -> bool:
-        return (msg.target_system in (0, self.conn.sysid)
-                and msg.target_component in (0, self.conn.compid))
-
     def _on_long(self, msg, link: Link) -> None:
-        if not self._for_us(msg):
+        if not self.conn.is_for_us(msg):
             return
         self._run(Command(msg.command, msg.param1, msg.param2, msg.param3, msg.param4,
                           msg.param5, msg.param6, msg.param7, None,
                           (msg.get_srcSystem(), msg.get_srcComponent()), link))
 
     def _on_int(self, msg, link: Link) -> None:
-        if not self._for_us(msg):
+        if not self.conn.is_for_us(msg):
             return
         if msg.frame in _INT_IS_LATLON_FRAMES:
             # INT32_MAX is the COMMAND_INT way of saying "not set" (NaN in COMMAND_LONG).

@@ -1,36 +1,99 @@
-"""The connection core: UDP links, MAVLink 2 framing and message dispatch.
+"""The connection core: UDP links, MAVLink 2 framing, peers, the bandwidth budget and dispatch.
 
 Like MAVSDK's connection layer, this is the only module that touches sockets. Microservices
-(commands, telemetry, params, offboard, commander) subscribe to message types and send through
-it; none of them knows about addresses.
+(commands, telemetry, params, offboard, commander, missions) subscribe to message types and send
+through it; none of them knows about addresses.
 
 PX4 SITL's ports: the GCS link is bound to 18570+N and sends to 14550, the API (offboard) link
-is bound to 14580+N and sends to 14540+N. Each link answers whoever last sent to it, and until
-then sends to its default remote, which can be switched off (remote None).
+is bound to 14580+N and sends to 14540+N.
 
-Outgoing messages are packed by pymavlink with each link's own sequence number (as PX4 keeps
-one per channel, so a client's loss count stays 0) and queued; `flush()` sends each link's
-queue as a few datagrams of whole MAVLink frames (as PX4 does), which keeps system calls per
-simulated tick constant. Received bytes go through a per-link pymavlink parser in robust mode: bad CRCs,
-truncated frames and garbage are counted and dropped, never raised.
+Who the link talks to (PX4 locks its UDP partner to the first sender; we serve a GCS and a
+script on one link, so we keep a small set instead):
+
+- A *peer* is a source address that sent a CRC-checked frame of a message id we know (and, with
+  signing on, a validly signed one). pymavlink returns UNKNOWN_<id> for unknown ids without any
+  CRC check, so those are counted as bad and make nobody a peer. A peer is never displaced by
+  someone else speaking; it expires when it has been silent for COM_DL_LOSS_T simulated seconds
+  (and at least `WALL_HOLD` wall seconds, so that a client heartbeating at 1 Hz of wall time
+  stays a peer at any speedup). At most `MAX_PEERS` at once: a further address is still answered
+  (its replies go to it) but gets no streams until a peer expires.
+- Streams (`send(msg, link)` outside dispatch) go to every live peer, or to the link's default
+  remote while there is none (which can be switched off: remote None).
+- Replies go to the peer that asked: while a handler runs, `send(msg, link)` on the link being
+  served goes to the asker only, and `reply_route(link)` gives a `Route` a service can keep for
+  replies it sends later (mission retries, timeouts).
+
+The budget (PX4's MAV_x_RATE): each link may send `budget` bytes per simulated second.
+Telemetry scales its streams to `STREAM_SHARE` of it (see Telemetry); what input causes (every
+frame sent while a handler runs, or to a Route) is paid from a credit refilled at the budget and
+is dropped, counted, when the credit is spent; long replies (a PARAM_REQUEST_LIST) are queued
+with `send_paced` and drained as the credit allows. A spoofed request can so never make the link
+send more than its budget.
+
+Outgoing messages are packed by pymavlink with each link's own sequence number (as PX4 keeps one
+per channel, so a client's loss count stays 0) and queued per destination; `flush()` sends each
+queue as a few datagrams of whole MAVLink frames (as PX4 does). Received bytes go through a
+per-link pymavlink parser in robust mode: bad CRCs, truncated frames and garbage are counted and
+dropped, never raised. MAVLink 2 signing (vehicle/signing.py) plugs into the same parser.
 """
 from __future__ import annotations
 
 import errno
+import hashlib
 import logging
 import select
 import socket
-from collections import defaultdict
+import time
+from collections import OrderedDict, defaultdict, deque
 from dataclasses import dataclass
 from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["Link", "Connection", "LinkConfig", "mavlink"]
+__all__ = ["Link", "Connection", "LinkConfig", "Route", "mavlink", "is_for_us",
+           "BROADCAST_COMMANDS", "MAX_PEERS"]
 
 log = logging.getLogger("vehicle.link")
 
 _MAX_DATAGRAM = 1400   # bytes of whole frames per datagram: below any Ethernet MTU
+MAX_PEERS = 8          # live peers per link
+WALL_HOLD = 3.0        # s of wall time a silent peer is kept at least (MAVSDK/QGC heartbeat 1 Hz)
+DEFAULT_BUDGET = 100_000.0   # bytes per simulated second per link (MAV_0_RATE, MAV_1_RATE)
+STREAM_SHARE = 0.7     # of the budget planned for streams; the rest pays for replies
+_BURST = 0.2           # s of budget the reply credit may save up
+_PACED_MAX = 4 * MAX_PEERS   # addresses with a queued long reply at once
+
+# PX4's evaluate_target_ok: the only commands taken when sent to every system (target 0).
+BROADCAST_COMMANDS = frozenset({mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION})
+# Messages that only read may be broadcast (target_system 0); everything that changes the
+# vehicle (PARAM_SET, SET_MODE, setpoints, mission uploads, SETUP_SIGNING) must name us.
+_BROADCAST_READS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "MISSION_REQUEST_LIST",
+                              "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "PING",
+                              "TIMESYNC"})
+
+
+def is_for_us(msg, sysid: int, compid: int) -> bool:
+    """The one rule for "is this message for this vehicle?".
+
+    A message without a target is for everyone. Otherwise target_system must be `sysid`, or 0
+    (broadcast) for messages that only read and for the commands PX4 takes broadcast
+    (`BROADCAST_COMMANDS`); target_component must be 0 or `compid` when the message has one.
+    """
+    target = getattr(msg, "target_system", None)
+    if target is None:
+        return True
+    if target == 0:
+        kind = msg.get_type()
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.command not in BROADCAST_COMMANDS:
+                return False
+        elif kind not in _BROADCAST_READS:
+            return False
+    elif target != sysid:
+        return False
+    comp = getattr(msg, "target_component", 0)
+    return comp in (0, compid)
 
 
 @dataclass(frozen=True)
@@ -42,10 +105,48 @@ class LinkConfig:
     remote: tuple[str, int] | None
 
 
-class Link:
-    """One bound UDP socket with its own parser and queue."""
+@dataclass(frozen=True)
+class Route:
+    """One peer of one link: where a reply goes."""
 
-    def __init__(self, config: LinkConfig, sysid: int = 1, compid: int = 1):
+    link: "Link"
+    addr: tuple[str, int]
+
+
+class _Parser(mavlink.MAVLink):
+    """pymavlink's parser with the signature checked before the stream timestamp is stored.
+
+    pymavlink's check_signature records a frame's timestamp for its (link id, sysid, compid)
+    stream before it compares the signature, so one frame signed with a wrong key and a far
+    future timestamp would lock the real sender out. Here a refused frame changes nothing.
+    """
+
+    refused_key = 0       # signed with another key
+    refused_replay = 0    # a timestamp not newer than the stream's, or a new stream too old
+
+    def check_signature(self, msgbuf, srcSystem, srcComponent) -> bool:
+        s = self.signing
+        h = hashlib.sha256(s.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != msgbuf[-6:]:
+            self.refused_key += 1
+            return False
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        key = (msgbuf[-13], srcSystem, srcComponent)
+        last = s.stream_timestamps.get(key)
+        if (timestamp <= last) if last is not None else (timestamp + 6_000_000 < s.timestamp):
+            self.refused_replay += 1     # replayed, or a new stream over a minute behind us
+            return False
+        s.stream_timestamps[key] = timestamp
+        s.timestamp = max(s.timestamp, timestamp)
+        return True
+
+
+class Link:
+    """One bound UDP socket with its own parser, peers, budget and queues."""
+
+    def __init__(self, config: LinkConfig, sysid: int = 1, compid: int = 1, link_id: int = 0):
         self.name = config.name
         self.packer = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -59,21 +160,68 @@ class Link:
                           f"{config.bind[1]} ({exc.strerror}); is another instance running? "
                           "Use --instance N or the port options") from None
         self.sock.setblocking(False)
-        self.remote = config.remote
-        self.heard_from = False
-        self.parser = mavlink.MAVLink(None)
+        self.remote = config.remote          # the default remote, used while no peer is live
+        self.link_id = link_id
+        self.parser = _Parser(None)
         self.parser.robust_parsing = True
-        self._queue: list[bytes] = []
+        self.parser.signing = self.packer.signing   # one signing state: keys, our timestamp
+        self.peers: OrderedDict[tuple[str, int], tuple[float, float]] = OrderedDict()
+        self.budget = DEFAULT_BUDGET
+        self.credit = DEFAULT_BUDGET * _BURST
+        self._credit_at: float | None = None
+        self._queues: dict[tuple[str, int], list[bytes]] = {}
         self._queued = 0
+        self._paced: OrderedDict[tuple[str, int], deque] = OrderedDict()
         self.rx_messages = 0
         self.rx_bad = 0
+        self.rx_unsigned = 0       # unsigned frames let in by the allow-list (no peer)
         self.tx_bytes = 0
         self.tx_errors = 0
+        self.tx_over_budget = 0    # reply frames dropped because the credit was spent
+        self.peers_refused = 0     # frames from an address that found MAX_PEERS peers live
 
-    def receive(self, max_datagrams: int = 256) -> list:
-        """The messages waiting on the socket, from at most `max_datagrams` datagrams (a flood
-        is served over several ticks instead of stalling one); garbage is counted, never raised."""
+    # -- peers ---------------------------------------------------------------------------------
+    @property
+    def signing_on(self) -> bool:
+        return self.packer.signing.secret_key is not None
+
+    @property
+    def rx_refused(self) -> int:
+        """Frames refused by signing: unsigned, another key, replayed or too old."""
+        return self.parser.signing.reject_count
+
+    def _heard(self, addr, now: float, wall: float, loss: float) -> None:
+        if addr in self.peers:
+            self.peers[addr] = (now, wall)
+            return
+        self.expire(now, wall, loss)
+        if len(self.peers) >= MAX_PEERS:
+            self.peers_refused += 1
+            return
+        self.peers[addr] = (now, wall)
+        log.info("%s link: new peer %s:%d (%d live)", self.name, addr[0], addr[1], len(self.peers))
+
+    def expire(self, now: float, wall: float, loss: float) -> None:
+        """Forget peers silent for `loss` simulated seconds and WALL_HOLD wall seconds."""
+        for addr, (t, w) in list(self.peers.items()):
+            if now - t > loss and wall - w > WALL_HOLD:
+                del self.peers[addr]
+                log.info("%s link: peer %s:%d silent for %.1f s, dropped", self.name, addr[0],
+                         addr[1], now - t)
+
+    def destinations(self) -> list[tuple[str, int]]:
+        """Where streams go: every live peer, or the default remote while there is none."""
+        if self.peers:
+            return list(self.peers)
+        return [] if self.remote is None else [self.remote]
+
+    # -- receiving -------------------------------------------------------------------------------
+    def receive(self, max_datagrams: int = 256, now: float = 0.0, loss: float = 10.0) -> list:
+        """(message, source address) for what waits on the socket, from at most `max_datagrams`
+        datagrams (a flood is served over several ticks instead of stalling one); garbage and
+        refused frames are counted, never raised. `now`: simulated s; `loss`: COM_DL_LOSS_T."""
         out = []
+        wall = time.monotonic()
         for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(65535)
@@ -90,18 +238,24 @@ class Link:
             except Exception:   # pymavlink raises on a few malformed inputs even when robust
                 self.rx_bad += 1
                 continue
-            good = 0
+            peer = False
             for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    self.rx_bad += 1
+                kind = m.get_type()
+                if kind == "BAD_DATA":
+                    if getattr(m, "reason", "") != "Invalid signature":
+                        self.rx_bad += 1        # refusals are counted by the parser
+                    continue
+                if kind.startswith("UNKNOWN_"):
+                    self.rx_bad += 1            # no CRC check is possible: never trusted
+                    continue
+                self.rx_messages += 1
+                if self.signing_on and not m._signed:
+                    self.rx_unsigned += 1       # the allow-list (HEARTBEAT, RADIO_STATUS)
                 else:
-                    good += 1
-                    out.append(m)
-            self.rx_messages += good
-            if good:
-                # Answer whoever sent the last valid MAVLink: garbage must not steal the link.
-                self.remote = addr
-                self.heard_from = True
+                    peer = True
+                out.append((m, addr))
+            if peer:
+                self._heard(addr, now, wall, loss)
         return out
 
     def _reset_parser(self) -> None:
@@ -114,37 +268,81 @@ class Link:
             p.expected_length = mavlink.HEADER_LEN_V1 + 2
             p.have_prefix_error = False
 
+    # -- sending ---------------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
-        """`msg` framed with this link's next sequence number. A message already packed for
-        another link keeps its payload: pymavlink only redoes the header and CRC."""
+        """`msg` framed with this link's next sequence number (and signed when signing is on).
+        A message already packed for another link keeps its payload: pymavlink only redoes the
+        header, CRC and signature."""
         p = self.packer
         frame = msg.pack(p) if msg._payload is None else msg._pack(p, msg.crc_extra, msg._payload)
         p.seq = (p.seq + 1) % 256
         return frame
 
-    def queue(self, frame: bytes) -> None:
-        if self.remote is None:
-            return
-        self._queue.append(frame)
-        self._queued += len(frame)
+    def refill(self, now: float) -> None:
+        """Add the budget earned since the last call (`now`: simulated s) to the reply credit."""
+        if self._credit_at is not None and now > self._credit_at:
+            self.credit = min(self.budget * _BURST,
+                              self.credit + self.budget * (now - self._credit_at))
+        self._credit_at = now
+
+    def queue(self, frame: bytes, addrs, paid: bool = False) -> bool:
+        """Queue `frame` for each address. A `paid` frame (caused by input) needs the credit:
+        without it the frame is dropped and counted. Returns whether it was queued."""
+        cost = len(frame) * len(addrs)
+        if not cost:
+            return False
+        if paid and self.credit < cost:
+            self.tx_over_budget += 1
+            return False
+        # Streams are planned within the budget and never dropped here, but they use it up.
+        self.credit = max(self.credit - cost, -self.budget * _BURST)
+        for addr in addrs:
+            self._queues.setdefault(addr, []).append(frame)
+        self._queued += cost
         if self._queued >= _MAX_DATAGRAM:
             self.flush()
+        return True
+
+    def queue_paced(self, msgs, addr) -> None:
+        """Queue a long reply for `addr`, drained as the credit allows; a new one from the same
+        address replaces the old (a client retrying its PARAM_REQUEST_LIST)."""
+        self._paced.pop(addr, None)
+        while len(self._paced) >= _PACED_MAX:
+            self._paced.popitem(last=False)     # the oldest asker loses its queued rest
+            self.tx_over_budget += 1
+        self._paced[addr] = deque(msgs)
+
+    def _drain_paced(self) -> None:
+        while self._paced and self.credit > 0:
+            addr, pending = next(iter(self._paced.items()))
+            frame = self.pack(pending.popleft())
+            self.credit -= len(frame)
+            self._queues.setdefault(addr, []).append(frame)
+            self._queued += len(frame)
+            self._paced.move_to_end(addr)         # round robin between askers
+            if not pending:
+                del self._paced[addr]
 
     def flush(self) -> None:
-        if not self._queue or self.remote is None:
-            self._queue.clear()
-            self._queued = 0
-            return
-        data = b"".join(self._queue)
-        self._queue.clear()
-        self._queued = 0
+        self._drain_paced()
+        queues, self._queues, self._queued = self._queues, {}, 0
+        for addr, frames in queues.items():
+            start, size = 0, 0
+            for i, f in enumerate(frames):
+                if size + len(f) > _MAX_DATAGRAM and i > start:
+                    self._send(b"".join(frames[start:i]), addr)
+                    start, size = i, 0
+                size += len(f)
+            self._send(b"".join(frames[start:]), addr)
+
+    def _send(self, data: bytes, addr) -> None:
         try:
-            self.tx_bytes += self.sock.sendto(data, self.remote)
+            self.tx_bytes += self.sock.sendto(data, addr)
         except OSError as exc:
             # Nobody listening (ECONNREFUSED) or a full buffer: drop, as a radio would.
             self.tx_errors += 1
             if exc.errno not in (errno.ECONNREFUSED, errno.EAGAIN, errno.ENOBUFS):
-                log.debug("%s link send to %s failed: %s", self.name, self.remote, exc)
+                log.debug("%s link send to %s failed: %s", self.name, addr, exc)
 
     def close(self) -> None:
         self.sock.close()
@@ -162,8 +360,8 @@ class Connection:
         self.packer = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.links: list[Link] = []
         try:
-            for cfg in links:
-                self.links.append(Link(cfg, sysid, compid))
+            for i, cfg in enumerate(links):
+                self.links.append(Link(cfg, sysid, compid, link_id=i))
         except OSError:
             self.close()
             raise
@@ -171,35 +369,84 @@ class Connection:
         self.tap: Callable[[bytes], None] | None = None   # sees every frame sent and received
         self._handlers: dict[str, list[Handler]] = defaultdict(list)
         self.handler_errors = 0
+        self.serving: Route | None = None   # the peer whose message is being dispatched
+        self.now: Callable[[], float] = time.monotonic     # simulated s (the vehicle sets it)
+        self.loss_timeout: Callable[[], float] = lambda: 10.0   # COM_DL_LOSS_T
+        self.on_flush: Callable[[], None] | None = None    # signing keeps its clock here
+        self.on_poll: Callable[[], None] | None = None     # signing reports refusals here
+
+    def use_params(self, table, now: Callable[[], float]) -> None:
+        """Read COM_DL_LOSS_T and the budgets MAV_<i>_RATE (bytes per simulated s) from `table`
+        (a params.ParamTable) and simulated time from `now`."""
+        self.now = now
+        self.loss_timeout = lambda: table["COM_DL_LOSS_T"]
+        self._budgets = [(lk, f"MAV_{i}_RATE") for i, lk in enumerate(self.links)
+                         if f"MAV_{i}_RATE" in table]
+        self._table = table
+        self._apply_budgets()
+
+    def _apply_budgets(self) -> None:
+        for lk, name in getattr(self, "_budgets", ()):
+            lk.budget = float(self._table[name])
 
     # -- subscriptions ---------------------------------------------------------------------
     def subscribe(self, msg_type: str, handler: Handler) -> None:
         """Call handler(msg, link) for every received message of this type (e.g. 'COMMAND_LONG')."""
         self._handlers[msg_type].append(handler)
 
-    def is_for_us(self, msg, allow_broadcast: bool = True) -> bool:
-        """True when a targeted message names this system (0 = broadcast, if allowed)."""
-        target = getattr(msg, "target_system", None)
-        if target is None:
-            return True
-        return target == self.sysid or (allow_broadcast and target == 0)
+    def is_for_us(self, msg) -> bool:
+        """True when `msg` is addressed to this vehicle (see `is_for_us`, the one rule)."""
+        return is_for_us(msg, self.sysid, self.compid)
+
+    def reply_route(self, link: Link | None = None) -> Route | Link | None:
+        """Where a later reply to the message being dispatched must go: the asker, if there is
+        one on `link` (or on any link when None); else `link` itself (all its peers)."""
+        s = self.serving
+        if s is not None and (link is None or s.link is link):
+            return s
+        return link
 
     # -- sending -----------------------------------------------------------------------------
-    def send(self, msg, link: Link | None = None) -> None:
-        """Queue `msg` (a pymavlink message object, e.g. from packer.xxx_encode) on `link`, or
-        on every link that has a remote."""
+    def send(self, msg, to: Link | Route | None = None) -> None:
+        """Queue `msg` (a pymavlink message object, e.g. from packer.xxx_encode).
+
+        to: a Route (that peer), a Link (the asker while its message is dispatched, otherwise
+        every live peer of the link) or None (every link, every live peer). Whatever is sent
+        while a handler runs, or to a Route, is paid from the link's reply credit.
+        """
         fresh = msg._payload is None      # not sent on any link yet: the log sees it once
         first = None
-        for lk in (self.links if link is None else (link,)):
-            if lk.remote is None:
+        serving = self.serving
+        paid = serving is not None or isinstance(to, Route)
+        if isinstance(to, Route):
+            targets = ((to.link, (to.addr,)),)
+        else:
+            targets = []
+            for lk in (self.links if to is None else (to,)):
+                if serving is not None and serving.link is lk and to is lk:
+                    targets.append((lk, (serving.addr,)))
+                else:
+                    targets.append((lk, lk.destinations()))
+        for lk, addrs in targets:
+            if not addrs:
                 continue
             frame = lk.pack(msg)
             first = first or frame
-            lk.queue(frame)
+            if not lk.queue(frame, addrs, paid):
+                lk.packer.seq = (lk.packer.seq - 1) % 256   # dropped: no gap in the numbering
         if self.tap is not None and fresh:
             self.tap(first if first is not None else msg.pack(self.packer))
 
-    def statustext(self, severity: int, text: str, link: Link | None = None) -> None:
+    def send_paced(self, msgs: list, to: Link | Route) -> None:
+        """Queue a long reply (many messages) to one peer, sent as the link's budget allows."""
+        route = to if isinstance(to, Route) else self.reply_route(to)
+        if isinstance(route, Route):
+            route.link.queue_paced(msgs, route.addr)
+        else:
+            for addr in route.destinations():
+                route.queue_paced(msgs, addr)
+
+    def statustext(self, severity: int, text: str, link: Link | Route | None = None) -> None:
         """A STATUSTEXT (PX4 style: at most 50 characters per message, longer text chunked)."""
         data = text.encode("ascii", "replace")
         if len(data) <= 50:
@@ -211,7 +458,11 @@ class Connection:
                                                     self._text_id, seq), link)
 
     def flush(self) -> None:
+        if self.on_flush is not None:
+            self.on_flush()
+        now = self.now()
         for lk in self.links:
+            lk.refill(now)
             lk.flush()
 
     # -- receiving ---------------------------------------------------------------------------
@@ -233,21 +484,39 @@ class Connection:
             return 0
         if not readable:
             return 0
+        now, loss = self.now(), self.loss_timeout()
+        self._apply_budgets()
         for lk in self.links:
             if lk.sock not in readable:
                 continue
-            for msg in lk.receive():
+            lk.refill(now)
+            for msg, addr in lk.receive(now=now, loss=loss):
                 n += 1
                 if self.tap is not None:
                     self.tap(bytes(msg.get_msgbuf()))
-                for handler in self._handlers.get(msg.get_type(), ()):
-                    try:
-                        handler(msg, lk)
-                    except Exception:
-                        # A malformed but CRC-valid message must never stop the vehicle.
-                        self.handler_errors += 1
-                        log.exception("handler for %s failed", msg.get_type())
+                handlers = self._handlers.get(msg.get_type())
+                if not handlers:
+                    continue
+                self.serving = Route(lk, addr)
+                try:
+                    for handler in handlers:
+                        try:
+                            handler(msg, lk)
+                        except Exception:
+                            # A malformed but CRC-valid message must never stop the vehicle.
+                            self.handler_errors += 1
+                            log.exception("handler for %s failed", msg.get_type())
+                finally:
+                    self.serving = None
+        if self.on_poll is not None:
+            self.on_poll()
         return n
+
+    def expire_peers(self) -> None:
+        """Forget silent peers on every link (telemetry calls this before it plans streams)."""
+        now, loss, wall = self.now(), self.loss_timeout(), time.monotonic()
+        for lk in self.links:
+            lk.expire(now, wall, loss)
 
     def close(self) -> None:
         for lk in self.links:

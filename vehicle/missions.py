@@ -198,7 +198,7 @@ class MissionService:
 
     # -- helpers -------------------------------------------------------------------------------
     def _for_us(self, m) -> bool:
-        return m.target_system == self.conn.sysid and m.target_component in (0, self.conn.compid)
+        return self.conn.is_for_us(m)
 
     def _ack(self, m, link: Link, result: int, mission_type: int,
              reason: str | None = None) -> None:
@@ -213,6 +213,9 @@ class MissionService:
         self.conn.send(self.conn.packer.mission_request_int_encode(
             *self._rx_peer, seq, MISSION), self._rx_link)
         self._rx_deadline = self.wall() + self.item_timeout
+
+    def _from_uploader(self, link: Link) -> bool:
+        return self.conn.reply_route(link) == self._rx_link
 
     def _end_upload(self) -> None:
         self._rx, self._rx_link = None, None
@@ -256,14 +259,15 @@ class MissionService:
             self._store([])
             self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
             return
-        self._rx, self._rx_count, self._rx_link = [], m.count, link
+        # Retries and the timeout go later to the peer that started the upload.
+        self._rx, self._rx_count, self._rx_link = [], m.count, self.conn.reply_route(link)
         self._rx_peer = (m.get_srcSystem(), m.get_srcComponent())
         self._rx_tries = 0
         self._request()
 
     def _on_item_legacy(self, m, link: Link) -> None:
         # We ask with MISSION_REQUEST_INT; a float item is refused rather than guessed at.
-        if self._for_us(m) and self._rx is not None:
+        if self._for_us(m) and self._rx is not None and self._from_uploader(link):
             self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, MISSION)
             self._end_upload()
 
@@ -272,6 +276,8 @@ class MissionService:
             return
         if self._rx is None:
             return  # late retransmission after the transfer ended
+        if not self._from_uploader(link):
+            return  # another peer's item must not break this upload
         expected = len(self._rx)
         if m.seq == expected - 1:
             return  # the item we already have, sent again

@@ -54,6 +54,12 @@ def build_table(plant) -> ParamTable:
                 "hold after offboard loss before landing (simulated time)", "s"))
     t.add(Param("COM_DL_LOSS_T", 10.0, 1.0, 300.0,
                 "ground station heartbeat loss timeout (simulated time)", "s"))
+    for i, link in enumerate(("GCS", "API")):
+        # PX4's MAV_x_RATE (bytes/s; SITL starts its links at 4 MB/s). Here per simulated
+        # second, and small enough that the link cannot be made an amplifier (vehicle/link.py).
+        t.add(Param(f"MAV_{i}_RATE", 100_000, 2_000, 10_000_000,
+                    f"{link} link budget (simulated time): streams are slowed to fit 70% of it, "
+                    "replies to requests get the rest", "B/s", type=INT32))
     t.add(Param("NAV_DLL_ACT", 0, 0, 3,
                 "action on data link loss when flying: 0 none, 1 hold, 2 return, 3 land",
                 type=INT32))

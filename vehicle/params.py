@@ -129,15 +129,12 @@ class ParamService:
         return self.conn.packer.param_value_encode(p.name.encode(), encode_value(p), p.type,
                                                    len(self.table), index)
 
-    def _for_us(self, msg) -> bool:
-        return msg.target_system in (0, self.conn.sysid) and msg.target_component in (
-            0, self.conn.compid)
-
     def _on_list(self, msg, link: Link) -> None:
-        if not self._for_us(msg):
+        if not self.conn.is_for_us(msg):
             return
-        for i in range(len(self.table)):
-            self.conn.send(self._value_msg(i), link)
+        # Paced within the link's budget: a 14-byte request, perhaps from a spoofed source,
+        # must not buy kilobytes at once.
+        self.conn.send_paced([self._value_msg(i) for i in range(len(self.table))], link)
 
     @staticmethod
     def _name(msg) -> str:
@@ -147,7 +144,7 @@ class ParamService:
         return pid.split("\x00", 1)[0]
 
     def _on_read(self, msg, link: Link) -> None:
-        if not self._for_us(msg):
+        if not self.conn.is_for_us(msg):
             return
         if msg.param_index >= 0:
             if msg.param_index >= len(self.table):
@@ -163,7 +160,7 @@ class ParamService:
         self.conn.send(self._value_msg(self.table.index(name)), link)
 
     def _on_set(self, msg, link: Link) -> None:
-        if not self._for_us(msg):
+        if not self.conn.is_for_us(msg):
             return
         name = self._name(msg)
         if name not in self.table:

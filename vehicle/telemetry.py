@@ -11,6 +11,11 @@ answered with simulated time in nanoseconds; PING requests are echoed to their s
 Streams are checked once per tick, so the highest achievable rate is one message per tick
 (100 Hz with 10 ms ticks, the longest the loop uses); a schedule that accumulates its period
 keeps the average rate exact for any rate below that.
+
+Each link has a budget in bytes per simulated second (MAV_0_RATE, MAV_1_RATE; PX4's MAV_x_RATE).
+When the requested streams, sent to every live peer of the link, would need more than
+link.STREAM_SHARE of it, every stream but HEARTBEAT is slowed by one factor (as PX4's
+update_rate_mult); SET_MESSAGE_INTERVAL and GET_MESSAGE_INTERVAL answer the interval in force.
 """
 from __future__ import annotations
 
@@ -21,8 +26,8 @@ from typing import Callable
 
 from . import frames
 from .clock import SimClock
-from .commands import Command, CommandService, accepted, denied, unsupported
-from .link import Connection, Link, mavlink
+from .commands import Command, CommandService, Result, accepted, denied, unsupported
+from .link import STREAM_SHARE, Connection, Link, mavlink
 from .state import VehicleState
 
 __all__ = ["Telemetry", "DEFAULT_RATES", "CAPABILITIES"]
@@ -75,6 +80,7 @@ _PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 _TM_POS_YAW = 64 | 128 | 256 | 512 | 2048 | 8 | 16 | 32
 _TM_POS_VEL_YAW = 64 | 128 | 256 | 512 | 2048
 
+MAX_PLANNED_HZ = 100.0   # one message per 10 ms tick: the most a stream gets at any tick length
 PX4_COMPAT = (1, 15, 0)    # the PX4 release whose MAVLink behaviour is followed (REFERENCE §4)
 
 
@@ -96,9 +102,11 @@ class _Slot:
     stream: _Stream
     period: float = 0.0       # s of sim time; 0 = disabled
     next_due: float = 0.0
+    in_force: float = 0.0     # the period after the link's budget scaling
 
     def set_rate(self, hz: float, now: float) -> None:
         self.period = min(1.0 / hz, self.stream.longest) if hz > 0 else 0.0
+        self.in_force = self.period
         self.next_due = now
 
 
@@ -135,6 +143,7 @@ class Telemetry:
             next(s for s in self.streams if s.name == "HEARTBEAT").longest = clock.speedup
         self._by_id = {s.msg_id: s for s in self.streams}
         self._slots = {}
+        self._plans = {}      # link -> (what the plan was made for, the factor)
         for link in conn.links:
             slots = {s.msg_id: _Slot(s) for s in self.streams}
             for slot in slots.values():
@@ -159,9 +168,12 @@ class Telemetry:
         message due on both links is built once."""
         now = self.clock.t + 1e-9
         built = {}
+        self.conn.expire_peers()
         for link, slots in self._slots.items():
-            if link.remote is None:
+            n_dest = len(link.destinations())
+            if not n_dest:
                 continue
+            self._plan(link, n_dest)
             for slot in slots.values():
                 if slot.period == 0.0 or now < slot.next_due:
                     continue
@@ -177,13 +189,46 @@ class Telemetry:
                         slot.next_due += slot.period
                         continue
                 self.conn.send(msg, link)
-                slot.next_due += slot.period
-                if slot.next_due < now - slot.period:   # after a rate change or a stall
-                    slot.next_due = now + slot.period
+                slot.next_due += slot.in_force
+                if slot.next_due < now - slot.in_force:   # after a rate change or a stall
+                    slot.next_due = now + slot.in_force
+
+    def _plan(self, link: Link, n_dest: int) -> float:
+        """Scale the link's streams into its budget; returns the factor (1: as requested)."""
+        slots = self._slots[link]
+        key = (n_dest, link.budget, link.signing_on, tuple(sl.period for sl in slots.values()))
+        plan = self._plans.get(link)
+        if plan is not None and plan[0] == key:
+            return plan[1]
+        extra = 12 + 2 + (13 if link.signing_on else 0)     # header, CRC, signature
+        fixed = wanted = 0.0
+        for sl in slots.values():
+            if sl.period == 0.0:
+                continue
+            size = mavlink.mavlink_map[sl.stream.msg_id].unpacker.size + extra
+            # No stream goes out more than once per tick (at least 100 Hz): plan no more.
+            rate = n_dest * size / max(sl.period, 1.0 / MAX_PLANNED_HZ)
+            if sl.stream.name == "HEARTBEAT":
+                fixed += rate
+            else:
+                wanted += rate
+        room = max(STREAM_SHARE * link.budget - fixed, 0.0)
+        factor = 1.0 if wanted <= room else max(room / wanted, 1e-6)
+        for sl in slots.values():
+            scale = 1.0 if sl.stream.name == "HEARTBEAT" else factor
+            sl.in_force = max(sl.period, 1.0 / MAX_PLANNED_HZ) / scale if sl.period else 0.0
+        if factor < 1.0 and (plan is None or plan[1] >= 1.0):
+            log.warning("%s link: streams need %.0f B/s for %d peer(s), over %.0f%% of its "
+                        "budget %.0f B/s: slowed to %.0f%%", link.name, wanted + fixed, n_dest,
+                        100 * STREAM_SHARE, link.budget, 100 * factor)
+        self._plans[link] = (key, factor)
+        return factor
 
     def interval_us(self, msg_id: int, link: Link) -> int:
+        """The interval in force for `msg_id` on `link` (after budget scaling), -1 if off."""
+        self._plan(link, max(1, len(link.destinations())))
         slot = self._slots[link][msg_id]
-        return -1 if slot.period == 0.0 else round(slot.period * 1e6)
+        return -1 if slot.period == 0.0 else round(slot.in_force * 1e6)
 
     # -- commands ----------------------------------------------------------------------------
     def _cmd_set_interval(self, cmd: Command):
@@ -201,7 +246,15 @@ class Telemetry:
             slot.set_rate(1e6 / max(interval, 1.0), self.clock.t)
         else:
             return denied(f"Message interval {interval:g} us invalid: use -1, 0 or > 0")
-        return accepted()
+        # Answer honestly: the interval in force, which the link's budget may have stretched.
+        link, msg_id = cmd.link, int(msg_id)
+        in_force = self.interval_us(msg_id, link)
+        reason = ""
+        if slot.period and in_force > round(slot.period * 1e6) + 1:
+            reason = (f"{slot.stream.name}: {in_force} us in force "
+                      f"({link.name} link budget {link.budget:.0f} B/s)")
+        return Result(mavlink.MAV_RESULT_ACCEPTED, reason, lambda: self.conn.send(
+            self.conn.packer.message_interval_encode(msg_id, in_force), link))
 
     def _cmd_get_interval(self, cmd: Command):
         msg_id = int(cmd.p1) if math.isfinite(cmd.p1) else -1

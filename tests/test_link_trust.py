@@ -1,0 +1,230 @@
+"""Issue 8 §2 as regression tests: the link answers its peers, not whoever spoke last.
+
+Each test runs an in-process vehicle at --speedup 10 on real loopback sockets and talks to its
+API link from several UDP source ports. The default remote is off, so a socket receives only
+what the vehicle chose to send to it.
+"""
+import math
+
+import pytest
+
+from conftest import LOITER
+from inproc import InProcVehicle, Peer, of_type
+from vehicle.commander import FORCE_MAGIC
+from vehicle.link import MAX_PEERS, mavlink
+
+
+@pytest.fixture
+def vehicle():
+    v = InProcVehicle()
+    yield v
+    v.stop()
+
+
+def peers(v):
+    return set(v.link.peers)
+
+
+def stranger_frames(stranger: Peer) -> dict:
+    """Frames a stranger might send: each parsed as valid MAVLink by the old link."""
+    hb = stranger.mav.heartbeat_encode(6, 8, 0, 0, 0)
+    v1 = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
+    mav1 = hb.pack(v1, force_mavlink1=True)
+    keyed = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
+    keyed.signing.secret_key, keyed.signing.sign_outgoing = bytes(range(32)), True
+    signed = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(keyed)
+    # msgid 60000 is in no dialect: pymavlink returns UNKNOWN_60000 without a CRC check.
+    unknown = bytes([0xFD, 1, 0, 0, 0, 77, 1]) + (60000).to_bytes(3, "little") + b"\x00\x00\x00"
+    return {"heartbeat": stranger.frame(hb), "mavlink1": mav1, "random key": signed,
+            "unknown id": unknown}
+
+
+def test_no_strangers_frame_takes_the_stream(vehicle):
+    client = Peer(vehicle)
+    client.heartbeat()
+    client.wait(lambda m: m.get_type() == "HEARTBEAT", what="first heartbeat")
+    stranger = Peer(vehicle, sysid=77)
+    for name, frame in stranger_frames(stranger).items():
+        stranger.send_raw(frame)
+        client.drain()
+        # the client keeps its stream: at least 3 more heartbeats (3 simulated seconds)
+        beats = 0
+        while beats < 3:
+            client.wait(lambda m: m.get_type() == "HEARTBEAT", what=f"heartbeat after {name}")
+            beats += 1
+    assert client.addr in peers(vehicle)
+    stranger.close()
+    client.close()
+
+
+def test_unknown_id_frame_with_zero_crc_makes_no_peer(vehicle):
+    stranger = Peer(vehicle, sysid=77)
+    bad0 = vehicle.link.rx_bad
+    for _ in range(20):
+        stranger.send_raw(stranger_frames(stranger)["unknown id"])
+    stranger.pump(1.0)
+    assert stranger.datagrams == 0
+    assert stranger.addr not in peers(vehicle)
+    assert vehicle.link.rx_bad - bad0 == 20
+    stranger.close()
+
+
+def test_the_ack_goes_to_the_asker_when_a_stranger_speaks_right_after(vehicle):
+    client, stranger = Peer(vehicle), Peer(vehicle, sysid=77)
+    client.heartbeat()
+    client.wait(lambda m: m.get_type() == "HEARTBEAT")
+    for k in range(20):
+        client.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE)
+        stranger.heartbeat()            # lands in the same receive batch
+    got = client.pump(1.5) + client.got
+    stranger.pump(0.2)
+    acks = of_type(client.got, "COMMAND_ACK")
+    assert len(acks) == 20
+    assert of_type(client.got, "MESSAGE_INTERVAL")[:1] and \
+        len(of_type(client.got, "MESSAGE_INTERVAL")) == 20
+    assert of_type(stranger.got, "COMMAND_ACK") == []
+    assert of_type(stranger.got, "MESSAGE_INTERVAL") == []
+    assert got
+    # the stranger spoke valid MAVLink, so it is a peer too and gets the streams
+    assert of_type(stranger.got, "ATTITUDE")
+    client.close()
+    stranger.close()
+
+
+def test_a_ninth_address_is_answered_but_gets_no_stream(vehicle):
+    socks = [Peer(vehicle, sysid=100 + i) for i in range(MAX_PEERS + 1)]
+    for p in socks[:MAX_PEERS]:
+        p.heartbeat()
+    socks[0].wait(lambda m: m.get_type() == "HEARTBEAT")
+    late = socks[-1]
+    late.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    late.pump(1.0)
+    for p in socks[:MAX_PEERS]:
+        p.pump(0.1)
+        assert of_type(p.got, "ATTITUDE"), p.addr
+    assert [m.result for m in of_type(late.got, "COMMAND_ACK")] == [mavlink.MAV_RESULT_ACCEPTED]
+    assert len(of_type(late.got, "AUTOPILOT_VERSION")) == 1
+    assert of_type(late.got, "ATTITUDE") == []
+    assert vehicle.link.peers_refused >= 1
+    for p in socks:
+        p.close()
+
+
+def test_a_silent_peer_expires_after_COM_DL_LOSS_T_and_the_talker_keeps_its_stream():
+    v = InProcVehicle(params={"COM_DL_LOSS_T": 1.0})
+    try:
+        silent, talker = Peer(v), Peer(v, sysid=246)
+        silent.heartbeat()
+        talker.heartbeat()
+        silent.wait(lambda m: m.get_type() == "ATTITUDE")
+        # WALL_HOLD (3 s of wall time) and COM_DL_LOSS_T (1 s simulated) both pass
+        for _ in range(8):
+            talker.heartbeat()
+            talker.pump(0.5)
+        silent.drain()
+        talker.drain()
+        silent.pump(0.5)
+        talker.pump(0.5)
+        assert silent.addr not in peers(v)
+        assert of_type(silent.got, "ATTITUDE") == []
+        assert of_type(talker.got, "ATTITUDE")
+    finally:
+        v.stop()
+
+
+def test_a_spoofed_param_request_list_stays_within_the_budget():
+    budget = 5000.0
+    v = InProcVehicle(params={"MAV_1_RATE": budget})
+    try:
+        client = Peer(v)
+        client.heartbeat()
+        client.wait(lambda m: m.get_type() == "HEARTBEAT")
+        spoofers = [Peer(v, sysid=90 + i) for i in range(5)]
+        b0, t0 = v.link.tx_bytes, v.t
+        for _ in range(40):
+            for s in spoofers:
+                s.send(s.mav.param_request_list_encode(v.sysid, 1))
+        client.pump(2.0)
+        spent, dt = v.link.tx_bytes - b0, v.t - t0
+        table = len(v.v.table)
+        received = sum(s.bytes for s in [*spoofers]) + sum(1 for _ in spoofers)
+        # 200 requests of 14 bytes would buy 200 x table x ~37 B if answered at once
+        assert dt > 5.0
+        assert spent <= budget * dt + budget * 0.5, (spent, dt)
+        assert received < 200 * table * 37 / 4
+        # the client still fetches every parameter, paced
+        for s in spoofers:
+            s.close()
+        client.drain()
+        client.send(client.mav.param_request_list_encode(v.sysid, 1))
+        names = set()
+        for _ in range(600):                  # 60 s of wall time at most
+            names |= {m.param_id for m in of_type(client.pump(0.1), "PARAM_VALUE")}
+            if len(names) == table:
+                break
+        assert len(names) == table
+        client.close()
+    finally:
+        v.stop()
+
+
+def test_a_rate_bomb_stays_within_the_budget_and_the_interval_is_answered_honestly():
+    budget = 20000.0
+    v = InProcVehicle(params={"MAV_1_RATE": budget})
+    try:
+        client = Peer(v)
+        client.heartbeat()
+        client.wait(lambda m: m.get_type() == "HEARTBEAT")
+        ids = [s.msg_id for s in v.v.telemetry.streams]
+        for msg_id in ids:
+            client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1)
+        client.pump(1.0)
+        last = ids[-1]     # the last SET is answered with what is in force after it
+        answered = [m.interval_us for m in of_type(client.got, "MESSAGE_INTERVAL")
+                    if m.message_id == last]
+        assert len(answered) == 1
+        att = mavlink.MAVLINK_MSG_ID_ATTITUDE
+        in_force = {}
+        for msg_id in (last, att):
+            client.drain()
+            client.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, msg_id)
+            in_force[msg_id] = client.wait(lambda m: m.get_type() == "MESSAGE_INTERVAL"
+                                           and m.message_id == msg_id).interval_us
+        assert in_force[last] == answered[0]
+        assert in_force[att] > 10_000      # 1 us asked, 100 Hz possible: scaled down
+        b0, t0 = v.link.tx_bytes, v.t
+        client.drain()
+        window = client.pump(3.0)
+        spent, dt = v.link.tx_bytes - b0, v.t - t0
+        assert dt > 10.0
+        assert spent / dt <= budget
+        # ATTITUDE arrives at the interval in force (within 20 %), not 100 Hz
+        times = [m.time_boot_ms for m in of_type(window, "ATTITUDE")]
+        measured = (times[-1] - times[0]) * 1000 / (len(times) - 1)
+        assert abs(measured / in_force[att] - 1) < 0.2
+        client.close()
+    finally:
+        v.stop()
+
+
+def test_broadcast_mode_change_and_force_disarm_are_ignored_but_520_is_answered(vehicle):
+    client, stranger = Peer(vehicle), Peer(vehicle, sysid=77)
+    client.heartbeat()
+    client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    nan = math.nan
+    client.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+    client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == LOITER, wall=30)
+    stranger.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, target=0)          # OFFBOARD
+    stranger.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_MAGIC, target=0)
+    stranger.send(stranger.mav.set_mode_encode(0, 1, 6 << 16))
+    stranger.command(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1, target=0)
+    stranger.wait(lambda m: m.get_type() == "AUTOPILOT_VERSION")
+    stranger.pump(0.5)
+    acks = [(m.command, m.result) for m in of_type(stranger.got, "COMMAND_ACK")]
+    assert acks == [(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_RESULT_ACCEPTED)]
+    client.drain()
+    hb = client.wait(lambda m: m.get_type() == "HEARTBEAT")
+    assert hb.custom_mode == LOITER
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    client.close()
+    stranger.close()

@@ -20,7 +20,19 @@ __all__ = ["main"]
 def _connect(args):
     from .link import GroundLink
 
-    gl = GroundLink.connect(args.connect, instance=args.instance)
+    key = None
+    if args.signing_key is not None:
+        from vehicle.signing import load_key
+        try:
+            key = load_key(args.signing_key)
+        except (OSError, ValueError) as exc:
+            print(f"fosmc-gcs {args.command}: --signing-key: {exc}", file=sys.stderr)
+            sys.exit(2)
+        if key is None:
+            print(f"fosmc-gcs {args.command}: --signing-key {args.signing_key}: the file holds "
+                  "no key (empty or all zero)", file=sys.stderr)
+            sys.exit(2)
+    gl = GroundLink.connect(args.connect, instance=args.instance, signing_key=key)
     gl.wait_heartbeat(timeout=args.wait)
     return gl
 
@@ -75,6 +87,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="explicit pymavlink address instead of --instance")
         p.add_argument("--wait", type=float, default=10.0,
                        help="seconds to wait for the vehicle's heartbeat (default 10)")
+        p.add_argument("--signing-key", default=None, metavar="FILE",
+                       help="sign with the MAVLink 2 key in FILE (the vehicle's --signing-key)")
         return p
 
     p = with_vehicle(sub.add_parser("fly", help="upload and fly a mission"))

@@ -92,8 +92,18 @@ class GroundLink:
     first autopilot heartbeat. Latest messages by type: `msg(name)`.
     """
 
-    def __init__(self, conn, source_system: int = 255, heartbeat_period: float = 1.0):
+    def __init__(self, conn, source_system: int = 255, heartbeat_period: float = 1.0,
+                 signing_key: bytes | None = None):
+        """signing_key: the vehicle's 32-byte MAVLink 2 key; every frame is then signed, and
+        frames the vehicle sends unsigned (or with another key) are dropped."""
         self.conn = conn
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError(f"signing_key: {len(signing_key)} bytes, expected 32")
+            # mavutil builds a new parser (without the key) when the first MAVLink 2 byte
+            # arrives; switch to MAVLink 2 first so that the key stays where it is put.
+            conn.auto_mavlink_version(b"\xfd")
+            conn.setup_signing(bytes(signing_key), sign_outgoing=True)
         self.source_system = source_system
         self.target: tuple[int, int] | None = None
         self.statustexts: list[str] = []

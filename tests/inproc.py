@@ -78,6 +78,7 @@ class Peer:
         self.got: list = []
         self.datagrams = 0
         self.bytes = 0
+        self.bad = 0
 
     def frame(self, msg) -> bytes:
         return msg.pack(self.mav)
@@ -115,8 +116,11 @@ class Peer:
                 continue
             self.datagrams += 1
             self.bytes += len(data)
-            msgs = [m for m in self.parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
-            out += msgs
+            for m in self.parser.parse_buffer(data) or []:
+                if m.get_type() == "BAD_DATA":
+                    self.bad += 1        # with a key: also every frame not signed with it
+                else:
+                    out.append(m)
         self.got += out
         return out
 

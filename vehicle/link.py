@@ -216,20 +216,21 @@ class Link:
         return [] if self.remote is None else [self.remote]
 
     # -- receiving -------------------------------------------------------------------------------
-    def receive(self, max_datagrams: int = 256, now: float = 0.0, loss: float = 10.0) -> list:
-        """(message, source address) for what waits on the socket, from at most `max_datagrams`
-        datagrams (a flood is served over several ticks instead of stalling one); garbage and
-        refused frames are counted, never raised. `now`: simulated s; `loss`: COM_DL_LOSS_T."""
-        out = []
+    def receive(self, max_datagrams: int = 256, now: float = 0.0, loss: float = 10.0):
+        """Yields (message, source address) for what waits on the socket, from at most
+        `max_datagrams` datagrams (a flood is served over several ticks instead of stalling
+        one); garbage and refused frames are counted, never raised. `now`: simulated s; `loss`:
+        COM_DL_LOSS_T. A generator, so that each datagram is checked after the messages before
+        it were handled (a SETUP_SIGNING changes the key for the very next frame)."""
         wall = time.monotonic()
         for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                return out
+                return
             except OSError:
                 # ICMP port-unreachable from an earlier send surfaces here on some systems.
-                return out
+                return
             # Over UDP a frame never spans datagrams: start each one with an empty parser, so
             # a truncated frame cannot swallow the valid frames of the next datagram.
             self._reset_parser()
@@ -238,7 +239,7 @@ class Link:
             except Exception:   # pymavlink raises on a few malformed inputs even when robust
                 self.rx_bad += 1
                 continue
-            peer = False
+            peer, out = False, []
             for m in msgs:
                 kind = m.get_type()
                 if kind == "BAD_DATA":
@@ -256,7 +257,7 @@ class Link:
                 out.append((m, addr))
             if peer:
                 self._heard(addr, now, wall, loss)
-        return out
+            yield from out
 
     def _reset_parser(self) -> None:
         p = self.parser

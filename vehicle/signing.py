@@ -219,6 +219,13 @@ class Signing:
         key = bytes(msg.secret_key)[:32].ljust(32, b"\0")
         off = key == bytes(32) and msg.initial_timestamp == 0
         self.set_key(None if off else key, msg.initial_timestamp)
+        # Peers that spoke under the old key (or unsigned) must prove the new one again.
+        asker = self.conn.serving
+        for lk in self.conn.links:
+            kept = lk.peers.get(asker.addr) if asker is not None and asker.link is lk else None
+            lk.peers.clear()
+            if kept is not None:
+                lk.peers[asker.addr] = kept
         self.conn.statustext(mavlink.MAV_SEVERITY_INFO,
                              "Signing off" if off else "Signing key set", link)
 

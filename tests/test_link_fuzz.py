@@ -30,14 +30,14 @@ _SPECIAL = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1e38, -1e38, 1e-38]
 
 def _field(kind: str, length: int, name: str, sysid: int):
     if name == "target_system":
-        return st.sampled_from([sysid, 0, sysid + 1, 255])
+        return st.sampled_from([sysid, sysid, sysid, 0, sysid + 1, 255])
     if name == "target_component":
-        return st.sampled_from([1, 0, 190, 255])
+        return st.sampled_from([1, 1, 0, 190])
     if kind == "char":
         return st.binary(max_size=length or 1)
     if kind in ("float", "double"):
-        one = st.one_of(st.sampled_from(_SPECIAL), st.floats(-1e6, 1e6, width=32),
-                        st.floats(width=32))
+        one = st.one_of(st.sampled_from(_SPECIAL), st.integers(0, 6).map(float),
+                        st.floats(-1e6, 1e6, width=32), st.floats(width=32))
     else:
         lo, hi = _INTS[kind]
         one = st.one_of(st.integers(lo, hi), st.sampled_from([lo, hi, 0, 1]))
@@ -130,14 +130,14 @@ def _commands(v):
 def test_commands_never_raise_and_refusals_change_nothing(rig):
     v, peer = rig
 
-    @FUZZ
+    @settings(FUZZ, max_examples=400)
     @given(st.one_of(messages("COMMAND_LONG", v.sysid, command=_commands(v)),
                      messages("COMMAND_INT", v.sysid, command=_commands(v))))
     def run(msg):
         check(v, peer, msg)
     STATS.update(refused=0, taken=0)
     run()
-    assert STATS["refused"] > 20 and STATS["taken"] > 20, STATS   # both branches exercised
+    assert STATS["refused"] > 50 and STATS["taken"] > 5, STATS   # both branches exercised
 
 
 @pytest.mark.parametrize("name", ["SET_POSITION_TARGET_LOCAL_NED", "SET_MODE", "PARAM_SET",

@@ -44,7 +44,7 @@ import logging
 import select
 import socket
 import time
-from collections import OrderedDict, defaultdict, deque
+from collections import OrderedDict, defaultdict
 from dataclasses import dataclass
 from typing import Callable
 
@@ -62,6 +62,7 @@ DEFAULT_BUDGET = 100_000.0   # bytes per simulated second per link (MAV_0_RATE, 
 STREAM_SHARE = 0.7     # of the budget planned for streams; the rest pays for replies
 _BURST = 0.2           # s of budget the reply credit may save up
 _PACED_MAX = 4 * MAX_PEERS   # addresses with a queued long reply at once
+_MAGIC = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
 
 # PX4's evaluate_target_ok: the only commands taken when sent to every system (target 0).
 BROADCAST_COMMANDS = frozenset({mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
@@ -231,6 +232,12 @@ class Link:
             except OSError:
                 # ICMP port-unreachable from an earlier send surfaces here on some systems.
                 return
+            # Every MAVLink sender puts whole frames in a datagram, so one that does not start
+            # with a frame is garbage: dropped before pymavlink's byte-by-byte resync (most of
+            # a flood's cost).
+            if not data or data[0] not in _MAGIC:
+                self.rx_bad += 1
+                continue
             # Over UDP a frame never spans datagrams: start each one with an empty parser, so
             # a truncated frame cannot swallow the valid frames of the next datagram.
             self._reset_parser()
@@ -306,23 +313,27 @@ class Link:
 
     def queue_paced(self, msgs, addr) -> None:
         """Queue a long reply for `addr`, drained as the credit allows; a new one from the same
-        address replaces the old (a client retrying its PARAM_REQUEST_LIST)."""
+        address replaces the old (a client retrying its PARAM_REQUEST_LIST). `msgs` may be a
+        lazy iterable: nothing is built before it can be sent, so a flood of requests costs
+        no more CPU than the budget lets out."""
         self._paced.pop(addr, None)
         while len(self._paced) >= _PACED_MAX:
             self._paced.popitem(last=False)     # the oldest asker loses its queued rest
             self.tx_over_budget += 1
-        self._paced[addr] = deque(msgs)
+        self._paced[addr] = iter(msgs)
 
     def _drain_paced(self) -> None:
         while self._paced and self.credit > 0:
             addr, pending = next(iter(self._paced.items()))
-            frame = self.pack(pending.popleft())
+            msg = next(pending, None)
+            if msg is None:
+                del self._paced[addr]
+                continue
+            frame = self.pack(msg)
             self.credit -= len(frame)
             self._queues.setdefault(addr, []).append(frame)
             self._queued += len(frame)
             self._paced.move_to_end(addr)         # round robin between askers
-            if not pending:
-                del self._paced[addr]
 
     def flush(self) -> None:
         self._drain_paced()
@@ -438,12 +449,13 @@ class Connection:
         if self.tap is not None and fresh:
             self.tap(first if first is not None else msg.pack(self.packer))
 
-    def send_paced(self, msgs: list, to: Link | Route) -> None:
+    def send_paced(self, msgs, to: Link | Route) -> None:
         """Queue a long reply (many messages) to one peer, sent as the link's budget allows."""
         route = to if isinstance(to, Route) else self.reply_route(to)
         if isinstance(route, Route):
             route.link.queue_paced(msgs, route.addr)
         else:
+            msgs = list(msgs)
             for addr in route.destinations():
                 route.queue_paced(msgs, addr)
 

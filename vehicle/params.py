@@ -134,7 +134,7 @@ class ParamService:
             return
         # Paced within the link's budget: a 14-byte request, perhaps from a spoofed source,
         # must not buy kilobytes at once.
-        self.conn.send_paced([self._value_msg(i) for i in range(len(self.table))], link)
+        self.conn.send_paced(map(self._value_msg, range(len(self.table))), link)
 
     @staticmethod
     def _name(msg) -> str:

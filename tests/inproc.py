@@ -58,11 +58,11 @@ class Peer:
     """One UDP source port talking MAVLink to the vehicle's API link."""
 
     def __init__(self, vehicle: InProcVehicle, sysid: int = 245, compid: int = 190,
-                 key: bytes | None = None, link_id: int = 0):
+                 key: bytes | None = None, link_id: int = 0, port: int = 0):
         self.vehicle = vehicle
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        self.sock.bind(("127.0.0.1", 0))
+        self.sock.bind(("127.0.0.1", port))
         self.addr = self.sock.getsockname()
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser = mavlink.MAVLink(None)

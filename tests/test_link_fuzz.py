@@ -188,7 +188,10 @@ def test_signing_refuses_every_frame_not_signed_with_the_key(tmp_path):
 
     @FUZZ
     @given(frames, st.sampled_from(["unsigned", "other key", "replayed", "good"]),
-           st.integers(0, 255), st.integers(0, 2**48 - 1), st.binary(min_size=32, max_size=32))
+           st.integers(0, 255),
+           st.one_of(st.integers(0, 2**48 - 1),       # and near now, where a stream's are
+                     st.integers(-10**8, 10**10).map(lambda d: max(0, wall_timestamp() + d))),
+           st.binary(min_size=32, max_size=32))
     def run(msg, how, link_id, timestamp, other):
         signer = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
         if how != "unsigned":

@@ -189,16 +189,17 @@ def test_the_timestamp_never_goes_back_across_a_restart(keyfile):
     client.close()
     saved = int((keyfile.parent / (keyfile.name + ".timestamp")).read_text())
     assert saved >= last > wall_timestamp() + 3000 * UNITS
-    v2 = InProcVehicle(signing_key=keyfile, api_remote_off=True)
+    listener = None
+    v2 = InProcVehicle(signing_key=keyfile, api_remote_off=False)
     try:
-        client = Peer(v2, key=KEY)
-        client.mav.signing.timestamp = saved + 1
-        client.heartbeat()
-        first = client.wait(lambda m: m.get_type() == "HEARTBEAT")
+        # listens on the default remote and never speaks: nothing pushes the timestamp
+        listener = Peer(v2, key=KEY, port=14540 + v2.instance)
+        first = listener.wait(lambda m: m.get_type() == "HEARTBEAT")
         assert timestamp_of(first) > saved
-        client.close()
     finally:
         v2.stop()
+        if listener is not None:
+            listener.close()
 
 
 def run_cli(*args):

@@ -228,3 +228,78 @@ def test_broadcast_mode_change_and_force_disarm_are_ignored_but_520_is_answered(
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     client.close()
     stranger.close()
+
+
+def test_mission_retries_go_to_the_uploader_and_a_strangers_item_does_not_break_it(vehicle):
+    client, stranger = Peer(vehicle), Peer(vehicle, sysid=77)
+    client.heartbeat()
+    client.wait(lambda m: m.get_type() == "HEARTBEAT")
+    client.send(client.mav.mission_count_encode(vehicle.sysid, 1, 2, 0))
+    first = client.wait(lambda m: m.get_type() == "MISSION_REQUEST_INT")
+    assert first.seq == 0
+    stranger.heartbeat()
+    # a stranger's item with the wrong sequence number would have cancelled the upload
+    stranger.send(stranger.mav.mission_item_int_encode(vehicle.sysid, 1, 1, 3, 16, 0, 1, 0, 0,
+                                                       0, 0, 473977690, 85455940, 3.0, 0))
+    # no answer: the item request is repeated after item_timeout (1.5 wall s), to the client
+    retry = client.wait(lambda m: m.get_type() == "MISSION_REQUEST_INT", wall=5.0)
+    assert retry.seq == 0
+    for seq in range(2):
+        client.send(client.mav.mission_item_int_encode(
+            vehicle.sysid, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, 473977690 + seq, 85455940, 3.0, 0))
+        if seq == 0:
+            client.wait(lambda m: m.get_type() == "MISSION_REQUEST_INT" and m.seq == 1)
+    ack = client.wait(lambda m: m.get_type() == "MISSION_ACK")
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED
+    assert len(vehicle.v.missions.items) == 2
+    stranger.pump(0.2)
+    assert [m for m in stranger.got if m.get_type().startswith("MISSION_")
+            and m.get_type() != "MISSION_CURRENT"] == []
+    client.close()
+    stranger.close()
+
+
+@pytest.mark.slow
+def test_mavsdk_and_a_qgc_style_client_share_the_api_link():
+    """MAVSDK (udpin on the default remote, 14540+N) arms and takes off while a QGC-style
+    pymavlink client on another port downloads every parameter and the mission."""
+    pytest.importorskip("mavsdk")
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.telemetry import Telemetry
+
+    from conftest import poll
+
+    v = InProcVehicle(api_remote_off=False, params={"COM_DL_LOSS_T": 60.0})
+    m = None
+    qgc = Peer(v, sysid=255, compid=190)
+    try:
+        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        m.add_any_connection(f"udpin://127.0.0.1:{14540 + v.instance}")
+        system = m.first_autopilot(20.0)
+        assert system is not None
+        tel, action = Telemetry(system), Action(system)
+        poll(tel.health_all_ok, 60, "health_all_ok")
+        qgc.heartbeat()
+        qgc.send(qgc.mav.param_request_list_encode(v.sysid, 1))
+        qgc.send(qgc.mav.mission_request_list_encode(v.sysid, 1, 0))
+        action.arm()
+        action.takeoff()
+        names = set()
+        count = None
+        for _ in range(300):
+            got = qgc.pump(0.1)
+            names |= {p.param_id for p in of_type(got, "PARAM_VALUE")}
+            count = count or next((c.count for c in of_type(got, "MISSION_COUNT")), None)
+            if len(names) == len(v.v.table) and count is not None:
+                break
+        assert len(names) == len(v.v.table)
+        assert count == 0
+        poll(lambda: tel.in_air() and -tel.position_velocity_ned().position.down_m > 2.0,
+             60, "MAVSDK's takeoff")
+        assert len(v.link.peers) == 2
+    finally:
+        if m is not None:
+            m.destroy()
+        qgc.close()
+        v.stop()

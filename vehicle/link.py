@@ -291,7 +291,7 @@ class Link:
         if self._credit_at is not None and now > self._credit_at:
             self.credit = min(self.budget * _BURST,
                               self.credit + self.budget * (now - self._credit_at))
-        self._credit_at = now
+        self._credit_at = now     # also when time went back: a new clock (boot to flying)
 
     def queue(self, frame: bytes, addrs, paid: bool = False) -> bool:
         """Queue `frame` for each address. A `paid` frame (caused by input) needs the credit:

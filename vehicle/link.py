@@ -429,8 +429,10 @@ class Connection:
         fresh = msg._payload is None      # not sent on any link yet: the log sees it once
         first = None
         serving = self.serving
-        paid = serving is not None or isinstance(to, Route)
-        if isinstance(to, Route):
+        paid = serving is not None or type(to) is Route
+        if serving is None and type(to) is Link:        # a stream: the common case
+            targets = ((to, to.destinations()),)
+        elif type(to) is Route:
             targets = ((to.link, (to.addr,)),)
         else:
             targets = []

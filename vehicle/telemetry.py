@@ -144,6 +144,7 @@ class Telemetry:
         self._by_id = {s.msg_id: s for s in self.streams}
         self._slots = {}
         self._plans = {}      # link -> (what the plan was made for, the factor)
+        self._rates_version = 0   # counts rate changes, so that a plan is redone only then
         for link in conn.links:
             slots = {s.msg_id: _Slot(s) for s in self.streams}
             for slot in slots.values():
@@ -196,7 +197,7 @@ class Telemetry:
     def _plan(self, link: Link, n_dest: int) -> float:
         """Scale the link's streams into its budget; returns the factor (1: as requested)."""
         slots = self._slots[link]
-        key = (n_dest, link.budget, link.signing_on, tuple(sl.period for sl in slots.values()))
+        key = (n_dest, link.budget, link.signing_on, self._rates_version)
         plan = self._plans.get(link)
         if plan is not None and plan[0] == key:
             return plan[1]
@@ -238,6 +239,7 @@ class Telemetry:
         slot = self._slots[cmd.link].get(int(msg_id))
         if slot is None:
             return unsupported()
+        self._rates_version += 1
         if interval == -1:
             slot.set_rate(0.0, self.clock.t)
         elif interval == 0:

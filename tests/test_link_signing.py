@@ -290,3 +290,21 @@ print("no answer" if ack is None else "answered")
 """
 
 
+
+
+def test_outgoing_timestamps_catch_up_with_the_wall_clock(keyfile):
+    """pymavlink only adds one per frame: a quiet link would fall behind the wall clock until
+    receivers refuse it as a stale new stream (60 s). Every flush (each tick) raises it to the
+    clock."""
+    v = InProcVehicle(signing_key=keyfile, run=False, api_remote_off=False)
+    try:
+        listener = Peer(v, key=KEY, port=14540 + v.instance)
+        v.link.packer.signing.timestamp = wall_timestamp() - 3600 * UNITS   # an hour behind
+        v.v.conn.flush()                     # the loop flushes every tick, sending or not
+        v.v.conn.send(v.v.conn.packer.heartbeat_encode(6, 8, 0, 0, 0), v.link)
+        v.v.conn.flush()
+        hb = listener.wait(lambda m: m.get_type() == "HEARTBEAT")
+        assert timestamp_of(hb) >= wall_timestamp() - 5 * UNITS
+        listener.close()
+    finally:
+        v.stop()

@@ -289,10 +289,11 @@ def frame_cost(n: int) -> dict:
     return out
 
 
-def rate_bomb(tmp: Path, sim_seconds: float) -> dict:
+def rate_bomb(tmp: Path, sim_seconds: float, budget: int) -> dict:
     instance = _free_instance(150, 249)
     client = Client(instance, None)
-    proc = start_vehicle(instance, tmp / "vehicle-bomb.log", "--speedup", "10")
+    proc = start_vehicle(instance, tmp / "vehicle-bomb.log", "--speedup", "10",
+                         "--param", f"MAV_1_RATE={budget}")
     try:
         client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.system_status != 0, 180,
                     "the vehicle")
@@ -309,7 +310,7 @@ def rate_bomb(tmp: Path, sim_seconds: float) -> dict:
                        2, 42):
             client.command(511, msg_id, 1)
         after = rate()
-        return {"before": before, "after": after, "budget": 100_000}
+        return {"before": before, "after": after, "budget": budget}
     finally:
         stop_process(proc, grace=10.0)
         client.close()
@@ -342,10 +343,11 @@ def main(argv=None) -> int:
         for name, us in frame_cost(args.frames).items():
             print(f"   {name:22} {us:7.1f} us")
         print("\n3. rate bomb: SET_MESSAGE_INTERVAL 1 us for every stream (--speedup 10)")
-        r = rate_bomb(tmp, args.bomb_seconds)
-        print(f"   API link before {r['before']:8.0f} B/s, after {r['after']:8.0f} B/s "
-              f"(simulated s); budget MAV_1_RATE {r['budget']} B/s: "
-              f"{r['after'] / r['budget'] * 100:.0f}% of it")
+        for budget in (100_000, 20_000):     # the default, and one the bomb would exceed
+            r = rate_bomb(tmp, args.bomb_seconds, budget)
+            print(f"   MAV_1_RATE {r['budget']:6d} B/s: API link before {r['before']:7.0f} B/s, "
+                  f"after {r['after']:7.0f} B/s (simulated s), "
+                  f"{r['after'] / r['budget'] * 100:.0f}% of the budget")
     return 0
 
 

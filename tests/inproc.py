@@ -20,13 +20,15 @@ class InProcVehicle:
     """A Vehicle on a free instance's ports, flying in a thread when `run` is true."""
 
     def __init__(self, *, speedup: float | None = 10.0, params: dict | None = None,
-                 signing_key=None, api_remote_off: bool = True, run: bool = True):
+                 signing_key=None, api_remote_off: bool = True, run: bool = True,
+                 api_remote: tuple[str, int] | None = None):
         for attempt in range(3):    # another run may take the probed ports in between
             self.instance = free_instance()
             try:
                 self.v = Vehicle(VehicleOptions(
                     instance=self.instance, speedup=speedup, gcs_remote=None,
-                    api_remote_off=api_remote_off, params=dict(params or {}),
+                    api_remote_off=api_remote_off and api_remote is None,
+                    api_remote=api_remote, params=dict(params or {}),
                     signing_key=signing_key))
                 break
             except OSError:
@@ -54,15 +56,27 @@ class InProcVehicle:
         return self.v.clock.t
 
 
+class Listener:
+    """A socket bound before the vehicle exists, to be its default remote (it never speaks)."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.addr = self.sock.getsockname()
+
+
 class Peer:
     """One UDP source port talking MAVLink to the vehicle's API link."""
 
     def __init__(self, vehicle: InProcVehicle, sysid: int = 245, compid: int = 190,
                  key: bytes | None = None, link_id: int = 0, port: int = 0):
         self.vehicle = vehicle
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if isinstance(port, Listener):       # take over a socket bound before the vehicle
+            self.sock = port.sock
+        else:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind(("127.0.0.1", port))
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        self.sock.bind(("127.0.0.1", port))
         self.addr = self.sock.getsockname()
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser = mavlink.MAVLink(None)

@@ -11,7 +11,7 @@ import time
 import pytest
 
 from conftest import ROOT, free_instance
-from inproc import InProcVehicle, Peer, of_type
+from inproc import InProcVehicle, Listener, Peer, of_type
 from vehicle.link import mavlink
 from vehicle.signing import EPOCH_2015, UNITS, load_key, wall_timestamp
 
@@ -189,11 +189,12 @@ def test_the_timestamp_never_goes_back_across_a_restart(keyfile):
     client.close()
     saved = int((keyfile.parent / (keyfile.name + ".timestamp")).read_text())
     assert saved >= last > wall_timestamp() + 3000 * UNITS
+    sock = Listener()
     listener = None
-    v2 = InProcVehicle(signing_key=keyfile, api_remote_off=False)
+    v2 = InProcVehicle(signing_key=keyfile, api_remote=sock.addr)
     try:
         # listens on the default remote and never speaks: nothing pushes the timestamp
-        listener = Peer(v2, key=KEY, port=14540 + v2.instance)
+        listener = Peer(v2, key=KEY, port=sock)
         first = listener.wait(lambda m: m.get_type() == "HEARTBEAT")
         assert timestamp_of(first) > saved
     finally:
@@ -230,9 +231,9 @@ def test_groundlink_signs_with_signing_key(tmp_path):
 
     keyfile = tmp_path / "k"
     keyfile.write_bytes(KEY)                          # the raw 32-byte form
-    v = InProcVehicle(signing_key=keyfile, api_remote_off=False)
+    gl = GroundLink.connect("udpin:127.0.0.1:0", signing_key=KEY)     # any free port
+    v = InProcVehicle(signing_key=keyfile, api_remote=gl.conn.port.getsockname())
     try:
-        gl = GroundLink.connect(f"udpin:127.0.0.1:{14540 + v.instance}", signing_key=KEY)
         with gl:
             gl.wait_heartbeat(timeout=20)
             r = gl.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
@@ -296,9 +297,10 @@ def test_outgoing_timestamps_catch_up_with_the_wall_clock(keyfile):
     """pymavlink only adds one per frame: a quiet link would fall behind the wall clock until
     receivers refuse it as a stale new stream (60 s). Every flush (each tick) raises it to the
     clock."""
-    v = InProcVehicle(signing_key=keyfile, run=False, api_remote_off=False)
+    sock = Listener()
+    v = InProcVehicle(signing_key=keyfile, run=False, api_remote=sock.addr)
     try:
-        listener = Peer(v, key=KEY, port=14540 + v.instance)
+        listener = Peer(v, key=KEY, port=sock)
         v.link.packer.signing.timestamp = wall_timestamp() - 3600 * UNITS   # an hour behind
         v.v.conn.flush()                     # the loop flushes every tick, sending or not
         v.v.conn.send(v.v.conn.packer.heartbeat_encode(6, 8, 0, 0, 0), v.link)

@@ -303,3 +303,17 @@ def test_mavsdk_and_a_qgc_style_client_share_the_api_link():
             m.destroy()
         qgc.close()
         v.stop()
+
+
+def test_broadcast_param_set_is_ignored_but_a_broadcast_param_read_is_answered(vehicle):
+    stranger = Peer(vehicle, sysid=77)
+    before = vehicle.v.table["MIS_TAKEOFF_ALT"]
+    stranger.send(stranger.mav.param_set_encode(0, 0, b"MIS_TAKEOFF_ALT", before + 1.0,
+                                                mavlink.MAV_PARAM_TYPE_REAL32))
+    stranger.send(stranger.mav.param_request_read_encode(0, 0, b"MIS_TAKEOFF_ALT", -1))
+    got = stranger.wait(lambda m: m.get_type() == "PARAM_VALUE")
+    assert got.param_value == pytest.approx(before)
+    stranger.pump(0.3)
+    assert len(of_type(stranger.got, "PARAM_VALUE")) == 1      # one answer only: the read
+    assert vehicle.v.table["MIS_TAKEOFF_ALT"] == before
+    stranger.close()

@@ -2,7 +2,8 @@
 
 One module per MAVLink microservice over one connection core, as MAVSDK is organised:
 
-    link.py        UDP links (PX4 ports), pymavlink framing, subscriptions   -- the only sockets
+    link.py        UDP links (PX4 ports), peers, budgets, framing, dispatch  -- the only sockets
+    signing.py     MAVLink 2 signing: key file, SETUP_SIGNING, timestamps, refusals
     commands.py    COMMAND_LONG / COMMAND_INT -> handlers, exactly one COMMAND_ACK each
     commander.py   arming, PX4 modes, failsafes, landed detection            -- the state machine
     offboard.py    SET_POSITION_TARGET_LOCAL_NED -> a reference

@@ -97,11 +97,21 @@ class GroundLink:
     """
 
     def __init__(self, conn, source_system: int = 255, heartbeat_period: float = 1.0,
-                 progress: Callable[[str], None] | None = None, boot_timeout: float = 300.0):
+                 progress: Callable[[str], None] | None = None, boot_timeout: float = 300.0,
+                 signing_key: bytes | None = None):
         """progress: called with a line whenever the link starts waiting for something the
         user should know about (the vehicle booting). boot_timeout: wall s to wait for a
-        booting vehicle (a first run compiles its loop: 10-30 s on 2 cores)."""
+        booting vehicle (a first run compiles its loop: 10-30 s on 2 cores).
+        signing_key: the vehicle's 32-byte MAVLink 2 key; every frame is then signed, and
+        frames the vehicle sends unsigned (or with another key) are dropped."""
         self.conn = conn
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError(f"signing_key: {len(signing_key)} bytes, expected 32")
+            # mavutil builds a new parser (without the key) when the first MAVLink 2 byte
+            # arrives; switch to MAVLink 2 first so that the key stays where it is put.
+            conn.auto_mavlink_version(b"\xfd")
+            conn.setup_signing(bytes(signing_key), sign_outgoing=True)
         self.progress = progress
         self.boot_timeout = boot_timeout
         self.source_system = source_system

@@ -2,7 +2,10 @@
 
 One module per MAVLink microservice over one connection core, as MAVSDK is organised:
 
-    link.py           UDP links (PX4 ports), pymavlink framing, subscriptions   -- the only sockets
+    link.py           UDP links (PX4 ports), peers, budgets, framing, dispatch  -- the only sockets
+    signing.py        MAVLink 2 signing: key file, SETUP_SIGNING, timestamps, refusals
+    ports.py          the port layout of instance N (PX4's for 0..9)
+    swarm.py          --count N: N vehicles in one process on one clock
     commands.py       COMMAND_LONG / COMMAND_INT -> handlers, exactly one COMMAND_ACK each
     commander.py      arming, the intended mode, the one mode switch            -- the state machine
     nav/              one class per flight mode (takeoff, loiter, mission, land, rtl, offboard)

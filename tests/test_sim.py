@@ -168,7 +168,7 @@ def test_non_finite_control_is_never_applied_and_is_reported():
     loop.set_reference((0.0, 0.0, 1.0))
     loop.step(3000)
     held = loop.outputs.thrust
-    loop._G[:, :] = np.nan  # white box: no public input can make the law non-finite
+    loop._par.G[:, :] = np.nan  # white box: no public input can make the law non-finite
     status = loop.step(10)
     assert status is ExitStatus.NONFINITE_CONTROL
     assert np.all(np.isfinite(loop.state.position))

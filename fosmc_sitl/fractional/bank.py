@@ -214,7 +214,7 @@ def caputo_bank(nu, h, horizon, n_signals, tol=1e-9, window=None, exact=False) -
 _FAST = {"reassoc", "contract"}  # lets the j-loops vectorise; no NaN/Inf assumptions
 
 
-@numba.njit(cache=True, fastmath=_FAST)
+@numba.njit(cache=True, fastmath=_FAST, _nrt=False)
 def advance_raw(coef, acc, buf, hist, ctr, par):
     n = ctr[0]
     size = buf.shape[0]
@@ -245,7 +245,7 @@ def advance_raw(coef, acc, buf, hist, ctr, par):
     ctr[0] = n + 1
 
 
-@numba.njit(cache=True, fastmath=_FAST)
+@numba.njit(cache=True, fastmath=_FAST, _nrt=False)
 def base_raw(loc, buf, hist, ctr, out):
     n = ctr[0]
     size = buf.shape[0]
@@ -278,7 +278,7 @@ def base_raw(loc, buf, hist, ctr, out):
         io = io - 1 if io > 0 else win
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def commit_raw(buf, ctr, x):
     n = ctr[0]
     slot = n % buf.shape[0]

@@ -18,11 +18,16 @@ alpha = 0.6.
 
 When `fun` is a numba-compiled function, `run(n_steps)` and `solve_fde` step inside compiled
 code (about a microsecond per step for 12 states); a plain Python `fun` works everywhere.
+
+`pece_stepper(fun)` makes that compiled step on its own, for compiled loops that own their banks: the
+closed loop (sim.py, stages.py) integrates the plant and its attitude filter with it, so the
+tests of this solver cover the integrator that flies.
 """
 from __future__ import annotations
 
 import math
 from enum import Enum
+from functools import lru_cache
 
 import numba
 import numpy as np
@@ -31,7 +36,7 @@ from numba.core.registry import CPUDispatcher
 from .bank import bank_advance, bank_base, bank_commit, integral_bank
 from .operators import HorizonError
 
-__all__ = ["FDESolver", "solve_fde", "Status"]
+__all__ = ["FDESolver", "solve_fde", "Status", "pece_stepper"]
 
 
 class Status(Enum):
@@ -42,40 +47,78 @@ class Status(Enum):
     NEWTON_FAILED = "the implicit corrector did not converge"
 
 
-@numba.njit(cache=True)
-def _steps_jit(fun, bank, t0, h, y0, y, f, n_steps, passes, record):
-    """Advance n_steps in compiled code; y, f (shape (n,)) hold the newest state and slope.
+def pece_stepper(fun, cache=True):
+    """The compiled P(EC)^k E step of the Volterra form y = known + c0 f(t, y) for one `fun`.
 
-    Returns the number of steps taken (fewer if the state became non-finite).
+    fun(t, y, args, out) is a numba-compiled function that writes f(t, y) into out (n,);
+    args is any tuple it needs (inputs held over the step, parameters). The returned
+    compiled function
+
+        pece_step(args, t, known, c0, f_n, passes, y_new, f_new)
+
+    takes known (n,): every term of y_{n+1} but the newest sample's (y0 + base: the history at
+    the new index), c0: that sample's weight, f_n (n,): the slope at the previous sample (the
+    predictor's guess); on return y_new holds y_{n+1} and f_new the slope f(t, y_{n+1}) to
+    commit as the bank's newest sample. (A factory, not a function taking `fun`: numba caches
+    neither first-class functions nor functions that take one.)
     """
-    n = y.size
-    base = np.empty(n)
-    y_new = np.empty(n)
-    for k in range(n_steps):
-        bank_advance(bank)
-        idx = bank.ctr[0]
-        t = t0 + idx * h
-        bank_base(bank, base)
-        c0 = bank.loc[0, 0]
+    @numba.njit(cache=cache, _nrt=False)
+    def pece_step(args, t, known, c0, f_n, passes, y_new, f_new):
+        n = known.size
         for i in range(n):
-            y_new[i] = y0[i] + base[i] + c0 * f[i]
+            y_new[i] = known[i] + c0 * f_n[i]
         for _ in range(passes):
-            fp = fun(t, y_new)
+            fun(t, y_new, args, f_new)
             for i in range(n):
-                y_new[i] = y0[i] + base[i] + c0 * fp[i]
-        fn = fun(t, y_new)
-        ok = True
-        for i in range(n):
-            y[i] = y_new[i]
-            f[i] = fn[i]
-            if not (math.isfinite(y_new[i]) and math.isfinite(fn[i])):
-                ok = False
-        bank_commit(bank, f)
-        if record.shape[0] > 0:
-            record[k, :] = y
-        if not ok:
-            return k + 1
-    return n_steps
+                y_new[i] = known[i] + c0 * f_new[i]
+        fun(t, y_new, args, f_new)
+
+    return pece_step
+
+
+@lru_cache(maxsize=32)
+def _compiled_steps(fun):
+    """n_steps of the compiled pece_step for a user's compiled fun(t, y) -> array."""
+    @numba.njit
+    def f_out(t, y, args, out):
+        r = fun(t, y)
+        for i in range(out.size):
+            out[i] = r[i]
+
+    step = pece_stepper(f_out, cache=False)
+
+    @numba.njit
+    def steps(bank, t0, h, y0, y, f, n_steps, passes, record):
+        """Advance n_steps; y, f (shape (n,)) hold the newest state and slope. Returns the
+        number of steps taken (fewer if the state became non-finite)."""
+        n = y.size
+        base = np.empty(n)
+        known = np.empty(n)
+        y_new = np.empty(n)
+        fn = np.empty(n)
+        for k in range(n_steps):
+            bank_advance(bank)
+            idx = bank.ctr[0]
+            t = t0 + idx * h
+            bank_base(bank, base)
+            c0 = bank.loc[0, 0]
+            for i in range(n):
+                known[i] = y0[i] + base[i]
+            step((0.0,), t, known, c0, f, passes, y_new, fn)
+            ok = True
+            for i in range(n):
+                y[i] = y_new[i]
+                f[i] = fn[i]
+                if not (math.isfinite(y_new[i]) and math.isfinite(fn[i])):
+                    ok = False
+            bank_commit(bank, f)
+            if record.shape[0] > 0:
+                record[k, :] = y
+            if not ok:
+                return k + 1
+        return n_steps
+
+    return steps
 
 
 class FDESolver:
@@ -182,8 +225,8 @@ class FDESolver:
         self._check_horizon(n_steps)
         if self._compiled and not self.implicit and self.status is Status.RUNNING:
             rec = np.empty((n_steps if record else 0, self.y.size))
-            taken = _steps_jit(self.fun, self.bank, self.t0, self.h, self.y0, self.y, self.f,
-                               n_steps, self.passes, rec)
+            taken = _compiled_steps(self.fun)(self.bank, self.t0, self.h, self.y0, self.y,
+                                              self.f, n_steps, self.passes, rec)
             if not (np.all(np.isfinite(self.y)) and np.all(np.isfinite(self.f))):
                 self.status = Status.DIVERGED
             return rec[:taken] if record else None

@@ -50,12 +50,12 @@ import numpy as np
 from . import stages
 from .controllers import CONTROLLERS, SURFACES, Gains, Limits, Shaping
 from .fractional.bank import Bank, bank_reset, caputo_bank, integral_bank
-from .model import Disturbances, VehicleParams
+from .model import D_KIND, Disturbances, VehicleParams
 from .references import Trajectory
 from .stages import F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
-    I_CTRL, I_GROUND, I_HASVEL, I_MODE, I_N, I_NONFINITE, I_PFRESH, I_SURF, I_USEGROUND, \
-    N_A, N_C, N_I, SP_ACC, SP_CARROT, SP_TARGET, SP_VEL, SP_YAW, SP_YAWT, LoopBanks, \
-    LoopParams, LoopState
+    I_CTRL, I_GROUND, I_HASDIST, I_HASVEL, I_MODE, I_N, I_NONFINITE, I_PFRESH, I_SURF, \
+    I_USEGROUND, N_A, N_C, N_I, SP_ACC, SP_CARROT, SP_TARGET, SP_VEL, SP_YAW, SP_YAWT, \
+    LoopBanks, LoopParams, LoopState
 
 __all__ = ["LoopConfig", "ClosedLoop", "BatchLoop", "ExitStatus", "VehicleState", "Outputs",
            "REC_COLUMNS"]
@@ -271,6 +271,7 @@ class ClosedLoop:
         par.L[:] = c.limits.packed(4.0 * c.vehicle.max_motor_thrust)
         par.S[:] = c.shaping.packed(c.alpha, c.controller)
         par.D[:] = c.disturbances.packed()
+        self._I[I_HASDIST] = 1 if np.any(par.D[:, :, D_KIND] != 0.0) else 0  # kind 0: none
         par.E[:] = c.motor_efficiency
         self._I[I_CTRL] = CONTROLLERS.index(c.controller)
         self._I[I_SURF] = SURFACES.index(c.surface)
@@ -480,7 +481,10 @@ class BatchLoop:
     """
 
     def __init__(self, configs):
-        configs = list(configs)
+        try:
+            configs = list(configs)
+        except TypeError:
+            configs = None
         if not configs or not all(isinstance(c, LoopConfig) for c in configs):
             raise ValueError(f"BatchLoop needs a non-empty list of LoopConfig, got {configs!r}")
         self.loops = [ClosedLoop(c) for c in configs]

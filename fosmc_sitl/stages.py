@@ -39,8 +39,8 @@ from .references import scripted_at
 
 # Integer flags, LoopState.I (int64)
 I_N, I_GROUND, I_ARMED, I_MODE, I_CTRL, I_SURF, I_CFRESH, I_PFRESH, I_AONE, I_USEGROUND, \
-    I_NONFINITE, I_HASVEL = range(12)
-N_I_FLAGS = 12
+    I_NONFINITE, I_HASVEL, I_HASDIST = range(13)
+N_I_FLAGS = 13
 # Floats, LoopState.F
 F_H, F_ALPHA, F_TCTRL0, F_G22, F_TTRAJ = range(5)
 N_F = 5
@@ -138,11 +138,20 @@ def _filter_f(t, y, args, out):
 
 @numba.njit(cache=True, _nrt=False)
 def _plant_f(t, y, args, out):
-    """Eq. (3) with the input U held and the disturbances at t: args = (U, dist scratch, D,
-    VP), in pece_stepper's form."""
-    U, dist, D, VP = args
-    disturbance_at(D, t, dist)
+    """Eq. (3) with the input U and the disturbances dist held: args = (U, dist, VP), in
+    pece_stepper's form (its evaluations all fall at one time, where dist was taken)."""
+    U, dist, VP = args
     plant_rhs(y, U, dist, VP, out)
+
+
+@numba.njit(cache=True, _nrt=False)
+def _disturbance(any_term, D, t, dist):
+    """d(t) into dist (6,); exactly 0 without evaluating the table when it has no term."""
+    if any_term:
+        disturbance_at(D, t, dist)
+    else:
+        for i in range(6):
+            dist[i] = 0.0
 
 
 _filter_pece = pece_stepper(_filter_f)
@@ -415,7 +424,7 @@ def _record(rec, k, t, grounded, y, refs, sv, u_cmd, u_app, f_mot, pwm):
 @numba.njit(cache=True, _nrt=False)
 def _plant_slopes(t, h, y, held, slopes, sA, sC):
     """First half of the plant's PECE step: slopes a_n = f(y_n, U_n) into the newest sample
-    sA of the order-alpha bank, and the jump sums (see _plant)."""
+    sA of the order-alpha bank, and the jump sums (see run_loop); held's dist is d(t)."""
     _plant_f(t, y, held, slopes)
     for i in range(6):
         sA[A_Z + i] += sA[A_F + 6 + i] - slopes[6 + i]  # z_n = z_n-1 + (b_n-1 - a_n)
@@ -429,8 +438,8 @@ def _plant_slopes(t, h, y, held, slopes, sA, sC):
 def _plant_correct(t1, aone, y0, held_in, sA, sC, baseA, baseC, c0, c0C, slopes, yb, ynew,
                    fpred):
     """Second half: with baseA, baseC the banks' histories at the new index t1 = t + h,
-    y_n+1 = known + c0 f(t1, y_n+1) by pece_stepper into ynew; the corrected slopes b_n go
-    to sA."""
+    y_n+1 = known + c0 f(t1, y_n+1) by pece_stepper into ynew (held's dist is d(t1)); the
+    corrected slopes b_n go to sA."""
     for i in range(6):
         held = sC[C_Z + i] if aone else baseC[C_Z + i] + c0C * sC[C_Z + i]
         yb[6 + i] = y0[6 + i] + baseA[A_F + 6 + i] + baseA[A_Z + i] + c0 * sA[A_Z + i] - held
@@ -490,7 +499,8 @@ def run_loop(n_steps, st, par, banks, rec):
     v = np.empty(6)
     Ucmd = np.empty(4)
     known4 = np.empty(4)
-    held = (u_app, dist, D, VP)  # the plant's right-hand side: input held over the step
+    held = (u_app, dist, VP)  # the plant's right-hand side: input held over the step
+    any_dist = I[I_HASDIST] == 1
     for k in range(n_steps):
         n = I[I_N]
         t = n * h
@@ -554,6 +564,7 @@ def run_loop(n_steps, st, par, banks, rec):
                 sA[i] = 0.0
         else:
             I[I_GROUND] = 0
+            _disturbance(any_dist, D, t, dist)
             _plant_slopes(t, h, y, held, slopes, sA, sC)
         commit_raw(bfA, ctrA, sA)  # sample n now holds the held input's value
         advance_raw(cfA, acA, bfA, hsA, ctrA, paA)
@@ -563,6 +574,7 @@ def run_loop(n_steps, st, par, banks, rec):
             base_raw(lcC, bfC, hsC, ctrC, baseC)
             commit_raw(bfC, ctrC, sC)
         if not at_rest:
+            _disturbance(any_dist, D, t + h, dist)
             _plant_correct(t + h, aone, y0, held, sA, sC, baseA, baseC, RA0, RC0, slopes, yb,
                            ynew, fpred)
         commit_raw(bfA, ctrA, sA)  # provisional sample n+1 (b_n); the attitude filter's too

@@ -256,3 +256,44 @@ def test_body_rates_are_the_euler_rates_mapped_to_the_body_axes():
                                             * math.cos(s.attitude[1])
                                             - s.rates[1] * math.sin(s.attitude[0]), rel=1e-9)
     assert abs(s.body_rates[0]) < 1e-2 and abs(s.body_rates[1]) < 1e-2
+
+
+ROTORS = [C(f"f_{i}") for i in range(1, 5)]
+
+
+def test_a_weak_motor_produces_exactly_its_share_of_the_command():
+    loop = flying(1.0)  # instantaneous motors: produced = efficiency * commanded
+    loop.set_reference((0.0, 0.0, 1.0))
+    loop.step(3000)
+    loop.update(motor_efficiency=(1.0, 0.7, 1.0, 1.0))
+    status, rec = loop.run(1)
+    commanded = loop.outputs.rotor_forces
+    produced = rec[0, ROTORS]
+    assert status is ExitStatus.OK and commanded[1] > 1.0
+    np.testing.assert_allclose(produced, commanded * [1.0, 0.7, 1.0, 1.0], rtol=1e-12)
+    # the airframe receives what the rotors produce, not what was commanded
+    assert rec[0, C("U_mu")] == pytest.approx(produced.sum(), rel=1e-12)
+    assert rec[0, C("U_mu")] < commanded.sum() - 0.25 * commanded[1]
+
+
+def test_a_motor_switched_off_loses_the_hover_that_healthy_motors_hold():
+    drift = {}
+    for eff in ((1.0, 1.0, 1.0, 1.0), (0.0, 1.0, 1.0, 1.0)):
+        loop = flying(1.0)
+        loop.set_reference((0.0, 0.0, 1.0))
+        loop.step(4000)
+        loop.update(motor_efficiency=eff)
+        status, rec = loop.run(2000)
+        drift[eff[0]] = np.max(np.abs(rec[:, C("z")] - 1.0))
+    assert drift[1.0] < 1e-3
+    assert drift[0.0] > 0.1
+
+
+@pytest.mark.parametrize("bad", [(1.0, 1.0, 1.0), (1.0, 1.2, 1.0, 1.0), (1.0, -0.1, 1.0, 1.0),
+                                 (1.0, math.nan, 1.0, 1.0), "fast"])
+def test_a_motor_efficiency_outside_0_to_1_is_refused_and_the_loop_unchanged(bad):
+    loop = flying(1.0)
+    with pytest.raises(ValueError, match=r"motor_efficiency=.*in \[0, 1\]"):
+        loop.update(motor_efficiency=bad)
+    assert loop.config.motor_efficiency == (1.0, 1.0, 1.0, 1.0)
+    assert np.array_equal(loop._par.E, np.ones(4))

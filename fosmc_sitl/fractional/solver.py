@@ -19,9 +19,9 @@ alpha = 0.6.
 When `fun` is a numba-compiled function, `run(n_steps)` and `solve_fde` step inside compiled
 code (about a microsecond per step for 12 states); a plain Python `fun` works everywhere.
 
-`pece_stepper(fun)` makes that compiled step on its own, for compiled loops that own their banks: the
-closed loop (sim.py, stages.py) integrates the plant and its attitude filter with it, so the
-tests of this solver cover the integrator that flies.
+`pece_stepper(fun)` makes that compiled step on its own, for compiled loops that own their
+banks: the closed loop (stages.py) integrates the plant and its attitude filter with it, and
+run() uses it too, so the tests of this solver cover the integrator that flies.
 """
 from __future__ import annotations
 

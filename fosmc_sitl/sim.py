@@ -257,7 +257,7 @@ class ClosedLoop:
         self._par = LoopParams(VC=np.zeros(14), VP=np.zeros(14), G=np.zeros((10, 6)),
                                L=np.zeros(7), S=np.zeros(4), D=np.zeros((6, 4, 8)),
                                TR=Trajectory().packed(), E=np.ones(4))
-        self._no_rec = np.zeros((0, N_REC))
+        self._no_rec = np.zeros((N_REC, 0))
         self._diverged = False
         self._pack()
         self.reset()
@@ -399,9 +399,12 @@ class ClosedLoop:
     def run(self, n_steps: int) -> tuple[ExitStatus, np.ndarray]:
         """Like step, and return the log: shape (steps taken, len(REC_COLUMNS)), one row per
         period with the state and references at its start and the inputs it computed."""
-        rec = np.empty((int(n_steps), N_REC))
+        _check_steps(n_steps)
+        # recorded signal by signal (rows of rec), returned as rows of periods: each column
+        # of the log is contiguous, which is how analyses read a 600k-period log
+        rec = np.empty((N_REC, int(n_steps)))
         status, taken = self._step(n_steps, rec)
-        return status, rec[:taken]
+        return status, rec[:, :taken].T
 
     def _step(self, n_steps, rec):
         _check_steps(n_steps)
@@ -496,7 +499,7 @@ class BatchLoop:
         self._active = np.zeros(b, dtype=np.bool_)
         self._codes = np.zeros(b, dtype=np.int64)
         self._taken = np.zeros(b, dtype=np.int64)
-        self._no_rec = np.zeros((b, 0, N_REC))
+        self._no_rec = np.zeros((b, N_REC, 0))
 
     def __len__(self) -> int:
         return len(self.loops)
@@ -518,9 +521,9 @@ class BatchLoop:
     def run(self, n_steps: int) -> tuple[list[ExitStatus], list[np.ndarray]]:
         """Like step, and return each vehicle's log (ClosedLoop.run's rows)."""
         _check_steps(n_steps)
-        recs = np.empty((len(self.loops), int(n_steps), N_REC))
+        recs = np.empty((len(self.loops), N_REC, int(n_steps)))
         statuses, taken = self._step(n_steps, recs)
-        return statuses, [recs[i, :k] for i, k in enumerate(taken)]
+        return statuses, [recs[i, :, :k].T for i, k in enumerate(taken)]
 
     def _step(self, n_steps, recs):
         _check_steps(n_steps)

@@ -406,18 +406,19 @@ def _actuators(h, armed, I, Ucmd, u_cmd, u_app, f_cmd, f_mot, pwm, VC, VP, E):
 
 @numba.njit(cache=True, _nrt=False)
 def _record(rec, k, t, grounded, y, refs, sv, u_cmd, u_app, f_mot, pwm):
-    rec[k, R_T] = t
+    """Period k into column k of rec (N_REC, n): each signal contiguous, as analyses read it."""
+    rec[R_T, k] = t
     for i in range(6):
-        rec[k, R_Q + i] = y[i]
-        rec[k, R_QD + i] = refs[0, i]
-        rec[k, R_S + i] = sv[i]
+        rec[R_Q + i, k] = y[i]
+        rec[R_QD + i, k] = refs[0, i]
+        rec[R_S + i, k] = sv[i]
     for i in range(4):
-        rec[k, R_UCMD + i] = u_cmd[i]
-        rec[k, R_UAPP + i] = u_app[i]
-    rec[k, R_GROUND] = 1.0 if grounded else 0.0
+        rec[R_UCMD + i, k] = u_cmd[i]
+        rec[R_UAPP + i, k] = u_app[i]
+    rec[R_GROUND, k] = 1.0 if grounded else 0.0
     for i in range(4):
-        rec[k, R_FMOT + i] = f_mot[i]
-        rec[k, R_PWM + i] = pwm[i]
+        rec[R_FMOT + i, k] = f_mot[i]
+        rec[R_PWM + i, k] = pwm[i]
 
 
 # ---- 4. plant ------------------------------------------------------------------------------
@@ -454,7 +455,7 @@ def _plant_correct(t1, aone, y0, held_in, sA, sC, baseA, baseC, c0, c0C, slopes,
 def run_loop(n_steps, st, par, banks, rec):
     """Advance one vehicle n_steps control periods. Returns (code, periods taken): CODE_OK,
     CODE_DIVERGED (the state is the diverged one), CODE_HORIZON (stopped before the period
-    that would pass the horizon). rec: (n_steps, N_REC) to log each period, or (0, N_REC).
+    that would pass the horizon). rec: (N_REC, n_steps) to log each period, or (N_REC, 0).
 
     Ground and plant: held at rest by the ground, the plant's slopes are zero, so its history
     stays that of a plant whose lower terminal is the liftoff (Z stays 0: no jumps happen at
@@ -547,7 +548,7 @@ def run_loop(n_steps, st, par, banks, rec):
 
         # ---- 3. actuators ------------------------------------------------------------------
         _actuators(h, armed, I, Ucmd, u_cmd, u_app, f_cmd, f_mot, pwm, VC, VP, E)
-        if rec.shape[0] > 0:
+        if rec.shape[1] > 0:
             _record(rec, k, t, grounded, y, refs, sv, u_cmd, u_app, f_mot, pwm)
 
         # ---- 4. plant ----------------------------------------------------------------------
@@ -606,8 +607,8 @@ def run_loop(n_steps, st, par, banks, rec):
 @numba.njit(cache=True)
 def run_batch(n_steps, vehicles, active, recs, codes, taken):
     """Advance every active vehicle of a batch n_steps periods in one call. vehicles: typed
-    List of (LoopState, LoopParams, LoopBanks); active (B,) bool; recs (B, n_steps, N_REC) or
-    (B, 0, N_REC); codes, taken (B,) int64 get run_loop's results (0 for inactive ones)."""
+    List of (LoopState, LoopParams, LoopBanks); active (B,) bool; recs (B, N_REC, n_steps) or
+    (B, N_REC, 0); codes, taken (B,) int64 get run_loop's results (0 for inactive ones)."""
     for b in range(len(vehicles)):
         codes[b] = CODE_OK
         taken[b] = 0

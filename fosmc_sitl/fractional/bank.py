@@ -76,7 +76,8 @@ class Bank(NamedTuple):
     acc: (2, S, m), history accumulators A (and B, used only for 1 < mu < 2).
     buf: (window + 1, S), ring buffer of the newest samples.
     hist: (S,), the history part of the value, refreshed by bank_advance.
-    ctr: int64 (3,): evaluation index n, samples stored (n or n + 1), 1 when B is used.
+    ctr: int64 (4,): evaluation index n, samples stored (n or n + 1), 1 when B is used, and
+      n's ring-buffer slot n % (window + 1), kept so that no step pays an integer division.
     par: float64 (2,): step h (s), last supported evaluation index (horizon / h).
     """
 
@@ -182,7 +183,7 @@ def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
         p, q = far * window * h, far.copy()
     else:
         p, q = far, np.zeros_like(far)
-    ctr = np.zeros(3, dtype=np.int64)
+    ctr = np.zeros(4, dtype=np.int64)
     ctr[2] = 1 if (linear and m) else 0
     full = L + np.append(R[1:], 0.0)  # sample at lag l + 1 ends intervals l and l + 1
     coef = np.ascontiguousarray(np.vstack([decay, aR, aL, bR, bL, p, q]).reshape(7, m))
@@ -221,8 +222,10 @@ def advance_raw(coef, acc, buf, hist, ctr, par):
     win = size - 1
     k = n - win  # the interval [t_k, t_{k+1}] leaves the window when n becomes n + 1
     m = coef.shape[1]
+    slot = ctr[3]  # n % size
+    nxt = slot + 1 if slot + 1 < size else 0
     if k >= 0 and m > 0:
-        iL = k % size
+        iL = nxt  # k % size: k = n + 1 - size
         iR = iL + 1 if iL + 1 < size else 0
         use_b = ctr[2] == 1
         h_step = par[0]
@@ -243,6 +246,7 @@ def advance_raw(coef, acc, buf, hist, ctr, par):
                 total += coef[C_P, j] * a_new
             hist[s] = total
     ctr[0] = n + 1
+    ctr[3] = nxt
 
 
 @numba.njit(cache=True, fastmath=_FAST, _nrt=False)
@@ -256,7 +260,7 @@ def base_raw(loc, buf, hist, ctr, out):
     if n == 0:
         return
     # ring-buffer slots walked down from the newest sample, without a modulo per lag
-    inew = n % size
+    inew = ctr[3]  # n % size
     io = inew - 1 if inew > 0 else win
     if n >= win:  # full window: one combined weight per sample (lags 1..win)
         for i in range(win):
@@ -281,7 +285,7 @@ def base_raw(loc, buf, hist, ctr, out):
 @numba.njit(cache=True, _nrt=False)
 def commit_raw(buf, ctr, x):
     n = ctr[0]
-    slot = n % buf.shape[0]
+    slot = ctr[3]  # n % buf.shape[0]
     for s in range(x.size):
         buf[slot, s] = x[s]
     ctr[1] = n + 1
@@ -294,6 +298,7 @@ def reset_raw(acc, buf, hist, ctr):
     hist[:] = 0.0
     ctr[0] = 0
     ctr[1] = 0
+    ctr[3] = 0
 
 
 @numba.njit(cache=True)
@@ -323,7 +328,7 @@ def bank_value(bank, out):
     if n > 0:
         c0 = bank.loc[0, 0]
         buf = bank.buf
-        slot = n % buf.shape[0]
+        slot = bank.ctr[3]
         for s in range(out.size):
             out[s] += c0 * buf[slot, s]
 

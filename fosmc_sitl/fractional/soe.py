@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import eigh_tridiagonal
 
 __all__ = ["SOETable", "soe_table", "kernel"]
 
@@ -126,6 +125,7 @@ def _gauss_rule(lam: np.ndarray, w: np.ndarray, n: int) -> tuple[np.ndarray, np.
             n = j + 1
             break
         Q[j + 1] = v / off[j]
+    from scipy.linalg import eigh_tridiagonal  # 0.13 s to import: only where a table is built
     nodes, vecs = eigh_tridiagonal(diag[:n], off[: n - 1])
     return np.clip(nodes, 0.0, None) * scale, mass * vecs[0] ** 2
 

@@ -21,7 +21,7 @@ One `step(n)` runs n control periods inside one compiled call (stages.py); each 
      (the last finite command is held and the status says so);
   4. the plant (3) by the fractional Adams-Bashforth-Moulton PECE (fractional.solver's
      pece_stepper) on SOE banks, with the control held over the step (zero-order hold, see
-     stages._plant).
+     stages.run_loop).
 
 BatchLoop runs many such loops, each with its own configuration, in one compiled call.
 

@@ -7,7 +7,8 @@ One control period reads, as RotorPy's loop does, reference -> controller -> act
     _controller      position FO-SMC / twisting -> eqs. (4)-(5) -> attitude command filter ->
                      attitude FO-SMC / twisting: the commanded wrench
     _actuators       finite check, Quad-X mixer, per-motor efficiency, motor lag, PWM
-    _plant           one PECE step of eq. (3) (fractional.solver.pece_stepper), ground contact
+    _plant           the plant's banks, one PECE step of eq. (3) (fractional.solver's
+                     pece_stepper, in _plant_slopes / _plant_correct), ground contact
 
 A vehicle's arrays come grouped in NamedTuples: LoopState (what the vehicle remembers),
 LoopParams (what configures it), LoopBanks (its fractional histories); the kernel unpacks them
@@ -67,8 +68,9 @@ ACT_UCMD, ACT_UAPP, ACT_FCMD, ACT_FMOT, ACT_PWM = range(5)
 R_T, R_Q, R_QD, R_UCMD, R_UAPP, R_S, R_GROUND, R_FMOT, R_PWM, N_REC = \
     0, 1, 7, 13, 17, 21, 27, 28, 32, 36
 
-# Kernel return codes
+# Kernel return codes, and the plant stage's own
 CODE_OK, CODE_DIVERGED, CODE_HORIZON = 0, 1, 2
+_GO, _TOUCHDOWN = -1, 3
 
 
 
@@ -450,6 +452,64 @@ def _plant_correct(t1, aone, y0, held_in, sA, sC, baseA, baseC, c0, c0C, slopes,
         sA[A_F + i] = fpred[i]
 
 
+@numba.njit(cache=True, _nrt=False)
+def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA, baseC, slopes,
+           yb, ynew, fpred, bA, bC):
+    """One period of eq. (3) with held = (u_app, dist, VP) over [t, t + h]: the order-alpha
+    bank bA and the L1 bank bC move on by one sample, y by one PECE step (or not at all while
+    the ground holds the vehicle). Returns _GO, CODE_HORIZON (before stepping), CODE_DIVERGED
+    or _TOUCHDOWN (after: the caller restarts every history)."""
+    h = F[F_H]
+    aone = I[I_AONE] == 1
+    n = I[I_N]
+    any_dist = I[I_HASDIST] == 1
+    u_app, dist = held[0], held[1]
+    if bA.ctr[0] + 1 > bA.par[1]:
+        return CODE_HORIZON
+    at_rest = grounded and not (armed and u_app[0] > VP[V_M] * VP[V_G])
+    if at_rest:
+        for i in range(A_AF):
+            sA[i] = 0.0
+    else:
+        I[I_GROUND] = 0
+        _disturbance(any_dist, D, t, dist)
+        _plant_slopes(t, h, y, held, slopes, sA, sC)
+    commit_raw(bA.buf, bA.ctr, sA)  # sample n now holds the held input's value
+    advance_raw(bA.coef, bA.acc, bA.buf, bA.hist, bA.ctr, bA.par)
+    base_raw(bA.loc, bA.buf, bA.hist, bA.ctr, baseA)
+    if not aone:
+        advance_raw(bC.coef, bC.acc, bC.buf, bC.hist, bC.ctr, bC.par)
+        base_raw(bC.loc, bC.buf, bC.hist, bC.ctr, baseC)
+        commit_raw(bC.buf, bC.ctr, sC)
+    if not at_rest:
+        _disturbance(any_dist, D, t + h, dist)
+        _plant_correct(t + h, aone, y0, held, sA, sC, baseA, baseC, bA.loc[0, 0],
+                       bC.loc[0, 0], slopes, yb, ynew, fpred)
+    commit_raw(bA.buf, bA.ctr, sA)  # provisional sample n+1 (b_n); the attitude filter's too
+    for i in range(6):
+        qprev[i] = y[i]
+    I[I_N] = n + 1
+    if at_rest:
+        return _GO
+    bad = False
+    for i in range(12):
+        if not (math.isfinite(ynew[i]) and abs(ynew[i]) <= L[L_DIVERGE]):
+            bad = True
+    for i in range(12):
+        y[i] = ynew[i]
+    if bad:
+        return CODE_DIVERGED
+    if I[I_USEGROUND] == 1 and y[2] <= 0.0 and y[2] < qprev[2]:  # touchdown
+        I[I_GROUND] = 1
+        y[2] = 0.0
+        y[3] = 0.0
+        y[4] = 0.0
+        for i in range(6, 12):
+            y[i] = 0.0
+        return _TOUCHDOWN
+    return _GO
+
+
 # ---- the kernels ---------------------------------------------------------------------------
 @numba.njit(cache=True)
 def run_loop(n_steps, st, par, banks, rec):
@@ -476,7 +536,7 @@ def run_loop(n_steps, st, par, banks, rec):
     cfC, lcC, acC, bfC, hsC, ctrC, paC = bC
     cfI, lcI, acI, bfI, hsI, ctrI, paI = bI
     cfR, lcR, acR, bfR, hsR, ctrR, paR = bR3
-    limA, limI = paA[1], paI[1]
+    limI = paI[1]
     RA0, RC0, RI0, RR0 = lcA[0, 0], lcC[0, 0], lcI[0, 0], lcR[0, 0]
     h, alpha, g22 = F[F_H], F[F_ALPHA], F[F_G22]
     aone = I[I_AONE] == 1
@@ -501,7 +561,6 @@ def run_loop(n_steps, st, par, banks, rec):
     Ucmd = np.empty(4)
     known4 = np.empty(4)
     held = (u_app, dist, VP)  # the plant's right-hand side: input held over the step
-    any_dist = I[I_HASDIST] == 1
     for k in range(n_steps):
         n = I[I_N]
         t = n * h
@@ -557,49 +616,13 @@ def run_loop(n_steps, st, par, banks, rec):
                 qprev[i] = y[i]
             I[I_N] = n + 1
             continue
-        if ctrA[0] + 1 > limA:
+        code = _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA,
+                      baseC, slopes, yb, ynew, fpred, bA, bC)
+        if code == CODE_HORIZON:
             return CODE_HORIZON, k
-        at_rest = grounded and not (armed and u_app[0] > VP[V_M] * VP[V_G])
-        if at_rest:
-            for i in range(A_AF):
-                sA[i] = 0.0
-        else:
-            I[I_GROUND] = 0
-            _disturbance(any_dist, D, t, dist)
-            _plant_slopes(t, h, y, held, slopes, sA, sC)
-        commit_raw(bfA, ctrA, sA)  # sample n now holds the held input's value
-        advance_raw(cfA, acA, bfA, hsA, ctrA, paA)
-        base_raw(lcA, bfA, hsA, ctrA, baseA)
-        if not aone:
-            advance_raw(cfC, acC, bfC, hsC, ctrC, paC)
-            base_raw(lcC, bfC, hsC, ctrC, baseC)
-            commit_raw(bfC, ctrC, sC)
-        if not at_rest:
-            _disturbance(any_dist, D, t + h, dist)
-            _plant_correct(t + h, aone, y0, held, sA, sC, baseA, baseC, RA0, RC0, slopes, yb,
-                           ynew, fpred)
-        commit_raw(bfA, ctrA, sA)  # provisional sample n+1 (b_n); the attitude filter's too
-        for i in range(6):
-            qprev[i] = y[i]
-        I[I_N] = n + 1
-        if at_rest:
-            continue
-        bad = False
-        for i in range(12):
-            if not (math.isfinite(ynew[i]) and abs(ynew[i]) <= L[L_DIVERGE]):
-                bad = True
-        for i in range(12):
-            y[i] = ynew[i]
-        if bad:
+        if code == CODE_DIVERGED:
             return CODE_DIVERGED, k + 1
-        if I[I_USEGROUND] == 1 and y[2] <= 0.0 and y[2] < qprev[2]:
-            # touchdown: at rest on the ground, level; every history restarts
-            I[I_GROUND] = 1
-            y[2] = 0.0
-            y[3] = 0.0
-            y[4] = 0.0
-            for i in range(6, 12):
-                y[i] = 0.0
+        if code == _TOUCHDOWN:  # at rest on the ground, level: every history restarts
             _restart(t + h, I, F, y, y0, mem, bA, bC, bI, bR3)
     return CODE_OK, n_steps
 

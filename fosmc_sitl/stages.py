@@ -458,7 +458,20 @@ def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA
     """One period of eq. (3) with held = (u_app, dist, VP) over [t, t + h]: the order-alpha
     bank bA and the L1 bank bC move on by one sample, y by one PECE step (or not at all while
     the ground holds the vehicle). Returns _GO, CODE_HORIZON (before stepping), CODE_DIVERGED
-    or _TOUCHDOWN (after: the caller restarts every history)."""
+    or _TOUCHDOWN (after: the caller restarts every history).
+
+    Held at rest by the ground, the plant's slopes are zero, so its history
+    stays that of a plant whose lower terminal is the liftoff (Z stays 0: no jumps happen at
+    rest); otherwise one PECE step of (3) with u_app held over [t, t + h]. Both move the
+    plant's banks on by one sample the same way. The bank interpolates f linearly between
+    samples, but with a held control f jumps at every sample: on [t_j, t_j+1] it runs from
+    a_j = f(y_j, U_j) to b_j = f(y_j+1, U_j). The bank stores a_j; the jumps
+    delta_j = b_j-1 - a_j are summed in z and the missing R-weighted part
+    sum_j R_j (z_j+1 - z_j) = I^a[z interpolated] - I^a[z held] is added: the order-alpha
+    bank carries z as 6 extra signals, the held part comes from the L1 bank fed with the
+    running integral Z of z (a plain sum at alpha = 1, kept in sC). With it the step is
+    exactly Heun's method with a held input at alpha = 1.
+    """
     h = F[F_H]
     aone = I[I_AONE] == 1
     n = I[I_N]
@@ -516,18 +529,6 @@ def run_loop(n_steps, st, par, banks, rec):
     """Advance one vehicle n_steps control periods. Returns (code, periods taken): CODE_OK,
     CODE_DIVERGED (the state is the diverged one), CODE_HORIZON (stopped before the period
     that would pass the horizon). rec: (N_REC, n_steps) to log each period, or (N_REC, 0).
-
-    Ground and plant: held at rest by the ground, the plant's slopes are zero, so its history
-    stays that of a plant whose lower terminal is the liftoff (Z stays 0: no jumps happen at
-    rest); otherwise one PECE step of (3) with u_app held over [t, t + h]. Both move the
-    plant's banks on by one sample the same way. The bank interpolates f linearly between
-    samples, but with a held control f jumps at every sample: on [t_j, t_j+1] it runs from
-    a_j = f(y_j, U_j) to b_j = f(y_j+1, U_j). The bank stores a_j; the jumps
-    delta_j = b_j-1 - a_j are summed in z and the missing R-weighted part
-    sum_j R_j (z_j+1 - z_j) = I^a[z interpolated] - I^a[z held] is added: the order-alpha
-    bank carries z as 6 extra signals, the held part comes from the L1 bank fed with the
-    running integral Z of z (a plain sum at alpha = 1, kept in sC). With it the step is
-    exactly Heun's method with a held input at alpha = 1.
     """
     I, F, y, y0, qprev, mem, fa, fp, act, sp, sv, refs, aux = st
     VC, VP, G, L, S, D, TR, E = par

@@ -240,6 +240,7 @@ class ClosedLoop:
             bI = _bank("integral", 1.0 - a, h, T, N_I, ot, ex)
             bR3 = _bank("integral", 2.0 - 2.0 * a, h, T, 4, ot, ex)
         self._banks = LoopBanks(bA, bC, bI, bR3)
+        self._work = stages.new_work()
         self._bA, self._bC, self._bI, self._bR3 = bA, bC, bI, bR3
         st = self._st = LoopState(
             I=np.zeros(stages.N_I_FLAGS, dtype=np.int64), F=np.zeros(stages.N_F),
@@ -410,7 +411,8 @@ class ClosedLoop:
         _check_steps(n_steps)
         if not self._begin():
             return ExitStatus.DIVERGED, 0
-        code, taken = stages.run_loop(int(n_steps), self._st, self._par, self._banks, rec)
+        code, taken = stages.run_loop(int(n_steps), self._st, self._par, self._banks,
+                                      self._work, rec)
         return self._finish(code), taken
 
     def _begin(self) -> bool:
@@ -494,7 +496,7 @@ class BatchLoop:
         from numba.typed import List   # only batches need it: keeps a vehicle's start short
         self._vehicles = List()
         for loop in self.loops:
-            self._vehicles.append((loop._st, loop._par, loop._banks))
+            self._vehicles.append((loop._st, loop._par, loop._banks, loop._work))
         b = len(self.loops)
         self._active = np.zeros(b, dtype=np.bool_)
         self._codes = np.zeros(b, dtype=np.int64)

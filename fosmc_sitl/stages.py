@@ -8,7 +8,7 @@ One control period reads, as RotorPy's loop does, reference -> controller -> act
                      attitude FO-SMC / twisting: the commanded wrench
     _actuators       finite check, Quad-X mixer, per-motor efficiency, motor lag, PWM
     _plant           the plant's banks, one PECE step of eq. (3) (fractional.solver's
-                     pece_stepper, in _plant_slopes / _plant_correct), ground contact
+                     pece_stepper), ground contact
 
 A vehicle's arrays come grouped in NamedTuples: LoopState (what the vehicle remembers),
 LoopParams (what configures it), LoopBanks (its fractional histories); the kernel unpacks them
@@ -115,6 +115,34 @@ class LoopParams(NamedTuple):
     E: np.ndarray
 
 
+class Work(NamedTuple):
+    """Scratch of one vehicle's loop (every entry written before it is read in a period),
+    allocated once with the loop so that the kernel allocates nothing and runs without
+    reference counting."""
+
+    dist: np.ndarray
+    slopes: np.ndarray
+    fpred: np.ndarray
+    yb: np.ndarray
+    ynew: np.ndarray
+    baseI: np.ndarray
+    baseR3: np.ndarray
+    sampleI: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    att_in: np.ndarray
+    v: np.ndarray
+    Ucmd: np.ndarray
+    known4: np.ndarray
+
+
+def new_work() -> Work:
+    e = np.empty
+    return Work(e(6), e(12), e(12), e(12), e(12), e(N_I), e(4), e(N_I), e(4), e(4), e(4), e(2),
+                e(6), e(4), e(4))
+
+
 class LoopBanks(NamedTuple):
     """One vehicle's fractional histories (fractional.bank.Bank), one lower terminal for all:
     bA order alpha (plant, jump sums, attitude filter), bC L1 D^(1-alpha), bI I^(1-alpha),
@@ -127,7 +155,7 @@ class LoopBanks(NamedTuple):
 
 
 # ---- small pieces ---------------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _filter_f(t, y, args, out):
     """Right-hand side of the two fractional second-order attitude command filters
     D^a xi1 = xi2, D^a xi2 = w^2 (r - xi1) - 2 z w xi2: y = (xi1 (2), xi2 (2)), args =
@@ -138,7 +166,7 @@ def _filter_f(t, y, args, out):
         out[2 + i] = w * w * (r[i] - y[i]) - 2.0 * z * w * y[2 + i]
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _plant_f(t, y, args, out):
     """Eq. (3) with the input U and the disturbances dist held: args = (U, dist, VP), in
     pece_stepper's form (its evaluations all fall at one time, where dist was taken)."""
@@ -146,7 +174,7 @@ def _plant_f(t, y, args, out):
     plant_rhs(y, U, dist, VP, out)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _disturbance(any_term, D, t, dist):
     """d(t) into dist (6,); exactly 0 without evaluating the table when it has no term."""
     if any_term:
@@ -160,7 +188,7 @@ _filter_pece = pece_stepper(_filter_f)
 _plant_pece = pece_stepper(_plant_f)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _setpoint_filter(fp, c, off, voff, aoff, w, z, h):
     """One Heun step of xi'' = w^2 (c - xi) + 2 z w (c' - xi') + c'' per axis (fp rows xi,
     xi'; input c[off:off + 4] held, its rate c' = c[voff:voff + 3] and acceleration
@@ -176,7 +204,7 @@ def _setpoint_filter(fp, c, off, voff, aoff, w, z, h):
         fp[1, i] = v + 0.5 * h * (a0 + a1)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _slew(cur, target, rate, h):
     d = target - cur
     step = rate * h
@@ -212,7 +240,7 @@ def _restart(t, I, F, y, y0, mem, bA, bC, bI, bR3):
 
 
 # ---- 1. reference shaping ------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
     """q_d, q_d', q_d'' (4,: x, y, z, yaw) from the speed-limited setpoint sp and its
     second-order filter fp (mode 0), or from the scripted trajectory TR (mode 1)."""
@@ -272,7 +300,7 @@ def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
             + 2.0 * zeta * wn * (vff - fp[1, i]) + aff
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _frac_references(t, h, alpha, g22, tctrl0, aone, fresh, mem, refs, q, dq, ddq, baseI,
                      baseR3, c0I, c0R):
     """refs rows 0-2 of x, y, z, psi: q_d, D^a q_d = I^(1-a) q_d', and
@@ -299,7 +327,7 @@ def _frac_references(t, h, alpha, g22, tctrl0, aone, fresh, mem, refs, q, dq, dd
 
 
 # ---- 2. controller -------------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _controller(F, I, fresh, armed, y, mem, refs, sv, aux, fa0, fa1, fa2, G, S, L, VC, baseA,
                 baseC, baseI, c0, v, att_in, known4, sA, sC, sampleI, Ucmd):
     """Position channels -> thrust and attitude references (4)-(5) -> attitude command filter
@@ -321,8 +349,20 @@ def _controller(F, I, fresh, armed, y, mem, refs, sv, aux, fa0, fa1, fa2, G, S, 
                 mem[M_SAT, j] = 1.0 if limited else 0.0
             att_in[0] = ext[1]
             att_in[1] = ext[2]
-            _attitude_filter(fresh, fa0, fa1, fa2, baseA, c0A, y[3], y[4], att_in, S[S_ATT_W],
-                             S[S_ATT_Z], known4)
+            # the attitude command filter (state at the terminal fa0, now fa1, its slope fa2):
+            # restarted at rest at (phi, theta) on a fresh terminal, else one PECE step with
+            # its history baseA[A_AF:A_AF + 4]
+            fargs = (att_in, S[S_ATT_W], S[S_ATT_Z])
+            if fresh:
+                fa0[0] = fa1[0] = y[3]
+                fa0[1] = fa1[1] = y[4]
+                for j in range(2, 4):
+                    fa0[j] = fa1[j] = 0.0
+                _filter_f(0.0, fa1, fargs, fa2)
+            else:
+                for j in range(4):
+                    known4[j] = fa0[j] + baseA[A_AF + j]
+                _filter_pece(fargs, 0.0, known4, c0A, fa2, 1, fa1, fa2)
             for j in range(4):
                 sA[A_AF + j] = fa2[j]
             for j in range(2):
@@ -361,25 +401,8 @@ def _controller(F, I, fresh, armed, y, mem, refs, sv, aux, fa0, fa1, fa2, G, S, 
     Ucmd[3] = Jz * (v[5] - p2 * t2 * (Jx - Jy) / Jz)
 
 
-@numba.njit(cache=True, _nrt=False)
-def _attitude_filter(fresh, fa0, fa1, fa2, baseA, c0, phi, theta, r, wn, zeta, known):
-    """The attitude command filter (state at the terminal fa0, now fa1, its slope fa2):
-    restarted at rest at (phi, theta) on a fresh terminal, else one PECE step (pece_stepper)
-    with its history baseA[A_AF:A_AF + 4]."""
-    if fresh:
-        fa0[0] = fa1[0] = phi
-        fa0[1] = fa1[1] = theta
-        for i in range(2, 4):
-            fa0[i] = fa1[i] = 0.0
-        _filter_f(0.0, fa1, (r, wn, zeta), fa2)
-        return
-    for i in range(4):
-        known[i] = fa0[i] + baseA[A_AF + i]
-    _filter_pece((r, wn, zeta), 0.0, known, c0, fa2, 1, fa1, fa2)
-
-
 # ---- 3. actuators --------------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _actuators(h, armed, I, Ucmd, u_cmd, u_app, f_cmd, f_mot, pwm, VC, VP, E):
     """Never let a non-finite command through (I_NONFINITE counts them); mix, scale each rotor
     by its efficiency E, lag, and the wrench the rotors really produce (u_app); PWM of the
@@ -406,7 +429,7 @@ def _actuators(h, armed, I, Ucmd, u_cmd, u_app, f_cmd, f_mot, pwm, VC, VP, E):
     pwm_jit(f_cmd, VC, armed, pwm)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _record(rec, k, t, grounded, y, refs, sv, u_cmd, u_app, f_mot, pwm):
     """Period k into column k of rec (N_REC, n): each signal contiguous, as analyses read it."""
     rec[R_T, k] = t
@@ -424,35 +447,7 @@ def _record(rec, k, t, grounded, y, refs, sv, u_cmd, u_app, f_mot, pwm):
 
 
 # ---- 4. plant ------------------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False)
-def _plant_slopes(t, h, y, held, slopes, sA, sC):
-    """First half of the plant's PECE step: slopes a_n = f(y_n, U_n) into the newest sample
-    sA of the order-alpha bank, and the jump sums (see run_loop); held's dist is d(t)."""
-    _plant_f(t, y, held, slopes)
-    for i in range(6):
-        sA[A_Z + i] += sA[A_F + 6 + i] - slopes[6 + i]  # z_n = z_n-1 + (b_n-1 - a_n)
-    for i in range(12):
-        sA[A_F + i] = slopes[i]
-    for i in range(6):  # held part of the jump integral: Z_n+1 = Z_n + h z_n
-        sC[C_Z + i] += h * sA[A_Z + i]
-
-
-@numba.njit(cache=True, _nrt=False)
-def _plant_correct(t1, aone, y0, held_in, sA, sC, baseA, baseC, c0, c0C, slopes, yb, ynew,
-                   fpred):
-    """Second half: with baseA, baseC the banks' histories at the new index t1 = t + h,
-    y_n+1 = known + c0 f(t1, y_n+1) by pece_stepper into ynew (held's dist is d(t1)); the
-    corrected slopes b_n go to sA."""
-    for i in range(6):
-        held = sC[C_Z + i] if aone else baseC[C_Z + i] + c0C * sC[C_Z + i]
-        yb[6 + i] = y0[6 + i] + baseA[A_F + 6 + i] + baseA[A_Z + i] + c0 * sA[A_Z + i] - held
-        yb[i] = y0[i] + baseA[A_F + i]
-    _plant_pece(held_in, t1, yb, c0, slopes, 1, ynew, fpred)
-    for i in range(12):
-        sA[A_F + i] = fpred[i]
-
-
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA, baseC, slopes,
            yb, ynew, fpred, bA, bC):
     """One period of eq. (3) with held = (u_app, dist, VP) over [t, t + h]: the order-alpha
@@ -485,8 +480,16 @@ def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA
             sA[i] = 0.0
     else:
         I[I_GROUND] = 0
+        # first half of the PECE step: slopes a_n = f(y_n, U_n) into the newest sample, and
+        # the jump sums z_n = z_n-1 + (b_n-1 - a_n)
         _disturbance(any_dist, D, t, dist)
-        _plant_slopes(t, h, y, held, slopes, sA, sC)
+        _plant_f(t, y, held, slopes)
+        for i in range(6):
+            sA[A_Z + i] += sA[A_F + 6 + i] - slopes[6 + i]
+        for i in range(12):
+            sA[A_F + i] = slopes[i]
+        for i in range(6):  # held part of the jump integral: Z_n+1 = Z_n + h z_n
+            sC[C_Z + i] += h * sA[A_Z + i]
     commit_raw(bA.buf, bA.ctr, sA)  # sample n now holds the held input's value
     advance_raw(bA.coef, bA.acc, bA.buf, bA.hist, bA.ctr, bA.par)
     base_raw(bA.loc, bA.buf, bA.hist, bA.ctr, baseA)
@@ -495,9 +498,18 @@ def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA
         base_raw(bC.loc, bC.buf, bC.hist, bC.ctr, baseC)
         commit_raw(bC.buf, bC.ctr, sC)
     if not at_rest:
+        # second half: with the banks' histories at the new index t + h,
+        # y_n+1 = known + c0 f(t + h, y_n+1) (pece_stepper); the corrected slopes b_n to sA
         _disturbance(any_dist, D, t + h, dist)
-        _plant_correct(t + h, aone, y0, held, sA, sC, baseA, baseC, bA.loc[0, 0],
-                       bC.loc[0, 0], slopes, yb, ynew, fpred)
+        c0, c0C = bA.loc[0, 0], bC.loc[0, 0]
+        for i in range(6):
+            Zh = sC[C_Z + i] if aone else baseC[C_Z + i] + c0C * sC[C_Z + i]
+            yb[6 + i] = y0[6 + i] + baseA[A_F + 6 + i] + baseA[A_Z + i] + c0 * sA[A_Z + i] \
+                - Zh
+            yb[i] = y0[i] + baseA[A_F + i]
+        _plant_pece(held, t + h, yb, c0, slopes, 1, ynew, fpred)
+        for i in range(12):
+            sA[A_F + i] = fpred[i]
     commit_raw(bA.buf, bA.ctr, sA)  # provisional sample n+1 (b_n); the attitude filter's too
     for i in range(6):
         qprev[i] = y[i]
@@ -524,8 +536,8 @@ def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA
 
 
 # ---- the kernels ---------------------------------------------------------------------------
-@numba.njit(cache=True)
-def run_loop(n_steps, st, par, banks, rec):
+@numba.njit(cache=True, _nrt=False)
+def run_loop(n_steps, st, par, banks, work, rec):
     """Advance one vehicle n_steps control periods. Returns (code, periods taken): CODE_OK,
     CODE_DIVERGED (the state is the diverged one), CODE_HORIZON (stopped before the period
     that would pass the horizon). rec: (N_REC, n_steps) to log each period, or (N_REC, 0).
@@ -546,21 +558,8 @@ def run_loop(n_steps, st, par, banks, rec):
     fa0, fa1, fa2 = fa[0], fa[1], fa[2]
     u_cmd, u_app, f_cmd, f_mot, pwm = act[ACT_UCMD], act[ACT_UAPP], act[ACT_FCMD], \
         act[ACT_FMOT], act[ACT_PWM]
-    dist = np.empty(6)
-    slopes = np.empty(12)
-    fpred = np.empty(12)
-    yb = np.empty(12)
-    ynew = np.empty(12)
-    baseI = np.empty(N_I)
-    baseR3 = np.empty(4)
-    sampleI = np.empty(N_I)
-    q = np.empty(4)
-    dq = np.empty(4)
-    ddq = np.empty(4)
-    att_in = np.empty(2)
-    v = np.empty(6)
-    Ucmd = np.empty(4)
-    known4 = np.empty(4)
+    dist, slopes, fpred, yb, ynew, baseI, baseR3, sampleI, q, dq, ddq, att_in, v, Ucmd, \
+        known4 = work
     held = (u_app, dist, VP)  # the plant's right-hand side: input held over the step
     for k in range(n_steps):
         n = I[I_N]
@@ -631,11 +630,11 @@ def run_loop(n_steps, st, par, banks, rec):
 @numba.njit(cache=True)
 def run_batch(n_steps, vehicles, active, recs, codes, taken):
     """Advance every active vehicle of a batch n_steps periods in one call. vehicles: typed
-    List of (LoopState, LoopParams, LoopBanks); active (B,) bool; recs (B, N_REC, n_steps) or
+    List of (LoopState, LoopParams, LoopBanks, Work); active (B,) bool; recs (B, N_REC, n_steps) or
     (B, N_REC, 0); codes, taken (B,) int64 get run_loop's results (0 for inactive ones)."""
     for b in range(len(vehicles)):
         codes[b] = CODE_OK
         taken[b] = 0
         if active[b]:
-            st, par, banks = vehicles[b]
-            codes[b], taken[b] = run_loop(n_steps, st, par, banks, recs[b])
+            st, par, banks, work = vehicles[b]
+            codes[b], taken[b] = run_loop(n_steps, st, par, banks, work, recs[b])

@@ -62,7 +62,7 @@ def pece_stepper(fun, cache=True):
     commit as the bank's newest sample. (A factory, not a function taking `fun`: numba caches
     neither first-class functions nor functions that take one.)
     """
-    @numba.njit(cache=cache, _nrt=False)
+    @numba.njit(cache=cache, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
     def pece_step(args, t, known, c0, f_n, passes, y_new, f_new):
         n = known.size
         for i in range(n):

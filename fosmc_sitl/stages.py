@@ -11,8 +11,8 @@ One control period reads, as RotorPy's loop does, reference -> controller -> act
                      pece_stepper), ground contact
 
 A vehicle's arrays come grouped in NamedTuples: LoopState (what the vehicle remembers),
-LoopParams (what configures it), LoopBanks (its fractional histories); the kernel unpacks them
-once per call and hands each stage the arrays it uses. `run_loop` advances one vehicle n periods;
+LoopParams (what configures it), LoopBanks (its fractional histories), Work (its scratch); the
+kernel unpacks them once per call and hands each stage the arrays it uses. `run_loop` advances one vehicle n periods;
 `run_batch` advances every vehicle of a batch n periods in one call, each with its own
 state, parameters and banks (tables of any size: vehicles of different alpha need no
 grouping or padding), one vehicle after the other so that its state stays in cache.

@@ -7,7 +7,8 @@ Every flight is the standalone `fosmc-sim SCENARIO --json --param ... --duration
 --late-from ...` (the same function, `fly`), so a sweep point equals that command's output.
 Flights go to Dask in chunks (`run_chunk`, the one place a batched loop will plug in); the
 workers import this module by name, and numba's on-disk cache (cache=True) lets each worker
-process load the compiled loop instead of compiling it again (REFERENCE.md §5).
+process load the compiled loop instead of compiling it again (numba#3026: a dispatcher
+is pickled as source and compiled again in every worker otherwise).
 """
 from __future__ import annotations
 

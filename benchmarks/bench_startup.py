@@ -3,8 +3,8 @@ the whole-process wall time of a warm `fosmc-sim spiral --duration 600 --json`.
 
 1. `python -m vehicle` (what `fosmc-sitl` runs) with an empty NUMBA_CACHE_DIR (cold: the
    flying loop compiles), then again with that cache filled (warm, best of --repeat). A
-   pymavlink client listens on the API client port (14540+N) before the process is spawned;
-   the time is from spawn to the first HEARTBEAT of sysid 1+N whose system_status is not
+   pymavlink client listens on the API client port (vehicle/ports.py) before the process is
+   spawned; the time is from spawn to the first HEARTBEAT of its sysid whose system_status is not
    MAV_STATE_BOOT (the first heartbeat of any kind is printed too).
    Goals (issue 8): cold <= 10 s, warm <= 0.7 s.
 2. `fosmc-sim spiral --duration 600 --json` as a whole process, warm, beside the loop's own
@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import os
 import resource
-import socket
 import subprocess
 import sys
 import tempfile
@@ -50,24 +49,13 @@ print(f"{t1 - t0:.3f} {t2 - t1:.3f} {t3 - t2:.3f} {t4 - t3:.3f}")
 """
 
 
-def _ports_free(n: int) -> bool:
-    for port in (14540 + n, 14580 + n, 18570 + n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-        finally:
-            s.close()
-    return True
-
-
 def _instance() -> int:
-    """An instance whose ports are free: 200, else 1..9 (the tests probe 10..199)."""
-    for n in (200, *range(1, 10)):
-        if _ports_free(n):
+    """An instance whose ports are free: 300..309, else 1..9 (the tests take 10..253)."""
+    from gcs_tools.link import instance_ports_free
+    for n in (*range(300, 310), *range(1, 10)):
+        if instance_ports_free(n):
             return n
-    raise SystemExit("no free instance among 200 and 1..9")
+    raise SystemExit("no free instance among 300..309 and 1..9")
 
 
 def vehicle_start(cache: str, timeout: float = 300.0) -> tuple[float, float, float]:
@@ -75,7 +63,9 @@ def vehicle_start(cache: str, timeout: float = 300.0) -> tuple[float, float, flo
     the CPU seconds the process used in all (a figure the machine's load disturbs less)."""
     from pymavlink import mavutil
     n = _instance()
-    mav = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + n}", source_system=245,
+    from gcs_tools.link import api_address
+    from vehicle.ports import sysid_of
+    mav = mavutil.mavlink_connection(api_address(n), source_system=245,
                                      source_component=190)
     env = dict(os.environ, NUMBA_CACHE_DIR=cache)
     cpu0 = _children_cpu()
@@ -89,7 +79,7 @@ def vehicle_start(cache: str, timeout: float = 300.0) -> tuple[float, float, flo
         try:
             while time.monotonic() - t0 < timeout and proc.poll() is None:
                 hb = mav.recv_match(type="HEARTBEAT", blocking=True, timeout=0.05)
-                if hb is None or hb.get_srcSystem() != 1 + n:
+                if hb is None or hb.get_srcSystem() != sysid_of(n):
                     continue
                 now = time.monotonic() - t0
                 first = now if first is None else first

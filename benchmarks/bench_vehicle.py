@@ -23,7 +23,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.link import free_instance as _free_instance
-from vehicle.ports import instance_ports
+from vehicle.ports import instance_ports, sysid_of
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -36,7 +36,7 @@ class RawClient:
     """A minimal ground station: one UDP socket, pymavlink parsing of every frame."""
 
     def __init__(self, instance: int):
-        self.sysid = 1 + instance
+        self.sysid = sysid_of(instance)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.sock.bind(("127.0.0.1", instance_ports(instance).api_remote))

@@ -7,10 +7,13 @@ the measuring window it prints, side by side for each N:
 
 - the achieved rate (simulated s per wall s, from ATTITUDE.time_boot_ms of every vehicle, the
   slowest vehicle's figure), and the worst pacing error (sim time behind wall time, s);
-- frames and kB per second received over all links;
+- datagrams and kB per second received over all links (every datagram is read; the clock is
+  sampled from one datagram per vehicle every 0.2 s), and how often the vehicle's own clock
+  fell behind (its closing log line);
 - the process's CPU share (user + sys over wall, 2 cores = 200 %).
 
-N is held in real time when the slowest rate is at least 0.99 and the worst lag below 0.1 s.
+N is held in real time when the slowest rate is at least 0.99, the worst lag below 0.1 s
+and the vehicle's clock never fell behind.
 Not a test: nothing here asserts.
 
     python benchmarks/bench_swarm.py [--sizes 1,10,25,50,100] [--seconds 20]
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import random
 import selectors
 import socket
@@ -88,7 +92,8 @@ def measure(count: int, seconds: float, warmup: float = 5.0) -> dict:
     first: dict[int, tuple[float, float]] = {}
     last: dict[int, tuple[float, float]] = {}
     worst_lag = 0.0
-    frames = nbytes = 0
+    datagrams = nbytes = 0
+    sampled: dict[int, float] = {}
     addrs: dict[int, tuple] = {}
     t_start = time.monotonic()
     t_hb = 0.0
@@ -118,9 +123,13 @@ def measure(count: int, seconds: float, warmup: float = 5.0) -> dict:
                     measuring = cpu0 is not None and now - t_ready >= warmup
                     if measuring:
                         nbytes += len(data)
+                        datagrams += 1
+                    # The clock is sampled from one datagram per vehicle every 0.2 s: walking
+                    # every frame in Python would make this client the bottleneck.
+                    if k in sampled and now - sampled[k] < 0.2:
+                        continue
+                    sampled[k] = now
                     for msgid, payload in frames_of(data):
-                        if measuring:
-                            frames += 1
                         if msgid != ATTITUDE or len(payload) < 4:
                             continue
                         sim = struct.unpack_from("<I", payload)[0] / 1000.0
@@ -138,7 +147,10 @@ def measure(count: int, seconds: float, warmup: float = 5.0) -> dict:
         for s in socks:
             s.close()
     rates = [(last[k][1] - first[k][1]) / (last[k][0] - first[k][0]) for k in range(count)]
-    return {"n": count, "rate": min(rates), "lag": worst_lag, "frames_s": frames / seconds,
+    text = Path(log.name).read_text(errors="replace")
+    fell = sum(int(m) for m in re.findall(r"fell behind (\d+) times", text[:]))
+    return {"n": count, "rate": min(rates), "lag": worst_lag, "dgrams_s": datagrams / seconds,
+            "fell": fell // max(count, 1),
             "kB_s": nbytes / seconds / 1e3, "cpu": 100.0 * cpu / (warmup + seconds)}
 
 
@@ -147,13 +159,14 @@ def main() -> int:
     ap.add_argument("--sizes", default="1,10,25,50,100")
     ap.add_argument("--seconds", type=float, default=20.0)
     args = ap.parse_args()
-    print(f"{'N':>5s} {'slowest rate':>13s} {'worst lag s':>12s} {'frames/s':>10s} "
-          f"{'kB/s':>8s} {'CPU %':>6s}  held")
+    print(f"{'N':>5s} {'slowest rate':>13s} {'worst lag s':>12s} {'fell behind':>11s} "
+          f"{'datagrams/s':>11s} {'kB/s':>8s} {'CPU %':>6s}  held")
     for n in (int(v) for v in args.sizes.split(",")):
         r = measure(n, args.seconds)
-        held = r["rate"] >= 0.99 and r["lag"] < 0.1
-        print(f"{r['n']:5d} {r['rate']:13.3f} {r['lag']:12.3f} {r['frames_s']:10.0f} "
-              f"{r['kB_s']:8.0f} {r['cpu']:6.0f}  {'yes' if held else 'no'}", flush=True)
+        held = r["rate"] >= 0.99 and r["lag"] < 0.1 and r["fell"] == 0
+        print(f"{r['n']:5d} {r['rate']:13.3f} {r['lag']:12.3f} {r['fell']:11d} "
+              f"{r['dgrams_s']:11.0f} {r['kB_s']:8.0f} {r['cpu']:6.0f}  "
+              f"{'yes' if held else 'no'}", flush=True)
     return 0
 
 

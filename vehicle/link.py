@@ -50,6 +50,8 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from . import framing
+
 __all__ = ["Link", "Connection", "LinkConfig", "Route", "mavlink", "is_for_us",
            "BROADCAST_COMMANDS", "MAX_PEERS"]
 
@@ -282,7 +284,16 @@ class Link:
         A message already packed for another link keeps its payload: pymavlink only redoes the
         header, CRC and signature."""
         p = self.packer
-        frame = msg.pack(p) if msg._payload is None else msg._pack(p, msg.crc_extra, msg._payload)
+        if framing.available and not p.signing.sign_outgoing:    # the common case, fast
+            payload = msg._payload
+            if payload is None:
+                payload = msg._payload = framing.payload_of(msg)
+            frame = framing.frame(payload, msg.get_msgId(), msg.crc_extra, p.seq, p.srcSystem,
+                                  p.srcComponent)
+        elif msg._payload is None:
+            frame = msg.pack(p)
+        else:
+            frame = msg._pack(p, msg.crc_extra, msg._payload)
         p.seq = (p.seq + 1) % 256
         return frame
 

@@ -1,0 +1,67 @@
+"""The vehicle's own framing (vehicle/framing.py) gives pymavlink's bytes, to the last bit, for
+every message of the dialect, and pymavlink parses what the vehicle sends."""
+import random
+import struct
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from vehicle import framing
+
+_INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767),
+               "uint16_t": (0, 65535), "int32_t": (-2**31, 2**31 - 1),
+               "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+               "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255)}
+
+
+def _value(rng: random.Random, ftype: str, n: int, zeros: bool):
+    def one():
+        if zeros and rng.random() < 0.6:
+            return 0.0 if ftype in ("float", "double") else 0
+        if ftype in ("float", "double"):
+            return struct.unpack("<f", struct.pack("<f", rng.uniform(-1e6, 1e6)))[0] \
+                if ftype == "float" else rng.uniform(-1e9, 1e9)
+        lo, hi = _INT_RANGES[ftype]
+        return rng.randint(lo, hi)
+
+    if ftype == "char":
+        k = rng.randint(0, n or 1)
+        return bytes(rng.choice(b"abcXYZ_019") for _ in range(k))
+    return [one() for _ in range(n)] if n else one()
+
+
+def _random_message(cls, rng: random.Random, zeros: bool):
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    return cls(*[_value(rng, types[f], lengths.get(f, 0), zeros) for f in cls.fieldnames])
+
+
+@pytest.mark.skipif(not framing.available, reason="pymavlink without fastcrc")
+@pytest.mark.parametrize("zeros", [False, True], ids=["dense", "mostly-zero"])
+def test_every_message_of_the_dialect_frames_exactly_as_pymavlink_does(zeros):
+    rng = random.Random(20261215)
+    packer = mavlink.MAVLink(None, srcSystem=37, srcComponent=1)
+    checked = 0
+    for msg_id, cls in sorted(mavlink.mavlink_map.items()):
+        for _ in range(5):
+            msg = _random_message(cls, rng, zeros)
+            packer.seq = rng.randrange(256)
+            seq = packer.seq
+            expected = msg.pack(packer)
+            ours = framing.frame(framing.payload_of(msg), msg.get_msgId(), msg.crc_extra, seq, 37, 1)
+            assert ours == expected, f"{cls.__name__}: {ours.hex()} != {expected.hex()}"
+            checked += 1
+    assert checked == 5 * len(mavlink.mavlink_map) > 1000
+
+
+@pytest.mark.skipif(not framing.available, reason="pymavlink without fastcrc")
+def test_a_frame_of_ours_parses_back_to_the_same_fields():
+    packer = mavlink.MAVLink(None, srcSystem=5, srcComponent=1)
+    msg = packer.attitude_quaternion_encode(123456, 1.0, 0.0, -0.5, 0.25, 0.1, 0.2, 0.3,
+                                            [0.0, 0.5, 0.0, 0.0])
+    data = framing.frame(framing.payload_of(msg), msg.get_msgId(), msg.crc_extra, 9, 5, 1)
+    parser = mavlink.MAVLink(None)
+    got, = parser.parse_buffer(data)
+    assert got.get_type() == "ATTITUDE_QUATERNION" and got.get_seq() == 9
+    assert got.get_srcSystem() == 5 and got.time_boot_ms == 123456
+    assert got.q3 == -0.5 and list(got.repr_offset_q) == [0.0, 0.5, 0.0, 0.0]

@@ -490,9 +490,10 @@ class BatchLoop:
             configs = list(configs)
         except TypeError:
             configs = None
-        if not configs or not all(isinstance(c, LoopConfig) for c in configs):
-            raise ValueError(f"BatchLoop needs a non-empty list of LoopConfig, got {configs!r}")
-        self.loops = [ClosedLoop(c) for c in configs]
+        if not configs or not all(isinstance(c, (LoopConfig, ClosedLoop)) for c in configs):
+            raise ValueError("BatchLoop needs a non-empty list of LoopConfig (or of existing "
+                             f"ClosedLoop, which it then steps), got {configs!r}")
+        self.loops = [c if isinstance(c, ClosedLoop) else ClosedLoop(c) for c in configs]
         from numba.typed import List   # only batches need it: keeps a vehicle's start short
         self._vehicles = List()
         for loop in self.loops:

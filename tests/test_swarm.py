@@ -345,3 +345,31 @@ def test_a_vehicle_whose_tick_raises_is_taken_out_and_the_others_fly_on(tmp_path
     assert sw.clock.t == pytest.approx(2.0)
     assert [v.opts.instance for v in sw.vehicles] == [i0, i0 + 2]
     assert all(v.state.position is not None for v in sw.vehicles)
+
+
+def test_a_swarm_flies_each_vehicle_bit_for_bit_as_it_flies_alone():
+    """One BatchLoop call per tick flies every vehicle of the swarm; vehicle 0, taking off,
+    ends exactly where the same vehicle flying alone ends."""
+    from vehicle.app import Vehicle, VehicleOptions
+    from vehicle.swarm import Swarm as InProcessSwarm
+
+    block = _free_block(3)
+    try:
+        opts = VehicleOptions(instance=block.instance, speedup=None, duration=6.0,
+                              gcs_remote=None, api_remote_off=True)
+        sw = InProcessSwarm(opts, 2)
+        alone = Vehicle(VehicleOptions(instance=block.instance + 2, speedup=None, duration=6.0,
+                                       gcs_remote=None, api_remote_off=True))
+        for v in (sw.vehicles[0], alone):
+            assert v.commander.arm().code == mavlink.MAV_RESULT_ACCEPTED
+            assert v.commander.takeoff(2.0, 0.0).code == mavlink.MAV_RESULT_ACCEPTED
+        assert sw.tick == alone.tick_steps
+        sw.run()
+        alone.run()
+        flown, grounded = sw.vehicles
+        assert flown.state.position[2] < -1.9                     # NED: 1.9 m up
+        assert flown.state.position == alone.state.position       # bit for bit
+        assert flown.state.quaternion == alone.state.quaternion
+        assert grounded.state.position[2] == 0.0
+    finally:
+        block.release()

@@ -338,6 +338,15 @@ class Vehicle:
     def control(self, tick: int, poll: bool = True) -> None:
         """Receive (unless the caller already did), decide, and fly `tick` control periods;
         the clock is advanced by the caller, then publish()."""
+        self.decide(tick, poll)
+        if self.onboard_log is None:
+            self.flown(self.plant.step(tick))
+        else:
+            self.flown(*self.plant.run(tick))
+
+    def decide(self, tick: int, poll: bool = True) -> None:
+        """Receive (unless the caller already did) and set the loop's reference for the next
+        `tick` control periods (a swarm then flies every vehicle in one batch)."""
         clock = self.clock
         if poll:
             self.conn.poll()
@@ -348,10 +357,13 @@ class Vehicle:
             if clock.t - self._last_refused >= 1.0:
                 self._last_refused = clock.t
                 self.report(mavlink.MAV_SEVERITY_ERROR, f"Reference refused: {exc}")
-        if self.onboard_log is None:
-            self._status = self.plant.step(tick)
-        else:
-            self._status, rec = self.plant.run(tick)
+
+    def flown(self, status, rec=None) -> None:
+        """The loop flew: its status and, with --log-dir, its record rows (before the clock
+        advances)."""
+        self._status = status
+        if rec is not None and self.onboard_log is not None:
+            clock = self.clock
             boot = (clock.steps + 1 + np.arange(rec.shape[0])) * clock.dt
             mode = np.full(rec.shape[0], float(self.commander.custom_mode))
             armed = np.full(rec.shape[0], 1.0 if self.plant.armed else 0.0)

@@ -22,7 +22,7 @@ class Plant:
         from fosmc_sitl.sim import REC_COLUMNS, ClosedLoop, LoopConfig   # heavy (numba)
         self.config = LoopConfig(**config)
         self.columns: tuple[str, ...] = tuple(REC_COLUMNS)   # of run()'s record, in order
-        self.loop = ClosedLoop(self.config)
+        self.loop = ClosedLoop(self.config)   # a swarm steps it in a BatchLoop with others
         self.dt = float(self.config.dt)
         self._ref: Reference | None = None
         self._max_total_thrust = 4.0 * float(self.config.vehicle.max_motor_thrust)

@@ -2,8 +2,9 @@
 
 Each vehicle is a whole `Vehicle`: its own links (vehicle.ports: instance i is sysid
 1 + i, GCS link 18570+i to 14550, API link as the layout says), commander, parameters,
-missions, failsafes, logs. They share one SimClock: every tick each vehicle receives, decides
-and flies its control periods, the clock advances once, then each publishes. `--speedup`
+missions, failsafes, logs. They share one SimClock: every tick each vehicle receives and
+decides, one BatchLoop call flies all of them (each its own loop, bit for bit as alone), the
+clock advances once, then each publishes. `--speedup`
 paces them together, and at `--speedup max` they advance together.
 
 One bad vehicle never stops the others: a vehicle whose tick raises is reported, closed (its
@@ -87,6 +88,7 @@ class Swarm:
         boot.finish()
         for v in self.vehicles:
             v.ready()
+        self._rebatch()
         self.failed: list[tuple[int, str]] = []
         self._stop = threading.Event()
         self._sel = selectors.DefaultSelector()
@@ -96,6 +98,12 @@ class Swarm:
 
     def stop(self) -> None:
         self._stop.set()
+
+    def _rebatch(self) -> None:
+        """One BatchLoop over the vehicles' own loops: one compiled call flies them all."""
+        from fosmc_sitl.sim import BatchLoop
+        self.batch = BatchLoop([v.plant.loop for v in self.vehicles]) if self.vehicles else None
+        self._logging = any(v.onboard_log is not None for v in self.vehicles)
 
     def _fail(self, v: Vehicle, exc: BaseException) -> None:
         """Take a vehicle whose tick raised out of the swarm; the others fly on."""
@@ -116,6 +124,7 @@ class Swarm:
         except Exception:
             log.exception("closing failed sysid %d", v.opts.sysid)
         self.vehicles.remove(v)
+        self._rebatch()
 
     def _serve(self, timeout: float) -> set[Vehicle]:
         """Wait up to `timeout` wall s for datagrams; receive and answer them at once."""
@@ -159,7 +168,18 @@ class Swarm:
                 try:
                     if lag is not None:
                         v.report_lag(lag)
-                    v.control(tick, poll=False)
+                    v.decide(tick, poll=False)
+                except Exception as exc:
+                    self._fail(v, exc)
+            if not self.vehicles:
+                break
+            if self._logging:
+                statuses, recs = self.batch.run(tick)
+            else:
+                statuses, recs = self.batch.step(tick), [None] * len(self.vehicles)
+            for v, status, rec in zip(list(self.vehicles), statuses, recs):
+                try:
+                    v.flown(status, rec)
                 except Exception as exc:
                     self._fail(v, exc)
             clock.advance(tick)

@@ -347,7 +347,8 @@ def test_a_vehicle_whose_tick_raises_is_taken_out_and_the_others_fly_on(tmp_path
     assert all(v.state.position is not None for v in sw.vehicles)
 
 
-def test_a_swarm_flies_each_vehicle_bit_for_bit_as_it_flies_alone():
+@pytest.mark.parametrize("alpha", [0.6, 1.0])
+def test_a_swarm_flies_each_vehicle_bit_for_bit_as_it_flies_alone(alpha):
     """One BatchLoop call per tick flies every vehicle of the swarm; vehicle 0, taking off,
     ends exactly where the same vehicle flying alone ends."""
     from vehicle.app import Vehicle, VehicleOptions
@@ -356,10 +357,10 @@ def test_a_swarm_flies_each_vehicle_bit_for_bit_as_it_flies_alone():
     block = _free_block(3)
     try:
         opts = VehicleOptions(instance=block.instance, speedup=None, duration=6.0,
-                              gcs_remote=None, api_remote_off=True)
+                              gcs_remote=None, api_remote_off=True, alpha=alpha)
         sw = InProcessSwarm(opts, 2)
         alone = Vehicle(VehicleOptions(instance=block.instance + 2, speedup=None, duration=6.0,
-                                       gcs_remote=None, api_remote_off=True))
+                                       gcs_remote=None, api_remote_off=True, alpha=alpha))
         for v in (sw.vehicles[0], alone):
             assert v.commander.arm().code == mavlink.MAV_RESULT_ACCEPTED
             assert v.commander.takeoff(2.0, 0.0).code == mavlink.MAV_RESULT_ACCEPTED

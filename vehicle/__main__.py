@@ -130,6 +130,18 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--params", type=_params_file, default={}, metavar="FILE",
                     help="set the parameters of FILE at start: NAME VALUE lines or QGC's "
                          "parameter file (e.g. fosmc-sim tune's best.params)")
+    radio = ap.add_argument_group(
+        "radio", "what a telemetry radio does to both links (the parameters RAD_<i>_LAT_MS, "
+        "RAD_<i>_LOSS_PCT, RAD_SEED and MAV_<i>_RATE; a --param of the same name wins)")
+    radio.add_argument("--radio-latency", type=float, default=None, metavar="MS",
+                       help="latency each way, simulated ms")
+    radio.add_argument("--radio-loss", type=float, default=None, metavar="PCT",
+                       help="share of frames lost each way, percent")
+    radio.add_argument("--radio-seed", type=int, default=None, metavar="N",
+                       help="seed of the losses (the same seed drops the same frames)")
+    radio.add_argument("--radio-rate", type=float, default=None, metavar="BPS",
+                       help="data rate, bytes per simulated s: the links' budget MAV_<i>_RATE "
+                            "(streams are scaled to fit)")
     ap.add_argument("--duration", type=float, default=None,
                     help="stop after this many simulated seconds (default: run until stopped)")
     ap.add_argument("--log-dir", type=Path, default=None,
@@ -155,7 +167,21 @@ def options_from(args: argparse.Namespace) -> VehicleOptions:
         bind=args.bind, gcs_port=args.gcs_port, api_port=args.api_port,
         gcs_remote=args.gcs_remote, api_remote=args.api_remote if given else None,
         api_remote_off=given and args.api_remote is None, log_dir=args.log_dir, duration=args.duration,
-        params={**args.params, **dict(args.param)}, signing_key=args.signing_key)
+        params={**args.params, **radio_params(args), **dict(args.param)},
+        signing_key=args.signing_key)
+
+
+def radio_params(args: argparse.Namespace) -> dict[str, float]:
+    """The --radio-* options as the parameters they set, on both links (GCS 0, API 1)."""
+    out: dict[str, float] = {}
+    for opt, name in (("radio_latency", "RAD_{}_LAT_MS"), ("radio_loss", "RAD_{}_LOSS_PCT"),
+                      ("radio_rate", "MAV_{}_RATE")):
+        value = getattr(args, opt, None)
+        if value is not None:
+            out.update({name.format(i): value for i in (0, 1)})
+    if getattr(args, "radio_seed", None) is not None:
+        out["RAD_SEED"] = args.radio_seed
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

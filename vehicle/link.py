@@ -35,6 +35,13 @@ per channel, so a client's loss count stays 0) and queued per destination; `flus
 queue as a few datagrams of whole MAVLink frames (as PX4 does). Received bytes go through a
 per-link pymavlink parser in robust mode: bad CRCs, truncated frames and garbage are counted and
 dropped, never raised. MAVLink 2 signing (vehicle/signing.py) plugs into the same parser.
+
+The radio (`Radio`, parameters RAD_<i>_LAT_MS, RAD_<i>_LOSS_PCT, RAD_SEED): what a telemetry
+radio does to a link's MAVLink, in simulated time and both ways. Its data rate is the budget
+above, MAV_<i>_RATE: one knob (streams scaled to fit, replies from the credit). On top of it the
+radio delays every frame the link sends and every datagram it takes in by the latency, and loses
+each with the loss rate. It is a layer the link consults in `flush` and `receive`; with latency
+and loss 0 it is not consulted at all.
 """
 from __future__ import annotations
 
@@ -43,6 +50,8 @@ import hashlib
 import logging
 import selectors
 import socket
+import heapq
+import random
 import time
 from collections import OrderedDict, defaultdict
 from dataclasses import dataclass
@@ -50,7 +59,7 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["Link", "Connection", "LinkConfig", "Route", "mavlink", "is_for_us",
+__all__ = ["Link", "Connection", "LinkConfig", "Route", "Radio", "mavlink", "is_for_us",
            "BROADCAST_COMMANDS", "MAX_PEERS"]
 
 log = logging.getLogger("vehicle.link")
@@ -144,6 +153,100 @@ class _Parser(mavlink.MAVLink):
         return True
 
 
+def frame_msgid(frame: bytes) -> int:
+    """The message id of the MAVLink frame that `frame` starts with (-1 if it is none)."""
+    if len(frame) >= 10 and frame[0] == mavlink.PROTOCOL_MARKER_V2:
+        return frame[7] | frame[8] << 8 | frame[9] << 16
+    if len(frame) >= 6 and frame[0] == mavlink.PROTOCOL_MARKER_V1:
+        return frame[5]
+    return -1
+
+
+class Radio:
+    """A telemetry radio on one link: latency and loss in simulated seconds, both directions.
+
+    Outgoing, each frame is lost or not, then held for `latency` and sent by the first flush
+    at or after its due time (so a delay is the latency rounded up to the vehicle's tick).
+    Incoming, each datagram (a client sends one frame per datagram) is lost or not when the
+    vehicle reads it from the socket, then handed to the parser `latency` later.
+
+    Deterministic for a seed: the k-th frame of a message id in a direction always has the same
+    fate, whatever else the link carries in between (one random stream per link, direction and
+    message id, seeded from RAD_SEED), so telemetry timing does not change which replies die.
+    """
+
+    def __init__(self, link_id: int = 0):
+        self.link_id = link_id
+        self.latency = 0.0        # s (simulated)
+        self.loss = 0.0           # probability a frame (datagram incoming) is lost
+        self.seed = 0
+        self._streams: dict[tuple[str, int], random.Random] = {}
+        self._out: list = []      # heap of (due, n, addr, frames)
+        self._in: list = []       # heap of (due, n, data, addr)
+        self._n = 0
+        self.lost_out = 0
+        self.lost_in = 0
+
+    @property
+    def active(self) -> bool:
+        """Whether the link must consult the radio (something set, or something still held)."""
+        return self.latency > 0.0 or self.loss > 0.0 or bool(self._out) or bool(self._in)
+
+    @property
+    def holding_in(self) -> bool:
+        return bool(self._in)
+
+    def configure(self, latency: float, loss: float, seed: int) -> None:
+        """Latency in s, loss as a fraction in [0, 1), the seed. A new seed restarts the random
+        streams; frames already held keep their due times (a radio's buffer)."""
+        if not (0.0 <= latency and 0.0 <= loss < 1.0):
+            raise ValueError(f"radio latency {latency!r} s and loss {loss!r}: latency >= 0, "
+                             "loss in [0, 1)")
+        self.latency, self.loss = float(latency), float(loss)
+        if seed != self.seed:
+            self.seed = int(seed)
+            self._streams.clear()
+
+    def _lost(self, direction: str, msgid: int) -> bool:
+        if self.loss <= 0.0:
+            return False
+        key = (direction, msgid)
+        rng = self._streams.get(key)
+        if rng is None:
+            rng = self._streams[key] = random.Random(
+                f"{self.seed}/{self.link_id}/{direction}/{msgid}")
+        return rng.random() < self.loss
+
+    def outgoing(self, queues: dict, now: float) -> dict:
+        """From the frames a flush would send now (address -> frames), what goes out now:
+        the survivors without latency, else whatever earlier flushes held that is due."""
+        for addr, frames in queues.items():
+            kept = [f for f in frames if not self._lost("out", frame_msgid(f))]
+            self.lost_out += len(frames) - len(kept)
+            if kept:
+                self._n += 1
+                heapq.heappush(self._out, (now + self.latency, self._n, addr, kept))
+        due: dict = {}
+        while self._out and self._out[0][0] <= now + 1e-9:
+            _, _, addr, frames = heapq.heappop(self._out)
+            due.setdefault(addr, []).extend(frames)
+        return due
+
+    def incoming(self, data: bytes, addr, now: float) -> None:
+        """Take one datagram off the socket at simulated `now`: lost, or held until due."""
+        if self._lost("in", frame_msgid(data)):
+            self.lost_in += 1
+            return
+        self._n += 1
+        heapq.heappush(self._in, (now + self.latency, self._n, data, addr))
+
+    def delivered(self, now: float):
+        """Yields the held datagrams (data, address) that are due at simulated `now`."""
+        while self._in and self._in[0][0] <= now + 1e-9:
+            _, _, data, addr = heapq.heappop(self._in)
+            yield data, addr
+
+
 class Link:
     """One bound UDP socket with its own parser, peers, budget and queues."""
 
@@ -180,6 +283,7 @@ class Link:
         self.tx_errors = 0
         self.tx_over_budget = 0    # reply frames dropped because the credit was spent
         self.peers_refused = 0     # frames from an address that found MAX_PEERS peers live
+        self.radio = Radio(link_id)   # latency and loss (RAD_<i>_*); off until set
 
     # -- peers ---------------------------------------------------------------------------------
     @property
@@ -224,14 +328,7 @@ class Link:
         COM_DL_LOSS_T. A generator, so that each datagram is checked after the messages before
         it were handled (a SETUP_SIGNING changes the key for the very next frame)."""
         wall = time.monotonic()
-        for _ in range(max_datagrams):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                # ICMP port-unreachable from an earlier send surfaces here on some systems.
-                return
+        for data, addr in self._datagrams(max_datagrams, now):
             # Every MAVLink sender puts whole frames in a datagram, so one that does not start
             # with a frame is garbage: dropped before pymavlink's byte-by-byte resync (most of
             # a flood's cost).
@@ -265,6 +362,24 @@ class Link:
             if peer:
                 self._heard(addr, now, wall, loss)
             yield from out
+
+    def _datagrams(self, max_datagrams: int, now: float):
+        """What the socket holds (at most `max_datagrams`), through the radio when it is on."""
+        radio = self.radio if self.radio.active else None
+        for _ in range(max_datagrams):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                # ICMP port-unreachable from an earlier send surfaces here on some systems.
+                break
+            if radio is None:
+                yield data, addr
+            else:
+                radio.incoming(data, addr, now)
+        if radio is not None:
+            yield from radio.delivered(now)
 
     def _reset_parser(self) -> None:
         p = self.parser
@@ -338,6 +453,8 @@ class Link:
     def flush(self) -> None:
         self._drain_paced()
         queues, self._queues, self._queued = self._queues, {}, 0
+        if self.radio.active:     # time: the simulated now of the last refill
+            queues = self.radio.outgoing(queues, self._credit_at or 0.0)
         for addr, frames in queues.items():
             start, size = 0, 0
             for i, f in enumerate(frames):
@@ -399,11 +516,22 @@ class Connection:
         self._budgets = [(lk, f"MAV_{i}_RATE") for i, lk in enumerate(self.links)
                          if f"MAV_{i}_RATE" in table]
         self._table = table
+        self._radios = [(lk, f"RAD_{i}_LAT_MS", f"RAD_{i}_LOSS_PCT") for i, lk in
+                        enumerate(self.links) if f"RAD_{i}_LAT_MS" in table]
         self._apply_budgets()
 
     def _apply_budgets(self) -> None:
+        """The budgets and the radios as the table says now (a PARAM_SET takes effect here)."""
         for lk, name in getattr(self, "_budgets", ()):
             lk.budget = float(self._table[name])
+        for lk, lat, loss in getattr(self, "_radios", ()):
+            lk.radio.configure(self._table[lat] / 1000.0, self._table[loss] / 100.0,
+                               int(self._table["RAD_SEED"]))
+
+    @property
+    def radio_holding(self) -> bool:
+        """Whether a radio holds received datagrams that a poll will deliver when due."""
+        return any(lk.radio.holding_in for lk in self.links)
 
     # -- subscriptions ---------------------------------------------------------------------
     def subscribe(self, msg_type: str, handler: Handler) -> None:

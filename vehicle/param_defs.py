@@ -50,6 +50,16 @@ def build_table(plant) -> ParamTable:
         t.add(Param(f"MAV_{i}_RATE", 100_000, 2_000, 10_000_000,
                     f"{link} link budget (simulated time): streams are slowed to fit 70% of it, "
                     "replies to requests get the rest", "B/s", type=INT32))
+    for i, link in enumerate(("GCS", "API")):
+        # The radio model (vehicle/link.py Radio): its data rate is MAV_<i>_RATE above.
+        t.add(Param(f"RAD_{i}_LAT_MS", 0.0, 0.0, 10_000.0,
+                    f"{link} link radio latency (simulated time), each way: every frame sent "
+                    "and every datagram received is held this long", "ms"))
+        t.add(Param(f"RAD_{i}_LOSS_PCT", 0.0, 0.0, 99.0,
+                    f"{link} link radio loss, each way: this share of the frames sent and "
+                    "of the datagrams received is dropped", "%"))
+    t.add(Param("RAD_SEED", 0, 0, 2**31 - 1,
+                "seed of the radio losses: the same seed drops the same frames", type=INT32))
     t.add(Param("NAV_DLL_ACT", 0, 0, 3,
                 "action on data link loss when flying: 0 none, 1 hold, 2 return, 3 land",
                 type=INT32))

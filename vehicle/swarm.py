@@ -159,7 +159,7 @@ class Swarm:
                 try:
                     if lag is not None:
                         v.report_lag(lag)
-                    v.control(tick, poll=False)
+                    v.control(tick, poll=v.conn.radio_holding)   # held by a radio
                 except Exception as exc:
                     self._fail(v, exc)
             clock.advance(tick)

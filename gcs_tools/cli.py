@@ -6,6 +6,7 @@
     fosmc-gcs pack STEM.onboard.json       raw onboard log of a killed vehicle -> STEM.npz
     fosmc-gcs demo                         start a vehicle, fly the paper's spiral, metrics
     fosmc-gcs compare                      the same with FO-SMC and with twisting
+    fosmc-gcs formation [--shape v]        a leader and followers over rate-limited radio links
 
 fly, record and plot find their vehicle by --instance N (PX4's API port 14540 + N, default 0) or an
 explicit --connect address in pymavlink syntax (udpin:127.0.0.1:14540, udpout:..., tcp:...).
@@ -89,6 +90,32 @@ def _cmd_demo(args) -> int:
                work_dir=args.work_dir, instance=args.instance)
 
 
+def _cmd_formation(args) -> int:
+    from .formation import LinkCondition, fly_formation, plot, report
+
+    try:
+        rates = [float(r) for r in args.rates.split(",")]
+    except ValueError:
+        print(f"fosmc-gcs formation: --rates {args.rates!r}: expected numbers like "
+              "100000,8000,3000", file=sys.stderr)
+        return 2
+    bad = [r for r in rates if not 2000 <= r <= 10_000_000]
+    if bad or not 0 <= args.latency <= 10_000 or not 0 <= args.loss <= 99 or args.count < 2:
+        print(f"fosmc-gcs formation: rates in 2000..10000000 B/s (got {args.rates}), latency "
+              f"0..10000 ms (got {args.latency:g}), loss 0..99 % (got {args.loss:g}), count 2+ "
+              f"(got {args.count})", file=sys.stderr)
+        return 2
+    f = fly_formation(count=args.count, shape=args.shape, spacing=args.spacing,
+                      conditions=[LinkCondition(r, args.latency, args.loss) for r in rates],
+                      segment=args.segment, alpha=args.alpha, speedup=args.speedup,
+                      instance=args.instance, connect=args.connect, work_dir=args.work_dir,
+                      progress=_say)
+    print(report(f))
+    plot(f, args.out)
+    print(f"figure: {args.out}  ({f.wall_seconds:.0f} s of wall time)")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="fosmc-gcs", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -137,6 +164,32 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--work-dir", default=None, help="where logs go (default: a temp folder)")
         p.add_argument("--out", default=png, help=f"figure path (default {png})")
         p.set_defaults(run=_cmd_demo)
+
+    p = sub.add_parser("formation", help="start a swarm (or --connect to one); the leader "
+                       "flies the paper's spiral, the followers hold a formation from its "
+                       "telemetry through the links, one segment per link rate")
+    p.add_argument("--count", type=int, default=3, help="vehicles: a leader and followers")
+    p.add_argument("--shape", choices=("line", "v", "circle"), default="line")
+    p.add_argument("--spacing", type=float, default=3.0,
+                   help="m between homes and between formation places")
+    p.add_argument("--rates", default="100000,8000,3000", metavar="B/S,...",
+                   help="link rates (MAV_1_RATE, bytes per simulated s), one segment each")
+    p.add_argument("--latency", type=float, default=0.0, metavar="MS",
+                   help="radio latency each way in every segment (RAD_1_LAT_MS)")
+    p.add_argument("--loss", type=float, default=0.0, metavar="PCT",
+                   help="radio loss each way in every segment (RAD_1_LOSS_PCT)")
+    p.add_argument("--segment", type=float, default=20.0,
+                   help="simulated s per rate; the first 5 s are not measured")
+    p.add_argument("--alpha", type=float, default=0.6, help="fractional order (default 0.6)")
+    p.add_argument("--speedup", type=float, default=10.0, help="the swarm's speedup")
+    p.add_argument("--instance", type=int, default=None,
+                   help="first instance (default: the first block with free ports)")
+    p.add_argument("--connect", action="store_true",
+                   help="use a running `fosmc-sitl --count N -i INSTANCE --spacing M` instead "
+                        "of starting one (errors then from the received telemetry)")
+    p.add_argument("--work-dir", default=None, help="where logs go (default: a temp folder)")
+    p.add_argument("--out", default="fosmc-formation.png", help="figure path")
+    p.set_defaults(run=_cmd_formation)
 
     p = sub.add_parser("plot", help="figures from a .tlog or an onboard .npz log")
     p.add_argument("log", help="a .tlog (the vehicle's or `fosmc-gcs record`'s) or the "

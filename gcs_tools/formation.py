@@ -1,0 +1,353 @@
+"""A leader and followers in formation, controlled from the ground through the vehicles' links.
+
+    fly_formation(count=3, shape="line", links=[Radio(100_000), Radio(3_000)]) -> Formation
+
+The leader flies the paper's spiral (shifted to start where it hovers) as OFFBOARD position
+setpoints with velocity feed-forward, as `fosmc-gcs demo` does. Each follower's setpoint is
+the leader's newest LOCAL_POSITION_NED, as received by the ground, moved into the follower's
+frame plus the follower's offset in the formation, with the leader's velocity as feed-forward:
+what a ground-side formation controller does. So everything the links do (the rate, which
+scales the streams; the latency; the loss) lies between the leader's motion and the followers'
+setpoints, twice: the leader's telemetry comes down one radio link, the setpoint goes up another.
+
+All vehicles run in one `fosmc-sitl --count N` process (started here, or already running);
+each is served on its own API link. The link conditions are changed at run time, one segment
+after another in one flight, by PARAM_SET of MAV_1_RATE, RAD_1_LAT_MS and RAD_1_LOSS_PCT on
+every vehicle (vehicle/link.py Radio). The errors are measured afterwards from the onboard logs
+(every control period, on the swarm's one clock), not from the telemetry the links degraded.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fosmc_sitl.references import spiral_trajectory
+
+from .demo import stop_process
+from .link import GroundError, GroundLink, api_address, instance_ports_free
+
+__all__ = ["SHAPES", "LinkCondition", "FollowerError", "Segment", "Formation",
+           "formation_offsets", "fly_formation", "free_block"]
+
+SHAPES = ("line", "v", "circle")
+SPIRAL = spiral_trajectory()
+ALTITUDE = 1.5         # m, takeoff and the spiral's start height
+SETPOINT_WALL = 0.02   # s of wall time between the leader's setpoints (50 Hz, as the demo)
+KEEPALIVE_WALL = 0.05  # s of wall time after which a follower's setpoint is sent again
+
+
+@dataclass(frozen=True)
+class LinkCondition:
+    """What every API link is set to for one segment: rate (B/s), latency (ms), loss (%)."""
+
+    rate: float = 100_000.0
+    latency_ms: float = 0.0
+    loss_pct: float = 0.0
+
+    @property
+    def label(self) -> str:
+        return f"{self.rate:.0f} B/s, {self.latency_ms:g} ms, {self.loss_pct:g} %"
+
+
+@dataclass(frozen=True)
+class FollowerError:
+    rms: float    # m, 3-D distance from the formation point, over the segment's measured part
+    max: float
+
+
+@dataclass
+class Segment:
+    condition: LinkCondition
+    t0: float     # s of simulated time (time_boot), the measured window
+    t1: float
+    errors: list[FollowerError] = field(default_factory=list)
+
+
+@dataclass
+class Formation:
+    shape: str
+    spacing: float
+    alpha: float
+    offsets: list[tuple[float, float, float]]   # ENU, m, of each follower from the leader
+    segments: list[Segment]
+    paths: list[np.ndarray]                     # (t, east, north, up) per vehicle, common frame
+    wall_seconds: float
+
+
+def formation_offsets(shape: str, followers: int, spacing: float) -> list[tuple[float, float, float]]:
+    """ENU offsets from the leader: `line` eastwards (where the swarm's homes are, so it starts
+    in formation), `v` behind the leader on both sides, `circle` around it at radius spacing."""
+    if shape == "line":
+        return [(spacing * k, 0.0, 0.0) for k in range(1, followers + 1)]
+    if shape == "v":
+        return [((1 if k % 2 else -1) * spacing * ((k + 1) // 2), -spacing * ((k + 1) // 2), 0.0)
+                for k in range(1, followers + 1)]
+    if shape == "circle":
+        return [(spacing * math.cos(2 * math.pi * k / followers),
+                 spacing * math.sin(2 * math.pi * k / followers), 0.0) for k in range(followers)]
+    raise GroundError(f"formation {shape!r}: use one of {', '.join(SHAPES)}")
+
+
+def free_block(count: int, first: int = 0, last: int = 199) -> int:
+    """The lowest instance N with N..N+count-1 all free (gcs_tools.link.instance_ports_free)."""
+    for n in range(first, last - count + 2):
+        if all(instance_ports_free(n + k) for k in range(count)):
+            return n
+    raise GroundError(f"no {count} consecutive free vehicle instances in {first}..{last}")
+
+
+def _leader_enu(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The spiral moved to start at (0, 0, ALTITUDE): position and velocity, ENU."""
+    p0 = SPIRAL.position(0.0)
+    p = SPIRAL.position(tau)
+    ax = (SPIRAL.x, SPIRAL.y, SPIRAL.z)
+    vel = tuple(a.slope + a.amplitude * a.omega * math.cos(a.omega * tau + a.phase) for a in ax)
+    pos = (float(p[0] - p0[0]), float(p[1] - p0[1]), float(p[2] - p0[2]) + ALTITUDE)
+    return pos, vel
+
+
+def _ned(v):
+    return (v[1], v[0], -v[2])
+
+
+class _Ground:
+    """The ground controller: every link polled, the leader's and followers' setpoints sent
+    from one tick that every link's poll runs (so a wait on one vehicle keeps all flying)."""
+
+    def __init__(self, links: list[GroundLink], homes_east: list[float], offsets):
+        self.links, self.homes_east, self.offsets = links, homes_east, offsets
+        self.leader_t0: float | None = None      # sim s of the spiral's start; None: hover
+        self.following = False
+        self._busy = False
+        self._last_leader = 0.0
+        self._last_follow = [0.0] * (len(links) - 1)
+        self._relayed = [None] * (len(links) - 1)
+        self.seen: list[list] = [[] for _ in links]   # (t, east, north, up) as received
+        for gl in links:
+            gl.streaming(self.tick)
+
+    def tick(self) -> None:
+        # Sends only: a link waiting for a COMMAND_ACK or PARAM_VALUE reads its own messages
+        # (polling it here would swallow them); the others are read by `wait`.
+        if not self._busy:
+            self._busy = True
+            try:
+                self._send()
+            finally:
+                self._busy = False
+
+    def _send(self) -> None:
+        now = time.monotonic()
+        leader = self.links[0]
+        if now - self._last_leader >= SETPOINT_WALL and leader.target is not None:
+            self._last_leader = now
+            if self.leader_t0 is None:
+                pos, vel = (0.0, 0.0, ALTITUDE), (0.0, 0.0, 0.0)
+            else:
+                pos, vel = _leader_enu(max(leader.sim_now() - self.leader_t0, 0.0))
+            leader.send_position_target(*_ned(pos), math.pi / 2, _ned(vel))
+        seen = leader.msg("LOCAL_POSITION_NED")
+        for k, gl in enumerate(self.links[1:]):
+            if gl.target is None:
+                continue
+            fresh = seen is not None and seen is not self._relayed[k]
+            if not fresh and now - self._last_follow[k] < KEEPALIVE_WALL:
+                continue
+            self._last_follow[k] = now
+            self._relayed[k] = seen
+            de = self.homes_east[0] - self.homes_east[k + 1]   # leader's frame -> follower's
+            oe, on, ou = self.offsets[k]
+            vel = (0.0, 0.0, 0.0)
+            if not self.following:
+                n, e, d = 0.0, 0.0, -ALTITUDE        # hover over its own home
+            elif seen is None:
+                n, e, d = on, oe + de, -ALTITUDE - ou   # the formation point of a hover
+            else:
+                n, e, d = seen.x + on, seen.y + de + oe, seen.z - ou
+                vel = (seen.vx, seen.vy, seen.vz)
+            gl.send_position_target(n, e, d, math.pi / 2, vel)
+
+    def wait(self, predicate, timeout: float, what: str) -> None:
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > end:
+                raise GroundError(f"timed out waiting for {what}")
+            for k, gl in enumerate(self.links):   # what waits on every link, briefly each
+                for _ in range(64):
+                    m = gl.poll(timeout=2e-4)
+                    if m is None:
+                        break
+                    if m.get_type() == "LOCAL_POSITION_NED":
+                        self.seen[k].append((m.time_boot_ms / 1000.0, m.y + self.homes_east[k],
+                                             m.x, -m.z))
+
+    def sim_now(self) -> float:
+        return self.links[0].sim_now()
+
+
+def _start_swarm(first: int, count: int, speedup: float, alpha: float, spacing: float,
+                 log_dir: Path, out, of_loss: float):
+    cmd = [sys.executable, "-m", "vehicle", "--instance", str(first), "--count", str(count),
+           "--speedup", str(speedup), "--alpha", str(alpha), "--spacing", str(spacing),
+           "--gcs-remote", "off", "--log-dir", str(log_dir),
+           "--param", f"COM_OF_LOSS_T={of_loss}", "--param", f"MIS_TAKEOFF_ALT={ALTITUDE}"]
+    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+
+
+def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
+    for gl in links:
+        for name, value in (("MAV_1_RATE", c.rate), ("RAD_1_LAT_MS", c.latency_ms),
+                            ("RAD_1_LOSS_PCT", c.loss_pct)):
+            for attempt in range(30):         # a lossy link may lose the set or its answer
+                try:
+                    gl.param_set(name, value, timeout=1.0)
+                    break
+                except GroundError:
+                    if attempt == 29:
+                        raise
+
+
+def _load_paths(log_dir: Path, first: int, count: int, homes_east: list[float]):
+    paths = []
+    for k in range(count):
+        files = sorted(log_dir.glob(f"*_i{first + k}.npz"))
+        if not files:
+            raise GroundError(f"vehicle instance {first + k} left no onboard log in {log_dir}")
+        d = np.load(files[-1])
+        paths.append(np.column_stack([d["time_boot"], d["x"] + homes_east[k], d["y"], d["z"]]))
+    return paths
+
+
+def formation_errors(paths, offsets, t0: float, t1: float) -> list[FollowerError]:
+    """RMS and max distance of each follower from its formation point over [t0, t1]."""
+    lead = paths[0]
+    sel = (lead[:, 0] >= t0) & (lead[:, 0] <= t1)
+    t = lead[sel, 0]
+    out = []
+    for k, path in enumerate(paths[1:]):
+        want = lead[sel, 1:] + np.asarray(offsets[k])
+        have = np.column_stack([np.interp(t, path[:, 0], path[:, j]) for j in (1, 2, 3)])
+        err = np.linalg.norm(have - want, axis=1)
+        out.append(FollowerError(float(np.sqrt(np.mean(err**2))), float(err.max())))
+    return out
+
+
+def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
+                  conditions=(LinkCondition(),), segment: float = 20.0, settle: float = 5.0,
+                  alpha: float = 0.6, speedup: float = 10.0, instance: int | None = None,
+                  connect: bool = False, work_dir=None, timeout: float = 240.0,
+                  progress=None) -> Formation:
+    """Fly one formation; for each link condition a segment of `segment` simulated s whose
+    first `settle` s are not measured (the followers take up the new condition).
+
+    connect: use a running `fosmc-sitl --count count --instance instance --spacing spacing`;
+    its onboard logs are not at hand, so the errors are then computed from the positions the
+    ground received (LOCAL_POSITION_NED, stamped by the vehicles), which the links thin out.
+    Otherwise the swarm is started here and the errors come from its onboard logs."""
+    if count < 2:
+        raise GroundError(f"--count {count}: a formation needs a leader and a follower (2+)")
+    offsets = formation_offsets(shape, count - 1, spacing)
+    say = progress or (lambda s: None)
+    wall0 = time.monotonic()
+    work = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="fosmc-formation-"))
+    work.mkdir(parents=True, exist_ok=True)
+    first = (instance if instance is not None else 0) if connect else (
+        free_block(count) if instance is None else instance)
+    log_dir = work / f"logs-i{first}"
+    homes_east = [spacing * k for k in range(count)]
+    links = [GroundLink.connect(api_address(first + k), boot_timeout=timeout)
+             for k in range(count)]
+    proc, out = None, None
+    of_loss = max(2.0, 0.5 * speedup)   # README "At speedup": a wall hiccup is speedup x longer
+    if not connect:
+        out = open(work / f"swarm-i{first}.txt", "wb")
+        proc = _start_swarm(first, count, speedup, alpha, spacing, log_dir, out, of_loss)
+    segments = []
+    try:
+        for gl in links:
+            gl.wait_heartbeat(timeout=timeout)
+        ground = _Ground(links, homes_east, offsets)
+        for gl in links:
+            gl.wait_health(timeout=timeout)
+            gl.param_set("COM_OF_LOSS_T", of_loss)
+        say(f"{count} vehicles ready (instances {first}..{first + count - 1}); taking off")
+        for gl in links:
+            gl.arm()
+            gl.takeoff()
+        ground.wait(lambda: all((gl.position_ned() or (0, 0, 0))[2] < -0.9 * ALTITUDE
+                                for gl in links), timeout, "takeoff of every vehicle")
+        ground.following = True
+        start = ground.sim_now()
+        ground.wait(lambda: ground.sim_now() > start + 1.0, timeout, "setpoints streaming")
+        for gl in links:
+            gl.set_mode("OFFBOARD")
+        start = ground.sim_now()
+        ground.wait(lambda: ground.sim_now() > start + 3.0, timeout, "the formation to form")
+        ground.leader_t0 = ground.sim_now() + 0.2
+        for c in conditions:
+            _set_links(links, c)
+            t_set = ground.sim_now()
+            ground.wait(lambda: ground.sim_now() >= t_set + segment, timeout, f"segment {c.label}")
+            segments.append(Segment(c, t_set + settle, t_set + segment))
+            say(f"flew {segment:g} s at {c.label}")
+        _set_links(links, LinkCondition())
+        for gl in links:
+            gl.land()
+        ground.wait(lambda: all(not gl.armed for gl in links), timeout, "landing")
+    except GroundError as e:
+        where = f"; vehicle output in {out.name}" if out is not None else ""
+        raise GroundError(f"{e}{where}") from None
+    finally:
+        for gl in links:
+            gl.close()
+        if proc is not None:
+            stop_process(proc)
+            out.close()
+    if connect:     # no onboard logs to read: the positions the ground received instead
+        paths = [np.asarray(p, float).reshape(-1, 4) for p in ground.seen]
+    else:
+        paths = _load_paths(log_dir, first, count, homes_east)
+    for s in segments:
+        s.errors = formation_errors(paths, offsets, s.t0, s.t1)
+    return Formation(shape, spacing, alpha, offsets, segments, paths, time.monotonic() - wall0)
+
+
+def report(f: Formation) -> str:
+    lines = [f"formation {f.shape}, {len(f.paths)} vehicles, spacing {f.spacing:g} m, FO-SMC "
+             f"alpha {f.alpha:g}; errors: 3-D distance of each follower from its point"]
+    for s in f.segments:
+        cells = "  ".join(f"F{k + 1} rms {e.rms:.3f} max {e.max:.3f}" for k, e in enumerate(s.errors))
+        lines.append(f"  {s.condition.label:<28} {cells}   (m, t {s.t0:.0f}..{s.t1:.0f} s)")
+    return "\n".join(lines)
+
+
+def plot(f: Formation, path: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
+    t_first = f.segments[0].t0 if f.segments else 0.0
+    for k, p in enumerate(f.paths):
+        sel = p[:, 0] >= t_first - 1
+        a.plot(p[sel, 1], p[sel, 2], lw=0.8, label="leader" if k == 0 else f"follower {k}")
+    a.set_xlabel("east, m"); a.set_ylabel("north, m"); a.axis("equal"); a.legend(fontsize=8)
+    a.set_title(f"paths ({f.shape})")
+    rates = [s.condition.rate for s in f.segments]
+    for k in range(len(f.paths) - 1):
+        b.plot(rates, [s.errors[k].rms for s in f.segments], "o-", label=f"F{k + 1} RMS")
+        b.plot(rates, [s.errors[k].max for s in f.segments], "x--", label=f"F{k + 1} max")
+    b.set_xscale("log"); b.set_xlabel("link rate MAV_1_RATE, B/s (simulated)")
+    b.set_ylabel("formation error, m"); b.legend(fontsize=8); b.grid(alpha=0.3)
+    extra = {(s.condition.latency_ms, s.condition.loss_pct) for s in f.segments}
+    b.set_title("error against the link's rate" + ("" if len(extra) > 1 else
+                f" ({next(iter(extra))[0]:g} ms, {next(iter(extra))[1]:g} % loss)"))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

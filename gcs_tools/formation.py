@@ -171,7 +171,8 @@ class _Ground:
                 n, e, d = on, oe + de, -ALTITUDE - ou   # the formation point of a hover
             else:
                 n, e, d = seen.x + on, seen.y + de + oe, seen.z - ou
-                vel = (seen.vx, seen.vy, seen.vz)
+                if fresh:       # a repeated old sample with its velocity would pull away
+                    vel = (seen.vx, seen.vy, seen.vz)
             gl.send_position_target(n, e, d, math.pi / 2, vel)
 
     def wait(self, predicate, timeout: float, what: str) -> None:
@@ -207,7 +208,7 @@ def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
                             ("RAD_1_LOSS_PCT", c.loss_pct)):
             for attempt in range(30):         # a lossy link may lose the set or its answer
                 try:
-                    gl.param_set(name, value, timeout=1.0)
+                    gl.param_set(name, value, timeout=0.3)
                     break
                 except GroundError:
                     if attempt == 29:
@@ -262,8 +263,10 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         free_block(count) if instance is None else instance)
     log_dir = work / f"logs-i{first}"
     homes_east = [spacing * k for k in range(count)]
-    links = [GroundLink.connect(api_address(first + k), boot_timeout=timeout)
-             for k in range(count)]
+    # Heartbeats at 10 Hz of wall time: at speedup 10 PX4's 1 Hz would be 0.1 Hz simulated,
+    # and COM_DL_LOSS_T (10 s simulated) would see a lossy link as lost.
+    links = [GroundLink.connect(api_address(first + k), boot_timeout=timeout,
+                                heartbeat_period=0.1) for k in range(count)]
     proc, out = None, None
     of_loss = max(2.0, 0.5 * speedup)   # README "At speedup": a wall hiccup is speedup x longer
     if not connect:
@@ -299,7 +302,10 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
             say(f"flew {segment:g} s at {c.label}")
         _set_links(links, LinkCondition())
         for gl in links:
-            gl.land()
+            try:
+                gl.land()
+            except GroundError:     # a retry after a lost ACK finds it landed: judged below
+                pass
         ground.wait(lambda: all(not gl.armed for gl in links), timeout, "landing")
     except GroundError as e:
         where = f"; vehicle output in {out.name}" if out is not None else ""

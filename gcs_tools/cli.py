@@ -109,7 +109,7 @@ def _cmd_formation(args) -> int:
                       conditions=[LinkCondition(r, args.latency, args.loss) for r in rates],
                       segment=args.segment, alpha=args.alpha, speedup=args.speedup,
                       instance=args.instance, connect=args.connect, work_dir=args.work_dir,
-                      progress=_say)
+                      progress=_say, plan=args.plan)
     print(report(f))
     plot(f, args.out)
     print(f"figure: {args.out}  ({f.wall_seconds:.0f} s of wall time)")
@@ -169,6 +169,8 @@ def _parser() -> argparse.ArgumentParser:
                        "flies the paper's spiral, the followers hold a formation from its "
                        "telemetry through the links, one segment per link rate")
     p.add_argument("--count", type=int, default=3, help="vehicles: a leader and followers")
+    p.add_argument("--plan", default=None, metavar="MISSION",
+                   help="the leader flies this .plan / YAML / JSON mission instead of the spiral")
     p.add_argument("--shape", choices=("line", "v", "circle"), default="line")
     p.add_argument("--spacing", type=float, default=3.0,
                    help="m between homes and between formation places")

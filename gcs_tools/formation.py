@@ -19,6 +19,7 @@ every vehicle (vehicle/link.py Radio). The errors are measured afterwards from t
 from __future__ import annotations
 
 import math
+import struct
 import subprocess
 import sys
 import tempfile
@@ -31,7 +32,7 @@ import numpy as np
 from fosmc_sitl.references import spiral_trajectory
 
 from .demo import stop_process
-from .link import GroundError, GroundLink, api_address, instance_ports_free
+from .link import GroundError, GroundLink, api_address, instance_ports_free, mavlink
 
 __all__ = ["SHAPES", "LinkCondition", "FollowerError", "Segment", "Formation",
            "formation_offsets", "fly_formation", "free_block"]
@@ -41,6 +42,9 @@ SPIRAL = spiral_trajectory()
 ALTITUDE = 1.5         # m, takeoff and the spiral's start height
 SETPOINT_WALL = 0.02   # s of wall time between the leader's setpoints (50 Hz, as the demo)
 KEEPALIVE_WALL = 0.05  # s of wall time after which a follower's setpoint is sent again
+# GCS heartbeats at 10 Hz of wall time: at speedup 10 PX4's 1 Hz would be 0.1 Hz simulated,
+# and COM_DL_LOSS_T (10 s simulated) would see a lossy link as lost.
+HEARTBEAT_WALL = 0.1
 
 
 @dataclass(frozen=True)
@@ -125,10 +129,12 @@ class _Ground:
         self.links, self.homes_east, self.offsets = links, homes_east, offsets
         self.leader_t0: float | None = None      # sim s of the spiral's start; None: hover
         self.following = False
+        self.leader_offboard = True              # False: the leader flies its own mission
         self._busy = False
         self._last_leader = 0.0
         self._last_follow = [0.0] * (len(links) - 1)
         self._relayed = [None] * (len(links) - 1)
+        self._last_hb = [0.0] * len(links)
         self.seen: list[list] = [[] for _ in links]   # (t, east, north, up) as received
         for gl in links:
             gl.streaming(self.tick)
@@ -145,8 +151,15 @@ class _Ground:
 
     def _send(self) -> None:
         now = time.monotonic()
+        for k, gl in enumerate(self.links):
+            # every link's GCS heartbeat, also while another link waits for an answer
+            if now - self._last_hb[k] >= HEARTBEAT_WALL:
+                self._last_hb[k] = now
+                gl.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                           0, 0, mavlink.MAV_STATE_ACTIVE)
         leader = self.links[0]
-        if now - self._last_leader >= SETPOINT_WALL and leader.target is not None:
+        if self.leader_offboard and now - self._last_leader >= SETPOINT_WALL and \
+                leader.target is not None:
             self._last_leader = now
             if self.leader_t0 is None:
                 pos, vel = (0.0, 0.0, ALTITUDE), (0.0, 0.0, 0.0)
@@ -202,17 +215,32 @@ def _start_swarm(first: int, count: int, speedup: float, alpha: float, spacing: 
     return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
 
 
+_INT_PARAMS = {"MAV_1_RATE"}     # INT32 on the vehicle: sent bytewise, as PX4 expects
+
+
 def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
+    """PARAM_SET on every vehicle, sent again until its PARAM_VALUE shows the value: on a lossy
+    link a set or its answer may be lost (at 50 % each way 3 of 4 tries fail)."""
     for gl in links:
         for name, value in (("MAV_1_RATE", c.rate), ("RAD_1_LAT_MS", c.latency_ms),
                             ("RAD_1_LOSS_PCT", c.loss_pct)):
-            for attempt in range(30):         # a lossy link may lose the set or its answer
+            if name in _INT_PARAMS:
+                raw, kind = struct.unpack("<f", struct.pack("<i", int(value)))[0], \
+                    mavlink.MAV_PARAM_TYPE_INT32
+            else:
+                raw, kind = float(value), mavlink.MAV_PARAM_TYPE_REAL32
+            for _ in range(200):
+                gl.conn.mav.param_set_send(*gl.target, name.encode(), raw, kind)
                 try:
-                    gl.param_set(name, value, timeout=0.3)
-                    break
+                    m = gl.wait_message("PARAM_VALUE", 0.1, condition=lambda m, n=name:
+                                        m.param_id == n)
                 except GroundError:
-                    if attempt == 29:
-                        raise
+                    continue
+                if gl.param_value(m) == float(int(value) if name in _INT_PARAMS else raw):
+                    break
+            else:
+                raise GroundError(f"{name} = {value:g} was not confirmed by sysid "
+                                  f"{gl.target[0]} after 200 tries")
 
 
 def _load_paths(log_dir: Path, first: int, count: int, homes_east: list[float]):
@@ -244,14 +272,17 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
                   conditions=(LinkCondition(),), segment: float = 20.0, settle: float = 5.0,
                   alpha: float = 0.6, speedup: float = 10.0, instance: int | None = None,
                   connect: bool = False, work_dir=None, timeout: float = 240.0,
-                  progress=None) -> Formation:
+                  progress=None, plan: str | Path | None = None) -> Formation:
     """Fly one formation; for each link condition a segment of `segment` simulated s whose
     first `settle` s are not measured (the followers take up the new condition).
 
     connect: use a running `fosmc-sitl --count count --instance instance --spacing spacing`;
     its onboard logs are not at hand, so the errors are then computed from the positions the
     ground received (LOCAL_POSITION_NED, stamped by the vehicles), which the links thin out.
-    Otherwise the swarm is started here and the errors come from its onboard logs."""
+    Otherwise the swarm is started here and the errors come from its onboard logs.
+    plan: the leader flies this mission (.plan, .yaml, .json) in AUTO.MISSION instead of the
+    spiral; the segments run while it flies (a mission that lands early ends the measurement:
+    give it enough waypoints for len(conditions) x segment simulated seconds)."""
     if count < 2:
         raise GroundError(f"--count {count}: a formation needs a leader and a follower (2+)")
     offsets = formation_offsets(shape, count - 1, spacing)
@@ -263,10 +294,8 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         free_block(count) if instance is None else instance)
     log_dir = work / f"logs-i{first}"
     homes_east = [spacing * k for k in range(count)]
-    # Heartbeats at 10 Hz of wall time: at speedup 10 PX4's 1 Hz would be 0.1 Hz simulated,
-    # and COM_DL_LOSS_T (10 s simulated) would see a lossy link as lost.
     links = [GroundLink.connect(api_address(first + k), boot_timeout=timeout,
-                                heartbeat_period=0.1) for k in range(count)]
+                                heartbeat_period=HEARTBEAT_WALL) for k in range(count)]
     proc, out = None, None
     of_loss = max(2.0, 0.5 * speedup)   # README "At speedup": a wall hiccup is speedup x longer
     if not connect:
@@ -280,6 +309,11 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         for gl in links:
             gl.wait_health(timeout=timeout)
             gl.param_set("COM_OF_LOSS_T", of_loss)
+        if plan is not None:
+            from .fly import home_of
+            from .mission import load_mission, upload
+            upload(links[0], load_mission(plan, home_of(links[0])))
+            ground.leader_offboard = False
         say(f"{count} vehicles ready (instances {first}..{first + count - 1}); taking off")
         for gl in links:
             gl.arm()
@@ -289,11 +323,13 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         ground.following = True
         start = ground.sim_now()
         ground.wait(lambda: ground.sim_now() > start + 1.0, timeout, "setpoints streaming")
-        for gl in links:
+        for gl in (links if plan is None else links[1:]):
             gl.set_mode("OFFBOARD")
         start = ground.sim_now()
         ground.wait(lambda: ground.sim_now() > start + 3.0, timeout, "the formation to form")
         ground.leader_t0 = ground.sim_now() + 0.2
+        if plan is not None:
+            links[0].set_mode("MISSION")
         for c in conditions:
             _set_links(links, c)
             t_set = ground.sim_now()

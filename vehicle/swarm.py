@@ -168,7 +168,7 @@ class Swarm:
                 try:
                     if lag is not None:
                         v.report_lag(lag)
-                    v.decide(tick, poll=False)
+                    v.decide(tick, poll=v.conn.radio_holding)   # held by a radio
                 except Exception as exc:
                     self._fail(v, exc)
             if not self.vehicles:

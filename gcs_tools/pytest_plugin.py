@@ -43,9 +43,7 @@ __all__ = ["Sitl", "SitlError", "Reservation", "reserve_instance", "reserve_inst
            "check_personality",
            "launch", "attach", "PERSONALITIES", "STATES"]
 
-PERSONALITIES = ("px4",)
-# Named so that asking for them says why they are refused, rather than "unknown".
-_NOT_YET = {"ardupilot": "the ArduPilot personality (issue 12 section 2) is not available yet"}
+PERSONALITIES = ("px4", "ardupilot")     # fosmc-sitl --personality (vehicle/personality.py)
 STATES = ("landed", "hovering")
 
 # Instance numbers handed out: 10..253 (sysid 11..254, distinct; 0..9 are left to the user's
@@ -69,9 +67,6 @@ def check_personality(name: str) -> str:
     """`name` if the vehicle can take that personality, else ValueError saying what can."""
     if name in PERSONALITIES:
         return name
-    if name in _NOT_YET:
-        raise ValueError(f"personality {name!r}: {_NOT_YET[name]}; "
-                         f"available: {', '.join(PERSONALITIES)}")
     raise ValueError(f"personality {name!r} unknown; available: {', '.join(PERSONALITIES)}")
 
 
@@ -226,9 +221,9 @@ class Sitl:
         return f"udpin://0.0.0.0:{self.client_port}"
 
     def command_line(self) -> list[str]:
-        # personality: px4 is the vehicle's only identity so far, so it adds no option yet
         cmd = [sys.executable, "-m", "vehicle", "--instance", str(self.instance),
-               "--speedup", self.speedup, "--gcs-remote", "off"]
+               "--speedup", self.speedup, "--gcs-remote", "off",
+               "--personality", self.personality]
         if self.alpha is not None:
             cmd += ["--alpha", str(self.alpha)]
         for name, value in self.params.items():
@@ -317,11 +312,17 @@ class Sitl:
         gl.arm()
         gl.takeoff()
         loiter = PX4_MODES["LOITER"]
+        ardupilot = self.personality == "ardupilot"
+
+        def in_loiter(custom_mode: int) -> bool:
+            if ardupilot:       # ArduCopter's LOITER (vehicle/personality.py)
+                return custom_mode == 5
+            return ((custom_mode >> 16) & 0xFF, custom_mode >> 24) == loiter
 
         def holding() -> bool:
             hb, pos = gl.msg("HEARTBEAT"), gl.msg("LOCAL_POSITION_NED")
             return (hb is not None and pos is not None and gl.armed
-                    and ((hb.custom_mode >> 16) & 0xFF, hb.custom_mode >> 24) == loiter
+                    and in_loiter(hb.custom_mode)
                     and abs(-pos.z - alt) < HOVER_TOL_M and abs(pos.vz) < HOVER_TOL_M)
 
         try:

@@ -143,6 +143,10 @@ def parser() -> argparse.ArgumentParser:
                          "for this run only)")
     ap.add_argument("--new-signing-key", type=Path, default=None, metavar="FILE",
                     help="write a fresh random signing key to FILE (mode 0600) and exit")
+    ap.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
+                    help="identity on the wire: px4 (PX4 modes, bytewise parameters) or "
+                         "ardupilot (ArduCopter modes such as GUIDED, C-cast parameters, "
+                         "ArduPilot parameter names; vehicle/personality.py)")
     ap.add_argument("--verbose", "-v", action="store_true", help="debug logging")
     return ap
 
@@ -155,7 +159,8 @@ def options_from(args: argparse.Namespace) -> VehicleOptions:
         bind=args.bind, gcs_port=args.gcs_port, api_port=args.api_port,
         gcs_remote=args.gcs_remote, api_remote=args.api_remote if given else None,
         api_remote_off=given and args.api_remote is None, log_dir=args.log_dir, duration=args.duration,
-        params={**args.params, **dict(args.param)}, signing_key=args.signing_key)
+        params={**args.params, **dict(args.param)}, signing_key=args.signing_key,
+        personality=args.personality)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,6 +35,7 @@ from .missions import MissionRunner, MissionService
 from .offboard import Offboard
 from .ports import DISTINCT_SYSIDS, instance_ports, sysid_of
 from .params import ParamService
+from .personality import personality
 from .state import NedState
 from .telemetry import Sources, Telemetry
 
@@ -76,6 +77,7 @@ class VehicleOptions:
     duration: float | None = None        # s of simulated time, then exit
     params: dict[str, float] = field(default_factory=dict)
     signing_key: Path | None = None      # MAVLink 2 signing key file (vehicle/signing.py)
+    personality: str = "px4"             # px4 or ardupilot (vehicle/personality.py)
 
     @property
     def sysid(self) -> int:
@@ -110,10 +112,12 @@ class _Boot(threading.Thread):
         self.done = threading.Event()
         self._lock = threading.Lock()
         self._beating: list[Connection] = []
+        self._autopilot: dict[int, int] = {}     # id(conn) -> HEARTBEAT autopilot
         self._serving: list[Connection] = []
 
-    def add(self, conn: Connection) -> None:
-        """Heartbeat on `conn` from now on (one at once)."""
+    def add(self, conn: Connection, autopilot: int = mavlink.MAV_AUTOPILOT_PX4) -> None:
+        """Heartbeat on `conn` from now on (one at once), as `autopilot` (the personality's)."""
+        self._autopilot[id(conn)] = autopilot
         self._beat(conn)
         with self._lock:
             self._beating.append(conn)
@@ -127,10 +131,9 @@ class _Boot(threading.Thread):
             self._beating = [c for c in self._beating if c is not conn]
             self._serving = [c for c in self._serving if c is not conn]
 
-    @staticmethod
-    def _beat(conn: Connection) -> None:
+    def _beat(self, conn: Connection) -> None:
         conn.send(conn.packer.heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+            mavlink.MAV_TYPE_QUADROTOR, self._autopilot[id(conn)],
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink.MAV_STATE_BOOT))
         conn.flush()
 
@@ -174,9 +177,10 @@ class Vehicle:
             LinkConfig("gcs", (opts.bind, opts.gcs_port or ports.gcs_bind), opts.gcs_remote),
             LinkConfig("api", (opts.bind, opts.api_port or ports.api_bind), api_remote),
         ], sysid=opts.sysid)
+        self.personality = personality(opts.personality)
         own_boot = boot is None
         boot = _Boot() if own_boot else boot
-        boot.add(self.conn)
+        boot.add(self.conn, self.personality.autopilot)
         self.first_heartbeat_s = time.perf_counter() - self.t_start
         if own_boot:
             boot.start()
@@ -230,12 +234,16 @@ class Vehicle:
         self.commander = Commander(self.commands, self.clock, self.table, self.offboard,
                                    self.ltp, self.state, self.report, self._set_armed,
                                    self.missions, MissionRunner(self.ltp), self.battery,
-                                   gps_ok=lambda: self.failures.gps_ok)
-        self.param_service = ParamService(self.conn, self.table)
+                                   gps_ok=lambda: self.failures.gps_ok,
+                                   personality=self.personality)
+        for a in self.personality.aliases:        # ArduPilot's names for PX4's parameters
+            self.table.add_alias(a.name, a.target, a.to_target, a.from_target, a.doc, a.unit,
+                                 a.integer, a.values)
+        self.param_service = ParamService(self.conn, self.table, self.personality.c_cast)
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, Sources(
             state=lambda: self.state, actuators=self.actuators, battery=self.battery,
             status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message,
-            gps_ok=lambda: self.failures.gps_ok))
+            gps_ok=lambda: self.failures.gps_ok), personality=self.personality)
         self.conn.use_params(self.table, lambda: self.clock.t)   # peers' timeout, budgets
         for name, value in opts.params.items():
             if name not in self.table:

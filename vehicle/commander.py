@@ -15,6 +15,9 @@ Modes are PX4's navigation states with PX4's custom_mode numbers (main << 16 | s
     AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there
     AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
 
+With the ArduPilot personality the custom_mode numbers are ArduCopter's, mapped onto these
+modes by vehicle/personality.py (the mode a client asked for is shown while it is flown).
+
 Armed and never taking off, the vehicle disarms after COM_DISARM_PRFLT. All times are simulated
 seconds (the one wall-clock guard is the data-link grace, failsafe.py).
 
@@ -44,6 +47,7 @@ from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Rtl, 
                   custom_mode_of, hold, nav_state_of)
 from .offboard import Offboard
 from .params import ParamTable
+from .personality import ARDUCOPTER_MODES, PX4, Personality
 from .state import NedState, Reference
 
 __all__ = ["Commander", "NavState", "custom_mode_of", "nav_state_of"]
@@ -68,8 +72,11 @@ class Commander:
                  offboard: Offboard, ltp: LocalTangentPlane, state: NedState,
                  report: Callable[[int, str], None], set_armed: Callable[[bool], None],
                  missions: MissionService | None = None, runner: MissionRunner | None = None,
-                 battery: Battery | None = None, gps_ok: Callable[[], bool] = lambda: True):
+                 battery: Battery | None = None, gps_ok: Callable[[], bool] = lambda: True,
+                 personality: Personality = PX4):
         self.clock = clock
+        self.personality = personality
+        self._asked_mode: int | None = None   # ArduCopter mode last asked for (personality)
         self.params = params
         self.offboard = offboard
         self.ltp = ltp
@@ -131,7 +138,7 @@ class Commander:
 
     @property
     def custom_mode(self) -> int:
-        return custom_mode_of(self.nav)
+        return self.personality.custom_mode(self.nav, self._asked_mode)
 
     @property
     def base_mode(self) -> int:
@@ -294,6 +301,8 @@ class Commander:
         if nav is not self.nav:
             log.info("mode %s -> %s", self.nav.name, nav.name)
         self.nav = nav
+        if self._asked_mode is not None and not self.personality.shows(self._asked_mode, nav):
+            self._asked_mode = None      # left the asked mode: show what is flown
 
     def request_mode(self, nav: NavState) -> Result:
         """A mode change asked by a client: accepted, or refused with the reason."""
@@ -396,8 +405,10 @@ class Commander:
         # PX4: param7 is AMSL altitude; NaN means MIS_TAKEOFF_ALT above the ground here.
         # Altitudes here are above the ground plane (z = 0), which is at the origin's AMSL.
         if math.isfinite(cmd.p7):
-            if cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            if self.personality.takeoff_relative:     # ArduPilot: param7 above home
+                altitude = cmd.p7 - self.home.position[2]
+            elif cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                               mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
                 altitude = cmd.p7 - self.home.position[2]
             else:
                 altitude = cmd.p7 - self.ltp.alt
@@ -453,8 +464,32 @@ class Commander:
         if not (math.isfinite(cmd.p1) and math.isfinite(cmd.p2) and math.isfinite(cmd.p3)):
             return denied("Set mode: NaN parameter")
         if not int(cmd.p1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return denied("Set mode: only PX4 custom modes (param1 bit 1) are supported")
+            return denied(f"Set mode: only {self._custom_modes} custom modes (param1 bit 1) "
+                          "are supported")
+        if self.personality.ardupilot_modes:
+            return self._ardupilot_mode(int(cmd.p2))
         return self._mode_by_number(int(cmd.p2), int(cmd.p3))
+
+    @property
+    def _custom_modes(self) -> str:
+        return "ArduCopter" if self.personality.ardupilot_modes else "PX4"
+
+    def _ardupilot_mode(self, mode: int) -> Result:
+        """An ArduCopter custom_mode asked for: entered as its navigator mode, and shown."""
+        nav = self.personality.ardupilot_nav(mode)
+        if isinstance(nav, str):
+            return denied(nav)
+        if mode == self._asked_mode and self.personality.shows(mode, self.nav):
+            return accepted()
+        if mode == ARDUCOPTER_MODES["GUIDED"] and self.offboard.streaming(self.params["COM_OF_LOSS_T"]):
+            nav = NavState.OFFBOARD      # GUIDED with setpoints already arriving follows them
+        if nav is NavState.AUTO_LOITER and self.nav in (NavState.AUTO_LOITER, NavState.POSCTL):
+            result = accepted()          # already holding: only the name shown changes
+        else:
+            result = self.request_mode(nav)
+        if result.code == mavlink.MAV_RESULT_ACCEPTED:
+            self._asked_mode = mode
+        return result
 
     def _mode_by_number(self, main: int, sub: int) -> Result:
         if main in (3, 6):
@@ -470,9 +505,11 @@ class Commander:
         if not self._commands_conn.is_for_us(msg):
             return
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._report(mavlink.MAV_SEVERITY_WARNING, "SET_MODE: only PX4 custom modes")
+            self._report(mavlink.MAV_SEVERITY_WARNING,
+                         f"SET_MODE: only {self._custom_modes} custom modes")
             return
-        result = self._mode_by_number(*nav_state_of(msg.custom_mode))
+        result = (self._ardupilot_mode(msg.custom_mode) if self.personality.ardupilot_modes
+                  else self._mode_by_number(*nav_state_of(msg.custom_mode)))
         if result.reason:
             self._report(mavlink.MAV_SEVERITY_WARNING, result.reason)
 

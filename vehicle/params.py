@@ -5,7 +5,12 @@ the right param_count and param_index; PARAM_REQUEST_READ by index or by name; P
 type, finiteness and range, applies the value (an `apply` callback may refuse with ValueError,
 e.g. when the science rejects it), and answers PARAM_VALUE with the value now in force. A refused
 set is answered with the unchanged value plus a STATUSTEXT saying why. Integer parameters use
-PX4's bytewise encoding: the int32's four bytes travel in the float field.
+PX4's bytewise encoding (the int32's four bytes travel in the float field) or, for the ArduPilot
+personality, ArduPilot's C-cast (the float is the integer's value).
+
+An alias (ParamTable.add_alias) is a second name for a parameter in other units or numbering
+(ArduPilot's RTL_ALT in cm for RTL_RETURN_ALT in m): setting either sets both, the target's
+range and checks apply, and both are listed.
 """
 from __future__ import annotations
 
@@ -39,6 +44,8 @@ class Param:
     type: int = REAL32
     apply: Callable[[float], None] | None = None   # raise ValueError to refuse
     value: float = field(init=False)
+    # (target name, to_target, from_target, accepted values or None) for an alias
+    alias: tuple | None = field(default=None, compare=False)
 
     def __post_init__(self):
         if not (1 <= len(self.name) <= 16):
@@ -48,16 +55,17 @@ class Param:
         self.value = int(self.default) if self.type == INT32 else float(self.default)
 
 
-def encode_value(param: Param) -> float:
-    """The float that carries `param` on the wire (bytewise for integers, as PX4)."""
-    if param.type == INT32:
+def encode_value(param: Param, c_cast: bool = False) -> float:
+    """The float that carries `param` on the wire (integers bytewise as PX4, or C-cast as
+    ArduPilot)."""
+    if param.type == INT32 and not c_cast:
         return struct.unpack("<f", struct.pack("<i", int(param.value)))[0]
     return float(param.value)
 
 
-def decode_value(raw: float, param_type: int) -> float:
+def decode_value(raw: float, param_type: int, c_cast: bool = False) -> float:
     """Inverse of encode_value for an incoming PARAM_SET."""
-    if param_type in (INT32, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT16,
+    if not c_cast and param_type in (INT32, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT16,
                       mavlink.MAV_PARAM_TYPE_UINT16, mavlink.MAV_PARAM_TYPE_INT8,
                       mavlink.MAV_PARAM_TYPE_UINT8):
         return float(struct.unpack("<i", struct.pack("<f", raw))[0])
@@ -70,6 +78,7 @@ class ParamTable:
     def __init__(self):
         self._params: list[Param] = []
         self._by_name: dict[str, int] = {}
+        self._aliases: dict[str, list[Param]] = {}     # target name -> its aliases
 
     def add(self, param: Param) -> Param:
         if param.name in self._by_name:
@@ -77,6 +86,22 @@ class ParamTable:
         self._by_name[param.name] = len(self._params)
         self._params.append(param)
         return param
+
+    def add_alias(self, name: str, target: str, to_target: Callable[[float], float],
+                  from_target: Callable[[float], float], doc: str, unit: str = "",
+                  integer: bool = False, values: tuple[int, ...] | None = None) -> Param:
+        """`name` for parameter `target`: value from_target(target's), set through
+        to_target; its range is the target's converted, or `values` when given."""
+        t = self.param(target)
+        conv = (lambda v: int(round(from_target(v)))) if integer else from_target
+        lo, hi = sorted((conv(t.min), conv(t.max))) if values is None else \
+            (min(values), max(values))
+        p = Param(name, conv(t.value), lo, hi, f"{doc} (alias of {target})", unit,
+                  INT32 if integer else REAL32)
+        p.alias = (target, to_target, conv, values)
+        self.add(p)
+        self._aliases.setdefault(target, []).append(p)
+        return p
 
     def __len__(self) -> int:
         return len(self._params)
@@ -103,25 +128,38 @@ class ParamTable:
         """Check and apply one value; ValueError (unchanged table) says what is accepted."""
         p = self.param(name)
         new = check_value(name, value, p.min, p.max, integer=p.type == INT32)
+        if p.alias is not None:
+            target, to_target, _, values = p.alias
+            if values is not None and int(new) not in values:
+                raise ValueError(f"{name} {new:g} not accepted: use one of "
+                                 f"{', '.join(map(str, values))}")
+            if new == p.value:          # already so: FENCE_ENABLE 1 keeps FENCE_ACTION's
+                return p
+            self.set(target, to_target(new))     # the target's checks; refreshes p
+            return p
         if p.apply is not None:
             p.apply(new)
         p.value = new
+        for a in self._aliases.get(name, ()):
+            a.value = a.alias[2](new)
         return p
 
 
 class ParamService:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over a ParamTable."""
 
-    def __init__(self, conn: Connection, table: ParamTable):
+    def __init__(self, conn: Connection, table: ParamTable, c_cast: bool = False):
+        """c_cast: integers travel C-cast (ArduPilot) rather than bytewise (PX4)."""
         self.conn = conn
         self.table = table
+        self.c_cast = c_cast
         conn.subscribe("PARAM_REQUEST_LIST", self._on_list)
         conn.subscribe("PARAM_REQUEST_READ", self._on_read)
         conn.subscribe("PARAM_SET", self._on_set)
 
     def _value_msg(self, index: int):
         p = self.table.at(index)
-        return self.conn.packer.param_value_encode(p.name.encode(), encode_value(p), p.type,
+        return self.conn.packer.param_value_encode(p.name.encode(), encode_value(p, self.c_cast), p.type,
                                                    len(self.table), index)
 
     def _on_list(self, msg, link: Link) -> None:
@@ -163,7 +201,8 @@ class ParamService:
             return
         p = self.table.param(name)
         try:
-            value = decode_value(msg.param_value, msg.param_type if msg.param_type else p.type)
+            value = decode_value(msg.param_value, msg.param_type if msg.param_type else p.type,
+                                 self.c_cast)
             if p.type == INT32 and msg.param_type == REAL32:
                 # A client that sent a plain float for an integer parameter (C-cast style).
                 value = float(msg.param_value)

@@ -28,20 +28,15 @@ from . import frames
 from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, unsupported
 from .link import STREAM_SHARE, Connection, Link, mavlink
+from .personality import PX4, Personality
 from .state import NedState
 
 __all__ = ["Telemetry", "Sources", "DEFAULT_RATES", "CAPABILITIES"]
 
 log = logging.getLogger("vehicle.telemetry")
 
-# What this vehicle implements, and nothing more: missions with the INT messages only (no
-# MISSION_FLOAT), no FTP, no attitude targets, no fence/rally, no flight termination yet.
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)   # uploads flown in AUTO.MISSION
+# What this vehicle implements as PX4 (vehicle/personality.py holds each identity's set).
+CAPABILITIES = PX4.capabilities
 
 # Hz of simulated time. PX4 onboard-link defaults; ACTUATOR_OUTPUT_STATUS and GPS_RAW_INT are not
 # in that list and get the rates PX4's normal link uses for comparable messages.
@@ -137,9 +132,12 @@ class Telemetry:
     """Builds every message the vehicle reports and streams them on schedule."""
 
     def __init__(self, conn: Connection, commands: CommandService, clock: SimClock,
-                 sources: "Sources", version: tuple[int, int, int] = (0, 1, 0)):
-        """`sources`: what the streams report (each one only what it needs)."""
+                 sources: "Sources", version: tuple[int, int, int] = (0, 1, 0),
+                 personality: Personality = PX4):
+        """`sources`: what the streams report (each one only what it needs); `personality`:
+        the autopilot HEARTBEAT and AUTOPILOT_VERSION name (vehicle/personality.py)."""
         self.conn = conn
+        self.personality = personality
         self.clock = clock
         self.src = sources
         self.version = version
@@ -331,7 +329,7 @@ class Telemetry:
     def heartbeat(self):
         c = self.src.status
         return self.conn.packer.heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode, c.custom_mode,
+            mavlink.MAV_TYPE_QUADROTOR, self.personality.autopilot, c.base_mode, c.custom_mode,
             c.system_status)
 
     def sys_status(self):
@@ -472,7 +470,7 @@ class Telemetry:
         own = ("fosmc" + "".join(str(v) for v in self.version)).encode()[:8].ljust(8, b"\0")
         uid = 0x464F534D_00000000 | self.conn.sysid    # "FOSM", unique per instance
         return self.conn.packer.autopilot_version_encode(
-            CAPABILITIES, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
+            self.personality.capabilities, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
 
 
 def _cm(v: float) -> int:

@@ -106,18 +106,43 @@ def test_options_reach_the_vehicle_and_keep_logs(pytester, tmp_path):
     assert len(list(keep.rglob("*.tlog"))) == 1 and len(list(keep.rglob("*.npz"))) == 1
 
 
-def test_ardupilot_personality_is_refused_with_one_clear_error(pytester):
-    pytester.makepyfile("def test_nothing(): pass")
+def test_sitl_personality_option_starts_ardupilot_vehicles(pytester):
+    pytester.makepyfile("""
+        import json
+        from pymavlink import mavutil
+
+        def test_identity(sitl_vehicle):
+            mav = mavutil.mavlink_connection(sitl_vehicle.pymavlink_url)
+            hb = mav.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+            mav.close()
+            json.dump({"autopilot": hb.autopilot, "custom_mode": hb.custom_mode,
+                       "personality": sitl_vehicle.personality}, open("out.json", "w"))
+    """)
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider",
                                            "--sitl-personality", "ardupilot")
+    result.assert_outcomes(passed=1)
+    out = json.loads((pytester.path / "out.json").read_text())
+    assert out == {"autopilot": mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, "custom_mode": 5,
+                   "personality": "ardupilot"}          # ArduCopter's LOITER
+
+
+def test_unknown_personality_is_refused_with_one_clear_error(pytester):
+    pytester.makepyfile("def test_nothing(): pass")
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider",
+                                           "--sitl-personality", "inav")
     assert result.ret == pytest.ExitCode.USAGE_ERROR
-    result.stderr.fnmatch_lines(["*--sitl-personality: personality 'ardupilot':*not available "
-                                 "yet*available: px4*"])
+    result.stderr.fnmatch_lines(["*--sitl-personality: personality 'inav' unknown; "
+                                 "available: px4, ardupilot*"])
 
 
-def test_ardupilot_personality_in_the_call_is_refused_before_starting(sitl):
-    with pytest.raises(ValueError, match="'ardupilot'.*not available yet.*available: px4"):
-        sitl(personality="ardupilot")
+def test_ardupilot_personality_in_the_call_reaches_the_vehicle(sitl):
+    v = sitl(personality="ardupilot")
+    cmd = v.command_line()
+    assert cmd[cmd.index("--personality") + 1] == "ardupilot"
+    hb = v.link.msg("HEARTBEAT")
+    assert hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    with pytest.raises(ValueError, match="'inav' unknown.*available: px4, ardupilot"):
+        sitl(personality="inav")
 
 
 @pytest.mark.slow

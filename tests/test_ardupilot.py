@@ -1,0 +1,192 @@
+"""`fosmc-sitl --personality ardupilot` as pymavlink's ArduPilot paths meet it: ArduCopter's
+identity and mode numbers, DO_SET_MODE p1=1 p2=mode and SET_MODE, AUTOPILOT_VERSION's bits,
+C-cast parameters and ArduPilot's parameter names (aliases of PX4's), GUIDED arm + takeoff."""
+from __future__ import annotations
+
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from vehicle.nav import NavState
+from vehicle.params import INT32, REAL32, Param, ParamTable
+from vehicle.personality import ARDUCOPTER_MODES, ARDUPILOT, PX4
+
+mavlink = mavutil.mavlink
+
+
+# -- without a vehicle -----------------------------------------------------------------------
+
+def _table() -> ParamTable:
+    t = ParamTable()
+    t.add(Param("RTL_RETURN_ALT", 30.0, 1.0, 500.0, "return altitude", "m"))
+    t.add(Param("NAV_DLL_ACT", 0, 0, 3, "link loss action", type=INT32))
+    for a in ARDUPILOT.aliases:
+        if a.target in t:
+            t.add_alias(a.name, a.target, a.to_target, a.from_target, a.doc, a.unit,
+                        a.integer, a.values)
+    return t
+
+
+def test_an_alias_sets_its_target_in_the_targets_units_and_back():
+    t = _table()
+    assert t["RTL_ALT"] == 3000 and t.param("RTL_ALT").type == INT32
+    t.set("RTL_ALT", 1500)
+    assert t["RTL_RETURN_ALT"] == pytest.approx(15.0)
+    t.set("RTL_RETURN_ALT", 42.5)
+    assert t["RTL_ALT"] == 4250
+    # below the target's 1 m: refused by range, both unchanged
+    with pytest.raises(ValueError):
+        t.set("RTL_ALT", 50)
+    assert (t["RTL_ALT"], t["RTL_RETURN_ALT"]) == (4250, 42.5)
+
+
+def test_an_enumerated_alias_maps_values_and_refuses_those_with_no_meaning():
+    t = _table()
+    t.set("FS_GCS_ENABLE", 1)                     # RTL
+    assert t["NAV_DLL_ACT"] == 2
+    t.set("FS_GCS_ENABLE", 5)                     # land
+    assert t["NAV_DLL_ACT"] == 3 and t["FS_GCS_ENABLE"] == 5
+    with pytest.raises(ValueError, match="FS_GCS_ENABLE 2 not accepted: use one of 0, 1, 3"):
+        t.set("FS_GCS_ENABLE", 2)
+    assert t["NAV_DLL_ACT"] == 3
+
+
+def test_arducopter_modes_map_onto_the_navigators_and_show_what_was_asked():
+    p = ARDUPILOT
+    assert p.ardupilot_nav(ARDUCOPTER_MODES["AUTO"]) is NavState.AUTO_MISSION
+    assert p.ardupilot_nav(ARDUCOPTER_MODES["SMART_RTL"]) is NavState.AUTO_RTL
+    assert p.ardupilot_nav(ARDUCOPTER_MODES["LAND"]) is NavState.AUTO_LAND
+    assert "needs a pilot's stick" in p.ardupilot_nav(ARDUCOPTER_MODES["STABILIZE"])
+    assert "unknown" in p.ardupilot_nav(13)
+    # BRAKE holds and shows 17 while holding; on its own the hold shows LOITER
+    assert p.custom_mode(NavState.AUTO_LOITER, 17) == 17
+    assert p.custom_mode(NavState.AUTO_LOITER, None) == 5
+    assert p.custom_mode(NavState.AUTO_TAKEOFF, 4) == 4       # takeoff in GUIDED stays GUIDED
+    assert p.custom_mode(NavState.AUTO_RTL, 4) == 6           # GUIDED left: RTL shown
+    assert PX4.custom_mode(NavState.AUTO_LOITER, 17) == (4 << 16) | (3 << 24)
+
+
+# -- a vehicle -------------------------------------------------------------------------------
+
+def _client(v) -> mavutil.mavfile:
+    m = mavutil.mavlink_connection(v.pymavlink_url, source_system=246)
+    m.wait_heartbeat(timeout=10)
+    m.target_system, m.target_component = v.sysid, 1
+    return m
+
+
+def _ack(m, command: int, wall: float = 5.0, texts: list | None = None):
+    """The result of `command`; STATUSTEXTs on the way (the reason comes with the ACK) are
+    appended to `texts`."""
+    deadline = time.monotonic() + wall
+    while time.monotonic() < deadline:
+        a = m.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if a is not None and a.get_type() == "STATUSTEXT" and texts is not None:
+            texts.append(a.text)
+        elif a is not None and a.get_type() == "COMMAND_ACK" and a.command == command:
+            return a.result
+    raise AssertionError(f"no COMMAND_ACK for {command}")
+
+
+def _heartbeat_mode(m, mode: int, wall: float = 5.0) -> int:
+    deadline = time.monotonic() + wall
+    hb = None
+    while time.monotonic() < deadline:
+        hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        if hb is not None and hb.custom_mode == mode:
+            break
+    return None if hb is None else hb.custom_mode
+
+
+def _param(m, name: str, wall: float = 5.0):
+    m.param_fetch_one(name)
+    deadline = time.monotonic() + wall
+    while time.monotonic() < deadline:
+        p = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+        if p is not None and p.param_id == name:
+            return p
+    raise AssertionError(f"no PARAM_VALUE {name}")
+
+
+def test_pymavlink_sees_arducopter_and_sets_its_modes(sitl):
+    v = sitl(personality="ardupilot")
+    m = _client(v)
+    try:
+        hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        assert (hb.autopilot, hb.type) == (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                           mavlink.MAV_TYPE_QUADROTOR)
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        mapping = m.mode_mapping()
+        assert {n: mapping[n] for n in ARDUCOPTER_MODES} == ARDUCOPTER_MODES
+        assert m.flightmode == "LOITER"
+
+        m.set_mode("GUIDED")                     # DO_SET_MODE p1=1 p2=4 (set_mode_apm)
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        assert _heartbeat_mode(m, 4) == 4 and m.flightmode == "GUIDED"
+
+        m.set_mode("STABILIZE")
+        texts = []
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE, texts=texts) == mavlink.MAV_RESULT_DENIED
+        assert "STABILIZE needs a pilot's stick: use GUIDED" in texts
+        # the SET_MODE message too (MAVLink's legacy way, MAVProxy's fallback)
+        m.mav.set_mode_send(v.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 17)
+        assert _heartbeat_mode(m, 17) == 17 and m.flightmode == "BRAKE"
+        m.set_mode("LAND")                       # on the ground: refused, as RTL and LAND are
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_DENIED
+
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        av = m.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5)
+        assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    finally:
+        m.close()
+
+
+def test_parameters_travel_c_cast_under_arducopter_names(sitl):
+    v = sitl(personality="ardupilot")
+    m = _client(v)
+    try:
+        rate = _param(m, "MAV_0_RATE")           # an INT32: its value, not its bytes
+        assert (rate.param_type, rate.param_value) == (mavlink.MAV_PARAM_TYPE_INT32, 100000.0)
+        assert _param(m, "RTL_ALT").param_value == 3000.0          # 30 m in cm
+        m.param_set_send("RTL_ALT", 1500, mavlink.MAV_PARAM_TYPE_INT32)
+        assert _param(m, "RTL_RETURN_ALT").param_value == pytest.approx(15.0)
+        assert _param(m, "RTL_ALT").param_value == 1500.0
+        m.param_set_send("LAND_SPEED", 50, mavlink.MAV_PARAM_TYPE_INT32)
+        assert _param(m, "MPC_LAND_SPEED").param_value == pytest.approx(0.5)
+        assert _param(m, "FOS_ALPHA").param_value == pytest.approx(0.6)     # FOS_* stay
+    finally:
+        m.close()
+
+
+@pytest.mark.slow
+def test_guided_arm_throttle_and_takeoff_to_param7_above_home(sitl):
+    v = sitl(personality="ardupilot")
+    m = _client(v)
+    try:
+        m.set_mode("GUIDED")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        m.arducopter_arm()                       # MAVProxy's `arm throttle`
+        assert _ack(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == mavlink.MAV_RESULT_ACCEPTED
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0,
+                                0, 0, 0, 0, 0, 0, 5.0)
+        assert _ack(m, mavlink.MAV_CMD_NAV_TAKEOFF) == mavlink.MAV_RESULT_ACCEPTED
+        deadline, alt, modes = time.monotonic() + 60, 0.0, set()
+        while time.monotonic() < deadline:
+            g = m.recv_match(type=["GLOBAL_POSITION_INT", "HEARTBEAT"], blocking=True,
+                             timeout=1)
+            if g is None:
+                continue
+            if g.get_type() == "HEARTBEAT":
+                modes.add(g.custom_mode)
+            else:
+                alt = g.relative_alt / 1000
+                vz = g.vz / 100
+                if abs(alt - 5.0) < 0.1 and abs(vz) < 0.1:
+                    break
+        assert alt == pytest.approx(5.0, abs=0.1)
+        assert modes == {4}                      # GUIDED all along, as ArduCopter shows it
+    finally:
+        m.close()

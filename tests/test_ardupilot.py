@@ -190,3 +190,68 @@ def test_guided_arm_throttle_and_takeoff_to_param7_above_home(sitl):
         assert modes == {4}                      # GUIDED all along, as ArduCopter shows it
     finally:
         m.close()
+
+
+def _fly(m, until, send=None, wall: float = 60.0):
+    """Receive (sending `send()` every 50 ms of wall time) until `until(latest)` holds;
+    `latest` maps message type to the newest one. Returns latest."""
+    latest, deadline, sent = {}, time.monotonic() + wall, 0.0
+    while time.monotonic() < deadline:
+        if send is not None and time.monotonic() - sent >= 0.05:
+            send()
+            sent = time.monotonic()
+        msg = m.recv_match(blocking=True, timeout=0.05)
+        if msg is None:
+            continue
+        latest[msg.get_type()] = msg
+        latest.setdefault("modes", set())
+        if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == m.target_system:
+            latest["modes"].add(msg.custom_mode)
+        if msg.get_type() == "STATUSTEXT":
+            latest.setdefault("texts", []).append(msg.text)
+        if "LOCAL_POSITION_NED" in latest and until(latest):
+            return latest
+    raise AssertionError(f"not reached in {wall} s wall: {latest.get('LOCAL_POSITION_NED')}")
+
+
+@pytest.mark.slow
+def test_guided_follows_arducopter_setpoints_and_stops_when_they_stop(sitl):
+    v = sitl(personality="ardupilot", params={"MIS_TAKEOFF_ALT": 5.0}, state="hovering")
+    m = _client(v)
+    tgt = (v.sysid, 1)
+    try:
+        m.set_mode("GUIDED")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        # position, LOCAL_NED (mask 3576)
+        got = _fly(m, lambda d: abs(d["LOCAL_POSITION_NED"].x - 4.0) < 0.1
+                   and abs(d["LOCAL_POSITION_NED"].vx) < 0.1,
+                   lambda: m.mav.set_position_target_local_ned_send(
+                       0, *tgt, mavlink.MAV_FRAME_LOCAL_NED, 3576, 4.0, 0, -5.0,
+                       0, 0, 0, 0, 0, 0, 0, 0))
+        assert got["modes"] == {4}
+        # velocity in the body frame (mask 3527, frame 8): 1 m/s forward (north: yaw 0)
+        got = _fly(m, lambda d: d["LOCAL_POSITION_NED"].vx > 0.8,
+                   lambda: m.mav.set_position_target_local_ned_send(
+                       0, *tgt, mavlink.MAV_FRAME_BODY_NED, 3527, 0, 0, 0,
+                       1.0, 0, 0, 0, 0, 0, 0, 0))
+        # ... then nothing: stopped and holding 3 s later, in GUIDED, still flying
+        got = _fly(m, lambda d: any(t.startswith("GUIDED: no setpoint for 3 s")
+                                    for t in d.get("texts", ())))
+        got = _fly(m, lambda d: abs(d["LOCAL_POSITION_NED"].vx) < 0.05
+                   and abs(d["LOCAL_POSITION_NED"].vz) < 0.05 and "HEARTBEAT" in d)
+        assert -got["LOCAL_POSITION_NED"].z == pytest.approx(5.0, abs=0.2)
+        assert got["HEARTBEAT"].custom_mode == 4
+        assert got["modes"] == {4}
+        # SET_POSITION_TARGET_GLOBAL_INT, relative altitude: back over home at 3 m
+        home = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
+        lat0, lon0 = v.link.msg("HOME_POSITION").latitude, v.link.msg("HOME_POSITION").longitude
+        assert home is not None
+        got = _fly(m, lambda d: abs(d["LOCAL_POSITION_NED"].x) < 0.1
+                   and abs(d["LOCAL_POSITION_NED"].z + 3.0) < 0.1
+                   and abs(d["LOCAL_POSITION_NED"].vz) < 0.1,
+                   lambda: m.mav.set_position_target_global_int_send(
+                       0, *tgt, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3576, lat0, lon0,
+                       3.0, 0, 0, 0, 0, 0, 0, 0, 0))
+        assert got["modes"] == {4}
+    finally:
+        m.close()

@@ -236,6 +236,9 @@ class Vehicle:
                                    self.missions, MissionRunner(self.ltp), self.battery,
                                    gps_ok=lambda: self.failures.gps_ok,
                                    personality=self.personality)
+        if self.personality.guided:               # ArduPilot's GUIDED takes global targets
+            self.offboard.take_global(
+                self.ltp.to_local, lambda: self.ltp.alt - self.commander.home.position[2])
         for a in self.personality.aliases:        # ArduPilot's names for PX4's parameters
             self.table.add_alias(a.name, a.target, a.to_target, a.from_target, a.doc, a.unit,
                                  a.integer, a.values)

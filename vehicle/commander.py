@@ -47,7 +47,7 @@ from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Rtl, 
                   custom_mode_of, hold, nav_state_of)
 from .offboard import Offboard
 from .params import ParamTable
-from .personality import ARDUCOPTER_MODES, PX4, Personality
+from .personality import ARDUCOPTER_MODES, GUIDED_TIMEOUT, PX4, Personality
 from .state import NedState, Reference
 
 __all__ = ["Commander", "NavState", "custom_mode_of", "nav_state_of"]
@@ -77,6 +77,7 @@ class Commander:
         self.clock = clock
         self.personality = personality
         self._asked_mode: int | None = None   # ArduCopter mode last asked for (personality)
+        self._guided_valid = 0                 # valid setpoints counted by _guided
         self.params = params
         self.offboard = offboard
         self.ltp = ltp
@@ -176,6 +177,8 @@ class Commander:
         self._state = state
         now = self.clock.t
         self._check_mission_store()
+        if self.personality.guided:
+            self._guided()
         self._apply(failsafe.evaluate(self._failsafe_inputs(now), failsafe.Params.of(self.params)))
         if self.armed:
             event = self.detector.update(state, now, -self.reference.position[2])
@@ -196,7 +199,9 @@ class Commander:
     def _failsafe_inputs(self, now: float) -> failsafe.Inputs:
         return failsafe.Inputs(
             t=now, nav=self.nav, armed=self.armed, landed=self.landed, active=self.failsafe,
-            active_since=self._failsafe_at, offboard_last=self.offboard.last_valid_time,
+            active_since=self._failsafe_at,
+            # GUIDED has its own setpoint timeout (_guided), never PX4's offboard failsafe
+            offboard_last=now if self.personality.guided else self.offboard.last_valid_time,
             gcs_seen=self._gcs_seen_at, gcs_silent_wall=time.monotonic() - self._gcs_seen_wall,
             link_lost=self.link_lost,
             battery=1 if self.battery is None else int(self.battery.charge_state),
@@ -224,6 +229,24 @@ class Commander:
             self._report(severity, text)
         if action.terminate and self.armed:
             self._disarm("Disarmed: flight terminated")
+
+    def _guided(self) -> None:
+        """ArduCopter GUIDED: a new setpoint while holding in GUIDED, flying, is followed
+        (OFFBOARD, shown GUIDED); velocity setpoints stopping for GUIDED_TIMEOUT stop the
+        vehicle where it is. A position setpoint needs no timeout: it holds there."""
+        valid = self.offboard.received - self.offboard.refused
+        new = valid != self._guided_valid
+        self._guided_valid = valid
+        if self.nav is NavState.OFFBOARD:
+            sp = self.offboard.setpoint
+            positioned = sp is not None and all(math.isfinite(p) for p in sp.position)
+            if not positioned and not self.offboard.streaming(GUIDED_TIMEOUT):
+                self._report(mavlink.MAV_SEVERITY_INFO,
+                             f"GUIDED: no setpoint for {GUIDED_TIMEOUT:g} s, stopping")
+                self._switch(NavState.AUTO_LOITER)
+        elif (new and self._asked_mode == ARDUCOPTER_MODES["GUIDED"] and self.armed
+              and not self.landed and self.nav in (NavState.AUTO_LOITER, NavState.POSCTL)):
+            self._switch(NavState.OFFBOARD)
 
     def _fence_breach(self) -> str | None:
         """Why the vehicle is outside the geofence now (None: inside, or not armed)."""

@@ -11,6 +11,11 @@ Frames: LOCAL_NED (1) as is; LOCAL_OFFSET_NED (7) position relative to the vehic
 BODY_NED (8) and BODY_OFFSET_NED (9) rotated by the current heading, position relative to the
 vehicle (MAVSDK's body velocity uses 8 with forward, right, down).
 
+SET_POSITION_TARGET_GLOBAL_INT (taken only once `take_global` is called: the ArduPilot
+personality) is the same setpoint with lat_int/lon_int (degE7) and alt in frames GLOBAL_INT (5,
+AMSL), GLOBAL_RELATIVE_ALT_INT (6) and GLOBAL_TERRAIN_ALT_INT (11, the ground is flat: as 6);
+it is turned into LOCAL_NED and checked as above.
+
 A setpoint with a non-finite used field, or out of range, is refused with a STATUSTEXT (at most
 one per simulated second) and the last valid one stays in force. Arrival times are simulated
 time: the commander's COM_OF_LOSS_T failsafe reads `last_valid_time`.
@@ -130,6 +135,46 @@ class Offboard:
         self._carrot_yaw = 0.0
         conn.subscribe("SET_POSITION_TARGET_LOCAL_NED", self._on_setpoint)
 
+    def take_global(self, to_local: Callable[[float, float, float], tuple],
+                    home_alt: Callable[[], float]) -> None:
+        """Also take SET_POSITION_TARGET_GLOBAL_INT: `to_local(lat, lon, alt_amsl)` gives
+        LOCAL_NED (frames.LocalTangentPlane.to_local), `home_alt()` the AMSL altitude that
+        relative altitudes are above."""
+        self._to_local, self._home_alt = to_local, home_alt
+        self.conn.subscribe("SET_POSITION_TARGET_GLOBAL_INT", self._on_global)
+
+    def _on_global(self, msg, link: Link) -> None:
+        if not self.conn.is_for_us(msg):
+            return
+        frames = {mavlink.MAV_FRAME_GLOBAL_INT: 0.0,
+                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: None,
+                  mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: None}
+        if msg.coordinate_frame not in frames:
+            self._refuse(f"frame {msg.coordinate_frame} unsupported: use 5, 6 or 11", link)
+            return
+        lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
+        alt = msg.alt if msg.coordinate_frame == mavlink.MAV_FRAME_GLOBAL_INT \
+            else msg.alt + self._home_alt()
+        mask = msg.type_mask
+        x = y = z = 0.0
+        if not mask & (IGNORE_X | IGNORE_Y | IGNORE_Z):
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+                self._refuse(f"({lat:g}, {lon:g}, {alt:g}) is not a lat, lon, alt", link)
+                return
+            x, y, z = self._to_local(lat, lon, alt)
+        elif mask & (IGNORE_X | IGNORE_Y | IGNORE_Z) != (IGNORE_X | IGNORE_Y | IGNORE_Z):
+            self._refuse("lat, lon and alt must be used together or not at all", link)
+            return
+        self._on_setpoint(_LocalOf(msg, x, y, z), link)
+
+    def _refuse(self, reason: str, link: Link) -> None:
+        self.received += 1
+        self.refused += 1
+        if self.clock.t - self._last_report >= 1.0:
+            self._last_report = self.clock.t
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                 f"Offboard setpoint refused: {reason}", link)
+
     def streaming(self, timeout: float) -> bool:
         """A valid setpoint arrived within the last `timeout` simulated seconds."""
         return self.clock.t - self.last_valid_time <= timeout
@@ -190,6 +235,18 @@ class Offboard:
         return Reference(tuple(float(c) for c in self._carrot), self._carrot_yaw,
                          tuple(ff) if (any_ff or any_aff) else None,
                          tuple(aff) if any_aff else None)
+
+
+class _LocalOf:
+    """A SET_POSITION_TARGET_GLOBAL_INT read as the LOCAL_NED message parse_setpoint takes."""
+
+    def __init__(self, msg, x: float, y: float, z: float):
+        self._msg = msg
+        self.x, self.y, self.z = x, y, z
+        self.coordinate_frame = mavlink.MAV_FRAME_LOCAL_NED
+
+    def __getattr__(self, name):
+        return getattr(self._msg, name)
 
 
 def _body_to_local(fwd: float, right: float, yaw: float) -> list[float]:

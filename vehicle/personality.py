@@ -37,7 +37,7 @@ from .link import mavlink
 from .nav import NavState, custom_mode_of
 
 __all__ = ["Personality", "Alias", "PX4", "ARDUPILOT", "PERSONALITIES", "personality",
-           "ARDUCOPTER_MODES"]
+           "ARDUCOPTER_MODES", "GUIDED_TIMEOUT"]
 
 
 @dataclass(frozen=True)
@@ -160,6 +160,10 @@ class Personality:
     ardupilot_modes: bool = False        # custom_mode is ArduCopter's number, not PX4's
     # MAV_CMD_NAV_TAKEOFF param7: above home (ArduPilot) rather than AMSL (PX4)
     takeoff_relative: bool = False
+    # ArduCopter GUIDED rather than PX4 OFFBOARD: setpoints are followed from a hold in
+    # GUIDED, and when they stop for GUIDED_TIMEOUT the vehicle stops and holds (no
+    # COM_OF_LOSS_T failsafe, no landing); SET_POSITION_TARGET_GLOBAL_INT is taken too.
+    guided: bool = False
 
     def custom_mode(self, nav: NavState, asked: int | None) -> int:
         """HEARTBEAT custom_mode of `nav`; `asked`: the ArduCopter mode the client last asked
@@ -196,7 +200,13 @@ ARDUPILOT = Personality(
     # attitude/global targets, flight termination), with its C-cast parameter encoding.
     _COMMON_CAPS | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
-    c_cast=True, aliases=_ardupilot_aliases(), ardupilot_modes=True, takeoff_relative=True)
+    c_cast=True, aliases=_ardupilot_aliases(), ardupilot_modes=True, takeoff_relative=True,
+    guided=True)
+
+# s of simulated time without a setpoint after which GUIDED stops (ArduCopter's mode_guided.cpp
+# times velocity and acceleration targets out after 3 s; a position target is kept: it is a
+# hold there already).
+GUIDED_TIMEOUT = 3.0
 
 PERSONALITIES = {p.name: p for p in (PX4, ARDUPILOT)}
 

@@ -226,7 +226,9 @@ class Vehicle:
         self.table = build_table(self.plant)
         # The mission protocol answers QGC's connect-time downloads (mission, fence, rally) and
         # stores uploads; the runner flies them in AUTO.MISSION for the commander.
-        self.missions = MissionService(self.conn)
+        self.missions = MissionService(self.conn, home=(
+            (lambda: self.ltp.to_global(*self.commander.home.position))
+            if self.personality.mission_home_item else None))
         self.battery = Battery(self.table)
         self.failures = Failures(self.commands, self.table,
                                  lambda eff: self.plant.update(motor_efficiency=eff),

@@ -304,7 +304,8 @@ class Commander:
 
     def _start_mission(self) -> Result:
         self._check_mission_store()      # an upload in the same batch of messages comes first
-        if self.mission is None or not self.missions.items:
+        # (an ArduPilot mission of item 0 alone, home, has nothing to fly either)
+        if self.mission is None or len(self.missions.items) <= self.missions.first:
             return denied("Mission denied: no mission uploaded")
         if self.mission.mission_finished and self.landed:   # flown and landed: again from 0
             self.mission.restart()

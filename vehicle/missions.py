@@ -14,6 +14,9 @@ Protocol (https://mavlink.io/en/services/mission.html), vehicle side:
   its items are checked by geofence.py (inclusion/exclusion polygons and circles, 5001-5004)
   and the geofence reads `fence`. Rally list: downloads answer an empty list, clears are
   accepted, uploads of a non-empty list are refused with MAV_MISSION_UNSUPPORTED.
+- ArduPilot's convention (the `home` callable given: the ArduPilot personality): item 0 is
+  home. An uploaded item 0 is stored but never flown (missions start at item 1), and a download
+  answers item 0 with the vehicle's home (NAV_WAYPOINT, frame GLOBAL, AMSL), as ArduPilot does.
 Protocol timeouts are wall seconds (they are about the ground station's replies); everything the
 mission does in flight (hold times) is simulated seconds.
 
@@ -156,8 +159,12 @@ class MissionService:
     """
 
     def __init__(self, conn: Connection, item_timeout: float = 1.5, retries: int = 5,
-                 wall: Callable[[], float] = time.monotonic):
+                 wall: Callable[[], float] = time.monotonic,
+                 home: Callable[[], tuple[float, float, float]] | None = None):
+        """home: (lat, lon, alt AMSL) of home now, for ArduPilot's item 0 (None: PX4's
+        convention, item 0 is the first flown)."""
         self.conn, self.item_timeout, self.retries, self.wall = conn, item_timeout, retries, wall
+        self._home = home
         self.generation = 0
         self.items: list[Item] = []
         self.fence: list[Item] = []           # MAV_MISSION_TYPE_FENCE (geofence.py reads it)
@@ -223,11 +230,16 @@ class MissionService:
             self.state, self.in_mission_mode = state, in_mission_mode
             self.send_current()
 
+    @property
+    def first(self) -> int:
+        """The first item flown: 1 where item 0 is home (ArduPilot), else 0."""
+        return 1 if self._home is not None and self.items else 0
+
     def set_current(self, seq: int) -> bool:
         """A client moves the current item; False (unchanged) when there is no such item."""
         if not (0 <= seq < max(len(self.items), 1)):
             return False
-        self.current = seq
+        self.current = max(seq, self.first)      # ArduPilot: home (0) is never flown
         self.send_current()
         return True
 
@@ -238,7 +250,7 @@ class MissionService:
 
     def rewind(self) -> None:
         """Back to the first item (the mission starts over), announced with the next change."""
-        self.current = 0
+        self.current = self.first
 
     def item_reached(self, seq: int) -> None:
         self.conn.send(self.conn.packer.mission_item_reached_encode(seq))
@@ -323,7 +335,7 @@ class MissionService:
             log.info("fence of %d items stored", len(items))
             return
         self.items = list(items)
-        self.current = 0
+        self.current = self.first
         self.generation += 1
         log.info("mission of %d items stored", len(items))
         self.send_current()
@@ -362,6 +374,10 @@ class MissionService:
             self._ack(m, link, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
         it = items[m.seq]
+        if self._home is not None and mtype == MISSION and m.seq == 0:
+            lat, lon, alt = self._home()
+            it = Item(0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT, 1, 0.0, 0.0,
+                      0.0, 0.0, round(lat * 1e7), round(lon * 1e7), alt)
         self.conn.send(self.conn.packer.mission_item_int_encode(
             m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command,
             int(mtype == MISSION and it.seq == self.current), it.autocontinue, it.param1,

@@ -103,6 +103,13 @@ class ParamTable:
         self._aliases.setdefault(target, []).append(p)
         return p
 
+    def linked(self, name: str) -> list[str]:
+        """`name` first, then every other name of the same parameter (target and aliases)."""
+        p = self.param(name)
+        target = p.alias[0] if p.alias is not None else name
+        names = [target] + [a.name for a in self._aliases.get(target, ())]
+        return [name] + [n for n in names if n != name]
+
     def __len__(self) -> int:
         return len(self._params)
 
@@ -208,7 +215,8 @@ class ParamService:
                 value = float(msg.param_value)
             self.table.set(name, value)
             log.info("param %s = %s", name, p.value)
-            self.conn.send(self._value_msg(self.table.index(name)))   # every link learns it
+            for n in self.table.linked(name):   # every link learns it, under every name
+                self.conn.send(self._value_msg(self.table.index(n)))
         except ValueError as exc:
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING, f"Param refused: {exc}", link)
             self.conn.send(self._value_msg(self.table.index(name)), link)

@@ -164,6 +164,7 @@ class Personality:
     # GUIDED, and when they stop for GUIDED_TIMEOUT the vehicle stops and holds (no
     # COM_OF_LOSS_T failsafe, no landing); SET_POSITION_TARGET_GLOBAL_INT is taken too.
     guided: bool = False
+    mission_home_item: bool = False      # ArduPilot: mission item 0 is home, never flown
 
     def custom_mode(self, nav: NavState, asked: int | None) -> int:
         """HEARTBEAT custom_mode of `nav`; `asked`: the ArduCopter mode the client last asked
@@ -201,7 +202,7 @@ ARDUPILOT = Personality(
     _COMMON_CAPS | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
     c_cast=True, aliases=_ardupilot_aliases(), ardupilot_modes=True, takeoff_relative=True,
-    guided=True)
+    guided=True, mission_home_item=True)
 
 # s of simulated time without a setpoint after which GUIDED stops (ArduCopter's mode_guided.cpp
 # times velocity and acceleration targets out after 3 s; a position target is kept: it is a

@@ -34,6 +34,7 @@ import pytest
 
 from pymavlink import mavutil
 
+from vehicle.personality import PERSONALITIES as _VEHICLE_PERSONALITIES
 from vehicle.ports import DISTINCT_SYSIDS, sysid_of
 from vehicle.ports import instance_ports as _layout
 
@@ -43,7 +44,7 @@ __all__ = ["Sitl", "SitlError", "Reservation", "reserve_instance", "reserve_inst
            "check_personality",
            "launch", "attach", "PERSONALITIES", "STATES"]
 
-PERSONALITIES = ("px4", "ardupilot")     # fosmc-sitl --personality (vehicle/personality.py)
+PERSONALITIES = tuple(_VEHICLE_PERSONALITIES)    # fosmc-sitl --personality: px4, ardupilot
 STATES = ("landed", "hovering")
 
 # Instance numbers handed out: 10..253 (sysid 11..254, distinct; 0..9 are left to the user's

@@ -15,6 +15,7 @@ from pathlib import Path
 from .app import (PX4_HOME, Stopped, Vehicle, VehicleOptions, install_boot_signal_handlers,
                   install_signal_handlers)
 from .clock import parse_speedup
+from .personality import PERSONALITIES
 from .ports import MAX_INSTANCE
 from .swarm import Swarm
 from .limits import is_lat_lon
@@ -143,7 +144,7 @@ def parser() -> argparse.ArgumentParser:
                          "for this run only)")
     ap.add_argument("--new-signing-key", type=Path, default=None, metavar="FILE",
                     help="write a fresh random signing key to FILE (mode 0600) and exit")
-    ap.add_argument("--personality", choices=("px4", "ardupilot"), default="px4",
+    ap.add_argument("--personality", choices=tuple(PERSONALITIES), default="px4",
                     help="identity on the wire: px4 (PX4 modes, bytewise parameters) or "
                          "ardupilot (ArduCopter modes such as GUIDED, C-cast parameters, "
                          "ArduPilot parameter names; vehicle/personality.py)")

@@ -255,3 +255,32 @@ def test_guided_follows_arducopter_setpoints_and_stops_when_they_stop(sitl):
         assert got["modes"] == {4}
     finally:
         m.close()
+
+
+def _interval(m, name: str) -> int:
+    msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+    m.mav.command_long_send(m.target_system, 1, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
+                            msg_id, 0, 0, 0, 0, 0, 0)
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        r = m.recv_match(type="MESSAGE_INTERVAL", blocking=True, timeout=0.5)
+        if r is not None and r.message_id == msg_id:
+            return r.interval_us
+    raise AssertionError(f"no MESSAGE_INTERVAL for {name}")
+
+
+def test_request_data_stream_sets_arducopter_groups_on_the_asking_link(sitl):
+    v = sitl(personality="ardupilot")
+    m = _client(v)
+    try:
+        assert _interval(m, "GLOBAL_POSITION_INT") == 20_000           # 50 Hz default
+        m.mav.request_data_stream_send(v.sysid, 1, mavlink.MAV_DATA_STREAM_POSITION, 2, 1)
+        assert _interval(m, "GLOBAL_POSITION_INT") == 500_000
+        assert _interval(m, "LOCAL_POSITION_NED") == 500_000
+        assert _interval(m, "ATTITUDE") == 10_000                       # another group
+        m.mav.request_data_stream_send(v.sysid, 1, mavlink.MAV_DATA_STREAM_EXTRA1, 4, 0)
+        assert _interval(m, "ATTITUDE") == -1                           # stopped
+        m.mav.request_data_stream_send(v.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 5, 1)
+        assert _interval(m, "VFR_HUD") == 200_000 and _interval(m, "ATTITUDE") == 200_000
+    finally:
+        m.close()

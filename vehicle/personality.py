@@ -165,6 +165,8 @@ class Personality:
     # COM_OF_LOSS_T failsafe, no landing); SET_POSITION_TARGET_GLOBAL_INT is taken too.
     guided: bool = False
     mission_home_item: bool = False      # ArduPilot: mission item 0 is home, never flown
+    # REQUEST_DATA_STREAM: stream id -> the messages it sets (ArduPilot's GCS_MAVLINK groups)
+    data_streams: tuple = ()
 
     def custom_mode(self, nav: NavState, asked: int | None) -> int:
         """HEARTBEAT custom_mode of `nav`; `asked`: the ArduCopter mode the client last asked
@@ -202,7 +204,16 @@ ARDUPILOT = Personality(
     _COMMON_CAPS | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
     c_cast=True, aliases=_ardupilot_aliases(), ardupilot_modes=True, takeoff_relative=True,
-    guided=True, mission_home_item=True)
+    guided=True, mission_home_item=True, data_streams=(
+        # ArduCopter's groups (GCS_Common.cpp, the ap_message lists), of what is streamed here
+        (mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, ("SYS_STATUS", "GPS_RAW_INT",
+                                                   "MISSION_CURRENT", "POSITION_TARGET_LOCAL_NED")),
+        (mavlink.MAV_DATA_STREAM_RC_CHANNELS, ("SERVO_OUTPUT_RAW",)),
+        (mavlink.MAV_DATA_STREAM_POSITION, ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")),
+        (mavlink.MAV_DATA_STREAM_EXTRA1, ("ATTITUDE",)),
+        (mavlink.MAV_DATA_STREAM_EXTRA2, ("VFR_HUD",)),
+        (mavlink.MAV_DATA_STREAM_EXTRA3, ("SYSTEM_TIME", "BATTERY_STATUS",
+                                          "EXTENDED_SYS_STATE", "HOME_POSITION"))))
 
 # s of simulated time without a setpoint after which GUIDED stops (ArduCopter's mode_guided.cpp
 # times velocity and acceleration targets out after 3 s; a position target is kept: it is a

@@ -31,11 +31,20 @@ _held: list[Reservation] = []
 
 
 def free_instance() -> int:
-    """An instance N whose ports are free now, reserved for the rest of this test process
-    (for tests that start `python -m vehicle` themselves)."""
+    """An instance N whose ports are free now, reserved until the end of the current test
+    (for tests that start `python -m vehicle` themselves, and stop it before they end)."""
     r = reserve_instance()
     _held.append(r)
     return r.instance
+
+
+@pytest.fixture(autouse=True)
+def _release_instances():
+    """Hand the test's reserved instances back when it ends: held for the whole session,
+    they scatter until no block of consecutive instances (a --count swarm) is left."""
+    yield
+    while _held:
+        _held.pop().release()
 
 
 class VehicleProcess(Sitl):

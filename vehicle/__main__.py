@@ -15,6 +15,7 @@ from pathlib import Path
 from .app import (PX4_HOME, Stopped, Vehicle, VehicleOptions, install_boot_signal_handlers,
                   install_signal_handlers)
 from .clock import parse_speedup
+from .personality import PERSONALITIES
 from .ports import MAX_INSTANCE
 from .swarm import Swarm
 from .limits import is_lat_lon
@@ -155,6 +156,10 @@ def parser() -> argparse.ArgumentParser:
                          "for this run only)")
     ap.add_argument("--new-signing-key", type=Path, default=None, metavar="FILE",
                     help="write a fresh random signing key to FILE (mode 0600) and exit")
+    ap.add_argument("--personality", choices=tuple(PERSONALITIES), default="px4",
+                    help="identity on the wire: px4 (PX4 modes, bytewise parameters) or "
+                         "ardupilot (ArduCopter modes such as GUIDED, C-cast parameters, "
+                         "ArduPilot parameter names; vehicle/personality.py)")
     ap.add_argument("--verbose", "-v", action="store_true", help="debug logging")
     return ap
 
@@ -168,7 +173,7 @@ def options_from(args: argparse.Namespace) -> VehicleOptions:
         gcs_remote=args.gcs_remote, api_remote=args.api_remote if given else None,
         api_remote_off=given and args.api_remote is None, log_dir=args.log_dir, duration=args.duration,
         params={**args.params, **radio_params(args), **dict(args.param)},
-        signing_key=args.signing_key)
+        signing_key=args.signing_key, personality=args.personality)
 
 
 def radio_params(args: argparse.Namespace) -> dict[str, float]:

@@ -15,6 +15,9 @@ Modes are PX4's navigation states with PX4's custom_mode numbers (main << 16 | s
     AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there
     AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
 
+With the ArduPilot personality the custom_mode numbers are ArduCopter's, mapped onto these
+modes by vehicle/personality.py (the mode a client asked for is shown while it is flown).
+
 Armed and never taking off, the vehicle disarms after COM_DISARM_PRFLT. All times are simulated
 seconds (the one wall-clock guard is the data-link grace, failsafe.py).
 
@@ -44,6 +47,7 @@ from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Rtl, 
                   custom_mode_of, hold, nav_state_of)
 from .offboard import Offboard
 from .params import ParamTable
+from .personality import ARDUCOPTER_MODES, GUIDED_TIMEOUT, PX4, Personality
 from .state import NedState, Reference
 
 __all__ = ["Commander", "NavState", "custom_mode_of", "nav_state_of"]
@@ -68,8 +72,12 @@ class Commander:
                  offboard: Offboard, ltp: LocalTangentPlane, state: NedState,
                  report: Callable[[int, str], None], set_armed: Callable[[bool], None],
                  missions: MissionService | None = None, runner: MissionRunner | None = None,
-                 battery: Battery | None = None, gps_ok: Callable[[], bool] = lambda: True):
+                 battery: Battery | None = None, gps_ok: Callable[[], bool] = lambda: True,
+                 personality: Personality = PX4):
         self.clock = clock
+        self.personality = personality
+        self._asked_mode: int | None = None   # ArduCopter mode last asked for (personality)
+        self._guided_valid = 0                 # valid setpoints counted by _guided
         self.params = params
         self.offboard = offboard
         self.ltp = ltp
@@ -131,7 +139,7 @@ class Commander:
 
     @property
     def custom_mode(self) -> int:
-        return custom_mode_of(self.nav)
+        return self.personality.custom_mode(self.nav, self._asked_mode)
 
     @property
     def base_mode(self) -> int:
@@ -169,6 +177,8 @@ class Commander:
         self._state = state
         now = self.clock.t
         self._check_mission_store()
+        if self.personality.guided:
+            self._guided()
         self._apply(failsafe.evaluate(self._failsafe_inputs(now), failsafe.Params.of(self.params)))
         if self.armed:
             event = self.detector.update(state, now, -self.reference.position[2])
@@ -189,7 +199,9 @@ class Commander:
     def _failsafe_inputs(self, now: float) -> failsafe.Inputs:
         return failsafe.Inputs(
             t=now, nav=self.nav, armed=self.armed, landed=self.landed, active=self.failsafe,
-            active_since=self._failsafe_at, offboard_last=self.offboard.last_valid_time,
+            active_since=self._failsafe_at,
+            # GUIDED has its own setpoint timeout (_guided), never PX4's offboard failsafe
+            offboard_last=now if self.personality.guided else self.offboard.last_valid_time,
             gcs_seen=self._gcs_seen_at, gcs_silent_wall=time.monotonic() - self._gcs_seen_wall,
             link_lost=self.link_lost,
             battery=1 if self.battery is None else int(self.battery.charge_state),
@@ -217,6 +229,24 @@ class Commander:
             self._report(severity, text)
         if action.terminate and self.armed:
             self._disarm("Disarmed: flight terminated")
+
+    def _guided(self) -> None:
+        """ArduCopter GUIDED: a new setpoint while holding in GUIDED, flying, is followed
+        (OFFBOARD, shown GUIDED); velocity setpoints stopping for GUIDED_TIMEOUT stop the
+        vehicle where it is. A position setpoint needs no timeout: it holds there."""
+        valid = self.offboard.received - self.offboard.refused
+        new = valid != self._guided_valid
+        self._guided_valid = valid
+        if self.nav is NavState.OFFBOARD:
+            sp = self.offboard.setpoint
+            positioned = sp is not None and all(math.isfinite(p) for p in sp.position)
+            if not positioned and not self.offboard.streaming(GUIDED_TIMEOUT):
+                self._report(mavlink.MAV_SEVERITY_INFO,
+                             f"GUIDED: no setpoint for {GUIDED_TIMEOUT:g} s, stopping")
+                self._switch(NavState.AUTO_LOITER)
+        elif (new and self._asked_mode == ARDUCOPTER_MODES["GUIDED"] and self.armed
+              and not self.landed and self.nav in (NavState.AUTO_LOITER, NavState.POSCTL)):
+            self._switch(NavState.OFFBOARD)
 
     def _fence_breach(self) -> str | None:
         """Why the vehicle is outside the geofence now (None: inside, or not armed)."""
@@ -274,7 +304,8 @@ class Commander:
 
     def _start_mission(self) -> Result:
         self._check_mission_store()      # an upload in the same batch of messages comes first
-        if self.mission is None or not self.missions.items:
+        # (an ArduPilot mission of item 0 alone, home, has nothing to fly either)
+        if self.mission is None or len(self.missions.items) <= self.missions.first:
             return denied("Mission denied: no mission uploaded")
         if self.mission.mission_finished and self.landed:   # flown and landed: again from 0
             self.mission.restart()
@@ -294,6 +325,8 @@ class Commander:
         if nav is not self.nav:
             log.info("mode %s -> %s", self.nav.name, nav.name)
         self.nav = nav
+        if self._asked_mode is not None and not self.personality.shows(self._asked_mode, nav):
+            self._asked_mode = None      # left the asked mode: show what is flown
 
     def request_mode(self, nav: NavState) -> Result:
         """A mode change asked by a client: accepted, or refused with the reason."""
@@ -396,8 +429,10 @@ class Commander:
         # PX4: param7 is AMSL altitude; NaN means MIS_TAKEOFF_ALT above the ground here.
         # Altitudes here are above the ground plane (z = 0), which is at the origin's AMSL.
         if math.isfinite(cmd.p7):
-            if cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            if self.personality.takeoff_relative:     # ArduPilot: param7 above home
+                altitude = cmd.p7 - self.home.position[2]
+            elif cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                               mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
                 altitude = cmd.p7 - self.home.position[2]
             else:
                 altitude = cmd.p7 - self.ltp.alt
@@ -453,8 +488,32 @@ class Commander:
         if not (math.isfinite(cmd.p1) and math.isfinite(cmd.p2) and math.isfinite(cmd.p3)):
             return denied("Set mode: NaN parameter")
         if not int(cmd.p1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return denied("Set mode: only PX4 custom modes (param1 bit 1) are supported")
+            return denied(f"Set mode: only {self._custom_modes} custom modes (param1 bit 1) "
+                          "are supported")
+        if self.personality.ardupilot_modes:
+            return self._ardupilot_mode(int(cmd.p2))
         return self._mode_by_number(int(cmd.p2), int(cmd.p3))
+
+    @property
+    def _custom_modes(self) -> str:
+        return "ArduCopter" if self.personality.ardupilot_modes else "PX4"
+
+    def _ardupilot_mode(self, mode: int) -> Result:
+        """An ArduCopter custom_mode asked for: entered as its navigator mode, and shown."""
+        nav = self.personality.ardupilot_nav(mode)
+        if isinstance(nav, str):
+            return denied(nav)
+        if mode == self._asked_mode and self.personality.shows(mode, self.nav):
+            return accepted()
+        if mode == ARDUCOPTER_MODES["GUIDED"] and self.offboard.streaming(self.params["COM_OF_LOSS_T"]):
+            nav = NavState.OFFBOARD      # GUIDED with setpoints already arriving follows them
+        if nav is NavState.AUTO_LOITER and self.nav in (NavState.AUTO_LOITER, NavState.POSCTL):
+            result = accepted()          # already holding: only the name shown changes
+        else:
+            result = self.request_mode(nav)
+        if result.code == mavlink.MAV_RESULT_ACCEPTED:
+            self._asked_mode = mode
+        return result
 
     def _mode_by_number(self, main: int, sub: int) -> Result:
         if main in (3, 6):
@@ -470,9 +529,11 @@ class Commander:
         if not self._commands_conn.is_for_us(msg):
             return
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._report(mavlink.MAV_SEVERITY_WARNING, "SET_MODE: only PX4 custom modes")
+            self._report(mavlink.MAV_SEVERITY_WARNING,
+                         f"SET_MODE: only {self._custom_modes} custom modes")
             return
-        result = self._mode_by_number(*nav_state_of(msg.custom_mode))
+        result = (self._ardupilot_mode(msg.custom_mode) if self.personality.ardupilot_modes
+                  else self._mode_by_number(*nav_state_of(msg.custom_mode)))
         if result.reason:
             self._report(mavlink.MAV_SEVERITY_WARNING, result.reason)
 

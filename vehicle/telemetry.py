@@ -28,20 +28,15 @@ from . import frames
 from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, unsupported
 from .link import STREAM_SHARE, Connection, Link, mavlink
+from .personality import PX4, Personality
 from .state import NedState
 
 __all__ = ["Telemetry", "Sources", "DEFAULT_RATES", "CAPABILITIES"]
 
 log = logging.getLogger("vehicle.telemetry")
 
-# What this vehicle implements, and nothing more: missions with the INT messages only (no
-# MISSION_FLOAT), no FTP, no attitude targets, no fence/rally, no flight termination yet.
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)   # uploads flown in AUTO.MISSION
+# What this vehicle implements as PX4 (vehicle/personality.py holds each identity's set).
+CAPABILITIES = PX4.capabilities
 
 # Hz of simulated time. PX4 onboard-link defaults; ACTUATOR_OUTPUT_STATUS and GPS_RAW_INT are not
 # in that list and get the rates PX4's normal link uses for comparable messages.
@@ -137,9 +132,12 @@ class Telemetry:
     """Builds every message the vehicle reports and streams them on schedule."""
 
     def __init__(self, conn: Connection, commands: CommandService, clock: SimClock,
-                 sources: "Sources", version: tuple[int, int, int] = (0, 1, 0)):
-        """`sources`: what the streams report (each one only what it needs)."""
+                 sources: "Sources", version: tuple[int, int, int] = (0, 1, 0),
+                 personality: Personality = PX4):
+        """`sources`: what the streams report (each one only what it needs); `personality`:
+        the autopilot HEARTBEAT and AUTOPILOT_VERSION name (vehicle/personality.py)."""
         self.conn = conn
+        self.personality = personality
         self.clock = clock
         self.src = sources
         self.version = version
@@ -183,6 +181,9 @@ class Telemetry:
         commands.register(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, self._cmd_request_caps)
         commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._cmd_get_home)
         conn.subscribe("TIMESYNC", self._on_timesync)
+        self._data_streams = {sid: names for sid, names in personality.data_streams}
+        if self._data_streams:        # ArduPilot's legacy stream groups
+            conn.subscribe("REQUEST_DATA_STREAM", self._on_request_data_stream)
         conn.subscribe("PING", self._on_ping)
 
     # -- schedule ----------------------------------------------------------------------------
@@ -312,6 +313,25 @@ class Telemetry:
         link = cmd.link
         return accepted(lambda: self.conn.send(self.home_position(), link))
 
+    def _on_request_data_stream(self, msg, link: Link) -> None:
+        """REQUEST_DATA_STREAM as ArduPilot: the group's messages at req_message_rate Hz on
+        this link (start_stop 0 or rate 0: off); MAV_DATA_STREAM_ALL sets every group."""
+        if not self.conn.is_for_us(msg):
+            return
+        sid = msg.req_stream_id
+        groups = list(self._data_streams.values()) if sid == mavlink.MAV_DATA_STREAM_ALL \
+            else [self._data_streams.get(sid)]
+        if groups == [None]:
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                 f"Data stream {sid} not streamed here", link)
+            return
+        hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+        slots = self._slots[link]
+        for names in groups:
+            for name in names:
+                slots[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")].set_rate(hz, self.clock.t)
+        self._rates_version += 1
+
     def _on_timesync(self, msg, link: Link) -> None:
         if msg.tc1 == 0:   # a request: answer with our (simulated) time in ns
             self.conn.send(self.conn.packer.timesync_encode(self.clock.time_usec * 1000, msg.ts1),
@@ -331,7 +351,7 @@ class Telemetry:
     def heartbeat(self):
         c = self.src.status
         return self.conn.packer.heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, c.base_mode, c.custom_mode,
+            mavlink.MAV_TYPE_QUADROTOR, self.personality.autopilot, c.base_mode, c.custom_mode,
             c.system_status)
 
     def sys_status(self):
@@ -472,7 +492,7 @@ class Telemetry:
         own = ("fosmc" + "".join(str(v) for v in self.version)).encode()[:8].ljust(8, b"\0")
         uid = 0x464F534D_00000000 | self.conn.sysid    # "FOSM", unique per instance
         return self.conn.packer.autopilot_version_encode(
-            CAPABILITIES, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
+            self.personality.capabilities, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
 
 
 def _cm(v: float) -> int:

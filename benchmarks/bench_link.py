@@ -158,6 +158,18 @@ def attack_frames(sysid: int, signed_run: bool) -> list[bytes]:
     return frames
 
 
+def _drain(socks) -> int:
+    """Bytes waiting on the attacker's sockets (what the vehicle sent it), read and dropped."""
+    got = 0
+    for s in socks:
+        try:
+            while True:
+                got += len(s.recv(65535))
+        except (BlockingIOError, OSError):
+            pass
+    return got
+
+
 def attacker(target, n: int, rate: float, sysid: int, signed_run: bool, out) -> None:
     socks = []
     for _ in range(8):
@@ -178,23 +190,14 @@ def attacker(target, n: int, rate: float, sysid: int, signed_run: bool, out) -> 
             except BlockingIOError:
                 pass
             sent += 1
-        for s in socks:
-            try:
-                while True:
-                    received += len(s.recv(65535))
-            except (BlockingIOError, OSError):
-                pass
+        received += _drain(socks)
         delay = t0 + sent / rate - time.monotonic()
         if delay > 0:
             time.sleep(delay)
     elapsed = time.monotonic() - t0
     time.sleep(1.0)
+    received += _drain(socks)
     for s in socks:
-        try:
-            while True:
-                received += len(s.recv(65535))
-        except (BlockingIOError, OSError):
-            pass
         s.close()
     out.put((received, elapsed))
 

@@ -464,3 +464,23 @@ def test_arming_checks_refuse_and_force_overrides(bench):
     assert "Arming denied" in bench.texts[-1][1]
     assert bench.arm(force=True).result == mavlink.MAV_RESULT_ACCEPTED
     assert bench.commander.armed
+
+
+def test_set_mission_current_right_after_an_upload_is_not_undone_by_the_new_mission(bench):
+    """The upload's MISSION_ACK and DO_SET_MISSION_CURRENT arrive before the next tick (as a
+    script sends them): the new mission's restart at item 0 must not undo the item asked."""
+    b = bench
+    ltp = LocalTangentPlane(*HOME)
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = []
+    for cmd, north in ((mavlink.MAV_CMD_NAV_TAKEOFF, 0.0), (mavlink.MAV_CMD_NAV_WAYPOINT, 2.0),
+                       (mavlink.MAV_CMD_NAV_LAND, 2.0)):
+        lat, lon, _ = ltp.to_global(north, 0.0, 0.0)
+        items.append((rel, cmd, 0, 1, 0.0, 0.0, 0.0, math.nan, round(lat * 1e7),
+                      round(lon * 1e7), 3.0))
+    assert b.upload(items) == mavlink.MAV_MISSION_ACCEPTED
+    ack = b.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 2)    # no tick in between
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    b.run(1.0)
+    assert b.v.missions.current == 2
+    assert b.last("MISSION_CURRENT").seq == 2

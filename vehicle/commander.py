@@ -478,6 +478,9 @@ class Commander:
         seq = cmd.p1
         if not (math.isfinite(seq) and seq == int(seq) and 0 <= seq < n):
             return denied(f"Set mission current: no item {seq:g} ({n} items)")
+        # A mission stored since the last tick restarts at item 0 first: right after an
+        # upload, that rewind must not undo the item asked for here.
+        self._check_mission_store()
         self.missions.set_current(int(seq))
         return accepted()
 

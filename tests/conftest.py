@@ -23,10 +23,6 @@ mavlink = mavutil.mavlink
 pytest_plugins = ["pytester"]   # tests/test_pytest_plugin.py runs generated suites
 
 
-def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: an end-to-end flight of several wall seconds")
-
-
 _held: list[Reservation] = []
 
 

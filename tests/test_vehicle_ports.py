@@ -5,7 +5,6 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from conftest import free_instance
 from vehicle.ports import instance_ports
 
 

@@ -33,7 +33,7 @@ from .frames import LocalTangentPlane
 from .link import Connection, LinkConfig, mavlink
 from .missions import MissionRunner, MissionService
 from .offboard import Offboard
-from .ports import DISTINCT_SYSIDS, instance_ports, sysid_of
+from .ports import instance_ports, sysid_of
 from .params import ParamService
 from .personality import personality
 from .state import NedState

@@ -55,7 +55,7 @@ import random
 import time
 from collections import OrderedDict, defaultdict
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterator
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -277,7 +277,7 @@ class Link:
         self._credit_at: float | None = None
         self._queues: dict[tuple[str, int], list[bytes]] = {}
         self._queued = 0
-        self._paced: OrderedDict[tuple[str, int], deque] = OrderedDict()
+        self._paced: OrderedDict[tuple[str, int], Iterator] = OrderedDict()
         self.rx_messages = 0
         self.rx_bad = 0
         self.rx_unsigned = 0       # unsigned frames let in by the allow-list (no peer)
@@ -527,12 +527,17 @@ class Connection:
         self._budgets = [(lk, f"MAV_{i}_RATE") for i, lk in enumerate(self.links)
                          if f"MAV_{i}_RATE" in table]
         self._table = table
+        self._table_version = None
         self._radios = [(lk, f"RAD_{i}_LAT_MS", f"RAD_{i}_LOSS_PCT") for i, lk in
                         enumerate(self.links) if f"RAD_{i}_LAT_MS" in table]
         self._apply_budgets()
 
     def _apply_budgets(self) -> None:
         """The budgets and the radios as the table says now (a PARAM_SET takes effect here)."""
+        table = getattr(self, "_table", None)
+        if table is None or table.version == self._table_version:
+            return
+        self._table_version = table.version
         for lk, name in getattr(self, "_budgets", ()):
             lk.budget = float(self._table[name])
         for lk, lat, loss in getattr(self, "_radios", ()):

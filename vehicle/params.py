@@ -79,6 +79,7 @@ class ParamTable:
         self._params: list[Param] = []
         self._by_name: dict[str, int] = {}
         self._aliases: dict[str, list[Param]] = {}     # target name -> its aliases
+        self.version = 0    # counts the values set: readers of the table re-read on a change
 
     def add(self, param: Param) -> Param:
         if param.name in self._by_name:
@@ -149,6 +150,7 @@ class ParamTable:
         p.value = new
         for a in self._aliases.get(name, ()):
             a.value = a.alias[2](new)
+        self.version += 1
         return p
 
 

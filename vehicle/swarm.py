@@ -18,7 +18,6 @@ import logging
 import math
 import selectors
 import threading
-import time
 
 from .app import SPIN, Vehicle, VehicleOptions, _Boot, tick_steps
 from .clock import SimClock

@@ -24,7 +24,6 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-from . import frames
 from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, unsupported
 from .link import STREAM_SHARE, Connection, Link, mavlink

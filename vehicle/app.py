@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -502,9 +504,23 @@ class Stopped(BaseException):
         self.signum = signum
 
 
+BOOT_STOP_GRACE = 5.0    # wall s a stop while booting may take before the process just exits
+
+
 def install_boot_signal_handlers() -> None:
-    """Until the vehicle exists, SIGTERM and SIGINT raise Stopped in the main thread."""
+    """Until the vehicle exists, SIGTERM and SIGINT raise Stopped in the main thread.
+
+    Numba can hold on to an exception raised inside its compiler, and compile on: a watchdog
+    then ends the process after BOOT_STOP_GRACE s. Its cache files are written under
+    temporary names and renamed, so even that exit leaves no half-written file."""
     def _handler(signum, frame):
+        def _exit():
+            print(f"fosmc-sitl: stopped by {signal.Signals(signum).name} while booting",
+                  file=sys.stderr, flush=True)
+            os._exit(128 + signum)
+        watchdog = threading.Timer(BOOT_STOP_GRACE, _exit)
+        watchdog.daemon = True
+        watchdog.start()
         raise Stopped(signum)
     signal.signal(signal.SIGTERM, _handler)
     signal.signal(signal.SIGINT, _handler)

@@ -13,7 +13,7 @@ from vehicle.nav import NavState
 OFFB, LOITER, LAND, RTL = (NavState.OFFBOARD, NavState.AUTO_LOITER, NavState.AUTO_LAND,
                            NavState.AUTO_RTL)
 P = Params(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=5.0, COM_DL_LOSS_T=10.0, NAV_DLL_ACT=0,
-           COM_LOW_BAT_ACT=0)
+           COM_LOW_BAT_ACT=0, GF_ACTION=2)
 OK, LOW, CRIT, EMERG = 1, 2, 3, 4     # MAV_BATTERY_CHARGE_STATE
 FLYING = dict(armed=True, landed=False)
 

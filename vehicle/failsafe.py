@@ -80,14 +80,15 @@ class Inputs:
 
 @dataclass(frozen=True)
 class Params:
-    """The failsafe parameters, PX4's names (s, or PX4's action numbers)."""
+    """The failsafe parameters, PX4's names (s, or PX4's action numbers). No defaults here: the
+    vehicle's parameter table (param_defs.py) is their one source, read through `of`."""
 
-    COM_OF_LOSS_T: float = 1.0
-    COM_OBL_HOLD_T: float = 5.0
-    COM_DL_LOSS_T: float = 10.0
-    NAV_DLL_ACT: int = 0
-    COM_LOW_BAT_ACT: int = 0
-    GF_ACTION: int = 2
+    COM_OF_LOSS_T: float
+    COM_OBL_HOLD_T: float
+    COM_DL_LOSS_T: float
+    NAV_DLL_ACT: int
+    COM_LOW_BAT_ACT: int
+    GF_ACTION: int
 
     @classmethod
     def of(cls, table: Mapping[str, float]) -> "Params":

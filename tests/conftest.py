@@ -156,6 +156,13 @@ class Client:
             self._note(m)
         return m
 
+    def drain(self) -> None:
+        """Receive what is already queued, so that `t` is the vehicle's time now, not the time
+        of a backlog a loaded machine left in the socket."""
+        while (m := self.mav.recv_match(blocking=False)) is not None:
+            if m.get_type() != "BAD_DATA":
+                self._note(m)
+
     def pump(self, wall: float) -> None:
         """Receive everything for `wall` seconds."""
         end = time.monotonic() + wall

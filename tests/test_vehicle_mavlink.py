@@ -262,6 +262,7 @@ def test_data_link_loss_is_timed_in_simulated_seconds_and_acts(client):
     # timeout decides.
     _set(client, "COM_DL_LOSS_T", 20.0)
     _set(client, "NAV_DLL_ACT", 3)                 # land
+    client.drain()                                 # t_beat is the vehicle's time, not a backlog's
     client.heartbeat()
     t_beat = client.t
     client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LAND, wall=20)

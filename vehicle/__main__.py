@@ -114,7 +114,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--home", type=_home, default=",".join(str(v) for v in PX4_HOME), metavar="LAT,LON,ALT",
                     help="home and local origin: degrees, degrees, metres AMSL")
     ap.add_argument("--bind", default="127.0.0.1",
-                    help="address both links bind to (0.0.0.0 for ground stations elsewhere)")
+                    help="address every link binds to: the UDP GCS and API links, and with "
+                         "--personality ardupilot its TCP SERIAL0..2 (0.0.0.0 for ground "
+                         "stations elsewhere)")
     ap.add_argument("--gcs-port", type=int, default=None,
                     help="GCS link bind port (default 18570+N)")
     ap.add_argument("--api-port", type=int, default=None,
@@ -159,7 +161,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--personality", choices=tuple(PERSONALITIES), default="px4",
                     help="identity on the wire: px4 (PX4 modes, bytewise parameters) or "
                          "ardupilot (ArduCopter modes such as GUIDED, C-cast parameters, "
-                         "ArduPilot parameter names; vehicle/personality.py)")
+                         "ArduPilot parameter names and SRn_* stream rates, and ArduPilot "
+                         "SITL's TCP ports SERIAL0..2 5760/5762/5763+10N besides the UDP "
+                         "links; vehicle/personality.py)")
     ap.add_argument("--verbose", "-v", action="store_true", help="debug logging")
     return ap
 

@@ -38,6 +38,7 @@ from .offboard import Offboard
 from .ports import instance_ports, sysid_of
 from .params import ParamService
 from .personality import personality
+from .stream_rates import StreamRates
 from .state import NedState
 from .telemetry import Sources, Telemetry
 
@@ -175,11 +176,15 @@ class Vehicle:
         ports = instance_ports(opts.instance)
         api_remote = None if opts.api_remote_off else (
             opts.api_remote or ("127.0.0.1", ports.api_remote))
-        self.conn = Connection([
+        self.personality = personality(opts.personality)
+        links = [
             LinkConfig("gcs", (opts.bind, opts.gcs_port or ports.gcs_bind), opts.gcs_remote),
             LinkConfig("api", (opts.bind, opts.api_port or ports.api_bind), api_remote),
-        ], sysid=opts.sysid)
-        self.personality = personality(opts.personality)
+        ]
+        if self.personality.serial_ports:     # ArduPilot SITL's TCP SERIAL0..2 (ports.py)
+            links += [LinkConfig(f"serial{k}", (opts.bind, port), None, tcp=True)
+                      for k, port in enumerate(ports.serial)]
+        self.conn = Connection(links, sysid=opts.sysid)
         own_boot = boot is None
         boot = _Boot() if own_boot else boot
         boot.add(self.conn, self.personality.autopilot)
@@ -251,6 +256,9 @@ class Vehicle:
             state=lambda: self.state, actuators=self.actuators, battery=self.battery,
             status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message,
             gps_ok=lambda: self.failures.gps_ok), personality=self.personality)
+        if self.personality.stream_groups:        # ArduPilot's SRn_* and REQUEST_DATA_STREAM
+            self.stream_rates = StreamRates(self.conn, self.table, self.telemetry,
+                                            self.personality.stream_groups)
         self.conn.use_params(self.table, lambda: self.clock.t)   # peers' timeout, budgets
         for name, value in opts.params.items():
             if name not in self.table:

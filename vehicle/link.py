@@ -110,11 +110,12 @@ def is_for_us(msg, sysid: int, compid: int) -> bool:
 
 @dataclass(frozen=True)
 class LinkConfig:
-    """One UDP link: where it is bound and where it sends until someone talks to it."""
+    """One link: where it is bound and (UDP) where it sends until someone talks to it."""
 
     name: str
     bind: tuple[str, int]
     remote: tuple[str, int] | None
+    tcp: bool = False      # a TCP server instead (vehicle/tcp_link.py; remote unused)
 
 
 @dataclass(frozen=True)
@@ -255,17 +256,7 @@ class Link:
     def __init__(self, config: LinkConfig, sysid: int = 1, compid: int = 1, link_id: int = 0):
         self.name = config.name
         self.packer = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        try:
-            self.sock.bind(config.bind)
-        except OSError as exc:
-            self.sock.close()
-            raise OSError(exc.errno, f"{config.name} link cannot bind UDP {config.bind[0]}:"
-                          f"{config.bind[1]} ({exc.strerror}); is another instance running? "
-                          "Use --instance N or the port options") from None
-        self.sock.setblocking(False)
+        self.sock = self._open(config)
         self.remote = config.remote          # the default remote, used while no peer is live
         self.link_id = link_id
         self.parser = _Parser(None)
@@ -286,6 +277,22 @@ class Link:
         self.tx_over_budget = 0    # reply frames dropped because the credit was spent
         self.peers_refused = 0     # frames from an address that found MAX_PEERS peers live
         self.radio = Radio(link_id)   # latency and loss (RAD_<i>_*); off until set
+
+    @staticmethod
+    def _open(config: LinkConfig):
+        """The bound, non-blocking socket (what Connection's selector waits on)."""
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        try:
+            sock.bind(config.bind)
+        except OSError as exc:
+            sock.close()
+            raise OSError(exc.errno, f"{config.name} link cannot bind UDP {config.bind[0]}:"
+                          f"{config.bind[1]} ({exc.strerror}); is another instance running? "
+                          "Use --instance N or the port options") from None
+        sock.setblocking(False)
+        return sock
 
     # -- peers ---------------------------------------------------------------------------------
     @property
@@ -345,25 +352,31 @@ class Link:
             except Exception:   # pymavlink raises on a few malformed inputs even when robust
                 self.rx_bad += 1
                 continue
-            peer, out = False, []
-            for m in msgs:
-                kind = m.get_type()
-                if kind == "BAD_DATA":
-                    if getattr(m, "reason", "") != "Invalid signature":
-                        self.rx_bad += 1        # refusals are counted by the parser
-                    continue
-                if kind.startswith("UNKNOWN_"):
-                    self.rx_bad += 1            # no CRC check is possible: never trusted
-                    continue
-                self.rx_messages += 1
-                if self.signing_on and not m._signed:
-                    self.rx_unsigned += 1       # the allow-list (HEARTBEAT, RADIO_STATUS)
-                else:
-                    peer = True
-                out.append((m, addr))
+            peer, out = self._take(msgs, addr)
             if peer:
                 self._heard(addr, now, wall, loss)
             yield from out
+
+    def _take(self, msgs, addr) -> tuple[bool, list]:
+        """The parsed messages a sender's frames may deliver, as (message, addr), and whether
+        they make the sender a peer; the rest counted (the one rule for UDP and TCP)."""
+        peer, out = False, []
+        for m in msgs:
+            kind = m.get_type()
+            if kind == "BAD_DATA":
+                if getattr(m, "reason", "") != "Invalid signature":
+                    self.rx_bad += 1        # refusals are counted by the parser
+                continue
+            if kind.startswith("UNKNOWN_"):
+                self.rx_bad += 1            # no CRC check is possible: never trusted
+                continue
+            self.rx_messages += 1
+            if self.signing_on and not m._signed:
+                self.rx_unsigned += 1       # the allow-list (HEARTBEAT, RADIO_STATUS)
+            else:
+                peer = True
+            out.append((m, addr))
+        return peer, out
 
     def _datagrams(self, max_datagrams: int, now: float):
         """What the socket holds (at most `max_datagrams`), through the radio when it is on."""
@@ -501,7 +514,11 @@ class Connection:
         self.links: list[Link] = []
         try:
             for i, cfg in enumerate(links):
-                self.links.append(Link(cfg, sysid, compid, link_id=i))
+                if cfg.tcp:     # imported here: tcp_link builds on this module's Link
+                    from .tcp_link import TcpLink
+                    self.links.append(TcpLink(cfg, sysid, compid, link_id=i))
+                else:
+                    self.links.append(Link(cfg, sysid, compid, link_id=i))
         except OSError:
             self.close()
             raise

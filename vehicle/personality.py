@@ -5,6 +5,8 @@ One Personality is chosen at start and handed to the modules whose wire behaviou
     telemetry   HEARTBEAT autopilot, AUTOPILOT_VERSION capability bits
     commander   custom_mode numbers and names (the navigator's modes are shared)
     params      integer encoding (PX4 bytewise, ArduPilot C-cast) and ArduPilot's names
+    streams     ArduPilot's stream groups: SRn_* and REQUEST_DATA_STREAM (stream_rates.py)
+    links       ArduPilot SITL's TCP SERIAL0..2 besides the UDP links (ports.py, tcp_link.py)
 
 ArduCopter's modes (pymavlink's mode_mapping_acm) map onto the navigator's modes; nothing is
 flown differently:
@@ -36,7 +38,7 @@ from .battery import BatteryConfig
 from .link import mavlink
 from .nav import NavState, custom_mode_of
 
-__all__ = ["Personality", "Alias", "PX4", "ARDUPILOT", "PERSONALITIES", "personality",
+__all__ = ["Personality", "Alias", "StreamGroup", "PX4", "ARDUPILOT", "PERSONALITIES", "personality",
            "ARDUCOPTER_MODES", "GUIDED_TIMEOUT"]
 
 
@@ -116,6 +118,17 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
     )
 
 
+@dataclass(frozen=True)
+class StreamGroup:
+    """One of ArduPilot's stream groups: parameter SRn_<name> in Hz, its MAV_DATA_STREAM id
+    (None: set by the parameter only), the messages of it streamed here, the default rate."""
+
+    name: str
+    stream_id: int | None
+    messages: tuple[str, ...]
+    default_hz: int
+
+
 # ArduCopter custom_mode numbers (pymavlink mode_mapping_acm) this vehicle knows.
 ARDUCOPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
                     "RTL": 6, "LAND": 9, "POSHOLD": 16, "BRAKE": 17, "SMART_RTL": 21}
@@ -165,8 +178,10 @@ class Personality:
     # COM_OF_LOSS_T failsafe, no landing); SET_POSITION_TARGET_GLOBAL_INT is taken too.
     guided: bool = False
     mission_home_item: bool = False      # ArduPilot: mission item 0 is home, never flown
-    # REQUEST_DATA_STREAM: stream id -> the messages it sets (ArduPilot's GCS_MAVLINK groups)
-    data_streams: tuple = ()
+    # ArduPilot SITL's TCP SERIAL0..2 besides the UDP links (vehicle/ports.py, tcp_link.py)
+    serial_ports: bool = False
+    # SRn_<group> and REQUEST_DATA_STREAM (vehicle/stream_rates.py); () for PX4
+    stream_groups: tuple["StreamGroup", ...] = ()
 
     def custom_mode(self, nav: NavState, asked: int | None) -> int:
         """HEARTBEAT custom_mode of `nav`; `asked`: the ArduCopter mode the client last asked
@@ -204,16 +219,30 @@ ARDUPILOT = Personality(
     _COMMON_CAPS | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
     c_cast=True, aliases=_ardupilot_aliases(), ardupilot_modes=True, takeoff_relative=True,
-    guided=True, mission_home_item=True, data_streams=(
-        # ArduCopter's groups (GCS_Common.cpp, the ap_message lists), of what is streamed here
-        (mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, ("SYS_STATUS", "GPS_RAW_INT",
-                                                   "MISSION_CURRENT", "POSITION_TARGET_LOCAL_NED")),
-        (mavlink.MAV_DATA_STREAM_RC_CHANNELS, ("SERVO_OUTPUT_RAW",)),
-        (mavlink.MAV_DATA_STREAM_POSITION, ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED")),
-        (mavlink.MAV_DATA_STREAM_EXTRA1, ("ATTITUDE",)),
-        (mavlink.MAV_DATA_STREAM_EXTRA2, ("VFR_HUD",)),
-        (mavlink.MAV_DATA_STREAM_EXTRA3, ("SYSTEM_TIME", "BATTERY_STATUS",
-                                          "EXTENDED_SYS_STATE", "HOME_POSITION"))))
+    guided=True, mission_home_item=True, serial_ports=True, stream_groups=(
+        # ArduPilot's groups (GCS_MAVLink_Parameters.cpp, the STREAM_*_msgs lists), of what is
+        # streamed here. ArduPilot's position target (GLOBAL_INT) is in EXT_STAT: ours is the
+        # local one. EXTENDED_SYS_STATE and HOME_POSITION are in no ArduPilot group (sent on
+        # request there) and keep their own rates here. ArduCopter's defaults are all 0 (nothing
+        # until a ground station asks; MAVProxy asks 4 Hz at connect); these keep the rates
+        # this vehicle streams as PX4 (ATTITUDE 100 Hz capped at ArduPilot's 50), so that a
+        # script that only listens sees telemetry.
+        StreamGroup("RAW_SENS", mavlink.MAV_DATA_STREAM_RAW_SENSORS, (), 0),
+        StreamGroup("EXT_STAT", mavlink.MAV_DATA_STREAM_EXTENDED_STATUS,
+                    ("SYS_STATUS", "GPS_RAW_INT", "MISSION_CURRENT",
+                     "POSITION_TARGET_LOCAL_NED"), 5),
+        StreamGroup("RC_CHAN", mavlink.MAV_DATA_STREAM_RC_CHANNELS, ("SERVO_OUTPUT_RAW",), 10),
+        StreamGroup("RAW_CTRL", mavlink.MAV_DATA_STREAM_RAW_CONTROLLER, (), 0),
+        StreamGroup("POSITION", mavlink.MAV_DATA_STREAM_POSITION,
+                    ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"), 50),
+        StreamGroup("EXTRA1", mavlink.MAV_DATA_STREAM_EXTRA1, ("ATTITUDE",), 50),
+        StreamGroup("EXTRA2", mavlink.MAV_DATA_STREAM_EXTRA2, ("VFR_HUD",), 10),
+        StreamGroup("EXTRA3", mavlink.MAV_DATA_STREAM_EXTRA3, ("SYSTEM_TIME", "BATTERY_STATUS"),
+                    1),
+        # PARAM_VALUE is paced by the link's budget here, ADS-B is not simulated: both only
+        # exist as parameters (ArduPilot has no MAV_DATA_STREAM id for them either).
+        StreamGroup("PARAMS", None, (), 0),
+        StreamGroup("ADSB", None, (), 0)))
 
 # s of simulated time without a setpoint after which GUIDED stops (ArduCopter's mode_guided.cpp
 # times velocity and acceleration targets out after 3 s; a position target is kept: it is a

@@ -14,19 +14,32 @@ no two ports of any two instances are the same, and none is 14550.
 MAVLink system ids are 8 bits: instance N is sysid 1 + N mod 254, so one ground station tells
 254 vehicles apart. Instances from 254 on repeat sysids; their GCS links are off unless a
 remote is given, and each keeps its own API link.
+
+With `--personality ardupilot` the vehicle also listens as ArduPilot SITL's `-I i` does, on TCP:
+SERIAL0 5760+10i, SERIAL1 5762+10i, SERIAL2 5763+10i (`mavproxy.py --master
+tcp:127.0.0.1:5760` for instance 0). The three differ modulo 10, so no two instances ever share
+a TCP port; TCP and UDP are separate port spaces, so these never meet the UDP layout above
+(5760+10i is a number the UDP layout also uses for a few i, e.g. 14540..14589 at i 878..882,
+which is harmless). ArduPilot's layout runs out of 16-bit ports at i = 6578 (5763+10i > 65535,
+where ArduPilot itself would wrap): from there an instance has no TCP ports (`serial` is
+empty) and keeps its UDP links. The PX4 personality opens no TCP port: PX4 SITL has none, and a
+user running a real ArduPilot SITL alongside keeps its 5760.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 __all__ = ["InstancePorts", "instance_ports", "sysid_of", "GCS_REMOTE_PORT", "MAX_INSTANCE",
-           "DISTINCT_SYSIDS"]
+           "DISTINCT_SYSIDS", "SERIAL_BASE", "MAX_SERIAL_INSTANCE"]
 
 GCS_REMOTE_PORT = 14550      # QGroundControl listens here
 PX4_INSTANCES = 10           # 0..9 keep PX4's API ports
 HIGH_API_BIND, HIGH_API_REMOTE = 30000, 40000
 MAX_INSTANCE = 9999
 DISTINCT_SYSIDS = 254        # 1..254; 255 is the usual ground station
+SERIAL_BASE = 5760           # ArduPilot SITL: SERIAL0 TCP 5760+10i, SERIAL1/2 5762/5763+10i
+_SERIAL_OFFSETS = (0, 2, 3)
+MAX_SERIAL_INSTANCE = (65535 - SERIAL_BASE - _SERIAL_OFFSETS[-1]) // 10     # 6577
 
 
 @dataclass(frozen=True)
@@ -37,6 +50,9 @@ class InstancePorts:
     api_bind: int
     api_remote: int        # where a MAVSDK/pymavlink client of this instance listens
     gcs_remote: int = GCS_REMOTE_PORT
+    # TCP SERIAL0..2 as ArduPilot SITL (opened by the ardupilot personality only); () when
+    # the instance is past MAX_SERIAL_INSTANCE
+    serial: tuple[int, ...] = ()
 
     @property
     def own(self) -> tuple[int, int, int]:
@@ -48,9 +64,11 @@ def instance_ports(n: int) -> InstancePorts:
     """The ports of instance n (0 <= n <= MAX_INSTANCE)."""
     if not 0 <= n <= MAX_INSTANCE:
         raise ValueError(f"instance {n}: use 0..{MAX_INSTANCE}")
+    serial = tuple(SERIAL_BASE + 10 * n + k for k in _SERIAL_OFFSETS) \
+        if n <= MAX_SERIAL_INSTANCE else ()
     if n < PX4_INSTANCES:
-        return InstancePorts(18570 + n, 14580 + n, 14540 + n)
-    return InstancePorts(18570 + n, HIGH_API_BIND + n, HIGH_API_REMOTE + n)
+        return InstancePorts(18570 + n, 14580 + n, 14540 + n, serial=serial)
+    return InstancePorts(18570 + n, HIGH_API_BIND + n, HIGH_API_REMOTE + n, serial=serial)
 
 
 def sysid_of(n: int) -> int:

@@ -180,9 +180,6 @@ class Telemetry:
         commands.register(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, self._cmd_request_caps)
         commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._cmd_get_home)
         conn.subscribe("TIMESYNC", self._on_timesync)
-        self._data_streams = {sid: names for sid, names in personality.data_streams}
-        if self._data_streams:        # ArduPilot's legacy stream groups
-            conn.subscribe("REQUEST_DATA_STREAM", self._on_request_data_stream)
         conn.subscribe("PING", self._on_ping)
 
     # -- schedule ----------------------------------------------------------------------------
@@ -312,23 +309,12 @@ class Telemetry:
         link = cmd.link
         return accepted(lambda: self.conn.send(self.home_position(), link))
 
-    def _on_request_data_stream(self, msg, link: Link) -> None:
-        """REQUEST_DATA_STREAM as ArduPilot: the group's messages at req_message_rate Hz on
-        this link (start_stop 0 or rate 0: off); MAV_DATA_STREAM_ALL sets every group."""
-        if not self.conn.is_for_us(msg):
-            return
-        sid = msg.req_stream_id
-        groups = list(self._data_streams.values()) if sid == mavlink.MAV_DATA_STREAM_ALL \
-            else [self._data_streams.get(sid)]
-        if groups == [None]:
-            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
-                                 f"Data stream {sid} not streamed here", link)
-            return
-        hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+    def set_rates(self, link: Link, names, hz: float) -> None:
+        """Stream each message of `names` at `hz` (simulated; 0: off) on `link`, from now
+        (ArduPilot's SRn_* and REQUEST_DATA_STREAM: vehicle/stream_rates.py)."""
         slots = self._slots[link]
-        for names in groups:
-            for name in names:
-                slots[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")].set_rate(hz, self.clock.t)
+        for name in names:
+            slots[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")].set_rate(hz, self.clock.t)
         self._rates_version += 1
 
     def _on_timesync(self, msg, link: Link) -> None:

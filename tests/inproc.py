@@ -22,7 +22,7 @@ class InProcVehicle:
 
     def __init__(self, *, speedup: float | None = 10.0, params: dict | None = None,
                  signing_key=None, api_remote_off: bool = True, run: bool = True,
-                 api_remote: tuple[str, int] | None = None):
+                 api_remote: tuple[str, int] | None = None, personality: str = "px4"):
         for attempt in range(3):    # another run may take the probed ports in between
             self.instance = free_instance()
             try:
@@ -30,7 +30,7 @@ class InProcVehicle:
                     instance=self.instance, speedup=speedup, gcs_remote=None,
                     api_remote_off=api_remote_off and api_remote is None,
                     api_remote=api_remote, params=dict(params or {}),
-                    signing_key=signing_key))
+                    signing_key=signing_key, personality=personality))
                 break
             except OSError:
                 if attempt == 2:

@@ -1,8 +1,9 @@
 """Real MAVProxy against `--personality ardupilot`: what an ArduCopter SITL user types works
 as typed (`mode GUIDED`, `arm throttle`, `takeoff 5`, `wp load` of a file whose item 0 is home,
 `mode AUTO`, `mode RTL`, `param set RTL_ALT 1500`). MAVProxy runs headless as in
-test_interop_mavproxy.py, on the vehicle's API link; the plugin's own GroundLink (GCS link)
-reads where the vehicle is."""
+test_interop_mavproxy.py, on the vehicle's API link, and as ArduPilot SITL users start it,
+`--master tcp:127.0.0.1:5760+10i` (SERIAL0); the plugin's own GroundLink (GCS link) reads
+where the vehicle is."""
 import math
 import re
 import time
@@ -10,6 +11,7 @@ import time
 import pytest
 
 from test_interop_mavproxy import MAVPROXY, MavProxy
+from vehicle.ports import instance_ports
 
 pytestmark = [pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed"),
               pytest.mark.slow]
@@ -92,3 +94,24 @@ def test_mavproxy_flies_an_ardupilot_session_as_typed(ardu, tmp_path):
     assert math.hypot(x, y) < 0.3 and abs(z) < 0.05       # landed at home
     assert 19.0 < max(north) < 21.0                       # item 0 (home) was not flown
     assert v.alive()
+
+
+def test_mavproxy_over_tcp_serial0_flies_guided_as_with_ardupilot_sitl(sitl, tmp_path):
+    v = sitl(personality="ardupilot")
+    port = instance_ports(v.instance).serial[0]          # 5760 + 10i, as `sim_vehicle.py -I i`
+    mp = MavProxy(f"tcp:127.0.0.1:{port}", tmp_path)
+    try:
+        mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
+        mp.send("mode GUIDED")
+        mp.expect(r"GUIDED>|Mode GUIDED")
+        mp.send("arm throttle")
+        mp.expect(r"^ARMED")
+        mp.send("takeoff 5")
+        _until(mp, lambda p: abs(-p[2] - 5.0) < 0.1 and abs(p[3]) < 0.1, "5 m after `takeoff 5`")
+        # the UDP GCS link sees the same vehicle (its queue holds older positions first)
+        v.link.wait(lambda: (p := v.link.position_ned()) is not None
+                    and abs(-p[2] - 5.0) < 0.2 and math.hypot(p[0], p[1]) < 0.2,
+                    timeout=30, what="5 m on the UDP GCS link")
+    finally:
+        mp.stop()
+        print("\n".join(mp.lines[-40:]))

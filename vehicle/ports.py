@@ -20,7 +20,7 @@ SERIAL0 5760+10i, SERIAL1 5762+10i, SERIAL2 5763+10i (`mavproxy.py --master
 tcp:127.0.0.1:5760` for instance 0). The three differ modulo 10, so no two instances ever share
 a TCP port; TCP and UDP are separate port spaces, so these never meet the UDP layout above
 (5760+10i is a number the UDP layout also uses for a few i, e.g. 14540..14589 at i 878..882,
-which is harmless). ArduPilot's layout runs out of 16-bit ports at i = 6578 (5763+10i > 65535,
+which is harmless). ArduPilot's layout runs out of 16-bit ports at i = 5978 (5763+10i > 65535,
 where ArduPilot itself would wrap): from there an instance has no TCP ports (`serial` is
 empty) and keeps its UDP links. The PX4 personality opens no TCP port: PX4 SITL has none, and a
 user running a real ArduPilot SITL alongside keeps its 5760.
@@ -39,7 +39,7 @@ MAX_INSTANCE = 9999
 DISTINCT_SYSIDS = 254        # 1..254; 255 is the usual ground station
 SERIAL_BASE = 5760           # ArduPilot SITL: SERIAL0 TCP 5760+10i, SERIAL1/2 5762/5763+10i
 _SERIAL_OFFSETS = (0, 2, 3)
-MAX_SERIAL_INSTANCE = (65535 - SERIAL_BASE - _SERIAL_OFFSETS[-1]) // 10     # 6577
+MAX_SERIAL_INSTANCE = (65535 - SERIAL_BASE - _SERIAL_OFFSETS[-1]) // 10     # 5977
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,326 @@
+"""`--personality ardupilot` over TCP, as ArduPilot SITL's SERIAL0..2 (5760/5762/5763+10i), and
+the SRn_* stream rates. Raw TCP clients against an in-process vehicle test the framing and the
+connection handling (bytes split anyhow, garbage, resets, a client that never reads, a
+reconnect); pymavlink's and MAVProxy's own `tcp:` connections test what users type."""
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from inproc import InProcVehicle
+from vehicle.ports import MAX_SERIAL_INSTANCE, instance_ports
+from vehicle.tcp_link import TcpLink
+
+mavlink = mavutil.mavlink
+
+
+# -- the layout ------------------------------------------------------------------------------
+
+def test_serial_ports_are_ardupilot_sitls_and_never_shared_between_instances():
+    assert instance_ports(0).serial == (5760, 5762, 5763)
+    assert instance_ports(13).serial == (5890, 5892, 5893)
+    every = [p for n in range(MAX_SERIAL_INSTANCE + 1) for p in instance_ports(n).serial]
+    assert MAX_SERIAL_INSTANCE == 5977
+    assert len(every) == len(set(every)) == 3 * 5978
+    assert max(every) == 5763 + 10 * 5977 == 65533
+    assert instance_ports(MAX_SERIAL_INSTANCE + 1).serial == ()   # past 16 bits: none
+
+
+# -- raw TCP clients against an in-process vehicle -------------------------------------------
+
+class TcpClient:
+    """One TCP connection speaking MAVLink 2 with its own packer and robust parser."""
+
+    def __init__(self, port: int, rcvbuf: int | None = None, sysid: int = 245):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        if rcvbuf is not None:          # before connect: the window is fixed small
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock.connect(("127.0.0.1", port))
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=190)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.bad = 0
+
+    def frame(self, msg) -> bytes:
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
+    def pump(self, wall: float) -> list:
+        out = []
+        end = time.monotonic() + wall
+        while (left := end - time.monotonic()) > 0:
+            self.sock.settimeout(min(left, 0.05))
+            try:
+                data = self.sock.recv(65536)
+            except socket.timeout:
+                continue
+            if not data:
+                raise ConnectionResetError("the vehicle closed the connection")
+            for m in self.parser.parse_buffer(data) or []:
+                if m.get_type() == "BAD_DATA":
+                    self.bad += 1
+                else:
+                    out.append(m)
+        return out
+
+    def wait(self, cond, wall: float = 20.0, what: str = "a message"):
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            for m in self.pump(0.05):
+                if cond(m):
+                    return m
+        raise AssertionError(f"no {what} within {wall} s")
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _read_request(sysid: int, name: str, c: TcpClient) -> bytes:
+    return c.frame(c.mav.param_request_read_encode(sysid, 1, name.encode(), -1))
+
+
+def _param_value(name: str):
+    return lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name
+
+
+@pytest.fixture
+def ardu():
+    v = InProcVehicle(personality="ardupilot")
+    yield v
+    v.stop()
+
+
+def _serial(v: InProcVehicle, k: int) -> TcpLink:
+    lk = next(lk for lk in v.v.conn.links if lk.name == f"serial{k}")
+    assert lk.port == instance_ports(v.instance).serial[k]
+    return lk
+
+
+def test_a_client_gets_streams_at_once_and_frames_are_taken_however_the_bytes_arrive(ardu):
+    v = ardu
+    serial0 = _serial(v, 0)
+    c = TcpClient(serial0.port)
+    try:
+        # streams from the connect on, before the client says anything (pymavlink's
+        # wait_heartbeat), as ArduPilot's TCP ports
+        hb = c.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT")
+        assert hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        # one frame a byte at a time: it spans many reads of the vehicle
+        for b in _read_request(v.sysid, "SR0_POSITION", c):
+            c.sock.sendall(bytes([b]))
+            time.sleep(0.002)
+        assert c.wait(_param_value("SR0_POSITION")).param_value == 50
+        # garbage (no magic byte in it), then two frames and a third split over two sends
+        bad_before = serial0.rx_bad
+        garbage = bytes(range(0x10, 0xF0)) * 2
+        f1, f2, f3 = (_read_request(v.sysid, n, c)
+                      for n in ("SR0_EXTRA1", "SR0_EXTRA2", "SR0_EXTRA3"))
+        c.sock.sendall(garbage + f1 + garbage[:7] + f2 + f3[:5])
+        time.sleep(0.05)
+        c.sock.sendall(f3[5:])
+        got = {}
+        end = time.monotonic() + 20
+        while len(got) < 3 and time.monotonic() < end:
+            for m in c.pump(0.05):
+                if m.get_type() == "PARAM_VALUE" and m.param_id.startswith("SR0_EXTRA"):
+                    got[m.param_id] = m.param_value
+        assert got == {"SR0_EXTRA1": 50, "SR0_EXTRA2": 10, "SR0_EXTRA3": 1}
+        assert serial0.rx_bad > bad_before            # the garbage was counted, not taken
+    finally:
+        c.close()
+
+
+def _rst(sock: socket.socket) -> None:
+    """Close with a reset (SO_LINGER 0), as a crashed client's kernel does."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    sock.close()
+
+
+def test_a_client_reset_mid_frame_or_gone_is_dropped_and_a_new_one_is_served(ardu):
+    v = ardu
+    serial0 = _serial(v, 0)
+    a = TcpClient(serial0.port)
+    b = TcpClient(serial0.port)
+    try:
+        a.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT on a")
+        b.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT on b")
+        assert len(serial0.clients) == 2
+        half = _read_request(v.sysid, "SR0_POSITION", b)
+        b.sock.sendall(half[:9])                      # half a frame, then a reset
+        _rst(b.sock)
+        a.close()                                     # and one that just leaves
+        end = time.monotonic() + 20
+        while serial0.clients and time.monotonic() < end:
+            time.sleep(0.05)
+        assert serial0.clients == [] and serial0.dropped_clients == 2
+        # a new client after both: served as the first was
+        c = TcpClient(serial0.port)
+        try:
+            c.sock.sendall(_read_request(v.sysid, "SR0_POSITION", c))
+            assert c.wait(_param_value("SR0_POSITION")).param_value == 50
+            assert serial0.clients == [c.sock.getsockname()]
+        finally:
+            c.close()
+        assert v.v.telemetry.build_errors == 0 and v.v.conn.handler_errors == 0
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_client_that_never_reads_never_holds_up_the_loop_and_is_dropped(ardu):
+    v = ardu
+    serial0 = _serial(v, 0)
+    stalled = TcpClient(serial0.port, rcvbuf=4096)
+    healthy = TcpClient(serial0.port)
+    try:
+        healthy.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT")
+        # until the vehicle drops frames for the stalled client: its buffers are full
+        seen = []
+        end = time.monotonic() + 60
+        while serial0.tx_dropped == 0 and time.monotonic() < end:
+            seen += [m.time_boot_ms for m in healthy.pump(0.05) if m.get_type() == "ATTITUDE"]
+        assert serial0.tx_dropped > 0
+        # from then on the healthy client keeps getting every stream in simulated time
+        start = seen[-1] if seen else 0
+        while stalled.sock.getsockname() in serial0.clients and time.monotonic() < end:
+            seen += [m.time_boot_ms for m in healthy.pump(0.05) if m.get_type() == "ATTITUDE"]
+        assert stalled.sock.getsockname() not in serial0.clients     # dropped as stalled
+        after = [t for t in seen if t > start]
+        assert after[-1] - after[0] >= 2000     # ms of flying while one client was full
+        gaps = [b - a for a, b in zip(after, after[1:])]
+        assert max(gaps) <= 40                          # 50 Hz (20 ms), none lost on this one
+        assert healthy.sock.getsockname() in serial0.clients
+        # the stalled client, reading at last, finds its connection closed by the vehicle
+        stalled.sock.settimeout(5.0)      # a socket.timeout here: the vehicle kept it open
+        try:
+            while stalled.sock.recv(65536):
+                pass                        # what was buffered, then the end of the stream
+        except ConnectionResetError:
+            pass                            # or the reset of a close with unread data
+    finally:
+        stalled.close()
+        healthy.close()
+
+
+def test_px4_personality_opens_no_tcp_port():
+    v = InProcVehicle(run=False)
+    try:
+        assert not any(isinstance(lk, TcpLink) for lk in v.v.conn.links)
+        s = socket.socket()
+        try:
+            with pytest.raises(ConnectionRefusedError):
+                s.connect(("127.0.0.1", instance_ports(v.instance).serial[0]))
+        finally:
+            s.close()
+        assert "SR0_POSITION" not in v.v.table
+    finally:
+        v.stop()
+
+
+# -- SRn_* and REQUEST_DATA_STREAM --------------------------------------------------------
+
+def _tcp(v, k: int = 0) -> mavutil.mavfile:
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{instance_ports(v.instance).serial[k]}",
+                                   source_system=247 + k)
+    m.wait_heartbeat(timeout=20)
+    m.target_system, m.target_component = v.sysid, 1
+    return m
+
+
+def _set(m, name: str, value: float, wall: float = 10.0):
+    """PARAM_SET as MAVProxy sends it for an integer (C-cast) and the answer, with the
+    STATUSTEXTs on the way and the newest time_boot_ms seen before the answer."""
+    m.param_set_send(name, value, mavlink.MAV_PARAM_TYPE_INT32)
+    texts, last = [], 0
+    end = time.monotonic() + wall
+    while time.monotonic() < end:
+        r = m.recv_match(blocking=True, timeout=0.5)
+        if r is None:
+            continue
+        last = max(last, getattr(r, "time_boot_ms", 0))
+        if r.get_type() == "STATUSTEXT":
+            texts.append(r.text)
+        if r.get_type() == "PARAM_VALUE" and r.param_id == name:
+            return r.param_value, texts, last
+    raise AssertionError(f"no PARAM_VALUE {name}")
+
+
+def _gpi_times(m, n: int) -> list[int]:
+    out = []
+    while len(out) < n:
+        g = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=10)
+        assert g is not None, "GLOBAL_POSITION_INT stopped"
+        out.append(g.time_boot_ms)
+    return out
+
+
+def _fetch(m, name: str) -> float:
+    m.param_fetch_one(name)
+    p = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=10,
+                     condition=f"PARAM_VALUE.param_id=='{name}'")
+    assert p is not None, f"no PARAM_VALUE {name}"
+    return p.param_value
+
+
+def test_pymavlink_over_tcp_sets_guided_and_srn_rates_as_arducopter(sitl):
+    v = sitl(personality="ardupilot")
+    m = _tcp(v, 0)
+    m1 = _tcp(v, 1)
+    try:
+        mapping = m.mode_mapping()
+        assert (mapping["GUIDED"], mapping["RTL"], mapping["SMART_RTL"]) == (4, 6, 21)
+        m.set_mode("GUIDED")
+        hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=10,
+                          condition="HEARTBEAT.custom_mode==4")
+        assert hb is not None and m.flightmode == "GUIDED"
+
+        # SR0_POSITION 2: the position stream on SERIAL0 at 2 Hz (simulated) at once
+        value, _, before = _set(m, "SR0_POSITION", 2)
+        assert value == 2
+        times = _gpi_times(m, 5)
+        assert times[0] - before <= 1000
+        assert all(abs((b - a) - 500) <= 20 for a, b in zip(times, times[1:]))
+        # SERIAL1 keeps its own rate (SR1_POSITION 50: 20 ms)
+        t1 = _gpi_times(m1, 6)
+        assert all(abs((b - a) - 20) <= 10 for a, b in zip(t1[1:], t1[2:]))
+
+        # REQUEST_DATA_STREAM on SERIAL1 writes SR1_POSITION, as ArduPilot
+        m1.mav.request_data_stream_send(v.sysid, 1, mavlink.MAV_DATA_STREAM_POSITION, 4, 1)
+        assert _fetch(m1, "SR1_POSITION") == 4
+        t1 = _gpi_times(m1, 4)
+        assert all(abs((b - a) - 250) <= 20 for a, b in zip(t1[1:], t1[2:]))
+        assert _fetch(m, "SR0_POSITION") == 2                 # SR0 untouched
+
+        # refused: above ArduPilot's 50 Hz, negative, NaN, a fraction; the old value answers
+        for bad in (51, -1, math.nan, 2.5):
+            value, texts, _ = _set(m, "SR0_POSITION", bad)
+            assert value == 2, bad
+            assert any("SR0_POSITION" in t for t in texts), (bad, texts)
+    finally:
+        m.close()
+        m1.close()
+
+
+def test_request_data_stream_on_udp_sets_sr0_for_serial0_too(sitl):
+    """The UDP links take SR0: in ArduPilot SITL they are MAVProxy's forward of SERIAL0."""
+    v = sitl(personality="ardupilot")
+    udp = mavutil.mavlink_connection(v.pymavlink_url, source_system=246)
+    udp.wait_heartbeat(timeout=10)
+    m = _tcp(v, 0)
+    try:
+        udp.mav.request_data_stream_send(v.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 5, 1)
+        assert _fetch(m, "SR0_POSITION") == 5 and _fetch(m, "SR0_EXTRA1") == 5
+        assert _fetch(m, "SR0_PARAMS") == 0          # ALL leaves PARAMS, as ArduPilot
+        assert _fetch(m, "SR1_POSITION") == 50       # another serial port: its own
+        times = _gpi_times(m, 5)
+        assert all(abs((b - a) - 200) <= 20 for a, b in zip(times[1:], times[2:]))
+    finally:
+        udp.close()
+        m.close()

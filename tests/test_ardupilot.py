@@ -269,7 +269,7 @@ def _interval(m, name: str) -> int:
     raise AssertionError(f"no MESSAGE_INTERVAL for {name}")
 
 
-def test_request_data_stream_sets_arducopter_groups_on_the_asking_link(sitl):
+def test_request_data_stream_sets_arducopter_groups_at_sr0_rates(sitl):
     v = sitl(personality="ardupilot")
     m = _client(v)
     try:
@@ -277,7 +277,7 @@ def test_request_data_stream_sets_arducopter_groups_on_the_asking_link(sitl):
         m.mav.request_data_stream_send(v.sysid, 1, mavlink.MAV_DATA_STREAM_POSITION, 2, 1)
         assert _interval(m, "GLOBAL_POSITION_INT") == 500_000
         assert _interval(m, "LOCAL_POSITION_NED") == 500_000
-        assert _interval(m, "ATTITUDE") == 10_000                       # another group
+        assert _interval(m, "ATTITUDE") == 20_000       # another group: SR0_EXTRA1 50 Hz
         m.mav.request_data_stream_send(v.sysid, 1, mavlink.MAV_DATA_STREAM_EXTRA1, 4, 0)
         assert _interval(m, "ATTITUDE") == -1                           # stopped
         m.mav.request_data_stream_send(v.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 5, 1)

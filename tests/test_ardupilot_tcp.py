@@ -13,7 +13,7 @@ import pytest
 from pymavlink import mavutil
 
 from inproc import InProcVehicle
-from vehicle.ports import MAX_SERIAL_INSTANCE, instance_ports
+from vehicle.ports import MAX_SERIAL_INSTANCE, instance_ports, sysid_of
 from vehicle.tcp_link import TcpLink
 
 mavlink = mavutil.mavlink
@@ -324,3 +324,22 @@ def test_request_data_stream_on_udp_sets_sr0_for_serial0_too(sitl):
     finally:
         udp.close()
         m.close()
+
+
+@pytest.mark.slow
+def test_count_n_gives_each_ardupilot_vehicle_its_own_serial0(tmp_path):
+    from test_swarm import Swarm
+    s = Swarm(tmp_path, 3, "--personality", "ardupilot")
+    conns = []
+    try:
+        for n in s.instances():
+            m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{instance_ports(n).serial[0]}",
+                                           source_system=250, retries=20)
+            conns.append(m)
+            hb = m.wait_heartbeat(timeout=120)
+            assert hb is not None and hb.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+            assert m.target_system == sysid_of(n)
+    finally:
+        for m in conns:
+            m.close()
+        s.stop()

@@ -3,6 +3,7 @@
 One module per MAVLink microservice over one connection core, as MAVSDK is organised:
 
     link.py           UDP links (PX4 ports), peers, budgets, framing, dispatch  -- the only sockets
+    tcp_link.py       a Link whose peers are TCP connections (ArduPilot SITL's SERIAL0..2)
     signing.py        MAVLink 2 signing: key file, SETUP_SIGNING, timestamps, refusals
     ports.py          the port layout of instance N (PX4's for 0..9)
     swarm.py          --count N: N vehicles in one process on one clock
@@ -15,6 +16,8 @@ One module per MAVLink microservice over one connection core, as MAVSDK is organ
     failures.py       MAV_CMD_INJECT_FAILURE (motor, battery, GPS), gated by SYS_FAILURE_EN
     offboard.py       SET_POSITION_TARGET_LOCAL_NED -> a reference
     telemetry.py      streams at PX4 rates in simulated time, message intervals, AUTOPILOT_VERSION
+    stream_rates.py   ArduPilot's SRn_* stream rates and REQUEST_DATA_STREAM (ardupilot personality)
+    personality.py    PX4 or ArduCopter on the wire: modes, parameter names, streams, ports
     params.py         the parameter protocol over a typed table (param_defs.py: the table itself)
     missions.py       the mission protocol (store and transfer) and the mission runner
     jumps.py          DO_JUMP rules, shared with the ground tools

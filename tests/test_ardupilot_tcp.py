@@ -14,6 +14,7 @@ from pymavlink import mavutil
 
 from inproc import InProcVehicle
 from vehicle.ports import MAX_SERIAL_INSTANCE, instance_ports, sysid_of
+from vehicle.link import mavlink as mavlink2
 from vehicle.tcp_link import TcpLink
 
 mavlink = mavutil.mavlink
@@ -42,8 +43,8 @@ class TcpClient:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock.connect(("127.0.0.1", port))
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=190)
-        self.parser = mavlink.MAVLink(None)
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=190)   # MAVLink 2
+        self.parser = mavlink2.MAVLink(None)
         self.parser.robust_parsing = True
         self.bad = 0
 
@@ -207,6 +208,41 @@ def test_a_client_that_never_reads_never_holds_up_the_loop_and_is_dropped(ardu):
     finally:
         stalled.close()
         healthy.close()
+
+
+def test_tcp_frames_meet_udps_trust_rules_signing_and_the_target(tmp_path):
+    key = bytes(range(1, 33))
+    keyfile = tmp_path / "key"
+    keyfile.write_text(key.hex() + "\n")
+    v = InProcVehicle(personality="ardupilot", signing_key=keyfile)
+    unsigned = TcpClient(_serial(v, 0).port)
+    signed = TcpClient(_serial(v, 0).port, sysid=244)
+    from vehicle.signing import wall_timestamp
+    signed.mav.signing.secret_key = key
+    signed.mav.signing.sign_outgoing = True
+    signed.mav.signing.timestamp = wall_timestamp()
+    signed.parser.signing = signed.mav.signing
+
+    def set_alt(c: TcpClient, value: float, target: int) -> None:
+        c.sock.sendall(c.frame(c.mav.param_set_encode(
+            target, 1, b"MIS_TAKEOFF_ALT", value, mavlink.MAV_PARAM_TYPE_REAL32)))
+
+    try:
+        unsigned.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT")
+        set_alt(unsigned, 7.0, v.sysid)                 # unsigned: refused by signing
+        set_alt(signed, 8.0, v.sysid + 1)               # signed, for another vehicle: ignored
+        set_alt(signed, 9.0, v.sysid)                   # signed, for us: taken
+        seen = []       # every set taken is announced on every link
+        signed.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MIS_TAKEOFF_ALT"
+                    and seen.append(m.param_value) is None and m.param_value == 9.0,
+                    what="PARAM_VALUE 9")
+        assert seen == [9.0]
+        assert v.v.table["MIS_TAKEOFF_ALT"] == 9.0
+        assert v.v.signing.refused >= 1
+    finally:
+        unsigned.close()
+        signed.close()
+        v.stop()
 
 
 def test_px4_personality_opens_no_tcp_port():

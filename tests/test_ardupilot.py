@@ -52,6 +52,65 @@ def test_an_enumerated_alias_maps_values_and_refuses_those_with_no_meaning():
     assert t["NAV_DLL_ACT"] == 3
 
 
+def _full_table() -> ParamTable:
+    """Every alias's target with the vehicle's ranges (vehicle/param_defs.py)."""
+    t = ParamTable()
+    for p in (Param("MPC_XY_VEL_MAX", 12.0, 0.1, 20.0, "xy speed", "m/s"),
+              Param("MPC_Z_VEL_MAX", 3.0, 0.1, 10.0, "z speed", "m/s"),
+              Param("RTL_RETURN_ALT", 30.0, 1.0, 500.0, "return altitude", "m"),
+              Param("MPC_LAND_SPEED", 0.7, 0.1, 5.0, "land speed", "m/s"),
+              Param("NAV_DLL_ACT", 0, 0, 3, "link loss action", type=INT32),
+              Param("BAT_LOW_THR", 0.15, 0.12, 0.5, "low battery", "norm"),
+              Param("COM_LOW_BAT_ACT", 0, 0, 3, "battery action", type=INT32),
+              Param("GF_ACTION", 0, 0, 5, "fence action", type=INT32),     # fence off
+              Param("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "fence radius", "m"),
+              Param("GF_MAX_VER_DIST", 0.0, 0.0, 1000.0, "fence ceiling", "m")):
+        t.add(p)
+    for a in ARDUPILOT.aliases:
+        t.add_alias(a.name, a.target, a.to_target, a.from_target, a.doc, a.unit, a.integer,
+                    a.values)
+    return t
+
+
+# (ArduPilot name, value set, PX4 target, its value then): ArduPilot's units and numbering
+_ALIASES = [
+    ("WPNAV_SPEED", 500, "MPC_XY_VEL_MAX", 5.0),               # cm/s -> m/s
+    ("WPNAV_SPEED_UP", 200, "MPC_Z_VEL_MAX", 2.0),
+    ("WPNAV_SPEED_DN", 150, "MPC_Z_VEL_MAX", 1.5),
+    ("RTL_ALT", 1500, "RTL_RETURN_ALT", 15.0),                 # cm -> m
+    ("LAND_SPEED", 50, "MPC_LAND_SPEED", 0.5),
+    ("FS_GCS_ENABLE", 1, "NAV_DLL_ACT", 2),                    # RTL -> return
+    ("BATT_LOW_VOLT", 4 * 3.6 + 0.2 * 4 * 0.45, "BAT_LOW_THR", 0.2),   # pack volts -> charge
+    ("BATT_FS_LOW_ACT", 1, "COM_LOW_BAT_ACT", 2),              # land -> land at critical
+    ("BATT_FS_LOW_ACT", 2, "COM_LOW_BAT_ACT", 1),              # RTL -> return
+    ("FENCE_ACTION", 1, "GF_ACTION", 3),                       # RTL -> return
+    ("FENCE_ACTION", 2, "GF_ACTION", 5),                       # land -> land
+    ("FENCE_ACTION", 4, "GF_ACTION", 2),                       # brake -> hold
+    ("FENCE_ENABLE", 1, "GF_ACTION", 2),                       # on: hold (brake)
+    ("FENCE_RADIUS", 150, "GF_MAX_HOR_DIST", 150.0),
+    ("FENCE_ALT_MAX", 40, "GF_MAX_VER_DIST", 40.0),
+]
+
+
+@pytest.mark.parametrize("name, value, target, expected", _ALIASES)
+def test_every_arducopter_name_sets_its_px4_parameter(name, value, target, expected):
+    t = _full_table()
+    assert t[name] != pytest.approx(value)           # a change, not the default again
+    t.set(name, value)
+    assert t[target] == pytest.approx(expected)
+    assert t[name] == pytest.approx(value)           # and reads back as set
+
+
+def test_arducopter_names_refuse_values_with_no_meaning_here():
+    t = _full_table()
+    for name, bad in (("BATT_FS_LOW_ACT", 5), ("FENCE_ACTION", 6), ("WPNAV_SPEED", 5),
+                      ("FENCE_ENABLE", 2)):
+        before = dict((n, t[n]) for n in t.linked(name))
+        with pytest.raises(ValueError):
+            t.set(name, bad)
+        assert dict((n, t[n]) for n in t.linked(name)) == before, name
+
+
 def test_arducopter_modes_map_onto_the_navigators_and_show_what_was_asked():
     p = ARDUPILOT
     assert p.ardupilot_nav(ARDUCOPTER_MODES["AUTO"]) is NavState.AUTO_MISSION

@@ -151,8 +151,17 @@ class TcpLink(Link):
         """Yields (message, client address) for what the connections hold, after taking new
         connections; a generator as Link.receive (each frame is checked after the messages
         before it were handled)."""
-        self._accept(now)
-        for client in list(self._clients.values()):
+        # One epoll_wait says what is ready: an idle port costs one syscall per poll.
+        ready = self._sel.select(0)
+        if not ready:
+            return
+        readable = []
+        for key, _ in ready:
+            if key.data is None:
+                self._accept(now)
+            else:
+                readable.append(key.data)
+        for client in readable:
             for _ in range(_READS):
                 if client.addr not in self._clients:
                     break                   # dropped by a handler's send
@@ -212,6 +221,8 @@ class TcpLink(Link):
             client.progress = time.monotonic()
 
     def flush(self) -> None:
+        if not self._clients:        # nobody to send to: an idle port costs nothing here
+            return
         super().flush()
         wall = time.monotonic()
         for client in list(self._clients.values()):

@@ -15,6 +15,7 @@ from pymavlink import mavutil
 from inproc import InProcVehicle
 from vehicle.ports import MAX_SERIAL_INSTANCE, instance_ports, sysid_of
 from vehicle.link import mavlink as mavlink2
+from vehicle.personality import ARDUPILOT
 from vehicle.tcp_link import TcpLink
 
 mavlink = mavutil.mavlink
@@ -134,6 +135,24 @@ def test_a_client_gets_streams_at_once_and_frames_are_taken_however_the_bytes_ar
                     got[m.param_id] = m.param_value
         assert got == {"SR0_EXTRA1": 50, "SR0_EXTRA2": 10, "SR0_EXTRA3": 1}
         assert serial0.rx_bad > bad_before            # the garbage was counted, not taken
+        # a stray magic byte claiming a 255-byte payload swallows what follows it up to that
+        # length (as MAVLink's own parsers do); the parser then finds the next frame
+        names = [f"SR{k}_{g.name}" for k in (0, 1, 2) for g in ARDUPILOT.stream_groups]
+        frames = [_read_request(v.sysid, n, c) for n in names]
+        c.sock.sendall(b"\xfd\xff\x00\x00" + b"".join(frames))
+        swallowed = 255 + 12 + 2 - 4               # header and CRC of the bogus frame
+        after = []
+        at = 0
+        for n, f in zip(names, frames):
+            if at >= swallowed:
+                after.append(n)
+            at += len(f)
+        assert len(after) >= 3                     # the test sends enough to see resync
+        got = set()
+        end = time.monotonic() + 20
+        while not set(after) <= got and time.monotonic() < end:
+            got |= {m.param_id for m in c.pump(0.05) if m.get_type() == "PARAM_VALUE"}
+        assert set(after) <= got
     finally:
         c.close()
 

@@ -1,6 +1,7 @@
 """The connection core: UDP links, MAVLink 2 framing, peers, the bandwidth budget and dispatch.
 
-Like MAVSDK's connection layer, this is the only module that touches sockets. Microservices
+Like MAVSDK's connection layer, this is the only module that touches sockets (with
+vehicle/tcp_link.py, the TCP server Link of the ardupilot personality's SERIAL ports). Microservices
 (commands, telemetry, params, offboard, commander, missions) subscribe to message types and send
 through it; none of them knows about addresses.
 

@@ -18,7 +18,9 @@ What differs from UDP, and why:
   is_for_us in the services, and the link's budget for replies.
 - Framing: a byte stream, so each connection has its own pymavlink parser in robust mode: a
   frame split over reads is completed by the next read, several frames in one read all come
-  out, and garbage between frames is skipped up to the next magic byte (counted in `rx_bad`).
+  out, and garbage between frames is skipped up to the next magic byte (counted in `rx_bad`);
+  a stray magic byte costs at most the length its bogus header claims, as with MAVLink's C
+  parser.
 - Sending never blocks the loop: sockets are non-blocking, each connection keeps what the
   kernel did not take in a buffer of at most `OUT_MAX` bytes; the whole frames that do not fit
   are dropped (counted in `tx_dropped`, as a radio loses them), and a client that has taken no

@@ -73,6 +73,15 @@ class MavProxy:
         raise AssertionError(f"MAVProxy never printed /{pattern}/; last output:\n"
                              + "\n".join(self.lines[-30:]))
 
+    def expect_since(self, mark: int, pattern: str, wall: float = 20.0) -> re.Match:
+        """Like expect, but a line printed since self.lines[mark] also counts: MAVProxy may
+        print what a test waits for before a line the test matched first."""
+        rx = re.compile(pattern)
+        for line in self.lines[mark:]:
+            if m := rx.search(line):
+                return m
+        return self.expect(pattern, wall)
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             try:
@@ -146,10 +155,10 @@ def test_mavproxy_connects_loads_params_uploads_waypoints_arms_and_flies(mavprox
     mp.expect(r"waypoint 1", wall=30)               # MISSION_CURRENT: the takeoff is done
     mp.send("long MAV_CMD_DO_SET_MODE 129 4 3")     # pause: LOITER
     mp.expect(r"Mode LOITER|LOITER>")
+    mark = len(mp.lines)
     mp.send("long MAV_CMD_DO_SET_MODE 129 4 4")     # resume at item 1, then land (item 2)
-    resumed = mp.expect(r"Mode MISSION|MISSION>")   # the prompt names the mode
-    if "waypoint 2" not in resumed.string:
-        mp.expect(r"waypoint 2", wall=30)
+    mp.expect(r"Mode MISSION|MISSION>")             # the prompt names the mode
+    mp.expect_since(mark, r"waypoint 2", wall=30)   # may come before the mode's line
     mp.expect(r"^DISARMED", wall=60)
     assert not any("Data link lost" in line for line in mp.lines)
     assert v.alive()

@@ -61,6 +61,7 @@ def _full_table() -> ParamTable:
               Param("MPC_LAND_SPEED", 0.7, 0.1, 5.0, "land speed", "m/s"),
               Param("NAV_DLL_ACT", 0, 0, 3, "link loss action", type=INT32),
               Param("BAT_LOW_THR", 0.15, 0.12, 0.5, "low battery", "norm"),
+              Param("BAT_CRIT_THR", 0.07, 0.05, 0.25, "critical battery", "norm"),
               Param("COM_LOW_BAT_ACT", 0, 0, 3, "battery action", type=INT32),
               Param("GF_ACTION", 0, 0, 5, "fence action", type=INT32),     # fence off
               Param("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "fence radius", "m"),
@@ -81,6 +82,7 @@ _ALIASES = [
     ("LAND_SPEED", 50, "MPC_LAND_SPEED", 0.5),
     ("FS_GCS_ENABLE", 1, "NAV_DLL_ACT", 2),                    # RTL -> return
     ("BATT_LOW_VOLT", 4 * 3.6 + 0.2 * 4 * 0.45, "BAT_LOW_THR", 0.2),   # pack volts -> charge
+    ("BATT_CRT_VOLT", 4 * 3.6 + 0.1 * 4 * 0.45, "BAT_CRIT_THR", 0.1),
     ("BATT_FS_LOW_ACT", 1, "COM_LOW_BAT_ACT", 2),              # land -> land at critical
     ("BATT_FS_LOW_ACT", 2, "COM_LOW_BAT_ACT", 1),              # RTL -> return
     ("FENCE_ACTION", 1, "GF_ACTION", 3),                       # RTL -> return

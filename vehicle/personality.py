@@ -95,6 +95,9 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
         Alias("BATT_LOW_VOLT", "BAT_LOW_THR", *_volts(),
               "low battery voltage (pack); the simulated pack's voltage is linear in charge",
               "V"),
+        Alias("BATT_CRT_VOLT", "BAT_CRIT_THR", *_volts(),
+              "critical battery voltage (pack); the simulated pack's voltage is linear in "
+              "charge", "V"),
         # ArduPilot: 0 warn, 1 land, 2 RTL, 3 SmartRTL or RTL, 4 SmartRTL or land, 5 terminate.
         Alias("BATT_FS_LOW_ACT", "COM_LOW_BAT_ACT", *_enum({0: 0, 1: 2, 2: 1, 3: 1, 4: 3},
                                                            {0: 0, 1: 2, 2: 1, 3: 4}),

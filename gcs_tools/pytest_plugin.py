@@ -12,9 +12,10 @@ test ends, whether it passed, failed or was interrupted; a failed test's report 
 vehicle's .tlog and onboard log.
 
 Ports: each vehicle is an instance N in 10..253, its ports laid out by vehicle/ports.py (GCS
-link 18570+N, API link 30000+N sending to 40000+N: PX4's layout is kept for 0..9). N is taken
-only when all three ports can be bound now (so a vehicle you left running is avoided) and after
-this process holds a lock file for each port (so parallel pytest processes, pytest-xdist
+link 18570+N, API link 30000+N sending to 40000+N: PX4's layout is kept for 0..9; TCP 5760/5762/5763+10N for the
+ardupilot personality). N is taken only when all these ports can be bound now (so a vehicle you
+left running, or an ArduPilot SITL started with -I N, is avoided) and after this process holds
+a lock file for each port (so parallel pytest processes, pytest-xdist
 workers included, never pick the same one).
 """
 from __future__ import annotations
@@ -78,6 +79,13 @@ def instance_ports(instance: int) -> tuple[int, int, int]:
     return _layout(instance).own
 
 
+def _locked_ports(instance: int) -> list[str]:
+    """The lock names of every port instance N may listen on: its UDP ports and the TCP SERIAL
+    ports of the ardupilot personality."""
+    p = _layout(instance)
+    return [f"udp-{port}" for port in p.own] + [f"tcp-{port}" for port in p.serial]
+
+
 class Reservation:
     """Lock files on the three ports of one instance, held until release() (or process exit:
     the kernel drops flock locks with the process, so a crashed run leaves nothing held)."""
@@ -92,15 +100,16 @@ class Reservation:
         self._files = []
 
 
-def _lock_port(port: int):
-    """An open, exclusively flock-ed file for `port`, or None if another process holds it."""
+def _lock_port(name: str):
+    """An open, exclusively flock-ed file for port `name` ("udp-14541"), or None if another
+    process holds it."""
     try:
         import fcntl
     except ImportError:         # no flock (Windows): the bind probe alone decides
         return open(os.devnull, "rb")
     _LOCK_DIR.mkdir(parents=True, exist_ok=True)
     try:
-        f = open(_LOCK_DIR / f"udp-{port}.lock", "a+b")
+        f = open(_LOCK_DIR / f"{name}.lock", "a+b")
     except OSError:             # e.g. another user's lock file: treat the port as taken
         return None
     try:
@@ -128,7 +137,7 @@ def reserve_instances(count: int, candidates=None) -> Reservation:
     random.Random(os.getpid() ^ time.monotonic_ns()).shuffle(order)
     for n in order:
         files = []
-        ports = [p for k in range(count) for p in instance_ports(n + k)]
+        ports = [p for k in range(count) for p in _locked_ports(n + k)]
         for port in ports:
             f = _lock_port(port)
             if f is None:

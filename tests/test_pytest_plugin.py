@@ -175,6 +175,25 @@ def test_an_instance_with_a_port_in_use_is_skipped():
     r.release()
 
 
+def test_an_instance_whose_serial_tcp_port_listens_is_skipped():
+    # an ArduPilot SITL (or our ardupilot personality) started with -I n listens on TCP
+    # 5762+10n: the UDP ports alone would call n free
+    held = reserve_instance()
+    n = held.instance
+    held.release()
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", instance_ports(n).serial[1]))
+    s.listen()
+    try:
+        with pytest.raises(SitlError, match="no free vehicle instance"):
+            reserve_instance([n])
+    finally:
+        s.close()
+    r = reserve_instance([n])
+    assert r.instance == n
+    r.release()
+
+
 def test_a_reservation_is_seen_by_another_process():
     r: Reservation = reserve_instance()
     other = reserve_instance()

@@ -28,7 +28,10 @@ MISSION_ACK_TIMEOUT, MISSION_ITEM_TIMEOUT = 1.5, 0.25
 
 
 class Qgc:
-    """A pymavlink connection behaving like QGC (sysid 255, compid 190) on the GCS link."""
+    """A pymavlink connection behaving like QGC (sysid 255, compid 190) on the GCS link.
+
+    Kept beside GroundLink on purpose: it replays QGC's exact sequence and times each step
+    against QGC's own timeouts (module docstring), which a retrying client would hide."""
 
     def __init__(self, instance: int):
         self.sysid = 1 + instance

@@ -17,7 +17,10 @@ HOME = (47.397742, 8.545594, 488.0)
 
 
 class Endpoint:
-    """A Connection + MissionService served by a thread, heartbeating like an autopilot."""
+    """A Connection + MissionService served by a thread, heartbeating like an autopilot.
+
+    Not a ground client: the vehicle's side of the mission protocol alone, so that its timeouts
+    and retries can be set short and driven by GroundLink or raw pymavlink frames."""
 
     def __init__(self, item_timeout=0.2, retries=2):
         self.conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)

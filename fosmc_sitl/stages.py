@@ -258,7 +258,6 @@ def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
             for i in range(3):
                 sp[SP_TARGET + i] += (sp[SP_VEL + i] + 0.5 * sp[SP_ACC + i] * h) * h
                 sp[SP_VEL + i] += sp[SP_ACC + i] * h
-                sp[SP_CVEL + i] = sp[SP_CARROT + i]  # rate of the carrot, below
         dx = sp[SP_TARGET] - sp[SP_CARROT]
         dy = sp[SP_TARGET + 1] - sp[SP_CARROT + 1]
         dist_xy = math.sqrt(dx * dx + dy * dy)
@@ -271,13 +270,19 @@ def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
             sp[SP_CARROT + 1] += dy / dist_xy * step_xy
         sp[SP_CARROT + 2] = _slew(sp[SP_CARROT + 2], sp[SP_TARGET + 2], L[L_VZ], h)
         sp[SP_YAW] = _slew(sp[SP_YAW], sp[SP_YAWT], L[L_YAWRATE], h)
-        # A setpoint with a velocity is a moving target: the filter is fed its rate too, so
-        # it follows a ramp without lag (otherwise 2 zeta / w seconds behind). Its
-        # acceleration is fed forward while the carrot is on the target (not while the
+        # A setpoint with a velocity is a moving target: the filter is fed that velocity too,
+        # so it follows a ramp without lag (otherwise 2 zeta / w seconds behind). The
+        # setpoint's own velocity, not the carrot's rate: each new setpoint lands a few mm
+        # from where the last one's extrapolation got to (sender clock, link jitter), and the
+        # carrot walks that gap at the speed limit in a few periods. As a rate that gap was
+        # an impulse of 2 zeta w v_max in q_d'' (12 m/s^2), which alpha = 1 feeds straight
+        # to the attitude references: the formation's leader left its path by metres
+        # (docs/formation.md). Through the filter's position term it is w^2 * gap (mm/s^2).
+        # Its acceleration is fed forward while the carrot is on the target (not while the
         # speed limits hold the carrot back).
         for i in range(3):
             if I[I_HASVEL] == 1:
-                sp[SP_CVEL + i] = (sp[SP_CARROT + i] - sp[SP_CVEL + i]) / h
+                sp[SP_CVEL + i] = sp[SP_VEL + i]
                 on_target = sp[SP_CARROT + i] == sp[SP_TARGET + i]
                 sp[SP_AFF + i] = sp[SP_ACC + i] if on_target else 0.0
             else:

@@ -34,8 +34,9 @@ from fosmc_sitl.references import spiral_trajectory
 from .demo import stop_process
 from .link import GroundError, GroundLink, api_address, instance_ports_free, mavlink
 
-__all__ = ["SHAPES", "LinkCondition", "FollowerError", "Segment", "Formation",
-           "formation_offsets", "fly_formation", "free_block"]
+__all__ = ["SHAPES", "LinkCondition", "FollowerError", "PathError", "Segment", "Formation",
+           "formation_offsets", "formation_errors", "leader_error", "fly_formation",
+           "free_block"]
 
 SHAPES = ("line", "v", "circle")
 SPIRAL = spiral_trajectory()
@@ -61,9 +62,15 @@ class LinkCondition:
 
 
 @dataclass(frozen=True)
-class FollowerError:
-    rms: float    # m, 3-D distance from the formation point, over the segment's measured part
+class PathError:
+    """A follower's 3-D distance from its formation point, or the leader's from its spiral,
+    over a segment's measured part."""
+
+    rms: float    # m
     max: float
+
+
+FollowerError = PathError
 
 
 @dataclass
@@ -72,6 +79,7 @@ class Segment:
     t0: float     # s of simulated time (time_boot), the measured window
     t1: float
     errors: list[FollowerError] = field(default_factory=list)
+    leader: PathError | None = None   # from its spiral; None when it flies a plan
 
 
 @dataclass
@@ -83,6 +91,7 @@ class Formation:
     segments: list[Segment]
     paths: list[np.ndarray]                     # (t, east, north, up) per vehicle, common frame
     wall_seconds: float
+    leader_t0: float | None = None              # s (time_boot) of the spiral's start
 
 
 def formation_offsets(shape: str, followers: int, spacing: float) -> list[tuple[float, float, float]]:
@@ -107,14 +116,17 @@ def free_block(count: int, first: int = 0, last: int = 199) -> int:
     raise GroundError(f"no {count} consecutive free vehicle instances in {first}..{last}")
 
 
-def _leader_enu(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """The spiral moved to start at (0, 0, ALTITUDE): position and velocity, ENU."""
+def _leader_enu(tau: float):
+    """The spiral moved to start at (0, 0, ALTITUDE): position, velocity and acceleration, ENU
+    (the acceleration as feed-forward, as `fosmc-gcs demo` sends it: with the velocity alone
+    the vehicle's setpoint filter trails the curve by about a / w^2, 9 mm)."""
     p0 = SPIRAL.position(0.0)
     p = SPIRAL.position(tau)
     ax = (SPIRAL.x, SPIRAL.y, SPIRAL.z)
     vel = tuple(a.slope + a.amplitude * a.omega * math.cos(a.omega * tau + a.phase) for a in ax)
+    acc = tuple(-a.amplitude * a.omega**2 * math.sin(a.omega * tau + a.phase) for a in ax)
     pos = (float(p[0] - p0[0]), float(p[1] - p0[1]), float(p[2] - p0[2]) + ALTITUDE)
-    return pos, vel
+    return pos, vel, acc
 
 
 def _ned(v):
@@ -162,10 +174,10 @@ class _Ground:
                 leader.target is not None:
             self._last_leader = now
             if self.leader_t0 is None:
-                pos, vel = (0.0, 0.0, ALTITUDE), (0.0, 0.0, 0.0)
+                pos, vel, acc = (0.0, 0.0, ALTITUDE), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
             else:
-                pos, vel = _leader_enu(max(leader.sim_now() - self.leader_t0, 0.0))
-            leader.send_position_target(*_ned(pos), math.pi / 2, _ned(vel))
+                pos, vel, acc = _leader_enu(max(leader.sim_now() - self.leader_t0, 0.0))
+            leader.send_position_target(*_ned(pos), math.pi / 2, _ned(vel), _ned(acc))
         seen = leader.msg("LOCAL_POSITION_NED")
         for k, gl in enumerate(self.links[1:]):
             if gl.target is None:
@@ -252,6 +264,16 @@ def _load_paths(log_dir: Path, first: int, count: int, homes_east: list[float]):
         d = np.load(files[-1])
         paths.append(np.column_stack([d["time_boot"], d["x"] + homes_east[k], d["y"], d["z"]]))
     return paths
+
+
+def leader_error(path: np.ndarray, leader_t0: float, t0: float, t1: float) -> PathError:
+    """RMS and max distance of the leader (path: t, east, north, up) from the spiral it was
+    sent, started at leader_t0, over [t0, t1]."""
+    sel = (path[:, 0] >= t0) & (path[:, 0] <= t1)
+    tau = path[sel, 0] - leader_t0
+    p = SPIRAL.position(tau) - SPIRAL.position(0.0) + np.array([0.0, 0.0, ALTITUDE])
+    err = np.linalg.norm(path[sel, 1:] - p, axis=1)
+    return PathError(float(np.sqrt(np.mean(err**2))), float(err.max()))
 
 
 def formation_errors(paths, offsets, t0: float, t1: float) -> list[FollowerError]:
@@ -356,9 +378,13 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         paths = [np.asarray(p, float).reshape(-1, 4) for p in ground.seen]
     else:
         paths = _load_paths(log_dir, first, count, homes_east)
+    leader_t0 = ground.leader_t0 if plan is None else None
     for s in segments:
         s.errors = formation_errors(paths, offsets, s.t0, s.t1)
-    return Formation(shape, spacing, alpha, offsets, segments, paths, time.monotonic() - wall0)
+        if leader_t0 is not None:
+            s.leader = leader_error(paths[0], leader_t0, s.t0, s.t1)
+    return Formation(shape, spacing, alpha, offsets, segments, paths, time.monotonic() - wall0,
+                     leader_t0)
 
 
 def report(f: Formation) -> str:
@@ -366,6 +392,8 @@ def report(f: Formation) -> str:
              f"alpha {f.alpha:g}; errors: 3-D distance of each follower from its point"]
     for s in f.segments:
         cells = "  ".join(f"F{k + 1} rms {e.rms:.3f} max {e.max:.3f}" for k, e in enumerate(s.errors))
+        if s.leader is not None:
+            cells += f"  leader off its spiral rms {s.leader.rms:.3f} max {s.leader.max:.3f}"
         lines.append(f"  {s.condition.label:<28} {cells}   (m, t {s.t0:.0f}..{s.t1:.0f} s)")
     return "\n".join(lines)
 

@@ -2,10 +2,50 @@
 relaying the leader's telemetry to the followers through the vehicles' radio links."""
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 
-from gcs_tools.formation import LinkCondition, fly_formation, formation_offsets
+from fosmc_sitl.references import Axis, Trajectory
+from fosmc_sitl.sim import ClosedLoop, LoopConfig
+from gcs_tools.formation import ALTITUDE, LinkCondition, _leader_enu, fly_formation, \
+    formation_offsets
 from gcs_tools.pytest_plugin import reserve_instances
+
+# The leader's spiral as formation.py sends it (started at (0, 0, ALTITUDE), paper frame = ENU),
+# as a scripted trajectory: what `fosmc-sim spiral` flies, with exact references and no link.
+MOVED_SPIRAL = Trajectory(x=Axis(amplitude=1.0, omega=0.15),
+                          y=Axis(offset=-2.0, amplitude=2.0, omega=0.2, phase=math.pi / 2),
+                          z=Axis(offset=ALTITUDE, slope=0.1))
+
+
+def _leader_off_its_spiral(alpha: float, clock_error: float | None) -> float:
+    """Max distance (m) of a leader from the moved spiral over 2..30 s of it, after a hover at
+    its start. clock_error None: the scripted spiral. Otherwise the ground's stream at speedup
+    10: every 0.2 s simulated a setpoint of _leader_enu (position, velocity, acceleration)
+    computed for a moment off its arrival by up to clock_error s (uniform, seeded)."""
+    loop = ClosedLoop(LoopConfig(alpha=alpha, horizon=60.0))
+    loop.reset()
+    loop.armed = True
+    loop.set_reference((0.0, 0.0, ALTITUDE), 0.0)
+    loop.step(8000)
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    if clock_error is None:
+        loop.set_trajectory(MOVED_SPIRAL)
+    for k in range(150):
+        tau = 0.2 * k
+        if clock_error is not None:
+            pos, vel, acc = _leader_enu(max(tau + rng.uniform(-clock_error, clock_error), 0.0))
+            loop.set_reference(pos, 0.0, vel, acc)
+        for j in range(20):
+            loop.step(10)
+            t = tau + 0.01 * (j + 1)
+            if t >= 2.0:
+                want = MOVED_SPIRAL.position(t)
+                worst = max(worst, float(np.linalg.norm(loop.state.position - want)))
+    return worst
 
 
 def test_formation_offsets_are_the_shapes():
@@ -13,6 +53,21 @@ def test_formation_offsets_are_the_shapes():
     assert formation_offsets("v", 2, 2.0) == [(2.0, -2.0, 0.0), (-2.0, -2.0, 0.0)]
     ring = formation_offsets("circle", 4, 1.5)
     assert [round((x * x + y * y) ** 0.5, 9) for x, y, _ in ring] == [1.5] * 4
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.6])
+def test_a_leader_stays_on_its_spiral_when_its_setpoints_land_off_their_time(alpha):
+    # The ground computes each of the leader's setpoints for its estimate of the vehicle's
+    # clock; at speedup 10 over loopback that estimate was off by 30 ms RMS, up to 170 ms
+    # (measured from the received setpoints' tlog): each setpoint lands up to 2 cm (0.45 m/s
+    # x 50 ms) from where the last one's extrapolation reached. That must cost no more than
+    # those 2 cm over what the scripted spiral (exact references, no link) gives. Before the
+    # shaping fed the setpoint's own velocity forward, each such gap became a 12 m/s^2 impulse
+    # in q_d'' and at alpha 1 the leader left its spiral by 7 cm with this draw (1.8 m
+    # with another; 0.6: 2 cm).
+    scripted = _leader_off_its_spiral(alpha, None)
+    streamed = _leader_off_its_spiral(alpha, 0.05)
+    assert streamed < scripted + 0.02, (scripted, streamed)
 
 
 @pytest.mark.slow
@@ -35,3 +90,24 @@ def test_a_line_holds_and_a_degraded_link_makes_it_measurably_worse(tmp_path):
     # 0.5 s of round trip at up to 0.45 m/s: errors of the order of 10-20 cm, 3x the clean ones
     for c, d in zip(clean.errors, degraded.errors):
         assert d.rms > 3 * c.rms and d.rms > 0.04, (clean.errors, degraded.errors)
+
+
+@pytest.mark.slow
+def test_at_alpha_1_the_leader_keeps_its_spiral_over_a_clean_link(tmp_path):
+    # The finding of docs/formation.md: at alpha 1 the swarm's leader left its spiral by up to
+    # 5.4 m. A leader and a follower at speedup 10, alpha 1, 17 s measured on a clean link.
+    hold = reserve_instances(2)
+    try:
+        f = fly_formation(count=2, shape="line", spacing=3.0, segment=20.0, settle=3.0,
+                          conditions=(LinkCondition(),), alpha=1.0, instance=hold.instance,
+                          work_dir=tmp_path, speedup=10.0)
+    finally:
+        hold.release()
+    seg, = f.segments
+    scripted = _leader_off_its_spiral(1.0, None)   # 1.5 mm: fosmc-sim's spiral, no link
+    # The margin: the ground's clock estimate is off by 30 ms RMS (up to 170 ms), so at up to
+    # 0.45 m/s its setpoints land 1.4 cm RMS from the spiral's point at their arrival; the
+    # filter averages them.
+    assert seg.leader.max < scripted + 0.03 and seg.leader.rms < scripted + 0.015, seg.leader
+    # and the formation holds as at alpha 0.6 (test above)
+    assert seg.errors[0].max < 0.10 and seg.errors[0].rms < 0.05, seg.errors

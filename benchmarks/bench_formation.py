@@ -1,9 +1,11 @@
 """Formation error against the link's rate, delay and loss (docs/formation.md), for FO-SMC at
 alpha 0.6 and 1: one `--count 3` swarm per alpha, a line 3 m apart, the leader on the paper's
-spiral, one segment per link condition set at run time (10 s simulated each, the first 3 s not
-measured), speedup 10. Prints a markdown table of the followers' RMS and max errors.
+spiral, one segment per link condition set at run time (12 s simulated each, the first 5 s not
+measured: at alpha 0.6 the catch-up after a 500 ms -> 0 ms change of the latency took 4 s),
+speedup 10. Prints a markdown table of the worst follower's RMS and max errors and
+the leader's distance from its spiral.
 
-    .venv/bin/python benchmarks/bench_formation.py [--alphas 0.6,1] [--segment 10]
+    .venv/bin/python benchmarks/bench_formation.py [--alphas 0.6,1] [--segment 12] [--settle 5]
 """
 from __future__ import annotations
 
@@ -22,28 +24,29 @@ CONDITIONS = [LinkCondition(100_000, 0, 0), LinkCondition(8_000, 0, 0), LinkCond
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--alphas", default="0.6,1")
-    ap.add_argument("--segment", type=float, default=10.0)
+    ap.add_argument("--segment", type=float, default=12.0)
+    ap.add_argument("--settle", type=float, default=5.0)
     ap.add_argument("--shape", default="line")
     args = ap.parse_args()
     rows = {}
     for alpha in (float(a) for a in args.alphas.split(",")):
         f = fly_formation(count=3, shape=args.shape, spacing=3.0, conditions=CONDITIONS,
-                          segment=args.segment, settle=3.0, alpha=alpha, speedup=10.0,
+                          segment=args.segment, settle=args.settle, alpha=alpha, speedup=10.0,
                           work_dir=tempfile.mkdtemp(prefix="fosmc-formation-bench-"))
         for s in f.segments:
-            rows.setdefault(s.condition, {})[alpha] = s.errors
+            rows.setdefault(s.condition, {})[alpha] = (s.errors, s.leader)
         print(f"alpha {alpha:g}: {f.wall_seconds:.0f} s of wall time", flush=True)
     alphas = sorted({a for r in rows.values() for a in r})
     print("| rate B/s | latency ms | loss % | " + " | ".join(
-        f"alpha {a:g} RMS / max, m" for a in alphas) + " |")
-    print("|---|---|---|" + "---|" * len(alphas))
+        f"alpha {a:g} RMS / max, m | leader {a:g} RMS / max, m" for a in alphas) + " |")
+    print("|---|---|---|" + "---|---|" * len(alphas))
     for c, by in rows.items():
         cells = []
         for a in alphas:
-            errs = by[a]
+            errs, lead = by[a]
             rms = max(e.rms for e in errs)
             mx = max(e.max for e in errs)
-            cells.append(f"{rms:.3f} / {mx:.3f}")
+            cells.append(f"{rms:.3f} / {mx:.3f} | {lead.rms:.3f} / {lead.max:.3f}")
         print(f"| {c.rate:.0f} | {c.latency_ms:g} | {c.loss_pct:g} | " + " | ".join(cells) + " |")
 
 

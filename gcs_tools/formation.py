@@ -35,8 +35,8 @@ from .demo import stop_process
 from .link import GroundError, GroundLink, api_address, instance_ports_free, mavlink
 
 __all__ = ["SHAPES", "LinkCondition", "FollowerError", "PathError", "Segment", "Formation",
-           "formation_offsets", "formation_errors", "leader_error", "fly_formation",
-           "free_block"]
+           "formation_offsets", "formation_errors", "leader_clock", "LeaderSchedule",
+           "leader_error", "spiral_distance", "fly_formation", "free_block"]
 
 SHAPES = ("line", "v", "circle")
 SPIRAL = spiral_trajectory()
@@ -46,6 +46,10 @@ KEEPALIVE_WALL = 0.05  # s of wall time after which a follower's setpoint is sen
 # GCS heartbeats at 10 Hz of wall time: at speedup 10 PX4's 1 Hz would be 0.1 Hz simulated,
 # and COM_DL_LOSS_T (10 s simulated) would see a lossy link as lost.
 HEARTBEAT_WALL = 0.1
+# The leader's spiral runs on the ground's estimate of its clock, held within this many
+# simulated s ahead of the newest timestamp received from it (LeaderSchedule). At 3000 B/s and
+# 30 % loss ATTITUDE arrives at about 5 Hz simulated: a 1 s gap is 5 losses in a row.
+CLOCK_AHEAD = 1.0
 
 
 @dataclass(frozen=True)
@@ -91,7 +95,8 @@ class Formation:
     segments: list[Segment]
     paths: list[np.ndarray]                     # (t, east, north, up) per vehicle, common frame
     wall_seconds: float
-    leader_t0: float | None = None              # s (time_boot) of the spiral's start
+    schedule: np.ndarray | None = None          # (clock s, spiral tau s) of each setpoint sent
+    paused: float = 0.0                         # s the spiral waited for the ground's clock
 
 
 def formation_offsets(shape: str, followers: int, spacing: float) -> list[tuple[float, float, float]]:
@@ -133,13 +138,53 @@ def _ned(v):
     return (v[1], v[0], -v[2])
 
 
+def leader_clock(estimate: float, newest: float, sent: float, ahead: float = CLOCK_AHEAD) -> float:
+    """The ground's clock for the leader's next setpoint (simulated s): its estimate of the
+    vehicle's clock now (GroundLink.sim_now: the newest timestamp carried forward at the
+    measured speedup), kept within [newest, newest + ahead] of the newest timestamp received,
+    and never before the last one used (`sent`)."""
+    return max(min(max(estimate, newest), newest + ahead), sent)
+
+
+class LeaderSchedule:
+    """Where on the spiral the leader's next setpoint is: tau (s of spiral) from the ground's
+    clock, paused while that clock is held.
+
+    Unbounded, the estimate ran up to 16 s ahead of the vehicle and fell 14 s behind it (a
+    loaded machine: the vehicle fell to 4x while the ground carried its clock at about 10x; a
+    3000 B/s lossy link: few timestamps), and the setpoints jumped metres along the spiral
+    (bench_formation, 2026-12-15). Held (the estimate more than `ahead` beyond the newest
+    timestamp: the ground has not heard the leader for that long), the setpoint stays where
+    the spiral was and is sent without feed-forward, so the leader waits on its path instead
+    of extrapolating the last velocity and acceleration off it; when the clock moves again the
+    spiral resumes from there (the pause is added to `paused`)."""
+
+    def __init__(self, t0: float, ahead: float = CLOCK_AHEAD):
+        self.t0, self.ahead = t0, ahead   # t0: the ground's clock at the spiral's start
+        self.clock = t0                   # the clock of the last setpoint
+        self.paused = 0.0                 # s the spiral waited for the clock
+        self.held = False
+        self.sent: list[tuple[float, float]] = []   # (clock, tau) of every setpoint
+
+    def next(self, estimate: float, newest: float) -> tuple[float, bool]:
+        """(tau, held) for a setpoint sent now."""
+        c = leader_clock(estimate, newest, self.clock, self.ahead)
+        if self.held:
+            self.paused += c - self.clock
+        self.held = estimate > newest + self.ahead
+        self.clock = c
+        tau = max(c - self.t0 - self.paused, 0.0)
+        self.sent.append((c, tau))
+        return tau, self.held
+
+
 class _Ground:
     """The ground controller: every link polled, the leader's and followers' setpoints sent
     from one tick that every link's poll runs (so a wait on one vehicle keeps all flying)."""
 
     def __init__(self, links: list[GroundLink], homes_east: list[float], offsets):
         self.links, self.homes_east, self.offsets = links, homes_east, offsets
-        self.leader_t0: float | None = None      # sim s of the spiral's start; None: hover
+        self.leader: LeaderSchedule | None = None   # the spiral's; None: hover
         self.following = False
         self.leader_offboard = True              # False: the leader flies its own mission
         self._busy = False
@@ -173,10 +218,14 @@ class _Ground:
         if self.leader_offboard and now - self._last_leader >= SETPOINT_WALL and \
                 leader.target is not None:
             self._last_leader = now
-            if self.leader_t0 is None:
-                pos, vel, acc = (0.0, 0.0, ALTITUDE), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+            still = (0.0, 0.0, 0.0)
+            if self.leader is None:
+                pos, vel, acc = (0.0, 0.0, ALTITUDE), still, still
             else:
-                pos, vel, acc = _leader_enu(max(leader.sim_now() - self.leader_t0, 0.0))
+                tau, held = self.leader.next(leader.sim_now(), leader.sim_time())
+                pos, vel, acc = _leader_enu(tau)
+                if held:
+                    vel = acc = still
             leader.send_position_target(*_ned(pos), math.pi / 2, _ned(vel), _ned(acc))
         seen = leader.msg("LOCAL_POSITION_NED")
         for k, gl in enumerate(self.links[1:]):
@@ -266,13 +315,29 @@ def _load_paths(log_dir: Path, first: int, count: int, homes_east: list[float]):
     return paths
 
 
-def leader_error(path: np.ndarray, leader_t0: float, t0: float, t1: float) -> PathError:
-    """RMS and max distance of the leader (path: t, east, north, up) from the spiral it was
-    sent, started at leader_t0, over [t0, t1]."""
+def spiral_distance(path: np.ndarray, schedule: np.ndarray, behind: float = 1.5,
+                    ahead: float = 0.5) -> np.ndarray:
+    """The leader's distance (m) from the spiral's path at each sample of path (t, east,
+    north, up): from the nearest point of the curve within `behind`..`ahead` s of where the
+    setpoints sent at that time were on it (schedule: (clock, tau) rows, LeaderSchedule.sent),
+    sampled every ms (0.45 mm apart at its top speed). A path error, not a schedule error: a
+    leader running late on the curve (its setpoints delayed by the link) is on it."""
+    taus = np.arange(-behind, ahead + 5e-4, 1e-3)
+    p0 = SPIRAL.position(0.0) - np.array([0.0, 0.0, ALTITUDE])
+    centre = np.interp(path[:, 0], schedule[:, 0], schedule[:, 1])
+    out = np.empty(len(path))
+    for i in range(0, len(path), 256):    # 256 x 2001 points at a time
+        tau = np.maximum(centre[i:i + 256, None] + taus, 0.0)
+        curve = SPIRAL.position(tau) - p0
+        out[i:i + 256] = np.linalg.norm(curve - path[i:i + 256, None, 1:], axis=2).min(axis=1)
+    return out
+
+
+def leader_error(path: np.ndarray, schedule: np.ndarray, t0: float, t1: float) -> PathError:
+    """RMS and max of the leader's distance from its spiral's path (spiral_distance) over
+    [t0, t1]."""
     sel = (path[:, 0] >= t0) & (path[:, 0] <= t1)
-    tau = path[sel, 0] - leader_t0
-    p = SPIRAL.position(tau) - SPIRAL.position(0.0) + np.array([0.0, 0.0, ALTITUDE])
-    err = np.linalg.norm(path[sel, 1:] - p, axis=1)
+    err = spiral_distance(path[sel], schedule)
     return PathError(float(np.sqrt(np.mean(err**2))), float(err.max()))
 
 
@@ -349,7 +414,7 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
             gl.set_mode("OFFBOARD")
         start = ground.sim_now()
         ground.wait(lambda: ground.sim_now() > start + 3.0, timeout, "the formation to form")
-        ground.leader_t0 = ground.sim_now() + 0.2
+        ground.leader = LeaderSchedule(ground.sim_now() + 0.2)
         if plan is not None:
             links[0].set_mode("MISSION")
         for c in conditions:
@@ -378,13 +443,13 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         paths = [np.asarray(p, float).reshape(-1, 4) for p in ground.seen]
     else:
         paths = _load_paths(log_dir, first, count, homes_east)
-    leader_t0 = ground.leader_t0 if plan is None else None
+    schedule = np.asarray(ground.leader.sent, float).reshape(-1, 2) if plan is None else None
     for s in segments:
         s.errors = formation_errors(paths, offsets, s.t0, s.t1)
-        if leader_t0 is not None:
-            s.leader = leader_error(paths[0], leader_t0, s.t0, s.t1)
+        if schedule is not None and len(schedule):
+            s.leader = leader_error(paths[0], schedule, s.t0, s.t1)
     return Formation(shape, spacing, alpha, offsets, segments, paths, time.monotonic() - wall0,
-                     leader_t0)
+                     schedule, ground.leader.paused if plan is None else 0.0)
 
 
 def report(f: Formation) -> str:

@@ -9,8 +9,8 @@ import pytest
 
 from fosmc_sitl.references import Axis, Trajectory
 from fosmc_sitl.sim import ClosedLoop, LoopConfig
-from gcs_tools.formation import ALTITUDE, LinkCondition, _leader_enu, fly_formation, \
-    formation_offsets
+from gcs_tools.formation import ALTITUDE, CLOCK_AHEAD, LeaderSchedule, LinkCondition, \
+    _leader_enu, fly_formation, formation_offsets, leader_clock
 from gcs_tools.pytest_plugin import reserve_instances
 
 # The leader's spiral as formation.py sends it (started at (0, 0, ALTITUDE), paper frame = ENU),
@@ -53,6 +53,33 @@ def test_formation_offsets_are_the_shapes():
     assert formation_offsets("v", 2, 2.0) == [(2.0, -2.0, 0.0), (-2.0, -2.0, 0.0)]
     ring = formation_offsets("circle", 4, 1.5)
     assert [round((x * x + y * y) ** 0.5, 9) for x, y, _ in ring] == [1.5] * 4
+
+
+def test_the_leaders_clock_stays_near_its_newest_timestamp_and_never_runs_back():
+    # (estimate, newest timestamp received, last sent) -> the time the setpoint is for
+    assert leader_clock(10.2, 10.0, 9.9) == 10.2                 # a sane estimate is used
+    assert leader_clock(26.0, 10.0, 9.9) == 10.0 + CLOCK_AHEAD   # ran ahead: held
+    assert leader_clock(4.0, 10.0, 9.9) == 10.0                  # behind the vehicle: newest
+    assert leader_clock(10.1, 10.0, 10.4) == 10.4                # never back: the setpoint waits
+
+
+def test_the_leaders_spiral_waits_while_the_ground_has_not_heard_it():
+    s = LeaderSchedule(t0=10.0)
+    # a setpoint every 0.2 s, the newest timestamp 0.1 s old each time: the spiral runs
+    sent = [s.next(10.0 + 0.2 * k, 9.9 + 0.2 * k) for k in range(1, 6)]
+    assert [round(tau, 9) for tau, _ in sent] == [0.2, 0.4, 0.6, 0.8, 1.0]
+    assert not any(held for _, held in sent)
+    # no timestamp after 10.9 s while the estimate runs on to 14 s: the spiral stops at
+    # newest + CLOCK_AHEAD, held (sent without feed-forward) once the estimate is beyond it
+    gap = [s.next(11.0 + 0.2 * k, 10.9) for k in range(1, 16)]
+    stop = 10.9 + CLOCK_AHEAD - 10.0
+    assert max(tau for tau, _ in gap) == pytest.approx(stop)
+    assert [held for _, held in gap] == [11.0 + 0.2 * k > 10.9 + CLOCK_AHEAD
+                                         for k in range(1, 16)]
+    # timestamps again: the spiral resumes where it stopped, not 2.3 s further on
+    after = [s.next(14.0 + 0.2 * k, 13.9 + 0.2 * k) for k in range(1, 4)]
+    assert [round(tau, 9) for tau, _ in after] == [round(stop + 0.2 * k, 9) for k in range(3)]
+    assert s.paused == pytest.approx(14.2 - 10.9 - CLOCK_AHEAD)
 
 
 @pytest.mark.parametrize("alpha", [1.0, 0.6])

@@ -148,31 +148,39 @@ def leader_clock(estimate: float, newest: float, sent: float, ahead: float = CLO
 
 class LeaderSchedule:
     """Where on the spiral the leader's next setpoint is: tau (s of spiral) from the ground's
-    clock, paused while that clock is held.
+    clock, paused where the leader cannot have flown on.
 
-    Unbounded, the estimate ran up to 16 s ahead of the vehicle and fell 14 s behind it (a
-    loaded machine: the vehicle fell to 4x while the ground carried its clock at about 10x; a
-    3000 B/s lossy link: few timestamps), and the setpoints jumped metres along the spiral
-    (bench_formation, 2026-12-15). Held (the estimate more than `ahead` beyond the newest
-    timestamp: the ground has not heard the leader for that long), the setpoint stays where
-    the spiral was and is sent without feed-forward, so the leader waits on its path instead
-    of extrapolating the last velocity and acceleration off it; when the clock moves again the
-    spiral resumes from there (the pause is added to `paused`)."""
+    Unbounded, the ground's estimate of the leader's clock ran up to 16 s ahead of the vehicle
+    and fell 14 s behind it (a loaded machine: the vehicle fell to 4x while the ground carried
+    its clock at about 10x, and the ground read no telemetry for seconds, then a backlog), and
+    the setpoints jumped metres along the spiral (bench_formation, 2026-12-15). So:
+    - held (the estimate more than `ahead` beyond the newest timestamp: the ground has not
+      heard the leader for that long), the setpoint stays where the spiral was and is sent
+      without feed-forward: the leader waits on its path instead of extrapolating its last
+      velocity and acceleration off it;
+    - the spiral advances by at most 1.5 x speedup x the wall time since the last setpoint
+      (the vehicle cannot have run further), and not at all for the first setpoint after a
+      hold; the rest is a pause (`paused`), so the spiral resumes where the leader is."""
 
-    def __init__(self, t0: float, ahead: float = CLOCK_AHEAD):
-        self.t0, self.ahead = t0, ahead   # t0: the ground's clock at the spiral's start
+    def __init__(self, t0: float, speedup: float, ahead: float = CLOCK_AHEAD):
+        self.t0, self.speedup, self.ahead = t0, speedup, ahead   # t0: clock at the start
         self.clock = t0                   # the clock of the last setpoint
-        self.paused = 0.0                 # s the spiral waited for the clock
+        self.wall: float | None = None    # wall s of the last setpoint
+        self.paused = 0.0                 # s the spiral waited
         self.held = False
         self.sent: list[tuple[float, float]] = []   # (clock, tau) of every setpoint
 
-    def next(self, estimate: float, newest: float) -> tuple[float, bool]:
-        """(tau, held) for a setpoint sent now."""
+    def next(self, estimate: float, newest: float, wall: float) -> tuple[float, bool]:
+        """(tau, held) for a setpoint sent now: the ground's estimate of the vehicle's clock,
+        the newest timestamp it received from it, and the wall clock (s)."""
         c = leader_clock(estimate, newest, self.clock, self.ahead)
+        step = c - self.clock
         if self.held:
-            self.paused += c - self.clock
+            self.paused += step
+        elif self.wall is not None:
+            self.paused += max(0.0, step - 1.5 * self.speedup * (wall - self.wall))
         self.held = estimate > newest + self.ahead
-        self.clock = c
+        self.clock, self.wall = c, wall
         tau = max(c - self.t0 - self.paused, 0.0)
         self.sent.append((c, tau))
         return tau, self.held
@@ -222,7 +230,7 @@ class _Ground:
             if self.leader is None:
                 pos, vel, acc = (0.0, 0.0, ALTITUDE), still, still
             else:
-                tau, held = self.leader.next(leader.sim_now(), leader.sim_time())
+                tau, held = self.leader.next(leader.sim_now(), leader.sim_time(), now)
                 pos, vel, acc = _leader_enu(tau)
                 if held:
                     vel = acc = still
@@ -315,7 +323,7 @@ def _load_paths(log_dir: Path, first: int, count: int, homes_east: list[float]):
     return paths
 
 
-def spiral_distance(path: np.ndarray, schedule: np.ndarray, behind: float = 1.5,
+def spiral_distance(path: np.ndarray, schedule: np.ndarray, behind: float = 2.5,
                     ahead: float = 0.5) -> np.ndarray:
     """The leader's distance (m) from the spiral's path at each sample of path (t, east,
     north, up): from the nearest point of the curve within `behind`..`ahead` s of where the
@@ -326,7 +334,7 @@ def spiral_distance(path: np.ndarray, schedule: np.ndarray, behind: float = 1.5,
     p0 = SPIRAL.position(0.0) - np.array([0.0, 0.0, ALTITUDE])
     centre = np.interp(path[:, 0], schedule[:, 0], schedule[:, 1])
     out = np.empty(len(path))
-    for i in range(0, len(path), 256):    # 256 x 2001 points at a time
+    for i in range(0, len(path), 256):    # 256 x 3001 points at a time
         tau = np.maximum(centre[i:i + 256, None] + taus, 0.0)
         curve = SPIRAL.position(tau) - p0
         out[i:i + 256] = np.linalg.norm(curve - path[i:i + 256, None, 1:], axis=2).min(axis=1)
@@ -414,7 +422,7 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
             gl.set_mode("OFFBOARD")
         start = ground.sim_now()
         ground.wait(lambda: ground.sim_now() > start + 3.0, timeout, "the formation to form")
-        ground.leader = LeaderSchedule(ground.sim_now() + 0.2)
+        ground.leader = LeaderSchedule(ground.sim_now() + 0.2, speedup)
         if plan is not None:
             links[0].set_mode("MISSION")
         for c in conditions:

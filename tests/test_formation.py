@@ -64,22 +64,25 @@ def test_the_leaders_clock_stays_near_its_newest_timestamp_and_never_runs_back()
 
 
 def test_the_leaders_spiral_waits_while_the_ground_has_not_heard_it():
-    s = LeaderSchedule(t0=10.0)
-    # a setpoint every 0.2 s, the newest timestamp 0.1 s old each time: the spiral runs
-    sent = [s.next(10.0 + 0.2 * k, 9.9 + 0.2 * k) for k in range(1, 6)]
+    s = LeaderSchedule(t0=10.0, speedup=10.0)
+    # a setpoint every 0.02 s of wall time (0.2 s simulated at 10x), the newest timestamp
+    # 0.1 s old each time: the spiral runs with the clock
+    sent = [s.next(10.0 + 0.2 * k, 9.9 + 0.2 * k, 0.02 * k) for k in range(1, 6)]
     assert [round(tau, 9) for tau, _ in sent] == [0.2, 0.4, 0.6, 0.8, 1.0]
     assert not any(held for _, held in sent)
     # no timestamp after 10.9 s while the estimate runs on to 14 s: the spiral stops at
     # newest + CLOCK_AHEAD, held (sent without feed-forward) once the estimate is beyond it
-    gap = [s.next(11.0 + 0.2 * k, 10.9) for k in range(1, 16)]
+    gap = [s.next(11.0 + 0.2 * k, 10.9, 0.1 + 0.02 * k) for k in range(1, 16)]
     stop = 10.9 + CLOCK_AHEAD - 10.0
     assert max(tau for tau, _ in gap) == pytest.approx(stop)
     assert [held for _, held in gap] == [11.0 + 0.2 * k > 10.9 + CLOCK_AHEAD
                                          for k in range(1, 16)]
-    # timestamps again: the spiral resumes where it stopped, not 2.3 s further on
-    after = [s.next(14.0 + 0.2 * k, 13.9 + 0.2 * k) for k in range(1, 4)]
-    assert [round(tau, 9) for tau, _ in after] == [round(stop + 0.2 * k, 9) for k in range(3)]
-    assert s.paused == pytest.approx(14.2 - 10.9 - CLOCK_AHEAD)
+    # timestamps again, first a backlog read within 2 ms of wall time: the spiral resumes
+    # where it stopped and advances by at most 1.5 x 10 x the wall time, not 2.3 s at once
+    after = [s.next(13.0, 12.9, 0.402), s.next(14.2, 14.1, 0.404), s.next(14.4, 14.3, 0.424)]
+    assert [round(tau, 9) for tau, _ in after] == [round(stop, 9), round(stop + 0.03, 9),
+                                                  round(stop + 0.23, 9)]
+    assert s.paused == pytest.approx(14.4 - 10.0 - (stop + 0.23))
 
 
 @pytest.mark.parametrize("alpha", [1.0, 0.6])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+from pathlib import Path
 
 from gcs_tools.formation import LinkCondition, fly_formation
 
@@ -30,12 +31,18 @@ def main() -> None:
     args = ap.parse_args()
     rows = {}
     for alpha in (float(a) for a in args.alphas.split(",")):
+        work = Path(tempfile.mkdtemp(prefix="fosmc-formation-bench-"))
         f = fly_formation(count=3, shape=args.shape, spacing=3.0, conditions=CONDITIONS,
                           segment=args.segment, settle=args.settle, alpha=alpha, speedup=10.0,
-                          work_dir=tempfile.mkdtemp(prefix="fosmc-formation-bench-"))
+                          work_dir=work)
         for s in f.segments:
             rows.setdefault(s.condition, {})[alpha] = (s.errors, s.leader)
-        print(f"alpha {alpha:g}: {f.wall_seconds:.0f} s of wall time", flush=True)
+        # the machine's load shows as the swarm falling behind 10x and the spiral pausing
+        behind = sum(out.read_text(errors="replace").count("cannot keep up")
+                     for out in work.glob("swarm-*.txt"))
+        print(f"alpha {alpha:g}: {f.wall_seconds:.0f} s of wall time; the swarm reported "
+              f"falling behind {behind} times; the leader's spiral paused {f.paused:.1f} s "
+              "(the ground had lost its clock)", flush=True)
     alphas = sorted({a for r in rows.values() for a in r})
     print("| rate B/s | latency ms | loss % | " + " | ".join(
         f"alpha {a:g} RMS / max, m | leader {a:g} RMS / max, m" for a in alphas) + " |")

@@ -277,7 +277,8 @@ def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
         # carrot walks that gap at the speed limit in a few periods. As a rate that gap was
         # an impulse of 2 zeta w v_max in q_d'' (12 m/s^2), which alpha = 1 feeds straight
         # to the attitude references: the formation's leader left its path by metres
-        # (docs/formation.md). Through the filter's position term it is w^2 * gap (mm/s^2).
+        # (docs/formation.md). Through the filter's position term it is w^2 * gap (0.03 m/s^2
+        # for 3 mm).
         # Its acceleration is fed forward while the carrot is on the target (not while the
         # speed limits hold the carrot back).
         for i in range(3):

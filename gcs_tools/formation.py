@@ -3,9 +3,10 @@
     fly_formation(count=3, shape="line", links=[Radio(100_000), Radio(3_000)]) -> Formation
 
 The leader flies the paper's spiral (shifted to start where it hovers) as OFFBOARD position
-setpoints with velocity feed-forward, as `fosmc-gcs demo` does. Each follower's setpoint is
-the leader's newest LOCAL_POSITION_NED, as received by the ground, moved into the follower's
-frame plus the follower's offset in the formation, with the leader's velocity as feed-forward:
+setpoints with velocity and acceleration feed-forward, as `fosmc-gcs demo` does, on a clock
+that pauses while the ground has not heard the leader (LeaderSchedule). Each follower's
+setpoint is the leader's newest LOCAL_POSITION_NED, as received by the ground, moved into the
+follower's frame plus its offset in the formation, with the leader's velocity as feed-forward:
 what a ground-side formation controller does. So everything the links do (the rate, which
 scales the streams; the latency; the loss) lies between the leader's motion and the followers'
 setpoints, twice: the leader's telemetry comes down one radio link, the setpoint goes up another.

@@ -3,9 +3,10 @@
     fly_formation(count=3, shape="line", links=[Radio(100_000), Radio(3_000)]) -> Formation
 
 The leader flies the paper's spiral (shifted to start where it hovers) as OFFBOARD position
-setpoints with velocity feed-forward, as `fosmc-gcs demo` does. Each follower's setpoint is
-the leader's newest LOCAL_POSITION_NED, as received by the ground, moved into the follower's
-frame plus the follower's offset in the formation, with the leader's velocity as feed-forward:
+setpoints with velocity and acceleration feed-forward, as `fosmc-gcs demo` does, on a clock
+that pauses while the ground has not heard the leader (LeaderSchedule). Each follower's
+setpoint is the leader's newest LOCAL_POSITION_NED, as received by the ground, moved into the
+follower's frame plus its offset in the formation, with the leader's velocity as feed-forward:
 what a ground-side formation controller does. So everything the links do (the rate, which
 scales the streams; the latency; the loss) lies between the leader's motion and the followers'
 setpoints, twice: the leader's telemetry comes down one radio link, the setpoint goes up another.
@@ -34,8 +35,9 @@ from fosmc_sitl.references import spiral_trajectory
 from .demo import stop_process
 from .link import GroundError, GroundLink, api_address, instance_ports_free, mavlink
 
-__all__ = ["SHAPES", "LinkCondition", "FollowerError", "Segment", "Formation",
-           "formation_offsets", "fly_formation", "free_block"]
+__all__ = ["SHAPES", "LinkCondition", "FollowerError", "PathError", "Segment", "Formation",
+           "formation_offsets", "formation_errors", "leader_clock", "LeaderSchedule",
+           "leader_error", "spiral_distance", "fly_formation", "free_block"]
 
 SHAPES = ("line", "v", "circle")
 SPIRAL = spiral_trajectory()
@@ -45,6 +47,10 @@ KEEPALIVE_WALL = 0.05  # s of wall time after which a follower's setpoint is sen
 # GCS heartbeats at 10 Hz of wall time: at speedup 10 PX4's 1 Hz would be 0.1 Hz simulated,
 # and COM_DL_LOSS_T (10 s simulated) would see a lossy link as lost.
 HEARTBEAT_WALL = 0.1
+# The leader's spiral runs on the ground's estimate of its clock, held within this many
+# simulated s ahead of the newest timestamp received from it (LeaderSchedule). At 3000 B/s and
+# 30 % loss ATTITUDE arrives at about 5 Hz simulated: a 1 s gap is 5 losses in a row.
+CLOCK_AHEAD = 1.0
 
 
 @dataclass(frozen=True)
@@ -61,9 +67,15 @@ class LinkCondition:
 
 
 @dataclass(frozen=True)
-class FollowerError:
-    rms: float    # m, 3-D distance from the formation point, over the segment's measured part
+class PathError:
+    """A follower's 3-D distance from its formation point, or the leader's from its spiral,
+    over a segment's measured part."""
+
+    rms: float    # m
     max: float
+
+
+FollowerError = PathError
 
 
 @dataclass
@@ -72,6 +84,7 @@ class Segment:
     t0: float     # s of simulated time (time_boot), the measured window
     t1: float
     errors: list[FollowerError] = field(default_factory=list)
+    leader: PathError | None = None   # from its spiral; None when it flies a plan
 
 
 @dataclass
@@ -83,6 +96,8 @@ class Formation:
     segments: list[Segment]
     paths: list[np.ndarray]                     # (t, east, north, up) per vehicle, common frame
     wall_seconds: float
+    schedule: np.ndarray | None = None          # (clock s, spiral tau s) of each setpoint sent
+    paused: float = 0.0                         # s the spiral waited for the ground's clock
 
 
 def formation_offsets(shape: str, followers: int, spacing: float) -> list[tuple[float, float, float]]:
@@ -107,18 +122,69 @@ def free_block(count: int, first: int = 0, last: int = 199) -> int:
     raise GroundError(f"no {count} consecutive free vehicle instances in {first}..{last}")
 
 
-def _leader_enu(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """The spiral moved to start at (0, 0, ALTITUDE): position and velocity, ENU."""
+def _leader_enu(tau: float):
+    """The spiral moved to start at (0, 0, ALTITUDE): position, velocity and acceleration, ENU
+    (the acceleration as feed-forward, as `fosmc-gcs demo` sends it: with the velocity alone
+    the vehicle's setpoint filter trails the curve by about a / w^2, 9 mm)."""
     p0 = SPIRAL.position(0.0)
     p = SPIRAL.position(tau)
     ax = (SPIRAL.x, SPIRAL.y, SPIRAL.z)
     vel = tuple(a.slope + a.amplitude * a.omega * math.cos(a.omega * tau + a.phase) for a in ax)
+    acc = tuple(-a.amplitude * a.omega**2 * math.sin(a.omega * tau + a.phase) for a in ax)
     pos = (float(p[0] - p0[0]), float(p[1] - p0[1]), float(p[2] - p0[2]) + ALTITUDE)
-    return pos, vel
+    return pos, vel, acc
 
 
 def _ned(v):
     return (v[1], v[0], -v[2])
+
+
+def leader_clock(estimate: float, newest: float, sent: float, ahead: float = CLOCK_AHEAD) -> float:
+    """The ground's clock for the leader's next setpoint (simulated s): its estimate of the
+    vehicle's clock now (GroundLink.sim_now: the newest timestamp carried forward at the
+    measured speedup), kept within [newest, newest + ahead] of the newest timestamp received,
+    and never before the last one used (`sent`)."""
+    return max(min(max(estimate, newest), newest + ahead), sent)
+
+
+class LeaderSchedule:
+    """Where on the spiral the leader's next setpoint is: tau (s of spiral) from the ground's
+    clock, paused where the leader cannot have flown on.
+
+    Unbounded, the ground's estimate of the leader's clock ran up to 16 s ahead of the vehicle
+    and fell 14 s behind it (a loaded machine: the vehicle fell to 4x while the ground carried
+    its clock at about 10x, and the ground read no telemetry for seconds, then a backlog), and
+    the setpoints jumped metres along the spiral (bench_formation, 2026-12-15). So:
+    - held (the estimate more than `ahead` beyond the newest timestamp: the ground has not
+      heard the leader for that long), the setpoint stays where the spiral was and is sent
+      without feed-forward: the leader waits on its path instead of extrapolating its last
+      velocity and acceleration off it;
+    - the spiral advances by at most 1.5 x speedup x the wall time since the last setpoint
+      (the vehicle cannot have run further), and not at all for the first setpoint after a
+      hold; the rest is a pause (`paused`), so the spiral resumes where the leader is."""
+
+    def __init__(self, t0: float, speedup: float, ahead: float = CLOCK_AHEAD):
+        self.t0, self.speedup, self.ahead = t0, speedup, ahead   # t0: clock at the start
+        self.clock = t0                   # the clock of the last setpoint
+        self.wall: float | None = None    # wall s of the last setpoint
+        self.paused = 0.0                 # s the spiral waited
+        self.held = False
+        self.sent: list[tuple[float, float]] = []   # (clock, tau) of every setpoint
+
+    def next(self, estimate: float, newest: float, wall: float) -> tuple[float, bool]:
+        """(tau, held) for a setpoint sent now: the ground's estimate of the vehicle's clock,
+        the newest timestamp it received from it, and the wall clock (s)."""
+        c = leader_clock(estimate, newest, self.clock, self.ahead)
+        step = c - self.clock
+        if self.held:
+            self.paused += step
+        elif self.wall is not None:
+            self.paused += max(0.0, step - 1.5 * self.speedup * (wall - self.wall))
+        self.held = estimate > newest + self.ahead
+        self.clock, self.wall = c, wall
+        tau = max(c - self.t0 - self.paused, 0.0)
+        self.sent.append((c, tau))
+        return tau, self.held
 
 
 class _Ground:
@@ -127,7 +193,7 @@ class _Ground:
 
     def __init__(self, links: list[GroundLink], homes_east: list[float], offsets):
         self.links, self.homes_east, self.offsets = links, homes_east, offsets
-        self.leader_t0: float | None = None      # sim s of the spiral's start; None: hover
+        self.leader: LeaderSchedule | None = None   # the spiral's; None: hover
         self.following = False
         self.leader_offboard = True              # False: the leader flies its own mission
         self._busy = False
@@ -161,11 +227,15 @@ class _Ground:
         if self.leader_offboard and now - self._last_leader >= SETPOINT_WALL and \
                 leader.target is not None:
             self._last_leader = now
-            if self.leader_t0 is None:
-                pos, vel = (0.0, 0.0, ALTITUDE), (0.0, 0.0, 0.0)
+            still = (0.0, 0.0, 0.0)
+            if self.leader is None:
+                pos, vel, acc = (0.0, 0.0, ALTITUDE), still, still
             else:
-                pos, vel = _leader_enu(max(leader.sim_now() - self.leader_t0, 0.0))
-            leader.send_position_target(*_ned(pos), math.pi / 2, _ned(vel))
+                tau, held = self.leader.next(leader.sim_now(), leader.sim_time(), now)
+                pos, vel, acc = _leader_enu(tau)
+                if held:
+                    vel = acc = still
+            leader.send_position_target(*_ned(pos), math.pi / 2, _ned(vel), _ned(acc))
         seen = leader.msg("LOCAL_POSITION_NED")
         for k, gl in enumerate(self.links[1:]):
             if gl.target is None:
@@ -254,6 +324,32 @@ def _load_paths(log_dir: Path, first: int, count: int, homes_east: list[float]):
     return paths
 
 
+def spiral_distance(path: np.ndarray, schedule: np.ndarray, behind: float = 2.5,
+                    ahead: float = 0.5) -> np.ndarray:
+    """The leader's distance (m) from the spiral's path at each sample of path (t, east,
+    north, up): from the nearest point of the curve within `behind`..`ahead` s of where the
+    setpoints sent at that time were on it (schedule: (clock, tau) rows, LeaderSchedule.sent),
+    sampled every ms (0.45 mm apart at its top speed). A path error, not a schedule error: a
+    leader running late on the curve (its setpoints delayed by the link) is on it."""
+    taus = np.arange(-behind, ahead + 5e-4, 1e-3)
+    p0 = SPIRAL.position(0.0) - np.array([0.0, 0.0, ALTITUDE])
+    centre = np.interp(path[:, 0], schedule[:, 0], schedule[:, 1])
+    out = np.empty(len(path))
+    for i in range(0, len(path), 256):    # 256 x 3001 points at a time
+        tau = np.maximum(centre[i:i + 256, None] + taus, 0.0)
+        curve = SPIRAL.position(tau) - p0
+        out[i:i + 256] = np.linalg.norm(curve - path[i:i + 256, None, 1:], axis=2).min(axis=1)
+    return out
+
+
+def leader_error(path: np.ndarray, schedule: np.ndarray, t0: float, t1: float) -> PathError:
+    """RMS and max of the leader's distance from its spiral's path (spiral_distance) over
+    [t0, t1]."""
+    sel = (path[:, 0] >= t0) & (path[:, 0] <= t1)
+    err = spiral_distance(path[sel], schedule)
+    return PathError(float(np.sqrt(np.mean(err**2))), float(err.max()))
+
+
 def formation_errors(paths, offsets, t0: float, t1: float) -> list[FollowerError]:
     """RMS and max distance of each follower from its formation point over [t0, t1]."""
     lead = paths[0]
@@ -327,7 +423,7 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
             gl.set_mode("OFFBOARD")
         start = ground.sim_now()
         ground.wait(lambda: ground.sim_now() > start + 3.0, timeout, "the formation to form")
-        ground.leader_t0 = ground.sim_now() + 0.2
+        ground.leader = LeaderSchedule(ground.sim_now() + 0.2, speedup)
         if plan is not None:
             links[0].set_mode("MISSION")
         for c in conditions:
@@ -356,9 +452,13 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         paths = [np.asarray(p, float).reshape(-1, 4) for p in ground.seen]
     else:
         paths = _load_paths(log_dir, first, count, homes_east)
+    schedule = np.asarray(ground.leader.sent, float).reshape(-1, 2) if plan is None else None
     for s in segments:
         s.errors = formation_errors(paths, offsets, s.t0, s.t1)
-    return Formation(shape, spacing, alpha, offsets, segments, paths, time.monotonic() - wall0)
+        if schedule is not None and len(schedule):
+            s.leader = leader_error(paths[0], schedule, s.t0, s.t1)
+    return Formation(shape, spacing, alpha, offsets, segments, paths, time.monotonic() - wall0,
+                     schedule, ground.leader.paused if plan is None else 0.0)
 
 
 def report(f: Formation) -> str:
@@ -366,6 +466,8 @@ def report(f: Formation) -> str:
              f"alpha {f.alpha:g}; errors: 3-D distance of each follower from its point"]
     for s in f.segments:
         cells = "  ".join(f"F{k + 1} rms {e.rms:.3f} max {e.max:.3f}" for k, e in enumerate(s.errors))
+        if s.leader is not None:
+            cells += f"  leader off its spiral rms {s.leader.rms:.3f} max {s.leader.max:.3f}"
         lines.append(f"  {s.condition.label:<28} {cells}   (m, t {s.t0:.0f}..{s.t1:.0f} s)")
     return "\n".join(lines)
 

@@ -229,6 +229,18 @@ def advance_raw(coef, acc, buf, hist, ctr, par):
         iR = iL + 1 if iL + 1 < size else 0
         use_b = ctr[2] == 1
         h_step = par[0]
+        if m == 1 and not use_b:
+            # One exponential (order 1: the plain running integral): the same arithmetic as
+            # the loop below, with the signals innermost so that it vectorises over them
+            # instead of paying a one-trip j-loop per signal (alpha = 1 flies this).
+            d, ar, al, p = coef[C_DECAY, 0], coef[C_AR, 0], coef[C_AL, 0], coef[C_P, 0]
+            for s in range(acc.shape[1]):
+                a_new = d * acc[0, s, 0] + ar * buf[iR, s] + al * buf[iL, s]
+                acc[0, s, 0] = a_new
+                hist[s] = 0.0 + p * a_new
+            ctr[0] = n + 1
+            ctr[3] = nxt
+            return
         for s in range(acc.shape[1]):
             l_val = buf[iL, s]
             r_val = buf[iR, s]
@@ -282,7 +294,7 @@ def base_raw(loc, buf, hist, ctr, out):
         io = io - 1 if io > 0 else win
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def commit_raw(buf, ctr, x):
     n = ctr[0]
     slot = ctr[3]  # n % buf.shape[0]

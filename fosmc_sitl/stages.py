@@ -328,7 +328,9 @@ def _frac_references(t, h, alpha, g22, tctrl0, aone, fresh, mem, refs, q, dq, dd
 
 
 # ---- 2. controller -------------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True, inline="always")
+# Not inlined into the kernel (inline="always"): that saved 40-50 ns of a 1.6 us period (its
+# 28 array arguments are passed by value) but cost 0.5 s of every cold compile.
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _controller(F, I, fresh, armed, y, mem, refs, sv, aux, fa0, fa1, fa2, G, S, L, VC, baseA,
                 baseC, baseI, c0, v, att_in, known4, sA, sC, sampleI, Ucmd):
     """Position channels -> thrust and attitude references (4)-(5) -> attitude command filter

@@ -316,7 +316,7 @@ def base_raw(loc, buf, hist, ctr, out):
         io = io - 1 if io > 0 else win
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@numba.njit(cache=True, _nrt=False, inline="always")  # a copy: not worth a call per bank
 def commit_raw(buf, ctr, x):
     n = ctr[0]
     slot = ctr[3]  # n % buf.shape[0]

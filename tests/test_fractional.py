@@ -97,6 +97,17 @@ def test_fast_operator_matches_exact_history_to_1e_9(operator, order):
     assert np.max(np.abs(fast - exact)) <= 1e-9 * np.max(np.abs(exact))
 
 
+@pytest.mark.parametrize("window", [1, 5, 8, 13, 24])
+def test_fast_operator_matches_exact_history_to_1e_9_at_any_window(window):
+    # windows below, at, between and at multiples of the eight lags the window sum takes
+    # per pass (bank.base_raw), so every path of it carries the result
+    n, h = 2000, 1e-3
+    sig = lambda t: np.array([math.sin(3.0 * t), math.cos(t) + 0.5 * t, math.exp(-t)])
+    fast = stream(RLIntegral(0.6, h, n * h, 3, window=window), sig, n)
+    exact = stream(RLIntegral(0.6, h, n * h, 3, exact=True), sig, n)
+    assert np.max(np.abs(fast - exact)) <= 1e-9 * np.max(np.abs(exact))
+
+
 @numba.njit(cache=True)
 def _oscillators(t, y):
     out = np.empty(y.size)

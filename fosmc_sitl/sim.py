@@ -259,6 +259,12 @@ class ClosedLoop:
                                L=np.zeros(7), S=np.zeros(4), D=np.zeros((6, 4, 8)),
                                TR=Trajectory().packed(), E=np.ones(4))
         self._no_rec = np.zeros((N_REC, 0))
+        # The kernel's arguments: the same arrays, as plain tuples. numba types a NamedTuple
+        # argument in Python on every call (8.7 us for these ~45 arrays), a plain tuple in C
+        # (3.2 us): a vehicle at --speedup max makes ~100 calls per simulated second. The
+        # arrays are only ever written in place, so the tuples stay the loop's state.
+        self._args = (tuple(st), tuple(self._par), tuple(tuple(b) for b in self._banks),
+                      tuple(self._work))
         self._diverged = False
         self._pack()
         self.reset()
@@ -411,8 +417,7 @@ class ClosedLoop:
         _check_steps(n_steps)
         if not self._begin():
             return ExitStatus.DIVERGED, 0
-        code, taken = stages.run_loop(int(n_steps), self._st, self._par, self._banks,
-                                      self._work, rec)
+        code, taken = stages.run_loop(int(n_steps), *self._args, rec)
         return self._finish(code), taken
 
     def _begin(self) -> bool:
@@ -497,7 +502,7 @@ class BatchLoop:
         from numba.typed import List   # only batches need it: keeps a vehicle's start short
         self._vehicles = List()
         for loop in self.loops:
-            self._vehicles.append((loop._st, loop._par, loop._banks, loop._work))
+            self._vehicles.append(loop._args)
         b = len(self.loops)
         self._active = np.zeros(b, dtype=np.bool_)
         self._codes = np.zeros(b, dtype=np.int64)

@@ -32,7 +32,7 @@ import numpy as np
 from .controllers import G_BETA, G_DELTA, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_K4, G_R1, G_R2, \
     L_DIVERGE, L_VXY, L_VZ, L_YAWRATE, S_ATT_W, S_ATT_Z, S_POS_W, S_POS_Z, extract_attitude, \
     reaching_law, sgn, surface_term
-from .fractional.bank import advance_raw, bank_reset, base_raw, commit_raw
+from .fractional.bank import advance_raw, base_raw, commit_raw, reset_raw
 from .fractional.solver import pece_stepper
 from .mixer import mix_jit, pwm_jit, unmix_jit
 from .model import V_G, V_JX, V_JY, V_JZ, V_M, V_TAU, disturbance_at, plant_rhs
@@ -222,15 +222,22 @@ def _slew(cur, target, rate, h):
 
 
 @numba.njit(cache=True, inline="always")
+def _reset_bank(bank):
+    """fractional.bank.bank_reset by position: the kernels get banks as plain tuples."""
+    _, _, acc, buf, hist, ctr, _ = bank
+    reset_raw(acc, buf, hist, ctr)
+
+
+@numba.njit(cache=True, inline="always")
 def _restart(t, I, F, y, y0, mem, bA, bC, bI, bR3):
     """New lower terminal for every fractional history (plant and controller) at time t,
     with the vehicle at rest at y: on the ground, at reset, at touchdown. Banks that hold no
     more than the sample at index 0 only need that sample overwritten."""
-    if bA.ctr[0] > 0 or bI.ctr[0] > 0:
-        bank_reset(bA)
-        bank_reset(bC)
-        bank_reset(bI)
-        bank_reset(bR3)
+    if bA[5][0] > 0 or bI[5][0] > 0:  # ctr[0], the evaluation index
+        _reset_bank(bA)
+        _reset_bank(bC)
+        _reset_bank(bI)
+        _reset_bank(bR3)
     for i in range(12):
         y0[i] = y[i]
     mem[:, :] = 0.0
@@ -475,7 +482,9 @@ def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA
     n = I[I_N]
     any_dist = I[I_HASDIST] == 1
     u_app, dist = held[0], held[1]
-    if bA.ctr[0] + 1 > bA.par[1]:
+    cfA, lcA, acA, bfA, hsA, ctrA, paA = bA
+    cfC, lcC, acC, bfC, hsC, ctrC, paC = bC
+    if ctrA[0] + 1 > paA[1]:
         return CODE_HORIZON
     at_rest = grounded and not (armed and u_app[0] > VP[V_M] * VP[V_G])
     if at_rest:
@@ -493,18 +502,18 @@ def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA
             sA[A_F + i] = slopes[i]
         for i in range(6):  # held part of the jump integral: Z_n+1 = Z_n + h z_n
             sC[C_Z + i] += h * sA[A_Z + i]
-    commit_raw(bA.buf, bA.ctr, sA)  # sample n now holds the held input's value
-    advance_raw(bA.coef, bA.acc, bA.buf, bA.hist, bA.ctr, bA.par)
-    base_raw(bA.loc, bA.buf, bA.hist, bA.ctr, baseA)
+    commit_raw(bfA, ctrA, sA)  # sample n now holds the held input's value
+    advance_raw(cfA, acA, bfA, hsA, ctrA, paA)
+    base_raw(lcA, bfA, hsA, ctrA, baseA)
     if not aone:
-        advance_raw(bC.coef, bC.acc, bC.buf, bC.hist, bC.ctr, bC.par)
-        base_raw(bC.loc, bC.buf, bC.hist, bC.ctr, baseC)
-        commit_raw(bC.buf, bC.ctr, sC)
+        advance_raw(cfC, acC, bfC, hsC, ctrC, paC)
+        base_raw(lcC, bfC, hsC, ctrC, baseC)
+        commit_raw(bfC, ctrC, sC)
     if not at_rest:
         # second half: with the banks' histories at the new index t + h,
         # y_n+1 = known + c0 f(t + h, y_n+1) (pece_stepper); the corrected slopes b_n to sA
         _disturbance(any_dist, D, t + h, dist)
-        c0, c0C = bA.loc[0, 0], bC.loc[0, 0]
+        c0, c0C = lcA[0, 0], lcC[0, 0]
         for i in range(6):
             Zh = sC[C_Z + i] if aone else baseC[C_Z + i] + c0C * sC[C_Z + i]
             yb[6 + i] = y0[6 + i] + baseA[A_F + 6 + i] + baseA[A_Z + i] + c0 * sA[A_Z + i] \
@@ -513,7 +522,7 @@ def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA
         _plant_pece(held, t + h, yb, c0, slopes, 1, ynew, fpred)
         for i in range(12):
             sA[A_F + i] = fpred[i]
-    commit_raw(bA.buf, bA.ctr, sA)  # provisional sample n+1 (b_n); the attitude filter's too
+    commit_raw(bfA, ctrA, sA)  # provisional sample n+1 (b_n); the attitude filter's too
     for i in range(6):
         qprev[i] = y[i]
     I[I_N] = n + 1

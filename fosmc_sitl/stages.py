@@ -11,8 +11,10 @@ One control period reads, as RotorPy's loop does, reference -> controller -> act
                      pece_stepper), ground contact
 
 A vehicle's arrays come grouped in NamedTuples: LoopState (what the vehicle remembers),
-LoopParams (what configures it), LoopBanks (its fractional histories), Work (its scratch); the
-kernel unpacks them once per call and hands each stage the arrays it uses. `run_loop` advances one vehicle n periods;
+LoopParams (what configures it), LoopBanks (its fractional histories), Work (its scratch). The
+kernels take them as plain tuples of the same arrays in the same order (sim.py makes them
+once per loop: numba types a plain tuple argument in C, a NamedTuple in Python), unpack them
+once per call by position and hand each stage the arrays it uses. `run_loop` advances one vehicle n periods;
 `run_batch` advances every vehicle of a batch n periods in one call, each with its own
 state, parameters and banks (tables of any size: vehicles of different alpha need no
 grouping or padding), one vehicle after the other so that its state stays in cache.
@@ -642,7 +644,7 @@ def run_loop(n_steps, st, par, banks, work, rec):
 @numba.njit(cache=True)
 def run_batch(n_steps, vehicles, active, recs, codes, taken):
     """Advance every active vehicle of a batch n_steps periods in one call. vehicles: typed
-    List of (LoopState, LoopParams, LoopBanks, Work); active (B,) bool; recs (B, N_REC, n_steps) or
+    List of (LoopState, LoopParams, LoopBanks, Work) as plain tuples; active (B,) bool; recs (B, N_REC, n_steps) or
     (B, N_REC, 0); codes, taken (B,) int64 get run_loop's results (0 for inactive ones)."""
     for b in range(len(vehicles)):
         codes[b] = CODE_OK

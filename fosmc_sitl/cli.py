@@ -21,7 +21,7 @@ from .controllers import CONTROLLERS, SURFACES
 from .metrics import AXES, INPUTS
 from .parameters import parse_params_text
 from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, run_scenario, \
-    scenario_defaults
+    run_scenario_metrics, scenario_defaults
 
 __all__ = ["main", "metrics_table", "result_json", "read_params_file"]
 
@@ -55,13 +55,13 @@ def _finite(v):
 
 
 def result_json(result, late_from, params: dict | None = None) -> dict:
-    """The --json object of one run; `params`: the values set that differ from the
-    scenario's own (scenarios.changed_params)."""
+    """The --json object of one run (a ScenarioResult or ScenarioMetrics); `params`: the
+    values set that differ from the scenario's own (scenarios.changed_params)."""
     cfg = result.config
     m = result.metrics(late_from)
     return _finite({
         "scenario": result.scenario, "controller": cfg.controller, "surface": cfg.surface,
-        "alpha": cfg.alpha, "dt": cfg.dt, "duration": float(result.log.shape[0] * cfg.dt),
+        "alpha": cfg.alpha, "dt": cfg.dt, "duration": float(result.steps * cfg.dt),
         "late_from": late_from, "exit_status": result.status.name,
         "metrics": m["metrics"], "inputs": m["inputs"], "final": m["final"],
         "params": dict(params or {}),
@@ -155,10 +155,11 @@ def main(argv=None) -> int:
         if args.compare:
             runs.append("twisting" if args.controller == "fosmc" else "fosmc")
         results, set_params = [], []
+        # only a figure needs the whole log; the metrics need a third of its columns
+        fly = run_scenario if args.plot else run_scenario_metrics
         for controller in runs:
             defaults = scenario_defaults(args.scenario, controller=controller, **flight)
-            results.append(run_scenario(args.scenario, controller=controller, params=params,
-                                        **flight))
+            results.append(fly(args.scenario, controller=controller, params=params, **flight))
             set_params.append(changed_params(defaults, params))
         result = results[0]
     except ValueError as err:

@@ -16,14 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .metrics import AXES, INPUTS, input_metrics, tracking_metrics
+from .metrics import AXES, INPUTS, Scratch, input_metrics, tracking_metrics
 from .model import Disturbances
 from .parameters import SUFFIX, apply_params, param_values
 from .references import hover_trajectory, spiral_trajectory
 from .sim import REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
 
-__all__ = ["SCENARIOS", "ScenarioResult", "run_scenario", "scenario_config",
-           "scenario_defaults", "changed_params", "hover_disturbances"]
+__all__ = ["SCENARIOS", "ScenarioResult", "ScenarioMetrics", "run_scenario",
+           "run_scenario_metrics", "scenario_config", "scenario_defaults", "changed_params",
+           "hover_disturbances"]
 
 SCENARIOS = ("hover", "spiral")
 DEFAULT_DURATION = {"hover": 30.0, "spiral": 60.0}
@@ -65,21 +66,73 @@ class ScenarioResult:
         """Tracking error q - q_d of one axis."""
         return self.column(axis) - self.column(axis + "_d")
 
+    @property
+    def steps(self) -> int:
+        """Control periods flown (rows of the log)."""
+        return int(self.log.shape[0])
+
     def metrics(self, late_from: float | None = None) -> dict:
         """{"metrics": {AXIS: ...}, "inputs": {INPUT: ...}, "final": {AXIS: value}} over
         t >= late_from (all of the run when None)."""
-        sel = slice(None) if late_from is None else self.t >= late_from
-        t = self.t[sel]
-        if t.size < 2:
-            raise ValueError(f"late_from={late_from!r} s leaves fewer than 2 samples of a "
-                             f"{self.t[-1] if self.t.size else 0.0:.3g} s run")
-        out = {"metrics": {}, "inputs": {}, "final": {}}
-        for ax in AXES:
-            out["metrics"][ax] = tracking_metrics(t, self.error(ax)[sel], _BAND[ax])
-            out["final"][ax] = float(self.column(ax)[-1])
-        for name, col in zip(INPUTS, ("u_mu", "u_phi", "u_theta", "u_psi")):
-            out["inputs"][name] = input_metrics(t, self.column(col)[sel])
-        return out
+        def error(i, out):
+            return np.subtract(self.column(AXES[i]), self.column(AXES[i] + "_d"), out=out)
+
+        final = [self.column(ax)[-1] for ax in AXES] if self.steps else ()
+        return _metrics(self.t, error, lambda j: self.column(_INPUT_COLUMNS[j]), final,
+                        late_from)
+
+
+# the log columns of the inputs whose metrics are reported (metrics.INPUTS names them)
+_INPUT_COLUMNS = ("u_mu", "u_phi", "u_theta", "u_psi")
+
+
+@dataclass
+class ScenarioMetrics:
+    """A run flown for its metrics only (run_scenario_metrics): ScenarioResult.metrics'
+    numbers, bit for bit, from the signals they are defined on instead of the whole log.
+
+    t (steps,) s; errors (6, steps) q - q_d of AXES; inputs (4, steps) the commands of
+    metrics.INPUTS; final (6,) the last logged q of AXES."""
+
+    scenario: str
+    config: LoopConfig
+    status: ExitStatus
+    t: np.ndarray
+    errors: np.ndarray
+    inputs: np.ndarray
+    final: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        return int(self.t.size)
+
+    def metrics(self, late_from: float | None = None) -> dict:
+        """As ScenarioResult.metrics."""
+        return _metrics(self.t, lambda i, out: self.errors[i], lambda j: self.inputs[j],
+                        self.final, late_from)
+
+
+def _metrics(t, error, inputs, final, late_from) -> dict:
+    """The metrics dict of a run (ScenarioResult.metrics): error(i, out) the error of AXES[i]
+    (into out, a (steps,) work array, or its own), inputs(j) the samples of INPUTS[j], final
+    the last q of AXES; over t >= late_from (all when None)."""
+    sel = None if late_from is None else t >= late_from
+    ts = t if sel is None else t[sel]
+    if ts.size < 2:
+        raise ValueError(f"late_from={late_from!r} s leaves fewer than 2 samples of a "
+                         f"{t[-1] if t.size else 0.0:.3g} s run")
+    work, scratch = np.empty(t.size), Scratch(ts.size)
+    out = {"metrics": {}, "inputs": {}, "final": {}}
+    for i, ax in enumerate(AXES):
+        e = error(i, work)
+        out["metrics"][ax] = tracking_metrics(ts, e if sel is None else e[sel], _BAND[ax],
+                                              scratch)
+        out["final"][ax] = float(final[i])
+    for j, name in enumerate(INPUTS):
+        u = inputs(j)
+        out["inputs"][name] = input_metrics(ts, u if sel is None else u[sel],
+                                            scratch=scratch)
+    return out
 
 
 def _steps(duration, dt) -> int:
@@ -118,12 +171,8 @@ def changed_params(defaults: dict, params: dict | None) -> dict:
     return {k: v for k, v in (params or {}).items() if v != defaults[k]}
 
 
-def run_scenario(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
-                 surface: str = "corrected", duration: float | None = None,
-                 dt: float = 1e-3, params: dict | None = None, **config) -> ScenarioResult:
-    """Fly `scenario` ("hover" or "spiral") and return the log. `params`: science parameters
-    {NAME: value} (fosmc_sitl.parameters) over the scenario's own; extra keyword arguments go
-    to LoopConfig (e.g. gains=..., ground=False); hover gets its disturbances unless given."""
+def _flight(scenario, alpha, controller, surface, duration, dt, params, config):
+    """The configured loop of a scenario, armed on its trajectory, and its period count."""
     cfg = scenario_config(scenario, alpha, controller, surface, duration, dt, params, **config)
     duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
     if scenario == "hover":
@@ -134,5 +183,61 @@ def run_scenario(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
     loop.reset(position=(0.0, 0.0, 0.0), yaw=0.0)
     loop.set_trajectory(traj)
     loop.armed = True
-    status, log = loop.run(_steps(duration, dt))
+    return cfg, loop, _steps(duration, dt)
+
+
+def run_scenario(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
+                 surface: str = "corrected", duration: float | None = None,
+                 dt: float = 1e-3, params: dict | None = None, **config) -> ScenarioResult:
+    """Fly `scenario` ("hover" or "spiral") and return the log. `params`: science parameters
+    {NAME: value} (fosmc_sitl.parameters) over the scenario's own; extra keyword arguments go
+    to LoopConfig (e.g. gains=..., ground=False); hover gets its disturbances unless given."""
+    cfg, loop, n = _flight(scenario, alpha, controller, surface, duration, dt, params, config)
+    status, log = loop.run(n)
     return ScenarioResult(scenario, dataclasses.replace(cfg), status, log)
+
+
+def _run_status(last: ExitStatus, any_nonfinite: bool) -> ExitStatus:
+    """The status of a run flown in chunks from its last chunk's, as one ClosedLoop.run would
+    say it: a non-finite command in any chunk makes an OK run NONFINITE_CONTROL (each call's
+    status counts only its own periods)."""
+    return ExitStatus.NONFINITE_CONTROL if last is ExitStatus.OK and any_nonfinite else last
+
+
+# Periods per ClosedLoop.run call of run_scenario_metrics: its (N_REC, chunk) log is freed and
+# allocated again per chunk, so the allocator hands back the same, already mapped, pages.
+_CHUNK = 1 << 14
+
+
+def run_scenario_metrics(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
+                         surface: str = "corrected", duration: float | None = None,
+                         dt: float = 1e-3, params: dict | None = None,
+                         **config) -> ScenarioMetrics:
+    """run_scenario (same arguments) for its metrics only: the same flight, whose log is read
+    a chunk of periods at a time and keeps only the signals the metrics are defined on (t,
+    errors, inputs: 11 of the log's len(REC_COLUMNS) columns), so a long run maps a third of
+    the memory. Its .metrics() equal run_scenario's bit for bit."""
+    cfg, loop, n = _flight(scenario, alpha, controller, surface, duration, dt, params, config)
+    t, errors, inputs = np.empty(n), np.empty((6, n)), np.empty((4, n))
+    cols = {name: REC_COLUMNS.index(name) for name in REC_COLUMNS}
+    status, k, last, nonfinite = ExitStatus.OK, 0, None, False
+    while k < n:
+        # a chunk's OK only says that chunk was finite: the run's status remembers any
+        status, log = loop.run(min(_CHUNK, n - k))
+        m = log.shape[0]
+        nonfinite |= status is ExitStatus.NONFINITE_CONTROL
+        t[k:k + m] = log[:, cols["t"]]
+        for i, ax in enumerate(AXES):
+            np.subtract(log[:, cols[ax]], log[:, cols[ax + "_d"]], out=errors[i, k:k + m])
+        for j, name in enumerate(_INPUT_COLUMNS):
+            inputs[j, k:k + m] = log[:, cols[name]]
+        if m:
+            last = log[-1, [cols[ax] for ax in AXES]]
+        k += m
+        if status not in (ExitStatus.OK, ExitStatus.NONFINITE_CONTROL):
+            break
+    status = _run_status(status, nonfinite)
+    if last is None:  # pragma: no cover - _steps asks for at least two periods
+        last = np.full(6, np.nan)
+    return ScenarioMetrics(scenario, dataclasses.replace(cfg), status, t[:k], errors[:, :k],
+                           inputs[:, :k], last)

@@ -5,10 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from fosmc_sitl.cli import main
-from fosmc_sitl.metrics import input_metrics, settling_time, tracking_metrics
+from fosmc_sitl import scenarios
+from fosmc_sitl.cli import main, result_json
+from fosmc_sitl.metrics import Scratch, _first_above, input_metrics, settling_time, \
+    tracking_metrics
+from fosmc_sitl.model import Disturbance, Disturbances
 from fosmc_sitl.references import spiral_trajectory
-from fosmc_sitl.scenarios import hover_disturbances, run_scenario
+from fosmc_sitl.scenarios import hover_disturbances, run_scenario, run_scenario_metrics
+from fosmc_sitl.sim import ExitStatus
 
 AXES = ["x", "y", "z", "phi", "theta", "psi"]
 INPUTS = ["u_mu", "u_phi", "u_theta", "u_psi"]
@@ -100,3 +104,77 @@ def test_demo_prints_the_comparison_and_writes_the_figure(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "fosmc" in out and "twisting" in out and "t >= 20.0 s" in out
     assert png.stat().st_size > 20000
+
+
+# ---- the metrics-only flight (fosmc-sim without --plot) equals the logged one bit for bit ----
+@pytest.fixture
+def small_chunks(monkeypatch):
+    """Chunks of 700 periods: a 3 s run crosses four chunk boundaries and ends mid-chunk."""
+    monkeypatch.setattr(scenarios, "_CHUNK", 700)
+
+
+@pytest.mark.parametrize("scenario, alpha, late", [("spiral", 0.6, None), ("spiral", 0.6, 1.3),
+                                                   ("hover", 1.0, None), ("hover", 0.8, 2.0)])
+def test_metrics_only_flight_equals_the_logged_one_bit_for_bit(small_chunks, scenario, alpha,
+                                                               late):
+    full = run_scenario(scenario, alpha=alpha, duration=3.0)
+    lean = run_scenario_metrics(scenario, alpha=alpha, duration=3.0)
+    assert lean.status is full.status is ExitStatus.OK and lean.steps == full.steps == 3000
+    assert result_json(lean, late) == result_json(full, late)  # == on floats: every bit
+    np.testing.assert_array_equal(lean.t, full.t)
+    np.testing.assert_array_equal(lean.inputs[2], full.column("u_theta"))
+
+
+@pytest.mark.parametrize("config, status", [
+    (dict(disturbances=Disturbances(z=(Disturbance("constant", 1e6),))), ExitStatus.DIVERGED),
+    (dict(horizon=2.2), ExitStatus.HORIZON)])
+def test_metrics_only_flight_stops_where_the_logged_one_does(small_chunks, config, status):
+    full = run_scenario("hover", alpha=1.0, duration=3.0, **config)
+    lean = run_scenario_metrics("hover", alpha=1.0, duration=3.0, **config)
+    assert lean.status is full.status is status
+    assert 2 <= lean.steps == full.steps < 3000
+    assert result_json(lean, None) == result_json(full, None)
+
+
+def test_a_non_finite_chunk_makes_the_whole_run_non_finite():
+    ok, nf = ExitStatus.OK, ExitStatus.NONFINITE_CONTROL
+    assert scenarios._run_status(ok, False) is ok
+    assert scenarios._run_status(ok, True) is nf
+    assert scenarios._run_status(nf, False) is nf
+    assert scenarios._run_status(ExitStatus.DIVERGED, True) is ExitStatus.DIVERGED
+
+
+def test_cli_json_is_the_logged_runs_json(capsys):
+    """fosmc-sim --json (the metrics-only flight) prints run_scenario's result_json."""
+    assert main(["spiral", "--duration", "4", "--late-from", "1", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    logged = json.loads(json.dumps(result_json(run_scenario("spiral", duration=4.0), 1.0)))
+    assert printed == logged
+
+
+@pytest.mark.parametrize("n, dt", [(600000, 1e-3), (1001, 1e-3), (6, 0.1), (999, 0.0025),
+                                   (20, 0.3)])
+def test_first_bin_above_the_cut_is_rfftfreqs_searchsorted(n, dt):
+    freq = np.fft.rfftfreq(n, dt)
+    # every bin itself (the boundary cases), its neighbours, and cuts outside the bins
+    cuts = [*freq, *np.nextafter(freq, np.inf), *np.nextafter(freq, -np.inf), 5.0, -1.0,
+            1e9, float("nan")]
+    got = [_first_above(n, dt, f) for f in cuts]
+    want = [int(np.searchsorted(freq, f, side="right")) for f in cuts]
+    assert got == want
+
+
+def test_metrics_with_scratch_equal_metrics_without():
+    rng = np.random.default_rng(3)
+    t = np.arange(5000) * 1e-3
+    scratch = Scratch(t.size)
+    for _ in range(3):  # the scratch holds the previous signal's values: they must not leak
+        e, u = rng.normal(size=t.size), rng.normal(size=t.size) + 2.0
+        assert tracking_metrics(t, e, 0.5, scratch) == tracking_metrics(t, e, 0.5)
+        assert input_metrics(t, u, scratch=scratch) == input_metrics(t, u)
+
+
+def test_scratch_of_another_length_is_refused():
+    t = np.arange(100) * 1e-3
+    with pytest.raises(ValueError, match="scratch for 99 samples given for a signal of 100"):
+        tracking_metrics(t, np.ones(100), 0.1, Scratch(99))

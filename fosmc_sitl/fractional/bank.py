@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from .soe import soe_table
+from .soe import check_kernel_args, soe_table
 
 __all__ = [
     "Bank",
@@ -149,7 +149,9 @@ def _check_signals(n_signals: int, window: int | None) -> None:
 
 def _make(mu, h, horizon, tol, n_signals, window, exact, difference):
     _check_signals(n_signals, window)
-    soe_table(mu, h, horizon, tol)  # validates mu, h, horizon and tol with clear messages
+    # validates mu, h, horizon and tol with clear messages; building the (mu, h) table only to
+    # validate cost a second SOE build per bank (the bank's own table starts at window * h)
+    check_kernel_args(mu, h, horizon, tol)
     if exact:
         window = int(math.ceil(horizon / h)) + 1
         table, m = None, 0

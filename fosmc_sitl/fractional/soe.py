@@ -31,7 +31,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["SOETable", "soe_table", "kernel"]
+__all__ = ["SOETable", "soe_table", "kernel", "check_kernel_args"]
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,14 @@ class SOETable:
 def kernel(mu: float, t: np.ndarray) -> np.ndarray:
     """The exact kernel t^(mu-1)/Gamma(mu)."""
     return np.asarray(t, dtype=float) ** (mu - 1.0) / math.gamma(mu)
+
+
+def check_kernel_args(mu, h, horizon, tol) -> tuple[float, float, float, float]:
+    """(mu, h, horizon, tol) as floats, or ValueError saying which is out of range: what
+    soe_table accepts, checked without building a table."""
+    mu, h, horizon, tol = float(mu), float(h), float(horizon), float(tol)
+    _check(mu, h, horizon, tol)
+    return mu, h, horizon, tol
 
 
 def _check(mu: float, h: float, horizon: float, tol: float) -> None:
@@ -175,6 +183,4 @@ def soe_table(mu: float, h: float, horizon: float, tol: float = 1e-9) -> SOETabl
     accurate (s), at least h. tol: relative tolerance on [h, horizon]. Building takes a few
     milliseconds; the cache makes repeated constructions free.
     """
-    mu, h, horizon, tol = float(mu), float(h), float(horizon), float(tol)
-    _check(mu, h, horizon, tol)
-    return _build(mu, h, horizon, tol)
+    return _build(*check_kernel_args(mu, h, horizon, tol))

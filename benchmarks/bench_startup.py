@@ -7,12 +7,18 @@ the whole-process wall time of a warm `fosmc-sim spiral --duration 600 --json`.
    spawned; the time is from spawn to the first HEARTBEAT of its sysid whose system_status is not
    MAV_STATE_BOOT (the first heartbeat of any kind is printed too).
    Goals (issue 8): cold <= 10 s, warm <= 0.7 s.
-2. `fosmc-sim spiral --duration 600 --json` as a whole process, warm, beside the loop's own
-   figure (ClosedLoop.run of the same 600k periods) and the process's parts (import, loop
-   set-up, loop, metrics timed inside one process; each the best of --repeat).
-   Goal: >= 400x real time for the whole process.
+2. `fosmc-sim spiral --duration 600 --json` as a whole process, warm, for this tree and a
+   baseline tree side by side (--baseline REF, default the merge-base with main: extracted by
+   `git archive` into the temp directory, run with PYTHONPATH, caches warmed once), with the
+   process's parts timed inside one process (each the best of --repeat): interpreter start
+   (`python -c pass`), import of fosmc_sitl.cli, loop set-up (ClosedLoop: SOE tables, the
+   first compiled-cache load), run_loop's cache load (a 0-period step), the flight (loop and
+   what it records for the metrics), the metrics, and the rest (argument parsing, JSON, exit).
+   The loop's own figure (600k periods stepped without a record) is printed beside it.
+   Goal: >= 400x real time (<= 1.5 s) for the whole process.
 
-    .venv/bin/python benchmarks/bench_startup.py [--repeat 3] [--skip-cold]
+    .venv/bin/python benchmarks/bench_startup.py [--repeat 3] [--skip-cold] [--skip-vehicle]
+                                                 [--baseline REF|none]
 """
 from __future__ import annotations
 
@@ -27,26 +33,47 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# Parts of one `fosmc-sim spiral --duration 600 --json` process, through what both trees
+# have (a tree before run_scenario_metrics flies run_scenario, as its fosmc-sim did).
 _PARTS = r"""
 import time
-t0 = time.perf_counter()
-from fosmc_sitl.cli import result_json
+T = time.perf_counter
+t0 = T()
+from fosmc_sitl import cli, scenarios
+from fosmc_sitl.sim import ClosedLoop
+t1 = T()
+loop = ClosedLoop(scenarios.scenario_config("spiral", duration=600.0))
+loop.reset((0.0, 0.0, 0.0))
+t2 = T()
+loop.step(0)
+t3 = T()
+fly = getattr(scenarios, "run_scenario_metrics", scenarios.run_scenario)
+result = fly("spiral", duration=600.0)
+t4 = T()
+cli.result_json(result, None)
+t5 = T()
+print(t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
+"""
+
+# The loop's own figure: 600k periods of the spiral in one compiled call, nothing recorded.
+_LOOP = r"""
+import time
+from fosmc_sitl import scenarios
 from fosmc_sitl.references import spiral_trajectory
-from fosmc_sitl.scenarios import ScenarioResult
-from fosmc_sitl.sim import ClosedLoop, LoopConfig
-t1 = time.perf_counter()
-cfg = LoopConfig(alpha=0.6, horizon=600.6)
-loop = ClosedLoop(cfg)
+from fosmc_sitl.sim import ClosedLoop
+loop = ClosedLoop(scenarios.scenario_config("spiral", duration=600.0))
 loop.reset((0.0, 0.0, 0.0))
 loop.set_trajectory(spiral_trajectory())
 loop.armed = True
-t2 = time.perf_counter()
-status, log = loop.run(600000)
-t3 = time.perf_counter()
-result_json(ScenarioResult("spiral", cfg, status, log), None)
-t4 = time.perf_counter()
-print(f"{t1 - t0:.3f} {t2 - t1:.3f} {t3 - t2:.3f} {t4 - t3:.3f}")
+loop.step(0)
+t0 = time.perf_counter()
+loop.step(600000)
+print(time.perf_counter() - t0)
 """
+
+_PART_NAMES = ("interpreter start", "import fosmc_sitl.cli", "loop set-up (tables, 1st load)",
+               "run_loop cache load", "flight (loop + record)", "metrics",
+               "args, JSON, exit (rest)")
 
 
 def _instance() -> int:
@@ -104,45 +131,101 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _baseline_tree(ref: str) -> tuple[str, Path]:
+    """(short sha, directory) of `ref` extracted by git archive; "main" means the merge-base
+    of HEAD and main (what this branch started from). Kept in the temp directory, so its
+    numba cache stays warm between runs of the benchmark."""
+    if ref == "main":
+        ref = subprocess.run(["git", "merge-base", "HEAD", "main"], cwd=ROOT, check=True,
+                             capture_output=True, text=True).stdout.strip()
+    sha = subprocess.run(["git", "rev-parse", "--short=10", ref], cwd=ROOT, check=True,
+                         capture_output=True, text=True).stdout.strip()
+    tree = Path(tempfile.gettempdir()) / f"fosmc-bench-baseline-{sha}"
+    if not (tree / "fosmc_sitl" / "cli.py").exists():
+        tree.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "archive", sha], cwd=ROOT, check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    return sha, tree
+
+
+def _best_wall(cmd, cwd, env, repeat) -> float:
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, cwd=cwd, env=env, check=True, stdout=subprocess.DEVNULL)
+        walls.append(time.perf_counter() - t0)
+    return min(walls)
+
+
+def whole_process(tree: Path, cache: str, repeat: int) -> dict:
+    """Figures of `fosmc-sim spiral --duration 600 --json` run from `tree` (warm)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(tree))
+    cmd = [sys.executable, "-m", "fosmc_sitl.cli", "spiral", "--duration", "600", "--json"]
+    out = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True).stdout
+    wall = _best_wall(cmd, tree, env, repeat)
+    start = _best_wall([sys.executable, "-c", "pass"], tree, env, repeat)
+    runs = [[float(p) for p in subprocess.run(
+        [sys.executable, "-c", _PARTS], cwd=tree, env=env, check=True,
+        capture_output=True, text=True).stdout.split()] for _ in range(repeat)]
+    parts = [start] + [min(r[i] for r in runs) for i in range(5)]
+    parts.append(wall - sum(parts))
+    loop = min(float(subprocess.run([sys.executable, "-c", _LOOP], cwd=tree, env=env,
+                                    check=True, capture_output=True, text=True).stdout)
+               for _ in range(repeat))
+    return {"wall": wall, "parts": parts, "loop": loop, "json": out}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-cold", action="store_true", help="only the warm figures")
+    ap.add_argument("--skip-vehicle", action="store_true", help="only the fosmc-sim figures")
+    ap.add_argument("--baseline", default="main",
+                    help="git ref to compare with (default: the merge-base with main), or none")
     args = ap.parse_args()
     print("(a shared 2-core machine: figures of one run compare; runs vary)")
     with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
-        print("1. fosmc-sitl: spawn -> first heartbeat / first flying-loop heartbeat (s)")
-        if not args.skip_cold:
-            first, ready, cpu = vehicle_start(cache)
-            print(f"   cold (empty NUMBA_CACHE_DIR): {first:6.2f} / {ready:6.2f}   goal <= 10"
-                  f"   (process CPU {cpu:.2f} s)")
-        else:
-            vehicle_start(cache)
-        warm = [vehicle_start(cache) for _ in range(args.repeat)]
-        best = min(warm, key=lambda w: w[1])
-        print(f"   warm, best of {args.repeat}:           {best[0]:6.2f} / {best[1]:6.2f}   "
-              f"goal <= 0.7   (process CPU {best[2]:.2f} s)")
+        if not args.skip_vehicle:
+            print("1. fosmc-sitl: spawn -> first heartbeat / first flying-loop heartbeat (s)")
+            if not args.skip_cold:
+                first, ready, cpu = vehicle_start(cache)
+                print(f"   cold (empty NUMBA_CACHE_DIR): {first:6.2f} / {ready:6.2f}   goal <= "
+                      f"10   (process CPU {cpu:.2f} s)")
+            else:
+                vehicle_start(cache)
+            warm = [vehicle_start(cache) for _ in range(args.repeat)]
+            best = min(warm, key=lambda w: w[1])
+            print(f"   warm, best of {args.repeat}:           {best[0]:6.2f} / {best[1]:6.2f}   "
+                  f"goal <= 0.7   (process CPU {best[2]:.2f} s)")
 
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        cmd = [sys.executable, "-m", "fosmc_sitl.cli", "spiral", "--duration", "600", "--json"]
-        subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
-        walls = []
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
-            walls.append(time.perf_counter() - t0)
-        runs = [[float(p) for p in subprocess.run(
-            [sys.executable, "-c", _PARTS], cwd=ROOT, env=env, check=True,
-            capture_output=True, text=True).stdout.split()] for _ in range(args.repeat)]
-        imp, build, loop, metrics = (min(r[i] for r in runs) for i in range(4))
-        wall = min(walls)
-        print("2. fosmc-sim spiral --duration 600 --json, warm (600 s simulated)")
-        print(f"   whole process, best of {args.repeat}: {wall:6.2f} s = {600 / wall:5.0f}x real "
-              f"time   goal >= 400x")
-        print(f"   the loop's own figure:     {loop:6.2f} s = {600 / loop:5.0f}x")
-        print(f"   parts in one process: import {imp:.2f} s, loop set-up (tables, first "
-              f"compiled call) {build:.2f} s, loop {loop:.2f} s, metrics {metrics:.2f} s; "
-              f"interpreter start and exit: the rest")
+        trees = [("this tree", ROOT)]
+        if args.baseline != "none":
+            sha, tree = _baseline_tree(args.baseline)
+            trees.insert(0, (f"base {sha}", tree))
+        figs = [whole_process(tree, cache, args.repeat) for _, tree in trees]
+        print(f"2. fosmc-sim spiral --duration 600 --json, warm (600 s simulated), best of "
+              f"{args.repeat}; seconds")
+        print(f"   {'':32s}" + "".join(f"{name:>18s}" for name, _ in trees)
+              + ("        new/old" if len(trees) == 2 else ""))
+
+        def row(label, values):
+            ratio = f"{values[1] / values[0]:15.2f}" if len(values) == 2 and values[0] else ""
+            print(f"   {label:32s}" + "".join(f"{v:18.3f}" for v in values) + ratio)
+
+        for i, name in enumerate(_PART_NAMES):
+            row(name, [f["parts"][i] for f in figs])
+        row("whole process", [f["wall"] for f in figs])
+        print(f"   {'real-time factor (goal >= 400x)':32s}"
+              + "".join(f"{600 / f['wall']:17.0f}x" for f in figs))
+        row("the loop's own figure", [f["loop"] for f in figs])
+        row("whole process minus the loop", [f["wall"] - f["loop"] for f in figs])
+        new = figs[-1]
+        print(f"   for 1.5 s with this tree's parts the loop may take "
+              f"{1.5 - (new['wall'] - new['loop']):.2f} s (now {new['loop']:.2f} s)")
+        if len(figs) == 2:
+            same = figs[0]["json"] == figs[1]["json"]
+            print(f"   JSON output identical to the baseline's: {'yes' if same else 'NO'}")
 
 
 if __name__ == "__main__":

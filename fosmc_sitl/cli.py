@@ -13,6 +13,7 @@ usage error. --json prints one object (schema in the issue, documented in main's
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import sys
@@ -23,7 +24,7 @@ from .parameters import parse_params_text
 from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, run_scenario, \
     run_scenario_metrics, scenario_defaults
 
-__all__ = ["main", "metrics_table", "result_json", "read_params_file"]
+__all__ = ["main", "console", "metrics_table", "result_json", "read_params_file"]
 
 _JSON_DOC = """fosmc-sim sweep SPEC.yaml --out DIR and fosmc-sim tune SPEC.yaml --out DIR run
 robustness sweeps and gain tuning on Dask: `fosmc-sim sweep --help`, `fosmc-sim tune --help`.
@@ -205,5 +206,21 @@ def _demo(args, out) -> int:
     return 0 if fo.status.name == "OK" else 1
 
 
+def console() -> None:
+    """The `fosmc-sim` command: main() as a process, which exits with main's code.
+
+    The cyclic garbage collector is what makes such a process slow to start and to end: the
+    modules imported (numba's object graph, several hundred thousand objects) are walked by
+    every full collection while the loop loads, and again by the collections of the
+    interpreter's shutdown, 0.3-0.5 s of CPU in all for a 10-minute spiral. Freezing them
+    leaves them to reference counting; what the run itself allocates is still collected.
+    main() called in a process that goes on (tests, notebooks) changes nothing of this."""
+    gc.freeze()
+    rc = main()
+    sys.stdout.flush()
+    gc.freeze()
+    sys.exit(rc)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()

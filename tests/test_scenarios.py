@@ -178,3 +178,17 @@ def test_scratch_of_another_length_is_refused():
     t = np.arange(100) * 1e-3
     with pytest.raises(ValueError, match="scratch for 99 samples given for a signal of 100"):
         tracking_metrics(t, np.ones(100), 0.1, Scratch(99))
+
+
+def test_fosmc_sim_process_prints_the_json_and_exits_with_mains_code():
+    """`python -m fosmc_sitl.cli` runs cli.console (the fosmc-sim entry point) as a process."""
+    import subprocess
+    import sys
+    cmd = [sys.executable, "-m", "fosmc_sitl.cli", "hover"]
+    ok = subprocess.run(cmd + ["--duration", "2", "--json"], capture_output=True, text=True,
+                        timeout=120)
+    assert ok.returncode == 0
+    assert json.loads(ok.stdout) == json.loads(json.dumps(
+        result_json(run_scenario("hover", duration=2.0), None)))
+    bad = subprocess.run(cmd + ["--alpha", "2"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "0 < alpha <= 1" in bad.stderr

@@ -41,6 +41,9 @@ T = time.perf_counter
 t0 = T()
 from fosmc_sitl import cli, scenarios
 from fosmc_sitl.sim import ClosedLoop
+if hasattr(cli, "console"):  # as the tree's fosmc-sim process does (cli.console)
+    import gc
+    gc.freeze()
 t1 = T()
 loop = ClosedLoop(scenarios.scenario_config("spiral", duration=600.0))
 loop.reset((0.0, 0.0, 0.0))
@@ -149,31 +152,38 @@ def _baseline_tree(ref: str) -> tuple[str, Path]:
     return sha, tree
 
 
-def _best_wall(cmd, cwd, env, repeat) -> float:
-    walls = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, cwd=cwd, env=env, check=True, stdout=subprocess.DEVNULL)
-        walls.append(time.perf_counter() - t0)
-    return min(walls)
+def _wall(cmd, cwd, env) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=cwd, env=env, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
 
 
-def whole_process(tree: Path, cache: str, repeat: int) -> dict:
-    """Figures of `fosmc-sim spiral --duration 600 --json` run from `tree` (warm)."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(tree))
+def _out(code, cwd, env) -> list[float]:
+    return [float(v) for v in subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env,
+                                             check=True, capture_output=True,
+                                             text=True).stdout.split()]
+
+
+def whole_process(trees: list[Path], cache: str, repeat: int) -> list[dict]:
+    """Figures of `fosmc-sim spiral --duration 600 --json` run from each tree (warm), the
+    trees taking turns in every round so that the machine's load falls on all alike."""
     cmd = [sys.executable, "-m", "fosmc_sitl.cli", "spiral", "--duration", "600", "--json"]
-    out = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True).stdout
-    wall = _best_wall(cmd, tree, env, repeat)
-    start = _best_wall([sys.executable, "-c", "pass"], tree, env, repeat)
-    runs = [[float(p) for p in subprocess.run(
-        [sys.executable, "-c", _PARTS], cwd=tree, env=env, check=True,
-        capture_output=True, text=True).stdout.split()] for _ in range(repeat)]
-    parts = [start] + [min(r[i] for r in runs) for i in range(5)]
-    parts.append(wall - sum(parts))
-    loop = min(float(subprocess.run([sys.executable, "-c", _LOOP], cwd=tree, env=env,
-                                    check=True, capture_output=True, text=True).stdout)
-               for _ in range(repeat))
-    return {"wall": wall, "parts": parts, "loop": loop, "json": out}
+    envs = [dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(tree)) for tree in trees]
+    figs = []
+    for tree, env in zip(trees, envs):  # the first run of a tree may fill its cache
+        out = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True).stdout
+        figs.append({"json": out, "wall": [], "start": [], "parts": [], "loop": []})
+    for _ in range(repeat):
+        for tree, env, f in zip(trees, envs, figs):
+            f["wall"].append(_wall(cmd, tree, env))
+            f["start"].append(_wall([sys.executable, "-c", "pass"], tree, env))
+            f["parts"].append(_out(_PARTS, tree, env))
+            f["loop"].append(_out(_LOOP, tree, env)[0])
+    for f in figs:
+        f["wall"], f["loop"] = min(f["wall"]), min(f["loop"])
+        parts = [min(f["start"])] + [min(r[i] for r in f["parts"]) for i in range(5)]
+        f["parts"] = parts + [f["wall"] - sum(parts)]
+    return figs
 
 
 def main() -> None:
@@ -203,7 +213,7 @@ def main() -> None:
         if args.baseline != "none":
             sha, tree = _baseline_tree(args.baseline)
             trees.insert(0, (f"base {sha}", tree))
-        figs = [whole_process(tree, cache, args.repeat) for _, tree in trees]
+        figs = whole_process([tree for _, tree in trees], cache, args.repeat)
         print(f"2. fosmc-sim spiral --duration 600 --json, warm (600 s simulated), best of "
               f"{args.repeat}; seconds")
         print(f"   {'':32s}" + "".join(f"{name:>18s}" for name, _ in trees)

@@ -205,8 +205,11 @@ def _run_status(last: ExitStatus, any_nonfinite: bool) -> ExitStatus:
 
 
 # Periods per ClosedLoop.run call of run_scenario_metrics: its (N_REC, chunk) log is freed and
-# allocated again per chunk, so the allocator hands back the same, already mapped, pages.
-_CHUNK = 1 << 14
+# allocated again per chunk, so the allocator hands back the same, already mapped, pages. Not
+# a power of two: the kernel writes one sample to each of the log's rows per period, and rows
+# an odd number of cache lines apart (16392 * 8 bytes) fall in different cache sets (2**14
+# periods per chunk made them share one and cost about 0.04 s more per 10-minute run).
+_CHUNK = 16392
 
 
 def run_scenario_metrics(scenario: str, alpha: float = 0.6, controller: str = "fosmc",

@@ -74,6 +74,9 @@ loop.step(600000)
 print(time.perf_counter() - t0)
 """
 
+_FROZEN_VEHICLE = ("import gc, sys\nfrom vehicle.__main__ import main\ngc.freeze()\n"
+                   "sys.exit(main())")
+
 _PART_NAMES = ("interpreter start", "import fosmc_sitl.cli", "loop set-up (tables, 1st load)",
                "run_loop cache load", "flight (loop + record)", "metrics",
                "args, JSON, exit (rest)")
@@ -88,22 +91,25 @@ def _instance() -> int:
     raise SystemExit("no free instance among 300..309 and 1..9")
 
 
-def vehicle_start(cache: str, timeout: float = 300.0) -> tuple[float, float, float]:
+def vehicle_start(cache: str, tree: Path = ROOT, timeout: float = 300.0,
+                  argv: list[str] | None = None) -> tuple[float, float, float]:
     """Seconds from spawn to the first heartbeat and to the first flying-loop heartbeat, and
-    the CPU seconds the process used in all (a figure the machine's load disturbs less)."""
+    the CPU seconds the process used in all (a figure the machine's load disturbs less), of
+    the vehicle of `tree` (argv: the interpreter's arguments, default `-m vehicle`)."""
     from pymavlink import mavutil
     n = _instance()
     from gcs_tools.link import api_address
     from vehicle.ports import sysid_of
     mav = mavutil.mavlink_connection(api_address(n), source_system=245,
                                      source_component=190)
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(tree))
     cpu0 = _children_cpu()
     with tempfile.TemporaryDirectory() as logs:
         t0 = time.monotonic()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "vehicle", "--instance", str(n), "--gcs-remote", "off",
-             "--log-dir", logs], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+            [sys.executable, *(argv or ["-m", "vehicle"]), "--instance", str(n),
+             "--gcs-remote", "off", "--log-dir", logs], cwd=tree, env=env,
+            stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL)
         first = ready = None
         try:
@@ -153,9 +159,14 @@ def _baseline_tree(ref: str) -> tuple[str, Path]:
 
 
 def _wall(cmd, cwd, env) -> float:
-    t0 = time.perf_counter()
+    return _wall_cpu(cmd, cwd, env)[0]
+
+
+def _wall_cpu(cmd, cwd, env) -> tuple[float, float]:
+    """Wall and CPU seconds of one process."""
+    cpu0, t0 = _children_cpu(), time.perf_counter()
     subprocess.run(cmd, cwd=cwd, env=env, check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _children_cpu() - cpu0
 
 
 def _out(code, cwd, env) -> list[float]:
@@ -172,15 +183,18 @@ def whole_process(trees: list[Path], cache: str, repeat: int) -> list[dict]:
     figs = []
     for tree, env in zip(trees, envs):  # the first run of a tree may fill its cache
         out = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True).stdout
-        figs.append({"json": out, "wall": [], "start": [], "parts": [], "loop": []})
+        figs.append({"json": out, "wall": [], "cpu": [], "start": [], "parts": [],
+                     "loop": []})
     for _ in range(repeat):
         for tree, env, f in zip(trees, envs, figs):
-            f["wall"].append(_wall(cmd, tree, env))
+            wall, cpu = _wall_cpu(cmd, tree, env)
+            f["wall"].append(wall)
+            f["cpu"].append(cpu)
             f["start"].append(_wall([sys.executable, "-c", "pass"], tree, env))
             f["parts"].append(_out(_PARTS, tree, env))
             f["loop"].append(_out(_LOOP, tree, env)[0])
     for f in figs:
-        f["wall"], f["loop"] = min(f["wall"]), min(f["loop"])
+        f["wall"], f["cpu"], f["loop"] = min(f["wall"]), min(f["cpu"]), min(f["loop"])
         parts = [min(f["start"])] + [min(r[i] for r in f["parts"]) for i in range(5)]
         f["parts"] = parts + [f["wall"] - sum(parts)]
     return figs
@@ -196,23 +210,31 @@ def main() -> None:
     args = ap.parse_args()
     print("(a shared 2-core machine: figures of one run compare; runs vary)")
     with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
-        if not args.skip_vehicle:
-            print("1. fosmc-sitl: spawn -> first heartbeat / first flying-loop heartbeat (s)")
-            if not args.skip_cold:
-                first, ready, cpu = vehicle_start(cache)
-                print(f"   cold (empty NUMBA_CACHE_DIR): {first:6.2f} / {ready:6.2f}   goal <= "
-                      f"10   (process CPU {cpu:.2f} s)")
-            else:
-                vehicle_start(cache)
-            warm = [vehicle_start(cache) for _ in range(args.repeat)]
-            best = min(warm, key=lambda w: w[1])
-            print(f"   warm, best of {args.repeat}:           {best[0]:6.2f} / {best[1]:6.2f}   "
-                  f"goal <= 0.7   (process CPU {best[2]:.2f} s)")
-
         trees = [("this tree", ROOT)]
         if args.baseline != "none":
             sha, tree = _baseline_tree(args.baseline)
             trees.insert(0, (f"base {sha}", tree))
+        if not args.skip_vehicle:
+            print("1. fosmc-sitl: spawn -> first heartbeat / first flying-loop heartbeat (s)")
+            for name, tree in trees:
+                if not args.skip_cold:
+                    first, ready, cpu = vehicle_start(cache, tree)
+                    print(f"   {name}, cold (empty NUMBA_CACHE_DIR): {first:6.2f} / {ready:6.2f}"
+                          f"   goal <= 10   (process CPU {cpu:.2f} s)")
+                else:
+                    vehicle_start(cache, tree)
+            # what cli.console does for fosmc-sim, tried on the vehicle (vehicle/ does not yet)
+            frozen = ("this tree + gc.freeze() after import", ROOT, ["-c", _FROZEN_VEHICLE])
+            runs = [(name, tree, None) for name, tree in trees] + [frozen]
+            warm = {name: [] for name, _, _ in runs}
+            for _ in range(args.repeat):  # the variants take turns
+                for name, tree, argv in runs:
+                    warm[name].append(vehicle_start(cache, tree, argv=argv))
+            for name in warm:
+                best = min(warm[name], key=lambda w: w[1])
+                print(f"   {name}, warm, best of {args.repeat}: {best[0]:6.2f} / {best[1]:6.2f}   "
+                      f"goal <= 0.7   (process CPU {best[2]:.2f} s)")
+
         figs = whole_process([tree for _, tree in trees], cache, args.repeat)
         print(f"2. fosmc-sim spiral --duration 600 --json, warm (600 s simulated), best of "
               f"{args.repeat}; seconds")
@@ -226,6 +248,7 @@ def main() -> None:
         for i, name in enumerate(_PART_NAMES):
             row(name, [f["parts"][i] for f in figs])
         row("whole process", [f["wall"] for f in figs])
+        row("whole process, CPU seconds", [f["cpu"] for f in figs])
         print(f"   {'real-time factor (goal >= 400x)':32s}"
               + "".join(f"{600 / f['wall']:17.0f}x" for f in figs))
         row("the loop's own figure", [f["loop"] for f in figs])

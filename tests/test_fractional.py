@@ -64,6 +64,27 @@ def test_soe_table_gauss_part_keeps_a_positive_sum_accurate_to_the_horizon(mu, h
     assert rel.max() <= 1e-9
 
 
+@pytest.mark.parametrize("mu, h, horizon, tol", [
+    (0.6, 1e-3, 600.6, 1e-9), (0.4, 0.016, 600.6, 1e-6), (0.05, 1e-3, 1e6, 1e-9),
+    (0.5, 0.01, 0.02, 1e-4)])  # the last: too few slow exponentials to compress
+def test_soe_table_reports_its_own_error_on_the_check_grid_bit_for_bit(mu, h, horizon, tol):
+    """The build evaluates the exponentials it keeps once for all its trials: the error it
+    reports is still exactly the table's own, evaluated plainly on the 4000-point grid."""
+    tab = soe_table(mu, h, horizon, tol)
+    grid = np.geomspace(h, horizon, 4000)
+    exact = kernel(mu, grid)
+    plain = np.exp(-np.multiply.outer(grid, tab.lam)) @ tab.w
+    assert float(np.max(np.abs(plain - exact) / exact)) == tab.max_rel_error <= 0.5 * tol
+
+
+def test_soe_tables_of_other_keys_differ():
+    base = soe_table(0.6, 1e-3, 100.0, 1e-8)
+    for other in (soe_table(0.7, 1e-3, 100.0, 1e-8), soe_table(0.6, 2e-3, 100.0, 1e-8),
+                  soe_table(0.6, 1e-3, 200.0, 1e-8), soe_table(0.6, 1e-3, 100.0, 1e-6)):
+        assert other is not base
+        assert other.lam.size != base.lam.size or not np.array_equal(other.w, base.w)
+
+
 def test_soe_table_is_built_once_per_key():
     assert soe_table(0.4, 1e-3, 100.0, 1e-8) is soe_table(0.4, 1e-3, 100.0, 1e-8)
 

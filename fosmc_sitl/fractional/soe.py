@@ -138,9 +138,14 @@ def _gauss_rule(lam: np.ndarray, w: np.ndarray, n: int) -> tuple[np.ndarray, np.
     return np.clip(nodes, 0.0, None) * scale, mass * vecs[0] ** 2
 
 
+# lam T_max at or below which an exponential is slow (replaced by the Gauss rule)
+_SLOW = 4.0
+
+
 def _compressed(lam, w, n_gauss, horizon):
-    """The table with its slow exponentials (lam T_max <= 4) replaced by their Gauss rule."""
-    slow = lam * horizon <= 4.0
+    """The table with its slow exponentials (lam T_max <= _SLOW) replaced by their Gauss rule:
+    the rule's nodes first, then the other exponentials of lam as they were."""
+    slow = lam * horizon <= _SLOW
     if np.count_nonzero(slow) <= n_gauss:
         return lam, w
     gl, gw = _gauss_rule(lam[slow], w[slow], n_gauss)
@@ -159,9 +164,13 @@ def _build(mu: float, h: float, horizon: float, tol: float) -> SOETable:
     dx = math.pi**2 / math.log(10.0 / tol)
     for _ in range(12):
         lam_t, w_t = _trapezoid_table(nu, h, horizon, tol, dx)
+        # the exponentials every n_gauss tried keeps (the tail of lam, see _compressed) are
+        # evaluated on the grid once: most of a check's cost, and the same values each time
+        kept = np.exp(-np.multiply.outer(grid, lam_t[~(lam_t * horizon <= _SLOW)]))
         for n_gauss in range(2, 13):
             lam, w = _compressed(lam_t, w_t, n_gauss, horizon)
-            approx = np.exp(-np.multiply.outer(grid, lam)) @ w
+            head = np.exp(-np.multiply.outer(grid, lam[: lam.size - kept.shape[1]]))
+            approx = np.concatenate((head, kept), axis=1) @ w
             err = float(np.max(np.abs(approx - exact) / exact))
             if err <= 0.5 * tol:
                 break

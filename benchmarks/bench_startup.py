@@ -74,9 +74,6 @@ loop.step(600000)
 print(time.perf_counter() - t0)
 """
 
-_FROZEN_VEHICLE = ("import gc, sys\nfrom vehicle.__main__ import main\ngc.freeze()\n"
-                   "sys.exit(main())")
-
 _PART_NAMES = ("interpreter start", "import fosmc_sitl.cli", "loop set-up (tables, 1st load)",
                "run_loop cache load", "flight (loop + record)", "metrics",
                "args, JSON, exit (rest)")
@@ -91,11 +88,11 @@ def _instance() -> int:
     raise SystemExit("no free instance among 300..309 and 1..9")
 
 
-def vehicle_start(cache: str, tree: Path = ROOT, timeout: float = 300.0,
-                  argv: list[str] | None = None) -> tuple[float, float, float]:
+def vehicle_start(cache: str, tree: Path = ROOT,
+                  timeout: float = 300.0) -> tuple[float, float, float]:
     """Seconds from spawn to the first heartbeat and to the first flying-loop heartbeat, and
     the CPU seconds the process used in all (a figure the machine's load disturbs less), of
-    the vehicle of `tree` (argv: the interpreter's arguments, default `-m vehicle`)."""
+    the vehicle of `tree`."""
     from pymavlink import mavutil
     n = _instance()
     from gcs_tools.link import api_address
@@ -107,7 +104,7 @@ def vehicle_start(cache: str, tree: Path = ROOT, timeout: float = 300.0,
     with tempfile.TemporaryDirectory() as logs:
         t0 = time.monotonic()
         proc = subprocess.Popen(
-            [sys.executable, *(argv or ["-m", "vehicle"]), "--instance", str(n),
+            [sys.executable, "-m", "vehicle", "--instance", str(n),
              "--gcs-remote", "off", "--log-dir", logs], cwd=tree, env=env,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL)
@@ -223,13 +220,10 @@ def main() -> None:
                           f"   goal <= 10   (process CPU {cpu:.2f} s)")
                 else:
                     vehicle_start(cache, tree)
-            # what cli.console does for fosmc-sim, tried on the vehicle (vehicle/ does not yet)
-            frozen = ("this tree + gc.freeze() after import", ROOT, ["-c", _FROZEN_VEHICLE])
-            runs = [(name, tree, None) for name, tree in trees] + [frozen]
-            warm = {name: [] for name, _, _ in runs}
-            for _ in range(args.repeat):  # the variants take turns
-                for name, tree, argv in runs:
-                    warm[name].append(vehicle_start(cache, tree, argv=argv))
+            warm = {name: [] for name, _ in trees}
+            for _ in range(args.repeat):  # the trees take turns
+                for name, tree in trees:
+                    warm[name].append(vehicle_start(cache, tree))
             for name in warm:
                 best = min(warm[name], key=lambda w: w[1])
                 print(f"   {name}, warm, best of {args.repeat}: {best[0]:6.2f} / {best[1]:6.2f}   "

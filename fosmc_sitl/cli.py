@@ -214,7 +214,8 @@ def console() -> None:
     every full collection while the loop loads, and again by the collections of the
     interpreter's shutdown, 0.3-0.5 s of CPU in all for a 10-minute spiral. Freezing them
     leaves them to reference counting; what the run itself allocates is still collected.
-    main() called in a process that goes on (tests, notebooks) changes nothing of this."""
+    main() itself, called by a process that goes on (tests, notebooks), leaves the collector
+    alone."""
     gc.freeze()
     rc = main()
     sys.stdout.flush()

@@ -316,9 +316,10 @@ def fly(scenario: str, controller: str, params: dict, duration: float,
     """One flight: exactly `fosmc-sim SCENARIO --json --controller C --param ...
     --duration D --late-from L` (the JSON object it prints)."""
     from .cli import result_json
-    from .scenarios import run_scenario
+    from .scenarios import run_scenario_metrics  # as fosmc-sim --json flies (no log kept)
     defaults = scenario_defaults(scenario, controller=controller, duration=duration)
-    result = run_scenario(scenario, controller=controller, duration=duration, params=params)
+    result = run_scenario_metrics(scenario, controller=controller, duration=duration,
+                                  params=params)
     return result_json(result, late_from, changed_params(defaults, params))
 
 

@@ -225,5 +225,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def console() -> None:
+    """The `fosmc-sitl` command: main() as a process. Like fosmc-sim's (fosmc_sitl.cli.console)
+    it first freezes the imported modules out of the cyclic garbage collector, whose full
+    collections over numba's object graph cost about 0.15 s of CPU before the loop flies."""
+    import gc
+    gc.freeze()
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    console()

@@ -37,25 +37,25 @@ ROOT = Path(__file__).resolve().parents[1]
 # have (a tree before run_scenario_metrics flies run_scenario, as its fosmc-sim did).
 _PARTS = r"""
 import time
-T = time.perf_counter
-t0 = T()
+W, C = time.perf_counter, time.process_time
+marks = [(W(), C())]
 from fosmc_sitl import cli, scenarios
 from fosmc_sitl.sim import ClosedLoop
 if hasattr(cli, "console"):  # as the tree's fosmc-sim process does (cli.console)
     import gc
     gc.freeze()
-t1 = T()
+marks.append((W(), C()))
 loop = ClosedLoop(scenarios.scenario_config("spiral", duration=600.0))
 loop.reset((0.0, 0.0, 0.0))
-t2 = T()
+marks.append((W(), C()))
 loop.step(0)
-t3 = T()
+marks.append((W(), C()))
 fly = getattr(scenarios, "run_scenario_metrics", scenarios.run_scenario)
 result = fly("spiral", duration=600.0)
-t4 = T()
+marks.append((W(), C()))
 cli.result_json(result, None)
-t5 = T()
-print(t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
+marks.append((W(), C()))
+print(*[b[k] - a[k] for k in (0, 1) for a, b in zip(marks, marks[1:])])
 """
 
 # The loop's own figure: 600k periods of the spiral in one compiled call, nothing recorded.
@@ -69,9 +69,9 @@ loop.reset((0.0, 0.0, 0.0))
 loop.set_trajectory(spiral_trajectory())
 loop.armed = True
 loop.step(0)
-t0 = time.perf_counter()
+w, c = time.perf_counter(), time.process_time()
 loop.step(600000)
-print(time.perf_counter() - t0)
+print(time.perf_counter() - w, time.process_time() - c)
 """
 
 _PART_NAMES = ("interpreter start", "import fosmc_sitl.cli", "loop set-up (tables, 1st load)",
@@ -155,10 +155,6 @@ def _baseline_tree(ref: str) -> tuple[str, Path]:
     return sha, tree
 
 
-def _wall(cmd, cwd, env) -> float:
-    return _wall_cpu(cmd, cwd, env)[0]
-
-
 def _wall_cpu(cmd, cwd, env) -> tuple[float, float]:
     """Wall and CPU seconds of one process."""
     cpu0, t0 = _children_cpu(), time.perf_counter()
@@ -174,26 +170,30 @@ def _out(code, cwd, env) -> list[float]:
 
 def whole_process(trees: list[Path], cache: str, repeat: int) -> list[dict]:
     """Figures of `fosmc-sim spiral --duration 600 --json` run from each tree (warm), the
-    trees taking turns in every round so that the machine's load falls on all alike."""
+    trees taking turns in every round so that the machine's load falls on all alike. Each
+    figure is a (wall, CPU) pair of seconds, the best of `repeat`."""
     cmd = [sys.executable, "-m", "fosmc_sitl.cli", "spiral", "--duration", "600", "--json"]
     envs = [dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(tree)) for tree in trees]
-    figs = []
+    runs = []
     for tree, env in zip(trees, envs):  # the first run of a tree may fill its cache
         out = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True).stdout
-        figs.append({"json": out, "wall": [], "cpu": [], "start": [], "parts": [],
-                     "loop": []})
+        runs.append({"json": out, "whole": [], "start": [], "parts": [], "loop": []})
     for _ in range(repeat):
-        for tree, env, f in zip(trees, envs, figs):
-            wall, cpu = _wall_cpu(cmd, tree, env)
-            f["wall"].append(wall)
-            f["cpu"].append(cpu)
-            f["start"].append(_wall([sys.executable, "-c", "pass"], tree, env))
-            f["parts"].append(_out(_PARTS, tree, env))
-            f["loop"].append(_out(_LOOP, tree, env)[0])
-    for f in figs:
-        f["wall"], f["cpu"], f["loop"] = min(f["wall"]), min(f["cpu"]), min(f["loop"])
-        parts = [min(f["start"])] + [min(r[i] for r in f["parts"]) for i in range(5)]
-        f["parts"] = parts + [f["wall"] - sum(parts)]
+        for tree, env, r in zip(trees, envs, runs):
+            r["whole"].append(_wall_cpu(cmd, tree, env))
+            r["start"].append(_wall_cpu([sys.executable, "-c", "pass"], tree, env))
+            r["parts"].append(_out(_PARTS, tree, env))
+            r["loop"].append(_out(_LOOP, tree, env))
+    figs = []
+    for r in runs:
+        best = [min(v[k] for v in r["whole"]) for k in (0, 1)]
+        parts = [[min(v[k] for v in r["start"])] + [min(p[5 * k + i] for p in r["parts"])
+                                                    for i in range(5)] for k in (0, 1)]
+        for k in (0, 1):
+            parts[k].append(best[k] - sum(parts[k]))
+        figs.append({"json": r["json"], "whole": best,
+                     "parts": list(zip(*parts)),
+                     "loop": [min(v[k] for v in r["loop"]) for k in (0, 1)]})
     return figs
 
 
@@ -231,25 +231,28 @@ def main() -> None:
 
         figs = whole_process([tree for _, tree in trees], cache, args.repeat)
         print(f"2. fosmc-sim spiral --duration 600 --json, warm (600 s simulated), best of "
-              f"{args.repeat}; seconds")
-        print(f"   {'':32s}" + "".join(f"{name:>18s}" for name, _ in trees)
-              + ("        new/old" if len(trees) == 2 else ""))
+              f"{args.repeat}; seconds of wall / CPU time")
+        print(f"   {'':31s}" + "".join(f"{name:>17s}" for name, _ in trees)
+              + ("    new/old" if len(trees) == 2 else ""))
 
-        def row(label, values):
-            ratio = f"{values[1] / values[0]:15.2f}" if len(values) == 2 and values[0] else ""
-            print(f"   {label:32s}" + "".join(f"{v:18.3f}" for v in values) + ratio)
+        def row(label, pairs):
+            cells = "".join(f"{w:9.3f} /{c:6.3f}" for w, c in pairs)
+            ratio = (f"   {pairs[1][0] / pairs[0][0]:4.2f} /{pairs[1][1] / pairs[0][1]:5.2f}"
+                     if len(pairs) == 2 and min(pairs[0]) > 0 else "")
+            print(f"   {label:31s}{cells}{ratio}")
 
         for i, name in enumerate(_PART_NAMES):
             row(name, [f["parts"][i] for f in figs])
-        row("whole process", [f["wall"] for f in figs])
-        row("whole process, CPU seconds", [f["cpu"] for f in figs])
-        print(f"   {'real-time factor (goal >= 400x)':32s}"
-              + "".join(f"{600 / f['wall']:17.0f}x" for f in figs))
+        row("whole process", [f["whole"] for f in figs])
+        print(f"   {'real-time factor (goal >= 400x)':31s}"
+              + "".join(f"{600 / f['whole'][0]:16.0f}x" for f in figs))
         row("the loop's own figure", [f["loop"] for f in figs])
-        row("whole process minus the loop", [f["wall"] - f["loop"] for f in figs])
+        row("whole process minus the loop",
+            [[f["whole"][k] - f["loop"][k] for k in (0, 1)] for f in figs])
         new = figs[-1]
-        print(f"   for 1.5 s with this tree's parts the loop may take "
-              f"{1.5 - (new['wall'] - new['loop']):.2f} s (now {new['loop']:.2f} s)")
+        rest = new["whole"][0] - new["loop"][0]
+        print(f"   for 1.5 s with this tree's parts ({rest:.2f} s wall besides the loop) the "
+              f"loop may take {1.5 - rest:.2f} s (now {new['loop'][0]:.2f} s)")
         if len(figs) == 2:
             same = figs[0]["json"] == figs[1]["json"]
             print(f"   JSON output identical to the baseline's: {'yes' if same else 'NO'}")

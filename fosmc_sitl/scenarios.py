@@ -86,7 +86,7 @@ class ScenarioResult:
 _INPUT_COLUMNS = ("u_mu", "u_phi", "u_theta", "u_psi")
 
 
-@dataclass
+@dataclass(eq=False)  # arrays: compare the metrics, not the objects
 class ScenarioMetrics:
     """A run flown for its metrics only (run_scenario_metrics): ScenarioResult.metrics'
     numbers, bit for bit, from the signals they are defined on instead of the whole log.

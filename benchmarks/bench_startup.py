@@ -18,7 +18,7 @@ the whole-process wall time of a warm `fosmc-sim spiral --duration 600 --json`.
    Goal: >= 400x real time (<= 1.5 s) for the whole process.
 
     .venv/bin/python benchmarks/bench_startup.py [--repeat 3] [--skip-cold] [--skip-vehicle]
-                                                 [--baseline REF|none]
+                                                 [--baseline REF|none] [--no-bytecode]
 """
 from __future__ import annotations
 
@@ -99,7 +99,7 @@ def vehicle_start(cache: str, tree: Path = ROOT,
     from vehicle.ports import sysid_of
     mav = mavutil.mavlink_connection(api_address(n), source_system=245,
                                      source_component=190)
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(tree))
+    env = _env(cache, tree)
     cpu0 = _children_cpu()
     with tempfile.TemporaryDirectory() as logs:
         t0 = time.monotonic()
@@ -130,6 +130,23 @@ def vehicle_start(cache: str, tree: Path = ROOT,
     if ready is None:
         raise SystemExit(f"vehicle instance {n} never sent a flying-loop heartbeat")
     return first, ready, _children_cpu() - cpu0
+
+
+# Whether the children may write .pyc files (main() sets it from --no-bytecode).
+_BYTECODE = [True]
+
+
+def _env(cache: str, tree: Path) -> dict:
+    """The environment of a timed child running `tree` with the numba cache `cache`. Python
+    writes and reuses bytecode (.pyc) as it does for a user unless --no-bytecode: without
+    it (PYTHONDONTWRITEBYTECODE=1, as in some shells) every process compiles fosmc_sitl's
+    sources again, about 0.05 s."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(tree))
+    if _BYTECODE[0]:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+    else:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return env
 
 
 def _children_cpu() -> float:
@@ -173,7 +190,7 @@ def whole_process(trees: list[Path], cache: str, repeat: int) -> list[dict]:
     trees taking turns in every round so that the machine's load falls on all alike. Each
     figure is a (wall, CPU) pair of seconds, the best of `repeat`."""
     cmd = [sys.executable, "-m", "fosmc_sitl.cli", "spiral", "--duration", "600", "--json"]
-    envs = [dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(tree)) for tree in trees]
+    envs = [_env(cache, tree) for tree in trees]
     runs = []
     for tree, env in zip(trees, envs):  # the first run of a tree may fill its cache
         out = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True).stdout
@@ -204,8 +221,12 @@ def main() -> None:
     ap.add_argument("--skip-vehicle", action="store_true", help="only the fosmc-sim figures")
     ap.add_argument("--baseline", default="main",
                     help="git ref to compare with (default: the merge-base with main), or none")
+    ap.add_argument("--no-bytecode", action="store_true",
+                    help="children compile every source again (PYTHONDONTWRITEBYTECODE=1)")
     args = ap.parse_args()
+    _BYTECODE[0] = not args.no_bytecode
     print("(a shared 2-core machine: figures of one run compare; runs vary)")
+    print(f"(bytecode caching {'off' if args.no_bytecode else 'on, as for a user'})")
     with tempfile.TemporaryDirectory(prefix="numba-cache-") as cache:
         trees = [("this tree", ROOT)]
         if args.baseline != "none":

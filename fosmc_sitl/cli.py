@@ -213,7 +213,7 @@ def console() -> None:
     modules imported (numba's object graph: 55,000 objects, 110,000 once the loop has loaded;
     20-40 ms per walk) are walked by every full collection while the loop loads, and again by
     the collections of the interpreter's shutdown: 0.15-0.17 s of a 10-minute spiral's
-    1.9 s (bench_startup; twice that where Python writes no bytecode). Freezing them
+    1.9 s (measured on a shared 2-core machine). Freezing them
     leaves them to reference counting; what the run itself allocates is still collected.
     main() itself, called by a process that goes on (tests, notebooks), leaves the collector
     alone."""

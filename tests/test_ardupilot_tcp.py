@@ -398,3 +398,28 @@ def test_count_n_gives_each_ardupilot_vehicle_its_own_serial0(tmp_path):
         for m in conns:
             m.close()
         s.stop()
+
+
+def test_set_message_interval_over_serial0_sets_one_message_as_arducopter(sitl):
+    """MAV_CMD_SET_MESSAGE_INTERVAL under the ardupilot personality: accepted, and that one
+    message follows the interval on that link in simulated time (ArduPilot overrides the SRn
+    group's rate for it); the same group's other message keeps the group's rate."""
+    v = sitl(personality="ardupilot")
+    m = _tcp(v, 0)
+    try:
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000, 0, 0, 0,
+                                0, 0)
+        ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=10,
+                           condition="COMMAND_ACK.command==511")
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        times = _gpi_times(m, 6)
+        assert all(abs((b - a) - 100) <= 10 for a, b in zip(times[1:], times[2:])), times
+        lp = []
+        while len(lp) < 6:
+            g = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10)
+            assert g is not None, "LOCAL_POSITION_NED stopped"
+            lp.append(g.time_boot_ms)
+        assert all(abs((b - a) - 20) <= 10 for a, b in zip(lp[1:], lp[2:])), lp
+    finally:
+        m.close()

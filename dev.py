@@ -44,6 +44,22 @@ def _ensure_venv(extras: str) -> None:
     STAMP.write_text(" ".join(sorted(done)))
 
 
+def _drop_stale_numba_caches() -> None:
+    """Delete numba's cached machine code next to the sources when any compiled-package source
+    changed since the last job. Numba checks only the file of the function it loads: run_loop
+    in stages.py inlines kernels from fractional/bank.py, so after an edit of bank.py alone it
+    would load the old code. A fresh clone has no cache, so this only guards a working tree."""
+    sources = sorted(p for d in ("fosmc_sitl", "vehicle") for p in (ROOT / d).rglob("*.py"))
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()
+    stamp = VENV / ".numba-src-stamp"
+    if stamp.exists() and stamp.read_text() == digest:
+        return
+    for d in ("fosmc_sitl", "vehicle"):
+        for f in (ROOT / d).rglob("__pycache__/*.nb[ic]"):
+            f.unlink(missing_ok=True)
+    stamp.write_text(digest)
+
+
 def main(argv: list[str]) -> int:
     if not argv or argv[0] not in JOBS:
         print("usage: python3 dev.py JOB [ARGS...]\n")
@@ -52,6 +68,7 @@ def main(argv: list[str]) -> int:
         return 2
     job, rest = argv[0], argv[1:]
     _ensure_venv("" if job == "demo" else "test,bench")
+    _drop_stale_numba_caches()
     if job == "test":
         return subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
     if job == "bench":

@@ -454,6 +454,14 @@ class ClosedLoop:
                             attitude=y[3:6].copy(), rates=rate[3:6].copy(), body_rates=body,
                             fractional=y[6:12].copy(), on_ground=self.on_ground)
 
+    def kinematics(self) -> tuple[list[float], list[float]]:
+        """The pose (x, y, z, phi, theta, psi) and its rate over the last period as plain
+        floats, the same numbers as `state` holds: for a reader every tick (a vehicle's
+        telemetry), without building arrays."""
+        pose = self._y[0:6].tolist()
+        h = float(self._F[F_H])
+        return pose, [(a - b) / h for a, b in zip(pose, self._qprev.tolist())]
+
     @property
     def outputs(self) -> Outputs:
         act = self._act

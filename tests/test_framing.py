@@ -65,3 +65,41 @@ def test_a_frame_of_ours_parses_back_to_the_same_fields():
     assert got.get_type() == "ATTITUDE_QUATERNION" and got.get_seq() == 9
     assert got.get_srcSystem() == 5 and got.time_boot_ms == 123456
     assert got.q3 == -0.5 and list(got.repr_offset_q) == [0.0, 0.5, 0.0, 0.0]
+
+
+@pytest.mark.skipif(not framing.available, reason="pymavlink without fastcrc")
+@pytest.mark.parametrize("zeros", [False, True], ids=["dense", "mostly-zero"])
+def test_every_encoder_frames_exactly_as_pymavlinks_encode_does(zeros):
+    """framing.encode.<name>(...) takes pymavlink's <name>_encode arguments; its frame is
+    pymavlink's to the bit, and the message it stands for has the same fields."""
+    rng = random.Random(20261216)
+    packer = mavlink.MAVLink(None, srcSystem=37, srcComponent=1)
+    checked = 0
+    for msg_id, cls in sorted(mavlink.mavlink_map.items()):
+        name = cls.msgname.lower()
+        for _ in range(5):
+            reference = _random_message(cls, rng, zeros)
+            args = [getattr(reference, f"_{f}_raw", None) if t == "char" else getattr(reference, f)
+                    for f, t in zip(cls.fieldnames, cls.fieldtypes)]
+            packed = getattr(framing.encode, name)(*args)
+            packer.seq = seq = rng.randrange(256)
+            expected = getattr(packer, f"{name}_encode")(*args).pack(packer)
+            ours = framing.frame(framing.payload_of(packed), packed.get_msgId(),
+                                 packed.crc_extra, seq, 37, 1)
+            assert ours == expected, f"{cls.__name__}: {ours.hex()} != {expected.hex()}"
+            assert packed.to_dict() == reference.to_dict()
+            checked += 1
+    assert checked == 5 * len(mavlink.mavlink_map) > 1000
+
+
+def test_an_encoders_defaults_are_pymavlinks():
+    """Extension fields left out are pymavlink's defaults (HEARTBEAT mavlink_version 3,
+    ATTITUDE_QUATERNION repr_offset_q zeros): the same bytes as its encode."""
+    packer = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
+    hb = framing.encode.heartbeat(2, 12, 1, 0, 3)
+    assert hb.mavlink_version == 3
+    assert framing.payload_of(hb) == framing.payload_of(packer.heartbeat_encode(2, 12, 1, 0, 3))
+    q = framing.encode.attitude_quaternion(7, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3)
+    assert list(q.repr_offset_q) == [0, 0, 0, 0]
+    assert framing.payload_of(q) == framing.payload_of(
+        packer.attitude_quaternion_encode(7, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3))

@@ -9,14 +9,21 @@ allows, and each link's frame is the 10-byte header, the payload and the CRC-16/
 (pymavlink's own `mcrf4xx`, C code from `fastcrc`). The bytes are pymavlink's to the last bit;
 tests/test_framing.py checks that for every message the vehicle sends. Signed frames and
 anything unusual go through pymavlink unchanged.
+
+The streams skip pymavlink's message object too: `encode.<name>(...)` takes exactly the
+arguments of pymavlink's `<name>_encode` and returns a `Packed`, the values already in wire
+order for the message's struct, which the links frame as any message (a signed link, or a
+reader of a field, gets pymavlink's own object from it). tests/test_framing.py checks it
+against pymavlink for every message of the dialect.
 """
 from __future__ import annotations
 
+import inspect
 import struct
 
 from pymavlink.dialects.v20 import common as _dialect
 
-__all__ = ["payload_of", "frame", "available"]
+__all__ = ["payload_of", "frame", "available", "encode", "Packed"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
@@ -41,23 +48,121 @@ def _plan(cls) -> tuple[tuple[str, int], ...]:
 
 def payload_of(msg) -> bytes:
     """The message's MAVLink 2 payload: packed in wire order, trailing zeros stripped."""
-    values = []
-    for name, n in _plan(type(msg)):
-        v = getattr(msg, name)
-        if n:
-            values.extend(v[:n])
-        else:
-            values.append(v)
-    payload = msg.unpacker.pack(*values)
+    if type(msg) is Packed:
+        payload = msg.unpacker.pack(*msg._wire)
+    else:
+        values = []
+        for name, n in _plan(type(msg)):
+            v = getattr(msg, name)
+            if n:
+                values.extend(v[:n])
+            else:
+                values.append(v)
+        payload = msg.unpacker.pack(*values)
     stripped = payload.rstrip(b"\0")
     return stripped if stripped else payload[:1]
+
+
+_EXTRA = [bytes((k,)) for k in range(256)]     # CRC extra bytes, made once
 
 
 def frame(payload: bytes, msg_id: int, crc_extra: int, seq: int, sysid: int,
           compid: int) -> bytes:
     """An unsigned MAVLink 2 frame of `payload`."""
-    head = _HEADER.pack(0xFD, len(payload), 0, 0, seq, sysid, compid, msg_id & 0xFFFF,
-                        msg_id >> 16)
-    body = head + payload
-    crc = _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(body[1:], 0xFFFF))
-    return body + _CRC.pack(crc)
+    body = _HEADER.pack(0xFD, len(payload), 0, 0, seq, sysid, compid, msg_id & 0xFFFF,
+                        msg_id >> 16) + payload
+    return body + _CRC.pack(_mcrf4xx(_EXTRA[crc_extra], _mcrf4xx(body[1:], 0xFFFF)))
+
+
+class Packed:
+    """An outgoing message without pymavlink's object: its class, its `<name>_encode`
+    arguments and their values in wire order. Links read what they read of a pymavlink
+    message (`_payload`, `get_msgId()`, `crc_extra`, `pack`, `_pack`); `message()` is
+    pymavlink's object with the same fields, built on first need (signing, a field read)."""
+
+    __slots__ = ("_cls", "_args", "_wire", "_payload", "_message")
+
+    def __init__(self, cls, args: tuple, wire: tuple):
+        self._cls = cls
+        self._args = args
+        self._wire = wire
+        self._payload = None      # set by the first link that frames it (link.Link.pack)
+        self._message = None
+
+    @property
+    def unpacker(self):
+        return self._cls.unpacker
+
+    @property
+    def crc_extra(self) -> int:
+        return self._cls.crc_extra
+
+    def get_msgId(self) -> int:
+        return self._cls.id
+
+    def get_type(self) -> str:
+        return self._cls.msgname
+
+    def message(self):
+        """pymavlink's message object of these arguments."""
+        if self._message is None:
+            self._message = self._cls(*self._args)
+        return self._message
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        return self.message().pack(mav, force_mavlink1=force_mavlink1)
+
+    def _pack(self, mav, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
+        return self.message()._pack(mav, crc_extra, payload, force_mavlink1=force_mavlink1)
+
+    def __getattr__(self, name: str):
+        # any other attribute (a field, to_dict, get_srcSystem ...) is pymavlink's
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(self.message(), name)
+
+
+def _encoder(name: str):
+    """`encode.<name>`: pymavlink's `<name>_encode` arguments (and defaults) in, a Packed out.
+    Generated once per message: each argument goes straight to its wire position (arrays
+    expanded, char arrays as pymavlink packs them: the raw bytes)."""
+    cls = _dialect.mavlink_map[getattr(_dialect, f"MAVLINK_MSG_ID_{name.upper()}")]
+    params = list(inspect.signature(getattr(_dialect.MAVLink, f"{name}_encode"))
+                  .parameters.values())[1:]
+    if [p.name for p in params] != list(cls.fieldnames):
+        raise ValueError(f"{name}_encode arguments {[p.name for p in params]} are not the "
+                         f"fields {cls.fieldnames} of {cls.__name__}")
+    ns = {"_Packed": Packed, "_cls": cls}
+    args = []
+    for k, p in enumerate(params):
+        if p.default is inspect.Parameter.empty:
+            args.append(p.name)
+        else:
+            ns[f"_d{k}"] = p.default
+            args.append(f"{p.name}=_d{k}")
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    wire = []
+    for f, n in zip(cls.ordered_fieldnames, cls.array_lengths):
+        if n and types[f] != "char":
+            wire.extend(f"{f}[{i}]" for i in range(n))
+        else:
+            wire.append(f)
+    names = ", ".join(cls.fieldnames)
+    src = (f"def {name}({', '.join(args)}):\n"
+           f"    return _Packed(_cls, ({names},), ({', '.join(wire)},))\n")
+    exec(src, ns)
+    return ns[name]
+
+
+class _Encoders:
+    """`encode.attitude(time_boot_ms, roll, ...)`: each message's encoder, made on first use."""
+
+    def __getattr__(self, name: str):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        fn = _encoder(name)
+        setattr(self, name, fn)
+        return fn
+
+
+encode = _Encoders()

@@ -76,19 +76,14 @@ class Plant:
     # -- state out -------------------------------------------------------------------------------
     def state(self) -> NedState:
         """The loop's state in MAVLink conventions (plain floats: this runs every tick)."""
-        s = self.loop.state
-        x, y, z = s.position.tolist()
-        vx, vy, vz = s.velocity.tolist()
-        phi, theta, psi = s.attitude.tolist()
-        dphi, dtheta, dpsi = s.rates.tolist()
+        (x, y, z, phi, theta, psi), (vx, vy, vz, dphi, dtheta, dpsi) = self.loop.kinematics()
         roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
-        p, q, r = frames.rates_flu_to_frd(*frames.euler_rates_to_body(phi, theta, dphi, dtheta,
-                                                                      dpsi))
+        p, q, r = frames.euler_rates_to_body(phi, theta, dphi, dtheta, dpsi)
         return NedState(
             position=(y, x, -z), velocity=(vy, vx, -vz),      # frames.enu_to_ned, inlined
-            roll=roll, pitch=pitch, yaw=yaw, rates=(p, q, r),
+            roll=roll, pitch=pitch, yaw=yaw, rates=(p, -q, -r),   # frames.rates_flu_to_frd
             quaternion=frames.quaternion_from_euler(roll, pitch, yaw),
-            armed=self.armed,
+            armed=self.loop.armed,
         )
 
     def actuators(self) -> Actuators:

@@ -26,6 +26,7 @@ from typing import Callable
 
 from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, unsupported
+from .framing import encode
 from .link import STREAM_SHARE, Connection, Link, mavlink
 from .personality import PX4, Personality
 from .state import NedState
@@ -281,7 +282,7 @@ class Telemetry:
             reason = (f"{slot.stream.name}: {in_force} us in force "
                       f"({link.name} link budget {link.budget:.0f} B/s)")
         return Result(mavlink.MAV_RESULT_ACCEPTED, reason, lambda: self.conn.send(
-            self.conn.packer.message_interval_encode(msg_id, in_force), link))
+            encode.message_interval(msg_id, in_force), link))
 
     def _cmd_get_interval(self, cmd: Command):
         msg_id = int(cmd.p1) if math.isfinite(cmd.p1) else -1
@@ -289,7 +290,7 @@ class Telemetry:
             return unsupported()
         link = cmd.link
         return accepted(lambda: self.conn.send(
-            self.conn.packer.message_interval_encode(msg_id, self.interval_us(msg_id, link)),
+            encode.message_interval(msg_id, self.interval_us(msg_id, link)),
             link))
 
     def _cmd_request_message(self, cmd: Command):
@@ -333,12 +334,12 @@ class Telemetry:
 
     def _on_timesync(self, msg, link: Link) -> None:
         if msg.tc1 == 0:   # a request: answer with our (simulated) time in ns
-            self.conn.send(self.conn.packer.timesync_encode(self.clock.time_usec * 1000, msg.ts1),
+            self.conn.send(encode.timesync(self.clock.time_usec * 1000, msg.ts1),
                            link)
 
     def _on_ping(self, msg, link: Link) -> None:
         if msg.target_system == 0 and msg.target_component == 0:   # a request: echo it back
-            self.conn.send(self.conn.packer.ping_encode(msg.time_usec, msg.seq,
+            self.conn.send(encode.ping(msg.time_usec, msg.seq,
                                                         msg.get_srcSystem(),
                                                         msg.get_srcComponent()), link)
 
@@ -349,7 +350,7 @@ class Telemetry:
 
     def heartbeat(self):
         c = self.src.status
-        return self.conn.packer.heartbeat_encode(
+        return encode.heartbeat(
             mavlink.MAV_TYPE_QUADROTOR, self.personality.autopilot, c.base_mode, c.custom_mode,
             c.system_status)
 
@@ -360,19 +361,19 @@ class Telemetry:
             | (_PREARM if c.armable else 0) \
             | (0 if c.fence_breached else mavlink.MAV_SYS_STATUS_GEOFENCE)
         b = self.src.battery
-        return self.conn.packer.sys_status_encode(
+        return encode.sys_status(
             present, present, health, 0, round(b.voltage * 1000), _ca(b.current),
             _percent(b.remaining), 0, 0, 0, 0, 0, 0)
 
     def attitude(self):
         s = self._s
-        return self.conn.packer.attitude_encode(self.clock.time_boot_ms, s.roll, s.pitch, s.yaw,
+        return encode.attitude(self.clock.time_boot_ms, s.roll, s.pitch, s.yaw,
                                                 s.rates[0], s.rates[1], s.rates[2])
 
     def attitude_quaternion(self):
         s = self._s
         w, x, y, z = s.quaternion
-        return self.conn.packer.attitude_quaternion_encode(
+        return encode.attitude_quaternion(
             self.clock.time_boot_ms, w, x, y, z, s.rates[0], s.rates[1], s.rates[2])
 
     def local_position_ned(self):
@@ -380,7 +381,7 @@ class Telemetry:
             return None
         s = self._s
         p, v = s.position, s.velocity
-        return self.conn.packer.local_position_ned_encode(
+        return encode.local_position_ned(
             self.clock.time_boot_ms, p[0], p[1], p[2], v[0], v[1], v[2])
 
     def _global(self):
@@ -401,7 +402,7 @@ class Telemetry:
         lat, lon, alt = self._global()
         home = self.src.status.home
         v = s.velocity
-        return self.conn.packer.global_position_int_encode(
+        return encode.global_position_int(
             self.clock.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
             round((home.position[2] - s.position[2]) * 1000),
             _cm(v[0]), _cm(v[1]), _cm(v[2]), self._heading_cdeg())
@@ -413,10 +414,10 @@ class Telemetry:
         cog = (round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) * 100) % 36000
                if vel > 0 else 65535)
         if not self.src.gps_ok():
-            return self.conn.packer.gps_raw_int_encode(
+            return encode.gps_raw_int(
                 self.clock.time_usec, mavlink.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0,
                 65535, 0, 0, 0, 0, 0, 0)
-        return self.conn.packer.gps_raw_int_encode(
+        return encode.gps_raw_int(
             self.clock.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7), round(lon * 1e7),
             round(alt * 1000), 70, 100, min(vel, 65534), cog, 16,
             round(alt * 1000), 300, 500, 100, 0)
@@ -425,12 +426,12 @@ class Telemetry:
         home = self.src.status.home
         x, y, z = home.position
         lat, lon, alt = self.src.ltp.to_global(x, y, z)
-        return self.conn.packer.home_position_encode(
+        return encode.home_position(
             round(lat * 1e7), round(lon * 1e7), round(alt * 1000), x, y, z, (1.0, 0.0, 0.0, 0.0),
             0.0, 0.0, 0.0, self.clock.time_usec)
 
     def extended_sys_state(self):
-        return self.conn.packer.extended_sys_state_encode(
+        return encode.extended_sys_state(
             mavlink.MAV_VTOL_STATE_UNDEFINED, self.src.status.landed_state)
 
     def position_target_local_ned(self):
@@ -440,31 +441,31 @@ class Telemetry:
             mask, (vx, vy, vz) = _TM_POS_YAW, (0.0, 0.0, 0.0)
         else:
             mask, (vx, vy, vz) = _TM_POS_VEL_YAW, ref.velocity
-        return self.conn.packer.position_target_local_ned_encode(
+        return encode.position_target_local_ned(
             self.clock.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz,
             0.0, 0.0, 0.0, ref.yaw, 0.0)
 
     def servo_output_raw(self):
         pwm = self.src.actuators().pwm
-        return self.conn.packer.servo_output_raw_encode(
+        return encode.servo_output_raw(
             self.clock.time_usec & 0xFFFFFFFF, 0, _pwm(pwm[0]), _pwm(pwm[1]), _pwm(pwm[2]),
             _pwm(pwm[3]), 0, 0, 0, 0)
 
     def actuator_output_status(self):
         pwm = self.src.actuators().pwm
         values = [float(pwm[i]) for i in range(4)] + [0.0] * 28
-        return self.conn.packer.actuator_output_status_encode(self.clock.time_usec, 4, values)
+        return encode.actuator_output_status(self.clock.time_usec, 4, values)
 
     def vfr_hud(self):
         s = self._s
         _, _, alt = self._global()
-        return self.conn.packer.vfr_hud_encode(
+        return encode.vfr_hud(
             s.ground_speed, s.ground_speed, self._heading_cdeg() // 100,
             round(100.0 * min(max(self.src.actuators().thrust_fraction, 0.0), 1.0)), alt,
             -s.velocity[2])
 
     def system_time(self):
-        return self.conn.packer.system_time_encode(self.clock.unix_usec, self.clock.time_boot_ms)
+        return encode.system_time(self.clock.unix_usec, self.clock.time_boot_ms)
 
     def battery_status(self):
         b = self.src.battery
@@ -472,14 +473,14 @@ class Telemetry:
         # 65535: no such cell; the pack voltage is the sum of the cells shown.
         voltages = [round(b.cell_voltage * 1000)] * cells + [65535] * (10 - cells)
         left = b.time_remaining
-        return self.conn.packer.battery_status_encode(
+        return encode.battery_status(
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
             _ca(b.current), round(b.consumed_mah), round(b.energy_j / 100.0),   # hJ
             _percent(b.remaining), 0 if left is None else max(1, round(left)),   # 0: no estimate
             int(b.charge_state))
 
     def timesync_request(self):
-        return self.conn.packer.timesync_encode(0, self.clock.time_usec * 1000)
+        return encode.timesync(0, self.clock.time_usec * 1000)
 
     def autopilot_version(self):
         # flight_sw_version (major<<24 | minor<<16 | patch<<8 | type, 255 = release) names the
@@ -490,7 +491,7 @@ class Telemetry:
         sw = (major << 24) | (minor << 16) | (patch << 8) | 255
         own = ("fosmc" + "".join(str(v) for v in self.version)).encode()[:8].ljust(8, b"\0")
         uid = 0x464F534D_00000000 | self.conn.sysid    # "FOSM", unique per instance
-        return self.conn.packer.autopilot_version_encode(
+        return encode.autopilot_version(
             self.personality.capabilities, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
 
 

@@ -6,7 +6,12 @@
    ATTITUDE) against speedup x wall time seen by the client, after the first message.
 3. --speedup max, default streams to a connected client (this script: it heartbeats, receives
    and parses every frame): arm, take off, hover for --hover simulated seconds (default 600);
-   prints the achieved speedup and the wall time per simulated second early vs late as a ratio.
+   prints the achieved speedup and the wall time per simulated second early vs late as a ratio,
+   and the vehicle process's CPU per simulated second (user + sys: what a loaded machine
+   changes least).
+4. With `--base DIR` (another checkout, e.g. `git worktree` or `git archive` of main): only 3,
+   for this tree and DIR alternately (`--repeats` rounds), side by side with the ratio. Both run
+   with this interpreter; `python -m vehicle` is imported from each tree's own directory.
 
 Not a test: nothing here asserts; it prints figures to compare side by side.
 """
@@ -84,11 +89,17 @@ class RawClient:
         self.sock.close()
 
 
-def spawn(instance: int, *args: str, gcs: bool = False) -> subprocess.Popen:
+def spawn(instance: int, *args: str, gcs: bool = False, root: Path = ROOT) -> subprocess.Popen:
     """The vehicle; its GCS link sends nowhere unless `gcs` (then to 14550, PX4's default)."""
     return subprocess.Popen([sys.executable, "-m", "vehicle", "--instance", str(instance),
-                             *([] if gcs else ["--gcs-remote", "off"]), *args], cwd=ROOT,
+                             *([] if gcs else ["--gcs-remote", "off"]), *args], cwd=root,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a running process (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def stop(proc: subprocess.Popen) -> list[str]:
@@ -147,10 +158,12 @@ def pacing(speedup: float, wall: float) -> None:
         print(f"   vehicle: {ln}")
 
 
-def hover_max(hover: float, gcs: bool = False) -> float:
+def hover_max(hover: float, gcs: bool = False, root: Path = ROOT,
+              quiet: bool = False) -> tuple[float, float]:
+    """(real-time factor, vehicle CPU ms per simulated second) of a hover at --speedup max."""
     n = free_instance()
     c = RawClient(n)
-    proc = spawn(n, "--speedup", "max", gcs=gcs)
+    proc = spawn(n, "--speedup", "max", gcs=gcs, root=root)
     while c.last_hb is None or c.last_hb.system_status == mavlink.MAV_STATE_BOOT:
         c.poll()
     c.heartbeat()
@@ -162,6 +175,7 @@ def hover_max(hover: float, gcs: bool = False) -> float:
     t0_sim = None
     last_beat = time.perf_counter()
     wall0 = time.perf_counter()
+    cpu0 = cpu_seconds(proc.pid)
     while True:
         c.poll()
         now = time.perf_counter()
@@ -178,6 +192,7 @@ def hover_max(hover: float, gcs: bool = False) -> float:
         if sec >= hover:
             break
     wall = time.perf_counter() - wall0
+    cpu = cpu_seconds(proc.pid) - cpu0
     armed = bool(c.last_hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     lines = stop(proc)
     c.close()
@@ -187,19 +202,42 @@ def hover_max(hover: float, gcs: bool = False) -> float:
     late = [per[s] for s in per if s >= hover - 60]
     e = sum(early) / len(early)
     lt = sum(late) / len(late)
+    if quiet:
+        return hover / wall, 1000.0 * cpu / hover
     print(f"== --speedup max, hover {hover:.0f} sim s, default streams to this client "
           f"{'and to 14550 (GCS link default) ' if gcs else ''}"
           f"(armed={armed}, {c.frames} frames, {c.bytes / 1e6:.1f} MB received)")
     print(f"   {hover:.0f} sim s in {wall:.1f} wall s: {hover / wall:.1f}x real time")
     print(f"   wall per sim second: early (s 10-70) {e * 1000:.2f} ms, late (last 60 s) "
           f"{lt * 1000:.2f} ms, late/early = {lt / e:.3f}")
-    print(f"   frames per wall second: {c.frames / wall:.0f}")
+    print(f"   frames per wall second: {c.frames / wall:.0f}; vehicle CPU "
+          f"{1000.0 * cpu / hover:.2f} ms per sim second")
     minutes = [[per[s] for s in per if 60 * k <= s < 60 * (k + 1)] for k in range(int(hover // 60))]
     print("   wall ms per sim second, minute by minute: "
           + " ".join(f"{1000 * sum(m) / len(m):.2f}" for m in minutes if m))
     for ln in lines:
         print(f"   vehicle: {ln}")
-    return hover / wall
+    return hover / wall, 1000.0 * cpu / hover
+
+
+def compare(base: Path, hover: float, repeats: int) -> None:
+    """This tree against `base`, alternately, at --speedup max with the API client."""
+    print(f"== --speedup max, hover {hover:.0f} sim s, default streams to this client: "
+          f"{base} (old) vs {ROOT} (new), alternately")
+    print(f"{'round':>5s} {'old x':>8s} {'new x':>8s} {'new/old':>8s} {'old CPU ms/s':>13s} "
+          f"{'new CPU ms/s':>13s} {'old/new':>8s}")
+    olds, news = [], []
+    for k in range(repeats):
+        old = hover_max(hover, root=base, quiet=True)
+        new = hover_max(hover, quiet=True)
+        olds.append(old)
+        news.append(new)
+        print(f"{k + 1:5d} {old[0]:8.1f} {new[0]:8.1f} {new[0] / old[0]:8.2f} {old[1]:13.2f} "
+              f"{new[1]:13.2f} {old[1] / new[1]:8.2f}", flush=True)
+    bo, bn = max(olds), max(news)
+    co, cn = min(o[1] for o in olds), min(n[1] for n in news)
+    print(f" best {bo[0]:8.1f} {bn[0]:8.1f} {bn[0] / bo[0]:8.2f} {co:13.2f} {cn:13.2f} "
+          f"{co / cn:8.2f}")
 
 
 def main() -> int:
@@ -207,15 +245,21 @@ def main() -> int:
     ap.add_argument("--hover", type=float, default=600.0, help="simulated seconds of hover")
     ap.add_argument("--startup-runs", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="60 s hover, 1 startup run")
+    ap.add_argument("--base", type=Path, default=None,
+                    help="another checkout to compare with at --speedup max (only that part)")
+    ap.add_argument("--repeats", type=int, default=3, help="rounds of the --base comparison")
     args = ap.parse_args()
     if args.quick:
         args.hover, args.startup_runs = 60.0, 1
     print(f"machine: {os.cpu_count()} CPUs, python {sys.version.split()[0]}")
+    if args.base is not None:
+        compare(args.base.resolve(), args.hover, args.repeats)
+        return 0
     startup(args.startup_runs)
     pacing(1.0, 5.0)
     pacing(10.0, 5.0)
-    api_only = hover_max(args.hover)
-    both = hover_max(args.hover, gcs=True)
+    api_only, _ = hover_max(args.hover)
+    both, _ = hover_max(args.hover, gcs=True)
     print(f"== real-time factor with the GCS link also sending / API link only: "
           f"{both:.1f}x / {api_only:.1f}x = {both / api_only:.3f}")
     return 0

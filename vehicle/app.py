@@ -52,6 +52,10 @@ SPIN = 2e-4     # s of wall time spent polling instead of sleeping before each r
 # that both use one fetch of the mixer's outputs (every tick would cost ~6% at --speedup max);
 # the charge is linear in time, so the period only sets the 0.1 s resolution of arming.
 BATTERY_PERIOD = 0.1
+# s of wall time streams may wait to share a datagram when ticks come faster than that (above
+# 10x): at --speedup max one datagram then carries a dozen ticks' frames instead of one send per
+# tick; replies never wait (link.Link.flush). At 10x and below every tick sends, as before.
+FLUSH_HOLD = 1e-3
 # s of simulated and of wall time between log flushes (whichever comes first): a SIGKILL
 # loses at most this much of the .tlog and the onboard log.
 LOG_FLUSH_PERIOD = 1.0
@@ -258,6 +262,7 @@ class Vehicle:
             self.table.set(name, value)
         self._last_nonfinite = self._last_refused = -math.inf
         self._actuators, self._actuators_at = None, -1
+        self._flush_hold = 0.0      # begin() sets it from the speedup
         if opts.log_dir is not None:
             self._open_logs(opts)
 
@@ -340,9 +345,13 @@ class Vehicle:
         self.close()
 
     # -- one tick, in the two halves a swarm interleaves with its shared clock ------------------
-    def begin(self) -> None:
-        """Called once when the clock starts."""
-        self._flushed = (self.clock.t, time.monotonic())
+    def begin(self, tick: int | None = None) -> None:
+        """Called once when the clock starts; `tick`: control periods per tick (a swarm's)."""
+        clock = self.clock
+        self._flushed = (clock.t, time.monotonic())
+        tick = self.tick_steps if tick is None else tick
+        self._flush_hold = FLUSH_HOLD if (
+            clock.speedup is None or tick * clock.dt / clock.speedup < FLUSH_HOLD) else 0.0
 
     def report_lag(self, lag) -> None:
         self.report(mavlink.MAV_SEVERITY_WARNING,
@@ -394,7 +403,7 @@ class Vehicle:
             self.battery.update(clock.t, self.plant.armed, self.actuators().thrust_fraction)
         self.telemetry.update()
         self.missions.update()
-        self.conn.flush()
+        self.conn.flush(self._flush_hold)
         if self.tlog is not None and (clock.t - self._flushed[0] >= LOG_FLUSH_PERIOD
                                       or time.monotonic() - self._flushed[1]
                                       >= LOG_FLUSH_PERIOD):
@@ -426,6 +435,10 @@ class Vehicle:
                  c.fell_behind,
                  sum(lk.rx_bad for lk in self.conn.links), self.signing.refused,
                  self.conn.handler_errors)
+        try:
+            self.conn.flush()        # what streams still held
+        except OSError:
+            pass
         self.signing.close()
         self.conn.close()
         self.close_logs()

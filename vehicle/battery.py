@@ -132,14 +132,27 @@ class Battery:
     def charge_state(self) -> ChargeState:
         """PX4's battery warning: the state of charge strictly below each threshold
         (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR when the table has them, else the config's)."""
-        c, r = self.config, self.remaining
-        if r < self._threshold("BAT_EMERGEN_THR", c.emergency):
+        r = self.remaining
+        emergency, critical, low = self._thresholds()
+        if r < emergency:
             return ChargeState.EMERGENCY
-        if r < self._threshold("BAT_CRIT_THR", c.critical):
+        if r < critical:
             return ChargeState.CRITICAL
-        if r < self._threshold("BAT_LOW_THR", c.low):
+        if r < low:
             return ChargeState.LOW
         return ChargeState.OK
+
+    def _thresholds(self) -> tuple[float, float, float]:
+        """(emergency, critical, low), read again only after a parameter changed (the
+        commander asks every tick)."""
+        version = getattr(self.params, "version", None)
+        cached = getattr(self, "_thresholds_of", None)
+        if version is None or cached is None or cached[0] != version:
+            c = self.config
+            cached = self._thresholds_of = (version, (
+                self._threshold("BAT_EMERGEN_THR", c.emergency),
+                self._threshold("BAT_CRIT_THR", c.critical), self._threshold("BAT_LOW_THR", c.low)))
+        return cached[1]
 
     @property
     def time_remaining(self) -> float | None:

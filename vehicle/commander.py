@@ -79,6 +79,7 @@ class Commander:
         self._asked_mode: int | None = None   # ArduCopter mode last asked for (personality)
         self._guided_valid = 0                 # valid setpoints counted by _guided
         self.params = params
+        self._fs_params: tuple = (None, None)    # (table version, failsafe.Params)
         self.offboard = offboard
         self.ltp = ltp
         self._report = report
@@ -179,7 +180,7 @@ class Commander:
         self._check_mission_store()
         if self.personality.guided:
             self._guided()
-        self._apply(failsafe.evaluate(self._failsafe_inputs(now), failsafe.Params.of(self.params)))
+        self._apply(failsafe.evaluate(self._failsafe_inputs(now), self._failsafe_params()))
         if self.armed:
             event = self.detector.update(state, now, -self.reference.position[2])
             if event is LandEvent.LANDED:
@@ -195,6 +196,13 @@ class Commander:
             self._switch(mode.then, at=ref)
         self._publish_mission_state()
         return ref
+
+    def _failsafe_params(self) -> failsafe.Params:
+        """The failsafe parameters, read again only after a parameter changed."""
+        version = getattr(self.params, "version", None)
+        if version is None or version != self._fs_params[0]:
+            self._fs_params = (version, failsafe.Params.of(self.params))
+        return self._fs_params[1]
 
     def _failsafe_inputs(self, now: float) -> failsafe.Inputs:
         return failsafe.Inputs(

@@ -48,6 +48,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import logging
+import math
 import selectors
 import socket
 import heapq
@@ -272,11 +273,14 @@ class Link:
         self.parser.robust_parsing = True
         self.parser.signing = self.packer.signing   # one signing state: keys, our timestamp
         self.peers: OrderedDict[tuple[str, int], tuple[float, float]] = OrderedDict()
+        self._heard_min = (math.inf, math.inf, 0)   # see expire()
         self.budget = DEFAULT_BUDGET
         self.credit = DEFAULT_BUDGET * _BURST
         self._credit_at: float | None = None
         self._queues: dict[tuple[str, int], list[bytes]] = {}
         self._queued = 0
+        self._queued_at = 0.0      # wall s when the oldest queued frame was queued
+        self._urgent = False       # a reply is queued: the next flush sends, whatever `hold`
         self._paced: OrderedDict[tuple[str, int], Iterator] = OrderedDict()
         self.rx_messages = 0
         self.rx_bad = 0
@@ -300,21 +304,37 @@ class Link:
     def _heard(self, addr, now: float, wall: float, loss: float) -> None:
         if addr in self.peers:
             self.peers[addr] = (now, wall)
+            t0, w0, n = self._heard_min
+            if now < t0 or wall < w0:      # a new clock (boot to flying) starts lower
+                self._heard_min = (min(t0, now), min(w0, wall), n)
             return
         self.expire(now, wall, loss)
         if len(self.peers) >= MAX_PEERS:
             self.peers_refused += 1
             return
         self.peers[addr] = (now, wall)
+        t0, w0, n = self._heard_min
+        self._heard_min = (min(t0, now), min(w0, wall), n + 1)
         log.info("%s link: new peer %s:%d (%d live)", self.name, addr[0], addr[1], len(self.peers))
 
     def expire(self, now: float, wall: float, loss: float) -> None:
         """Forget peers silent for `loss` simulated seconds and WALL_HOLD wall seconds."""
-        for addr, (t, w) in list(self.peers.items()):
+        peers = self.peers
+        if not peers:
+            return
+        # The oldest times any peer was heard at (lower bounds: hearing a peer only makes its
+        # times newer): while even they are recent, no peer can expire. Telemetry asks every
+        # tick; a scan of the peers happens only when one may be due.
+        t0, w0, n = self._heard_min
+        if n == len(peers) and (now - t0 <= loss or wall - w0 <= WALL_HOLD):
+            return
+        for addr, (t, w) in list(peers.items()):
             if now - t > loss and wall - w > WALL_HOLD:
-                del self.peers[addr]
+                del peers[addr]
                 log.info("%s link: peer %s:%d silent for %.1f s, dropped", self.name, addr[0],
                          addr[1], now - t)
+        self._heard_min = (min((t for t, _ in peers.values()), default=math.inf),
+                           min((w for _, w in peers.values()), default=math.inf), len(peers))
 
     def destinations(self) -> list[tuple[str, int]]:
         """Where streams go: every live peer, or the default remote while there is none."""
@@ -430,9 +450,18 @@ class Link:
             return False
         # Streams are planned within the budget and never dropped here, but they use it up.
         self.credit = max(self.credit - cost, -self.budget * _BURST)
+        queues = self._queues
+        if not queues:
+            self._queued_at = time.monotonic()
         for addr in addrs:
-            self._queues.setdefault(addr, []).append(frame)
+            q = queues.get(addr)
+            if q is None:
+                queues[addr] = [frame]
+            else:
+                q.append(frame)
         self._queued += cost
+        if paid:
+            self._urgent = True
         if self._queued >= _MAX_DATAGRAM:
             self.flush()
         return True
@@ -459,12 +488,26 @@ class Link:
             self.credit -= len(frame)
             self._queues.setdefault(addr, []).append(frame)
             self._queued += len(frame)
+            self._urgent = True
             self._paced.move_to_end(addr)         # round robin between askers
 
-    def flush(self) -> None:
-        self._drain_paced()
-        queues, self._queues, self._queued = self._queues, {}, 0
-        if self.radio.active:     # time: the simulated now of the last refill
+    def flush(self, hold: float = 0.0) -> None:
+        """Send what is queued, as few datagrams of whole frames as fit. `hold` > 0 (wall s):
+        streams may wait until the oldest has waited that long, unless a reply is queued or
+        the radio is on (it times frames by the flush); a full datagram never waits (queue).
+        At --speedup max a tick takes a few hundredths of a millisecond, so one datagram
+        then carries many ticks' frames: fewer sends, fewer wake-ups of the client."""
+        if self._paced:
+            self._drain_paced()
+        radio = self.radio.active
+        if not self._queues:
+            if not radio:
+                return
+        elif (hold > 0.0 and not self._urgent and not radio
+              and time.monotonic() - self._queued_at < hold):
+            return
+        queues, self._queues, self._queued, self._urgent = self._queues, {}, 0, False
+        if radio:     # time: the simulated now of the last refill
             queues = self.radio.outgoing(queues, self._credit_at or 0.0)
         for addr, frames in queues.items():
             start, size = 0, 0
@@ -599,6 +642,16 @@ class Connection:
         if self.tap is not None and fresh:
             self.tap(first if first is not None else msg.pack(self.packer))
 
+    def stream(self, msg, link: Link, addrs) -> None:
+        """Queue a stream message for `addrs` (the link's destinations() now): send(msg, link)
+        outside dispatch, for telemetry's loop, which takes the destinations once per tick."""
+        fresh = msg._payload is None
+        frame = link.pack(msg)
+        if not link.queue(frame, addrs):
+            link.packer.seq = (link.packer.seq - 1) % 256
+        if self.tap is not None and fresh:
+            self.tap(frame)
+
     def send_paced(self, msgs, to: Link | Route) -> None:
         """Queue a long reply (many messages) to one peer, sent as the link's budget allows."""
         route = to if isinstance(to, Route) else self.reply_route(to)
@@ -620,13 +673,14 @@ class Connection:
             self.send(self.packer.statustext_encode(severity, data[start:start + 50],
                                                     self._text_id, seq), link)
 
-    def flush(self) -> None:
+    def flush(self, hold: float = 0.0) -> None:
+        """Send what every link queued (`hold`: see Link.flush)."""
         if self.on_flush is not None:
             self.on_flush()
         now = self.now()
         for lk in self.links:
             lk.refill(now)
-            lk.flush()
+            lk.flush(hold)
 
     # -- receiving ---------------------------------------------------------------------------
     def wait(self, timeout: float) -> None:
@@ -642,12 +696,24 @@ class Connection:
     def sockets(self) -> list[socket.socket]:
         return [lk.sock for lk in self.links]
 
+    def _waiting(self) -> list[Link]:
+        """The links with datagrams on their socket or due from their radio, in link order.
+        One select() of all sockets costs a quarter of a failed receive per link (measured),
+        and at --speedup max the loop asks every tick."""
+        try:
+            ready = {key.data for key, _ in self._selector.select(0)}
+        except (InterruptedError, ValueError, OSError):
+            return self.links
+        return [lk for lk in self.links if lk in ready or lk.radio.holding_in]
+
     def poll(self) -> int:
         """Receive and dispatch everything waiting; returns the number of messages handled."""
         n = 0
-        now, loss = self.now(), self.loss_timeout()
         self._apply_budgets()
-        for lk in self.links:      # a non-blocking receive costs no more than asking first
+        waiting = self._waiting()
+        if waiting:
+            now, loss = self.now(), self.loss_timeout()
+        for lk in waiting:
             lk.refill(now)
             for msg, addr in lk.receive(now=now, loss=loss):
                 n += 1

@@ -165,6 +165,8 @@ class Telemetry:
         self._slots = {}
         self._plans = {}      # link -> (what the plan was made for, the factor)
         self._rates_version = 0   # counts rate changes, so that a plan is redone only then
+        self._schedule_version = -1   # _schedule: (link, [earliest due, enabled slots])
+        self._schedule = []
         for link in conn.links:
             slots = {s.msg_id: _Slot(s) for s in self.streams}
             for slot in slots.values():
@@ -191,17 +193,28 @@ class Telemetry:
         """Send every stream that is due at the current simulated time, link by link; a
         message due on both links is built once."""
         now = self.clock.t + 1e-9
-        built = {}
-        self.conn.expire_peers()
-        for link, slots in self._slots.items():
-            n_dest = len(link.destinations())
-            if not n_dest:
+        conn = self.conn
+        built = None
+        conn.expire_peers()
+        if self._schedule_version != self._rates_version:
+            self._reschedule()
+        for link, due in self._schedule:
+            if now < due[0]:         # nothing due on this link yet: the common tick at 1x
                 continue
-            self._plan(link, n_dest)
-            for slot in slots.values():
-                if slot.period == 0.0 or now < slot.next_due:
+            addrs = link.destinations()
+            if not addrs:
+                continue
+            self._plan(link, len(addrs))
+            earliest = math.inf
+            for slot in due[1]:
+                next_due = slot.next_due
+                if now < next_due:
+                    if next_due < earliest:
+                        earliest = next_due
                     continue
                 msg_id = slot.stream.msg_id
+                if built is None:
+                    built = {}
                 msg = built.get(msg_id, _UNBUILT)
                 if msg is _UNBUILT:
                     try:
@@ -211,12 +224,24 @@ class Telemetry:
                         if self.build_errors <= 10:
                             log.error("cannot build %s: %s", slot.stream.name, exc)
                         slot.next_due += slot.period
+                        earliest = min(earliest, slot.next_due)
                         continue
                 if msg is not None:      # None: nothing to report now (no position, no fix)
-                    self.conn.send(msg, link)
-                slot.next_due += slot.in_force
-                if slot.next_due < now - slot.in_force:   # after a rate change or a stall
-                    slot.next_due = now + slot.in_force
+                    conn.stream(msg, link, addrs)
+                period = slot.in_force
+                next_due += period
+                if next_due < now - period:   # after a rate change or a stall
+                    next_due = now + period
+                slot.next_due = next_due
+                if next_due < earliest:
+                    earliest = next_due
+            due[0] = earliest
+
+    def _reschedule(self) -> None:
+        """After a rate change: each link's enabled streams, every one checked next update."""
+        self._schedule = [(link, [-math.inf, [sl for sl in slots.values() if sl.period]])
+                          for link, slots in self._slots.items()]
+        self._schedule_version = self._rates_version
 
     def _plan(self, link: Link, n_dest: int) -> float:
         """Scale the link's streams into its budget; returns the factor (1: as requested)."""

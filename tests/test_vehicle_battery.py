@@ -118,6 +118,24 @@ def test_charge_state_follows_px4s_battery_thresholds():
     assert b.remaining == pytest.approx(0.0, abs=1e-9)
 
 
+def test_a_threshold_set_at_run_time_counts_from_the_next_look():
+    """The thresholds are re-read after a parameter changed (the commander asks every tick):
+    BAT_LOW_THR raised above the charge makes the state LOW at once, and back below, OK."""
+    from vehicle.params import Param, ParamTable
+    table = ParamTable()
+    for name, value in (("SIM_BAT_DRAIN", 100.0), ("SIM_BAT_MIN_PCT", 0.0)):
+        table.add(Param(name, value, 0.0, 1000.0, name))
+    table.add(Param("BAT_LOW_THR", 0.15, 0.12, 0.5, "low"))
+    b = Battery(table)
+    fly(b, 0.0, 60.0)                       # 1 % per second: 40 % left
+    assert b.remaining == pytest.approx(0.40)
+    assert b.charge_state is ChargeState.OK
+    table.set("BAT_LOW_THR", 0.45)
+    assert b.charge_state is ChargeState.LOW
+    table.set("BAT_LOW_THR", 0.30)
+    assert b.charge_state is ChargeState.OK
+
+
 def test_time_going_back_is_refused():
     b = Battery(px4_defaults())
     b.update(1.0, True, 0.3)

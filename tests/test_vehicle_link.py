@@ -78,3 +78,88 @@ def test_each_link_numbers_its_frames_without_gaps():
         assert seqs == [k % 256 for k in range(expected)]
         peer.close()
     conn.close()
+
+
+def _datagrams(sock, wall=0.3):
+    """Every datagram `sock` receives within `wall` s."""
+    sock.settimeout(0.02)
+    end, got = time.monotonic() + wall, []
+    while time.monotonic() < end:
+        try:
+            got.append(sock.recv(65535))
+        except socket.timeout:
+            pass
+    return got
+
+
+def _types(datagram):
+    return [m.get_type() for m in mavlink.MAVLink(None).parse_buffer(datagram) or []]
+
+
+def test_held_streams_wait_but_a_statustext_takes_them_along_at_once():
+    """flush(hold) lets stream frames wait (at most `hold` wall s) for company; anything else
+    queued (a STATUSTEXT, a reply) goes at the next flush and takes the streams with it."""
+    from vehicle.framing import encode
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), peer.getsockname())], sysid=1)
+    link = conn.links[0]
+    try:
+        conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+        conn.flush(hold=5.0)
+        assert _datagrams(peer) == []                       # the stream waits
+        conn.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
+        conn.flush(hold=5.0)
+        got = _datagrams(peer)
+        assert [_types(d) for d in got] == [["ATTITUDE", "STATUSTEXT"]]
+        conn.stream(encode.attitude(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+        conn.flush()                                        # no hold: sent now
+        assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
+    finally:
+        conn.close()
+        peer.close()
+
+
+def test_held_streams_never_wait_longer_than_hold_nor_past_a_full_datagram():
+    from vehicle.framing import encode
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), peer.getsockname())], sysid=1)
+    link = conn.links[0]
+    try:
+        conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+        conn.flush(hold=0.05)
+        assert _datagrams(peer, 0.1) == []
+        conn.flush(hold=0.05)                               # the oldest waited 0.1 s > 0.05
+        assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
+        for k in range(60):                                 # 60 x 39 bytes: over one datagram
+            conn.stream(encode.attitude(k, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), link,
+                        link.destinations())
+        got = _datagrams(peer)                              # no flush called at all
+        assert len(got) == 1 and len(got[0]) <= 1400 and _types(got[0]) == ["ATTITUDE"] * 35
+    finally:
+        conn.close()
+        peer.close()
+
+
+def test_a_silent_peer_still_expires_after_the_clock_restarted_lower():
+    """Peers are scanned for expiry only when the oldest could be due; a clock that starts
+    again from 0 (boot to flying) must not hide a peer from the scan."""
+    conn, addr, peer = make()
+    link = conn.links[0]
+    packer = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    beat = packer.heartbeat_encode(mavlink.MAV_TYPE_GCS, 0, 0, 0, 0).pack(packer)
+    me = peer.getsockname()
+    try:
+        for now in (5000.0, 0.5):             # heard on the boot clock, then on the new one
+            peer.sendto(beat, addr)
+            conn.wait(1.0)
+            assert [m.get_type() for m, _ in link.receive(now=now, loss=10.0)] == ["HEARTBEAT"]
+        wall = time.monotonic() + 60.0        # WALL_HOLD long past
+        link.expire(10.4, wall, 10.0)
+        assert me in link.peers               # 9.9 s silent: kept
+        link.expire(20.0, wall, 10.0)
+        assert me not in link.peers           # 19.5 s silent: dropped
+    finally:
+        conn.close()
+        peer.close()

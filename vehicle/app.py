@@ -54,7 +54,8 @@ SPIN = 2e-4     # s of wall time spent polling instead of sleeping before each r
 BATTERY_PERIOD = 0.1
 # s of wall time streams may wait to share a datagram when ticks come faster than that (above
 # 10x): at --speedup max one datagram then carries a dozen ticks' frames instead of one send per
-# tick; replies never wait (link.Link.flush). At 10x and below every tick sends, as before.
+# tick; only streams wait, never a reply or a STATUSTEXT (link.Link.flush). At 10x and below every
+# tick sends, as before.
 FLUSH_HOLD = 1e-3
 # s of simulated and of wall time between log flushes (whichever comes first): a SIGKILL
 # loses at most this much of the .tlog and the onboard log.
@@ -262,7 +263,7 @@ class Vehicle:
             self.table.set(name, value)
         self._last_nonfinite = self._last_refused = -math.inf
         self._actuators, self._actuators_at = None, -1
-        self._flush_hold = 0.0      # begin() sets it from the speedup
+        self.stream_hold = 0.0       # wall s streams may wait for a datagram (publish)
         if opts.log_dir is not None:
             self._open_logs(opts)
 
@@ -326,6 +327,7 @@ class Vehicle:
         spin = SPIN if clock.speedup is not None and clock.speedup >= 2.0 else 0.0
         clock.start()        # every stream is due at the end of the first tick
         self.begin()
+        self.stream_hold = self.flush_hold(tick)
         while not self._stop.is_set():
             if end_steps is not None and clock.steps >= end_steps:
                 break
@@ -345,13 +347,16 @@ class Vehicle:
         self.close()
 
     # -- one tick, in the two halves a swarm interleaves with its shared clock ------------------
-    def begin(self, tick: int | None = None) -> None:
-        """Called once when the clock starts; `tick`: control periods per tick (a swarm's)."""
+    def begin(self) -> None:
+        """Called once when the clock starts."""
+        self._flushed = (self.clock.t, time.monotonic())
+
+    def flush_hold(self, tick: int) -> float:
+        """How long (wall s) a paced loop of `tick` periods lets streams wait for a datagram
+        (`stream_hold`): FLUSH_HOLD when ticks come faster than that, else 0."""
         clock = self.clock
-        self._flushed = (clock.t, time.monotonic())
-        tick = self.tick_steps if tick is None else tick
-        self._flush_hold = FLUSH_HOLD if (
-            clock.speedup is None or tick * clock.dt / clock.speedup < FLUSH_HOLD) else 0.0
+        fast = clock.speedup is None or tick * clock.dt / clock.speedup < FLUSH_HOLD
+        return FLUSH_HOLD if fast else 0.0
 
     def report_lag(self, lag) -> None:
         self.report(mavlink.MAV_SEVERITY_WARNING,
@@ -394,7 +399,9 @@ class Vehicle:
             self.onboard_log.append(np.column_stack([boot, rec, mode, armed]))
 
     def publish(self) -> None:
-        """After the clock advanced: the new state, failures, battery, streams, logs."""
+        """After the clock advanced: the new state, failures, battery, streams, logs.
+        Streams may wait `stream_hold` wall s to share a datagram (Link.flush): the paced
+        loops set it (flush_hold); anything stepping by hand leaves 0, all sent at once."""
         clock = self.clock
         self.state = self.plant.state()
         if self._status.name != "OK":
@@ -403,7 +410,7 @@ class Vehicle:
             self.battery.update(clock.t, self.plant.armed, self.actuators().thrust_fraction)
         self.telemetry.update()
         self.missions.update()
-        self.conn.flush(self._flush_hold)
+        self.conn.flush(self.stream_hold)
         if self.tlog is not None and (clock.t - self._flushed[0] >= LOG_FLUSH_PERIOD
                                       or time.monotonic() - self._flushed[1]
                                       >= LOG_FLUSH_PERIOD):

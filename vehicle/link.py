@@ -439,9 +439,10 @@ class Link:
                               self.credit + self.budget * (now - self._credit_at))
         self._credit_at = now     # also when time went back: a new clock (boot to flying)
 
-    def queue(self, frame: bytes, addrs, paid: bool = False) -> bool:
+    def queue(self, frame: bytes, addrs, paid: bool = False, stream: bool = False) -> bool:
         """Queue `frame` for each address. A `paid` frame (caused by input) needs the credit:
-        without it the frame is dropped and counted. Returns whether it was queued."""
+        without it the frame is dropped and counted. Only a `stream` frame may wait for a
+        later flush (flush's `hold`). Returns whether it was queued."""
         cost = len(frame) * len(addrs)
         if not cost:
             return False
@@ -460,7 +461,7 @@ class Link:
             else:
                 q.append(frame)
         self._queued += cost
-        if paid:
+        if not stream:
             self._urgent = True
         if self._queued >= _MAX_DATAGRAM:
             self.flush()
@@ -493,8 +494,9 @@ class Link:
 
     def flush(self, hold: float = 0.0) -> None:
         """Send what is queued, as few datagrams of whole frames as fit. `hold` > 0 (wall s):
-        streams may wait until the oldest has waited that long, unless a reply is queued or
-        the radio is on (it times frames by the flush); a full datagram never waits (queue).
+        streams may wait until the oldest has waited that long, unless anything else (a reply,
+        a STATUSTEXT) is queued or the radio is on (it times frames by the flush); a full
+        datagram never waits (queue).
         At --speedup max a tick takes a few hundredths of a millisecond, so one datagram
         then carries many ticks' frames: fewer sends, fewer wake-ups of the client."""
         if self._paced:
@@ -647,7 +649,7 @@ class Connection:
         outside dispatch, for telemetry's loop, which takes the destinations once per tick."""
         fresh = msg._payload is None
         frame = link.pack(msg)
-        if not link.queue(frame, addrs):
+        if not link.queue(frame, addrs, stream=True):
             link.packer.seq = (link.packer.seq - 1) % 256
         if self.tap is not None and fresh:
             self.tap(frame)

@@ -153,7 +153,8 @@ class Swarm:
         spin = SPIN if clock.speedup is not None and clock.speedup >= 2.0 else 0.0
         clock.start()
         for v in self.vehicles:
-            v.begin(tick)
+            v.begin()
+            v.stream_hold = v.flush_hold(tick)
         while not self._stop.is_set() and self.vehicles:
             if end_steps is not None and clock.steps >= end_steps:
                 break

@@ -223,6 +223,8 @@ class Vehicle:
         self.ltp = LocalTangentPlane(*opts.home)
         self.plant = Plant(alpha=opts.alpha, dt=opts.dt, controller=opts.controller,
                            surface=opts.surface)
+        from fosmc_sitl.sim import ExitStatus
+        self._status_ok = ExitStatus.OK
         self.plant.reset((0.0, 0.0, 0.0), 0.0)
         self.plant.armed = False
         self.tick_steps = tick_steps(opts)
@@ -404,7 +406,7 @@ class Vehicle:
         loops set it (flush_hold); anything stepping by hand leaves 0, all sent at once."""
         clock = self.clock
         self.state = self.plant.state()
-        if self._status.name != "OK":
+        if self._status is not self._status_ok:
             self._plant_status(self._status)
         if clock.t >= self.battery.t + BATTERY_PERIOD - 1e-9:
             self.battery.update(clock.t, self.plant.armed, self.actuators().thrust_fraction)

@@ -52,9 +52,9 @@ class Failsafe(Enum):
     GEOFENCE = "geofence breached"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)      # not frozen: built every tick, and a frozen __init__ costs 3x
 class Inputs:
-    """What the failsafes look at, at simulated time `t` (s).
+    """What the failsafes look at, at simulated time `t` (s); evaluate() only reads it.
 
     active, active_since: the failsafe in force and when it engaged; offboard_last: when the
     last valid offboard setpoint arrived (-inf: never); gcs_seen: when the last GCS heartbeat

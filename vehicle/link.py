@@ -592,7 +592,10 @@ class Connection:
     @property
     def radio_holding(self) -> bool:
         """Whether a radio holds received datagrams that a poll will deliver when due."""
-        return any(lk.radio.holding_in for lk in self.links)
+        for lk in self.links:        # a swarm asks for every vehicle every tick
+            if lk.radio.holding_in:
+                return True
+        return False
 
     # -- subscriptions ---------------------------------------------------------------------
     def subscribe(self, msg_type: str, handler: Handler) -> None:

@@ -32,7 +32,9 @@ send more than its budget.
 
 Outgoing messages are packed by pymavlink with each link's own sequence number (as PX4 keeps one
 per channel, so a client's loss count stays 0) and queued per destination; `flush()` sends each
-queue as a few datagrams of whole MAVLink frames (as PX4 does). Received bytes go through a
+queue as a few datagrams of whole MAVLink frames (as PX4 does). Above 10x the vehicle's loop lets
+stream frames wait up to a millisecond of wall time for a fuller datagram (`flush(hold)`); a
+reply or a STATUSTEXT never waits. Received bytes go through a
 per-link pymavlink parser in robust mode: bad CRCs, truncated frames and garbage are counted and
 dropped, never raised. MAVLink 2 signing (vehicle/signing.py) plugs into the same parser.
 
@@ -280,7 +282,7 @@ class Link:
         self._queues: dict[tuple[str, int], list[bytes]] = {}
         self._queued = 0
         self._queued_at = 0.0      # wall s when the oldest queued frame was queued
-        self._urgent = False       # a reply is queued: the next flush sends, whatever `hold`
+        self._urgent = False       # more than streams queued: the next flush sends, whatever `hold`
         self._paced: OrderedDict[tuple[str, int], Iterator] = OrderedDict()
         self.rx_messages = 0
         self.rx_bad = 0

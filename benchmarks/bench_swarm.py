@@ -15,7 +15,9 @@ for each N:
   clock is sampled from one datagram per vehicle every 0.2 s);
 - frames, datagrams and kB per second received over all links, bad datagrams, and how often
   the vehicle's own clock fell behind (its closing log line);
-- the process's CPU share (user + sys over wall, 2 cores = 200 %), and this client's.
+- the process's CPU share (user + sys over wall, 2 cores = 200 %), and this client's; and the
+  process's CPU per simulated vehicle-second (CPU s / (N x slowest rate x wall s)): what a
+  loaded machine changes least, and 1000 ms over it is how many vehicles one core would hold.
 
 With `--base DIR` (another checkout, e.g. a `git archive` of main) each N runs from DIR and
 from this tree, one after the other, printed side by side.
@@ -191,14 +193,15 @@ def main() -> int:
                                                        ("new", ROOT)]
     print(f"{'tree':>4s} {'N':>5s} {'slowest rate':>13s} {'worst lag s':>12s} "
           f"{'fell behind':>11s} {'frames/s':>9s} {'datagrams/s':>11s} {'bad':>4s} {'kB/s':>6s} "
-          f"{'CPU %':>6s} {'client %':>8s}  held")
+          f"{'CPU %':>6s} {'client %':>8s} {'ms/veh-s':>8s}  held")
     for n in (int(v) for v in args.sizes.split(",")):
         for name, root in trees:
             r = measure(n, args.seconds, root=root)
             held = r["rate"] >= 0.99 and r["lag"] < 0.1 and r["fell"] == 0
             print(f"{name:>4s} {r['n']:5d} {r['rate']:13.3f} {r['lag']:12.3f} {r['fell']:11d} "
                   f"{r['frames_s']:9.0f} {r['dgrams_s']:11.0f} {r['bad']:4d} {r['kB_s']:6.0f} "
-                  f"{r['cpu']:6.0f} {r['client']:8.0f}  {'yes' if held else 'no'}", flush=True)
+                  f"{r['cpu']:6.0f} {r['client']:8.0f} {10.0 * r['cpu'] / (n * r['rate']):8.2f}  "
+                  f"{'yes' if held else 'no'}", flush=True)
     return 0
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 
 
-@dataclass
+@dataclass(slots=True)      # built every tick
 class NedState:
     """The flying vehicle as the link reports it, in MAVLink conventions (NED; the science's
     own ENU state is fosmc_sitl.sim.VehicleState).

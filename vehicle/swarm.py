@@ -154,6 +154,7 @@ class Swarm:
         clock.start()
         for v in self.vehicles:
             v.begin()
+            v.stream_hold = v.flush_hold(tick)
         while not self._stop.is_set() and self.vehicles:
             if end_steps is not None and clock.steps >= end_steps:
                 break

@@ -222,10 +222,10 @@ class TcpLink(Link):
             self.tx_bytes += n
             client.progress = time.monotonic()
 
-    def flush(self) -> None:
+    def flush(self, hold: float = 0.0) -> None:
         if not self._clients:        # nobody to send to: an idle port costs nothing here
             return
-        super().flush()
+        super().flush(hold)
         wall = time.monotonic()
         for client in list(self._clients.values()):
             if not client.out:

@@ -58,7 +58,11 @@ def signer(sysid: int, compid: int, key: bytes | None, link_id: int = 0):
 
 
 class Client:
-    """The legitimate ground station: one socket, every frame parsed, heartbeats at 5 Hz."""
+    """The legitimate ground station: one socket, every frame parsed, heartbeats at 5 Hz.
+
+    Kept beside GroundLink on purpose: it times the gap between the vehicle's heartbeats as
+    they arrive, frame by frame and signed or not, which a client with its own threads and
+    retries would blur."""
 
     def __init__(self, instance: int, key: bytes | None):
         self.sysid = sysid_of(instance)

@@ -38,7 +38,11 @@ def free_instance() -> int:
 
 
 class RawClient:
-    """A minimal ground station: one UDP socket, pymavlink parsing of every frame."""
+    """A minimal ground station: one UDP socket, pymavlink parsing of every frame.
+
+    Kept beside GroundLink on purpose: the benchmark measures the vehicle, so its client does
+    only what every client must (parse each frame, heartbeat), with no retries or threads of
+    its own competing for the 2 cores."""
 
     def __init__(self, instance: int):
         self.sysid = sysid_of(instance)

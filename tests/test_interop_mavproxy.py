@@ -19,6 +19,8 @@ import pytest
 from pymavlink import mavutil
 
 from gcs_tools.demo import stop_process
+from gcs_tools.pytest_plugin import Sitl
+from vehicle.ports import instance_ports
 
 
 mavlink = mavutil.mavlink
@@ -91,6 +93,23 @@ class MavProxy:
                 stop_process(self.proc, grace=5.0)
 
 
+def wait_flying_loop(v, wall: float = 120.0) -> None:
+    """Wait, on the vehicle's GCS link, until it is past MAV_STATE_BOOT. MAVProxy detects a
+    booting vehicle at its first heartbeat, and a command sent while the loop still compiles
+    (a loaded machine) is TEMPORARILY_REJECTED: a test that arms at once would wait in vain."""
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{instance_ports(v.instance).gcs_bind}",
+                                     source_system=254, source_component=190)
+
+    def recv(timeout: float):
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        return gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=min(timeout, 0.5))
+
+    try:
+        Sitl.wait_ready(v, recv, wall)
+    finally:
+        gcs.close()
+
+
 def _param_count(instance: int) -> int:
     """The vehicle's own param_count, asked on its GCS link (it answers whoever sends)."""
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + instance}",
@@ -109,6 +128,7 @@ def _param_count(instance: int) -> int:
 @pytest.fixture
 def mavproxy(start_vehicle, tmp_path):
     v = start_vehicle(client=False)
+    wait_flying_loop(v)
     mp = MavProxy(f"udpin:127.0.0.1:{v.client_port}", tmp_path)
     yield v, mp
     mp.stop()

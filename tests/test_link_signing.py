@@ -250,13 +250,14 @@ def test_groundlink_signs_with_signing_key(tmp_path):
 
 @pytest.mark.slow
 def test_mavproxy_signing_setup_sets_the_key_and_then_flies_signed(start_vehicle, tmp_path):
-    from test_interop_mavproxy import MAVPROXY, MavProxy
+    from test_interop_mavproxy import MAVPROXY, MavProxy, wait_flying_loop
 
     if MAVPROXY is None:
         pytest.skip("MAVProxy not installed")
     path = tmp_path / "key"
     path.write_bytes(b"")
     v = start_vehicle("--signing-key", str(path), client=False)
+    wait_flying_loop(v)                    # an arm while booting would be rejected
     mp = MavProxy(f"udpin:127.0.0.1:{v.client_port}", tmp_path)
     try:
         mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)

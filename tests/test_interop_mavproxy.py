@@ -20,7 +20,6 @@ from pymavlink import mavutil
 
 from gcs_tools.demo import stop_process
 from gcs_tools.pytest_plugin import Sitl
-from vehicle.ports import instance_ports
 
 
 mavlink = mavutil.mavlink
@@ -94,20 +93,11 @@ class MavProxy:
 
 
 def wait_flying_loop(v, wall: float = 120.0) -> None:
-    """Wait, on the vehicle's GCS link, until it is past MAV_STATE_BOOT. MAVProxy detects a
-    booting vehicle at its first heartbeat, and a command sent while the loop still compiles
-    (a loaded machine) is TEMPORARILY_REJECTED: a test that arms at once would wait in vain."""
-    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{instance_ports(v.instance).gcs_bind}",
-                                     source_system=254, source_component=190)
-
-    def recv(timeout: float):
-        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        return gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=min(timeout, 0.5))
-
-    try:
-        Sitl.wait_ready(v, recv, wall)
-    finally:
-        gcs.close()
+    """Wait, on the vehicle's GCS link (the plugin's heartbeating `link`), until it is past
+    MAV_STATE_BOOT. MAVProxy detects a booting vehicle at its first heartbeat, and a command
+    sent while the loop still compiles (a loaded machine) is TEMPORARILY_REJECTED: a test that
+    arms at once would wait in vain."""
+    Sitl.wait_ready(v, v.link.poll, wall)
 
 
 def _param_count(instance: int) -> int:

@@ -66,7 +66,50 @@ class Listener:
         self.addr = self.sock.getsockname()
 
 
-class Peer:
+class Receiver:
+    """What a test's MAVLink client does with what it receives: `sock` and a robust `parser`
+    set by the subclass; counts in got, datagrams, bytes and bad."""
+
+    def pump(self, wall: float) -> list:
+        """Everything received within `wall` seconds (also kept in `got`)."""
+        out = []
+        end = time.monotonic() + wall
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            self.sock.settimeout(min(left, 0.05))
+            try:
+                data = self._recv()
+            except (socket.timeout, BlockingIOError):
+                continue
+            self.datagrams += 1
+            self.bytes += len(data)
+            for m in self.parser.parse_buffer(data) or []:
+                if m.get_type() == "BAD_DATA":
+                    self.bad += 1        # with a key: also every frame not signed with it
+                else:
+                    out.append(m)
+        self.got += out
+        return out
+
+    def _recv(self) -> bytes:
+        return self.sock.recv(65535)
+
+    def wait(self, cond, wall: float = 20.0, what: str = "a message"):
+        """Receive until cond(msg) for a received message; returns it."""
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            for m in self.pump(0.05):
+                if cond(m):
+                    return m
+        raise AssertionError(f"peer {self.addr} timed out waiting for {what}")
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class Peer(Receiver):
     """One UDP source port talking MAVLink to the vehicle's API link."""
 
     def __init__(self, vehicle: InProcVehicle, sysid: int = 245, compid: int = 190,
@@ -116,38 +159,6 @@ class Peer:
         self.send(self.mav.command_long_encode(
             self.vehicle.sysid if target is None else target, 1, cmd, 0, *p))
 
-    def pump(self, wall: float) -> list:
-        """Everything received within `wall` seconds (also kept in `got`)."""
-        out = []
-        end = time.monotonic() + wall
-        while True:
-            left = end - time.monotonic()
-            if left <= 0:
-                break
-            self.sock.settimeout(min(left, 0.05))
-            try:
-                data = self.sock.recv(65535)
-            except (socket.timeout, BlockingIOError):
-                continue
-            self.datagrams += 1
-            self.bytes += len(data)
-            for m in self.parser.parse_buffer(data) or []:
-                if m.get_type() == "BAD_DATA":
-                    self.bad += 1        # with a key: also every frame not signed with it
-                else:
-                    out.append(m)
-        self.got += out
-        return out
-
-    def wait(self, cond, wall: float = 20.0, what: str = "a message"):
-        """Receive until cond(msg) for a received message; returns it."""
-        end = time.monotonic() + wall
-        while time.monotonic() < end:
-            for m in self.pump(0.05):
-                if cond(m):
-                    return m
-        raise AssertionError(f"peer {self.addr} timed out waiting for {what}")
-
     def drain(self) -> None:
         """Forget everything received so far, including what waits in the socket."""
         self.sock.setblocking(False)
@@ -157,9 +168,6 @@ class Peer:
         except (BlockingIOError, InterruptedError):
             pass
         self.got.clear()
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 def of_type(msgs, typ: str) -> list:

@@ -12,7 +12,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from inproc import InProcVehicle
+from inproc import InProcVehicle, Receiver
 from vehicle.ports import MAX_SERIAL_INSTANCE, instance_ports, sysid_of
 from vehicle.link import mavlink as mavlink2
 from vehicle.personality import ARDUPILOT
@@ -35,8 +35,9 @@ def test_serial_ports_are_ardupilot_sitls_and_never_shared_between_instances():
 
 # -- raw TCP clients against an in-process vehicle -------------------------------------------
 
-class TcpClient:
-    """One TCP connection speaking MAVLink 2 with its own packer and robust parser."""
+class TcpClient(Receiver):
+    """One TCP connection speaking MAVLink 2 with its own packer and robust parser; receives
+    and waits as inproc's UDP Peer does (inproc.Receiver)."""
 
     def __init__(self, port: int, rcvbuf: int | None = None, sysid: int = 245):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -44,9 +45,13 @@ class TcpClient:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock.connect(("127.0.0.1", port))
+        self.addr = self.sock.getsockname()
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=190)   # MAVLink 2
         self.parser = mavlink2.MAVLink(None)
         self.parser.robust_parsing = True
+        self.got: list = []
+        self.datagrams = 0
+        self.bytes = 0
         self.bad = 0
 
     def frame(self, msg) -> bytes:
@@ -54,34 +59,11 @@ class TcpClient:
         self.mav.seq = (self.mav.seq + 1) % 256
         return data
 
-    def pump(self, wall: float) -> list:
-        out = []
-        end = time.monotonic() + wall
-        while (left := end - time.monotonic()) > 0:
-            self.sock.settimeout(min(left, 0.05))
-            try:
-                data = self.sock.recv(65536)
-            except socket.timeout:
-                continue
-            if not data:
-                raise ConnectionResetError("the vehicle closed the connection")
-            for m in self.parser.parse_buffer(data) or []:
-                if m.get_type() == "BAD_DATA":
-                    self.bad += 1
-                else:
-                    out.append(m)
-        return out
-
-    def wait(self, cond, wall: float = 20.0, what: str = "a message"):
-        end = time.monotonic() + wall
-        while time.monotonic() < end:
-            for m in self.pump(0.05):
-                if cond(m):
-                    return m
-        raise AssertionError(f"no {what} within {wall} s")
-
-    def close(self) -> None:
-        self.sock.close()
+    def _recv(self) -> bytes:
+        data = self.sock.recv(65536)
+        if not data:
+            raise ConnectionResetError("the vehicle closed the connection")
+        return data
 
 
 def _read_request(sysid: int, name: str, c: TcpClient) -> bytes:

@@ -53,6 +53,16 @@ def _until(mp, cond, what: str, wall: float = 90.0):
     raise AssertionError(f"{what}: not reached; last LOCAL_POSITION_NED {seen[-1:]}")
 
 
+def _guided_takeoff_5(mp) -> None:
+    """`mode GUIDED`, `arm throttle`, `takeoff 5` as typed, until the vehicle holds 5 m."""
+    mp.send("mode GUIDED")
+    mp.expect(r"GUIDED>|Mode GUIDED")
+    mp.send("arm throttle")
+    mp.expect(r"^ARMED")
+    mp.send("takeoff 5")
+    _until(mp, lambda p: abs(-p[2] - 5.0) < 0.1 and abs(p[3]) < 0.1, "5 m after `takeoff 5`")
+
+
 def test_mavproxy_flies_an_ardupilot_session_as_typed(ardu, tmp_path):
     v, mp = ardu
     mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
@@ -69,12 +79,7 @@ def test_mavproxy_flies_an_ardupilot_session_as_typed(ardu, tmp_path):
     mp.send("param show RTL_RETURN_ALT")
     assert float(mp.expect(r"RTL_RETURN_ALT\s+([\d.]+)").group(1)) == pytest.approx(15.0)
 
-    mp.send("mode GUIDED")
-    mp.expect(r"GUIDED>|Mode GUIDED")
-    mp.send("arm throttle")
-    mp.expect(r"^ARMED")
-    mp.send("takeoff 5")
-    _until(mp, lambda p: abs(-p[2] - 5.0) < 0.1 and abs(p[3]) < 0.1, "5 m after `takeoff 5`")
+    _guided_takeoff_5(mp)
 
     wp = tmp_path / "ardupilot.txt"
     wp.write_text(WAYPOINTS)
@@ -102,12 +107,7 @@ def test_mavproxy_over_tcp_serial0_flies_guided_as_with_ardupilot_sitl(sitl, tmp
     mp = MavProxy(f"tcp:127.0.0.1:{port}", tmp_path)
     try:
         mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
-        mp.send("mode GUIDED")
-        mp.expect(r"GUIDED>|Mode GUIDED")
-        mp.send("arm throttle")
-        mp.expect(r"^ARMED")
-        mp.send("takeoff 5")
-        _until(mp, lambda p: abs(-p[2] - 5.0) < 0.1 and abs(p[3]) < 0.1, "5 m after `takeoff 5`")
+        _guided_takeoff_5(mp)
         # the UDP GCS link sees the same vehicle (its queue holds older positions first)
         v.link.wait(lambda: (p := v.link.position_ned()) is not None
                     and abs(-p[2] - 5.0) < 0.2 and math.hypot(p[0], p[1]) < 0.2,

@@ -158,32 +158,28 @@ def test_two_vehicles_in_one_test_get_their_own_ports_and_sysids(sitl):
         assert hb is not None and hb.get_srcSystem() == v.sysid == 1 + v.instance
 
 
-def test_an_instance_with_a_port_in_use_is_skipped():
-    # a vehicle left running holds its API bind port: bind that port here
-    held = reserve_instance()
-    n = held.instance
-    held.release()
+def _udp_api_bind(n: int) -> socket.socket:
+    # a vehicle left running holds its API bind port
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", instance_ports(n).api_bind))
-    try:
-        with pytest.raises(SitlError, match="no free vehicle instance"):
-            reserve_instance([n])
-    finally:
-        s.close()
-    r = reserve_instance([n])
-    assert r.instance == n
-    r.release()
+    return s
 
 
-def test_an_instance_whose_serial_tcp_port_listens_is_skipped():
+def _tcp_serial1(n: int) -> socket.socket:
     # an ArduPilot SITL (or our ardupilot personality) started with -I n listens on TCP
     # 5762+10n: the UDP ports alone would call n free
-    held = reserve_instance()
-    n = held.instance
-    held.release()
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     s.bind(("127.0.0.1", instance_ports(n).serial[1]))
     s.listen()
+    return s
+
+
+@pytest.mark.parametrize("hold", [_udp_api_bind, _tcp_serial1])
+def test_an_instance_with_a_port_in_use_is_skipped(hold):
+    held = reserve_instance()
+    n = held.instance
+    held.release()
+    s = hold(n)
     try:
         with pytest.raises(SitlError, match="no free vehicle instance"):
             reserve_instance([n])

@@ -3,6 +3,9 @@ makes a peer."""
 import socket
 import time
 
+import pytest
+
+from vehicle.framing import encode
 from vehicle.link import Connection, LinkConfig, mavlink
 
 
@@ -96,50 +99,45 @@ def _types(datagram):
     return [m.get_type() for m in mavlink.MAVLink(None).parse_buffer(datagram) or []]
 
 
-def test_held_streams_wait_but_a_statustext_takes_them_along_at_once():
+@pytest.fixture
+def streamed():
+    """A Connection whose one link streams to a bound loopback `peer`: (conn, link, peer)."""
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), peer.getsockname())], sysid=1)
+    yield conn, conn.links[0], peer
+    conn.close()
+    peer.close()
+
+
+def test_held_streams_wait_but_a_statustext_takes_them_along_at_once(streamed):
     """flush(hold) lets stream frames wait (at most `hold` wall s) for company; anything else
     queued (a STATUSTEXT, a reply) goes at the next flush and takes the streams with it."""
-    from vehicle.framing import encode
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    peer.bind(("127.0.0.1", 0))
-    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), peer.getsockname())], sysid=1)
-    link = conn.links[0]
-    try:
-        conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
-        conn.flush(hold=5.0)
-        assert _datagrams(peer) == []                       # the stream waits
-        conn.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
-        conn.flush(hold=5.0)
-        got = _datagrams(peer)
-        assert [_types(d) for d in got] == [["ATTITUDE", "STATUSTEXT"]]
-        conn.stream(encode.attitude(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
-        conn.flush()                                        # no hold: sent now
-        assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
-    finally:
-        conn.close()
-        peer.close()
+    conn, link, peer = streamed
+    conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.flush(hold=5.0)
+    assert _datagrams(peer) == []                       # the stream waits
+    conn.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
+    conn.flush(hold=5.0)
+    got = _datagrams(peer)
+    assert [_types(d) for d in got] == [["ATTITUDE", "STATUSTEXT"]]
+    conn.stream(encode.attitude(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.flush()                                        # no hold: sent now
+    assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
 
 
-def test_held_streams_never_wait_longer_than_hold_nor_past_a_full_datagram():
-    from vehicle.framing import encode
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    peer.bind(("127.0.0.1", 0))
-    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), peer.getsockname())], sysid=1)
-    link = conn.links[0]
-    try:
-        conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
-        conn.flush(hold=0.05)
-        assert _datagrams(peer, 0.1) == []
-        conn.flush(hold=0.05)                               # the oldest waited 0.1 s > 0.05
-        assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
-        for k in range(60):                                 # 60 x 39 bytes: over one datagram
-            conn.stream(encode.attitude(k, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), link,
-                        link.destinations())
-        got = _datagrams(peer)                              # no flush called at all
-        assert len(got) == 1 and len(got[0]) <= 1400 and _types(got[0]) == ["ATTITUDE"] * 35
-    finally:
-        conn.close()
-        peer.close()
+def test_held_streams_never_wait_longer_than_hold_nor_past_a_full_datagram(streamed):
+    conn, link, peer = streamed
+    conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.flush(hold=0.05)
+    assert _datagrams(peer, 0.1) == []
+    conn.flush(hold=0.05)                               # the oldest waited 0.1 s > 0.05
+    assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
+    for k in range(60):                                 # 60 x 39 bytes: over one datagram
+        conn.stream(encode.attitude(k, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), link,
+                    link.destinations())
+    got = _datagrams(peer)                              # no flush called at all
+    assert len(got) == 1 and len(got[0]) <= 1400 and _types(got[0]) == ["ATTITUDE"] * 35
 
 
 def test_a_silent_peer_still_expires_after_the_clock_restarted_lower():

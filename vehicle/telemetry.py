@@ -350,9 +350,8 @@ class Telemetry:
 
     def _on_ping(self, msg, link: Link) -> None:
         if msg.target_system == 0 and msg.target_component == 0:   # a request: echo it back
-            self.conn.send(encode.ping(msg.time_usec, msg.seq,
-                                                        msg.get_srcSystem(),
-                                                        msg.get_srcComponent()), link)
+            self.conn.send(encode.ping(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                       msg.get_srcComponent()), link)
 
     # -- message builders --------------------------------------------------------------------
     @property
@@ -379,7 +378,7 @@ class Telemetry:
     def attitude(self):
         s = self._s
         return encode.attitude(self.clock.time_boot_ms, s.roll, s.pitch, s.yaw,
-                                                s.rates[0], s.rates[1], s.rates[2])
+                               s.rates[0], s.rates[1], s.rates[2])
 
     def attitude_quaternion(self):
         s = self._s

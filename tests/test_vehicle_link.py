@@ -161,3 +161,18 @@ def test_a_silent_peer_still_expires_after_the_clock_restarted_lower():
     finally:
         conn.close()
         peer.close()
+
+
+def test_a_frame_dropped_for_its_budget_gives_its_sequence_number_back(streamed):
+    """MAVLink receivers count lost frames from gaps in the sequence: a reply the link's credit
+    refused was never sent, so the next frame takes its number."""
+    conn, link, peer = streamed
+    first = link.put(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link.destinations())
+    link.credit = 0.0
+    refused = link.put(encode.ping(1, 2, 0, 0), link.destinations(), paid=True)
+    assert link.tx_over_budget == 1
+    link.put(encode.attitude(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link.destinations(), stream=True)
+    conn.flush()
+    got = [m for d in _datagrams(peer) for m in mavlink.MAVLink(None).parse_buffer(d) or []]
+    assert [(m.get_type(), m.get_seq()) for m in got] == \
+        [("ATTITUDE", first[4]), ("ATTITUDE", refused[4])]

@@ -455,6 +455,15 @@ class Link:
                               self.credit + self.budget * (now - self._credit_at))
         self._credit_at = now     # also when time went back: a new clock (boot to flying)
 
+    def put(self, msg, addrs, paid: bool = False, stream: bool = False) -> bytes:
+        """Pack `msg` with this link's sequence number and queue it for `addrs` (queue's rules);
+        a frame not queued gives its number back, so a receiver sees no gap. Returns the
+        frame."""
+        frame = self.pack(msg)
+        if not self.queue(frame, addrs, paid, stream):
+            self.packer.seq = (self.packer.seq - 1) % 256
+        return frame
+
     def queue(self, frame: bytes, addrs, paid: bool = False, stream: bool = False) -> bool:
         """Queue `frame` for each address. A `paid` frame (caused by input) needs the credit:
         without it the frame is dropped and counted. Only a `stream` frame may wait for a
@@ -660,10 +669,8 @@ class Connection:
         for lk, addrs in targets:
             if not addrs:
                 continue
-            frame = lk.pack(msg)
+            frame = lk.put(msg, addrs, paid)
             first = first or frame
-            if not lk.queue(frame, addrs, paid):
-                lk.packer.seq = (lk.packer.seq - 1) % 256   # dropped: no gap in the numbering
         if self.tap is not None and fresh:
             self.tap(first if first is not None else msg.pack(self.packer))
 
@@ -671,9 +678,7 @@ class Connection:
         """Queue a stream message for `addrs` (the link's destinations() now): send(msg, link)
         outside dispatch, for telemetry's loop, which takes the destinations once per tick."""
         fresh = msg._payload is None
-        frame = link.pack(msg)
-        if not link.queue(frame, addrs, stream=True):
-            link.packer.seq = (link.packer.seq - 1) % 256
+        frame = link.put(msg, addrs, stream=True)
         if self.tap is not None and fresh:
             self.tap(frame)
 

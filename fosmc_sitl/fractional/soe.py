@@ -25,11 +25,14 @@ meet half the tolerance there: the reported `max_rel_error` is measured, not pro
 """
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+
+from . import tablecache
 
 __all__ = ["SOETable", "soe_table", "kernel", "check_kernel_args"]
 
@@ -153,7 +156,50 @@ def _compressed(lam, w, n_gauss, horizon):
 
 
 @lru_cache(maxsize=256)
+def _table(mu: float, h: float, horizon: float, tol: float) -> SOETable:
+    """The table from the on-disk cache (tablecache.py) when it holds this one, else built
+    (and stored there for the next process): the same bits either way."""
+    key = None if mu == 1.0 else _cache_key(mu, h, horizon, tol)  # mu = 1: nothing to build
+    if key is not None:
+        stored = tablecache.load(key)
+        if stored is not None and len(stored) == 3 and stored[2].size == 2 \
+                and stored[0].shape == stored[1].shape:
+            lam, w, (linear, err) = stored
+            return SOETable(mu, h, horizon, tol, lam, w, bool(linear), float(err))
+    table = _build(mu, h, horizon, tol)
+    if key is not None:
+        tablecache.store(key, (table.lam, table.w,
+                               np.array([float(table.linear), table.max_rel_error])))
+    return table
+
+
+@lru_cache(maxsize=1)
+def _code_digest() -> str | None:
+    """sha256 of this module's source: what builds a table (None when it cannot be read)."""
+    try:
+        with open(__file__, "rb") as f:
+            return hashlib.sha256(f.read()).hexdigest()
+    except OSError:  # pragma: no cover - a frozen or zipped install: no cache then
+        return None
+
+
+@lru_cache(maxsize=1)
+def _environment() -> dict:
+    return tablecache.environment()
+
+
+def _cache_key(mu, h, horizon, tol) -> dict | None:
+    """Everything a table's bits depend on: its arguments (exactly, as hex floats), this
+    module's code and the numerical environment. None: do not cache."""
+    code = _code_digest()
+    if code is None:
+        return None
+    return {"what": "soe_table", "args": [float(v).hex() for v in (mu, h, horizon, tol)],
+            "code": code, "env": _environment()}
+
+
 def _build(mu: float, h: float, horizon: float, tol: float) -> SOETable:
+    """Build the table (soe_table without any cache)."""
     if mu == 1.0:
         return SOETable(mu, h, horizon, tol, np.zeros(1), np.ones(1), False, 0.0)
     linear = mu > 1.0
@@ -190,6 +236,7 @@ def soe_table(mu: float, h: float, horizon: float, tol: float = 1e-9) -> SOETabl
 
     mu: kernel order, 0 < mu < 2. h: step (s). horizon: longest kernel argument that must be
     accurate (s), at least h. tol: relative tolerance on [h, horizon]. Building takes a few
-    milliseconds; the cache makes repeated constructions free.
+    milliseconds (and scipy.linalg, 0.1 s to import); an in-process cache makes repeated
+    constructions free, and an on-disk one (tablecache.py) the next process's.
     """
-    return _build(*check_kernel_args(mu, h, horizon, tol))
+    return _table(*check_kernel_args(mu, h, horizon, tol))

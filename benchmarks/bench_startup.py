@@ -39,7 +39,10 @@ _PARTS = r"""
 import time
 W, C = time.perf_counter, time.process_time
 marks = [(W(), C())]
-from fosmc_sitl import cli, scenarios
+from fosmc_sitl import cli
+if hasattr(cli, "_fast_start"):  # as the tree's fosmc-sim process does (cli.console)
+    cli._fast_start()
+from fosmc_sitl import scenarios
 from fosmc_sitl.sim import ClosedLoop
 if hasattr(cli, "console"):  # as the tree's fosmc-sim process does (cli.console)
     import gc

@@ -16,13 +16,11 @@ import argparse
 import gc
 import json
 import math
+import os
 import sys
 
-from .controllers import CONTROLLERS, SURFACES
-from .metrics import AXES, INPUTS
-from .parameters import parse_params_text
-from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, run_scenario, \
-    run_scenario_metrics, scenario_defaults
+# Only the standard library at import: console() sets up the process (see _fast_start)
+# before numpy and numba load; the science is imported where it is used.
 
 __all__ = ["main", "console", "metrics_table", "result_json", "read_params_file"]
 
@@ -72,6 +70,7 @@ def result_json(result, late_from, params: dict | None = None) -> dict:
 def read_params_file(path) -> dict[str, float]:
     """{NAME: value} of a parameter file (parameters.parse_params_text); ValueError on a bad
     line or an unreadable file."""
+    from .parameters import parse_params_text
     try:
         with open(path, encoding="utf-8") as f:
             text = f.read()
@@ -96,6 +95,7 @@ def _fmt(v):
 
 def metrics_table(named: list[tuple[str, dict]]) -> str:
     """Text table of one or more metric sets side by side ({"metrics", "inputs", "final"})."""
+    from .metrics import AXES, INPUTS
     lines = []
     head = f"{'':10s}{'':12s}" + "".join(f"{name:>14s}" for name, _ in named)
     lines.append(head)
@@ -113,6 +113,8 @@ def metrics_table(named: list[tuple[str, dict]]) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from .controllers import CONTROLLERS, SURFACES
+    from .scenarios import DEFAULT_DURATION, SCENARIOS
     p = argparse.ArgumentParser(prog="fosmc-sim", description=__doc__.split("\n")[0],
                                 epilog=_JSON_DOC,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -142,6 +144,8 @@ def main(argv=None) -> int:
         from . import sweep
         return sweep.main(argv)
     args = _parser().parse_args(argv)
+    from .scenarios import changed_params, run_scenario, run_scenario_metrics, \
+        scenario_defaults
     out = sys.stdout
     try:
         params = read_params_file(args.params) if args.params else {}
@@ -190,6 +194,7 @@ def main(argv=None) -> int:
 
 def _demo(args, out) -> int:
     """Spiral at alpha = 0.6: FO-SMC (corrected surface) against twisting, one figure."""
+    from .scenarios import run_scenario
     late = 20.0 if args.late_from is None else args.late_from
     duration = 60.0 if args.duration is None else args.duration
     fo = run_scenario("spiral", alpha=0.6, duration=duration, dt=args.dt)
@@ -216,12 +221,46 @@ def console() -> None:
     1.9 s (measured on a shared 2-core machine). Freezing them
     leaves them to reference counting; what the run itself allocates is still collected.
     main() itself, called by a process that goes on (tests, notebooks), leaves the collector
-    alone."""
+    alone.
+
+    A flight (not sweep/tune, whose Dask cluster and Optuna storage shut down at exit) also
+    starts lighter (_fast_start) and, once its output is flushed, ends with os._exit: the
+    interpreter's teardown (freeing numba's and numpy's module graphs, 0.05-0.07 s) has
+    nothing left to do for it: nothing on that path registers an atexit handler that writes
+    anything (numba writes its cache, and soe.py its tables, when they are built), and no
+    thread or child process is left."""
+    argv = sys.argv[1:]
+    flight = not (argv and argv[0] in ("sweep", "tune"))
+    if flight:
+        _fast_start()
     gc.freeze()
-    rc = main()
-    sys.stdout.flush()
+    rc = main(argv)
     gc.freeze()
-    sys.exit(rc)
+    if not flight:
+        sys.stdout.flush()
+        sys.exit(rc)
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BaseException:  # e.g. a closed pipe: let the interpreter report it as it would
+        sys.exit(rc)
+    os._exit(rc)
+
+
+def _fast_start() -> None:
+    """Process set-up of a flight, before numpy and numba load (each saves 0.05-0.1 s of a
+    warm 10-minute spiral on a shared 2-core machine, none changes a number):
+
+    - one OpenBLAS thread (unless the user set OPENBLAS_NUM_THREADS): numpy's and scipy's
+      OpenBLAS each start a worker thread per core when they load, and it spins for tens of
+      ms of CPU the compiled loop would use. Nothing on a flight calls a threaded BLAS
+      routine (the loop is numba, the metrics numpy's own sums and FFT), and a SOE table
+      built with one thread has the same bits as with two (checked on 105 tables);
+    - fosmc_sitl.startup.light_blas_check: numba's first cache load checks that
+      scipy.linalg.cython_blas imports, which imports all of scipy.linalg (0.1 s)."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from .startup import light_blas_check
+    light_blas_check()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -49,7 +49,7 @@ import numpy as np
 
 from . import stages
 from .controllers import CONTROLLERS, SURFACES, Gains, Limits, Shaping
-from .fractional.bank import Bank, bank_reset, caputo_bank, integral_bank
+from .fractional.bank import Bank, caputo_bank, integral_bank, reset_raw
 from .model import D_KIND, Disturbances, VehicleParams
 from .references import Trajectory
 from .stages import F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
@@ -325,8 +325,10 @@ class ClosedLoop:
         self._sp[SP_CARROT:SP_CARROT + 3] = p
         self._sp[SP_TARGET:SP_TARGET + 3] = p
         self._sp[SP_YAW] = self._sp[SP_YAWT] = yaw
+        # reset_raw's Python body (numpy slice assignments, the same zeros): a compiled call
+        # from here would be a second compiled-cache load at start-up (~10 ms)
         for b in (self._bA, self._bC, self._bI, self._bR3):
-            bank_reset(b)
+            reset_raw.py_func(b.acc, b.buf, b.hist, b.ctr)
         self._fa[:] = 0.0
         self._fp[:] = 0.0
         self._fp[0, 0:3] = p

@@ -1,6 +1,7 @@
 """Scenario runner, metrics and the fosmc-sim command line (its JSON is a contract)."""
 import json
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -192,3 +193,36 @@ def test_fosmc_sim_process_prints_the_json_and_exits_with_mains_code():
         result_json(run_scenario("hover", duration=2.0), None)))
     bad = subprocess.run(cmd + ["--alpha", "2"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "0 < alpha <= 1" in bad.stderr
+
+
+@pytest.mark.parametrize("late", [None, 1.3])
+def test_metrics_computed_with_the_helper_thread_equal_those_of_one_thread(monkeypatch, late):
+    """_metrics hands a long run's input metrics to a helper thread (70 s: 70,000 samples,
+    past _THREADED_FROM): every number has the bits one thread gives."""
+    run = run_scenario_metrics("spiral", duration=70.0)
+    assert run.steps >= scenarios._THREADED_FROM
+    shared = run.metrics(late)
+    monkeypatch.setattr(scenarios, "_THREADED_FROM", 10 ** 9)
+    alone = run.metrics(late)
+    assert json.dumps(shared) == json.dumps(alone)  # key order and every bit
+
+
+def test_an_error_in_the_helper_thread_reaches_the_caller(monkeypatch):
+    """An input the helper thread fails on raises in the caller, as it would in one thread
+    (the caller's tracking metrics wait here until the helper has taken an input)."""
+    monkeypatch.setattr(scenarios, "_THREADED_FROM", 2)
+    t = np.arange(1000) * 1e-3
+    taken = threading.Event()
+
+    def inputs(j):
+        if threading.current_thread() is not threading.main_thread():
+            taken.set()
+            raise FloatingPointError(f"input {j} is unreadable")
+        return np.sin(t)
+
+    def error(i, out):
+        assert taken.wait(30.0)
+        return np.cos(t)
+
+    with pytest.raises(FloatingPointError, match="input 0 is unreadable"):
+        scenarios._metrics(t, error, inputs, np.zeros(6), None)

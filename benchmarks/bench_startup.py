@@ -39,13 +39,15 @@ _PARTS = r"""
 import time
 W, C = time.perf_counter, time.process_time
 marks = [(W(), C())]
+import gc
 from fosmc_sitl import cli
-if hasattr(cli, "_fast_start"):  # as the tree's fosmc-sim process does (cli.console)
+fast = hasattr(cli, "_fast_start")  # as the tree's fosmc-sim flight does (cli.console)
+if fast:
+    gc.disable()
     cli._fast_start()
 from fosmc_sitl import scenarios
 from fosmc_sitl.sim import ClosedLoop
-if hasattr(cli, "console"):  # as the tree's fosmc-sim process does (cli.console)
-    import gc
+if hasattr(cli, "console") and not fast:  # as an older tree's fosmc-sim does
     gc.freeze()
 marks.append((W(), C()))
 loop = ClosedLoop(scenarios.scenario_config("spiral", duration=600.0))

@@ -216,29 +216,31 @@ def console() -> None:
 
     The cyclic garbage collector is what makes such a process slow to start and to end: the
     modules imported (numba's object graph: 55,000 objects, 110,000 once the loop has loaded;
-    20-40 ms per walk) are walked by every full collection while the loop loads, and again by
-    the collections of the interpreter's shutdown: 0.15-0.17 s of a 10-minute spiral's
-    1.9 s (measured on a shared 2-core machine). Freezing them
-    leaves them to reference counting; what the run itself allocates is still collected.
-    main() itself, called by a process that goes on (tests, notebooks), leaves the collector
-    alone.
+    20-40 ms per walk) are walked by the collections their own allocation triggers while
+    they load, and again by the collections of the interpreter's shutdown (0.15-0.17 s of a
+    10-minute spiral's 1.9 s, measured on a shared 2-core machine). sweep and tune (a Dask
+    cluster, Optuna) freeze what is imported and keep collecting what the run allocates. A
+    flight turns the collector off: all it allocates while it flies is arrays, freed by
+    reference counting, and a figure or two with --plot (another 0.05-0.07 s of a warm
+    10-minute spiral, against freezing). main() itself, called by a process that goes on
+    (tests, notebooks), leaves the collector alone.
 
-    A flight (not sweep/tune, whose Dask cluster and Optuna storage shut down at exit) also
-    starts lighter (_fast_start) and, once its output is flushed, ends with os._exit: the
-    interpreter's teardown (freeing numba's and numpy's module graphs, 0.05-0.07 s) has
+    A flight also starts lighter (_fast_start) and, once its output is flushed, ends with
+    os._exit: the interpreter's teardown (freeing numba's and numpy's module graphs) has
     nothing left to do for it: nothing on that path registers an atexit handler that writes
     anything (numba writes its cache, and soe.py its tables, when they are built), and no
     thread or child process is left."""
     argv = sys.argv[1:]
     flight = not (argv and argv[0] in ("sweep", "tune"))
-    if flight:
-        _fast_start()
-    gc.freeze()
-    rc = main(argv)
-    gc.freeze()
     if not flight:
+        gc.freeze()
+        rc = main(argv)
+        gc.freeze()
         sys.stdout.flush()
         sys.exit(rc)
+    gc.disable()
+    _fast_start()
+    rc = main(argv)
     try:
         sys.stdout.flush()
         sys.stderr.flush()

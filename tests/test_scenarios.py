@@ -226,3 +226,22 @@ def test_an_error_in_the_helper_thread_reaches_the_caller(monkeypatch):
 
     with pytest.raises(FloatingPointError, match="input 0 is unreadable"):
         scenarios._metrics(t, error, inputs, np.zeros(6), None)
+
+
+def test_fosmc_sim_process_writes_its_whole_figure_before_it_exits(tmp_path):
+    """A flight process ends with os._exit once its output is flushed: the figure it wrote
+    and its table are whole (stdout a pipe, block-buffered as in a user's shell)."""
+    import os
+    import subprocess
+    import sys
+    png = tmp_path / "hover.png"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    done = subprocess.run([sys.executable, "-m", "fosmc_sitl.cli", "hover", "--duration", "2",
+                           "--plot", str(png)], capture_output=True, text=True, timeout=300,
+                          env=env)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("hover fosmc (corrected) alpha=0.6 dt=0.001: OK")
+    assert done.stdout.rstrip().splitlines()[-1].startswith("u_psi")
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[-8:] == b"IEND\xaeB`\x82"
+    assert len(data) > 20000

@@ -235,6 +235,10 @@ def console() -> None:
     collections over numba's object graph cost about 0.15 s of CPU before the loop flies."""
     import gc
     gc.freeze()
+    # numba's first compiled-cache load would import all of scipy.linalg (0.1 s) to check
+    # that a BLAS exists; the vehicle flies nothing that needs it (fosmc_sitl.startup)
+    from fosmc_sitl.startup import light_blas_check
+    light_blas_check()
     sys.exit(main())
 
 

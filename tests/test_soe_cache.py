@@ -1,6 +1,6 @@
 """The on-disk SOE table cache (fractional/tablecache.py): a table read back has the bits of a
 fresh build, and a file that is not exactly the one asked for is never used."""
-import os
+import hashlib
 import subprocess
 import sys
 
@@ -81,7 +81,6 @@ def test_a_file_of_another_key_is_never_used(cache, monkeypatch):
 def test_the_key_names_the_code_and_the_numerical_environment():
     key = soe._cache_key(0.6, 0.016, 60.06, 1e-6)
     with open(soe.__file__, "rb") as f:
-        import hashlib
         assert key["code"] == hashlib.sha256(f.read()).hexdigest()
     env = key["env"]
     assert env["numpy"] == np.__version__ and env["python"] == sys.version
@@ -126,15 +125,14 @@ def test_an_unwritable_cache_folder_means_building(tmp_path, monkeypatch):
 def test_a_warm_process_builds_no_table_and_imports_no_scipy_linalg():
     """What the cache is for: the next process that sets up a loop reads its four tables and,
     with cli's start-up (startup.light_blas_check), loads the flight loop without
-    scipy.linalg (the default cache folders: numba's cache there is warm)."""
+    scipy.linalg (the suite's own cache folders: numba's cache there is warm)."""
     code = ("import sys; from fosmc_sitl.startup import light_blas_check; light_blas_check(); "
             "from fosmc_sitl.fractional import soe; from fosmc_sitl.sim import ClosedLoop; "
             "from fosmc_sitl.scenarios import scenario_config; "
             "built = []; b = soe._build; soe._build = lambda *a: built.append(a) or b(*a); "
             "ClosedLoop(scenario_config('spiral', duration=600.0)).step(1); "
             "print(len(built), 'scipy.linalg' in sys.modules)")
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           env=env, timeout=600, check=True).stdout.split()
+                           timeout=600, check=True).stdout.split()
             for _ in range(2)]
     assert runs[1] == ["0", "False"]

@@ -250,7 +250,8 @@ def _restart(t, I, F, y, y0, mem, bA, bC, bI, bR3):
 
 
 # ---- 1. reference shaping ------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+             forceinline=True)
 def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
     """q_d, q_d', q_d'' (4,: x, y, z, yaw) from the speed-limited setpoint sp and its
     second-order filter fp (mode 0), or from the scripted trajectory TR (mode 1)."""
@@ -316,7 +317,8 @@ def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
             + 2.0 * zeta * wn * (vff - fp[1, i]) + aff
 
 
-@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+             forceinline=True)
 def _frac_references(t, h, alpha, g22, tctrl0, aone, fresh, mem, refs, q, dq, ddq, baseI,
                      baseR3, c0I, c0R):
     """refs rows 0-2 of x, y, z, psi: q_d, D^a q_d = I^(1-a) q_d', and
@@ -343,9 +345,13 @@ def _frac_references(t, h, alpha, g22, tctrl0, aone, fresh, mem, refs, q, dq, dd
 
 
 # ---- 2. controller -------------------------------------------------------------------------
-# Not inlined into the kernel (inline="always"): that saved 40-50 ns of a 1.6 us period (its
-# 28 array arguments are passed by value) but cost 0.5 s of every cold compile.
-@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+# The stages with many array arguments are inlined by LLVM (forceinline: the alwaysinline
+# attribute on the compiled function), not by numba (inline="always": 0.5 s more of every cold
+# compile for the controller alone). Called, each array went by value as its 7-9 words, about
+# 900 stack pushes a period: 0.16 us of 1.64 at alpha 0.6, 0.13 of 0.79 at alpha 1 (measured;
+# the arithmetic, hence every flight, is the same to the bit).
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+             forceinline=True)
 def _controller(F, I, fresh, armed, y, mem, refs, sv, aux, fa0, fa1, fa2, G, S, L, VC, baseA,
                 baseC, baseI, c0, v, att_in, known4, sA, sC, sampleI, Ucmd):
     """Position channels -> thrust and attitude references (4)-(5) -> attitude command filter
@@ -420,7 +426,8 @@ def _controller(F, I, fresh, armed, y, mem, refs, sv, aux, fa0, fa1, fa2, G, S, 
 
 
 # ---- 3. actuators --------------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+             forceinline=True)
 def _actuators(h, armed, I, Ucmd, u_cmd, u_app, f_cmd, f_mot, pwm, VC, VP, E):
     """Never let a non-finite command through (I_NONFINITE counts them); mix, scale each rotor
     by its efficiency E, lag, and the wrench the rotors really produce (u_app); PWM of the
@@ -447,7 +454,8 @@ def _actuators(h, armed, I, Ucmd, u_cmd, u_app, f_cmd, f_mot, pwm, VC, VP, E):
     pwm_jit(f_cmd, VC, armed, pwm)
 
 
-@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+             forceinline=True)
 def _record(rec, k, t, grounded, y, refs, sv, u_cmd, u_app, f_mot, pwm):
     """Period k into column k of rec (N_REC, n): each signal contiguous, as analyses read it."""
     rec[R_T, k] = t
@@ -465,7 +473,8 @@ def _record(rec, k, t, grounded, y, refs, sv, u_cmd, u_app, f_mot, pwm):
 
 
 # ---- 4. plant ------------------------------------------------------------------------------
-@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+             forceinline=True)
 def _plant(t, grounded, armed, I, F, y, y0, qprev, L, VP, D, held, sA, sC, baseA, baseC, slopes,
            yb, ynew, fpred, bA, bC):
     """One period of eq. (3) with held = (u_app, dist, VP) over [t, t + h]: the order-alpha

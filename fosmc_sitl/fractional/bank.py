@@ -37,6 +37,10 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from .soe import check_kernel_args, soe_table
 
@@ -217,6 +221,86 @@ def caputo_bank(nu, h, horizon, n_signals, tol=1e-9, window=None, exact=False) -
 _FAST = {"reassoc", "contract"}  # lets the j-loops vectorise; no NaN/Inf assumptions
 
 
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c rounded once (llvm.fma)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, _nrt=False, forceinline=True)
+def _moved(d, ar, al, a, j, r_val, l_val):
+    """Accumulator j of one signal moved on by one interval, and stored: the loop's
+    d a + aR r + aL l in the order and roundings LLVM compiled it to under reassoc + contract
+    (aR r first, d a fused onto it, aL l fused last)."""
+    a_new = _fma(al[j], l_val, _fma(d[j], a[j], ar[j] * r_val))
+    a[j] = a_new
+    return a_new
+
+
+@intrinsic
+def _history_pair(typingctx, d, ar, al, p, x, y, m8, lx, rx, ly, ry):
+    """advance_raw's sum over the first m8 (a multiple of 8) exponentials of two signals x, y
+    (accumulator rows, moved on in place; (lx, rx), (ly, ry) their interval's samples), in
+    the order in which LLVM vectorised the loop `total += p[j] * a_new` under reassoc (the
+    flights were flown with it): lanes j % 8 summed in two four-wide registers, those added,
+    then the halves, then the two lanes. Written out with four-wide vectors because the
+    coefficient rows are then loaded once for both signals (numba runs no SLP vectoriser,
+    so scalar code spelling the lanes out stays scalar)."""
+    f8 = types.float64
+    sig = types.UniTuple(f8, 2)(d, ar, al, p, x, y, m8, lx, rx, ly, ry)
+
+    def codegen(context, builder, signature, args):
+        aty = signature.args
+        v4 = ir.VectorType(ir.DoubleType(), 4)
+        fma4 = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4, [v4] * 3),
+                                              "llvm.fma.v4f64")
+        ptrs = [context.make_array(aty[i])(context, builder, args[i]).data for i in range(6)]
+        dp, arp, alp, pp, xp, yp = ptrs
+
+        def splat(v):
+            vec = ir.Constant(v4, ir.Undefined)
+            for k in range(4):
+                vec = builder.insert_element(vec, v, ir.Constant(ir.IntType(32), k))
+            return vec
+
+        lxv, rxv, lyv, ryv = (splat(v) for v in args[7:11])
+        lo0 = ir.Constant(v4, [0.0, -0.0, -0.0, -0.0])  # total starts at 0.0
+        hi0 = ir.Constant(v4, [-0.0] * 4)
+        sums = [cgutils.alloca_once_value(builder, c) for c in (lo0, hi0, lo0, hi0)]
+        i64 = ir.IntType(64)
+        n_blocks = builder.udiv(args[6], ir.Constant(i64, 8))
+        with cgutils.for_range(builder, n_blocks) as loop:
+            j = builder.mul(loop.index, ir.Constant(i64, 8))
+            for half in (0, 1):
+                jj = builder.add(j, ir.Constant(i64, 4 * half))
+
+                def ref(base):
+                    return builder.bitcast(builder.gep(base, [jj]), v4.as_pointer())
+
+                D, AR, AL, P = (builder.load(ref(b), align=8) for b in (dp, arp, alp, pp))
+                for row, lv, rv, slot in ((xp, lxv, rxv, sums[half]),
+                                          (yp, lyv, ryv, sums[2 + half])):
+                    inner = builder.call(fma4, [D, builder.load(ref(row), align=8),
+                                                builder.fmul(AR, rv)])
+                    moved = builder.call(fma4, [AL, lv, inner])
+                    builder.store(moved, ref(row), align=8)
+                    builder.store(builder.call(fma4, [moved, P, builder.load(slot)]), slot)
+        totals = []
+        for lo, hi in ((sums[0], sums[1]), (sums[2], sums[3])):
+            v = builder.fadd(builder.load(lo), builder.load(hi))
+            e = [builder.extract_element(v, ir.Constant(ir.IntType(32), k)) for k in range(4)]
+            totals.append(builder.fadd(builder.fadd(e[0], e[2]), builder.fadd(e[1], e[3])))
+        return context.make_tuple(builder, signature.return_type, totals)
+
+    return sig, codegen
+
+
+
 @numba.njit(cache=True, fastmath=_FAST, _nrt=False)
 def advance_raw(coef, acc, buf, hist, ctr, par):
     n = ctr[0]
@@ -243,7 +327,22 @@ def advance_raw(coef, acc, buf, hist, ctr, par):
             ctr[0] = n + 1
             ctr[3] = nxt
             return
-        for s in range(acc.shape[1]):
+        S = acc.shape[1]
+        s0 = 0
+        if not use_b:  # signals two by two (see _history_pair), the same sums
+            d, ar, al, p = coef[C_DECAY], coef[C_AR], coef[C_AL], coef[C_P]
+            m8 = m - m % 8
+            while s0 + 1 < S:
+                x, y = acc[0, s0], acc[0, s0 + 1]
+                lx, rx, ly, ry = buf[iL, s0], buf[iR, s0], buf[iL, s0 + 1], buf[iR, s0 + 1]
+                tx, ty = _history_pair(d, ar, al, p, x, y, m8, lx, rx, ly, ry)
+                for j in range(m8, m):  # the remainder, one exponential after the other
+                    tx = _fma(_moved(d, ar, al, x, j, rx, lx), p[j], tx)
+                    ty = _fma(_moved(d, ar, al, y, j, ry, ly), p[j], ty)
+                hist[s0] = tx
+                hist[s0 + 1] = ty
+                s0 += 2
+        for s in range(s0, S):
             l_val = buf[iL, s]
             r_val = buf[iR, s]
             total = 0.0

@@ -232,7 +232,7 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@numba.njit(cache=True, _nrt=False, forceinline=True)
+@numba.njit(cache=True, _nrt=False, fastmath=False, forceinline=True)
 def _moved(d, ar, al, a, j, r_val, l_val):
     """Accumulator j of one signal moved on by one interval, and stored: the loop's
     d a + aR r + aL l in the order and roundings LLVM compiled it to under reassoc + contract
@@ -300,6 +300,97 @@ def _history_pair(typingctx, d, ar, al, p, x, y, m8, lx, rx, ly, ry):
     return sig, codegen
 
 
+@intrinsic
+def _window_sum(typingctx, w, buf, hist, out, io, n4):
+    """base_raw's full-window sum for signals 0 .. 4 n4 - 1, four at a time: out[s] =
+    hist[s] + w[0] buf[io, s] + w[1] buf[io - 1, s] + ... (lags in order, ring slots walked
+    down from io), each term fused onto the running sum as the reassoc loop did it, with the
+    whole window in one pass: no store and reload of out every eight lags, and none of the
+    run-time overlap checks LLVM put before each pass (one per ring row)."""
+    sig = types.void(w, buf, hist, out, io, n4)
+
+    def codegen(context, builder, signature, args):
+        aty = signature.args
+        i64 = ir.IntType(64)
+        v4 = ir.VectorType(ir.DoubleType(), 4)
+        fma4 = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4, [v4] * 3),
+                                              "llvm.fma.v4f64")
+        arrs = [context.make_array(aty[i])(context, builder, args[i]) for i in range(4)]
+        wp, bp, hp, op = (a.data for a in arrs)
+        win = cgutils.unpack_tuple(builder, arrs[0].shape, 1)[0]
+        S = cgutils.unpack_tuple(builder, arrs[3].shape, 1)[0]
+        zero, one, four = (ir.Constant(i64, v) for v in (0, 1, 4))
+
+        def ref(base, idx):
+            return builder.bitcast(builder.gep(base, [idx]), v4.as_pointer())
+
+        sum_slot = cgutils.alloca_once(builder, v4)
+        row_slot = cgutils.alloca_once(builder, i64)
+        with cgutils.for_range(builder, args[5]) as chunk:
+            s = builder.mul(chunk.index, four)
+            builder.store(builder.load(ref(hp, s), align=8), sum_slot)
+            builder.store(args[4], row_slot)
+            with cgutils.for_range(builder, win) as lag:
+                row = builder.load(row_slot)
+                wi = builder.load(builder.gep(wp, [lag.index]))
+                wv = builder.shuffle_vector(
+                    builder.insert_element(ir.Constant(v4, ir.Undefined), wi,
+                                           ir.Constant(ir.IntType(32), 0)),
+                    ir.Constant(v4, ir.Undefined), ir.Constant(ir.VectorType(ir.IntType(32), 4),
+                                                               [0, 0, 0, 0]))
+                b = builder.load(ref(bp, builder.add(builder.mul(row, S), s)), align=8)
+                builder.store(builder.call(fma4, [wv, b, builder.load(sum_slot)]), sum_slot)
+                down = builder.icmp_signed(">", row, zero)
+                builder.store(builder.select(down, builder.sub(row, one), win), row_slot)
+            builder.store(builder.load(sum_slot), ref(op, s), align=8)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+# _moved, _pairs and _full_window spell out the order of their sums, so they say
+# fastmath=False: numba puts a function's fastmath flags on every float instruction it
+# lowers, an intrinsic's too, a callee that sets none inherits its caller's (advance_raw's,
+# base_raw's), and reassoc would let LLVM reorder the sums. The tests check the order
+# against the reassoc loop and against exact arithmetic.
+@numba.njit(cache=True, _nrt=False, fastmath=False, forceinline=True)
+def _pairs(coef, acc, buf, hist, iL, iR):
+    """advance_raw's A-accumulators and history of signals 0, 1 / 2, 3 / ...: returns the
+    first signal not done (S - 1 for an odd S, else S)."""
+    S, m = acc.shape[1], coef.shape[1]
+    d, ar, al, p = coef[C_DECAY], coef[C_AR], coef[C_AL], coef[C_P]
+    m8 = m - m % 8
+    s0 = 0
+    while s0 + 1 < S:
+        x, y = acc[0, s0], acc[0, s0 + 1]
+        lx, rx, ly, ry = buf[iL, s0], buf[iR, s0], buf[iL, s0 + 1], buf[iR, s0 + 1]
+        tx, ty = _history_pair(d, ar, al, p, x, y, m8, lx, rx, ly, ry)
+        for j in range(m8, m):  # the remainder, one exponential after the other
+            tx = _fma(_moved(d, ar, al, x, j, rx, lx), p[j], tx)
+            ty = _fma(_moved(d, ar, al, y, j, ry, ly), p[j], ty)
+        hist[s0] = tx
+        hist[s0 + 1] = ty
+        s0 += 2
+    return s0
+
+
+@numba.njit(cache=True, _nrt=False, fastmath=False, forceinline=True)
+def _full_window(loc, buf, hist, out, io):
+    """base_raw with a full window: out[s] = hist[s] + its lags one by one in lag order,
+    each product fused onto the sum (the multiply-adds the flights were flown with, bit for
+    bit), four signals at a time over the whole window (_window_sum), the last S % 4 here."""
+    S = out.size
+    win = buf.shape[0] - 1
+    n4 = S // 4
+    _window_sum(loc[2], buf, hist, out, io, n4)
+    for s in range(4 * n4, S):
+        v = hist[s]
+        r = io
+        for i in range(win):
+            v = _fma(loc[2, i], buf[r, s], v)
+            r = r - 1 if r > 0 else win
+        out[s] = v
+
 
 @numba.njit(cache=True, fastmath=_FAST, _nrt=False)
 def advance_raw(coef, acc, buf, hist, ctr, par):
@@ -328,20 +419,8 @@ def advance_raw(coef, acc, buf, hist, ctr, par):
             ctr[3] = nxt
             return
         S = acc.shape[1]
-        s0 = 0
-        if not use_b:  # signals two by two (see _history_pair), the same sums
-            d, ar, al, p = coef[C_DECAY], coef[C_AR], coef[C_AL], coef[C_P]
-            m8 = m - m % 8
-            while s0 + 1 < S:
-                x, y = acc[0, s0], acc[0, s0 + 1]
-                lx, rx, ly, ry = buf[iL, s0], buf[iR, s0], buf[iL, s0 + 1], buf[iR, s0 + 1]
-                tx, ty = _history_pair(d, ar, al, p, x, y, m8, lx, rx, ly, ry)
-                for j in range(m8, m):  # the remainder, one exponential after the other
-                    tx = _fma(_moved(d, ar, al, x, j, rx, lx), p[j], tx)
-                    ty = _fma(_moved(d, ar, al, y, j, ry, ly), p[j], ty)
-                hist[s0] = tx
-                hist[s0 + 1] = ty
-                s0 += 2
+        # signals two by two (_pairs), the same sums; a last odd one by the loop below
+        s0 = 0 if use_b else _pairs(coef, acc, buf, hist, iL, iR)
         for s in range(s0, S):
             l_val = buf[iL, s]
             r_val = buf[iR, s]
@@ -368,41 +447,15 @@ def base_raw(loc, buf, hist, ctr, out):
     size = buf.shape[0]
     win = size - 1
     S = out.size
-    for s in range(S):
-        out[s] = hist[s]
-    if n == 0:
-        return
     # ring-buffer slots walked down from the newest sample, without a modulo per lag
     inew = ctr[3]  # n % size
     io = inew - 1 if inew > 0 else win
     if n >= win:  # full window: one combined weight per sample (lags 1..win)
-        # Eight lags per pass over the signals: each out[s] still adds its lags one by one
-        # in lag order (the same multiply-adds, bit for bit), but is loaded and stored once
-        # per eight lags instead of once per lag (measured 30 % faster at window 16).
-        i = 0
-        while i + 8 <= win:
-            i1 = io - 1 if io > 0 else win
-            i2 = i1 - 1 if i1 > 0 else win
-            i3 = i2 - 1 if i2 > 0 else win
-            i4 = i3 - 1 if i3 > 0 else win
-            i5 = i4 - 1 if i4 > 0 else win
-            i6 = i5 - 1 if i5 > 0 else win
-            i7 = i6 - 1 if i6 > 0 else win
-            w0, w1, w2, w3 = loc[2, i], loc[2, i + 1], loc[2, i + 2], loc[2, i + 3]
-            w4, w5, w6, w7 = loc[2, i + 4], loc[2, i + 5], loc[2, i + 6], loc[2, i + 7]
-            b0, b1, b2, b3 = buf[io], buf[i1], buf[i2], buf[i3]
-            b4, b5, b6, b7 = buf[i4], buf[i5], buf[i6], buf[i7]
-            for s in range(S):
-                out[s] = out[s] + w0 * b0[s] + w1 * b1[s] + w2 * b2[s] + w3 * b3[s] \
-                    + w4 * b4[s] + w5 * b5[s] + w6 * b6[s] + w7 * b7[s]
-            io = i7 - 1 if i7 > 0 else win
-            i += 8
-        while i < win:
-            wi = loc[2, i]
-            for s in range(S):
-                out[s] += wi * buf[io, s]
-            io = io - 1 if io > 0 else win
-            i += 1
+        _full_window(loc, buf, hist, out, io)
+        return
+    for s in range(S):
+        out[s] = hist[s]
+    if n == 0:
         return
     for i in range(n):  # filling up: interval i has the samples at lags i and i + 1
         li = loc[1, i]

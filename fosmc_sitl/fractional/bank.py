@@ -251,6 +251,8 @@ def _history_pair(typingctx, d, ar, al, p, x, y, m8, lx, rx, ly, ry):
     then the halves, then the two lanes. Written out with four-wide vectors because the
     coefficient rows are then loaded once for both signals (numba runs no SLP vectoriser,
     so scalar code spelling the lanes out stays scalar)."""
+    if not all(isinstance(a, types.Array) and a.layout == "C" for a in (d, ar, al, p, x, y)):
+        return None  # it loads four neighbours at once: contiguous rows only
     f8 = types.float64
     sig = types.UniTuple(f8, 2)(d, ar, al, p, x, y, m8, lx, rx, ly, ry)
 
@@ -307,6 +309,8 @@ def _window_sum(typingctx, w, buf, hist, out, io, n4):
     down from io), each term fused onto the running sum as the reassoc loop did it, with the
     whole window in one pass: no store and reload of out every eight lags, and none of the
     run-time overlap checks LLVM put before each pass (one per ring row)."""
+    if not all(isinstance(a, types.Array) and a.layout == "C" for a in (w, buf, hist, out)):
+        return None  # it walks the rows' memory: contiguous arrays only
     sig = types.void(w, buf, hist, out, io, n4)
 
     def codegen(context, builder, signature, args):
@@ -318,31 +322,52 @@ def _window_sum(typingctx, w, buf, hist, out, io, n4):
         arrs = [context.make_array(aty[i])(context, builder, args[i]) for i in range(4)]
         wp, bp, hp, op = (a.data for a in arrs)
         win = cgutils.unpack_tuple(builder, arrs[0].shape, 1)[0]
-        S = cgutils.unpack_tuple(builder, arrs[3].shape, 1)[0]
+        S = cgutils.unpack_tuple(builder, arrs[1].shape, 2)[1]  # a ring row's length
         zero, one, four = (ir.Constant(i64, v) for v in (0, 1, 4))
 
         def ref(base, idx):
             return builder.bitcast(builder.gep(base, [idx]), v4.as_pointer())
 
-        sum_slot = cgutils.alloca_once(builder, v4)
-        row_slot = cgutils.alloca_once(builder, i64)
-        with cgutils.for_range(builder, args[5]) as chunk:
-            s = builder.mul(chunk.index, four)
-            builder.store(builder.load(ref(hp, s), align=8), sum_slot)
-            builder.store(args[4], row_slot)
-            with cgutils.for_range(builder, win) as lag:
-                row = builder.load(row_slot)
-                wi = builder.load(builder.gep(wp, [lag.index]))
-                wv = builder.shuffle_vector(
-                    builder.insert_element(ir.Constant(v4, ir.Undefined), wi,
-                                           ir.Constant(ir.IntType(32), 0)),
-                    ir.Constant(v4, ir.Undefined), ir.Constant(ir.VectorType(ir.IntType(32), 4),
-                                                               [0, 0, 0, 0]))
-                b = builder.load(ref(bp, builder.add(builder.mul(row, S), s)), align=8)
-                builder.store(builder.call(fma4, [wv, b, builder.load(sum_slot)]), sum_slot)
-                down = builder.icmp_signed(">", row, zero)
-                builder.store(builder.select(down, builder.sub(row, one), win), row_slot)
-            builder.store(builder.load(sum_slot), ref(op, s), align=8)
+        # Groups of four, two, one chunk of four signals: each lag adds to G independent
+        # sums, so the fused multiply-adds of a group overlap instead of waiting on one
+        # another (one sum is a chain of win dependent ones).
+        sums = [cgutils.alloca_once(builder, v4) for _ in range(4)]
+        row_slot = cgutils.alloca_once(builder, ir.DoubleType().as_pointer())
+        done = cgutils.alloca_once_value(builder, zero)
+        io1 = builder.add(args[4], one)
+        n_run1 = builder.select(builder.icmp_signed("<", io1, win), io1, win)
+        n_run2 = builder.sub(win, n_run1)
+        for G in (4, 2, 1):
+            left = builder.sub(args[5], builder.load(done))
+            n_groups = builder.udiv(left, ir.Constant(i64, G))
+            first = builder.load(done)
+            with cgutils.for_range(builder, n_groups) as group:
+                c = builder.add(first, builder.mul(group.index, ir.Constant(i64, G)))
+                starts = [builder.mul(builder.add(c, ir.Constant(i64, g)), four)
+                          for g in range(G)]
+                for g in range(G):
+                    builder.store(builder.load(ref(hp, starts[g]), align=8), sums[g])
+                # the ring's rows io, io - 1, ..., 0, then win, win - 1, ...: two straight
+                # runs, so each lag only steps a row pointer down
+                for run_first, run_lag0, run_n in ((args[4], zero, n_run1),
+                                                   (win, n_run1, n_run2)):
+                    builder.store(builder.gep(bp, [builder.mul(run_first, S)]), row_slot)
+                    with cgutils.for_range(builder, run_n) as lag:
+                        rp = builder.load(row_slot)
+                        wi = builder.load(builder.gep(wp, [builder.add(run_lag0, lag.index)]))
+                        wv = builder.shuffle_vector(
+                            builder.insert_element(ir.Constant(v4, ir.Undefined), wi,
+                                                   ir.Constant(ir.IntType(32), 0)),
+                            ir.Constant(v4, ir.Undefined),
+                            ir.Constant(ir.VectorType(ir.IntType(32), 4), [0, 0, 0, 0]))
+                        for g in range(G):
+                            b = builder.load(ref(rp, starts[g]), align=8)
+                            builder.store(builder.call(fma4, [wv, b, builder.load(sums[g])]),
+                                          sums[g])
+                        builder.store(builder.gep(rp, [builder.neg(S)]), row_slot)
+                for g in range(G):
+                    builder.store(builder.load(sums[g]), ref(op, starts[g]), align=8)
+            builder.store(builder.add(first, builder.mul(n_groups, ir.Constant(i64, G))), done)
         return context.get_dummy_value()
 
     return sig, codegen

@@ -466,27 +466,18 @@ def advance_raw(coef, acc, buf, hist, ctr, par):
     ctr[3] = nxt
 
 
-# Inlined where it is called (a call passed its five arrays by value: 55 ns of a 1.3 us
-# period with four banks, for 1.5 s more of a cold compile of the loop); the first window
-# after a new lower terminal stays a call.
-@numba.njit(cache=True, _nrt=False, forceinline=True)
+@numba.njit(cache=True, fastmath=_FAST, _nrt=False)
 def base_raw(loc, buf, hist, ctr, out):
     n = ctr[0]
-    win = buf.shape[0] - 1
+    size = buf.shape[0]
+    win = size - 1
+    S = out.size
     # ring-buffer slots walked down from the newest sample, without a modulo per lag
     inew = ctr[3]  # n % size
     io = inew - 1 if inew > 0 else win
     if n >= win:  # full window: one combined weight per sample (lags 1..win)
         _full_window(loc, buf, hist, out, io)
-    else:
-        _filling(loc, buf, hist, out, n, inew, io)
-
-
-@numba.njit(cache=True, fastmath=_FAST, _nrt=False)
-def _filling(loc, buf, hist, out, n, inew, io):
-    """base_raw before the window is full (n < window)."""
-    win = buf.shape[0] - 1
-    S = out.size
+        return
     for s in range(S):
         out[s] = hist[s]
     if n == 0:

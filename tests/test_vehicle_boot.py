@@ -120,3 +120,32 @@ def test_a_vehicle_stopped_mid_compile_leaves_the_next_start_able_to_fly(tmp_pat
     finally:
         gl.close()
         stop_process(proc)
+
+
+_SWALLOWED_STOP = """
+import ctypes, os, signal, sys, time
+from vehicle.__main__ import boot
+
+def make():
+    @ctypes.CFUNCTYPE(None)
+    def notify():  # as llvmlite's object-cache notification, called from C mid-compile
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.2)  # the handler runs here and raises Stopped, which ctypes swallows
+    notify()
+    raise RuntimeError("no compiled object yet")  # how numba's compile then fails
+
+vehicle, rc = boot(make)
+sys.exit(rc)
+"""
+
+
+def test_a_stop_swallowed_by_a_compiler_callback_still_exits_as_that_stop():
+    """A SIGTERM that lands in a ctypes callback of numba's compiler surfaces as another error
+    (seen once under load: rc 1 and a traceback); it is still the stop, with its line and
+    code."""
+    done = subprocess.run([sys.executable, "-c", _SWALLOWED_STOP], cwd=ROOT, timeout=60,
+                          capture_output=True, text=True)
+    assert "Exception ignored on calling ctypes callback" in done.stderr  # the real swallow
+    assert done.returncode == 143, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == "fosmc-sitl: stopped by SIGTERM while booting"
+    assert "RuntimeError" not in done.stderr.split("Stopped: SIGTERM")[-1]

@@ -12,8 +12,8 @@ import logging
 import sys
 from pathlib import Path
 
-from .app import (PX4_HOME, Stopped, Vehicle, VehicleOptions, install_boot_signal_handlers,
-                  install_signal_handlers)
+from .app import PX4_HOME, Vehicle, VehicleOptions, install_boot_signal_handlers, \
+    install_signal_handlers
 from .clock import parse_speedup
 from .personality import PERSONALITIES
 from .ports import MAX_INSTANCE
@@ -193,6 +193,23 @@ def radio_params(args: argparse.Namespace) -> dict[str, float]:
     return out
 
 
+def boot(make) -> tuple[object | None, int]:
+    """(make(), 0) under the boot signal handlers, or (None, exit code) with one line on
+    stderr: 2 for a refused option (OSError, ValueError), 128 + signal for a SIGTERM or SIGINT
+    while booting, whatever error that stop surfaced as (see install_boot_signal_handlers)."""
+    stop = install_boot_signal_handlers()
+    try:
+        return make(), 0
+    except BaseException as exc:
+        if stop.signum is not None:  # set by the handler that raised Stopped
+            print(stop.line(), file=sys.stderr)
+            return None, 128 + stop.signum
+        if isinstance(exc, (OSError, ValueError)):
+            print(f"fosmc-sitl: {exc}", file=sys.stderr)
+            return None, 2
+        raise
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = parser()
     args = ap.parse_args(argv)
@@ -213,17 +230,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    install_boot_signal_handlers()
-    try:
+
+    def make():
         opts = options_from(args)
-        vehicle = (Vehicle(opts) if args.count == 1 else
-                   Swarm(opts, args.count, spacing=args.spacing, grid=args.grid))
-    except (OSError, ValueError) as exc:
-        print(f"fosmc-sitl: {exc}", file=sys.stderr)
-        return 2
-    except Stopped as stop:
-        print(f"fosmc-sitl: stopped by {stop} while booting", file=sys.stderr)
-        return 128 + stop.signum
+        if args.count == 1:
+            return Vehicle(opts)
+        return Swarm(opts, args.count, spacing=args.spacing, grid=args.grid)
+
+    vehicle, rc = boot(make)
+    if vehicle is None:
+        return rc
     install_signal_handlers(vehicle)
     vehicle.run()
     return 0

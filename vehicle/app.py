@@ -42,7 +42,7 @@ from .stream_rates import StreamRates
 from .state import NedState
 from .telemetry import Sources, Telemetry
 
-__all__ = ["VehicleOptions", "Vehicle", "PX4_HOME", "Stopped", "install_boot_signal_handlers",
+__all__ = ["VehicleOptions", "Vehicle", "PX4_HOME", "Stopped", "BootStop", "install_boot_signal_handlers",
            "install_signal_handlers"]
 
 log = logging.getLogger("vehicle")
@@ -537,23 +537,45 @@ class Stopped(BaseException):
 BOOT_STOP_GRACE = 5.0    # wall s a stop while booting may take before the process just exits
 
 
-def install_boot_signal_handlers() -> None:
-    """Until the vehicle exists, SIGTERM and SIGINT raise Stopped in the main thread.
+class BootStop:
+    """What install_boot_signal_handlers saw: `signum` of the first SIGTERM or SIGINT while
+    booting, None before one."""
 
-    Numba can hold on to an exception raised inside its compiler, and compile on: a watchdog
-    then ends the process after BOOT_STOP_GRACE s. Its cache files are written under
-    temporary names and renamed, so even that exit leaves no half-written file."""
+    def __init__(self):
+        self.signum: int | None = None
+
+    def line(self) -> str:
+        return f"fosmc-sitl: stopped by {signal.Signals(self.signum).name} while booting"
+
+
+def install_boot_signal_handlers() -> BootStop:
+    """Until the vehicle exists, SIGTERM and SIGINT raise Stopped in the main thread; the
+    BootStop returned records the signal.
+
+    The Stopped does not always come out as itself. A signal that lands while numba's
+    compiler runs a ctypes callback (llvmlite's object-cache notification) raises it inside
+    the callback, which ctypes reports and swallows; the compile then fails with an error of
+    its own ("no compiled object yet"). The caller therefore treats any error raised after
+    a boot stop as that stop (BootStop.signum). Numba can also hold on to a Stopped and
+    compile on: a watchdog then ends the process after BOOT_STOP_GRACE s. Its cache files
+    are written under temporary names and renamed, so even that exit leaves no half-written
+    file."""
+    stop = BootStop()
+
     def _handler(signum, frame):
+        if stop.signum is None:
+            stop.signum = signum
+
         def _exit():
-            print(f"fosmc-sitl: stopped by {signal.Signals(signum).name} while booting",
-                  file=sys.stderr, flush=True)
-            os._exit(128 + signum)
+            print(stop.line(), file=sys.stderr, flush=True)
+            os._exit(128 + stop.signum)
         watchdog = threading.Timer(BOOT_STOP_GRACE, _exit)
         watchdog.daemon = True
         watchdog.start()
         raise Stopped(signum)
     signal.signal(signal.SIGTERM, _handler)
     signal.signal(signal.SIGINT, _handler)
+    return stop
 
 
 def install_signal_handlers(vehicle: Vehicle) -> None:

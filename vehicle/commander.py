@@ -186,9 +186,9 @@ class Commander:
             if event is LandEvent.LANDED:
                 self._report(mavlink.MAV_SEVERITY_INFO, "Landing detected")
             self._auto_disarm(now)
-        mode = self.mode
-        ref = mode.reference(Situation(state, dt, self.reference, now, self.armed, self.landed,
-                                       self.home.position))
+        mode = self.modes[self.nav]
+        ref = mode.reference(Situation(state, dt, self.reference, now, self.armed,
+                                       self.detector.landed, self.home.position))
         self.reference = ref
         if mode.finished:
             if isinstance(mode, Takeoff):
@@ -205,16 +205,16 @@ class Commander:
         return self._fs_params[1]
 
     def _failsafe_inputs(self, now: float) -> failsafe.Inputs:
+        # Every tick (100 Hz at --speedup max): positional, as Inputs declares its fields, and
+        # the wall clock read only when a GCS was ever heard (nothing else reads it).
+        gcs_seen = self._gcs_seen_at
         return failsafe.Inputs(
-            t=now, nav=self.nav, armed=self.armed, landed=self.landed, active=self.failsafe,
-            active_since=self._failsafe_at,
+            now, self.nav, self.armed, self.detector.landed, self.failsafe, self._failsafe_at,
             # GUIDED has its own setpoint timeout (_guided), never PX4's offboard failsafe
-            offboard_last=now if self.personality.guided else self.offboard.last_valid_time,
-            gcs_seen=self._gcs_seen_at, gcs_silent_wall=time.monotonic() - self._gcs_seen_wall,
-            link_lost=self.link_lost,
-            battery=1 if self.battery is None else int(self.battery.charge_state),
-            battery_warned=self._battery_warned, gps_ok=self._gps_ok(),
-            fence=self._fence_breach(), fence_warned=self._fence_warned)
+            now if self.personality.guided else self.offboard.last_valid_time,
+            gcs_seen, 0.0 if gcs_seen is None else time.monotonic() - self._gcs_seen_wall,
+            self.link_lost, 1 if self.battery is None else int(self.battery.charge_state),
+            self._battery_warned, self._gps_ok(), self._fence_breach(), self._fence_warned)
 
     def _apply(self, action: failsafe.Action | None) -> None:
         """Carry out what the failsafe decided (one action per tick)."""

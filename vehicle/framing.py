@@ -11,10 +11,11 @@ tests/test_framing.py checks that for every message the vehicle sends. Signed fr
 anything unusual go through pymavlink unchanged.
 
 The streams skip pymavlink's message object too: `encode.<name>(...)` takes exactly the
-arguments of pymavlink's `<name>_encode` and returns a `Packed`, the values already in wire
-order for the message's struct, which the links frame as any message (a signed link, or a
-reader of a field, gets pymavlink's own object from it). tests/test_framing.py checks it
-against pymavlink for every message of the dialect.
+arguments of pymavlink's `<name>_encode` and returns a `Packed` that already holds the
+stripped payload (packed by the generated encoder straight from its arguments, in wire order),
+which the links frame as any message (a signed link, or a reader of a field, gets pymavlink's
+own object from it). tests/test_framing.py checks it against pymavlink for every message of
+the dialect.
 """
 from __future__ import annotations
 
@@ -25,7 +26,10 @@ from pymavlink.dialects.v20 import common as _dialect
 
 __all__ = ["payload_of", "frame", "available", "encode", "Packed"]
 
-_HEADER = struct.Struct("<BBBBBBBHB")
+# The header after its magic byte (length, flags, seq, sysid, compid, msgid): the CRC covers
+# exactly these bytes and the payload, so no slice of the frame is copied for it.
+_HEADER = struct.Struct("<BBBBBBHB")
+_MAGIC = b"\xfd"
 _CRC = struct.Struct("<H")
 _mcrf4xx = getattr(_dialect, "mcrf4xx", None)     # None when fastcrc is not installed
 available = _mcrf4xx is not None
@@ -49,16 +53,15 @@ def _plan(cls) -> tuple[tuple[str, int], ...]:
 def payload_of(msg) -> bytes:
     """The message's MAVLink 2 payload: packed in wire order, trailing zeros stripped."""
     if type(msg) is Packed:
-        payload = msg.unpacker.pack(*msg._wire)
-    else:
-        values = []
-        for name, n in _plan(type(msg)):
-            v = getattr(msg, name)
-            if n:
-                values.extend(v[:n])
-            else:
-                values.append(v)
-        payload = msg.unpacker.pack(*values)
+        return msg._data
+    values = []
+    for name, n in _plan(type(msg)):
+        v = getattr(msg, name)
+        if n:
+            values.extend(v[:n])
+        else:
+            values.append(v)
+    payload = msg.unpacker.pack(*values)
     stripped = payload.rstrip(b"\0")
     return stripped if stripped else payload[:1]
 
@@ -69,24 +72,27 @@ _EXTRA = [bytes((k,)) for k in range(256)]     # CRC extra bytes, made once
 def frame(payload: bytes, msg_id: int, crc_extra: int, seq: int, sysid: int,
           compid: int) -> bytes:
     """An unsigned MAVLink 2 frame of `payload`."""
-    body = _HEADER.pack(0xFD, len(payload), 0, 0, seq, sysid, compid, msg_id & 0xFFFF,
+    body = _HEADER.pack(len(payload), 0, 0, seq, sysid, compid, msg_id & 0xFFFF,
                         msg_id >> 16) + payload
-    return body + _CRC.pack(_mcrf4xx(_EXTRA[crc_extra], _mcrf4xx(body[1:], 0xFFFF)))
+    return _MAGIC + body + _CRC.pack(_mcrf4xx(_EXTRA[crc_extra], _mcrf4xx(body, 0xFFFF)))
 
 
 class Packed:
     """An outgoing message without pymavlink's object: its class, its `<name>_encode`
-    arguments and their values in wire order. Links read what they read of a pymavlink
-    message (`_payload`, `get_msgId()`, `crc_extra`, `pack`, `_pack`); `message()` is
-    pymavlink's object with the same fields, built on first need (signing, a field read)."""
+    arguments and its MAVLink 2 payload (`_data`, trailing zeros stripped). Links read what
+    they read of a pymavlink message (`_payload`, `get_msgId()`, `crc_extra`, `pack`, `_pack`);
+    `message()` is pymavlink's object with the same fields, built on first need (signing, a
+    field read)."""
 
-    __slots__ = ("_cls", "_args", "_wire", "_payload", "_message")
+    __slots__ = ("_cls", "_args", "_data", "_payload", "_message")
 
-    def __init__(self, cls, args: tuple, wire: tuple):
+    def __init__(self, cls, args: tuple, data: bytes):
         self._cls = cls
         self._args = args
-        self._wire = wire
-        self._payload = None      # set by the first link that frames it (link.Link.pack)
+        self._data = data
+        # None until the first link frames it (link.Link.pack, Link.stream): "not sent yet",
+        # which is how Connection lets the log see a message once however many links send it
+        self._payload = None
         self._message = None
 
     @property
@@ -124,15 +130,16 @@ class Packed:
 
 def _encoder(name: str):
     """`encode.<name>`: pymavlink's `<name>_encode` arguments (and defaults) in, a Packed out.
-    Generated once per message: each argument goes straight to its wire position (arrays
-    expanded, char arrays as pymavlink packs them: the raw bytes)."""
+    Generated once per message: each argument goes straight to its wire position of the
+    message's struct (arrays expanded, char arrays as pymavlink packs them: the raw bytes),
+    and the payload is packed and stripped there, once."""
     cls = _dialect.mavlink_map[getattr(_dialect, f"MAVLINK_MSG_ID_{name.upper()}")]
     params = list(inspect.signature(getattr(_dialect.MAVLink, f"{name}_encode"))
                   .parameters.values())[1:]
     if [p.name for p in params] != list(cls.fieldnames):
         raise ValueError(f"{name}_encode arguments {[p.name for p in params]} are not the "
                          f"fields {cls.fieldnames} of {cls.__name__}")
-    ns = {"_Packed": Packed, "_cls": cls}
+    ns = {"_Packed": Packed, "_cls": cls, "_pk": cls.unpacker.pack}
     args = []
     for k, p in enumerate(params):
         if p.default is inspect.Parameter.empty:
@@ -149,7 +156,8 @@ def _encoder(name: str):
             wire.append(f)
     names = ", ".join(cls.fieldnames)
     src = (f"def {name}({', '.join(args)}):\n"
-           f"    return _Packed(_cls, ({names},), ({', '.join(wire)},))\n")
+           f"    _p = _pk({', '.join(wire)})\n"
+           f"    return _Packed(_cls, ({names},), _p.rstrip(b'\\0') or _p[:1])\n")
     exec(src, ns)
     return ns[name]
 

@@ -64,6 +64,7 @@ from typing import Callable, Iterator
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import framing
+from .framing import Packed as _Packed
 
 __all__ = ["Link", "Connection", "LinkConfig", "Route", "Radio", "mavlink", "is_for_us",
            "BROADCAST_COMMANDS", "MAX_PEERS"]
@@ -464,6 +465,24 @@ class Link:
             self.packer.seq = (self.packer.seq - 1) % 256
         return frame
 
+    def stream(self, msg, addrs) -> bytes:
+        """A stream frame of `msg` for `addrs` (put(msg, addrs, stream=True)); returns the
+        frame. A framing.Packed on an unsigned link, the one message in nearly every tick, is
+        framed and queued here in one step, without put's and pack's layers."""
+        p = self.packer
+        if type(msg) is not _Packed or not framing.available or p.signing.sign_outgoing:
+            return self.put(msg, addrs, stream=True)
+        cls = msg._cls
+        seq = p.seq
+        frame = framing.frame(msg._data, cls.id, cls.crc_extra, seq, p.srcSystem,
+                              p.srcComponent)
+        msg._payload = msg._data
+        cost = len(frame) * len(addrs)
+        if cost:      # as queue() for a stream; nobody to send to: the number is not used
+            p.seq = (seq + 1) % 256
+            self._enqueue(frame, addrs, cost)
+        return frame
+
     def queue(self, frame: bytes, addrs, paid: bool = False, stream: bool = False) -> bool:
         """Queue `frame` for each address. A `paid` frame (caused by input) needs the credit:
         without it the frame is dropped and counted. Only a `stream` frame may wait for a
@@ -474,11 +493,23 @@ class Link:
         if paid and self.credit < cost:
             self.tx_over_budget += 1
             return False
+        self._enqueue(frame, addrs, cost, not stream)
+        return True
+
+    def _enqueue(self, frame: bytes, addrs, cost: int, urgent: bool = False) -> None:
         # Streams are planned within the budget and never dropped here, but they use it up.
-        self.credit = max(self.credit - cost, -self.budget * _BURST)
-        queues = self._queues
-        if not queues:
+        credit = self.credit - cost
+        floor = -self.budget * _BURST
+        self.credit = credit if credit > floor else floor
+        if not self._queues:
             self._queued_at = time.monotonic()
+        elif self._queued + cost > _MAX_DATAGRAM:
+            # What is queued fills a datagram: send it before this frame, not a full datagram
+            # and a short one with this frame after it (one send, each a wake-up of the
+            # client, instead of two).
+            self.flush()
+            self._queued_at = time.monotonic()
+        queues = self._queues
         for addr in addrs:
             q = queues.get(addr)
             if q is None:
@@ -486,11 +517,8 @@ class Link:
             else:
                 q.append(frame)
         self._queued += cost
-        if not stream:
+        if urgent:
             self._urgent = True
-        if self._queued >= _MAX_DATAGRAM:
-            self.flush()
-        return True
 
     def queue_paced(self, msgs, addr) -> None:
         """Queue a long reply for `addr`, drained as the credit allows; a new one from the same
@@ -678,7 +706,7 @@ class Connection:
         """Queue a stream message for `addrs` (the link's destinations() now): send(msg, link)
         outside dispatch, for telemetry's loop, which takes the destinations once per tick."""
         fresh = msg._payload is None
-        frame = link.put(msg, addrs, stream=True)
+        frame = link.stream(msg, addrs)
         if self.tap is not None and fresh:
             self.tap(frame)
 

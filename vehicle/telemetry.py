@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from dataclasses import dataclass
 from typing import Callable
 
@@ -100,6 +101,11 @@ class _Slot:
     period: float = 0.0       # s of sim time; 0 = disabled
     next_due: float = 0.0
     in_force: float = 0.0     # the period after the link's budget scaling
+
+    def __post_init__(self):
+        # read by every tick's schedule: one attribute instead of two
+        self.msg_id = self.stream.msg_id
+        self.build = self.stream.build
 
     def set_rate(self, hz: float, now: float) -> None:
         self.period = min(1.0 / hz, self.stream.longest) if hz > 0 else 0.0
@@ -195,6 +201,7 @@ class Telemetry:
         conn.expire_peers()
         if self._schedule_version != self._rates_version:
             self._reschedule()
+        tap = conn.tap
         for link, due in self._schedule:
             if now < due[0]:         # nothing due on this link yet: the common tick at 1x
                 continue
@@ -202,6 +209,7 @@ class Telemetry:
             if not addrs:
                 continue
             self._plan(link, len(addrs))
+            stream = link.stream     # conn.stream(msg, link, addrs), its layer skipped
             earliest = math.inf
             for slot in due[1]:
                 next_due = slot.next_due
@@ -209,14 +217,14 @@ class Telemetry:
                     if next_due < earliest:
                         earliest = next_due
                     continue
-                msg_id = slot.stream.msg_id
+                msg_id = slot.msg_id
                 if built is None:
                     built = {}
                 msg = built.get(msg_id, _UNBUILT)
                 if msg is _UNBUILT:
                     try:
-                        msg = built[msg_id] = slot.stream.build()
-                    except (ValueError, OverflowError) as exc:   # e.g. a non-finite state
+                        msg = built[msg_id] = slot.build()
+                    except (ValueError, OverflowError, struct.error) as exc:   # a non-finite state
                         self.build_errors += 1
                         if self.build_errors <= 10:
                             log.error("cannot build %s: %s", slot.stream.name, exc)
@@ -224,7 +232,13 @@ class Telemetry:
                         earliest = min(earliest, slot.next_due)
                         continue
                 if msg is not None:      # None: nothing to report now (no position, no fix)
-                    conn.stream(msg, link, addrs)
+                    if tap is None:
+                        stream(msg, addrs)
+                    else:                # the log sees a message once, on its first link
+                        fresh = msg._payload is None
+                        frame = stream(msg, addrs)
+                        if fresh:
+                            tap(frame)
                 period = slot.in_force
                 next_due += period
                 if next_due < now - period:   # after a rate change or a stall
@@ -358,6 +372,10 @@ class Telemetry:
     def _s(self) -> NedState:
         return self.src.state()
 
+    # The four pose streams (ATTITUDE at 100 Hz, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT at
+    # 50 Hz, LOCAL_POSITION_NED at 30 Hz) are most of what a tick sends: each reads the state
+    # and the time once, straight from its source, with no helper calls per field.
+
     def heartbeat(self):
         c = self.src.status
         return encode.heartbeat(
@@ -376,23 +394,24 @@ class Telemetry:
             _percent(b.remaining), 0, 0, 0, 0, 0, 0)
 
     def attitude(self):
-        s = self._s
-        return encode.attitude(self.clock.time_boot_ms, s.roll, s.pitch, s.yaw,
-                               s.rates[0], s.rates[1], s.rates[2])
+        s = self.src.state()
+        p, q, r = s.rates
+        return encode.attitude(self.clock.time_boot_ms, s.roll, s.pitch, s.yaw, p, q, r)
 
     def attitude_quaternion(self):
-        s = self._s
+        s = self.src.state()
         w, x, y, z = s.quaternion
-        return encode.attitude_quaternion(
-            self.clock.time_boot_ms, w, x, y, z, s.rates[0], s.rates[1], s.rates[2])
+        p, q, r = s.rates
+        return encode.attitude_quaternion(self.clock.time_boot_ms, w, x, y, z, p, q, r)
 
     def local_position_ned(self):
-        if not self.src.gps_ok():
+        src = self.src
+        if not src.gps_ok():
             return None
-        s = self._s
-        p, v = s.position, s.velocity
-        return encode.local_position_ned(
-            self.clock.time_boot_ms, p[0], p[1], p[2], v[0], v[1], v[2])
+        s = src.state()
+        x, y, z = s.position
+        vx, vy, vz = s.velocity
+        return encode.local_position_ned(self.clock.time_boot_ms, x, y, z, vx, vy, vz)
 
     def _global(self):
         """(lat, lon, alt) of the current state, computed once per state."""
@@ -406,16 +425,22 @@ class Telemetry:
         return round(math.degrees(self._s.yaw) * 100.0) % 36000
 
     def global_position_int(self):
-        if not self.src.gps_ok():
+        src = self.src
+        if not src.gps_ok():
             return None
-        s = self._s
-        lat, lon, alt = self._global()
-        home = self.src.status.home
-        v = s.velocity
+        s = src.state()
+        if self._global_of is not s:       # _global(), inlined
+            self._global_of = s
+            self._global_cache = src.ltp.to_global(*s.position)
+        lat, lon, alt = self._global_cache
+        vx, vy, vz = s.velocity
+        # _cm and _heading_cdeg, inlined (the same expressions)
         return encode.global_position_int(
             self.clock.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-            round((home.position[2] - s.position[2]) * 1000),
-            _cm(v[0]), _cm(v[1]), _cm(v[2]), self._heading_cdeg())
+            round((src.status.home.position[2] - s.position[2]) * 1000),
+            max(-32767, min(32767, round(vx * 100.0))), max(-32767, min(32767, round(vy * 100.0))),
+            max(-32767, min(32767, round(vz * 100.0))),
+            round(math.degrees(s.yaw) * 100.0) % 36000)
 
     def gps_raw_int(self):
         s = self._s

@@ -52,6 +52,7 @@ import errno
 import hashlib
 import logging
 import math
+import select
 import selectors
 import socket
 import heapq
@@ -612,6 +613,14 @@ class Connection:
         self._selector = selectors.DefaultSelector()
         for lk in self.links:
             self._selector.register(lk.sock, selectors.EVENT_READ, lk)
+        # _waiting asks every tick: on Linux the epoll object itself, without the selectors
+        # layer's key objects (a quarter of poll()'s cost at --speedup max).
+        self._epoll = None
+        if hasattr(select, "epoll"):
+            self._epoll = select.epoll()
+            for lk in self.links:
+                self._epoll.register(lk.sock.fileno(), select.EPOLLIN)
+        self._by_fd = {lk.sock.fileno(): lk for lk in self.links}
         self.tap: Callable[[bytes], None] | None = None   # sees every frame sent and received
         self._handlers: dict[str, list[Handler]] = defaultdict(list)
         self.handler_errors = 0
@@ -759,8 +768,12 @@ class Connection:
         One select() of all sockets costs a quarter of a failed receive per link (measured),
         and at --speedup max the loop asks every tick."""
         try:
-            ready = {key.data for key, _ in self._selector.select(0)}
-        except (InterruptedError, ValueError, OSError):
+            if self._epoll is not None:
+                events = self._epoll.poll(0)
+                ready = {self._by_fd[fd] for fd, _ in events} if events else ()
+            else:
+                ready = {key.data for key, _ in self._selector.select(0)}
+        except (InterruptedError, ValueError, OSError, KeyError):
             return self.links
         return [lk for lk in self.links if lk in ready or lk.radio.holding_in]
 
@@ -804,5 +817,7 @@ class Connection:
     def close(self) -> None:
         if hasattr(self, "_selector"):      # not yet there when a bind failed
             self._selector.close()
+        if getattr(self, "_epoll", None) is not None:
+            self._epoll.close()
         for lk in self.links:
             lk.close()

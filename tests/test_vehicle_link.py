@@ -140,6 +140,21 @@ def test_held_streams_never_wait_longer_than_hold_nor_past_a_full_datagram(strea
     assert len(got) == 1 and len(got[0]) <= 1400 and _types(got[0]) == ["ATTITUDE"] * 35
 
 
+def test_a_frame_that_would_overflow_a_datagram_waits_for_the_next_one(streamed):
+    """Whole frames up to 1400 bytes per datagram: the frame that would overflow one goes in
+    the next, not alone in a short datagram of its own (each send wakes the client)."""
+    conn, link, peer = streamed
+    conn.stream(encode.heartbeat(2, 12, 1, 0, 3), link, link.destinations())   # 21 bytes
+    for k in range(35):                                  # 35 x 40 bytes: 1421 in all
+        conn.stream(encode.attitude(k + 1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), link,
+                    link.destinations())
+    got = _datagrams(peer)                               # no flush called: the full one only
+    assert [len(d) for d in got] == [21 + 34 * 40]
+    assert _types(got[0]) == ["HEARTBEAT"] + ["ATTITUDE"] * 34
+    conn.flush()
+    assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
+
+
 def test_a_silent_peer_still_expires_after_the_clock_restarted_lower():
     """Peers are scanned for expiry only when the oldest could be due; a clock that starts
     again from 0 (boot to flying) must not hide a peer from the scan."""

@@ -56,3 +56,28 @@ def test_tangent_plane_round_trip_and_scale():
     assert lon < 8.545594 and alt == pytest.approx(498.0)
     n, e, d = ltp.to_local(lat, lon, alt)
     assert (n, e, d) == pytest.approx((100.0, -50.0, -10.0), abs=1e-6)
+
+
+def test_the_plants_state_is_the_frames_conversions_of_its_loop_to_the_bit():
+    """plant.state() writes frames' conversions inline (it runs every tick): in a climbing,
+    turning, tilted flight it gives exactly what the frames functions give."""
+    from vehicle.plant import Plant
+    from vehicle.state import Reference
+    plant = Plant(alpha=0.6, dt=1e-3)
+    plant.reset((0.0, 0.0, 0.0), 0.7)
+    plant.armed = True
+    plant.set_reference(Reference((3.0, -2.0, -5.0), 1.9))
+    checked = 0
+    for _ in range(30):
+        plant.step(50)
+        (x, y, z, phi, theta, psi), (vx, vy, vz, dphi, dtheta, dpsi) = plant.loop.kinematics()
+        roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
+        p, q, r = frames.euler_rates_to_body(phi, theta, dphi, dtheta, dpsi)
+        s = plant.state()
+        assert s.position == tuple(frames.enu_to_ned([x, y, z]).tolist())
+        assert s.velocity == tuple(frames.enu_to_ned([vx, vy, vz]).tolist())
+        assert (s.roll, s.pitch, s.yaw) == (roll, pitch, yaw)
+        assert s.rates == frames.rates_flu_to_frd(p, q, r)
+        assert s.quaternion == frames.quaternion_from_euler(roll, pitch, yaw)
+        checked += abs(roll) > 1e-3 and abs(pitch) > 1e-3 and abs(r) > 1e-3
+    assert checked >= 5          # the flight did tilt and turn

@@ -50,6 +50,7 @@ class SimClock:
         if not dt > 0.0:
             raise ValueError(f"control period dt={dt} must be positive")
         self.dt = dt
+        self._period_us = round(dt * 1e6)   # every stream stamps its time: computed once
         self.speedup = speedup
         self.max_lag = max_lag if speedup is None else max(max_lag, max_lag_wall * speedup)
         self.report_every = report_every
@@ -74,11 +75,11 @@ class SimClock:
 
     @property
     def time_boot_ms(self) -> int:
-        return (self.steps * round(self.dt * 1e6)) // 1000
+        return (self.steps * self._period_us) // 1000
 
     @property
     def time_usec(self) -> int:
-        return self.steps * round(self.dt * 1e6)
+        return self.steps * self._period_us
 
     @property
     def unix_usec(self) -> int:

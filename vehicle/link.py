@@ -479,9 +479,20 @@ class Link:
                               p.srcComponent)
         msg._payload = msg._data
         cost = len(frame) * len(addrs)
-        if cost:      # as queue() for a stream; nobody to send to: the number is not used
-            p.seq = (seq + 1) % 256
-            self._enqueue(frame, addrs, cost)
+        if not cost:      # nobody to send to: the number is not used
+            return frame
+        p.seq = (seq + 1) % 256
+        if len(addrs) == 1 and self._queued + cost <= _MAX_DATAGRAM:
+            q = self._queues.get(addrs[0])
+            if q is not None:
+                # _enqueue's common case (a datagram being filled for the one peer), inlined
+                credit = self.credit - cost
+                floor = -self.budget * _BURST
+                self.credit = credit if credit > floor else floor
+                q.append(frame)
+                self._queued += cost
+                return frame
+        self._enqueue(frame, addrs, cost)
         return frame
 
     def queue(self, frame: bytes, addrs, paid: bool = False, stream: bool = False) -> bool:

@@ -52,6 +52,7 @@ import errno
 import hashlib
 import logging
 import math
+import select
 import selectors
 import socket
 import heapq
@@ -64,6 +65,7 @@ from typing import Callable, Iterator
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import framing
+from .framing import Packed as _Packed
 
 __all__ = ["Link", "Connection", "LinkConfig", "Route", "Radio", "mavlink", "is_for_us",
            "BROADCAST_COMMANDS", "MAX_PEERS"]
@@ -464,6 +466,35 @@ class Link:
             self.packer.seq = (self.packer.seq - 1) % 256
         return frame
 
+    def stream(self, msg, addrs) -> bytes:
+        """A stream frame of `msg` for `addrs` (put(msg, addrs, stream=True)); returns the
+        frame. A framing.Packed on an unsigned link, the one message in nearly every tick, is
+        framed and queued here in one step, without put's and pack's layers."""
+        p = self.packer
+        if type(msg) is not _Packed or not framing.available or p.signing.sign_outgoing:
+            return self.put(msg, addrs, stream=True)
+        cls = msg._cls
+        seq = p.seq
+        frame = framing.frame(msg._data, cls.id, cls.crc_extra, seq, p.srcSystem,
+                              p.srcComponent)
+        msg._payload = msg._data
+        cost = len(frame) * len(addrs)
+        if not cost:      # nobody to send to: the number is not used
+            return frame
+        p.seq = (seq + 1) % 256
+        if len(addrs) == 1 and self._queued + cost <= _MAX_DATAGRAM:
+            q = self._queues.get(addrs[0])
+            if q is not None:
+                # _enqueue's common case (a datagram being filled for the one peer), inlined
+                credit = self.credit - cost
+                floor = -self.budget * _BURST
+                self.credit = credit if credit > floor else floor
+                q.append(frame)
+                self._queued += cost
+                return frame
+        self._enqueue(frame, addrs, cost)
+        return frame
+
     def queue(self, frame: bytes, addrs, paid: bool = False, stream: bool = False) -> bool:
         """Queue `frame` for each address. A `paid` frame (caused by input) needs the credit:
         without it the frame is dropped and counted. Only a `stream` frame may wait for a
@@ -474,11 +505,23 @@ class Link:
         if paid and self.credit < cost:
             self.tx_over_budget += 1
             return False
+        self._enqueue(frame, addrs, cost, not stream)
+        return True
+
+    def _enqueue(self, frame: bytes, addrs, cost: int, urgent: bool = False) -> None:
         # Streams are planned within the budget and never dropped here, but they use it up.
-        self.credit = max(self.credit - cost, -self.budget * _BURST)
-        queues = self._queues
-        if not queues:
+        credit = self.credit - cost
+        floor = -self.budget * _BURST
+        self.credit = credit if credit > floor else floor
+        if not self._queues:
             self._queued_at = time.monotonic()
+        elif self._queued + cost > _MAX_DATAGRAM:
+            # What is queued fills a datagram: send it before this frame, not a full datagram
+            # and a short one with this frame after it (one send, each a wake-up of the
+            # client, instead of two).
+            self.flush()
+            self._queued_at = time.monotonic()
+        queues = self._queues
         for addr in addrs:
             q = queues.get(addr)
             if q is None:
@@ -486,11 +529,8 @@ class Link:
             else:
                 q.append(frame)
         self._queued += cost
-        if not stream:
+        if urgent:
             self._urgent = True
-        if self._queued >= _MAX_DATAGRAM:
-            self.flush()
-        return True
 
     def queue_paced(self, msgs, addr) -> None:
         """Queue a long reply for `addr`, drained as the credit allows; a new one from the same
@@ -584,6 +624,14 @@ class Connection:
         self._selector = selectors.DefaultSelector()
         for lk in self.links:
             self._selector.register(lk.sock, selectors.EVENT_READ, lk)
+        # _waiting asks every tick: on Linux the epoll object itself, without the selectors
+        # layer's key objects (a quarter of poll()'s cost at --speedup max).
+        self._epoll = None
+        if hasattr(select, "epoll"):
+            self._epoll = select.epoll()
+            for lk in self.links:
+                self._epoll.register(lk.sock.fileno(), select.EPOLLIN)
+        self._by_fd = {lk.sock.fileno(): lk for lk in self.links}
         self.tap: Callable[[bytes], None] | None = None   # sees every frame sent and received
         self._handlers: dict[str, list[Handler]] = defaultdict(list)
         self.handler_errors = 0
@@ -678,7 +726,7 @@ class Connection:
         """Queue a stream message for `addrs` (the link's destinations() now): send(msg, link)
         outside dispatch, for telemetry's loop, which takes the destinations once per tick."""
         fresh = msg._payload is None
-        frame = link.put(msg, addrs, stream=True)
+        frame = link.stream(msg, addrs)
         if self.tap is not None and fresh:
             self.tap(frame)
 
@@ -731,8 +779,12 @@ class Connection:
         One select() of all sockets costs a quarter of a failed receive per link (measured),
         and at --speedup max the loop asks every tick."""
         try:
-            ready = {key.data for key, _ in self._selector.select(0)}
-        except (InterruptedError, ValueError, OSError):
+            if self._epoll is not None:
+                events = self._epoll.poll(0)
+                ready = {self._by_fd[fd] for fd, _ in events} if events else ()
+            else:
+                ready = {key.data for key, _ in self._selector.select(0)}
+        except (InterruptedError, ValueError, OSError, KeyError):
             return self.links
         return [lk for lk in self.links if lk in ready or lk.radio.holding_in]
 
@@ -776,5 +828,7 @@ class Connection:
     def close(self) -> None:
         if hasattr(self, "_selector"):      # not yet there when a bind failed
             self._selector.close()
+        if getattr(self, "_epoll", None) is not None:
+            self._epoll.close()
         for lk in self.links:
             lk.close()

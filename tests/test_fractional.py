@@ -4,7 +4,6 @@ Exact solutions are from docs/notes.md §2; Mittag-Leffler values come from pymi
 (Garrappa's algorithm), an implementation independent of ours.
 """
 import math
-from fractions import Fraction
 
 import numba
 import numpy as np
@@ -22,7 +21,6 @@ from fosmc_sitl.fractional import (
     soe_table,
     solve_fde,
 )
-from fosmc_sitl.fractional.bank import C_Q, advance_raw, base_raw
 from fosmc_sitl.fractional.soe import kernel
 
 
@@ -327,55 +325,3 @@ def test_a_diverging_solution_reports_it():
         sol.run(5000)
     assert sol.status is Status.DIVERGED
     assert not np.isfinite(sol.y[0]) or abs(sol.y[0]) > 1e100
-
-
-@pytest.mark.parametrize("m", [7, 8, 9, 16, 24, 25, 35, 40])
-def test_history_of_signals_two_by_two_is_that_of_the_one_by_one_loop_bit_for_bit(m):
-    # advance_raw moves signals on in pairs (explicit four-wide vectors) and a last odd one
-    # through the plain loop LLVM vectorises under reassoc; flights depend on the two giving
-    # the same bits. Three copies of each signal: 0 and 1 go the pair way, 2 the plain one.
-    rng = np.random.default_rng(m)
-    coef = rng.standard_normal((7, m))
-    coef[C_Q] = 0.0
-    one = rng.standard_normal(m)
-    acc = np.zeros((2, 3, m))
-    acc[0] = one
-    buf = np.repeat(rng.standard_normal((17, 1)), 3, axis=1)
-    hist = np.zeros(3)
-    ctr = np.array([40, 41, 0, 40 % 17], dtype=np.int64)
-    par = np.array([1e-3, 1e9])
-    seen = []
-    for _ in range(50):
-        advance_raw(coef, acc, buf, hist, ctr, par)
-        buf[ctr[3]] = rng.standard_normal()
-        seen.append(hist.copy())
-    seen = np.array(seen)
-    assert np.all(seen[:, 2] != 0.0)
-    assert seen[:, 0].tobytes() == seen[:, 2].tobytes()
-    assert seen[:, 1].tobytes() == seen[:, 2].tobytes()
-    assert acc[0, 0].tobytes() == acc[0, 2].tobytes()
-
-
-def _fused(a, b, c):
-    """a * b + c rounded once, exactly (float of a Fraction rounds to nearest)."""
-    return float(Fraction(a) * Fraction(b) + Fraction(c))
-
-
-@pytest.mark.parametrize("window, n_signals", [(16, 22), (16, 7), (9, 5), (3, 4), (1, 3)])
-def test_full_window_sum_adds_its_lags_in_order_each_fused_bit_for_bit(window, n_signals):
-    # the order the flights were flown with: hist, then lag 0, 1, ... each product fused
-    # onto the running sum; four-wide for the first signals, one by one for the rest
-    rng = np.random.default_rng(window * 100 + n_signals)
-    loc = rng.standard_normal((3, window))
-    buf = rng.standard_normal((window + 1, n_signals))
-    hist = rng.standard_normal(n_signals)
-    out = np.empty(n_signals)
-    n = 3 * window + 2
-    ctr = np.array([n, n + 1, 0, n % (window + 1)], dtype=np.int64)
-    base_raw(loc, buf, hist, ctr, out)
-    for s in range(n_signals):
-        v, slot = hist[s], ctr[3]
-        for lag in range(window):
-            slot = slot - 1 if slot > 0 else window
-            v = _fused(loc[2, lag], buf[slot, s], v)
-        assert out[s].tobytes() == np.float64(v).tobytes(), s

@@ -37,10 +37,6 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.core import cgutils
-from numba.extending import intrinsic
 
 from .soe import check_kernel_args, soe_table
 
@@ -221,202 +217,6 @@ def caputo_bank(nu, h, horizon, n_signals, tol=1e-9, window=None, exact=False) -
 _FAST = {"reassoc", "contract"}  # lets the j-loops vectorise; no NaN/Inf assumptions
 
 
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """a * b + c rounded once (llvm.fma)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        return builder.fma(*args)
-
-    return sig, codegen
-
-
-@numba.njit(cache=True, _nrt=False, fastmath=False, forceinline=True)
-def _moved(d, ar, al, a, j, r_val, l_val):
-    """Accumulator j of one signal moved on by one interval, and stored: the loop's
-    d a + aR r + aL l in the order and roundings LLVM compiled it to under reassoc + contract
-    (aR r first, d a fused onto it, aL l fused last)."""
-    a_new = _fma(al[j], l_val, _fma(d[j], a[j], ar[j] * r_val))
-    a[j] = a_new
-    return a_new
-
-
-@intrinsic
-def _history_pair(typingctx, d, ar, al, p, x, y, m8, lx, rx, ly, ry):
-    """advance_raw's sum over the first m8 (a multiple of 8) exponentials of two signals x, y
-    (accumulator rows, moved on in place; (lx, rx), (ly, ry) their interval's samples), in
-    the order in which LLVM vectorised the loop `total += p[j] * a_new` under reassoc (the
-    flights were flown with it): lanes j % 8 summed in two four-wide registers, those added,
-    then the halves, then the two lanes. Written out with four-wide vectors because the
-    coefficient rows are then loaded once for both signals (numba runs no SLP vectoriser,
-    so scalar code spelling the lanes out stays scalar)."""
-    if not all(isinstance(a, types.Array) and a.layout == "C" for a in (d, ar, al, p, x, y)):
-        return None  # it loads four neighbours at once: contiguous rows only
-    f8 = types.float64
-    sig = types.UniTuple(f8, 2)(d, ar, al, p, x, y, m8, lx, rx, ly, ry)
-
-    def codegen(context, builder, signature, args):
-        aty = signature.args
-        v4 = ir.VectorType(ir.DoubleType(), 4)
-        fma4 = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4, [v4] * 3),
-                                              "llvm.fma.v4f64")
-        ptrs = [context.make_array(aty[i])(context, builder, args[i]).data for i in range(6)]
-        dp, arp, alp, pp, xp, yp = ptrs
-
-        def splat(v):
-            vec = ir.Constant(v4, ir.Undefined)
-            for k in range(4):
-                vec = builder.insert_element(vec, v, ir.Constant(ir.IntType(32), k))
-            return vec
-
-        lxv, rxv, lyv, ryv = (splat(v) for v in args[7:11])
-        lo0 = ir.Constant(v4, [0.0, -0.0, -0.0, -0.0])  # total starts at 0.0
-        hi0 = ir.Constant(v4, [-0.0] * 4)
-        sums = [cgutils.alloca_once_value(builder, c) for c in (lo0, hi0, lo0, hi0)]
-        i64 = ir.IntType(64)
-        n_blocks = builder.udiv(args[6], ir.Constant(i64, 8))
-        with cgutils.for_range(builder, n_blocks) as loop:
-            j = builder.mul(loop.index, ir.Constant(i64, 8))
-            for half in (0, 1):
-                jj = builder.add(j, ir.Constant(i64, 4 * half))
-
-                def ref(base):
-                    return builder.bitcast(builder.gep(base, [jj]), v4.as_pointer())
-
-                D, AR, AL, P = (builder.load(ref(b), align=8) for b in (dp, arp, alp, pp))
-                for row, lv, rv, slot in ((xp, lxv, rxv, sums[half]),
-                                          (yp, lyv, ryv, sums[2 + half])):
-                    inner = builder.call(fma4, [D, builder.load(ref(row), align=8),
-                                                builder.fmul(AR, rv)])
-                    moved = builder.call(fma4, [AL, lv, inner])
-                    builder.store(moved, ref(row), align=8)
-                    builder.store(builder.call(fma4, [moved, P, builder.load(slot)]), slot)
-        totals = []
-        for lo, hi in ((sums[0], sums[1]), (sums[2], sums[3])):
-            v = builder.fadd(builder.load(lo), builder.load(hi))
-            e = [builder.extract_element(v, ir.Constant(ir.IntType(32), k)) for k in range(4)]
-            totals.append(builder.fadd(builder.fadd(e[0], e[2]), builder.fadd(e[1], e[3])))
-        return context.make_tuple(builder, signature.return_type, totals)
-
-    return sig, codegen
-
-
-@intrinsic
-def _window_sum(typingctx, w, buf, hist, out, io, n4):
-    """base_raw's full-window sum for signals 0 .. 4 n4 - 1, four at a time: out[s] =
-    hist[s] + w[0] buf[io, s] + w[1] buf[io - 1, s] + ... (lags in order, ring slots walked
-    down from io), each term fused onto the running sum as the reassoc loop did it, with the
-    whole window in one pass: no store and reload of out every eight lags, and none of the
-    run-time overlap checks LLVM put before each pass (one per ring row)."""
-    if not all(isinstance(a, types.Array) and a.layout == "C" for a in (w, buf, hist, out)):
-        return None  # it walks the rows' memory: contiguous arrays only
-    sig = types.void(w, buf, hist, out, io, n4)
-
-    def codegen(context, builder, signature, args):
-        aty = signature.args
-        i64 = ir.IntType(64)
-        v4 = ir.VectorType(ir.DoubleType(), 4)
-        fma4 = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v4, [v4] * 3),
-                                              "llvm.fma.v4f64")
-        arrs = [context.make_array(aty[i])(context, builder, args[i]) for i in range(4)]
-        wp, bp, hp, op = (a.data for a in arrs)
-        win = cgutils.unpack_tuple(builder, arrs[0].shape, 1)[0]
-        S = cgutils.unpack_tuple(builder, arrs[1].shape, 2)[1]  # a ring row's length
-        zero, one, four = (ir.Constant(i64, v) for v in (0, 1, 4))
-
-        def ref(base, idx):
-            return builder.bitcast(builder.gep(base, [idx]), v4.as_pointer())
-
-        # Groups of four, two, one chunk of four signals: each lag adds to G independent
-        # sums, so the fused multiply-adds of a group overlap instead of waiting on one
-        # another (one sum is a chain of win dependent ones).
-        sums = [cgutils.alloca_once(builder, v4) for _ in range(4)]
-        row_slot = cgutils.alloca_once(builder, ir.DoubleType().as_pointer())
-        done = cgutils.alloca_once_value(builder, zero)
-        io1 = builder.add(args[4], one)
-        n_run1 = builder.select(builder.icmp_signed("<", io1, win), io1, win)
-        n_run2 = builder.sub(win, n_run1)
-        for G in (4, 2, 1):
-            left = builder.sub(args[5], builder.load(done))
-            n_groups = builder.udiv(left, ir.Constant(i64, G))
-            first = builder.load(done)
-            with cgutils.for_range(builder, n_groups) as group:
-                c = builder.add(first, builder.mul(group.index, ir.Constant(i64, G)))
-                starts = [builder.mul(builder.add(c, ir.Constant(i64, g)), four)
-                          for g in range(G)]
-                for g in range(G):
-                    builder.store(builder.load(ref(hp, starts[g]), align=8), sums[g])
-                # the ring's rows io, io - 1, ..., 0, then win, win - 1, ...: two straight
-                # runs, so each lag only steps a row pointer down
-                for run_first, run_lag0, run_n in ((args[4], zero, n_run1),
-                                                   (win, n_run1, n_run2)):
-                    builder.store(builder.gep(bp, [builder.mul(run_first, S)]), row_slot)
-                    with cgutils.for_range(builder, run_n) as lag:
-                        rp = builder.load(row_slot)
-                        wi = builder.load(builder.gep(wp, [builder.add(run_lag0, lag.index)]))
-                        wv = builder.shuffle_vector(
-                            builder.insert_element(ir.Constant(v4, ir.Undefined), wi,
-                                                   ir.Constant(ir.IntType(32), 0)),
-                            ir.Constant(v4, ir.Undefined),
-                            ir.Constant(ir.VectorType(ir.IntType(32), 4), [0, 0, 0, 0]))
-                        for g in range(G):
-                            b = builder.load(ref(rp, starts[g]), align=8)
-                            builder.store(builder.call(fma4, [wv, b, builder.load(sums[g])]),
-                                          sums[g])
-                        builder.store(builder.gep(rp, [builder.neg(S)]), row_slot)
-                for g in range(G):
-                    builder.store(builder.load(sums[g]), ref(op, starts[g]), align=8)
-            builder.store(builder.add(first, builder.mul(n_groups, ir.Constant(i64, G))), done)
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-# _moved, _pairs and _full_window spell out the order of their sums, so they say
-# fastmath=False: numba puts a function's fastmath flags on every float instruction it
-# lowers, an intrinsic's too, a callee that sets none inherits its caller's (advance_raw's,
-# base_raw's), and reassoc would let LLVM reorder the sums. The tests check the order
-# against the reassoc loop and against exact arithmetic.
-@numba.njit(cache=True, _nrt=False, fastmath=False, forceinline=True)
-def _pairs(coef, acc, buf, hist, iL, iR):
-    """advance_raw's A-accumulators and history of signals 0, 1 / 2, 3 / ...: returns the
-    first signal not done (S - 1 for an odd S, else S)."""
-    S, m = acc.shape[1], coef.shape[1]
-    d, ar, al, p = coef[C_DECAY], coef[C_AR], coef[C_AL], coef[C_P]
-    m8 = m - m % 8
-    s0 = 0
-    while s0 + 1 < S:
-        x, y = acc[0, s0], acc[0, s0 + 1]
-        lx, rx, ly, ry = buf[iL, s0], buf[iR, s0], buf[iL, s0 + 1], buf[iR, s0 + 1]
-        tx, ty = _history_pair(d, ar, al, p, x, y, m8, lx, rx, ly, ry)
-        for j in range(m8, m):  # the remainder, one exponential after the other
-            tx = _fma(_moved(d, ar, al, x, j, rx, lx), p[j], tx)
-            ty = _fma(_moved(d, ar, al, y, j, ry, ly), p[j], ty)
-        hist[s0] = tx
-        hist[s0 + 1] = ty
-        s0 += 2
-    return s0
-
-
-@numba.njit(cache=True, _nrt=False, fastmath=False, forceinline=True)
-def _full_window(loc, buf, hist, out, io):
-    """base_raw with a full window: out[s] = hist[s] + its lags one by one in lag order,
-    each product fused onto the sum (the multiply-adds the flights were flown with, bit for
-    bit), four signals at a time over the whole window (_window_sum), the last S % 4 here."""
-    S = out.size
-    win = buf.shape[0] - 1
-    n4 = S // 4
-    _window_sum(loc[2], buf, hist, out, io, n4)
-    for s in range(4 * n4, S):
-        v = hist[s]
-        r = io
-        for i in range(win):
-            v = _fma(loc[2, i], buf[r, s], v)
-            r = r - 1 if r > 0 else win
-        out[s] = v
-
-
 @numba.njit(cache=True, fastmath=_FAST, _nrt=False)
 def advance_raw(coef, acc, buf, hist, ctr, par):
     n = ctr[0]
@@ -443,10 +243,7 @@ def advance_raw(coef, acc, buf, hist, ctr, par):
             ctr[0] = n + 1
             ctr[3] = nxt
             return
-        S = acc.shape[1]
-        # signals two by two (_pairs), the same sums; a last odd one by the loop below
-        s0 = 0 if use_b else _pairs(coef, acc, buf, hist, iL, iR)
-        for s in range(s0, S):
+        for s in range(acc.shape[1]):
             l_val = buf[iL, s]
             r_val = buf[iR, s]
             total = 0.0
@@ -472,15 +269,41 @@ def base_raw(loc, buf, hist, ctr, out):
     size = buf.shape[0]
     win = size - 1
     S = out.size
+    for s in range(S):
+        out[s] = hist[s]
+    if n == 0:
+        return
     # ring-buffer slots walked down from the newest sample, without a modulo per lag
     inew = ctr[3]  # n % size
     io = inew - 1 if inew > 0 else win
     if n >= win:  # full window: one combined weight per sample (lags 1..win)
-        _full_window(loc, buf, hist, out, io)
-        return
-    for s in range(S):
-        out[s] = hist[s]
-    if n == 0:
+        # Eight lags per pass over the signals: each out[s] still adds its lags one by one
+        # in lag order (the same multiply-adds, bit for bit), but is loaded and stored once
+        # per eight lags instead of once per lag (measured 30 % faster at window 16).
+        i = 0
+        while i + 8 <= win:
+            i1 = io - 1 if io > 0 else win
+            i2 = i1 - 1 if i1 > 0 else win
+            i3 = i2 - 1 if i2 > 0 else win
+            i4 = i3 - 1 if i3 > 0 else win
+            i5 = i4 - 1 if i4 > 0 else win
+            i6 = i5 - 1 if i5 > 0 else win
+            i7 = i6 - 1 if i6 > 0 else win
+            w0, w1, w2, w3 = loc[2, i], loc[2, i + 1], loc[2, i + 2], loc[2, i + 3]
+            w4, w5, w6, w7 = loc[2, i + 4], loc[2, i + 5], loc[2, i + 6], loc[2, i + 7]
+            b0, b1, b2, b3 = buf[io], buf[i1], buf[i2], buf[i3]
+            b4, b5, b6, b7 = buf[i4], buf[i5], buf[i6], buf[i7]
+            for s in range(S):
+                out[s] = out[s] + w0 * b0[s] + w1 * b1[s] + w2 * b2[s] + w3 * b3[s] \
+                    + w4 * b4[s] + w5 * b5[s] + w6 * b6[s] + w7 * b7[s]
+            io = i7 - 1 if i7 > 0 else win
+            i += 8
+        while i < win:
+            wi = loc[2, i]
+            for s in range(S):
+                out[s] += wi * buf[io, s]
+            io = io - 1 if io > 0 else win
+            i += 1
         return
     for i in range(n):  # filling up: interval i has the samples at lags i and i + 1
         li = loc[1, i]

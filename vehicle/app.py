@@ -42,8 +42,8 @@ from .stream_rates import StreamRates
 from .state import NedState
 from .telemetry import Sources, Telemetry
 
-__all__ = ["VehicleOptions", "Vehicle", "PX4_HOME", "Stopped", "BootStop", "install_boot_signal_handlers",
-           "install_signal_handlers"]
+__all__ = ["VehicleOptions", "Vehicle", "PX4_HOME", "Stopped", "BootStop",
+           "install_boot_signal_handlers", "install_signal_handlers"]
 
 log = logging.getLogger("vehicle")
 

@@ -482,16 +482,6 @@ class Link:
         if not cost:      # nobody to send to: the number is not used
             return frame
         p.seq = (seq + 1) % 256
-        if len(addrs) == 1 and self._queued + cost <= _MAX_DATAGRAM:
-            q = self._queues.get(addrs[0])
-            if q is not None:
-                # _enqueue's common case (a datagram being filled for the one peer), inlined
-                credit = self.credit - cost
-                floor = -self.budget * _BURST
-                self.credit = credit if credit > floor else floor
-                q.append(frame)
-                self._queued += cost
-                return frame
         self._enqueue(frame, addrs, cost)
         return frame
 

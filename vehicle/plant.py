@@ -13,9 +13,6 @@ from .state import Actuators, Reference, NedState
 
 __all__ = ["Plant"]
 
-_TWO_PI = 2.0 * math.pi
-
-
 class Plant:
     """A ClosedLoop behind MAVLink conventions."""
 
@@ -77,27 +74,15 @@ class Plant:
 
     # -- state out -------------------------------------------------------------------------------
     def state(self) -> NedState:
-        """The loop's state in MAVLink conventions (plain floats: this runs every tick).
-
-        frames.euler_enu_to_ned, euler_rates_to_body, rates_flu_to_frd, quaternion_from_euler
-        and enu_to_ned, inlined with their very expressions (a third of this call's cost at
-        --speedup max was the calls); tests/test_vehicle_frames.py holds them equal."""
+        """The loop's state in MAVLink conventions (plain floats: this runs every tick)."""
         (x, y, z, phi, theta, psi), (vx, vy, vz, dphi, dtheta, dpsi) = self.loop.kinematics()
-        sin, cos = math.sin, math.cos
-        pitch = -theta
-        yaw = (0.5 * math.pi - psi + math.pi) % _TWO_PI - math.pi        # frames.wrap_pi
-        sphi, cphi = sin(phi), cos(phi)
-        sth, cth = sin(theta), cos(theta)
-        cr, sr = cos(0.5 * phi), sin(0.5 * phi)
-        cp, sp = cos(0.5 * pitch), sin(0.5 * pitch)
-        cy, sy = cos(0.5 * yaw), sin(0.5 * yaw)
+        roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
+        p, q, r = frames.euler_rates_to_body(phi, theta, dphi, dtheta, dpsi)
         return NedState(
-            (y, x, -z), (vy, vx, -vz), phi, pitch, yaw,
-            (dphi - sth * dpsi, -(cphi * dtheta + sphi * cth * dpsi),
-             -(-sphi * dtheta + cphi * cth * dpsi)),
-            (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy),
-            self.loop.armed,
+            position=(y, x, -z), velocity=(vy, vx, -vz),      # frames.enu_to_ned, inlined
+            roll=roll, pitch=pitch, yaw=yaw, rates=(p, -q, -r),   # frames.rates_flu_to_frd
+            quaternion=frames.quaternion_from_euler(roll, pitch, yaw),
+            armed=self.loop.armed,
         )
 
     def actuators(self) -> Actuators:

@@ -201,7 +201,6 @@ class Telemetry:
         conn.expire_peers()
         if self._schedule_version != self._rates_version:
             self._reschedule()
-        tap = conn.tap
         for link, due in self._schedule:
             if now < due[0]:         # nothing due on this link yet: the common tick at 1x
                 continue
@@ -209,7 +208,6 @@ class Telemetry:
             if not addrs:
                 continue
             self._plan(link, len(addrs))
-            stream = link.stream     # conn.stream(msg, link, addrs), its layer skipped
             earliest = math.inf
             for slot in due[1]:
                 next_due = slot.next_due
@@ -232,13 +230,7 @@ class Telemetry:
                         earliest = min(earliest, slot.next_due)
                         continue
                 if msg is not None:      # None: nothing to report now (no position, no fix)
-                    if tap is None:
-                        stream(msg, addrs)
-                    else:                # the log sees a message once, on its first link
-                        fresh = msg._payload is None
-                        frame = stream(msg, addrs)
-                        if fresh:
-                            tap(frame)
+                    conn.stream(msg, link, addrs)
                 period = slot.in_force
                 next_due += period
                 if next_due < now - period:   # after a rate change or a stall
@@ -413,38 +405,28 @@ class Telemetry:
         vx, vy, vz = s.velocity
         return encode.local_position_ned(self.clock.time_boot_ms, x, y, z, vx, vy, vz)
 
-    def _global(self):
-        """(lat, lon, alt) of the current state, computed once per state."""
-        s = self._s
+    def _global(self, s):
+        """(lat, lon, alt) of state s, computed once per state."""
         if self._global_of is not s:
             self._global_of = s
             self._global_cache = self.src.ltp.to_global(*s.position)
         return self._global_cache
-
-    def _heading_cdeg(self) -> int:
-        return round(math.degrees(self._s.yaw) * 100.0) % 36000
 
     def global_position_int(self):
         src = self.src
         if not src.gps_ok():
             return None
         s = src.state()
-        if self._global_of is not s:       # _global(), inlined
-            self._global_of = s
-            self._global_cache = src.ltp.to_global(*s.position)
-        lat, lon, alt = self._global_cache
+        lat, lon, alt = self._global(s)
         vx, vy, vz = s.velocity
-        # _cm and _heading_cdeg, inlined (the same expressions)
         return encode.global_position_int(
             self.clock.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
             round((src.status.home.position[2] - s.position[2]) * 1000),
-            max(-32767, min(32767, round(vx * 100.0))), max(-32767, min(32767, round(vy * 100.0))),
-            max(-32767, min(32767, round(vz * 100.0))),
-            round(math.degrees(s.yaw) * 100.0) % 36000)
+            _cm(vx), _cm(vy), _cm(vz), _heading_cdeg(s.yaw))
 
     def gps_raw_int(self):
         s = self._s
-        lat, lon, alt = self._global()
+        lat, lon, alt = self._global(s)
         vel = round(s.ground_speed * 100)
         cog = (round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) * 100) % 36000
                if vel > 0 else 65535)
@@ -493,9 +475,9 @@ class Telemetry:
 
     def vfr_hud(self):
         s = self._s
-        _, _, alt = self._global()
+        _, _, alt = self._global(s)
         return encode.vfr_hud(
-            s.ground_speed, s.ground_speed, self._heading_cdeg() // 100,
+            s.ground_speed, s.ground_speed, _heading_cdeg(s.yaw) // 100,
             round(100.0 * min(max(self.src.actuators().thrust_fraction, 0.0), 1.0)), alt,
             -s.velocity[2])
 
@@ -528,6 +510,11 @@ class Telemetry:
         uid = 0x464F534D_00000000 | self.conn.sysid    # "FOSM", unique per instance
         return encode.autopilot_version(
             self.personality.capabilities, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
+
+
+def _heading_cdeg(yaw: float) -> int:
+    """A NED yaw (rad) to the 0..35999 cdeg heading of GLOBAL_POSITION_INT and VFR_HUD."""
+    return round(math.degrees(yaw) * 100.0) % 36000
 
 
 def _cm(v: float) -> int:

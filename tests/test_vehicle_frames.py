@@ -59,8 +59,9 @@ def test_tangent_plane_round_trip_and_scale():
 
 
 def test_the_plants_state_is_the_frames_conversions_of_its_loop_to_the_bit():
-    """plant.state() writes frames' conversions inline (it runs every tick): in a climbing,
-    turning, tilted flight it gives exactly what the frames functions give."""
+    """plant.state() is frames' conversions of its loop's kinematics (with enu_to_ned and
+    rates_flu_to_frd written out): in a climbing, turning, tilted flight it gives exactly what
+    the frames functions give."""
     from vehicle.plant import Plant
     from vehicle.state import Reference
     plant = Plant(alpha=0.6, dt=1e-3)

@@ -45,6 +45,7 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
+import numba
 import numpy as np
 
 from . import stages
@@ -266,6 +267,7 @@ class ClosedLoop:
         self._args = (tuple(st), tuple(self._par), tuple(tuple(b) for b in self._banks),
                       tuple(self._work))
         self._diverged = False
+        self._kernel = None     # run_loop's compiled entry point for these arguments (_step)
         self._pack()
         self.reset()
 
@@ -419,7 +421,12 @@ class ClosedLoop:
         _check_steps(n_steps)
         if not self._begin():
             return ExitStatus.DIVERGED, 0
-        code, taken = stages.run_loop(int(n_steps), *self._args, rec)
+        kernel = self._kernel
+        if kernel is None:
+            code, taken = stages.run_loop(int(n_steps), *self._args, rec)
+            self._kernel = _entry_point(stages.run_loop, (int(n_steps), *self._args, rec))
+        else:
+            code, taken = kernel(int(n_steps), *self._args, rec)
         return self._finish(code), taken
 
     def _begin(self) -> bool:
@@ -552,6 +559,21 @@ class BatchLoop:
         statuses = [loop._finish(code) if on else ExitStatus.DIVERGED
                     for loop, on, code in zip(self.loops, self._active, self._codes)]
         return statuses, self._taken.tolist()
+
+
+def _entry_point(dispatcher, args):
+    """The compiled function `dispatcher` called for `args` (it has been called with them).
+
+    numba's dispatcher types every argument of every call to choose a compiled version:
+    about 2 us for run_loop's ~45 arrays, paid each tick (a vehicle at --speedup max makes 100
+    ticks per simulated second). A loop's arguments are the same arrays for its whole life
+    (only written in place), and every record it is given is a new (N_REC, n) float array,
+    so their types never change: the version chosen for the first call is the one for every
+    call. The dispatcher itself if numba has no version for exactly these types."""
+    try:
+        return dispatcher.get_overload(tuple(numba.typeof(a) for a in args))
+    except KeyError:
+        return dispatcher
 
 
 def _check_steps(n_steps):

@@ -297,3 +297,47 @@ def test_a_motor_efficiency_outside_0_to_1_is_refused_and_the_loop_unchanged(bad
         loop.update(motor_efficiency=bad)
     assert loop.config.motor_efficiency == (1.0, 1.0, 1.0, 1.0)
     assert np.array_equal(loop._par.E, np.ones(4))
+
+
+def test_ticks_through_the_compiled_entry_point_fly_the_dispatched_flight_bit_for_bit():
+    """After its first call a loop calls run_loop's compiled version directly (no typing of
+    its ~45 arrays per tick): the same flight, bit for bit, as through numba's dispatcher,
+    over ticks, recorded runs and a reference change."""
+    from fosmc_sitl import stages
+    direct, dispatched = ClosedLoop(), ClosedLoop()
+    logs = []
+    for loop in (direct, dispatched):
+        loop.armed = True
+        loop.set_reference(position=(0.0, 0.0, 1.0), yaw=0.0)
+        for k in range(150):
+            if loop is dispatched:
+                loop._kernel = stages.run_loop
+            if k == 80:
+                loop.set_reference(position=(0.5, -0.3, 1.5), yaw=0.4)
+            if k % 50 == 7:
+                logs.append(loop.run(10)[1])
+            else:
+                assert loop.step(10) is ExitStatus.OK
+    assert direct._kernel is not stages.run_loop     # the direct call was the one flown
+    assert dispatched.state.position[2] > 0.5      # it flew: climbing to 1 m
+    def arrays(args):      # every array of the kernel's arguments (banks are nested)
+        for a in args:
+            yield from arrays(a) if isinstance(a, tuple) else (a,)
+    pairs = list(zip(arrays(direct._args), arrays(dispatched._args)))
+    assert len(pairs) > 40
+    for x, y in pairs:
+        assert np.array_equal(x, y, equal_nan=True)
+    for a, b in zip(logs[:3], logs[3:]):
+        assert np.array_equal(a, b)
+
+
+def test_arguments_of_other_types_keep_numba_dispatching():
+    """The direct call is taken only for exactly the types numba compiled for: anything else
+    (here a float32 record) gets the dispatcher, which checks and converts."""
+    from fosmc_sitl import sim, stages
+    loop = ClosedLoop()
+    loop.step(1)
+    args = (1, *loop._args, np.zeros((len(REC_COLUMNS), 0), dtype=np.float32))
+    assert sim._entry_point(stages.run_loop, args) is stages.run_loop
+    good = (1, *loop._args, np.zeros((len(REC_COLUMNS), 0)))
+    assert sim._entry_point(stages.run_loop, good) is loop._kernel

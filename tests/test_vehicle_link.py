@@ -114,27 +114,27 @@ def test_held_streams_wait_but_a_statustext_takes_them_along_at_once(streamed):
     """flush(hold) lets stream frames wait (at most `hold` wall s) for company; anything else
     queued (a STATUSTEXT, a reply) goes at the next flush and takes the streams with it."""
     conn, link, peer = streamed
-    conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.stream([encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)], link, link.destinations())
     conn.flush(hold=5.0)
     assert _datagrams(peer) == []                       # the stream waits
     conn.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
     conn.flush(hold=5.0)
     got = _datagrams(peer)
     assert [_types(d) for d in got] == [["ATTITUDE", "STATUSTEXT"]]
-    conn.stream(encode.attitude(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.stream([encode.attitude(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)], link, link.destinations())
     conn.flush()                                        # no hold: sent now
     assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
 
 
 def test_held_streams_never_wait_longer_than_hold_nor_past_a_full_datagram(streamed):
     conn, link, peer = streamed
-    conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.stream([encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)], link, link.destinations())
     conn.flush(hold=0.05)
     assert _datagrams(peer, 0.1) == []
     conn.flush(hold=0.05)                               # the oldest waited 0.1 s > 0.05
     assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
     for k in range(60):                                 # 60 x 39 bytes: over one datagram
-        conn.stream(encode.attitude(k, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), link,
+        conn.stream([encode.attitude(k, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)], link,
                     link.destinations())
     got = _datagrams(peer)                              # no flush called at all
     assert len(got) == 1 and len(got[0]) <= 1400 and _types(got[0]) == ["ATTITUDE"] * 35
@@ -144,9 +144,9 @@ def test_a_frame_that_would_overflow_a_datagram_waits_for_the_next_one(streamed)
     """Whole frames up to 1400 bytes per datagram: the frame that would overflow one goes in
     the next, not alone in a short datagram of its own (each send wakes the client)."""
     conn, link, peer = streamed
-    conn.stream(encode.heartbeat(2, 12, 1, 0, 3), link, link.destinations())   # 21 bytes
+    conn.stream([encode.heartbeat(2, 12, 1, 0, 3)], link, link.destinations())   # 21 bytes
     for k in range(35):                                  # 35 x 40 bytes: 1421 in all
-        conn.stream(encode.attitude(k + 1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), link,
+        conn.stream([encode.attitude(k + 1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)], link,
                     link.destinations())
     got = _datagrams(peer)                               # no flush called: the full one only
     assert [len(d) for d in got] == [21 + 34 * 40]

@@ -466,24 +466,26 @@ class Link:
             self.packer.seq = (self.packer.seq - 1) % 256
         return frame
 
-    def stream(self, msg, addrs) -> bytes:
-        """A stream frame of `msg` for `addrs` (put(msg, addrs, stream=True)); returns the
-        frame. A framing.Packed on an unsigned link, the one message in nearly every tick, is
-        framed and queued here in one step, without put's and pack's layers."""
+    def stream(self, msgs, addrs) -> list[bytes]:
+        """Stream frames of `msgs`, in order, for `addrs` (put(msg, addrs, stream=True) for
+        each); returns the frames. On an unsigned link, framing.Packed messages (nearly every
+        stream message) are framed here and the tick's frames queued in one step, without
+        put's and pack's layers per frame."""
         p = self.packer
-        if type(msg) is not _Packed or not framing.available or p.signing.sign_outgoing:
-            return self.put(msg, addrs, stream=True)
-        cls = msg._cls
-        seq = p.seq
-        frame = framing.frame(msg._data, cls.id, cls.crc_extra, seq, p.srcSystem,
-                              p.srcComponent)
-        msg._payload = msg._data
-        cost = len(frame) * len(addrs)
-        if not cost:      # nobody to send to: the number is not used
-            return frame
-        p.seq = (seq + 1) % 256
-        self._enqueue(frame, addrs, cost)
-        return frame
+        if not addrs or not framing.available or p.signing.sign_outgoing:
+            return [self.put(msg, addrs, stream=True) for msg in msgs]
+        frames = []
+        frame_of, sysid, compid = framing.frame, p.srcSystem, p.srcComponent
+        for msg in msgs:
+            if type(msg) is _Packed:
+                cls = msg._cls
+                msg._payload = data = msg._data
+                frames.append(frame_of(data, cls.id, cls.crc_extra, p.seq, sysid, compid))
+                p.seq = (p.seq + 1) % 256
+            else:                # a pymavlink message (MISSION_CURRENT)
+                frames.append(self.pack(msg))
+        self._enqueue(frames, addrs)
+        return frames
 
     def queue(self, frame: bytes, addrs, paid: bool = False, stream: bool = False) -> bool:
         """Queue `frame` for each address. A `paid` frame (caused by input) needs the credit:
@@ -495,30 +497,34 @@ class Link:
         if paid and self.credit < cost:
             self.tx_over_budget += 1
             return False
-        self._enqueue(frame, addrs, cost, not stream)
+        self._enqueue((frame,), addrs, not stream)
         return True
 
-    def _enqueue(self, frame: bytes, addrs, cost: int, urgent: bool = False) -> None:
-        # Streams are planned within the budget and never dropped here, but they use it up.
-        credit = self.credit - cost
+    def _enqueue(self, frames, addrs, urgent: bool = False) -> None:
+        """Queue each of `frames`, in order, for each of `addrs`."""
+        n = len(addrs)
         floor = -self.budget * _BURST
-        self.credit = credit if credit > floor else floor
-        if not self._queues:
-            self._queued_at = time.monotonic()
-        elif self._queued + cost > _MAX_DATAGRAM:
-            # What is queued fills a datagram: send it before this frame, not a full datagram
-            # and a short one with this frame after it (one send, each a wake-up of the
-            # client, instead of two).
-            self.flush()
-            self._queued_at = time.monotonic()
-        queues = self._queues
-        for addr in addrs:
-            q = queues.get(addr)
-            if q is None:
-                queues[addr] = [frame]
-            else:
-                q.append(frame)
-        self._queued += cost
+        for frame in frames:
+            cost = len(frame) * n
+            # Streams are planned within the budget and never dropped here, but they use it up.
+            credit = self.credit - cost
+            self.credit = credit if credit > floor else floor
+            if not self._queues:
+                self._queued_at = time.monotonic()
+            elif self._queued + cost > _MAX_DATAGRAM:
+                # What is queued fills a datagram: send it before this frame, not a full
+                # datagram and a short one with this frame after it (one send, each a wake-up
+                # of the client, instead of two).
+                self.flush()
+                self._queued_at = time.monotonic()
+            queues = self._queues
+            for addr in addrs:
+                q = queues.get(addr)
+                if q is None:
+                    queues[addr] = [frame]
+                else:
+                    q.append(frame)
+            self._queued += cost
         if urgent:
             self._urgent = True
 
@@ -712,13 +718,18 @@ class Connection:
         if self.tap is not None and fresh:
             self.tap(first if first is not None else msg.pack(self.packer))
 
-    def stream(self, msg, link: Link, addrs) -> None:
-        """Queue a stream message for `addrs` (the link's destinations() now): send(msg, link)
-        outside dispatch, for telemetry's loop, which takes the destinations once per tick."""
-        fresh = msg._payload is None
-        frame = link.stream(msg, addrs)
-        if self.tap is not None and fresh:
-            self.tap(frame)
+    def stream(self, msgs, link: Link, addrs) -> None:
+        """Queue stream messages, in order, for `addrs` (the link's destinations() now):
+        send(msg, link) outside dispatch for each, for telemetry's loop, which takes the
+        destinations once per tick and streams a tick's messages of a link at once."""
+        tap = self.tap
+        if tap is None:
+            link.stream(msgs, addrs)
+            return
+        fresh = [msg._payload is None for msg in msgs]   # the log sees each message once
+        for new, frame in zip(fresh, link.stream(msgs, addrs)):
+            if new:
+                tap(frame)
 
     def send_paced(self, msgs, to: Link | Route) -> None:
         """Queue a long reply (many messages) to one peer, sent as the link's budget allows."""

@@ -193,8 +193,8 @@ class Telemetry:
 
     # -- schedule ----------------------------------------------------------------------------
     def update(self) -> None:
-        """Send every stream that is due at the current simulated time, link by link; a
-        message due on both links is built once."""
+        """Send every stream that is due at the current simulated time, link by link (a
+        link's due messages queued at once); a message due on both links is built once."""
         now = self.clock.t + 1e-9
         conn = self.conn
         built = None
@@ -209,6 +209,7 @@ class Telemetry:
                 continue
             self._plan(link, len(addrs))
             earliest = math.inf
+            out = []
             for slot in due[1]:
                 next_due = slot.next_due
                 if now < next_due:
@@ -230,7 +231,7 @@ class Telemetry:
                         earliest = min(earliest, slot.next_due)
                         continue
                 if msg is not None:      # None: nothing to report now (no position, no fix)
-                    conn.stream(msg, link, addrs)
+                    out.append(msg)
                 period = slot.in_force
                 next_due += period
                 if next_due < now - period:   # after a rate change or a stall
@@ -239,6 +240,8 @@ class Telemetry:
                 if next_due < earliest:
                     earliest = next_due
             due[0] = earliest
+            if out:
+                conn.stream(out, link, addrs)
 
     def _reschedule(self) -> None:
         """After a rate change: each link's enabled streams, every one checked next update."""
@@ -519,7 +522,8 @@ def _heading_cdeg(yaw: float) -> int:
 
 def _cm(v: float) -> int:
     """m/s to the int16 cm/s of GLOBAL_POSITION_INT, saturated."""
-    return max(-32767, min(32767, round(v * 100.0)))
+    c = round(v * 100.0)      # compared, not max(min()): three a GLOBAL_POSITION_INT, 50 Hz
+    return c if -32767 <= c <= 32767 else (32767 if c > 0 else -32767)
 
 
 def _ca(amps: float) -> int:

@@ -191,3 +191,64 @@ def test_a_frame_dropped_for_its_budget_gives_its_sequence_number_back(streamed)
     got = [m for d in _datagrams(peer) for m in mavlink.MAVLink(None).parse_buffer(d) or []]
     assert [(m.get_type(), m.get_seq()) for m in got] == \
         [("ATTITUDE", first[4]), ("ATTITUDE", refused[4])]
+
+
+def test_a_ticks_stream_batch_is_pymavlinks_frames_in_order_on_each_link_logged_once():
+    """Telemetry streams a tick's due messages of a link in one Connection.stream call: each
+    link gets pymavlink's own frames of them, in order, numbered on from that link's sequence;
+    a message streamed on both links is logged (the tap) once, with the first link's frame."""
+    peers = []
+    for _ in range(2):
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.bind(("127.0.0.1", 0))
+        peers.append(peer)
+    conn = Connection([LinkConfig(name, ("127.0.0.1", 0), peer.getsockname())
+                       for name, peer in zip("ab", peers)], sysid=7, compid=1)
+    tapped = []
+    conn.tap = tapped.append
+    a, b = conn.links
+    b.packer.seq = 254                           # b wraps within the batch
+    conn.send(encode.heartbeat(2, 12, 1, 0, 3), a)   # a starts at 1
+    conn.flush()
+    ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    args = [("attitude", (1230, 0.1, -0.2, 3.14159, -0.0, 1e-40, 2.5)),
+            ("global_position_int", (1230, 473977420, 85455940, 488123, 12345, -3, 0, 17,
+                                     35999)),
+            ("mission_current", (2, 5, 3, 1)),  # a pymavlink message among Packed ones
+            ("local_position_ned", (1230, 1.5, -2.25, -10.0, 0.0, 0.0, 0.0))]
+    msgs = [conn.packer.mission_current_encode(*a_) if name == "mission_current"
+            else getattr(encode, name)(*a_) for name, a_ in args]
+    conn.stream(msgs, a, a.destinations())
+    conn.stream(msgs, b, b.destinations())
+    conn.flush()
+    for link, peer, first_seq in ((a, peers[0], 1), (b, peers[1], 254)):
+        expected = []
+        ref.seq = first_seq
+        for name, a_ in args:
+            expected.append(getattr(ref, f"{name}_encode")(*a_).pack(ref))
+            ref.seq = (ref.seq + 1) % 256           # pymavlink's send() numbers on, pack not
+        got = _datagrams(peer)
+        if link is a:
+            got = got[1:]                         # the heartbeat sent before
+            assert tapped[1:] == expected          # logged once, as link a framed them
+        assert got == [b"".join(expected)]
+        assert link.packer.seq == (first_seq + len(args)) % 256
+    assert len(tapped) == 1 + len(args)
+    conn.close()
+    for peer in peers:
+        peer.close()
+
+
+def test_a_stream_batch_fills_each_datagram_with_whole_frames_frame_by_frame(streamed):
+    """The datagram rule holds inside one batch: the frame that would overflow 1400 bytes
+    sends the full datagram before it and waits for the next one."""
+    conn, link, peer = streamed
+    conn.stream([encode.heartbeat(2, 12, 1, 0, 3)]                    # 21 bytes
+                + [encode.attitude(k + 1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6) for k in range(35)],
+                link, link.destinations())                            # 35 x 40 bytes
+    got = _datagrams(peer)                               # no flush called: the full one only
+    assert [len(d) for d in got] == [21 + 34 * 40]
+    conn.flush()
+    assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
+    conn.close()
+    peer.close()

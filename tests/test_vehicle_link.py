@@ -114,27 +114,27 @@ def test_held_streams_wait_but_a_statustext_takes_them_along_at_once(streamed):
     """flush(hold) lets stream frames wait (at most `hold` wall s) for company; anything else
     queued (a STATUSTEXT, a reply) goes at the next flush and takes the streams with it."""
     conn, link, peer = streamed
-    conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.stream([encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)], link, link.destinations())
     conn.flush(hold=5.0)
     assert _datagrams(peer) == []                       # the stream waits
     conn.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
     conn.flush(hold=5.0)
     got = _datagrams(peer)
     assert [_types(d) for d in got] == [["ATTITUDE", "STATUSTEXT"]]
-    conn.stream(encode.attitude(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.stream([encode.attitude(20, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)], link, link.destinations())
     conn.flush()                                        # no hold: sent now
     assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
 
 
 def test_held_streams_never_wait_longer_than_hold_nor_past_a_full_datagram(streamed):
     conn, link, peer = streamed
-    conn.stream(encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), link, link.destinations())
+    conn.stream([encode.attitude(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)], link, link.destinations())
     conn.flush(hold=0.05)
     assert _datagrams(peer, 0.1) == []
     conn.flush(hold=0.05)                               # the oldest waited 0.1 s > 0.05
     assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
     for k in range(60):                                 # 60 x 39 bytes: over one datagram
-        conn.stream(encode.attitude(k, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), link,
+        conn.stream([encode.attitude(k, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)], link,
                     link.destinations())
     got = _datagrams(peer)                              # no flush called at all
     assert len(got) == 1 and len(got[0]) <= 1400 and _types(got[0]) == ["ATTITUDE"] * 35
@@ -144,9 +144,9 @@ def test_a_frame_that_would_overflow_a_datagram_waits_for_the_next_one(streamed)
     """Whole frames up to 1400 bytes per datagram: the frame that would overflow one goes in
     the next, not alone in a short datagram of its own (each send wakes the client)."""
     conn, link, peer = streamed
-    conn.stream(encode.heartbeat(2, 12, 1, 0, 3), link, link.destinations())   # 21 bytes
+    conn.stream([encode.heartbeat(2, 12, 1, 0, 3)], link, link.destinations())   # 21 bytes
     for k in range(35):                                  # 35 x 40 bytes: 1421 in all
-        conn.stream(encode.attitude(k + 1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), link,
+        conn.stream([encode.attitude(k + 1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)], link,
                     link.destinations())
     got = _datagrams(peer)                               # no flush called: the full one only
     assert [len(d) for d in got] == [21 + 34 * 40]
@@ -191,3 +191,64 @@ def test_a_frame_dropped_for_its_budget_gives_its_sequence_number_back(streamed)
     got = [m for d in _datagrams(peer) for m in mavlink.MAVLink(None).parse_buffer(d) or []]
     assert [(m.get_type(), m.get_seq()) for m in got] == \
         [("ATTITUDE", first[4]), ("ATTITUDE", refused[4])]
+
+
+def test_a_ticks_stream_batch_is_pymavlinks_frames_in_order_on_each_link_logged_once():
+    """Telemetry streams a tick's due messages of a link in one Connection.stream call: each
+    link gets pymavlink's own frames of them, in order, numbered on from that link's sequence;
+    a message streamed on both links is logged (the tap) once, with the first link's frame."""
+    peers = []
+    for _ in range(2):
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.bind(("127.0.0.1", 0))
+        peers.append(peer)
+    conn = Connection([LinkConfig(name, ("127.0.0.1", 0), peer.getsockname())
+                       for name, peer in zip("ab", peers)], sysid=7, compid=1)
+    tapped = []
+    conn.tap = tapped.append
+    a, b = conn.links
+    b.packer.seq = 254                           # b wraps within the batch
+    conn.send(encode.heartbeat(2, 12, 1, 0, 3), a)   # a starts at 1
+    conn.flush()
+    ref = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    args = [("attitude", (1230, 0.1, -0.2, 3.14159, -0.0, 1e-40, 2.5)),
+            ("global_position_int", (1230, 473977420, 85455940, 488123, 12345, -3, 0, 17,
+                                     35999)),
+            ("mission_current", (2, 5, 3, 1)),  # a pymavlink message among Packed ones
+            ("local_position_ned", (1230, 1.5, -2.25, -10.0, 0.0, 0.0, 0.0))]
+    msgs = [conn.packer.mission_current_encode(*a_) if name == "mission_current"
+            else getattr(encode, name)(*a_) for name, a_ in args]
+    conn.stream(msgs, a, a.destinations())
+    conn.stream(msgs, b, b.destinations())
+    conn.flush()
+    for link, peer, first_seq in ((a, peers[0], 1), (b, peers[1], 254)):
+        expected = []
+        ref.seq = first_seq
+        for name, a_ in args:
+            expected.append(getattr(ref, f"{name}_encode")(*a_).pack(ref))
+            ref.seq = (ref.seq + 1) % 256           # pymavlink's send() numbers on, pack not
+        got = _datagrams(peer)
+        if link is a:
+            got = got[1:]                         # the heartbeat sent before
+            assert tapped[1:] == expected          # logged once, as link a framed them
+        assert got == [b"".join(expected)]
+        assert link.packer.seq == (first_seq + len(args)) % 256
+    assert len(tapped) == 1 + len(args)
+    conn.close()
+    for peer in peers:
+        peer.close()
+
+
+def test_a_stream_batch_fills_each_datagram_with_whole_frames_frame_by_frame(streamed):
+    """The datagram rule holds inside one batch: the frame that would overflow 1400 bytes
+    sends the full datagram before it and waits for the next one."""
+    conn, link, peer = streamed
+    conn.stream([encode.heartbeat(2, 12, 1, 0, 3)]                    # 21 bytes
+                + [encode.attitude(k + 1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6) for k in range(35)],
+                link, link.destinations())                            # 35 x 40 bytes
+    got = _datagrams(peer)                               # no flush called: the full one only
+    assert [len(d) for d in got] == [21 + 34 * 40]
+    conn.flush()
+    assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
+    conn.close()
+    peer.close()

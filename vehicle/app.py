@@ -338,19 +338,21 @@ class Vehicle:
         clock.start()        # every stream is due at the end of the first tick
         self.begin()
         self.stream_hold = self.flush_hold(tick)
+        paced = clock.paced
         while not self._stop.is_set():
             if end_steps is not None and clock.steps >= end_steps:
                 break
-            budget = clock.wait_budget(clock.steps + tick)
-            while budget > 0.0 and not self._stop.is_set():
-                if budget > spin:
-                    conn.wait(budget - spin)
-                conn.poll()
-                conn.flush()
+            if paced:
                 budget = clock.wait_budget(clock.steps + tick)
-            lag = clock.check_lag(clock.steps + tick)     # how late this tick is released
-            if lag is not None:
-                self.report_lag(lag)
+                while budget > 0.0 and not self._stop.is_set():
+                    if budget > spin:
+                        conn.wait(budget - spin)
+                    conn.poll()
+                    conn.flush()
+                    budget = clock.wait_budget(clock.steps + tick)
+                lag = clock.check_lag(clock.steps + tick)     # how late this tick is released
+                if lag is not None:
+                    self.report_lag(lag)
             self.control(tick)
             clock.advance(tick)
             self.publish()

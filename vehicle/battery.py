@@ -84,6 +84,8 @@ class Battery:
         # Failure injection (failures.py): a MAV_BATTERY_CHARGE_STATE the charge is pinned to,
         # just below that level's threshold (PX4: 0.01 under it), or None.
         self.forced_level: int | None = None
+        self._charge_state_of: tuple = (None, None, None)    # (table version, remaining, state)
+        self._thresholds_of: tuple = (None, None)             # (table version, thresholds)
 
     def update(self, t: float, armed: bool, thrust_fraction: float) -> None:
         """Advance to simulated time `t` (s), having been `armed` since the last update, with the
@@ -131,23 +133,31 @@ class Battery:
     @property
     def charge_state(self) -> ChargeState:
         """PX4's battery warning: the state of charge strictly below each threshold
-        (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR when the table has them, else the config's)."""
+        (BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR when the table has them, else the config's).
+        The commander asks every tick and the charge changes at 10 Hz: worked out again only
+        when the charge or a parameter changed (the table's `version`; a plain mapping has
+        none and is read every time)."""
         r = self.remaining
-        emergency, critical, low = self._thresholds()
-        if r < emergency:
-            return ChargeState.EMERGENCY
-        if r < critical:
-            return ChargeState.CRITICAL
-        if r < low:
-            return ChargeState.LOW
-        return ChargeState.OK
-
-    def _thresholds(self) -> tuple[float, float, float]:
-        """(emergency, critical, low), read again only after a parameter changed (the
-        commander asks every tick)."""
         version = getattr(self.params, "version", None)
-        cached = getattr(self, "_thresholds_of", None)
-        if version is None or cached is None or cached[0] != version:
+        cached = self._charge_state_of
+        if version is not None and cached[0] == version and cached[1] == r:
+            return cached[2]
+        emergency, critical, low = self._thresholds(version)
+        if r < emergency:
+            state = ChargeState.EMERGENCY
+        elif r < critical:
+            state = ChargeState.CRITICAL
+        elif r < low:
+            state = ChargeState.LOW
+        else:
+            state = ChargeState.OK
+        self._charge_state_of = (version, r, state)
+        return state
+
+    def _thresholds(self, version: int | None) -> tuple[float, float, float]:
+        """(emergency, critical, low), read again only after a parameter changed."""
+        cached = self._thresholds_of
+        if version is None or cached[0] != version:
             c = self.config
             cached = self._thresholds_of = (version, (
                 self._threshold("BAT_EMERGEN_THR", c.emergency),

@@ -52,6 +52,9 @@ class SimClock:
         self.dt = dt
         self._period_us = round(dt * 1e6)   # every stream stamps its time: computed once
         self.speedup = speedup
+        # False at --speedup max: no tick waits (wait_budget 0) and none is late (check_lag
+        # None), so the loops skip both calls.
+        self.paced = speedup is not None
         self.max_lag = max_lag if speedup is None else max(max_lag, max_lag_wall * speedup)
         self.report_every = report_every
         self._last_report = (-float("inf"), 0)   # (wall, steps)
@@ -102,14 +105,15 @@ class SimClock:
 
     def wait_budget(self, steps: int) -> float:
         """Wall seconds left before `steps` is due (<= 0: due now); 0 at max speed."""
-        if self.speedup is None:
+        if not self.paced:
             return 0.0
         return self.release_wall_time(steps) - self._wall()
 
     def check_lag(self, steps: int) -> LagReport | None:
         """Call when the tick ending at `steps` is released: records how far simulated time is
-        from speedup x wall time there, and reports (then re-anchors) when it fell behind."""
-        if self.speedup is None:
+        from speedup x wall time there, and reports (then re-anchors) when it fell behind;
+        None at max speed."""
+        if not self.paced:
             return None
         wall = self._wall()
         ideal_steps = self._anchor_steps + (wall - self._anchor_wall) * self.speedup / self.dt

@@ -180,7 +180,9 @@ class Commander:
         self._check_mission_store()
         if self.personality.guided:
             self._guided()
-        self._apply(failsafe.evaluate(self._failsafe_inputs(now), self._failsafe_params()))
+        action = failsafe.evaluate(self._failsafe_inputs(now), self._failsafe_params())
+        if action is not None:
+            self._apply(action)
         if self.armed:
             event = self.detector.update(state, now, -self.reference.position[2])
             if event is LandEvent.LANDED:
@@ -216,10 +218,8 @@ class Commander:
             self.link_lost, 1 if self.battery is None else int(self.battery.charge_state),
             self._battery_warned, self._gps_ok(), self._fence_breach(), self._fence_warned)
 
-    def _apply(self, action: failsafe.Action | None) -> None:
+    def _apply(self, action: failsafe.Action) -> None:
         """Carry out what the failsafe decided (one action per tick)."""
-        if action is None:
-            return
         if action.link_lost is not None:
             self.link_lost = action.link_lost
         if action.battery_warned is not None:
@@ -271,11 +271,12 @@ class Commander:
             self._gcs_seen_wall = time.monotonic()
 
     def _auto_disarm(self, now: float) -> None:
-        if not self.landed:
+        detector = self.detector
+        if not detector.landed:
             return
-        if self.detector.took_off:
+        if detector.took_off:
             limit = self.params["COM_DISARM_LAND"]
-            if limit > 0 and now - self.detector.landed_at >= limit:
+            if limit > 0 and now - detector.landed_at >= limit:
                 self._disarm("Disarmed after landing")
         else:
             limit = self.params["COM_DISARM_PRFLT"]

@@ -97,7 +97,7 @@ class Geofence:
     def __init__(self, ltp: LocalTangentPlane):
         self.ltp = ltp
         self.zones: list[_Polygon | _Circle] = []
-        self._limits_of = None      # (table, its version, (hor, ver)): see _limits
+        self._limits_of = (None, None, 0.0, 0.0)   # (table, its version, hor, ver): see breach
 
     def load(self, items: Sequence) -> None:
         """Build the zones from a fence list that fence_item_refusal() accepted."""
@@ -119,27 +119,26 @@ class Geofence:
         n, e, _ = self.ltp.to_local(it.x / 1e7, it.y / 1e7, self.ltp.alt)
         return float(n), float(e)
 
-    def _limits(self, params: Mapping[str, float]) -> tuple[float, float]:
-        """(GF_MAX_HOR_DIST, GF_MAX_VER_DIST), read again only after a parameter changed
-        (the commander asks every tick)."""
-        version = getattr(params, "version", None)
-        cached = self._limits_of
-        if version is None or cached is None or cached[0] is not params or cached[1] != version:
-            cached = self._limits_of = (params, version, (params["GF_MAX_HOR_DIST"],
-                                                          params["GF_MAX_VER_DIST"]))
-        return cached[2]
-
     def breach(self, position, home, params: Mapping[str, float]) -> str | None:
         """Why `position` (LOCAL_NED, m) is outside the fence, or None. Reasons fit a
         STATUSTEXT after "Geofence breached: "."""
-        n, e, d = position
-        hor, ver = self._limits(params)
-        if hor > 0 and math.hypot(n - home[0], e - home[1]) > hor:
-            return f"{math.hypot(n - home[0], e - home[1]):.0f} m from home (max {hor:g})"
-        if ver > 0 and home[2] - d > ver:
-            return f"{home[2] - d:.0f} m above home (max {ver:g})"
+        # GF_MAX_HOR_DIST and GF_MAX_VER_DIST are read again only after a parameter changed
+        # (the table's `version`; a plain mapping has none): the commander asks every tick.
+        limits = self._limits_of
+        version = getattr(params, "version", None)
+        if version is None or limits[1] != version or limits[0] is not params:
+            limits = self._limits_of = (params, version, params["GF_MAX_HOR_DIST"],
+                                        params["GF_MAX_VER_DIST"])
+        hor, ver = limits[2], limits[3]
+        if hor > 0:
+            distance = math.hypot(position[0] - home[0], position[1] - home[1])
+            if distance > hor:
+                return f"{distance:.0f} m from home (max {hor:g})"
+        if ver > 0 and home[2] - position[2] > ver:
+            return f"{home[2] - position[2]:.0f} m above home (max {ver:g})"
         if not self.zones:
             return None
+        n, e = position[0], position[1]
         inclusions = [z for z in self.zones if z.inclusion]
         if inclusions and not any(z.contains(n, e) for z in inclusions):
             return "outside the inclusion fence"

@@ -226,7 +226,7 @@ class MissionService:
 
     def set_state(self, state: int, in_mission_mode: bool) -> None:
         """The commander's view of the mission (MISSION_STATE_*); sent at once when it changes."""
-        if (state, in_mission_mode) != (self.state, self.in_mission_mode):
+        if state != self.state or in_mission_mode != self.in_mission_mode:    # every tick
             self.state, self.in_mission_mode = state, in_mission_mode
             self.send_current()
 

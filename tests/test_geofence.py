@@ -47,3 +47,20 @@ def test_distances_from_home_are_limited_when_set():
 def test_no_fence_and_no_limits_is_no_breach():
     g = Geofence(LocalTangentPlane(*HOME))
     assert g.breach((5000.0, 0.0, -900.0), (0.0, 0.0, 0.0), LIMITS) is None
+
+
+def test_a_limit_set_at_run_time_counts_from_the_next_check():
+    """The limits are read again only after a parameter changed (the commander asks every
+    tick): GF_MAX_HOR_DIST set on the vehicle's table breaches at the next check, and 0 again
+    turns it off at the next."""
+    from vehicle.params import Param, ParamTable
+    table = ParamTable()
+    for name in LIMITS:
+        table.add(Param(name, 0.0, 0.0, 10000.0, name))
+    g = Geofence(LocalTangentPlane(*HOME))
+    away = (30.0, 40.0, -2.0)                       # 50 m from home
+    assert g.breach(away, (0.0, 0.0, 0.0), table) is None
+    table.set("GF_MAX_HOR_DIST", 20.0)
+    assert g.breach(away, (0.0, 0.0, 0.0), table) == "50 m from home (max 20)"
+    table.set("GF_MAX_HOR_DIST", 0.0)
+    assert g.breach(away, (0.0, 0.0, 0.0), table) is None

@@ -136,6 +136,22 @@ def test_a_threshold_set_at_run_time_counts_from_the_next_look():
     assert b.charge_state is ChargeState.OK
 
 
+def test_charge_state_follows_the_charge_with_the_parameters_unchanged():
+    """With the vehicle's table (whose version does not move while nothing is set) the state
+    still follows the charge from one update to the next: LOW from 85 s at 1 % per second."""
+    from vehicle.params import Param, ParamTable
+    table = ParamTable()
+    for name, value in (("SIM_BAT_DRAIN", 100.0), ("SIM_BAT_MIN_PCT", 0.0)):
+        table.add(Param(name, value, 0.0, 1000.0, name))
+    b = Battery(table)
+    fly(b, 0.0, 84.9)
+    assert b.charge_state is ChargeState.OK
+    fly(b, 84.9, 85.1)
+    assert b.charge_state is ChargeState.LOW
+    fly(b, 85.1, 93.1)
+    assert b.charge_state is ChargeState.CRITICAL
+
+
 def test_time_going_back_is_refused():
     b = Battery(px4_defaults())
     b.update(1.0, True, 0.3)

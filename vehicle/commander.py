@@ -93,6 +93,12 @@ class Commander:
                           float(state.position[2])))
         self.reference = hold(state)
         self._state = state
+        # What the failsafes and the modes look at: one of each, refreshed in place every tick
+        # (evaluate() and Mode.reference only read them while called, and keep nothing of
+        # them), not two objects built and dropped 100 times a simulated second.
+        self._inputs = failsafe.Inputs(0.0, self.nav, False, True)
+        self._situation = Situation(state, 0.0, self.reference, 0.0, False, True,
+                                    self.home.position)
         self._armed_at = 0.0
         self.battery = battery
         self._gps_ok = gps_ok
@@ -189,8 +195,11 @@ class Commander:
                 self._report(mavlink.MAV_SEVERITY_INFO, "Landing detected")
             self._auto_disarm(now)
         mode = self.modes[self.nav]
-        ref = mode.reference(Situation(state, dt, self.reference, now, self.armed,
-                                       self.detector.landed, self.home.position))
+        s = self._situation
+        s.state, s.dt, s.prev = state, dt, self.reference
+        s.t, s.armed, s.landed = now, self.armed, self.detector.landed
+        s.home = self.home.position
+        ref = mode.reference(s)
         self.reference = ref
         if mode.finished:
             if isinstance(mode, Takeoff):
@@ -207,16 +216,22 @@ class Commander:
         return self._fs_params[1]
 
     def _failsafe_inputs(self, now: float) -> failsafe.Inputs:
-        # Every tick (100 Hz at --speedup max): positional, as Inputs declares its fields, and
-        # the wall clock read only when a GCS was ever heard (nothing else reads it).
-        gcs_seen = self._gcs_seen_at
-        return failsafe.Inputs(
-            now, self.nav, self.armed, self.detector.landed, self.failsafe, self._failsafe_at,
-            # GUIDED has its own setpoint timeout (_guided), never PX4's offboard failsafe
-            now if self.personality.guided else self.offboard.last_valid_time,
-            gcs_seen, 0.0 if gcs_seen is None else time.monotonic() - self._gcs_seen_wall,
-            self.link_lost, 1 if self.battery is None else int(self.battery.charge_state),
-            self._battery_warned, self._gps_ok(), self._fence_breach(), self._fence_warned)
+        """The failsafes' view now: every field of the one Inputs refreshed (each tick, 100 Hz
+        at --speedup max), the wall clock read only when a GCS was ever heard (nothing else
+        reads it)."""
+        i = self._inputs
+        i.t, i.nav, i.armed = now, self.nav, self.armed
+        i.landed = self.detector.landed
+        i.active, i.active_since = self.failsafe, self._failsafe_at
+        # GUIDED has its own setpoint timeout (_guided), never PX4's offboard failsafe
+        i.offboard_last = now if self.personality.guided else self.offboard.last_valid_time
+        i.gcs_seen = gcs_seen = self._gcs_seen_at
+        i.gcs_silent_wall = 0.0 if gcs_seen is None else time.monotonic() - self._gcs_seen_wall
+        i.link_lost = self.link_lost
+        i.battery = 1 if self.battery is None else int(self.battery.charge_state)
+        i.battery_warned, i.gps_ok = self._battery_warned, self._gps_ok()
+        i.fence, i.fence_warned = self._fence_breach(), self._fence_warned
+        return i
 
     def _apply(self, action: failsafe.Action) -> None:
         """Carry out what the failsafe decided (one action per tick)."""

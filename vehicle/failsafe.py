@@ -52,9 +52,10 @@ class Failsafe(Enum):
     GEOFENCE = "geofence breached"
 
 
-@dataclass(slots=True)      # not frozen: built every tick, and a frozen __init__ costs 3x
+@dataclass(slots=True)      # not frozen: the commander refreshes one in place every tick
 class Inputs:
-    """What the failsafes look at, at simulated time `t` (s); evaluate() only reads it.
+    """What the failsafes look at, at simulated time `t` (s); evaluate() only reads it
+    (and keeps nothing of it).
 
     active, active_since: the failsafe in force and when it engaged; offboard_last: when the
     last valid offboard setpoint arrived (-inf: never); gcs_seen: when the last GCS heartbeat

@@ -33,9 +33,9 @@ def nav_state_of(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
-@dataclass(slots=True)      # not frozen: built every tick, and a frozen __init__ costs 3x
+@dataclass(slots=True)      # not frozen: the commander refreshes one in place every tick
 class Situation:
-    """What a mode sees each tick (modes only read it).
+    """What a mode sees each tick (modes only read it, while called: keep nothing of it).
 
     state: the vehicle now; dt: s of simulated time the reference is for; prev: the reference
     in force (the one the last tick returned); t: simulated s; home: LOCAL_NED (m)."""

@@ -266,7 +266,7 @@ class Vehicle:
         if self.personality.stream_groups:        # ArduPilot's SRn_* and REQUEST_DATA_STREAM
             self.stream_rates = StreamRates(self.conn, self.table, self.telemetry,
                                             self.personality.stream_groups)
-        self.conn.use_params(self.table, lambda: self.clock.t)   # peers' timeout, budgets
+        self.conn.use_params(self.table, self.clock.now)   # peers' timeout, budgets
         for name, value in opts.params.items():
             if name not in self.table:
                 raise ValueError(f"--param {name}: no such parameter (see PARAM_REQUEST_LIST)")

@@ -71,10 +71,12 @@ class SimClock:
         self.off_by_more_than_dt = 0   # releases further than one control period from ideal
         self.lag_histogram = [0] * (len(LAG_BINS) + 1)   # releases by |lag| in control periods
 
-    @property
-    def t(self) -> float:
-        """Simulated seconds since boot."""
+    def now(self) -> float:
+        """Simulated seconds since boot: `t`, as a callable for those given only a way to read
+        the time (the links ask twice a tick; a bound method is one call, a lambda two)."""
         return self.steps * self.dt
+
+    t = property(now, doc="Simulated seconds since boot.")
 
     @property
     def time_boot_ms(self) -> int:

@@ -172,3 +172,25 @@ def test_mavproxy_connects_loads_params_uploads_waypoints_arms_and_flies(mavprox
     mp.expect(r"^DISARMED", wall=60)
     assert not any("Data link lost" in line for line in mp.lines)
     assert v.alive()
+
+
+def test_mavproxy_sets_a_parameter_without_waiting_for_its_ftp_timeout(mavproxy):
+    """MAVProxy asks `@PARAM/param.pck` over MAVLink FTP first; the vehicle's NAK (file not
+    found) sends it to PARAM_REQUEST_LIST at once. Ignoring FTP made it retry until "FTP:
+    request timed out" (5-10 s) and refuse `param set` ("Unable to find parameter") meanwhile."""
+    v, mp = mavproxy
+    mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
+    received = int(mp.expect(r"Received (\d+) parameters", wall=30).group(1))
+    assert received == _param_count(v.instance)
+    assert not any("FTP: request timed out" in line for line in mp.lines)
+    assert not any("(ftp)" in line for line in mp.lines)       # the fallback, not a file
+    mp.send("param set NAV_DLL_ACT 2")
+    for _ in range(10):           # `param show` reads MAVProxy's cache: until the PARAM_VALUE
+        mp.send("param show NAV_DLL_ACT")
+        if float(mp.expect(r"NAV_DLL_ACT\s+([\d.]+)").group(1)) == 2:
+            break
+        time.sleep(0.3)
+    else:
+        raise AssertionError("NAV_DLL_ACT set by MAVProxy never read back as 2")
+    assert not any("Unable to find parameter" in line for line in mp.lines)
+    assert not any("FTP: request timed out" in line for line in mp.lines)

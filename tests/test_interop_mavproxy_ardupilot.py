@@ -67,6 +67,9 @@ def test_mavproxy_flies_an_ardupilot_session_as_typed(ardu, tmp_path):
     v, mp = ardu
     mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
     mp.expect(r"Received \d+ parameters", wall=60)
+    # the vehicle NAKs MAVProxy's FTP `@PARAM/param.pck` at once (vehicle/ftp.py): the list
+    # came by PARAM_REQUEST_LIST before MAVProxy's FTP retries ran out
+    assert not any("FTP: request timed out" in line for line in mp.lines)
 
     mp.send("param set RTL_ALT 1500")
     for _ in range(20):           # `param show` reads MAVProxy's cache: until the PARAM_VALUE

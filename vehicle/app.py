@@ -32,6 +32,7 @@ from .commander import Commander
 from .commands import CommandService
 from .failures import Failures
 from .frames import LocalTangentPlane
+from .ftp import FtpService
 from .link import Connection, LinkConfig, mavlink
 from .missions import MissionRunner, MissionService
 from .offboard import Offboard
@@ -259,6 +260,9 @@ class Vehicle:
             self.table.add_alias(a.name, a.target, a.to_target, a.from_target, a.doc, a.unit,
                                  a.integer, a.values)
         self.param_service = ParamService(self.conn, self.table, self.personality.c_cast)
+        # MAVProxy asks @PARAM/param.pck over MAVLink FTP first: a NAK sends it to
+        # PARAM_REQUEST_LIST at once instead of after its FTP timeout (vehicle/ftp.py).
+        self.ftp = FtpService(self.conn)
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, Sources(
             state=lambda: self.state, actuators=self.actuators, battery=self.battery,
             status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message,

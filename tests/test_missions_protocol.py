@@ -245,3 +245,41 @@ def test_runner_walks_takeoff_waypoints_with_hold_and_land():
     assert isinstance(land, Land) and math.isnan(land.north)
     assert run.update((0.0, 5.0, 0.0), 9.0, landed=True) == Done()
     assert run.reached == [0, 1, 2, 3, 4]
+
+
+def test_mission_request_is_answered_with_mission_item_and_request_int_with_item_int(
+        vehicle_and_gcs):
+    """PX4 answers in kind (mavlink_mission.cpp, `_int_mode`): the float request gets the
+    float item, lat/lon in degrees and the frame by its float name."""
+    _, gl = vehicle_and_gcs
+    gm.upload(gl, square())
+    lat, lon = gm.local_to_global(HOME, 5, 0)
+    gl.conn.mav.mission_request_send(*gl.target, 1, 0)
+    m = gl.wait_message(("MISSION_ITEM", "MISSION_ITEM_INT"), 2.0)
+    assert m.get_type() == "MISSION_ITEM"
+    assert (m.seq, m.command, m.frame) == (1, 16, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+    assert (m.x, m.y, m.z) == pytest.approx((lat, lon, 5.0), abs=1e-5)
+    gl.conn.mav.mission_request_int_send(*gl.target, 1, 0)
+    m = gl.wait_message(("MISSION_ITEM", "MISSION_ITEM_INT"), 2.0)
+    assert m.get_type() == "MISSION_ITEM_INT"
+    assert (m.seq, m.frame) == (1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    assert (m.x, m.y) == (round(lat * 1e7), round(lon * 1e7))
+
+
+@pytest.mark.parametrize("send", [
+    lambda gl: gl.conn.mav.mission_request_list_send(*gl.target, 77),
+    lambda gl: gl.conn.mav.mission_count_send(*gl.target, 0, 77),
+    lambda gl: gl.conn.mav.mission_count_send(*gl.target, 3, 77),
+    lambda gl: gl.conn.mav.mission_request_int_send(*gl.target, 0, 77),
+    lambda gl: gl.conn.mav.mission_clear_all_send(*gl.target, 77),
+], ids=["request_list", "count_0", "count_3", "request_int", "clear_all"])
+def test_an_unknown_mission_type_is_refused_unsupported(vehicle_and_gcs, send):
+    ep, gl = vehicle_and_gcs
+    gm.upload(gl, square())
+    send(gl)
+    m = gl.wait_message(("MISSION_ACK", "MISSION_COUNT", "MISSION_REQUEST_INT"), 2.0)
+    assert m.get_type() == "MISSION_ACK"
+    assert (m.type, m.mission_type) == (mavlink.MAV_MISSION_UNSUPPORTED, 77)
+    text = gl.wait_message("STATUSTEXT", 2.0).text
+    assert "mission_type 77" in text
+    assert len(ep.service.items) == 5                 # the mission is untouched

@@ -7,8 +7,14 @@ Protocol (https://mavlink.io/en/services/mission.html), vehicle side:
   OPERATION_CANCELLED). The stored mission is replaced only when every item arrived and was valid.
   A repeat of the item just received is a retransmission and is ignored (as PX4 does); any other
   out-of-sequence item ends the transfer with INVALID_SEQUENCE.
-- download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT (or legacy
-  MISSION_REQUEST) -> MISSION_ITEM_INT.
+- download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT -> MISSION_ITEM_INT,
+  the legacy MISSION_REQUEST -> MISSION_ITEM (lat/lon in degrees, the INT frames named by
+  their float ones), in kind as PX4's mavlink_mission.cpp answers (its `_int_mode`).
+- mission_type: 0 mission, 1 fence, 2 rally (255 in MISSION_CLEAR_ALL only). Any other type
+  is refused with MISSION_ACK MAV_MISSION_UNSUPPORTED and a STATUSTEXT (a download, an upload,
+  an item request, a clear), where PX4 answers a download MISSION_COUNT 0 from an
+  out-of-bounds guard it logs as an error: a client that asked for a list we do not have is
+  told so rather than shown an empty one.
 - MISSION_CLEAR_ALL and MISSION_SET_CURRENT (MAV_CMD_DO_SET_MISSION_CURRENT: commander.py).
 - Fence list (MAV_MISSION_TYPE_FENCE): uploaded, stored and downloaded by the same protocol;
   its items are checked by geofence.py (inclusion/exclusion polygons and circles, 5001-5004)
@@ -59,6 +65,8 @@ log = logging.getLogger("vehicle.missions")
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+RALLY = mavlink.MAV_MISSION_TYPE_RALLY
+KNOWN_TYPES = (MISSION, FENCE, RALLY)
 MAX_ITEMS = 1000
 
 SUPPORTED_COMMANDS = {
@@ -73,6 +81,9 @@ SUPPORTED_COMMANDS = {
 _GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT: False, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True,
                   mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True}
 _INT_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+# MISSION_ITEM (float) names a global frame by its float name (PX4 does, outside int mode).
+_FLOAT_FRAME = {mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}
 _NO_POSITION = {mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
                 mavlink.MAV_CMD_DO_JUMP}
 DO_JUMP = jumps.DO_JUMP
@@ -183,8 +194,8 @@ class MissionService:
                               ("MISSION_ITEM_INT", self._on_item_int),
                               ("MISSION_ITEM", self._on_item_legacy),
                               ("MISSION_REQUEST_LIST", self._on_request_list),
-                              ("MISSION_REQUEST_INT", self._on_request),
-                              ("MISSION_REQUEST", self._on_request),
+                              ("MISSION_REQUEST_INT", self._on_request_int),
+                              ("MISSION_REQUEST", self._on_request_float),
                               ("MISSION_CLEAR_ALL", self._on_clear),
                               ("MISSION_SET_CURRENT", self._on_set_current),
                               ("MISSION_ACK", self._on_ack)):
@@ -201,6 +212,15 @@ class MissionService:
         if result != mavlink.MAV_MISSION_ACCEPTED:
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
                                  f"Mission refused: {reason or _result_name(result)}", link)
+
+    def _unknown_type(self, m, link: Link) -> bool:
+        """Refuse (MISSION_ACK UNSUPPORTED) a message of a mission_type we do not know."""
+        mtype = getattr(m, "mission_type", MISSION)
+        if mtype in KNOWN_TYPES:
+            return False
+        self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED, mtype,
+                  f"mission_type {mtype} unknown (0 mission, 1 fence, 2 rally)")
+        return True
 
     def _request(self) -> None:
         seq = len(self._rx)
@@ -259,8 +279,10 @@ class MissionService:
     def _on_count(self, m, link: Link) -> None:
         if not self._for_us(m):
             return
+        if self._unknown_type(m, link):
+            return
         mtype = getattr(m, "mission_type", MISSION)
-        if mtype not in (MISSION, FENCE):
+        if mtype == RALLY:           # no rally points here: an empty list is all there is
             result = mavlink.MAV_MISSION_ACCEPTED if m.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
             self._ack(m, link, result, mtype)
             return
@@ -358,15 +380,22 @@ class MissionService:
 
     # -- download, clear, current --------------------------------------------------------------
     def _on_request_list(self, m, link: Link) -> None:
-        if not self._for_us(m):
+        if not self._for_us(m) or self._unknown_type(m, link):
             return
         mtype = getattr(m, "mission_type", MISSION)
         count = len(self._list(mtype))
         self.conn.send(self.conn.packer.mission_count_encode(
             m.get_srcSystem(), m.get_srcComponent(), count, mtype), link)
 
-    def _on_request(self, m, link: Link) -> None:
-        if not self._for_us(m):
+    def _on_request_int(self, m, link: Link) -> None:
+        self._on_request(m, link, True)
+
+    def _on_request_float(self, m, link: Link) -> None:
+        self._on_request(m, link, False)
+
+    def _on_request(self, m, link: Link, int_mode: bool) -> None:
+        """An item asked for: answered in kind (MISSION_ITEM_INT or MISSION_ITEM)."""
+        if not self._for_us(m) or self._unknown_type(m, link):
             return
         mtype = getattr(m, "mission_type", MISSION)
         items = self._list(mtype)
@@ -378,15 +407,28 @@ class MissionService:
             lat, lon, alt = self._home()
             it = Item(0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT, 1, 0.0, 0.0,
                       0.0, 0.0, round(lat * 1e7), round(lon * 1e7), alt)
-        self.conn.send(self.conn.packer.mission_item_int_encode(
-            m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command,
-            int(mtype == MISSION and it.seq == self.current), it.autocontinue, it.param1,
-            it.param2, it.param3, it.param4, it.x, it.y, it.z, mtype), link)
+        current = int(mtype == MISSION and it.seq == self.current)
+        if int_mode:
+            msg = self.conn.packer.mission_item_int_encode(
+                m.get_srcSystem(), m.get_srcComponent(), it.seq, it.frame, it.command, current,
+                it.autocontinue, it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z,
+                mtype)
+        else:
+            # x, y are degE7 in a global frame; otherwise the item's params 5, 6 as they are
+            scale = 1e-7 if it.frame in _GLOBAL_FRAMES else 1.0
+            msg = self.conn.packer.mission_item_encode(
+                m.get_srcSystem(), m.get_srcComponent(), it.seq,
+                _FLOAT_FRAME.get(it.frame, it.frame), it.command, current, it.autocontinue,
+                it.param1, it.param2, it.param3, it.param4, it.x * scale, it.y * scale, it.z,
+                mtype)
+        self.conn.send(msg, link)
 
     def _on_clear(self, m, link: Link) -> None:
         if not self._for_us(m):
             return
         mtype = getattr(m, "mission_type", MISSION)
+        if mtype != mavlink.MAV_MISSION_TYPE_ALL and self._unknown_type(m, link):
+            return
         if mtype in (MISSION, mavlink.MAV_MISSION_TYPE_ALL):
             self._store([])
         if mtype in (FENCE, mavlink.MAV_MISSION_TYPE_ALL):

@@ -296,10 +296,14 @@ def _go_north(b, north: float):
 
 
 def test_flying_past_gf_max_hor_dist_returns_home_with_gf_action_3():
-    b = Bench(GF_MAX_HOR_DIST=5.0, GF_ACTION=3, RTL_RETURN_ALT=3.0)
+    b = Bench(GF_ACTION=3, RTL_RETURN_ALT=3.0)
     try:
         b.fly_to_hover()
-        _go_north(b, 8.0)
+        assert _go_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        # the limit set on the way (a reposition beyond it would be refused)
+        b.mav.mav.param_set_send(b.sysid, 1, b"GF_MAX_HOR_DIST", 5.0,
+                                 mavlink.MAV_PARAM_TYPE_REAL32)
+        b.exchange()
         b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 20, "return on breach")
         n = b.v.state.position[0]
         assert 5.0 < n < 5.2                       # caught within a tick of the limit
@@ -314,10 +318,11 @@ def test_flying_past_gf_max_hor_dist_returns_home_with_gf_action_3():
 def test_an_uploaded_inclusion_fence_holds_at_its_edge_with_gf_action_2():
     b = Bench()                                       # GF_ACTION 2 (hold) is PX4's default
     try:
+        b.fly_to_hover()
+        assert _go_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        # the fence uploaded on the way (a reposition outside it would be refused)
         assert b.upload(_fence_square(4.0), mavlink.MAV_MISSION_TYPE_FENCE) == \
             mavlink.MAV_MISSION_ACCEPTED
-        b.fly_to_hover()
-        _go_north(b, 8.0)
         b.run_until(lambda: b.commander.nav is NavState.AUTO_LOITER
                     and b.commander.failsafe.name == "GEOFENCE", 20, "hold on breach")
         assert "Geofence breached: outside the inclusion fence" in [t for _, t in b.texts]
@@ -326,6 +331,80 @@ def test_an_uploaded_inclusion_fence_holds_at_its_edge_with_gf_action_2():
         assert b.commander.armed
     finally:
         b.close()
+
+
+@pytest.mark.parametrize("limit, fence", [(5.0, None), (0.0, 4.0)],
+                         ids=["GF_MAX_HOR_DIST", "inclusion_fence"])
+def test_a_reposition_outside_the_geofence_is_denied_and_the_vehicle_stays(limit, fence):
+    """PX4's navigator: "Reposition is outside geofence", the point is not flown."""
+    b = Bench(GF_MAX_HOR_DIST=limit)
+    try:
+        if fence:
+            assert b.upload(_fence_square(fence), mavlink.MAV_MISSION_TYPE_FENCE) == \
+                mavlink.MAV_MISSION_ACCEPTED
+        b.fly_to_hover()
+        start = tuple(b.v.state.position)
+        ack = _go_north(b, 8.0)
+        assert ack.result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "Reposition is outside geofence"
+        b.run(5.0)
+        assert math.dist(b.v.state.position, start) < 0.05
+        assert b.commander.failsafe.name == "NONE" and not b.commander.fence_breached
+        assert _go_north(b, 3.0).result == mavlink.MAV_RESULT_ACCEPTED    # inside: flown
+        b.run(8.0)
+        assert b.v.state.position[0] == pytest.approx(3.0, abs=0.15)
+    finally:
+        b.close()
+
+
+def test_a_reposition_outside_the_geofence_is_flown_with_gf_action_0():
+    """GF_ACTION 0 (none): PX4 checks no reposition against the fence."""
+    b = Bench(GF_MAX_HOR_DIST=5.0, GF_ACTION=0)
+    try:
+        b.fly_to_hover()
+        assert _go_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(10.0)
+        assert b.v.state.position[0] == pytest.approx(8.0, abs=0.15)
+    finally:
+        b.close()
+
+
+def _change_speed(b, kind, speed, throttle=-1.0):
+    return b.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, kind, speed, throttle)
+
+
+def test_do_change_speed_as_a_command_flies_a_reposition_at_that_speed(bench):
+    """PX4's navigator takes DO_CHANGE_SPEED's param2 as the cruise speed (ACCEPTED)."""
+    bench.fly_to_hover()
+    assert _change_speed(bench, 1, 1.0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert bench.commander.cruise_speed == 1.0
+    assert _go_north(bench, 6.0).result == mavlink.MAV_RESULT_ACCEPTED
+    speeds = []
+    t0 = bench.t
+    while bench.t - t0 < 3.0:
+        bench.run(0.1)
+        speeds.append(bench.v.state.ground_speed)
+    assert bench.v.state.position[0] == pytest.approx(3.0, abs=0.4)   # 1 m/s for 3 s
+    assert max(speeds) < 1.2
+    bench.run(6.0)
+    assert bench.v.state.position[0] == pytest.approx(6.0, abs=0.1)     # and arrives
+    assert _change_speed(bench, 0, -1).result == mavlink.MAV_RESULT_ACCEPTED   # default again
+    assert bench.commander.cruise_speed is None
+
+
+@pytest.mark.parametrize("kind, speed, result, why", [
+    (1, 0.0, mavlink.MAV_RESULT_DENIED, "use > 0"),
+    (1, -3.0, mavlink.MAV_RESULT_DENIED, "use > 0"),
+    (1, math.nan, mavlink.MAV_RESULT_DENIED, "use > 0"),
+    (2, 1.0, mavlink.MAV_RESULT_UNSUPPORTED, "climb/descent"),
+    (7, 1.0, mavlink.MAV_RESULT_DENIED, "type 7 unknown"),
+])
+def test_do_change_speed_refuses_what_cannot_be_flown(bench, kind, speed, result, why):
+    assert _change_speed(bench, 1, 2.0).result == mavlink.MAV_RESULT_ACCEPTED
+    ack = _change_speed(bench, kind, speed)
+    assert ack.result == result
+    assert why in bench.texts[-1][1]
+    assert bench.commander.cruise_speed == 2.0                 # unchanged
 
 
 def test_gf_action_4_terminates_the_flight():

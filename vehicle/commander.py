@@ -123,6 +123,7 @@ class Commander:
                 (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, self._cmd_rtl),
                 (mavlink.MAV_CMD_DO_SET_MODE, self._cmd_set_mode),
                 (mavlink.MAV_CMD_DO_REPOSITION, self._cmd_reposition),
+                (mavlink.MAV_CMD_DO_CHANGE_SPEED, self._cmd_change_speed),
                 (mavlink.MAV_CMD_DO_SET_HOME, self._cmd_set_home),
                 (mavlink.MAV_CMD_MISSION_START, self._cmd_mission_start),
                 (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, self._cmd_set_mission_current)):
@@ -275,10 +276,14 @@ class Commander:
         """Why the vehicle is outside the geofence now (None: inside, or not armed)."""
         if not self.armed:
             return None
+        return self._fence_refusal(self._state.position)
+
+    def _fence_refusal(self, position) -> str | None:
+        """Why `position` (LOCAL_NED, m) is outside the geofence in force, or None."""
         if self.missions is not None and self.missions.fence_generation != self._fence_generation:
             self._fence_generation = self.missions.fence_generation
             self.geofence.load(self.missions.fence)
-        return self.geofence.breach(self._state.position, self.home.position, self.params)
+        return self.geofence.breach(position, self.home.position, self.params)
 
     def _on_heartbeat(self, msg, link) -> None:
         if msg.type == mavlink.MAV_TYPE_GCS and msg.get_srcSystem() != self._sysid:
@@ -586,10 +591,53 @@ class Commander:
         bad = out_of_range(x, y, z)
         if bad:
             return denied(f"Reposition {bad}")
+        # PX4's navigator: a point outside the fence is not flown while the fence acts
+        # (GF_ACTION not 0, "none"); the reason goes to the log, the STATUSTEXT is PX4's words
+        fence = self.params["GF_ACTION"] != 0 and self._fence_refusal((x, y, z))
+        if fence:
+            log.warning("reposition to (%.1f, %.1f, %.1f) refused: %s", x, y, z, fence)
+            return denied("Reposition is outside geofence")
         # param4 in radians: PX4's navigator reads it so and MAVSDK's goto_location sends so
-        yaw = cmd.p4 if math.isfinite(cmd.p4) else here.yaw
+        yaw = wrap_pi(cmd.p4 if math.isfinite(cmd.p4) else here.yaw)
         self.failsafe = Failsafe.NONE
-        self._switch(NavState.AUTO_LOITER, at=Reference((x, y, z), wrap_pi(yaw)))
+        speed = self.cruise_speed
+        if speed is not None and speed < self.params["MPC_XY_VEL_MAX"]:
+            # flown there at the cruise speed (DO_CHANGE_SPEED), from the point held now
+            self._switch(NavState.AUTO_LOITER, at=Reference(here.position, yaw))
+            self.modes[NavState.AUTO_LOITER].fly_to(Reference((x, y, z), yaw), speed)
+        else:
+            self._switch(NavState.AUTO_LOITER, at=Reference((x, y, z), yaw))
+        return accepted()
+
+    @property
+    def cruise_speed(self) -> float | None:
+        """The horizontal speed (m/s) missions and repositions fly at, None: MPC_XY_VEL_MAX.
+        Set by DO_CHANGE_SPEED, the command or a mission item (the runner holds it, and a
+        mission restart clears it)."""
+        return None if self.mission is None else self.mission.runner.speed
+
+    def _cmd_change_speed(self, cmd: Command) -> Result:
+        """MAV_CMD_DO_CHANGE_SPEED: param1 speed type, param2 speed (m/s), param3 throttle.
+        As PX4's navigator: a multicopter takes the speed as its horizontal cruise speed
+        whether air (0) or ground (1) speed; -1 and -2 (MAVLink: no change / the default)
+        give MPC_XY_VEL_MAX back. PX4 acks every value; here what cannot be flown is refused:
+        climb/descent speed types (2, 3), a speed <= 0 other than -1/-2, NaN. The throttle
+        (param3) is a fixed-wing setting: ignored, as PX4's multicopter does."""
+        kind = 1.0 if math.isnan(cmd.p1) else cmd.p1
+        if kind not in (0.0, 1.0):
+            if kind in (2.0, 3.0):
+                return Result(mavlink.MAV_RESULT_UNSUPPORTED,      # STATUSTEXTs: < 50 chars
+                              f"Change speed: type {kind:g} (climb/descent) unsupported")
+            return denied(f"Change speed: type {cmd.p1:g} unknown (0 air, 1 ground)")
+        if self.mission is None:
+            return Result(mavlink.MAV_RESULT_UNSUPPORTED, "Change speed: no navigator")
+        speed = cmd.p2
+        if speed in (-1.0, -2.0):
+            self.mission.runner.speed = None
+            return accepted()
+        if not (math.isfinite(speed) and speed > 0.0):
+            return denied(f"Change speed: {speed:g} m/s: use > 0, -1 or -2")
+        self.mission.runner.speed = float(speed)
         return accepted()
 
     def _cmd_set_home(self, cmd: Command) -> Result:

@@ -2,12 +2,14 @@
 two references several modes fly (hold here, descend from there)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
 from ..state import NedState, Reference
 
-__all__ = ["NavState", "Situation", "Mode", "custom_mode_of", "nav_state_of", "hold", "descend"]
+__all__ = ["NavState", "Situation", "Mode", "custom_mode_of", "nav_state_of", "hold", "descend",
+           "approach"]
 
 
 class NavState(Enum):
@@ -87,3 +89,21 @@ def descend(ref: Reference, dt: float, speed: float) -> Reference:
     x, y, z = ref.position
     z = min(0.0, z + speed * dt)
     return Reference((x, y, z), ref.yaw, (0.0, 0.0, speed if z < 0.0 else 0.0))
+
+
+def approach(ref: Reference, target, yaw: float, speed: float | None, dt: float,
+             max_speed: float) -> Reference:
+    """The target, approached horizontally at `speed` (m/s, DO_CHANGE_SPEED) when that is below
+    `max_speed` (MPC_XY_VEL_MAX): the reference moves along the line from `ref` for dt, with its
+    velocity as feed-forward, and the target's altitude at once; otherwise the target itself
+    (the science's shaping approaches it at MPC_XY_VEL_MAX)."""
+    if speed is None or speed >= max_speed:
+        return Reference(tuple(target), yaw)
+    cx, cy, _ = ref.position
+    dx, dy = target[0] - cx, target[1] - cy
+    dist, step = math.hypot(dx, dy), speed * dt
+    if dist <= step:
+        return Reference(tuple(target), yaw)
+    ux, uy = dx / dist, dy / dist
+    return Reference((cx + ux * step, cy + uy * step, target[2]), yaw,
+                     (ux * speed, uy * speed, 0.0))

@@ -17,7 +17,7 @@ from ..link import mavlink
 from ..missions import Current, Done, Goto, Land, MissionRunner, MissionService, Reached, \
     ReturnToLaunch, Takeoff
 from ..state import NedState, Reference
-from .base import Mode, NavState, Situation, descend, hold
+from .base import Mode, NavState, Situation, approach, descend, hold
 from .rtl import Rtl, RtlPhase
 
 __all__ = ["MissionMode"]
@@ -124,19 +124,7 @@ class MissionMode(Mode):
 
     def _toward(self, ref: Reference, target, yaw: float, speed: float | None,
                 dt: float) -> Reference:
-        """The target, approached horizontally at `speed` (DO_CHANGE_SPEED) when that is below
-        MPC_XY_VEL_MAX: the reference moves along the line, with its velocity as feed-forward;
-        otherwise the science's shaping approaches it at MPC_XY_VEL_MAX."""
-        if speed is None or speed >= self.params["MPC_XY_VEL_MAX"]:
-            return Reference(tuple(target), yaw)
-        cx, cy, _ = ref.position
-        dx, dy = target[0] - cx, target[1] - cy
-        dist, step = math.hypot(dx, dy), speed * dt
-        if dist <= step:
-            return Reference(tuple(target), yaw)
-        ux, uy = dx / dist, dy / dist
-        return Reference((cx + ux * step, cy + uy * step, target[2]), yaw,
-                         (ux * speed, uy * speed, 0.0))
+        return approach(ref, target, yaw, speed, dt, self.params["MPC_XY_VEL_MAX"])
 
 
 def _action_out_of_range(action) -> str | None:

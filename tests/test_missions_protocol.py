@@ -281,5 +281,5 @@ def test_an_unknown_mission_type_is_refused_unsupported(vehicle_and_gcs, send):
     assert m.get_type() == "MISSION_ACK"
     assert (m.type, m.mission_type) == (mavlink.MAV_MISSION_UNSUPPORTED, 77)
     text = gl.wait_message("STATUSTEXT", 2.0).text
-    assert "mission_type 77" in text
+    assert text == "Mission refused: mission_type 77 unknown"      # one STATUSTEXT
     assert len(ep.service.items) == 5                 # the mission is untouched

@@ -218,8 +218,10 @@ class MissionService:
         mtype = getattr(m, "mission_type", MISSION)
         if mtype in KNOWN_TYPES:
             return False
-        self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED, mtype,
-                  f"mission_type {mtype} unknown (0 mission, 1 fence, 2 rally)")
+        log.warning("%s of mission_type %d refused: the types are 0 mission, 1 fence, "
+                    "2 rally", m.get_type(), mtype)
+        self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED, mtype,      # one STATUSTEXT
+                  f"mission_type {mtype} unknown")
         return True
 
     def _request(self) -> None:

@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import checks
+
 __all__ = ["main"]
 
 
@@ -116,17 +118,24 @@ def _cmd_formation(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """An option refused in one line (argparse's usage block buries it), exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="fosmc-gcs", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = _Parser(prog="fosmc-gcs", description=__doc__,
+                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
 
     def with_vehicle(p):
-        p.add_argument("--instance", type=int, default=0,
+        p.add_argument("--instance", type=checks.instance, default=0,
                        help="vehicle instance N: listen on UDP 14540+N like PX4 (default 0)")
         p.add_argument("--connect", default=None,
                        help="explicit pymavlink address instead of --instance")
-        p.add_argument("--wait", type=float, default=10.0,
+        p.add_argument("--wait", type=checks.positive, default=10.0,
                        help="seconds to wait for the vehicle's heartbeat (default 10)")
         p.add_argument("--signing-key", default=None, metavar="FILE",
                        help="sign with the MAVLink 2 key in FILE (the vehicle's --signing-key)")
@@ -136,15 +145,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("mission", help=".plan (QGroundControl), .yaml/.yml or .json mission file")
     p.add_argument("--offboard", action="store_true",
                    help="stream the waypoints as offboard setpoints instead of AUTO.MISSION")
-    p.add_argument("--timeout", type=float, default=600.0,
+    p.add_argument("--timeout", type=checks.positive, default=600.0,
                    help="wall seconds before the flight is declared failed (default 600)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cmd_fly)
 
     p = with_vehicle(sub.add_parser("record", help="record telemetry to a .tlog"))
     p.add_argument("out", help="output .tlog path")
-    p.add_argument("--seconds", type=float, default=None, help="wall seconds to record")
-    p.add_argument("--sim-seconds", type=float, default=None,
+    p.add_argument("--seconds", type=checks.positive, default=None, help="wall seconds to record")
+    p.add_argument("--sim-seconds", type=checks.positive, default=None,
                    help="simulated seconds to record (from the vehicle's clock)")
     p.set_defaults(run=_cmd_record)
 
@@ -154,12 +163,14 @@ def _parser() -> argparse.ArgumentParser:
                              "controller (parameter FOS_CTRL): both metric tables",
                              "fosmc-compare.png")):
         p = sub.add_parser(name, help=what)
-        p.add_argument("--alpha", type=float, default=0.6, help="fractional order (default 0.6)")
-        p.add_argument("--duration", type=float, default=60.0,
-                       help="simulated seconds of spiral (default 60)")
-        p.add_argument("--speedup", type=float, default=10.0,
+        p.add_argument("--alpha", type=checks.alpha, default=0.6,
+                       help="fractional order, 0 < alpha <= 1 (default 0.6)")
+        p.add_argument("--duration", type=checks.at_least(1.0, "simulated s of spiral"),
+                       default=60.0, help="simulated seconds of spiral (default 60); metrics "
+                       "over t >= 20 s, or its last two thirds when shorter")
+        p.add_argument("--speedup", type=checks.speedup, default=10.0,
                        help="vehicle speedup; setpoints stream at 50 Hz of wall time (default 10)")
-        p.add_argument("--instance", type=int, default=None,
+        p.add_argument("--instance", type=checks.instance, default=None,
                        help="vehicle instance (default: the first with free ports)")
         p.add_argument("--work-dir", default=None, help="where logs go (default: a temp folder)")
         p.add_argument("--out", default=png, help=f"figure path (default {png})")
@@ -172,19 +183,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--plan", default=None, metavar="MISSION",
                    help="the leader flies this .plan / YAML / JSON mission instead of the spiral")
     p.add_argument("--shape", choices=("line", "v", "circle"), default="line")
-    p.add_argument("--spacing", type=float, default=3.0,
+    p.add_argument("--spacing", type=checks.positive, default=3.0,
                    help="m between homes and between formation places")
     p.add_argument("--rates", default="100000,8000,3000", metavar="B/S,...",
                    help="link rates (MAV_1_RATE, bytes per simulated s), one segment each")
-    p.add_argument("--latency", type=float, default=0.0, metavar="MS",
+    p.add_argument("--latency", type=checks.non_negative, default=0.0, metavar="MS",
                    help="radio latency each way in every segment (RAD_1_LAT_MS)")
-    p.add_argument("--loss", type=float, default=0.0, metavar="PCT",
+    p.add_argument("--loss", type=checks.non_negative, default=0.0, metavar="PCT",
                    help="radio loss each way in every segment (RAD_1_LOSS_PCT)")
-    p.add_argument("--segment", type=float, default=20.0,
+    p.add_argument("--segment", type=checks.positive, default=20.0,
                    help="simulated s per rate; the first 5 s are not measured")
-    p.add_argument("--alpha", type=float, default=0.6, help="fractional order (default 0.6)")
-    p.add_argument("--speedup", type=float, default=10.0, help="the swarm's speedup")
-    p.add_argument("--instance", type=int, default=None,
+    p.add_argument("--alpha", type=checks.alpha, default=0.6,
+                   help="fractional order, 0 < alpha <= 1 (default 0.6)")
+    p.add_argument("--speedup", type=checks.speedup, default=10.0, help="the swarm's speedup")
+    p.add_argument("--instance", type=checks.instance, default=None,
                    help="first instance (default: the first block with free ports)")
     p.add_argument("--connect", action="store_true",
                    help="use a running `fosmc-sitl --count N -i INSTANCE --spacing M` instead "
@@ -208,10 +220,13 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from .link import GroundError
+    from .link import GroundError, VehicleExited
 
     try:
         return args.run(args)
+    except VehicleExited as e:      # the child's own line; 2 when it refused an option
+        print(f"fosmc-gcs {args.command}: {e}", file=sys.stderr)
+        return 2 if e.returncode == 2 else 1
     except GroundError as e:
         print(f"fosmc-gcs {args.command}: {e}", file=sys.stderr)
         return 1

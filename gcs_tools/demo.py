@@ -28,7 +28,7 @@ from fosmc_sitl.references import spiral_trajectory
 from fosmc_sitl.scenarios import ScenarioResult
 from fosmc_sitl.sim import REC_COLUMNS, ExitStatus, LoopConfig
 
-from .link import GroundError, GroundLink, api_address, free_instance
+from .link import GroundError, GroundLink, VehicleExited, api_address, free_instance
 
 __all__ = ["SpiralFlight", "fly_spirals", "free_instance", "stop_process"]
 
@@ -186,6 +186,7 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
     vehicle_out = open(work / f"vehicle-i{n}.txt", "wb")
     gl = GroundLink.connect(api_address(n), progress=_say, boot_timeout=timeout)
     proc = _start_vehicle(n, speedup, alpha, log_dir, vehicle_out)
+    gl.watch(proc, vehicle_out.name)
     windows = []
     try:
         gl.wait_heartbeat(timeout=timeout)
@@ -196,6 +197,8 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
             if got != CONTROLLER_PARAM[c]:
                 raise GroundError(f"the vehicle kept FOS_CTRL = {got} instead of {c}")
             windows.append((c, *_fly(gl, duration, timeout), time.monotonic()))
+    except VehicleExited:
+        raise
     except GroundError as e:
         raise GroundError(f"{e}; vehicle output in {vehicle_out.name}") from None
     finally:
@@ -215,16 +218,23 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
     return flights
 
 
+def late_from(duration: float) -> float:
+    """Where the metrics start: t >= 20 s of fosmc-sim's 60 s spiral (its first third, the
+    transient after the start, left out), or the first third of a shorter spiral."""
+    return min(20.0, duration / 3.0)
+
+
 def main_demo(out_png: str = "fosmc-spiral-mavlink.png", **kw) -> int:
     """The README's main job: fly the spiral with FO-SMC, print metrics, write the figure."""
     from fosmc_sitl.cli import metrics_table
     from fosmc_sitl.plots import plot_result
 
+    late = late_from(kw.get("duration", 60.0))
     flight, = fly_spirals(("fosmc",), **kw)
-    m = flight.result.metrics(late_from=20.0)
+    m = flight.result.metrics(late_from=late)
     print(f"spiral through MAVLink, FO-SMC, alpha {flight.result.config.alpha}: "
           f"{flight.result.t[-1]:.0f} s simulated in {flight.wall_seconds:.1f} s of wall time")
-    print("metrics over t >= 20 s (positions against the analytic spiral):")
+    print(f"metrics over t >= {late:g} s (positions against the analytic spiral):")
     print(metrics_table([("FO-SMC", m)]))
     plot_result(flight.result, out_png, title="Spiral flown through MAVLink (FO-SMC)")
     print(f"figure: {out_png}\nlogs: {flight.tlog} (open with mavlogdump.py or MAVExplorer), "
@@ -238,10 +248,11 @@ def main_compare(out_png: str = "fosmc-compare.png", **kw) -> int:
     from fosmc_sitl.cli import metrics_table
     from fosmc_sitl.plots import plot_result
 
+    late = late_from(kw.get("duration", 60.0))
     flights = dict(zip(("fosmc", "twisting"), fly_spirals(("fosmc", "twisting"), **kw)))
-    named = [("FO-SMC" if c == "fosmc" else "twisting", f.result.metrics(late_from=20.0))
+    named = [("FO-SMC" if c == "fosmc" else "twisting", f.result.metrics(late_from=late))
              for c, f in flights.items()]
-    print("spiral through MAVLink, metrics over t >= 20 s:")
+    print(f"spiral through MAVLink, metrics over t >= {late:g} s:")
     print(metrics_table(named))
     stem = Path(out_png)
     for c, f in flights.items():

@@ -33,7 +33,8 @@ import numpy as np
 from fosmc_sitl.references import spiral_trajectory
 
 from .demo import stop_process
-from .link import GroundError, GroundLink, api_address, instance_ports_free, mavlink
+from .link import (GroundError, GroundLink, VehicleExited, api_address, instance_ports_free,
+                   mavlink)
 
 __all__ = ["SHAPES", "LinkCondition", "FollowerError", "PathError", "Segment", "Formation",
            "formation_offsets", "formation_errors", "leader_clock", "LeaderSchedule",
@@ -381,6 +382,10 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     give it enough waypoints for len(conditions) x segment simulated seconds)."""
     if count < 2:
         raise GroundError(f"--count {count}: a formation needs a leader and a follower (2+)")
+    if not (math.isfinite(segment) and segment > settle >= 0.0):
+        # checked before any vehicle starts: an empty measured window fails only at the end
+        raise ValueError(f"segment {segment:g} s: its first {settle:g} s are not measured; "
+                         f"use more than {settle:g} s")
     offsets = formation_offsets(shape, count - 1, spacing)
     say = progress or (lambda s: None)
     wall0 = time.monotonic()
@@ -397,6 +402,8 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     if not connect:
         out = open(work / f"swarm-i{first}.txt", "wb")
         proc = _start_swarm(first, count, speedup, alpha, spacing, log_dir, out, of_loss)
+        for gl in links:
+            gl.watch(proc, out.name)
     segments = []
     try:
         for gl in links:
@@ -439,6 +446,8 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
             except GroundError:     # a retry after a lost ACK finds it landed: judged below
                 pass
         ground.wait(lambda: all(not gl.armed for gl in links), timeout, "landing")
+    except VehicleExited:
+        raise
     except GroundError as e:
         where = f"; vehicle output in {out.name}" if out is not None else ""
         raise GroundError(f"{e}{where}") from None

@@ -24,7 +24,7 @@ from pymavlink import mavutil
 from vehicle.ports import instance_ports
 from vehicle.limits import FORCE_ARM_MAGIC
 
-__all__ = ["GroundError", "GroundLink", "api_address", "gcs_address", "instance_ports_free",
+__all__ = ["GroundError", "VehicleExited", "GroundLink", "api_address", "gcs_address", "instance_ports_free",
            "free_instance", "PX4_MODES"]
 
 mavlink = mavutil.mavlink
@@ -39,6 +39,27 @@ PX4_MODES = {name: (main, sub) for name, (_, main, sub) in mavutil.px4_map.items
 
 class GroundError(RuntimeError):
     """A ground-side operation failed: the message says what was expected and what was seen."""
+
+
+class VehicleExited(GroundError):
+    """The vehicle process this link waits for has exited (a refused option: code 2)."""
+
+    def __init__(self, message: str, returncode: int):
+        super().__init__(message)
+        self.returncode = returncode
+
+
+def _last_line(path) -> str:
+    """The last non-empty line of a child's output file ('' if none or unreadable)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            f.seek(max(0, f.tell() - 4096))
+            lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines()]
+    except OSError:
+        return ""
+    lines = [ln for ln in lines if ln]
+    return lines[-1] if lines else ""
 
 
 def api_address(instance: int = 0) -> str:
@@ -133,6 +154,8 @@ class GroundLink:
         self._clock: tuple[float, float] | None = None   # (sim s, wall s) of the newest sample
         self._clock_ref: tuple[float, float] = (0.0, 0.0)
         self._rate: float | None = None
+        self._child = None                # (Popen, output path) of watch()
+        self._child_checked = 0.0
 
     # --- connection ---------------------------------------------------------------------
 
@@ -144,6 +167,26 @@ class GroundLink:
                                           source_component=mavlink.MAV_COMP_ID_MISSIONPLANNER,
                                           dialect="common", autoreconnect=True)
         return cls(conn, **kw)
+
+    def watch(self, proc, output=None) -> None:
+        """Fail every wait on this link (VehicleExited, with the last line of `output`, the
+        file the child writes to) as soon as `proc` (a subprocess.Popen: the vehicle this link
+        talks to) has exited: a vehicle that refused an option is not waited for until a
+        boot timeout."""
+        self._child = (proc, output)
+
+    def _check_child(self) -> None:
+        now = time.monotonic()
+        if self._child is None or now - self._child_checked < 0.05:
+            return
+        self._child_checked = now
+        proc, output = self._child
+        rc = proc.poll()
+        if rc is None:
+            return
+        said = _last_line(output) if output is not None else ""
+        raise VehicleExited(f"the vehicle process exited with code {rc}"
+                            + (f": {said}" if said else ""), rc)
 
     def close(self) -> None:
         self.conn.close()
@@ -194,7 +237,9 @@ class GroundLink:
         self._clock = (t_sim, t_wall)
 
     def poll(self, timeout: float = 0.05):
-        """Receive one message (or None after `timeout` wall seconds), keep GCS heartbeats going."""
+        """Receive one message (or None after `timeout` wall seconds), keep GCS heartbeats going.
+        Raises VehicleExited once a watched vehicle process has exited (watch)."""
+        self._check_child()
         now = time.monotonic()
         if now - self._last_hb >= self._hb_period:
             self._last_hb = now

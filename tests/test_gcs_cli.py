@@ -1,0 +1,71 @@
+"""`fosmc-gcs` on bad input: one line and exit 2, before anything starts where the tool can
+tell; a vehicle that refuses an option ends the wait for it at once, with its line."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from conftest import free_instance
+
+from gcs_tools.demo import fly_spirals
+from gcs_tools.formation import fly_formation
+from gcs_tools.link import VehicleExited
+from gcs_tools.pytest_plugin import reserve_instances
+
+
+def _gcs(*argv, timeout=60):
+    return subprocess.run([sys.executable, "-m", "gcs_tools.cli", *argv], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["demo", "--alpha", "0"], "--alpha"),
+    (["demo", "--alpha", "1.5"], "--alpha"),
+    (["demo", "--speedup", "0"], "--speedup"),
+    (["demo", "--speedup", "max"], "--speedup"),
+    (["demo", "--duration", "0"], "--duration"),
+    (["compare", "--duration", "nan"], "--duration"),
+    (["demo", "--instance", "-1"], "--instance"),
+    (["formation", "--speedup", "0"], "--speedup"),
+    (["formation", "--alpha", "0"], "--alpha"),
+    (["formation", "--spacing", "-1"], "--spacing"),
+    (["formation", "--segment", "-1"], "--segment"),
+    (["formation", "--segment", "4"], "segment 4 s"),      # not more than the 5 s settling
+    (["formation", "--latency", "-5"], "--latency"),
+    (["record", "x.tlog", "--seconds", "-1"], "--seconds"),
+    (["record", "x.tlog", "--sim-seconds", "0"], "--sim-seconds"),
+    (["fly", "m.yaml", "--wait", "0"], "--wait"),
+    (["fly", "m.yaml", "--timeout", "-3"], "--timeout"),
+    (["fly", "m.yaml", "--instance", "10000"], "--instance"),
+])
+def test_bad_numbers_are_refused_in_one_line_before_anything_starts(tmp_path, argv, option):
+    extra = ["--work-dir", str(tmp_path / "work")] if argv[0] in ("demo", "compare",
+                                                                  "formation") else []
+    out = _gcs(*argv, *extra)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and option in lines[0] and "Traceback" not in out.stderr, out.stderr
+    assert not (tmp_path / "work").exists()     # no vehicle was started for it
+
+
+def test_a_vehicle_that_refuses_an_option_ends_the_demo_at_once_with_its_line(tmp_path):
+    # fly_spirals does not check alpha itself: the vehicle it starts refuses it (exit 2).
+    # Before, the ground waited for the vehicle's boot until the timeout.
+    with pytest.raises(VehicleExited) as info:
+        fly_spirals(alpha=0.0, duration=5.0, instance=free_instance(), work_dir=tmp_path,
+                    timeout=60.0)
+    assert info.value.returncode == 2
+    assert "fosmc-sitl:" in str(info.value) and "alpha" in str(info.value)
+
+
+def test_a_swarm_that_refuses_an_option_ends_the_formation_at_once_with_its_line(tmp_path):
+    hold = reserve_instances(2)
+    try:
+        with pytest.raises(VehicleExited) as info:
+            fly_formation(count=2, spacing=-1.0, segment=10.0, instance=hold.instance,
+                          work_dir=tmp_path, timeout=60.0)
+    finally:
+        hold.release()
+    assert info.value.returncode == 2
+    assert "fosmc-sitl:" in str(info.value) and "spacing" in str(info.value)

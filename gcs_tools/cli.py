@@ -46,10 +46,25 @@ def _connect(args):
     return gl
 
 
+def _check_mission(command: str, path: str) -> bool:
+    """Read the mission file before any vehicle is contacted (with a stand-in home: only its
+    placement needs the vehicle's); say what is wrong with it in one line."""
+    from .link import GroundError
+    from .mission import load_mission
+    try:
+        load_mission(path, (0.0, 0.0, 0.0))
+    except (GroundError, OSError) as exc:
+        print(f"fosmc-gcs {command}: {exc}", file=sys.stderr)
+        return False
+    return True
+
+
 def _cmd_fly(args) -> int:
     from .fly import fly_mission, home_of
     from .mission import load_mission
 
+    if not _check_mission("fly", args.mission):
+        return 2
     with _connect(args) as gl:
         gl.wait_health()
         items = load_mission(args.mission, home_of(gl))
@@ -106,6 +121,8 @@ def _cmd_formation(args) -> int:
         print(f"fosmc-gcs formation: rates in 2000..10000000 B/s (got {args.rates}), latency "
               f"0..10000 ms (got {args.latency:g}), loss 0..99 % (got {args.loss:g}), count 2+ "
               f"(got {args.count})", file=sys.stderr)
+        return 2
+    if args.plan is not None and not _check_mission("formation", args.plan):
         return 2
     f = fly_formation(count=args.count, shape=args.shape, spacing=args.spacing,
                       conditions=[LinkCondition(r, args.latency, args.loss) for r in rates],

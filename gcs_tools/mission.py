@@ -5,7 +5,8 @@ Files:
   items are refused with their type). Items pass through as written but for DO_JUMP (177),
   whose param1 in a .plan is the target's "doJumpId": it becomes the target's sequence number,
   as QGroundControl does when it loads the file and uploads to PX4 (no home item), or
-- our small YAML/JSON list, metres from home, z up:
+- our small YAML/JSON mission, metres from home, z up (a mapping with these keys, or just the
+  list of waypoints; any other key is refused with the keys accepted):
 
       takeoff: 5               # optional altitude (m), first item
       speed: 2.0               # optional DO_CHANGE_SPEED (m/s)
@@ -88,32 +89,68 @@ def _plan_items(doc: dict) -> tuple[list[MissionItem], tuple | None]:
     return items, tuple(home) if home else None
 
 
+MISSION_KEYS = ("takeoff", "speed", "waypoints", "end")
+WAYPOINT_KEYS = ("north", "east", "up", "lat", "lon", "alt", "hold", "acceptance", "yaw")
+
+
+def _unknown(where: str, keys, accepted) -> None:
+    """A typo (`waypoint:`) would otherwise fly a mission without what it meant."""
+    bad = [str(k) for k in keys if k not in accepted]
+    if bad:
+        raise GroundError(f"{where}: unknown key {', '.join(repr(k) for k in bad)}; "
+                          f"accepted: {', '.join(accepted)}")
+
+
+def _num(value, where: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise GroundError(f"{where}: {value!r} is not a number") from None
+    if not math.isfinite(out):
+        raise GroundError(f"{where}: {value!r}: use a finite number")
+    return out
+
+
 def _list_items(doc: dict, home: tuple[float, float, float]) -> list[MissionItem]:
+    _unknown("mission", doc, MISSION_KEYS)
     items: list[MissionItem] = []
     frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     if "takeoff" in doc:
         items.append(MissionItem(mavlink.MAV_CMD_NAV_TAKEOFF, frame, (0, 0, 0, math.nan),
-                                 home[0], home[1], float(doc["takeoff"])))
+                                 home[0], home[1], _num(doc["takeoff"], "takeoff")))
     if "speed" in doc:
         items.append(MissionItem(mavlink.MAV_CMD_DO_CHANGE_SPEED, frame,
-                                 (1.0, float(doc["speed"]), -1.0, 0.0)))
-    for k, wp in enumerate(doc.get("waypoints", [])):
+                                 (1.0, _num(doc["speed"], "speed"), -1.0, 0.0)))
+    waypoints = doc.get("waypoints", [])
+    if not isinstance(waypoints, list):
+        raise GroundError(f"waypoints: expected a list, got {waypoints!r}")
+    for k, wp in enumerate(waypoints):
+        where = f"waypoint {k}"
         if isinstance(wp, (list, tuple)):
             if len(wp) != 3:
-                raise GroundError(f"waypoint {k}: expected [north, east, up], got {wp!r}")
+                raise GroundError(f"{where}: expected [north, east, up], got {wp!r}")
             wp = {"north": wp[0], "east": wp[1], "up": wp[2]}
-        if "lat" in wp:
-            lat, lon, alt = float(wp["lat"]), float(wp["lon"]), float(wp["alt"])
+        if not isinstance(wp, dict):
+            raise GroundError(f"{where}: expected [north, east, up] or a mapping, got {wp!r}")
+        _unknown(where, wp, WAYPOINT_KEYS)
+        if set(wp) & {"lat", "lon", "alt"} and set(wp) & {"north", "east", "up"}:
+            raise GroundError(f"{where}: give north/east/up (m) or lat/lon/alt, not both: {wp!r}")
+        if {"lat", "lon", "alt"} <= set(wp):
+            lat, lon, alt = (_num(wp[c], f"{where} {c}") for c in ("lat", "lon", "alt"))
         elif {"north", "east", "up"} <= set(wp):
-            lat, lon = local_to_global(home, float(wp["north"]), float(wp["east"]))
-            alt = float(wp["up"])
+            lat, lon = local_to_global(home, _num(wp["north"], f"{where} north"),
+                                       _num(wp["east"], f"{where} east"))
+            alt = _num(wp["up"], f"{where} up")
         else:
-            raise GroundError(f"waypoint {k}: give north/east/up (m) or lat/lon/alt, got {wp!r}")
-        yaw = float(wp.get("yaw", math.nan))
+            raise GroundError(f"{where}: give north/east/up (m) or lat/lon/alt, got {wp!r}")
+        yaw = _num(wp["yaw"], f"{where} yaw") if "yaw" in wp else math.nan
         items.append(MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, frame,
-                                 (float(wp.get("hold", 0.0)), float(wp.get("acceptance", 0.0)),
+                                 (_num(wp.get("hold", 0.0), f"{where} hold"),
+                                  _num(wp.get("acceptance", 0.0), f"{where} acceptance"),
                                   0.0, yaw), lat, lon, alt))
     end = doc.get("end", "land")
+    if not isinstance(end, str):
+        raise GroundError(f"end: {end!r} is not one of land, rtl, loiter")
     ends = {"land": mavlink.MAV_CMD_NAV_LAND, "rtl": mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH}
     if end in ends:
         last = items[-1] if items else None
@@ -126,21 +163,39 @@ def _list_items(doc: dict, home: tuple[float, float, float]) -> list[MissionItem
 
 
 def load_mission(path: str | Path, home: tuple[float, float, float]) -> list[MissionItem]:
-    """Read a .plan, .yaml/.yml or .json mission file into mission items (home: lat, lon, alt)."""
+    """Read a .plan, .yaml/.yml or .json mission file into mission items (home: lat, lon, alt).
+    GroundError, in one line, for a file that does not parse or holds what is not accepted."""
     path = Path(path)
     text = path.read_text()
     if path.suffix in (".yaml", ".yml"):
         import yaml
 
-        doc = yaml.safe_load(text)
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+            raise GroundError(f"{path}: not valid YAML{at}: {what}") from None
     else:
-        doc = json.loads(text)
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise GroundError(f"{path}: not valid JSON: {exc}") from None
+    if doc is None:
+        raise GroundError(f"{path}: the file holds no mission (empty)")
+    if isinstance(doc, list):       # just the waypoints (README: "a YAML/JSON list")
+        doc = {"waypoints": doc}
     if not isinstance(doc, dict):
-        raise GroundError(f"{path}: expected a mapping at the top level")
+        raise GroundError(f"{path}: expected a mapping (takeoff, speed, waypoints, end) or a "
+                          f"list of waypoints at the top level, got {type(doc).__name__}")
     if doc.get("fileType") == "Plan":
         items, _ = _plan_items(doc)
     else:
-        items = _list_items(doc, home)
+        try:
+            items = _list_items(doc, home)
+        except GroundError as exc:
+            raise GroundError(f"{path}: {exc}") from None
     if not items:
         raise GroundError(f"{path}: the mission has no items")
     return items

@@ -2,8 +2,10 @@
 tell; a vehicle that refuses an option ends the wait for it at once, with its line."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from conftest import free_instance
@@ -13,10 +15,13 @@ from gcs_tools.formation import fly_formation
 from gcs_tools.link import VehicleExited
 from gcs_tools.pytest_plugin import reserve_instances
 
+ROOT = Path(__file__).resolve().parents[1]
 
-def _gcs(*argv, timeout=60):
+
+def _gcs(*argv, cwd=None, timeout=60):
     return subprocess.run([sys.executable, "-m", "gcs_tools.cli", *argv], capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout, cwd=cwd,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
 @pytest.mark.parametrize("argv, option", [
@@ -42,11 +47,11 @@ def _gcs(*argv, timeout=60):
 def test_bad_numbers_are_refused_in_one_line_before_anything_starts(tmp_path, argv, option):
     extra = ["--work-dir", str(tmp_path / "work")] if argv[0] in ("demo", "compare",
                                                                   "formation") else []
-    out = _gcs(*argv, *extra)
+    out = _gcs(*argv, *extra, cwd=tmp_path)
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and option in lines[0] and "Traceback" not in out.stderr, out.stderr
-    assert not (tmp_path / "work").exists()     # no vehicle was started for it
+    assert sorted(p.name for p in tmp_path.iterdir()) == []   # nothing started, nothing written
 
 
 def test_a_vehicle_that_refuses_an_option_ends_the_demo_at_once_with_its_line(tmp_path):

@@ -1,9 +1,12 @@
 """Mission files as fosmc-gcs reads them: QGroundControl .plan and our YAML/JSON lists."""
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+from conftest import free_instance
 from pymavlink import mavutil
 
 from gcs_tools.fly import global_to_ned
@@ -48,10 +51,22 @@ def test_local_to_global_round_trip_is_millimetre_exact_over_a_kilometre():
 
 @pytest.mark.parametrize("doc, match", [
     ({"waypoints": [[1, 2]]}, "north, east, up"),
-    ({"waypoints": [{"x": 1}]}, "north/east/up"),
+    ({"waypoints": [{"x": 1}]}, "waypoint 0: unknown key 'x'"),
+    ({"waypoints": [{"north": 1, "east": 2}]}, "north/east/up"),
     ({"waypoints": [[1, 2, 3]], "end": "crash"}, "land, rtl, loiter"),
     ({"fileType": "Plan", "mission": {"items": [{"type": "ComplexItem"}]}}, "not supported"),
     ({"fileType": "Plan", "mission": {"items": []}}, "no items"),
+    ({"foo": 1}, r"unknown key 'foo'; accepted: takeoff, speed, waypoints, end"),
+    ({"waypoint": [[1, 2, 3]]}, r"unknown key 'waypoint'; accepted: takeoff"),
+    ({"waypoints": [{"north": 1, "east": 2, "up": 3, "hight": 4}]}, r"waypoint 0: unknown key "
+     r"'hight'; accepted: north, east, up, lat, lon, alt, hold, acceptance, yaw"),
+    ({"waypoints": [{"lat": 47.4}]}, "lat/lon/alt"),
+    ({"waypoints": [{"lat": 47.4, "lon": 8.5, "alt": 5, "up": 3}]}, "not both"),
+    ({"waypoints": [[1, "two", 3]]}, "waypoint 0 east: 'two' is not a number"),
+    ({"takeoff": "high"}, "takeoff: 'high' is not a number"),
+    ({"waypoints": 5}, "waypoints: expected a list"),
+    ({"waypoints": [[1, 2, 3]], "end": ["land"]}, "land, rtl, loiter"),
+    (7, "expected a mapping"),
 ])
 def test_bad_mission_files_say_what_is_wrong(tmp_path, doc, match):
     f = tmp_path / "bad.json"
@@ -88,3 +103,37 @@ def test_visit_order_with_nested_jumps_repeats_the_inner_loop_each_time_round():
 def test_visit_order_refuses_jumps_it_cannot_fly(items, match):
     with pytest.raises(GroundError, match=match):
         visit_order(items)
+
+
+def test_a_top_level_list_is_the_waypoints(tmp_path):
+    # README: "a YAML/JSON list": the waypoints alone, flown as `waypoints:` (then land)
+    f = tmp_path / "m.yaml"
+    f.write_text("- [3, 4, 5]\n- {north: 0, east: 0, up: 2}\n")
+    items = load_mission(f, HOME)
+    assert [it.command for it in items] == [16, 16, 21]
+    n, e, d = global_to_ned(HOME, items[0].x, items[0].y, items[0].z)
+    assert (n, e, d) == pytest.approx((3.0, 4.0, -5.0), abs=1e-6)
+
+
+@pytest.mark.parametrize("name, text, match", [
+    ("bad.yaml", "takeoff: 5\nwaypoints: [[1, 2, 3]\n", r"bad.yaml: not valid YAML at line \d+"),
+    ("bad.json", '{"takeoff": 5,', "bad.json: not valid JSON"),
+])
+def test_a_file_that_does_not_parse_is_one_ground_error(tmp_path, name, text, match):
+    f = tmp_path / name
+    f.write_text(text)
+    with pytest.raises(GroundError, match=match) as info:
+        load_mission(f, HOME)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("text", ["waypoint:\n  - [1, 2, 3]\n", "takeoff: [5\n"])
+def test_fly_refuses_a_bad_mission_in_one_line_before_it_looks_for_a_vehicle(tmp_path, text):
+    f = tmp_path / "m.yaml"
+    f.write_text(text)
+    out = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "fly", str(f), "--instance",
+                          str(free_instance()), "--wait", "30"], capture_output=True, text=True, timeout=25)
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line.startswith("fosmc-gcs fly: "), line
+    assert "unknown key 'waypoint'" in line or "not valid YAML" in line, line

@@ -28,18 +28,27 @@ from fosmc_sitl.references import spiral_trajectory
 from fosmc_sitl.scenarios import ScenarioResult
 from fosmc_sitl.sim import REC_COLUMNS, ExitStatus, LoopConfig
 
+from vehicle.ports import instance_ports
+
 from .link import GroundError, GroundLink, VehicleExited, api_address, free_instance
 
 __all__ = ["SpiralFlight", "fly_spirals", "free_instance", "stop_process"]
 
 CONTROLLER_PARAM = {"fosmc": 0, "twisting": 1}  # FOS_CTRL
 
-LEAVE_RUNNING = """\
-To fly a vehicle yourself, leave one running:  .venv/bin/fosmc-sitl   (add --speedup 5, -i N)
-  QGroundControl: just start it (the vehicle sends to UDP 14550, as PX4 SITL does)
-  MAVSDK:         udpin://0.0.0.0:14540   (instance N: 14540+N)
-  MAVProxy:       mavproxy.py --master=udpin:127.0.0.1:14540
-  fosmc-gcs:      .venv/bin/fosmc-gcs fly tests/data/square.plan"""
+def leave_running(instance: int) -> str:
+    """How to fly a vehicle of this instance yourself: its ports from vehicle.ports (from
+    instance 10 on they are not PX4's 14540+N)."""
+    p = instance_ports(instance)
+    i = f" -i {instance}" if instance else ""
+    return (f"To fly a vehicle yourself, leave one running:  .venv/bin/fosmc-sitl{i}   "
+            "(add --speedup 5)\n"
+            f"  QGroundControl: just start it (the vehicle sends to UDP {p.gcs_remote}, as PX4 "
+            "SITL does)\n"
+            f"  MAVSDK:         udpin://0.0.0.0:{p.api_remote}\n"
+            f"  MAVProxy:       mavproxy.py --master=udpin:127.0.0.1:{p.api_remote}\n"
+            f"  fosmc-gcs:      .venv/bin/fosmc-gcs fly tests/data/square.plan"
+            + (f" --instance {instance}" if instance else ""))
 
 SPIRAL = spiral_trajectory()
 START_ENU = tuple(float(v) for v in SPIRAL.position(0.0))
@@ -62,6 +71,7 @@ class SpiralFlight:
     tlog: Path
     onboard: Path
     wall_seconds: float
+    instance: int = 0
 
 
 def _enu_to_ned(v):
@@ -213,7 +223,7 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
     for c, t0, t1, wall_end in windows:
         cfg = LoopConfig(alpha=alpha, controller=c)
         flights.append(SpiralFlight(_result(onboard, t0, t1, cfg), tlog, onboard,
-                                    wall_end - start))
+                                    wall_end - start, n))
         start = wall_end
     return flights
 
@@ -239,7 +249,7 @@ def main_demo(out_png: str = "fosmc-spiral-mavlink.png", **kw) -> int:
     plot_result(flight.result, out_png, title="Spiral flown through MAVLink (FO-SMC)")
     print(f"figure: {out_png}\nlogs: {flight.tlog} (open with mavlogdump.py or MAVExplorer), "
           f"{flight.onboard}")
-    print(LEAVE_RUNNING)
+    print(leave_running(flight.instance))
     return 0
 
 

@@ -426,7 +426,7 @@ def pytest_addoption(parser) -> None:
     g.addoption("--sitl-alpha", type=float, default=None,
                 help="fractional order of the vehicles' plant and controller (vehicle default 0.6)")
     g.addoption("--sitl-personality", default="px4",
-                help="autopilot the vehicles act as: px4 (ardupilot is not available yet)")
+                help="autopilot the vehicles act as: px4 (default) or ardupilot")
     g.addoption("--sitl-keep-logs", default=None, metavar="DIR",
                 help="write every vehicle's .tlog, onboard log and console to DIR/<test>/ "
                      "(default: the test's tmp_path)")

@@ -12,6 +12,7 @@ from conftest import free_instance
 from gcs_tools.demo import fly_spirals
 from gcs_tools.plot import plot_log
 from gcs_tools.record import read_tlog
+from vehicle.ports import instance_ports
 
 
 def _metric(text: str, axis: str, key: str) -> float:
@@ -21,16 +22,24 @@ def _metric(text: str, axis: str, key: str) -> float:
 
 
 def test_demo_flies_the_spiral_through_mavlink_and_prints_the_metrics(tmp_path):
+    # 10 s of spiral: shorter than the 20 s after which a 60 s run is measured, so the metrics
+    # start after its first third (before: flown in full, then refused, rc 2)
     fig = tmp_path / "spiral.png"
+    n = free_instance()
     out = subprocess.run(
-        [sys.executable, "-m", "gcs_tools.cli", "demo", "--duration", "25", "--instance",
-         str(free_instance()), "--work-dir", str(tmp_path), "--out", str(fig)],
+        [sys.executable, "-m", "gcs_tools.cli", "demo", "--duration", "10", "--instance",
+         str(n), "--work-dir", str(tmp_path), "--out", str(fig)],
         capture_output=True, text=True, timeout=400)
     assert out.returncode == 0, out.stdout + out.stderr
+    assert "metrics over t >= 3.33333 s" in out.stdout
     for axis in ("x", "y", "z"):
         assert _metric(out.stdout, axis, "rmse") < 0.02  # metres, against the analytic spiral
     assert _metric(out.stdout, "u_mu", "energy") > 0.0
-    assert "udpin://0.0.0.0:14540" in out.stdout and "QGroundControl" in out.stdout
+    # the hints name this instance's ports (vehicle.ports; n >= 10: not PX4's 14540 + n)
+    api = instance_ports(n).api_remote
+    assert f"MAVSDK:         udpin://0.0.0.0:{api}\n" in out.stdout
+    assert f"--master=udpin:127.0.0.1:{api}\n" in out.stdout and "QGroundControl" in out.stdout
+    assert f"fly tests/data/square.plan --instance {n}" in out.stdout
     assert fig.stat().st_size > 50_000
 
 

@@ -8,8 +8,8 @@
     fosmc-gcs compare                      the same with FO-SMC and with twisting
     fosmc-gcs formation [--shape v]        a leader and followers over rate-limited radio links
 
-fly, record and plot find their vehicle by --instance N (PX4's API port 14540 + N, default 0) or an
-explicit --connect address in pymavlink syntax (udpin:127.0.0.1:14540, udpout:..., tcp:...).
+fly, record and plot find their vehicle by --instance N (its API port from vehicle/ports.py: PX4's
+14540 + N for N < 10, 40000 + N from 10; default 0) or an explicit --connect address in pymavlink syntax (udpin:127.0.0.1:14540, udpout:..., tcp:...).
 """
 from __future__ import annotations
 
@@ -149,7 +149,8 @@ def _parser() -> argparse.ArgumentParser:
 
     def with_vehicle(p):
         p.add_argument("--instance", type=checks.instance, default=0,
-                       help="vehicle instance N: listen on UDP 14540+N like PX4 (default 0)")
+                       help="vehicle instance N: listen on its API port (14540+N for N < 10, "
+                            "40000+N from 10; default 0)")
         p.add_argument("--connect", default=None,
                        help="explicit pymavlink address instead of --instance")
         p.add_argument("--wait", type=checks.positive, default=10.0,

@@ -66,6 +66,20 @@ def test_spiral_logs_are_complete_and_agree_with_each_other(tmp_path):
     assert panels.stat().st_size > 50_000 and motors.stat().st_size > 20_000
 
 
+def test_compare_of_a_short_spiral_measures_its_last_two_thirds(tmp_path):
+    # before: both flights flown, then refused ("late_from=20.0 s leaves fewer than 2 samples")
+    out = subprocess.run(
+        [sys.executable, "-m", "gcs_tools.cli", "compare", "--duration", "12", "--instance",
+         str(free_instance()), "--work-dir", str(tmp_path), "--out", str(tmp_path / "c.png")],
+        capture_output=True, text=True, timeout=400)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "metrics over t >= 4 s" in out.stdout
+    for axis in ("x", "y", "z"):
+        assert _metric(out.stdout, axis, "rmse") < 0.05
+    assert (tmp_path / "c-fosmc.png").stat().st_size > 50_000
+    assert (tmp_path / "c-twisting.png").stat().st_size > 50_000
+
+
 def test_compare_switches_the_controller_by_parameter(tmp_path):
     fosmc, twisting = fly_spirals(("fosmc", "twisting"), duration=21.0, work_dir=tmp_path,
                                   instance=free_instance())

@@ -9,7 +9,8 @@
     fosmc-gcs formation [--shape v]        a leader and followers over rate-limited radio links
 
 fly, record and plot find their vehicle by --instance N (its API port from vehicle/ports.py: PX4's
-14540 + N for N < 10, 40000 + N from 10; default 0) or an explicit --connect address in pymavlink syntax (udpin:127.0.0.1:14540, udpout:..., tcp:...).
+14540 + N for N < 10, 40000 + N from 10; default 0) or an explicit --connect address in pymavlink
+syntax (udpin:127.0.0.1:14540, udpout:..., tcp:...).
 """
 from __future__ import annotations
 

@@ -190,7 +190,12 @@ def load_mission(path: str | Path, home: tuple[float, float, float]) -> list[Mis
         raise GroundError(f"{path}: expected a mapping (takeoff, speed, waypoints, end) or a "
                           f"list of waypoints at the top level, got {type(doc).__name__}")
     if doc.get("fileType") == "Plan":
-        items, _ = _plan_items(doc)
+        try:
+            items, _ = _plan_items(doc)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            # a hand-edited .plan: a missing "command", "params" that are not numbers...
+            raise GroundError(f"{path}: not a .plan QGroundControl can write: "
+                              f"{type(exc).__name__} {exc}") from None
     else:
         try:
             items = _list_items(doc, home)

@@ -67,6 +67,8 @@ def test_local_to_global_round_trip_is_millimetre_exact_over_a_kilometre():
     ({"waypoints": 5}, "waypoints: expected a list"),
     ({"waypoints": [[1, 2, 3]], "end": ["land"]}, "land, rtl, loiter"),
     (7, "expected a mapping"),
+    ({"fileType": "Plan", "mission": {"items": [{"type": "SimpleItem"}]}}, "KeyError 'command'"),
+    ({"fileType": "Plan", "mission": []}, "not a .plan"),
 ])
 def test_bad_mission_files_say_what_is_wrong(tmp_path, doc, match):
     f = tmp_path / "bad.json"

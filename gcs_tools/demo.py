@@ -28,18 +28,27 @@ from fosmc_sitl.references import spiral_trajectory
 from fosmc_sitl.scenarios import ScenarioResult
 from fosmc_sitl.sim import REC_COLUMNS, ExitStatus, LoopConfig
 
-from .link import GroundError, GroundLink, api_address, free_instance
+from vehicle.ports import instance_ports
+
+from .link import GroundError, GroundLink, VehicleExited, api_address, free_instance
 
 __all__ = ["SpiralFlight", "fly_spirals", "free_instance", "stop_process"]
 
 CONTROLLER_PARAM = {"fosmc": 0, "twisting": 1}  # FOS_CTRL
 
-LEAVE_RUNNING = """\
-To fly a vehicle yourself, leave one running:  .venv/bin/fosmc-sitl   (add --speedup 5, -i N)
-  QGroundControl: just start it (the vehicle sends to UDP 14550, as PX4 SITL does)
-  MAVSDK:         udpin://0.0.0.0:14540   (instance N: 14540+N)
-  MAVProxy:       mavproxy.py --master=udpin:127.0.0.1:14540
-  fosmc-gcs:      .venv/bin/fosmc-gcs fly tests/data/square.plan"""
+def leave_running(instance: int) -> str:
+    """How to fly a vehicle of this instance yourself: its ports from vehicle.ports (from
+    instance 10 on they are not PX4's 14540+N)."""
+    p = instance_ports(instance)
+    i = f" -i {instance}" if instance else ""
+    return (f"To fly a vehicle yourself, leave one running:  .venv/bin/fosmc-sitl{i}   "
+            "(add --speedup 5)\n"
+            f"  QGroundControl: just start it (the vehicle sends to UDP {p.gcs_remote}, as PX4 "
+            "SITL does)\n"
+            f"  MAVSDK:         udpin://0.0.0.0:{p.api_remote}\n"
+            f"  MAVProxy:       mavproxy.py --master=udpin:127.0.0.1:{p.api_remote}\n"
+            f"  fosmc-gcs:      .venv/bin/fosmc-gcs fly tests/data/square.plan"
+            + (f" --instance {instance}" if instance else ""))
 
 SPIRAL = spiral_trajectory()
 START_ENU = tuple(float(v) for v in SPIRAL.position(0.0))
@@ -62,6 +71,7 @@ class SpiralFlight:
     tlog: Path
     onboard: Path
     wall_seconds: float
+    instance: int = 0
 
 
 def _enu_to_ned(v):
@@ -186,6 +196,7 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
     vehicle_out = open(work / f"vehicle-i{n}.txt", "wb")
     gl = GroundLink.connect(api_address(n), progress=_say, boot_timeout=timeout)
     proc = _start_vehicle(n, speedup, alpha, log_dir, vehicle_out)
+    gl.watch(proc, vehicle_out.name)
     windows = []
     try:
         gl.wait_heartbeat(timeout=timeout)
@@ -196,6 +207,8 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
             if got != CONTROLLER_PARAM[c]:
                 raise GroundError(f"the vehicle kept FOS_CTRL = {got} instead of {c}")
             windows.append((c, *_fly(gl, duration, timeout), time.monotonic()))
+    except VehicleExited:
+        raise
     except GroundError as e:
         raise GroundError(f"{e}; vehicle output in {vehicle_out.name}") from None
     finally:
@@ -210,9 +223,15 @@ def fly_spirals(controllers=("fosmc",), alpha: float = 0.6, duration: float = 60
     for c, t0, t1, wall_end in windows:
         cfg = LoopConfig(alpha=alpha, controller=c)
         flights.append(SpiralFlight(_result(onboard, t0, t1, cfg), tlog, onboard,
-                                    wall_end - start))
+                                    wall_end - start, n))
         start = wall_end
     return flights
+
+
+def late_from(duration: float) -> float:
+    """Where the metrics start: t >= 20 s of fosmc-sim's 60 s spiral (its first third, the
+    transient after the start, left out), or the first third of a shorter spiral."""
+    return min(20.0, duration / 3.0)
 
 
 def main_demo(out_png: str = "fosmc-spiral-mavlink.png", **kw) -> int:
@@ -220,16 +239,17 @@ def main_demo(out_png: str = "fosmc-spiral-mavlink.png", **kw) -> int:
     from fosmc_sitl.cli import metrics_table
     from fosmc_sitl.plots import plot_result
 
+    late = late_from(kw.get("duration", 60.0))
     flight, = fly_spirals(("fosmc",), **kw)
-    m = flight.result.metrics(late_from=20.0)
+    m = flight.result.metrics(late_from=late)
     print(f"spiral through MAVLink, FO-SMC, alpha {flight.result.config.alpha}: "
           f"{flight.result.t[-1]:.0f} s simulated in {flight.wall_seconds:.1f} s of wall time")
-    print("metrics over t >= 20 s (positions against the analytic spiral):")
+    print(f"metrics over t >= {late:g} s (positions against the analytic spiral):")
     print(metrics_table([("FO-SMC", m)]))
     plot_result(flight.result, out_png, title="Spiral flown through MAVLink (FO-SMC)")
     print(f"figure: {out_png}\nlogs: {flight.tlog} (open with mavlogdump.py or MAVExplorer), "
           f"{flight.onboard}")
-    print(LEAVE_RUNNING)
+    print(leave_running(flight.instance))
     return 0
 
 
@@ -238,10 +258,11 @@ def main_compare(out_png: str = "fosmc-compare.png", **kw) -> int:
     from fosmc_sitl.cli import metrics_table
     from fosmc_sitl.plots import plot_result
 
+    late = late_from(kw.get("duration", 60.0))
     flights = dict(zip(("fosmc", "twisting"), fly_spirals(("fosmc", "twisting"), **kw)))
-    named = [("FO-SMC" if c == "fosmc" else "twisting", f.result.metrics(late_from=20.0))
+    named = [("FO-SMC" if c == "fosmc" else "twisting", f.result.metrics(late_from=late))
              for c, f in flights.items()]
-    print("spiral through MAVLink, metrics over t >= 20 s:")
+    print(f"spiral through MAVLink, metrics over t >= {late:g} s:")
     print(metrics_table(named))
     stem = Path(out_png)
     for c, f in flights.items():

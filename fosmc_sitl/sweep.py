@@ -496,9 +496,15 @@ def _by_param(ds, name, reduce_dims):
     if name in ds.dims:
         other = [d for d in reduce_dims if d != name]
         x = ds[name].values
-        rate = ds["success"].mean(other).values
         # a failed flight counts as an infinite error; "nearest" keeps inf out of arithmetic
-        q = err.fillna(np.inf).quantile([0.5, 0.9], dim=other, method="nearest").values
+        err = err.fillna(np.inf).transpose(name, ...)
+        if not other:
+            # `name` is the only dimension: each value is one run, its own quantiles
+            # (xarray's quantile and mean over dim=[] reduce over every dimension instead)
+            e = err.values
+            return x, ds["success"].values.astype(float), e, e
+        rate = ds["success"].mean(other).values
+        q = err.quantile([0.5, 0.9], dim=other, method="nearest").values
         return x, rate, q[0], q[1]
     # a random parameter: quantile bins of its draws
     draws = ds[name].values
@@ -524,8 +530,9 @@ def plot_robustness(ds, spec: SweepSpec, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     names = list(spec.grid) + list(spec.draws)
-    fig, axes = plt.subplots(2, len(names), figsize=(4.2 * len(names), 6.5), squeeze=False,
-                             constrained_layout=True)
+    # at least 8 inches wide: one swept parameter's column also holds the title
+    fig, axes = plt.subplots(2, len(names), figsize=(max(8.0, 4.2 * len(names)), 6.5),
+                             squeeze=False, constrained_layout=True)
     for controller in spec.controllers:
         sub = ds.sel(controller=controller) if spec.compare else ds
         dims = [d for d in sub["success"].dims]

@@ -169,6 +169,36 @@ def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, t
     assert (tmp_path / "out" / "robustness.png").stat().st_size > 10_000
 
 
+@pytest.mark.parametrize("text", [
+    "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [0.8, 1.0, 1.2]}\n",
+    "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n",
+    "scenario: spiral\nduration: 1\ncompare: true\ngrid: {UNC_MASS: [0.8, 1.2]}\n",
+])
+def test_a_sweep_of_one_grid_dimension_draws_its_figure_and_prints_its_summary(
+        scheduler, tmp_path, capsys, text):
+    """The most basic sweep: one grid name (even one value), nothing else to reduce over."""
+    from fosmc_sitl.sweep import _by_param, load_sweep_spec, position_error
+    out = tmp_path / "out"
+    assert _sweep(_write(tmp_path, text), out, scheduler) == 0
+    printed = capsys.readouterr().out
+    assert (out / "robustness.png").stat().st_size > 10_000
+    ds = xr.open_dataset(out / "results.nc", engine="scipy").load()
+    spec = load_sweep_spec(text)
+    for controller in spec.controllers:
+        sub = ds.sel(controller=controller) if spec.compare else ds
+        x, rate, q50, q90 = _by_param(sub, "UNC_MASS", list(sub["success"].dims))
+        err = position_error(sub).values
+        assert list(x) == spec.grid["UNC_MASS"]
+        assert np.array_equal(rate, sub["success"].values.astype(float))
+        assert np.array_equal(q50, err) and np.array_equal(q90, err)
+        lines = printed.splitlines()
+        block = lines.index(next(r for r in lines if r.startswith(f"{controller} ")))
+        for k, (v, e) in enumerate(zip(x, err)):   # the controller's row of each value
+            row = lines[block + 1 + k].split()
+            assert row[:2] == [f"UNC_MASS={v:g}", "1"] and row[4:7] == [f"{e:.3e}"] * 3
+    assert f"wrote {out / 'results.nc'} and {out / 'robustness.png'}" in printed
+
+
 @pytest.mark.parametrize("text, message", [
     ("scenario: hover\ngrid: {UNC_MASS: [1.0]}\nsamplez: 3\n", "unknown key 'samplez'"),
     ("scenario: hover\ngrid: {UNC_MAS: [1.0]}\n", "UNC_MAS: no such parameter"),

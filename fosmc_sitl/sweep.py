@@ -18,6 +18,7 @@ import csv
 import logging
 import math
 import os
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,8 +61,9 @@ SWEEP_DOC = """SPEC (YAML):
     UNC_INERTIA: {uniform: [0.7, 1.3]}
     DIST_X_AMP: {normal: [0.2, 0.05]}
 
-Names are fosmc-sim's --param names (the vehicle's), with their ranges. DIR/results.nc
-(netCDF, xarray) has dimensions [controller,] grid names, [sample]; variables
+Names are fosmc-sim's --param names (the vehicle's), with their ranges; numbers may be
+written 1e-4 or 1e1 (YAML 1.2 floats). DIR/results.nc (netCDF, xarray) has dimensions
+[controller,] grid names, [sample]; variables
 <rmse|iae|itae|max_error|settling_time>_<x|y|z|phi|theta|psi>,
 <tv|energy|hf_share>_<u_mu|u_phi|u_theta|u_psi>, exit_status, success, and each random
 parameter's draws on "sample"; the SPEC text and the package version are attributes.
@@ -83,7 +85,7 @@ TUNE_DOC = """SPEC (YAML):
     seed: 1
     UNC_MASS: {uniform: [0.8, 1.25]}
     DIST_Z_AMP: {uniform: [0.1, 1.0]}
-  lambda: 1.0e-4           # cost = mean over samples of ITAE(x)+ITAE(y)+ITAE(z) + lambda TV(u)
+  lambda: 1e-4             # cost = mean over samples of ITAE(x)+ITAE(y)+ITAE(z) + lambda TV(u)
   trials: 40
   seed: 1                  # Optuna TPE seed
   batch: null              # trials in flight at once (default: the cluster's workers)
@@ -300,9 +302,34 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
     return out
 
 
+class _SpecLoader(yaml.SafeLoader):
+    """yaml.SafeLoader reading the YAML 1.2 floats that YAML 1.1 leaves strings: `1e-4`,
+    `1e1`, `1.5e3`, `.5e-2` (1.1 wants a dot and a signed exponent). Only that: a string that
+    is no decimal number stays a string, and integers stay integers."""
+
+
+_FLOAT = "tag:yaml.org,2002:float"
+_SpecLoader.yaml_implicit_resolvers = {
+    first: [r for r in resolvers if r[0] != _FLOAT]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+# 1.1's forms (underscores, 1:30.5 sexagesimal, .inf, .nan) and 1.2's: a dot, an exponent
+# (sign optional) or both; no dot and no exponent is an integer (the int resolver's)
+_SpecLoader.add_implicit_resolver(_FLOAT, re.compile(r"""^(?:
+     [-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
+    |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X), list("-+0123456789."))
+
+
+def _load(text: str):
+    return yaml.load(text, Loader=_SpecLoader)
+
+
 def _yaml(text: str) -> dict:
     try:
-        spec = yaml.safe_load(text)
+        spec = _load(text)
     except yaml.YAMLError as exc:
         raise SpecError(f"SPEC is not YAML: {str(exc).splitlines()[0]}") from None
     return _mapping(spec, "SPEC")
@@ -602,7 +629,7 @@ def _write_nc(ds, path: Path) -> None:
 def _same_spec(out: Path, spec_text: str) -> None:
     saved = out / "spec.yaml"
     if saved.exists():
-        if yaml.safe_load(saved.read_text()) != yaml.safe_load(spec_text):
+        if _load(saved.read_text()) != _load(spec_text):
             raise SpecError(f"{out} holds a sweep of another SPEC ({saved}); use another --out "
                             "or remove it")
     else:

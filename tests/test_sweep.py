@@ -2,6 +2,7 @@
 import csv
 import json
 import math
+import re
 import subprocess
 import sys
 import textwrap
@@ -297,6 +298,28 @@ def test_tune_cost_is_the_mean_itae_plus_lambda_tv(scheduler, tmp_path, capsys):
         tv = sum(obj["inputs"][i]["tv"] for i in ("u_mu", "u_phi", "u_theta", "u_psi"))
         costs.append(itae + 1e-3 * tv)
     assert float(row["cost"]) == pytest.approx(np.mean(costs), rel=1e-12)
+
+
+def test_yaml_12_floats_in_a_spec_are_numbers_and_other_strings_stay_strings():
+    """`1e-4` and `1e1` are YAML 1.2 floats (YAML 1.1, PyYAML's, reads them as strings)."""
+    from fosmc_sitl.sweep import SpecError, load_sweep_spec, load_tune_spec
+    spec = load_sweep_spec("scenario: hover\nduration: 2E0\nlate_from: 5e-1\n"
+                           "grid: {UNC_MASS: [8e-1, 1e0, 1.25E+0, .9e0]}\n")
+    assert spec.grid["UNC_MASS"] == [0.8, 1.0, 1.25, 0.9]
+    assert (spec.flight.duration, spec.flight.late_from) == (2.0, 0.5)
+    assert load_sweep_spec("scenario: hover\ngrid: {DIST_Z_AMP: [1e1, 2e1]}\n"
+                           ).grid["DIST_Z_AMP"] == [10.0, 20.0]
+    tune = load_tune_spec(TUNE.replace("lambda: 1.0e-3", "lambda: 1e-4")
+                          .replace("FOS_K3_Z: [1, 10]", "FOS_K3_Z: [1e0, 1e1]"))
+    assert tune.lam == 1e-4 and tune.bounds["FOS_K3_Z"] == (1.0, 10.0)
+    # integers stay integers (samples must be one), words stay words
+    assert load_sweep_spec("scenario: hover\nrandom: {samples: 3, seed: 0x10, "
+                           "UNC_MASS: {uniform: [0.9, 1.1]}}\n").samples == 3
+    for text, message in (("grid: {UNC_MASS: [1e-1x]}", "UNC_MASS='1e-1x' is not a number"),
+                          ("grid: {UNC_MASS: [e1]}", "UNC_MASS='e1' is not a number"),
+                          ("duration: 1e\ngrid: {UNC_MASS: [1]}", "'1e' is not a finite")):
+        with pytest.raises(SpecError, match=re.escape(message)):
+            load_sweep_spec("scenario: hover\n" + text + "\n")
 
 
 @pytest.mark.parametrize("text, message", [

@@ -45,6 +45,10 @@ reads NAME VALUE lines (QGC's parameter files too; what `fosmc-sim tune` writes)
 values override the file's."""
 
 
+# demo: the spiral's default length, and its metrics over t >= 20 s (past the transient)
+_DEMO_DURATION, _DEMO_LATE_FROM = 60.0, 20.0
+
+
 def _finite(v):
     if isinstance(v, dict):
         return {k: _finite(x) for k, x in v.items()}
@@ -89,6 +93,30 @@ def _param_arg(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=NUMBER") from None
 
 
+def check_plot_path(path: str) -> None:
+    """Refuse, before anything flies, a figure path matplotlib could not write: its folder
+    must exist and its extension be a format matplotlib writes (none: PNG)."""
+    folder = os.path.dirname(path) or "."
+    if not os.path.isdir(folder):
+        raise ValueError(f"--plot {path}: no such directory {folder!r}")
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"--plot {path}: directory {folder!r} is not writable")
+    if os.path.isdir(path):
+        raise ValueError(f"--plot {path}: is a directory; give a file name such as FILE.png")
+    ext = os.path.splitext(path)[1][1:].lower()
+    if ext:
+        from matplotlib.backend_bases import FigureCanvasBase
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if ext not in formats:
+            raise ValueError(f"--plot {path}: matplotlib cannot write .{ext} figures "
+                             f"(accepted: {', '.join('.' + f for f in sorted(formats))})")
+
+
+def _duration(scenario: str, duration: float | None) -> float:
+    from .scenarios import DEFAULT_DURATION
+    return DEFAULT_DURATION[scenario] if duration is None else float(duration)
+
+
 def _fmt(v):
     return "-" if v is None else f"{v:.3e}"
 
@@ -123,7 +151,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--surface", choices=SURFACES, default="corrected")
     p.add_argument("--alpha", type=float, default=0.6, help="Caputo order, 0 < A <= 1")
     p.add_argument("--duration", type=float, default=None,
-                   help=f"seconds (default {DEFAULT_DURATION})")
+                   help="seconds (default: " + ", ".join(
+                       f"{name} {t:g} s" for name, t in DEFAULT_DURATION.items()) +
+                   f", demo {_DEMO_DURATION:g} s)")
     p.add_argument("--dt", type=float, default=1e-3, help="control period = step (s)")
     p.add_argument("--late-from", type=float, default=None,
                    help="metrics over t >= T0 only")
@@ -144,12 +174,14 @@ def main(argv=None) -> int:
         from . import sweep
         return sweep.main(argv)
     args = _parser().parse_args(argv)
-    from .scenarios import changed_params, run_scenario, run_scenario_metrics, \
-        scenario_defaults
+    from .scenarios import changed_params, check_late_from, run_scenario, \
+        run_scenario_metrics, scenario_defaults
     out = sys.stdout
     try:
         params = read_params_file(args.params) if args.params else {}
         params.update(dict(args.param))
+        if args.plot:
+            check_plot_path(args.plot)
         if args.scenario == "demo":
             if params:
                 raise ValueError("--param/--params apply to hover and spiral, not demo")
@@ -159,24 +191,36 @@ def main(argv=None) -> int:
         runs = [args.controller]
         if args.compare:
             runs.append("twisting" if args.controller == "fosmc" else "fosmc")
+        # every run's configuration is checked (scenario_defaults) before the first flies
+        defaults = [scenario_defaults(args.scenario, controller=c, **flight) for c in runs]
+        check_late_from(args.late_from, _duration(args.scenario, args.duration), args.dt)
         results, set_params = [], []
         # only a figure needs the whole log; the metrics need a third of its columns
         fly = run_scenario if args.plot else run_scenario_metrics
-        for controller in runs:
-            defaults = scenario_defaults(args.scenario, controller=controller, **flight)
+        for controller, default in zip(runs, defaults):
             results.append(fly(args.scenario, controller=controller, params=params, **flight))
-            set_params.append(changed_params(defaults, params))
+            set_params.append(changed_params(default, params))
         result = results[0]
     except ValueError as err:
         print(f"fosmc-sim: error: {err}", file=sys.stderr)
         return 2
     late = args.late_from
+    try:
+        if args.json:
+            obj = result_json(result, late, set_params[0])
+            if args.compare:
+                obj = [result_json(r, late, p) for r, p in zip(results, set_params)]
+            text = json.dumps(obj, indent=1) + "\n"
+        else:
+            table = metrics_table([(r.config.controller, r.metrics(late)) for r in results])
+    except ValueError as err:
+        # a run that stopped (diverged, horizon) before late_from has no metrics over it
+        stops = ", ".join(f"{r.config.controller} {r.status.name} after "
+                          f"{r.steps * r.config.dt:g} s" for r in results)
+        print(f"fosmc-sim: error: {err} ({stops})", file=sys.stderr)
+        return 1
     if args.json:
-        obj = result_json(result, late, set_params[0])
-        if args.compare:
-            obj = [result_json(r, late, p) for r, p in zip(results, set_params)]
-        json.dump(obj, out, indent=1)
-        out.write("\n")
+        out.write(text)
     else:
         for r in results:
             out.write(f"{r.scenario} {r.config.controller} ({r.config.surface}) alpha="
@@ -184,7 +228,7 @@ def main(argv=None) -> int:
                       f"{r.status.message}\n")
         span = "whole run" if late is None else f"t >= {late} s"
         out.write(f"metrics over the {span}\n")
-        out.write(metrics_table([(r.config.controller, r.metrics(late)) for r in results]))
+        out.write(table)
         out.write("\n")
     if args.plot:
         from .plots import plot_result
@@ -194,9 +238,11 @@ def main(argv=None) -> int:
 
 def _demo(args, out) -> int:
     """Spiral at alpha = 0.6: FO-SMC (corrected surface) against twisting, one figure."""
-    from .scenarios import run_scenario
-    late = 20.0 if args.late_from is None else args.late_from
-    duration = 60.0 if args.duration is None else args.duration
+    from .scenarios import check_late_from, run_scenario, scenario_config
+    late = _DEMO_LATE_FROM if args.late_from is None else args.late_from
+    duration = _DEMO_DURATION if args.duration is None else args.duration
+    scenario_config("spiral", alpha=0.6, duration=duration, dt=args.dt)  # before flying
+    check_late_from(late, duration, args.dt)
     fo = run_scenario("spiral", alpha=0.6, duration=duration, dt=args.dt)
     tw = run_scenario("spiral", alpha=0.6, controller="twisting", duration=duration, dt=args.dt)
     out.write("spiral x = sin(0.15 t), y = 2 cos(0.2 t), z = 1.5 + 0.1 t at alpha = 0.6, "

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import threading
 from dataclasses import dataclass
 
@@ -26,6 +27,7 @@ from .sim import REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
 
 __all__ = ["SCENARIOS", "ScenarioResult", "ScenarioMetrics", "run_scenario",
            "run_scenario_metrics", "scenario_config", "scenario_defaults", "changed_params",
+           "check_late_from",
            "hover_disturbances"]
 
 SCENARIOS = ("hover", "spiral")
@@ -182,6 +184,18 @@ def _steps(duration, dt) -> int:
     return n
 
 
+def check_late_from(late_from, duration: float, dt: float) -> None:
+    """Refuse, before a run flies, a `late_from` (s) whose window t >= late_from would hold
+    fewer than the 2 samples the metrics need: the samples are at t = k dt, k < steps."""
+    if late_from is None:
+        return
+    last = (_steps(duration, dt) - 2) * dt   # the second-to-last sample
+    if not (isinstance(late_from, (int, float)) and 0.0 <= late_from <= last):
+        raise ValueError(f"late_from={late_from!r} s is outside [0, {last:g}]: the metrics "
+                         f"need 2 samples at or after it, of a {duration:g} s run at "
+                         f"dt={dt!r} s")
+
+
 def scenario_config(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
                     surface: str = "corrected", duration: float | None = None,
                     dt: float = 1e-3, params: dict | None = None, **config) -> LoopConfig:
@@ -191,9 +205,12 @@ def scenario_config(scenario: str, alpha: float = 0.6, controller: str = "fosmc"
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario={scenario!r} is not one of {SCENARIOS}")
     duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
-    _steps(duration, dt)
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError(f"duration={duration!r} s: expected a finite number of seconds > 0")
     config.setdefault("horizon", max(duration, dt) * 1.001)
+    # LoopConfig checks dt (its range) before _steps divides by it
     cfg = LoopConfig(alpha=alpha, dt=dt, controller=controller, surface=surface, **config)
+    _steps(duration, dt)
     if scenario == "hover" and "disturbances" not in config:
         cfg = apply_params(cfg, hover_disturbance_params())
     return apply_params(cfg, params) if params else cfg

@@ -28,8 +28,8 @@ import yaml
 
 from .metrics import AXES, INPUTS
 from .parameters import apply_params, check_value, definition, format_params
-from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, scenario_config, \
-    scenario_defaults
+from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, check_late_from, \
+    scenario_config, scenario_defaults
 
 __all__ = ["SweepSpec", "TuneSpec", "load_sweep_spec", "load_tune_spec", "fly", "run_chunk",
            "VARIABLES", "main"]
@@ -168,7 +168,11 @@ def _flight(spec: dict, where: str) -> Flight:
     duration = DEFAULT_DURATION[scenario] if duration is None else \
         _number(duration, f"{where}: duration", 0.002, 1e5)
     late = spec.get("late_from")
-    late = None if late is None else _number(late, f"{where}: late_from", 0.0, duration)
+    late = None if late is None else _number(late, f"{where}: late_from")
+    try:   # the metrics need 2 samples at or after it (the rule of fosmc-sim --late-from)
+        check_late_from(late, duration, scenario_config(scenario).dt)
+    except ValueError as exc:
+        raise SpecError(f"{where}: {exc}") from None
     controller = spec.get("controller", "fosmc")
     if controller not in ("fosmc", "twisting"):
         raise SpecError(f"{where}: controller {controller!r} is not one of fosmc | twisting")
@@ -402,7 +406,12 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     `workers` processes (default: one per core), one thread each."""
     from distributed import Client, LocalCluster
     if scheduler:
-        with Client(scheduler) as client:
+        try:
+            client = Client(scheduler, timeout=_CONNECT_TIMEOUT)
+        except (ValueError, OSError) as exc:   # a bad address; nothing listening there
+            raise SpecError(f"--scheduler {scheduler}: could not connect to the scheduler: "
+                            f"{exc}") from None
+        with client:
             yield client
         return
     n = workers or os.cpu_count() or 1
@@ -410,6 +419,10 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
                       dashboard_address=":0", silence_logs=logging.ERROR) as lc, \
             Client(lc) as client:
         yield client
+
+
+# seconds to connect to --scheduler (distributed's default is 30)
+_CONNECT_TIMEOUT = 10
 
 
 def _n_workers(client) -> int:
@@ -626,15 +639,34 @@ def _write_nc(ds, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _check_out(out: Path) -> None:
+    """--out is a directory, or a path that does not exist yet (made when the cluster is up)."""
+    if out.exists() and not out.is_dir():
+        raise SpecError(f"--out {out}: exists and is not a directory; give a directory or a "
+                        "path that does not exist")
+    parent = next((p for p in out.absolute().parents if p.exists()), None)
+    where = out if out.exists() else parent
+    if where is not None and not where.is_dir():
+        raise SpecError(f"--out {out}: {where} is not a directory")
+    if where is not None and not os.access(where, os.W_OK | os.X_OK):
+        raise SpecError(f"--out {out}: {where} is not writable")
+
+
 def _same_spec(out: Path, spec_text: str) -> None:
+    """Refuse a DIR that holds a sweep of another SPEC."""
     saved = out / "spec.yaml"
-    if saved.exists():
-        if _load(saved.read_text()) != _load(spec_text):
-            raise SpecError(f"{out} holds a sweep of another SPEC ({saved}); use another --out "
-                            "or remove it")
-    else:
+    if saved.exists() and _load(saved.read_text()) != _load(spec_text):
+        raise SpecError(f"{out} holds a sweep of another SPEC ({saved}); use another --out "
+                        "or remove it")
+
+
+def _make_out(out: Path, spec_text: str | None) -> None:
+    try:
         out.mkdir(parents=True, exist_ok=True)
-        saved.write_text(spec_text)
+        if spec_text is not None and not (out / "spec.yaml").exists():
+            (out / "spec.yaml").write_text(spec_text)
+    except OSError as exc:
+        raise SpecError(f"--out {out}: {exc.strerror}") from None
 
 
 # ---------------------------------------------------------------------------------------
@@ -814,15 +846,22 @@ def main(argv: list[str]) -> int:
             spec = load_sweep_spec(text, yes=args.yes)
             if args.chunk is not None and args.chunk < 1:
                 raise SpecError(f"--chunk {args.chunk}: use 1 or more")
-            _same_spec(args.out, text)
         else:
             spec = load_tune_spec(text)
-            args.out.mkdir(parents=True, exist_ok=True)
+        _check_out(args.out)
+        if command == "sweep":
+            _same_spec(args.out, text)
     except SpecError as exc:
         print(f"fosmc-sim {command}: error: {exc}", file=sys.stderr)
         return 2
     try:
-        with cluster(args.scheduler, args.workers) as client:
+        with contextlib.ExitStack() as stack:
+            try:   # DIR is made once the cluster is up: a bad --scheduler leaves nothing
+                client = stack.enter_context(cluster(args.scheduler, args.workers))
+                _make_out(args.out, text if command == "sweep" else None)
+            except SpecError as exc:
+                print(f"fosmc-sim {command}: error: {exc}", file=sys.stderr)
+                return 2
             if command == "sweep":
                 return _sweep(spec, args, client)
             return _tune(spec, args, client)

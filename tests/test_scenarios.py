@@ -99,6 +99,67 @@ def test_cli_rejects_an_invalid_order_with_the_accepted_range(capsys):
     assert "0 < alpha <= 1" in capsys.readouterr().err
 
 
+@pytest.fixture
+def flights(monkeypatch):
+    """The ClosedLoop.run calls made (the real ones): what flew."""
+    from fosmc_sitl.sim import ClosedLoop
+    calls = []
+    real = ClosedLoop.run
+
+    def run(self, *args, **kwargs):
+        calls.append(args)
+        return real(self, *args, **kwargs)
+    monkeypatch.setattr(ClosedLoop, "run", run)
+    return calls
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["hover", "--dt", "0"], "dt=0.0 s is outside the accepted range (0, 0.02]"),
+    (["hover", "--dt", "nan"], "dt=nan s is outside the accepted range (0, 0.02]"),
+    (["hover", "--duration", "inf"], "duration=inf s: expected a finite number of seconds > 0"),
+    (["hover", "--duration", "-1"], "duration=-1.0 s: expected a finite number of seconds"),
+    (["hover", "--late-from", "100", "--duration", "2"],
+     "late_from=100.0 s is outside [0, 1.998]: the metrics need 2 samples at or after it"),
+    (["hover", "--late-from", "nan"], "late_from=nan s is outside [0, 29.998]"),
+    (["spiral", "--compare", "--late-from", "-1", "--duration", "1"],
+     "late_from=-1.0 s is outside [0, 0.998]"),
+    (["demo", "--duration", "5"], "late_from=20.0 s is outside [0, 4.998]"),
+    (["hover", "--plot", "{tmp}/nodir/x.png"], "--plot {tmp}/nodir/x.png: no such directory"),
+    (["hover", "--plot", "{tmp}/x.txt"], "--plot {tmp}/x.txt: matplotlib cannot write .txt "
+                                         "figures (accepted: "),
+    (["demo", "--plot", "{tmp}"], "--plot {tmp}: is a directory"),
+])
+def test_cli_refuses_bad_options_in_one_line_before_anything_flies(tmp_path, capsys, flights,
+                                                                   argv, message):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1
+    assert err.startswith("fosmc-sim: error: " + message.replace("{tmp}", str(tmp_path)))
+    assert flights == [] and list(tmp_path.iterdir()) == []
+
+
+def test_the_last_late_from_the_cli_accepts_leaves_two_samples(capsys):
+    """late_from = (steps - 2) dt is accepted (and its metrics are over 2 samples); the next
+    float up is refused."""
+    assert main(["hover", "--duration", "0.501", "--dt", "0.003", "--late-from",
+                 repr(165 * 0.003), "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["duration"] == 167 * 0.003 and obj["metrics"]["z"]["rmse"] is not None
+    assert main(["hover", "--duration", "0.501", "--dt", "0.003", "--late-from",
+                 repr(float(np.nextafter(165 * 0.003, 1.0)))]) == 2
+    assert "is outside [0, 0.495]" in capsys.readouterr().err
+
+
+def test_help_shows_the_default_durations_readably():
+    from fosmc_sitl.cli import _parser
+    from fosmc_sitl.scenarios import DEFAULT_DURATION
+    text = " ".join(_parser().format_help().split())
+    assert "{" not in text.split("--duration DURATION")[1].split("--dt")[0]
+    assert (f"seconds (default: hover {DEFAULT_DURATION['hover']:g} s, spiral "
+            f"{DEFAULT_DURATION['spiral']:g} s, demo 60 s)") in text
+
+
 def test_demo_prints_the_comparison_and_writes_the_figure(tmp_path, capsys):
     png = tmp_path / "demo.png"
     assert main(["demo", "--duration", "25", "--plot", str(png)]) == 0

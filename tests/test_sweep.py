@@ -215,6 +215,10 @@ def test_a_sweep_of_one_grid_dimension_draws_its_figure_and_prints_its_summary(
     ("scenario: hover\nrandom: {samples: 50, seed: 1, UNC_MASS: {normal: [1.0, 1.0]}}\n",
      "outside [0.5, 2]"),
     ("scenario: hoover\ngrid: {UNC_MASS: [1.0]}\n", "scenario 'hoover' is not one of"),
+    ("scenario: hover\nduration: 2\nlate_from: 1.999\ngrid: {UNC_MASS: [1.0]}\n",
+     "late_from=1.999 s is outside [0, 1.998]: the metrics need 2 samples at or after it"),
+    ("scenario: hover\nlate_from: .nan\ngrid: {UNC_MASS: [1.0]}\n",
+     "late_from: nan is not a finite number"),
     ("scenario: hover\ngrid:\n  UNC_MASS: [%s]\n  UNC_INERTIA: [%s]\n"
      % (", ".join(str(0.5 + i * 1e-3) for i in range(1001)),
         ", ".join(str(0.5 + i * 1e-3) for i in range(1000))),
@@ -229,6 +233,45 @@ def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, 
     assert captured.err.startswith("fosmc-sim sweep: error: SPEC")
     assert captured.err.count("\n") == 1 and message in captured.err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_an_out_that_is_a_file_is_refused_in_one_line(tmp_path, capsys, command):
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n"
+                  if command == "sweep" else TUNE)
+    afile = tmp_path / "afile"
+    afile.write_text("keep me\n")
+    for out, message in ((afile, f"--out {afile}: exists and is not a directory"),
+                         (afile / "sub", f"--out {afile / 'sub'}: {afile} is not a directory")):
+        rc = cli.main([command, spec, "--out", str(out), "--no-progress"])
+        captured = capsys.readouterr()
+        assert rc == 2 and captured.out == "" and captured.err.count("\n") == 1
+        assert captured.err.startswith(f"fosmc-sim {command}: error: {message}")
+    assert afile.read_text() == "keep me\n"
+
+
+@pytest.mark.parametrize("command, unreachable", [("sweep", "bound"), ("tune", "notaurl")])
+def test_a_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path, command,
+                                                                   unreachable):
+    """As the user's process (a Client that failed to connect leaves distributed's IO loop
+    behind in a process that goes on, e.g. pytest's, and the next Client can miss it)."""
+    import socket
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n"
+                  if command == "sweep" else TUNE)
+    # a loopback port of our own, bound and not listening: connections are refused
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        scheduler, message = (f"tcp://127.0.0.1:{sock.getsockname()[1]}",
+                              "Timed out trying to connect") if unreachable == "bound" else \
+            ("notaurl", "missing port number in address 'notaurl'")
+        done = subprocess.run([sys.executable, "-m", "fosmc_sitl.cli", command, spec, "--out",
+                               str(tmp_path / "out"), "--scheduler", scheduler,
+                               "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stdout == "" and done.stderr.count("\n") == 1
+    assert done.stderr.startswith(f"fosmc-sim {command}: error: --scheduler {scheduler}: "
+                                  "could not connect to the scheduler")
+    assert message in done.stderr
+    assert not (tmp_path / "out").exists()
 
 
 TUNE = textwrap.dedent("""\

@@ -27,8 +27,7 @@ from .sim import REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
 
 __all__ = ["SCENARIOS", "ScenarioResult", "ScenarioMetrics", "run_scenario",
            "run_scenario_metrics", "scenario_config", "scenario_defaults", "changed_params",
-           "check_late_from",
-           "hover_disturbances"]
+           "check_late_from", "hover_disturbances"]
 
 SCENARIOS = ("hover", "spiral")
 DEFAULT_DURATION = {"hover": 30.0, "spiral": 60.0}

@@ -180,7 +180,12 @@ def test_a_sweep_of_one_grid_dimension_draws_its_figure_and_prints_its_summary(
     """The most basic sweep: one grid name (even one value), nothing else to reduce over."""
     from fosmc_sitl.sweep import _by_param, load_sweep_spec, position_error
     out = tmp_path / "out"
-    assert _sweep(_write(tmp_path, text), out, scheduler) == 0
+    if "0.8, 1.0, 1.2" in text:   # as the user runs it: an embedded cluster of one worker
+        rc = cli.main(["sweep", _write(tmp_path, text), "--out", str(out), "--workers", "1",
+                       "--no-progress"])
+    else:
+        rc = _sweep(_write(tmp_path, text), out, scheduler)
+    assert rc == 0
     printed = capsys.readouterr().out
     assert (out / "robustness.png").stat().st_size > 10_000
     ds = xr.open_dataset(out / "results.nc", engine="scipy").load()

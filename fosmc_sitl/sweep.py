@@ -18,6 +18,7 @@ import csv
 import logging
 import math
 import os
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,8 +28,8 @@ import yaml
 
 from .metrics import AXES, INPUTS
 from .parameters import apply_params, check_value, definition, format_params
-from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, scenario_config, \
-    scenario_defaults
+from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, check_late_from, \
+    scenario_config, scenario_defaults
 
 __all__ = ["SweepSpec", "TuneSpec", "load_sweep_spec", "load_tune_spec", "fly", "run_chunk",
            "VARIABLES", "main"]
@@ -60,8 +61,9 @@ SWEEP_DOC = """SPEC (YAML):
     UNC_INERTIA: {uniform: [0.7, 1.3]}
     DIST_X_AMP: {normal: [0.2, 0.05]}
 
-Names are fosmc-sim's --param names (the vehicle's), with their ranges. DIR/results.nc
-(netCDF, xarray) has dimensions [controller,] grid names, [sample]; variables
+Names are fosmc-sim's --param names (the vehicle's), with their ranges; numbers may be
+written 1e-4 or 1e1 (YAML 1.2 floats). DIR/results.nc (netCDF, xarray) has dimensions
+[controller,] grid names, [sample]; variables
 <rmse|iae|itae|max_error|settling_time>_<x|y|z|phi|theta|psi>,
 <tv|energy|hf_share>_<u_mu|u_phi|u_theta|u_psi>, exit_status, success, and each random
 parameter's draws on "sample"; the SPEC text and the package version are attributes.
@@ -83,7 +85,7 @@ TUNE_DOC = """SPEC (YAML):
     seed: 1
     UNC_MASS: {uniform: [0.8, 1.25]}
     DIST_Z_AMP: {uniform: [0.1, 1.0]}
-  lambda: 1.0e-4           # cost = mean over samples of ITAE(x)+ITAE(y)+ITAE(z) + lambda TV(u)
+  lambda: 1e-4             # cost = mean over samples of ITAE(x)+ITAE(y)+ITAE(z) + lambda TV(u)
   trials: 40
   seed: 1                  # Optuna TPE seed
   batch: null              # trials in flight at once (default: the cluster's workers)
@@ -166,7 +168,11 @@ def _flight(spec: dict, where: str) -> Flight:
     duration = DEFAULT_DURATION[scenario] if duration is None else \
         _number(duration, f"{where}: duration", 0.002, 1e5)
     late = spec.get("late_from")
-    late = None if late is None else _number(late, f"{where}: late_from", 0.0, duration)
+    late = None if late is None else _number(late, f"{where}: late_from")
+    try:   # the metrics need 2 samples at or after it (the rule of fosmc-sim --late-from)
+        check_late_from(late, duration, scenario_config(scenario).dt)
+    except ValueError as exc:
+        raise SpecError(f"{where}: {exc}") from None
     controller = spec.get("controller", "fosmc")
     if controller not in ("fosmc", "twisting"):
         raise SpecError(f"{where}: controller {controller!r} is not one of fosmc | twisting")
@@ -300,9 +306,34 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
     return out
 
 
+class _SpecLoader(yaml.SafeLoader):
+    """yaml.SafeLoader reading the YAML 1.2 floats that YAML 1.1 leaves strings: `1e-4`,
+    `1e1`, `1.5e3`, `.5e-2` (1.1 wants a dot and a signed exponent). Only that: a string that
+    is no decimal number stays a string, and integers stay integers."""
+
+
+_FLOAT = "tag:yaml.org,2002:float"
+_SpecLoader.yaml_implicit_resolvers = {
+    first: [r for r in resolvers if r[0] != _FLOAT]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+# 1.1's forms (underscores, 1:30.5 sexagesimal, .inf, .nan) and 1.2's: a dot, an exponent
+# (sign optional) or both; no dot and no exponent is an integer (the int resolver's)
+_SpecLoader.add_implicit_resolver(_FLOAT, re.compile(r"""^(?:
+     [-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.[0-9][0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
+    |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X), list("-+0123456789."))
+
+
+def _load(text: str):
+    return yaml.load(text, Loader=_SpecLoader)
+
+
 def _yaml(text: str) -> dict:
     try:
-        spec = yaml.safe_load(text)
+        spec = _load(text)
     except yaml.YAMLError as exc:
         raise SpecError(f"SPEC is not YAML: {str(exc).splitlines()[0]}") from None
     return _mapping(spec, "SPEC")
@@ -375,7 +406,12 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     `workers` processes (default: one per core), one thread each."""
     from distributed import Client, LocalCluster
     if scheduler:
-        with Client(scheduler) as client:
+        try:
+            client = Client(scheduler, timeout=_CONNECT_TIMEOUT)
+        except (ValueError, OSError) as exc:   # a bad address; nothing listening there
+            raise SpecError(f"--scheduler {scheduler}: could not connect to the scheduler: "
+                            f"{exc}") from None
+        with client:
             yield client
         return
     n = workers or os.cpu_count() or 1
@@ -383,6 +419,10 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
                       dashboard_address=":0", silence_logs=logging.ERROR) as lc, \
             Client(lc) as client:
         yield client
+
+
+# seconds to connect to --scheduler (distributed's default is 30)
+_CONNECT_TIMEOUT = 10
 
 
 def _n_workers(client) -> int:
@@ -496,9 +536,15 @@ def _by_param(ds, name, reduce_dims):
     if name in ds.dims:
         other = [d for d in reduce_dims if d != name]
         x = ds[name].values
-        rate = ds["success"].mean(other).values
         # a failed flight counts as an infinite error; "nearest" keeps inf out of arithmetic
-        q = err.fillna(np.inf).quantile([0.5, 0.9], dim=other, method="nearest").values
+        err = err.fillna(np.inf).transpose(name, ...)
+        if not other:
+            # `name` is the only dimension: each value is one run, its own quantiles
+            # (xarray's quantile and mean over dim=[] reduce over every dimension instead)
+            e = err.values
+            return x, ds["success"].values.astype(float), e, e
+        rate = ds["success"].mean(other).values
+        q = err.quantile([0.5, 0.9], dim=other, method="nearest").values
         return x, rate, q[0], q[1]
     # a random parameter: quantile bins of its draws
     draws = ds[name].values
@@ -524,8 +570,9 @@ def plot_robustness(ds, spec: SweepSpec, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     names = list(spec.grid) + list(spec.draws)
-    fig, axes = plt.subplots(2, len(names), figsize=(4.2 * len(names), 6.5), squeeze=False,
-                             constrained_layout=True)
+    # at least 8 inches wide: one swept parameter's column also holds the title
+    fig, axes = plt.subplots(2, len(names), figsize=(max(8.0, 4.2 * len(names)), 6.5),
+                             squeeze=False, constrained_layout=True)
     for controller in spec.controllers:
         sub = ds.sel(controller=controller) if spec.compare else ds
         dims = [d for d in sub["success"].dims]
@@ -592,15 +639,34 @@ def _write_nc(ds, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _check_out(out: Path) -> None:
+    """--out is a directory, or a path that does not exist yet (made when the cluster is up)."""
+    if out.exists() and not out.is_dir():
+        raise SpecError(f"--out {out}: exists and is not a directory; give a directory or a "
+                        "path that does not exist")
+    parent = next((p for p in out.absolute().parents if p.exists()), None)
+    where = out if out.exists() else parent
+    if where is not None and not where.is_dir():
+        raise SpecError(f"--out {out}: {where} is not a directory")
+    if where is not None and not os.access(where, os.W_OK | os.X_OK):
+        raise SpecError(f"--out {out}: {where} is not writable")
+
+
 def _same_spec(out: Path, spec_text: str) -> None:
+    """Refuse a DIR that holds a sweep of another SPEC."""
     saved = out / "spec.yaml"
-    if saved.exists():
-        if yaml.safe_load(saved.read_text()) != yaml.safe_load(spec_text):
-            raise SpecError(f"{out} holds a sweep of another SPEC ({saved}); use another --out "
-                            "or remove it")
-    else:
+    if saved.exists() and _load(saved.read_text()) != _load(spec_text):
+        raise SpecError(f"{out} holds a sweep of another SPEC ({saved}); use another --out "
+                        "or remove it")
+
+
+def _make_out(out: Path, spec_text: str | None) -> None:
+    try:
         out.mkdir(parents=True, exist_ok=True)
-        saved.write_text(spec_text)
+        if spec_text is not None and not (out / "spec.yaml").exists():
+            (out / "spec.yaml").write_text(spec_text)
+    except OSError as exc:
+        raise SpecError(f"--out {out}: {exc.strerror}") from None
 
 
 # ---------------------------------------------------------------------------------------
@@ -780,15 +846,22 @@ def main(argv: list[str]) -> int:
             spec = load_sweep_spec(text, yes=args.yes)
             if args.chunk is not None and args.chunk < 1:
                 raise SpecError(f"--chunk {args.chunk}: use 1 or more")
-            _same_spec(args.out, text)
         else:
             spec = load_tune_spec(text)
-            args.out.mkdir(parents=True, exist_ok=True)
+        _check_out(args.out)
+        if command == "sweep":
+            _same_spec(args.out, text)
     except SpecError as exc:
         print(f"fosmc-sim {command}: error: {exc}", file=sys.stderr)
         return 2
     try:
-        with cluster(args.scheduler, args.workers) as client:
+        with contextlib.ExitStack() as stack:
+            try:   # DIR is made once the cluster is up: a bad --scheduler leaves nothing
+                client = stack.enter_context(cluster(args.scheduler, args.workers))
+                _make_out(args.out, text if command == "sweep" else None)
+            except SpecError as exc:
+                print(f"fosmc-sim {command}: error: {exc}", file=sys.stderr)
+                return 2
             if command == "sweep":
                 return _sweep(spec, args, client)
             return _tune(spec, args, client)

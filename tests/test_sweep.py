@@ -2,6 +2,7 @@
 import csv
 import json
 import math
+import re
 import subprocess
 import sys
 import textwrap
@@ -169,6 +170,41 @@ def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, t
     assert (tmp_path / "out" / "robustness.png").stat().st_size > 10_000
 
 
+@pytest.mark.parametrize("text", [
+    "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [0.8, 1.0, 1.2]}\n",
+    "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n",
+    "scenario: spiral\nduration: 1\ncompare: true\ngrid: {UNC_MASS: [0.8, 1.2]}\n",
+])
+def test_a_sweep_of_one_grid_dimension_draws_its_figure_and_prints_its_summary(
+        scheduler, tmp_path, capsys, text):
+    """The most basic sweep: one grid name (even one value), nothing else to reduce over."""
+    from fosmc_sitl.sweep import _by_param, load_sweep_spec, position_error
+    out = tmp_path / "out"
+    if "0.8, 1.0, 1.2" in text:   # as the user runs it: an embedded cluster of one worker
+        rc = cli.main(["sweep", _write(tmp_path, text), "--out", str(out), "--workers", "1",
+                       "--no-progress"])
+    else:
+        rc = _sweep(_write(tmp_path, text), out, scheduler)
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert (out / "robustness.png").stat().st_size > 10_000
+    ds = xr.open_dataset(out / "results.nc", engine="scipy").load()
+    spec = load_sweep_spec(text)
+    for controller in spec.controllers:
+        sub = ds.sel(controller=controller) if spec.compare else ds
+        x, rate, q50, q90 = _by_param(sub, "UNC_MASS", list(sub["success"].dims))
+        err = position_error(sub).values
+        assert list(x) == spec.grid["UNC_MASS"]
+        assert np.array_equal(rate, sub["success"].values.astype(float))
+        assert np.array_equal(q50, err) and np.array_equal(q90, err)
+        lines = printed.splitlines()
+        block = lines.index(next(r for r in lines if r.startswith(f"{controller} ")))
+        for k, (v, e) in enumerate(zip(x, err)):   # the controller's row of each value
+            row = lines[block + 1 + k].split()
+            assert row[:2] == [f"UNC_MASS={v:g}", "1"] and row[4:7] == [f"{e:.3e}"] * 3
+    assert f"wrote {out / 'results.nc'} and {out / 'robustness.png'}" in printed
+
+
 @pytest.mark.parametrize("text, message", [
     ("scenario: hover\ngrid: {UNC_MASS: [1.0]}\nsamplez: 3\n", "unknown key 'samplez'"),
     ("scenario: hover\ngrid: {UNC_MAS: [1.0]}\n", "UNC_MAS: no such parameter"),
@@ -184,6 +220,10 @@ def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, t
     ("scenario: hover\nrandom: {samples: 50, seed: 1, UNC_MASS: {normal: [1.0, 1.0]}}\n",
      "outside [0.5, 2]"),
     ("scenario: hoover\ngrid: {UNC_MASS: [1.0]}\n", "scenario 'hoover' is not one of"),
+    ("scenario: hover\nduration: 2\nlate_from: 1.999\ngrid: {UNC_MASS: [1.0]}\n",
+     "late_from=1.999 s is outside [0, 1.998]: the metrics need 2 samples at or after it"),
+    ("scenario: hover\nlate_from: .nan\ngrid: {UNC_MASS: [1.0]}\n",
+     "late_from: nan is not a finite number"),
     ("scenario: hover\ngrid:\n  UNC_MASS: [%s]\n  UNC_INERTIA: [%s]\n"
      % (", ".join(str(0.5 + i * 1e-3) for i in range(1001)),
         ", ".join(str(0.5 + i * 1e-3) for i in range(1000))),
@@ -198,6 +238,45 @@ def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, 
     assert captured.err.startswith("fosmc-sim sweep: error: SPEC")
     assert captured.err.count("\n") == 1 and message in captured.err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_an_out_that_is_a_file_is_refused_in_one_line(tmp_path, capsys, command):
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n"
+                  if command == "sweep" else TUNE)
+    afile = tmp_path / "afile"
+    afile.write_text("keep me\n")
+    for out, message in ((afile, f"--out {afile}: exists and is not a directory"),
+                         (afile / "sub", f"--out {afile / 'sub'}: {afile} is not a directory")):
+        rc = cli.main([command, spec, "--out", str(out), "--no-progress"])
+        captured = capsys.readouterr()
+        assert rc == 2 and captured.out == "" and captured.err.count("\n") == 1
+        assert captured.err.startswith(f"fosmc-sim {command}: error: {message}")
+    assert afile.read_text() == "keep me\n"
+
+
+@pytest.mark.parametrize("command, unreachable", [("sweep", "bound"), ("tune", "notaurl")])
+def test_a_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path, command,
+                                                                   unreachable):
+    """As the user's process (a Client that failed to connect leaves distributed's IO loop
+    behind in a process that goes on, e.g. pytest's, and the next Client can miss it)."""
+    import socket
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n"
+                  if command == "sweep" else TUNE)
+    # a loopback port of our own, bound and not listening: connections are refused
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        scheduler, message = (f"tcp://127.0.0.1:{sock.getsockname()[1]}",
+                              "Timed out trying to connect") if unreachable == "bound" else \
+            ("notaurl", "missing port number in address 'notaurl'")
+        done = subprocess.run([sys.executable, "-m", "fosmc_sitl.cli", command, spec, "--out",
+                               str(tmp_path / "out"), "--scheduler", scheduler,
+                               "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stdout == "" and done.stderr.count("\n") == 1
+    assert done.stderr.startswith(f"fosmc-sim {command}: error: --scheduler {scheduler}: "
+                                  "could not connect to the scheduler")
+    assert message in done.stderr
+    assert not (tmp_path / "out").exists()
 
 
 TUNE = textwrap.dedent("""\
@@ -267,6 +346,28 @@ def test_tune_cost_is_the_mean_itae_plus_lambda_tv(scheduler, tmp_path, capsys):
         tv = sum(obj["inputs"][i]["tv"] for i in ("u_mu", "u_phi", "u_theta", "u_psi"))
         costs.append(itae + 1e-3 * tv)
     assert float(row["cost"]) == pytest.approx(np.mean(costs), rel=1e-12)
+
+
+def test_yaml_12_floats_in_a_spec_are_numbers_and_other_strings_stay_strings():
+    """`1e-4` and `1e1` are YAML 1.2 floats (YAML 1.1, PyYAML's, reads them as strings)."""
+    from fosmc_sitl.sweep import SpecError, load_sweep_spec, load_tune_spec
+    spec = load_sweep_spec("scenario: hover\nduration: 2E0\nlate_from: 5e-1\n"
+                           "grid: {UNC_MASS: [8e-1, 1e0, 1.25E+0, .9e0]}\n")
+    assert spec.grid["UNC_MASS"] == [0.8, 1.0, 1.25, 0.9]
+    assert (spec.flight.duration, spec.flight.late_from) == (2.0, 0.5)
+    assert load_sweep_spec("scenario: hover\ngrid: {DIST_Z_AMP: [1e1, 2e1]}\n"
+                           ).grid["DIST_Z_AMP"] == [10.0, 20.0]
+    tune = load_tune_spec(TUNE.replace("lambda: 1.0e-3", "lambda: 1e-4")
+                          .replace("FOS_K3_Z: [1, 10]", "FOS_K3_Z: [1e0, 1e1]"))
+    assert tune.lam == 1e-4 and tune.bounds["FOS_K3_Z"] == (1.0, 10.0)
+    # integers stay integers (samples must be one), words stay words
+    assert load_sweep_spec("scenario: hover\nrandom: {samples: 3, seed: 0x10, "
+                           "UNC_MASS: {uniform: [0.9, 1.1]}}\n").samples == 3
+    for text, message in (("grid: {UNC_MASS: [1e-1x]}", "UNC_MASS='1e-1x' is not a number"),
+                          ("grid: {UNC_MASS: [e1]}", "UNC_MASS='e1' is not a number"),
+                          ("duration: 1e\ngrid: {UNC_MASS: [1]}", "'1e' is not a finite")):
+        with pytest.raises(SpecError, match=re.escape(message)):
+            load_sweep_spec("scenario: hover\n" + text + "\n")
 
 
 @pytest.mark.parametrize("text, message", [

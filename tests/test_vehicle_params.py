@@ -117,3 +117,55 @@ def test_int_params_travel_bytewise():
 def _int_param(v):
     from vehicle.params import Param
     return Param("X", v, v, v, "", type=INT32)
+
+
+def test_float32_of_a_value_in_force_or_a_bound_means_that_value(plant):
+    """MAVLink carries float32: 0.6 comes back as 0.60000002384185791. Set back, it is the
+    vehicle's own 0.6 (FOS_ALPHA is fixed at 0.6; FOS_K1_PHI keeps its float64 gain, not the
+    float32's; a bound such as BAT_EMERGEN_THR's 0.03 is taken)."""
+    table = build_table(plant)
+    f32 = lambda x: struct.unpack("<f", struct.pack("<f", x))[0]
+    for name in ("FOS_ALPHA", "FOS_K1_PHI", "FOS_BETA_Z", "MPC_LAND_SPEED"):
+        before = table[name]
+        assert f32(before) != before, name      # the case that matters: not exact in float32
+        assert table.set(name, f32(before)).value == before, name
+    lo = table.param("BAT_EMERGEN_THR").min     # 0.03: its float32 is below it
+    assert f32(lo) < lo
+    assert table.set("BAT_EMERGEN_THR", f32(lo)).value == lo
+    with pytest.raises(ValueError, match=r"FOS_ALPHA 0.9 refused: FOS_ALPHA is fixed at 0.6 "
+                                         r"for this run; set it with --alpha"):
+        table.set("FOS_ALPHA", 0.9)
+    assert table["FOS_ALPHA"] == 0.6
+
+
+def test_the_vehicles_own_parameters_saved_as_qgc_does_load_back(start_vehicle, tmp_path):
+    """A real round trip: every PARAM_VALUE of a running vehicle (pymavlink over UDP), written
+    as QGC's full-precision parameter file, is taken by `fosmc-sitl --params`."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT, Client, free_instance
+    client = Client(start_vehicle())
+    client.heartbeat()
+    client.mav.mav.param_request_list_send(client.sysid, 1)
+    params, count = {}, None
+    while count is None or len(params) < count:
+        m = client.wait_type("PARAM_VALUE", wall=10.0)
+        count = m.param_count
+        params[m.param_id] = m
+    lines = ["# Onboard parameters for Vehicle 1", "#", "# Vehicle-Id Component-Id Name Value Type"]
+    for name, m in params.items():
+        if m.param_type == INT32:        # PX4 bytewise: QGC writes the integer
+            value = str(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
+        else:
+            value = f"{m.param_value:.17g}"
+        lines.append(f"{client.sysid}\t1\t{name}\t{value}\t{m.param_type}")
+    assert f"{client.sysid}\t1\tFOS_ALPHA\t0.60000002384185791\t9" in lines
+    dump = tmp_path / "dump.params"
+    dump.write_text("\n".join(lines) + "\n")
+    out = subprocess.run([sys.executable, "-m", "vehicle", "--instance", str(free_instance()),
+                          "--gcs-remote", "off", "--api-remote", "off", "--speedup", "max",
+                          "--duration", "0.1", "--params", str(dump)],
+                         cwd=ROOT, timeout=120, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "fosmc-sitl:" not in out.stderr       # no refusal line

@@ -91,7 +91,7 @@ def build_table(plant) -> ParamTable:
     for d in DEFINITIONS.values():
         if d.name == "FOS_ALPHA":   # the plant's order is fixed when the loop is built
             t.add(Param("FOS_ALPHA", cfg.alpha, cfg.alpha, cfg.alpha,
-                        f"{d.doc} (read-only: set with --alpha)"))
+                        f"{d.doc} (read-only: set with --alpha)", set_with="--alpha"))
             continue
         t.add(Param(d.name, d.read(cfg), d.min, d.max, d.doc, d.unit,
                     type=INT32 if d.integer else REAL32, apply=_science(t, loop, d.name)))

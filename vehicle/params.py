@@ -46,6 +46,8 @@ class Param:
     value: float = field(init=False)
     # (target name, to_target, from_target, accepted values or None) for an alias
     alias: tuple | None = field(default=None, compare=False)
+    # for a parameter fixed for the run (min == max): how to set it instead, e.g. "--alpha"
+    set_with: str = ""
 
     def __post_init__(self):
         if not (1 <= len(self.name) <= 16):
@@ -70,6 +72,26 @@ def decode_value(raw: float, param_type: int, c_cast: bool = False) -> float:
                       mavlink.MAV_PARAM_TYPE_UINT8):
         return float(struct.unpack("<i", struct.pack("<f", raw))[0])
     return float(raw)
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def as_sent(value: float, known: tuple[float, ...]) -> float:
+    """`value`, or the first of `known` (the value in force, the bounds) that it equals as
+    float32. MAVLink carries parameters as float32, so a vehicle reports 0.6 as
+    0.60000002384185791, and that is what QGC, MAVProxy's `param save` and pymavlink write to
+    a parameter file: read back, it must mean the vehicle's own 0.6 (not refused as outside
+    [0.6, 0.6], nor flown as a different gain)."""
+    try:
+        v32 = _f32(value)
+    except (OverflowError, TypeError, struct.error):    # beyond float32 or not a number:
+        return value                                    # check_value says why
+    for k in known:
+        if _f32(k) == v32:
+            return k
+    return value
 
 
 class ParamTable:
@@ -135,6 +157,11 @@ class ParamTable:
     def set(self, name: str, value: float) -> Param:
         """Check and apply one value; ValueError (unchanged table) says what is accepted."""
         p = self.param(name)
+        if p.type == REAL32:
+            value = as_sent(value, (p.value, p.min, p.max))
+        if p.min == p.max and value != p.min:
+            raise ValueError(f"{name} {value:g} refused: {name} is fixed at {p.min:g} for this "
+                             f"run" + (f"; set it with {p.set_with}" if p.set_with else ""))
         new = check_value(name, value, p.min, p.max, integer=p.type == INT32)
         if p.alias is not None:
             target, to_target, _, values = p.alias

@@ -31,9 +31,33 @@ def test_help_documents_options_and_px4_defaults():
     (("--count", "0"), "--count 0"),
     (("--alpha", "0", "--duration", "0.1"), "alpha"),
     (("--param", "NOPE=1", "--duration", "0.1"), "no such parameter"),
+    # refused by name, one line, exit 2 (these were tracebacks, or ran with the value)
+    (("--gcs-port", "70000"), "--gcs-port: 70000: a UDP port is 1..65535"),
+    (("--gcs-port", "-5"), "--gcs-port: -5: a UDP port is 1..65535"),
+    (("--api-port", "70000"), "--api-port: 70000: a UDP port is 1..65535"),
+    (("--duration", "nan"), "--duration: 'nan': simulated seconds, a finite number > 0"),
+    (("--duration", "-1"), "--duration: '-1': simulated seconds, a finite number > 0"),
+    (("--duration", "0"), "--duration: '0': simulated seconds, a finite number > 0"),
+    (("--home", "0,0,1e12"), "altitude 1e+12 m; use -500..9000 m AMSL"),
+    (("--tick", "nan"), "tick nan s must be a whole number"),
+    (("--param", "FOS_ALPHA=0.9", "--duration", "0.1"),
+     "FOS_ALPHA 0.9 refused: FOS_ALPHA is fixed at 0.6 for this run; set it with --alpha"),
 ])
 def test_bad_arguments_are_refused_with_a_reason(args, message):
     out = run("--instance", str(free_instance()), "--gcs-remote", "off", "--api-remote", "off",
               *args)
     assert out.returncode == 2
     assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_a_swarm_refuses_a_spacing_that_stacks_its_vehicles():
+    """--count 2 --spacing 0 would start both vehicles on one spot. Refused before any link
+    binds, so only the first instance is reserved."""
+    base = free_instance()
+    for spacing in ("0", "-3", "nan"):
+        out = run("--instance", str(base), "--count", "2", "--spacing", spacing,
+                  "--gcs-remote", "off", "--duration", "0.1", "--speedup", "max")
+        assert out.returncode == 2, spacing
+        assert f"--spacing {float(spacing)!r} m: use a finite number > 0" in out.stderr
+        assert "Traceback" not in out.stderr

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -21,6 +22,12 @@ from .swarm import Swarm
 from .limits import is_lat_lon
 
 
+# Home altitudes, m AMSL: from below the Dead Sea shore (-430 m) to above Everest (8849 m).
+# The vehicle flies up to limits.MAX_ALTITUDE above home, and MAVLink's altitudes are int32 mm
+# (GLOBAL_POSITION_INT, HOME_POSITION: +-2147 km), so every altitude it reports fits.
+HOME_ALT = (-500.0, 9000.0)
+
+
 def _home(text: str) -> tuple[float, float, float]:
     try:
         lat, lon, alt = (float(v) for v in text.split(","))
@@ -29,7 +36,31 @@ def _home(text: str) -> tuple[float, float, float]:
                                          "(degrees, degrees, metres AMSL)") from None
     if not is_lat_lon(lat, lon):
         raise argparse.ArgumentTypeError(f"--home {text!r}: lat in [-90, 90], lon in [-180, 180]")
+    if not HOME_ALT[0] <= alt <= HOME_ALT[1]:
+        raise argparse.ArgumentTypeError(f"--home {text!r}: altitude {alt:g} m; use "
+                                         f"{HOME_ALT[0]:g}..{HOME_ALT[1]:g} m AMSL")
     return lat, lon, alt
+
+
+def _port(text: str) -> int:
+    try:
+        p = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a UDP port 1..65535") from None
+    if not 0 < p < 65536:
+        raise argparse.ArgumentTypeError(f"{text}: a UDP port is 1..65535")
+    return p
+
+
+def _duration(text: str) -> float:
+    try:
+        d = float(text)
+    except ValueError:
+        d = math.nan
+    if not (math.isfinite(d) and d > 0.0):
+        raise argparse.ArgumentTypeError(f"{text!r}: simulated seconds, a finite number > 0 "
+                                         "(leave it out to run until stopped)")
+    return d
 
 
 def _remote(text: str) -> tuple[str, int] | None:
@@ -117,9 +148,9 @@ def parser() -> argparse.ArgumentParser:
                     help="address every link binds to: the UDP GCS and API links, and with "
                          "--personality ardupilot its TCP SERIAL0..2 (0.0.0.0 for ground "
                          "stations elsewhere)")
-    ap.add_argument("--gcs-port", type=int, default=None,
+    ap.add_argument("--gcs-port", type=_port, default=None,
                     help="GCS link bind port (default 18570+N)")
-    ap.add_argument("--api-port", type=int, default=None,
+    ap.add_argument("--api-port", type=_port, default=None,
                     help="API link bind port (default 14580+N)")
     ap.add_argument("--gcs-remote", type=_remote, default="127.0.0.1:14550",
                     metavar="HOST:PORT|off",
@@ -145,7 +176,7 @@ def parser() -> argparse.ArgumentParser:
     radio.add_argument("--radio-rate", type=float, default=None, metavar="BPS",
                        help="data rate, bytes per simulated s: the links' budget MAV_<i>_RATE "
                             "(streams are scaled to fit)")
-    ap.add_argument("--duration", type=float, default=None,
+    ap.add_argument("--duration", type=_duration, default=None,
                     help="stop after this many simulated seconds (default: run until stopped)")
     ap.add_argument("--log-dir", type=Path, default=None,
                     help="write <date>_iN.log (events), .tlog (every MAVLink frame, simulated time) "

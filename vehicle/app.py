@@ -513,7 +513,7 @@ def tick_steps(opts: VehicleOptions) -> int:
     stream (ATTITUDE at 100 Hz) and keeps the per-iteration cost small at high speedups.
     """
     if opts.tick is not None:
-        n = round(opts.tick / opts.dt)
+        n = round(opts.tick / opts.dt) if math.isfinite(opts.tick / opts.dt) else 0
         if n < 1 or not math.isclose(n * opts.dt, opts.tick, rel_tol=1e-9):
             raise ValueError(f"tick {opts.tick} s must be a whole number (>= 1) of control "
                              f"periods ({opts.dt} s)")

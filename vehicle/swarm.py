@@ -34,8 +34,11 @@ def spread_homes(home: tuple[float, float, float], count: int, spacing: float,
                  grid: bool = False) -> list[tuple[float, float, float]]:
     """Homes of `count` vehicles: `spacing` m apart eastwards on a line from `home` (as
     ArduPilot's --auto-offset-line), or row by row northwards on a square grid."""
-    if not (math.isfinite(spacing) and spacing >= 0.0):
-        raise ValueError(f"spacing {spacing!r} m: use a finite number >= 0")
+    # Two vehicles on one spot start inside each other: a swarm needs a spacing > 0 (ArduPilot's
+    # --auto-offset-line would stack them at distance 0; refusing says so instead).
+    if not (math.isfinite(spacing) and spacing > 0.0):
+        raise ValueError(f"--spacing {spacing!r} m: use a finite number > 0 (metres between "
+                         f"the {count} vehicles' homes)")
     ltp = LocalTangentPlane(*home)
     cols = max(1, math.ceil(math.sqrt(count))) if grid else count
     return [ltp.to_global(spacing * (k // cols), spacing * (k % cols), 0.0)

@@ -15,7 +15,7 @@ from conftest import ROOT, poll
 from gcs_tools.demo import stop_process
 from gcs_tools.pytest_plugin import Reservation, reserve_instances
 from vehicle.frames import LocalTangentPlane
-from vehicle.ports import (GCS_REMOTE_PORT, MAX_INSTANCE, instance_ports,
+from vehicle.ports import (DISTINCT_SYSIDS, GCS_REMOTE_PORT, MAX_INSTANCE, instance_ports,
                            sysid_of)
 from vehicle.swarm import spread_homes
 
@@ -50,20 +50,20 @@ def test_homes_spread_east_on_a_line_or_row_by_row_on_a_grid():
         spread_homes(HOME, 2, float("nan"))
 
 
-def _free_block(count: int) -> Reservation:
-    """Instances i0..i0+count-1 (i0 >= 10, distinct sysids so each has a GCS link) with free
-    ports, locked against other test processes until released."""
-    return reserve_instances(count)
+def _free_block(count: int, candidates=None) -> Reservation:
+    """Instances i0..i0+count-1 (by default i0 >= 10, distinct sysids so each has a GCS link)
+    with free ports, locked against other test processes until released."""
+    return reserve_instances(count, candidates)
 
 
 class Swarm:
     """A `--count N` process with a socket listening as its ground station (the GCS remote)."""
 
-    def __init__(self, tmp_path, count: int, *args: str, speedup: str = "10"):
+    def __init__(self, tmp_path, count: int, *args: str, speedup: str = "10", candidates=None):
         self.gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.gcs.bind(("127.0.0.1", 0))
         self.gcs.settimeout(0.2)
-        self.reservation = _free_block(count)
+        self.reservation = _free_block(count, candidates)
         self.i0 = self.reservation.instance
         self.count = count
         self.log = open(tmp_path / "swarm.log", "wb")
@@ -87,8 +87,8 @@ class Swarm:
 def swarm(tmp_path):
     started = []
 
-    def start(count, *args, speedup="10"):
-        s = Swarm(tmp_path, count, *args, speedup=speedup)
+    def start(count, *args, speedup="10", candidates=None):
+        s = Swarm(tmp_path, count, *args, speedup=speedup, candidates=candidates)
         started.append(s)
         return s
 
@@ -114,6 +114,22 @@ def _gcs_heartbeats(s: Swarm, wall: float = 120.0) -> dict[int, tuple[object, tu
                 got.setdefault(m.get_srcSystem(), (m, addr))
     assert set(got) == want, f"heard {sorted(got)}, wanted {sorted(want)}"
     return got
+
+
+# Instances past the 254 distinct sysids; the first reservable ones of the layout from 700.
+PAST_SYSIDS = range(700, 760)
+
+
+@pytest.mark.parametrize("count", [1, 3])
+def test_past_254_sysids_a_given_gcs_remote_is_used_by_a_swarm_as_by_one_vehicle(swarm, count):
+    """ports.gcs_remote, one rule: from instance 254 on the GCS link is off unless a remote is
+    given; given, every vehicle sends there, alone (`-i 700`) or in a swarm (`--count 3`)."""
+    s = swarm(count, "--api-remote", "off", candidates=PAST_SYSIDS)
+    assert s.i0 >= DISTINCT_SYSIDS
+    got = _gcs_heartbeats(s, wall=90.0)
+    assert sorted(got) == sorted(sysid_of(n) for n in s.instances())
+    assert {addr[1] for _, addr in got.values()} == \
+        {instance_ports(n).gcs_bind for n in s.instances()}
 
 
 def test_count_16_gives_every_vehicle_its_sysid_its_gcs_port_and_its_api_ports(swarm):

@@ -5,7 +5,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from vehicle.ports import instance_ports
+from vehicle.ports import DISTINCT_SYSIDS, LAYOUT, gcs_remote, instance_ports
 
 
 def _listen(port=0):
@@ -97,3 +97,10 @@ def test_message_intervals_are_per_link(start_vehicle):
     (att, _), _ = _messages(gcs, want="ATTITUDE", also=("LOCAL_POSITION_NED",))
     assert att.get_srcSystem() == v.sysid
     gcs.close()
+
+
+def test_the_gcs_remote_rule_is_14550_for_distinct_sysids_and_a_given_remote_always():
+    assert gcs_remote(0) == gcs_remote(DISTINCT_SYSIDS - 1) == ("127.0.0.1", 14550)
+    assert gcs_remote(DISTINCT_SYSIDS) is None and gcs_remote(700, LAYOUT) is None
+    assert gcs_remote(700, ("127.0.0.1", 14750)) == ("127.0.0.1", 14750)
+    assert gcs_remote(3, None) is None

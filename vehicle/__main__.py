@@ -17,7 +17,7 @@ from .app import PX4_HOME, Vehicle, VehicleOptions, install_boot_signal_handlers
     install_signal_handlers
 from .clock import parse_speedup
 from .personality import PERSONALITIES
-from .ports import MAX_INSTANCE
+from .ports import LAYOUT, MAX_INSTANCE
 from .swarm import Swarm
 from .limits import is_lat_lon
 
@@ -152,9 +152,11 @@ def parser() -> argparse.ArgumentParser:
                     help="GCS link bind port (default 18570+N)")
     ap.add_argument("--api-port", type=_port, default=None,
                     help="API link bind port (default 14580+N)")
-    ap.add_argument("--gcs-remote", type=_remote, default="127.0.0.1:14550",
+    ap.add_argument("--gcs-remote", type=_remote, default=LAYOUT,
                     metavar="HOST:PORT|off",
-                    help="where the GCS link sends until a client talks to it")
+                    help="where the GCS link sends until a client talks to it (with --count: "
+                         "every vehicle's; instances from 254 repeat sysids, so theirs are "
+                         "off unless given)")
     ap.add_argument("--api-remote", type=_remote, default=argparse.SUPPRESS,
                     metavar="HOST:PORT|off",
                     help="where the API link sends until a client talks to it "

@@ -35,7 +35,7 @@ from .frames import LocalTangentPlane
 from .link import Connection, LinkConfig, mavlink
 from .missions import MissionRunner, MissionService
 from .offboard import Offboard
-from .ports import instance_ports, sysid_of
+from .ports import LAYOUT, gcs_remote, instance_ports, sysid_of
 from .params import ParamService
 from .personality import personality
 from .stream_rates import StreamRates
@@ -78,7 +78,8 @@ class VehicleOptions:
     bind: str = "127.0.0.1"
     gcs_port: int | None = None          # bind port; None: 18570 + instance
     api_port: int | None = None          # bind port; None: 14580 + instance
-    gcs_remote: tuple[str, int] | None = ("127.0.0.1", 14550)
+    # ports.LAYOUT: 127.0.0.1:14550, off from instance 254 (ports.gcs_remote); None: off
+    gcs_remote: tuple[str, int] | None = LAYOUT
     api_remote: tuple[str, int] | None = None   # None here means 127.0.0.1:14540+instance
     api_remote_off: bool = False
     log_dir: Path | None = None
@@ -183,7 +184,8 @@ class Vehicle:
             opts.api_remote or ("127.0.0.1", ports.api_remote))
         self.personality = personality(opts.personality)
         links = [
-            LinkConfig("gcs", (opts.bind, opts.gcs_port or ports.gcs_bind), opts.gcs_remote),
+            LinkConfig("gcs", (opts.bind, opts.gcs_port or ports.gcs_bind),
+                       gcs_remote(opts.instance, opts.gcs_remote)),
             LinkConfig("api", (opts.bind, opts.api_port or ports.api_bind), api_remote),
         ]
         if self.personality.serial_ports:     # ArduPilot SITL's TCP SERIAL0..2 (ports.py)

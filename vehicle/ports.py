@@ -13,7 +13,8 @@ no two ports of any two instances are the same, and none is 14550.
 
 MAVLink system ids are 8 bits: instance N is sysid 1 + N mod 254, so one ground station tells
 254 vehicles apart. Instances from 254 on repeat sysids; their GCS links are off unless a
-remote is given, and each keeps its own API link.
+remote is given (`--gcs-remote HOST:PORT`, for one vehicle or for every vehicle of a swarm
+alike: gcs_remote() is that rule), and each keeps its own API link.
 
 With `--personality ardupilot` the vehicle also listens as ArduPilot SITL's `-I i` does, on TCP:
 SERIAL0 5760+10i, SERIAL1 5762+10i, SERIAL2 5763+10i (`mavproxy.py --master
@@ -29,8 +30,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["InstancePorts", "instance_ports", "sysid_of", "GCS_REMOTE_PORT", "MAX_INSTANCE",
-           "DISTINCT_SYSIDS", "SERIAL_BASE", "MAX_SERIAL_INSTANCE"]
+__all__ = ["InstancePorts", "instance_ports", "sysid_of", "gcs_remote", "LAYOUT",
+           "GCS_REMOTE_PORT", "MAX_INSTANCE", "DISTINCT_SYSIDS", "SERIAL_BASE",
+           "MAX_SERIAL_INSTANCE"]
 
 GCS_REMOTE_PORT = 14550      # QGroundControl listens here
 PX4_INSTANCES = 10           # 0..9 keep PX4's API ports
@@ -74,3 +76,23 @@ def instance_ports(n: int) -> InstancePorts:
 def sysid_of(n: int) -> int:
     """MAVLink system id of instance n: 1 + n for the first 254, then repeating."""
     return 1 + n % DISTINCT_SYSIDS
+
+
+class _Layout:
+    """The GCS remote no one gave: the layout's (see gcs_remote)."""
+
+    def __repr__(self) -> str:
+        return f"127.0.0.1:{GCS_REMOTE_PORT}, off from instance {DISTINCT_SYSIDS}"
+
+
+LAYOUT = _Layout()
+
+
+def gcs_remote(n: int, given=LAYOUT) -> tuple[str, int] | None:
+    """Where instance n's GCS link sends until a client talks to it: `given` when one was
+    given (None: off), else QGroundControl's 127.0.0.1:14550 for the instances with a sysid
+    of their own, and off from DISTINCT_SYSIDS on (a second vehicle of the same sysid on one
+    ground station would be read as the first)."""
+    if given is not LAYOUT:
+        return given
+    return ("127.0.0.1", GCS_REMOTE_PORT) if n < DISTINCT_SYSIDS else None

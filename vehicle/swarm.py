@@ -23,7 +23,7 @@ from .app import SPIN, Vehicle, VehicleOptions, _Boot, tick_steps
 from .clock import SimClock
 from .frames import LocalTangentPlane
 from .link import mavlink
-from .ports import DISTINCT_SYSIDS, MAX_INSTANCE
+from .ports import MAX_INSTANCE
 
 __all__ = ["Swarm", "spread_homes"]
 
@@ -79,9 +79,9 @@ class Swarm:
         try:
             for k in range(count):
                 n = opts.instance + k
-                gcs_remote = opts.gcs_remote if n < DISTINCT_SYSIDS else None
+                # the GCS remote as for one vehicle: ports.gcs_remote, in Vehicle
                 self.vehicles.append(Vehicle(dataclasses.replace(
-                    opts, instance=n, home=homes[k], gcs_remote=gcs_remote), self.clock, boot))
+                    opts, instance=n, home=homes[k]), self.clock, boot))
         except BaseException:
             boot.finish()
             for v in self.vehicles:

@@ -390,3 +390,25 @@ def test_a_swarm_flies_each_vehicle_bit_for_bit_as_it_flies_alone(alpha):
         assert grounded.state.position[2] == 0.0
     finally:
         block.release()
+
+
+def test_a_swarms_log_lines_say_which_vehicle_and_its_logs_hold_its_own(tmp_path):
+    """On the console every line a swarm vehicle logs starts with its sysid and instance (one
+    vehicle's lines stay unprefixed); each vehicle's --log-dir .log holds its own lines."""
+    r = _free_block(2)
+    try:
+        i0 = r.instance
+        out = subprocess.run(
+            [sys.executable, "-m", "vehicle", "--instance", str(i0), "--count", "2",
+             "--gcs-remote", "off", "--speedup", "max", "--duration", "1",
+             "--log-dir", str(tmp_path)], cwd=ROOT, timeout=120, capture_output=True, text=True)
+    finally:
+        r.release()
+    assert out.returncode == 0, out.stderr[-2000:]
+    for n in (i0, i0 + 1):
+        label = f"sysid {sysid_of(n)} (i{n}) vehicle INFO stopped at t=1.00 s sim"
+        assert out.stderr.count(label) == 1, (label, out.stderr[-2000:])
+        own = list(tmp_path.glob(f"*_i{n}.log"))
+        assert len(own) == 1
+        assert own[0].read_text().count(" vehicle INFO stopped at t=1.00 s sim") == 1
+    assert " vehicle.swarm INFO swarm stopped" in out.stderr      # the swarm's own: no label

@@ -13,8 +13,8 @@ import math
 import sys
 from pathlib import Path
 
-from .app import PX4_HOME, Vehicle, VehicleOptions, install_boot_signal_handlers, \
-    install_signal_handlers
+from .app import PX4_HOME, Vehicle, VehicleLabel, VehicleOptions, \
+    install_boot_signal_handlers, install_signal_handlers
 from .clock import parse_speedup
 from .personality import PERSONALITIES
 from .ports import LAYOUT, MAX_INSTANCE
@@ -262,7 +262,10 @@ def main(argv: list[str] | None = None) -> int:
               f"--signing-key {args.new_signing_key}")
         return 0
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+                        format="%(asctime)s %(vehicle)s%(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    for h in logging.getLogger().handlers:      # a swarm's lines say which vehicle
+        h.addFilter(VehicleLabel())
 
     def make():
         opts = options_from(args)

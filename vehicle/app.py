@@ -14,6 +14,7 @@ waiting the links are served, so commands are answered within one wait.
 """
 from __future__ import annotations
 
+import contextvars
 import logging
 import math
 import os
@@ -46,6 +47,25 @@ __all__ = ["VehicleOptions", "Vehicle", "PX4_HOME", "Stopped", "BootStop",
            "install_boot_signal_handlers", "install_signal_handlers"]
 
 log = logging.getLogger("vehicle")
+
+# Whose code runs now, for the log lines of a swarm: the Swarm sets a vehicle's label around
+# each of its calls, so every module's lines (`%(vehicle)s`, see VehicleLabel) say which
+# vehicle; "" for a single vehicle and for the swarm's own lines.
+LOG_VEHICLE: contextvars.ContextVar[str] = contextvars.ContextVar("fosmc_vehicle", default="")
+
+
+class VehicleLabel(logging.Filter):
+    """Gives each record `vehicle`: the label of the vehicle that logged it ("" alone), and,
+    with `only`, keeps the records of that vehicle and of nobody in particular (a swarm
+    vehicle's own .log)."""
+
+    def __init__(self, only: str | None = None):
+        super().__init__()
+        self.only = only
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.vehicle = label = LOG_VEHICLE.get()
+        return self.only is None or label in ("", self.only)
 
 PX4_HOME = (47.397742, 8.545594, 488.0)
 SPIN = 2e-4     # s of wall time spent polling instead of sleeping before each release
@@ -178,6 +198,7 @@ class Vehicle:
         """clock, boot: shared by the vehicles of a swarm (vehicle.swarm), which then calls
         ready() once all are built; alone, the vehicle makes its own and is ready on return."""
         self.opts = opts
+        self.log_label = f"sysid {opts.sysid} (i{opts.instance}) "   # in a swarm's lines
         self.t_start = time.perf_counter()
         ports = instance_ports(opts.instance)
         api_remote = None if opts.api_remote_off else (
@@ -286,6 +307,7 @@ class Vehicle:
         stem = log_stem(opts.log_dir, opts.instance)
         handler = logging.FileHandler(stem.with_suffix(".log"))
         handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+        handler.addFilter(VehicleLabel(only=self.log_label))   # a swarm's others: their own
         logging.getLogger().addHandler(handler)
         self._log_handler = handler
         self.tlog = TlogWriter(stem.with_suffix(".tlog"), lambda: self.clock.unix_usec)

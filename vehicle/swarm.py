@@ -19,11 +19,11 @@ import math
 import selectors
 import threading
 
-from .app import SPIN, Vehicle, VehicleOptions, _Boot, tick_steps
+from .app import LOG_VEHICLE, SPIN, Vehicle, VehicleOptions, _Boot, tick_steps
 from .clock import SimClock
 from .frames import LocalTangentPlane
 from .link import mavlink
-from .ports import MAX_INSTANCE
+from .ports import MAX_INSTANCE, sysid_of
 
 __all__ = ["Swarm", "spread_homes"]
 
@@ -80,16 +80,21 @@ class Swarm:
             for k in range(count):
                 n = opts.instance + k
                 # the GCS remote as for one vehicle: ports.gcs_remote, in Vehicle
+                LOG_VEHICLE.set(f"sysid {sysid_of(n)} (i{n}) ")   # = Vehicle.log_label
                 self.vehicles.append(Vehicle(dataclasses.replace(
                     opts, instance=n, home=homes[k]), self.clock, boot))
         except BaseException:
+            LOG_VEHICLE.set("")
             boot.finish()
             for v in self.vehicles:
                 v.close()
             raise
+        LOG_VEHICLE.set("")
         boot.finish()
         for v in self.vehicles:
+            LOG_VEHICLE.set(v.log_label)
             v.ready()
+        LOG_VEHICLE.set("")
         self._rebatch()
         self.failed: list[tuple[int, str]] = []
         self._stop = threading.Event()
@@ -109,6 +114,7 @@ class Swarm:
 
     def _fail(self, v: Vehicle, exc: BaseException) -> None:
         """Take a vehicle whose tick raised out of the swarm; the others fly on."""
+        LOG_VEHICLE.set(v.log_label)
         log.exception("sysid %d failed; the other vehicles fly on", v.opts.sysid)
         self.failed.append((v.opts.instance, repr(exc)))
         try:
@@ -127,6 +133,7 @@ class Swarm:
             log.exception("closing failed sysid %d", v.opts.sysid)
         self.vehicles.remove(v)
         self._rebatch()
+        LOG_VEHICLE.set("")
 
     def _serve(self, timeout: float) -> set[Vehicle]:
         """Wait up to `timeout` wall s for datagrams; receive and answer them at once."""
@@ -140,11 +147,13 @@ class Swarm:
             if v in served:
                 continue
             served.add(v)
+            LOG_VEHICLE.set(v.log_label)
             try:
                 v.conn.poll()
                 v.conn.flush()
             except Exception as exc:        # a handler error is caught inside poll already
                 self._fail(v, exc)
+        LOG_VEHICLE.set("")
         return served
 
     def run(self) -> None:
@@ -156,8 +165,10 @@ class Swarm:
         spin = SPIN if clock.speedup is not None and clock.speedup >= 2.0 else 0.0
         clock.start()
         for v in self.vehicles:
+            LOG_VEHICLE.set(v.log_label)
             v.begin()
             v.stream_hold = v.flush_hold(tick)
+        LOG_VEHICLE.set("")
         while not self._stop.is_set() and self.vehicles:
             if end_steps is not None and clock.steps >= end_steps:
                 break
@@ -168,6 +179,7 @@ class Swarm:
             lag = clock.check_lag(clock.steps + tick)
             self._serve(0.0)
             for v in list(self.vehicles):
+                LOG_VEHICLE.set(v.log_label)
                 try:
                     if lag is not None:
                         v.report_lag(lag)
@@ -181,24 +193,30 @@ class Swarm:
             else:
                 statuses, recs = self.batch.step(tick), [None] * len(self.vehicles)
             for v, status, rec in zip(list(self.vehicles), statuses, recs):
+                LOG_VEHICLE.set(v.log_label)
                 try:
                     v.flown(status, rec)
                 except Exception as exc:
                     self._fail(v, exc)
             clock.advance(tick)
             for v in list(self.vehicles):
+                LOG_VEHICLE.set(v.log_label)
                 try:
                     v.publish()
                 except Exception as exc:
                     self._fail(v, exc)
+            LOG_VEHICLE.set("")
+        LOG_VEHICLE.set("")
         self.close()
 
     def close(self) -> None:
         for v in list(self.vehicles):
+            LOG_VEHICLE.set(v.log_label)
             try:
                 v.close()
             except Exception:
                 log.exception("closing sysid %d", v.opts.sysid)
+        LOG_VEHICLE.set("")
         self._sel.close()
         log.info("swarm stopped at t=%.2f s sim; %d vehicles failed%s", self.clock.t,
                  len(self.failed), "".join(f"; instance {n}: {e}" for n, e in self.failed))

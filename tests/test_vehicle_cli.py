@@ -41,7 +41,7 @@ def test_help_documents_options_and_px4_defaults():
     (("--home", "0,0,1e12"), "altitude 1e+12 m; use -500..9000 m AMSL"),
     (("--tick", "nan"), "tick nan s must be a whole number"),
     (("--param", "FOS_ALPHA=0.9", "--duration", "0.1"),
-     "FOS_ALPHA 0.9 refused: FOS_ALPHA is fixed at 0.6 for this run; set it with --alpha"),
+     "FOS_ALPHA is fixed at 0.6 for this run (0.9 asked); set it with --alpha"),
 ])
 def test_bad_arguments_are_refused_with_a_reason(args, message):
     out = run("--instance", str(free_instance()), "--gcs-remote", "off", "--api-remote", "off",

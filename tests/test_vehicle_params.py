@@ -132,8 +132,8 @@ def test_float32_of_a_value_in_force_or_a_bound_means_that_value(plant):
     lo = table.param("BAT_EMERGEN_THR").min     # 0.03: its float32 is below it
     assert f32(lo) < lo
     assert table.set("BAT_EMERGEN_THR", f32(lo)).value == lo
-    with pytest.raises(ValueError, match=r"FOS_ALPHA 0.9 refused: FOS_ALPHA is fixed at 0.6 "
-                                         r"for this run; set it with --alpha"):
+    with pytest.raises(ValueError, match=r"FOS_ALPHA is fixed at 0.6 for this run "
+                                         r"\(0.9 asked\); set it with --alpha"):
         table.set("FOS_ALPHA", 0.9)
     assert table["FOS_ALPHA"] == 0.6
 

@@ -160,8 +160,8 @@ class ParamTable:
         if p.type == REAL32:
             value = as_sent(value, (p.value, p.min, p.max))
         if p.min == p.max and value != p.min:
-            raise ValueError(f"{name} {value:g} refused: {name} is fixed at {p.min:g} for this "
-                             f"run" + (f"; set it with {p.set_with}" if p.set_with else ""))
+            raise ValueError(f"{name} is fixed at {p.min:g} for this run ({value:g} asked)"
+                             + (f"; set it with {p.set_with}" if p.set_with else ""))
         new = check_value(name, value, p.min, p.max, integer=p.type == INT32)
         if p.alias is not None:
             target, to_target, _, values = p.alias

@@ -14,6 +14,7 @@ waiting the links are served, so commands are answered within one wait.
 """
 from __future__ import annotations
 
+import contextvars
 import logging
 import math
 import os
@@ -36,7 +37,7 @@ from .ftp import FtpService
 from .link import Connection, LinkConfig, mavlink
 from .missions import MissionRunner, MissionService
 from .offboard import Offboard
-from .ports import instance_ports, sysid_of
+from .ports import LAYOUT, gcs_remote, instance_ports, sysid_of
 from .params import ParamService
 from .personality import personality
 from .stream_rates import StreamRates
@@ -47,6 +48,25 @@ __all__ = ["VehicleOptions", "Vehicle", "PX4_HOME", "Stopped", "BootStop",
            "install_boot_signal_handlers", "install_signal_handlers"]
 
 log = logging.getLogger("vehicle")
+
+# Whose code runs now, for the log lines of a swarm: the Swarm sets a vehicle's label around
+# each of its calls, so every module's lines (`%(vehicle)s`, see VehicleLabel) say which
+# vehicle; "" for a single vehicle and for the swarm's own lines.
+LOG_VEHICLE: contextvars.ContextVar[str] = contextvars.ContextVar("fosmc_vehicle", default="")
+
+
+class VehicleLabel(logging.Filter):
+    """Gives each record `vehicle`: the label of the vehicle that logged it ("" alone), and,
+    with `only`, keeps the records of that vehicle and of nobody in particular (a swarm
+    vehicle's own .log)."""
+
+    def __init__(self, only: str | None = None):
+        super().__init__()
+        self.only = only
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.vehicle = label = LOG_VEHICLE.get()
+        return self.only is None or label in ("", self.only)
 
 PX4_HOME = (47.397742, 8.545594, 488.0)
 SPIN = 2e-4     # s of wall time spent polling instead of sleeping before each release
@@ -79,7 +99,8 @@ class VehicleOptions:
     bind: str = "127.0.0.1"
     gcs_port: int | None = None          # bind port; None: 18570 + instance
     api_port: int | None = None          # bind port; None: 14580 + instance
-    gcs_remote: tuple[str, int] | None = ("127.0.0.1", 14550)
+    # ports.LAYOUT: 127.0.0.1:14550, off from instance 254 (ports.gcs_remote); None: off
+    gcs_remote: tuple[str, int] | None = LAYOUT
     api_remote: tuple[str, int] | None = None   # None here means 127.0.0.1:14540+instance
     api_remote_off: bool = False
     log_dir: Path | None = None
@@ -178,13 +199,15 @@ class Vehicle:
         """clock, boot: shared by the vehicles of a swarm (vehicle.swarm), which then calls
         ready() once all are built; alone, the vehicle makes its own and is ready on return."""
         self.opts = opts
+        self.log_label = f"sysid {opts.sysid} (i{opts.instance}) "   # in a swarm's lines
         self.t_start = time.perf_counter()
         ports = instance_ports(opts.instance)
         api_remote = None if opts.api_remote_off else (
             opts.api_remote or ("127.0.0.1", ports.api_remote))
         self.personality = personality(opts.personality)
         links = [
-            LinkConfig("gcs", (opts.bind, opts.gcs_port or ports.gcs_bind), opts.gcs_remote),
+            LinkConfig("gcs", (opts.bind, opts.gcs_port or ports.gcs_bind),
+                       gcs_remote(opts.instance, opts.gcs_remote)),
             LinkConfig("api", (opts.bind, opts.api_port or ports.api_bind), api_remote),
         ]
         if self.personality.serial_ports:     # ArduPilot SITL's TCP SERIAL0..2 (ports.py)
@@ -288,6 +311,7 @@ class Vehicle:
         stem = log_stem(opts.log_dir, opts.instance)
         handler = logging.FileHandler(stem.with_suffix(".log"))
         handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+        handler.addFilter(VehicleLabel(only=self.log_label))   # a swarm's others: their own
         logging.getLogger().addHandler(handler)
         self._log_handler = handler
         self.tlog = TlogWriter(stem.with_suffix(".tlog"), lambda: self.clock.unix_usec)
@@ -517,7 +541,7 @@ def tick_steps(opts: VehicleOptions) -> int:
     stream (ATTITUDE at 100 Hz) and keeps the per-iteration cost small at high speedups.
     """
     if opts.tick is not None:
-        n = round(opts.tick / opts.dt)
+        n = round(opts.tick / opts.dt) if math.isfinite(opts.tick / opts.dt) else 0
         if n < 1 or not math.isclose(n * opts.dt, opts.tick, rel_tol=1e-9):
             raise ValueError(f"tick {opts.tick} s must be a whole number (>= 1) of control "
                              f"periods ({opts.dt} s)")

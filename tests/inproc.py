@@ -93,6 +93,31 @@ class Receiver:
         self.got += out
         return out
 
+    def arrived(self) -> list:
+        """What has already arrived, read without waiting (also kept in `got`): a reply the
+        vehicle flushed before this call is here even when a loaded machine kept this thread
+        from reading within a pump's window."""
+        out = []
+        timeout = self.sock.gettimeout()
+        self.sock.settimeout(0.0)
+        try:
+            for _ in range(10_000):
+                try:
+                    data = self._recv()
+                except (socket.timeout, BlockingIOError):
+                    break
+                self.datagrams += 1
+                self.bytes += len(data)
+                for m in self.parser.parse_buffer(data) or []:
+                    if m.get_type() == "BAD_DATA":
+                        self.bad += 1
+                    else:
+                        out.append(m)
+        finally:
+            self.sock.settimeout(timeout)
+        self.got += out
+        return out
+
     def _recv(self) -> bytes:
         return self.sock.recv(65535)
 

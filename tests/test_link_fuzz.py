@@ -85,7 +85,10 @@ def deliver(v, peer, frame: bytes) -> list:
         v.v.conn.wait(0.01)
         v.v.conn.poll()
     v.v.conn.flush()
-    got = peer.pump(0.002)
+    # Loopback delivers a datagram as it is sent: every reply flushed above is in the
+    # socket now. A timed window alone missed them on a loaded machine (the thread came
+    # back after it closed), and each reply was then read with the next message's.
+    got = peer.pump(0.002) + peer.arrived()
     peer.got.clear()
     return got
 

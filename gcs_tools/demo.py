@@ -30,6 +30,7 @@ from fosmc_sitl.sim import REC_COLUMNS, ExitStatus, LoopConfig
 
 from vehicle.ports import instance_ports
 
+from .children import spawn
 from .link import GroundError, GroundLink, VehicleExited, api_address, free_instance
 
 __all__ = ["SpiralFlight", "fly_spirals", "free_instance", "stop_process"]
@@ -81,7 +82,7 @@ def _enu_to_ned(v):
 def _start_vehicle(instance: int, speedup: float, alpha: float, log_dir: Path, out):
     cmd = [sys.executable, "-m", "vehicle", "--instance", str(instance), "--speedup",
            str(speedup), "--alpha", str(alpha), "--log-dir", str(log_dir)]
-    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+    return spawn(cmd, stdout=out, stderr=subprocess.STDOUT)
 
 
 def _say(line: str) -> None:

@@ -32,6 +32,7 @@ import numpy as np
 
 from fosmc_sitl.references import spiral_trajectory
 
+from .children import spawn
 from .demo import stop_process
 from .link import (GroundError, GroundLink, VehicleExited, api_address, instance_ports_free,
                    mavlink)
@@ -283,7 +284,7 @@ def _start_swarm(first: int, count: int, speedup: float, alpha: float, spacing: 
            "--speedup", str(speedup), "--alpha", str(alpha), "--spacing", str(spacing),
            "--gcs-remote", "off", "--log-dir", str(log_dir),
            "--param", f"COM_OF_LOSS_T={of_loss}", "--param", f"MIS_TAKEOFF_ALT={ALTITUDE}"]
-    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+    return spawn(cmd, stdout=out, stderr=subprocess.STDOUT)
 
 
 _INT_PARAMS = {"MAV_1_RATE"}     # INT32 on the vehicle: sent bytewise, as PX4 expects

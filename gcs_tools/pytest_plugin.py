@@ -39,6 +39,7 @@ from vehicle.personality import PERSONALITIES as _VEHICLE_PERSONALITIES
 from vehicle.ports import DISTINCT_SYSIDS, sysid_of
 from vehicle.ports import instance_ports as _layout
 
+from .children import spawn
 from .link import GroundError, GroundLink, PX4_MODES, instance_ports_free, mavlink
 
 __all__ = ["Sitl", "SitlError", "Reservation", "reserve_instance", "reserve_instances",
@@ -153,27 +154,6 @@ def reserve_instances(count: int, candidates=None) -> Reservation:
 
 # --- one vehicle process ----------------------------------------------------------------
 
-def _parent_death_signal():
-    """prctl, looked up once here: the child between fork and exec must not load libraries."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        import ctypes
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-
-
-_PRCTL = _parent_death_signal()
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the parent dies (Linux PR_SET_PDEATHSIG), so even
-    a SIGKILLed pytest leaves no vehicle behind. The child's own session keeps a terminal's
-    Ctrl-C for pytest, which then stops the vehicle itself (with its logs packed)."""
-    _PRCTL(1, int(signal.SIGTERM))
-
-
 _live: list["Sitl"] = []
 
 
@@ -251,10 +231,10 @@ class Sitl:
             self.console.parent.mkdir(parents=True, exist_ok=True)
             self._out = open(self.console, "wb")
         self.started = time.monotonic()
-        self.proc = subprocess.Popen(
-            self.command_line(), stdout=self._out or subprocess.DEVNULL,
-            stderr=subprocess.STDOUT, start_new_session=True,
-            preexec_fn=_die_with_parent if _PRCTL is not None else None)
+        # Its own session keeps a terminal's Ctrl-C for pytest, which then stops the vehicle
+        # itself (logs packed); children.spawn: even a SIGKILLed pytest leaves none behind.
+        self.proc = spawn(self.command_line(), stdout=self._out or subprocess.DEVNULL,
+                          stderr=subprocess.STDOUT, start_new_session=True)
         _live.append(self)
         return self
 

@@ -1,5 +1,6 @@
 """`fosmc-gcs demo` and the ground tools end to end, against real vehicle processes."""
 import math
+import os
 import re
 import subprocess
 import sys
@@ -154,3 +155,51 @@ def test_fly_offboard_unrolls_do_jump_loops_and_flies_yaw_in_degrees(start_vehic
         gl.wait_heartbeat(10.0)
         a = gl.wait_message("ATTITUDE", 5.0)
         assert a.yaw == pytest.approx(math.pi / 2, abs=0.05)  # landed facing east
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(c) for c in f.read().split()]
+    except OSError:
+        return []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_killed_demo_leaves_no_vehicle_running(tmp_path):
+    """SIGKILL (what a CI timeout ends with) gives a tool no chance to stop its vehicle: the
+    vehicle stops itself when the tool dies (children.spawn)."""
+    import signal
+    import time
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "gcs_tools.cli", "demo", "--speedup", "1", "--duration", "60",
+         "--instance", str(free_instance()), "--work-dir", str(tmp_path)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    vehicle = None
+    try:
+        end = time.monotonic() + 30.0
+        while not (kids := _children(demo.pid)):
+            assert time.monotonic() < end and demo.poll() is None, "the demo started no vehicle"
+            time.sleep(0.05)
+        vehicle = kids[0]
+        assert _alive(vehicle)
+        demo.send_signal(signal.SIGKILL)
+        demo.wait(10.0)
+        end = time.monotonic() + 20.0
+        while _alive(vehicle):
+            assert time.monotonic() < end, f"vehicle {vehicle} outlived the killed demo"
+            time.sleep(0.05)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait(10.0)
+        if vehicle is not None and _alive(vehicle):
+            os.kill(vehicle, signal.SIGKILL)

@@ -11,7 +11,7 @@ import math
 import time
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from inproc import InProcVehicle, Peer
@@ -111,7 +111,8 @@ def refused(v, msg, replies) -> bool:
 STATS = {"refused": 0, "taken": 0}
 
 
-def check(v, peer, msg) -> None:
+def check(v, peer, msg) -> bool:
+    """Deliver `msg`; True when the vehicle took it."""
     errors = v.v.conn.handler_errors
     setpoints_refused = v.v.offboard.refused
     before = snapshot(v)
@@ -122,12 +123,28 @@ def check(v, peer, msg) -> None:
     if refused(v, msg, replies) or v.v.offboard.refused > setpoints_refused:
         STATS["refused"] += 1
         assert snapshot(v) == before, f"refused {msg} changed the vehicle"
-    else:
-        STATS["taken"] += 1
+        return False
+    STATS["taken"] += 1
+    return True
 
 
 def _commands(v):
     return st.one_of(st.sampled_from(sorted(v.v.commands._handlers)), st.integers(0, 65535))
+
+
+def _accepted_commands(sysid: int) -> list:
+    """Commands a disarmed vehicle on the ground takes, whatever the random draws are: few
+    random commands are valid (13 of 400 in one run, 0 in another, the draws depending on
+    how pytest was invoked), so these make sure the taken branch is exercised."""
+    def long(command, *p):
+        return mavlink.MAVLink_command_long_message(sysid, 1, command, 0,
+                                                    *(list(p) + [0.0] * (7 - len(p))))
+    return [long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+            long(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE),
+            long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 20000),
+            long(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1),
+            long(mavlink.MAV_CMD_GET_HOME_POSITION),
+            long(mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 2.0, -1)]
 
 
 def test_commands_never_raise_and_refusals_change_nothing(rig):
@@ -137,10 +154,17 @@ def test_commands_never_raise_and_refusals_change_nothing(rig):
     @given(st.one_of(messages("COMMAND_LONG", v.sysid, command=_commands(v)),
                      messages("COMMAND_INT", v.sysid, command=_commands(v))))
     def run(msg):
-        check(v, peer, msg)
+        if check(v, peer, msg) and any(msg is a for a in accepted):
+            taken_valid.append(msg.command)
+    accepted = _accepted_commands(v.sysid)
+    taken_valid = []
+    for msg in accepted:
+        run = example(msg)(run)
     STATS.update(refused=0, taken=0)
     run()
-    assert STATS["refused"] > 50 and STATS["taken"] > 5, STATS   # both branches exercised
+    # both branches exercised: every valid command above taken, most random ones refused
+    assert sorted(taken_valid) == sorted(a.command for a in accepted), taken_valid
+    assert STATS["refused"] > 50, STATS
 
 
 @pytest.mark.parametrize("name", ["SET_POSITION_TARGET_LOCAL_NED", "SET_MODE", "PARAM_SET",

@@ -83,14 +83,20 @@ class Receiver:
                 data = self._recv()
             except (socket.timeout, BlockingIOError):
                 continue
-            self.datagrams += 1
-            self.bytes += len(data)
-            for m in self.parser.parse_buffer(data) or []:
-                if m.get_type() == "BAD_DATA":
-                    self.bad += 1        # with a key: also every frame not signed with it
-                else:
-                    out.append(m)
+            out += self._messages(data)
         self.got += out
+        return out
+
+    def _messages(self, data: bytes) -> list:
+        """The messages of one received datagram, counted."""
+        self.datagrams += 1
+        self.bytes += len(data)
+        out = []
+        for m in self.parser.parse_buffer(data) or []:
+            if m.get_type() == "BAD_DATA":
+                self.bad += 1        # with a key: also every frame not signed with it
+            else:
+                out.append(m)
         return out
 
     def arrived(self) -> list:
@@ -106,13 +112,7 @@ class Receiver:
                     data = self._recv()
                 except (socket.timeout, BlockingIOError):
                     break
-                self.datagrams += 1
-                self.bytes += len(data)
-                for m in self.parser.parse_buffer(data) or []:
-                    if m.get_type() == "BAD_DATA":
-                        self.bad += 1
-                    else:
-                        out.append(m)
+                out += self._messages(data)
         finally:
             self.sock.settimeout(timeout)
         self.got += out

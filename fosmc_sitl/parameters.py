@@ -31,14 +31,15 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import struct
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable
 
 if TYPE_CHECKING:   # pragma: no cover
     from .sim import LoopConfig
 
-__all__ = ["ParamDef", "DEFINITIONS", "SUFFIX", "check_value", "apply_params",
-           "config_changes", "param_values", "group_of", "definition", "parse_params_text",
+__all__ = ["ParamDef", "DEFINITIONS", "SUFFIX", "check_value", "as_sent", "as_given",
+           "apply_params", "config_changes", "param_values", "group_of", "definition", "parse_params_text",
            "format_params"]
 
 SUFFIX = ("X", "Y", "Z", "PHI", "THE", "PSI")   # channels x, y, z, phi, theta, psi
@@ -72,6 +73,26 @@ def check_value(name: str, value: float, lo: float, hi: float, integer: bool = F
     if not (lo <= value <= hi):
         raise ValueError(f"{name}: {value:g} outside [{lo:g}, {hi:g}]")
     return int(value) if integer else float(value)
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def as_sent(value: float, known: tuple[float, ...]) -> float:
+    """`value`, or the first of `known` (the value in force, the bounds) that it equals as
+    float32. MAVLink carries parameters as float32, so a vehicle reports 0.6 as
+    0.60000002384185791, and that is what QGC, MAVProxy's `param save` and pymavlink write to
+    a parameter file: read back, it must mean the vehicle's own 0.6 (not refused as outside
+    [0.6, 0.6], nor flown as a different gain)."""
+    try:
+        v32 = _f32(value)
+    except (OverflowError, TypeError, struct.error):    # beyond float32 or not a number:
+        return value                                    # check_value says why
+    for k in known:
+        if _f32(k) == v32:
+            return k
+    return value
 
 
 # Gains field -> (doc, min, max): ranges inside what Gains itself accepts.
@@ -198,9 +219,22 @@ def param_values(config: "LoopConfig") -> dict[str, float]:
     return {name: d.read(config) for name, d in DEFINITIONS.items()}
 
 
-def _checked(values: dict) -> dict:
-    out = {}
+def as_given(values: dict, in_force: dict) -> dict:
+    """`values` {NAME: value} with each real value that equals, as float32, the value in force
+    (`in_force[NAME]`) or a bound read as that one (`as_sent`: a parameter file that a vehicle
+    or QGC wrote holds 0.6 as 0.60000002384185791). Unknown names are left for the check."""
+    out = dict(values)
     for name, value in values.items():
+        d = DEFINITIONS.get(name)
+        if d is not None and not d.integer and name in in_force:
+            out[name] = as_sent(value, (in_force[name], d.min, d.max))
+    return out
+
+
+def _checked(values: dict, config: "LoopConfig") -> dict:
+    out = {}
+    in_force = {n: DEFINITIONS[n].read(config) for n in values if n in DEFINITIONS}
+    for name, value in as_given(values, in_force).items():
         d = definition(name)
         out[name] = check_value(name, value, d.min, d.max, d.integer)
     return out
@@ -254,7 +288,7 @@ def config_changes(config: "LoopConfig", values: dict) -> dict:
     """The LoopConfig fields (for dataclasses.replace or ClosedLoop.update) that setting
     `values` {NAME: value} on `config` makes. ValueError names the first unknown parameter or
     value out of range; the science's own checks (e.g. r1 > r2) raise from the new field."""
-    values = _checked(values)
+    values = _checked(values, config)
     groups = sorted({DEFINITIONS[n].group for n in values},
                     key=lambda g: (_ORDER.index(g) if g in _ORDER else len(_ORDER), g))
     changes: dict = {}

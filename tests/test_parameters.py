@@ -76,6 +76,22 @@ def test_params_file_flies_as_the_same_params_given_one_by_one(capsys, tmp_path)
     assert json.loads(by_file)["params"] == {"FOS_K3_Z": 7.5, "UNC_INERTIA": 1.2}
 
 
+def test_a_qgc_file_of_float32_values_flies_the_values_in_force(capsys, tmp_path):
+    # A ground station's file holds what MAVLink carried: float32. The scenario's own alpha and
+    # hover disturbance, read back that way, are those values (as the vehicle reads them), and
+    # a float32 value of something else is flown as written.
+    f32 = lambda x: float(np.float32(x))   # noqa: E731
+    f = tmp_path / "qgc.params"
+    f.write_text(f"1 1 FOS_ALPHA {f32(0.6)!r} 9\n1 1 DIST_Z_AMP {f32(0.2)!r} 9\n"
+                 f"1 1 UNC_MASS {f32(1.1)!r} 9\n")
+    assert f32(0.6) != 0.6 and f32(0.2) != 0.2
+    rc, by_file, _ = _sim(capsys, "hover", "--duration", "0.2", "--json", "--params", str(f))
+    rc2, plain, _ = _sim(capsys, "hover", "--duration", "0.2", "--json", "--param",
+                         f"UNC_MASS={f32(1.1)!r}")
+    assert rc == rc2 == 0 and json.loads(by_file) == json.loads(plain)
+    assert json.loads(by_file)["params"] == {"UNC_MASS": f32(1.1)}
+
+
 def test_params_file_reads_qgc_lines_and_names_a_bad_line():
     text = "# Onboard parameters\n1 1 FOS_K1_X 2.5 9\nUNC_MASS 1.25\n"
     assert parse_params_text(text) == {"FOS_K1_X": 2.5, "UNC_MASS": 1.25}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from fosmc_sitl.parameters import DEFINITIONS, SUFFIX, config_changes, group_of
 
+from .battery import BatteryConfig
 from .missions import YAW_FIXED, YAW_TOWARDS_WAYPOINT
 from .params import INT32, REAL32, Param, ParamTable
 
@@ -27,8 +28,16 @@ def _science(table: ParamTable, loop, name: str):
     return apply
 
 
-def build_table(plant) -> ParamTable:
-    """All parameters, each applying itself to `plant` (vehicle.plant.Plant) when set."""
+# COM_OBL_ACT (PX4 <= 1.13, offboard loss without RC: 0 land, 1 hold, 2 return, 3 terminate,
+# 4 lockdown) -> COM_OBL_RC_ACT (PX4 >= 1.14, which took over both); and back, where the RC
+# modes 0-2 read as the hold they fall back to without RC
+_OBL_OLD_TO_NEW = {0: 4, 1: 5, 2: 3, 3: 6, 4: 7}
+_OBL_NEW_TO_OLD = {0: 1, 1: 1, 2: 1, 3: 2, 4: 0, 5: 1, 6: 3, 7: 4}
+
+
+def build_table(plant, sysid: int = 1) -> ParamTable:
+    """All parameters, each applying itself to `plant` (vehicle.plant.Plant) when set; `sysid`
+    is the vehicle's MAVLink system id (MAV_SYS_ID, read-only)."""
     t = ParamTable()
     loop = plant.loop
     cfg = loop.config
@@ -120,4 +129,42 @@ def build_table(plant) -> ParamTable:
     t.add(Param("COM_LOW_BAT_ACT", 0, 0, 3,
                 "battery failsafe: 0 warning, 1 return, 2 land at critical, 3 return at "
                 "critical and land at emergency", type=INT32))
+
+    # -- PX4's, as CI scripts set them (appended: the older parameters keep their indices) ------
+    t.add(Param("COM_OBL_RC_ACT", 4, 0, 7,
+                "offboard loss action after COM_OF_LOSS_T (PX4 >= 1.14): 0 Position, 1 Altitude, "
+                "2 Manual (no RC here: these hold), 3 return, 4 land (both after holding "
+                "COM_OBL_HOLD_T), 5 hold, 6 terminate, 7 disarm. Default 4, the hold-then-land this "
+                "vehicle always flew (PX4's default is 0)", type=INT32))
+    t.add_alias("COM_OBL_ACT", "COM_OBL_RC_ACT", lambda v: _OBL_OLD_TO_NEW[int(v)],
+                lambda v: _OBL_NEW_TO_OLD[int(v)],
+                "offboard loss action, PX4 <= 1.13's name and numbers: 0 land, 1 hold, "
+                "2 return, 3 terminate, 4 lockdown (disarm)", integer=True,
+                values=tuple(_OBL_OLD_TO_NEW))
+    t.add(Param("MPC_XY_CRUISE", 5.0, 0.1, 20.0,
+                "horizontal speed of missions and repositions when no DO_CHANGE_SPEED gave one, "
+                "capped at MPC_XY_VEL_MAX (PX4's minimum is 3 m/s; this vehicle flies at "
+                "metre scale)", "m/s"))
+    t.add(Param("MAV_SYS_ID", sysid, sysid, sysid,
+                "MAVLink system id, read-only: set with --instance (sysid 1 + instance)",
+                type=INT32, set_with="--instance N (sysid 1 + N)"))
+    t.add(Param("BAT1_N_CELLS", BatteryConfig.cells, BatteryConfig.cells, BatteryConfig.cells,
+                "cells of the simulated pack, read-only", type=INT32))
+    # Accepted and stored so that scripts written for PX4 run; no effect here (README).
+    t.add(Param("COM_RC_IN_MODE", 3, 0, 4,
+                "manual control input (no effect: there is no RC or joystick here): 0 RC, "
+                "1 MAVLink, 2 RC or MAVLink with fallback, 3 RC or MAVLink, first kept, "
+                "4 disabled", type=INT32))
+    t.add(Param("NAV_RCL_ACT", 2, 0, 6,
+                "RC loss action (no effect: there is no RC here): 0 disabled, 1 hold, 2 return, "
+                "3 land, 5 terminate, 6 disarm", type=INT32))
+    t.add(Param("CBRK_SUPPLY_CHK", 0, 0, 894281,
+                "circuit breaker of the power supply check, 894281 disables it (no effect: "
+                "there is no such check here)", type=INT32))
+    t.add(Param("MIS_DIST_1WP", 10000.0, -1.0, 100000.0,
+                "largest distance from home to the first waypoint (no effect here: current "
+                "PX4 only warns)", "m"))
+    t.add(Param("RTL_DESCEND_ALT", 30.0, 2.0, 100.0,
+                "return mode loiter altitude (no effect: RTL here descends from the return "
+                "altitude at MPC_LAND_SPEED)", "m"))
     return t

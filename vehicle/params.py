@@ -10,7 +10,8 @@ personality, ArduPilot's C-cast (the float is the integer's value).
 
 An alias (ParamTable.add_alias) is a second name for a parameter in other units or numbering
 (ArduPilot's RTL_ALT in cm for RTL_RETURN_ALT in m): setting either sets both, the target's
-range and checks apply, and both are listed.
+range and checks apply (unless the alias has ArduPilot's own range: add_alias), a value set
+through the alias reads back as set, and both are listed.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Callable
 
-from fosmc_sitl.parameters import check_value
+from fosmc_sitl.parameters import as_sent, check_value
 
 from .link import Connection, Link, mavlink
 
@@ -44,7 +45,8 @@ class Param:
     type: int = REAL32
     apply: Callable[[float], None] | None = None   # raise ValueError to refuse
     value: float = field(init=False)
-    # (target name, to_target, from_target, accepted values or None) for an alias
+    # (target name, to_target, from_target, accepted values or None, own range, context) for
+    # an alias (ParamTable.add_alias)
     alias: tuple | None = field(default=None, compare=False)
     # for a parameter fixed for the run (min == max): how to set it instead, e.g. "--alpha"
     set_with: str = ""
@@ -74,26 +76,6 @@ def decode_value(raw: float, param_type: int, c_cast: bool = False) -> float:
     return float(raw)
 
 
-def _f32(x: float) -> float:
-    return struct.unpack("<f", struct.pack("<f", x))[0]
-
-
-def as_sent(value: float, known: tuple[float, ...]) -> float:
-    """`value`, or the first of `known` (the value in force, the bounds) that it equals as
-    float32. MAVLink carries parameters as float32, so a vehicle reports 0.6 as
-    0.60000002384185791, and that is what QGC, MAVProxy's `param save` and pymavlink write to
-    a parameter file: read back, it must mean the vehicle's own 0.6 (not refused as outside
-    [0.6, 0.6], nor flown as a different gain)."""
-    try:
-        v32 = _f32(value)
-    except (OverflowError, TypeError, struct.error):    # beyond float32 or not a number:
-        return value                                    # check_value says why
-    for k in known:
-        if _f32(k) == v32:
-            return k
-    return value
-
-
 class ParamTable:
     """Ordered, typed parameters: the index on the wire is the registration order."""
 
@@ -110,18 +92,34 @@ class ParamTable:
         self._params.append(param)
         return param
 
-    def add_alias(self, name: str, target: str, to_target: Callable[[float], float],
-                  from_target: Callable[[float], float], doc: str, unit: str = "",
-                  integer: bool = False, values: tuple[int, ...] | None = None) -> Param:
+    def add_alias(self, name: str, target: str, to_target: Callable[..., float | None],
+                  from_target: Callable[[float], float | None], doc: str, unit: str = "",
+                  integer: bool = False, values: tuple[int, ...] | None = None,
+                  range: tuple[float, float] | None = None, context: bool = False,
+                  default: float | None = None) -> Param:
         """`name` for parameter `target`: value from_target(target's), set through
-        to_target; its range is the target's converted, or `values` when given."""
+        to_target; its range is the target's converted, or `values` when given.
+
+        A value set through the alias reads back as set. With its own `range` (ArduPilot's, wider than PX4's) the alias keeps the value set
+        through it and writes to_target(value) into the target without the target's range
+        (e.g. 0 where ArduPilot disables what PX4's range cannot); to_target may raise
+        ValueError to refuse. `context`: to_target is called (value, table). to_target None:
+        the target is left as it is (only the alias changes); from_target None: the alias
+        keeps its value when the target changes (`default` when it has none yet)."""
         t = self.param(target)
         conv = (lambda v: int(round(from_target(v)))) if integer else from_target
-        lo, hi = sorted((conv(t.min), conv(t.max))) if values is None else \
-            (min(values), max(values))
-        p = Param(name, conv(t.value), lo, hi, f"{doc} (alias of {target})", unit,
-                  INT32 if integer else REAL32)
-        p.alias = (target, to_target, conv, values)
+        keeping = (lambda v: None if (x := from_target(v)) is None else
+                   (int(round(x)) if integer else x))
+        if range is not None:
+            lo, hi = range
+        elif values is not None:
+            lo, hi = min(values), max(values)
+        else:
+            lo, hi = sorted((conv(t.min), conv(t.max)))
+        first = keeping(t.value)
+        p = Param(name, default if first is None else first, lo, hi,
+                  f"{doc} (alias of {target})", unit, INT32 if integer else REAL32)
+        p.alias = (target, to_target, keeping, values, range is not None, context)
         self.add(p)
         self._aliases.setdefault(target, []).append(p)
         return p
@@ -164,21 +162,35 @@ class ParamTable:
                              + (f"; set it with {p.set_with}" if p.set_with else ""))
         new = check_value(name, value, p.min, p.max, integer=p.type == INT32)
         if p.alias is not None:
-            target, to_target, _, values = p.alias
+            target, to_target, _, values, own, context = p.alias
             if values is not None and int(new) not in values:
                 raise ValueError(f"{name} {new:g} not accepted: use one of "
                                  f"{', '.join(map(str, values))}")
             if new == p.value:          # already so: FENCE_ENABLE 1 keeps FENCE_ACTION's
                 return p
-            self.set(target, to_target(new))     # the target's checks; refreshes p
+            x = to_target(new, self) if context else to_target(new)
+            if x is not None and own:
+                self._store(self.param(target), x)       # ArduPilot's range, not PX4's
+            elif x is not None:
+                self.set(target, x)     # the target's checks; refreshes p
+            # the value asked reads back as asked, also where several map onto one target
+            # value (FS_GCS_ENABLE 3 and 1 both return; ArduPilot keeps the 3)
+            p.value = new
+            self.version += 1
             return p
+        self._store(p, new)
+        return p
+
+    def _store(self, p: Param, new: float) -> None:
+        """`new` into `p` (checked already) and into its aliases."""
         if p.apply is not None:
             p.apply(new)
         p.value = new
-        for a in self._aliases.get(name, ()):
-            a.value = a.alias[2](new)
+        for a in self._aliases.get(p.name, ()):
+            v = a.alias[2](new)
+            if v is not None:
+                a.value = v
         self.version += 1
-        return p
 
 
 class ParamService:

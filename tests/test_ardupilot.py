@@ -3,6 +3,7 @@ identity and mode numbers, DO_SET_MODE p1=1 p2=mode and SET_MODE, AUTOPILOT_VERS
 C-cast parameters and ArduPilot's parameter names (aliases of PX4's), GUIDED arm + takeoff."""
 from __future__ import annotations
 
+import math
 import time
 
 import pytest
@@ -23,8 +24,7 @@ def _table() -> ParamTable:
     t.add(Param("NAV_DLL_ACT", 0, 0, 3, "link loss action", type=INT32))
     for a in ARDUPILOT.aliases:
         if a.target in t:
-            t.add_alias(a.name, a.target, a.to_target, a.from_target, a.doc, a.unit,
-                        a.integer, a.values)
+            a.add_to(t)
     return t
 
 
@@ -35,9 +35,9 @@ def test_an_alias_sets_its_target_in_the_targets_units_and_back():
     assert t["RTL_RETURN_ALT"] == pytest.approx(15.0)
     t.set("RTL_RETURN_ALT", 42.5)
     assert t["RTL_ALT"] == 4250
-    # below the target's 1 m: refused by range, both unchanged
+    # above the target's 500 m: refused by range, both unchanged
     with pytest.raises(ValueError):
-        t.set("RTL_ALT", 50)
+        t.set("RTL_ALT", 60000)
     assert (t["RTL_ALT"], t["RTL_RETURN_ALT"]) == (4250, 42.5)
 
 
@@ -65,11 +65,12 @@ def _full_table() -> ParamTable:
               Param("COM_LOW_BAT_ACT", 0, 0, 3, "battery action", type=INT32),
               Param("GF_ACTION", 0, 0, 5, "fence action", type=INT32),     # fence off
               Param("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "fence radius", "m"),
-              Param("GF_MAX_VER_DIST", 0.0, 0.0, 1000.0, "fence ceiling", "m")):
+              Param("GF_MAX_VER_DIST", 0.0, 0.0, 1000.0, "fence ceiling", "m"),
+              Param("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "link loss timeout", "s"),
+              Param("COM_DISARM_PRFLT", 10.0, -1.0, 600.0, "preflight disarm", "s")):
         t.add(p)
     for a in ARDUPILOT.aliases:
-        t.add_alias(a.name, a.target, a.to_target, a.from_target, a.doc, a.unit, a.integer,
-                    a.values)
+        a.add_to(t)
     return t
 
 
@@ -85,10 +86,12 @@ _ALIASES = [
     ("BATT_CRT_VOLT", 4 * 3.6 + 0.1 * 4 * 0.45, "BAT_CRIT_THR", 0.1),
     ("BATT_FS_LOW_ACT", 1, "COM_LOW_BAT_ACT", 2),              # land -> land at critical
     ("BATT_FS_LOW_ACT", 2, "COM_LOW_BAT_ACT", 1),              # RTL -> return
-    ("FENCE_ACTION", 1, "GF_ACTION", 3),                       # RTL -> return
+    ("FENCE_ACTION", 3, "GF_ACTION", 3),                       # SmartRTL -> return
     ("FENCE_ACTION", 2, "GF_ACTION", 5),                       # land -> land
     ("FENCE_ACTION", 4, "GF_ACTION", 2),                       # brake -> hold
-    ("FENCE_ENABLE", 1, "GF_ACTION", 2),                       # on: hold (brake)
+    ("FENCE_ENABLE", 1, "GF_ACTION", 3),             # on: as FENCE_ACTION, ArduCopter's 1 RTL
+    ("FS_GCS_TIMEOUT", 5, "COM_DL_LOSS_T", 5.0),
+    ("DISARM_DELAY", 15, "COM_DISARM_PRFLT", 15.0),
     ("FENCE_RADIUS", 150, "GF_MAX_HOR_DIST", 150.0),
     ("FENCE_ALT_MAX", 40, "GF_MAX_VER_DIST", 40.0),
 ]
@@ -97,10 +100,65 @@ _ALIASES = [
 @pytest.mark.parametrize("name, value, target, expected", _ALIASES)
 def test_every_arducopter_name_sets_its_px4_parameter(name, value, target, expected):
     t = _full_table()
+    if name == "FENCE_ACTION":
+        t.set("FENCE_ENABLE", 1)                     # the action acts while the fence is on
     assert t[name] != pytest.approx(value)           # a change, not the default again
     t.set(name, value)
     assert t[target] == pytest.approx(expected)
     assert t[name] == pytest.approx(value)           # and reads back as set
+
+
+def test_arducopter_zero_disables_battery_levels_and_rtl_alt_returns_at_current_altitude():
+    """QA: BATT_LOW_VOLT 0, BATT_CRT_VOLT 0, BATT_LOW_VOLT 14.0 and RTL_ALT 0 were refused
+    ('outside [14.616, 15.3]', 'outside [100, 50000]'). ArduPilot's 0 turns a battery level
+    off: the PX4 threshold becomes charge 0, which the charge never falls below; a voltage at
+    or below the empty pack's 14.4 V is the same. The value set reads back as set."""
+    t = _full_table()
+    for name, target in (("BATT_LOW_VOLT", "BAT_LOW_THR"), ("BATT_CRT_VOLT", "BAT_CRIT_THR")):
+        t.set(name, 0)
+        assert (t[name], t[target]) == (0.0, 0.0)
+    t.set("BATT_LOW_VOLT", 14.0)                    # 3.5 V a cell: below the empty pack
+    assert t["BATT_LOW_VOLT"] == pytest.approx(14.0) and t["BAT_LOW_THR"] == 0.0
+    t.set("BATT_LOW_VOLT", 14.4 + 0.05 * 1.8)      # 5 % charge: below PX4's 0.12, taken
+    assert t["BAT_LOW_THR"] == pytest.approx(0.05)
+    t.set("BAT_LOW_THR", 0.2)                       # the PX4 name still moves the alias
+    assert t["BATT_LOW_VOLT"] == pytest.approx(14.4 + 0.2 * 1.8)
+    with pytest.raises(ValueError):
+        t.set("BATT_LOW_VOLT", 16.3)                # above the full 4S pack's 16.2 V
+    t.set("RTL_ALT", 0)
+    assert (t["RTL_ALT"], t["RTL_RETURN_ALT"]) == (0, 0.0)
+    t.set("RTL_ALT", 30)                            # ArduCopter's lowest
+    assert t["RTL_RETURN_ALT"] == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="use 0 .* or 30..50000 cm"):
+        t.set("RTL_ALT", 20)
+    assert t["RTL_ALT"] == 30
+
+
+def test_fence_action_never_enables_the_fence():
+    """QA: after FENCE_ENABLE 0, FENCE_ACTION 1 set GF_ACTION 3 and FENCE_ENABLE read 1. In
+    ArduPilot only FENCE_ENABLE turns the fence on; the action is kept for then."""
+    t = _full_table()                                # GF_ACTION 0: off
+    assert (t["FENCE_ENABLE"], t["FENCE_ACTION"]) == (0, 1)
+    t.set("FENCE_ACTION", 2)                        # land
+    assert (t["FENCE_ENABLE"], t["GF_ACTION"], t["FENCE_ACTION"]) == (0, 0, 2)
+    t.set("FENCE_ENABLE", 1)
+    assert (t["GF_ACTION"], t["FENCE_ACTION"]) == (5, 2)
+    t.set("FENCE_ACTION", 4)                        # on: takes effect at once (brake: hold)
+    assert t["GF_ACTION"] == 2
+    t.set("FENCE_ENABLE", 0)
+    assert (t["GF_ACTION"], t["FENCE_ACTION"]) == (0, 4)
+
+
+def test_arming_check_and_sysid_thismav():
+    from vehicle.personality import ardupilot_params
+    t = ParamTable()
+    for p in ardupilot_params(7):
+        t.add(p)
+    assert (t["ARMING_CHECK"], t["SYSID_THISMAV"]) == (1, 7)
+    t.set("ARMING_CHECK", 0)
+    assert t["ARMING_CHECK"] == 0
+    with pytest.raises(ValueError, match=r"SYSID_THISMAV is fixed at 7 .*--instance N"):
+        t.set("SYSID_THISMAV", 3)
 
 
 def test_arducopter_names_refuse_values_with_no_meaning_here():
@@ -193,14 +251,21 @@ def test_pymavlink_sees_arducopter_and_sets_its_modes(sitl):
         # the SET_MODE message too (MAVLink's legacy way, MAVProxy's fallback)
         m.mav.set_mode_send(v.sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 17)
         assert _heartbeat_mode(m, 17) == 17 and m.flightmode == "BRAKE"
-        m.set_mode("LAND")                       # on the ground: refused, as RTL and LAND are
-        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_DENIED
+        m.set_mode("LAND")                       # on the ground: taken, as ArduCopter does
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        assert _heartbeat_mode(m, 9) == 9
+        m.arducopter_arm()                       # ... and it does not arm in LAND
+        texts = []
+        assert _ack(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                    texts=texts) == mavlink.MAV_RESULT_DENIED
+        assert "Arming denied in LAND: switch to GUIDED" in texts
 
         m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                 mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
         av = m.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5)
         assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
         assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
     finally:
         m.close()
 
@@ -211,10 +276,17 @@ def test_parameters_travel_c_cast_under_arducopter_names(sitl):
     try:
         rate = _param(m, "MAV_0_RATE")           # an INT32: its value, not its bytes
         assert (rate.param_type, rate.param_value) == (mavlink.MAV_PARAM_TYPE_INT32, 100000.0)
-        assert _param(m, "RTL_ALT").param_value == 3000.0          # 30 m in cm
-        m.param_set_send("RTL_ALT", 1500, mavlink.MAV_PARAM_TYPE_INT32)
-        assert _param(m, "RTL_RETURN_ALT").param_value == pytest.approx(15.0)
+        # ArduCopter's defaults: RTL_ALT 1500 cm (PX4's flights keep 30 m), fence off
         assert _param(m, "RTL_ALT").param_value == 1500.0
+        assert _param(m, "RTL_RETURN_ALT").param_value == pytest.approx(15.0)
+        assert _param(m, "FENCE_ENABLE").param_value == 0
+        assert _param(m, "FENCE_ACTION").param_value == 1
+        assert _param(m, "SYSID_THISMAV").param_value == v.sysid
+        m.param_set_send("RTL_ALT", 2500, mavlink.MAV_PARAM_TYPE_INT32)
+        assert _param(m, "RTL_RETURN_ALT").param_value == pytest.approx(25.0)
+        assert _param(m, "RTL_ALT").param_value == 2500.0
+        m.param_set_send("ARMING_CHECK", 0, mavlink.MAV_PARAM_TYPE_INT32)
+        assert _param(m, "ARMING_CHECK").param_value == 0
         m.param_set_send("LAND_SPEED", 50, mavlink.MAV_PARAM_TYPE_INT32)
         assert _param(m, "MPC_LAND_SPEED").param_value == pytest.approx(0.5)
         assert _param(m, "FOS_ALPHA").param_value == pytest.approx(0.6)     # FOS_* stay
@@ -314,6 +386,164 @@ def test_guided_follows_arducopter_setpoints_and_stops_when_they_stop(sitl):
                        0, *tgt, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3576, lat0, lon0,
                        3.0, 0, 0, 0, 0, 0, 0, 0, 0))
         assert got["modes"] == {4}
+    finally:
+        m.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["LAND", "RTL"])
+def test_landing_in_land_or_rtl_stays_in_that_mode_when_disarmed(sitl, mode):
+    """QA: after LAND or RTL landed and disarmed, HEARTBEAT showed LOITER (5). ArduCopter
+    stays in the mode (scripts wait for mode == 'LAND', then disarmed); PX4's AUTO.LOITER
+    after landing is kept for the PX4 personality."""
+    v = sitl(personality="ardupilot", params={"MIS_TAKEOFF_ALT": 3.0, "RTL_ALT": 0},
+             state="hovering")
+    m = _client(v)
+    try:
+        m.set_mode(mode)
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        number = ARDUCOPTER_MODES[mode]
+        deadline, seen = time.monotonic() + 90, []
+        while time.monotonic() < deadline:
+            hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+            if hb is None or hb.get_srcSystem() != v.sysid:
+                continue
+            armed = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            seen.append((armed, hb.custom_mode))
+            if not armed and len([s for s in seen if not s[0]]) >= 5:
+                break                            # five heartbeats after the disarm
+        assert (False, number) in seen           # disarmed ...
+        assert {c for armed, c in seen} == {number}   # ... and never anything else shown
+        m.set_mode("GUIDED")                     # a hold mode again: arms
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        assert _heartbeat_mode(m, 4) == 4
+    finally:
+        m.close()
+
+
+def _yaw_run(m, sysid: int, until, wall: float = 60.0):
+    """(time_boot_ms, yaw deg, north, east) of every ATTITUDE until `until(rows)` holds."""
+    rows, pos, deadline = [], (0.0, 0.0), time.monotonic() + wall
+    while time.monotonic() < deadline:
+        msg = m.recv_match(type=["ATTITUDE", "LOCAL_POSITION_NED"], blocking=True, timeout=0.5)
+        if msg is None or msg.get_srcSystem() != sysid:
+            continue
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            pos = (msg.x, msg.y)
+            continue
+        rows.append((msg.time_boot_ms, math.degrees(msg.yaw), *pos))
+        if until(rows):
+            return rows
+    raise AssertionError(f"not reached: last {rows[-1:]}")
+
+
+@pytest.mark.slow
+def test_condition_yaw_in_guided_turns_at_its_rate_and_holds_the_point(sitl):
+    """QA: MAV_CMD_CONDITION_YAW was UNSUPPORTED. DroneKit's condition_yaw idiom (angle 90,
+    20 deg/s, cw, absolute): ArduCopter turns there at 20 deg/s in GUIDED, holding position."""
+    v = sitl(personality="ardupilot", params={"MIS_TAKEOFF_ALT": 3.0}, state="hovering")
+    m = _client(v)
+    try:
+        m.set_mode("GUIDED")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        start = _yaw_run(m, v.sysid, lambda r: len(r) >= 5)[-1]
+        assert abs(start[1]) < 2.0                       # facing north
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_CONDITION_YAW, 0,
+                                90, 20, 1, 0, 0, 0, 0)
+        assert _ack(m, mavlink.MAV_CMD_CONDITION_YAW) == mavlink.MAV_RESULT_ACCEPTED
+        rows = _yaw_run(m, v.sysid, lambda r: len(r) > 100 and abs(r[-1][1] - 90) < 0.5
+                        and abs(r[-100][1] - 90) < 0.5)
+        t30 = next(t for t, yaw, *_ in rows if yaw >= 30)
+        t60 = next(t for t, yaw, *_ in rows if yaw >= 60)
+        assert (t60 - t30) / 1000 == pytest.approx(30 / 20, rel=0.15)    # 20 deg/s
+        assert max(math.hypot(n - start[2], e - start[3]) for _, _, n, e in rows) < 0.2
+        # relative, counter-clockwise, at the default rate (param2 0): back to north
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_CONDITION_YAW, 0,
+                                90, 0, -1, 1, 0, 0, 0)
+        assert _ack(m, mavlink.MAV_CMD_CONDITION_YAW) == mavlink.MAV_RESULT_ACCEPTED
+        _yaw_run(m, v.sysid, lambda r: len(r) > 100 and abs(r[-1][1]) < 0.5
+                 and abs(r[-100][1]) < 0.5)
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_CONDITION_YAW, 0,
+                                400, 0, 1, 0, 0, 0, 0)
+        assert _ack(m, mavlink.MAV_CMD_CONDITION_YAW) == mavlink.MAV_RESULT_FAILED
+        m.set_mode("LOITER")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_CONDITION_YAW, 0,
+                                90, 0, 1, 0, 0, 0, 0)
+        texts = []
+        assert _ack(m, mavlink.MAV_CMD_CONDITION_YAW, texts=texts) == mavlink.MAV_RESULT_DENIED
+        assert "Condition yaw denied: only in GUIDED" in texts
+    finally:
+        m.close()
+
+
+def _mission_ack(m, wall: float = 5.0, texts: list | None = None):
+    deadline = time.monotonic() + wall
+    while time.monotonic() < deadline:
+        a = m.recv_match(type=["MISSION_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if a is not None and a.get_type() == "STATUSTEXT" and texts is not None:
+            texts.append(a.text)
+        elif a is not None and a.get_type() == "MISSION_ACK":
+            return a
+    raise AssertionError("no MISSION_ACK")
+
+
+@pytest.mark.slow
+def test_mission_item_current_2_is_a_guided_waypoint(sitl):
+    """QA: MISSION_ITEM_INT with current=2 (Mission Planner's fly-to-here, DroneKit's
+    simple_goto) got no MISSION_ACK and no motion. ArduCopter flies there in GUIDED and answers
+    MISSION_ACK ACCEPTED (MAV_MISSION_ERROR outside GUIDED); the stored mission is untouched."""
+    v = sitl(personality="ardupilot", params={"MIS_TAKEOFF_ALT": 3.0}, state="hovering")
+    m = _client(v)
+    try:
+        m.set_mode("GUIDED")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        home = v.link.msg("HOME_POSITION")
+        north_deg = 8.0 / 111_195.0                       # 8 m north of home, in degrees
+        lat, lon = home.latitude + round(north_deg * 1e7), home.longitude
+        m.mav.mission_item_int_send(v.sysid, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                    mavlink.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, lat, lon, 5)
+        a = _mission_ack(m)
+        assert (a.type, a.mission_type) == (mavlink.MAV_MISSION_ACCEPTED, 0)
+        got = _fly(m, lambda d: abs(d["LOCAL_POSITION_NED"].x - 8.0) < 0.1
+                   and abs(d["LOCAL_POSITION_NED"].z + 5.0) < 0.1
+                   and abs(d["LOCAL_POSITION_NED"].vx) < 0.05)
+        assert abs(got["LOCAL_POSITION_NED"].y) < 0.1
+        assert got["modes"] == {4}                         # GUIDED all along
+        # the legacy MISSION_ITEM (degrees as floats): back over home at 3 m
+        m.mav.mission_item_send(v.sysid, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                mavlink.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0,
+                                home.latitude / 1e7, home.longitude / 1e7, 3)
+        assert _mission_ack(m).type == mavlink.MAV_MISSION_ACCEPTED
+        # (a float32 latitude near 47 deg resolves about 0.4 m: hence MISSION_ITEM_INT)
+        _fly(m, lambda d: abs(d["LOCAL_POSITION_NED"].x) < 0.5
+             and abs(d["LOCAL_POSITION_NED"].z + 3.0) < 0.1)
+        m.mav.mission_item_send(v.sysid, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                mavlink.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0,
+                                float("nan"), 8.5, 3)           # refused, never raised
+        texts = []
+        assert _mission_ack(m, texts=texts).type == mavlink.MAV_MISSION_ERROR
+        assert "Guided waypoint: lat, lon not finite" in texts
+        m.set_mode("LOITER")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        m.mav.mission_item_int_send(v.sysid, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                    mavlink.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, lat, lon, 5)
+        texts = []
+        assert _mission_ack(m, texts=texts).type == mavlink.MAV_MISSION_ERROR
+        assert "Guided waypoint denied: not in GUIDED" in texts
+        m.mav.mission_request_list_send(v.sysid, 1)        # no mission was stored by them
+        assert m.recv_match(type="MISSION_COUNT", blocking=True, timeout=5).count <= 1
+    finally:
+        m.close()
+
+
+def test_px4_answers_condition_yaw_unsupported(sitl):
+    v = sitl()
+    m = _client(v)
+    try:
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_CONDITION_YAW, 0,
+                                90, 20, 1, 0, 0, 0, 0)
+        assert _ack(m, mavlink.MAV_CMD_CONDITION_YAW) == mavlink.MAV_RESULT_UNSUPPORTED
     finally:
         m.close()
 

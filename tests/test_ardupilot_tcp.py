@@ -183,6 +183,13 @@ def test_a_client_that_never_reads_never_holds_up_the_loop_and_is_dropped(ardu):
     healthy = TcpClient(serial0.port)
     try:
         healthy.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT")
+        # the streams ArduCopter sends only on request too, at PX4's rates: the stalled
+        # client's buffers fill sooner (SET_MESSAGE_INTERVAL is per link: both get them)
+        for name, hz in (("ATTITUDE_QUATERNION", 50), ("ACTUATOR_OUTPUT_STATUS", 10),
+                         ("TIMESYNC", 10), ("EXTENDED_SYS_STATE", 5)):
+            healthy.sock.sendall(healthy.frame(healthy.mav.command_long_encode(
+                v.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                getattr(mavlink2, f"MAVLINK_MSG_ID_{name}"), 1e6 / hz, 0, 0, 0, 0, 0)))
         # until the vehicle drops frames for the stalled client: its buffers are full
         seen = []
         end = time.monotonic() + 60
@@ -405,3 +412,63 @@ def test_set_message_interval_over_serial0_sets_one_message_as_arducopter(sitl):
         assert all(abs((b - a) - 20) <= 10 for a, b in zip(lp[1:], lp[2:])), lp
     finally:
         m.close()
+
+
+def test_connections_past_max_peers_are_closed_at_once_not_left_silent(ardu):
+    """QA: clients 9 and 10 on one port sat in the kernel's backlog and got 0 bytes forever.
+    The ninth and later connections get one STATUSTEXT saying why and are closed at once
+    (pymavlink's tcp: reads a close as silence); the eight live clients keep their streams."""
+    from vehicle.link import MAX_PEERS
+    v = ardu
+    serial0 = _serial(v, 0)
+    live = [TcpClient(serial0.port) for _ in range(MAX_PEERS)]
+    extra = []
+    try:
+        for c in live:
+            c.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT")
+        refused_before = serial0.peers_refused
+        extra = [TcpClient(serial0.port) for _ in range(2)]
+        for c in extra:
+            c.sock.settimeout(5.0)        # a socket.timeout here: left open and silent
+            data = b""
+            while chunk := c.sock.recv(65536):         # then the end: closed by the vehicle
+                data += chunk
+            texts = [m.text for m in c.parser.parse_buffer(data) or []
+                     if m.get_type() == "STATUSTEXT"]
+            assert texts == [f"serial0: {MAX_PEERS} clients connected, refused"]
+        assert serial0.peers_refused == refused_before + 2
+        assert len(serial0.clients) == MAX_PEERS
+        for c in live:                    # the live ones still stream
+            c.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT")
+    finally:
+        for c in live + extra:
+            c.close()
+
+
+def test_request_data_stream_all_0_leaves_only_heartbeat_as_arducopter(ardu):
+    """QA: after REQUEST_DATA_STREAM(ALL, 0, stop) over TCP, ATTITUDE_QUATERNION (50 Hz),
+    TIMESYNC, ACTUATOR_OUTPUT_STATUS, EXTENDED_SYS_STATE and HOME_POSITION kept streaming.
+    ArduCopter streams none of them in a group: here they are sent only on request, so ALL 0
+    silences everything but HEARTBEAT; they stay requestable."""
+    v = ardu
+    c = TcpClient(_serial(v, 0).port)
+    try:
+        c.wait(lambda m: m.get_type() == "HEARTBEAT", what="HEARTBEAT")
+        c.sock.sendall(c.frame(c.mav.request_data_stream_encode(
+            v.sysid, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)))
+        c.pump(0.5)                                   # what was on its way
+        t0 = v.t
+        got = {m.get_type() for m in c.pump(3.0)}
+        assert v.t - t0 > 5.0                         # simulated seconds (--speedup 10)
+        assert got == {"HEARTBEAT"}
+        # still there on request, and at a rate set by SET_MESSAGE_INTERVAL
+        c.sock.sendall(c.frame(c.mav.command_long_encode(
+            v.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)))
+        c.wait(lambda m: m.get_type() == "HOME_POSITION", what="HOME_POSITION")
+        c.sock.sendall(c.frame(c.mav.command_long_encode(
+            v.sysid, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100_000, 0, 0, 0, 0, 0)))
+        c.wait(lambda m: m.get_type() == "ATTITUDE_QUATERNION", what="ATTITUDE_QUATERNION")
+    finally:
+        c.close()

@@ -36,9 +36,10 @@ from typing import Callable
 
 from .battery import BatteryConfig
 from .link import mavlink
+from .params import INT32, Param
 from .nav import NavState, custom_mode_of
 
-__all__ = ["Personality", "Alias", "StreamGroup", "PX4", "ARDUPILOT", "PERSONALITIES", "personality",
+__all__ = ["Personality", "Alias", "StreamGroup", "ardupilot_params", "PX4", "ARDUPILOT", "PERSONALITIES", "personality",
            "ARDUCOPTER_MODES", "GUIDED_TIMEOUT"]
 
 
@@ -56,6 +57,17 @@ class Alias:
     unit: str = ""
     integer: bool = False
     values: tuple[int, ...] | None = None
+    # ArduPilot's own range: the value set is kept, and to_target's value written into the
+    # target beyond PX4's range (ParamTable.add_alias)
+    range: tuple[float, float] | None = None
+    context: bool = False           # to_target(value, table)
+    default: float | None = None    # while from_target gives None for the target's value
+
+    def add_to(self, table) -> None:
+        """Register this alias in `table` (a ParamTable holding the target)."""
+        table.add_alias(self.name, self.target, self.to_target, self.from_target, self.doc,
+                        self.unit, self.integer, self.values, self.range, self.context,
+                        self.default)
 
 
 def _scale(k: float) -> tuple[Callable[[float], float], Callable[[float], float]]:
@@ -66,11 +78,47 @@ def _enum(ap_to_px4: dict[int, int], px4_to_ap: dict[int, int]):
     return (lambda v: ap_to_px4[int(v)]), (lambda v: px4_to_ap.get(int(v), 0))
 
 
+_PACK = BatteryConfig()
+_PACK_EMPTY = _PACK.cells * _PACK.v_empty                     # 14.4 V
+_PACK_SPAN = _PACK.cells * (_PACK.v_charged - _PACK.v_empty)  # 1.8 V: to 16.2 V full
+
+
 def _volts():
-    """BATT_LOW_VOLT <-> BAT_LOW_THR through the simulated pack's linear voltage curve."""
-    c = BatteryConfig()
-    lo, span = c.cells * c.v_empty, c.cells * (c.v_charged - c.v_empty)
-    return (lambda v: (v - lo) / span), (lambda soc: round(lo + soc * span, 3))
+    """BATT_LOW_VOLT <-> BAT_LOW_THR through the simulated pack's linear voltage curve (14.4 V
+    empty, 16.2 V full). ArduPilot takes any voltage, 0 meaning "this level off": a voltage at
+    or below the empty pack's is never reached, so 0 and, say, 14.0 V (3.5 V a cell) write
+    state of charge 0 into the PX4 threshold, below PX4's own range: the level never comes
+    (the charge is never below 0). The voltage set reads back as set."""
+    def to_soc(v):
+        return min(max((v - _PACK_EMPTY) / _PACK_SPAN, 0.0), 1.0)
+
+    def to_volts(soc):
+        return None if soc <= 0.0 else round(_PACK_EMPTY + soc * _PACK_SPAN, 3)
+    return to_soc, to_volts
+
+
+def _rtl_alt(cm: float) -> float:
+    """RTL_ALT (cm) as RTL_RETURN_ALT (m): 0 returns at the altitude the vehicle has (the
+    return climbs to max(now, RTL_RETURN_ALT)); ArduCopter's lowest other value is 30 cm."""
+    if 0 < cm < 30:
+        raise ValueError(f"RTL_ALT {cm:g} cm: use 0 (return at the current altitude) or "
+                         "30..50000 cm")
+    return cm / 100.0
+
+
+_FENCE_AP_TO_PX4 = {0: 1, 1: 3, 2: 5, 3: 3, 4: 2, 5: 3}
+_FENCE_PX4_TO_AP = {1: 0, 2: 4, 3: 1, 4: 2, 5: 2}
+
+
+def _fence_action_to(v, table):
+    """FENCE_ACTION writes GF_ACTION only while the fence is on: in ArduPilot the action never
+    enables the fence (FENCE_ENABLE does), so while GF_ACTION is 0 the action is only kept."""
+    return None if table["GF_ACTION"] == 0 else _FENCE_AP_TO_PX4[int(v)]
+
+
+def _fence_enable_to(v, table):
+    """FENCE_ENABLE 1 turns GF_ACTION on as the kept FENCE_ACTION says, 0 turns it off."""
+    return 0 if v == 0 else _FENCE_AP_TO_PX4[int(table["FENCE_ACTION"])]
 
 
 def _ardupilot_aliases() -> tuple[Alias, ...]:
@@ -82,8 +130,9 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
               "vertical speed limit (one limit: also sets WPNAV_SPEED_DN)", "cm/s"),
         Alias("WPNAV_SPEED_DN", "MPC_Z_VEL_MAX", *cm,
               "vertical speed limit (one limit: also sets WPNAV_SPEED_UP)", "cm/s"),
-        Alias("RTL_ALT", "RTL_RETURN_ALT", *cm, "return altitude above home", "cm",
-              integer=True),
+        Alias("RTL_ALT", "RTL_RETURN_ALT", _rtl_alt, lambda m: m * 100.0,
+              "return altitude above home (0: the current altitude)", "cm", integer=True,
+              range=(0, 50000)),
         Alias("LAND_SPEED", "MPC_LAND_SPEED", *cm, "landing descent speed", "cm/s",
               integer=True),
         # ArduPilot: 0 off, 1 RTL, 3 SmartRTL or RTL, 4 SmartRTL or land, 5 land (2, "continue
@@ -92,33 +141,56 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
                                                      {0: 0, 2: 1, 3: 5}),
               "ground station loss: 0 off, 1 RTL, 3 SmartRTL (RTL here), 4 SmartRTL or land "
               "(land here), 5 land", integer=True, values=(0, 1, 3, 4, 5)),
+        # ArduPilot's BATT_*_VOLT have no range: here 0 (off) to the full pack's 16.2 V
         Alias("BATT_LOW_VOLT", "BAT_LOW_THR", *_volts(),
-              "low battery voltage (pack); the simulated pack's voltage is linear in charge",
-              "V"),
+              "low battery voltage (pack; 0 or at most 14.4 V, the empty pack: off); the "
+              "simulated pack's voltage is linear in charge", "V",
+              range=(0.0, _PACK_EMPTY + _PACK_SPAN), default=0.0),
         Alias("BATT_CRT_VOLT", "BAT_CRIT_THR", *_volts(),
-              "critical battery voltage (pack); the simulated pack's voltage is linear in "
-              "charge", "V"),
+              "critical battery voltage (pack; 0 or at most 14.4 V: off); the simulated "
+              "pack's voltage is linear in charge", "V",
+              range=(0.0, _PACK_EMPTY + _PACK_SPAN), default=0.0),
         # ArduPilot: 0 warn, 1 land, 2 RTL, 3 SmartRTL or RTL, 4 SmartRTL or land, 5 terminate.
         Alias("BATT_FS_LOW_ACT", "COM_LOW_BAT_ACT", *_enum({0: 0, 1: 2, 2: 1, 3: 1, 4: 3},
                                                            {0: 0, 1: 2, 2: 1, 3: 4}),
               "battery failsafe: 0 warn, 1 land, 2 RTL, 3 SmartRTL (RTL here), 4 SmartRTL or "
               "land (RTL, land at emergency here)", integer=True, values=(0, 1, 2, 3, 4)),
         # FENCE_ACTION onto GF_ACTION: 0 report only, 1 RTL, 2 land, 3 SmartRTL (RTL), 4 brake
-        # (hold), 5 SmartRTL or land (RTL). GF_ACTION 0 (none) reads as 0 too; FENCE_ENABLE
-        # is its own switch below.
-        Alias("FENCE_ACTION", "GF_ACTION", *_enum({0: 1, 1: 3, 2: 5, 3: 3, 4: 2, 5: 3},
-                                                  {0: 0, 1: 0, 2: 4, 3: 1, 4: 2, 5: 2}),
+        # (hold), 5 SmartRTL or land (RTL). PX4 has one switch, GF_ACTION (0: none), for both
+        # ArduPilot names: while it is 0 FENCE_ACTION is kept (it reads as set, ArduCopter's
+        # default 1 RTL) and FENCE_ENABLE 1 writes it into GF_ACTION.
+        Alias("FENCE_ACTION", "GF_ACTION", _fence_action_to,
+              lambda v: None if v == 0 else _FENCE_PX4_TO_AP.get(int(v), 0),
               "fence breach: 0 report, 1 RTL, 2 land, 3 SmartRTL (RTL here), 4 brake (hold "
-              "here), 5 SmartRTL or land (RTL here)", integer=True, values=(0, 1, 2, 3, 4, 5)),
-        # FENCE_ENABLE 1 turns the breach action on as hold (BRAKE) unless FENCE_ACTION says
-        # otherwise; FENCE_ACTION set while disabled enables the fence (one PX4 switch, GF_ACTION).
-        Alias("FENCE_ENABLE", "GF_ACTION", lambda v: 0 if v == 0 else 2,
-              lambda v: 0 if v == 0 else 1, "fence: 0 off, 1 on", integer=True, values=(0, 1)),
+              "here), 5 SmartRTL or land (RTL here)", integer=True, values=(0, 1, 2, 3, 4, 5),
+              context=True, default=1),
+        Alias("FENCE_ENABLE", "GF_ACTION", _fence_enable_to, lambda v: 0 if v == 0 else 1,
+              "fence: 0 off, 1 on (acting as FENCE_ACTION says)", integer=True,
+              values=(0, 1), context=True),
+        Alias("FS_GCS_TIMEOUT", "COM_DL_LOSS_T", *_scale(1.0),
+              "ground station heartbeat loss timeout before FS_GCS_ENABLE acts", "s"),
+        # ArduCopter's DISARM_DELAY: s armed on the ground before disarming, 0 never
+        Alias("DISARM_DELAY", "COM_DISARM_PRFLT", lambda v: v, lambda v: max(v, 0.0),
+              "auto-disarm when armed this long without taking off (0: never)", "s",
+              integer=True, range=(0, 127)),
         Alias("FENCE_RADIUS", "GF_MAX_HOR_DIST", *_scale(1.0),
               "circular fence radius around home (0: none)", "m"),
         Alias("FENCE_ALT_MAX", "GF_MAX_VER_DIST", *_scale(1.0),
               "fence ceiling above home (0: none)", "m"),
     )
+
+
+def ardupilot_params(sysid: int) -> list[Param]:
+    """ArduPilot parameters with no PX4 counterpart (the personality's `extra_params`)."""
+    return [
+        # SITL scripts' most common line, ARMING_CHECK 0: taken, and it changes nothing here
+        Param("ARMING_CHECK", 1, 0, 2**31 - 1,
+              "pre-arm checks, ArduPilot's bitmask (1: all): stored, no effect; the one "
+              "check here, the GPS fix, always applies (force-arm skips it)", type=INT32),
+        Param("SYSID_THISMAV", sysid, sysid, sysid,
+              "MAVLink system id of this vehicle (read-only: 1 + --instance N)", type=INT32,
+              set_with="--instance N (sysid 1+N)"),
+    ]
 
 
 @dataclass(frozen=True)
@@ -161,7 +233,9 @@ _COMMON_CAPS = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                # fence items in MAV_MISSION_TYPE_FENCE: QGC offers a geofence plan only then
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
 
 
 @dataclass(frozen=True)
@@ -185,6 +259,23 @@ class Personality:
     serial_ports: bool = False
     # SRn_<group> and REQUEST_DATA_STREAM (vehicle/stream_rates.py); () for PX4
     stream_groups: tuple["StreamGroup", ...] = ()
+    # parameters of this personality only (sysid -> list of Param), added after the aliases
+    extra_params: Callable[[int], list] | None = None
+    # (name, value) set at start, in order, before --param: ArduCopter's defaults where they
+    # differ from PX4's
+    defaults: tuple[tuple[str, float], ...] = ()
+
+    def default_hz(self, name: str, px4_hz: float) -> float:
+        """The rate message `name` streams at from the start: PX4's `px4_hz`; with stream
+        groups, its group's default, and 0 (only on request: SET_MESSAGE_INTERVAL,
+        REQUEST_MESSAGE) for a message in no group, HEARTBEAT excepted. So a
+        REQUEST_DATA_STREAM ALL 0 leaves HEARTBEAT alone, as ArduPilot."""
+        if not self.stream_groups or name == "HEARTBEAT":
+            return px4_hz
+        for g in self.stream_groups:
+            if name in g.messages:
+                return float(g.default_hz)
+        return 0.0
 
     def custom_mode(self, nav: NavState, asked: int | None) -> int:
         """HEARTBEAT custom_mode of `nav`; `asked`: the ArduCopter mode the client last asked
@@ -218,18 +309,24 @@ PX4 = Personality("px4", mavlink.MAV_AUTOPILOT_PX4,
 ARDUPILOT = Personality(
     "ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
     # ArduPilot's own set (GCS_MAVLINK::capabilities) minus what is not here (FTP, terrain,
-    # attitude/global targets, flight termination), with its C-cast parameter encoding.
+    # attitude targets, rally points), with its C-cast parameter encoding.
     _COMMON_CAPS | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION,
     c_cast=True, aliases=_ardupilot_aliases(), ardupilot_modes=True, takeoff_relative=True,
-    guided=True, mission_home_item=True, serial_ports=True, stream_groups=(
+    guided=True, mission_home_item=True, serial_ports=True, extra_params=ardupilot_params,
+    # ArduCopter's RTL_ALT_DEF 1500 cm; FENCE_ENABLE 0 with FENCE_ACTION 1 (RTL) kept for
+    # when it is turned on (PX4 flies with GF_ACTION 2, hold)
+    defaults=(("RTL_ALT", 1500), ("FENCE_ACTION", 1), ("FENCE_ENABLE", 0)),
+    stream_groups=(
         # ArduPilot's groups (GCS_MAVLink_Parameters.cpp, the STREAM_*_msgs lists), of what is
         # streamed here. ArduPilot's position target (GLOBAL_INT) is in EXT_STAT: ours is the
-        # local one. EXTENDED_SYS_STATE and HOME_POSITION are in no ArduPilot group (sent on
-        # request there) and keep their own rates here. ArduCopter's defaults are all 0 (nothing
-        # until a ground station asks; MAVProxy asks 4 Hz at connect); these keep the rates
-        # this vehicle streams as PX4 (ATTITUDE 100 Hz capped at ArduPilot's 50), so that a
-        # script that only listens sees telemetry.
+        # local one. What is in no ArduCopter group (ATTITUDE_QUATERNION, TIMESYNC,
+        # EXTENDED_SYS_STATE, HOME_POSITION, and ACTUATOR_OUTPUT_STATUS, not an ArduPilot
+        # message) is not streamed: only sent on request (Personality.default_hz).
+        # ArduCopter's group defaults are all 0 (nothing until a ground station asks; MAVProxy
+        # asks 4 Hz at connect); these keep the rates this vehicle streams as PX4 (ATTITUDE
+        # 100 Hz capped at ArduPilot's 50), so that a script that only listens sees telemetry.
         StreamGroup("RAW_SENS", mavlink.MAV_DATA_STREAM_RAW_SENSORS, (), 0),
         StreamGroup("EXT_STAT", mavlink.MAV_DATA_STREAM_EXTENDED_STATUS,
                     ("SYS_STATUS", "GPS_RAW_INT", "MISSION_CURRENT",

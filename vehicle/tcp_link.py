@@ -10,8 +10,8 @@ What differs from UDP, and why:
   one can speak from an address they cannot receive at), so a client gets the streams at once,
   as ArduPilot's do (a pymavlink script waits for a HEARTBEAT before it sends anything). It is
   not expired by silence; it ends when the client closes, resets, or stops reading. At most
-  `MAX_PEERS` connections per port: a further one is closed at once (counted in
-  `peers_refused`). ArduPilot takes one client per port; a new one after a disconnect is
+  `MAX_PEERS` connections per port: a further one gets one STATUSTEXT saying so and is closed
+  at once (counted in `peers_refused`, logged). ArduPilot takes one client per port; a new one after a disconnect is
   always taken.
 - The trust rules are UDP's, per frame: the message-id and CRC checks, UNKNOWN_<id> never
   counted as valid, signing (the link's one signing state, shared by every client's parser),
@@ -117,8 +117,7 @@ class TcpLink(Link):
                 log.debug("%s link: accept failed: %s", self.name, exc)
                 return
             if len(self._clients) >= MAX_PEERS:
-                self.peers_refused += 1
-                sock.close()
+                self._refuse(sock, addr)
                 continue
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -133,9 +132,30 @@ class TcpLink(Link):
             log.info("%s link: TCP client %s:%d connected (%d live)", self.name, addr[0],
                      addr[1], len(self._clients))
 
+    def _refuse(self, sock: socket.socket, addr) -> None:
+        """A connection past MAX_PEERS: one STATUSTEXT saying why, then closed. A closed
+        socket alone looks like silence to pymavlink's tcp: (it reads b"" and waits on), so
+        the client is told in MAVLink, and the vehicle's log says it too."""
+        self.peers_refused += 1
+        text = f"{self.name}: {MAX_PEERS} clients connected, refused"
+        log.warning("%s link: TCP client %s:%d refused: %d clients already connected",
+                    self.name, addr[0], addr[1], MAX_PEERS)
+        frame = self.pack(self.packer.statustext_encode(mavlink.MAV_SEVERITY_WARNING,
+                                                        text.encode()[:50]))
+        self.packer.seq = (self.packer.seq - 1) % 256   # the live clients see no gap
+        try:
+            sock.setblocking(False)
+            sock.send(frame)                 # a fresh socket's buffer takes 60 bytes
+        except OSError:
+            pass
+        sock.close()
+
     def _drop(self, client: _Client, why: str) -> None:
         if self._clients.get(client.addr) is not client:
             return
+        # counted before it leaves the list: a reader in another thread (a test) that no
+        # longer sees the client also sees it counted
+        self.dropped_clients += 1
         del self._clients[client.addr]
         self.peers.pop(client.addr, None)
         self._queues.pop(client.addr, None)
@@ -145,7 +165,6 @@ class TcpLink(Link):
         except (KeyError, ValueError):
             pass
         client.sock.close()
-        self.dropped_clients += 1
         log.info("%s link: TCP client %s:%d %s", self.name, client.addr[0], client.addr[1], why)
 
     # -- receiving ---------------------------------------------------------------------------

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+from ..frames import wrap_pi
 from ..state import NedState, Reference
 from .base import Mode, NavState, Situation, approach
 
@@ -22,16 +23,30 @@ class Loiter(Mode):
         self.nav = nav
         self._goal: Reference | None = None
         self._speed = math.inf
+        self._turn_left = 0.0        # rad still to turn (signed: + clockwise from above)
+        self._turn_rate = 0.0        # rad/s
 
     def enter(self, state: NedState, at: Reference | None) -> Reference | None:
         self._goal = None
+        self._turn_left = 0.0
         return super().enter(state, at)
+
+    def turn(self, by: float, rate: float) -> None:
+        """After enter(): turn the held heading by `by` rad (signed, + clockwise) at `rate`
+        rad/s, holding the point (ArduCopter's CONDITION_YAW in GUIDED)."""
+        self._turn_left, self._turn_rate = by, rate
 
     def fly_to(self, goal: Reference, speed: float) -> None:
         """After enter(): move the held point to `goal` at `speed` m/s horizontally."""
         self._goal, self._speed = goal, speed
 
     def reference(self, s: Situation):
+        if self._turn_left != 0.0:
+            step = math.copysign(min(abs(self._turn_left), self._turn_rate * s.dt),
+                                 self._turn_left)
+            self._turn_left -= step
+            prev = s.prev
+            return Reference(prev.position, wrap_pi(prev.yaw + step))
         goal = self._goal
         if goal is None:
             return s.prev

@@ -6,6 +6,7 @@ import math
 import pytest
 
 from bench import Bench, mavlink
+from vehicle.failsafe import Failsafe
 from vehicle.frames import LocalTangentPlane
 from vehicle.nav import NavState
 
@@ -109,17 +110,7 @@ def test_land_at_a_bad_point_is_denied_and_changes_nothing(bench, lat, lon, why)
 def test_offboard_loss_holds_then_lands_timed_in_simulated_seconds():
     b = Bench(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=3.0)
     try:
-        b.fly_to_hover()
-        for k in range(8):                            # 4 Hz of simulated time, then silence
-            b.mav.mav.set_position_target_local_ned_send(
-                0, b.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000101111111000,
-                0.0, 0.0, -2.5, 0, 0, 0, 0, 0, 0, 0.0, 0)
-            b.exchange()
-            if k == 0:
-                assert b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
-                    mavlink.MAV_RESULT_ACCEPTED
-            b.run(0.25)
-        t_last = b.commander.offboard.last_valid_time
+        t_last = _offboard_then_silence(b)            # 4 Hz of simulated time, then silence
         t_hold = b.run_until(lambda: b.commander.nav is NavState.AUTO_LOITER, 5, "hold")
         t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 10, "land")
         tick = b.tick_steps * 1e-3
@@ -127,6 +118,68 @@ def test_offboard_loss_holds_then_lands_timed_in_simulated_seconds():
         assert t_hold - t_last == pytest.approx(1.0 + 2 * tick, abs=1e-9)
         assert t_land - t_hold == pytest.approx(3.0, abs=1e-9)       # COM_OBL_HOLD_T
         assert b.commander.system_status == mavlink.MAV_STATE_CRITICAL
+    finally:
+        b.close()
+
+
+def _offboard_then_silence(b) -> float:
+    """Hover, follow a 4 Hz setpoint stream in OFFBOARD for 2 s, stop it: the last setpoint's
+    simulated time."""
+    b.fly_to_hover()
+    for k in range(8):
+        b.mav.mav.set_position_target_local_ned_send(
+            0, b.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000101111111000,
+            0.0, 0.0, -2.5, 0, 0, 0, 0, 0, 0, 0.0, 0)
+        b.exchange()
+        if k == 0:
+            assert b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
+                mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.25)
+    return b.commander.offboard.last_valid_time
+
+
+@pytest.mark.parametrize("act, nav, failsafe", [
+    (3, NavState.AUTO_RTL, Failsafe.OFFBOARD_RETURN), (4, NavState.AUTO_LAND, Failsafe.OFFBOARD_LAND)])
+def test_com_obl_rc_act_returns_or_lands_after_the_hold(act, nav, failsafe):
+    b = Bench(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=3.0, COM_OBL_RC_ACT=act)
+    try:
+        t_last = _offboard_then_silence(b)
+        t_hold = b.run_until(lambda: b.commander.nav is NavState.AUTO_LOITER, 5, "hold")
+        t_act = b.run_until(lambda: b.commander.nav is nav, 10, nav.name)
+        assert t_hold - t_last == pytest.approx(1.0 + 2 * b.tick_steps * 1e-3, abs=1e-9)
+        assert t_act - t_hold == pytest.approx(3.0, abs=1e-9)       # COM_OBL_HOLD_T
+        assert b.commander.failsafe is failsafe and b.commander.armed
+    finally:
+        b.close()
+
+
+def test_com_obl_rc_act_5_holds_on():
+    b = Bench(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=3.0, COM_OBL_RC_ACT=5)
+    try:
+        _offboard_then_silence(b)
+        t_hold = b.run_until(lambda: b.commander.nav is NavState.AUTO_LOITER, 5, "hold")
+        held = b.commander.reference.position
+        b.run(20.0)                                   # well past COM_OBL_HOLD_T
+        assert b.t - t_hold >= 20.0
+        assert b.commander.nav is NavState.AUTO_LOITER and b.commander.armed
+        assert b.commander.failsafe is Failsafe.OFFBOARD_HOLD
+        assert b.commander.reference.position == held
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("act, text, latched", [(6, "Disarmed: flight terminated", True),
+                                                (7, "Disarmed: offboard lost", False)])
+def test_com_obl_rc_act_6_terminates_and_7_disarms_at_once(act, text, latched):
+    b = Bench(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=3.0, COM_OBL_RC_ACT=act)
+    try:
+        t_last = _offboard_then_silence(b)
+        t_off = b.run_until(lambda: not b.commander.armed, 5, "motors off")
+        assert t_off - t_last == pytest.approx(1.0 + 2 * b.tick_steps * 1e-3, abs=1e-9)
+        assert text in [t for _, t in b.texts]
+        assert b.commander.terminated is latched
+        assert ("Flight termination" in [t for _, t in b.texts]) is latched
+        assert b.commander.nav is not NavState.AUTO_LAND     # no landing first: off at once
     finally:
         b.close()
 
@@ -357,6 +410,45 @@ def test_a_reposition_outside_the_geofence_is_denied_and_the_vehicle_stays(limit
         b.close()
 
 
+def _mission_to(*points):
+    ltp = LocalTangentPlane(*HOME)
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = []
+    for cmd, north in points:
+        lat, lon, _ = ltp.to_global(north, 0.0, 0.0)
+        items.append((rel, cmd, 0, 1, 0.0, 0.0, 0.0, math.nan, round(lat * 1e7),
+                      round(lon * 1e7), 2.5))
+    return items
+
+
+@pytest.mark.parametrize("gf_action, started", [(2, False), (0, True)])
+def test_a_mission_through_the_geofence_is_not_started_while_the_fence_acts(gf_action, started):
+    """PX4's mission feasibility check: "Geofence violation for waypoint", the mission is not
+    flown; with GF_ACTION 0 the fence checks nothing."""
+    b = Bench(GF_ACTION=gf_action)
+    try:
+        assert b.upload(_fence_square(4.0), mavlink.MAV_MISSION_TYPE_FENCE) == \
+            mavlink.MAV_MISSION_ACCEPTED
+        assert b.upload(_mission_to((mavlink.MAV_CMD_NAV_TAKEOFF, 0.0),
+                                    (mavlink.MAV_CMD_NAV_WAYPOINT, 2.0),
+                                    (mavlink.MAV_CMD_NAV_WAYPOINT, 6.0),    # outside
+                                    (mavlink.MAV_CMD_NAV_LAND, 2.0))) == \
+            mavlink.MAV_MISSION_ACCEPTED
+        b.arm()
+        ack = b.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
+        if started:
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+            assert b.commander.nav is NavState.AUTO_MISSION
+        else:
+            assert ack.result == mavlink.MAV_RESULT_DENIED
+            assert b.texts[-1][1] == "Mission denied: item 2 outside geofence"
+            assert b.commander.nav is not NavState.AUTO_MISSION
+            b.run(2.0)
+            assert b.v.state.position[2] > -0.05              # still on the ground
+    finally:
+        b.close()
+
+
 def test_a_reposition_outside_the_geofence_is_flown_with_gf_action_0():
     """GF_ACTION 0 (none): PX4 checks no reposition against the fence."""
     b = Bench(GF_MAX_HOR_DIST=5.0, GF_ACTION=0)
@@ -392,6 +484,26 @@ def test_do_change_speed_as_a_command_flies_a_reposition_at_that_speed(bench):
     assert bench.commander.cruise_speed is None
 
 
+def test_a_reposition_flies_at_mpc_xy_cruise_below_mpc_xy_vel_max():
+    """PX4: autonomous legs fly at MPC_XY_CRUISE when no DO_CHANGE_SPEED gave a speed; at
+    the default 5 m/s above this vehicle's 1 m/s MPC_XY_VEL_MAX, the limit flies as before."""
+    b = Bench(MPC_XY_VEL_MAX=3.0, MPC_XY_CRUISE=1.5)
+    try:
+        b.fly_to_hover()
+        assert _go_north(b, 6.0).result == mavlink.MAV_RESULT_ACCEPTED
+        speeds = []
+        t0 = b.t
+        while b.t - t0 < 2.0:
+            b.run(0.1)
+            speeds.append(b.v.state.ground_speed)
+        assert b.v.state.position[0] == pytest.approx(3.0, abs=0.4)     # 1.5 m/s for 2 s
+        assert max(speeds) < 1.8                  # (3 m/s without: 4 m at 2 s)
+        b.run(6.0)
+        assert b.v.state.position[0] == pytest.approx(6.0, abs=0.1)     # and arrives
+    finally:
+        b.close()
+
+
 @pytest.mark.parametrize("kind, speed, result, why", [
     (1, 0.0, mavlink.MAV_RESULT_DENIED, "use > 0"),
     (1, -3.0, mavlink.MAV_RESULT_DENIED, "use > 0"),
@@ -418,8 +530,38 @@ def test_gf_action_4_terminates_the_flight():
         assert "Flight termination" in said and "Disarmed: flight terminated" in said
         b.run(3.0)
         assert b.v.state.position[2] > -0.1          # fell to the ground
+        assert b.commander.system_status == mavlink.MAV_STATE_FLIGHT_TERMINATION
+        assert b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == \
+            mavlink.MAV_RESULT_DENIED
     finally:
         b.close()
+
+
+def test_flight_termination_by_command_turns_the_motors_off_and_the_vehicle_falls(bench):
+    """MAVSDK's action.terminate(): MAV_CMD_DO_FLIGHTTERMINATION param1 1, as GF_ACTION 4."""
+    assert bench.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1).result == \
+        mavlink.MAV_RESULT_DENIED                      # disarmed: nothing to terminate
+    assert "disarmed" in bench.texts[-1][1]
+    bench.fly_to_hover()
+    height = -bench.v.state.position[2]
+    assert bench.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 0).result == \
+        mavlink.MAV_RESULT_DENIED                      # param1 0 terminates nothing
+    assert bench.commander.armed
+    assert bench.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1).result == \
+        mavlink.MAV_RESULT_ACCEPTED
+    said = [t for _, t in bench.texts]
+    assert "Flight termination" in said and "Disarmed: flight terminated" in said
+    assert not bench.commander.armed
+    bench.run(0.3)
+    assert -bench.v.state.position[2] < height - 0.2  # falling, motors off
+    bench.run(3.0)
+    assert bench.v.state.position[2] > -0.1           # on the ground
+    # latched as PX4's: no arming, not even forced, and HEARTBEAT says so, until a restart
+    assert bench.commander.system_status == mavlink.MAV_STATE_FLIGHT_TERMINATION
+    for force in (0, 21196):
+        ack = bench.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, force)
+        assert ack.result == mavlink.MAV_RESULT_DENIED and "terminated" in bench.texts[-1][1]
+    assert not bench.commander.armed
 
 
 # --- modes, arming, takeoff, land, RTL (moved here from spawned-process tests) --------------
@@ -563,3 +705,12 @@ def test_set_mission_current_right_after_an_upload_is_not_undone_by_the_new_miss
     b.run(1.0)
     assert b.v.missions.current == 2
     assert b.last("MISSION_CURRENT").seq == 2
+
+
+def test_a_reposition_in_a_local_frame_is_refused_for_its_frame(bench):
+    """DO_REPOSITION is a global command: a COMMAND_INT in LOCAL_NED was read as lat/lon."""
+    bench.fly_to_hover()
+    ack = bench.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, 5.0, 0.0, -3.0,
+                        use_int=True, frame=mavlink.MAV_FRAME_LOCAL_NED)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    assert bench.texts[-1][1] == "Reposition frame 1 unsupported: use a global frame"

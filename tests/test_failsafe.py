@@ -12,8 +12,8 @@ from vehicle.nav import NavState
 
 OFFB, LOITER, LAND, RTL = (NavState.OFFBOARD, NavState.AUTO_LOITER, NavState.AUTO_LAND,
                            NavState.AUTO_RTL)
-P = Params(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=5.0, COM_DL_LOSS_T=10.0, NAV_DLL_ACT=0,
-           COM_LOW_BAT_ACT=0, GF_ACTION=2)
+P = Params(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=5.0, COM_OBL_RC_ACT=4, COM_DL_LOSS_T=10.0,
+           NAV_DLL_ACT=0, COM_LOW_BAT_ACT=0, GF_ACTION=2)
 OK, LOW, CRIT, EMERG = 1, 2, 3, 4     # MAV_BATTERY_CHARGE_STATE
 FLYING = dict(armed=True, landed=False)
 
@@ -44,6 +44,26 @@ CASES = [
     ("holding COM_OBL_HOLD_T: land",
      Inputs(25.0, LOITER, active=Failsafe.OFFBOARD_HOLD, active_since=20.0, offboard_last=19.0,
             **FLYING), P, (Failsafe.OFFBOARD_LAND, LAND, "Failsafe: offboard still lost, landing")),
+    ("COM_OBL_RC_ACT 3: holding COM_OBL_HOLD_T, then return",
+     Inputs(25.0, LOITER, active=Failsafe.OFFBOARD_HOLD, active_since=20.0, offboard_last=19.0,
+            **FLYING), _with(COM_OBL_RC_ACT=3),
+     (Failsafe.OFFBOARD_RETURN, RTL, "Failsafe: offboard still lost, returning")),
+    ("COM_OBL_RC_ACT 3: lost, holding first",
+     Inputs(20.01, OFFB, offboard_last=19.0, **FLYING), _with(COM_OBL_RC_ACT=3),
+     (Failsafe.OFFBOARD_HOLD, LOITER, "Failsafe: no offboard setpoint for 1 s, holding")),
+    *[(f"COM_OBL_RC_ACT {act}: holding on past COM_OBL_HOLD_T",
+       Inputs(60.0, LOITER, active=Failsafe.OFFBOARD_HOLD, active_since=20.0, offboard_last=19.0,
+              **FLYING), _with(COM_OBL_RC_ACT=act), None) for act in (0, 1, 2, 5)],
+    ("COM_OBL_RC_ACT 5: holding, setpoints back: offboard again",
+     Inputs(60.0, LOITER, active=Failsafe.OFFBOARD_HOLD, active_since=20.0, offboard_last=59.5,
+            **FLYING), _with(COM_OBL_RC_ACT=5),
+     (Failsafe.NONE, OFFB, "Offboard setpoints back: offboard")),
+    ("COM_OBL_RC_ACT 6: terminate at once",
+     Inputs(20.01, OFFB, offboard_last=19.0, **FLYING), _with(COM_OBL_RC_ACT=6),
+     (Failsafe.OFFBOARD_OFF, None, "Failsafe: no offboard setpoint for 1 s, terminating")),
+    ("COM_OBL_RC_ACT 7: disarm at once",
+     Inputs(20.01, OFFB, offboard_last=19.0, **FLYING), _with(COM_OBL_RC_ACT=7),
+     (Failsafe.OFFBOARD_OFF, None, "Failsafe: no offboard setpoint for 1 s, disarming")),
     ("landing after offboard loss: nothing more",
      Inputs(40.0, LAND, active=Failsafe.OFFBOARD_LAND, active_since=25.0, **FLYING), P, None),
     ("no ground station ever: no data-link failsafe", Inputs(100.0, LOITER, **FLYING), P, None),
@@ -170,3 +190,12 @@ def test_terminate_says_so_and_asks_for_the_motors_off():
     assert action.terminate and action.texts[1][1] == "Flight termination"
     assert evaluate(Inputs(5.0, LOITER, fence="x", **FLYING), _with(GF_ACTION=3)).terminate \
         is False
+
+
+def test_offboard_loss_terminate_latches_and_disarm_does_not():
+    lost = Inputs(20.01, OFFB, offboard_last=19.0, **FLYING)
+    terminate = evaluate(lost, _with(COM_OBL_RC_ACT=6))
+    assert (terminate.terminate, terminate.disarm) == (True, False)
+    assert terminate.texts[1][1] == "Flight termination"
+    disarm = evaluate(lost, _with(COM_OBL_RC_ACT=7))
+    assert (disarm.terminate, disarm.disarm) == (False, True)

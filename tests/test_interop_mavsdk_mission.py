@@ -128,3 +128,45 @@ def test_mavsdk_pause_holds_and_start_resumes_the_mission(drone):
     poll(lambda: not tel.armed(), 60, "disarmed after landing")
     p = tel.position_velocity_ned().position
     assert math.hypot(p.north_m - 10.0, p.east_m) < 0.5 and abs(p.down_m) < 0.1
+
+
+@pytest.mark.parametrize("drone", ["5"], indirect=True)
+def test_mavsdk_loiter_time_camera_and_gimbal_items_upload_download_and_fly(drone):
+    """MAVSDK writes loiter_time_s as a NAV_DELAY and a camera action and gimbal angles as DO
+    items, all of which PX4 takes; the vehicle waits the delay out and passes the rest over."""
+    from mavsdk.plugins.action import Action
+
+    v, system = drone
+    tel, mission = Telemetry(system), Mission(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    wait_s = 3.0                                            # simulated: 0.6 s of wall at 5x
+    hold = _item(4.0, 0.0, MissionItem.VehicleAction.NONE)
+    hold.loiter_time_s, hold.gimbal_pitch_deg, hold.gimbal_yaw_deg = wait_s, -30.0, 0.0
+    hold.camera_action = MissionItem.CameraAction.TAKE_PHOTO
+    plan = MissionPlan([_item(0.0, 0.0, MissionItem.VehicleAction.TAKEOFF), hold,
+                        _item(4.0, 4.0, MissionItem.VehicleAction.LAND)])
+    mission.set_return_to_launch_after_mission(False)
+    mission.upload_mission(plan)
+    back = mission.download_mission().mission_items[1]
+    assert back.loiter_time_s == pytest.approx(wait_s)
+    assert back.camera_action == MissionItem.CameraAction.TAKE_PHOTO
+    assert back.gimbal_pitch_deg == pytest.approx(-30.0)
+
+    Action(system).arm()
+    mission.start_mission()
+    near = []                                               # wall times at the held point
+
+    def watch():
+        p = tel.position_velocity_ned().position
+        if math.hypot(p.north_m - 4.0, p.east_m) < 0.3 and abs(p.down_m + ALT) < 0.3:
+            near.append(time.monotonic())
+        return mission.is_mission_finished()
+
+    poll(watch, 120, "MAVSDK's is_mission_finished")
+    poll(lambda: not tel.armed(), 60, "disarmed after landing")
+    stayed = near[-1] - near[0]
+    print(f"at the held point for {stayed:.2f} s of wall ({wait_s / 5:.2f} s asked at 5x)")
+    assert stayed >= 0.75 * wait_s / 5
+    p = tel.position_velocity_ned().position
+    assert math.hypot(p.north_m - 4.0, p.east_m - 4.0) < 0.5 and abs(p.down_m) < 0.1
+    assert v.alive()

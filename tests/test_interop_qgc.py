@@ -103,6 +103,7 @@ def test_qgc_connect_sequence_is_answered_within_qgc_timeouts(qgc):
         q.latency[f"AUTOPILOT_VERSION after {name}"] = dt
         assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
         assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE   # QGC's fence plan
 
     # 3. Standard modes and component information: QGC needs an answer, a refusal will do.
     for msg_id, name in ((435, "AVAILABLE_MODES"), (397, "COMPONENT_METADATA"),

@@ -176,7 +176,9 @@ def test_messages_never_raise_and_refusals_change_nothing(rig, name):
     v, peer = rig
     fixed = {}
     if name in ("PARAM_SET", "PARAM_REQUEST_READ"):
-        names = [p.name.encode() for p in v.v.table]
+        # not the radio model's: a latency or a loss on this link delays or drops the very
+        # datagrams the fuzz sends next, by design (they have their own tests)
+        names = [p.name.encode() for p in v.v.table if not p.name.startswith("RAD_")]
         fixed["param_id"] = st.one_of(st.sampled_from(names), st.binary(max_size=16))
 
     @FUZZ

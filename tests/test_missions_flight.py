@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from pymavlink import mavutil
 
 from conftest import LOITER, MISSION, ROOT, Client
@@ -216,16 +217,57 @@ def test_mission_mode_and_mission_start_are_refused_without_a_mission(client):
     assert c.mode() == LOITER
 
 
-def test_an_item_out_of_range_is_not_flown_and_the_vehicle_holds(client):
+def _upload_answer(c: Client, items):
+    """Upload `items` as a ground station would; the vehicle's MISSION_ACK (whatever it says)."""
+    c.mav.mav.mission_count_send(c.sysid, 1, len(items), 0)
+    while True:
+        m = c.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), 5.0,
+                   "mission request or ack")
+        if m.get_type() == "MISSION_ACK":
+            return m
+        cmd, frame, p, x, y, z = items[m.seq]
+        c.mav.mav.mission_item_int_send(c.sysid, 1, m.seq, frame, cmd, 0, 1, *p, x, y, z, 0)
+
+
+@pytest.mark.parametrize("far, result, text", [
+    (item(WAYPOINT, 0.0, 0.0, 5000.0), mavlink.MAV_MISSION_INVALID_PARAM7,
+     "Mission refused: item 1 alt 5000 m: out of range"),        # 5 km up: beyond 1000 m
+    (item(WAYPOINT, 20_000.0, 0.0, 3.0), mavlink.MAV_MISSION_INVALID_PARAM5_X,
+     "Mission refused: item 1 20 km off: out of range"),         # beyond 10 km north
+    (item(WAYPOINT, 0.0, -30_000.0, 3.0), mavlink.MAV_MISSION_INVALID_PARAM6_Y,
+     "Mission refused: item 1 30 km off: out of range"),
+    (item(WAYPOINT, 3.0, 0.0, -3.0), mavlink.MAV_MISSION_INVALID_PARAM7,
+     "Mission refused: item 1 alt -3 m: out of range"),          # under the ground
+])
+def test_an_item_out_of_range_is_refused_at_upload_naming_it(client, far, result, text):
     c = client
-    far = item(WAYPOINT, 0.0, 0.0, 3.0)
-    far = far[:3] + (far[3], far[4], 5000.0)     # 5 km up: beyond the 1000 m bound
-    upload(c, [item(TAKEOFF, up=3.0), far, item(LAND)])
+    ack = _upload_answer(c, [item(TAKEOFF, up=3.0), far, item(LAND)])
+    assert ack.type == result
+    c.wait_type("STATUSTEXT", lambda m: m.text == text, wall=5)
+    assert c.set_mode(4, 4).result == mavlink.MAV_RESULT_DENIED      # nothing was stored
+
+
+def test_a_negative_takeoff_is_refused_at_upload(client):
+    ack = _upload_answer(client, [item(TAKEOFF, up=-3.0), item(WAYPOINT, 1.0, 1.0, 1.0)])
+    assert ack.type == mavlink.MAV_MISSION_INVALID_PARAM7
+    client.wait_type("STATUSTEXT", lambda m: m.text ==
+                     "Mission refused: item 0 alt -3 m: out of range", wall=5)
+
+
+def test_an_item_out_of_range_in_flight_is_not_flown_and_the_vehicle_holds(client):
+    # In range at upload (995 m up); moving home 10 m up puts it 1005 m above the origin.
+    c = client
+    upload(c, [item(TAKEOFF, up=3.0), item(WAYPOINT, 0.0, 0.0, 3.0, p1=20.0),
+               item(WAYPOINT, 0.0, 0.0, 995.0), item(LAND)])
     _start(c)
-    c.wait_type("STATUSTEXT", lambda m: "out of range" in m.text, wall=30)
+    c.wait_type("MISSION_CURRENT", lambda m: m.seq == 1, wall=30)
+    assert c.command(mavlink.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, HOME[0], HOME[1],
+                     HOME[2] + 10.0).result == mavlink.MAV_RESULT_ACCEPTED
+    c.wait_type("STATUSTEXT", lambda m: m.text == "Mission item 2 out of range: holding",
+                wall=30)
     c.wait_type("HEARTBEAT", lambda m: m.custom_mode == LOITER, wall=5)
     _, _, z = c.position()
-    assert abs(z + 3.0) < 0.6                    # holding after the takeoff
+    assert abs(z + 13.0) < 0.6                   # holding at item 1, 3 m above the new home
     assert c.v.alive()
 
 
@@ -299,3 +341,66 @@ def test_a_nan_hold_time_is_no_hold():
     assert run.start()
     assert run.update((2.0, 0.1, -3.0), 10.0, landed=False) == Done()
     assert run.reached == [0]
+
+
+def _items(*rows):
+    from vehicle.missions import Item
+    return [Item(seq, frame, cmd, 1, *p, x, y, z)
+            for seq, (cmd, frame, p, x, y, z) in enumerate(rows)]
+
+
+def test_nav_delay_waits_its_seconds_where_it_began_and_camera_items_are_passed_over():
+    """MAVSDK's loiter_time_s is a NAV_DELAY after the waypoint, its camera and gimbal actions
+    DO items (PX4 takes all of them): the delay holds param1 simulated seconds where the
+    vehicle is, the DO items are reached at once and flown as nothing."""
+    from vehicle.missions import Done, Goto, Item
+    mission = 2   # MAV_FRAME_MISSION, as MAVSDK sends items without a position
+    run = RunnerOnItems(_items(
+        item(WAYPOINT, 2.0, 0.0, 3.0),
+        (mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, mission, (-30.0, 0.0, math.nan, math.nan),
+         0, 0, 0.0),
+        (mavlink.MAV_CMD_IMAGE_START_CAPTURE, mission, (0.0, 0.0, 1.0, 0.0), 0, 0, 0.0),
+        (mavlink.MAV_CMD_NAV_DELAY, mission, (2.5, -1.0, -1.0, -1.0), 0, 0, 0.0),
+        item(WAYPOINT, 4.0, 0.0, 3.0)))
+    assert all(it.check() == mavlink.MAV_MISSION_ACCEPTED for it in run.items)
+    assert run.start()
+    at = (2.0, 0.05, -3.0)
+    action = run.update(at, 10.0, landed=False)       # waypoint 0 reached: on to the delay
+    assert run.reached == [0, 1, 2] and run.seq == 3
+    assert action == Goto(at, math.nan, None)           # waits where it is, heading kept
+    assert run.update((2.01, 0.05, -3.0), 12.4, landed=False) == Goto(at, math.nan, None)
+    action = run.update((2.01, 0.05, -3.0), 12.5, landed=False)
+    assert run.reached == [0, 1, 2, 3] and run.seq == 4
+    assert isinstance(action, Goto) and action.position[0] == pytest.approx(4.0, abs=0.02)
+    assert run.update((4.0, 0.0, -3.0), 20.0, landed=False) == Done()
+    # a time-of-day delay (param1 -1) is not flown here: refused at upload
+    bad = Item(0, mission, mavlink.MAV_CMD_NAV_DELAY, 1, -1.0, 12, 30, 0, 0, 0, 0.0)
+    assert bad.check() == mavlink.MAV_MISSION_INVALID_PARAM1
+
+
+def test_loiter_unlimited_holds_where_it_began_until_the_current_item_moves():
+    from vehicle.missions import Goto
+    run = RunnerOnItems(_items(
+        (mavlink.MAV_CMD_NAV_LOITER_UNLIM, REL, (0.0, 0.0, 0.0, math.nan), 0, 0, 3.0),
+        item(WAYPOINT, 4.0, 0.0, 3.0)))
+    assert run.items[0].check() == mavlink.MAV_MISSION_ACCEPTED
+    assert run.start()
+    start = (1.0, 1.0, -3.0)
+    for t, drift in ((0.0, 0.0), (100.0, 0.3), (1000.0, 0.6)):
+        action = run.update((1.0 + drift, 1.0, -3.0), t, landed=False)
+        assert isinstance(action, Goto) and action.position == pytest.approx(start)
+    assert run.seq == 0 and run.reached == []
+    run.set_current(1)
+    assert run.update(start, 1001.0, landed=False).position[0] == pytest.approx(4.0, abs=0.02)
+
+
+def test_a_relative_takeoff_item_climbs_above_home_once_when_home_is_above_the_origin():
+    """The takeoff item's altitude is above home: with home 10 m above the local origin a 3 m
+    takeoff is a Takeoff(3) (it counted home's height twice: 23 m above the origin)."""
+    from vehicle.missions import Takeoff
+    run = RunnerOnItems(_items(item(TAKEOFF, 0.0, 0.0, 3.0)))
+    assert run.start()
+    assert run.update((0.0, 0.0, -10.0), 0.0, landed=True, home_down=-10.0) == Takeoff(3.0)
+    run = RunnerOnItems(_items(item(TAKEOFF, 0.0, 0.0, 3.0)))
+    assert run.start()
+    assert run.update((0.0, 0.0, 0.0), 0.0, landed=True) == Takeoff(3.0)   # home at the origin

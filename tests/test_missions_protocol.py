@@ -154,10 +154,12 @@ def test_unsupported_command_is_refused_and_the_old_mission_kept(vehicle_and_gcs
     ep, gl = vehicle_and_gcs
     gm.upload(gl, square())
     bad = square()
-    bad[2] = gm.MissionItem(mavlink.MAV_CMD_DO_SET_SERVO, 6, (1, 1500, 0, 0), 0, 0, 0)
+    bad[2] = gm.MissionItem(mavlink.MAV_CMD_DO_SET_RELAY, 6, (1, 1, 0, 0), 0, 0, 0)   # not PX4's either
     with pytest.raises(GroundError, match="MAV_MISSION_UNSUPPORTED"):
         gm.upload(gl, bad)
     assert len(ep.service.items) == 5 and ep.service.items[2].command == 16
+    text = gl.wait_message("STATUSTEXT", 2.0).text
+    assert text == "Mission refused: item 2 cmd 181 unsupported"   # which item, which command
 
 
 def test_unsupported_frame_is_refused(vehicle_and_gcs):

@@ -252,3 +252,19 @@ def test_a_stream_batch_fills_each_datagram_with_whole_frames_frame_by_frame(str
     assert [_types(d) for d in _datagrams(peer)] == [["ATTITUDE"]]
     conn.close()
     peer.close()
+
+
+def test_setpoints_are_taken_at_target_0_as_px4_takes_them_but_param_set_must_name_us():
+    from vehicle.link import is_for_us
+    mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    local = mav.set_position_target_local_ned_encode(0, 0, 0, 1, 3576, 1, 2, -3, 0, 0, 0,
+                                                     0, 0, 0, 0, 0)
+    glob = mav.set_position_target_global_int_encode(0, 0, 0, 6, 3576, 473977420, 85455940,
+                                                     3, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert is_for_us(local, 1, 1) and is_for_us(glob, 1, 1)         # PX4's receiver: 0 or us
+    local.target_system = 2
+    assert not is_for_us(local, 1, 1)                                # another vehicle's
+    param = mav.param_set_encode(0, 0, b"MIS_TAKEOFF_ALT", 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert not is_for_us(param, 1, 1)              # PX4's parameter manager: our sysid only
+    param.target_system = 1
+    assert is_for_us(param, 1, 1)

@@ -98,7 +98,8 @@ def test_autopilot_version_claims_exactly_what_is_implemented(client, request_cm
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)   # AUTO.MISSION flies uploads
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT    # AUTO.MISSION flies uploads
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)  # the geofence reads them
     assert av.capabilities == expected
     assert av.uid != 0
 
@@ -362,3 +363,22 @@ def test_servo_outputs_are_the_mixers_pwm(client):
     assert a.active == 4 and all(abs(v - 1560) <= 10 for v in a.actuator[:4])
     hud = client.wait_type("VFR_HUD")
     assert hud.throttle == pytest.approx(100 * 9.81 / 28.0, abs=2)
+
+@pytest.mark.parametrize("base, custom, result, why", [
+    (0, 4 << 16, mavlink.MAV_RESULT_DENIED, "custom modes"),            # no custom-mode flag
+    (1, 12345, mavlink.MAV_RESULT_DENIED, "unknown"),                    # no such PX4 mode
+    (1, 4 << 16 | 3 << 24, mavlink.MAV_RESULT_ACCEPTED, None),           # AUTO.LOITER
+])
+def test_the_set_mode_message_is_acknowledged_as_do_set_mode(client, base, custom, result, why):
+    """PX4 turns SET_MODE into DO_SET_MODE and answers COMMAND_ACK 176; a refusal says why."""
+    client.mav.mav.set_mode_send(client.sysid, base, custom)
+    ack = client.wait_type("COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE)
+    assert ack.result == result
+    if why:                                    # the text comes just before its ACK
+        assert any(why in t for t in client.texts[-2:]), client.texts
+
+
+def test_mission_set_current_beyond_the_mission_says_so(client):
+    client.mav.mav.mission_set_current_send(client.sysid, 1, 50)
+    client.wait(lambda m: m.get_type() == "STATUSTEXT" and "no item 50" in m.text,
+                what="the refusal")

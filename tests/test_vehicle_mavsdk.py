@@ -109,3 +109,59 @@ def test_mavsdk_params_goto_body_velocity_and_return_to_launch(drone):
     poll(lambda: not tel.armed(), 90, "landed and disarmed at home")
     p = tel.position_velocity_ned().position
     assert math.hypot(p.north_m, p.east_m) < 0.3 and abs(p.down_m) < 0.05
+
+
+@pytest.mark.parametrize("drone", ["10"], indirect=True)
+def test_mavsdk_offboard_flies_to_a_global_position_as_on_px4(drone):
+    """offboard.set_position_global is SET_POSITION_TARGET_GLOBAL_INT, which PX4's offboard
+    follows (it was ignored for the PX4 identity, so offboard was lost and the vehicle landed)."""
+    from mavsdk.plugins.offboard import PositionGlobalYaw
+    from vehicle.frames import LocalTangentPlane
+
+    v, system = drone
+    tel, action, offboard = Telemetry(system), Action(system), Offboard(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    action.set_takeoff_altitude(ALT)
+    action.arm()
+    action.takeoff()
+    poll(lambda: -tel.position_velocity_ned().position.down_m > ALT - 0.1, 30, "takeoff")
+    offboard.set_position_ned(PositionNedYaw(0.0, 0.0, -ALT, 0.0))
+    offboard.start()
+    lat, lon, _ = LocalTangentPlane(47.397742, 8.545594, 488.0).to_global(4.0, -2.0, 0.0)
+    target = PositionGlobalYaw(lat, lon, 4.5, 0.0, PositionGlobalYaw.AltitudeType.REL_HOME)
+    offboard.set_position_global(target)
+
+    def there():
+        p = tel.position_velocity_ned().position
+        return math.dist((p.north_m, p.east_m, p.down_m), (4.0, -2.0, -4.5)) < 0.1
+
+    poll(there, 30, "the global target")
+    time.sleep(0.3)                                     # 3 simulated seconds: still there
+    assert there() and tel.flight_mode().name == "OFFBOARD"
+    offboard.stop()
+    action.land()
+    poll(lambda: not tel.armed(), 60, "disarmed after landing")
+
+
+def test_mavsdk_sets_the_px4_parameters_ci_scripts_set(drone):
+    """MAVSDK's set_param_* (PARAM_SET, then the PARAM_VALUE it waits for: without one it
+    raises TIMEOUT after its retries) on each of them; read-only ones take the value in force."""
+    from mavsdk.plugins.param import Param, ParamError
+
+    v, system = drone
+    tel, param = Telemetry(system), Param(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    ints = {"COM_OBL_RC_ACT": 5, "COM_RC_IN_MODE": 4, "NAV_RCL_ACT": 0, "CBRK_SUPPLY_CHK": 894281,
+            "MAV_SYS_ID": v.sysid, "BAT1_N_CELLS": 4}
+    floats = {"MPC_XY_CRUISE": 3.0, "MIS_DIST_1WP": 500.0, "RTL_DESCEND_ALT": 10.0}
+    for name, value in ints.items():
+        param.set_param_int(name, value)
+        assert param.get_param_int(name) == value, name
+    for name, value in floats.items():
+        param.set_param_float(name, value)
+        assert param.get_param_float(name) == pytest.approx(value), name
+    param.set_param_int("COM_OBL_ACT", 2)              # PX4 <= 1.13: 2 return
+    assert param.get_param_int("COM_OBL_RC_ACT") == 3  # PX4 >= 1.14: 3 return
+    with pytest.raises(ParamError):                    # answered with the id in force
+        param.set_param_int("MAV_SYS_ID", v.sysid + 1)
+    assert param.get_param_int("MAV_SYS_ID") == v.sysid

@@ -35,7 +35,7 @@ from .failures import Failures
 from .frames import LocalTangentPlane
 from .ftp import FtpService
 from .link import Connection, LinkConfig, mavlink
-from .missions import MissionRunner, MissionService
+from .missions import MissionRunner, MissionService, item_out_of_range
 from .offboard import Offboard
 from .ports import LAYOUT, gcs_remote, instance_ports, sysid_of
 from .params import ParamService
@@ -261,12 +261,13 @@ class Vehicle:
         self.state: NedState = self.plant.state()
         self.commands = CommandService(self.conn)
         self.offboard = Offboard(self.conn, self.clock, lambda: self.state)
-        self.table = build_table(self.plant)
+        self.table = build_table(self.plant, sysid=opts.sysid)
         # The mission protocol answers QGC's connect-time downloads (mission, fence, rally) and
         # stores uploads; the runner flies them in AUTO.MISSION for the commander.
         self.missions = MissionService(self.conn, home=(
             (lambda: self.ltp.to_global(*self.commander.home.position))
-            if self.personality.mission_home_item else None))
+            if self.personality.mission_home_item else None),
+            reach=lambda it: item_out_of_range(it, self.ltp, self.commander.home.position[2]))
         self.battery = Battery(self.table)
         self.failures = Failures(self.commands, self.table,
                                  lambda eff: self.plant.update(motor_efficiency=eff),
@@ -276,12 +277,16 @@ class Vehicle:
                                    self.missions, MissionRunner(self.ltp), self.battery,
                                    gps_ok=lambda: self.failures.gps_ok,
                                    personality=self.personality)
-        if self.personality.guided:               # ArduPilot's GUIDED takes global targets
-            self.offboard.take_global(
-                self.ltp.to_local, lambda: self.ltp.alt - self.commander.home.position[2])
+        # global targets: PX4's offboard (MAVSDK set_position_global) and ArduPilot's GUIDED
+        self.offboard.take_global(
+            self.ltp.to_local, lambda: self.ltp.alt - self.commander.home.position[2])
         for a in self.personality.aliases:        # ArduPilot's names for PX4's parameters
-            self.table.add_alias(a.name, a.target, a.to_target, a.from_target, a.doc, a.unit,
-                                 a.integer, a.values)
+            a.add_to(self.table)
+        if self.personality.extra_params is not None:
+            for p in self.personality.extra_params(opts.sysid):
+                self.table.add(p)
+        for name, value in self.personality.defaults:
+            self.table.set(name, value)
         self.param_service = ParamService(self.conn, self.table, self.personality.c_cast)
         # MAVProxy asks @PARAM/param.pck over MAVLink FTP first: a NAK sends it to
         # PARAM_REQUEST_LIST at once instead of after its FTP timeout (vehicle/ftp.py).

@@ -35,7 +35,8 @@ from typing import Callable
 from . import failsafe
 from .battery import Battery
 from .clock import SimClock
-from .commands import Command, CommandService, Result, accepted, denied, rejected
+from .commands import LATLON_FRAMES, Command, CommandService, Result, accepted, denied, \
+    rejected
 from .failsafe import Failsafe
 from .frames import LocalTangentPlane, wrap_pi
 from .geofence import Geofence
@@ -55,6 +56,10 @@ __all__ = ["Commander", "NavState", "custom_mode_of", "nav_state_of"]
 log = logging.getLogger("vehicle.commander")
 
 _BY_MODE = {s.value: s for s in NavState}
+# deg/s CONDITION_YAW turns at when its param2 is 0 (ArduCopter's ATC_SLEW_YAW default, 60 deg/s)
+CONDITION_YAW_RATE = 60.0
+# ArduCopter modes it does not arm in (Mode::allows_arming; AUTO with AUTO_OPTIONS 0)
+_NOT_ARMABLE = {ARDUCOPTER_MODES[n]: n for n in ("AUTO", "RTL", "SMART_RTL", "LAND")}
 _MODE_NAMES = {1: "MANUAL", 2: "ALTCTL", 5: "ACRO", 7: "STABILIZED", 8: "RATTITUDE"}
 
 
@@ -77,6 +82,9 @@ class Commander:
         self.clock = clock
         self.personality = personality
         self._asked_mode: int | None = None   # ArduCopter mode last asked for (personality)
+        # ArduCopter mode shown on the ground after landing in it (or entering it landed):
+        # ArduCopter stays in LAND/RTL/AUTO when it disarms; the navigator holds meanwhile
+        self._landed_mode: int | None = None
         self._guided_valid = 0                 # valid setpoints counted by _guided
         self.params = params
         self._fs_params: tuple = (None, None)    # (table version, failsafe.Params)
@@ -105,6 +113,7 @@ class Commander:
         self.geofence = Geofence(ltp)
         self._fence_generation = 0
         self._fence_warned = False
+        self.terminated = False       # flight termination: latched until the vehicle restarts
         self._battery_warned = 1      # MAV_BATTERY_CHARGE_STATE announced since arming
         self.missions = missions
         self._mission_generation = 0 if missions is None else missions.generation
@@ -118,6 +127,7 @@ class Commander:
             self.modes[NavState.AUTO_MISSION] = self.mission
         for cmd_id, handler in (
                 (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, self._cmd_arm),
+                (mavlink.MAV_CMD_DO_FLIGHTTERMINATION, self._cmd_terminate),
                 (mavlink.MAV_CMD_NAV_TAKEOFF, self._cmd_takeoff),
                 (mavlink.MAV_CMD_NAV_LAND, self._cmd_land),
                 (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, self._cmd_rtl),
@@ -128,6 +138,10 @@ class Commander:
                 (mavlink.MAV_CMD_MISSION_START, self._cmd_mission_start),
                 (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, self._cmd_set_mission_current)):
             commands.register(cmd_id, handler)
+        if personality.guided:       # ArduCopter's; PX4 answers MAV_CMD_CONDITION_YAW UNSUPPORTED
+            commands.register(mavlink.MAV_CMD_CONDITION_YAW, self._cmd_condition_yaw)
+            if missions is not None:
+                missions.guided_item = self._guided_item
         self._sysid = commands.conn.sysid
         self._commands_conn = commands.conn
         self._gcs_seen_at: float | None = None
@@ -147,6 +161,8 @@ class Commander:
 
     @property
     def custom_mode(self) -> int:
+        if self._landed_mode is not None:
+            return self._landed_mode
         return self.personality.custom_mode(self.nav, self._asked_mode)
 
     @property
@@ -156,6 +172,8 @@ class Commander:
 
     @property
     def system_status(self) -> int:
+        if self.terminated:
+            return mavlink.MAV_STATE_FLIGHT_TERMINATION
         if self.failsafe is not Failsafe.NONE:
             return mavlink.MAV_STATE_CRITICAL
         return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
@@ -252,7 +270,9 @@ class Commander:
         for severity, text in action.texts[1:]:
             self._report(severity, text)
         if action.terminate and self.armed:
-            self._disarm("Disarmed: flight terminated")
+            self._terminate()
+        elif action.disarm and self.armed:
+            self._disarm("Disarmed: offboard lost")
 
     def _guided(self) -> None:
         """ArduCopter GUIDED: a new setpoint while holding in GUIDED, flying, is followed
@@ -340,9 +360,30 @@ class Commander:
             self.mission.restart()
         elif self.mission.mission_finished:
             return denied("Mission denied: already finished (upload or set an item first)")
+        outside = self._mission_outside_fence()
+        if outside is not None:
+            return denied(f"Mission denied: item {outside} outside geofence")
         self.failsafe = Failsafe.NONE
         self._switch(NavState.AUTO_MISSION)
         return accepted()
+
+    def _mission_outside_fence(self) -> int | None:
+        """The first item whose point is outside the geofence while the fence acts (GF_ACTION
+        not 0), as PX4's mission feasibility check ("Geofence violation for waypoint"), or None.
+        Items without a position (lat/lon 0: here; RTL, NAV_DELAY, DO items) are not checked."""
+        if self.params["GF_ACTION"] == 0:
+            return None
+        home = self.home.position
+        for it in self.missions.items[self.missions.first:]:
+            if not it.has_target or (it.x == 0 and it.y == 0):
+                continue
+            point = it.local(self.ltp, home[2])
+            why = self._fence_refusal(point)
+            if why is not None:
+                log.warning("mission item %d at (%.1f, %.1f, %.1f) refused: %s", it.seq,
+                            *point, why)
+                return it.seq
+        return None
 
     # -- the one switch ------------------------------------------------------------------------
     def _switch(self, nav: NavState, at: Reference | None = None) -> None:
@@ -354,6 +395,7 @@ class Commander:
         if nav is not self.nav:
             log.info("mode %s -> %s", self.nav.name, nav.name)
         self.nav = nav
+        self._landed_mode = None
         if self._asked_mode is not None and not self.personality.shows(self._asked_mode, nav):
             self._asked_mode = None      # left the asked mode: show what is flown
 
@@ -397,6 +439,8 @@ class Commander:
             return "Arming denied: no GPS fix"
         if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL):
             return f"Arming denied in {self.nav.name}: switch to a hold mode"
+        if self._landed_mode in _NOT_ARMABLE:          # ArduCopter's allows_arming
+            return f"Arming denied in {_NOT_ARMABLE[self._landed_mode]}: switch to GUIDED"
         if self.nav is NavState.OFFBOARD and not self.offboard.streaming(
                 self.params["COM_OF_LOSS_T"]):
             return "Arming denied: offboard without setpoints"
@@ -405,6 +449,8 @@ class Commander:
     def arm(self, force: bool = False) -> Result:
         if self.armed:
             return accepted()
+        if self.terminated:        # not even forced: PX4 latches termination until reboot
+            return denied("Arming denied: flight terminated (restart)")
         reason = None if force else self._arm_refusal()
         if reason:
             return denied(reason)
@@ -426,16 +472,25 @@ class Commander:
         self._disarm("Disarmed" + (" (forced)" if force else ""))
         return accepted()
 
+    def _terminate(self) -> None:
+        """Motors off for good, as PX4's termination: arming is refused and HEARTBEAT says
+        MAV_STATE_FLIGHT_TERMINATION until the vehicle restarts."""
+        self.terminated = True
+        self._disarm("Disarmed: flight terminated")
+
     def _disarm(self, text: str) -> None:
         self.armed = False
         self.detector.landed = True
         self.failsafe = Failsafe.NONE
         self._set_armed(False)
+        shown = self.custom_mode
         if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.AUTO_TAKEOFF,
                         NavState.AUTO_MISSION):
             if self.nav is NavState.AUTO_MISSION and self.mission.mission_finished:
                 self.mission.restart()       # as PX4: a flown mission starts over next time
             self._switch(NavState.AUTO_LOITER, at=self.reference)
+            if self.personality.ardupilot_modes:
+                self._landed_mode = shown    # ArduCopter: the mode stays (PX4: AUTO.LOITER)
         self._report(mavlink.MAV_SEVERITY_INFO, text)
 
     def plant_failed(self, message: str) -> None:
@@ -453,6 +508,20 @@ class Commander:
         if cmd.p1 == 0:
             return self.disarm(force)
         return denied(f"Arm/disarm param1 {cmd.p1:g}: use 1 (arm) or 0 (disarm)")
+
+    def _cmd_terminate(self, cmd: Command) -> Result:
+        """MAV_CMD_DO_FLIGHTTERMINATION (MAVSDK's action.terminate): param1 > 0.5 turns the
+        motors off for good, as GF_ACTION 4 does; the vehicle falls. As PX4's commander: DENIED
+        when disarmed, and a termination is not undone by param1 0."""
+        if not cmd.p1 > 0.5:
+            return denied(f"Flight termination param1 {cmd.p1:g}: use 1; it cannot be undone")
+        if not self.armed:
+            return denied("Flight termination denied: disarmed")
+
+        def terminate() -> None:
+            self._report(mavlink.MAV_SEVERITY_EMERGENCY, "Flight termination")
+            self._terminate()
+        return accepted(after=terminate)
 
     def _cmd_takeoff(self, cmd: Command) -> Result:
         # PX4: param7 is AMSL altitude; NaN means MIS_TAKEOFF_ALT above the ground here.
@@ -535,7 +604,13 @@ class Commander:
         nav = self.personality.ardupilot_nav(mode)
         if isinstance(nav, str):
             return denied(nav)
+        if nav in (NavState.AUTO_LAND, NavState.AUTO_RTL) and (not self.armed or self.landed):
+            # ArduCopter enters LAND (its init never fails) and RTL on the ground too; here the
+            # navigator keeps holding and the mode is shown, refusing to arm as ArduCopter does
+            self._landed_mode = mode
+            return accepted()
         if mode == self._asked_mode and self.personality.shows(mode, self.nav):
+            self._landed_mode = None
             return accepted()
         if mode == ARDUCOPTER_MODES["GUIDED"] and self.offboard.streaming(self.params["COM_OF_LOSS_T"]):
             nav = NavState.OFFBOARD      # GUIDED with setpoints already arriving follows them
@@ -545,6 +620,7 @@ class Commander:
             result = self.request_mode(nav)
         if result.code == mavlink.MAV_RESULT_ACCEPTED:
             self._asked_mode = mode
+            self._landed_mode = None
         return result
 
     def _mode_by_number(self, main: int, sub: int) -> Result:
@@ -558,18 +634,29 @@ class Commander:
         return self.request_mode(nav)
 
     def _on_set_mode(self, msg, link) -> None:
-        if not self._commands_conn.is_for_us(msg):
+        """The SET_MODE message, answered as PX4 answers it (the message becomes a
+        DO_SET_MODE): COMMAND_ACK for command 176 to the sender, with the reason of a refusal
+        in a STATUSTEXT on the same link."""
+        conn = self._commands_conn
+        if not conn.is_for_us(msg):
             return
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._report(mavlink.MAV_SEVERITY_WARNING,
-                         f"SET_MODE: only {self._custom_modes} custom modes")
-            return
-        result = (self._ardupilot_mode(msg.custom_mode) if self.personality.ardupilot_modes
-                  else self._mode_by_number(*nav_state_of(msg.custom_mode)))
+            result = denied(f"SET_MODE: only {self._custom_modes} custom modes")
+        else:
+            result = (self._ardupilot_mode(msg.custom_mode) if self.personality.ardupilot_modes
+                      else self._mode_by_number(*nav_state_of(msg.custom_mode)))
         if result.reason:
-            self._report(mavlink.MAV_SEVERITY_WARNING, result.reason)
+            conn.statustext(mavlink.MAV_SEVERITY_WARNING if result.code else
+                            mavlink.MAV_SEVERITY_INFO, result.reason, link)
+        conn.send(conn.packer.command_ack_encode(
+            mavlink.MAV_CMD_DO_SET_MODE, result.code, 0, 0, msg.get_srcSystem(),
+            msg.get_srcComponent()), link)
+        if result.after is not None:
+            result.after()
 
     def _cmd_reposition(self, cmd: Command) -> Result:
+        if cmd.frame is not None and cmd.frame not in LATLON_FRAMES:
+            return denied(f"Reposition frame {cmd.frame} unsupported: use a global frame")
         if not self.armed or self.landed:
             return denied("Reposition denied: not flying")
         change_mode = math.isfinite(cmd.p2) and int(cmd.p2) & 1
@@ -601,8 +688,10 @@ class Commander:
         yaw = wrap_pi(cmd.p4 if math.isfinite(cmd.p4) else here.yaw)
         self.failsafe = Failsafe.NONE
         speed = self.cruise_speed
-        if speed is not None and speed < self.params["MPC_XY_VEL_MAX"]:
-            # flown there at the cruise speed (DO_CHANGE_SPEED), from the point held now
+        if speed is None:
+            speed = self.params["MPC_XY_CRUISE"]
+        if speed < self.params["MPC_XY_VEL_MAX"]:
+            # flown there at the cruise speed (DO_CHANGE_SPEED or MPC_XY_CRUISE)
             self._switch(NavState.AUTO_LOITER, at=Reference(here.position, yaw))
             self.modes[NavState.AUTO_LOITER].fly_to(Reference((x, y, z), yaw), speed)
         else:
@@ -611,16 +700,70 @@ class Commander:
 
     @property
     def cruise_speed(self) -> float | None:
-        """The horizontal speed (m/s) missions and repositions fly at, None: MPC_XY_VEL_MAX.
-        Set by DO_CHANGE_SPEED, the command or a mission item (the runner holds it, and a
-        mission restart clears it)."""
+        """The horizontal speed (m/s) missions and repositions fly at, None: MPC_XY_CRUISE
+        (both capped at MPC_XY_VEL_MAX). Set by DO_CHANGE_SPEED, the command or a mission
+        item (the runner holds it, and a mission restart clears it)."""
         return None if self.mission is None else self.mission.runner.speed
+
+    def _guided_item(self, item) -> tuple[int, str]:
+        """ArduPilot's guided waypoint, a MISSION_ITEM(_INT) with current 2 (Mission Planner's
+        "fly to here", DroneKit's simple_goto): in GUIDED a NAV_WAYPOINT is flown as
+        DO_REPOSITION to its lat, lon, alt (and CONDITION_YAW turns), answered
+        MAV_MISSION_ACCEPTED; anything refused is MAV_MISSION_ERROR, as ArduCopter's
+        do_guided (which only takes them in GUIDED)."""
+        error = mavlink.MAV_MISSION_ERROR
+        if self._asked_mode != ARDUCOPTER_MODES["GUIDED"]:
+            return error, "Guided waypoint denied: not in GUIDED"
+        if item.command == mavlink.MAV_CMD_CONDITION_YAW:
+            result = self._cmd_condition_yaw(Command(
+                item.command, item.param1, item.param2, item.param3, item.param4, math.nan,
+                math.nan, math.nan, None, (0, 0), None))
+        elif item.command == mavlink.MAV_CMD_NAV_WAYPOINT:
+            result = self._cmd_reposition(Command(
+                mavlink.MAV_CMD_DO_REPOSITION, -1.0, 1.0, 0.0, math.nan, item.x / 1e7,
+                item.y / 1e7, item.z, item.frame, (0, 0), None))
+        else:
+            return error, f"Guided item: command {item.command} unsupported (16, 115)"
+        if result.code != mavlink.MAV_RESULT_ACCEPTED:
+            return error, result.reason.replace("Reposition", "Guided waypoint")[:50]
+        return mavlink.MAV_MISSION_ACCEPTED, ""
+
+    def _cmd_condition_yaw(self, cmd: Command) -> Result:
+        """MAV_CMD_CONDITION_YAW in GUIDED (ArduCopter; DroneKit's condition_yaw, MAVProxy's
+        setyaw): param1 angle (deg, 0..360), param2 rate (deg/s, 0: CONDITION_YAW_RATE), param3
+        direction (-1 ccw, 1 cw, 0 the shorter way for an absolute angle), param4 1 relative to
+        the heading held, 0 absolute (from north). The vehicle holds where it is and turns.
+        As ArduCopter: a bad angle or param4 is FAILED; here outside GUIDED it is DENIED (AUTO
+        flies the mission's own headings)."""
+        angle, rate, direction, relative = cmd.p1, cmd.p2, cmd.p3, cmd.p4
+        if not (math.isfinite(angle) and 0.0 <= angle <= 360.0 and relative in (0.0, 1.0)):
+            return Result(mavlink.MAV_RESULT_FAILED,
+                          f"Condition yaw: angle {angle:g} (0..360), relative {relative:g} (0/1)")
+        if self._asked_mode != ARDUCOPTER_MODES["GUIDED"] or self.nav not in (
+                NavState.AUTO_LOITER, NavState.POSCTL, NavState.OFFBOARD):
+            return denied("Condition yaw denied: only in GUIDED")
+        if not self.armed or self.landed:
+            return denied("Condition yaw denied: not flying")
+        rate = math.radians(rate if math.isfinite(rate) and rate > 0 else CONDITION_YAW_RATE)
+        here = self.reference if self.nav is not NavState.OFFBOARD else hold(self._state)
+        sign = -1.0 if direction < 0 else 1.0
+        if relative:
+            by = sign * math.radians(angle)
+        else:
+            by = wrap_pi(math.radians(angle) - here.yaw)     # the shorter way
+            if direction < 0 < by:
+                by -= 2.0 * math.pi
+            elif direction > 0 > by:
+                by += 2.0 * math.pi
+        self._switch(NavState.AUTO_LOITER, at=Reference(here.position, here.yaw))
+        self.modes[NavState.AUTO_LOITER].turn(by, rate)
+        return accepted()
 
     def _cmd_change_speed(self, cmd: Command) -> Result:
         """MAV_CMD_DO_CHANGE_SPEED: param1 speed type, param2 speed (m/s), param3 throttle.
         As PX4's navigator: a multicopter takes the speed as its horizontal cruise speed
         whether air (0) or ground (1) speed; -1 and -2 (MAVLink: no change / the default)
-        give MPC_XY_VEL_MAX back. PX4 acks every value; here what cannot be flown is refused:
+        give MPC_XY_CRUISE back. PX4 acks every value; here what cannot be flown is refused:
         climb/descent speed types (2, 3), a speed <= 0 other than -1/-2, NaN. The throttle
         (param3) is a fixed-wing setting: ignored, as PX4's multicopter does."""
         kind = 1.0 if math.isnan(cmd.p1) else cmd.p1

@@ -67,7 +67,7 @@ def unsupported(reason: str = "") -> Result:
 
 
 # COMMAND_INT carries x, y as integers; for these commands they are degE7 lat/lon.
-_INT_IS_LATLON_FRAMES = {
+LATLON_FRAMES = {
     mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_INT,
     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
     mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
@@ -111,7 +111,7 @@ class CommandService:
     def _on_int(self, msg, link: Link) -> None:
         if not self.conn.is_for_us(msg):
             return
-        if msg.frame in _INT_IS_LATLON_FRAMES:
+        if msg.frame in LATLON_FRAMES:
             # INT32_MAX is the COMMAND_INT way of saying "not set" (NaN in COMMAND_LONG).
             x = math.nan if msg.x == 0x7FFFFFFF else msg.x * 1e-7
             y = math.nan if msg.y == 0x7FFFFFFF else msg.y * 1e-7

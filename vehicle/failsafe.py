@@ -5,8 +5,12 @@ gathers what the failsafes look at into `Inputs` each tick, calls evaluate(), an
 Action it returns (a mode change, the failsafe now in force, STATUSTEXTs). Nothing here reads
 a clock, the link or the plant; all times are simulated seconds but one (`gcs_silent_wall`).
 
-- Offboard loss: in OFFBOARD, no valid setpoint for COM_OF_LOSS_T -> hold (AUTO.LOITER);
-  setpoints returning within COM_OBL_HOLD_T resume OFFBOARD, otherwise AUTO.LAND.
+- Offboard loss: in OFFBOARD, no valid setpoint for COM_OF_LOSS_T -> COM_OBL_RC_ACT, PX4's
+  numbers (>= 1.14): 6 terminate (motors off at once, as GF_ACTION 4) and 7 disarm act at once;
+  the others hold (AUTO.LOITER) first, setpoints returning resume OFFBOARD, and after
+  COM_OBL_HOLD_T (not PX4's: it acts at once) 3 returns, 4 lands (the default here: today's
+  hold-then-land; PX4's default 0 is Position mode). There is no RC, so 0 Position, 1 Altitude
+  and 2 Manual fall back to Hold as PX4's failsafe does without manual control; 5 holds on.
 - Data link loss: no GCS heartbeat for COM_DL_LOSS_T -> "Data link lost" and, when flying,
   NAV_DLL_ACT (0 none, as PX4's default; 1 hold; 2 return; 3 land). Ground stations heartbeat at
   1 Hz of wall time at any speedup, so a link also needs GCS_BEAT_GRACE wall seconds of silence
@@ -37,7 +41,7 @@ __all__ = ["Failsafe", "Inputs", "Params", "Action", "evaluate", "GCS_BEAT_GRACE
 GCS_BEAT_GRACE = 1.5  # wall s: one missed 1 Hz ground-station heartbeat
 
 # MAV_SEVERITY numbers (kept here so the module needs no pymavlink)
-CRITICAL, WARNING, INFO = 2, 4, 6
+EMERGENCY, CRITICAL, WARNING, INFO = 0, 2, 4, 6
 
 
 class Failsafe(Enum):
@@ -46,6 +50,8 @@ class Failsafe(Enum):
     NONE = "none"
     OFFBOARD_HOLD = "offboard lost: holding"
     OFFBOARD_LAND = "offboard lost: landing"
+    OFFBOARD_RETURN = "offboard lost: returning"
+    OFFBOARD_OFF = "offboard lost: motors off"
     DATALINK = "ground station lost"
     BATTERY = "battery low"
     POSITION = "position lost"
@@ -86,6 +92,7 @@ class Params:
 
     COM_OF_LOSS_T: float
     COM_OBL_HOLD_T: float
+    COM_OBL_RC_ACT: int
     COM_DL_LOSS_T: float
     NAV_DLL_ACT: int
     COM_LOW_BAT_ACT: int
@@ -93,7 +100,8 @@ class Params:
 
     @classmethod
     def of(cls, table: Mapping[str, float]) -> "Params":
-        return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"], table["COM_DL_LOSS_T"],
+        return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"],
+                   int(table["COM_OBL_RC_ACT"]), table["COM_DL_LOSS_T"],
                    int(table["NAV_DLL_ACT"]), int(table["COM_LOW_BAT_ACT"]),
                    int(table["GF_ACTION"]))
 
@@ -110,6 +118,7 @@ class Action:
     battery_warned: int | None = None
     fence_warned: bool | None = None
     terminate: bool = False       # flight termination: motors off (GF_ACTION 4)
+    disarm: bool = False          # motors off now, not latched (COM_OBL_RC_ACT 7)
 
 
 _DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
@@ -138,24 +147,39 @@ def _datalink(i: Inputs, p: Params) -> Action | None:
                   (lost_text, (CRITICAL, f"Failsafe: data link lost, {nav.name}")), True)
 
 
+# COM_OBL_RC_ACT -> what follows the hold (any other value: hold on)
+_OBL_AFTER_HOLD = {3: (Failsafe.OFFBOARD_RETURN, NavState.AUTO_RTL, "returning"),
+                   4: (Failsafe.OFFBOARD_LAND, NavState.AUTO_LAND, "landing")}
+OBL_TERMINATE, OBL_DISARM = 6, 7
+
+
 def _offboard(i: Inputs, p: Params) -> Action | None:
     if not i.armed:
         return None
+    act = p.COM_OBL_RC_ACT
     if i.nav is NavState.OFFBOARD and not i.t - i.offboard_last <= p.COM_OF_LOSS_T:
-        return Action(Failsafe.OFFBOARD_HOLD, NavState.AUTO_LOITER, (
-            (CRITICAL, f"Failsafe: no offboard setpoint for {p.COM_OF_LOSS_T:g} s, holding"),))
+        lost = f"Failsafe: no offboard setpoint for {p.COM_OF_LOSS_T:g} s"
+        if act == OBL_TERMINATE:
+            return Action(Failsafe.OFFBOARD_OFF, None, (
+                (CRITICAL, f"{lost}, terminating"), (EMERGENCY, "Flight termination")),
+                terminate=True)
+        if act == OBL_DISARM:
+            return Action(Failsafe.OFFBOARD_OFF, None, ((CRITICAL, f"{lost}, disarming"),),
+                          disarm=True)
+        return Action(Failsafe.OFFBOARD_HOLD, NavState.AUTO_LOITER,
+                      ((CRITICAL, f"{lost}, holding"),))
     if i.active is Failsafe.OFFBOARD_HOLD:
         if i.offboard_last > i.active_since:
             return Action(Failsafe.NONE, NavState.OFFBOARD,
                           ((INFO, "Offboard setpoints back: offboard"),))
-        if i.t - i.active_since >= p.COM_OBL_HOLD_T:
-            return Action(Failsafe.OFFBOARD_LAND, NavState.AUTO_LAND,
-                          ((CRITICAL, "Failsafe: offboard still lost, landing"),))
+        after = _OBL_AFTER_HOLD.get(act)
+        if after is not None and i.t - i.active_since >= p.COM_OBL_HOLD_T:
+            failsafe, nav, what = after
+            return Action(failsafe, nav, ((CRITICAL, f"Failsafe: offboard still lost, {what}"),))
     return None
 
 
 LOW, CRITICAL_LEVEL, EMERGENCY_LEVEL = 2, 3, 4       # MAV_BATTERY_CHARGE_STATE
-EMERGENCY = 0                                         # MAV_SEVERITY_EMERGENCY
 # COM_LOW_BAT_ACT -> the mode at (critical, emergency); None: warn only
 _BAT_NAV = {0: (None, None), 1: (NavState.AUTO_RTL, NavState.AUTO_RTL),
             2: (NavState.AUTO_LAND, NavState.AUTO_LAND),

@@ -26,8 +26,11 @@ Protocol (https://mavlink.io/en/services/mission.html), vehicle side:
 Protocol timeouts are wall seconds (they are about the ground station's replies); everything the
 mission does in flight (hold times) is simulated seconds.
 
-Items: NAV_TAKEOFF, NAV_WAYPOINT (hold, acceptance radius, yaw), NAV_LOITER_TIME, NAV_LAND,
-NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED and DO_JUMP. A DO_JUMP is checked as it arrives in an
+Items: NAV_TAKEOFF, NAV_WAYPOINT (hold, acceptance radius, yaw), NAV_LOITER_TIME,
+NAV_LOITER_UNLIM (holds there until the mode or the current item changes), NAV_DELAY (waits
+param1 simulated seconds where it is; MAVSDK's loiter_time_s), NAV_LAND, NAV_RETURN_TO_LAUNCH,
+DO_CHANGE_SPEED and DO_JUMP; the camera, gimbal, servo and ROI items PX4 takes (`_PASSED_OVER`)
+are stored and passed over in flight. A DO_JUMP is checked as it arrives in an
 upload, by PX4's rules (docs, flight_modes_mc/mission.md): param1 an earlier item, from which the
 mission meets a position item before any DO_JUMP (a jump never lands on a jump, a loop has
 somewhere to fly), else MAV_MISSION_INVALID_PARAM1; param2 a repeat count 0..65535, else
@@ -56,6 +59,7 @@ from typing import Callable
 from . import jumps
 from .geofence import fence_item_refusal
 from .frames import LocalTangentPlane
+from .limits import MAX_HORIZONTAL, out_of_range
 from .link import Connection, Link, mavlink
 
 __all__ = ["Item", "MissionService", "MissionRunner", "Goto", "Takeoff", "Land",
@@ -69,14 +73,48 @@ RALLY = mavlink.MAV_MISSION_TYPE_RALLY
 KNOWN_TYPES = (MISSION, FENCE, RALLY)
 MAX_ITEMS = 1000
 
+# Items that act on a camera, a gimbal, a servo or a region of interest. PX4's upload takes them
+# (mavlink_mission.cpp) and MAVSDK's mission plugin writes them (camera_action, gimbal_pitch_deg);
+# this vehicle carries no camera or gimbal and does not point its nose at an ROI, so they are
+# stored, downloaded as sent and passed over in flight (reached at once, like DO_CHANGE_SPEED).
+_PASSED_OVER = {
+    mavlink.MAV_CMD_DO_SET_SERVO: "DO_SET_SERVO",
+    mavlink.MAV_CMD_DO_LAND_START: "DO_LAND_START",
+    mavlink.MAV_CMD_DO_CONTROL_VIDEO: "DO_CONTROL_VIDEO",
+    mavlink.MAV_CMD_DO_DIGICAM_CONTROL: "DO_DIGICAM_CONTROL",
+    mavlink.MAV_CMD_DO_MOUNT_CONFIGURE: "DO_MOUNT_CONFIGURE",
+    mavlink.MAV_CMD_DO_MOUNT_CONTROL: "DO_MOUNT_CONTROL",
+    mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST: "DO_SET_CAM_TRIGG_DIST",
+    mavlink.MAV_CMD_DO_SET_CAM_TRIGG_INTERVAL: "DO_SET_CAM_TRIGG_INTERVAL",
+    mavlink.MAV_CMD_OBLIQUE_SURVEY: "OBLIQUE_SURVEY",
+    mavlink.MAV_CMD_DO_TRIGGER_CONTROL: "DO_TRIGGER_CONTROL",
+    mavlink.MAV_CMD_DO_SET_ROI: "DO_SET_ROI",
+    mavlink.MAV_CMD_DO_SET_ROI_LOCATION: "DO_SET_ROI_LOCATION",
+    mavlink.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET: "DO_SET_ROI_WPNEXT_OFFSET",
+    mavlink.MAV_CMD_DO_SET_ROI_NONE: "DO_SET_ROI_NONE",
+    mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: "DO_GIMBAL_MANAGER_PITCHYAW",
+    mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: "DO_GIMBAL_MANAGER_CONFIGURE",
+    mavlink.MAV_CMD_IMAGE_START_CAPTURE: "IMAGE_START_CAPTURE",
+    mavlink.MAV_CMD_IMAGE_STOP_CAPTURE: "IMAGE_STOP_CAPTURE",
+    mavlink.MAV_CMD_VIDEO_START_CAPTURE: "VIDEO_START_CAPTURE",
+    mavlink.MAV_CMD_VIDEO_STOP_CAPTURE: "VIDEO_STOP_CAPTURE",
+    mavlink.MAV_CMD_SET_CAMERA_MODE: "SET_CAMERA_MODE",
+    mavlink.MAV_CMD_SET_CAMERA_ZOOM: "SET_CAMERA_ZOOM",
+    mavlink.MAV_CMD_SET_CAMERA_FOCUS: "SET_CAMERA_FOCUS",
+}
+NAV_DELAY = mavlink.MAV_CMD_NAV_DELAY
+LOITER_UNLIM = mavlink.MAV_CMD_NAV_LOITER_UNLIM
 SUPPORTED_COMMANDS = {
     mavlink.MAV_CMD_NAV_WAYPOINT: "NAV_WAYPOINT",
+    LOITER_UNLIM: "NAV_LOITER_UNLIM",
     mavlink.MAV_CMD_NAV_LOITER_TIME: "NAV_LOITER_TIME",
     mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: "NAV_RETURN_TO_LAUNCH",
     mavlink.MAV_CMD_NAV_LAND: "NAV_LAND",
     mavlink.MAV_CMD_NAV_TAKEOFF: "NAV_TAKEOFF",
+    NAV_DELAY: "NAV_DELAY",
     mavlink.MAV_CMD_DO_CHANGE_SPEED: "DO_CHANGE_SPEED",
     mavlink.MAV_CMD_DO_JUMP: "DO_JUMP",
+    **_PASSED_OVER,
 }
 _GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT: False, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True,
                   mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True}
@@ -85,7 +123,7 @@ _INT_FRAMES = {mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_A
 _FLOAT_FRAME = {mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}
 _NO_POSITION = {mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
-                mavlink.MAV_CMD_DO_JUMP}
+                mavlink.MAV_CMD_DO_JUMP, NAV_DELAY, *_PASSED_OVER}
 DO_JUMP = jumps.DO_JUMP
 
 # MPC_YAW_MODE values this vehicle flies, in PX4's numbering (multicopter_autonomous_params.c).
@@ -118,14 +156,23 @@ class Item:
         return cls(m.seq, m.frame, m.command, m.autocontinue, m.param1, m.param2, m.param3,
                    m.param4, m.x, m.y, m.z)
 
+    @property
+    def has_target(self) -> bool:
+        """Whether the item flies to a point of its own (not RTL, NAV_DELAY, DO_JUMP,
+        DO_CHANGE_SPEED nor an item passed over)."""
+        return self.command not in _NO_POSITION
+
     def check(self) -> int:
         """MAV_MISSION_ACCEPTED, or the MAV_MISSION_RESULT saying what is wrong."""
         if self.command not in SUPPORTED_COMMANDS:
             return mavlink.MAV_MISSION_UNSUPPORTED
-        if self.command in _NO_POSITION:
+        if not self.has_target:
             if self.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and not (
                     math.isfinite(self.param2) and self.param2 > 0.0 or self.param2 == -1.0):
                 return mavlink.MAV_MISSION_INVALID_PARAM2
+            if self.command == NAV_DELAY and not (math.isfinite(self.param1)
+                                                  and self.param1 >= 0.0):
+                return mavlink.MAV_MISSION_INVALID_PARAM1   # -1: a time of day, not flown here
             return mavlink.MAV_MISSION_ACCEPTED
         if self.frame not in _GLOBAL_FRAMES:
             return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
@@ -156,6 +203,57 @@ def _triple(it: "Item") -> jumps.Triple:
     return it.command, it.param1, it.param2
 
 
+def _item_refusal(seq: int, item: "Item", result: int) -> str:
+    """Which item and what of it was refused, to follow "Mission refused: " in one STATUSTEXT
+    (50 characters)."""
+    if result == mavlink.MAV_MISSION_UNSUPPORTED:
+        return f"item {seq} cmd {item.command} unsupported"
+    if result == mavlink.MAV_MISSION_UNSUPPORTED_FRAME:
+        return f"item {seq} frame {item.frame} unsupported"
+    return f"item {seq} {_result_name(result).removeprefix('MAV_MISSION_')}"
+
+
+def _action_point(action) -> tuple[float, float, float] | None:
+    """The LOCAL_NED point (m) a mission action flies to, as the range rule judges it (a
+    takeoff straight up, a land here at 0), or None for an action without one."""
+    if isinstance(action, Goto):
+        return action.position
+    if isinstance(action, Takeoff):
+        return 0.0, 0.0, -action.altitude
+    if isinstance(action, Land):
+        return (0.0 if math.isnan(action.north) else action.north,
+                0.0 if math.isnan(action.east) else action.east, 0.0)
+    return None
+
+
+def action_out_of_range(action) -> str | None:
+    """Why a mission action cannot be flown (a reason), or None: the same bounds as
+    DO_REPOSITION (limits.py)."""
+    point = _action_point(action)
+    return None if point is None else out_of_range(*point)
+
+
+def item_out_of_range(item: "Item", ltp: LocalTangentPlane,
+                      home_down: float = 0.0) -> tuple[int, str] | None:
+    """The refusal at upload (MAV_MISSION_RESULT, reason for a STATUSTEXT) of an item whose
+    target is out of range, or None: the rule AUTO.MISSION applies when the item becomes
+    current (action_out_of_range on the runner's action), from the vehicle's local tangent
+    plane and home (`home_down`, m NED); a "here" item (lat/lon 0) is taken at the origin."""
+    if not item.has_target:
+        return None
+    action = MissionRunner(ltp)._action(item, (0.0, 0.0, 0.0), home_down, 0.0, YAW_FIXED)
+    point = _action_point(action)
+    if point is None or out_of_range(*point) is None:
+        return None
+    north, east, down = point
+    off = math.hypot(north, east)
+    if off > MAX_HORIZONTAL:
+        code = mavlink.MAV_MISSION_INVALID_PARAM5_X if abs(north) >= abs(east) \
+            else mavlink.MAV_MISSION_INVALID_PARAM6_Y
+        return code, f"item {item.seq} {off / 1000:.0f} km off: out of range"
+    return mavlink.MAV_MISSION_INVALID_PARAM7, f"item {item.seq} alt {-down:.0f} m: out of range"
+
+
 def _result_name(code: int) -> str:
     return mavlink.enums["MAV_MISSION_RESULT"][code].name
 
@@ -171,11 +269,15 @@ class MissionService:
 
     def __init__(self, conn: Connection, item_timeout: float = 1.5, retries: int = 5,
                  wall: Callable[[], float] = time.monotonic,
-                 home: Callable[[], tuple[float, float, float]] | None = None):
+                 home: Callable[[], tuple[float, float, float]] | None = None,
+                 reach: Callable[["Item"], tuple[int, str] | None] | None = None):
         """home: (lat, lon, alt AMSL) of home now, for ArduPilot's item 0 (None: PX4's
-        convention, item 0 is the first flown)."""
+        convention, item 0 is the first flown). reach: the refusal (MAV_MISSION_RESULT,
+        reason) of an item whose target the vehicle would not fly (item_out_of_range), or
+        None; checked as each mission item arrives."""
         self.conn, self.item_timeout, self.retries, self.wall = conn, item_timeout, retries, wall
         self._home = home
+        self._reach = reach
         self.generation = 0
         self.items: list[Item] = []
         self.fence: list[Item] = []           # MAV_MISSION_TYPE_FENCE (geofence.py reads it)
@@ -190,6 +292,9 @@ class MissionService:
         self._rx_peer: tuple[int, int] = (0, 0)
         self._rx_deadline = 0.0
         self._rx_tries = 0
+        # ArduPilot's guided "fly to here": a MISSION_ITEM(_INT) with current 2 outside an
+        # upload goes to this (the commander's), which returns (MAV_MISSION_RESULT, reason)
+        self.guided_item: Callable[[Item], tuple[int, str]] | None = None
         for name, handler in (("MISSION_COUNT", self._on_count),
                               ("MISSION_ITEM_INT", self._on_item_int),
                               ("MISSION_ITEM", self._on_item_legacy),
@@ -302,13 +407,36 @@ class MissionService:
         self._rx_tries = 0
         self._request()
 
+    def _guided(self, m, link: Link, item: Callable[[], Item]) -> bool:
+        """A MISSION_ITEM(_INT) with current 2 outside an upload, with a guided_item taker:
+        flown or refused, answered MISSION_ACK (ArduPilot's handle_mission_item) and, when
+        refused, a STATUSTEXT with the reason. False: not such an item."""
+        if m.current != 2 or self._rx is not None or self.guided_item is None \
+                or not self._for_us(m):
+            return False
+        try:
+            result, reason = self.guided_item(item())
+        except (ValueError, OverflowError):    # a float item's NaN or infinite lat/lon
+            result, reason = mavlink.MAV_MISSION_ERROR, "Guided waypoint: lat, lon not finite"
+        if reason:                   # first: a client that stops at the ACK has read it
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING, reason, link)
+        self.conn.send(self.conn.packer.mission_ack_encode(
+            m.get_srcSystem(), m.get_srcComponent(), result, MISSION), link)
+        return True
+
     def _on_item_legacy(self, m, link: Link) -> None:
+        if self._guided(m, link, lambda: Item(
+                m.seq, m.frame, m.command, m.autocontinue, m.param1, m.param2, m.param3,
+                m.param4, int(round(m.x * 1e7)), int(round(m.y * 1e7)), m.z)):
+            return
         # We ask with MISSION_REQUEST_INT; a float item is refused rather than guessed at.
         if self._for_us(m) and self._rx is not None and self._from_uploader(link):
             self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, self._rx_type)
             self._end_upload()
 
     def _on_item_int(self, m, link: Link) -> None:
+        if self._guided(m, link, lambda: Item.from_msg(m)):
+            return
         if not self._for_us(m) or self._rx is None:
             return  # (or a late retransmission after the transfer ended)
         mtype = self._rx_type
@@ -330,6 +458,10 @@ class MissionService:
             result, reason = fence_item_refusal(item, self._rx, self._rx_count)
         else:
             result, reason = item.check(), None
+            # ArduPilot's item 0 is home, never flown
+            if result == mavlink.MAV_MISSION_ACCEPTED and mtype == MISSION \
+                    and self._reach is not None and not (self._home is not None and m.seq == 0):
+                result, reason = self._reach(item) or (result, None)
         if result == mavlink.MAV_MISSION_ACCEPTED and item.command == DO_JUMP and \
                 mtype == MISSION:
             bad = jumps.refusal(m.seq, [_triple(it) for it in self._rx] + [_triple(item)],
@@ -337,8 +469,9 @@ class MissionService:
             if bad:
                 result, reason = _JUMP_RESULT[bad[0]], bad[1]
         if result != mavlink.MAV_MISSION_ACCEPTED:
-            log.warning("mission item %d (command %d, frame %d) refused: %s%s", m.seq,
-                        m.command, m.frame, _result_name(result), f" ({reason})" if reason else "")
+            reason = reason or _item_refusal(m.seq, item, result)
+            log.warning("mission item %d (command %d, frame %d) refused: %s (%s)", m.seq,
+                        m.command, m.frame, _result_name(result), reason)
             self._ack(m, link, result, mtype, reason)
             self._end_upload()
             return
@@ -524,6 +657,7 @@ class MissionRunner:
         self.speed: float | None = None
         self._arrived_at: float | None = None
         self._seq_seen = -1
+        self._held_at: tuple = (0.0, 0.0, 0.0)
         self._jumps: dict[int, int] = {}     # DO_JUMP seq -> jumps taken since the start
 
     def jumps_taken(self, seq: int) -> int:
@@ -556,13 +690,15 @@ class MissionRunner:
         while seq < len(items):
             if seq != self._seq_seen:           # advanced, or moved by MISSION_SET_CURRENT
                 self._seq_seen, self._arrived_at = seq, None
+                self._held_at = tuple(position)    # where a NAV_DELAY waits
             it = items[seq]
             if it.command == DO_JUMP:           # current by MISSION_SET_CURRENT, or item 0
                 seq, j = self._advance(items, seq, events)
                 jumped |= j
                 continue
-            if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-                self.speed = None if it.param2 == -1.0 else float(it.param2)
+            if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED or it.command in _PASSED_OVER:
+                if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+                    self.speed = None if it.param2 == -1.0 else float(it.param2)
                 events.append(Reached(seq))
                 seq, j = self._advance(items, seq + 1, events)
                 jumped |= j
@@ -586,6 +722,12 @@ class MissionRunner:
         """Whether the position item `it` is done; starts a waypoint's hold on arrival."""
         if it.command in (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, mavlink.MAV_CMD_NAV_LAND):
             return landed
+        if it.command == NAV_DELAY:          # param1 simulated seconds from becoming current
+            if self._arrived_at is None:
+                self._arrived_at = t
+            return t - self._arrived_at >= it.param1
+        if it.command == LOITER_UNLIM:       # until the mode or the current item changes
+            return False
         north, east, down = it.local(self.ltp, home_down)
         if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
             return abs(position[2] - down) <= acceptance
@@ -600,14 +742,18 @@ class MissionRunner:
     def _action(self, it: Item, position, home_down: float, acceptance: float, yaw_mode: int):
         if it.command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return ReturnToLaunch()
+        if it.command == NAV_DELAY:          # wait where the delay began, heading kept
+            return Goto(self._held_at, math.nan, self.speed)
         north, east, down = it.local(self.ltp, home_down)
         if it.command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            return Takeoff(-down)
+            return Takeoff(home_down - down)      # above home, as Takeoff is flown
         heading = self._heading(it, position, north, east, acceptance, yaw_mode)
         if it.command == mavlink.MAV_CMD_NAV_LAND:
             return Land(north, east, heading)
-        north = position[0] if math.isnan(north) else north
-        east = position[1] if math.isnan(east) else east
+        # no lat/lon: here; an unlimited loiter holds where it began, not wherever it drifts
+        here = self._held_at if it.command == LOITER_UNLIM else position
+        north = here[0] if math.isnan(north) else north
+        east = here[1] if math.isnan(east) else east
         return Goto((north, east, down), heading, self.speed)
 
     def _heading(self, it: Item, position, north: float, east: float, acceptance: float,

@@ -11,8 +11,8 @@ Frames: LOCAL_NED (1) as is; LOCAL_OFFSET_NED (7) position relative to the vehic
 BODY_NED (8) and BODY_OFFSET_NED (9) rotated by the current heading, position relative to the
 vehicle (MAVSDK's body velocity uses 8 with forward, right, down).
 
-SET_POSITION_TARGET_GLOBAL_INT (taken only once `take_global` is called: the ArduPilot
-personality) is the same setpoint with lat_int/lon_int (degE7) and alt in frames GLOBAL_INT (5,
+SET_POSITION_TARGET_GLOBAL_INT (taken once `take_global` is called, as the vehicle does for
+both personalities: PX4's offboard and ArduPilot's GUIDED) is the same setpoint with lat_int/lon_int (degE7) and alt in frames GLOBAL_INT (5,
 AMSL), GLOBAL_RELATIVE_ALT_INT (6) and GLOBAL_TERRAIN_ALT_INT (11, the ground is flat: as 6);
 it is turned into LOCAL_NED and checked as above.
 

@@ -161,7 +161,8 @@ class Telemetry:
             "MISSION_CURRENT": sources.mission_current,
         }
         ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
-        self.streams = [_Stream(name, ids[name], builders[name], DEFAULT_RATES[name])
+        self.streams = [_Stream(name, ids[name], builders[name],
+                                personality.default_hz(name, DEFAULT_RATES[name]))
                         for name in builders]
         if clock.speedup is not None and clock.speedup < 1.0:
             # Slower than real time, 1 Hz of simulated time would be slower than the 3 s

@@ -12,10 +12,9 @@ import math
 from typing import Callable, Mapping
 
 from ..frames import wrap_pi
-from ..limits import out_of_range
 from ..link import mavlink
 from ..missions import Current, Done, Goto, Land, MissionRunner, MissionService, Reached, \
-    ReturnToLaunch, Takeoff
+    ReturnToLaunch, Takeoff, action_out_of_range
 from ..state import NedState, Reference
 from .base import Mode, NavState, Situation, approach, descend, hold
 from .rtl import Rtl, RtlPhase
@@ -90,7 +89,7 @@ class MissionMode(Mode):
                              + (", landed" if s.landed else ", holding"))
         ox, oy, _ = self._origin
         self._taking_off = isinstance(action, Takeoff)
-        bad = _action_out_of_range(action)
+        bad = action_out_of_range(action)
         if bad:
             log.warning("mission item %d: %s", seq, bad)
             self._report(mavlink.MAV_SEVERITY_CRITICAL,    # one STATUSTEXT: under 50 chars
@@ -124,20 +123,7 @@ class MissionMode(Mode):
 
     def _toward(self, ref: Reference, target, yaw: float, speed: float | None,
                 dt: float) -> Reference:
+        """`target` approached at `speed` (DO_CHANGE_SPEED), else at MPC_XY_CRUISE."""
+        if speed is None:
+            speed = self.params["MPC_XY_CRUISE"]
         return approach(ref, target, yaw, speed, dt, self.params["MPC_XY_VEL_MAX"])
-
-
-def _action_out_of_range(action) -> str | None:
-    """Why a mission action cannot be flown (a reason), or None: the same bounds as
-    DO_REPOSITION (limits.py)."""
-    if isinstance(action, Goto):
-        x, y, z = action.position
-    elif isinstance(action, Takeoff):
-        x, y, z = 0.0, 0.0, -action.altitude
-    elif isinstance(action, Land):
-        x = 0.0 if math.isnan(action.north) else action.north
-        y = 0.0 if math.isnan(action.east) else action.east
-        z = 0.0
-    else:
-        return None
-    return out_of_range(x, y, z)

@@ -16,6 +16,7 @@ import math
 import socket
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
@@ -32,6 +33,17 @@ mavlink = mavutil.mavlink
 _INT_PARAM_TYPES = {mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32,
                     mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT16,
                     mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT8}
+
+# Reading what is queued, before a state read or a request (GroundLink.drain):
+DRAIN_WALL = 0.5        # wall s at most per drain, for a vehicle that sends faster than we read
+KEPT = 2000             # messages drained for a state read kept for poll(); the oldest go first
+# A jump of more than GAP_SIM simulated s between two timestamped messages in a row means the
+# socket's receive buffer overflowed and the kernel dropped what came between (ATTITUDE alone
+# comes at 100 Hz). A state read then waits for a message of its type newer than the gap, at
+# most REFRESH_SIM simulated s (HEARTBEAT's period).
+GAP_SIM = 1.0
+REFRESH_SIM = 1.0
+REFRESH_WALL = 3.0
 
 # PX4 custom modes (main, sub) by the names pymavlink and PX4 use.
 PX4_MODES = {name: (main, sub) for name, (_, main, sub) in mavutil.px4_map.items()}
@@ -124,6 +136,13 @@ class GroundLink:
 
     conn: the pymavlink connection. target: (sysid, compid) of the vehicle, learned from its
     first autopilot heartbeat. Latest messages by type: `msg(name)`.
+
+    A link left unread (a test that sleeps, a loop busy elsewhere) fills its socket's receive
+    buffer within a second and the kernel then drops what the vehicle sends. So the state reads
+    (msg, armed, mode, position_ned, ...) first take in what is queued, keeping the messages for
+    poll(), and after such a loss wait for one newer than it; and every request (command,
+    param_get, param_set, mission transfers) first drains the queue, so that its answer is not
+    dropped behind stale telemetry, and is sent again if no answer comes.
     """
 
     def __init__(self, conn, source_system: int = 255, heartbeat_period: float = 1.0,
@@ -148,9 +167,14 @@ class GroundLink:
         self.target: tuple[int, int] | None = None
         self.statustexts: list[str] = []
         self._latest: dict[str, object] = {}
+        self._kept: deque = deque(maxlen=KEPT)   # drained for a state read, not yet polled
+        self._stale: set[str] = set()     # types whose newest message is older than a loss
+        self._gap_t: float | None = None  # sim s of the first message after the newest loss
+        self._last_t: float | None = None  # sim s of the newest timestamped message
         self._hb_period = heartbeat_period
         self._last_hb = 0.0
         self._tick: Callable[[], None] | None = None
+        self._ticking = False
         self._clock: tuple[float, float] | None = None   # (sim s, wall s) of the newest sample
         self._clock_ref: tuple[float, float] = (0.0, 0.0)
         self._rate: float | None = None
@@ -199,9 +223,54 @@ class GroundLink:
 
     # --- receiving ----------------------------------------------------------------------
 
-    def msg(self, name: str):
-        """The newest message of type `name` from the vehicle, or None."""
+    def msg(self, name: str, fresh: bool = True):
+        """The newest message of type `name` from the vehicle, or None.
+
+        fresh: first take in what is queued (catch_up), so that a link left unread answers with
+        the vehicle's state now, not with what it sent seconds ago. False: only what has been
+        received (for a streaming tick, which must not read)."""
+        if fresh:
+            self.catch_up(name)
         return self._latest.get(name)
+
+    def catch_up(self, name: str | None = None) -> None:
+        """Take in every message queued now (kept for poll, which returns them in order). If
+        messages were lost since the newest `name` (the receive buffer overflowed), also wait
+        for a newer one: at most REFRESH_SIM simulated s, REFRESH_WALL wall s."""
+        self._read_queued(keep=True)
+        if name is None or name not in self._stale:
+            return
+        t_end = time.monotonic() + REFRESH_WALL
+        while name in self._stale and self.sim_time() < self._gap_t + REFRESH_SIM \
+                and time.monotonic() < t_end:
+            self._keep_alive()
+            self._run_tick()        # an offboard stream must not pause while we wait
+            m = self._receive(self.conn.recv_match(blocking=True, timeout=0.05))
+            if m is not None:
+                self._kept.append(m)
+        self._stale.discard(name)
+
+    def drain(self) -> int:
+        """Take in everything queued now and drop it as messages (state is kept: the newest of
+        each type): the next message poll() returns arrived after this call. Before a request,
+        so that its answer is not dropped by a full receive buffer or matched by a stale one.
+        Returns how many messages were read."""
+        self._kept.clear()
+        return self._read_queued(keep=False)
+
+    def _read_queued(self, keep: bool) -> int:
+        """Read what is queued without blocking (at most DRAIN_WALL s); keep: for poll()."""
+        n = 0
+        t_end = time.monotonic() + DRAIN_WALL
+        while time.monotonic() < t_end:
+            raw = self.conn.recv_match(blocking=False)
+            if raw is None:
+                break
+            n += 1
+            m = self._receive(raw)
+            if keep and m is not None:
+                self._kept.append(m)
+        return n
 
     def sim_time(self) -> float:
         """The vehicle's simulated time in seconds (from its newest timestamped message)."""
@@ -239,15 +308,31 @@ class GroundLink:
     def poll(self, timeout: float = 0.05):
         """Receive one message (or None after `timeout` wall seconds), keep GCS heartbeats going.
         Raises VehicleExited once a watched vehicle process has exited (watch)."""
+        self._keep_alive()
+        self._run_tick()
+        if self._kept:
+            return self._kept.popleft()
+        return self._receive(self.conn.recv_match(blocking=True, timeout=timeout))
+
+    def _keep_alive(self) -> None:
         self._check_child()
         now = time.monotonic()
         if now - self._last_hb >= self._hb_period:
             self._last_hb = now
             self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
                                          0, 0, mavlink.MAV_STATE_ACTIVE)
-        if self._tick is not None:
-            self._tick()
-        m = self.conn.recv_match(blocking=True, timeout=timeout)
+
+    def _run_tick(self) -> None:
+        if self._tick is not None and not self._ticking:   # a tick that reads state: once
+            self._ticking = True
+            try:
+                self._tick()
+            finally:
+                self._ticking = False
+
+    def _receive(self, m):
+        """Take in one received message (the newest of its type, the vehicle's clock, its
+        text); return it, or None if it is not the vehicle's."""
         if m is None:
             return None
         mtype = m.get_type()
@@ -259,12 +344,33 @@ class GroundLink:
             self.conn.target_system, self.conn.target_component = self.target
         if self.target is not None and m.get_srcSystem() != self.target[0]:
             return None
+        t = getattr(m, "time_boot_ms", None)
+        if t is not None:
+            t /= 1000.0
+            if self._last_t is not None and t - self._last_t > GAP_SIM:
+                self._stale = set(self._latest)     # all older than what was lost
+                self._gap_t = t
+            self._last_t = t
+        self._stale.discard(mtype)
         self._latest[mtype] = m
         if mtype == "ATTITUDE":
             self._track_clock(m)
         if mtype == "STATUSTEXT":
             self.statustexts.append(m.text)
         return m
+
+    def heartbeat_age(self) -> float:
+        """Wall seconds since the vehicle's newest HEARTBEAT arrived (inf before the first).
+        MAVSDK and QGroundControl take a vehicle for lost after 3 s without one."""
+        hb = self._latest.get("HEARTBEAT")
+        return math.inf if hb is None else time.time() - hb._timestamp
+
+    def signed(self) -> bool:
+        """Whether the vehicle's newest HEARTBEAT came signed (MAVLink 2 incompat flag 1):
+        a vehicle that signs drops what a link without its key sends."""
+        hb = self._latest.get("HEARTBEAT")
+        return hb is not None and bool(hb.get_header().incompat_flags
+                                       & mavlink.MAVLINK_IFLAG_SIGNED)
 
     def wait(self, predicate: Callable[[], bool], timeout: float, what: str,
              sim_timeout: float | None = None) -> None:
@@ -368,6 +474,7 @@ class GroundLink:
         self.wait_ready()
         p = list(params) + [0.0] * (7 - len(params))
         for attempt in range(retries + 1):
+            self.drain()
             self.conn.mav.command_long_send(*self.target, command, attempt, *p)
             try:
                 ack = self.wait_message("COMMAND_ACK", timeout,
@@ -414,8 +521,13 @@ class GroundLink:
         return self.command(mavlink.MAV_CMD_NAV_LAND, nan, nan, nan, nan, nan, nan, nan)
 
     def wait_landed_disarmed(self, timeout: float = 60.0, sim_timeout: float | None = None):
-        self.wait(lambda: not self.armed and self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-                  timeout, "landed and disarmed", sim_timeout)
+        """Disarmed, and on the ground by EXTENDED_SYS_STATE where the vehicle streams it
+        (ArduCopter sends it only on request: there, disarmed after landing is the sign)."""
+        def down() -> bool:
+            state = self.landed_state
+            return not self.armed and state in (mavlink.MAV_LANDED_STATE_ON_GROUND,
+                                                mavlink.MAV_LANDED_STATE_UNDEFINED)
+        self.wait(down, timeout, "landed and disarmed", sim_timeout)
 
     # --- parameters ---------------------------------------------------------------------
 
@@ -426,23 +538,46 @@ class GroundLink:
             return float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
         return float(m.param_value)
 
-    def param_get(self, name: str, timeout: float = 2.0) -> float:
-        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
-        m = self.wait_message("PARAM_VALUE", timeout, condition=lambda m: m.param_id == name)
-        return self.param_value(m)
+    def param_get(self, name: str, timeout: float = 2.0, retries: int = 3) -> float:
+        """A parameter's value, PARAM_REQUEST_READ sent up to 1 + `retries` times, `timeout`
+        wall s each (MAVSDK and QGC also send it again)."""
+        return self.param_value(self._param_read(name, timeout, retries))
 
-    def param_set(self, name: str, value: float, timeout: float = 2.0) -> float:
+    def param_set(self, name: str, value: float, timeout: float = 2.0, retries: int = 3) -> float:
         """Set a parameter; return the value the vehicle reports back (unchanged if refused).
 
-        The parameter's type is read first, so integers go out bytewise as PX4 expects."""
-        self.conn.mav.param_request_read_send(*self.target, name.encode(), -1)
-        cur = self.wait_message("PARAM_VALUE", timeout, condition=lambda m: m.param_id == name)
+        The parameter's type is read first, so integers go out bytewise as PX4 expects. Each
+        request is sent up to 1 + `retries` times, `timeout` wall s each."""
+        cur = self._param_read(name, timeout, retries)
         raw = float(value)
         if cur.param_type in _INT_PARAM_TYPES:
             raw = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        self.conn.mav.param_set_send(*self.target, name.encode(), raw, cur.param_type)
-        m = self.wait_message("PARAM_VALUE", timeout, condition=lambda m: m.param_id == name)
+        m = self._request(lambda: self.conn.mav.param_set_send(*self.target, name.encode(), raw,
+                                                               cur.param_type),
+                          "PARAM_VALUE", lambda m: m.param_id == name, timeout, retries,
+                          f"for PARAM_SET {name}")
         return self.param_value(m)
+
+    def _param_read(self, name: str, timeout: float, retries: int):
+        return self._request(lambda: self.conn.mav.param_request_read_send(
+                                 *self.target, name.encode(), -1),
+                             "PARAM_VALUE", lambda m: m.param_id == name, timeout, retries,
+                             f"for {name}")
+
+    def _request(self, send: Callable[[], None], answer: str, condition, timeout: float,
+                 retries: int, what: str):
+        """send() until a message `answer` satisfying `condition` comes, up to 1 + `retries`
+        times, `timeout` wall s each, each after a drain (stale input dropped)."""
+        if self.target is None:
+            raise GroundError("no vehicle yet: call wait_heartbeat() first")
+        for _ in range(retries + 1):
+            self.drain()
+            send()
+            try:
+                return self.wait_message(answer, timeout, condition=condition)
+            except GroundError:
+                continue
+        raise GroundError(f"no {answer} {what} after {retries + 1} tries of {timeout} s")
 
     # --- offboard -----------------------------------------------------------------------
 

@@ -274,3 +274,18 @@ def test_a_killed_test_process_leaves_no_vehicle_behind():
     if alive:
         os.kill(pid, signal.SIGKILL)
     assert not alive
+
+
+# A link left unread fills its socket's receive buffer (about 660 frames, 0.45 s of telemetry
+# at speedup 5) and the kernel drops what comes next: the PARAM_VALUE answer was among it.
+def test_link_param_get_after_the_link_sat_unread(sitl):
+    v = sitl(speedup=5)
+    for _ in range(3):      # each time the answer could slip through a gap: not all three
+        time.sleep(1.5)
+        assert v.link.param_get("MIS_TAKEOFF_ALT") == 2.5
+
+
+def test_link_param_get_of_three_vehicles_started_one_after_the_other(sitl):
+    # the first links sit unread while the others start
+    vehicles = [sitl(speedup=20, params={"MIS_TAKEOFF_ALT": 2.0 + k}) for k in range(3)]
+    assert [v.link.param_get("MIS_TAKEOFF_ALT") for v in vehicles] == [2.0, 3.0, 4.0]

@@ -83,6 +83,14 @@ def read_params_file(path) -> dict[str, float]:
     return parse_params_text(text, source=f"--params {path}")
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """A bad option refused in one line and exit 2 (argparse's usage block above the error
+    buries it): the rule of every command here (fosmc-sim, fosmc-sitl, fosmc-gcs)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _param_arg(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
     try:
@@ -93,22 +101,42 @@ def _param_arg(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=NUMBER") from None
 
 
-def check_plot_path(path: str) -> None:
+# An option and the parameter that sets the same thing: (option, parameter, default, value the
+# parameter takes for the option's value)
+_BOTH_WAYS = (("alpha", "FOS_ALPHA", 0.6, float),
+              ("controller", "FOS_CTRL", "fosmc", ("fosmc", "twisting").index),
+              ("surface", "FOS_SURFACE", "corrected", ("corrected", "printed").index))
+
+
+def _options_agree(args, params: dict) -> None:
+    """Fill in the defaults of --alpha, --controller, --surface; ValueError when one is given
+    and a --param/--params value of the same parameter says otherwise (one of them would be
+    silently dropped)."""
+    for option, name, default, as_param in _BOTH_WAYS:
+        given = getattr(args, option)
+        if given is not None and name in params and as_param(given) != params[name]:
+            raise ValueError(f"--{option} {given} and {name}={params[name]:g} disagree: "
+                             "give one of them")
+        setattr(args, option, default if given is None else given)
+
+
+def check_plot_path(path: str, option: str = "--plot") -> None:
     """Refuse, before anything flies, a figure path matplotlib could not write: its folder
-    must exist and its extension be a format matplotlib writes (none: PNG)."""
+    must exist and its extension be a format matplotlib writes (none: PNG). `option` names
+    the path in the refusal."""
     folder = os.path.dirname(path) or "."
     if not os.path.isdir(folder):
-        raise ValueError(f"--plot {path}: no such directory {folder!r}")
+        raise ValueError(f"{option} {path}: no such directory {folder!r}")
     if not os.access(folder, os.W_OK):
-        raise ValueError(f"--plot {path}: directory {folder!r} is not writable")
+        raise ValueError(f"{option} {path}: directory {folder!r} is not writable")
     if os.path.isdir(path):
-        raise ValueError(f"--plot {path}: is a directory; give a file name such as FILE.png")
+        raise ValueError(f"{option} {path}: is a directory; give a file name such as FILE.png")
     ext = os.path.splitext(path)[1][1:].lower()
     if ext:
         from matplotlib.backend_bases import FigureCanvasBase
         formats = FigureCanvasBase.get_supported_filetypes()
         if ext not in formats:
-            raise ValueError(f"--plot {path}: matplotlib cannot write .{ext} figures "
+            raise ValueError(f"{option} {path}: matplotlib cannot write .{ext} figures "
                              f"(accepted: {', '.join('.' + f for f in sorted(formats))})")
 
 
@@ -143,13 +171,14 @@ def metrics_table(named: list[tuple[str, dict]]) -> str:
 def _parser() -> argparse.ArgumentParser:
     from .controllers import CONTROLLERS, SURFACES
     from .scenarios import DEFAULT_DURATION, SCENARIOS
-    p = argparse.ArgumentParser(prog="fosmc-sim", description=__doc__.split("\n")[0],
+    p = OneLineParser(prog="fosmc-sim", description=__doc__.split("\n")[0],
                                 epilog=_JSON_DOC,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scenario", choices=SCENARIOS + ("demo",))
-    p.add_argument("--controller", choices=CONTROLLERS, default="fosmc")
-    p.add_argument("--surface", choices=SURFACES, default="corrected")
-    p.add_argument("--alpha", type=float, default=0.6, help="Caputo order, 0 < A <= 1")
+    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="default fosmc")
+    p.add_argument("--surface", choices=SURFACES, default=None, help="default corrected")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="Caputo order, 0 < A <= 1 (default 0.6)")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds (default: " + ", ".join(
                        f"{name} {t:g} s" for name, t in DEFAULT_DURATION.items()) +
@@ -158,7 +187,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--late-from", type=float, default=None,
                    help="metrics over t >= T0 only")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write the figures")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead")
+    p.add_argument("--json", action="store_true",
+                   help="print JSON instead: one object, a list of two with --compare")
     p.add_argument("--compare", action="store_true",
                    help="also fly the twisting controller at the same dt, table side by side")
     p.add_argument("--param", type=_param_arg, action="append", default=[],
@@ -180,6 +210,7 @@ def main(argv=None) -> int:
     try:
         params = read_params_file(args.params) if args.params else {}
         params.update(dict(args.param))
+        _options_agree(args, params)
         if args.plot:
             check_plot_path(args.plot)
         if args.scenario == "demo":
@@ -226,8 +257,8 @@ def main(argv=None) -> int:
             out.write(f"{r.scenario} {r.config.controller} ({r.config.surface}) alpha="
                       f"{r.config.alpha} dt={r.config.dt}: {r.status.name} - "
                       f"{r.status.message}\n")
-        span = "whole run" if late is None else f"t >= {late} s"
-        out.write(f"metrics over the {span}\n")
+        span = "the whole run" if late is None else f"t >= {late:g} s"
+        out.write(f"metrics over {span}\n")
         out.write(table)
         out.write("\n")
     if args.plot:

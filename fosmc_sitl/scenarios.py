@@ -21,9 +21,9 @@ import numpy as np
 
 from .metrics import AXES, INPUTS, Scratch, input_metrics, tracking_metrics
 from .model import Disturbances
-from .parameters import SUFFIX, apply_params, param_values
+from .parameters import SUFFIX, apply_params, as_given, param_values
 from .references import hover_trajectory, spiral_trajectory
-from .sim import REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
+from .sim import MAX_HORIZON, REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
 
 __all__ = ["SCENARIOS", "ScenarioResult", "ScenarioMetrics", "run_scenario",
            "run_scenario_metrics", "scenario_config", "scenario_defaults", "changed_params",
@@ -206,6 +206,8 @@ def scenario_config(scenario: str, alpha: float = 0.6, controller: str = "fosmc"
     duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f"duration={duration!r} s: expected a finite number of seconds > 0")
+    if duration * 1.001 > MAX_HORIZON:      # the horizon's margin, below
+        raise ValueError(f"duration={duration:g} s: at most {MAX_HORIZON / 1.001:.4g} s")
     config.setdefault("horizon", max(duration, dt) * 1.001)
     # LoopConfig checks dt (its range) before _steps divides by it
     cfg = LoopConfig(alpha=alpha, dt=dt, controller=controller, surface=surface, **config)
@@ -223,8 +225,9 @@ def scenario_defaults(scenario: str, **kwargs) -> dict:
 
 
 def changed_params(defaults: dict, params: dict | None) -> dict:
-    """The entries of `params` that differ from `defaults` (what a result reports as set)."""
-    return {k: v for k, v in (params or {}).items() if v != defaults[k]}
+    """The entries of `params` that differ from `defaults` (what a result reports as set), as
+    they are flown (parameters.as_given)."""
+    return {k: v for k, v in as_given(params or {}, defaults).items() if v != defaults[k]}
 
 
 def _flight(scenario, alpha, controller, surface, duration, dt, params, config):

@@ -93,6 +93,9 @@ N_REC = len(REC_COLUMNS)
 assert N_REC == stages.N_REC
 
 
+MAX_HORIZON = 1e8      # s: the longest flight a loop's fractional histories are built for
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Everything that defines one onboard loop (frozen; change a running loop with update()).
@@ -132,8 +135,8 @@ class LoopConfig:
             raise ValueError(f"alpha={a!r} is outside the accepted range 0 < alpha <= 1")
         if not (isinstance(self.dt, (int, float)) and 0.0 < self.dt <= 0.02):
             raise ValueError(f"dt={self.dt!r} s is outside the accepted range (0, 0.02]")
-        if not (isinstance(self.horizon, (int, float)) and self.dt <= self.horizon <= 1e8):
-            raise ValueError(f"horizon={self.horizon!r} s must lie in [dt, 1e8]")
+        if not (isinstance(self.horizon, (int, float)) and self.dt <= self.horizon <= MAX_HORIZON):
+            raise ValueError(f"horizon={self.horizon!r} s must lie in [dt, {MAX_HORIZON:g}]")
         if self.exact and self.horizon / self.dt > 2e6:
             raise ValueError(f"exact=True keeps horizon/dt = {self.horizon / self.dt:.3g} "
                              "samples per signal; at most 2e6 are accepted")

@@ -19,6 +19,7 @@ import logging
 import math
 import os
 import re
+import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .cli import OneLineParser
 from .metrics import AXES, INPUTS
 from .parameters import apply_params, check_value, definition, format_params
 from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, check_late_from, \
@@ -415,9 +417,16 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
             yield client
         return
     n = workers or os.cpu_count() or 1
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=":0", silence_logs=logging.ERROR) as lc, \
-            Client(lc) as client:
+    # Ctrl-C reaches the whole process group: the worker processes ignore it (started while
+    # SIGINT is ignored, which a spawned Python keeps), so only this process stops, says so in
+    # one line and closes the cluster, instead of every worker printing its traceback.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                          dashboard_address=":0", silence_logs=logging.ERROR)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    with lc, Client(lc) as client:
         yield client
 
 
@@ -699,6 +708,14 @@ def load_tune_spec(text: str) -> TuneSpec:
         if not name.startswith("FOS_") or name in ("FOS_ALPHA", "FOS_CTRL", "FOS_SURFACE"):
             raise SpecError(f"SPEC: gains: {name} is not an FO-SMC gain (FOS_<GAIN>_<ch>, "
                             "FOS_EPS_<ch>, FOS_POS_/ATT_OMEGA/ZETA)")
+        twisting_gain = name.startswith(("FOS_R1_", "FOS_R2_"))
+        shaping = name.startswith(("FOS_POS_", "FOS_ATT_"))
+        if not shaping and twisting_gain != (flight.controller == "twisting"):
+            used = ("FOS_R1_<ch>, FOS_R2_<ch>" if flight.controller == "twisting"
+                    else "not FOS_R1_/R2_")
+            raise SpecError(f"SPEC: gains: {name} is not a gain the {flight.controller} "
+                            f"controller flies with ({used}; FOS_POS_/ATT_OMEGA/ZETA): every "
+                            "trial would cost the same")
         if name in flight.fixed:
             raise SpecError(f"SPEC: gains: {name} is also in fixed")
         if not (isinstance(b, list) and len(b) == 2):
@@ -707,6 +724,12 @@ def load_tune_spec(text: str) -> TuneSpec:
         if not lo < hi:
             raise SpecError(f"SPEC: gains: {name}: [{lo:g}, {hi:g}] needs low < high")
         bounds[name] = (lo, hi)
+    for name, (lo, _) in bounds.items():     # twisting needs r1 > r2 on every channel
+        other = name.replace("FOS_R1_", "FOS_R2_")
+        if name.startswith("FOS_R1_") and other in bounds and not lo > bounds[other][1]:
+            raise SpecError(f"SPEC: gains: {name} [{lo:g}, ...] and {other} [..., "
+                            f"{bounds[other][1]:g}] overlap: r1 > r2 is required, so "
+                            f"{name}'s low must be above {other}'s high")
     section = _mapping(spec.get("samples") or {"n": 1}, "SPEC: samples")
     for name in section:
         if name in bounds or name in flight.fixed:
@@ -735,7 +758,13 @@ def _cost(rows, status, lam) -> tuple[float, float, float]:
     tv = rows[:, [VARIABLES.index(f"tv_{i}") for i in INPUTS]].sum(axis=1)
     per = itae + lam * tv
     per = np.where((np.array(status) == "OK") & np.isfinite(per), per, _PENALTY)
-    return float(per.mean()), float(np.nanmean(itae)), float(np.nanmean(tv))
+    return float(per.mean()), _finite_mean(itae), _finite_mean(tv)
+
+
+def _finite_mean(x: np.ndarray) -> float:
+    """The mean of the finite values (NaN when none is: a trial none of whose flights ran)."""
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else math.nan
 
 
 def _trial_runs(spec: TuneSpec, gains: dict, samples: list) -> list:
@@ -814,7 +843,7 @@ def _parser(command: str) -> argparse.ArgumentParser:
     doc = SWEEP_DOC if command == "sweep" else TUNE_DOC
     what = ("robustness sweep: a grid and/or Monte Carlo of closed-loop flights on Dask"
             if command == "sweep" else "tune FO-SMC gains with Optuna TPE on Dask")
-    p = argparse.ArgumentParser(prog=f"fosmc-sim {command}", description=what, epilog=doc,
+    p = OneLineParser(prog=f"fosmc-sim {command}", description=what, epilog=doc,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", metavar="SPEC.yaml")
     p.add_argument("--out", metavar="DIR", required=True, type=Path, help="output directory")
@@ -886,6 +915,10 @@ def _tune(spec: TuneSpec, args, client) -> int:
     study, records, best, held = run_tune(spec, client, progress=not args.no_progress)
     _write_csv(out / "trials.csv", records)
     plot_convergence(records, out / "convergence.png")
+    if not any(r["ok"] for r in records):     # no gains flew: there is no best to load
+        print(f"fosmc-sim tune: no trial's flights ended OK ({len(records)} trials, see "
+              f"{out / 'trials.csv'}): widen or move the gain bounds", file=sys.stderr)
+        return 1
     (out / "best.params").write_text(format_params(
         best, comment=f"fosmc-sim tune: best of {len(records)} trials (trial "
                       f"{study.best_trial.number}), cost {study.best_value:.6g}\n"

@@ -15,7 +15,11 @@ syntax (udpin:127.0.0.1:14540, udpout:..., tcp:...).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import sys
+
+from fosmc_sitl.cli import OneLineParser
 
 from . import checks
 
@@ -27,7 +31,7 @@ def _say(line: str) -> None:
 
 
 def _connect(args):
-    from .link import GroundLink
+    from .link import GroundError, GroundLink, api_address
 
     key = None
     if args.signing_key is not None:
@@ -41,19 +45,33 @@ def _connect(args):
             print(f"fosmc-gcs {args.command}: --signing-key {args.signing_key}: the file holds "
                   "no key (empty or all zero)", file=sys.stderr)
             sys.exit(2)
-    gl = GroundLink.connect(args.connect, instance=args.instance, signing_key=key,
-                             progress=_say)
-    gl.wait_heartbeat(timeout=args.wait)
+    try:
+        # pymavlink's tcp: prints each refused attempt ("... sleeping"): its own line says it
+        with contextlib.redirect_stdout(io.StringIO()):
+            gl = GroundLink.connect(args.connect, instance=args.instance, signing_key=key,
+                                    progress=_say)
+    except OSError as exc:
+        raise GroundError(f"--connect {args.connect}: {exc.strerror or exc}: is the vehicle "
+                          "running?") from None
+    args.unsigned_to_signed = key is None       # read by main() for a hint
+    _say(f"waiting for a heartbeat on {args.connect or api_address(args.instance)} "
+         f"(up to --wait {args.wait:g} s)...")
+    try:
+        gl.wait_heartbeat(timeout=args.wait)
+    except BaseException:
+        gl.close()
+        raise
+    args.link = gl
     return gl
 
 
-def _check_mission(command: str, path: str) -> bool:
-    """Read the mission file before any vehicle is contacted (with a stand-in home: only its
-    placement needs the vehicle's); say what is wrong with it in one line."""
+def _check_mission(command: str, path: str, home=None) -> bool:
+    """Read the mission file (before any vehicle is contacted: home None, only what does not
+    need the vehicle's home is checked); say what is wrong with it in one line."""
     from .link import GroundError
     from .mission import load_mission
     try:
-        load_mission(path, (0.0, 0.0, 0.0))
+        load_mission(path, home)
     except (GroundError, OSError) as exc:
         print(f"fosmc-gcs {command}: {exc}", file=sys.stderr)
         return False
@@ -61,18 +79,27 @@ def _check_mission(command: str, path: str) -> bool:
 
 
 def _cmd_fly(args) -> int:
-    from .fly import fly_mission, home_of
+    from .fly import fly_mission, home_of, not_px4
     from .mission import load_mission
 
     if not _check_mission("fly", args.mission):
         return 2
     with _connect(args) as gl:
+        why = not_px4(gl)
+        if why is not None:
+            print(f"fosmc-gcs fly: {why}", file=sys.stderr)
+            return 2
         gl.wait_health()
-        items = load_mission(args.mission, home_of(gl))
-        summary = fly_mission(gl, items, offboard=args.offboard, progress=not args.quiet,
-                              timeout=args.timeout)
+        home = home_of(gl)
+        if not _check_mission("fly", args.mission, home):   # its points against this home
+            return 2
+        summary = fly_mission(gl, load_mission(args.mission, home), offboard=args.offboard,
+                              progress=not args.quiet, timeout=args.timeout)
+    if not summary.ok:
+        print(f"fosmc-gcs fly: {_hinted(args, summary.reason)}", file=sys.stderr)
+        return 1
     print(summary.table())
-    return 0 if summary.ok else 1
+    return 0
 
 
 def _cmd_record(args) -> int:
@@ -86,6 +113,10 @@ def _cmd_record(args) -> int:
 
 def _cmd_plot(args) -> int:
     from .plot import plot_log
+    from fosmc_sitl.cli import check_plot_path
+
+    if args.out is not None:
+        check_plot_path(args.out, "--out")
 
     for path in plot_log(args.log, args.out):
         print(f"wrote {path}")
@@ -103,13 +134,16 @@ def _cmd_pack(args) -> int:
 def _cmd_demo(args) -> int:
     from .demo import main_compare, main_demo
 
+    from fosmc_sitl.cli import check_plot_path
+
+    check_plot_path(args.out, "--out")     # before the flight, not after it
     run = main_compare if args.command == "compare" else main_demo
     return run(args.out, alpha=args.alpha, duration=args.duration, speedup=args.speedup,
                work_dir=args.work_dir, instance=args.instance)
 
 
 def _cmd_formation(args) -> int:
-    from .formation import LinkCondition, fly_formation, plot, report
+    from .formation import MAX_VEHICLES, LinkCondition, fly_formation, plot, report
 
     try:
         rates = [float(r) for r in args.rates.split(",")]
@@ -117,34 +151,34 @@ def _cmd_formation(args) -> int:
         print(f"fosmc-gcs formation: --rates {args.rates!r}: expected numbers like "
               "100000,8000,3000", file=sys.stderr)
         return 2
-    bad = [r for r in rates if not 2000 <= r <= 10_000_000]
-    if bad or not 0 <= args.latency <= 10_000 or not 0 <= args.loss <= 99 or args.count < 2:
-        print(f"fosmc-gcs formation: rates in 2000..10000000 B/s (got {args.rates}), latency "
-              f"0..10000 ms (got {args.latency:g}), loss 0..99 % (got {args.loss:g}), count 2+ "
-              f"(got {args.count})", file=sys.stderr)
+    failing = [what for ok, what in (
+        (all(2000 <= r <= 10_000_000 for r in rates),
+         f"rates in 2000..10000000 B/s (got {args.rates})"),
+        (0 <= args.latency <= 10_000, f"latency 0..10000 ms (got {args.latency:g})"),
+        (0 <= args.loss <= 99, f"loss 0..99 % (got {args.loss:g})"),
+        (2 <= args.count <= MAX_VEHICLES, f"count 2..{MAX_VEHICLES} (got {args.count})"))
+        if not ok]
+    if failing:
+        print(f"fosmc-gcs formation: {', '.join(failing)}", file=sys.stderr)
         return 2
     if args.plan is not None and not _check_mission("formation", args.plan):
         return 2
+    from fosmc_sitl.cli import check_plot_path
+
+    check_plot_path(args.out, "--out")
     f = fly_formation(count=args.count, shape=args.shape, spacing=args.spacing,
                       conditions=[LinkCondition(r, args.latency, args.loss) for r in rates],
                       segment=args.segment, alpha=args.alpha, speedup=args.speedup,
                       instance=args.instance, connect=args.connect, work_dir=args.work_dir,
-                      progress=_say, plan=args.plan)
+                      progress=_say, plan=args.plan, wait=args.wait)
     print(report(f))
     plot(f, args.out)
     print(f"figure: {args.out}  ({f.wall_seconds:.0f} s of wall time)")
     return 0
 
 
-class _Parser(argparse.ArgumentParser):
-    """An option refused in one line (argparse's usage block buries it), exit 2."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
 def _parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="fosmc-gcs", description=__doc__,
+    ap = OneLineParser(prog="fosmc-gcs", description=__doc__,
                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -220,6 +254,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="store_true",
                    help="use a running `fosmc-sitl --count N -i INSTANCE --spacing M` instead "
                         "of starting one (errors then from the received telemetry)")
+    p.add_argument("--wait", type=checks.positive, default=10.0,
+                   help="with --connect: seconds to wait for each vehicle's heartbeat "
+                        "(default 10)")
     p.add_argument("--work-dir", default=None, help="where logs go (default: a temp folder)")
     p.add_argument("--out", default="fosmc-formation.png", help="figure path")
     p.set_defaults(run=_cmd_formation)
@@ -237,17 +274,29 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _hinted(args, reason: str) -> str:
+    """`reason`, with a hint when a link without a key met a vehicle that signs (it drops
+    every unsigned command: they only time out)."""
+    gl = getattr(args, "link", None)
+    if getattr(args, "unsigned_to_signed", False) and gl is not None and gl.signed():
+        return f"{reason} (the vehicle signs its frames: give its key with --signing-key FILE)"
+    return reason
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from .link import GroundError, VehicleExited
 
     try:
         return args.run(args)
+    except KeyboardInterrupt:       # Ctrl-C: the tools' finally blocks stopped their vehicles
+        print(f"fosmc-gcs {args.command}: interrupted", file=sys.stderr)
+        return 130
     except VehicleExited as e:      # the child's own line; 2 when it refused an option
         print(f"fosmc-gcs {args.command}: {e}", file=sys.stderr)
         return 2 if e.returncode == 2 else 1
     except GroundError as e:
-        print(f"fosmc-gcs {args.command}: {e}", file=sys.stderr)
+        print(f"fosmc-gcs {args.command}: {_hinted(args, str(e))}", file=sys.stderr)
         return 1
     except (OSError, ValueError) as e:      # a missing or unreadable log file
         print(f"fosmc-gcs {args.command}: {e}", file=sys.stderr)

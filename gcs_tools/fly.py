@@ -26,7 +26,11 @@ from .mission import MissionItem, upload, visit_order
 
 mavlink = mavutil.mavlink
 
-__all__ = ["FlightSummary", "fly_mission", "home_of", "global_to_ned"]
+__all__ = ["FlightSummary", "fly_mission", "home_of", "global_to_ned", "not_px4", "LOST_AFTER"]
+
+# Wall seconds without a vehicle HEARTBEAT after which the flight is failed: MAVSDK's rule for
+# dropping a system (its heartbeats come at 1 Hz of wall time at any speedup).
+LOST_AFTER = 3.0
 
 
 @dataclass
@@ -45,7 +49,9 @@ class FlightSummary:
     energy_proxy: float = 0.0
 
     def table(self) -> str:
-        lines = [f"flight: {'OK' if self.ok else 'FAILED'} ({self.reason})",
+        if not self.ok:
+            return f"flight: FAILED ({self.reason})"
+        lines = [f"flight: OK ({self.reason})",
                  f"duration          {self.duration:9.2f} s (simulated)",
                  f"max tilt          {self.max_tilt_deg:9.2f} deg",
                  f"energy proxy      {self.energy_proxy:9.2f} s (integral of mean throttle)"]
@@ -61,6 +67,42 @@ def home_of(gl: GroundLink, timeout: float = 5.0) -> tuple[float, float, float]:
         gl.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
         m = gl.wait_message("HOME_POSITION", timeout)
     return m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0
+
+
+def not_px4(gl: GroundLink) -> str | None:
+    """Why `fly` will not fly this vehicle (its HEARTBEAT's autopilot is not PX4: the modes and
+    mission conventions it uses are PX4's), or None."""
+    hb = gl.msg("HEARTBEAT")
+    if hb is None or hb.autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return None
+    enum = mavlink.enums["MAV_AUTOPILOT"]
+    name = enum[hb.autopilot].name if hb.autopilot in enum else str(hb.autopilot)
+    return (f"vehicle {hb.get_srcSystem()} is {name} (HEARTBEAT autopilot {hb.autopilot}): "
+            f"fly flies PX4 vehicles only (MAV_AUTOPILOT_PX4, "
+            f"{mavlink.MAV_AUTOPILOT_PX4}); nothing uploaded or commanded")
+
+
+def _watchdog(gl: GroundLink, also=None):
+    """A tick for GroundLink.streaming that fails the flight (GroundError) once the vehicle's
+    heartbeat is LOST_AFTER wall seconds old, then calls `also` (a setpoint stream).
+
+    The tick runs before each receive: after a pause of the ground itself (more than 0.5 s
+    between polls: a loaded host, a slow step) the age counts from the end of the pause, so
+    that the heartbeats queued meanwhile are read before the vehicle is taken for lost."""
+    last = [time.monotonic(), time.monotonic()]       # the previous tick, the last resume
+
+    def tick():
+        now = time.monotonic()
+        if now - last[0] > 0.5:
+            last[1] = now
+        last[0] = now
+        age = min(gl.heartbeat_age(), now - last[1])
+        if age > LOST_AFTER:
+            raise GroundError(f"lost the vehicle: no HEARTBEAT for {gl.heartbeat_age():.1f} s "
+                              "(wall)")
+        if also is not None:
+            also()
+    return tick
 
 
 def global_to_ned(home, lat: float, lon: float, up: float) -> tuple[float, float, float]:
@@ -110,7 +152,12 @@ def _targets(items: list[MissionItem], home):
 
 def fly_mission(gl: GroundLink, items: list[MissionItem], offboard: bool = False,
                 progress: bool = True, timeout: float = 600.0) -> FlightSummary:
-    """Fly `items` on the connected vehicle; never raises for a failed flight, reports it."""
+    """Fly `items` on the connected vehicle; never raises for a failed flight, reports it
+    (a vehicle that is not PX4 is refused before anything is sent: not_px4)."""
+    why = not_px4(gl)
+    if why is not None:
+        return FlightSummary(False, why)
+    gl.streaming(_watchdog(gl))
     try:
         gl.wait_health()
         home = home_of(gl)
@@ -124,6 +171,8 @@ def fly_mission(gl: GroundLink, items: list[MissionItem], offboard: bool = False
                              mon.max_tilt, mon.energy)
     except GroundError as e:
         return FlightSummary(False, str(e))
+    finally:
+        gl.streaming(None)
 
 
 def _bar(total: int, enabled: bool):
@@ -136,7 +185,11 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
     """AUTO.MISSION. A waypoint's arrival error is its closest approach while it was the
     current item, up to the first position sample after its MISSION_ITEM_REACHED: the vehicle
     judges arrival on its own state, and the last sample before the announcement can be one
-    stream period (33 ms at LOCAL_POSITION_NED's 30 Hz) older than the arrival."""
+    stream period (33 ms at LOCAL_POSITION_NED's 30 Hz) older than the arrival.
+
+    The flight fails (GroundError) as soon as the vehicle disarms, or leaves MISSION once seen
+    armed in it, before the mission is finished (MISSION_CURRENT's state COMPLETE, or its
+    last item reached): a mission item it cannot fly makes it hold in LOITER, then disarm."""
     upload(gl, items)
     targets = _targets(items, home)
     gl.arm()
@@ -147,6 +200,12 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
     ends_on_ground = items[-1].command in (mavlink.MAV_CMD_NAV_LAND,
                                            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
     t_end = time.monotonic() + timeout
+    finished = disarmed = seen_mission = False
+
+    def failed(what: str) -> GroundError:
+        last = gl.statustexts[-1] if gl.statustexts else "no STATUSTEXT"
+        return GroundError(f"{what} before the mission finished ({len(reached)} of {len(items)} "
+                           f"items reached; last vehicle text: {last!r})")
     # a DO_JUMP is never announced as reached (PX4), nor is an item a second time
     with _bar(sum(it.command != mavlink.MAV_CMD_DO_JUMP for it in items), progress) as bar:
         while True:
@@ -164,13 +223,24 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
                 bar.update(1)
                 if m.seq in targets:
                     closing.add(m.seq)
-            done_air = not ends_on_ground and len(items) - 1 in reached and not closing
-            done_ground = ends_on_ground and reached and not gl.armed \
+            elif typ == "MISSION_CURRENT" and seen_mission \
+                    and m.mission_state == mavlink.MISSION_STATE_COMPLETE:
+                finished = True     # latched: disarming after the landing rewinds it to item 0
+            elif typ == "HEARTBEAT":
+                # sent after the ACKs of arm and set_mode: a disarmed one is a disarm, even one
+                # too quick for an armed heartbeat to show first
+                disarmed = not gl.armed
+                seen_mission |= gl.armed and gl.mode == "MISSION"
+            finished |= len(items) - 1 in reached
+            done_air = not ends_on_ground and finished and not closing
+            done_ground = ends_on_ground and finished and not gl.armed \
                 and gl.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
             if done_air or done_ground:
                 return [(k, closest.get(k, math.inf)) for k in targets if k in reached]
-            if gl.mode not in ("MISSION", "LAND", "RTL", "TAKEOFF", "LOITER") and gl.armed:
-                raise GroundError(f"vehicle left the mission: mode {gl.mode}")
+            if not finished and disarmed:
+                raise failed("the vehicle disarmed")
+            if not finished and seen_mission and gl.mode != "MISSION":
+                raise failed(f"vehicle left the mission: mode {gl.mode}")
             if time.monotonic() > t_end:
                 raise GroundError(f"mission not finished after {timeout} s "
                                   f"({len(reached)} of {len(items)} items reached)")
@@ -186,7 +256,6 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
     errors: list[tuple[int, float]] = []
     current = {"sp": None}
     last_send, sent = [0.0], [0]
-
     def stream():
         now = time.monotonic()
         if current["sp"] is not None and now - last_send[0] >= 0.05:  # 20 Hz like MAVSDK
@@ -202,7 +271,7 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
     p = gl.position_ned()
     yaw = gl.msg("ATTITUDE").yaw if gl.msg("ATTITUDE") else 0.0
     current["sp"] = (p[0], p[1], p[2], yaw)
-    gl.streaming(stream)
+    gl.streaming(_watchdog(gl, stream))
     try:
         # PX4 refuses OFFBOARD until setpoints are streaming: send a few first.
         gl.wait(lambda: sent[0] >= 5, 5.0, "the setpoint stream to start")
@@ -224,7 +293,7 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
                 errors.append((seq, _position_error(gl, ned)))
                 bar.update(1)
     finally:
-        gl.streaming(None)
+        gl.streaming(_watchdog(gl))
     if items[-1].command in (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH):
         if items[-1].command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             gl.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)

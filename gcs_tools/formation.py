@@ -116,7 +116,10 @@ def formation_offsets(shape: str, followers: int, spacing: float) -> list[tuple[
     raise GroundError(f"formation {shape!r}: use one of {', '.join(SHAPES)}")
 
 
-def free_block(count: int, first: int = 0, last: int = 199) -> int:
+MAX_VEHICLES = 200   # a formation's instances are looked for in 0..199
+
+
+def free_block(count: int, first: int = 0, last: int = MAX_VEHICLES - 1) -> int:
     """The lowest instance N with N..N+count-1 all free (gcs_tools.link.instance_ports_free)."""
     for n in range(first, last - count + 2):
         if all(instance_ports_free(n + k) for k in range(count)):
@@ -238,7 +241,7 @@ class _Ground:
                 if held:
                     vel = acc = still
             leader.send_position_target(*_ned(pos), math.pi / 2, _ned(vel), _ned(acc))
-        seen = leader.msg("LOCAL_POSITION_NED")
+        seen = leader.msg("LOCAL_POSITION_NED", fresh=False)    # a tick only sends
         for k, gl in enumerate(self.links[1:]):
             if gl.target is None:
                 continue
@@ -302,6 +305,7 @@ def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
             else:
                 raw, kind = float(value), mavlink.MAV_PARAM_TYPE_REAL32
             for _ in range(200):
+                gl.drain()
                 gl.conn.mav.param_set_send(*gl.target, name.encode(), raw, kind)
                 try:
                     m = gl.wait_message("PARAM_VALUE", 0.1, condition=lambda m, n=name:
@@ -370,7 +374,8 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
                   conditions=(LinkCondition(),), segment: float = 20.0, settle: float = 5.0,
                   alpha: float = 0.6, speedup: float = 10.0, instance: int | None = None,
                   connect: bool = False, work_dir=None, timeout: float = 240.0,
-                  progress=None, plan: str | Path | None = None) -> Formation:
+                  progress=None, plan: str | Path | None = None,
+                  wait: float = 10.0) -> Formation:
     """Fly one formation; for each link condition a segment of `segment` simulated s whose
     first `settle` s are not measured (the followers take up the new condition).
 
@@ -378,6 +383,8 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     its onboard logs are not at hand, so the errors are then computed from the positions the
     ground received (LOCAL_POSITION_NED, stamped by the vehicles), which the links thin out.
     Otherwise the swarm is started here and the errors come from its onboard logs.
+    wait: with connect, wall s for each vehicle's first heartbeat (`fly --wait`); a swarm
+    started here is waited for up to `timeout` (a first run compiles its loop).
     plan: the leader flies this mission (.plan, .yaml, .json) in AUTO.MISSION instead of the
     spiral; the segments run while it flies (a mission that lands early ends the measurement:
     give it enough waypoints for len(conditions) x segment simulated seconds)."""
@@ -407,8 +414,11 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
             gl.watch(proc, out.name)
     segments = []
     try:
-        for gl in links:
-            gl.wait_heartbeat(timeout=timeout)
+        for k, gl in enumerate(links):
+            if connect:
+                say(f"waiting for a heartbeat on {api_address(first + k)} "
+                    f"(up to --wait {wait:g} s)...")
+            gl.wait_heartbeat(timeout=wait if connect else timeout)
         ground = _Ground(links, homes_east, offsets)
         for gl in links:
             gl.wait_health(timeout=timeout)

@@ -31,6 +31,7 @@ from pymavlink import mavutil
 
 from vehicle import jumps
 from vehicle.frames import LocalTangentPlane
+from vehicle.limits import MAX_ALTITUDE, MAX_HORIZONTAL, is_lat_lon, out_of_range
 
 from .link import GroundError, GroundLink
 
@@ -111,13 +112,57 @@ def _num(value, where: str) -> float:
     return out
 
 
+def _check_reach(where: str, north: float, east: float, up: float) -> None:
+    """Refuse a point the vehicle will not fly (vehicle.limits.out_of_range, the rule it
+    applies at upload and in flight), metres from home."""
+    if out_of_range(north, east, -up):
+        raise GroundError(f"{where}: {north:g} m north, {east:g} m east, {up:g} m up is out of "
+                          f"the vehicle's range (within {MAX_HORIZONTAL:g} m of home, "
+                          f"0..{MAX_ALTITUDE:g} m up)")
+
+
+_POSITION_COMMANDS = (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+                      mavlink.MAV_CMD_NAV_LOITER_TIME, mavlink.MAV_CMD_NAV_LAND,
+                      mavlink.MAV_CMD_NAV_TAKEOFF)
+_AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+
+
+def _check_items(items: list[MissionItem], home) -> None:
+    """Every position item's lat/lon on the Earth, a takeoff above home and, once home is
+    known, every point within the vehicle's range of it (as the vehicle computes it: its
+    local tangent plane; a land point on the ground)."""
+    ltp = LocalTangentPlane(*home) if home is not None else None
+    for k, it in enumerate(items):
+        if it.command not in _POSITION_COMMANDS:
+            continue
+        where = f"item {k}"
+        here = (it.x == 0 and it.y == 0) or math.isnan(it.x) or math.isnan(it.y)
+        if not here and not is_lat_lon(it.x, it.y):
+            raise GroundError(f"{where}: lat {it.x:g}, lon {it.y:g} is not a point on the Earth "
+                              "(lat -90..90, lon -180..180)")
+        if ltp is None and it.frame in _AMSL_FRAMES:
+            continue                            # its height above home needs home
+        up = it.z - home[2] if it.frame in _AMSL_FRAMES else it.z
+        if it.command == mavlink.MAV_CMD_NAV_TAKEOFF and not up > 0.0:
+            raise GroundError(f"{where}: takeoff to {up:g} m above home: use an altitude > 0")
+        if ltp is None:
+            continue
+        north, east, _ = (0.0, 0.0, 0.0) if here or it.command == mavlink.MAV_CMD_NAV_TAKEOFF \
+            else ltp.to_local(it.x, it.y, ltp.alt)
+        _check_reach(where, north, east, 0.0 if it.command == mavlink.MAV_CMD_NAV_LAND else up)
+
+
 def _list_items(doc: dict, home: tuple[float, float, float]) -> list[MissionItem]:
     _unknown("mission", doc, MISSION_KEYS)
     items: list[MissionItem] = []
     frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     if "takeoff" in doc:
+        up = _num(doc["takeoff"], "takeoff")
+        if not 0.0 < up <= MAX_ALTITUDE:
+            raise GroundError(f"takeoff: {up:g} m: use an altitude above home, "
+                              f"0 < takeoff <= {MAX_ALTITUDE:g} m")
         items.append(MissionItem(mavlink.MAV_CMD_NAV_TAKEOFF, frame, (0, 0, 0, math.nan),
-                                 home[0], home[1], _num(doc["takeoff"], "takeoff")))
+                                 home[0], home[1], up))
     if "speed" in doc:
         items.append(MissionItem(mavlink.MAV_CMD_DO_CHANGE_SPEED, frame,
                                  (1.0, _num(doc["speed"], "speed"), -1.0, 0.0)))
@@ -137,10 +182,15 @@ def _list_items(doc: dict, home: tuple[float, float, float]) -> list[MissionItem
             raise GroundError(f"{where}: give north/east/up (m) or lat/lon/alt, not both: {wp!r}")
         if {"lat", "lon", "alt"} <= set(wp):
             lat, lon, alt = (_num(wp[c], f"{where} {c}") for c in ("lat", "lon", "alt"))
+            if not is_lat_lon(lat, lon):
+                raise GroundError(f"{where}: lat {lat:g}, lon {lon:g} is not a point on the "
+                                  "Earth (lat -90..90, lon -180..180)")
+            _check_reach(where, 0.0, 0.0, alt)
         elif {"north", "east", "up"} <= set(wp):
-            lat, lon = local_to_global(home, _num(wp["north"], f"{where} north"),
-                                       _num(wp["east"], f"{where} east"))
+            north, east = (_num(wp[c], f"{where} {c}") for c in ("north", "east"))
             alt = _num(wp["up"], f"{where} up")
+            _check_reach(where, north, east, alt)
+            lat, lon = local_to_global(home, north, east)
         else:
             raise GroundError(f"{where}: give north/east/up (m) or lat/lon/alt, got {wp!r}")
         yaw = _num(wp["yaw"], f"{where} yaw") if "yaw" in wp else math.nan
@@ -162,10 +212,14 @@ def _list_items(doc: dict, home: tuple[float, float, float]) -> list[MissionItem
     return items
 
 
-def load_mission(path: str | Path, home: tuple[float, float, float]) -> list[MissionItem]:
+def load_mission(path: str | Path, home: tuple[float, float, float] | None) -> list[MissionItem]:
     """Read a .plan, .yaml/.yml or .json mission file into mission items (home: lat, lon, alt).
-    GroundError, in one line, for a file that does not parse or holds what is not accepted."""
+    GroundError, in one line, for a file that does not parse or holds what is not accepted,
+    or a point the vehicle will not fly (vehicle.limits). home None: the file alone is checked
+    (a stand-in home places the items; a .plan's points are checked against home only when
+    it is given)."""
     path = Path(path)
+    given, home = home, home if home is not None else (0.0, 0.0, 0.0)
     text = path.read_text()
     if path.suffix in (".yaml", ".yml"):
         import yaml
@@ -203,6 +257,10 @@ def load_mission(path: str | Path, home: tuple[float, float, float]) -> list[Mis
             raise GroundError(f"{path}: {exc}") from None
     if not items:
         raise GroundError(f"{path}: the mission has no items")
+    try:
+        _check_items(items, given)
+    except GroundError as exc:
+        raise GroundError(f"{path}: {exc}") from None
     return items
 
 
@@ -238,6 +296,7 @@ def upload(gl: GroundLink, items: list[MissionItem], timeout: float = 1.5, retri
            mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
     """Upload `items`; raise GroundError with the vehicle's MISSION_ACK result if refused."""
     for attempt in range(retries + 1):
+        gl.drain()      # the first MISSION_REQUEST must not be dropped behind stale telemetry
         gl.conn.mav.mission_count_send(*gl.target, len(items), mission_type)
         sent = set()
         while True:
@@ -264,6 +323,7 @@ def download(gl: GroundLink, timeout: float = 1.5, retries: int = 5,
              mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> list[MissionItem]:
     """Download the vehicle's mission (or fence/rally list with `mission_type`)."""
     for _ in range(retries + 1):
+        gl.drain()
         gl.conn.mav.mission_request_list_send(*gl.target, mission_type)
         try:
             count = gl.wait_message("MISSION_COUNT", timeout)
@@ -294,6 +354,7 @@ def download(gl: GroundLink, timeout: float = 1.5, retries: int = 5,
 
 def clear(gl: GroundLink, timeout: float = 1.5) -> None:
     """Clear the vehicle's mission; raise GroundError unless it acknowledges."""
+    gl.drain()
     gl.conn.mav.mission_clear_all_send(*gl.target, mavlink.MAV_MISSION_TYPE_MISSION)
     ack = gl.wait_message("MISSION_ACK", timeout)
     if ack.type != mavlink.MAV_MISSION_ACCEPTED:

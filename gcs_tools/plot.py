@@ -116,4 +116,10 @@ def plot_log(path: str | Path, out: str | Path | None = None) -> list[Path]:
     out = Path(out) if out else path.with_suffix(".png")
     if path.suffix == ".npz":
         return plot_onboard(path, out)
-    return [plot_track(read_tlog(path), out, title=path.name)]
+    track = read_tlog(path)         # any file reads as a tlog: one without messages
+    if len(track.t_pos) == 0 and len(track.t_att) == 0:
+        if path.suffix != ".tlog":
+            raise ValueError(f"{path}: not a .tlog or an onboard log "
+                             "(.npz, .onboard.json/.f64)")
+        raise ValueError(f"{path}: no LOCAL_POSITION_NED or ATTITUDE in it, nothing to plot")
+    return [plot_track(track, out, title=path.name)]

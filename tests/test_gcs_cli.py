@@ -38,6 +38,8 @@ def _gcs(*argv, cwd=None, timeout=60):
     (["formation", "--segment", "-1"], "--segment"),
     (["formation", "--segment", "4"], "segment 4 s"),      # not more than the 5 s settling
     (["formation", "--latency", "-5"], "--latency"),
+    (["formation", "--count", "1"], "count 2..200"),
+    (["formation", "--count", "100000"], "count 2..200"),   # was exit 1 after a port scan
     (["record", "x.tlog", "--seconds", "-1"], "--seconds"),
     (["record", "x.tlog", "--sim-seconds", "0"], "--sim-seconds"),
     (["fly", "m.yaml", "--wait", "0"], "--wait"),

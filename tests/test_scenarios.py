@@ -128,6 +128,12 @@ def flights(monkeypatch):
     (["hover", "--plot", "{tmp}/x.txt"], "--plot {tmp}/x.txt: matplotlib cannot write .txt "
                                          "figures (accepted: "),
     (["demo", "--plot", "{tmp}"], "--plot {tmp}: is a directory"),
+    (["hover", "--duration", "1e9"], "duration=1e+09 s: at most 9.99e+07 s"),
+    # an option and a parameter of the same thing that disagree: neither is dropped silently
+    (["hover", "--alpha", "0.8", "--param", "FOS_ALPHA=0.5"],
+     "--alpha 0.8 and FOS_ALPHA=0.5 disagree: give one of them"),
+    (["hover", "--controller", "fosmc", "--param", "FOS_CTRL=1"],
+     "--controller fosmc and FOS_CTRL=1 disagree"),
 ])
 def test_cli_refuses_bad_options_in_one_line_before_anything_flies(tmp_path, capsys, flights,
                                                                    argv, message):
@@ -306,3 +312,21 @@ def test_fosmc_sim_process_writes_its_whole_figure_before_it_exits(tmp_path):
     data = png.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[-8:] == b"IEND\xaeB`\x82"
     assert len(data) > 20000
+
+
+@pytest.mark.parametrize("argv", [["hover", "--param", "UNC_MASS=abc"],
+                                  ["hover", "--controller", "xx"], ["sweep", "spec.yaml"]])
+def test_cli_argument_errors_are_one_line_too(capsys, argv):
+    """argparse's own errors (a bad type, a bad choice, a missing option) print one line, not
+    the usage block above it."""
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("fosmc-sim") and "--help" in err
+
+
+def test_an_option_and_its_parameter_that_agree_fly(capsys):
+    assert main(["hover", "--alpha", "0.5", "--param", "FOS_ALPHA=0.5", "--duration", "0.05",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["alpha"] == 0.5

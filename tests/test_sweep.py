@@ -2,6 +2,7 @@
 import csv
 import json
 import math
+import os
 import re
 import subprocess
 import sys
@@ -374,6 +375,14 @@ def test_yaml_12_floats_in_a_spec_are_numbers_and_other_strings_stay_strings():
     (TUNE.replace("FOS_K3_Z: [1, 10]", "UNC_MASS: [0.9, 1.1]"), "UNC_MASS is not an FO-SMC gain"),
     (TUNE.replace("FOS_K3_Z: [1, 10]", "FOS_K3_Z: [10, 1]"), "needs low < high"),
     (TUNE.replace("lambda:", "lamda:"), "unknown key 'lamda'"),
+    # gains the controller does not fly with: every trial would cost the same (QA)
+    (TUNE.replace("scenario: hover", "scenario: hover\ncontroller: twisting"),
+     "FOS_K3_Z is not a gain the twisting controller flies with"),
+    (TUNE.replace("FOS_K3_Z: [1, 10]", "FOS_R1_Z: [0.5, 2]"),
+     "FOS_R1_Z is not a gain the fosmc controller flies with"),
+    (TUNE.replace("scenario: hover", "scenario: hover\ncontroller: twisting").replace(
+        "FOS_K3_Z: [1, 10]\n  FOS_K4_Z: [0.5, 5]", "FOS_R1_Z: [0.2, 1]\n  FOS_R2_Z: [0.2, 1]"),
+     "FOS_R1_Z [0.2, ...] and FOS_R2_Z [..., 1] overlap: r1 > r2 is required"),
 ])
 def test_a_bad_tune_spec_gets_one_line_and_exit_2(tmp_path, capsys, text, message):
     rc = cli.main(["tune", _write(tmp_path, text), "--out", str(tmp_path / "o"),
@@ -381,3 +390,48 @@ def test_a_bad_tune_spec_gets_one_line_and_exit_2(tmp_path, capsys, text, messag
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and message in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_tune_whose_trials_all_fail_writes_no_best_and_exits_1(tmp_path, capsys):
+    """Every r2 above twisting's r1 (0.6 on z): no gains fly, so there is no best.params to
+    load (one was written from a failed trial, and fosmc-sitl --params refused it)."""
+    text = TUNE.replace("scenario: hover", "scenario: hover\ncontroller: twisting").replace(
+        "FOS_K3_Z: [1, 10]\n  FOS_K4_Z: [0.5, 5]", "FOS_R2_Z: [0.7, 1]").replace(
+        "trials: 5", "trials: 2")
+    out = tmp_path / "o"
+    rc = cli.main(["tune", _write(tmp_path, text), "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "no trial's flights ended OK (2 trials" in err
+    assert (out / "trials.csv").exists() and not (out / "best.params").exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_sweep_in_one_line_and_the_rerun_finishes_it(tmp_path):
+    """Ctrl-C reaches the whole process group, Dask's worker processes included: they ignore
+    it (each printed a traceback), the sweep says it was interrupted in one line, exit 130,
+    and the same command finishes the runs that were missing."""
+    import signal
+    import time
+    spec = _write(tmp_path, "scenario: hover\nduration: 20\nlate_from: 10\n"
+                            "grid:\n  UNC_MASS: [0.8, 0.9, 1.0, 1.1, 1.2, 1.3]\n")
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "fosmc_sitl.cli", "sweep", spec, "--out", str(out),
+           "--no-progress", "--chunk", "1"]
+    p = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list((out / "parts").glob("*")) and time.monotonic() < deadline:
+            time.sleep(0.2)                   # the cluster is up and a first chunk is saved
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines() == [
+        "fosmc-sim sweep: interrupted (finished chunks are in DIR/parts: the same command "
+        "continues)"], err
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert (out / "results.nc").exists()

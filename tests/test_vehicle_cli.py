@@ -33,6 +33,8 @@ def test_help_documents_options_and_px4_defaults():
     (("--param", "NOPE=1", "--duration", "0.1"), "no such parameter"),
     # refused by name, one line, exit 2 (these were tracebacks, or ran with the value)
     (("--gcs-port", "70000"), "--gcs-port: 70000: a UDP port is 1..65535"),
+    (("--gcs-remote", "127.0.0.1:0"), "--gcs-remote: 0: a UDP port is 1..65535"),
+    (("--api-remote", ":x"), "--api-remote: 'x': expected a UDP port 1..65535"),
     (("--gcs-port", "-5"), "--gcs-port: -5: a UDP port is 1..65535"),
     (("--api-port", "70000"), "--api-port: 70000: a UDP port is 1..65535"),
     (("--duration", "nan"), "--duration: 'nan': simulated seconds, a finite number > 0"),

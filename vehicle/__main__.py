@@ -13,6 +13,8 @@ import math
 import sys
 from pathlib import Path
 
+from fosmc_sitl.cli import OneLineParser
+
 from .app import PX4_HOME, Vehicle, VehicleLabel, VehicleOptions, \
     install_boot_signal_handlers, install_signal_handlers
 from .clock import parse_speedup
@@ -66,14 +68,10 @@ def _duration(text: str) -> float:
 def _remote(text: str) -> tuple[str, int] | None:
     if text.lower() == "off":
         return None
-    host, _, port = text.rpartition(":")
-    try:
-        p = int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT, :PORT or off") from None
-    if not 0 < p < 65536:
-        raise argparse.ArgumentTypeError(f"{text!r}: port must be in 1..65535")
-    return host or "127.0.0.1", p
+    host, colon, port = text.rpartition(":")
+    if not colon:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT, :PORT or off")
+    return host or "127.0.0.1", _port(port)
 
 
 def _speedup(text: str):
@@ -92,10 +90,14 @@ def _param(text: str) -> tuple[str, float]:
 
 
 def _params_file(path: str) -> dict[str, float]:
+    """A parameter file's values but MAV_SYS_ID: a saved file records the id of the vehicle
+    that saved it, and this one's comes from --instance (--param MAV_SYS_ID is refused)."""
     from fosmc_sitl.parameters import parse_params_text   # light: no compiled code
     try:
         with open(path, encoding="utf-8") as f:
-            return parse_params_text(f.read(), source=f"--params {path}")
+            values = parse_params_text(f.read(), source=f"--params {path}")
+        values.pop("MAV_SYS_ID", None)
+        return values
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"--params {path}: {exc.strerror}") from None
     except ValueError as exc:
@@ -112,7 +114,7 @@ class _Help(argparse.ArgumentDefaultsHelpFormatter):
 
 
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog="fosmc-sitl",
         description="A MAVLink 2 SITL quadrotor flying the fractional-order sliding-mode "
                     "controller; MAVSDK, QGroundControl, MAVProxy and pymavlink connect to it "

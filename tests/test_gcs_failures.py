@@ -1,0 +1,297 @@
+"""`fosmc-gcs` when the flight or the vehicle goes wrong: one line, the exit code, at once.
+
+Real vehicle processes over loopback; `fly` runs as a process (`python -m gcs_tools.cli`), and a
+second ground link on the vehicle's GCS link (the plugin's `link`) acts on the vehicle meanwhile.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from conftest import free_instance
+from gcs_tools.fly import LOST_AFTER
+from gcs_tools.link import instance_ports_free
+from vehicle.limits import FORCE_ARM_MAGIC
+
+ROOT = Path(__file__).resolve().parents[1]
+SQUARE = ROOT / "tests" / "data" / "square.plan"
+mavlink = mavutil.mavlink
+
+
+def _gcs_popen(*argv):
+    return subprocess.Popen([sys.executable, "-m", "gcs_tools.cli", *argv], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def _gcs(*argv, cwd=ROOT, timeout=60):
+    return subprocess.run([sys.executable, "-m", "gcs_tools.cli", *argv], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def _errors(stderr: str) -> list[str]:
+    """stderr without the progress lines ('fosmc-gcs: ...')."""
+    return [ln for ln in stderr.strip().splitlines() if not ln.startswith("fosmc-gcs: ")]
+
+
+def _wait_flying_mission(v, fly, wall: float = 90.0) -> None:
+    """Until the vehicle's heartbeat says armed in AUTO.MISSION, `fly` still running."""
+    gl = v.link
+    t_end = time.monotonic() + wall
+    while time.monotonic() < t_end and fly.poll() is None:
+        m = gl.poll()
+        if m is not None and m.get_type() == "HEARTBEAT" and gl.armed and gl.mode == "MISSION":
+            return
+    raise AssertionError(f"the vehicle never flew its mission: {fly.poll()} "
+                         f"{fly.stderr.read() if fly.poll() is not None else ''} "
+                         f"{v.log()[-2000:]}")
+
+
+@pytest.mark.parametrize("offboard", [False, True], ids=["mission", "offboard"])
+def test_fly_fails_within_seconds_once_the_vehicle_stops_heartbeating(start_vehicle, offboard):
+    v = start_vehicle(client=False, wait=False, speedup="2")
+    fly = _gcs_popen("fly", str(SQUARE), "--instance", str(v.instance), "--quiet",
+                     "--wait", "120", *(["--offboard"] if offboard else []))
+    try:
+        gl = v.link
+        t_end = time.monotonic() + 120
+        while not (gl.armed and (gl.position_ned() or (0, 0, 0))[2] < -1.0):   # flying
+            assert time.monotonic() < t_end and fly.poll() is None, v.log()
+            gl.poll()
+        os.killpg(v.proc.pid, signal.SIGKILL)      # the vehicle dies in flight
+        t_kill = time.monotonic()
+        out, err = fly.communicate(timeout=60)
+        took = time.monotonic() - t_kill
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    assert fly.returncode == 1, err
+    line, = _errors(err)
+    assert line.startswith("fosmc-gcs fly: lost the vehicle: no HEARTBEAT for "), line
+    # the last heartbeat came up to 1 s (its period) before the kill: was --timeout (600 s)
+    assert LOST_AFTER - 1.0 <= took <= LOST_AFTER + 2.0, took
+    assert "Traceback" not in err and out == ""
+
+
+def test_fly_fails_at_once_when_the_vehicle_leaves_the_mission(start_vehicle):
+    v = start_vehicle(client=False, wait=False)
+    fly = _gcs_popen("fly", str(SQUARE), "--instance", str(v.instance), "--quiet",
+                     "--wait", "120", "--timeout", "60")
+    try:
+        _wait_flying_mission(v, fly)
+        assert v.link.set_mode("LOITER").accepted      # someone else takes over
+        t0 = time.monotonic()
+        out, err = fly.communicate(timeout=90)
+        took = time.monotonic() - t0
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    assert fly.returncode == 1, err
+    line, = _errors(err)
+    assert "vehicle left the mission: mode LOITER before the mission finished" in line, line
+    assert took < 5.0, took                 # was: LOITER taken for the end, 60 s --timeout
+
+
+def test_fly_fails_when_the_vehicle_disarms_before_the_mission_ends(start_vehicle):
+    v = start_vehicle(client=False, wait=False)
+    fly = _gcs_popen("fly", str(SQUARE), "--instance", str(v.instance), "--quiet",
+                     "--wait", "120", "--timeout", "60")
+    try:
+        _wait_flying_mission(v, fly)
+        v.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC)
+        out, err = fly.communicate(timeout=90)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    # was: exit 0, "flight: OK (mission complete)" once it lay on the ground
+    assert fly.returncode == 1, out + err
+    line, = _errors(err)
+    assert "the vehicle disarmed before the mission finished" in line, line
+    assert "flight: OK" not in out
+
+
+def test_fly_refuses_a_vehicle_that_is_not_px4_before_sending_anything(start_vehicle):
+    v = start_vehicle("--personality", "ardupilot", client=False, wait=False)
+    out = _gcs("fly", str(SQUARE), "--instance", str(v.instance), "--wait", "120", timeout=150)
+    assert out.returncode == 2, out.stderr
+    line, = _errors(out.stderr)
+    assert line == (f"fosmc-gcs fly: vehicle {v.sysid} is MAV_AUTOPILOT_ARDUPILOTMEGA (HEARTBEAT "
+                    "autopilot 3): fly flies PX4 vehicles only (MAV_AUTOPILOT_PX4, 12); "
+                    "nothing uploaded or commanded"), line
+    time.sleep(0.5)
+    log = v.log()
+    assert "mission of" not in log and "rmed" not in log, log    # nothing uploaded or armed
+
+
+def test_fly_refuses_a_plan_beyond_the_vehicles_range_of_its_home(start_vehicle, tmp_path):
+    plan = tmp_path / "far.plan"     # item 1 moved 0.2 deg north: 22 km from home
+    plan.write_text(SQUARE.read_text().replace("47.39778696, 8.545594", "47.59778696, 8.545594"))
+    v = start_vehicle(client=False, wait=False)
+    out = _gcs("fly", str(plan), "--instance", str(v.instance), "--wait", "120", timeout=150)
+    assert out.returncode == 2, out.stderr
+    line, = _errors(out.stderr)
+    assert line.startswith(f"fosmc-gcs fly: {plan}: item 1: 22") and "out of the vehicle's " \
+        "range (within 10000 m of home, 0..1000 m up)" in line, line
+    assert "mission of" not in v.log()
+
+
+@pytest.mark.parametrize("text, why", [
+    ("waypoints:\n  - [1e9, 0, 3]\n", "waypoint 0: 1e+09 m north, 0 m east, 3 m up is out of "
+     "the vehicle's range (within 10000 m of home, 0..1000 m up)"),
+    ("waypoints:\n  - [0, 0, 1001]\n", "waypoint 0: 0 m north, 0 m east, 1001 m up is out"),
+    ("takeoff: -3\nwaypoints: [[1,1,1]]\n", "takeoff: -3 m: use an altitude above home, "
+     "0 < takeoff <= 1000 m"),
+    ("takeoff: 0\nwaypoints: [[1,1,1]]\n", "takeoff: 0 m: use an altitude above home"),
+    ("waypoints:\n  - {lat: 91, lon: 8, alt: 3}\n", "waypoint 0: lat 91, lon 8 is not a point "
+     "on the Earth (lat -90..90, lon -180..180)"),
+])
+def test_fly_refuses_a_mission_the_vehicle_cannot_fly_before_it_looks_for_one(tmp_path, text,
+                                                                             why):
+    f = tmp_path / "m.yaml"
+    f.write_text(text)
+    out = _gcs("fly", str(f), "--instance", str(free_instance()), "--wait", "30", timeout=25)
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line.startswith(f"fosmc-gcs fly: {f}: {why}"), line
+
+
+def _interrupt(proc: subprocess.Popen, after_line: str, wall: float = 120.0):
+    """SIGINT `proc` once its stderr has shown a line containing `after_line`; (rc, stderr)."""
+    seen = []
+    t_end = time.monotonic() + wall
+    for ln in proc.stderr:
+        seen.append(ln)
+        if after_line in ln:
+            break
+        assert time.monotonic() < t_end, "".join(seen)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    rest = proc.communicate(timeout=60)[1]
+    return proc.returncode, "".join(seen) + rest
+
+
+def test_ctrl_c_of_fly_waiting_for_a_heartbeat_is_one_line_and_exit_130():
+    rc, err = _interrupt(_gcs_popen("fly", str(SQUARE), "--instance", str(free_instance()),
+                                    "--wait", "60"), "waiting for a heartbeat")
+    assert rc == 130, err
+    assert _errors(err) == ["fosmc-gcs fly: interrupted"], err
+
+
+def test_ctrl_c_of_demo_is_one_line_exit_130_and_stops_its_vehicle(tmp_path):
+    n = free_instance()
+    rc, err = _interrupt(_gcs_popen("demo", "--instance", str(n), "--work-dir", str(tmp_path),
+                                    "--out", str(tmp_path / "d.png")), "ready after")
+    assert rc == 130, err
+    assert err.strip().splitlines()[-1] == "fosmc-gcs demo: interrupted", err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    t_end = time.monotonic() + 15
+    while not instance_ports_free(n):           # the vehicle is gone, its ports free again
+        assert time.monotonic() < t_end, "the demo's vehicle outlived it"
+        time.sleep(0.2)
+
+
+def test_formation_connect_without_a_swarm_says_it_waits_and_fails_after_wait(tmp_path):
+    t0 = time.monotonic()
+    out = _gcs("formation", "--connect", "--instance", str(free_instance()), "--segment", "6",
+               "--wait", "2", "--work-dir", str(tmp_path), "--out", str(tmp_path / "f.png"),
+               timeout=60)
+    took = time.monotonic() - t0
+    assert out.returncode == 1, out.stderr
+    assert "waiting for a heartbeat on udpin:127.0.0.1:" in out.stderr
+    line, = _errors(out.stderr)
+    assert line.startswith("fosmc-gcs formation: timed out waiting for an autopilot HEARTBEAT")
+    assert took < 15.0, took                           # was: 240 s, silent
+
+
+def test_plot_refuses_a_file_that_is_not_a_log_before_writing(tmp_path):
+    p = tmp_path / "p.params"
+    p.write_text("MPC_XY_VEL_MAX 12\n")
+    out = _gcs("plot", str(p))
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line == (f"fosmc-gcs plot: {p}: not a .tlog or an onboard log (.npz, "
+                    ".onboard.json/.f64)"), line
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["p.params"]
+
+
+def test_plot_refuses_a_tlog_without_positions_before_writing(tmp_path):
+    p = tmp_path / "empty.tlog"
+    p.write_bytes(b"")
+    out = _gcs("plot", str(p))
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line == (f"fosmc-gcs plot: {p}: no LOCAL_POSITION_NED or ATTITUDE in it, "
+                    "nothing to plot"), line
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["empty.tlog"]
+
+
+def test_demo_refuses_an_output_path_it_cannot_write_before_it_flies(tmp_path):
+    t0 = time.monotonic()
+    out = _gcs("demo", "--out", "/nonexist/x.png", "--work-dir", str(tmp_path / "w"))
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line == "fosmc-gcs demo: --out /nonexist/x.png: no such directory '/nonexist'", line
+    assert time.monotonic() - t0 < 10 and not (tmp_path / "w").exists()
+
+
+def test_formation_names_only_the_failing_check():
+    out = _gcs("formation", "--count", "1")
+    assert out.returncode == 2
+    assert out.stderr.strip() == "fosmc-gcs formation: count 2..200 (got 1)", out.stderr
+    out = _gcs("formation", "--count", "1", "--loss", "100")
+    assert out.stderr.strip() == ("fosmc-gcs formation: loss 0..99 % (got 100), count 2..200 "
+                                  "(got 1)"), out.stderr
+
+
+def test_fly_to_a_tcp_address_nobody_listens_on_is_its_own_line_only(tmp_path):
+    with socket.socket() as s:          # a port just free: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    f = tmp_path / "m.yaml"
+    f.write_text("waypoints: [[1, 1, 1]]\n")
+    out = _gcs("fly", str(f), "--connect", f"tcp:127.0.0.1:{port}")
+    assert out.returncode == 1, out.stderr
+    assert out.stdout == ""                     # was: "[Errno 111] Connection refused sleeping" x2
+    assert out.stderr.strip() == (f"fosmc-gcs fly: --connect tcp:127.0.0.1:{port}: "
+                                  "Connection refused: is the vehicle running?"), out.stderr
+
+
+def test_fly_to_a_signing_vehicle_without_its_key_says_so(start_vehicle, tmp_path):
+    key = tmp_path / "key"
+    key.write_text("ab" * 32)
+    v = start_vehicle("--signing-key", str(key), client=False, wait=False)
+    out = _gcs("fly", str(SQUARE), "--instance", str(v.instance), "--wait", "120", timeout=150)
+    assert out.returncode == 1, out.stderr
+    line, = _errors(out.stderr)
+    assert line.endswith("(the vehicle signs its frames: give its key with --signing-key "
+                         "FILE)"), line
+
+
+def test_a_pause_of_the_ground_itself_is_not_taken_for_a_lost_vehicle(start_vehicle):
+    from gcs_tools.fly import _watchdog
+    from gcs_tools.link import GroundError, GroundLink, api_address
+
+    v = start_vehicle(client=False, wait=False)
+    with GroundLink.connect(api_address(v.instance)) as gl:
+        gl.wait_heartbeat(timeout=120)
+        gl.streaming(_watchdog(gl))
+        time.sleep(LOST_AFTER + 1.0)            # not polled: the heartbeats queue up
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:         # read them: the vehicle is there
+            gl.poll()
+        assert gl.heartbeat_age() < 1.5
+        os.killpg(v.proc.pid, signal.SIGKILL)   # and now it is gone
+        t0 = time.monotonic()
+        with pytest.raises(GroundError, match="lost the vehicle: no HEARTBEAT for 3"):
+            while time.monotonic() < t0 + 10:
+                gl.poll()
+        assert time.monotonic() - t0 <= LOST_AFTER + 0.5

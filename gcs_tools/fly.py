@@ -227,10 +227,11 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
                     and m.mission_state == mavlink.MISSION_STATE_COMPLETE:
                 finished = True     # latched: disarming after the landing rewinds it to item 0
             elif typ == "HEARTBEAT":
-                # sent after the ACKs of arm and set_mode: a disarmed one is a disarm, even one
-                # too quick for an armed heartbeat to show first
+                # polled after the ACKs of arm and set_mode, so it shows their result or what
+                # came after: a disarmed one is a disarm, another mode a takeover, even one too
+                # quick for an armed MISSION heartbeat to show first
                 disarmed = not gl.armed
-                seen_mission |= gl.armed and gl.mode == "MISSION"
+                seen_mission = True
             finished |= len(items) - 1 in reached
             done_air = not ends_on_ground and finished and not closing
             done_ground = ends_on_ground and finished and not gl.armed \
@@ -256,7 +257,22 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
     errors: list[tuple[int, float]] = []
     current = {"sp": None}
     last_send, sent = [0.0], [0]
+    at_offboard = [None]     # the newest HEARTBEAT once OFFBOARD was accepted
+
+    def check_offboard():
+        # a heartbeat newer than the ACK of OFFBOARD shows its result or what came after
+        hb = gl.msg("HEARTBEAT", fresh=False)
+        if at_offboard[0] is None or hb is at_offboard[0]:
+            return
+        what = "the vehicle disarmed" if not gl.armed else \
+            f"vehicle left offboard: mode {gl.mode}" if gl.mode != "OFFBOARD" else None
+        if what is not None:
+            last = gl.statustexts[-1] if gl.statustexts else "no STATUSTEXT"
+            raise GroundError(f"{what} before the flight finished ({len(errors)} of "
+                              f"{len(visits)} points reached; last vehicle text: {last!r})")
+
     def stream():
+        check_offboard()
         now = time.monotonic()
         if current["sp"] is not None and now - last_send[0] >= 0.05:  # 20 Hz like MAVSDK
             last_send[0] = now
@@ -276,6 +292,7 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
         # PX4 refuses OFFBOARD until setpoints are streaming: send a few first.
         gl.wait(lambda: sent[0] >= 5, 5.0, "the setpoint stream to start")
         gl.set_mode("OFFBOARD")
+        at_offboard[0] = gl.msg("HEARTBEAT", fresh=False)
         with _bar(len(visits), progress) as bar:
             for seq in visits:
                 it, ned = items[seq], targets[seq]

@@ -43,13 +43,13 @@ def _errors(stderr: str) -> list[str]:
     return [ln for ln in stderr.strip().splitlines() if not ln.startswith("fosmc-gcs: ")]
 
 
-def _wait_flying_mission(v, fly, wall: float = 90.0) -> None:
-    """Until the vehicle's heartbeat says armed in AUTO.MISSION, `fly` still running."""
+def _wait_flying_mission(v, fly, wall: float = 90.0, mode: str = "MISSION") -> None:
+    """Until the vehicle's heartbeat says armed in `mode` (AUTO.MISSION), `fly` still running."""
     gl = v.link
     t_end = time.monotonic() + wall
     while time.monotonic() < t_end and fly.poll() is None:
         m = gl.poll()
-        if m is not None and m.get_type() == "HEARTBEAT" and gl.armed and gl.mode == "MISSION":
+        if m is not None and m.get_type() == "HEARTBEAT" and gl.armed and gl.mode == mode:
             return
     raise AssertionError(f"the vehicle never flew its mission: {fly.poll()} "
                          f"{fly.stderr.read() if fly.poll() is not None else ''} "
@@ -99,6 +99,32 @@ def test_fly_fails_at_once_when_the_vehicle_leaves_the_mission(start_vehicle):
     line, = _errors(err)
     assert "vehicle left the mission: mode LOITER before the mission finished" in line, line
     assert took < 5.0, took                 # was: LOITER taken for the end, 60 s --timeout
+
+
+@pytest.mark.parametrize("takeover", ["LOITER", "disarm"])
+def test_fly_offboard_fails_at_once_when_the_vehicle_leaves_offboard(start_vehicle, takeover):
+    v = start_vehicle(client=False, wait=False)
+    fly = _gcs_popen("fly", str(SQUARE), "--offboard", "--instance", str(v.instance), "--quiet",
+                     "--wait", "120", "--timeout", "60")
+    try:
+        _wait_flying_mission(v, fly, mode="OFFBOARD")
+        if takeover == "LOITER":
+            assert v.link.set_mode("LOITER").accepted      # someone else takes over
+        else:
+            v.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC)
+        t0 = time.monotonic()
+        out, err = fly.communicate(timeout=90)
+        took = time.monotonic() - t0
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+    assert fly.returncode == 1, err
+    line, = _errors(err)
+    what = "vehicle left offboard: mode LOITER" if takeover == "LOITER" else \
+        "the vehicle disarmed"
+    assert line.startswith(f"fosmc-gcs fly: {what} before the flight finished ("), line
+    assert took < 5.0, took                 # was: the 60 s --timeout of the leg
+    assert "flight: OK" not in out
 
 
 def test_fly_fails_when_the_vehicle_disarms_before_the_mission_ends(start_vehicle):

@@ -44,6 +44,12 @@ def test_help_documents_options_and_px4_defaults():
     (("--tick", "nan"), "tick nan s must be a whole number"),
     (("--param", "FOS_ALPHA=0.9", "--duration", "0.1"),
      "FOS_ALPHA is fixed at 0.6 for this run (0.9 asked); set it with --alpha"),
+    # were taken and ignored: one vehicle started, exit 0
+    (("--grid", "--duration", "0.1"), "--grid spreads the homes of a swarm: give --count N"),
+    (("--spacing", "3", "--duration", "0.1"), "--spacing spreads the homes of a swarm"),
+    # was: "no such file"
+    (("--signing-key", str(ROOT), "--duration", "0.1"),
+     f"--signing-key {ROOT}: a directory, not a key file"),
 ])
 def test_bad_arguments_are_refused_with_a_reason(args, message):
     out = run("--instance", str(free_instance()), "--gcs-remote", "off", "--api-remote", "off",

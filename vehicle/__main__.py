@@ -127,8 +127,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--count", "-n", type=int, default=1,
                     help="fly this many vehicles in one process on one clock: instances "
                          "N..N+count-1, each with its own links, parameters and logs")
-    ap.add_argument("--spacing", type=float, default=5.0,
-                    help="with --count: metres between homes, eastwards on a line")
+    ap.add_argument("--spacing", type=float, default=None,
+                    help="with --count: metres between homes, eastwards on a line (default 5)")
     ap.add_argument("--grid", action="store_true",
                     help="with --count: homes on a square grid instead of a line")
     ap.add_argument("--speedup", type=_speedup, default=1.0, metavar="X|max",
@@ -253,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.count <= MAX_INSTANCE + 1 - args.instance:
         ap.error(f"--count {args.count}: use 1..{MAX_INSTANCE + 1 - args.instance} "
                  f"from instance {args.instance}")
+    if args.count == 1 and (args.grid or args.spacing is not None):
+        ap.error(f"{'--grid' if args.grid else '--spacing'} spreads the homes of a swarm: "
+                 "give --count N (N > 1) with it")
     if args.new_signing_key is not None:
         from .signing import write_new_key
         try:
@@ -273,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
         opts = options_from(args)
         if args.count == 1:
             return Vehicle(opts)
-        return Swarm(opts, args.count, spacing=args.spacing, grid=args.grid)
+        return Swarm(opts, args.count, spacing=5.0 if args.spacing is None else args.spacing,
+                     grid=args.grid)
 
     vehicle, rc = boot(make)
     if vehicle is None:

@@ -135,6 +135,10 @@ class Signing:
         self.key: bytes | None = None
         start = wall_timestamp()
         if self.key_file is not None:
+            if self.key_file.is_dir():
+                raise ValueError(f"--signing-key {self.key_file}: a directory, not a key file "
+                                 "(create one with --new-signing-key FILE, or an empty file for "
+                                 "SETUP_SIGNING)")
             if not self.key_file.is_file():
                 raise ValueError(f"--signing-key {self.key_file}: no such file (create one with "
                                  "--new-signing-key FILE, or an empty file for SETUP_SIGNING)")

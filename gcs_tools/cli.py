@@ -143,6 +143,8 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_formation(args) -> int:
+    from vehicle.ports import MAX_INSTANCE
+
     from .formation import MAX_VEHICLES, LinkCondition, fly_formation, plot, report
 
     try:
@@ -156,7 +158,10 @@ def _cmd_formation(args) -> int:
          f"rates in 2000..10000000 B/s (got {args.rates})"),
         (0 <= args.latency <= 10_000, f"latency 0..10000 ms (got {args.latency:g})"),
         (0 <= args.loss <= 99, f"loss 0..99 % (got {args.loss:g})"),
-        (2 <= args.count <= MAX_VEHICLES, f"count 2..{MAX_VEHICLES} (got {args.count})"))
+        (2 <= args.count <= MAX_VEHICLES, f"count 2..{MAX_VEHICLES} (got {args.count})"),
+        (args.instance is None or args.instance + args.count - 1 <= MAX_INSTANCE,
+         f"--instance {args.instance} --count {args.count}: instances up to {MAX_INSTANCE} "
+         f"(the last would be {(args.instance or 0) + args.count - 1})"))
         if not ok]
     if failing:
         print(f"fosmc-gcs formation: {', '.join(failing)}", file=sys.stderr)
@@ -174,6 +179,11 @@ def _cmd_formation(args) -> int:
     print(report(f))
     plot(f, args.out)
     print(f"figure: {args.out}  ({f.wall_seconds:.0f} s of wall time)")
+    if f.unmeasured:
+        print(f"fosmc-gcs formation: {len(f.unmeasured)} of {len(rates)} segments not measured: "
+              f"{f.ended}; give --plan enough waypoints for {len(rates)} x {args.segment:g} "
+              "simulated s", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -237,7 +247,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="the leader flies this .plan / YAML / JSON mission instead of the spiral")
     p.add_argument("--shape", choices=("line", "v", "circle"), default="line")
     p.add_argument("--spacing", type=checks.positive, default=3.0,
-                   help="m between homes and between formation places")
+                   help="m between formation places, and between the homes of the swarm "
+                        "started here (--connect reads the homes)")
     p.add_argument("--rates", default="100000,8000,3000", metavar="B/S,...",
                    help="link rates (MAV_1_RATE, bytes per simulated s), one segment each")
     p.add_argument("--latency", type=checks.non_negative, default=0.0, metavar="MS",

@@ -53,6 +53,7 @@ HEARTBEAT_WALL = 0.1
 # simulated s ahead of the newest timestamp received from it (LeaderSchedule). At 3000 B/s and
 # 30 % loss ATTITUDE arrives at about 5 Hz simulated: a 1 s gap is 5 losses in a row.
 CLOCK_AHEAD = 1.0
+HOME_TOLERANCE = 0.05   # m: a home read this close to fosmc-sitl's line layout is on it
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,8 @@ class Formation:
     wall_seconds: float
     schedule: np.ndarray | None = None          # (clock s, spiral tau s) of each setpoint sent
     paused: float = 0.0                         # s the spiral waited for the ground's clock
+    unmeasured: list[LinkCondition] = field(default_factory=list)   # after the plan ended
+    ended: str = ""                             # why they were not measured
 
 
 def formation_offsets(shape: str, followers: int, spacing: float) -> list[tuple[float, float, float]]:
@@ -196,8 +199,8 @@ class _Ground:
     """The ground controller: every link polled, the leader's and followers' setpoints sent
     from one tick that every link's poll runs (so a wait on one vehicle keeps all flying)."""
 
-    def __init__(self, links: list[GroundLink], homes_east: list[float], offsets):
-        self.links, self.homes_east, self.offsets = links, homes_east, offsets
+    def __init__(self, links: list[GroundLink], homes: list[tuple[float, float]], offsets):
+        self.links, self.homes, self.offsets = links, homes, offsets   # homes: (east, north)
         self.leader: LeaderSchedule | None = None   # the spiral's; None: hover
         self.following = False
         self.leader_offboard = True              # False: the leader flies its own mission
@@ -250,15 +253,16 @@ class _Ground:
                 continue
             self._last_follow[k] = now
             self._relayed[k] = seen
-            de = self.homes_east[0] - self.homes_east[k + 1]   # leader's frame -> follower's
+            de = self.homes[0][0] - self.homes[k + 1][0]   # leader's frame -> follower's
+            dn = self.homes[0][1] - self.homes[k + 1][1]
             oe, on, ou = self.offsets[k]
             vel = (0.0, 0.0, 0.0)
             if not self.following:
                 n, e, d = 0.0, 0.0, -ALTITUDE        # hover over its own home
             elif seen is None:
-                n, e, d = on, oe + de, -ALTITUDE - ou   # the formation point of a hover
+                n, e, d = on + dn, oe + de, -ALTITUDE - ou   # the formation point of a hover
             else:
-                n, e, d = seen.x + on, seen.y + de + oe, seen.z - ou
+                n, e, d = seen.x + dn + on, seen.y + de + oe, seen.z - ou
                 if fresh:       # a repeated old sample with its velocity would pull away
                     vel = (seen.vx, seen.vy, seen.vz)
             gl.send_position_target(n, e, d, math.pi / 2, vel)
@@ -274,11 +278,33 @@ class _Ground:
                     if m is None:
                         break
                     if m.get_type() == "LOCAL_POSITION_NED":
-                        self.seen[k].append((m.time_boot_ms / 1000.0, m.y + self.homes_east[k],
-                                             m.x, -m.z))
+                        self.seen[k].append((m.time_boot_ms / 1000.0, m.y + self.homes[k][0],
+                                             m.x + self.homes[k][1], -m.z))
 
     def sim_now(self) -> float:
         return self.links[0].sim_now()
+
+
+def _airborne(gl: GroundLink) -> bool:
+    gl.msg("HEARTBEAT")     # take in what is queued
+    return gl.armed and gl.landed_state != mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+def connected_homes(links: list[GroundLink], spacing: float,
+                    tolerance: float = HOME_TOLERANCE) -> list[tuple[float, float]]:
+    """(east, north) m of each vehicle's home from the leader's (links[0]), read from their
+    HOME_POSITION: a swarm started with another --spacing, or with --grid, is flown and
+    measured where it is. Homes within `tolerance` of fosmc-sitl's line `spacing` apart are
+    taken as that line: HOME_POSITION's 1e-7 degrees are up to 1.1 cm."""
+    from .fly import global_to_ned, home_of
+    base = home_of(links[0])
+    homes = []
+    for k, gl in enumerate(links):
+        lat, lon, _ = home_of(gl)
+        n, e, _ = global_to_ned(base, lat, lon, 0.0)
+        line = (spacing * k, 0.0)
+        homes.append(line if math.dist((e, n), line) <= tolerance else (e, n))
+    return homes
 
 
 def _start_swarm(first: int, count: int, speedup: float, alpha: float, spacing: float,
@@ -319,14 +345,15 @@ def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
                                   f"{gl.target[0]} after 200 tries")
 
 
-def _load_paths(log_dir: Path, first: int, count: int, homes_east: list[float]):
+def _load_paths(log_dir: Path, first: int, count: int, homes: list[tuple[float, float]]):
     paths = []
     for k in range(count):
         files = sorted(log_dir.glob(f"*_i{first + k}.npz"))
         if not files:
             raise GroundError(f"vehicle instance {first + k} left no onboard log in {log_dir}")
         d = np.load(files[-1])
-        paths.append(np.column_stack([d["time_boot"], d["x"] + homes_east[k], d["y"], d["z"]]))
+        paths.append(np.column_stack([d["time_boot"], d["x"] + homes[k][0], d["y"] + homes[k][1],
+                                      d["z"]]))
     return paths
 
 
@@ -402,7 +429,7 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     first = (instance if instance is not None else 0) if connect else (
         free_block(count) if instance is None else instance)
     log_dir = work / f"logs-i{first}"
-    homes_east = [spacing * k for k in range(count)]
+    homes = [(spacing * k, 0.0) for k in range(count)]    # (east, north) as started here
     links = [GroundLink.connect(api_address(first + k), boot_timeout=timeout,
                                 heartbeat_period=HEARTBEAT_WALL) for k in range(count)]
     proc, out = None, None
@@ -419,9 +446,12 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
                 say(f"waiting for a heartbeat on {api_address(first + k)} "
                     f"(up to --wait {wait:g} s)...")
             gl.wait_heartbeat(timeout=wait if connect else timeout)
-        ground = _Ground(links, homes_east, offsets)
         for gl in links:
             gl.wait_health(timeout=timeout)
+        if connect:
+            homes = connected_homes(links, spacing)
+        ground = _Ground(links, homes, offsets)
+        for gl in links:
             gl.param_set("COM_OF_LOSS_T", of_loss)
         if plan is not None:
             from .fly import home_of
@@ -444,10 +474,17 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         ground.leader = LeaderSchedule(ground.sim_now() + 0.2, speedup)
         if plan is not None:
             links[0].set_mode("MISSION")
-        for c in conditions:
+        unmeasured, ended = [], ""
+        for i, c in enumerate(conditions):
             _set_links(links, c)
             t_set = ground.sim_now()
             ground.wait(lambda: ground.sim_now() >= t_set + segment, timeout, f"segment {c.label}")
+            if plan is not None and not _airborne(links[0]):
+                unmeasured = list(conditions[i:])
+                ended = (f"the leader's mission ended (it is on the ground) before segment "
+                         f"{c.label} did, at t {t_set + segment:.0f} s")
+                say(ended)
+                break
             segments.append(Segment(c, t_set + settle, t_set + segment))
             say(f"flew {segment:g} s at {c.label}")
         _set_links(links, LinkCondition())
@@ -471,14 +508,14 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     if connect:     # no onboard logs to read: the positions the ground received instead
         paths = [np.asarray(p, float).reshape(-1, 4) for p in ground.seen]
     else:
-        paths = _load_paths(log_dir, first, count, homes_east)
+        paths = _load_paths(log_dir, first, count, homes)
     schedule = np.asarray(ground.leader.sent, float).reshape(-1, 2) if plan is None else None
     for s in segments:
         s.errors = formation_errors(paths, offsets, s.t0, s.t1)
         if schedule is not None and len(schedule):
             s.leader = leader_error(paths[0], schedule, s.t0, s.t1)
     return Formation(shape, spacing, alpha, offsets, segments, paths, time.monotonic() - wall0,
-                     schedule, ground.leader.paused if plan is None else 0.0)
+                     schedule, ground.leader.paused if plan is None else 0.0, unmeasured, ended)
 
 
 def report(f: Formation) -> str:
@@ -489,6 +526,8 @@ def report(f: Formation) -> str:
         if s.leader is not None:
             cells += f"  leader off its spiral rms {s.leader.rms:.3f} max {s.leader.max:.3f}"
         lines.append(f"  {s.condition.label:<28} {cells}   (m, t {s.t0:.0f}..{s.t1:.0f} s)")
+    for c in f.unmeasured:
+        lines.append(f"  {c.label:<28} not measured: {f.ended}")
     return "\n".join(lines)
 
 

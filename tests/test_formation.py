@@ -3,14 +3,21 @@ relaying the leader's telemetry to the followers through the vehicles' radio lin
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from fosmc_sitl.references import Axis, Trajectory
 from fosmc_sitl.sim import ClosedLoop, LoopConfig
+from conftest import ROOT
+from gcs_tools.children import spawn
+from gcs_tools.demo import stop_process
+from gcs_tools.fly import global_to_ned
 from gcs_tools.formation import ALTITUDE, CLOCK_AHEAD, LeaderSchedule, LinkCondition, \
-    _leader_enu, fly_formation, formation_offsets, leader_clock
+    _leader_enu, connected_homes, fly_formation, formation_offsets, leader_clock
+from gcs_tools.link import GroundLink, api_address
 from gcs_tools.pytest_plugin import reserve_instances
 
 # The leader's spiral as formation.py sends it (started at (0, 0, ALTITUDE), paper frame = ENU),
@@ -143,3 +150,80 @@ def test_at_alpha_1_the_leader_keeps_its_spiral_over_a_clean_link(tmp_path):
     # alpha-0.6 test's 10 cm: on this shared machine a starved ground relayed the leader late
     # (0.20 m max once, during a full test run).
     assert seg.errors[0].max < 0.5 and seg.errors[0].rms < 0.2, seg.errors
+
+
+@pytest.mark.slow
+def test_connect_flies_and_measures_the_formation_from_the_vehicles_real_homes(tmp_path):
+    # A swarm started 6 m apart, flown with --spacing 3: the follower belongs 3 m east of the
+    # leader (a line). Was: homes taken as --spacing apart, so the follower flew 3 m off its
+    # place while the errors, computed in the same assumed frame, said 2 cm.
+    hold = reserve_instances(2)
+    first = hold.instance
+    hold.release()
+    with open(tmp_path / "swarm.txt", "wb") as out:
+        proc = spawn([sys.executable, "-m", "vehicle", "--instance", str(first), "--count", "2",
+                      "--spacing", "6", "--speedup", "10", "--gcs-remote", "off"],
+                     stdout=out, stderr=subprocess.STDOUT, cwd=ROOT)
+        try:
+            f = fly_formation(count=2, shape="line", spacing=3.0, segment=8.0, settle=3.0,
+                              conditions=(LinkCondition(),), instance=first, connect=True,
+                              wait=120.0, timeout=120.0, speedup=10.0)
+            landed = []
+            for k in range(2):      # where each one landed, by its own GLOBAL_POSITION_INT
+                with GroundLink.connect(api_address(first + k)) as gl:
+                    gl.wait_heartbeat(30.0)
+                    m = gl.wait_message("GLOBAL_POSITION_INT", 10.0)
+                    landed.append((m.lat / 1e7, m.lon / 1e7))
+        finally:
+            stop_process(proc)
+    seg, = f.segments
+    assert seg.errors[0].rms < 0.10, seg.errors
+    n, e, _ = global_to_ned((*landed[0], 0.0), *landed[1], 0.0)
+    (oe, on, _), = formation_offsets("line", 1, 3.0)
+    assert math.dist((e, n), (oe, on)) < 0.3, ((e, n), (oe, on))
+
+
+def test_homes_are_read_and_fosmc_sitls_line_is_kept_within_the_positions_resolution():
+    class Home:
+        def __init__(self, east):
+            self.lat, self.lon = 47.397742, 8.545594 + east / 75_300.0    # ~m per degree east
+
+    class Link:
+        def __init__(self, east):
+            m = Home(east)
+            self._m = type("M", (), {"latitude": round(m.lat * 1e7), "longitude":
+                                     round(m.lon * 1e7), "altitude": 488_000})()
+
+        def msg(self, name, fresh=True):
+            return self._m
+
+    line = connected_homes([Link(0.0), Link(3.0), Link(6.0)], 3.0)
+    assert line == [(0.0, 0.0), (3.0, 0.0), (6.0, 0.0)]          # snapped: exactly the line
+    wide = connected_homes([Link(0.0), Link(6.0)], 3.0)
+    assert wide[1][0] == pytest.approx(6.0, abs=0.05) and abs(wide[1][1]) < 0.02, wide
+
+
+@pytest.mark.slow
+def test_a_segment_after_the_leaders_mission_landed_is_not_measured_and_fails(tmp_path):
+    # square.plan lands about 24 s in: the second 15 s segment would be flown on the ground.
+    # Was: reported as 0.000 m (the best link of the figure) and exit 0.
+    hold = reserve_instances(2)
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "gcs_tools.cli", "formation", "--count", "2", "--plan",
+             str(ROOT / "tests" / "data" / "square.plan"), "--segment", "15", "--rates",
+             "100000,3000", "--speedup", "10", "--instance", str(hold.instance),
+             "--out", str(tmp_path / "f.png"), "--work-dir", str(tmp_path / "w")],
+            capture_output=True, text=True, timeout=600, cwd=ROOT)
+    finally:
+        hold.release()
+    assert out.returncode == 1, out.stdout + out.stderr
+    lines = out.stdout.splitlines()
+    clean, = [ln for ln in lines if "100000 B/s" in ln]
+    slow, = [ln for ln in lines if "3000 B/s" in ln]
+    assert "F1 rms" in clean and "not measured" not in clean, clean
+    assert "not measured: the leader's mission ended (it is on the ground)" in slow, slow
+    err = [ln for ln in out.stderr.splitlines() if not ln.startswith("fosmc-gcs: ")]
+    assert err == [ln for ln in err if ln.startswith("fosmc-gcs formation: 1 of 2 segments "
+                                                     "not measured")] and len(err) == 1, err
+    assert (tmp_path / "f.png").stat().st_size > 0

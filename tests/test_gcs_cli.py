@@ -40,6 +40,9 @@ def _gcs(*argv, cwd=None, timeout=60):
     (["formation", "--latency", "-5"], "--latency"),
     (["formation", "--count", "1"], "count 2..200"),
     (["formation", "--count", "100000"], "count 2..200"),   # was exit 1 after a port scan
+    # was "instance 10000: use 0..9999", an instance the user did not give
+    (["formation", "--instance", "9999", "--count", "2"],
+     "--instance 9999 --count 2: instances up to 9999 (the last would be 10000)"),
     (["record", "x.tlog", "--seconds", "-1"], "--seconds"),
     (["record", "x.tlog", "--sim-seconds", "0"], "--sim-seconds"),
     (["fly", "m.yaml", "--wait", "0"], "--wait"),

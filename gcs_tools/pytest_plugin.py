@@ -427,6 +427,13 @@ def pytest_configure(config) -> None:
         ok = False
     if not ok:
         raise pytest.UsageError(f"--sitl-speedup {speedup!r}: expected a number > 0 or 'max'")
+    keep = config.getoption("sitl_keep_logs")
+    if keep is not None:        # checked once here, not as a traceback in every test
+        try:
+            Path(keep).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise pytest.UsageError(f"--sitl-keep-logs {keep}: "
+                                    f"{exc.strerror or exc}: expected a directory") from None
 
 
 _VEHICLES = pytest.StashKey[list]()

@@ -135,6 +135,19 @@ def test_unknown_personality_is_refused_with_one_clear_error(pytester):
                                  "available: px4, ardupilot*"])
 
 
+@pytest.mark.parametrize("where", ["a-file", "a-file/below"])
+def test_a_keep_logs_path_that_is_no_directory_is_one_usage_error(pytester, where):
+    (pytester.path / "a-file").write_text("")
+    pytester.makepyfile("def test_nothing(sitl_vehicle): pass")
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--sitl-keep-logs",
+                                           str(pytester.path / where))
+    # was: every test that starts a vehicle errored with NotADirectoryError's traceback
+    assert result.ret == pytest.ExitCode.USAGE_ERROR
+    result.stderr.fnmatch_lines([f"*--sitl-keep-logs {pytester.path / where}: *: expected a "
+                                 "directory*"])
+    assert "Traceback" not in result.stderr.str() + result.stdout.str()
+
+
 def test_ardupilot_personality_in_the_call_reaches_the_vehicle(sitl):
     v = sitl(personality="ardupilot")
     cmd = v.command_line()

@@ -9,11 +9,13 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from conftest import ROOT
 from vehicle.nav import NavState
 from vehicle.params import INT32, REAL32, Param, ParamTable
 from vehicle.personality import ARDUCOPTER_MODES, ARDUPILOT, PX4
 
 mavlink = mavutil.mavlink
+SQUARE = ROOT / "tests" / "data" / "square.plan"
 
 
 # -- without a vehicle -----------------------------------------------------------------------
@@ -266,6 +268,33 @@ def test_pymavlink_sees_arducopter_and_sets_its_modes(sitl):
         assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
         assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
         assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+    finally:
+        m.close()
+
+
+def test_arducopter_does_not_arm_in_auto_entered_on_the_ground(sitl):
+    """QA: AUTO set on the ground, then arm: it armed and flew the mission. ArduCopter's
+    ModeAuto::allows_arming is false (AUTO_OPTIONS 0): arm in GUIDED, then switch to AUTO."""
+    from gcs_tools.fly import home_of
+    from gcs_tools.mission import load_mission, upload
+    v = sitl(personality="ardupilot")
+    upload(v.link, load_mission(SQUARE, home_of(v.link)))
+    m = _client(v)
+    try:
+        m.set_mode("AUTO")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        assert _heartbeat_mode(m, 3) == 3
+        m.arducopter_arm()
+        texts = []
+        assert _ack(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                    texts=texts) == mavlink.MAV_RESULT_DENIED
+        assert "Arming denied in AUTO: switch to GUIDED" in texts
+        hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == 3
+        m.set_mode("GUIDED")                     # the ArduCopter way: arm in GUIDED ...
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        m.arducopter_arm()
+        assert _ack(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == mavlink.MAV_RESULT_ACCEPTED
     finally:
         m.close()
 

@@ -301,6 +301,31 @@ def test_a_battery_failure_forces_its_level_and_the_failsafe_acts():
         b.close()
 
 
+@pytest.mark.parametrize("level, arms", [(mavlink.MAV_BATTERY_CHARGE_STATE_LOW, True),
+                                         (mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL, False),
+                                         (mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY, False)])
+def test_a_critical_or_emergency_battery_fails_arming_as_px4s_battery_check(level, arms):
+    # QA: armed with an injected emergency level ("Armed", then "Dangerous battery level!").
+    # PX4 fails arming in every mode from a critical warning on; a low one only warns.
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.run(1.0)
+        assert b.command(INJECT, BATTERY, WRONG, 0, level).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)                                           # the next battery update
+        ack = b.arm()
+        assert (ack.result == mavlink.MAV_RESULT_ACCEPTED) == arms
+        assert b.commander.armed == arms
+        if not arms:
+            name = "critical" if level == mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL else "emergency"
+            assert b.texts[-1][1].startswith(f"Arming denied: battery level {name} ("), b.texts
+            assert b.command(INJECT, BATTERY, mavlink.FAILURE_TYPE_OK, 0).result == \
+                mavlink.MAV_RESULT_ACCEPTED
+            b.run(0.5)
+            assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED    # full again, disarmed
+    finally:
+        b.close()
+
+
 def test_gps_off_stops_the_position_streams_clears_the_fix_and_lands():
     b = Bench(SYS_FAILURE_EN=1)
     try:

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from . import failsafe
-from .battery import Battery
+from .battery import Battery, ChargeState
 from .clock import SimClock
 from .commands import LATLON_FRAMES, Command, CommandService, Result, accepted, denied, \
     rejected
@@ -437,10 +437,15 @@ class Commander:
     def _arm_refusal(self) -> str | None:
         if not self._gps_ok():
             return "Arming denied: no GPS fix"
+        if self.battery is not None and self.battery.charge_state >= ChargeState.CRITICAL:
+            # PX4's batteryCheck: a critical or emergency warning fails arming in every mode
+            return (f"Arming denied: battery level {self.battery.charge_state.name.lower()} "
+                    f"({100 * self.battery.remaining:.0f} %)")
         if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL):
             return f"Arming denied in {self.nav.name}: switch to a hold mode"
-        if self._landed_mode in _NOT_ARMABLE:          # ArduCopter's allows_arming
-            return f"Arming denied in {_NOT_ARMABLE[self._landed_mode]}: switch to GUIDED"
+        shown = self.custom_mode if self.personality.ardupilot_modes else None
+        if shown in _NOT_ARMABLE:          # ArduCopter's allows_arming (AUTO_OPTIONS 0)
+            return f"Arming denied in {_NOT_ARMABLE[shown]}: switch to GUIDED"
         if self.nav is NavState.OFFBOARD and not self.offboard.streaming(
                 self.params["COM_OF_LOSS_T"]):
             return "Arming denied: offboard without setpoints"

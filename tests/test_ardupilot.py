@@ -299,6 +299,35 @@ def test_arducopter_does_not_arm_in_auto_entered_on_the_ground(sitl):
         m.close()
 
 
+def _fence_bits(m, wall: float = 5.0, after: float = 0.0) -> tuple[bool, bool, bool]:
+    """SYS_STATUS's geofence (present, enabled, healthy), from one sent after `after` s."""
+    t_from = time.monotonic() + after
+    deadline = t_from + wall
+    while time.monotonic() < deadline:
+        s = m.recv_match(type="SYS_STATUS", blocking=True, timeout=0.5)
+        if s is not None and time.monotonic() >= t_from:
+            bit = mavlink.MAV_SYS_STATUS_GEOFENCE
+            return (bool(s.onboard_control_sensors_present & bit),
+                    bool(s.onboard_control_sensors_enabled & bit),
+                    bool(s.onboard_control_sensors_health & bit))
+    raise AssertionError("no SYS_STATUS")
+
+
+def test_sys_status_shows_the_fence_enabled_only_with_fence_enable(sitl):
+    """QA: MAVProxy said "fence enabled" with FENCE_ENABLE 0 (AC_Fence::sys_status_enabled is
+    FENCE_ENABLE)."""
+    v = sitl(personality="ardupilot")
+    m = _client(v)
+    try:
+        assert _param(m, "FENCE_ENABLE").param_value == 0
+        assert _fence_bits(m) == (True, False, True)
+        m.param_set_send("FENCE_ENABLE", 1)
+        assert _param(m, "FENCE_ENABLE").param_value == 1
+        assert _fence_bits(m, after=0.3) == (True, True, True)
+    finally:
+        m.close()
+
+
 def test_parameters_travel_c_cast_under_arducopter_names(sitl):
     v = sitl(personality="ardupilot")
     m = _client(v)

@@ -194,6 +194,11 @@ class Commander:
         return self._fence_warned
 
     @property
+    def fence_enabled(self) -> bool:
+        """The geofence acts on a breach (GF_ACTION not 0; ArduPilot's FENCE_ENABLE)."""
+        return self.params["GF_ACTION"] != 0
+
+    @property
     def armable(self) -> bool:
         return self._arm_refusal() is None
 

@@ -384,9 +384,12 @@ class Telemetry:
         health = (_SENSORS & ~(0 if self.src.gps_ok() else mavlink.MAV_SYS_STATUS_SENSOR_GPS)) \
             | (_PREARM if c.armable else 0) \
             | (0 if c.fence_breached else mavlink.MAV_SYS_STATUS_GEOFENCE)
+        enabled = present
+        if self.personality.ardupilot_modes and not c.fence_enabled:
+            enabled &= ~mavlink.MAV_SYS_STATUS_GEOFENCE   # AC_Fence: enabled is FENCE_ENABLE
         b = self.src.battery
         return encode.sys_status(
-            present, present, health, 0, round(b.voltage * 1000), _ca(b.current),
+            present, enabled, health, 0, round(b.voltage * 1000), _ca(b.current),
             _percent(b.remaining), 0, 0, 0, 0, 0, 0)
 
     def attitude(self):

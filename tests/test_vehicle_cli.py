@@ -69,3 +69,18 @@ def test_a_swarm_refuses_a_spacing_that_stacks_its_vehicles():
         assert out.returncode == 2, spacing
         assert f"--spacing {float(spacing)!r} m: use a finite number > 0" in out.stderr
         assert "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_a_saved_parameter_files_system_id_is_passed_over(tmp_path, personality):
+    """QA: MAVProxy's `param save` of an ArduPilot vehicle holds SYSID_THISMAV; loaded on
+    another instance it was refused ("SYSID_THISMAV is fixed at 41"), exit 2, as MAV_SYS_ID is
+    passed over."""
+    f = tmp_path / "saved.parm"
+    f.write_text("SYSID_THISMAV 40\nMAV_SYS_ID 40\nMIS_TAKEOFF_ALT 3.0\n")
+    out = run("--instance", str(free_instance()), "--personality", personality, "--params",
+              str(f), "--gcs-remote", "off", "--api-remote", "off", "--duration", "0.1",
+              "--speedup", "max")
+    assert out.returncode == 0, out.stderr
+    from vehicle.__main__ import _params_file
+    assert _params_file(str(f)) == {"MIS_TAKEOFF_ALT": 3.0}

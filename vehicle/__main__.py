@@ -90,13 +90,15 @@ def _param(text: str) -> tuple[str, float]:
 
 
 def _params_file(path: str) -> dict[str, float]:
-    """A parameter file's values but MAV_SYS_ID: a saved file records the id of the vehicle
-    that saved it, and this one's comes from --instance (--param MAV_SYS_ID is refused)."""
+    """A parameter file's values but the system id (MAV_SYS_ID, ArduPilot's SYSID_THISMAV): a
+    saved file records the id of the vehicle that saved it, and this one's comes from
+    --instance (--param MAV_SYS_ID is refused)."""
     from fosmc_sitl.parameters import parse_params_text   # light: no compiled code
     try:
         with open(path, encoding="utf-8") as f:
             values = parse_params_text(f.read(), source=f"--params {path}")
-        values.pop("MAV_SYS_ID", None)
+        for name in ("MAV_SYS_ID", "SYSID_THISMAV"):
+            values.pop(name, None)
         return values
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"--params {path}: {exc.strerror}") from None

@@ -192,6 +192,21 @@ def test_terminate_says_so_and_asks_for_the_motors_off():
         is False
 
 
+def test_data_link_loss_terminates_with_5_and_disarms_with_6_when_flying():
+    lost = Inputs(20.01, LOITER, gcs_seen=10.0, gcs_silent_wall=2.0, **FLYING)
+    terminate = evaluate(lost, _with(NAV_DLL_ACT=5))
+    assert (terminate.failsafe, terminate.terminate, terminate.disarm) == \
+        (Failsafe.DATALINK, True, False)
+    assert [t for _, t in terminate.texts] == ["Data link lost", "Failsafe: data link lost, "
+                                               "terminating", "Flight termination"]
+    disarm = evaluate(lost, _with(NAV_DLL_ACT=6))
+    assert (disarm.terminate, disarm.disarm, disarm.link_lost) == (False, True, True)
+    on_ground = Inputs(20.01, LOITER, True, True, gcs_seen=10.0, gcs_silent_wall=2.0)
+    for act in (5, 6):          # on the ground: reported only, as the other actions
+        a = evaluate(on_ground, _with(NAV_DLL_ACT=act))
+        assert (a.terminate, a.disarm, a.texts[0][1]) == (False, False, "Data link lost")
+
+
 def test_offboard_loss_terminate_latches_and_disarm_does_not():
     lost = Inputs(20.01, OFFB, offboard_last=19.0, **FLYING)
     terminate = evaluate(lost, _with(COM_OBL_RC_ACT=6))

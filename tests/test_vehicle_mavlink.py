@@ -273,6 +273,39 @@ def test_data_link_loss_is_timed_in_simulated_seconds_and_acts(client):
     client.wait_type("STATUSTEXT", lambda m: m.text == "Data link regained")
 
 
+@pytest.mark.parametrize("act, text, state", [
+    (5, "Failsafe: data link lost, terminating", mavlink.MAV_STATE_FLIGHT_TERMINATION),
+    (6, "Failsafe: data link lost, disarming", mavlink.MAV_STATE_STANDBY)])
+def test_data_link_loss_terminates_or_disarms_with_px4s_nav_dll_act_5_and_6(client, act, text,
+                                                                              state):
+    # QA: "NAV_DLL_ACT: 5 outside [0, 3]": a CI script setting PX4's 6 kept no failsafe
+    client.takeoff()
+    client.heartbeat()
+    _set(client, "COM_DL_LOSS_T", 5.0)
+    _set_int(client, "NAV_DLL_ACT", act)
+    client.drain()
+    client.heartbeat()
+    hb = client.wait_type("HEARTBEAT", lambda m: not m.base_mode
+                          & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, wall=20)
+    assert hb.system_status == state
+    assert "Data link lost" in client.texts and text in client.texts, client.texts
+
+
+def _set_int(client, name, value):
+    """PARAM_SET of an INT32 parameter, bytewise as PX4 takes it; the value read back."""
+    raw = struct.unpack("<f", struct.pack("<i", value))[0]
+    m = _set(client, name, raw, mavlink.MAV_PARAM_TYPE_INT32)
+    return struct.unpack("<i", struct.pack("<f", m.param_value))[0]
+
+
+def test_nav_dll_act_4_removed_from_px4_is_refused_with_the_values_it_has(client):
+    assert _set_int(client, "NAV_DLL_ACT", 4) == 0
+    client.pump(0.5)
+    said = "".join(client.texts)
+    assert "Param refused: NAV_DLL_ACT 4 (data link auto recovery) was removed from PX4: use " \
+        "0 none, 1 hold, 2 return, 3 land, 5 terminate or 6 disarm" in said, client.texts
+
+
 def test_a_ground_station_beating_at_1_hz_of_wall_time_is_never_lost_at_10x(client):
     client.takeoff()
     _set(client, "COM_DL_LOSS_T", 2.0)             # 2 simulated s: 0.2 wall s at 10x

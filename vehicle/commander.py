@@ -277,7 +277,8 @@ class Commander:
         if action.terminate and self.armed:
             self._terminate()
         elif action.disarm and self.armed:
-            self._disarm("Disarmed: offboard lost")
+            self._disarm("Disarmed: data link lost" if action.failsafe is Failsafe.DATALINK
+                         else "Disarmed: offboard lost")
 
     def _guided(self) -> None:
         """ArduCopter GUIDED: a new setpoint while holding in GUIDED, flying, is followed

@@ -12,7 +12,8 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   hold-then-land; PX4's default 0 is Position mode). There is no RC, so 0 Position, 1 Altitude
   and 2 Manual fall back to Hold as PX4's failsafe does without manual control; 5 holds on.
 - Data link loss: no GCS heartbeat for COM_DL_LOSS_T -> "Data link lost" and, when flying,
-  NAV_DLL_ACT (0 none, as PX4's default; 1 hold; 2 return; 3 land). Ground stations heartbeat at
+  NAV_DLL_ACT (0 none, as PX4's default; 1 hold; 2 return; 3 land; 5 terminate, motors off at
+  once; 6 disarm at once; 4, PX4's removed Outback Challenge recovery, is refused). Ground stations heartbeat at
   1 Hz of wall time at any speedup, so a link also needs GCS_BEAT_GRACE wall seconds of silence
   (a missed beat) before it counts as lost; one that keeps beating is never lost.
 - Low battery (PX4's battery warning, BAT_LOW_THR / BAT_CRIT_THR / BAT_EMERGEN_THR): each new
@@ -118,10 +119,11 @@ class Action:
     battery_warned: int | None = None
     fence_warned: bool | None = None
     terminate: bool = False       # flight termination: motors off (GF_ACTION 4)
-    disarm: bool = False          # motors off now, not latched (COM_OBL_RC_ACT 7)
+    disarm: bool = False          # motors off now, not latched (COM_OBL_RC_ACT 7, NAV_DLL_ACT 6)
 
 
 _DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
+DLL_TERMINATE, DLL_DISARM = 5, 6
 
 
 def evaluate(i: Inputs, p: Params) -> Action | None:
@@ -140,9 +142,17 @@ def _datalink(i: Inputs, p: Params) -> Action | None:
     if not lost:
         return Action(i.active, texts=((INFO, "Data link regained"),), link_lost=False)
     lost_text = (CRITICAL, "Data link lost")
-    if p.NAV_DLL_ACT not in _DLL_NAV or not i.armed or i.landed:
+    act = p.NAV_DLL_ACT
+    if i.armed and not i.landed and act == DLL_TERMINATE:
+        return Action(Failsafe.DATALINK, None, (lost_text, (
+            CRITICAL, "Failsafe: data link lost, terminating"), (EMERGENCY, "Flight termination")),
+            True, terminate=True)
+    if i.armed and not i.landed and act == DLL_DISARM:
+        return Action(Failsafe.DATALINK, None, (lost_text, (
+            CRITICAL, "Failsafe: data link lost, disarming")), True, disarm=True)
+    if act not in _DLL_NAV or not i.armed or i.landed:
         return Action(i.active, texts=(lost_text,), link_lost=True)
-    nav = _DLL_NAV[p.NAV_DLL_ACT]
+    nav = _DLL_NAV[act]
     return Action(Failsafe.DATALINK, nav,
                   (lost_text, (CRITICAL, f"Failsafe: data link lost, {nav.name}")), True)
 

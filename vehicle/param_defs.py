@@ -69,9 +69,14 @@ def build_table(plant, sysid: int = 1) -> ParamTable:
                     "of the datagrams received is dropped", "%"))
     t.add(Param("RAD_SEED", 0, 0, 2**31 - 1,
                 "seed of the radio losses: the same seed drops the same frames", type=INT32))
-    t.add(Param("NAV_DLL_ACT", 0, 0, 3,
-                "action on data link loss when flying: 0 none, 1 hold, 2 return, 3 land",
-                type=INT32))
+    def dll_act(value: float) -> None:
+        if int(value) == 4:
+            raise ValueError("NAV_DLL_ACT 4 (data link auto recovery) was removed from PX4: use "
+                             "0 none, 1 hold, 2 return, 3 land, 5 terminate or 6 disarm")
+
+    t.add(Param("NAV_DLL_ACT", 0, 0, 6,
+                "action on data link loss when flying: 0 none, 1 hold, 2 return, 3 land, "
+                "5 terminate, 6 disarm (PX4's numbers)", type=INT32, apply=dll_act))
     t.add(Param("COM_DISARM_LAND", 2.0, -1.0, 60.0,
                 "auto-disarm this long after landing (-1: never)", "s"))
     t.add(Param("COM_DISARM_PRFLT", 10.0, -1.0, 600.0,

@@ -313,6 +313,28 @@ def _fence_bits(m, wall: float = 5.0, after: float = 0.0) -> tuple[bool, bool, b
     raise AssertionError("no SYS_STATUS")
 
 
+def test_an_unknown_mode_is_refused_with_every_arducopter_mode_named(sitl):
+    """QA: the reason was cut to one 50-character STATUSTEXT ("..., ArduCopter modes:
+    STABILIZE 0, AL"); long texts go out in chunks with one id, as PX4 and ArduPilot send."""
+    v = sitl(personality="ardupilot")
+    m = _client(v)
+    try:
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 99, 0, 0, 0, 0, 0)
+        chunks = []
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not (chunks and len(chunks[-1].text) < 50):
+            t = m.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+            if t is not None and (chunks or t.text.startswith("Mode 99 unknown")):
+                chunks.append(t)
+        text = "".join(c.text for c in chunks)
+        assert text.startswith("Mode 99 unknown; ArduCopter modes: STABILIZE 0, "), text
+        assert all(f"{n} {k}" in text for n, k in ARDUCOPTER_MODES.items()), text
+        assert len({c.id for c in chunks}) == 1 and chunks[0].id != 0
+        assert [c.chunk_seq for c in chunks] == list(range(len(chunks)))
+    finally:
+        m.close()
+
+
 def test_sys_status_shows_the_fence_enabled_only_with_fence_enable(sitl):
     """QA: MAVProxy said "fence enabled" with FENCE_ENABLE 0 (AC_Fence::sys_status_enabled is
     FENCE_ENABLE)."""

@@ -299,7 +299,7 @@ class Personality:
         entry = _AC_NAV.get(mode)
         if entry is None:
             known = ", ".join(f"{n} {v}" for n, v in ARDUCOPTER_MODES.items())
-            return f"Mode {mode} unknown; ArduCopter modes: {known}"[:50]
+            return f"Mode {mode} unknown; ArduCopter modes: {known}"
         return entry[0]
 
 

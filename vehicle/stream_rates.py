@@ -86,7 +86,7 @@ class StreamRates:
         else:
             known = ", ".join(str(i) for i in sorted(self._by_id))
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
-                                 f"Data stream {sid} unknown; use 0 or {known}"[:50], link)
+                                 f"Data stream {sid} unknown; use 0 or {known}", link)
             return
         hz = int(msg.req_message_rate) if msg.start_stop else 0
         if hz > MAX_HZ:

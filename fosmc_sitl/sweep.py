@@ -895,8 +895,8 @@ def main(argv: list[str]) -> int:
                 return _sweep(spec, args, client)
             return _tune(spec, args, client)
     except KeyboardInterrupt:
-        saved = " (finished chunks are in DIR/parts: the same command continues)" \
-            if command == "sweep" else ""
+        saved = f" (finished chunks are in {args.out / 'parts'}: the same command " \
+            "continues)" if command == "sweep" else ""
         print(f"fosmc-sim {command}: interrupted{saved}", file=sys.stderr)
         return 130
 

@@ -430,8 +430,8 @@ def test_ctrl_c_stops_a_sweep_in_one_line_and_the_rerun_finishes_it(tmp_path):
             os.killpg(p.pid, signal.SIGKILL)
     assert p.returncode == 130, err
     assert err.strip().splitlines() == [
-        "fosmc-sim sweep: interrupted (finished chunks are in DIR/parts: the same command "
-        "continues)"], err
+        f"fosmc-sim sweep: interrupted (finished chunks are in {out / 'parts'}: the same "
+        "command continues)"], err
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert (out / "results.nc").exists()

@@ -64,7 +64,9 @@ SWEEP_DOC = """SPEC (YAML):
     DIST_X_AMP: {normal: [0.2, 0.05]}
 
 Names are fosmc-sim's --param names (the vehicle's), with their ranges; numbers may be
-written 1e-4 or 1e1 (YAML 1.2 floats). DIR/results.nc (netCDF, xarray) has dimensions
+written 1e-4 or 1e1 (YAML 1.2 floats). FOS_CTRL may only repeat `controller` (as fosmc-sim
+--controller with --param FOS_CTRL): choose the controller there, both with compare: true.
+DIR/results.nc (netCDF, xarray) has dimensions
 [controller,] grid names, [sample]; variables
 <rmse|iae|itae|max_error|settling_time>_<x|y|z|phi|theta|psi>,
 <tv|energy|hf_share>_<u_mu|u_phi|u_theta|u_psi>, exit_status, success, and each random
@@ -94,9 +96,10 @@ TUNE_DOC = """SPEC (YAML):
   held_out: 16             # samples (drawn with seed + 1) to compare tuned and default gains
 
 TV(u) is the sum of the four inputs' total variations. A flight that does not end OK costs
-1e6. Writes DIR/best.params (NAME VALUE lines: fosmc-sim --params, fosmc-sitl --params),
-DIR/trials.csv, DIR/convergence.png, DIR/heldout.csv. The same SPEC and batch size give the
-same trials (batch 1 on one worker is fully sequential)."""
+1e6. `controller: twisting` (default fosmc) tunes FOS_R1_/R2_ gains; FOS_CTRL in fixed may
+only repeat it. Writes DIR/best.params (NAME VALUE lines: fosmc-sim --params, fosmc-sitl
+--params), DIR/trials.csv, DIR/convergence.png, DIR/heldout.csv. The same SPEC and batch
+size give the same trials (batch 1 on one worker is fully sequential)."""
 
 
 class SpecError(ValueError):
@@ -160,7 +163,8 @@ class Flight:
     fixed: dict
 
 
-def _flight(spec: dict, where: str) -> Flight:
+def _flight(spec: dict, where: str, compare: bool | None = None) -> Flight:
+    """The shared options; `compare`: the sweep's (None: a tune SPEC, which has none)."""
     if "scenario" not in spec:
         raise SpecError(f"{where}: 'scenario' is required ({' | '.join(SCENARIOS)})")
     scenario = spec["scenario"]
@@ -180,11 +184,31 @@ def _flight(spec: dict, where: str) -> Flight:
         raise SpecError(f"{where}: controller {controller!r} is not one of fosmc | twisting")
     fixed = {n: _param_value(n, v, f"{where}: fixed")
              for n, v in _mapping(spec.get("fixed") or {}, f"{where}: fixed").items()}
+    if "FOS_CTRL" in fixed:
+        _controller_agrees(controller, "controller" in spec, compare, "fixed",
+                           [fixed["FOS_CTRL"]])
     try:   # every run has all of fixed: they must be valid together
         apply_params(scenario_config(scenario, controller=controller, duration=duration), fixed)
     except ValueError as exc:
         raise SpecError(f"{where}: fixed: {exc}") from None
     return Flight(scenario, duration, late, controller, fixed)
+
+
+def _controller_agrees(controller: str, given: bool, compare: bool | None, section: str,
+                       values: list) -> None:
+    """FOS_CTRL in a SPEC: only a value the SPEC's controller already is (the rule of
+    fosmc-sim --controller with --param FOS_CTRL). A run's FOS_CTRL flies that controller
+    whatever the run is labelled: a disagreeing value, a grid of both, or either with
+    compare (its other controller's runs would fly this one) gave numbers under the wrong
+    name."""
+    index = ("fosmc", "twisting").index(controller)
+    for v in values:
+        if compare or v != index:
+            who = "compare: true" if compare else \
+                f"controller: {controller}{'' if given else ' (the default)'}"
+            both = "" if compare is None else "; compare: true for both"
+            raise SpecError(f"SPEC: {who} and {section} FOS_CTRL={v:g} disagree: give one of "
+                            f"them (controller: fosmc | twisting{both})")
 
 
 def _draws(section: dict, where: str, count_key: str):
@@ -199,9 +223,13 @@ def _draws(section: dict, where: str, count_key: str):
         if name in (count_key, "seed"):
             continue
         d = _known(name, where)
+        if name == "FOS_CTRL":
+            raise SpecError(f"{where}: FOS_CTRL is not drawn: set the controller with "
+                            "controller: fosmc | twisting"
+                            + ("; compare: true for both" if count_key == "samples" else ""))
         if d.integer:
             raise SpecError(f"{where}: {name} is an integer parameter; draw only real ones "
-                            "(put it in grid)")
+                            f"(put it in {'grid' if count_key == 'samples' else 'fixed'})")
         law = _mapping(law, f"{where}: {name}")
         if len(law) != 1 or next(iter(law)) not in ("uniform", "normal"):
             raise SpecError(f"{where}: {name}: expected {{uniform: [low, high]}} or "
@@ -273,7 +301,10 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
     spec = _yaml(text)
     _keys(spec, ("scenario", "duration", "late_from", "controller", "fixed", "grid", "random",
                  "compare", "success_m"), "SPEC")
-    flight = _flight(spec, "SPEC")
+    compare = spec.get("compare", False)
+    if not isinstance(compare, bool):
+        raise SpecError(f"SPEC: compare: {compare!r} is not true or false")
+    flight = _flight(spec, "SPEC", compare)
     grid = {}
     raw_grid = _mapping(spec.get("grid") or {}, "SPEC: grid")
     if "grid" in spec and not raw_grid:
@@ -287,6 +318,9 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
         grid[name] = [_param_value(name, v, "SPEC: grid") for v in values]
         if len(set(grid[name])) != len(grid[name]):
             raise SpecError(f"SPEC: grid: {name} repeats a value: {values!r}")
+        if name == "FOS_CTRL":
+            _controller_agrees(flight.controller, "controller" in spec, compare, "grid",
+                               grid[name])
     samples, draws = 0, {}
     if spec.get("random") is not None:
         section = _mapping(spec["random"], "SPEC: random")
@@ -297,9 +331,6 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
         samples, _, draws = _draws(section, "SPEC: random", "samples")
     if not grid and not samples:
         raise SpecError("SPEC: nothing to sweep: give a grid or a random section")
-    compare = spec.get("compare", False)
-    if not isinstance(compare, bool):
-        raise SpecError(f"SPEC: compare: {compare!r} is not true or false")
     success = _number(spec.get("success_m", 0.05), "SPEC: success_m", 1e-9, 1e6)
     out = SweepSpec(text, flight, grid, samples, draws, compare, success)
     if out.n_runs > MAX_RUNS and not yes:

@@ -229,6 +229,22 @@ def test_a_sweep_of_one_grid_dimension_draws_its_figure_and_prints_its_summary(
      % (", ".join(str(0.5 + i * 1e-3) for i in range(1001)),
         ", ".join(str(0.5 + i * 1e-3) for i in range(1000))),
      "1,001,000 runs is more than 1,000,000; pass --yes"),
+    # FOS_CTRL flies its controller whatever the run is labelled: only a value that agrees
+    # with `controller` (as fosmc-sim --controller with --param FOS_CTRL) (QA)
+    ("scenario: hover\ncontroller: twisting\nfixed: {FOS_CTRL: 0}\ngrid: {UNC_MASS: [1.0]}\n",
+     "SPEC: controller: twisting and fixed FOS_CTRL=0 disagree: give one of them "
+     "(controller: fosmc | twisting; compare: true for both)"),
+    ("scenario: hover\nfixed: {FOS_CTRL: 1}\ngrid: {UNC_MASS: [1.0]}\n",
+     "SPEC: controller: fosmc (the default) and fixed FOS_CTRL=1 disagree"),
+    ("scenario: hover\ngrid: {FOS_CTRL: [0, 1]}\n",
+     "SPEC: controller: fosmc (the default) and grid FOS_CTRL=1 disagree"),
+    ("scenario: hover\ncompare: true\ngrid: {FOS_CTRL: [0, 1]}\n",
+     "SPEC: compare: true and grid FOS_CTRL=0 disagree: give one of them"),
+    ("scenario: hover\ncompare: true\nfixed: {FOS_CTRL: 0}\ngrid: {UNC_MASS: [1.0]}\n",
+     "SPEC: compare: true and fixed FOS_CTRL=0 disagree"),
+    ("scenario: hover\nrandom: {samples: 2, FOS_CTRL: {uniform: [0, 1]}}\n",
+     "SPEC: random: FOS_CTRL is not drawn: set the controller with controller: fosmc | "
+     "twisting; compare: true for both"),
 ])
 def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, text,
                                                               message):
@@ -371,6 +387,18 @@ def test_yaml_12_floats_in_a_spec_are_numbers_and_other_strings_stay_strings():
             load_sweep_spec("scenario: hover\n" + text + "\n")
 
 
+def test_a_fos_ctrl_that_agrees_with_the_controller_is_taken():
+    from fosmc_sitl.sweep import load_sweep_spec, load_tune_spec
+    spec = load_sweep_spec("scenario: hover\ncontroller: twisting\nfixed: {FOS_CTRL: 1}\n"
+                           "grid: {UNC_MASS: [1.0]}\n")
+    assert spec.controllers == ("twisting",) and spec.run(0) == (0, "twisting", {
+        "FOS_CTRL": 1, "UNC_MASS": 1.0})
+    one = load_sweep_spec("scenario: hover\ngrid: {FOS_CTRL: [0]}\n")
+    assert one.grid == {"FOS_CTRL": [0]} and one.controllers == ("fosmc",)
+    tune = load_tune_spec(TUNE.replace("fixed: {FOS_ALPHA: 0.6}", "fixed: {FOS_CTRL: 0}"))
+    assert tune.flight.controller == "fosmc" and tune.flight.fixed == {"FOS_CTRL": 0}
+
+
 @pytest.mark.parametrize("text, message", [
     (TUNE.replace("FOS_K3_Z: [1, 10]", "UNC_MASS: [0.9, 1.1]"), "UNC_MASS is not an FO-SMC gain"),
     (TUNE.replace("FOS_K3_Z: [1, 10]", "FOS_K3_Z: [10, 1]"), "needs low < high"),
@@ -383,6 +411,15 @@ def test_yaml_12_floats_in_a_spec_are_numbers_and_other_strings_stay_strings():
     (TUNE.replace("scenario: hover", "scenario: hover\ncontroller: twisting").replace(
         "FOS_K3_Z: [1, 10]\n  FOS_K4_Z: [0.5, 5]", "FOS_R1_Z: [0.2, 1]\n  FOS_R2_Z: [0.2, 1]"),
      "FOS_R1_Z [0.2, ...] and FOS_R2_Z [..., 1] overlap: r1 > r2 is required"),
+    # FOS_CTRL=1 flew twisting and every trial of the FO-SMC gain cost the same (QA)
+    (TUNE.replace("fixed: {FOS_ALPHA: 0.6}", "fixed: {FOS_CTRL: 1}"),
+     "SPEC: controller: fosmc (the default) and fixed FOS_CTRL=1 disagree: give one of them "
+     "(controller: fosmc | twisting)\n"),
+    (TUNE.replace("UNC_MASS: {uniform: [0.9, 1.1]}", "FOS_CTRL: {uniform: [0, 1]}"),
+     "SPEC: samples: FOS_CTRL is not drawn: set the controller with controller: fosmc | "
+     "twisting\n"),
+    (TUNE.replace("UNC_MASS: {uniform: [0.9, 1.1]}", "DIST_Z_KIND: {uniform: [0, 1]}"),
+     "DIST_Z_KIND is an integer parameter; draw only real ones (put it in fixed)"),
 ])
 def test_a_bad_tune_spec_gets_one_line_and_exit_2(tmp_path, capsys, text, message):
     rc = cli.main(["tune", _write(tmp_path, text), "--out", str(tmp_path / "o"),

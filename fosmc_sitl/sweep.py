@@ -58,7 +58,7 @@ SWEEP_DOC = """SPEC (YAML):
     UNC_MASS: [0.8, 1.0, 1.25]
     DIST_Z_AMP: [0.2, 1.0, 3.0]
   random:                  # optional Monte Carlo: dimension "sample"
-    samples: 200
+    samples: 200           # and at least one NAME to draw (a flight is deterministic)
     seed: 1
     UNC_INERTIA: {uniform: [0.7, 1.3]}
     DIST_X_AMP: {normal: [0.2, 0.05]}
@@ -85,7 +85,7 @@ TUNE_DOC = """SPEC (YAML):
     FOS_K3_Z: [0.5, 20]
     FOS_K4_Z: [0.1, 10]
   samples:                 # the uncertainty and disturbance samples a trial's cost averages
-    n: 4
+    n: 4                   # n > 1 needs a NAME to draw (default n: 1, nothing drawn)
     seed: 1
     UNC_MASS: {uniform: [0.8, 1.25]}
     DIST_Z_AMP: {uniform: [0.1, 1.0]}
@@ -329,6 +329,10 @@ def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
                 raise SpecError(f"SPEC: random: {name} is also in "
                                 f"{'grid' if name in grid else 'fixed'}")
         samples, _, draws = _draws(section, "SPEC: random", "samples")
+        if not draws:   # a flight is deterministic: every sample would be the same run
+            raise SpecError("SPEC: random: no parameter to draw: give NAME: {uniform: [low, "
+                            "high]} or {normal: [mean, std]} (without one, every sample flies "
+                            "the same run)")
     if not grid and not samples:
         raise SpecError("SPEC: nothing to sweep: give a grid or a random section")
     success = _number(spec.get("success_m", 0.05), "SPEC: success_m", 1e-9, 1e6)
@@ -589,11 +593,13 @@ def _by_param(ds, name, reduce_dims):
     # a random parameter: quantile bins of its draws
     draws = ds[name].values
     edges = np.unique(np.quantile(draws, np.linspace(0, 1, 9)))
-    which = np.clip(np.searchsorted(edges, draws, side="right") - 1, 0, len(edges) - 2)
+    # draws all equal (one sample, a normal of std 0): one edge, and one bin holds them all
+    bins = max(1, len(edges) - 1)
+    which = np.clip(np.searchsorted(edges, draws, side="right") - 1, 0, bins - 1)
     xs, rates, q50, q90 = [], [], [], []
     succ = ds["success"].transpose(..., "sample").values
     e = err.fillna(np.inf).transpose(..., "sample").values
-    for b in range(len(edges) - 1):
+    for b in range(bins):
         sel = which == b
         if not sel.any():
             continue
@@ -766,6 +772,10 @@ def load_tune_spec(text: str) -> TuneSpec:
         if name in bounds or name in flight.fixed:
             raise SpecError(f"SPEC: samples: {name} is also in gains or fixed")
     n, seed, draws = _draws(section, "SPEC: samples", "n")
+    if n > 1 and not draws:   # a flight is deterministic: n copies of one cost
+        raise SpecError(f"SPEC: samples: n: {n} and no parameter to draw: give NAME: "
+                        "{uniform: [low, high]} or {normal: [mean, std]}, or n: 1 (without "
+                        "one, every sample flies the same run)")
     held = _number(spec.get("held_out", 0), "SPEC: held_out", 0, 10 ** 5, integer=True)
     held_draws = {}
     if held:

@@ -245,6 +245,13 @@ def test_a_sweep_of_one_grid_dimension_draws_its_figure_and_prints_its_summary(
     ("scenario: hover\nrandom: {samples: 2, FOS_CTRL: {uniform: [0, 1]}}\n",
      "SPEC: random: FOS_CTRL is not drawn: set the controller with controller: fosmc | "
      "twisting; compare: true for both"),
+    # a flight is deterministic: samples with nothing drawn is one run N times (it flew them
+    # all, then plot_robustness crashed on a figure of no columns, exit 1) (QA)
+    ("scenario: hover\nrandom: {samples: 2, seed: 1}\n",
+     "SPEC: random: no parameter to draw: give NAME: {uniform: [low, high]} or {normal: "
+     "[mean, std]}"),
+    ("scenario: hover\ngrid: {UNC_MASS: [1.0]}\nrandom: {samples: 2}\n",
+     "SPEC: random: no parameter to draw"),
 ])
 def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, text,
                                                               message):
@@ -399,6 +406,22 @@ def test_a_fos_ctrl_that_agrees_with_the_controller_is_taken():
     assert tune.flight.controller == "fosmc" and tune.flight.fixed == {"FOS_CTRL": 0}
 
 
+def test_a_random_parameter_drawn_all_equal_is_one_point_of_the_figure(scheduler, tmp_path):
+    """One sample, or a normal of std 0: the draws' quantile bins have one edge, and the
+    figure's column was empty (zero bins)."""
+    from fosmc_sitl.sweep import _by_param, load_sweep_spec, position_error
+    text = "scenario: hover\nduration: 1\nrandom: {samples: 2, UNC_MASS: {normal: [1.1, 0]}}\n"
+    out = tmp_path / "out"
+    assert _sweep(_write(tmp_path, text), out, scheduler) == 0
+    ds = xr.open_dataset(out / "results.nc", engine="scipy").load()
+    x, rate, q50, q90 = _by_param(ds, "UNC_MASS", list(ds["success"].dims))
+    err = np.sort(position_error(ds).values)
+    assert list(x) == [1.1] and list(rate) == [float(ds["success"].mean())]
+    assert list(q50) == [err[0]] and list(q90) == [err[1]]   # "nearest" of two runs
+    assert load_sweep_spec(text).samples == 2
+    assert (out / "robustness.png").stat().st_size > 10_000
+
+
 @pytest.mark.parametrize("text, message", [
     (TUNE.replace("FOS_K3_Z: [1, 10]", "UNC_MASS: [0.9, 1.1]"), "UNC_MASS is not an FO-SMC gain"),
     (TUNE.replace("FOS_K3_Z: [1, 10]", "FOS_K3_Z: [10, 1]"), "needs low < high"),
@@ -420,6 +443,9 @@ def test_a_fos_ctrl_that_agrees_with_the_controller_is_taken():
      "twisting\n"),
     (TUNE.replace("UNC_MASS: {uniform: [0.9, 1.1]}", "DIST_Z_KIND: {uniform: [0, 1]}"),
      "DIST_Z_KIND is an integer parameter; draw only real ones (put it in fixed)"),
+    # each trial flew the same flight n times
+    (TUNE.replace("  UNC_MASS: {uniform: [0.9, 1.1]}\n", ""),
+     "SPEC: samples: n: 2 and no parameter to draw"),
 ])
 def test_a_bad_tune_spec_gets_one_line_and_exit_2(tmp_path, capsys, text, message):
     rc = cli.main(["tune", _write(tmp_path, text), "--out", str(tmp_path / "o"),

@@ -174,9 +174,13 @@ def gcs(start_vehicle):
 
 
 def arm_and_hover(c):
-    """Arm, take off to MIS_TAKEOFF_ALT, hover in AUTO.LOITER; the simulated time of arming."""
+    """Arm, take off to MIS_TAKEOFF_ALT, hover in AUTO.LOITER; the simulated time of arming:
+    the client's clock when the arm's ACK arrives (the vehicle's time as it armed, within a
+    stream period). The clock before sending lags it by the command's trip: up to 0.5 s
+    simulated at 20x on a loaded machine (CI with two test workers)."""
+    assert c.arm().result == mavlink.MAV_RESULT_ACCEPTED
     t_arm = c.t
-    c.takeoff()
+    c.takeoff()                       # armed already: the arm in it is accepted at once
     return t_arm
 
 

@@ -455,10 +455,14 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     # Ctrl-C reaches the whole process group: the worker processes ignore it (started while
     # SIGINT is ignored, which a spawned Python keeps), so only this process stops, says so in
     # one line and closes the cluster, instead of every worker printing its traceback.
+    # Their logs are silenced below CRITICAL: a worker that loses the scheduler while the
+    # cluster closes after Ctrl-C logs an ERROR ("Failed to communicate with scheduler during
+    # heartbeat", seen on a loaded machine), and a flight's own failure comes back through
+    # its future as data, never through a log.
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                          dashboard_address=":0", silence_logs=logging.ERROR)
+                          dashboard_address=":0", silence_logs=logging.CRITICAL)
     finally:
         signal.signal(signal.SIGINT, previous)
     with lc, Client(lc) as client:

@@ -159,7 +159,7 @@ def test_mavproxy_connects_loads_params_uploads_waypoints_arms_and_flies(mavprox
     assert [m.group(1) for m in listed] == ["22", "16", "21"]
 
     mp.send("arm throttle")
-    mp.expect(r"^ARMED")
+    mp.expect(r"^(\w+> )?ARMED")
     mp.send("long MAV_CMD_DO_SET_MODE 129 4 4")     # custom | armed, AUTO, MISSION
     mp.expect(r"Mode MISSION")
     mp.expect(r"waypoint 1", wall=30)               # MISSION_CURRENT: the takeoff is done
@@ -169,7 +169,7 @@ def test_mavproxy_connects_loads_params_uploads_waypoints_arms_and_flies(mavprox
     mp.send("long MAV_CMD_DO_SET_MODE 129 4 4")     # resume at item 1, then land (item 2)
     mp.expect(r"Mode MISSION|MISSION>")             # the prompt names the mode
     mp.expect_since(mark, r"waypoint 2", wall=30)   # may come before the mode's line
-    mp.expect(r"^DISARMED", wall=60)
+    mp.expect(r"^(\w+> )?DISARMED", wall=60)
     assert not any("Data link lost" in line for line in mp.lines)
     assert v.alive()
 

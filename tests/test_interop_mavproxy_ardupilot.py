@@ -58,7 +58,7 @@ def _guided_takeoff_5(mp) -> None:
     mp.send("mode GUIDED")
     mp.expect(r"GUIDED>|Mode GUIDED")
     mp.send("arm throttle")
-    mp.expect(r"^ARMED")
+    mp.expect(r"^(\w+> )?ARMED")
     mp.send("takeoff 5")
     _until(mp, lambda p: abs(-p[2] - 5.0) < 0.1 and abs(p[3]) < 0.1, "5 m after `takeoff 5`")
 
@@ -97,7 +97,7 @@ def test_mavproxy_flies_an_ardupilot_session_as_typed(ardu, tmp_path):
                                   "the mission's end", wall=120)]
     mp.send("mode RTL")
     mp.expect(r"RTL>|Mode RTL")
-    mp.expect(r"^DISARMED", wall=120)
+    mp.expect(r"^(\w+> )?DISARMED", wall=120)
     x, y, z, _ = _local(mp)
     assert math.hypot(x, y) < 0.3 and abs(z) < 0.05       # landed at home
     assert 19.0 < max(north) < 21.0                       # item 0 (home) was not flown

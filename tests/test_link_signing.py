@@ -270,9 +270,9 @@ def test_mavproxy_signing_setup_sets_the_key_and_then_flies_signed(start_vehicle
             time.sleep(0.1)
         assert load_key(path) == expected
         mp.send("arm throttle")                # MAVProxy signs; the ACK comes back signed
-        mp.expect(r"^ARMED", wall=30)
+        mp.expect(r"^(\w+> )?ARMED", wall=30)
         mp.send("disarm")
-        mp.expect(r"^DISARMED", wall=30)
+        mp.expect(r"^(\w+> )?DISARMED", wall=30)
         # an unsigned pymavlink client is ignored now
         stranger = subprocess.run(
             [sys.executable, "-c", _UNSIGNED_ARM.format(port=instance_ports(v.instance).api_bind,

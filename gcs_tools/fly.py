@@ -203,9 +203,8 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
     finished = disarmed = seen_mission = False
 
     def failed(what: str) -> GroundError:
-        last = gl.statustexts[-1] if gl.statustexts else "no STATUSTEXT"
         return GroundError(f"{what} before the mission finished ({len(reached)} of {len(items)} "
-                           f"items reached; last vehicle text: {last!r})")
+                           f"items reached; last vehicle text: {gl.last_text()!r})")
     # a DO_JUMP is never announced as reached (PX4), nor is an item a second time
     with _bar(sum(it.command != mavlink.MAV_CMD_DO_JUMP for it in items), progress) as bar:
         while True:
@@ -267,9 +266,9 @@ def _fly_offboard(gl, items, home, mon, progress, timeout):
         what = "the vehicle disarmed" if not gl.armed else \
             f"vehicle left offboard: mode {gl.mode}" if gl.mode != "OFFBOARD" else None
         if what is not None:
-            last = gl.statustexts[-1] if gl.statustexts else "no STATUSTEXT"
             raise GroundError(f"{what} before the flight finished ({len(errors)} of "
-                              f"{len(visits)} points reached; last vehicle text: {last!r})")
+                              f"{len(visits)} points reached; last vehicle text: "
+                              f"{gl.last_text()!r})")
 
     def stream():
         check_offboard()

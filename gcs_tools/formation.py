@@ -297,11 +297,10 @@ def connected_homes(links: list[GroundLink], spacing: float,
     measured where it is. Homes within `tolerance` of fosmc-sitl's line `spacing` apart are
     taken as that line: HOME_POSITION's 1e-7 degrees are up to 1.1 cm."""
     from .fly import global_to_ned, home_of
-    base = home_of(links[0])
+    read = [home_of(gl) for gl in links]
     homes = []
-    for k, gl in enumerate(links):
-        lat, lon, _ = home_of(gl)
-        n, e, _ = global_to_ned(base, lat, lon, 0.0)
+    for k, (lat, lon, _) in enumerate(read):
+        n, e, _ = global_to_ned(read[0], lat, lon, 0.0)
         line = (spacing * k, 0.0)
         homes.append(line if math.dist((e, n), line) <= tolerance else (e, n))
     return homes

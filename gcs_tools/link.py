@@ -359,6 +359,10 @@ class GroundLink:
             self.statustexts.append(m.text)
         return m
 
+    def last_text(self, none: str = "no STATUSTEXT") -> str:
+        """The vehicle's newest STATUSTEXT (the reason of a refusal or a failsafe), or `none`."""
+        return self.statustexts[-1] if self.statustexts else none
+
     def heartbeat_age(self) -> float:
         """Wall seconds since the vehicle's newest HEARTBEAT arrived (inf before the first).
         MAVSDK and QGroundControl take a vehicle for lost after 3 s without one."""
@@ -380,8 +384,8 @@ class GroundLink:
         sim_end = None if sim_timeout is None else self.sim_time() + sim_timeout
         while not predicate():
             if time.monotonic() > t_end or (sim_end is not None and self.sim_time() > sim_end):
-                last = self.statustexts[-1] if self.statustexts else "no STATUSTEXT"
-                raise GroundError(f"timed out waiting for {what} (last vehicle text: {last!r})")
+                raise GroundError(f"timed out waiting for {what} (last vehicle text: "
+                                  f"{self.last_text()!r})")
             self.poll()
 
     def wait_message(self, name: str | tuple[str, ...], timeout: float = 5.0, condition=None):
@@ -491,8 +495,8 @@ class GroundLink:
                 self.wait_ready()       # sent just before its heartbeat said BOOT: try again
                 continue
             if check and not res.accepted:
-                reason = self.statustexts[-1] if self.statustexts else ""
-                raise GroundError(f"command {command} refused: {res.name} {reason}".strip())
+                raise GroundError(f"command {command} refused: {res.name} "
+                                  f"{self.last_text('')}".strip())
             return res
         raise GroundError(f"no COMMAND_ACK for command {command} after {retries + 1} tries")
 

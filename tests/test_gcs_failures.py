@@ -82,32 +82,14 @@ def test_fly_fails_within_seconds_once_the_vehicle_stops_heartbeating(start_vehi
     assert "Traceback" not in err and out == ""
 
 
-def test_fly_fails_at_once_when_the_vehicle_leaves_the_mission(start_vehicle):
-    v = start_vehicle(client=False, wait=False)
-    fly = _gcs_popen("fly", str(SQUARE), "--instance", str(v.instance), "--quiet",
+def _taken_over(v, takeover: str, *fly_args: str, mode: str = "MISSION"):
+    """`fosmc-gcs fly SQUARE *fly_args` against `v`; once the vehicle flies armed in `mode`,
+    another ground link takes over ("LOITER") or force-disarms it ("disarm"). The finished
+    process's (returncode, stdout, its one error line, wall s from the takeover to its end)."""
+    fly = _gcs_popen("fly", str(SQUARE), *fly_args, "--instance", str(v.instance), "--quiet",
                      "--wait", "120", "--timeout", "60")
     try:
-        _wait_flying_mission(v, fly)
-        assert v.link.set_mode("LOITER").accepted      # someone else takes over
-        t0 = time.monotonic()
-        out, err = fly.communicate(timeout=90)
-        took = time.monotonic() - t0
-    finally:
-        if fly.poll() is None:
-            fly.kill()
-    assert fly.returncode == 1, err
-    line, = _errors(err)
-    assert "vehicle left the mission: mode LOITER before the mission finished" in line, line
-    assert took < 5.0, took                 # was: LOITER taken for the end, 60 s --timeout
-
-
-@pytest.mark.parametrize("takeover", ["LOITER", "disarm"])
-def test_fly_offboard_fails_at_once_when_the_vehicle_leaves_offboard(start_vehicle, takeover):
-    v = start_vehicle(client=False, wait=False)
-    fly = _gcs_popen("fly", str(SQUARE), "--offboard", "--instance", str(v.instance), "--quiet",
-                     "--wait", "120", "--timeout", "60")
-    try:
-        _wait_flying_mission(v, fly, mode="OFFBOARD")
+        _wait_flying_mission(v, fly, mode=mode)
         if takeover == "LOITER":
             assert v.link.set_mode("LOITER").accepted      # someone else takes over
         else:
@@ -118,8 +100,23 @@ def test_fly_offboard_fails_at_once_when_the_vehicle_leaves_offboard(start_vehic
     finally:
         if fly.poll() is None:
             fly.kill()
-    assert fly.returncode == 1, err
-    line, = _errors(err)
+    errors = _errors(err)
+    assert len(errors) == 1, err
+    return fly.returncode, out, errors[0], took
+
+
+def test_fly_fails_at_once_when_the_vehicle_leaves_the_mission(start_vehicle):
+    rc, out, line, took = _taken_over(start_vehicle(client=False, wait=False), "LOITER")
+    assert rc == 1, line
+    assert "vehicle left the mission: mode LOITER before the mission finished" in line, line
+    assert took < 5.0, took                 # was: LOITER taken for the end, 60 s --timeout
+
+
+@pytest.mark.parametrize("takeover", ["LOITER", "disarm"])
+def test_fly_offboard_fails_at_once_when_the_vehicle_leaves_offboard(start_vehicle, takeover):
+    rc, out, line, took = _taken_over(start_vehicle(client=False, wait=False), takeover,
+                                      "--offboard", mode="OFFBOARD")
+    assert rc == 1, line
     what = "vehicle left offboard: mode LOITER" if takeover == "LOITER" else \
         "the vehicle disarmed"
     assert line.startswith(f"fosmc-gcs fly: {what} before the flight finished ("), line
@@ -128,19 +125,9 @@ def test_fly_offboard_fails_at_once_when_the_vehicle_leaves_offboard(start_vehic
 
 
 def test_fly_fails_when_the_vehicle_disarms_before_the_mission_ends(start_vehicle):
-    v = start_vehicle(client=False, wait=False)
-    fly = _gcs_popen("fly", str(SQUARE), "--instance", str(v.instance), "--quiet",
-                     "--wait", "120", "--timeout", "60")
-    try:
-        _wait_flying_mission(v, fly)
-        v.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC)
-        out, err = fly.communicate(timeout=90)
-    finally:
-        if fly.poll() is None:
-            fly.kill()
+    rc, out, line, _ = _taken_over(start_vehicle(client=False, wait=False), "disarm")
     # was: exit 0, "flight: OK (mission complete)" once it lay on the ground
-    assert fly.returncode == 1, out + err
-    line, = _errors(err)
+    assert rc == 1, out + line
     assert "the vehicle disarmed before the mission finished" in line, line
     assert "flight: OK" not in out
 
@@ -238,26 +225,17 @@ def test_formation_connect_without_a_swarm_says_it_waits_and_fails_after_wait(tm
     assert took < 15.0, took                           # was: 240 s, silent
 
 
-def test_plot_refuses_a_file_that_is_not_a_log_before_writing(tmp_path):
-    p = tmp_path / "p.params"
-    p.write_text("MPC_XY_VEL_MAX 12\n")
+@pytest.mark.parametrize("name, content, why", [
+    ("p.params", b"MPC_XY_VEL_MAX 12\n", "not a .tlog or an onboard log (.npz, .onboard.json/.f64)"),
+    ("empty.tlog", b"", "no LOCAL_POSITION_NED or ATTITUDE in it, nothing to plot")])
+def test_plot_refuses_a_file_it_cannot_draw_before_writing(tmp_path, name, content, why):
+    p = tmp_path / name
+    p.write_bytes(content)
     out = _gcs("plot", str(p))
     assert out.returncode == 2, out.stderr
     line, = out.stderr.strip().splitlines()
-    assert line == (f"fosmc-gcs plot: {p}: not a .tlog or an onboard log (.npz, "
-                    ".onboard.json/.f64)"), line
-    assert sorted(f.name for f in tmp_path.iterdir()) == ["p.params"]
-
-
-def test_plot_refuses_a_tlog_without_positions_before_writing(tmp_path):
-    p = tmp_path / "empty.tlog"
-    p.write_bytes(b"")
-    out = _gcs("plot", str(p))
-    assert out.returncode == 2, out.stderr
-    line, = out.stderr.strip().splitlines()
-    assert line == (f"fosmc-gcs plot: {p}: no LOCAL_POSITION_NED or ATTITUDE in it, "
-                    "nothing to plot"), line
-    assert sorted(f.name for f in tmp_path.iterdir()) == ["empty.tlog"]
+    assert line == f"fosmc-gcs plot: {p}: {why}", line
+    assert sorted(f.name for f in tmp_path.iterdir()) == [name]
 
 
 def test_demo_refuses_an_output_path_it_cannot_write_before_it_flies(tmp_path):

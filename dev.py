@@ -60,17 +60,6 @@ def _drop_stale_numba_caches() -> None:
     stamp.write_text(digest)
 
 
-def _workers(args: list[str]) -> list[str]:
-    """Two pytest-xdist workers unless `args` choose (-n, -p no:xdist) or need one process
-    (--pdb): most tests wait on vehicles flying in simulated time, so two workers on two cores
-    halve the suite's wall time (16 -> 8.5 min measured on the 2-core CI machine)."""
-    own = ("-n", "--numprocesses", "--pdb", "--trace", "no:xdist", "-pno:xdist")
-    if any(a == o or a.startswith(o + "=") or (o == "-n" and a.startswith("-n") and a[2:].isdigit())
-           for a in args for o in own):
-        return []
-    return ["-n", "2"]
-
-
 def main(argv: list[str]) -> int:
     if not argv or argv[0] not in JOBS:
         print("usage: python3 dev.py JOB [ARGS...]\n")
@@ -81,7 +70,7 @@ def main(argv: list[str]) -> int:
     _ensure_venv("" if job == "demo" else "test,bench")
     _drop_stale_numba_caches()
     if job == "test":
-        return subprocess.call([str(PY), "-m", "pytest", *_workers(rest), *rest], cwd=ROOT)
+        return subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
     if job == "bench":
         rc = 0
         for script in sorted((ROOT / "benchmarks").glob("bench_*.py")):

@@ -9,6 +9,7 @@ its `long MAV_CMD_DO_SET_MODE` command, which is what a MAVProxy user does for P
 import queue
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -18,7 +19,6 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from gcs_tools.demo import stop_process
 from gcs_tools.pytest_plugin import Sitl
 
 
@@ -84,12 +84,15 @@ class MavProxy:
         return self.expect(pattern, wall)
 
     def stop(self) -> None:
+        """SIGINT, which MAVProxy 1.8 leaves on at once; it ignores `exit` and SIGTERM (both
+        measured: still running 12 s later), which cost every test 10 s of teardown."""
         if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
             try:
-                self.send("exit")
+                self.proc.wait(3)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
                 self.proc.wait(5)
-            except (OSError, subprocess.TimeoutExpired):
-                stop_process(self.proc, grace=5.0)
 
 
 def wait_flying_loop(v, wall: float = 120.0) -> None:

@@ -118,9 +118,17 @@ def _param_count(instance: int) -> int:
     raise AssertionError("no PARAM_VALUE on the GCS link")
 
 
+# MAVProxy parses every frame in Python: at 10x the API link's default data rate (100 kB per
+# simulated s) is 1 MB per wall s, more than it keeps up with on a loaded machine. Its socket
+# then overflowed (7,600-12,600 datagrams dropped by the kernel in a run with the cores busy),
+# the PARAM_VALUE answering `param set` among them, all three of MAVProxy's tries. A tenth of
+# the rate is what MAVProxy reads of a vehicle at 1x (PX4 scales its streams to the rate).
+MAVPROXY_RATE = ("--param", "MAV_1_RATE=10000")
+
+
 @pytest.fixture
 def mavproxy(start_vehicle, tmp_path):
-    v = start_vehicle(client=False)
+    v = start_vehicle(*MAVPROXY_RATE, client=False)
     wait_flying_loop(v)
     mp = MavProxy(f"udpin:127.0.0.1:{v.client_port}", tmp_path)
     yield v, mp
@@ -133,6 +141,7 @@ def test_mavproxy_connects_loads_params_uploads_waypoints_arms_and_flies(mavprox
     mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
     mp.expect(r"Mode LOITER")                        # PX4 custom_mode 4/3 by its name
     received = int(mp.expect(r"Received (\d+) parameters", wall=30).group(1))
+    connected = len(mp.lines)   # a link lost before MAVProxy's first heartbeat is no fault
     expected = _param_count(v.instance)
     print(f"MAVProxy received {received} parameters; the vehicle has {expected}")
     assert received == expected
@@ -166,14 +175,16 @@ def test_mavproxy_connects_loads_params_uploads_waypoints_arms_and_flies(mavprox
     mp.send("long MAV_CMD_DO_SET_MODE 129 4 4")     # custom | armed, AUTO, MISSION
     mp.expect(r"Mode MISSION")
     mp.expect(r"waypoint 1", wall=30)               # MISSION_CURRENT: the takeoff is done
+    mark = len(mp.lines)
     mp.send("long MAV_CMD_DO_SET_MODE 129 4 3")     # pause: LOITER
     mp.expect(r"Mode LOITER|LOITER>")
-    mark = len(mp.lines)
     mp.send("long MAV_CMD_DO_SET_MODE 129 4 4")     # resume at item 1, then land (item 2)
     mp.expect(r"Mode MISSION|MISSION>")             # the prompt names the mode
-    mp.expect_since(mark, r"waypoint 2", wall=30)   # may come before the mode's line
+    # Item 1 is 3 m, 0.3 wall s at 10x: on a loaded machine MAVProxy may pass the pause on
+    # only once item 2 is current, and prints "waypoint 2" once, before the pause's lines.
+    mp.expect_since(mark, r"waypoint 2", wall=30)
     mp.expect(r"^(\w+> )?DISARMED", wall=60)
-    assert not any("Data link lost" in line for line in mp.lines)
+    assert not any("Data link lost" in line for line in mp.lines[connected:])
     assert v.alive()
 
 

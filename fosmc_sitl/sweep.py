@@ -444,6 +444,7 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     from distributed import Client, LocalCluster
     if scheduler:
         try:
+            _refuse_fast(scheduler)
             client = Client(scheduler, timeout=_CONNECT_TIMEOUT)
         except (ValueError, OSError) as exc:   # a bad address; nothing listening there
             raise SpecError(f"--scheduler {scheduler}: could not connect to the scheduler: "
@@ -471,6 +472,29 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
 
 # seconds to connect to --scheduler (distributed's default is 30)
 _CONNECT_TIMEOUT = 10
+
+
+def _refuse_fast(scheduler: str) -> None:
+    """Raise ConnectionRefusedError at once when `scheduler` is a TCP address whose port
+    refuses connections (a typo, a scheduler not started yet): distributed's Client retries
+    such a port until its timeout, 10 s of waiting for nothing. Anything else (another
+    protocol, a name that does not resolve, a host that does not answer) is left to Client,
+    which says what is wrong with it."""
+    import socket
+    from distributed.comm.addressing import parse_address, parse_host_port
+    try:
+        scheme, loc = parse_address(scheduler)
+        if scheme != "tcp":
+            return
+        host, port = parse_host_port(loc)
+    except ValueError:
+        return
+    try:
+        socket.create_connection((host, port), timeout=_CONNECT_TIMEOUT).close()
+    except ConnectionRefusedError:
+        raise
+    except OSError:
+        return
 
 
 def _n_workers(client) -> int:

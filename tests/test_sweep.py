@@ -7,6 +7,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import time
 
 import numpy as np
 import pytest
@@ -291,15 +292,18 @@ def test_a_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path, com
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         scheduler, message = (f"tcp://127.0.0.1:{sock.getsockname()[1]}",
-                              "Timed out trying to connect") if unreachable == "bound" else \
+                              "Connection refused") if unreachable == "bound" else \
             ("notaurl", "missing port number in address 'notaurl'")
+        t0 = time.monotonic()
         done = subprocess.run([sys.executable, "-m", "fosmc_sitl.cli", command, spec, "--out",
                                str(tmp_path / "out"), "--scheduler", scheduler,
                                "--no-progress"], capture_output=True, text=True, timeout=120)
+        waited = time.monotonic() - t0
     assert done.returncode == 2 and done.stdout == "" and done.stderr.count("\n") == 1
     assert done.stderr.startswith(f"fosmc-sim {command}: error: --scheduler {scheduler}: "
                                   "could not connect to the scheduler")
     assert message in done.stderr
+    assert waited < 8.0     # a refused port is said at once, not after the 10 s connect timeout
     assert not (tmp_path / "out").exists()
 
 

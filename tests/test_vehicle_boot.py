@@ -17,7 +17,7 @@ from gcs_tools.demo import stop_process
 from gcs_tools.link import GroundLink, api_address
 
 mavlink = mavutil.mavlink
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.serial, pytest.mark.slow]
 
 
 def _spawn(instance: int, cache: str, log_path):
@@ -86,25 +86,29 @@ def _first_boot_heartbeat(mav, sysid: int, wall: float = 30.0) -> None:
     raise AssertionError("no heartbeat from the booting vehicle")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
-def test_a_vehicle_stopped_mid_compile_leaves_the_next_start_able_to_fly(tmp_path, sig):
+def test_a_vehicle_stopped_mid_compile_leaves_the_next_start_able_to_fly(tmp_path):
+    """Stopped by SIGTERM, then by SIGKILL, each well into the cold compile on one cache
+    (each leaves a partial cache behind, the second on top of the first's): the next start
+    boots and flies. One compile to the end instead of one per signal (13 s of the suite)."""
     n = free_instance()
     cache = tmp_path / "numba-cache"
     mav = mavutil.mavlink_connection(api_address(n), source_system=245)
     try:
-        proc = _spawn(n, cache, tmp_path / "vehicle.log")
-        try:
-            _first_boot_heartbeat(mav, 1 + n)
-            time.sleep(3.0)             # well into the compile (8-30 s cold on 2 cores)
-            assert proc.poll() is None, "the loop compiled too fast to be interrupted"
-            proc.send_signal(sig)
-            rc = proc.wait(30)
-        finally:
-            stop_process(proc)
-        # SIGTERM while booting: a prompt, clean stop with the shell's code for it.
-        assert rc == (143 if sig == signal.SIGTERM else -9)
-        if sig == signal.SIGTERM:
-            assert "stopped by SIGTERM while booting" in (tmp_path / "vehicle.log").read_text()
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            log = tmp_path / f"vehicle-{sig.name}.log"
+            proc = _spawn(n, cache, log)
+            try:
+                _first_boot_heartbeat(mav, 1 + n)
+                time.sleep(3.0)         # well into the compile (8-30 s cold on 2 cores)
+                assert proc.poll() is None, "the loop compiled too fast to be interrupted"
+                proc.send_signal(sig)
+                rc = proc.wait(30)
+            finally:
+                stop_process(proc)
+            # SIGTERM while booting: a prompt, clean stop with the shell's code for it.
+            assert rc == (143 if sig == signal.SIGTERM else -9), sig.name
+            if sig == signal.SIGTERM:
+                assert "stopped by SIGTERM while booting" in log.read_text()
     finally:
         mav.close()
 

@@ -504,6 +504,8 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
         if proc is not None:
             stop_process(proc)
             out.close()
+        if not work_dir and not any(work.iterdir()):
+            work.rmdir()        # --connect writes nothing here: leave no empty folder behind
     if connect:     # no onboard logs to read: the positions the ground received instead
         paths = [np.asarray(p, float).reshape(-1, 4) for p in ground.seen]
     else:

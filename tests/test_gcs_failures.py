@@ -32,10 +32,10 @@ def _gcs_popen(*argv):
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
-def _gcs(*argv, cwd=ROOT, timeout=60):
+def _gcs(*argv, cwd=ROOT, timeout=60, env=()):
     return subprocess.run([sys.executable, "-m", "gcs_tools.cli", *argv], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+                          env={**os.environ, "PYTHONPATH": str(ROOT), **dict(env)})
 
 
 def _errors(stderr: str) -> list[str]:
@@ -213,12 +213,15 @@ def test_ctrl_c_of_demo_is_one_line_exit_130_and_stops_its_vehicle(tmp_path):
 
 
 def test_formation_connect_without_a_swarm_says_it_waits_and_fails_after_wait(tmp_path):
+    temp = tmp_path / "temp"       # without --work-dir, its own folder goes to TMPDIR
+    temp.mkdir()
     t0 = time.monotonic()
     out = _gcs("formation", "--connect", "--instance", str(free_instance()), "--segment", "6",
-               "--wait", "2", "--work-dir", str(tmp_path), "--out", str(tmp_path / "f.png"),
-               timeout=60)
+               "--wait", "2", "--out", str(tmp_path / "f.png"), timeout=60,
+               env={"TMPDIR": str(temp)})
     took = time.monotonic() - t0
     assert out.returncode == 1, out.stderr
+    assert list(temp.iterdir()) == []         # --connect wrote nothing: no empty folder left
     assert "waiting for a heartbeat on udpin:127.0.0.1:" in out.stderr
     line, = _errors(out.stderr)
     assert line.startswith("fosmc-gcs formation: timed out waiting for an autopilot HEARTBEAT")

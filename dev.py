@@ -60,6 +60,20 @@ def _drop_stale_numba_caches() -> None:
     stamp.write_text(digest)
 
 
+def _whole_suite() -> int:
+    """Every test: those not marked `serial` on two pytest-xdist workers, then the `serial`
+    ones in one process. Serial tests measure wall-time behaviour (pacing, timeouts,
+    setpoints streamed on wall time, MAVProxy parsing at 10x) or load both cores themselves
+    (cold compiles, the Dask cluster, swarms): beside another test they failed now and then,
+    while the rest does not care and takes half the time on two workers."""
+    pytest = [str(PY), "-m", "pytest"]
+    print("dev.py test: the tests not marked serial, on two workers", flush=True)
+    rc = subprocess.call(pytest + ["-n", "2", "-m", "not serial"], cwd=ROOT)
+    print("dev.py test: the serial tests, one at a time", flush=True)
+    rc_serial = subprocess.call(pytest + ["-m", "serial"], cwd=ROOT)
+    return rc or rc_serial
+
+
 def main(argv: list[str]) -> int:
     if not argv or argv[0] not in JOBS:
         print("usage: python3 dev.py JOB [ARGS...]\n")
@@ -70,7 +84,9 @@ def main(argv: list[str]) -> int:
     _ensure_venv("" if job == "demo" else "test,bench")
     _drop_stale_numba_caches()
     if job == "test":
-        return subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
+        if rest:     # the developer's own selection and options, as pytest takes them
+            return subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
+        return _whole_suite()
     if job == "bench":
         rc = 0
         for script in sorted((ROOT / "benchmarks").glob("bench_*.py")):

@@ -20,6 +20,8 @@ from gcs_tools.formation import ALTITUDE, CLOCK_AHEAD, LeaderSchedule, LinkCondi
 from gcs_tools.link import GroundLink, api_address
 from gcs_tools.pytest_plugin import reserve_instances
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 # The leader's spiral as formation.py sends it (started at (0, 0, ALTITUDE), paper frame = ENU),
 # as a scripted trajectory: what `fosmc-sim spiral` flies, with exact references and no link.
 MOVED_SPIRAL = Trajectory(x=Axis(amplitude=1.0, omega=0.15),

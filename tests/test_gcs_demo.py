@@ -15,6 +15,8 @@ from gcs_tools.plot import plot_log
 from gcs_tools.record import read_tlog
 from vehicle.ports import instance_ports
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 
 def _metric(text: str, axis: str, key: str) -> float:
     m = re.search(rf"^{axis}\s+{key}\s+(\S+)", text, re.M)

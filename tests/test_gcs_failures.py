@@ -21,6 +21,8 @@ from gcs_tools.fly import LOST_AFTER
 from gcs_tools.link import instance_ports_free
 from vehicle.limits import FORCE_ARM_MAGIC
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 ROOT = Path(__file__).resolve().parents[1]
 SQUARE = ROOT / "tests" / "data" / "square.plan"
 mavlink = mavutil.mavlink

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from pymavlink import mavutil
 
 from gcs_tools.link import GroundLink
 from gcs_tools.fly import home_of
 from gcs_tools.mission import MissionItem, download, local_to_global, upload
+
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
 
 mavlink = mavutil.mavlink
 

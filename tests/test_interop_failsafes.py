@@ -7,6 +7,8 @@ from test_interop_mavproxy import mavproxy  # noqa: F401 (a fixture)
 
 from vehicle.frames import LocalTangentPlane
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 HOME = (47.397742, 8.545594, 488.0)
 LTP = LocalTangentPlane(*HOME)
 

@@ -16,6 +16,8 @@ from vehicle.link import mavlink
 from vehicle.ports import instance_ports
 from vehicle.signing import EPOCH_2015, UNITS, load_key, wall_timestamp
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 KEY = bytes(range(1, 33))
 OTHER = bytes(range(101, 133))
 
@@ -250,13 +252,13 @@ def test_groundlink_signs_with_signing_key(tmp_path):
 
 @pytest.mark.slow
 def test_mavproxy_signing_setup_sets_the_key_and_then_flies_signed(start_vehicle, tmp_path):
-    from test_interop_mavproxy import MAVPROXY, MavProxy, wait_flying_loop
+    from test_interop_mavproxy import MAVPROXY, MAVPROXY_RATE, MavProxy, wait_flying_loop
 
     if MAVPROXY is None:
         pytest.skip("MAVProxy not installed")
     path = tmp_path / "key"
     path.write_bytes(b"")
-    v = start_vehicle("--signing-key", str(path), client=False)
+    v = start_vehicle("--signing-key", str(path), *MAVPROXY_RATE, client=False)
     wait_flying_loop(v)                    # an arm while booting would be rejected
     mp = MavProxy(f"udpin:127.0.0.1:{v.client_port}", tmp_path)
     try:

@@ -19,6 +19,8 @@ from vehicle.ports import (DISTINCT_SYSIDS, GCS_REMOTE_PORT, MAX_INSTANCE, insta
                            sysid_of)
 from vehicle.swarm import spread_homes
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 mavlink = mavutil.mavlink
 HOME = (47.397742, 8.545594, 488.0)
 

@@ -16,6 +16,8 @@ import xarray as xr
 from fosmc_sitl import __version__, cli
 from fosmc_sitl.sweep import VARIABLES
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 SPEC = textwrap.dedent("""\
     scenario: hover
     duration: 2

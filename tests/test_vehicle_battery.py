@@ -18,6 +18,8 @@ import pytest
 from conftest import Client, mavlink
 from vehicle.battery import Battery, BatteryConfig, ChargeState
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 SPEEDUP = "20"
 FULL_V, FLOOR_V = 4 * 4.05, 4 * (3.6 + 0.5 * 0.45)    # 16.2 V, 15.3 V
 HOVER_FRACTION = 9.81 / 28.0

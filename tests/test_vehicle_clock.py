@@ -3,6 +3,8 @@ import pytest
 
 from vehicle.clock import SimClock, parse_speedup
 
+pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
+
 
 class FakeWall:
     def __init__(self):

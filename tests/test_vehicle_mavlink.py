@@ -306,6 +306,7 @@ def test_nav_dll_act_4_removed_from_px4_is_refused_with_the_values_it_has(client
         "0 none, 1 hold, 2 return, 3 land, 5 terminate or 6 disarm" in said, client.texts
 
 
+@pytest.mark.serial     # wall time: dev.py test runs it alone
 def test_a_ground_station_beating_at_1_hz_of_wall_time_is_never_lost_at_10x(client):
     client.takeoff()
     _set(client, "COM_DL_LOSS_T", 2.0)             # 2 simulated s: 0.2 wall s at 10x
@@ -341,6 +342,7 @@ def test_speed_limit_parameter_takes_effect_in_flight(client):
     assert 1.6 < top < 2.2 and x == pytest.approx(0.0, abs=0.1)
 
 
+@pytest.mark.serial     # wall time: dev.py test runs it alone
 def test_heartbeat_stays_at_1_hz_of_wall_time_below_real_time(start_vehicle):
     import time
     v = start_vehicle(speedup="0.25")

@@ -13,6 +13,10 @@ from .state import Actuators, Reference, NedState
 
 __all__ = ["Plant"]
 
+_HALF_PI = 0.5 * math.pi     # frames.euler_enu_to_ned's constants, made once
+_TWO_PI = 2.0 * math.pi
+
+
 class Plant:
     """A ClosedLoop behind MAVLink conventions."""
 
@@ -74,16 +78,30 @@ class Plant:
 
     # -- state out -------------------------------------------------------------------------------
     def state(self) -> NedState:
-        """The loop's state in MAVLink conventions (plain floats: this runs every tick)."""
+        """The loop's state in MAVLink conventions (plain floats: this runs every tick).
+
+        frames.euler_enu_to_ned, euler_rates_to_body and quaternion_from_euler inlined, each
+        the same operations in the same order (bit for bit): three calls and their tuples
+        fewer, every tick."""
         (x, y, z, phi, theta, psi), (vx, vy, vz, dphi, dtheta, dpsi) = self.loop.kinematics()
-        roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
-        p, q, r = frames.euler_rates_to_body(phi, theta, dphi, dtheta, dpsi)
+        sin, cos = math.sin, math.cos
+        pitch = -theta
+        yaw = (_HALF_PI - psi + math.pi) % _TWO_PI - math.pi           # frames.wrap_pi
+        sphi, cphi, sth, cth = sin(phi), cos(phi), sin(theta), cos(theta)
+        cr, sr = cos(0.5 * phi), sin(0.5 * phi)
+        cp, sp = cos(0.5 * pitch), sin(0.5 * pitch)
+        cy, sy = cos(0.5 * yaw), sin(0.5 * yaw)
         return NedState(
-            position=(y, x, -z), velocity=(vy, vx, -vz),      # frames.enu_to_ned, inlined
-            roll=roll, pitch=pitch, yaw=yaw, rates=(p, -q, -r),   # frames.rates_flu_to_frd
-            quaternion=frames.quaternion_from_euler(roll, pitch, yaw),
-            armed=self.loop.armed,
-        )
+            (y, x, -z), (vy, vx, -vz),                 # frames.enu_to_ned: position, velocity
+            phi, pitch, yaw,
+            (dphi - sth * dpsi,                        # body rates, frames.rates_flu_to_frd
+             -(cphi * dtheta + sphi * cth * dpsi),
+             -(-sphi * dtheta + cphi * cth * dpsi)),
+            (cr * cp * cy + sr * sp * sy,              # the quaternion (w, x, y, z)
+             sr * cp * cy - cr * sp * sy,
+             cr * sp * cy + sr * cp * sy,
+             cr * cp * sy - sr * sp * cy),
+            self.loop.armed)
 
     def actuators(self) -> Actuators:
         o = self.loop.outputs

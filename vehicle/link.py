@@ -824,10 +824,14 @@ class Connection:
         return n
 
     def expire_peers(self) -> None:
-        """Forget silent peers on every link (telemetry calls this before it plans streams)."""
-        now, loss, wall = self.now(), self.loss_timeout(), time.monotonic()
+        """Forget silent peers on every link (telemetry calls this before it plans streams).
+        The clocks and COM_DL_LOSS_T are read only for a link with peers (every tick)."""
+        now = None
         for lk in self.links:
-            lk.expire(now, wall, loss)
+            if lk.peers:
+                if now is None:
+                    now, loss, wall = self.now(), self.loss_timeout(), time.monotonic()
+                lk.expire(now, wall, loss)
 
     def close(self) -> None:
         if hasattr(self, "_selector"):      # not yet there when a bind failed

@@ -166,7 +166,10 @@ class Signing:
 
     @property
     def refused(self) -> int:
-        return sum(lk.rx_refused for lk in self.conn.links)
+        n = 0
+        for lk in self.conn.links:      # no generator: read after every poll
+            n += lk.parser.signing.reject_count     # lk.rx_refused
+        return n
 
     # -- the clock -----------------------------------------------------------------------------
     def tick(self) -> None:

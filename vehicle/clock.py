@@ -60,6 +60,7 @@ class SimClock:
         self._last_report = (-float("inf"), 0)   # (wall, steps)
         self._wall = wall
         self.steps = 0
+        self._set_times()
         self.unix_at_boot = time.time()
         self._anchor_wall = wall()
         self._anchor_steps = 0
@@ -74,17 +75,14 @@ class SimClock:
     def now(self) -> float:
         """Simulated seconds since boot: `t`, as a callable for those given only a way to read
         the time (the links ask twice a tick; a bound method is one call, a lambda two)."""
-        return self.steps * self.dt
+        return self.t
 
-    t = property(now, doc="Simulated seconds since boot.")
-
-    @property
-    def time_boot_ms(self) -> int:
-        return (self.steps * self._period_us) // 1000
-
-    @property
-    def time_usec(self) -> int:
-        return self.steps * self._period_us
+    def _set_times(self) -> None:
+        # `t` (simulated s since boot), `time_usec` and `time_boot_ms`: plain attributes, set
+        # whenever `steps` changes (advance), since every tick reads them a dozen times.
+        self.t = self.steps * self.dt
+        self.time_usec = self.steps * self._period_us
+        self.time_boot_ms = self.time_usec // 1000
 
     @property
     def unix_usec(self) -> int:
@@ -98,6 +96,7 @@ class SimClock:
 
     def advance(self, n_steps: int) -> None:
         self.steps += n_steps
+        self._set_times()
 
     def release_wall_time(self, steps: int) -> float:
         """Wall-clock time (monotonic) at which simulated step count `steps` is due."""

@@ -639,6 +639,7 @@ class Connection:
         self.loss_timeout: Callable[[], float] = lambda: 10.0   # COM_DL_LOSS_T
         self.on_flush: Callable[[], None] | None = None    # signing keeps its clock here
         self.on_poll: Callable[[], None] | None = None     # signing reports refusals here
+        self._table = self._table_version = None            # use_params
 
     def use_params(self, table, now: Callable[[], float]) -> None:
         """Read COM_DL_LOSS_T and the budgets MAV_<i>_RATE (bytes per simulated s) from `table`
@@ -655,7 +656,7 @@ class Connection:
 
     def _apply_budgets(self) -> None:
         """The budgets and the radios as the table says now (a PARAM_SET takes effect here)."""
-        table = getattr(self, "_table", None)
+        table = self._table
         if table is None or table.version == self._table_version:
             return
         self._table_version = table.version
@@ -795,7 +796,9 @@ class Connection:
     def poll(self) -> int:
         """Receive and dispatch everything waiting; returns the number of messages handled."""
         n = 0
-        self._apply_budgets()
+        table = self._table
+        if table is not None and table.version != self._table_version:
+            self._apply_budgets()       # a PARAM_SET since: one comparison a tick otherwise
         waiting = self._waiting()
         if waiting:
             now, loss = self.now(), self.loss_timeout()

@@ -139,7 +139,7 @@ def _encoder(name: str):
     if [p.name for p in params] != list(cls.fieldnames):
         raise ValueError(f"{name}_encode arguments {[p.name for p in params]} are not the "
                          f"fields {cls.fieldnames} of {cls.__name__}")
-    ns = {"_Packed": Packed, "_cls": cls, "_pk": cls.unpacker.pack}
+    ns = {"_Packed": Packed, "_new": object.__new__, "_cls": cls, "_pk": cls.unpacker.pack}
     args = []
     for k, p in enumerate(params):
         if p.default is inspect.Parameter.empty:
@@ -157,7 +157,13 @@ def _encoder(name: str):
     names = ", ".join(cls.fieldnames)
     src = (f"def {name}({', '.join(args)}):\n"
            f"    _p = _pk({', '.join(wire)})\n"
-           f"    return _Packed(_cls, ({names},), _p.rstrip(b'\\0') or _p[:1])\n")
+           # Packed(_cls, args, data), without the call of its __init__ (streams: every frame)
+           f"    _m = _new(_Packed)\n"
+           f"    _m._cls = _cls\n"
+           f"    _m._args = ({names},)\n"
+           f"    _m._data = _p.rstrip(b'\\0') or _p[:1]\n"
+           f"    _m._payload = _m._message = None\n"
+           f"    return _m\n")
     exec(src, ns)
     return ns[name]
 

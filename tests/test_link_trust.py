@@ -14,8 +14,6 @@ from vehicle.limits import FORCE_ARM_MAGIC as FORCE_MAGIC
 from vehicle.link import MAX_PEERS, mavlink
 from vehicle.ports import instance_ports
 
-pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
-
 
 @pytest.fixture
 def vehicle():

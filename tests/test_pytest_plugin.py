@@ -20,8 +20,6 @@ from pymavlink import mavutil
 from gcs_tools.pytest_plugin import Reservation, SitlError, reserve_instance
 from vehicle.ports import instance_ports
 
-pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
-
 mavlink = mavutil.mavlink
 
 

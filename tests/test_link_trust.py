@@ -169,6 +169,32 @@ def test_a_spoofed_param_request_list_stays_within_the_budget():
         v.stop()
 
 
+def test_a_request_answered_while_a_parameter_list_drains_is_not_dropped():
+    """QGC asks for every parameter and for the mission at connect. The long list drains the
+    reply credit as it is sent; a MISSION_REQUEST_LIST handled meanwhile had its
+    MISSION_COUNT dropped as over budget, and a client that asks once waited for it in vain
+    (the CI failure of test_mavsdk_and_a_qgc_style_client_share_the_api_link on a loaded
+    machine, where the two requests fall in different ticks)."""
+    v = InProcVehicle(params={"MAV_1_RATE": 5000.0})     # the list takes about 4 s
+    try:
+        qgc = Peer(v, sysid=255, compid=190)
+        qgc.heartbeat()
+        qgc.wait(lambda m: m.get_type() == "HEARTBEAT")
+        qgc.send(qgc.mav.param_request_list_encode(v.sysid, 1))
+        qgc.wait(lambda m: m.get_type() == "PARAM_VALUE", what="the list draining")
+        qgc.pump(0.1)
+        dropped = v.link.tx_over_budget
+        t0 = v.t
+        qgc.send(qgc.mav.mission_request_list_encode(v.sysid, 1, 0))
+        got = qgc.pump(1.0)                                  # 10 simulated s at 10x
+        counts = [m.count for m in of_type(got, "MISSION_COUNT")]
+        assert counts == [0], (counts, v.t - t0)
+        assert v.link.tx_over_budget == dropped
+        assert len(of_type(got, "PARAM_VALUE")) > 0          # and the list went on
+    finally:
+        v.stop()
+
+
 def test_a_rate_bomb_stays_within_the_budget_and_the_interval_is_answered_honestly():
     budget = 20000.0
     v = InProcVehicle(params={"MAV_1_RATE": budget})

@@ -28,8 +28,9 @@ The budget (PX4's MAV_x_RATE): each link may send `budget` bytes per simulated s
 Telemetry scales its streams to `STREAM_SHARE` of it (see Telemetry); what input causes (every
 frame sent while a handler runs, or to a Route) is paid from a credit refilled at the budget and
 is dropped, counted, when the credit is spent; long replies (a PARAM_REQUEST_LIST) are queued
-with `send_paced` and drained as the credit allows. A spoofed request can so never make the link
-send more than its budget.
+with `send_paced` and drained as the credit allows, leaving half of its burst to other replies
+(a MISSION_COUNT asked for while the parameters drain is not dropped). A spoofed request can
+so never make the link send more than its budget.
 
 Outgoing messages are packed by pymavlink with each link's own sequence number (as PX4 keeps one
 per channel, so a client's loss count stays 0) and queued per destination; `flush()` sends each
@@ -79,6 +80,7 @@ DEFAULT_BUDGET = 100_000.0   # bytes per simulated second per link (MAV_0_RATE, 
 STREAM_SHARE = 0.7     # of the budget planned for streams; the rest pays for replies
 _BURST = 0.2           # s of budget the reply credit may save up
 _PACED_MAX = 4 * MAX_PEERS   # addresses with a queued long reply at once
+_PACED_RESERVE = 0.5   # of the burst a long reply leaves to other replies
 _MAGIC = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
 
 # PX4's evaluate_target_ok: the only commands taken when sent to every system (target 0).
@@ -543,7 +545,11 @@ class Link:
         self._paced[addr] = iter(msgs)
 
     def _drain_paced(self) -> None:
-        while self._paced and self.credit > 0:
+        # A long reply leaves half the credit's burst to the other requests: a
+        # MISSION_REQUEST_LIST sent with a PARAM_REQUEST_LIST (QGC at connect) is answered
+        # while the list drains, instead of finding the credit spent and its reply dropped.
+        reserve = self.budget * _BURST * _PACED_RESERVE
+        while self._paced and self.credit > reserve:
             addr, pending = next(iter(self._paced.items()))
             msg = next(pending, None)
             if msg is None:

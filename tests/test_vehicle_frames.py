@@ -3,6 +3,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vehicle import frames
 
@@ -82,3 +84,37 @@ def test_the_plants_state_is_the_frames_conversions_of_its_loop_to_the_bit():
         assert s.quaternion == frames.quaternion_from_euler(roll, pitch, yaw)
         checked += abs(roll) > 1e-3 and abs(pitch) > 1e-3 and abs(r) > 1e-3
     assert checked >= 5          # the flight did tilt and turn
+
+
+class _Kinematics:
+    """A loop's kinematics() and armed, held (Plant.state only reads those two)."""
+
+    def __init__(self, q, dq):
+        self.q, self.dq, self.armed = q, dq, True
+
+    def kinematics(self):
+        return self.q, self.dq
+
+
+_angle = st.floats(-math.pi, math.pi, allow_nan=False)
+_rate = st.floats(-20.0, 20.0, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(phi=_angle, theta=st.floats(-1.5, 1.5), psi=_angle, dphi=_rate, dtheta=_rate, dpsi=_rate,
+       x=_rate, v=_rate)
+def test_plant_state_is_the_frames_functions_to_the_bit(phi, theta, psi, dphi, dtheta, dpsi,
+                                                       x, v):
+    """Plant.state inlines frames' conversions for speed (every tick): it must stay the same
+    operations, so that every frame a client reads is what frames.py defines."""
+    from vehicle.plant import Plant
+    plant = object.__new__(Plant)         # no compiled loop: only its two readings
+    plant.loop = _Kinematics((x, -x, v, phi, theta, psi), (v, x, -v, dphi, dtheta, dpsi))
+    s = plant.state()
+    roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
+    p, q, r = frames.euler_rates_to_body(phi, theta, dphi, dtheta, dpsi)
+    assert s.position == tuple(frames.enu_to_ned((x, -x, v)))
+    assert s.velocity == tuple(frames.enu_to_ned((v, x, -v)))
+    assert (s.roll, s.pitch, s.yaw) == (roll, pitch, yaw)
+    assert s.rates == frames.rates_flu_to_frd(p, q, r)
+    assert s.quaternion == frames.quaternion_from_euler(roll, pitch, yaw)

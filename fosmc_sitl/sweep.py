@@ -93,7 +93,8 @@ TUNE_DOC = """SPEC (YAML):
   trials: 40
   seed: 1                  # Optuna TPE seed
   batch: null              # trials in flight at once (default: the cluster's workers)
-  held_out: 16             # samples (drawn with seed + 1) to compare tuned and default gains
+  held_out: 16             # samples (drawn with seed + 1; needs a parameter drawn above) to
+                           # compare tuned and default gains
 
 TV(u) is the sum of the four inputs' total variations. A flight that does not end OK costs
 1e6. `controller: twisting` (default fosmc) tunes FOS_R1_/R2_ gains; FOS_CTRL in fixed may
@@ -806,6 +807,10 @@ def load_tune_spec(text: str) -> TuneSpec:
                         "one, every sample flies the same run)")
     held = _number(spec.get("held_out", 0), "SPEC: held_out", 0, 10 ** 5, integer=True)
     held_draws = {}
+    if held and not draws:   # the same deterministic flight: nothing the tuning did not see
+        raise SpecError(f"SPEC: held_out: {held} and no parameter drawn in samples: every "
+                        "held-out flight would be the tuning run itself; give samples a "
+                        "parameter to draw, or leave held_out out")
     if held:
         _, _, held_draws = _draws({**section, "n": held, "seed": seed + 1},
                                   "SPEC: held_out", "n")

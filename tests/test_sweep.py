@@ -452,6 +452,10 @@ def test_a_random_parameter_drawn_all_equal_is_one_point_of_the_figure(scheduler
     # each trial flew the same flight n times
     (TUNE.replace("  UNC_MASS: {uniform: [0.9, 1.1]}\n", ""),
      "SPEC: samples: n: 2 and no parameter to draw"),
+    # the held-out flights were the tuning run again, printed as "not seen by tuning"
+    (TUNE.replace("  n: 2\n", "  n: 1\n").replace("  UNC_MASS: {uniform: [0.9, 1.1]}\n", ""),
+     "SPEC: held_out: 1 and no parameter drawn in samples: every held-out flight would be "
+     "the tuning run itself; give samples a parameter to draw, or leave held_out out\n"),
 ])
 def test_a_bad_tune_spec_gets_one_line_and_exit_2(tmp_path, capsys, text, message):
     rc = cli.main(["tune", _write(tmp_path, text), "--out", str(tmp_path / "o"),

@@ -655,3 +655,34 @@ def test_request_data_stream_sets_arducopter_groups_at_sr0_rates(sitl):
         assert _interval(m, "VFR_HUD") == 200_000 and _interval(m, "ATTITUDE") == 200_000
     finally:
         m.close()
+
+
+@pytest.mark.parametrize("enable, expected", [
+    (1, ["GCS Failsafe", "GCS Failsafe Cleared"]),
+    (0, [])])
+def test_a_silent_ground_station_is_arducopters_gcs_failsafe_in_its_words(enable, expected):
+    """ArduCopter says "GCS Failsafe" when its ground station falls silent and "GCS Failsafe
+    Cleared" when it is back (what ArduPilot's own autotest waits for), not PX4's "Data link
+    lost / regained"; with FS_GCS_ENABLE 0 the failsafe is off and says nothing."""
+    from inproc import InProcVehicle, Peer, of_type
+    v = InProcVehicle(personality="ardupilot",
+                      params={"FS_GCS_ENABLE": enable, "FS_GCS_TIMEOUT": 2})
+    try:
+        gcs = Peer(v, sysid=255, compid=190)
+        gcs.heartbeat()
+        gcs.wait(lambda m: m.get_type() == "HEARTBEAT")
+        got = []
+        for _ in range(3):
+            gcs.heartbeat()
+            got += gcs.pump(0.3)
+        got += gcs.pump(2.5)        # silent: past FS_GCS_TIMEOUT and the 1.5 wall-s guard
+        for _ in range(3):
+            gcs.heartbeat()
+            got += gcs.pump(0.3)
+        texts = [m.text for m in of_type(got, "STATUSTEXT")]
+        said = [t for t in texts if "GCS" in t or "ata link" in t]
+        assert said == expected, texts
+        severities = {m.severity for m in of_type(got, "STATUSTEXT") if "GCS" in m.text}
+        assert severities <= {mavlink.MAV_SEVERITY_WARNING}
+    finally:
+        v.stop()

@@ -265,14 +265,17 @@ class Commander:
             self._battery_warned = action.battery_warned
         if action.fence_warned is not None:
             self._fence_warned = action.fence_warned
-        for severity, text in action.texts[:1]:
+        texts = action.texts
+        if self.personality.failsafe_texts is not None:
+            texts = self.personality.failsafe_texts(texts, self._failsafe_params().NAV_DLL_ACT)
+        for severity, text in texts[:1]:
             self._report(severity, text)
         if action.nav is not None:
             self._switch(action.nav)
         if action.failsafe is not self.failsafe:
             self.failsafe = action.failsafe
             self._failsafe_at = self.clock.t
-        for severity, text in action.texts[1:]:
+        for severity, text in texts[1:]:
             self._report(severity, text)
         if action.terminate and self.armed:
             self._terminate()

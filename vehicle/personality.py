@@ -264,6 +264,9 @@ class Personality:
     # (name, value) set at start, in order, before --param: ArduCopter's defaults where they
     # differ from PX4's
     defaults: tuple[tuple[str, float], ...] = ()
+    # the failsafes' STATUSTEXTs in this autopilot's words: (texts, NAV_DLL_ACT) -> texts;
+    # None keeps PX4's
+    failsafe_texts: Callable[[tuple, int], tuple] | None = None
 
     def default_hz(self, name: str, px4_hz: float) -> float:
         """The rate message `name` streams at from the start: PX4's `px4_hz`; with stream
@@ -306,6 +309,22 @@ class Personality:
 PX4 = Personality("px4", mavlink.MAV_AUTOPILOT_PX4,
                   _COMMON_CAPS | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
                   c_cast=False)
+def arducopter_failsafe_texts(texts: tuple, nav_dll_act: int) -> tuple:
+    """ArduCopter's words for the data-link failsafe (events.cpp): "GCS Failsafe" when it
+    triggers, armed or not, and "GCS Failsafe Cleared" when the link is back, both WARNING;
+    nothing at all with FS_GCS_ENABLE 0 (NAV_DLL_ACT 0: ArduCopter skips the check). The
+    action shows as the mode, with no text of its own. Other texts pass unchanged."""
+    out = []
+    for severity, text in texts:
+        if text in ("Data link lost", "Data link regained"):
+            if nav_dll_act != 0:
+                out.append((mavlink.MAV_SEVERITY_WARNING, "GCS Failsafe" if text.endswith("lost")
+                            else "GCS Failsafe Cleared"))
+        elif not text.startswith("Failsafe: data link lost, "):
+            out.append((severity, text))
+    return tuple(out)
+
+
 ARDUPILOT = Personality(
     "ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
     # ArduPilot's own set (GCS_MAVLINK::capabilities) minus what is not here (FTP, terrain,
@@ -318,6 +337,7 @@ ARDUPILOT = Personality(
     # ArduCopter's RTL_ALT_DEF 1500 cm; FENCE_ENABLE 0 with FENCE_ACTION 1 (RTL) kept for
     # when it is turned on (PX4 flies with GF_ACTION 2, hold)
     defaults=(("RTL_ALT", 1500), ("FENCE_ACTION", 1), ("FENCE_ENABLE", 0)),
+    failsafe_texts=arducopter_failsafe_texts,
     stream_groups=(
         # ArduPilot's groups (GCS_MAVLink_Parameters.cpp, the STREAM_*_msgs lists), of what is
         # streamed here. ArduPilot's position target (GLOBAL_INT) is in EXT_STAT: ours is the

@@ -168,7 +168,7 @@ class Signing:
     def refused(self) -> int:
         n = 0
         for lk in self.conn.links:      # no generator: read after every poll
-            n += lk.parser.signing.reject_count     # lk.rx_refused
+            n += lk.rx_refused
         return n
 
     # -- the clock -----------------------------------------------------------------------------

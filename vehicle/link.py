@@ -655,20 +655,17 @@ class Connection:
         self._budgets = [(lk, f"MAV_{i}_RATE") for i, lk in enumerate(self.links)
                          if f"MAV_{i}_RATE" in table]
         self._table = table
-        self._table_version = None
         self._radios = [(lk, f"RAD_{i}_LAT_MS", f"RAD_{i}_LOSS_PCT") for i, lk in
                         enumerate(self.links) if f"RAD_{i}_LAT_MS" in table]
         self._apply_budgets()
 
     def _apply_budgets(self) -> None:
-        """The budgets and the radios as the table says now (a PARAM_SET takes effect here)."""
-        table = self._table
-        if table is None or table.version == self._table_version:
-            return
-        self._table_version = table.version
-        for lk, name in getattr(self, "_budgets", ()):
+        """The budgets and the radios as the table says now (a PARAM_SET takes effect here):
+        by use_params, then by poll when the table's version moved."""
+        self._table_version = self._table.version
+        for lk, name in self._budgets:
             lk.budget = float(self._table[name])
-        for lk, lat, loss in getattr(self, "_radios", ()):
+        for lk, lat, loss in self._radios:
             lk.radio.configure(self._table[lat] / 1000.0, self._table[loss] / 100.0,
                                int(self._table["RAD_SEED"]))
 

@@ -124,6 +124,9 @@ class Action:
 
 _DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
 DLL_TERMINATE, DLL_DISARM = 5, 6
+# The data-link failsafe's texts (PX4's words; a personality may say them its own way)
+LINK_LOST, LINK_REGAINED = "Data link lost", "Data link regained"
+LINK_ACTION = "Failsafe: data link lost, "     # + what it does
 
 
 def evaluate(i: Inputs, p: Params) -> Action | None:
@@ -140,21 +143,21 @@ def _datalink(i: Inputs, p: Params) -> Action | None:
     if lost == i.link_lost:
         return None
     if not lost:
-        return Action(i.active, texts=((INFO, "Data link regained"),), link_lost=False)
-    lost_text = (CRITICAL, "Data link lost")
+        return Action(i.active, texts=((INFO, LINK_REGAINED),), link_lost=False)
+    lost_text = (CRITICAL, LINK_LOST)
     act = p.NAV_DLL_ACT
     if i.armed and not i.landed and act == DLL_TERMINATE:
         return Action(Failsafe.DATALINK, None, (lost_text, (
-            CRITICAL, "Failsafe: data link lost, terminating"), (EMERGENCY, "Flight termination")),
+            CRITICAL, LINK_ACTION + "terminating"), (EMERGENCY, "Flight termination")),
             True, terminate=True)
     if i.armed and not i.landed and act == DLL_DISARM:
         return Action(Failsafe.DATALINK, None, (lost_text, (
-            CRITICAL, "Failsafe: data link lost, disarming")), True, disarm=True)
+            CRITICAL, LINK_ACTION + "disarming")), True, disarm=True)
     if act not in _DLL_NAV or not i.armed or i.landed:
         return Action(i.active, texts=(lost_text,), link_lost=True)
     nav = _DLL_NAV[act]
     return Action(Failsafe.DATALINK, nav,
-                  (lost_text, (CRITICAL, f"Failsafe: data link lost, {nav.name}")), True)
+                  (lost_text, (CRITICAL, LINK_ACTION + nav.name)), True)
 
 
 # COM_OBL_RC_ACT -> what follows the hold (any other value: hold on)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from .battery import BatteryConfig
+from .failsafe import LINK_ACTION, LINK_LOST, LINK_REGAINED
 from .link import mavlink
 from .params import INT32, Param
 from .nav import NavState, custom_mode_of
@@ -309,18 +310,24 @@ class Personality:
 PX4 = Personality("px4", mavlink.MAV_AUTOPILOT_PX4,
                   _COMMON_CAPS | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
                   c_cast=False)
+
+
+# failsafe.py's data-link texts as ArduCopter says them (events.cpp), both WARNING
+_ARDUCOPTER_LINK_TEXTS = {LINK_LOST: "GCS Failsafe", LINK_REGAINED: "GCS Failsafe Cleared"}
+
+
 def arducopter_failsafe_texts(texts: tuple, nav_dll_act: int) -> tuple:
-    """ArduCopter's words for the data-link failsafe (events.cpp): "GCS Failsafe" when it
-    triggers, armed or not, and "GCS Failsafe Cleared" when the link is back, both WARNING;
-    nothing at all with FS_GCS_ENABLE 0 (NAV_DLL_ACT 0: ArduCopter skips the check). The
-    action shows as the mode, with no text of its own. Other texts pass unchanged."""
+    """ArduCopter's words for the data-link failsafe: "GCS Failsafe" when it triggers, armed
+    or not, and "GCS Failsafe Cleared" when the link is back; nothing at all with
+    FS_GCS_ENABLE 0 (NAV_DLL_ACT 0: ArduCopter skips the check). The action shows as the
+    mode, with no text of its own. Other texts pass unchanged."""
     out = []
     for severity, text in texts:
-        if text in ("Data link lost", "Data link regained"):
+        said = _ARDUCOPTER_LINK_TEXTS.get(text)
+        if said is not None:
             if nav_dll_act != 0:
-                out.append((mavlink.MAV_SEVERITY_WARNING, "GCS Failsafe" if text.endswith("lost")
-                            else "GCS Failsafe Cleared"))
-        elif not text.startswith("Failsafe: data link lost, "):
+                out.append((mavlink.MAV_SEVERITY_WARNING, said))
+        elif not text.startswith(LINK_ACTION):
             out.append((severity, text))
     return tuple(out)
 

@@ -24,7 +24,8 @@ from gcs_tools.pytest_plugin import Sitl
 
 mavlink = mavutil.mavlink
 MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
-pytestmark = [pytest.mark.serial, pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed")]
+pytestmark = [pytest.mark.serial,
+              pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed")]
 
 # PX4 convention: item 0 is the first item flown (not ArduPilot's home slot).
 WAYPOINTS = """QGC WPL 110

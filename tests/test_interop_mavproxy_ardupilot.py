@@ -13,7 +13,8 @@ import pytest
 from test_interop_mavproxy import MAVPROXY, MavProxy
 from vehicle.ports import instance_ports
 
-pytestmark = [pytest.mark.serial, pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed"),
+pytestmark = [pytest.mark.serial,
+              pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed"),
               pytest.mark.slow]
 
 # ArduPilot's convention: item 0 is home (here put 200 m away: it must never be flown), then a

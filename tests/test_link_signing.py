@@ -16,8 +16,6 @@ from vehicle.link import mavlink
 from vehicle.ports import instance_ports
 from vehicle.signing import EPOCH_2015, UNITS, load_key, wall_timestamp
 
-pytestmark = pytest.mark.serial   # dev.py test runs it alone (see pyproject.toml)
-
 KEY = bytes(range(1, 33))
 OTHER = bytes(range(101, 133))
 
@@ -251,6 +249,7 @@ def test_groundlink_signs_with_signing_key(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.serial     # MAVProxy at 10x: dev.py test runs it alone
 def test_mavproxy_signing_setup_sets_the_key_and_then_flies_signed(start_vehicle, tmp_path):
     from test_interop_mavproxy import MAVPROXY, MAVPROXY_RATE, MavProxy, wait_flying_loop
 

@@ -254,6 +254,9 @@ class ClosedLoop:
         self._I, self._F, self._y, self._y0 = st.I, st.F, st.y, st.y0
         self._qprev, self._mem, self._fa, self._fp = st.qprev, st.mem, st.fa, st.fp
         self._act, self._sp, self._sv, self._refs = st.act, st.sp, st.sv, st.refs
+        # kinematics() reads these every tick: a view made once (every write to y, in the
+        # kernel or in reset, is in place) and the period as a float (never changes)
+        self._pose, self._h = st.y[0:6], h
         self._F[F_H], self._F[F_ALPHA] = h, a
         self._F[F_G22] = 0.0 if self._aone else 1.0 / math.gamma(2.0 - 2.0 * a)
         self._I[I_AONE] = 1 if self._aone else 0
@@ -475,9 +478,12 @@ class ClosedLoop:
         """The pose (x, y, z, phi, theta, psi) and its rate over the last period as plain
         floats, the same numbers as `state` holds: for a reader every tick (a vehicle's
         telemetry), without building arrays."""
-        pose = self._y[0:6].tolist()
-        h = float(self._F[F_H])
-        return pose, [(a - b) / h for a, b in zip(pose, self._qprev.tolist())]
+        pose = self._pose.tolist()
+        x, y, z, phi, theta, psi = pose
+        x0, y0, z0, phi0, theta0, psi0 = self._qprev.tolist()
+        h = self._h
+        return pose, [(x - x0) / h, (y - y0) / h, (z - z0) / h,
+                      (phi - phi0) / h, (theta - theta0) / h, (psi - psi0) / h]
 
     @property
     def outputs(self) -> Outputs:

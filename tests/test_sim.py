@@ -258,6 +258,30 @@ def test_body_rates_are_the_euler_rates_mapped_to_the_body_axes():
     assert abs(s.body_rates[0]) < 1e-2 and abs(s.body_rates[1]) < 1e-2
 
 
+def test_kinematics_are_the_states_numbers_after_flights_and_resets():
+    """kinematics() (plain floats every tick, from views made once) holds exactly what
+    `state` holds: in flight, after a reset to a new pose (written in place), and after
+    flying again from there."""
+    loop = flying(0.6)
+    loop.set_reference((1.0, -0.5, 2.0), yaw=0.8)
+    seen = []
+    for reset in (None, ((3.0, 4.0, 0.0), -1.1), None):
+        if reset is not None:
+            loop.reset(*reset)
+            loop.armed = True
+            loop.set_reference((2.5, 4.5, 1.0), yaw=-0.4)
+        for n in (0, 700):
+            loop.step(n)
+            pose, rate = loop.kinematics()
+            s = loop.state
+            assert pose == s.position.tolist() + s.attitude.tolist()
+            assert rate == s.velocity.tolist() + s.rates.tolist()
+            assert all(type(v) is float for v in pose + rate)
+            seen.append(pose)
+    assert seen[2][0:3] == [3.0, 4.0, 0.0] and seen[2][5] == -1.1   # the reset's pose
+    assert seen[1][2] > 0.2 and seen[5][2] > 0.2 and seen[1] != seen[5]  # flown after each
+
+
 ROTORS = [C(f"f_{i}") for i in range(1, 5)]
 
 

@@ -257,6 +257,7 @@ class ClosedLoop:
         # kinematics() reads these every tick: a view made once (every write to y, in the
         # kernel or in reset, is in place) and the period as a float (never changes)
         self._pose, self._h = st.y[0:6], h
+        self._pwm = st.act[stages.ACT_PWM]        # for thrust_pwm(), the same way
         self._F[F_H], self._F[F_ALPHA] = h, a
         self._F[F_G22] = 0.0 if self._aone else 1.0 / math.gamma(2.0 - 2.0 * a)
         self._I[I_AONE] = 1 if self._aone else 0
@@ -491,6 +492,12 @@ class ClosedLoop:
         return Outputs(thrust=float(act[1, 0]), torques=act[1, 1:4].copy(),
                        rotor_forces=act[2].copy(), pwm=act[4].copy(), s=self._sv.copy(),
                        u=act[0].copy(), references=self._refs.copy())
+
+    def thrust_pwm(self) -> tuple[float, list[float]]:
+        """The total thrust applied over the last period (N) and the four PWM (us, ArduPilot
+        order) as plain floats, the same numbers as `outputs` holds: for a vehicle's streams,
+        without copying the mixer's arrays."""
+        return self._act.item(stages.ACT_UAPP, 0), self._pwm.tolist()
 
     @property
     def history_horizon(self) -> float:

@@ -282,6 +282,29 @@ def test_kinematics_are_the_states_numbers_after_flights_and_resets():
     assert seen[1][2] > 0.2 and seen[5][2] > 0.2 and seen[1] != seen[5]  # flown after each
 
 
+def test_thrust_pwm_are_the_outputs_numbers_in_flight_disarmed_and_after_a_reset():
+    loop = flying(0.6)
+    loop.set_reference((0.0, 0.0, 1.5))
+    seen = []
+    for stage in ("climb", "disarmed", "reset", "armed again"):
+        if stage == "disarmed":
+            loop.armed = False
+        elif stage == "reset":
+            loop.reset((1.0, 1.0, 0.0))
+        elif stage == "armed again":
+            loop.armed = True
+            loop.set_reference((1.0, 1.0, 1.0))
+        loop.step(400)
+        thrust, pwm = loop.thrust_pwm()
+        o = loop.outputs
+        assert type(thrust) is float and thrust == o.thrust
+        assert pwm == o.pwm.tolist() and all(type(v) is float for v in pwm)
+        seen.append((thrust, pwm))
+    assert min(seen[0][1]) > 1100.0 and seen[0][0] > 5.0        # climbing
+    assert seen[1][1] == seen[2][1] == [1000.0] * 4             # rotors off
+    assert seen[3][1] != seen[0][1] and min(seen[3][1]) > 1100.0
+
+
 ROTORS = [C(f"f_{i}") for i in range(1, 5)]
 
 

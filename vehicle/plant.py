@@ -104,7 +104,6 @@ class Plant:
             self.loop.armed)
 
     def actuators(self) -> Actuators:
-        o = self.loop.outputs
-        thrust = float(o.thrust)
-        return Actuators(tuple(o.pwm.tolist()),
+        thrust, pwm = self.loop.thrust_pwm()
+        return Actuators(tuple(pwm),
                          thrust / self._max_total_thrust if math.isfinite(thrust) else 0.0)

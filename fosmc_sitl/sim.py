@@ -53,7 +53,7 @@ from .controllers import CONTROLLERS, SURFACES, Gains, Limits, Shaping
 from .fractional.bank import Bank, caputo_bank, integral_bank, reset_raw
 from .model import D_KIND, Disturbances, VehicleParams
 from .references import Trajectory
-from .stages import F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
+from .stages import CODE_OK, F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
     I_CTRL, I_GROUND, I_HASDIST, I_HASVEL, I_MODE, I_N, I_NONFINITE, I_PFRESH, I_SURF, \
     I_USEGROUND, N_A, N_C, N_I, SP_ACC, SP_CARROT, SP_TARGET, SP_VEL, SP_YAW, SP_YAWT, \
     LoopBanks, LoopParams, LoopState
@@ -444,11 +444,13 @@ class ClosedLoop:
         return True
 
     def _finish(self, code) -> ExitStatus:
+        """After a compiled call that returned `code` (an int: run_loop's CODE_*)."""
+        if code == CODE_OK:     # nearly every call: one reading of the counter, as an int
+            return ExitStatus.NONFINITE_CONTROL if self._I.item(I_NONFINITE) > 0 \
+                else ExitStatus.OK
         status = _CODES[int(code)]
         if status is ExitStatus.DIVERGED:
             self._diverged = True
-        elif status is ExitStatus.OK and self._I[I_NONFINITE] > 0:
-            status = ExitStatus.NONFINITE_CONTROL
         return status
 
     # ---- reading ------------------------------------------------------------------------
@@ -568,12 +570,14 @@ class BatchLoop:
 
     def _step(self, n_steps, recs):
         _check_steps(n_steps)
-        for i, loop in enumerate(self.loops):
-            self._active[i] = loop._begin()
+        loops = self.loops
+        active = [loop._begin() for loop in loops]
+        self._active[:] = active        # one conversion, not one numpy store per vehicle
         stages.run_batch(int(n_steps), self._vehicles, self._active, recs, self._codes,
                          self._taken)
-        statuses = [loop._finish(code) if on else ExitStatus.DIVERGED
-                    for loop, on, code in zip(self.loops, self._active, self._codes)]
+        diverged = ExitStatus.DIVERGED     # the codes as plain ints: no numpy scalar each
+        statuses = [loop._finish(code) if on else diverged
+                    for loop, on, code in zip(loops, active, self._codes.tolist())]
         return statuses, self._taken.tolist()
 
 

@@ -120,3 +120,24 @@ def test_a_bad_step_count_is_refused_with_the_value():
     with pytest.raises(ValueError, match="n_steps=-1"):
         batch.step(-1)
     assert batch[0].t == 0.0 and math.isfinite(batch[0].state.position[2])
+
+
+def test_statuses_follow_each_vehicle_through_non_finite_control_divergence_and_reset():
+    """A batch's statuses are each loop's own, every step: NONFINITE_CONTROL for the vehicle
+    whose law went non-finite (each step, until reset() with finite gains), DIVERGED for the
+    one that diverged until its reset() lets it fly again, OK for the healthy one throughout."""
+    boom = LoopConfig(alpha=1.0, horizon=30.0,
+                      disturbances=Disturbances(z=(Disturbance("constant", 1e6),)))
+    batch = BatchLoop([CONFIGS[1], boom, CONFIGS[0]])
+    for i, loop in enumerate(batch):
+        prepare(i, loop)
+    ok, nf, div = ExitStatus.OK, ExitStatus.NONFINITE_CONTROL, ExitStatus.DIVERGED
+    assert batch.step(1000) == [ok, div, ok]
+    gains = batch[0]._par.G.copy()
+    batch[0]._par.G[:, :] = np.nan   # white box: no public input makes the law non-finite
+    assert batch.step(10) == batch.step(10) == [nf, div, ok]
+    batch[0]._par.G[:, :] = gains
+    prepare(0, batch[0])
+    assert batch.step(10) == [ok, div, ok]
+    batch[1].reset((0.0, 0.0, 0.0))
+    assert batch.step(10) == [ok, ok, ok] and batch[1].t == pytest.approx(0.01)

@@ -256,8 +256,10 @@ class ClosedLoop:
         self._act, self._sp, self._sv, self._refs = st.act, st.sp, st.sv, st.refs
         # kinematics() reads these every tick: a view made once (every write to y, in the
         # kernel or in reset, is in place) and the period as a float (never changes)
-        self._pose, self._h = st.y[0:6], h
+        self._pose, self._h = _read_only(st.y[0:6]), h
         self._pwm = st.act[stages.ACT_PWM]        # for thrust_pwm(), the same way
+        self._qprev_ro = _read_only(st.qprev)     # for kinematics_arrays(), with _pose
+        self._armed_ro = _read_only(st.I[I_ARMED:I_ARMED + 1])
         self._F[F_H], self._F[F_ALPHA] = h, a
         self._F[F_G22] = 0.0 if self._aone else 1.0 / math.gamma(2.0 - 2.0 * a)
         self._I[I_AONE] = 1 if self._aone else 0
@@ -495,6 +497,14 @@ class ClosedLoop:
                        rotor_forces=act[2].copy(), pwm=act[4].copy(), s=self._sv.copy(),
                        u=act[0].copy(), references=self._refs.copy())
 
+    def kinematics_arrays(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """What kinematics() reads, for a reader every tick in compiled code: the pose (6,),
+        the pose one period earlier (6,), the period h (s) and the armed flag (1,) int (1:
+        armed). Read-only views of the loop's own arrays, which every step and reset() write
+        in place: get them once and read them after each step (the rates are (pose -
+        earlier) / h, as kinematics() computes them)."""
+        return self._pose, self._qprev_ro, self._h, self._armed_ro
+
     def thrust_pwm(self) -> tuple[float, list[float]]:
         """The total thrust applied over the last period (N) and the four PWM (us, ArduPilot
         order) as plain floats, the same numbers as `outputs` holds: for a vehicle's streams,
@@ -594,6 +604,13 @@ def _entry_point(dispatcher, args):
         return dispatcher.get_overload(tuple(numba.typeof(a) for a in args))
     except KeyError:
         return dispatcher
+
+
+def _read_only(view: np.ndarray) -> np.ndarray:
+    """A read-only view of `view`'s memory (whose own array stays writable)."""
+    view = view.view()
+    view.flags.writeable = False
+    return view
 
 
 def _check_steps(n_steps):

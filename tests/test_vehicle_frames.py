@@ -86,14 +86,15 @@ def test_the_plants_state_is_the_frames_conversions_of_its_loop_to_the_bit():
     assert checked >= 5          # the flight did tilt and turn
 
 
-class _Kinematics:
-    """A loop's kinematics() and armed, held (Plant.state only reads those two)."""
+_PLANT = []
 
-    def __init__(self, q, dq):
-        self.q, self.dq, self.armed = q, dq, True
 
-    def kinematics(self):
-        return self.q, self.dq
+def _a_plant():
+    """One Plant for every example (a ClosedLoop takes milliseconds to build)."""
+    if not _PLANT:
+        from vehicle.plant import Plant
+        _PLANT.append(Plant(alpha=0.6, dt=1e-3))
+    return _PLANT[0]
 
 
 _angle = st.floats(-math.pi, math.pi, allow_nan=False)
@@ -102,19 +103,29 @@ _rate = st.floats(-20.0, 20.0, allow_nan=False)
 
 @settings(max_examples=300, deadline=None)
 @given(phi=_angle, theta=st.floats(-1.5, 1.5), psi=_angle, dphi=_rate, dtheta=_rate, dpsi=_rate,
-       x=_rate, v=_rate)
+       x=_rate, v=_rate, armed=st.booleans())
 def test_plant_state_is_the_frames_functions_to_the_bit(phi, theta, psi, dphi, dtheta, dpsi,
-                                                       x, v):
-    """Plant.state inlines frames' conversions for speed (every tick): it must stay the same
-    operations, so that every frame a client reads is what frames.py defines."""
-    from vehicle.plant import Plant
-    plant = object.__new__(Plant)         # no compiled loop: only its two readings
-    plant.loop = _Kinematics((x, -x, v, phi, theta, psi), (v, x, -v, dphi, dtheta, dpsi))
+                                                       x, v, armed):
+    """Plant.state inlines frames' conversions in one compiled call for speed (every tick):
+    it must stay the same operations, so that every frame a client reads is what frames.py
+    defines of the loop's kinematics(). The loop's pose and its pose a period earlier are
+    written in place (white box: as a step writes them), for any attitude and rates."""
+    plant = _a_plant()
+    loop = plant.loop
+    pose = np.array([x, -x, v, phi, theta, psi])
+    loop._y[0:6] = pose
+    loop._qprev[:] = pose - np.array([v, x, -v, dphi, dtheta, dpsi]) * loop.config.dt
+    loop.armed = armed
     s = plant.state()
+    (x, y, z, phi, theta, psi), (vx, vy, vz, dphi, dtheta, dpsi) = loop.kinematics()
+    assert [x, y, z, phi, theta, psi] == pose.tolist()
     roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
     p, q, r = frames.euler_rates_to_body(phi, theta, dphi, dtheta, dpsi)
-    assert s.position == tuple(frames.enu_to_ned((x, -x, v)))
-    assert s.velocity == tuple(frames.enu_to_ned((v, x, -v)))
+    assert s.position == tuple(frames.enu_to_ned((x, y, z)))
+    assert s.velocity == tuple(frames.enu_to_ned((vx, vy, vz)))
     assert (s.roll, s.pitch, s.yaw) == (roll, pitch, yaw)
     assert s.rates == frames.rates_flu_to_frd(p, q, r)
     assert s.quaternion == frames.quaternion_from_euler(roll, pitch, yaw)
+    assert s.armed is armed
+    assert all(type(f) is float for f in (*s.position, *s.velocity, s.roll, s.pitch, s.yaw,
+                                          *s.rates, *s.quaternion))

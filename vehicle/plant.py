@@ -8,13 +8,48 @@ from __future__ import annotations
 
 import math
 
+import numba
+
 from . import frames
 from .state import Actuators, Reference, NedState
 
 __all__ = ["Plant"]
 
+_PI = math.pi
 _HALF_PI = 0.5 * math.pi     # frames.euler_enu_to_ned's constants, made once
 _TWO_PI = 2.0 * math.pi
+
+
+@numba.njit(cache=True)
+def _ned_state(pose, earlier, h, armed):
+    """Plant.state's fields from ClosedLoop.kinematics_arrays, in one compiled call.
+
+    ClosedLoop.kinematics' rates, then frames.enu_to_ned, euler_enu_to_ned,
+    euler_rates_to_body, rates_flu_to_frd and quaternion_from_euler inlined, each the same
+    operations in the same order, on the same doubles and the same libm (bit for bit:
+    tests/test_vehicle_frames.py pins it to frames.py's functions). 1.4 us a tick instead of
+    3.7 in Python."""
+    x, y, z, phi, theta, psi = pose[0], pose[1], pose[2], pose[3], pose[4], pose[5]
+    vx, vy, vz = (x - earlier[0]) / h, (y - earlier[1]) / h, (z - earlier[2]) / h
+    dphi, dtheta = (phi - earlier[3]) / h, (theta - earlier[4]) / h
+    dpsi = (psi - earlier[5]) / h
+    sin, cos = math.sin, math.cos
+    pitch = -theta
+    yaw = (_HALF_PI - psi + _PI) % _TWO_PI - _PI                  # frames.wrap_pi
+    sphi, cphi, sth, cth = sin(phi), cos(phi), sin(theta), cos(theta)
+    cr, sr = cos(0.5 * phi), sin(0.5 * phi)
+    cp, sp = cos(0.5 * pitch), sin(0.5 * pitch)
+    cy, sy = cos(0.5 * yaw), sin(0.5 * yaw)
+    return ((y, x, -z), (vy, vx, -vz),                 # frames.enu_to_ned: position, velocity
+            phi, pitch, yaw,
+            (dphi - sth * dpsi,                        # body rates, frames.rates_flu_to_frd
+             -(cphi * dtheta + sphi * cth * dpsi),
+             -(-sphi * dtheta + cphi * cth * dpsi)),
+            (cr * cp * cy + sr * sp * sy,              # the quaternion (w, x, y, z)
+             sr * cp * cy - cr * sp * sy,
+             cr * sp * cy + sr * cp * sy,
+             cr * cp * sy - sr * sp * cy),
+            armed[0] == 1)
 
 
 class Plant:
@@ -22,18 +57,22 @@ class Plant:
 
     def __init__(self, **config):
         """`config`: LoopConfig fields (alpha, dt, horizon, controller, surface, ...)."""
-        from fosmc_sitl.sim import REC_COLUMNS, ClosedLoop, LoopConfig   # heavy (numba)
+        from fosmc_sitl.sim import REC_COLUMNS, ClosedLoop, LoopConfig, _entry_point  # heavy
+        self._entry_point = _entry_point
         self.config = LoopConfig(**config)
         self.columns: tuple[str, ...] = tuple(REC_COLUMNS)   # of run()'s record, in order
         self.loop = ClosedLoop(self.config)   # a swarm steps it in a BatchLoop with others
         self.dt = float(self.config.dt)
         self._ref: Reference | None = None
+        self._kinematics = self.loop.kinematics_arrays()   # views: made once, read each tick
+        self._read = None       # _ned_state's compiled version for them (after a first call)
         self._max_total_thrust = 4.0 * float(self.config.vehicle.max_motor_thrust)
 
     def warm_up(self) -> None:
         """Load the compiled flying loop (from numba's cache; on a first run, compile it:
-        seconds), so that the first paced tick does not pay for it."""
+        seconds), so that the first paced tick does not pay for it; the same for state()."""
         self.loop.step(0)
+        self.state()
 
     # -- commands in ---------------------------------------------------------------------------
     def reset(self, position_ned=(0.0, 0.0, 0.0), yaw_ned: float = 0.0) -> None:
@@ -78,30 +117,14 @@ class Plant:
 
     # -- state out -------------------------------------------------------------------------------
     def state(self) -> NedState:
-        """The loop's state in MAVLink conventions (plain floats: this runs every tick).
-
-        frames.euler_enu_to_ned, euler_rates_to_body and quaternion_from_euler inlined, each
-        the same operations in the same order (bit for bit): three calls and their tuples
-        fewer, every tick."""
-        (x, y, z, phi, theta, psi), (vx, vy, vz, dphi, dtheta, dpsi) = self.loop.kinematics()
-        sin, cos = math.sin, math.cos
-        pitch = -theta
-        yaw = (_HALF_PI - psi + math.pi) % _TWO_PI - math.pi           # frames.wrap_pi
-        sphi, cphi, sth, cth = sin(phi), cos(phi), sin(theta), cos(theta)
-        cr, sr = cos(0.5 * phi), sin(0.5 * phi)
-        cp, sp = cos(0.5 * pitch), sin(0.5 * pitch)
-        cy, sy = cos(0.5 * yaw), sin(0.5 * yaw)
-        return NedState(
-            (y, x, -z), (vy, vx, -vz),                 # frames.enu_to_ned: position, velocity
-            phi, pitch, yaw,
-            (dphi - sth * dpsi,                        # body rates, frames.rates_flu_to_frd
-             -(cphi * dtheta + sphi * cth * dpsi),
-             -(-sphi * dtheta + cphi * cth * dpsi)),
-            (cr * cp * cy + sr * sp * sy,              # the quaternion (w, x, y, z)
-             sr * cp * cy - cr * sp * sy,
-             cr * sp * cy + sr * cp * sy,
-             cr * cp * sy - sr * sp * cy),
-            self.loop.armed)
+        """The loop's state in MAVLink conventions (plain floats: this runs every tick), from
+        one compiled call on the loop's arrays (_ned_state)."""
+        read = self._read
+        if read is None:            # the first call: numba's dispatcher, then its choice
+            out = _ned_state(*self._kinematics)
+            self._read = self._entry_point(_ned_state, self._kinematics)
+            return NedState(*out)
+        return NedState(*read(*self._kinematics))
 
     def actuators(self) -> Actuators:
         thrust, pwm = self.loop.thrust_pwm()

@@ -86,15 +86,18 @@ def test_the_plants_state_is_the_frames_conversions_of_its_loop_to_the_bit():
     assert checked >= 5          # the flight did tilt and turn
 
 
-_PLANT = []
+_PLANTS = []
 
 
-def _a_plant():
-    """One Plant for every example (a ClosedLoop takes milliseconds to build)."""
-    if not _PLANT:
+def _plants():
+    """Two Plants for every example (a ClosedLoop takes milliseconds to build): one before
+    warm_up (state() runs _ned_state's Python body), one after (its compiled version)."""
+    if not _PLANTS:
         from vehicle.plant import Plant
-        _PLANT.append(Plant(alpha=0.6, dt=1e-3))
-    return _PLANT[0]
+        _PLANTS.extend(Plant(alpha=0.6, dt=1e-3) for _ in range(2))
+        _PLANTS[1].warm_up()
+        assert _PLANTS[0]._read is None and _PLANTS[1]._read is not None
+    return _PLANTS
 
 
 _angle = st.floats(-math.pi, math.pi, allow_nan=False)
@@ -106,17 +109,21 @@ _rate = st.floats(-20.0, 20.0, allow_nan=False)
        x=_rate, v=_rate, armed=st.booleans())
 def test_plant_state_is_the_frames_functions_to_the_bit(phi, theta, psi, dphi, dtheta, dpsi,
                                                        x, v, armed):
-    """Plant.state inlines frames' conversions in one compiled call for speed (every tick):
-    it must stay the same operations, so that every frame a client reads is what frames.py
-    defines of the loop's kinematics(). The loop's pose and its pose a period earlier are
-    written in place (white box: as a step writes them), for any attitude and rates."""
-    plant = _a_plant()
-    loop = plant.loop
+    """Plant.state inlines frames' conversions in one compiled call for speed (every tick;
+    before warm_up, the same function's Python body): it must stay the same operations, so
+    that every frame a client reads is what frames.py defines of the loop's kinematics().
+    The loops' pose and pose a period earlier are written in place (white box: as a step
+    writes them), for any attitude and rates."""
+    states = []
     pose = np.array([x, -x, v, phi, theta, psi])
-    loop._y[0:6] = pose
-    loop._qprev[:] = pose - np.array([v, x, -v, dphi, dtheta, dpsi]) * loop.config.dt
-    loop.armed = armed
-    s = plant.state()
+    for plant in _plants():
+        loop = plant.loop
+        loop._y[0:6] = pose
+        loop._qprev[:] = pose - np.array([v, x, -v, dphi, dtheta, dpsi]) * loop.config.dt
+        loop.armed = armed
+        states.append(plant.state())
+    cold, s = states
+    assert cold == s        # dataclass equality: every field, float for float
     (x, y, z, phi, theta, psi), (vx, vy, vz, dphi, dtheta, dpsi) = loop.kinematics()
     assert [x, y, z, phi, theta, psi] == pose.tolist()
     roll, pitch, yaw = frames.euler_enu_to_ned(phi, theta, psi)
@@ -126,6 +133,7 @@ def test_plant_state_is_the_frames_functions_to_the_bit(phi, theta, psi, dphi, d
     assert (s.roll, s.pitch, s.yaw) == (roll, pitch, yaw)
     assert s.rates == frames.rates_flu_to_frd(p, q, r)
     assert s.quaternion == frames.quaternion_from_euler(roll, pitch, yaw)
-    assert s.armed is armed
-    assert all(type(f) is float for f in (*s.position, *s.velocity, s.roll, s.pitch, s.yaw,
-                                          *s.rates, *s.quaternion))
+    for s in states:
+        assert s.armed is armed
+        assert all(type(f) is float for f in (*s.position, *s.velocity, s.roll, s.pitch, s.yaw,
+                                              *s.rates, *s.quaternion))

@@ -28,10 +28,15 @@ def test_actuators_are_the_mixers_pwm_and_the_thrust_over_its_maximum():
             assert a.pwm == (1000.0,) * 4 and a.thrust_fraction == 0.0
 
 
-def test_state_follows_the_loop_through_steps_resets_and_arming():
-    """state() reads views of the loop's arrays made once: every step, reset() and arming
-    shows in the next state, and nobody can write the loop through them."""
+@pytest.mark.parametrize("warm", [False, True])
+def test_state_follows_the_loop_through_steps_resets_and_arming(warm):
+    """state() reads views of the loop's arrays made once, in Python before warm_up and
+    compiled after: every step, reset() and arming shows in the next state, and nobody can
+    write the loop through them."""
     plant = flying_plant()
+    if warm:
+        plant.warm_up()
+    assert (plant._read is not None) is warm
     plant.step(800)
     up = plant.state()
     assert up.armed is True and up.position[2] < -0.2 and up.velocity[2] < -0.1

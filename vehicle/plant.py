@@ -65,14 +65,15 @@ class Plant:
         self.dt = float(self.config.dt)
         self._ref: Reference | None = None
         self._kinematics = self.loop.kinematics_arrays()   # views: made once, read each tick
-        self._read = None       # _ned_state's compiled version for them (after a first call)
+        self._read = None       # _ned_state's compiled version for them (from warm_up)
         self._max_total_thrust = 4.0 * float(self.config.vehicle.max_motor_thrust)
 
     def warm_up(self) -> None:
         """Load the compiled flying loop (from numba's cache; on a first run, compile it:
-        seconds), so that the first paced tick does not pay for it; the same for state()."""
+        seconds), so that the first paced tick does not pay for it; and state()'s."""
         self.loop.step(0)
-        self.state()
+        _ned_state(*self._kinematics)
+        self._read = self._entry_point(_ned_state, self._kinematics)
 
     # -- commands in ---------------------------------------------------------------------------
     def reset(self, position_ned=(0.0, 0.0, 0.0), yaw_ned: float = 0.0) -> None:
@@ -118,12 +119,14 @@ class Plant:
     # -- state out -------------------------------------------------------------------------------
     def state(self) -> NedState:
         """The loop's state in MAVLink conventions (plain floats: this runs every tick), from
-        one compiled call on the loop's arrays (_ned_state)."""
+        one compiled call on the loop's arrays (_ned_state) once warm_up() loaded it; before,
+        its Python body on the same numbers (the vehicle reads a state while it builds, and
+        the first compiled-cache load, ~0.2 s, belongs in warm_up, where the link is served)."""
         read = self._read
-        if read is None:            # the first call: numba's dispatcher, then its choice
-            out = _ned_state(*self._kinematics)
-            self._read = self._entry_point(_ned_state, self._kinematics)
-            return NedState(*out)
+        if read is None:
+            pose, earlier, h, armed = self._kinematics
+            return NedState(*_ned_state.py_func(pose.tolist(), earlier.tolist(), h,
+                                                armed.tolist()))
         return NedState(*read(*self._kinematics))
 
     def actuators(self) -> Actuators:

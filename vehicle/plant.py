@@ -27,8 +27,8 @@ def _ned_state(pose, earlier, h, armed):
     ClosedLoop.kinematics' rates, then frames.enu_to_ned, euler_enu_to_ned,
     euler_rates_to_body, rates_flu_to_frd and quaternion_from_euler inlined, each the same
     operations in the same order, on the same doubles and the same libm (bit for bit:
-    tests/test_vehicle_frames.py pins it to frames.py's functions). 1.4 us a tick instead of
-    3.7 in Python."""
+    tests/test_vehicle_frames.py pins it to frames.py's functions). 1.2 us a tick where
+    kinematics() and these lines in Python took 4.9 (measured side by side)."""
     x, y, z, phi, theta, psi = pose[0], pose[1], pose[2], pose[3], pose[4], pose[5]
     vx, vy, vz = (x - earlier[0]) / h, (y - earlier[1]) / h, (z - earlier[2]) / h
     dphi, dtheta = (phi - earlier[3]) / h, (theta - earlier[4]) / h

@@ -53,7 +53,7 @@ from .controllers import CONTROLLERS, SURFACES, Gains, Limits, Shaping
 from .fractional.bank import Bank, caputo_bank, integral_bank, reset_raw
 from .model import D_KIND, Disturbances, VehicleParams
 from .references import Trajectory
-from .stages import F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
+from .stages import CODE_OK, F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
     I_CTRL, I_GROUND, I_HASDIST, I_HASVEL, I_MODE, I_N, I_NONFINITE, I_PFRESH, I_SURF, \
     I_USEGROUND, N_A, N_C, N_I, SP_ACC, SP_CARROT, SP_TARGET, SP_VEL, SP_YAW, SP_YAWT, \
     LoopBanks, LoopParams, LoopState
@@ -254,6 +254,12 @@ class ClosedLoop:
         self._I, self._F, self._y, self._y0 = st.I, st.F, st.y, st.y0
         self._qprev, self._mem, self._fa, self._fp = st.qprev, st.mem, st.fa, st.fp
         self._act, self._sp, self._sv, self._refs = st.act, st.sp, st.sv, st.refs
+        # kinematics() reads these every tick: a view made once (every write to y, in the
+        # kernel or in reset, is in place) and the period as a float (never changes)
+        self._pose, self._h = _read_only(st.y[0:6]), h
+        self._pwm = st.act[stages.ACT_PWM]        # for thrust_pwm(), the same way
+        self._qprev_ro = _read_only(st.qprev)     # for kinematics_arrays(), with _pose
+        self._armed_ro = _read_only(st.I[I_ARMED:I_ARMED + 1])
         self._F[F_H], self._F[F_ALPHA] = h, a
         self._F[F_G22] = 0.0 if self._aone else 1.0 / math.gamma(2.0 - 2.0 * a)
         self._I[I_AONE] = 1 if self._aone else 0
@@ -440,11 +446,13 @@ class ClosedLoop:
         return True
 
     def _finish(self, code) -> ExitStatus:
+        """After a compiled call that returned `code` (an int: run_loop's CODE_*)."""
+        if code == CODE_OK:     # nearly every call: one reading of the counter, as an int
+            return ExitStatus.NONFINITE_CONTROL if self._I.item(I_NONFINITE) > 0 \
+                else ExitStatus.OK
         status = _CODES[int(code)]
         if status is ExitStatus.DIVERGED:
             self._diverged = True
-        elif status is ExitStatus.OK and self._I[I_NONFINITE] > 0:
-            status = ExitStatus.NONFINITE_CONTROL
         return status
 
     # ---- reading ------------------------------------------------------------------------
@@ -475,9 +483,12 @@ class ClosedLoop:
         """The pose (x, y, z, phi, theta, psi) and its rate over the last period as plain
         floats, the same numbers as `state` holds: for a reader every tick (a vehicle's
         telemetry), without building arrays."""
-        pose = self._y[0:6].tolist()
-        h = float(self._F[F_H])
-        return pose, [(a - b) / h for a, b in zip(pose, self._qprev.tolist())]
+        pose = self._pose.tolist()
+        x, y, z, phi, theta, psi = pose
+        x0, y0, z0, phi0, theta0, psi0 = self._qprev.tolist()
+        h = self._h
+        return pose, [(x - x0) / h, (y - y0) / h, (z - z0) / h,
+                      (phi - phi0) / h, (theta - theta0) / h, (psi - psi0) / h]
 
     @property
     def outputs(self) -> Outputs:
@@ -485,6 +496,20 @@ class ClosedLoop:
         return Outputs(thrust=float(act[1, 0]), torques=act[1, 1:4].copy(),
                        rotor_forces=act[2].copy(), pwm=act[4].copy(), s=self._sv.copy(),
                        u=act[0].copy(), references=self._refs.copy())
+
+    def kinematics_arrays(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """What kinematics() reads, for a reader every tick in compiled code: the pose (6,),
+        the pose one period earlier (6,), the period h (s) and the armed flag (1,) int (1:
+        armed). Read-only views of the loop's own arrays, which every step and reset() write
+        in place: get them once and read them after each step (the rates are (pose -
+        earlier) / h, as kinematics() computes them)."""
+        return self._pose, self._qprev_ro, self._h, self._armed_ro
+
+    def thrust_pwm(self) -> tuple[float, list[float]]:
+        """The total thrust applied over the last period (N) and the four PWM (us, ArduPilot
+        order) as plain floats, the same numbers as `outputs` holds: for a vehicle's streams,
+        without copying the mixer's arrays."""
+        return self._act.item(stages.ACT_UAPP, 0), self._pwm.tolist()
 
     @property
     def history_horizon(self) -> float:
@@ -555,12 +580,14 @@ class BatchLoop:
 
     def _step(self, n_steps, recs):
         _check_steps(n_steps)
-        for i, loop in enumerate(self.loops):
-            self._active[i] = loop._begin()
+        loops = self.loops
+        active = [loop._begin() for loop in loops]
+        self._active[:] = active        # one conversion, not one numpy store per vehicle
         stages.run_batch(int(n_steps), self._vehicles, self._active, recs, self._codes,
                          self._taken)
-        statuses = [loop._finish(code) if on else ExitStatus.DIVERGED
-                    for loop, on, code in zip(self.loops, self._active, self._codes)]
+        diverged = ExitStatus.DIVERGED     # the codes as plain ints: no numpy scalar each
+        statuses = [loop._finish(code) if on else diverged
+                    for loop, on, code in zip(loops, active, self._codes.tolist())]
         return statuses, self._taken.tolist()
 
 
@@ -577,6 +604,13 @@ def _entry_point(dispatcher, args):
         return dispatcher.get_overload(tuple(numba.typeof(a) for a in args))
     except KeyError:
         return dispatcher
+
+
+def _read_only(view: np.ndarray) -> np.ndarray:
+    """A read-only view of `view`'s memory (whose own array stays writable)."""
+    view = view.view()
+    view.flags.writeable = False
+    return view
 
 
 def _check_steps(n_steps):

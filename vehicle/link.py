@@ -571,16 +571,24 @@ class Link:
         then carries many ticks' frames: fewer sends, fewer wake-ups of the client."""
         if self._paced:
             self._drain_paced()
-        radio = self.radio.active
+        r = self.radio       # Radio.active, without a property call a tick
+        radio = r.latency > 0.0 or r.loss > 0.0 or bool(r._out) or bool(r._in)
         if not self._queues:
             if not radio:
                 return
         elif (hold > 0.0 and not self._urgent and not radio
               and time.monotonic() - self._queued_at < hold):
             return
-        queues, self._queues, self._queued, self._urgent = self._queues, {}, 0, False
+        queues, queued = self._queues, self._queued
+        self._queues, self._queued, self._urgent = {}, 0, False
         if radio:     # time: the simulated now of the last refill
-            queues = self.radio.outgoing(queues, self._credit_at or 0.0)
+            queues = r.outgoing(queues, self._credit_at or 0.0)
+        elif queued <= _MAX_DATAGRAM:
+            # All queued frames, for all addresses, fit one datagram (what the radio does not
+            # hold, _queued counts every frame queued for each address): one send each.
+            for addr, frames in queues.items():
+                self._send(b"".join(frames), addr)
+            return
         for addr, frames in queues.items():
             start, size = 0, 0
             for i, f in enumerate(frames):

@@ -659,7 +659,8 @@ class Connection:
         """Read COM_DL_LOSS_T and the budgets MAV_<i>_RATE (bytes per simulated s) from `table`
         (a params.ParamTable) and simulated time from `now`."""
         self.now = now
-        self.loss_timeout = lambda: table["COM_DL_LOSS_T"]
+        self._loss_version = None
+        self.loss_timeout = self._table_loss
         self._budgets = [(lk, f"MAV_{i}_RATE") for i, lk in enumerate(self.links)
                          if f"MAV_{i}_RATE" in table]
         self._table = table
@@ -677,11 +678,20 @@ class Connection:
             lk.radio.configure(self._table[lat] / 1000.0, self._table[loss] / 100.0,
                                int(self._table["RAD_SEED"]))
 
+    def _table_loss(self) -> float:
+        """COM_DL_LOSS_T, read again from the table only when one of its values changed
+        (expire_peers asks every tick)."""
+        table = self._table
+        if table.version != self._loss_version:
+            self._loss = table["COM_DL_LOSS_T"]
+            self._loss_version = table.version
+        return self._loss
+
     @property
     def radio_holding(self) -> bool:
         """Whether a radio holds received datagrams that a poll will deliver when due."""
         for lk in self.links:        # a swarm asks for every vehicle every tick
-            if lk.radio.holding_in:
+            if lk.radio._in:         # Radio.holding_in, without its property call
                 return True
         return False
 
@@ -839,12 +849,20 @@ class Connection:
 
     def expire_peers(self) -> None:
         """Forget silent peers on every link (telemetry calls this before it plans streams).
-        The clocks and COM_DL_LOSS_T are read only for a link with peers (every tick)."""
-        now = None
+        The clocks and COM_DL_LOSS_T are read only for a link with peers (every tick), the
+        wall clock only when Link.expire's first test, inlined here, does not already say that
+        no peer of the link can be due."""
+        now = wall = None
         for lk in self.links:
-            if lk.peers:
+            peers = lk.peers
+            if peers:
                 if now is None:
-                    now, loss, wall = self.now(), self.loss_timeout(), time.monotonic()
+                    now, loss = self.now(), self.loss_timeout()
+                t0, _, n = lk._heard_min
+                if n == len(peers) and now - t0 <= loss:
+                    continue
+                if wall is None:
+                    wall = time.monotonic()
                 lk.expire(now, wall, loss)
 
     def close(self) -> None:

@@ -457,9 +457,10 @@ class Link:
 
     def refill(self, now: float) -> None:
         """Add the budget earned since the last call (`now`: simulated s) to the reply credit."""
-        if self._credit_at is not None and now > self._credit_at:
-            self.credit = min(self.budget * _BURST,
-                              self.credit + self.budget * (now - self._credit_at))
+        at = self._credit_at
+        if at is not None and now > at:
+            budget = self.budget
+            self.credit = min(budget * _BURST, self.credit + budget * (now - at))
         self._credit_at = now     # also when time went back: a new clock (boot to flying)
 
     def put(self, msg, addrs, paid: bool = False, stream: bool = False) -> bytes:
@@ -481,14 +482,17 @@ class Link:
             return [self.put(msg, addrs, stream=True) for msg in msgs]
         frames = []
         frame_of, sysid, compid = framing.frame, p.srcSystem, p.srcComponent
+        seq = p.seq
         for msg in msgs:
             if type(msg) is _Packed:
                 cls = msg._cls
                 msg._payload = data = msg._data
-                frames.append(frame_of(data, cls.id, cls.crc_extra, p.seq, sysid, compid))
-                p.seq = (p.seq + 1) % 256
+                frames.append(frame_of(data, cls.id, cls.crc_extra, seq, sysid, compid))
+                seq = (seq + 1) % 256
+                p.seq = seq
             else:                # a pymavlink message (MISSION_CURRENT)
                 frames.append(self.pack(msg))
+                seq = p.seq
         self._enqueue(frames, addrs)
         return frames
 
@@ -509,27 +513,40 @@ class Link:
         """Queue each of `frames`, in order, for each of `addrs`."""
         n = len(addrs)
         floor = -self.budget * _BURST
+        # credit and _queued in locals, written back before a flush (which drains paced
+        # replies from the credit) and at the end
+        credit, queued, queues = self.credit, self._queued, self._queues
         for frame in frames:
             cost = len(frame) * n
             # Streams are planned within the budget and never dropped here, but they use it up.
-            credit = self.credit - cost
-            self.credit = credit if credit > floor else floor
-            if not self._queues:
+            credit -= cost
+            if not credit > floor:
+                credit = floor
+            if not queues:
                 self._queued_at = time.monotonic()
-            elif self._queued + cost > _MAX_DATAGRAM:
+            elif queued + cost > _MAX_DATAGRAM:
                 # What is queued fills a datagram: send it before this frame, not a full
                 # datagram and a short one with this frame after it (one send, each a wake-up
                 # of the client, instead of two).
+                self.credit, self._queued = credit, queued
                 self.flush()
+                credit, queued, queues = self.credit, self._queued, self._queues
                 self._queued_at = time.monotonic()
-            queues = self._queues
-            for addr in addrs:
-                q = queues.get(addr)
+            if n == 1:
+                q = queues.get(addrs[0])
                 if q is None:
-                    queues[addr] = [frame]
+                    queues[addrs[0]] = [frame]
                 else:
                     q.append(frame)
-            self._queued += cost
+            else:
+                for addr in addrs:
+                    q = queues.get(addr)
+                    if q is None:
+                        queues[addr] = [frame]
+                    else:
+                        q.append(frame)
+            queued += cost
+        self.credit, self._queued = credit, queued
         if urgent:
             self._urgent = True
 

@@ -268,3 +268,20 @@ def test_setpoints_are_taken_at_target_0_as_px4_takes_them_but_param_set_must_na
     assert not is_for_us(param, 1, 1)              # PX4's parameter manager: our sysid only
     param.target_system = 1
     assert is_for_us(param, 1, 1)
+
+
+def test_the_peers_loss_timeout_follows_com_dl_loss_t_set_at_run_time():
+    """Connection reads COM_DL_LOSS_T again only when the table changed (expire_peers asks
+    every tick): a PARAM_SET must be seen at once, each time."""
+    from vehicle.params import Param, ParamTable
+    table = ParamTable()
+    table.add(Param("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "link loss timeout", "s"))
+    conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
+    conn.use_params(table, lambda: 0.0)
+    assert conn.loss_timeout() == 10.0
+    table.set("COM_DL_LOSS_T", 2.5)
+    assert conn.loss_timeout() == 2.5
+    assert conn.loss_timeout() == 2.5
+    table.set("COM_DL_LOSS_T", 40.0)
+    assert conn.loss_timeout() == 40.0
+    conn.close()

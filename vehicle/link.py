@@ -457,9 +457,10 @@ class Link:
 
     def refill(self, now: float) -> None:
         """Add the budget earned since the last call (`now`: simulated s) to the reply credit."""
-        if self._credit_at is not None and now > self._credit_at:
-            self.credit = min(self.budget * _BURST,
-                              self.credit + self.budget * (now - self._credit_at))
+        at = self._credit_at
+        if at is not None and now > at:
+            budget = self.budget
+            self.credit = min(budget * _BURST, self.credit + budget * (now - at))
         self._credit_at = now     # also when time went back: a new clock (boot to flying)
 
     def put(self, msg, addrs, paid: bool = False, stream: bool = False) -> bytes:
@@ -481,14 +482,17 @@ class Link:
             return [self.put(msg, addrs, stream=True) for msg in msgs]
         frames = []
         frame_of, sysid, compid = framing.frame, p.srcSystem, p.srcComponent
+        seq = p.seq
         for msg in msgs:
             if type(msg) is _Packed:
                 cls = msg._cls
                 msg._payload = data = msg._data
-                frames.append(frame_of(data, cls.id, cls.crc_extra, p.seq, sysid, compid))
-                p.seq = (p.seq + 1) % 256
+                frames.append(frame_of(data, cls.id, cls.crc_extra, seq, sysid, compid))
+                seq = (seq + 1) % 256
+                p.seq = seq
             else:                # a pymavlink message (MISSION_CURRENT)
                 frames.append(self.pack(msg))
+                seq = p.seq
         self._enqueue(frames, addrs)
         return frames
 
@@ -509,27 +513,40 @@ class Link:
         """Queue each of `frames`, in order, for each of `addrs`."""
         n = len(addrs)
         floor = -self.budget * _BURST
+        # credit and _queued in locals, written back before a flush (which drains paced
+        # replies from the credit) and at the end
+        credit, queued, queues = self.credit, self._queued, self._queues
         for frame in frames:
             cost = len(frame) * n
             # Streams are planned within the budget and never dropped here, but they use it up.
-            credit = self.credit - cost
-            self.credit = credit if credit > floor else floor
-            if not self._queues:
+            credit -= cost
+            if not credit > floor:
+                credit = floor
+            if not queues:
                 self._queued_at = time.monotonic()
-            elif self._queued + cost > _MAX_DATAGRAM:
+            elif queued + cost > _MAX_DATAGRAM:
                 # What is queued fills a datagram: send it before this frame, not a full
                 # datagram and a short one with this frame after it (one send, each a wake-up
                 # of the client, instead of two).
+                self.credit, self._queued = credit, queued
                 self.flush()
+                credit, queued, queues = self.credit, self._queued, self._queues
                 self._queued_at = time.monotonic()
-            queues = self._queues
-            for addr in addrs:
-                q = queues.get(addr)
+            if n == 1:
+                q = queues.get(addrs[0])
                 if q is None:
-                    queues[addr] = [frame]
+                    queues[addrs[0]] = [frame]
                 else:
                     q.append(frame)
-            self._queued += cost
+            else:
+                for addr in addrs:
+                    q = queues.get(addr)
+                    if q is None:
+                        queues[addr] = [frame]
+                    else:
+                        q.append(frame)
+            queued += cost
+        self.credit, self._queued = credit, queued
         if urgent:
             self._urgent = True
 
@@ -571,16 +588,24 @@ class Link:
         then carries many ticks' frames: fewer sends, fewer wake-ups of the client."""
         if self._paced:
             self._drain_paced()
-        radio = self.radio.active
+        r = self.radio       # Radio.active, without a property call a tick
+        radio = r.latency > 0.0 or r.loss > 0.0 or bool(r._out) or bool(r._in)
         if not self._queues:
             if not radio:
                 return
         elif (hold > 0.0 and not self._urgent and not radio
               and time.monotonic() - self._queued_at < hold):
             return
-        queues, self._queues, self._queued, self._urgent = self._queues, {}, 0, False
+        queues, queued = self._queues, self._queued
+        self._queues, self._queued, self._urgent = {}, 0, False
         if radio:     # time: the simulated now of the last refill
-            queues = self.radio.outgoing(queues, self._credit_at or 0.0)
+            queues = r.outgoing(queues, self._credit_at or 0.0)
+        elif queued <= _MAX_DATAGRAM:
+            # All queued frames, for all addresses, fit one datagram (what the radio does not
+            # hold, _queued counts every frame queued for each address): one send each.
+            for addr, frames in queues.items():
+                self._send(b"".join(frames), addr)
+            return
         for addr, frames in queues.items():
             start, size = 0, 0
             for i, f in enumerate(frames):
@@ -651,7 +676,8 @@ class Connection:
         """Read COM_DL_LOSS_T and the budgets MAV_<i>_RATE (bytes per simulated s) from `table`
         (a params.ParamTable) and simulated time from `now`."""
         self.now = now
-        self.loss_timeout = lambda: table["COM_DL_LOSS_T"]
+        self._loss_version = None
+        self.loss_timeout = self._table_loss
         self._budgets = [(lk, f"MAV_{i}_RATE") for i, lk in enumerate(self.links)
                          if f"MAV_{i}_RATE" in table]
         self._table = table
@@ -669,11 +695,20 @@ class Connection:
             lk.radio.configure(self._table[lat] / 1000.0, self._table[loss] / 100.0,
                                int(self._table["RAD_SEED"]))
 
+    def _table_loss(self) -> float:
+        """COM_DL_LOSS_T, read again from the table only when one of its values changed
+        (expire_peers asks every tick)."""
+        table = self._table
+        if table.version != self._loss_version:
+            self._loss = table["COM_DL_LOSS_T"]
+            self._loss_version = table.version
+        return self._loss
+
     @property
     def radio_holding(self) -> bool:
         """Whether a radio holds received datagrams that a poll will deliver when due."""
         for lk in self.links:        # a swarm asks for every vehicle every tick
-            if lk.radio.holding_in:
+            if lk.radio._in:         # Radio.holding_in, without its property call
                 return True
         return False
 
@@ -831,12 +866,20 @@ class Connection:
 
     def expire_peers(self) -> None:
         """Forget silent peers on every link (telemetry calls this before it plans streams).
-        The clocks and COM_DL_LOSS_T are read only for a link with peers (every tick)."""
-        now = None
+        The clocks and COM_DL_LOSS_T are read only for a link with peers (every tick), the
+        wall clock only when Link.expire's first test, inlined here, does not already say that
+        no peer of the link can be due."""
+        now = wall = None
         for lk in self.links:
-            if lk.peers:
+            peers = lk.peers
+            if peers:
                 if now is None:
-                    now, loss, wall = self.now(), self.loss_timeout(), time.monotonic()
+                    now, loss = self.now(), self.loss_timeout()
+                t0, _, n = lk._heard_min
+                if n == len(peers) and now - t0 <= loss:
+                    continue
+                if wall is None:
+                    wall = time.monotonic()
                 lk.expire(now, wall, loss)
 
     def close(self) -> None:

@@ -84,3 +84,10 @@ def test_a_saved_parameter_files_system_id_is_passed_over(tmp_path, personality)
     assert out.returncode == 0, out.stderr
     from vehicle.__main__ import _params_file
     assert _params_file(str(f)) == {"MIS_TAKEOFF_ALT": 3.0}
+
+
+def test_help_shows_no_empty_default_for_params():
+    """QA N4: --params showed "(default: {})"."""
+    text = " ".join(run("--help").stdout.split())
+    assert "{}" not in text
+    assert "(e.g. fosmc-sim tune's best.params)" in text

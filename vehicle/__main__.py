@@ -107,10 +107,11 @@ def _params_file(path: str) -> dict[str, float]:
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows defaults, except where the help text already explains a computed one."""
+    """Shows defaults, except where the help text already explains a computed one, and
+    the empty ones (--param's [], --params' {}: nothing set)."""
 
     def _get_help_string(self, action):
-        if action.default in (None, argparse.SUPPRESS) or action.default == []:
+        if action.default in (None, argparse.SUPPRESS) or action.default in ([], {}):
             return action.help
         return super()._get_help_string(action)
 

@@ -8,9 +8,19 @@ import pytest
 from conftest import ROOT, free_instance
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "vehicle", *args], cwd=ROOT, timeout=60,
+def run(*args, cwd=ROOT, timeout=60):
+    return subprocess.run([sys.executable, "-m", "vehicle", *args], cwd=cwd, timeout=timeout,
                           capture_output=True, text=True)
+
+
+def refused(*args, cwd=ROOT):
+    """A run of a vehicle that would fly 0.1 s, asserted to be refused in one line, exit 2."""
+    out = run("--instance", str(free_instance()), "--gcs-remote", "off", "--api-remote", "off",
+              "--duration", "0.1", "--speedup", "max", *args, cwd=cwd, timeout=30)
+    assert out.returncode == 2, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "Traceback" not in out.stderr
+    return out.stderr
 
 
 def test_help_documents_options_and_px4_defaults():
@@ -91,3 +101,26 @@ def test_help_shows_no_empty_default_for_params():
     text = " ".join(run("--help").stdout.split())
     assert "{}" not in text
     assert "(e.g. fosmc-sim tune's best.params)" in text
+
+
+@pytest.mark.parametrize("args,message", [
+    (("--tick", "0.011"), "tick 0.011 s: at most 0.01 s"),
+    (("--tick", "60"), "tick 60.0 s: at most 0.01 s"),
+    (("--tick", "0.04", "--dt", "0.02"), "tick 0.04 s: at most 0.02 s"),   # one period
+])
+def test_a_tick_longer_than_10_ms_is_refused(args, message):
+    """QA L4: --tick 60 --duration 1 ran to t=60 s (--duration is checked between ticks), and
+    streams are checked once per tick (ATTITUDE's 100 Hz needs ticks of 10 ms)."""
+    assert message in refused(*args)
+
+
+def test_the_longest_tick_is_10_ms_and_duration_is_honoured_with_it():
+    from vehicle.app import VehicleOptions, tick_steps
+    assert tick_steps(VehicleOptions(tick=0.01)) == 10
+    assert tick_steps(VehicleOptions(tick=0.02, dt=0.02)) == 1
+    with pytest.raises(ValueError, match=r"tick 0.012 s: at most 0.01 s"):
+        tick_steps(VehicleOptions(tick=0.012))
+    out = run("--instance", str(free_instance()), "--gcs-remote", "off", "--api-remote", "off",
+              "--tick", "0.01", "--duration", "0.3", "--speedup", "10")
+    assert out.returncode == 0, out.stderr
+    assert "stopped at t=0.30 s sim" in out.stderr

@@ -16,7 +16,7 @@ from pathlib import Path
 from fosmc_sitl.cli import OneLineParser
 
 from .app import PX4_HOME, Vehicle, VehicleLabel, VehicleOptions, \
-    install_boot_signal_handlers, install_signal_handlers
+    install_boot_signal_handlers, install_signal_handlers, tick_steps
 from .clock import parse_speedup
 from .personality import PERSONALITIES
 from .ports import LAYOUT, MAX_INSTANCE
@@ -145,8 +145,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--dt", type=float, default=1e-3, help="control period, s")
     ap.add_argument("--tick", type=float, default=None,
                     help="simulated seconds per loop iteration, the link and telemetry "
-                         "granularity (default: about 1 ms of wall time, 1 control period at "
-                         "--speedup 1 up to 10 ms from --speedup 10)")
+                         "granularity: a whole number of --dt, at most 10 ms (default: about "
+                         "1 ms of wall time, 1 control period at --speedup 1 up to 10 ms from "
+                         "--speedup 10)")
     ap.add_argument("--home", type=_home, default=",".join(str(v) for v in PX4_HOME), metavar="LAT,LON,ALT",
                     help="home and local origin: degrees, degrees, metres AMSL")
     ap.add_argument("--bind", default="127.0.0.1",
@@ -259,6 +260,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.count == 1 and (args.grid or args.spacing is not None):
         ap.error(f"{'--grid' if args.grid else '--spacing'} spreads the homes of a swarm: "
                  "give --count N (N > 1) with it")
+    try:                       # before any link binds (the vehicle checks it again)
+        tick_steps(options_from(args))
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.new_signing_key is not None:
         from .signing import write_new_key
         try:

@@ -543,15 +543,20 @@ def tick_steps(opts: VehicleOptions) -> int:
     """Control periods per loop iteration: about 1 ms of wall time, between 1 period and 10 ms.
 
     Short ticks keep simulated time close to speedup x wall time; 10 ms is enough for every
-    stream (ATTITUDE at 100 Hz) and keeps the per-iteration cost small at high speedups.
+    stream (ATTITUDE at 100 Hz) and keeps the per-iteration cost small at high speedups. A
+    tick given is refused above 10 ms (one control period when that is longer): streams are
+    checked once per tick (vehicle/telemetry.py), and --duration is checked between ticks.
     """
+    longest = max(1, round(0.01 / opts.dt))
     if opts.tick is not None:
         n = round(opts.tick / opts.dt) if math.isfinite(opts.tick / opts.dt) else 0
         if n < 1 or not math.isclose(n * opts.dt, opts.tick, rel_tol=1e-9):
             raise ValueError(f"tick {opts.tick} s must be a whole number (>= 1) of control "
                              f"periods ({opts.dt} s)")
+        if n > longest:
+            raise ValueError(f"tick {opts.tick} s: at most {longest * opts.dt:g} s (streams "
+                             "are checked once per tick, and 100 Hz needs 10 ms)")
         return n
-    longest = max(1, round(0.01 / opts.dt))
     if opts.speedup is None:
         return longest
     return max(1, min(longest, round(opts.speedup * 1e-3 / opts.dt)))

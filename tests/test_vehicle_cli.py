@@ -124,3 +124,18 @@ def test_the_longest_tick_is_10_ms_and_duration_is_honoured_with_it():
               "--tick", "0.01", "--duration", "0.3", "--speedup", "10")
     assert out.returncode == 0, out.stderr
     assert "stopped at t=0.30 s sim" in out.stderr
+
+
+def test_an_empty_bind_address_is_refused_and_every_interface_is_spelled_out():
+    """QA L5: --bind "" bound every interface (the default is 127.0.0.1); 0.0.0.0 still does."""
+    assert "--bind: '': an address of this machine (0.0.0.0 for every interface)" in \
+        refused("--bind", "")
+    from vehicle.__main__ import parser
+    assert parser().parse_args(["--bind", "0.0.0.0"]).bind == "0.0.0.0"
+    assert parser().parse_args([]).bind == "127.0.0.1"
+
+
+def test_an_empty_log_dir_is_refused_and_nothing_is_written(tmp_path):
+    """QA L5: --log-dir "" wrote the logs into the current directory."""
+    assert "--log-dir: '': a directory (. for this one)" in refused("--log-dir", "", cwd=tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []

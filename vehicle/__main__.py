@@ -74,6 +74,19 @@ def _remote(text: str) -> tuple[str, int] | None:
     return host or "127.0.0.1", _port(port)
 
 
+def _bind(text: str) -> str:
+    if not text.strip():      # the socket would take "" for every interface, unasked
+        raise argparse.ArgumentTypeError(f"{text!r}: an address of this machine (0.0.0.0 for "
+                                         "every interface)")
+    return text
+
+
+def _log_dir(text: str) -> Path:
+    if not text.strip():      # Path("") is the current directory
+        raise argparse.ArgumentTypeError(f"{text!r}: a directory (. for this one)")
+    return Path(text)
+
+
 def _speedup(text: str):
     try:
         return parse_speedup(text)
@@ -150,7 +163,7 @@ def parser() -> argparse.ArgumentParser:
                          "--speedup 10)")
     ap.add_argument("--home", type=_home, default=",".join(str(v) for v in PX4_HOME), metavar="LAT,LON,ALT",
                     help="home and local origin: degrees, degrees, metres AMSL")
-    ap.add_argument("--bind", default="127.0.0.1",
+    ap.add_argument("--bind", type=_bind, default="127.0.0.1",
                     help="address every link binds to: the UDP GCS and API links, and with "
                          "--personality ardupilot its TCP SERIAL0..2 (0.0.0.0 for ground "
                          "stations elsewhere)")
@@ -186,7 +199,7 @@ def parser() -> argparse.ArgumentParser:
                             "(streams are scaled to fit)")
     ap.add_argument("--duration", type=_duration, default=None,
                     help="stop after this many simulated seconds (default: run until stopped)")
-    ap.add_argument("--log-dir", type=Path, default=None,
+    ap.add_argument("--log-dir", type=_log_dir, default=None,
                     help="write <date>_iN.log (events), .tlog (every MAVLink frame, simulated time) "
                          "and .npz (the onboard loop at the control rate) here (default: none)")
     ap.add_argument("--signing-key", type=Path, default=None, metavar="FILE",

@@ -13,9 +13,10 @@ def run(*args, cwd=ROOT, timeout=60):
                           capture_output=True, text=True)
 
 
-def refused(*args, cwd=ROOT):
+def refused(*args, cwd=ROOT, instance=None):
     """A run of a vehicle that would fly 0.1 s, asserted to be refused in one line, exit 2."""
-    out = run("--instance", str(free_instance()), "--gcs-remote", "off", "--api-remote", "off",
+    n = free_instance() if instance is None else instance
+    out = run("--instance", str(n), "--gcs-remote", "off", "--api-remote", "off",
               "--duration", "0.1", "--speedup", "max", *args, cwd=cwd, timeout=30)
     assert out.returncode == 2, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
@@ -139,3 +140,41 @@ def test_an_empty_log_dir_is_refused_and_nothing_is_written(tmp_path):
     """QA L5: --log-dir "" wrote the logs into the current directory."""
     assert "--log-dir: '': a directory (. for this one)" in refused("--log-dir", "", cwd=tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+BAD_BINDS = [
+    ("notanaddr", "notanaddr:{} (Name or service not known): no such host or address"),
+    ("192.0.2.1", "(Cannot assign requested address): 192.0.2.1 is not an address of this "
+                  "machine"),                                   # TEST-NET-1 (RFC 5737)
+]
+
+
+@pytest.mark.parametrize("bind,message", BAD_BINDS)
+def test_a_bind_address_is_said_to_be_unknown_or_not_of_this_machine(bind, message):
+    """QA N5: these ended with "is another instance running?", right only when the port is
+    taken (EADDRINUSE)."""
+    n = free_instance()
+    err = refused("--bind", bind, instance=n)
+    assert message.format(18570 + n) in err
+    assert "another instance" not in err
+
+
+@pytest.mark.parametrize("bind,message", BAD_BINDS)
+def test_the_tcp_links_say_so_too(bind, message):
+    """The ardupilot personality's TCP SERIAL ports (the UDP links bind first, so in-process)."""
+    from vehicle.link import LinkConfig
+    from vehicle.tcp_link import TcpLink
+    with pytest.raises(OSError) as exc:
+        TcpLink(LinkConfig("serial0", (bind, 5760), None, tcp=True))
+    assert message.format(5760) in str(exc.value)
+    assert "ArduPilot SITL running" not in str(exc.value)
+
+
+def test_a_taken_port_still_asks_for_another_instance():
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        err = refused("--gcs-port", str(port))
+    assert f"gcs link cannot bind UDP 127.0.0.1:{port} (Address already in use); is another " \
+           "instance running? Use --instance N or the port options" in err

@@ -119,6 +119,21 @@ def is_for_us(msg, sysid: int, compid: int) -> bool:
     return comp in (0, compid)
 
 
+def bind_error(exc: OSError, what: str, host: str, in_use: str) -> OSError:
+    """The one-line error of a link that could not bind `host` (`what`: "gcs link cannot bind
+    UDP h:p"): `in_use` says what to do when the port is taken (EADDRINUSE); a host name that
+    does not resolve and an address not of this machine (EADDRNOTAVAIL) say that instead."""
+    if isinstance(exc, socket.gaierror):
+        hint = ": no such host or address"
+    elif exc.errno == errno.EADDRNOTAVAIL:
+        hint = f": {host} is not an address of this machine"
+    elif exc.errno == errno.EADDRINUSE:
+        hint = f"; {in_use}"
+    else:
+        hint = ""
+    return OSError(exc.errno, f"{what} ({exc.strerror}){hint}")
+
+
 @dataclass(frozen=True)
 class LinkConfig:
     """One link: where it is bound and (UDP) where it sends until someone talks to it."""
@@ -302,9 +317,9 @@ class Link:
             sock.bind(config.bind)
         except OSError as exc:
             sock.close()
-            raise OSError(exc.errno, f"{config.name} link cannot bind UDP {config.bind[0]}:"
-                          f"{config.bind[1]} ({exc.strerror}); is another instance running? "
-                          "Use --instance N or the port options") from None
+            raise bind_error(exc, f"{config.name} link cannot bind UDP {config.bind[0]}:"
+                             f"{config.bind[1]}", config.bind[0], "is another instance "
+                             "running? Use --instance N or the port options") from None
         sock.setblocking(False)
         return sock
 

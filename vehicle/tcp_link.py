@@ -36,7 +36,7 @@ import selectors
 import socket
 import time
 
-from .link import MAX_PEERS, Link, LinkConfig, _Parser, mavlink
+from .link import MAX_PEERS, Link, LinkConfig, _Parser, bind_error, mavlink
 
 __all__ = ["TcpLink", "OUT_MAX", "STALL_S"]
 
@@ -81,9 +81,9 @@ class TcpLink(Link):
             server.listen(MAX_PEERS)
         except OSError as exc:
             server.close()
-            raise OSError(exc.errno, f"{config.name} link cannot listen on TCP "
-                          f"{config.bind[0]}:{config.bind[1]} ({exc.strerror}); is another "
-                          "instance or an ArduPilot SITL running? Use --instance N") from None
+            raise bind_error(exc, f"{config.name} link cannot listen on TCP "
+                             f"{config.bind[0]}:{config.bind[1]}", config.bind[0], "is another "
+                             "instance or an ArduPilot SITL running? Use --instance N") from None
         server.setblocking(False)
         self._server = server
         self._clients: dict[tuple[str, int], _Client] = {}

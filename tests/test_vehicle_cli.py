@@ -178,3 +178,29 @@ def test_a_taken_port_still_asks_for_another_instance():
         err = refused("--gcs-port", str(port))
     assert f"gcs link cannot bind UDP 127.0.0.1:{port} (Address already in use); is another " \
            "instance running? Use --instance N or the port options" in err
+
+
+@pytest.mark.parametrize("option,remote", [("--gcs-remote", "nosuchhost.invalid:1234"),
+                                           ("--api-remote", "nosuchhost.invalid:5")])
+def test_a_remote_host_that_does_not_resolve_is_refused(option, remote):
+    """QA M1: taken, then every datagram looked the name up again (a 10x run fell to about
+    1x). .invalid never resolves (RFC 2606); refused() bounds the run (30 s) should this
+    machine have no DNS to ask."""
+    assert f"{option}: 'nosuchhost.invalid': no IPv4 address for this host name (" in \
+        refused(option, remote)
+
+
+def test_remote_host_names_are_looked_up_once_into_ipv4_addresses():
+    """QA M1: the link sends to the address found at start, never to a name; numeric
+    addresses and :PORT stay as they are."""
+    from vehicle.__main__ import parser
+    from vehicle.link import Link, LinkConfig
+    args = parser().parse_args(["--gcs-remote", "localhost:1234", "--api-remote", "127.0.0.1:5"])
+    assert args.gcs_remote == ("127.0.0.1", 1234)
+    assert args.api_remote == ("127.0.0.1", 5)
+    assert parser().parse_args(["--gcs-remote", ":7"]).gcs_remote == ("127.0.0.1", 7)
+    link = Link(LinkConfig("gcs", ("127.0.0.1", 0), ("localhost", 14550)))   # the Python API
+    try:
+        assert link.remote == ("127.0.0.1", 14550)
+    finally:
+        link.sock.close()

@@ -18,6 +18,7 @@ from fosmc_sitl.cli import OneLineParser
 from .app import PX4_HOME, Vehicle, VehicleLabel, VehicleOptions, \
     install_boot_signal_handlers, install_signal_handlers, tick_steps
 from .clock import parse_speedup
+from .link import ipv4_remote
 from .personality import PERSONALITIES
 from .ports import LAYOUT, MAX_INSTANCE
 from .swarm import Swarm
@@ -66,12 +67,16 @@ def _duration(text: str) -> float:
 
 
 def _remote(text: str) -> tuple[str, int] | None:
+    """HOST:PORT with HOST looked up now, once, as an IPv4 address (link.ipv4_remote)."""
     if text.lower() == "off":
         return None
     host, colon, port = text.rpartition(":")
     if not colon:
         raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT, :PORT or off")
-    return host or "127.0.0.1", _port(port)
+    try:
+        return ipv4_remote((host or "127.0.0.1", _port(port)))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _bind(text: str) -> str:
@@ -173,13 +178,14 @@ def parser() -> argparse.ArgumentParser:
                     help="API link bind port (default 14580+N)")
     ap.add_argument("--gcs-remote", type=_remote, default=LAYOUT,
                     metavar="HOST:PORT|off",
-                    help="where the GCS link sends until a client talks to it (with --count: "
+                    help="where the GCS link sends until a client talks to it; a host name "
+                         "is looked up once, at start, as an IPv4 address (with --count: "
                          "every vehicle's; instances from 254 repeat sysids, so theirs are "
                          "off unless given)")
     ap.add_argument("--api-remote", type=_remote, default=argparse.SUPPRESS,
                     metavar="HOST:PORT|off",
-                    help="where the API link sends until a client talks to it "
-                         "(default 127.0.0.1:14540+N)")
+                    help="where the API link sends until a client talks to it, a host name "
+                         "looked up once as for --gcs-remote (default 127.0.0.1:14540+N)")
     ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                     help="set a parameter at start (repeatable; overrides --params)")
     ap.add_argument("--params", type=_params_file, default={}, metavar="FILE",

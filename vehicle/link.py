@@ -119,6 +119,19 @@ def is_for_us(msg, sysid: int, compid: int) -> bool:
     return comp in (0, compid)
 
 
+def ipv4_remote(remote: tuple[str, int] | None) -> tuple[str, int] | None:
+    """remote with its host looked up once, as an IPv4 address (sendto would look a name up
+    again for every datagram; the sockets are AF_INET); ValueError when it does not resolve."""
+    if remote is None:
+        return None
+    host, port = remote
+    try:
+        return socket.gethostbyname(host), port
+    except OSError as exc:       # socket.gaierror; gethostbyname has no timeout of its own
+        raise ValueError(f"{host!r}: no IPv4 address for this host name "
+                         f"({exc.strerror})") from None
+
+
 def bind_error(exc: OSError, what: str, host: str, in_use: str) -> OSError:
     """The one-line error of a link that could not bind `host` (`what`: "gcs link cannot bind
     UDP h:p"): `in_use` says what to do when the port is taken (EADDRINUSE); a host name that
@@ -282,8 +295,9 @@ class Link:
     def __init__(self, config: LinkConfig, sysid: int = 1, compid: int = 1, link_id: int = 0):
         self.name = config.name
         self.packer = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        # the default remote, used while no peer is live: an address, looked up once
+        self.remote = ipv4_remote(config.remote)
         self.sock = self._open(config)
-        self.remote = config.remote          # the default remote, used while no peer is live
         self.link_id = link_id
         self.parser = _Parser(None)
         self.parser.robust_parsing = True

@@ -8,9 +8,20 @@ import pytest
 from conftest import ROOT, free_instance
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "vehicle", *args], cwd=ROOT, timeout=60,
+def run(*args, cwd=ROOT, timeout=60):
+    return subprocess.run([sys.executable, "-m", "vehicle", *args], cwd=cwd, timeout=timeout,
                           capture_output=True, text=True)
+
+
+def refused(*args, cwd=ROOT, instance=None):
+    """A run of a vehicle that would fly 0.1 s, asserted to be refused in one line, exit 2."""
+    n = free_instance() if instance is None else instance
+    out = run("--instance", str(n), "--gcs-remote", "off", "--api-remote", "off",
+              "--duration", "0.1", "--speedup", "max", *args, cwd=cwd, timeout=30)
+    assert out.returncode == 2, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "Traceback" not in out.stderr
+    return out.stderr
 
 
 def test_help_documents_options_and_px4_defaults():
@@ -84,3 +95,112 @@ def test_a_saved_parameter_files_system_id_is_passed_over(tmp_path, personality)
     assert out.returncode == 0, out.stderr
     from vehicle.__main__ import _params_file
     assert _params_file(str(f)) == {"MIS_TAKEOFF_ALT": 3.0}
+
+
+def test_help_shows_no_empty_default_for_params():
+    """QA N4: --params showed "(default: {})"."""
+    text = " ".join(run("--help").stdout.split())
+    assert "{}" not in text
+    assert "(e.g. fosmc-sim tune's best.params)" in text
+
+
+@pytest.mark.parametrize("args,message", [
+    (("--tick", "0.011"), "tick 0.011 s: at most 0.01 s"),
+    (("--tick", "60"), "tick 60.0 s: at most 0.01 s"),
+    (("--tick", "0.04", "--dt", "0.02"), "tick 0.04 s: at most 0.02 s"),   # one period
+])
+def test_a_tick_longer_than_10_ms_is_refused(args, message):
+    """QA L4: --tick 60 --duration 1 ran to t=60 s (--duration is checked between ticks), and
+    streams are checked once per tick (ATTITUDE's 100 Hz needs ticks of 10 ms)."""
+    assert message in refused(*args)
+
+
+def test_the_longest_tick_is_10_ms_and_duration_is_honoured_with_it():
+    from vehicle.app import VehicleOptions, tick_steps
+    assert tick_steps(VehicleOptions(tick=0.01)) == 10
+    assert tick_steps(VehicleOptions(tick=0.02, dt=0.02)) == 1
+    with pytest.raises(ValueError, match=r"tick 0.012 s: at most 0.01 s"):
+        tick_steps(VehicleOptions(tick=0.012))
+    out = run("--instance", str(free_instance()), "--gcs-remote", "off", "--api-remote", "off",
+              "--tick", "0.01", "--duration", "0.3", "--speedup", "10")
+    assert out.returncode == 0, out.stderr
+    assert "stopped at t=0.30 s sim" in out.stderr
+
+
+def test_an_empty_bind_address_is_refused_and_every_interface_is_spelled_out():
+    """QA L5: --bind "" bound every interface (the default is 127.0.0.1); 0.0.0.0 still does."""
+    assert "--bind: '': an address of this machine (0.0.0.0 for every interface)" in \
+        refused("--bind", "")
+    from vehicle.__main__ import parser
+    assert parser().parse_args(["--bind", "0.0.0.0"]).bind == "0.0.0.0"
+    assert parser().parse_args([]).bind == "127.0.0.1"
+
+
+def test_an_empty_log_dir_is_refused_and_nothing_is_written(tmp_path):
+    """QA L5: --log-dir "" wrote the logs into the current directory."""
+    assert "--log-dir: '': a directory (. for this one)" in refused("--log-dir", "", cwd=tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+BAD_BINDS = [
+    ("notanaddr", "notanaddr:{} (Name or service not known): no such host or address"),
+    ("192.0.2.1", "(Cannot assign requested address): 192.0.2.1 is not an address of this "
+                  "machine"),                                   # TEST-NET-1 (RFC 5737)
+]
+
+
+@pytest.mark.parametrize("bind,message", BAD_BINDS)
+def test_a_bind_address_is_said_to_be_unknown_or_not_of_this_machine(bind, message):
+    """QA N5: these ended with "is another instance running?", right only when the port is
+    taken (EADDRINUSE)."""
+    n = free_instance()
+    err = refused("--bind", bind, instance=n)
+    assert message.format(18570 + n) in err
+    assert "another instance" not in err
+
+
+@pytest.mark.parametrize("bind,message", BAD_BINDS)
+def test_the_tcp_links_say_so_too(bind, message):
+    """The ardupilot personality's TCP SERIAL ports (the UDP links bind first, so in-process)."""
+    from vehicle.link import LinkConfig
+    from vehicle.tcp_link import TcpLink
+    with pytest.raises(OSError) as exc:
+        TcpLink(LinkConfig("serial0", (bind, 5760), None, tcp=True))
+    assert message.format(5760) in str(exc.value)
+    assert "ArduPilot SITL running" not in str(exc.value)
+
+
+def test_a_taken_port_still_asks_for_another_instance():
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        err = refused("--gcs-port", str(port))
+    assert f"gcs link cannot bind UDP 127.0.0.1:{port} (Address already in use); is another " \
+           "instance running? Use --instance N or the port options" in err
+
+
+@pytest.mark.parametrize("option,remote", [("--gcs-remote", "nosuchhost.invalid:1234"),
+                                           ("--api-remote", "nosuchhost.invalid:5")])
+def test_a_remote_host_that_does_not_resolve_is_refused(option, remote):
+    """QA M1: taken, then every datagram looked the name up again (a 10x run fell to about
+    1x). .invalid never resolves (RFC 2606); refused() bounds the run (30 s) should this
+    machine have no DNS to ask."""
+    assert f"{option}: 'nosuchhost.invalid': no IPv4 address for this host name (" in \
+        refused(option, remote)
+
+
+def test_remote_host_names_are_looked_up_once_into_ipv4_addresses():
+    """QA M1: the link sends to the address found at start, never to a name; numeric
+    addresses and :PORT stay as they are."""
+    from vehicle.__main__ import parser
+    from vehicle.link import Link, LinkConfig
+    args = parser().parse_args(["--gcs-remote", "localhost:1234", "--api-remote", "127.0.0.1:5"])
+    assert args.gcs_remote == ("127.0.0.1", 1234)
+    assert args.api_remote == ("127.0.0.1", 5)
+    assert parser().parse_args(["--gcs-remote", ":7"]).gcs_remote == ("127.0.0.1", 7)
+    link = Link(LinkConfig("gcs", ("127.0.0.1", 0), ("localhost", 14550)))   # the Python API
+    try:
+        assert link.remote == ("127.0.0.1", 14550)
+    finally:
+        link.sock.close()

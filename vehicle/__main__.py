@@ -16,8 +16,9 @@ from pathlib import Path
 from fosmc_sitl.cli import OneLineParser
 
 from .app import PX4_HOME, Vehicle, VehicleLabel, VehicleOptions, \
-    install_boot_signal_handlers, install_signal_handlers
+    install_boot_signal_handlers, install_signal_handlers, tick_steps
 from .clock import parse_speedup
+from .link import ipv4_remote
 from .personality import PERSONALITIES
 from .ports import LAYOUT, MAX_INSTANCE
 from .swarm import Swarm
@@ -66,12 +67,29 @@ def _duration(text: str) -> float:
 
 
 def _remote(text: str) -> tuple[str, int] | None:
+    """HOST:PORT with HOST looked up now, once, as an IPv4 address (link.ipv4_remote)."""
     if text.lower() == "off":
         return None
     host, colon, port = text.rpartition(":")
     if not colon:
         raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT, :PORT or off")
-    return host or "127.0.0.1", _port(port)
+    try:
+        return ipv4_remote((host or "127.0.0.1", _port(port)))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _bind(text: str) -> str:
+    if not text.strip():      # the socket would take "" for every interface, unasked
+        raise argparse.ArgumentTypeError(f"{text!r}: an address of this machine (0.0.0.0 for "
+                                         "every interface)")
+    return text
+
+
+def _log_dir(text: str) -> Path:
+    if not text.strip():      # Path("") is the current directory
+        raise argparse.ArgumentTypeError(f"{text!r}: a directory (. for this one)")
+    return Path(text)
 
 
 def _speedup(text: str):
@@ -107,10 +125,11 @@ def _params_file(path: str) -> dict[str, float]:
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows defaults, except where the help text already explains a computed one."""
+    """Shows defaults, except where the help text already explains a computed one, and
+    the empty ones (--param's [], --params' {}: nothing set)."""
 
     def _get_help_string(self, action):
-        if action.default in (None, argparse.SUPPRESS) or action.default == []:
+        if action.default in (None, argparse.SUPPRESS) or action.default in ([], {}):
             return action.help
         return super()._get_help_string(action)
 
@@ -144,11 +163,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--dt", type=float, default=1e-3, help="control period, s")
     ap.add_argument("--tick", type=float, default=None,
                     help="simulated seconds per loop iteration, the link and telemetry "
-                         "granularity (default: about 1 ms of wall time, 1 control period at "
-                         "--speedup 1 up to 10 ms from --speedup 10)")
+                         "granularity: a whole number of --dt, at most 10 ms (default: about "
+                         "1 ms of wall time, 1 control period at --speedup 1 up to 10 ms from "
+                         "--speedup 10)")
     ap.add_argument("--home", type=_home, default=",".join(str(v) for v in PX4_HOME), metavar="LAT,LON,ALT",
                     help="home and local origin: degrees, degrees, metres AMSL")
-    ap.add_argument("--bind", default="127.0.0.1",
+    ap.add_argument("--bind", type=_bind, default="127.0.0.1",
                     help="address every link binds to: the UDP GCS and API links, and with "
                          "--personality ardupilot its TCP SERIAL0..2 (0.0.0.0 for ground "
                          "stations elsewhere)")
@@ -158,13 +178,14 @@ def parser() -> argparse.ArgumentParser:
                     help="API link bind port (default 14580+N)")
     ap.add_argument("--gcs-remote", type=_remote, default=LAYOUT,
                     metavar="HOST:PORT|off",
-                    help="where the GCS link sends until a client talks to it (with --count: "
+                    help="where the GCS link sends until a client talks to it; a host name "
+                         "is looked up once, at start, as an IPv4 address (with --count: "
                          "every vehicle's; instances from 254 repeat sysids, so theirs are "
                          "off unless given)")
     ap.add_argument("--api-remote", type=_remote, default=argparse.SUPPRESS,
                     metavar="HOST:PORT|off",
-                    help="where the API link sends until a client talks to it "
-                         "(default 127.0.0.1:14540+N)")
+                    help="where the API link sends until a client talks to it, a host name "
+                         "looked up once as for --gcs-remote (default 127.0.0.1:14540+N)")
     ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                     help="set a parameter at start (repeatable; overrides --params)")
     ap.add_argument("--params", type=_params_file, default={}, metavar="FILE",
@@ -184,7 +205,7 @@ def parser() -> argparse.ArgumentParser:
                             "(streams are scaled to fit)")
     ap.add_argument("--duration", type=_duration, default=None,
                     help="stop after this many simulated seconds (default: run until stopped)")
-    ap.add_argument("--log-dir", type=Path, default=None,
+    ap.add_argument("--log-dir", type=_log_dir, default=None,
                     help="write <date>_iN.log (events), .tlog (every MAVLink frame, simulated time) "
                          "and .npz (the onboard loop at the control rate) here (default: none)")
     ap.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
@@ -258,6 +279,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.count == 1 and (args.grid or args.spacing is not None):
         ap.error(f"{'--grid' if args.grid else '--spacing'} spreads the homes of a swarm: "
                  "give --count N (N > 1) with it")
+    try:                       # before any link binds (the vehicle checks it again)
+        tick_steps(options_from(args))
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.new_signing_key is not None:
         from .signing import write_new_key
         try:

@@ -119,6 +119,34 @@ def is_for_us(msg, sysid: int, compid: int) -> bool:
     return comp in (0, compid)
 
 
+def ipv4_remote(remote: tuple[str, int] | None) -> tuple[str, int] | None:
+    """remote with its host looked up once, as an IPv4 address (sendto would look a name up
+    again for every datagram; the sockets are AF_INET); ValueError when it does not resolve."""
+    if remote is None:
+        return None
+    host, port = remote
+    try:
+        return socket.gethostbyname(host), port
+    except OSError as exc:       # socket.gaierror; gethostbyname has no timeout of its own
+        raise ValueError(f"{host!r}: no IPv4 address for this host name "
+                         f"({exc.strerror})") from None
+
+
+def bind_error(exc: OSError, what: str, host: str, in_use: str) -> OSError:
+    """The one-line error of a link that could not bind `host` (`what`: "gcs link cannot bind
+    UDP h:p"): `in_use` says what to do when the port is taken (EADDRINUSE); a host name that
+    does not resolve and an address not of this machine (EADDRNOTAVAIL) say that instead."""
+    if isinstance(exc, socket.gaierror):
+        hint = ": no such host or address"
+    elif exc.errno == errno.EADDRNOTAVAIL:
+        hint = f": {host} is not an address of this machine"
+    elif exc.errno == errno.EADDRINUSE:
+        hint = f"; {in_use}"
+    else:
+        hint = ""
+    return OSError(exc.errno, f"{what} ({exc.strerror}){hint}")
+
+
 @dataclass(frozen=True)
 class LinkConfig:
     """One link: where it is bound and (UDP) where it sends until someone talks to it."""
@@ -267,8 +295,9 @@ class Link:
     def __init__(self, config: LinkConfig, sysid: int = 1, compid: int = 1, link_id: int = 0):
         self.name = config.name
         self.packer = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        # the default remote, used while no peer is live: an address, looked up once
+        self.remote = ipv4_remote(config.remote)
         self.sock = self._open(config)
-        self.remote = config.remote          # the default remote, used while no peer is live
         self.link_id = link_id
         self.parser = _Parser(None)
         self.parser.robust_parsing = True
@@ -302,9 +331,9 @@ class Link:
             sock.bind(config.bind)
         except OSError as exc:
             sock.close()
-            raise OSError(exc.errno, f"{config.name} link cannot bind UDP {config.bind[0]}:"
-                          f"{config.bind[1]} ({exc.strerror}); is another instance running? "
-                          "Use --instance N or the port options") from None
+            raise bind_error(exc, f"{config.name} link cannot bind UDP {config.bind[0]}:"
+                             f"{config.bind[1]}", config.bind[0], "is another instance "
+                             "running? Use --instance N or the port options") from None
         sock.setblocking(False)
         return sock
 

@@ -243,6 +243,20 @@ def test_plot_refuses_a_file_it_cannot_draw_before_writing(tmp_path, name, conte
     assert sorted(f.name for f in tmp_path.iterdir()) == [name]
 
 
+@pytest.mark.parametrize("name, why", [("nonexistent.tlog", "no such file"),
+                                       ("folder", "is a directory"),
+                                       ("gone.npz", "no such file")])
+def test_plot_of_a_path_that_is_not_a_file_is_one_line(tmp_path, name, why):
+    # was: pymavlink opened it as a serial port, ModuleNotFoundError: serial, a traceback
+    (tmp_path / "folder").mkdir()
+    out = _gcs("plot", str(tmp_path / name))
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line == f"fosmc-gcs plot: {tmp_path / name}: {why}", line
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["folder"]
+    assert list((tmp_path / "folder").iterdir()) == []
+
+
 def test_demo_refuses_an_output_path_it_cannot_write_before_it_flies(tmp_path):
     t0 = time.monotonic()
     out = _gcs("demo", "--out", "/nonexist/x.png", "--work-dir", str(tmp_path / "w"))

@@ -1,11 +1,14 @@
 """Flight log files: .tlog frames readable by pymavlink, onboard log packed into .npz."""
 import json
+import os
 import signal
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -61,3 +64,63 @@ def test_raw_onboard_log_survives_a_kill_before_close(tmp_path):
             p.kill()
     data = load_raw(tmp_path / "k.onboard.json")
     assert data["x"].tolist() == [1.0, 2.0]
+
+
+def _gcs(*argv, cwd):
+    root = Path(__file__).resolve().parents[1]
+    return subprocess.run([sys.executable, "-m", "gcs_tools.cli", *argv], capture_output=True,
+                          text=True, timeout=60, cwd=cwd,
+                          env={**os.environ, "PYTHONPATH": str(root)})
+
+
+HEADER = {"columns": ["t", "x"], "units": {}, "meta": {}, "dtype": "<f8"}
+
+
+@pytest.mark.parametrize("header, why", [
+    ("{}", "not an onboard log header (no columns, units, meta, dtype)"),     # was: KeyError
+    (json.dumps({k: v for k, v in HEADER.items() if k != "dtype"}),
+     "not an onboard log header (no dtype)"),
+    ("[1, 2]", "not an onboard log header (a JSON object with columns, units, meta, dtype; "
+     "got [1, 2])"),
+    ("{", "not an onboard log header (not valid JSON: "),
+    (json.dumps({**HEADER, "columns": "t"}),
+     "columns: expected a list of distinct column names, got 't'"),
+    (json.dumps({**HEADER, "meta": [0.6]}), "meta: expected a JSON object, got [0.6]"),
+    (json.dumps({**HEADER, "dtype": "<i2"}), "dtype: expected a float type such as \"<f8\", "
+     "got '<i2'"),
+])
+@pytest.mark.parametrize("command", ["pack", "plot"])
+def test_a_damaged_raw_header_is_one_line_naming_it_and_nothing_is_touched(tmp_path, command,
+                                                                          header, why):
+    (tmp_path / "e.onboard.json").write_text(header)
+    (tmp_path / "e.onboard.f64").write_bytes(np.zeros(4).tobytes())
+    out = _gcs(command, "e.onboard.json", cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line.startswith(f"fosmc-gcs {command}: e.onboard.json: {why}"), line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.onboard.f64", "e.onboard.json"]
+
+
+def test_pack_without_the_rows_file_says_so_and_deletes_nothing(tmp_path):
+    # was: "wrote e.npz" (0 rows), exit 0, and the header deleted
+    (tmp_path / "e.onboard.json").write_text(json.dumps(HEADER))
+    out = _gcs("pack", "e.onboard.json", cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip() == ("fosmc-gcs pack: e.onboard.f64: no such file (the rows of "
+                                  "e.onboard.json)"), out.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.onboard.json"]
+
+
+def test_pack_of_a_killed_vehicles_log_keeps_its_whole_rows(tmp_path):
+    # a kill may cut the last row short (and leave fewer rows than were appended)
+    log = OnboardLog(tmp_path / "k", ["t", "x"], {"t": "s", "x": "m"}, {"alpha": 0.6})
+    log.append(np.array([[0.0, 1.0], [0.001, 2.0], [0.002, 3.0]]))
+    log.flush()
+    with open(tmp_path / "k.onboard.f64", "r+b") as f:
+        f.truncate(2 * 16 + 5)
+    out = _gcs("pack", "k.onboard.json", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "wrote k.npz"
+    d = np.load(tmp_path / "k.npz")
+    assert d["x"].tolist() == [1.0, 2.0] and d["t"].tolist() == [0.0, 0.001]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k.npz"]

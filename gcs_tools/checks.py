@@ -13,7 +13,8 @@ import math
 from vehicle.clock import parse_speedup
 from vehicle.ports import MAX_INSTANCE
 
-__all__ = ["finite", "positive", "non_negative", "alpha", "speedup", "instance", "at_least"]
+__all__ = ["finite", "positive", "non_negative", "alpha", "speedup", "instance", "at_least",
+           "address"]
 
 
 def finite(text: str) -> float:
@@ -84,3 +85,26 @@ def instance(text: str) -> int:
     if not 0 <= value <= MAX_INSTANCE:
         raise argparse.ArgumentTypeError(f"{value}: use 0..{MAX_INSTANCE}")
     return value
+
+
+# The pymavlink schemes a ground link can use (mavutil.mavlink_connection): anything else it
+# takes for a serial port (pyserial is not installed) or a log file to replay.
+ADDRESS_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+
+
+def address(text: str) -> str:
+    """A --connect address as pymavlink opens it, SCHEME:HOST:PORT with a scheme of
+    ADDRESS_SCHEMES and a port 1..65535 (else pymavlink opens "garbage" as a serial port, or
+    fails binding port 99999, with a traceback)."""
+    scheme, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    use = "use udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT"
+    if scheme not in ADDRESS_SCHEMES:
+        what = "serial ports are not supported" if "/" in text or text.upper().startswith(
+            "COM") else f"unknown scheme {scheme!r}" if rest else "not an address"
+        raise argparse.ArgumentTypeError(f"{text!r}: {what}: {use}")
+    if ":" not in rest or not host:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {scheme}:HOST:PORT")
+    if not (port.isdigit() and 1 <= int(port) <= 65535):
+        raise argparse.ArgumentTypeError(f"{text!r}: port {port!r}: use 1..65535")
+    return text

@@ -203,8 +203,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--instance", type=checks.instance, default=0,
                        help="vehicle instance N: listen on its API port (14540+N for N < 10, "
                             "40000+N from 10; default 0)")
-        p.add_argument("--connect", default=None,
-                       help="explicit pymavlink address instead of --instance")
+        p.add_argument("--connect", type=checks.address, default=None, metavar="ADDRESS",
+                       help="explicit pymavlink address instead of --instance: "
+                            "udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
         p.add_argument("--wait", type=checks.positive, default=10.0,
                        help="seconds to wait for the vehicle's heartbeat (default 10)")
         p.add_argument("--signing-key", default=None, metavar="FILE",

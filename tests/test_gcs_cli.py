@@ -79,3 +79,28 @@ def test_a_swarm_that_refuses_an_option_ends_the_formation_at_once_with_its_line
         hold.release()
     assert info.value.returncode == 2
     assert "fosmc-sitl:" in str(info.value) and "spacing" in str(info.value)
+
+
+@pytest.mark.parametrize("argv, why", [
+    (["fly", "PLAN", "--connect", "garbage"],
+     "'garbage': not an address: use udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT"),
+    (["record", "r.tlog", "--seconds", "1", "--connect", "udpin:127.0.0.1:99999"],
+     "'udpin:127.0.0.1:99999': port '99999': use 1..65535"),
+    (["fly", "PLAN", "--connect", "udpout:127.0.0.1:0"], "port '0': use 1..65535"),
+    (["fly", "PLAN", "--connect", "udpin:127.0.0.1"], "expected udpin:HOST:PORT"),
+    (["record", "r.tlog", "--connect", "http:127.0.0.1:80"], "unknown scheme 'http'"),
+    (["fly", "PLAN", "--connect", "/dev/ttyUSB0"], "serial ports are not supported"),
+    (["fly", "PLAN", "--connect", "udp:"], "'udp:': expected udp:HOST:PORT"),
+    (["fly", "PLAN", "--connect", "tcp:127.0.0.1:abc"], "port 'abc': use 1..65535"),
+])
+def test_a_malformed_connect_address_is_one_line_before_pymavlink_opens_it(tmp_path, argv, why):
+    # "garbage" was opened as a serial port (ModuleNotFoundError: serial) and port 99999 failed
+    # in bind() (OverflowError), both with a traceback and exit 1
+    argv = [str(ROOT / "tests" / "data" / "square.plan") if a == "PLAN" else a for a in argv]
+    out = _gcs(*argv, cwd=tmp_path, timeout=30)
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line.startswith(f"fosmc-gcs {argv[0]}: error: argument --connect: ") and why in line, \
+        line
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+

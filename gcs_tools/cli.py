@@ -223,9 +223,12 @@ def _parser() -> argparse.ArgumentParser:
 
     p = with_vehicle(sub.add_parser("record", help="record telemetry to a .tlog"))
     p.add_argument("out", help="output .tlog path")
-    p.add_argument("--seconds", type=checks.positive, default=None, help="wall seconds to record")
+    p.add_argument("--seconds", type=checks.positive, default=None,
+                   help="wall seconds to record (without it or --sim-seconds: until stopped "
+                        "with Ctrl-C)")
     p.add_argument("--sim-seconds", type=checks.positive, default=None,
-                   help="simulated seconds to record (from the vehicle's clock)")
+                   help="simulated seconds to record (from the vehicle's clock; without it or "
+                        "--seconds: until stopped with Ctrl-C)")
     p.set_defaults(run=_cmd_record)
 
     for name, what, png in (("demo", "start a vehicle and fly the paper's spiral through "
@@ -250,24 +253,29 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("formation", help="start a swarm (or --connect to one); the leader "
                        "flies the paper's spiral, the followers hold a formation from its "
                        "telemetry through the links, one segment per link rate")
-    p.add_argument("--count", type=int, default=3, help="vehicles: a leader and followers")
+    p.add_argument("--count", type=int, default=3,
+                   help="vehicles: a leader and followers (default 3)")
     p.add_argument("--plan", default=None, metavar="MISSION",
                    help="the leader flies this .plan / YAML / JSON mission instead of the spiral")
-    p.add_argument("--shape", choices=("line", "v", "circle"), default="line")
+    p.add_argument("--shape", choices=("line", "v", "circle"), default="line",
+                   help="the followers' places: line eastwards of the leader, v behind it on "
+                        "both sides, circle around it (default line)")
     p.add_argument("--spacing", type=checks.positive, default=3.0,
                    help="m between formation places, and between the homes of the swarm "
-                        "started here (--connect reads the homes)")
+                        "started here (--connect reads the homes; default 3)")
     p.add_argument("--rates", default="100000,8000,3000", metavar="B/S,...",
-                   help="link rates (MAV_1_RATE, bytes per simulated s), one segment each")
+                   help="link rates (MAV_1_RATE, bytes per simulated s), one segment each "
+                        "(default 100000,8000,3000)")
     p.add_argument("--latency", type=checks.non_negative, default=0.0, metavar="MS",
-                   help="radio latency each way in every segment (RAD_1_LAT_MS)")
+                   help="radio latency each way in every segment (RAD_1_LAT_MS; default 0)")
     p.add_argument("--loss", type=checks.non_negative, default=0.0, metavar="PCT",
-                   help="radio loss each way in every segment (RAD_1_LOSS_PCT)")
+                   help="radio loss each way in every segment (RAD_1_LOSS_PCT; default 0)")
     p.add_argument("--segment", type=checks.positive, default=20.0,
-                   help="simulated s per rate; the first 5 s are not measured")
+                   help="simulated s per rate; the first 5 s are not measured (default 20)")
     p.add_argument("--alpha", type=checks.alpha, default=0.6,
                    help="fractional order, 0 < alpha <= 1 (default 0.6)")
-    p.add_argument("--speedup", type=checks.speedup, default=10.0, help="the swarm's speedup")
+    p.add_argument("--speedup", type=checks.speedup, default=10.0,
+                   help="the swarm's speedup (default 10)")
     p.add_argument("--instance", type=checks.instance, default=None,
                    help="first instance (default: the first block with free ports)")
     p.add_argument("--connect", action="store_true",
@@ -277,7 +285,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="with --connect: seconds to wait for each vehicle's heartbeat "
                         "(default 10)")
     p.add_argument("--work-dir", default=None, help="where logs go (default: a temp folder)")
-    p.add_argument("--out", default="fosmc-formation.png", help="figure path")
+    p.add_argument("--out", default="fosmc-formation.png",
+                   help="figure path (default fosmc-formation.png)")
     p.set_defaults(run=_cmd_formation)
 
     p = sub.add_parser("plot", help="figures from a .tlog or an onboard .npz log")

@@ -104,3 +104,24 @@ def test_a_malformed_connect_address_is_one_line_before_pymavlink_opens_it(tmp_p
         line
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
+
+def _help(*argv) -> str:
+    out = _gcs(*argv, "--help")
+    assert out.returncode == 0, out.stderr
+    return " ".join(out.stdout.split())     # argparse's line breaks as spaces
+
+
+def test_formation_help_gives_the_default_of_every_option_that_has_one():
+    text = _help("formation")
+    for said in ("a leader and followers (default 3)", "(default line)",
+                 "(--connect reads the homes; default 3)", "(default 100000,8000,3000)",
+                 "(RAD_1_LAT_MS; default 0)", "(RAD_1_LOSS_PCT; default 0)",
+                 "the first 5 s are not measured (default 20)", "the swarm's speedup (default 10)",
+                 "figure path (default fosmc-formation.png)"):
+        assert said in text, said
+
+
+def test_record_help_says_it_records_until_stopped_without_a_duration():
+    text = _help("record")
+    assert "wall seconds to record (without it or --sim-seconds: until stopped with Ctrl-C)" \
+        in text, text

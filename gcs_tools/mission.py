@@ -9,10 +9,11 @@ Files:
   list of waypoints; any other key is refused with the keys accepted):
 
       takeoff: 5               # optional altitude (m), first item
-      speed: 2.0               # optional DO_CHANGE_SPEED (m/s)
+      speed: 2.0               # optional DO_CHANGE_SPEED (m/s, > 0)
       waypoints:
         - [0, 5, 5]            # north, east, up (m)
         - {north: 5, east: 5, up: 5, hold: 1.0, acceptance: 0.3, yaw: 90}  # yaw: deg from north
+                               # hold (s) and acceptance (m) >= 0; 0: none, NAV_ACC_RAD
         - {lat: 47.3978, lon: 8.5456, alt: 5}     # alt above home
       end: land                # land | rtl | loiter (default land)
 
@@ -112,6 +113,14 @@ def _num(value, where: str) -> float:
     return out
 
 
+def _at_least(value: float, low: float, where: str, use: str) -> float:
+    """`value`, unless it is below `low` (or equal to it and `low` is excluded: use starts
+    with "> ")."""
+    if value < low or (use.startswith("> ") and value == low):
+        raise GroundError(f"{where}: {value:g}: use {use}")
+    return value
+
+
 def _check_reach(where: str, north: float, east: float, up: float) -> None:
     """Refuse a point the vehicle will not fly (vehicle.limits.out_of_range, the rule it
     applies at upload and in flight), metres from home."""
@@ -127,12 +136,30 @@ _POSITION_COMMANDS = (mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_U
 _AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
 
 
+# Items without a position whose params the vehicle checks at upload (vehicle.missions
+# Item.check): what it refuses, refused here before anything is sent.
+_PARAM_CHECKED = {mavlink.MAV_CMD_DO_CHANGE_SPEED: "DO_CHANGE_SPEED speed (param2) {p[1]:g} m/s: "
+                  "use > 0, or -1 for the default",
+                  mavlink.MAV_CMD_NAV_DELAY: "NAV_DELAY delay (param1) {p[0]:g} s: use >= 0"}
+
+
+def _check_params(k: int, it: MissionItem) -> None:
+    from vehicle.missions import Item      # the vehicle's upload check (imported when needed)
+
+    vehicle_item = Item(k, it.frame, it.command, it.autocontinue, *it.params, 0, 0, 0.0)
+    if vehicle_item.check() != mavlink.MAV_MISSION_ACCEPTED:
+        raise GroundError(f"item {k}: {_PARAM_CHECKED[it.command].format(p=it.params)}")
+
+
 def _check_items(items: list[MissionItem], home) -> None:
     """Every position item's lat/lon on the Earth, a takeoff above home and, once home is
     known, every point within the vehicle's range of it (as the vehicle computes it: its
-    local tangent plane; a land point on the ground)."""
+    local tangent plane; a land point on the ground); a speed or a delay the vehicle
+    refuses (_PARAM_CHECKED)."""
     ltp = LocalTangentPlane(*home) if home is not None else None
     for k, it in enumerate(items):
+        if it.command in _PARAM_CHECKED:
+            _check_params(k, it)
         if it.command not in _POSITION_COMMANDS:
             continue
         where = f"item {k}"
@@ -165,7 +192,8 @@ def _list_items(doc: dict, home: tuple[float, float, float]) -> list[MissionItem
                                  home[0], home[1], up))
     if "speed" in doc:
         items.append(MissionItem(mavlink.MAV_CMD_DO_CHANGE_SPEED, frame,
-                                 (1.0, _num(doc["speed"], "speed"), -1.0, 0.0)))
+                                 (1.0, _at_least(_num(doc["speed"], "speed"), 0.0, "speed",
+                                                 "> 0 m/s"), -1.0, 0.0)))
     waypoints = doc.get("waypoints", [])
     if not isinstance(waypoints, list):
         raise GroundError(f"waypoints: expected a list, got {waypoints!r}")
@@ -195,8 +223,12 @@ def _list_items(doc: dict, home: tuple[float, float, float]) -> list[MissionItem
             raise GroundError(f"{where}: give north/east/up (m) or lat/lon/alt, got {wp!r}")
         yaw = _num(wp["yaw"], f"{where} yaw") if "yaw" in wp else math.nan
         items.append(MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, frame,
-                                 (_num(wp.get("hold", 0.0), f"{where} hold"),
-                                  _num(wp.get("acceptance", 0.0), f"{where} acceptance"),
+                                 (_at_least(_num(wp.get("hold", 0.0), f"{where} hold"), 0.0,
+                                            f"{where} hold", ">= 0 s (0: no hold)"),
+                                  _at_least(_num(wp.get("acceptance", 0.0),
+                                                 f"{where} acceptance"), 0.0,
+                                            f"{where} acceptance", ">= 0 m (0: the vehicle's "
+                                            "NAV_ACC_RAD)"),
                                   0.0, yaw), lat, lon, alt))
     end = doc.get("end", "land")
     if not isinstance(end, str):

@@ -168,6 +168,8 @@ def test_fly_refuses_a_plan_beyond_the_vehicles_range_of_its_home(start_vehicle,
     ("takeoff: 0\nwaypoints: [[1,1,1]]\n", "takeoff: 0 m: use an altitude above home"),
     ("waypoints:\n  - {lat: 91, lon: 8, alt: 3}\n", "waypoint 0: lat 91, lon 8 is not a point "
      "on the Earth (lat -90..90, lon -180..180)"),
+    # was: uploaded, then "mission upload refused: MAV_MISSION_INVALID_PARAM2", exit 1
+    ("speed: -7\nwaypoints: [[1, 1, 1]]\n", "speed: -7: use > 0 m/s"),
 ])
 def test_fly_refuses_a_mission_the_vehicle_cannot_fly_before_it_looks_for_one(tmp_path, text,
                                                                              why):

@@ -139,3 +139,43 @@ def test_fly_refuses_a_bad_mission_in_one_line_before_it_looks_for_a_vehicle(tmp
     line, = out.stderr.strip().splitlines()
     assert line.startswith("fosmc-gcs fly: "), line
     assert "unknown key 'waypoint'" in line or "not valid YAML" in line, line
+
+
+def _plan(*items) -> dict:
+    """A .plan of a takeoff, `items` (command, params) and a land."""
+    simple = [(22, [0, 0, 0, None, HOME[0], HOME[1], 5]), *items,
+              (21, [0, 0, 0, None, HOME[0], HOME[1], 0])]
+    return {"fileType": "Plan", "mission": {"items": [
+        {"type": "SimpleItem", "command": c, "frame": 3, "params": p, "autoContinue": True}
+        for c, p in simple]}}
+
+
+@pytest.mark.parametrize("doc, why", [
+    # was: uploaded, then "mission upload refused: MAV_MISSION_INVALID_PARAM2", exit 1
+    ({"speed": -7, "waypoints": [[1, 1, 1]]}, "speed: -7: use > 0 m/s"),
+    ({"speed": 0, "waypoints": [[1, 1, 1]]}, "speed: 0: use > 0 m/s"),
+    # flown as no hold and as NAV_ACC_RAD: a sign typo that would fly without a word
+    ({"waypoints": [{"north": 1, "east": 1, "up": 1, "hold": -2}]},
+     "waypoint 0 hold: -2: use >= 0 s (0: no hold)"),
+    ({"waypoints": [{"north": 1, "east": 1, "up": 1, "acceptance": -0.5}]},
+     "waypoint 0 acceptance: -0.5: use >= 0 m (0: the vehicle's NAV_ACC_RAD)"),
+    # a .plan's items as the vehicle checks them at upload (vehicle.missions Item.check)
+    (_plan((178, [1, -7, -1, 0, 0, 0, 0])),
+     "item 1: DO_CHANGE_SPEED speed (param2) -7 m/s: use > 0, or -1 for the default"),
+    (_plan((178, [1, None, -1, 0, 0, 0, 0])), "item 1: DO_CHANGE_SPEED speed (param2) nan m/s"),
+    (_plan((93, [-3, -1, -1, -1, 0, 0, 0])), "item 1: NAV_DELAY delay (param1) -3 s: use >= 0"),
+])
+def test_a_speed_hold_radius_or_delay_the_vehicle_refuses_is_refused_in_the_file(tmp_path, doc,
+                                                                                 why):
+    f = tmp_path / "m.json"
+    f.write_text(json.dumps(doc))
+    with pytest.raises(GroundError) as info:
+        load_mission(f, None)           # the file check, before any vehicle is contacted
+    assert str(info.value).startswith(f"{f}: {why}"), str(info.value)
+
+
+def test_the_speeds_and_delays_the_vehicle_takes_still_load(tmp_path):
+    f = tmp_path / "m.json"
+    f.write_text(json.dumps(_plan((178, [1, -1, -1, 0, 0, 0, 0]), (178, [1, 3.5, -1, 0, 0, 0, 0]),
+                                  (93, [0, -1, -1, -1, 0, 0, 0]))))
+    assert [it.command for it in load_mission(f, None)] == [22, 178, 178, 93, 21]

@@ -58,6 +58,12 @@ def _connect(args):
          f"(up to --wait {args.wait:g} s)...")
     try:
         gl.wait_heartbeat(timeout=args.wait)
+    except GroundError as exc:
+        gl.close()
+        if key is not None and gl.target is None:   # frames with another key are dropped
+            raise GroundError(f"{exc} (a vehicle that signs with another key is not heard: "
+                              f"is {args.signing_key} its --signing-key?)") from None
+        raise
     except BaseException:
         gl.close()
         raise

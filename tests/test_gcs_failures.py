@@ -301,6 +301,26 @@ def test_fly_to_a_signing_vehicle_without_its_key_says_so(start_vehicle, tmp_pat
                          "FILE)"), line
 
 
+def test_fly_with_another_key_than_the_vehicles_says_the_key_may_not_match(start_vehicle,
+                                                                           tmp_path):
+    key, other = tmp_path / "key", tmp_path / "other"
+    key.write_text("ab" * 32)
+    other.write_text("cd" * 32)
+    v = start_vehicle("--signing-key", str(key), client=False, wait=False)
+    from gcs_tools.link import GroundLink, api_address
+    from vehicle.signing import load_key
+    with GroundLink.connect(api_address(v.instance), signing_key=load_key(key)) as gl:
+        gl.wait_heartbeat(timeout=120)        # it heartbeats, signed with its key
+    out = _gcs("fly", str(SQUARE), "--instance", str(v.instance), "--wait", "3",
+               "--signing-key", str(other), timeout=60)
+    assert out.returncode == 1, out.stderr
+    line, = _errors(out.stderr)
+    # was: the timeout alone, "(last vehicle text: 'no STATUSTEXT')", no word of the key
+    assert line == ("fosmc-gcs fly: timed out waiting for an autopilot HEARTBEAT (last vehicle "
+                    "text: 'no STATUSTEXT') (a vehicle that signs with another key is not "
+                    f"heard: is {other} its --signing-key?)"), line
+
+
 def test_a_pause_of_the_ground_itself_is_not_taken_for_a_lost_vehicle(start_vehicle):
     from gcs_tools.fly import _watchdog
     from gcs_tools.link import GroundError, GroundLink, api_address

@@ -168,6 +168,8 @@ def test_fly_refuses_a_plan_beyond_the_vehicles_range_of_its_home(start_vehicle,
     ("takeoff: 0\nwaypoints: [[1,1,1]]\n", "takeoff: 0 m: use an altitude above home"),
     ("waypoints:\n  - {lat: 91, lon: 8, alt: 3}\n", "waypoint 0: lat 91, lon 8 is not a point "
      "on the Earth (lat -90..90, lon -180..180)"),
+    # was: uploaded, then "mission upload refused: MAV_MISSION_INVALID_PARAM2", exit 1
+    ("speed: -7\nwaypoints: [[1, 1, 1]]\n", "speed: -7: use > 0 m/s"),
 ])
 def test_fly_refuses_a_mission_the_vehicle_cannot_fly_before_it_looks_for_one(tmp_path, text,
                                                                              why):
@@ -243,6 +245,20 @@ def test_plot_refuses_a_file_it_cannot_draw_before_writing(tmp_path, name, conte
     assert sorted(f.name for f in tmp_path.iterdir()) == [name]
 
 
+@pytest.mark.parametrize("name, why", [("nonexistent.tlog", "no such file"),
+                                       ("folder", "is a directory"),
+                                       ("gone.npz", "no such file")])
+def test_plot_of_a_path_that_is_not_a_file_is_one_line(tmp_path, name, why):
+    # was: pymavlink opened it as a serial port, ModuleNotFoundError: serial, a traceback
+    (tmp_path / "folder").mkdir()
+    out = _gcs("plot", str(tmp_path / name))
+    assert out.returncode == 2, out.stderr
+    line, = out.stderr.strip().splitlines()
+    assert line == f"fosmc-gcs plot: {tmp_path / name}: {why}", line
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["folder"]
+    assert list((tmp_path / "folder").iterdir()) == []
+
+
 def test_demo_refuses_an_output_path_it_cannot_write_before_it_flies(tmp_path):
     t0 = time.monotonic()
     out = _gcs("demo", "--out", "/nonexist/x.png", "--work-dir", str(tmp_path / "w"))
@@ -283,6 +299,26 @@ def test_fly_to_a_signing_vehicle_without_its_key_says_so(start_vehicle, tmp_pat
     line, = _errors(out.stderr)
     assert line.endswith("(the vehicle signs its frames: give its key with --signing-key "
                          "FILE)"), line
+
+
+def test_fly_with_another_key_than_the_vehicles_says_the_key_may_not_match(start_vehicle,
+                                                                           tmp_path):
+    key, other = tmp_path / "key", tmp_path / "other"
+    key.write_text("ab" * 32)
+    other.write_text("cd" * 32)
+    v = start_vehicle("--signing-key", str(key), client=False, wait=False)
+    from gcs_tools.link import GroundLink, api_address
+    from vehicle.signing import load_key
+    with GroundLink.connect(api_address(v.instance), signing_key=load_key(key)) as gl:
+        gl.wait_heartbeat(timeout=120)        # it heartbeats, signed with its key
+    out = _gcs("fly", str(SQUARE), "--instance", str(v.instance), "--wait", "3",
+               "--signing-key", str(other), timeout=60)
+    assert out.returncode == 1, out.stderr
+    line, = _errors(out.stderr)
+    # was: the timeout alone, "(last vehicle text: 'no STATUSTEXT')", no word of the key
+    assert line == ("fosmc-gcs fly: timed out waiting for an autopilot HEARTBEAT (last vehicle "
+                    "text: 'no STATUSTEXT') (a vehicle that signs with another key is not "
+                    f"heard: is {other} its --signing-key?)"), line
 
 
 def test_a_pause_of_the_ground_itself_is_not_taken_for_a_lost_vehicle(start_vehicle):

@@ -240,7 +240,10 @@ def _fly_auto(gl, items, home, mon, progress, timeout):
             if not finished and disarmed:
                 raise failed("the vehicle disarmed")
             if not finished and seen_mission and gl.mode != "MISSION":
-                raise failed(f"vehicle left the mission: mode {gl.mode}")
+                # the newest HEARTBEAT may have come in while something else read the link
+                # (the monitor, a wait): a disarmed one is still a disarm, not a takeover
+                raise failed("the vehicle disarmed" if not gl.armed
+                             else f"vehicle left the mission: mode {gl.mode}")
             if time.monotonic() > t_end:
                 raise GroundError(f"mission not finished after {timeout} s "
                                   f"({len(reached)} of {len(items)} items reached)")

@@ -206,6 +206,24 @@ def test_integer_params_use_px4_bytewise_encoding(client):
     assert struct.unpack("<i", struct.pack("<f", m.param_value))[0] == 1
 
 
+@pytest.mark.parametrize("name, sent, ptype, kind", [
+    ("NAV_DLL_ACT", 5.0, mavlink.MAV_PARAM_TYPE_REAL32, "INT32"),   # 5: terminate
+    ("NAV_DLL_ACT", 5.0, mavlink.MAV_PARAM_TYPE_UINT8, "INT32"),
+    ("MIS_TAKEOFF_ALT", struct.unpack("<f", struct.pack("<i", 30))[0],
+     mavlink.MAV_PARAM_TYPE_INT32, "REAL32")])
+def test_a_param_set_of_the_wrong_type_changes_nothing_as_px4(client, name, sent, ptype, kind):
+    """PX4 sets an INT32 parameter only from an INT32 PARAM_SET and a float one only from a
+    REAL32 one (mavlink_parameters.cpp: "param types mismatch"); MAVSDK's set_param_float of
+    NAV_DLL_ACT was applied here while MAVSDK reported WRONG_TYPE. The unchanged value comes
+    back at once, with its own type, and a text says why."""
+    before = _read(client, name)
+    client.texts.clear()
+    after = _set(client, name, sent, ptype)
+    assert (after.param_value, after.param_type) == (before.param_value, before.param_type)
+    assert _read(client, name).param_value == before.param_value
+    assert f"Param refused: {name} is {kind}" in client.texts, client.texts
+
+
 @pytest.mark.parametrize("name,value", [("MIS_TAKEOFF_ALT", -3.0), ("FOS_BETA_Z", 1.5),
                                         ("COM_OF_LOSS_T", NAN), ("FOS_ALPHA", 0.9)])
 def test_out_of_range_param_set_is_refused_with_the_unchanged_value(client, name, value):
@@ -262,7 +280,7 @@ def test_data_link_loss_is_timed_in_simulated_seconds_and_acts(client):
     # 20 simulated s are 2 wall s at 10x: past the 1.5 wall-second guard, so the simulated
     # timeout decides.
     _set(client, "COM_DL_LOSS_T", 20.0)
-    _set(client, "NAV_DLL_ACT", 3)                 # land
+    _set_int(client, "NAV_DLL_ACT", 3)                 # land
     client.drain()                                 # t_beat is the vehicle's time, not a backlog's
     client.heartbeat()
     t_beat = client.t
@@ -310,7 +328,7 @@ def test_nav_dll_act_4_removed_from_px4_is_refused_with_the_values_it_has(client
 def test_a_ground_station_beating_at_1_hz_of_wall_time_is_never_lost_at_10x(client):
     client.takeoff()
     _set(client, "COM_DL_LOSS_T", 2.0)             # 2 simulated s: 0.2 wall s at 10x
-    _set(client, "NAV_DLL_ACT", 3)
+    _set_int(client, "NAV_DLL_ACT", 3)
     t0 = client.t
     for _ in range(4):                             # 4 wall s, 40 simulated s, like QGC does
         client.heartbeat()

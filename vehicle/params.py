@@ -76,6 +76,16 @@ def decode_value(raw: float, param_type: int, c_cast: bool = False) -> float:
     return float(raw)
 
 
+_TYPE_NAMES = {REAL32: "REAL32", INT32: "INT32"}
+
+
+def _type_name(param_type: int) -> str:
+    """MAV_PARAM_TYPE_<NAME> of a PARAM_SET's param_type without the prefix, or the number."""
+    entry = mavlink.enums["MAV_PARAM_TYPE"].get(param_type)
+    return entry.name.removeprefix("MAV_PARAM_TYPE_") if entry is not None else \
+        f"type {param_type}"
+
+
 class ParamTable:
     """Ordered, typed parameters: the index on the wire is the registration order."""
 
@@ -248,12 +258,20 @@ class ParamService:
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown param {name[:30]}", link)
             return
         p = self.table.param(name)
+        if not self.c_cast and msg.param_type != p.type:
+            # PX4 (mavlink_parameters.cpp) sets an INT32 parameter only from a PARAM_SET typed
+            # INT32 and a float one only from REAL32; anything else is a type mismatch and
+            # changes nothing (a REAL32 5.0 for NAV_DLL_ACT would be some other integer
+            # bytewise). ArduPilot (c_cast) takes any type as a number. The unchanged value
+            # goes back, so that a client sees the refusal at once (MAVSDK: WRONG_TYPE).
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                 f"Param refused: {name} is {_TYPE_NAMES[p.type]}", link)
+            log.info("param %s: PARAM_SET of type %s refused (the parameter is %s)", name,
+                     _type_name(msg.param_type), _TYPE_NAMES[p.type])
+            self.conn.send(self._value_msg(self.table.index(name)), link)
+            return
         try:
-            value = decode_value(msg.param_value, msg.param_type if msg.param_type else p.type,
-                                 self.c_cast)
-            if p.type == INT32 and msg.param_type == REAL32:
-                # A client that sent a plain float for an integer parameter (C-cast style).
-                value = float(msg.param_value)
+            value = decode_value(msg.param_value, p.type, self.c_cast)
             self.table.set(name, value)
             log.info("param %s = %s", name, p.value)
             for n in self.table.linked(name):   # every link learns it, under every name

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import os
 import threading
 from dataclasses import dataclass
 
@@ -27,7 +28,7 @@ from .sim import MAX_HORIZON, REC_COLUMNS, ClosedLoop, ExitStatus, LoopConfig
 
 __all__ = ["SCENARIOS", "ScenarioResult", "ScenarioMetrics", "run_scenario",
            "run_scenario_metrics", "scenario_config", "scenario_defaults", "changed_params",
-           "check_late_from", "hover_disturbances"]
+           "check_late_from", "check_memory", "hover_disturbances"]
 
 SCENARIOS = ("hover", "spiral")
 DEFAULT_DURATION = {"hover": 30.0, "spiral": 60.0}
@@ -183,6 +184,43 @@ def _steps(duration, dt) -> int:
     return n
 
 
+# Bytes a run needs per control period, at its peak (measured with tracemalloc, 200 s hovers,
+# with and without late_from: 154-177 and 354-377): run_scenario_metrics keeps 11 float64
+# signals (t, errors, inputs: 88 B) and its metrics' work arrays take about as much again;
+# run_scenario keeps the whole log (len(REC_COLUMNS) float64: 296 B) and the same work arrays.
+_BYTES_PER_PERIOD = {False: 180, True: 380}
+
+
+def _memory() -> int | None:
+    """Bytes of this machine's memory (physical; None where the system does not say)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+        return None
+
+
+def check_memory(duration: float, dt: float, log: bool = False, runs: int = 1) -> None:
+    """Refuse, before anything is allocated or flies, a run whose signals cannot fit in this
+    machine's memory: `runs` runs of `duration` s at `dt` kept at once, each its whole log
+    (`log`: run_scenario) or its metrics' signals only (run_scenario_metrics). ValueError
+    says the longest duration that fits at this dt. A duration or dt that is no run at all
+    is left to the checks that say what is wrong with it (scenario_config's)."""
+    memory = _memory()
+    if memory is None or not (isinstance(dt, (int, float)) and dt > 0.0
+                              and 0.0 < duration and duration * 1.001 <= MAX_HORIZON):
+        return
+    per_period = _BYTES_PER_PERIOD[bool(log)] * runs
+    need = round(duration / dt) * per_period
+    if need > memory:
+        longest = memory // per_period * dt
+        what = ("logs" if log else "metrics' signals") if runs > 1 else \
+            ("its log" if log else "its metrics' signals")
+        runs_ = f"{runs} runs' " if runs > 1 else ""
+        raise ValueError(f"duration={duration:g} s at dt={dt!r} s needs {need / 2**30:.3g} GiB "
+                         f"({runs_}{what}) and this machine has {memory / 2**30:.3g} GiB: at "
+                         f"most {longest:.4g} s at this dt")
+
+
 def check_late_from(late_from, duration: float, dt: float) -> None:
     """Refuse, before a run flies, a `late_from` (s) whose window t >= late_from would hold
     fewer than the 2 samples the metrics need: the samples are at t = k dt, k < steps."""
@@ -211,7 +249,7 @@ def scenario_config(scenario: str, alpha: float = 0.6, controller: str = "fosmc"
     config.setdefault("horizon", max(duration, dt) * 1.001)
     # LoopConfig checks dt (its range) before _steps divides by it
     cfg = LoopConfig(alpha=alpha, dt=dt, controller=controller, surface=surface, **config)
-    _steps(duration, dt)
+    check_memory(duration, dt)    # the least a run keeps: its metrics' signals (and _steps)
     if scenario == "hover" and "disturbances" not in config:
         cfg = apply_params(cfg, hover_disturbance_params())
     return apply_params(cfg, params) if params else cfg
@@ -230,10 +268,14 @@ def changed_params(defaults: dict, params: dict | None) -> dict:
     return {k: v for k, v in as_given(params or {}, defaults).items() if v != defaults[k]}
 
 
+def _duration(scenario, duration) -> float:
+    return DEFAULT_DURATION[scenario] if duration is None else float(duration)
+
+
 def _flight(scenario, alpha, controller, surface, duration, dt, params, config):
     """The configured loop of a scenario, armed on its trajectory, and its period count."""
     cfg = scenario_config(scenario, alpha, controller, surface, duration, dt, params, **config)
-    duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
+    duration = _duration(scenario, duration)
     if scenario == "hover":
         traj = hover_trajectory(1.25)
     else:
@@ -252,6 +294,7 @@ def run_scenario(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
     {NAME: value} (fosmc_sitl.parameters) over the scenario's own; extra keyword arguments go
     to LoopConfig (e.g. gains=..., ground=False); hover gets its disturbances unless given."""
     cfg, loop, n = _flight(scenario, alpha, controller, surface, duration, dt, params, config)
+    check_memory(_duration(scenario, duration), dt, log=True)   # the whole log, before it flies
     status, log = loop.run(n)
     return ScenarioResult(scenario, dataclasses.replace(cfg), status, log)
 

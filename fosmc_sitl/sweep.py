@@ -31,7 +31,7 @@ from .cli import OneLineParser
 from .metrics import AXES, INPUTS
 from .parameters import apply_params, check_value, definition, format_params
 from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, check_late_from, \
-    scenario_config, scenario_defaults
+    check_memory, scenario_config, scenario_defaults
 
 __all__ = ["SweepSpec", "TuneSpec", "load_sweep_spec", "load_tune_spec", "fly", "run_chunk",
            "VARIABLES", "main"]
@@ -177,7 +177,9 @@ def _flight(spec: dict, where: str, compare: bool | None = None) -> Flight:
     late = spec.get("late_from")
     late = None if late is None else _number(late, f"{where}: late_from")
     try:   # the metrics need 2 samples at or after it (the rule of fosmc-sim --late-from)
-        check_late_from(late, duration, scenario_config(scenario).dt)
+        dt = scenario_config(scenario).dt
+        check_late_from(late, duration, dt)
+        check_memory(duration, dt)   # a flight's signals must fit where it flies
     except ValueError as exc:
         raise SpecError(f"{where}: {exc}") from None
     controller = spec.get("controller", "fosmc")
@@ -446,6 +448,7 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     if scheduler:
         try:
             _refuse_fast(scheduler)
+            _handshake(scheduler)
             client = Client(scheduler, timeout=_CONNECT_TIMEOUT)
         except (ValueError, OSError) as exc:   # a bad address; nothing listening there
             raise SpecError(f"--scheduler {scheduler}: could not connect to the scheduler: "
@@ -496,6 +499,30 @@ def _refuse_fast(scheduler: str) -> None:
         raise
     except OSError:
         return
+
+
+def _handshake(scheduler: str) -> None:
+    """Connect to `scheduler` and exchange distributed's handshake, all within
+    _CONNECT_TIMEOUT: OSError (TimeoutError) when something there accepts the connection and
+    never answers, or closes it (distributed's connect bounds its attempts to connect, not the
+    handshake that follows, and Client waits for that forever: a port of another service, a
+    scheduler stopped in a debugger), ValueError for a bad address (as Client says it)."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def probe():
+        comm = await connect(scheduler, timeout=_CONNECT_TIMEOUT)
+        await comm.close()
+
+    try:
+        asyncio.run(asyncio.wait_for(probe(), _CONNECT_TIMEOUT))
+    except asyncio.TimeoutError:
+        raise TimeoutError(f"no answer within {_CONNECT_TIMEOUT} s") from None
+    except (ValueError, OSError):
+        raise
+    except Exception as exc:   # e.g. a peer that answers with what is not distributed's
+        raise OSError(f"{type(exc).__name__}: {exc}") from None
 
 
 def _n_workers(client) -> int:
@@ -920,7 +947,7 @@ def _parser(command: str) -> argparse.ArgumentParser:
     p = OneLineParser(prog=f"fosmc-sim {command}", description=what, epilog=doc,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("spec", metavar="SPEC.yaml")
-    p.add_argument("--out", metavar="DIR", required=True, type=Path, help="output directory")
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run on this Dask scheduler (e.g. tcp://host:8786) instead of an "
                         "embedded LocalCluster")
@@ -945,6 +972,15 @@ def main(argv: list[str]) -> int:
             raise SpecError(f"{args.spec}: {exc.strerror}") from None
         if args.workers is not None and args.workers < 1:
             raise SpecError(f"--workers {args.workers}: use 1 or more")
+        # an empty value is no directory and no address (Path("") is the current directory,
+        # and an empty address would quietly start the embedded cluster)
+        if not args.out:
+            raise SpecError("--out '': an empty path; give a directory")
+        args.out = Path(args.out)
+        if args.scheduler is not None and not args.scheduler.strip():
+            raise SpecError(f"--scheduler {args.scheduler!r}: an empty address; give one "
+                            "such as tcp://host:8786, or no --scheduler for the embedded "
+                            "cluster")
         if command == "sweep":
             spec = load_sweep_spec(text, yes=args.yes)
             if args.chunk is not None and args.chunk < 1:

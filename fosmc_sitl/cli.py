@@ -41,11 +41,12 @@ FOS_POS_OMEGA/ZETA, FOS_ATT_OMEGA/ZETA, MPC_XY_VEL_MAX, MPC_Z_VEL_MAX, MPC_TILTM
 MPC_YAWRAUTO_MAX, UNC_MASS, UNC_INERTIA, UNC_MOTOR_TAU, DIST_<ch>_<KIND|AMP|OMEGA|T0>, ch in
 X Y Z PHI THE PSI. The scenario's own disturbances are the DIST_* defaults (hover: 0.2 sin in
 x, y, z from 10, 15, 20 s), so DIST_Z_AMP=1.0 scales the hover's z disturbance. --params FILE
-reads NAME VALUE lines (QGC's parameter files too; what `fosmc-sim tune` writes); --param
-values override the file's."""
+reads NAME VALUE lines (QGC's parameter files too, the vehicle's own names in them passed
+over; what `fosmc-sim tune` writes); --param values override the file's."""
 
 
-# demo: the spiral's default length, and its metrics over t >= 20 s (past the transient)
+# demo: the spiral's default length, and its metrics over t >= 20 s (past the transient), or
+# over the last two thirds of a shorter spiral (as fosmc-gcs demo: gcs_tools.demo.late_from)
 _DEMO_DURATION, _DEMO_LATE_FROM = 60.0, 20.0
 
 
@@ -73,14 +74,55 @@ def result_json(result, late_from, params: dict | None = None) -> dict:
 
 def read_params_file(path) -> dict[str, float]:
     """{NAME: value} of a parameter file (parameters.parse_params_text); ValueError on a bad
-    line or an unreadable file."""
+    line, an unreadable file or one that is not text (UTF-8)."""
     from .parameters import parse_params_text
+    if not str(path):
+        raise ValueError("--params '': an empty path; give a parameter file")
     try:
         with open(path, encoding="utf-8") as f:
             text = f.read()
     except OSError as exc:
         raise ValueError(f"--params {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"--params {path}: not a text parameter file (byte "
+                         f"0x{exc.object[exc.start]:02x} at offset {exc.start} is not UTF-8)") \
+            from None
     return parse_params_text(text, source=f"--params {path}")
+
+
+def vehicle_only_names() -> frozenset[str]:
+    """The names of fosmc-sitl's parameters that are not the science's (PX4's own, the radio,
+    the battery..., and each personality's: ArduPilot's aliases, extras and stream rates):
+    what a parameter file saved from the vehicle (QGC's) holds beside the science's. Read
+    from the vehicle's table (vehicle/param_defs.py) over a default loop configuration,
+    without starting anything (0.2 s of imports: only when a file has such a name)."""
+    import types
+
+    from vehicle.param_defs import build_table
+    from vehicle.personality import PERSONALITIES
+    from vehicle.stream_rates import _SERIALS
+
+    from .parameters import DEFINITIONS
+    from .sim import LoopConfig
+    table = build_table(types.SimpleNamespace(loop=types.SimpleNamespace(config=LoopConfig())))
+    names = {p.name for p in table}
+    for who in PERSONALITIES.values():
+        names.update(a.name for a in who.aliases)
+        if who.extra_params is not None:
+            names.update(p.name for p in who.extra_params(1))
+        names.update(f"SR{n}_{g.name}" for n in range(_SERIALS) for g in who.stream_groups)
+    return frozenset(names - set(DEFINITIONS))
+
+
+def _science_only(values: dict, path) -> dict:
+    """A --params file's values without the vehicle's own names (MAV_SYS_ID, COM_*, ...):
+    fosmc-sitl takes such a file whole, fosmc-sim its science part, silently (as fosmc-sitl
+    skips the saved MAV_SYS_ID). A name neither knows is left in, and refused as it flies."""
+    from .parameters import DEFINITIONS
+    if all(name in DEFINITIONS for name in values):
+        return values
+    vehicle = vehicle_only_names()
+    return {k: v for k, v in values.items() if k not in vehicle}
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -101,10 +143,13 @@ def _param_arg(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--param {text!r}: expected NAME=NUMBER") from None
 
 
+# FOS_CTRL's values, in order
+_CONTROLLERS = ("fosmc", "twisting")
+
 # An option and the parameter that sets the same thing: (option, parameter, default, value the
 # parameter takes for the option's value)
 _BOTH_WAYS = (("alpha", "FOS_ALPHA", 0.6, float),
-              ("controller", "FOS_CTRL", "fosmc", ("fosmc", "twisting").index),
+              ("controller", "FOS_CTRL", "fosmc", _CONTROLLERS.index),
               ("surface", "FOS_SURFACE", "corrected", ("corrected", "printed").index))
 
 
@@ -124,6 +169,8 @@ def check_plot_path(path: str, option: str = "--plot") -> None:
     """Refuse, before anything flies, a figure path matplotlib could not write: its folder
     must exist and its extension be a format matplotlib writes (none: PNG). `option` names
     the path in the refusal."""
+    if not path:
+        raise ValueError(f"{option} '': an empty path; give a file name such as FILE.png")
     folder = os.path.dirname(path) or "."
     if not os.path.isdir(folder):
         raise ValueError(f"{option} {path}: no such directory {folder!r}")
@@ -183,14 +230,18 @@ def _parser() -> argparse.ArgumentParser:
                    help="seconds (default: " + ", ".join(
                        f"{name} {t:g} s" for name, t in DEFAULT_DURATION.items()) +
                    f", demo {_DEMO_DURATION:g} s)")
-    p.add_argument("--dt", type=float, default=1e-3, help="control period = step (s)")
+    p.add_argument("--dt", type=float, default=1e-3,
+                   help="control period = step (s, default 0.001)")
     p.add_argument("--late-from", type=float, default=None,
-                   help="metrics over t >= T0 only")
+                   help="metrics over t >= T0 only (default: the whole run; demo: t >= "
+                        f"{_DEMO_LATE_FROM:g} s of its {_DEMO_DURATION:g} s, the last two "
+                        "thirds of a shorter --duration)")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write the figures")
     p.add_argument("--json", action="store_true",
                    help="print JSON instead: one object, a list of two with --compare")
     p.add_argument("--compare", action="store_true",
-                   help="also fly the twisting controller at the same dt, table side by side")
+                   help="also fly the other controller (twisting beside fosmc, fosmc beside "
+                        "twisting, however chosen) at the same dt, table side by side")
     p.add_argument("--param", type=_param_arg, action="append", default=[],
                    metavar="NAME=VALUE", help="set a science parameter (repeatable; see below)")
     p.add_argument("--params", metavar="FILE", default=None,
@@ -204,14 +255,15 @@ def main(argv=None) -> int:
         from . import sweep
         return sweep.main(argv)
     args = _parser().parse_args(argv)
-    from .scenarios import changed_params, check_late_from, run_scenario, \
+    from .scenarios import changed_params, check_late_from, check_memory, run_scenario, \
         run_scenario_metrics, scenario_defaults
     out = sys.stdout
     try:
-        params = read_params_file(args.params) if args.params else {}
+        params = _science_only(read_params_file(args.params), args.params) \
+            if args.params is not None else {}
         params.update(dict(args.param))
         _options_agree(args, params)
-        if args.plot:
+        if args.plot is not None:
             check_plot_path(args.plot)
         if args.scenario == "demo":
             if params:
@@ -219,18 +271,25 @@ def main(argv=None) -> int:
             return _demo(args, out)
         flight = dict(alpha=args.alpha, surface=args.surface, duration=args.duration,
                       dt=args.dt)
-        runs = [args.controller]
+        # (controller, params) of each run: the one chosen (by --controller, or by FOS_CTRL,
+        # which then flies whatever the controller keyword says) and with --compare the other
+        runs = [(args.controller, params)]
         if args.compare:
-            runs.append("twisting" if args.controller == "fosmc" else "fosmc")
-        # every run's configuration is checked (scenario_defaults) before the first flies
-        defaults = [scenario_defaults(args.scenario, controller=c, **flight) for c in runs]
-        check_late_from(args.late_from, _duration(args.scenario, args.duration), args.dt)
+            ctrl = params.get("FOS_CTRL")   # a value out of range is refused as it flies
+            chosen = _CONTROLLERS[int(ctrl)] if ctrl in (0, 1) else args.controller
+            other = {k: v for k, v in params.items() if k != "FOS_CTRL"}
+            runs.append(("twisting" if chosen == "fosmc" else "fosmc", other))
+        # only a figure needs the whole log; the metrics need a third of its columns. Every
+        # run's memory and configuration are checked (scenario_defaults) before the first flies
+        duration = _duration(args.scenario, args.duration)
+        check_memory(duration, args.dt, log=args.plot is not None, runs=len(runs))
+        defaults = [scenario_defaults(args.scenario, controller=c, **flight) for c, _ in runs]
+        check_late_from(args.late_from, duration, args.dt)
+        fly = run_scenario if args.plot is not None else run_scenario_metrics
         results, set_params = [], []
-        # only a figure needs the whole log; the metrics need a third of its columns
-        fly = run_scenario if args.plot else run_scenario_metrics
-        for controller, default in zip(runs, defaults):
-            results.append(fly(args.scenario, controller=controller, params=params, **flight))
-            set_params.append(changed_params(default, params))
+        for (controller, values), default in zip(runs, defaults):
+            results.append(fly(args.scenario, controller=controller, params=values, **flight))
+            set_params.append(changed_params(default, values))
         result = results[0]
     except ValueError as err:
         print(f"fosmc-sim: error: {err}", file=sys.stderr)
@@ -261,7 +320,7 @@ def main(argv=None) -> int:
         out.write(f"metrics over {span}\n")
         out.write(table)
         out.write("\n")
-    if args.plot:
+    if args.plot is not None:
         from .plots import plot_result
         plot_result(result, args.plot)
     return 0 if result.status.name in ("OK", "NONFINITE_CONTROL") else 1
@@ -270,15 +329,23 @@ def main(argv=None) -> int:
 def _demo(args, out) -> int:
     """Spiral at alpha = 0.6: FO-SMC (corrected surface) against twisting, one figure."""
     from .scenarios import check_late_from, run_scenario, scenario_config
-    late = _DEMO_LATE_FROM if args.late_from is None else args.late_from
+    from .scenarios import check_memory
     duration = _DEMO_DURATION if args.duration is None else args.duration
+    check_memory(duration, args.dt, log=True, runs=2)     # both logs are kept
     scenario_config("spiral", alpha=0.6, duration=duration, dt=args.dt)  # before flying
-    check_late_from(late, duration, args.dt)
+    late = min(_DEMO_LATE_FROM, duration / 3.0) if args.late_from is None else args.late_from
+    try:
+        check_late_from(late, duration, args.dt)
+    except ValueError:
+        if args.late_from is not None:
+            raise
+        raise ValueError(f"--duration {duration:g}: the demo needs at least 3 periods of "
+                         f"dt={args.dt!r} s ({3 * args.dt:g} s)") from None
     fo = run_scenario("spiral", alpha=0.6, duration=duration, dt=args.dt)
     tw = run_scenario("spiral", alpha=0.6, controller="twisting", duration=duration, dt=args.dt)
     out.write("spiral x = sin(0.15 t), y = 2 cos(0.2 t), z = 1.5 + 0.1 t at alpha = 0.6, "
               f"dt = {args.dt} s; FO-SMC {fo.status.name}, twisting {tw.status.name}\n")
-    out.write(f"metrics over t >= {late} s\n")
+    out.write(f"metrics over t >= {late:g} s\n")
     out.write(metrics_table([("fosmc", fo.metrics(late)), ("twisting", tw.metrics(late))]))
     out.write("\n")
     path = args.plot or "fosmc-demo.png"

@@ -123,7 +123,12 @@ def flights(monkeypatch):
     (["hover", "--late-from", "nan"], "late_from=nan s is outside [0, 29.998]"),
     (["spiral", "--compare", "--late-from", "-1", "--duration", "1"],
      "late_from=-1.0 s is outside [0, 0.998]"),
-    (["demo", "--duration", "5"], "late_from=20.0 s is outside [0, 4.998]"),
+    # a demo's own late_from is t >= 20 s or the last two thirds: only a run of fewer than 3
+    # periods has no window, and is refused for its --duration (QA: "late_from=20.0 s is
+    # outside [0, 2.998]" for --duration 3, an option never given)
+    (["demo", "--duration", "0.002"],
+     "--duration 0.002: the demo needs at least 3 periods of dt=0.001 s (0.003 s)"),
+    (["demo", "--duration", "5", "--late-from", "20"], "late_from=20.0 s is outside [0, 4.998]"),
     (["hover", "--plot", "{tmp}/nodir/x.png"], "--plot {tmp}/nodir/x.png: no such directory"),
     (["hover", "--plot", "{tmp}/x.txt"], "--plot {tmp}/x.txt: matplotlib cannot write .txt "
                                          "figures (accepted: "),
@@ -170,7 +175,8 @@ def test_demo_prints_the_comparison_and_writes_the_figure(tmp_path, capsys):
     png = tmp_path / "demo.png"
     assert main(["demo", "--duration", "25", "--plot", str(png)]) == 0
     out = capsys.readouterr().out
-    assert "fosmc" in out and "twisting" in out and "t >= 20.0 s" in out
+    # 25 s is shorter than the 60 s whose t >= 20 s the demo reports: its last two thirds
+    assert "fosmc" in out and "twisting" in out and "t >= 8.33333 s" in out
     assert png.stat().st_size > 20000
 
 
@@ -330,3 +336,133 @@ def test_an_option_and_its_parameter_that_agree_fly(capsys):
     assert main(["hover", "--alpha", "0.5", "--param", "FOS_ALPHA=0.5", "--duration", "0.05",
                  "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["alpha"] == 0.5
+
+
+# ---- QA round 41 (fosmc-sim's flags) ----
+def test_a_duration_whose_signals_cannot_fit_is_refused_before_anything_is_allocated(
+        capsys, flights, monkeypatch):
+    """9e7 s (under the 9.99e7 s horizon) at dt = 1 ms is 9e10 periods: more than any
+    machine's memory. Refused in one line with the longest duration that fits, before a loop
+    is built or an array allocated (QA: numpy's ArrayMemoryError after the flight's set-up)."""
+    import os
+    import time
+
+    from fosmc_sitl.sim import ClosedLoop
+    built = []
+    real_init = ClosedLoop.__init__
+    monkeypatch.setattr(ClosedLoop, "__init__",
+                        lambda self, *a, **k: built.append(a) or real_init(self, *a, **k))
+    memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    for argv, per_period, what in (
+            (["hover", "--duration", "9e7"], 180, "(its metrics' signals)"),
+            (["spiral", "--duration", "9e7", "--compare"], 360, "(2 runs' metrics' signals)"),
+            (["hover", "--duration", "9e7", "--plot", "x.png"], 380, "(its log)"),
+            (["demo", "--duration", "9e7"], 760, "(2 runs' logs)")):
+        t0 = time.monotonic()
+        assert main(argv) == 2
+        assert time.monotonic() - t0 < 1.0
+        out, err = capsys.readouterr()
+        assert out == "" and err.count("\n") == 1
+        assert err.startswith(f"fosmc-sim: error: duration=9e+07 s at dt=0.001 s needs "
+                              f"{9e10 * per_period / 2**30:.3g} GiB {what} and this machine "
+                              f"has {memory / 2**30:.3g} GiB: at most "
+                              f"{memory // per_period * 1e-3:.4g} s at this dt"), err
+    assert flights == [] and built == []
+    # the longest stated fits, a period more does not (the numbers the message gives)
+    longest = memory // 180 * 1e-3
+    scenarios.check_memory(longest, 1e-3)
+    with pytest.raises(ValueError, match="at most"):
+        scenarios.check_memory(longest + 2e-3, 1e-3)
+
+
+def test_the_memory_check_leaves_a_duration_that_is_no_run_to_its_own_message(capsys):
+    for argv, message in ((["hover", "--duration", "1e9"], "duration=1e+09 s: at most"),
+                          (["hover", "--duration", "9e7", "--dt", "0"], "dt=0.0 s is outside")):
+        assert main(argv) == 2
+        assert capsys.readouterr().err.startswith("fosmc-sim: error: " + message)
+
+
+@pytest.mark.parametrize("choose", [["--param", "FOS_CTRL=1"], ["--params", "{file}"],
+                                    ["--controller", "twisting"]])
+def test_compare_flies_the_other_controller_however_the_first_is_chosen(tmp_path, capsys,
+                                                                        choose):
+    """twisting chosen by --controller, by --param FOS_CTRL=1 or by a --params file's
+    FOS_CTRL 1: --compare flies fosmc beside it (QA: FOS_CTRL=1 --compare flew twisting
+    twice), each run equal to its own standalone flight."""
+    f = tmp_path / "ctrl.params"
+    f.write_text("FOS_CTRL 1\n")
+    choose = [a.replace("{file}", str(f)) for a in choose]
+    assert main(["hover", "--duration", "1.5", "--compare", "--json", *choose]) == 0
+    both = json.loads(capsys.readouterr().out)
+    assert [o["controller"] for o in both] == ["twisting", "fosmc"]
+    for obj, controller in zip(both, ("twisting", "fosmc")):
+        assert main(["hover", "--duration", "1.5", "--json", "--controller", controller]) == 0
+        alone = json.loads(capsys.readouterr().out)
+        assert obj["metrics"] == alone["metrics"] and obj["inputs"] == alone["inputs"]
+    assert both[1]["params"] == {}      # the other run flies without the chosen FOS_CTRL
+
+
+def test_a_qgc_file_saved_from_the_vehicle_loads_its_science_part(tmp_path, capsys):
+    """The vehicle's own names in a --params file (QGC's SYSID COMPID NAME VALUE TYPE lines:
+    MAV_SYS_ID, PX4's COM_*, the ArduPilot personality's SYSID_THISMAV and SR0_*) are passed
+    over silently, as fosmc-sitl passes over MAV_SYS_ID; a name neither knows is refused
+    (QA: "MAV_SYS_ID: no such parameter")."""
+    qgc = tmp_path / "qgc.params"
+    qgc.write_text("# Onboard parameters for Vehicle 1\n"
+                   "1\t1\tFOS_K1_Z\t2.5\t9\n1\t1\tMAV_SYS_ID\t1\t6\n"
+                   "1\t1\tCOM_DL_LOSS_T\t10\t9\n1\t1\tSYSID_THISMAV\t1\t6\n"
+                   "1\t1\tSR0_POSITION\t50\t6\n1\t1\tCOM_OBL_ACT\t0\t6\n")
+    assert main(["hover", "--duration", "0.05", "--json", "--params", str(qgc)]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["params"] == {"FOS_K1_Z": 2.5} and err == ""
+    bad = tmp_path / "bad.params"
+    bad.write_text("FOS_K1_Z 2.5\nMAV_SYS_ID 1\nNOSUCH_NAME 1\n")
+    assert main(["hover", "--duration", "0.05", "--params", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fosmc-sim: error: NOSUCH_NAME: no such parameter") and \
+        err.count("\n") == 1
+    # --param is the science's only: a vehicle name there is still refused
+    assert main(["hover", "--duration", "0.05", "--param", "MAV_SYS_ID=1"]) == 2
+    assert "MAV_SYS_ID: no such parameter" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["hover", "--plot", ""], "--plot '': an empty path; give a file name such as FILE.png"),
+    (["demo", "--plot", ""], "--plot '': an empty path; give a file name such as FILE.png"),
+    (["hover", "--params", ""], "--params '': an empty path; give a parameter file"),
+])
+def test_an_empty_path_is_refused_and_nothing_is_written(tmp_path, monkeypatch, capsys,
+                                                         flights, argv, message):
+    """QA: --plot "" flew, wrote nothing and exited 0."""
+    monkeypatch.chdir(tmp_path)
+    assert main(argv + ["--duration", "0.05"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err == f"fosmc-sim: error: {message}\n"
+    assert flights == [] and list(tmp_path.iterdir()) == []
+
+
+def test_a_short_demo_reports_its_last_two_thirds(tmp_path, capsys):
+    """As fosmc-gcs demo (gcs_tools.demo.late_from): t >= 20 s, or the last two thirds of a
+    shorter spiral: 1 s of a 3 s one, the metrics of that window."""
+    png = tmp_path / "demo.png"
+    assert main(["demo", "--duration", "3", "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "metrics over t >= 1 s\n" in out and png.exists()
+    fo = run_scenario("spiral", alpha=0.6, duration=3.0)
+    assert f"{fo.metrics(1.0)['metrics']['x']['rmse']:.3e}" in out
+
+
+def test_help_states_the_dt_default():
+    from fosmc_sitl.cli import _parser
+    text = " ".join(_parser().format_help().split())
+    assert "--dt DT control period = step (s, default 0.001)" in text
+
+
+def test_a_binary_params_file_is_named_and_said_not_to_be_text(tmp_path, capsys):
+    """QA: "'utf-8' codec can't decode byte 0xff..." without the file's name."""
+    f = tmp_path / "blob.params"
+    f.write_bytes(b"FOS_K1_Z 2\n\xff\xfe\x00\x01")
+    assert main(["hover", "--params", str(f)]) == 2
+    assert capsys.readouterr().err == (f"fosmc-sim: error: --params {f}: not a text "
+                                       "parameter file (byte 0xff at offset 11 is not "
+                                       "UTF-8)\n")

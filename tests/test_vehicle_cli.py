@@ -204,3 +204,13 @@ def test_remote_host_names_are_looked_up_once_into_ipv4_addresses():
         assert link.remote == ("127.0.0.1", 14550)
     finally:
         link.sock.close()
+
+
+def test_a_binary_params_file_is_named_and_said_not_to_be_text(tmp_path):
+    """QA: "'utf-8' codec can't decode byte 0xff..." without the file's name (fosmc-sim's
+    read_params_file says it the same way)."""
+    f = tmp_path / "blob.params"
+    f.write_bytes(b"MIS_TAKEOFF_ALT 2\n\xff\xfe\x00\x01")
+    err = refused("--params", str(f))
+    assert err.endswith(f"--params {f}: not a text parameter file (byte 0xff at offset 18 is "
+                        "not UTF-8)\n"), err

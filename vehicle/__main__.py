@@ -120,6 +120,10 @@ def _params_file(path: str) -> dict[str, float]:
         return values
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"--params {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:     # as fosmc-sim's read_params_file says it
+        raise argparse.ArgumentTypeError(
+            f"--params {path}: not a text parameter file (byte 0x{exc.object[exc.start]:02x} "
+            f"at offset {exc.start} is not UTF-8)") from None
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 

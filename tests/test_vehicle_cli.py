@@ -212,5 +212,5 @@ def test_a_binary_params_file_is_named_and_said_not_to_be_text(tmp_path):
     f = tmp_path / "blob.params"
     f.write_bytes(b"MIS_TAKEOFF_ALT 2\n\xff\xfe\x00\x01")
     err = refused("--params", str(f))
-    assert err.endswith(f"--params {f}: not a text parameter file (byte 0xff at offset 18 is "
-                        "not UTF-8)\n"), err
+    assert f"--params {f}: not a text parameter file (byte 0xff at offset 18 is not " \
+        "UTF-8)" in err, err

@@ -274,9 +274,13 @@ def test_a_flooded_vehicle_and_a_failsafe_never_disturb_their_neighbour(swarm):
     conns = {n: mavutil.mavlink_connection(f"udpin:127.0.0.1:{instance_ports(n).api_remote}",
                                            source_system=245) for n in (a, b, c)}
     try:
-        def command(n, cmd, *p):
+        def drain(n):
             while conns[n].recv_match(blocking=False) is not None:
                 pass                              # what queued up while we were not reading
+
+        def command(n, cmd, *p, drained=False):
+            if not drained:
+                drain(n)
             p = list(p) + [0.0] * (7 - len(p))
             conns[n].mav.command_long_send(sysid_of(n), 1, cmd, 0, *p)
             ack = conns[n].recv_match(type="COMMAND_ACK", blocking=True, timeout=10,
@@ -289,13 +293,17 @@ def test_a_flooded_vehicle_and_a_failsafe_never_disturb_their_neighbour(swarm):
             command(n, mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7)
         time.sleep(1.5)                           # 15 simulated s: both hover at 2.5 m
 
-        # b: OFFBOARD with a setpoint stream that stops, so it fails safe and lands.
+        # b: OFFBOARD with a setpoint stream that stops, so it fails safe and lands. The
+        # telemetry queued since the takeoff is read first: parsing it between the last
+        # setpoint and the mode change took longer than COM_OF_LOSS_T (1 simulated s, 0.1
+        # wall s at 10x) on a loaded machine, and OFFBOARD was refused for no setpoint.
+        drain(b)
         for _ in range(10):
             conns[b].mav.set_position_target_local_ned_send(
                 0, sysid_of(b), 1, mavlink.MAV_FRAME_LOCAL_NED, 2552, 0, 0, -2.5, 0, 0, 0,
                 0, 0, 0, 0, 0)
             time.sleep(0.02)
-        command(b, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        command(b, mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0, drained=True)
 
         # a: flooded from another port with garbage and valid frames.
         flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

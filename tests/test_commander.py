@@ -648,6 +648,27 @@ def test_takeoff_below_mis_takeoff_alt_climbs_to_it_as_px4(bench):
     assert -bench.v.state.position[2] == pytest.approx(2.5, abs=0.1)
 
 
+def test_takeoff_while_higher_than_the_takeoff_altitude_stays_up_as_px4():
+    """PX4's navigator/takeoff.cpp: a takeoff altitude below the current one takes the current
+    one ("let's not go down") and says so; QA: the vehicle descended from 5 m to 2 m."""
+    b = Bench(MIS_TAKEOFF_ALT=2.0)
+    try:
+        b.fly_to_hover()
+        lat, lon, _ = LTP.to_global(0.0, 0.0, 0.0)
+        assert b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon,
+                         HOME[2] + 5.0, use_int=True,
+                         frame=mavlink.MAV_FRAME_GLOBAL).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(8.0)
+        assert -b.v.state.position[2] == pytest.approx(5.0, abs=0.1)
+        assert b.takeoff().result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(6.0)
+        assert -b.v.state.position[2] == pytest.approx(5.0, abs=0.15)
+        assert "Already higher than takeoff altitude" in [t for _, t in b.texts]
+        assert b.commander.nav is NavState.AUTO_LOITER
+    finally:
+        b.close()
+
+
 def test_disarm_in_flight_is_denied_without_force_and_forced_drops(bench):
     bench.fly_to_hover()
     assert bench.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == \

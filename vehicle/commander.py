@@ -426,7 +426,8 @@ class Commander:
 
     def takeoff(self, altitude: float, yaw: float) -> Result:
         """Climb to `altitude` m above the current ground point, then hold. Like PX4, a
-        request below MIS_TAKEOFF_ALT climbs to MIS_TAKEOFF_ALT (and says so)."""
+        request below MIS_TAKEOFF_ALT climbs to MIS_TAKEOFF_ALT (and says so), and one below
+        the current altitude holds that altitude (navigator/takeoff.cpp: not going down)."""
         if not self.armed:
             return rejected("Takeoff denied: disarmed")
         if not altitude <= MAX_ALTITUDE:
@@ -437,6 +438,9 @@ class Commander:
             self._report(mavlink.MAV_SEVERITY_INFO,
                          f"Using minimum takeoff altitude: {minimum:.2f} m")
         state = self._state
+        if altitude < state.altitude:
+            altitude = state.altitude
+            self._report(mavlink.MAV_SEVERITY_INFO, "Already higher than takeoff altitude")
         self.failsafe = Failsafe.NONE
         takeoff = self.modes[NavState.AUTO_TAKEOFF]
         self._switch(NavState.AUTO_TAKEOFF, at=takeoff.start(

@@ -122,6 +122,52 @@ def test_offboard_loss_holds_then_lands_timed_in_simulated_seconds():
         b.close()
 
 
+def _joined(texts):
+    """(t, text) with a long STATUSTEXT's 50-character chunks joined again."""
+    out, part = [], None
+    for t, text in texts:
+        part = (part[0], part[1] + text) if part else (t, text)
+        if len(text) < 50:
+            out.append(part)
+            part = None
+    return out
+
+
+def _unflown_setpoint(b, kind: str, target: int) -> None:
+    if kind == "SET_ATTITUDE_TARGET":       # MAVSDK set_attitude: no body rates, 5 deg roll
+        b.mav.mav.set_attitude_target_send(0, target, 1, 7, [0.999, 0.0436, 0.0, 0.0],
+                                           0.0, 0.0, 0.0, 0.6)
+    else:                                   # MAVSDK set_actuator_control, group 0
+        b.mav.mav.set_actuator_control_target_send(0, 0, target, 1, [0.0] * 8)
+
+
+@pytest.mark.parametrize("kind", ["SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET"])
+def test_unflown_offboard_setpoints_are_refused_once_a_second_and_are_no_setpoints(kind):
+    """QA: attitude and actuator setpoints were dropped without a word; the loss failsafe
+    acted on a stream of them. Now one text a simulated second, and still no setpoint."""
+    b = Bench(COM_OF_LOSS_T=1.0)
+    try:
+        _offboard_then_silence(b)
+        why = (f"Offboard setpoint refused: {kind} unsupported (position, velocity and yaw "
+               "setpoints only)")
+        for _ in range(5):                  # for another vehicle: ignored
+            _unflown_setpoint(b, kind, b.sysid + 1)
+            b.exchange()
+            b.run(0.1)
+        assert why not in [t for _, t in _joined(b.texts)]
+        t0 = b.t
+        for _ in range(25):                 # 10 Hz for 2.5 simulated s, to target 0 as PX4 takes
+            _unflown_setpoint(b, kind, 0)
+            b.exchange()
+            b.run(0.1)
+        said = [t for t, text in _joined(b.texts) if text == why]
+        assert len(said) == 3 and said[0] <= t0 + 0.1 and said[1] - said[0] >= 1.0
+        assert "Failsafe: no offboard setpoint for 1 s, holding" in [t for _, t in b.texts]
+        assert b.commander.nav is NavState.AUTO_LOITER
+    finally:
+        b.close()
+
+
 def _offboard_then_silence(b) -> float:
     """Hover, follow a 4 Hz setpoint stream in OFFBOARD for 2 s, stop it: the last setpoint's
     simulated time."""

@@ -87,13 +87,15 @@ _MAGIC = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
 BROADCAST_COMMANDS = frozenset({mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                                 mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION})
 # Messages that only read may be broadcast (target_system 0), and the offboard setpoints, which
-# PX4's receiver (handle_message_set_position_target_*) and ArduPilot take at target 0;
+# PX4's receiver (handle_message_set_position_target_*, _set_attitude_target,
+# _set_actuator_control_target) and ArduPilot take at target 0;
 # everything else that changes the vehicle (PARAM_SET, as PX4's parameter manager, SET_MODE,
 # mission uploads, SETUP_SIGNING) must name us.
 _BROADCAST_READS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "MISSION_REQUEST_LIST",
                               "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "PING",
                               "TIMESYNC", "SET_POSITION_TARGET_LOCAL_NED",
-                              "SET_POSITION_TARGET_GLOBAL_INT"})
+                              "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET",
+                              "SET_ACTUATOR_CONTROL_TARGET"})
 
 
 def is_for_us(msg, sysid: int, compid: int) -> bool:

@@ -17,7 +17,10 @@ AMSL), GLOBAL_RELATIVE_ALT_INT (6) and GLOBAL_TERRAIN_ALT_INT (11, the ground is
 it is turned into LOCAL_NED and checked as above.
 
 A setpoint with a non-finite used field, or out of range, is refused with a STATUSTEXT (at most
-one per simulated second) and the last valid one stays in force. Arrival times are simulated
+one per simulated second) and the last valid one stays in force. The setpoints PX4 also takes
+but this vehicle does not fly (SET_ATTITUDE_TARGET: attitude, body rates and thrust;
+SET_ACTUATOR_CONTROL_TARGET) are refused the same way: they never count as setpoints, so the
+COM_OF_LOSS_T failsafe acts on a stream of them. Arrival times are simulated
 time: the commander's COM_OF_LOSS_T failsafe reads `last_valid_time`.
 """
 from __future__ import annotations
@@ -45,6 +48,8 @@ MAX_SPEED = 30.0            # m/s, any axis
 MAX_YAW_RATE = 2.0 * math.pi  # rad/s
 MAX_ACCELERATION = 20.0     # m/s^2, any axis
 CARROT_LEAD = 2.0           # m: a velocity reference may lead the vehicle by at most this
+# PX4's offboard setpoint messages that are not flown here (refused with a STATUSTEXT)
+UNFLOWN = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET")
 
 
 @dataclass(frozen=True)
@@ -134,6 +139,8 @@ class Offboard:
         self._carrot = np.zeros(3)
         self._carrot_yaw = 0.0
         conn.subscribe("SET_POSITION_TARGET_LOCAL_NED", self._on_setpoint)
+        for name in UNFLOWN:
+            conn.subscribe(name, self._on_unflown)
 
     def take_global(self, to_local: Callable[[float, float, float], tuple],
                     home_alt: Callable[[], float]) -> None:
@@ -174,6 +181,11 @@ class Offboard:
             self._last_report = self.clock.t
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
                                  f"Offboard setpoint refused: {reason}", link)
+
+    def _on_unflown(self, msg, link: Link) -> None:
+        if self.conn.is_for_us(msg):
+            self._refuse(f"{msg.get_type()} unsupported (position, velocity and yaw "
+                         "setpoints only)", link)
 
     def streaming(self, timeout: float) -> bool:
         """A valid setpoint arrived within the last `timeout` simulated seconds."""

@@ -668,6 +668,64 @@ def test_set_mode_message_switches_to_posctl(bench):
     assert _mode(bench) == POSCTL_MODE
 
 
+def _sticks(b, seconds: float, x=0, y=0, z=500, r=0, target=None) -> None:
+    """MANUAL_CONTROL at 20 Hz of simulated time (MAVSDK's manual-control example's rate)."""
+    for _ in range(round(seconds * 20)):
+        b.mav.mav.manual_control_send(b.sysid if target is None else target, x, y, z, r, 0)
+        b.exchange()
+        b.run(0.05)
+
+
+def _armed_in_posctl(b) -> None:
+    assert b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 3, 0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_posctl_flies_manual_control_sticks_as_px4_and_holds_when_they_stop():
+    """QA: MANUAL_CONTROL was ignored (the vehicle sat on the ground at full throttle). PX4's
+    POSCTL: sticks are velocities, centred holds, a takeoff above 65 % throttle."""
+    b = Bench()
+    try:
+        _armed_in_posctl(b)
+        _sticks(b, 1.0)                                   # centred on the ground
+        _sticks(b, 1.0, z=600)                            # above centre, below 65 %
+        assert b.v.state.altitude < 0.05 and b.commander.landed
+        _sticks(b, 3.0, z=1000)                           # full throttle: takes off
+        assert b.v.state.altitude > 1.0 and not b.commander.landed
+        _sticks(b, 3.0)                                   # centred: holds
+        held = b.v.state.position
+        _sticks(b, 3.0)
+        assert max(abs(p - q) for p, q in zip(b.v.state.position, held)) < 0.2
+        _sticks(b, 3.0, x=1000)                           # pitch forward, heading 0: north
+        n, e = (p - q for p, q in zip(b.v.state.position[:2], held[:2]))
+        assert n > 1.0 and abs(e) < 0.2
+        _sticks(b, 3.0, y=1000)                           # roll right: east
+        assert b.v.state.position[1] - held[1] > 1.0
+        _sticks(b, 3.0)
+        held = b.v.state.position
+        assert "Manual control lost" not in [t for _, t in b.texts]
+        b.run(5.0)                                        # the sticks stop: hold
+        assert [t for _, t in b.texts].count("Manual control lost") == 1
+        assert max(abs(p - q) for p, q in zip(b.v.state.position, held)) < 0.2
+        assert b.commander.nav is NavState.POSCTL and b.commander.armed
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("to, rc_in_mode", [("another", 3), ("broadcast", 3), ("us", 4)])
+def test_manual_control_for_another_vehicle_or_with_rc_in_mode_4_is_ignored(to, rc_in_mode):
+    """As PX4's receiver: MANUAL_CONTROL names its target (no broadcast); COM_RC_IN_MODE 4
+    (and 0, RC only) takes no MAVLink sticks."""
+    b = Bench(COM_RC_IN_MODE=rc_in_mode)
+    try:
+        _armed_in_posctl(b)
+        _sticks(b, 3.0, z=1000, target={"another": b.sysid + 1, "broadcast": 0,
+                                        "us": b.sysid}[to])
+        assert b.v.state.altitude < 0.05 and b.commander.landed
+    finally:
+        b.close()
+
+
 def test_takeoff_with_nan_altitude_climbs_to_mis_takeoff_alt():
     b = Bench(MIS_TAKEOFF_ALT=4.0)
     try:

@@ -35,6 +35,7 @@ from .failures import Failures
 from .frames import LocalTangentPlane
 from .ftp import FtpService
 from .link import Connection, LinkConfig, mavlink
+from .manual import Sticks
 from .missions import MissionRunner, MissionService, item_out_of_range
 from .offboard import Offboard
 from .ports import LAYOUT, gcs_remote, instance_ports, sysid_of
@@ -276,7 +277,8 @@ class Vehicle:
                                    self.ltp, self.state, self.report, self._set_armed,
                                    self.missions, MissionRunner(self.ltp), self.battery,
                                    gps_ok=lambda: self.failures.gps_ok,
-                                   personality=self.personality)
+                                   personality=self.personality,
+                                   sticks=Sticks(self.conn, self.clock, self.table))
         # global targets: PX4's offboard (MAVSDK set_position_global) and ArduPilot's GUIDED
         self.offboard.take_global(
             self.ltp.to_local, lambda: self.ltp.alt - self.commander.home.position[2])

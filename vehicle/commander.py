@@ -4,7 +4,8 @@ failsafe.py's, whether the vehicle flies is the land detector's (land_detector.p
 
 Modes are PX4's navigation states with PX4's custom_mode numbers (main << 16 | sub << 24):
 
-    POSCTL        3/0   hold the position where the mode was entered (there are no sticks)
+    POSCTL        3/0   hold the position where the mode was entered, moved by MANUAL_CONTROL
+                        sticks (nav/posctl.py; without sticks it holds)
     OFFBOARD      6/0   follow SET_POSITION_TARGET_LOCAL_NED (offboard.py)
     AUTO.TAKEOFF  4/2   climb to the takeoff altitude above the current point, then AUTO.LOITER
     AUTO.LOITER   4/3   hold a point (set on entry, moved by DO_REPOSITION)
@@ -43,9 +44,10 @@ from .geofence import Geofence
 from .land_detector import LandDetector, LandEvent
 from .limits import FORCE_ARM_MAGIC, MAX_ALTITUDE, MAX_HORIZONTAL, is_lat_lon, out_of_range
 from .link import mavlink
+from .manual import Sticks
 from .missions import MissionRunner, MissionService
-from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Rtl, Situation, Takeoff,
-                  custom_mode_of, hold, nav_state_of)
+from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Posctl, Rtl, Situation,
+                  Takeoff, custom_mode_of, hold, nav_state_of)
 from .offboard import Offboard
 from .params import ParamTable
 from .personality import ARDUCOPTER_MODES, GUIDED_TIMEOUT, PX4, Personality
@@ -78,7 +80,7 @@ class Commander:
                  report: Callable[[int, str], None], set_armed: Callable[[bool], None],
                  missions: MissionService | None = None, runner: MissionRunner | None = None,
                  battery: Battery | None = None, gps_ok: Callable[[], bool] = lambda: True,
-                 personality: Personality = PX4):
+                 personality: Personality = PX4, sticks: Sticks | None = None):
         self.clock = clock
         self.personality = personality
         self._asked_mode: int | None = None   # ArduCopter mode last asked for (personality)
@@ -120,7 +122,7 @@ class Commander:
         self.mission = None if missions is None else MissionMode(
             runner or MissionRunner(ltp), missions, params, report)
         self.modes: dict[NavState, Mode] = {
-            NavState.POSCTL: Loiter(NavState.POSCTL), NavState.AUTO_LOITER: Loiter(),
+            NavState.POSCTL: Posctl(sticks, params, report), NavState.AUTO_LOITER: Loiter(),
             NavState.OFFBOARD: OffboardMode(offboard), NavState.AUTO_TAKEOFF: Takeoff(),
             NavState.AUTO_LAND: Land(params), NavState.AUTO_RTL: Rtl(params)}
         if self.mission is not None:

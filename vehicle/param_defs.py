@@ -155,11 +155,14 @@ def build_table(plant, sysid: int = 1) -> ParamTable:
                 type=INT32, set_with="--instance N (sysid 1 + N)"))
     t.add(Param("BAT1_N_CELLS", BatteryConfig.cells, BatteryConfig.cells, BatteryConfig.cells,
                 "cells of the simulated pack, read-only", type=INT32))
-    # Accepted and stored so that scripts written for PX4 run; no effect here (README).
     t.add(Param("COM_RC_IN_MODE", 3, 0, 4,
-                "manual control input (no effect: there is no RC or joystick here): 0 RC, "
-                "1 MAVLink, 2 RC or MAVLink with fallback, 3 RC or MAVLink, first kept, "
-                "4 disabled", type=INT32))
+                "manual control input: 0 RC, 1 MAVLink, 2 RC or MAVLink with fallback, 3 RC "
+                "or MAVLink, first kept, 4 disabled. There is no RC here: 1-3 take "
+                "MANUAL_CONTROL sticks in POSCTL, 0 and 4 none", type=INT32))
+    t.add(Param("COM_RC_LOSS_T", 0.5, 0.0, 35.0,
+                "manual control (MANUAL_CONTROL) loss timeout (simulated time): older sticks "
+                "read as centred, POSCTL holds", "s"))
+    # Accepted and stored so that scripts written for PX4 run; no effect here (README).
     t.add(Param("NAV_RCL_ACT", 2, 0, 6,
                 "RC loss action (no effect: there is no RC here): 0 disabled, 1 hold, 2 return, "
                 "3 land, 5 terminate, 6 disarm", type=INT32))

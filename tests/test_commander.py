@@ -122,6 +122,52 @@ def test_offboard_loss_holds_then_lands_timed_in_simulated_seconds():
         b.close()
 
 
+def _joined(texts):
+    """(t, text) with a long STATUSTEXT's 50-character chunks joined again."""
+    out, part = [], None
+    for t, text in texts:
+        part = (part[0], part[1] + text) if part else (t, text)
+        if len(text) < 50:
+            out.append(part)
+            part = None
+    return out
+
+
+def _unflown_setpoint(b, kind: str, target: int) -> None:
+    if kind == "SET_ATTITUDE_TARGET":       # MAVSDK set_attitude: no body rates, 5 deg roll
+        b.mav.mav.set_attitude_target_send(0, target, 1, 7, [0.999, 0.0436, 0.0, 0.0],
+                                           0.0, 0.0, 0.0, 0.6)
+    else:                                   # MAVSDK set_actuator_control, group 0
+        b.mav.mav.set_actuator_control_target_send(0, 0, target, 1, [0.0] * 8)
+
+
+@pytest.mark.parametrize("kind", ["SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET"])
+def test_unflown_offboard_setpoints_are_refused_once_a_second_and_are_no_setpoints(kind):
+    """QA: attitude and actuator setpoints were dropped without a word; the loss failsafe
+    acted on a stream of them. Now one text a simulated second, and still no setpoint."""
+    b = Bench(COM_OF_LOSS_T=1.0)
+    try:
+        _offboard_then_silence(b)
+        why = (f"Offboard setpoint refused: {kind} unsupported (position, velocity and yaw "
+               "setpoints only)")
+        for _ in range(5):                  # for another vehicle: ignored
+            _unflown_setpoint(b, kind, b.sysid + 1)
+            b.exchange()
+            b.run(0.1)
+        assert why not in [t for _, t in _joined(b.texts)]
+        t0 = b.t
+        for _ in range(25):                 # 10 Hz for 2.5 simulated s, to target 0 as PX4 takes
+            _unflown_setpoint(b, kind, 0)
+            b.exchange()
+            b.run(0.1)
+        said = [t for t, text in _joined(b.texts) if text == why]
+        assert len(said) == 3 and said[0] <= t0 + 0.1 and said[1] - said[0] >= 1.0
+        assert "Failsafe: no offboard setpoint for 1 s, holding" in [t for _, t in b.texts]
+        assert b.commander.nav is NavState.AUTO_LOITER
+    finally:
+        b.close()
+
+
 def _offboard_then_silence(b) -> float:
     """Hover, follow a 4 Hz setpoint stream in OFFBOARD for 2 s, stop it: the last setpoint's
     simulated time."""
@@ -622,6 +668,64 @@ def test_set_mode_message_switches_to_posctl(bench):
     assert _mode(bench) == POSCTL_MODE
 
 
+def _sticks(b, seconds: float, x=0, y=0, z=500, r=0, target=None) -> None:
+    """MANUAL_CONTROL at 20 Hz of simulated time (MAVSDK's manual-control example's rate)."""
+    for _ in range(round(seconds * 20)):
+        b.mav.mav.manual_control_send(b.sysid if target is None else target, x, y, z, r, 0)
+        b.exchange()
+        b.run(0.05)
+
+
+def _armed_in_posctl(b) -> None:
+    assert b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 3, 0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_posctl_flies_manual_control_sticks_as_px4_and_holds_when_they_stop():
+    """QA: MANUAL_CONTROL was ignored (the vehicle sat on the ground at full throttle). PX4's
+    POSCTL: sticks are velocities, centred holds, a takeoff above 65 % throttle."""
+    b = Bench()
+    try:
+        _armed_in_posctl(b)
+        _sticks(b, 1.0)                                   # centred on the ground
+        _sticks(b, 1.0, z=600)                            # above centre, below 65 %
+        assert b.v.state.altitude < 0.05 and b.commander.landed
+        _sticks(b, 3.0, z=1000)                           # full throttle: takes off
+        assert b.v.state.altitude > 1.0 and not b.commander.landed
+        _sticks(b, 3.0)                                   # centred: holds
+        held = b.v.state.position
+        _sticks(b, 3.0)
+        assert max(abs(p - q) for p, q in zip(b.v.state.position, held)) < 0.2
+        _sticks(b, 3.0, x=1000)                           # pitch forward, heading 0: north
+        n, e = (p - q for p, q in zip(b.v.state.position[:2], held[:2]))
+        assert n > 1.0 and abs(e) < 0.2
+        _sticks(b, 3.0, y=1000)                           # roll right: east
+        assert b.v.state.position[1] - held[1] > 1.0
+        _sticks(b, 3.0)
+        held = b.v.state.position
+        assert "Manual control lost" not in [t for _, t in b.texts]
+        b.run(5.0)                                        # the sticks stop: hold
+        assert [t for _, t in b.texts].count("Manual control lost") == 1
+        assert max(abs(p - q) for p, q in zip(b.v.state.position, held)) < 0.2
+        assert b.commander.nav is NavState.POSCTL and b.commander.armed
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("to, rc_in_mode", [("another", 3), ("broadcast", 3), ("us", 4)])
+def test_manual_control_for_another_vehicle_or_with_rc_in_mode_4_is_ignored(to, rc_in_mode):
+    """As PX4's receiver: MANUAL_CONTROL names its target (no broadcast); COM_RC_IN_MODE 4
+    (and 0, RC only) takes no MAVLink sticks."""
+    b = Bench(COM_RC_IN_MODE=rc_in_mode)
+    try:
+        _armed_in_posctl(b)
+        _sticks(b, 3.0, z=1000, target={"another": b.sysid + 1, "broadcast": 0,
+                                        "us": b.sysid}[to])
+        assert b.v.state.altitude < 0.05 and b.commander.landed
+    finally:
+        b.close()
+
+
 def test_takeoff_with_nan_altitude_climbs_to_mis_takeoff_alt():
     b = Bench(MIS_TAKEOFF_ALT=4.0)
     try:
@@ -646,6 +750,27 @@ def test_takeoff_below_mis_takeoff_alt_climbs_to_it_as_px4(bench):
     bench.run_until(lambda: bench.commander.nav is NavState.AUTO_LOITER, 10, "takeoff done")
     bench.run(6.0)
     assert -bench.v.state.position[2] == pytest.approx(2.5, abs=0.1)
+
+
+def test_takeoff_while_higher_than_the_takeoff_altitude_stays_up_as_px4():
+    """PX4's navigator/takeoff.cpp: a takeoff altitude below the current one takes the current
+    one ("let's not go down") and says so; QA: the vehicle descended from 5 m to 2 m."""
+    b = Bench(MIS_TAKEOFF_ALT=2.0)
+    try:
+        b.fly_to_hover()
+        lat, lon, _ = LTP.to_global(0.0, 0.0, 0.0)
+        assert b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon,
+                         HOME[2] + 5.0, use_int=True,
+                         frame=mavlink.MAV_FRAME_GLOBAL).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(8.0)
+        assert -b.v.state.position[2] == pytest.approx(5.0, abs=0.1)
+        assert b.takeoff().result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(6.0)
+        assert -b.v.state.position[2] == pytest.approx(5.0, abs=0.15)
+        assert "Already higher than takeoff altitude" in [t for _, t in b.texts]
+        assert b.commander.nav is NavState.AUTO_LOITER
+    finally:
+        b.close()
 
 
 def test_disarm_in_flight_is_denied_without_force_and_forced_drops(bench):

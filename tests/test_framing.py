@@ -103,3 +103,44 @@ def test_an_encoders_defaults_are_pymavlinks():
     assert list(q.repr_offset_q) == [0, 0, 0, 0]
     assert framing.payload_of(q) == framing.payload_of(
         packer.attitude_quaternion_encode(7, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3))
+
+
+@pytest.mark.skipif(not framing.available, reason="pymavlink without fastcrc")
+def test_the_vehicles_odometry_origin_and_flight_information_frame_as_pymavlinks():
+    """The frames of the vehicle's own ODOMETRY (NaN covariances), GPS_GLOBAL_ORIGIN and
+    FLIGHT_INFORMATION builders are pymavlink's to the bit and parse back to their fields."""
+    import dataclasses
+    import math
+
+    from inproc import InProcVehicle
+
+    iv = InProcVehicle(speedup=None, run=False)
+    try:
+        v = iv.v
+        v.state = dataclasses.replace(v.state, position=(1.5, -2.25, -7.0),
+                                      velocity=(0.5, 1.0, -0.25), rates=(0.01, 0.02, -0.03))
+        packer = mavlink.MAVLink(None, srcSystem=v.opts.sysid, srcComponent=1)
+        parser = mavlink.MAVLink(None)
+        for name in ("odometry", "gps_global_origin", "flight_information"):
+            packed = getattr(v.telemetry, name)()
+            packer.seq = seq = 42
+            expected = packed.message().pack(packer)
+            ours = framing.frame(framing.payload_of(packed), packed.get_msgId(),
+                                 packed.crc_extra, seq, v.opts.sysid, 1)
+            assert ours == expected, f"{name}: {ours.hex()} != {expected.hex()}"
+            got, = parser.parse_buffer(ours)
+            assert got.get_type() == name.upper()
+            for field in got.get_fieldnames():
+                a, b = getattr(got, field), getattr(packed.message(), field)
+                if isinstance(a, list):
+                    assert [x for x in a if x == x] == [x for x in b if x == x], field
+                    assert sum(math.isnan(x) for x in a) == sum(math.isnan(x) for x in b)
+                elif isinstance(a, float):
+                    assert a == pytest.approx(b, rel=1e-6, abs=1e-6), field
+                else:
+                    assert a == b, field
+        assert math.isnan(parser.parse_buffer(framing.frame(
+            framing.payload_of(v.telemetry.odometry()), 331,
+            mavlink.MAVLink_odometry_message.crc_extra, 0, 1, 1))[0].pose_covariance[0])
+    finally:
+        iv.stop()

@@ -165,3 +165,44 @@ def test_mavsdk_sets_the_px4_parameters_ci_scripts_set(drone):
     with pytest.raises(ParamError):                    # answered with the id in force
         param.set_param_int("MAV_SYS_ID", v.sysid + 1)
     assert param.get_param_int("MAV_SYS_ID") == v.sysid
+
+
+def test_mavsdk_reads_odometry_the_origin_and_flight_information_as_from_px4(drone):
+    """Messages PX4 serves and MAVSDK asks for: set_rate_odometry (SET_MESSAGE_INTERVAL 331)
+    then odometry() is the vehicle's position; get_gps_global_origin (REQUEST_MESSAGE 49) is
+    --home; subscribe_flight_information (an interval for 264) calls back with the arming and
+    takeoff times; set_gps_global_origin (the SET_GPS_GLOBAL_ORIGIN message) changes nothing."""
+    from mavsdk.plugins.action import ActionError
+    from mavsdk.plugins.info import Info
+
+    v, system = drone
+    tel, action, info = Telemetry(system), Action(system), Info(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    origin = tel.get_gps_global_origin()
+    assert (origin.latitude_deg, origin.longitude_deg) == (47.397742, 8.545594)   # --home
+    assert origin.altitude_m == pytest.approx(488.0, abs=1e-3)
+    with pytest.raises(ActionError):          # refused (a STATUSTEXT); MAVSDK times out
+        action.set_gps_global_origin(47.0, 8.0, 500.0)
+    assert tel.get_gps_global_origin().latitude_deg == 47.397742
+    tel.set_rate_odometry(20.0)
+    flights = []
+    info.subscribe_flight_information(lambda *args: flights.append(args))   # (info, error)
+    action.set_takeoff_altitude(ALT)
+    action.arm()
+    action.takeoff()
+    poll(lambda: tel.in_air() and -tel.position_velocity_ned().position.down_m > ALT - 0.1,
+         30, "takeoff altitude")
+    odom, pos = tel.odometry(), tel.position_velocity_ned().position
+    assert odom.time_usec > 0
+    assert math.dist((odom.position_body.x_m, odom.position_body.y_m, odom.position_body.z_m),
+                     (pos.north_m, pos.east_m, pos.down_m)) < 0.1
+    assert odom.position_body.z_m < -(ALT - 0.2)
+    assert odom.q.w == pytest.approx(1.0, abs=0.01)       # level, yaw 0
+    time.sleep(0.5)                       # a FLIGHT_INFORMATION after the takeoff altitude
+    fi = flights[-1][0]
+    print(f"flight {fi.flight_uid}: {fi.duration_since_arming_ms} ms since arming, "
+          f"{fi.duration_since_takeoff_ms} ms since takeoff, boot {fi.time_boot_ms} ms")
+    assert fi.flight_uid == 1
+    assert 0 < fi.duration_since_takeoff_ms < fi.duration_since_arming_ms < fi.time_boot_ms
+    action.land()
+    poll(lambda: not tel.armed(), 60, "disarmed after landing")

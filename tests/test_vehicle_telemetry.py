@@ -1,12 +1,16 @@
 """telemetry.py's pose streams at their edges: saturated and half-even rounded velocities in
 GLOBAL_POSITION_INT, and a non-finite state logged as a build error, never raised, the other
-streams still sent."""
+streams still sent. The messages sent only when asked (PX4 serves them): ODOMETRY,
+GPS_GLOBAL_ORIGIN (SET_GPS_GLOBAL_ORIGIN refused), FLIGHT_INFORMATION; HIGHRES_IMU refused."""
 import dataclasses
 import math
+import time
 
 import pytest
 
-from inproc import InProcVehicle, Listener, Peer
+from inproc import InProcVehicle, Listener, Peer, of_type
+from vehicle import frames
+from vehicle.link import mavlink
 
 
 @pytest.fixture
@@ -53,3 +57,145 @@ def test_a_non_finite_state_is_a_build_error_logged_not_raised(vehicle, caplog):
         _tick(v, good)
     assert "GLOBAL_POSITION_INT" in {m.get_type() for m in peer.pump(0.5)}
     assert v.telemetry.build_errors == errors
+
+
+def _ask(v, peer, cmd: int, *params: float) -> list:
+    """A command from `peer` to the hand-ticked vehicle, dispatched; what came back."""
+    peer.command(cmd, *params)
+    for _ in range(100):
+        if v.conn.poll():
+            break
+        time.sleep(0.01)
+    v.conn.flush()
+    return peer.pump(0.3)
+
+
+def _acks(msgs, cmd: int) -> list:
+    return [m.result for m in msgs if m.get_type() == "COMMAND_ACK" and m.command == cmd]
+
+
+def _flying_east(v):
+    """Yawed 90 deg (facing east), flying north at 2 m/s and climbing 0.5 m/s, off the origin."""
+    q = frames.quaternion_from_euler(0.0, 0.0, math.pi / 2)
+    return dataclasses.replace(v.state, position=(3.0, -4.0, -12.5), velocity=(2.0, 0.0, -0.5),
+                               roll=0.0, pitch=0.0, yaw=math.pi / 2, rates=(0.1, -0.2, 0.3),
+                               quaternion=q)
+
+
+def test_odometry_is_pose_in_local_ned_and_velocity_in_body_frd_on_request(vehicle):
+    """PX4's ODOMETRY stream: frame LOCAL_NED, child frame BODY_FRD (velocity rotated into the
+    body), body rates, covariances unknown (NaN first), PX4's estimator; decoded by pymavlink
+    from the frame the vehicle sent."""
+    v, peer = vehicle
+    v.state = _flying_east(v)
+    got = _ask(v, peer, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_ODOMETRY)
+    assert _acks(got, mavlink.MAV_CMD_REQUEST_MESSAGE) == [mavlink.MAV_RESULT_ACCEPTED]
+    odom, = of_type(got, "ODOMETRY")
+    assert (odom.frame_id, odom.child_frame_id) == (mavlink.MAV_FRAME_LOCAL_NED,
+                                                    mavlink.MAV_FRAME_BODY_FRD)
+    assert (odom.x, odom.y, odom.z) == (3.0, -4.0, -12.5)
+    assert odom.q == pytest.approx([math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)], abs=1e-7)
+    # north at 2 m/s while facing east is 2 m/s to the left: body y -2; climbing is body z -0.5
+    assert (odom.vx, odom.vy, odom.vz) == pytest.approx((0.0, -2.0, -0.5), abs=1e-6)
+    assert (odom.rollspeed, odom.pitchspeed, odom.yawspeed) == pytest.approx((0.1, -0.2, 0.3))
+    assert math.isnan(odom.pose_covariance[0]) and math.isnan(odom.velocity_covariance[0])
+    assert odom.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT
+    assert odom.reset_counter == 0 and odom.time_usec == v.clock.time_usec
+
+
+def test_a_position_requested_without_a_gps_fix_is_failed_with_a_reason(vehicle):
+    """REQUEST_MESSAGE of ODOMETRY or LOCAL_POSITION_NED with the GPS failed: FAILED and why,
+    never an ACCEPTED with nothing after it (nor an exception in the reply)."""
+    v, peer = vehicle
+    v.table.set("SYS_FAILURE_EN", 1)
+    got = _ask(v, peer, mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+               mavlink.FAILURE_TYPE_OFF)
+    assert _acks(got, mavlink.MAV_CMD_INJECT_FAILURE) == [mavlink.MAV_RESULT_ACCEPTED]
+    for msg_id, name in ((mavlink.MAVLINK_MSG_ID_ODOMETRY, "ODOMETRY"),
+                         (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, "LOCAL_POSITION_NED")):
+        got = _ask(v, peer, mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id)
+        assert _acks(got, mavlink.MAV_CMD_REQUEST_MESSAGE) == [mavlink.MAV_RESULT_FAILED]
+        assert [m.text for m in of_type(got, "STATUSTEXT")] == [f"{name}: nothing to report now"]
+        assert not of_type(got, name)
+
+
+def test_odometry_streams_at_the_interval_asked_and_is_off_by_default(vehicle):
+    v, peer = vehicle
+    state = _flying_east(v)
+    for _ in range(20):
+        _tick(v, state)
+    assert "ODOMETRY" not in {m.get_type() for m in peer.pump(0.3)}     # PX4: 30 Hz; here off
+    got = _ask(v, peer, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ODOMETRY,
+               50_000)
+    assert _acks(got, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL) == [mavlink.MAV_RESULT_ACCEPTED]
+    assert of_type(got, "MESSAGE_INTERVAL")[0].interval_us == 50_000
+    t0 = v.clock.t
+    while v.clock.t < t0 + 2.0 - 1e-9:
+        _tick(v, state)
+    odoms = of_type(peer.pump(0.5), "ODOMETRY")
+    assert len(odoms) in (40, 41)                                       # 20 Hz for 2 s
+    # HIGHRES_IMU stays refused: the plant reports no specific force for an accelerometer
+    got = _ask(v, peer, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+               20_000)
+    assert _acks(got, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL) == [mavlink.MAV_RESULT_UNSUPPORTED]
+
+
+def test_gps_global_origin_is_the_local_frames_origin_and_cannot_be_set(vehicle):
+    v, peer = vehicle
+    ltp = v.ltp
+    got = _ask(v, peer, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+    assert _acks(got, mavlink.MAV_CMD_REQUEST_MESSAGE) == [mavlink.MAV_RESULT_ACCEPTED]
+    origin, = of_type(got, "GPS_GLOBAL_ORIGIN")
+    assert (origin.latitude, origin.longitude, origin.altitude) == (
+        round(ltp.lat * 1e7), round(ltp.lon * 1e7), round(ltp.alt * 1000))
+    assert origin.time_usec == int(v.clock.unix_at_boot * 1e6)
+    # SET_GPS_GLOBAL_ORIGIN (MAVSDK's set_gps_global_origin sends the message): a clear no
+    peer.send(peer.mav.set_gps_global_origin_encode(v.opts.sysid, 470000000, 80000000, 500000))
+    for _ in range(100):
+        if v.conn.poll():
+            break
+        time.sleep(0.01)
+    v.conn.flush()
+    texts = [m.text for m in of_type(peer.pump(0.3), "STATUSTEXT")]
+    assert texts == ["Global origin refused: fixed by --home"]
+    # ... and its command (MAV_CMD_DO_SET_GLOBAL_ORIGIN, 611, QGC's first try): DENIED, why
+    got = _ask(v, peer, 611, 0, 0, 0, 0, 47.0, 8.0, 500.0)
+    assert _acks(got, 611) == [mavlink.MAV_RESULT_DENIED]
+    assert [m.text for m in of_type(got, "STATUSTEXT")] == [
+        "Global origin refused: fixed by --home"]
+    assert (v.ltp.lat, v.ltp.lon, v.ltp.alt) == (ltp.lat, ltp.lon, ltp.alt)
+
+
+def test_flight_information_times_arming_and_takeoff_and_counts_flights():
+    """FLIGHT_INFORMATION as the message defines it: times since boot (us; its *_utc names
+    are historical), 0 until they happen; flight_uuid the flight number since boot. A real
+    flight at --speedup 10, asked by REQUEST_MESSAGE and streamed by SET_MESSAGE_INTERVAL."""
+    iv = InProcVehicle()
+    client = Peer(iv)
+    try:
+        client.heartbeat()
+        client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_FLIGHT_INFORMATION)
+        before = client.wait(lambda m: m.get_type() == "FLIGHT_INFORMATION")
+        assert (before.arming_time_utc, before.takeoff_time_utc, before.flight_uuid,
+                before.landing_time) == (0, 0, 0, 0)
+        client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        client.wait(lambda m: m.get_type() == "HEARTBEAT"
+                    and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, wall=30)
+        nan = math.nan
+        client.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+        client.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE"
+                    and m.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, wall=30)
+        client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                       mavlink.MAVLINK_MSG_ID_FLIGHT_INFORMATION, 1_000_000)
+        ack = client.wait(lambda m: m.get_type() == "COMMAND_ACK"
+                          and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        client.wait(lambda m: m.get_type() == "FLIGHT_INFORMATION")     # the first, at once
+        info = client.wait(lambda m: m.get_type() == "FLIGHT_INFORMATION", wall=5)
+        assert info.flight_uuid == 1
+        assert 0 < info.arming_time_utc < info.takeoff_time_utc < info.time_boot_ms * 1000
+        assert info.takeoff_time_utc - info.arming_time_utc < 5_000_000    # takeoff at once
+        assert info.landing_time == 0
+    finally:
+        client.close()
+        iv.stop()

@@ -8,6 +8,16 @@ MAV_CMD_REQUEST_MESSAGE (512) sends any message below once, the legacy
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520) sends AUTOPILOT_VERSION. TIMESYNC requests are
 answered with simulated time in nanoseconds; PING requests are echoed to their sender.
 
+ODOMETRY, GPS_GLOBAL_ORIGIN and FLIGHT_INFORMATION are streams that are off until a client
+asks (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE): PX4's onboard link streams ODOMETRY at 30 Hz
+and GPS_GLOBAL_ORIGIN at 1 Hz (on change), but a default stream here would cost every link
+and every flight record its bytes (ODOMETRY is 246 bytes a frame, 7.4 kB/s per peer at 30 Hz:
+half again the 14.8 kB/s of the default streams).
+The local origin is fixed by --home: the SET_GPS_GLOBAL_ORIGIN message is refused with a
+STATUSTEXT, MAV_CMD_DO_SET_GLOBAL_ORIGIN (611) with DENIED and the same text.
+HIGHRES_IMU is not sent: the plant does not report its specific force, which an
+accelerometer measures.
+
 Streams are checked once per tick, so the highest achievable rate is one message per tick
 (100 Hz with 10 ms ticks, the longest the loop uses); a schedule that accumulates its period
 keeps the average rate exact for any rate below that.
@@ -59,6 +69,10 @@ DEFAULT_RATES = {
     "BATTERY_STATUS": 0.5,
     "TIMESYNC": 10.0,
     "MISSION_CURRENT": 1.0,    # PX4 ~1 Hz, and on every change (missions.py)
+    # Off until asked (0 Hz): see the module docstring.
+    "ODOMETRY": 0.0,
+    "GPS_GLOBAL_ORIGIN": 0.0,
+    "FLIGHT_INFORMATION": 0.0,
 }
 
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -80,6 +94,10 @@ MAX_PLANNED_HZ = 100.0   # one message per 10 ms tick: the most a stream gets at
 PX4_COMPAT = (1, 15, 0)    # the PX4 release whose MAVLink behaviour is followed (REFERENCE §4)
 
 _INT32_MAX = 2**31 - 1    # MESSAGE_INTERVAL.interval_us is an int32
+_NAN_COVARIANCE = [math.nan] * 21    # ODOMETRY: first element NaN = covariance unknown
+# MAVLink's command for SET_GPS_GLOBAL_ORIGIN (common.xml 2025; newer than pymavlink's dialect)
+MAV_CMD_DO_SET_GLOBAL_ORIGIN = 611
+_ORIGIN_FIXED = "Global origin refused: fixed by --home"
 
 
 @dataclass
@@ -159,6 +177,8 @@ class Telemetry:
             "SYSTEM_TIME": self.system_time, "BATTERY_STATUS": self.battery_status,
             "TIMESYNC": self.timesync_request,
             "MISSION_CURRENT": sources.mission_current,
+            "ODOMETRY": self.odometry, "GPS_GLOBAL_ORIGIN": self.gps_global_origin,
+            "FLIGHT_INFORMATION": self.flight_information,
         }
         ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
         self.streams = [_Stream(name, ids[name], builders[name],
@@ -184,6 +204,12 @@ class Telemetry:
         self.build_errors = 0
         self._global_of = None
         self._global_cache = (0.0, 0.0, 0.0)
+        # FLIGHT_INFORMATION, as the commander's status shows it tick by tick: the flight
+        # number (armings since boot), arming, takeoff (us) and landing (ms) times since boot.
+        self._flight_armed = False
+        self._flight_phase = 0        # 0 disarmed, 1 armed on the ground, 2 in the air, 3 landed
+        self._flights = 0
+        self._armed_us = self._takeoff_us = self._landing_ms = 0
         commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._cmd_set_interval)
         commands.register(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, self._cmd_get_interval)
         commands.register(mavlink.MAV_CMD_REQUEST_MESSAGE, self._cmd_request_message)
@@ -191,6 +217,8 @@ class Telemetry:
         commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._cmd_get_home)
         conn.subscribe("TIMESYNC", self._on_timesync)
         conn.subscribe("PING", self._on_ping)
+        commands.register(MAV_CMD_DO_SET_GLOBAL_ORIGIN, lambda cmd: denied(_ORIGIN_FIXED))
+        conn.subscribe("SET_GPS_GLOBAL_ORIGIN", self._on_set_origin)
 
     # -- schedule ----------------------------------------------------------------------------
     def update(self) -> None:
@@ -199,6 +227,8 @@ class Telemetry:
         now = self.clock.t + 1e-9
         conn = self.conn
         built = None
+        if self.src.status.armed != self._flight_armed or 0 < self._flight_phase < 3:
+            self._observe_flight()
         conn.expire_peers()
         if self._schedule_version != self._rates_version:
             self._reschedule()
@@ -243,6 +273,30 @@ class Telemetry:
             due[0] = earliest
             if out:
                 conn.stream(out, link, addrs)
+
+    def _observe_flight(self) -> None:
+        """FLIGHT_INFORMATION's times, from the commander's status: arming, then takeoff (not
+        landed while armed), then landing (landed again). Called only when armed changed or
+        a takeoff or landing is awaited (phases 1 and 2): a tick disarmed or after landing
+        reads one attribute, an armed one before landing also `landed`."""
+        c = self.src.status
+        armed = c.armed
+        if armed != self._flight_armed:
+            self._flight_armed = armed
+            if armed:       # takeoff and landing reset on arming (the message's definition)
+                self._flights += 1
+                self._armed_us = self.clock.time_usec
+                self._takeoff_us = self._landing_ms = 0
+                self._flight_phase = 1
+            else:
+                self._flight_phase = 0
+            return
+        if self._flight_phase == 1 and not c.landed:
+            self._takeoff_us = self.clock.time_usec
+            self._flight_phase = 2
+        elif self._flight_phase == 2 and c.landed:
+            self._landing_ms = self.clock.time_boot_ms
+            self._flight_phase = 3
 
     def _reschedule(self) -> None:
         """After a rate change: each link's enabled streams, every one checked next update."""
@@ -332,8 +386,12 @@ class Telemetry:
             build = self._by_id[msg_id].build
         if build is None:
             return unsupported()
+        msg = build()
+        if msg is None:          # nothing to report now (a position without a GPS fix)
+            return Result(mavlink.MAV_RESULT_FAILED,
+                          f"{mavlink.mavlink_map[msg_id].msgname}: nothing to report now")
         link = cmd.link
-        return accepted(lambda: self.conn.send(build(), link))
+        return accepted(lambda: self.conn.send(msg, link))
 
     def _cmd_request_caps(self, cmd: Command):
         link = cmd.link
@@ -362,6 +420,12 @@ class Telemetry:
         if msg.target_system == 0 and msg.target_component == 0:   # a request: echo it back
             self.conn.send(encode.ping(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                        msg.get_srcComponent()), link)
+
+    def _on_set_origin(self, msg, link: Link) -> None:
+        # PX4 takes a new origin only before its estimator has one, and answers nothing but
+        # the GPS_GLOBAL_ORIGIN stream; here the origin is --home from the first tick.
+        if self.conn.is_for_us(msg):
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING, _ORIGIN_FIXED, link)
 
     # -- message builders --------------------------------------------------------------------
     @property
@@ -502,6 +566,39 @@ class Telemetry:
             _ca(b.current), round(b.consumed_mah), round(b.energy_j / 100.0),   # hJ
             _percent(b.remaining), 0 if left is None else max(1, round(left)),   # 0: no estimate
             int(b.charge_state))
+
+    def odometry(self):
+        """As PX4's ODOMETRY stream: pose in LOCAL_NED, velocity in the body FRD frame (the
+        child frame), covariances unknown (NaN), PX4's own estimator."""
+        src = self.src
+        if not src.gps_ok():
+            return None
+        s = src.state()
+        w, x, y, z = s.quaternion
+        vn, ve, vd = s.velocity
+        # v_body = R^T v_ned, R the body-to-NED rotation of the quaternion
+        vx = (1 - 2 * (y * y + z * z)) * vn + 2 * (x * y + w * z) * ve + 2 * (x * z - w * y) * vd
+        vy = 2 * (x * y - w * z) * vn + (1 - 2 * (x * x + z * z)) * ve + 2 * (y * z + w * x) * vd
+        vz = 2 * (x * z + w * y) * vn + 2 * (y * z - w * x) * ve + (1 - 2 * (x * x + y * y)) * vd
+        n, e, d = s.position
+        p, q, r = s.rates
+        return encode.odometry(
+            self.clock.time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+            n, e, d, (w, x, y, z), vx, vy, vz, p, q, r, _NAN_COVARIANCE, _NAN_COVARIANCE,
+            0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT)
+
+    def gps_global_origin(self):
+        """The local frame's origin (--home), set at boot: time_usec is the boot's UTC."""
+        ltp = self.src.ltp
+        return encode.gps_global_origin(round(ltp.lat * 1e7), round(ltp.lon * 1e7),
+                                        round(ltp.alt * 1000), int(self.clock.unix_at_boot * 1e6))
+
+    def flight_information(self):
+        """Times since boot, as the message defines them (its *_utc names notwithstanding):
+        arming (us), takeoff (us), landing (ms), 0 until they happen and reset on arming;
+        flight_uuid is the flight number, armings since boot (PX4 counts in COM_FLIGHT_UUID)."""
+        return encode.flight_information(self.clock.time_boot_ms, self._armed_us,
+                                         self._takeoff_us, self._flights, self._landing_ms)
 
     def timesync_request(self):
         return encode.timesync(0, self.clock.time_usec * 1000)

@@ -53,6 +53,11 @@ def test_help_documents_options_and_px4_defaults():
     (("--duration", "0"), "--duration: '0': simulated seconds, a finite number > 0"),
     (("--home", "0,0,1e12"), "altitude 1e+12 m; use -500..9000 m AMSL"),
     (("--tick", "nan"), "tick nan s must be a whole number"),
+    # a ZeroDivisionError traceback when --tick's check came first (review)
+    (("--dt", "0"), "dt=0.0 s is outside the accepted range (0, 0.02]"),
+    (("--dt", "1e-400"), "dt=0.0 s is outside the accepted range (0, 0.02]"),
+    (("--dt", "nan"), "dt=nan s is outside the accepted range (0, 0.02]"),
+    (("--dt", "0.05"), "dt=0.05 s is outside the accepted range (0, 0.02]"),
     (("--param", "FOS_ALPHA=0.9", "--duration", "0.1"),
      "FOS_ALPHA is fixed at 0.6 for this run (0.9 asked); set it with --alpha"),
     # were taken and ignored: one vehicle started, exit 0

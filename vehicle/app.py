@@ -549,6 +549,8 @@ def tick_steps(opts: VehicleOptions) -> int:
     tick given is refused above 10 ms (one control period when that is longer): streams are
     checked once per tick (vehicle/telemetry.py), and --duration is checked between ticks.
     """
+    if not 0.0 < opts.dt <= 0.02:     # LoopConfig's rule, said before any link binds
+        raise ValueError(f"dt={opts.dt!r} s is outside the accepted range (0, 0.02]")
     longest = max(1, round(0.01 / opts.dt))
     if opts.tick is not None:
         n = round(opts.tick / opts.dt) if math.isfinite(opts.tick / opts.dt) else 0

@@ -864,3 +864,58 @@ def test_a_reposition_in_a_local_frame_is_refused_for_its_frame(bench):
                         use_int=True, frame=mavlink.MAV_FRAME_LOCAL_NED)
     assert ack.result == mavlink.MAV_RESULT_DENIED
     assert bench.texts[-1][1] == "Reposition frame 1 unsupported: use a global frame"
+
+
+def test_paced_sticks_sent_at_a_wall_rate_are_not_lost_between_two_messages():
+    """Review: at --speedup 10 a joystick at 10 Hz of wall time sends every simulated second,
+    past COM_RC_LOSS_T (0.5 s): the sticks were lost and found between every two messages,
+    a CRITICAL "Manual control lost" each time. Paced, they are lost only when also silent
+    for COM_RC_LOSS_T of wall time, and then said once."""
+    import time
+
+    from inproc import InProcVehicle, Peer, of_type
+    v = InProcVehicle(speedup=10.0)
+    p = Peer(v)
+    texts = []
+    try:
+        p.heartbeat()
+        p.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 3, 0)          # POSCTL
+        end = time.monotonic() + 2.5                              # 25 simulated s
+        while time.monotonic() < end:
+            p.send(p.mav.manual_control_encode(v.sysid, 0, 0, 500, 0, 0))
+            texts += [m.text for m in of_type(p.pump(0.1), "STATUSTEXT")]
+        assert v.v.commander.nav is NavState.POSCTL
+        assert "Manual control lost" not in texts, texts
+        p.heartbeat()
+        later = [m.text for m in of_type(p.pump(1.5), "STATUSTEXT")]
+        assert later.count("Manual control lost") == 1, later
+    finally:
+        p.close()
+        v.stop()
+
+
+def test_posctl_sticks_stay_within_the_vehicles_range_and_rearm_takes_off_at_65_percent():
+    """Review: the sticks' held point had no ceiling (full throttle passed limits.MAX_ALTITUDE,
+    1000 m, which every other target refuses), and a throttle raised on the ground just before
+    a disarm left the takeoff latched: re-armed, 20 % throttle climbed."""
+    from vehicle.limits import FORCE_ARM_MAGIC, MAX_ALTITUDE
+    b = Bench(MPC_Z_VEL_MAX=10.0, COM_RC_LOSS_T=35.0)     # sticks held 35 s: few to send
+    try:
+        _armed_in_posctl(b)
+        b.mav.mav.manual_control_send(b.sysid, 0, 0, 1000, 0, 0)   # full throttle, one tick
+        b.exchange()
+        b.tick()
+        assert b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_ARM_MAGIC).result \
+            == mavlink.MAV_RESULT_ACCEPTED
+        _sticks(b, 1.0)                                             # disarmed, centred
+        assert b.v.state.altitude < 0.05
+        assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
+        _sticks(b, 2.0, z=600)                                      # 20 % up: below 65 %
+        assert b.v.state.altitude < 0.05 and b.commander.landed
+        for _ in range(4):                                          # full throttle, 10 m/s
+            b.mav.mav.manual_control_send(b.sysid, 0, 0, 1000, 0, 0)
+            b.exchange()
+            b.run(30.0)
+        assert MAX_ALTITUDE - 5.0 < b.v.state.altitude <= MAX_ALTITUDE + 0.5, b.v.state.altitude
+    finally:
+        b.close()

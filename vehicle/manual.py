@@ -5,12 +5,14 @@ is no RC).
 x pitch (-1000..1000, + forward), y roll (+ right), z throttle (0..1000, 500 centre), r yaw
 (+ clockwise); an axis sent as INT16_MAX is not given and reads centred. Taken only when its
 `target` is this vehicle (PX4's handle_message_manual_control takes no broadcast) and not
-from the vehicle itself. Arrival times are simulated time: sticks older than COM_RC_LOSS_T
-read as centred (the POSCTL navigator holds and says "Manual control lost").
+from the vehicle itself. Sticks older than COM_RC_LOSS_T (simulated time, and wall time when
+paced: Sticks.fresh) read as centred (the POSCTL navigator holds and says "Manual control
+lost").
 """
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 from .clock import SimClock
@@ -48,6 +50,7 @@ class Sticks:
         self.conn, self.clock, self.params = conn, clock, params
         self.input: StickInput | None = None      # None: no MANUAL_CONTROL ever taken
         self.last_time = -math.inf                 # s, simulated
+        self.last_wall = -math.inf                 # s, time.monotonic()
         self.received = 0
         conn.subscribe("MANUAL_CONTROL", self._on_manual_control)
 
@@ -60,7 +63,15 @@ class Sticks:
         z = 0.0 if msg.z == _NOT_GIVEN else 2.0 * max(0.0, min(1.0, msg.z / 1000.0)) - 1.0
         self.input = StickInput(_axis(msg.x), _axis(msg.y), z, _axis(msg.r))
         self.last_time = self.clock.t
+        self.last_wall = time.monotonic()
 
     def fresh(self) -> bool:
-        """Sticks arrived within COM_RC_LOSS_T simulated seconds."""
-        return self.clock.t - self.last_time <= self.params["COM_RC_LOSS_T"]
+        """Sticks arrived within COM_RC_LOSS_T simulated seconds, or, paced, within as many
+        wall seconds: a joystick sends at a rate of wall time (MAVSDK's example 10-20 Hz), so
+        at --speedup 10 its messages are 0.5-1 simulated s apart, and the sticks would be lost
+        and found again between every two (peers are kept the same way, link.WALL_HOLD).
+        Unpaced (no speedup: a bench ticking by hand) simulated time alone counts."""
+        loss = self.params["COM_RC_LOSS_T"]
+        if self.clock.t - self.last_time <= loss:
+            return True
+        return self.clock.speedup is not None and time.monotonic() - self.last_wall <= loss

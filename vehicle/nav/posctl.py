@@ -17,6 +17,7 @@ import math
 from typing import Callable, Mapping
 
 from ..frames import wrap_pi
+from ..limits import MAX_ALTITUDE, MAX_HORIZONTAL
 from ..link import mavlink
 from ..manual import CENTRED, Sticks
 from ..offboard import CARROT_LEAD
@@ -65,7 +66,7 @@ class Posctl(Loiter):
         st = sticks.input if fresh else CENTRED
         pitch, roll = expo_deadzone(st.pitch), expo_deadzone(st.roll)
         climb, yaw_stick = expo_deadzone(st.throttle), expo_deadzone(st.yaw)
-        if not s.landed:
+        if not s.landed or not s.armed:      # airborne, or disarmed before it lifted off
             self._taking_off = False
         elif st.throttle > TAKEOFF_THROTTLE and s.armed:
             self._taking_off = True
@@ -88,7 +89,13 @@ class Posctl(Loiter):
             if v != 0.0:
                 lead = carrot[i] + v * s.dt - float(pos[i])
                 carrot[i] = float(pos[i]) + max(-CARROT_LEAD, min(CARROT_LEAD, lead))
-        carrot[2] = min(carrot[2], 0.0)
+        # within the vehicle's range (limits.out_of_range), as every other target is
+        carrot[2] = max(-MAX_ALTITUDE, min(carrot[2], 0.0))
+        far = math.hypot(carrot[0], carrot[1])
+        if far > MAX_HORIZONTAL:
+            carrot[0], carrot[1] = (carrot[0] * MAX_HORIZONTAL / far,
+                                    carrot[1] * MAX_HORIZONTAL / far)
+            vel = (0.0, 0.0, vel[2])
         rate = math.radians(self.params["MPC_YAWRAUTO_MAX"]) * yaw_stick
         return Reference(tuple(carrot), wrap_pi(yaw + rate * s.dt),
-                         (vel[0], vel[1], vel[2] if carrot[2] < 0.0 else 0.0))
+                         (vel[0], vel[1], vel[2] if -MAX_ALTITUDE < carrot[2] < 0.0 else 0.0))

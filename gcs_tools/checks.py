@@ -89,7 +89,8 @@ def instance(text: str) -> int:
 
 # The pymavlink schemes a ground link can use (mavutil.mavlink_connection): anything else it
 # takes for a serial port (pyserial is not installed) or a log file to replay.
-ADDRESS_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+ADDRESS_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin", "mcast")
+_ANY_HOST = ("udpin", "udp", "tcpin")    # ":PORT" binds every interface (pymavlink)
 
 
 def address(text: str) -> str:
@@ -103,7 +104,9 @@ def address(text: str) -> str:
         what = "serial ports are not supported" if "/" in text or text.upper().startswith(
             "COM") else f"unknown scheme {scheme!r}" if rest else "not an address"
         raise argparse.ArgumentTypeError(f"{text!r}: {what}: {use}")
-    if ":" not in rest or not host:
+    if scheme == "mcast" and not rest:     # pymavlink's default group and port
+        return text
+    if ":" not in rest or not (host or scheme in _ANY_HOST):
         raise argparse.ArgumentTypeError(f"{text!r}: expected {scheme}:HOST:PORT")
     if not (port.isdigit() and 1 <= int(port) <= 65535):
         raise argparse.ArgumentTypeError(f"{text!r}: port {port!r}: use 1..65535")

@@ -125,3 +125,12 @@ def test_record_help_says_it_records_until_stopped_without_a_duration():
     text = _help("record")
     assert "wall seconds to record (without it or --sim-seconds: until stopped with Ctrl-C)" \
         in text, text
+
+
+@pytest.mark.parametrize("address", ["udpin::14550", "udp::14550", "tcpin::5760", "mcast:",
+                                     "udpin:0.0.0.0:14550", "tcp:localhost:5760",
+                                     "udpout:127.0.0.1:14550"])
+def test_the_connect_addresses_pymavlink_opens_are_taken(address):
+    """Review: an empty host (pymavlink binds every interface) and mcast: were refused."""
+    from gcs_tools import checks
+    assert checks.address(address) == address

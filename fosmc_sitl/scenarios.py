@@ -249,7 +249,8 @@ def scenario_config(scenario: str, alpha: float = 0.6, controller: str = "fosmc"
     config.setdefault("horizon", max(duration, dt) * 1.001)
     # LoopConfig checks dt (its range) before _steps divides by it
     cfg = LoopConfig(alpha=alpha, dt=dt, controller=controller, surface=surface, **config)
-    check_memory(duration, dt)    # the least a run keeps: its metrics' signals (and _steps)
+    _steps(duration, dt)          # at least the two periods a run's metrics need
+    check_memory(duration, dt)    # the least a run keeps: its metrics' signals
     if scenario == "hover" and "disturbances" not in config:
         cfg = apply_params(cfg, hover_disturbance_params())
     return apply_params(cfg, params) if params else cfg

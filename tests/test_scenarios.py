@@ -466,3 +466,11 @@ def test_a_binary_params_file_is_named_and_said_not_to_be_text(tmp_path, capsys)
     assert capsys.readouterr().err == (f"fosmc-sim: error: --params {f}: not a text "
                                        "parameter file (byte 0xff at offset 11 is not "
                                        "UTF-8)\n")
+
+
+def test_a_run_of_one_period_is_refused_where_its_config_is_made():
+    """Review: scenario_config stopped checking the two periods a run needs (the CLI still
+    refused it later), so scenario_defaults took a one-period hover."""
+    from fosmc_sitl.scenarios import scenario_config
+    with pytest.raises(ValueError, match="shorter than two steps"):
+        scenario_config("hover", duration=0.001)

@@ -448,7 +448,8 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     if scheduler:
         try:
             _refuse_fast(scheduler)
-            _handshake(scheduler)
+            if _scheme(scheduler) == "tcp":   # tls:// needs the dask config's security
+                _handshake(scheduler)
             client = Client(scheduler, timeout=_CONNECT_TIMEOUT)
         except (ValueError, OSError) as exc:   # a bad address; nothing listening there
             raise SpecError(f"--scheduler {scheduler}: could not connect to the scheduler: "
@@ -476,6 +477,15 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
 
 # seconds to connect to --scheduler (distributed's default is 30)
 _CONNECT_TIMEOUT = 10
+
+
+def _scheme(scheduler: str) -> str | None:
+    """The address's protocol as distributed reads it ("tcp" when none is given), or None."""
+    from distributed.comm.addressing import parse_address
+    try:
+        return parse_address(scheduler)[0]
+    except ValueError:
+        return None
 
 
 def _refuse_fast(scheduler: str) -> None:

@@ -513,7 +513,8 @@ def test_ctrl_c_stops_a_sweep_in_one_line_and_the_rerun_finishes_it(tmp_path):
 # ---- QA round 41 (fosmc-sim sweep/tune flags) ----
 @pytest.mark.parametrize("command", ["sweep", "tune"])
 @pytest.mark.parametrize("listener, reset_after", [("silent", None), ("resets", 1.0),
-                                                   ("resets late", 12.0)])
+                                                   ("resets late", 12.0),
+                                                   ("silent, no scheme", None)])
 def test_a_listener_that_never_answers_or_resets_is_one_line_and_exit_2(tmp_path, command,
                                                                         listener, reset_after):
     """Something that accepts the TCP connection and never answers (QA: hung forever), or
@@ -544,7 +545,9 @@ def test_a_listener_that_never_answers_or_resets_is_one_line_and_exit_2(tmp_path
                 conn.close()
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
-    scheduler = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    # distributed reads an address without a protocol as tcp://
+    scheme = "" if "no scheme" in listener else "tcp://"
+    scheduler = f"{scheme}127.0.0.1:{server.getsockname()[1]}"
     try:
         t0 = time.monotonic()
         done = subprocess.run([sys.executable, "-m", "fosmc_sitl.cli", command, spec, "--out",

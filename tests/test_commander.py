@@ -683,8 +683,9 @@ def _armed_in_posctl(b) -> None:
 
 def test_posctl_flies_manual_control_sticks_as_px4_and_holds_when_they_stop():
     """QA: MANUAL_CONTROL was ignored (the vehicle sat on the ground at full throttle). PX4's
-    POSCTL: sticks are velocities, centred holds, a takeoff above 65 % throttle."""
-    b = Bench()
+    POSCTL: sticks are velocities, centred holds, a takeoff above 65 % throttle. NAV_RCL_ACT 0:
+    the lost sticks hold (its default, return, is the test after this one)."""
+    b = Bench(NAV_RCL_ACT=0)
     try:
         _armed_in_posctl(b)
         _sticks(b, 1.0)                                   # centred on the ground
@@ -864,6 +865,30 @@ def test_a_reposition_in_a_local_frame_is_refused_for_its_frame(bench):
                         use_int=True, frame=mavlink.MAV_FRAME_LOCAL_NED)
     assert ack.result == mavlink.MAV_RESULT_DENIED
     assert bench.texts[-1][1] == "Reposition frame 1 unsupported: use a global frame"
+
+
+@pytest.mark.parametrize("act, nav, text", [
+    (2, NavState.AUTO_RTL, "Failsafe: manual control lost, AUTO_RTL"),     # PX4's default
+    (3, NavState.AUTO_LAND, "Failsafe: manual control lost, AUTO_LAND"),
+    (6, None, "Failsafe: manual control lost, disarming")])
+def test_lost_sticks_in_flight_act_on_nav_rcl_act_as_px4(act, nav, text):
+    """Review: POSCTL on sticks that stopped held for ever; PX4 runs its RC loss failsafe,
+    NAV_RCL_ACT (default return), once COM_RC_LOSS_T passed."""
+    b = Bench(NAV_RCL_ACT=act)
+    try:
+        _armed_in_posctl(b)
+        _sticks(b, 3.0, z=1000)                                   # take off
+        _sticks(b, 2.0)
+        assert b.v.state.altitude > 1.0
+        b.run(2.0)                                                # the sticks stop
+        texts = [t for _, t in b.texts]
+        assert texts.count("Manual control lost") == 1 and text in texts, texts
+        if nav is None:
+            assert not b.commander.armed
+        else:
+            assert b.commander.nav is nav and b.commander.armed
+    finally:
+        b.close()
 
 
 def test_paced_sticks_sent_at_a_wall_rate_are_not_lost_between_two_messages():

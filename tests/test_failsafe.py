@@ -13,7 +13,7 @@ from vehicle.nav import NavState
 OFFB, LOITER, LAND, RTL = (NavState.OFFBOARD, NavState.AUTO_LOITER, NavState.AUTO_LAND,
                            NavState.AUTO_RTL)
 P = Params(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=5.0, COM_OBL_RC_ACT=4, COM_DL_LOSS_T=10.0,
-           NAV_DLL_ACT=0, COM_LOW_BAT_ACT=0, GF_ACTION=2)
+           NAV_DLL_ACT=0, COM_LOW_BAT_ACT=0, GF_ACTION=2, NAV_RCL_ACT=2)
 OK, LOW, CRIT, EMERG = 1, 2, 3, 4     # MAV_BATTERY_CHARGE_STATE
 FLYING = dict(armed=True, landed=False)
 
@@ -24,6 +24,15 @@ def _with(**kw):
 
 # (name, inputs, params, (failsafe after, mode switched to, first text) or None)
 CASES = [
+    ("sticks lost flying POSCTL: NAV_RCL_ACT 2 returns",
+     Inputs(5.0, NavState.POSCTL, manual_lost=True, **FLYING), P,
+     (Failsafe.MANUAL, RTL, "Manual control lost")),
+    ("sticks lost, NAV_RCL_ACT 0: POSCTL holds (nothing here)",
+     Inputs(5.0, NavState.POSCTL, manual_lost=True, **FLYING), _with(NAV_RCL_ACT=0), None),
+    ("sticks lost but landed: nothing", Inputs(5.0, NavState.POSCTL, True, True,
+                                               manual_lost=True), P, None),
+    ("sticks lost in a mission: nothing (only POSCTL needs them)",
+     Inputs(5.0, NavState.AUTO_MISSION, manual_lost=True, **FLYING), P, None),
     ("offboard streaming: nothing", Inputs(20.0, OFFB, offboard_last=19.5, **FLYING), P, None),
     ("offboard silent exactly COM_OF_LOSS_T: still fine",
      Inputs(20.0, OFFB, offboard_last=19.0, **FLYING), P, None),

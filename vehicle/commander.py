@@ -83,6 +83,7 @@ class Commander:
                  personality: Personality = PX4, sticks: Sticks | None = None):
         self.clock = clock
         self.personality = personality
+        self._sticks = sticks                  # MANUAL_CONTROL in (None: not taken here)
         self._asked_mode: int | None = None   # ArduCopter mode last asked for (personality)
         # ArduCopter mode shown on the ground after landing in it (or entering it landed):
         # ArduCopter stays in LAND/RTL/AUTO when it disarms; the navigator holds meanwhile
@@ -257,6 +258,8 @@ class Commander:
         i.battery = 1 if self.battery is None else int(self.battery.charge_state)
         i.battery_warned, i.gps_ok = self._battery_warned, self._gps_ok()
         i.fence, i.fence_warned = self._fence_breach(), self._fence_warned
+        sticks = self._sticks
+        i.manual_lost = sticks is not None and sticks.input is not None and not sticks.fresh()
         return i
 
     def _apply(self, action: failsafe.Action) -> None:
@@ -272,6 +275,8 @@ class Commander:
             texts = self.personality.failsafe_texts(texts, self._failsafe_params().NAV_DLL_ACT)
         for severity, text in texts[:1]:
             self._report(severity, text)
+        if action.failsafe is Failsafe.MANUAL:
+            self.modes[NavState.POSCTL].loss_reported()
         if action.nav is not None:
             self._switch(action.nav)
         if action.failsafe is not self.failsafe:
@@ -282,8 +287,9 @@ class Commander:
         if action.terminate and self.armed:
             self._terminate()
         elif action.disarm and self.armed:
-            self._disarm("Disarmed: data link lost" if action.failsafe is Failsafe.DATALINK
-                         else "Disarmed: offboard lost")
+            self._disarm({Failsafe.DATALINK: "Disarmed: data link lost",
+                          Failsafe.MANUAL: "Disarmed: manual control lost"}.get(
+                              action.failsafe, "Disarmed: offboard lost"))
 
     def _guided(self) -> None:
         """ArduCopter GUIDED: a new setpoint while holding in GUIDED, flying, is followed

@@ -25,6 +25,11 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   (motors off at once), 5 land. Back inside, a new breach is said and acted on again.
 - Position loss (no GPS fix): when flying, land (PX4 descends without a position); nothing
   else acts until the fix is back.
+- Manual control loss: flying POSCTL on MANUAL_CONTROL sticks (manual.py) that fell silent for
+  COM_RC_LOSS_T -> "Manual control lost" and NAV_RCL_ACT, PX4's numbers: 0 none (POSCTL holds
+  the point), 1 hold, 2 return (PX4's default), 3 land, 5 terminate, 6 disarm. Only POSCTL
+  needs the sticks; the automatic modes and OFFBOARD fly on without them, as PX4's
+  COM_RCL_EXCEPT leaves them by default, and a vehicle never given sticks has none to lose.
 
 evaluate() returns at most one Action per call; the commander calls it once per tick.
 """
@@ -57,6 +62,7 @@ class Failsafe(Enum):
     BATTERY = "battery low"
     POSITION = "position lost"
     GEOFENCE = "geofence breached"
+    MANUAL = "manual control lost"
 
 
 @dataclass(slots=True)      # not frozen: the commander refreshes one in place every tick
@@ -82,6 +88,7 @@ class Inputs:
     battery: int = 1              # MAV_BATTERY_CHARGE_STATE now: 1 OK, 2 LOW, 3 CRITICAL, 4 EMERGENCY
     battery_warned: int = 1       # the highest level already announced since arming
     gps_ok: bool = True           # a position fix (false: injected GPS failure)
+    manual_lost: bool = False     # MANUAL_CONTROL sticks were taken and are stale now
     fence: str | None = None      # why the vehicle is outside the geofence (None: inside)
     fence_warned: bool = False    # this breach was already acted on
 
@@ -98,13 +105,14 @@ class Params:
     NAV_DLL_ACT: int
     COM_LOW_BAT_ACT: int
     GF_ACTION: int
+    NAV_RCL_ACT: int
 
     @classmethod
     def of(cls, table: Mapping[str, float]) -> "Params":
         return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"],
                    int(table["COM_OBL_RC_ACT"]), table["COM_DL_LOSS_T"],
                    int(table["NAV_DLL_ACT"]), int(table["COM_LOW_BAT_ACT"]),
-                   int(table["GF_ACTION"]))
+                   int(table["GF_ACTION"]), int(table["NAV_RCL_ACT"]))
 
 
 @dataclass(frozen=True)
@@ -133,7 +141,29 @@ def evaluate(i: Inputs, p: Params) -> Action | None:
     """The first failsafe that acts now, or None. The commander applies the Action and calls
     again (the Action changes the inputs) until None."""
     return (_datalink(i, p) or _position(i) or _geofence(i, p) or _battery(i, p)
-            or _offboard(i, p))
+            or _manual(i, p) or _offboard(i, p))
+
+
+MANUAL_LOST = "Manual control lost"
+_RCL_NAV = _DLL_NAV       # NAV_RCL_ACT numbers its hold, return and land as NAV_DLL_ACT does
+RCL_TERMINATE, RCL_DISARM = 5, 6
+
+
+def _manual(i: Inputs, p: Params) -> Action | None:
+    if not (i.manual_lost and i.nav is NavState.POSCTL and i.armed and not i.landed):
+        return None
+    act = p.NAV_RCL_ACT
+    what = "Failsafe: manual control lost, "
+    if act == RCL_TERMINATE:
+        return Action(Failsafe.MANUAL, None, ((CRITICAL, MANUAL_LOST), (
+            CRITICAL, what + "terminating"), (EMERGENCY, "Flight termination")), terminate=True)
+    if act == RCL_DISARM:
+        return Action(Failsafe.MANUAL, None, ((CRITICAL, MANUAL_LOST), (
+            CRITICAL, what + "disarming")), disarm=True)
+    nav = _RCL_NAV.get(act)
+    if nav is None:           # 0 (or 4): POSCTL holds its point and says the loss itself
+        return None
+    return Action(Failsafe.MANUAL, nav, ((CRITICAL, MANUAL_LOST), (CRITICAL, what + nav.name)))
 
 
 def _datalink(i: Inputs, p: Params) -> Action | None:

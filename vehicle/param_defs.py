@@ -164,8 +164,9 @@ def build_table(plant, sysid: int = 1) -> ParamTable:
                 "read as centred, POSCTL holds", "s"))
     # Accepted and stored so that scripts written for PX4 run; no effect here (README).
     t.add(Param("NAV_RCL_ACT", 2, 0, 6,
-                "RC loss action (no effect: there is no RC here): 0 disabled, 1 hold, 2 return, "
-                "3 land, 5 terminate, 6 disarm", type=INT32))
+                "manual control loss action, flying POSCTL on MANUAL_CONTROL sticks (there "
+                "is no RC here): 0 disabled, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
+                type=INT32))
     t.add(Param("CBRK_SUPPLY_CHK", 0, 0, 894281,
                 "circuit breaker of the power supply check, 894281 disables it (no effect: "
                 "there is no such check here)", type=INT32))

@@ -55,6 +55,10 @@ class Posctl(Loiter):
         self._taking_off = False
         return super().enter(state, at)
 
+    def loss_reported(self) -> None:
+        """The failsafe said "Manual control lost" and acted (NAV_RCL_ACT): not again here."""
+        self._fresh = False
+
     def reference(self, s: Situation):
         sticks = self.sticks
         if sticks is None or sticks.input is None:

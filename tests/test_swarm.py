@@ -422,3 +422,28 @@ def test_a_swarms_log_lines_say_which_vehicle_and_its_logs_hold_its_own(tmp_path
         assert len(own) == 1
         assert own[0].read_text().count(" vehicle INFO stopped at t=1.00 s sim") == 1
     assert " vehicle.swarm INFO swarm stopped" in out.stderr      # the swarm's own: no label
+
+
+def test_the_swarms_batched_kernel_is_loaded_before_it_is_ready():
+    """On a cold numba cache the first paced tick compiled the swarm's batched kernel (~5 s):
+    every vehicle said "SIM cannot keep up" at t=0.01 and the swarm began 5 s behind. Built
+    before it is ready now, with the boot heartbeats going: the first tick loads nothing."""
+    res = reserve_instances(2)
+    try:
+        code = (
+            "from vehicle.app import VehicleOptions\n"
+            "from vehicle.swarm import Swarm\n"
+            "from fosmc_sitl import stages\n"
+            f"s = Swarm(VehicleOptions(instance={res.instance}, speedup=1.0, gcs_remote=None,"
+            " api_remote_off=True), 2)\n"
+            "before = len(stages.run_batch.overloads)\n"
+            "s.batch.step(s.tick)\n"
+            "print(before, len(stages.run_batch.overloads))\n"
+            "s.close()\n")
+        out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                             text=True, timeout=300)
+    finally:
+        res.release()
+    assert out.returncode == 0, out.stderr
+    before, after = map(int, out.stdout.split())
+    assert before == after == 1, out.stdout

@@ -83,6 +83,12 @@ class Swarm:
                 LOG_VEHICLE.set(f"sysid {sysid_of(n)} (i{n}) ")   # = Vehicle.log_label
                 self.vehicles.append(Vehicle(dataclasses.replace(
                     opts, instance=n, home=homes[k]), self.clock, boot))
+            LOG_VEHICLE.set("")
+            # The batched kernel for this swarm, loaded (on a cold cache: compiled, ~5 s)
+            # while the boot heartbeats go on: in the first paced tick it made every vehicle
+            # fall that far behind ("SIM cannot keep up" at t=0.01).
+            self._rebatch()
+            self.batch.step(0)
         except BaseException:
             LOG_VEHICLE.set("")
             boot.finish()
@@ -95,7 +101,6 @@ class Swarm:
             LOG_VEHICLE.set(v.log_label)
             v.ready()
         LOG_VEHICLE.set("")
-        self._rebatch()
         self.failed: list[tuple[int, str]] = []
         self._stop = threading.Event()
         self._sel = selectors.DefaultSelector()

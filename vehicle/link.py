@@ -365,8 +365,9 @@ class Link:
         self._heard_min = (min(t0, now), min(w0, wall), n + 1)
         log.info("%s link: new peer %s:%d (%d live)", self.name, addr[0], addr[1], len(self.peers))
 
-    def expire(self, now: float, wall: float, loss: float) -> None:
-        """Forget peers silent for `loss` simulated seconds and WALL_HOLD wall seconds."""
+    def expire(self, now: float, wall: float | None, loss: float) -> None:
+        """Forget peers silent for `loss` simulated seconds and WALL_HOLD wall seconds (`wall`:
+        time.monotonic(), or None to read the clock only if the simulated test leaves it open)."""
         peers = self.peers
         if not peers:
             return
@@ -374,7 +375,11 @@ class Link:
         # times newer): while even they are recent, no peer can expire. Telemetry asks every
         # tick; a scan of the peers happens only when one may be due.
         t0, w0, n = self._heard_min
-        if n == len(peers) and (now - t0 <= loss or wall - w0 <= WALL_HOLD):
+        if n == len(peers) and now - t0 <= loss:
+            return
+        if wall is None:
+            wall = time.monotonic()
+        if n == len(peers) and wall - w0 <= WALL_HOLD:
             return
         for addr, (t, w) in list(peers.items()):
             if now - t > loss and wall - w > WALL_HOLD:
@@ -619,8 +624,8 @@ class Link:
         then carries many ticks' frames: fewer sends, fewer wake-ups of the client."""
         if self._paced:
             self._drain_paced()
-        r = self.radio       # Radio.active, without a property call a tick
-        radio = r.latency > 0.0 or r.loss > 0.0 or bool(r._out) or bool(r._in)
+        r = self.radio
+        radio = r.active
         if not self._queues:
             if not radio:
                 return
@@ -739,7 +744,7 @@ class Connection:
     def radio_holding(self) -> bool:
         """Whether a radio holds received datagrams that a poll will deliver when due."""
         for lk in self.links:        # a swarm asks for every vehicle every tick
-            if lk.radio._in:         # Radio.holding_in, without its property call
+            if lk.radio.holding_in:
                 return True
         return False
 
@@ -897,21 +902,14 @@ class Connection:
 
     def expire_peers(self) -> None:
         """Forget silent peers on every link (telemetry calls this before it plans streams).
-        The clocks and COM_DL_LOSS_T are read only for a link with peers (every tick), the
-        wall clock only when Link.expire's first test, inlined here, does not already say that
-        no peer of the link can be due."""
-        now = wall = None
+        The simulated clock and COM_DL_LOSS_T are read only for a link with peers (every
+        tick), the wall clock only by a link that needs it (Link.expire)."""
+        now = None
         for lk in self.links:
-            peers = lk.peers
-            if peers:
+            if lk.peers:
                 if now is None:
                     now, loss = self.now(), self.loss_timeout()
-                t0, _, n = lk._heard_min
-                if n == len(peers) and now - t0 <= loss:
-                    continue
-                if wall is None:
-                    wall = time.monotonic()
-                lk.expire(now, wall, loss)
+                lk.expire(now, None, loss)
 
     def close(self) -> None:
         if hasattr(self, "_selector"):      # not yet there when a bind failed

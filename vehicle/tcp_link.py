@@ -104,7 +104,7 @@ class TcpLink(Link):
     def destinations(self) -> list[tuple[str, int]]:
         return list(self._clients)
 
-    def expire(self, now: float, wall: float, loss: float) -> None:
+    def expire(self, now: float, wall: float | None, loss: float) -> None:
         """Connections end by disconnecting, not by silence."""
 
     def _accept(self, now: float) -> None:

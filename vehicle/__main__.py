@@ -108,24 +108,17 @@ def _param(text: str) -> tuple[str, float]:
 
 
 def _params_file(path: str) -> dict[str, float]:
-    """A parameter file's values but the system id (MAV_SYS_ID, ArduPilot's SYSID_THISMAV): a
-    saved file records the id of the vehicle that saved it, and this one's comes from
-    --instance (--param MAV_SYS_ID is refused)."""
-    from fosmc_sitl.parameters import parse_params_text   # light: no compiled code
+    """A parameter file's values (fosmc-sim's reader: its messages) but the system id
+    (MAV_SYS_ID, ArduPilot's SYSID_THISMAV): a saved file records the id of the vehicle that
+    saved it, and this one's comes from --instance (--param MAV_SYS_ID is refused)."""
+    from fosmc_sitl.cli import read_params_file   # light: no compiled code
     try:
-        with open(path, encoding="utf-8") as f:
-            values = parse_params_text(f.read(), source=f"--params {path}")
-        for name in ("MAV_SYS_ID", "SYSID_THISMAV"):
-            values.pop(name, None)
-        return values
-    except OSError as exc:
-        raise argparse.ArgumentTypeError(f"--params {path}: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:     # as fosmc-sim's read_params_file says it
-        raise argparse.ArgumentTypeError(
-            f"--params {path}: not a text parameter file (byte 0x{exc.object[exc.start]:02x} "
-            f"at offset {exc.start} is not UTF-8)") from None
+        values = read_params_file(path)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+    for name in ("MAV_SYS_ID", "SYSID_THISMAV"):
+        values.pop(name, None)
+    return values
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter):

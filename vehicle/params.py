@@ -76,9 +76,6 @@ def decode_value(raw: float, param_type: int, c_cast: bool = False) -> float:
     return float(raw)
 
 
-_TYPE_NAMES = {REAL32: "REAL32", INT32: "INT32"}
-
-
 def _type_name(param_type: int) -> str:
     """MAV_PARAM_TYPE_<NAME> of a PARAM_SET's param_type without the prefix, or the number."""
     entry = mavlink.enums["MAV_PARAM_TYPE"].get(param_type)
@@ -265,9 +262,9 @@ class ParamService:
             # bytewise). ArduPilot (c_cast) takes any type as a number. The unchanged value
             # goes back, so that a client sees the refusal at once (MAVSDK: WRONG_TYPE).
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
-                                 f"Param refused: {name} is {_TYPE_NAMES[p.type]}", link)
+                                 f"Param refused: {name} is {_type_name(p.type)}", link)
             log.info("param %s: PARAM_SET of type %s refused (the parameter is %s)", name,
-                     _type_name(msg.param_type), _TYPE_NAMES[p.type])
+                     _type_name(msg.param_type), _type_name(p.type))
             self.conn.send(self._value_msg(self.table.index(name)), link)
             return
         try:

@@ -130,11 +130,15 @@ class Action:
     disarm: bool = False          # motors off now, not latched (COM_OBL_RC_ACT 7, NAV_DLL_ACT 6)
 
 
-_DLL_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
-DLL_TERMINATE, DLL_DISARM = 5, 6
+# NAV_DLL_ACT and NAV_RCL_ACT number a loss's actions alike (PX4's): 1 hold, 2 return, 3 land,
+# 5 terminate (motors off at once), 6 disarm at once; any other value flies on
+_LOSS_NAV = {1: NavState.AUTO_LOITER, 2: NavState.AUTO_RTL, 3: NavState.AUTO_LAND}
+LOSS_TERMINATE, LOSS_DISARM = 5, 6
 # The data-link failsafe's texts (PX4's words; a personality may say them its own way)
 LINK_LOST, LINK_REGAINED = "Data link lost", "Data link regained"
 LINK_ACTION = "Failsafe: data link lost, "     # + what it does
+MANUAL_LOST = "Manual control lost"
+MANUAL_ACTION = "Failsafe: manual control lost, "
 
 
 def evaluate(i: Inputs, p: Params) -> Action | None:
@@ -144,26 +148,28 @@ def evaluate(i: Inputs, p: Params) -> Action | None:
             or _manual(i, p) or _offboard(i, p))
 
 
-MANUAL_LOST = "Manual control lost"
-_RCL_NAV = _DLL_NAV       # NAV_RCL_ACT numbers its hold, return and land as NAV_DLL_ACT does
-RCL_TERMINATE, RCL_DISARM = 5, 6
+def _loss_action(act: int, failsafe: Failsafe, lost: tuple[int, str], what: str,
+                 **fields) -> Action | None:
+    """What a loss's action number `act` does in flight: `lost` said first, then `what` + the
+    action; `fields` are the Action's own (the data link's link_lost). None: it flies on."""
+    if act == LOSS_TERMINATE:
+        return Action(failsafe, None, (lost, (CRITICAL, what + "terminating"),
+                                       (EMERGENCY, "Flight termination")),
+                      terminate=True, **fields)
+    if act == LOSS_DISARM:
+        return Action(failsafe, None, (lost, (CRITICAL, what + "disarming")), disarm=True,
+                      **fields)
+    nav = _LOSS_NAV.get(act)
+    if nav is None:
+        return None
+    return Action(failsafe, nav, (lost, (CRITICAL, what + nav.name)), **fields)
 
 
 def _manual(i: Inputs, p: Params) -> Action | None:
     if not (i.manual_lost and i.nav is NavState.POSCTL and i.armed and not i.landed):
         return None
-    act = p.NAV_RCL_ACT
-    what = "Failsafe: manual control lost, "
-    if act == RCL_TERMINATE:
-        return Action(Failsafe.MANUAL, None, ((CRITICAL, MANUAL_LOST), (
-            CRITICAL, what + "terminating"), (EMERGENCY, "Flight termination")), terminate=True)
-    if act == RCL_DISARM:
-        return Action(Failsafe.MANUAL, None, ((CRITICAL, MANUAL_LOST), (
-            CRITICAL, what + "disarming")), disarm=True)
-    nav = _RCL_NAV.get(act)
-    if nav is None:           # 0 (or 4): POSCTL holds its point and says the loss itself
-        return None
-    return Action(Failsafe.MANUAL, nav, ((CRITICAL, MANUAL_LOST), (CRITICAL, what + nav.name)))
+    # None (0, 4): POSCTL holds its point and says the loss itself
+    return _loss_action(p.NAV_RCL_ACT, Failsafe.MANUAL, (CRITICAL, MANUAL_LOST), MANUAL_ACTION)
 
 
 def _datalink(i: Inputs, p: Params) -> Action | None:
@@ -175,19 +181,12 @@ def _datalink(i: Inputs, p: Params) -> Action | None:
     if not lost:
         return Action(i.active, texts=((INFO, LINK_REGAINED),), link_lost=False)
     lost_text = (CRITICAL, LINK_LOST)
-    act = p.NAV_DLL_ACT
-    if i.armed and not i.landed and act == DLL_TERMINATE:
-        return Action(Failsafe.DATALINK, None, (lost_text, (
-            CRITICAL, LINK_ACTION + "terminating"), (EMERGENCY, "Flight termination")),
-            True, terminate=True)
-    if i.armed and not i.landed and act == DLL_DISARM:
-        return Action(Failsafe.DATALINK, None, (lost_text, (
-            CRITICAL, LINK_ACTION + "disarming")), True, disarm=True)
-    if act not in _DLL_NAV or not i.armed or i.landed:
-        return Action(i.active, texts=(lost_text,), link_lost=True)
-    nav = _DLL_NAV[act]
-    return Action(Failsafe.DATALINK, nav,
-                  (lost_text, (CRITICAL, LINK_ACTION + nav.name)), True)
+    if i.armed and not i.landed:
+        action = _loss_action(p.NAV_DLL_ACT, Failsafe.DATALINK, lost_text, LINK_ACTION,
+                              link_lost=True)
+        if action is not None:
+            return action
+    return Action(i.active, texts=(lost_text,), link_lost=True)
 
 
 # COM_OBL_RC_ACT -> what follows the hold (any other value: hold on)

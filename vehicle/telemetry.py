@@ -38,6 +38,7 @@ from typing import Callable
 from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, unsupported
 from .framing import encode
+from .frames import rotation_from_euler
 from .link import STREAM_SHARE, Connection, Link, mavlink
 from .personality import PX4, Personality
 from .state import NedState
@@ -574,17 +575,13 @@ class Telemetry:
         if not src.gps_ok():
             return None
         s = src.state()
-        w, x, y, z = s.quaternion
-        vn, ve, vd = s.velocity
-        # v_body = R^T v_ned, R the body-to-NED rotation of the quaternion
-        vx = (1 - 2 * (y * y + z * z)) * vn + 2 * (x * y + w * z) * ve + 2 * (x * z - w * y) * vd
-        vy = 2 * (x * y - w * z) * vn + (1 - 2 * (x * x + z * z)) * ve + 2 * (y * z + w * x) * vd
-        vz = 2 * (x * z + w * y) * vn + 2 * (y * z - w * x) * ve + (1 - 2 * (x * x + y * y)) * vd
+        # v_body = R^T v_ned, R the body-to-NED rotation of the attitude
+        vx, vy, vz = (rotation_from_euler(s.roll, s.pitch, s.yaw).T @ s.velocity).tolist()
         n, e, d = s.position
         p, q, r = s.rates
         return encode.odometry(
             self.clock.time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-            n, e, d, (w, x, y, z), vx, vy, vz, p, q, r, _NAN_COVARIANCE, _NAN_COVARIANCE,
+            n, e, d, s.quaternion, vx, vy, vz, p, q, r, _NAN_COVARIANCE, _NAN_COVARIANCE,
             0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT)
 
     def gps_global_origin(self):

@@ -36,7 +36,7 @@ from .limits import MAX_ALTITUDE, MAX_HORIZONTAL
 from .link import Connection, Link, mavlink
 from .state import Reference, NedState
 
-__all__ = ["Setpoint", "Offboard", "parse_setpoint"]
+__all__ = ["Setpoint", "Offboard", "parse_setpoint", "carrot_step"]
 
 IGNORE_X, IGNORE_Y, IGNORE_Z = 1, 2, 4
 IGNORE_VX, IGNORE_VY, IGNORE_VZ = 8, 16, 32
@@ -50,6 +50,13 @@ MAX_ACCELERATION = 20.0     # m/s^2, any axis
 CARROT_LEAD = 2.0           # m: a velocity reference may lead the vehicle by at most this
 # PX4's offboard setpoint messages that are not flown here (refused with a STATUSTEXT)
 UNFLOWN = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET")
+
+
+def carrot_step(carrot: float, v: float, dt: float, position: float) -> float:
+    """One axis of a velocity reference's point: moved v * dt, at most CARROT_LEAD from the
+    vehicle's `position` (offboard velocity setpoints, POSCTL's sticks)."""
+    lead = carrot + v * dt - position
+    return position + max(-CARROT_LEAD, min(CARROT_LEAD, lead))
 
 
 @dataclass(frozen=True)
@@ -233,9 +240,7 @@ class Offboard:
                     ff[i] = v
                     any_ff = True
             elif math.isfinite(v):
-                lead = self._carrot[i] + v * dt - float(state.position[i])
-                lead = max(-CARROT_LEAD, min(CARROT_LEAD, lead))
-                self._carrot[i] = float(state.position[i]) + lead
+                self._carrot[i] = carrot_step(self._carrot[i], v, dt, float(state.position[i]))
                 ff[i] = v
                 any_ff = True
         if self._carrot[2] > 0.0:

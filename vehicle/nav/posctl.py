@@ -20,7 +20,7 @@ from ..frames import wrap_pi
 from ..limits import MAX_ALTITUDE, MAX_HORIZONTAL
 from ..link import mavlink
 from ..manual import CENTRED, Sticks
-from ..offboard import CARROT_LEAD
+from ..offboard import carrot_step
 from ..state import NedState, Reference
 from .base import NavState, Situation
 from .loiter import Loiter
@@ -91,8 +91,7 @@ class Posctl(Loiter):
         carrot = list(prev.position)
         for i, v in enumerate(vel):
             if v != 0.0:
-                lead = carrot[i] + v * s.dt - float(pos[i])
-                carrot[i] = float(pos[i]) + max(-CARROT_LEAD, min(CARROT_LEAD, lead))
+                carrot[i] = carrot_step(carrot[i], v, s.dt, float(pos[i]))
         # within the vehicle's range (limits.out_of_range), as every other target is
         carrot[2] = max(-MAX_ALTITUDE, min(carrot[2], 0.0))
         far = math.hypot(carrot[0], carrot[1])

@@ -16,12 +16,17 @@
 3. Rate bomb: SET_MESSAGE_INTERVAL 1 us for every streamed message; the API link's bytes per
    simulated second before and after, against its budget MAV_1_RATE.
 
+With `--base DIR` (another checkout) part 2 also runs on DIR's vehicle package, --rounds times
+alternately with this tree's, each in a fresh interpreter; the thread CPU time per frame is the
+figure a shared machine changes least.
+
 Loopback only; every process started here is stopped here. Not a test: nothing asserts. The
 machine is shared: figures vary by tens of per cent from run to run.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import multiprocessing as mp
 import os
@@ -256,7 +261,8 @@ def flood(signed_run: bool, n: int, rate: float, tmp: Path) -> dict:
 
 
 def frame_cost(n: int) -> dict:
-    """Wall us per received frame through an in-process Connection (poll and dispatch)."""
+    """(wall us, thread CPU us) per received frame through an in-process Connection (poll and
+    dispatch). The CPU figure is what a shared machine's other jobs change least."""
     from vehicle.link import Connection, LinkConfig
     from vehicle.signing import configure_link
 
@@ -277,7 +283,7 @@ def frame_cost(n: int) -> dict:
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         rng = random.Random(3)
         done = 0
-        total = 0.0
+        total = cpu = 0.0
         for _ in range(n // 200):
             for _ in range(200):
                 if mav is None:
@@ -286,12 +292,13 @@ def frame_cost(n: int) -> dict:
                     data = mav.command_long_encode(1, 1, 512, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
                     mav.seq = (mav.seq + 1) % 256
                 tx.sendto(data, addr)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             while select.select([link.sock], [], [], 0)[0]:    # until all 200 are taken
                 conn.poll()
             total += time.perf_counter() - t0
+            cpu += time.thread_time() - c0
             done += 200
-        out[name] = total / max(done, 1) * 1e6
+        out[name] = (total / max(done, 1) * 1e6, cpu / max(done, 1) * 1e6)
         tx.close()
         conn.close()
     return out
@@ -324,6 +331,19 @@ def rate_bomb(tmp: Path, sim_seconds: float, budget: int) -> dict:
         client.close()
 
 
+def frame_cost_in(tree: Path, n: int) -> dict:
+    """frame_cost run by a fresh interpreter on `tree`'s vehicle package."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run([sys.executable, __file__, "--frame-cost-only", "--frames", str(n)],
+                         env=env, cwd=tree, capture_output=True, text=True, check=True).stdout
+    return json.loads(out.splitlines()[-1])
+
+
+def _span(values: list[float]) -> str:
+    lo, hi = min(values), max(values)
+    return f"{lo:.1f}" if f"{lo:.1f}" == f"{hi:.1f}" else f"{lo:.1f}-{hi:.1f}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--datagrams", type=int, default=100_000)
@@ -331,7 +351,17 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=20_000, help="frames per kind for the cost")
     ap.add_argument("--bomb-seconds", type=float, default=10.0,
                     help="simulated seconds measured before and after the rate bomb")
+    ap.add_argument("--base", type=Path, default=None,
+                    help="another checkout: its cost per frame is measured beside this tree's")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds with --base")
+    ap.add_argument("--frame-cost-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.frame_cost_only:        # the child of frame_cost_in: one JSON line
+        import vehicle
+        assert Path(vehicle.__file__).resolve().is_relative_to(Path.cwd().resolve()), \
+            f"{vehicle.__file__} is not the tree's own vehicle package"
+        print(json.dumps(frame_cost(args.frames)))
+        return 0
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -347,9 +377,20 @@ def main(argv=None) -> int:
                     if "stopped at" in ln or "refused" in ln][-1:]
             for ln in tail:
                 print("     vehicle:", ln.split("INFO ")[-1][:300])
-        print(f"\n2. cost per received frame (in-process Connection, {args.frames} per kind)")
-        for name, us in frame_cost(args.frames).items():
-            print(f"   {name:22} {us:7.1f} us")
+        print(f"\n2. cost per received frame (in-process Connection, {args.frames} per kind)"
+              ", wall / thread CPU us, poll included")
+        trees = [("this tree", ROOT)] + ([("base", args.base.resolve())] if args.base else [])
+        costs = {label: [] for label, _ in trees}
+        for _ in range(args.rounds if args.base else 1):    # alternately, side by side
+            for label, tree in trees:
+                costs[label].append(frame_cost_in(tree, args.frames))
+        for name in costs["this tree"][0]:
+            cells = []
+            for label, _ in trees:
+                wall = [r[name][0] for r in costs[label]]
+                cpu = [r[name][1] for r in costs[label]]
+                cells.append(f"{label} {_span(wall)} / {_span(cpu)}")
+            print(f"   {name:22} " + "   ".join(cells))
         print("\n3. rate bomb: SET_MESSAGE_INTERVAL 1 us for every stream (--speedup 10)")
         for budget in (100_000, 20_000):     # the default, and one the bomb would exceed
             r = rate_bomb(tmp, args.bomb_seconds, budget)

@@ -111,3 +111,71 @@ def test_bad_setpoints_are_refused_with_a_reason(kwargs, why):
 def test_nan_in_an_ignored_field_is_fine():
     sp = parse_setpoint(msg(POS_YAW, vx=NAN, vy=NAN, vz=NAN, afx=NAN, yaw_rate=NAN), state())
     assert sp.position == (1.0, 2.0, -3.0)
+
+
+# -- references from setpoints (Offboard.reference): the vehicle's Connection without links,
+# its STATUSTEXTs read from the frames it sends (Connection.tap, as the tlog reads them) --------
+
+DT = 0.01
+
+
+class Stand:
+    """An Offboard on a Connection without links and a clock stepped by hand."""
+
+    def __init__(self, s):
+        from vehicle.clock import SimClock
+        from vehicle.link import Connection
+        from vehicle.offboard import Offboard
+        self.conn = Connection([], sysid=1)
+        self.frames = []
+        self.conn.tap = self.frames.append
+        self.clock = SimClock(DT, None)
+        self.state = s
+        self.off = Offboard(self.conn, self.clock, lambda: self.state)
+        self.off.begin(s)
+
+    def send(self, mask, **kwargs):
+        self.off._on_setpoint(msg(mask, **kwargs), None)
+
+    def tick(self):
+        ref = self.off.reference(self.state, DT)
+        self.clock.advance(1)
+        return ref
+
+    def texts(self):
+        parser = mavlink.MAVLink(None)
+        return [m.text for f in self.frames for m in [parser.decode(bytearray(f))]
+                if m.get_type() == "STATUSTEXT"]
+
+
+def moving(x=0.0, y=0.0, z=-5.0, vx=0.0, vy=0.0, vz=0.0):
+    return NedState(position=(x, y, z), velocity=(vx, vy, vz), roll=0.0, pitch=0.0, yaw=0.0,
+                    rates=(0.0, 0.0, 0.0), quaternion=(1.0, 0.0, 0.0, 0.0), armed=True)
+
+
+def test_velocity_reference_stops_at_the_altitude_ceiling_and_says_so_once():
+    # 0.5 m under the 1000 m ceiling, climbing at 5 m/s: the point may lead by 2 m, not past it.
+    st = Stand(moving(z=-999.5))
+    st.send(VEL_YAW, vx=0.0, vy=0.0, vz=-5.0, yaw=0.0)
+    refs = [st.tick() for _ in range(300)]
+    assert refs[-1].position[2] == -1000.0
+    assert refs[-1].velocity[2] == 0.0           # no feed-forward through the ceiling
+    assert st.texts() == ["Offboard: held at the 1000 m altitude limit"]
+    st.send(VEL_YAW, vx=0.0, vy=0.0, vz=1.0, yaw=0.0)      # down: off the ceiling
+    assert st.tick().position[2] > -1000.0
+    st.send(VEL_YAW, vx=0.0, vy=0.0, vz=-5.0, yaw=0.0)     # a second stretch: said again
+    for _ in range(50):
+        st.tick()
+    assert st.texts() == ["Offboard: held at the 1000 m altitude limit"] * 2
+
+
+def test_velocity_reference_stops_at_the_horizontal_bound():
+    st = Stand(moving(x=6000.0, y=7999.0))     # 10 km from the origin is (6000, 8000)
+    st.send(1 | 2 | 4 | 8 | 64 | 128 | 256 | 2048, vy=5.0, vz=0.0, yaw=0.0)   # x held
+    for _ in range(300):
+        ref = st.tick()
+    assert math.hypot(ref.position[0], ref.position[1]) == pytest.approx(10_000.0, abs=1e-9)
+    assert ref.position[0] == 6000.0 and ref.position[1] == pytest.approx(8000.0, abs=1e-9)
+    assert ref.velocity[:2] == (0.0, 0.0)
+    assert st.texts() == ["Offboard: held at 10000 m from the origin"]
+

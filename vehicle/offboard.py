@@ -7,6 +7,10 @@ Yaw: an angle, else a rate (integrated), else hold. An acceleration on an axis t
 position or a velocity is fed forward with it (the science's reference shaping then follows a
 curved setpoint stream without lag); acceleration-only and force setpoints are refused.
 
+A reference moved by a velocity leads the vehicle by at most CARROT_LEAD (carrot_step) and
+stops, without feed-forward, at the limits POSCTL's held point has (limits.py: MAX_ALTITUDE up,
+MAX_HORIZONTAL from the origin), saying so once a stretch ("Offboard: held at ...").
+
 Frames: LOCAL_NED (1) as is; LOCAL_OFFSET_NED (7) position relative to the vehicle;
 BODY_NED (8) and BODY_OFFSET_NED (9) rotated by the current heading, position relative to the
 vehicle (MAVSDK's body velocity uses 8 with forward, right, down).
@@ -145,6 +149,7 @@ class Offboard:
         self._last_report = -math.inf
         self._carrot = np.zeros(3)
         self._carrot_yaw = 0.0
+        self._at_limit = False                # the last reference was stopped at a limit
         conn.subscribe("SET_POSITION_TARGET_LOCAL_NED", self._on_setpoint)
         for name in UNFLOWN:
             conn.subscribe(name, self._on_unflown)
@@ -180,6 +185,31 @@ class Offboard:
             self._refuse("lat, lon and alt must be used together or not at all", link)
             return
         self._on_setpoint(_LocalOf(msg, x, y, z), link)
+
+    def _limit(self, moved: list[bool], ff: list[float], aff: list[float]) -> None:
+        """Stop the axes a velocity moved at POSCTL's limits (MAX_ALTITUDE,
+        MAX_HORIZONTAL from the origin), without feed-forward there; say so once a stretch."""
+        c = self._carrot
+        stopped = []
+        if moved[2] and c[2] < -MAX_ALTITUDE:
+            c[2] = -MAX_ALTITUDE
+            stopped.append((2, f"the {MAX_ALTITUDE:.0f} m altitude limit"))
+        far = math.hypot(c[0], c[1])
+        if (moved[0] or moved[1]) and far > MAX_HORIZONTAL:
+            if moved[0] and moved[1]:
+                c[0], c[1] = c[0] * MAX_HORIZONTAL / far, c[1] * MAX_HORIZONTAL / far
+            else:                      # the other axis is a position or held: keep it
+                k = 0 if moved[0] else 1
+                c[k] = math.copysign(math.sqrt(max(0.0, MAX_HORIZONTAL ** 2 - c[1 - k] ** 2)),
+                                     c[k])
+            stopped += [(k, f"{MAX_HORIZONTAL:.0f} m from the origin") for k in (0, 1)
+                        if moved[k]]
+        for i, _ in stopped:
+            ff[i] = aff[i] = 0.0
+        if stopped and not self._at_limit:
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                 f"Offboard: held at {stopped[0][1]}")
+        self._at_limit = bool(stopped)
 
     def _refuse(self, reason: str, link: Link) -> None:
         self.received += 1
@@ -220,6 +250,7 @@ class Offboard:
         """Entering OFFBOARD: uncontrolled axes hold where the vehicle is now."""
         self._carrot = np.array(state.position, dtype=float)
         self._carrot_yaw = state.yaw
+        self._at_limit = False
 
     def reference(self, state: NedState, dt: float) -> Reference:
         """The reference for the next `dt` simulated seconds from the latest setpoint."""
@@ -229,6 +260,7 @@ class Offboard:
         ff = [0.0, 0.0, 0.0]
         aff = [0.0, 0.0, 0.0]
         any_ff = any_aff = False
+        moved = [False, False, False]   # by a velocity, not to a position
         for i in range(3):
             p, v, a = sp.position[i], sp.velocity[i], sp.acceleration[i]
             if math.isfinite(a) and (math.isfinite(p) or math.isfinite(v)):
@@ -242,9 +274,13 @@ class Offboard:
             elif math.isfinite(v):
                 self._carrot[i] = carrot_step(self._carrot[i], v, dt, float(state.position[i]))
                 ff[i] = v
-                any_ff = True
+                any_ff = moved[i] = True
         if self._carrot[2] > 0.0:
             self._carrot[2] = 0.0
+        if any(moved):
+            self._limit(moved, ff, aff)
+        else:
+            self._at_limit = False
         if math.isfinite(sp.yaw):
             self._carrot_yaw = sp.yaw
         elif math.isfinite(sp.yaw_rate):

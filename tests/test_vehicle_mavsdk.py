@@ -206,3 +206,59 @@ def test_mavsdk_reads_odometry_the_origin_and_flight_information_as_from_px4(dro
     assert 0 < fi.duration_since_takeoff_ms < fi.duration_since_arming_ms < fi.time_boot_ms
     action.land()
     poll(lambda: not tel.armed(), 60, "disarmed after landing")
+
+
+def test_mavsdk_acceleration_setpoint_accelerates_at_the_commanded_rate(drone):
+    """offboard.set_acceleration_ned (SET_POSITION_TARGET_LOCAL_NED with only afx..afz used),
+    which PX4 flies on a multicopter and this vehicle refused: 1 m/s^2 north after a position
+    setpoint, in OFFBOARD, grows the north velocity at 1 m/s^2 (a line fitted to ODOMETRY's
+    simulated time and velocity), the altitude held by afz 0. MPC_XY_VEL_MAX 10: the vehicle's
+    speed limit (default 2 m/s) is not what is measured."""
+    from mavsdk.plugins.offboard import AccelerationNed
+    from mavsdk.plugins.param import Param
+
+    v, system = drone
+    tel, action, offboard = Telemetry(system), Action(system), Offboard(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    Param(system).set_param_float("MPC_XY_VEL_MAX", 10.0)
+    action.set_takeoff_altitude(ALT)
+    tel.set_rate_odometry(50.0)
+    action.arm()
+    action.takeoff()
+    poll(lambda: tel.in_air() and -tel.position_velocity_ned().position.down_m > ALT - 0.1,
+         30, "takeoff altitude")
+    offboard.set_position_ned(PositionNedYaw(0.0, 0.0, -ALT, 0.0))
+    offboard.start()
+    poll(lambda: tel.flight_mode().name == "OFFBOARD", 10, "OFFBOARD")
+    time.sleep(0.4)                                       # 2 simulated s holding the point
+    offboard.set_acceleration_ned(AccelerationNed(1.0, 0.0, 0.0))
+    samples = {}
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end:
+        odom = tel.odometry()                             # yaw 0: body x is north
+        samples[odom.time_usec] = odom.velocity_body.x_m_s
+        if odom.velocity_body.x_m_s > 2.6:
+            break
+        time.sleep(0.01)
+    down = tel.position_velocity_ned().position.down_m
+    offboard.set_position_ned(PositionNedYaw(*_here(tel), -ALT, 0.0))
+    # past the first 0.3 m/s (the reference's shaping takes the step) and below 2.5 m/s
+    # (faster, the loop's tracking lags: 0.93 m/s^2 from 1 to 4 m/s)
+    fit = sorted((t * 1e-6, vx) for t, vx in samples.items() if 0.3 < vx < 2.5)
+    assert len(fit) > 10, samples
+    n, st = len(fit), sum(t for t, _ in fit) / len(fit)
+    sv = sum(vx for _, vx in fit) / n
+    rate = sum((t - st) * (vx - sv) for t, vx in fit) / sum((t - st) ** 2 for t, _ in fit)
+    print(f"north acceleration {rate:.3f} m/s^2 over {fit[-1][0] - fit[0][0]:.2f} s; "
+          f"down {down:.3f} m")
+    assert rate == pytest.approx(1.0, abs=0.1)
+    assert abs(down + ALT) < 0.3
+    assert tel.flight_mode().name == "OFFBOARD"
+    offboard.stop()
+    action.land()
+    poll(lambda: not tel.armed(), 60, "disarmed after landing")
+
+
+def _here(tel):
+    p = tel.position_velocity_ned().position
+    return p.north_m, p.east_m

@@ -97,9 +97,9 @@ def test_only_some_axes_given():
     (dict(mask=VEL_YAW, vx=50.0), "beyond"),
     (dict(mask=POS_VEL_ACC_YAW, afy=NAN), "afy is nan"),
     (dict(mask=POS_VEL_ACC_YAW, afz=100.0), "afz = 100.0"),
-    (dict(mask=1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048), "acceleration-only"),
     (dict(mask=1 | 2 | 4 | 8 | 16 | 32 | 512 | 1024 | 2048), "force"),
     (dict(mask=0xFFF), "ignores everything"),
+    (dict(mask=0xFFF & ~512), "ignores everything"),             # empty without FORCE
     (dict(mask=POS_YAW, frame=mavlink.MAV_FRAME_GLOBAL_INT), "frame"),
 ])
 def test_bad_setpoints_are_refused_with_a_reason(kwargs, why):
@@ -116,6 +116,7 @@ def test_nan_in_an_ignored_field_is_fine():
 # -- references from setpoints (Offboard.reference): the vehicle's Connection without links,
 # its STATUSTEXTs read from the frames it sends (Connection.tap, as the tlog reads them) --------
 
+ACC_ONLY = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048   # MAVSDK set_acceleration_ned
 DT = 0.01
 
 
@@ -179,3 +180,58 @@ def test_velocity_reference_stops_at_the_horizontal_bound():
     assert ref.velocity[:2] == (0.0, 0.0)
     assert st.texts() == ["Offboard: held at 10000 m from the origin"]
 
+
+def test_acceleration_only_setpoint_is_taken():
+    sp = parse_setpoint(msg(ACC_ONLY, afx=1.5, afy=-0.5, afz=0.25), state())
+    assert sp.acceleration == pytest.approx((1.5, -0.5, 0.25))
+    assert all(math.isnan(v) for v in sp.position + sp.velocity)
+    assert math.isnan(sp.yaw) and math.isnan(sp.yaw_rate)
+
+
+def test_acceleration_only_integrates_velocity_and_position_from_the_vehicles_velocity():
+    # x, y accelerations and a z position mixed; x starts at the vehicle's 1 m/s.
+    st = Stand(moving(vx=1.0))
+    st.send(1 | 2 | 8 | 16 | 32 | 256 | 1024 | 2048, z=-7.0, afx=2.0, afy=-1.0)
+    ref = st.tick()
+    assert ref.velocity == pytest.approx((1.0 + 2.0 * DT, -1.0 * DT, 0.0), abs=1e-12)
+    assert ref.acceleration == (2.0, -1.0, 0.0)
+    assert ref.position[:2] == pytest.approx(((1.0 + 2.0 * DT) * DT, -1.0 * DT * DT), abs=1e-12)
+    assert ref.position[2] == -7.0 and ref.yaw == 0.0   # yaw ignored: the heading is held
+    for _ in range(99):                          # the vehicle stays put: the lead is capped
+        ref = st.tick()
+    assert ref.velocity[:2] == pytest.approx((1.0 + 2.0 * 100 * DT, -1.0 * 100 * DT), abs=1e-9)
+    assert ref.position[0] == 2.0                # CARROT_LEAD ahead of the vehicle
+    assert ref.position[1] == pytest.approx(-sum(k * DT * DT for k in range(1, 101)), abs=1e-9)
+
+
+def test_acceleration_only_speed_is_capped_at_max_speed_and_then_not_fed_forward():
+    from vehicle.offboard import MAX_SPEED
+    st = Stand(moving())
+    st.send(ACC_ONLY, afx=20.0, afy=0.0, afz=0.0)
+    for _ in range(200):                         # 2 s at 20 m/s^2: 40 m/s wanted
+        ref = st.tick()
+    assert ref.velocity[0] == MAX_SPEED and ref.acceleration[0] == 0.0
+    assert ref.velocity[2] == 0.0 and ref.position[2] == -5.0   # afz 0 from rest: holds
+
+
+def test_acceleration_only_climb_stops_at_the_ceiling_and_winds_nothing_up():
+    st = Stand(moving(z=-999.9))
+    st.send(ACC_ONLY, afx=0.0, afy=0.0, afz=-3.0)
+    for _ in range(100):
+        ref = st.tick()
+    assert ref.position[2] == -1000.0
+    assert ref.velocity[2] == 0.0 and ref.acceleration[2] == 0.0
+    assert st.texts() == ["Offboard: held at the 1000 m altitude limit"]
+    st.send(ACC_ONLY, afx=0.0, afy=0.0, afz=1.0)  # down from the ceiling: from rest, not -30 m/s
+    ref = st.tick()
+    assert ref.velocity[2] == pytest.approx(1.0 * DT, abs=1e-12)
+
+
+def test_a_new_offboard_stretch_starts_from_the_vehicles_velocity_again():
+    st = Stand(moving())
+    st.send(ACC_ONLY, afx=1.0, afy=0.0, afz=0.0)
+    for _ in range(100):
+        st.tick()
+    st.off.begin(moving(vx=0.25))
+    st.state = moving(vx=0.25)
+    assert st.tick().velocity[0] == pytest.approx(0.25 + DT, abs=1e-12)

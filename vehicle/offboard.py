@@ -2,14 +2,21 @@
 
 type_mask bits (set = ignore): X 1, Y 2, Z 4, VX 8, VY 16, VZ 32, AX 64, AY 128, AZ 256,
 FORCE 512, YAW 1024, YAW_RATE 2048. Per axis: a position (with the velocity as feed-forward
-when both are given), else a velocity (integrated into the position reference), else hold.
-Yaw: an angle, else a rate (integrated), else hold. An acceleration on an axis that also has a
-position or a velocity is fed forward with it (the science's reference shaping then follows a
-curved setpoint stream without lag); acceleration-only and force setpoints are refused.
+when both are given), else a velocity (integrated into the position reference), else an
+acceleration (PX4's acceleration setpoint, MAVSDK's set_acceleration_ned: integrated into the
+reference's velocity, from the vehicle's velocity when the axis began so, and that into its
+position), else hold. Yaw: an angle, else a rate (integrated), else hold (PX4, given neither,
+takes the heading it has as its yaw setpoint, as with MAVSDK's acceleration setpoint, which
+ignores both: the same while the vehicle holds its heading). An acceleration on an axis that
+also has a position or a velocity is fed forward with it (the science's reference shaping then
+follows a curved setpoint stream without lag). Force setpoints (FORCE with an acceleration)
+and a type_mask that ignores everything are refused.
 
-A reference moved by a velocity leads the vehicle by at most CARROT_LEAD (carrot_step) and
-stops, without feed-forward, at the limits POSCTL's held point has (limits.py: MAX_ALTITUDE up,
-MAX_HORIZONTAL from the origin), saying so once a stretch ("Offboard: held at ...").
+A reference moved by a velocity or an acceleration leads the vehicle by at most CARROT_LEAD
+(carrot_step), its speed is at most MAX_SPEED per axis, and it stops, without feed-forward, at
+the limits POSCTL's held point has (limits.py: MAX_ALTITUDE up, MAX_HORIZONTAL from the
+origin), saying so once a stretch ("Offboard: held at ..."); an integrated acceleration also
+stops at the ground.
 
 Frames: LOCAL_NED (1) as is; LOCAL_OFFSET_NED (7) position relative to the vehicle;
 BODY_NED (8) and BODY_OFFSET_NED (9) rotated by the current heading, position relative to the
@@ -108,9 +115,9 @@ def parse_setpoint(msg, state: NedState) -> Setpoint:
             raise SetpointError(f"{name} is {value}")
     if acc_used and mask & FORCE:
         raise SetpointError("force setpoints unsupported")
-    if all(math.isnan(v) for v in pos + vel) and math.isnan(yaw) and math.isnan(yaw_rate):
-        raise SetpointError("acceleration-only or empty setpoint unsupported"
-                            if acc_used else f"type_mask {mask} ignores everything")
+    if not acc_used and all(math.isnan(v) for v in pos + vel) and math.isnan(yaw) \
+            and math.isnan(yaw_rate):
+        raise SetpointError(f"type_mask {mask} ignores everything")
     if frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
         pos[:2] = _body_to_local(pos[0], pos[1], state.yaw)
         vel[:2] = _body_to_local(vel[0], vel[1], state.yaw)
@@ -149,6 +156,7 @@ class Offboard:
         self._last_report = -math.inf
         self._carrot = np.zeros(3)
         self._carrot_yaw = 0.0
+        self._acc_velocity = [math.nan] * 3   # m/s, axes flying an acceleration only
         self._at_limit = False                # the last reference was stopped at a limit
         conn.subscribe("SET_POSITION_TARGET_LOCAL_NED", self._on_setpoint)
         for name in UNFLOWN:
@@ -187,7 +195,7 @@ class Offboard:
         self._on_setpoint(_LocalOf(msg, x, y, z), link)
 
     def _limit(self, moved: list[bool], ff: list[float], aff: list[float]) -> None:
-        """Stop the axes a velocity moved at POSCTL's limits (MAX_ALTITUDE,
+        """Stop the axes a velocity or an acceleration moved at POSCTL's limits (MAX_ALTITUDE,
         MAX_HORIZONTAL from the origin), without feed-forward there; say so once a stretch."""
         c = self._carrot
         stopped = []
@@ -206,6 +214,8 @@ class Offboard:
                         if moved[k]]
         for i, _ in stopped:
             ff[i] = aff[i] = 0.0
+            if not math.isnan(self._acc_velocity[i]):
+                self._acc_velocity[i] = 0.0
         if stopped and not self._at_limit:
             self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
                                  f"Offboard: held at {stopped[0][1]}")
@@ -250,6 +260,7 @@ class Offboard:
         """Entering OFFBOARD: uncontrolled axes hold where the vehicle is now."""
         self._carrot = np.array(state.position, dtype=float)
         self._carrot_yaw = state.yaw
+        self._acc_velocity = [math.nan] * 3
         self._at_limit = False
 
     def reference(self, state: NedState, dt: float) -> Reference:
@@ -260,7 +271,7 @@ class Offboard:
         ff = [0.0, 0.0, 0.0]
         aff = [0.0, 0.0, 0.0]
         any_ff = any_aff = False
-        moved = [False, False, False]   # by a velocity, not to a position
+        moved = [False, False, False]   # by a velocity or an acceleration, not to a position
         for i in range(3):
             p, v, a = sp.position[i], sp.velocity[i], sp.acceleration[i]
             if math.isfinite(a) and (math.isfinite(p) or math.isfinite(v)):
@@ -275,8 +286,22 @@ class Offboard:
                 self._carrot[i] = carrot_step(self._carrot[i], v, dt, float(state.position[i]))
                 ff[i] = v
                 any_ff = moved[i] = True
+            elif math.isfinite(a):
+                # an acceleration only: the velocity from the vehicle's when the axis began so
+                w = self._acc_velocity[i]
+                w = (float(state.velocity[i]) if math.isnan(w) else w) + a * dt
+                if abs(w) >= MAX_SPEED:          # at the speed cap: no more acceleration
+                    w, a = math.copysign(MAX_SPEED, w), 0.0
+                self._acc_velocity[i] = w
+                self._carrot[i] = carrot_step(self._carrot[i], w, dt, float(state.position[i]))
+                ff[i], aff[i] = w, a
+                any_ff = any_aff = moved[i] = True
+                continue
+            self._acc_velocity[i] = math.nan     # not (or no longer) an acceleration only
         if self._carrot[2] > 0.0:
             self._carrot[2] = 0.0
+            if not math.isnan(self._acc_velocity[2]):   # landed on it: nothing winds up
+                self._acc_velocity[2] = ff[2] = aff[2] = 0.0
         if any(moved):
             self._limit(moved, ff, aff)
         else:

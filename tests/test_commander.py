@@ -148,8 +148,8 @@ def test_unflown_offboard_setpoints_are_refused_once_a_second_and_are_no_setpoin
     b = Bench(COM_OF_LOSS_T=1.0)
     try:
         _offboard_then_silence(b)
-        why = (f"Offboard setpoint refused: {kind} unsupported (position, velocity and yaw "
-               "setpoints only)")
+        why = (f"Offboard setpoint refused: {kind} unsupported (position, velocity, "
+               "acceleration and yaw setpoints only)")
         for _ in range(5):                  # for another vehicle: ignored
             _unflown_setpoint(b, kind, b.sysid + 1)
             b.exchange()

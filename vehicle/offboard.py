@@ -231,8 +231,8 @@ class Offboard:
 
     def _on_unflown(self, msg, link: Link) -> None:
         if self.conn.is_for_us(msg):
-            self._refuse(f"{msg.get_type()} unsupported (position, velocity and yaw "
-                         "setpoints only)", link)
+            self._refuse(f"{msg.get_type()} unsupported (position, velocity, acceleration "
+                         "and yaw setpoints only)", link)
 
     def streaming(self, timeout: float) -> bool:
         """A valid setpoint arrived within the last `timeout` simulated seconds."""

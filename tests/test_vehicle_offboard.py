@@ -235,3 +235,15 @@ def test_a_new_offboard_stretch_starts_from_the_vehicles_velocity_again():
     st.off.begin(moving(vx=0.25))
     st.state = moving(vx=0.25)
     assert st.tick().velocity[0] == pytest.approx(0.25 + DT, abs=1e-12)
+
+
+def test_acceleration_only_global_int_setpoint_is_taken():
+    # SET_POSITION_TARGET_GLOBAL_INT with lat, lon and alt ignored: the same acceleration.
+    st = Stand(moving())
+    st.off.take_global(lambda lat, lon, alt: (0.0, 0.0, 0.0), lambda: 488.0)
+    st.off._on_global(mavlink.MAVLink_set_position_target_global_int_message(
+        0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, ACC_ONLY, 0, 0, 0.0, 0.0, 0.0, 0.0,
+        0.5, 0.0, -0.25, 0.0, 0.0), None)
+    assert st.off.refused == 0
+    assert st.off.setpoint.acceleration == pytest.approx((0.5, 0.0, -0.25))
+    assert st.tick().velocity == pytest.approx((0.5 * DT, 0.0, -0.25 * DT), abs=1e-12)

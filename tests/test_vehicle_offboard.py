@@ -197,7 +197,8 @@ def test_acceleration_only_integrates_velocity_and_position_from_the_vehicles_ve
     assert ref.acceleration == (2.0, -1.0, 0.0)
     assert ref.position[:2] == pytest.approx(((1.0 + 2.0 * DT) * DT, -1.0 * DT * DT), abs=1e-12)
     assert ref.position[2] == -7.0 and ref.yaw == 0.0   # yaw ignored: the heading is held
-    for _ in range(99):                          # the vehicle stays put: the lead is capped
+    for _ in range(99):      # the vehicle keeps up in speed, not in place: the lead is capped
+        st.state = moving(vx=ref.velocity[0], vy=ref.velocity[1])
         ref = st.tick()
     assert ref.velocity[:2] == pytest.approx((1.0 + 2.0 * 100 * DT, -1.0 * 100 * DT), abs=1e-9)
     assert ref.position[0] == 2.0                # CARROT_LEAD ahead of the vehicle
@@ -208,7 +209,9 @@ def test_acceleration_only_speed_is_capped_at_max_speed_and_then_not_fed_forward
     from vehicle.offboard import MAX_SPEED
     st = Stand(moving())
     st.send(ACC_ONLY, afx=20.0, afy=0.0, afz=0.0)
-    for _ in range(200):                         # 2 s at 20 m/s^2: 40 m/s wanted
+    ref = st.tick()
+    for _ in range(199):                         # 2 s at 20 m/s^2: 40 m/s wanted
+        st.state = moving(vx=ref.velocity[0])    # the vehicle keeps up
         ref = st.tick()
     assert ref.velocity[0] == MAX_SPEED and ref.acceleration[0] == 0.0
     assert ref.velocity[2] == 0.0 and ref.position[2] == -5.0   # afz 0 from rest: holds
@@ -225,6 +228,22 @@ def test_acceleration_only_climb_stops_at_the_ceiling_and_winds_nothing_up():
     st.send(ACC_ONLY, afx=0.0, afy=0.0, afz=1.0)  # down from the ceiling: from rest, not -30 m/s
     ref = st.tick()
     assert ref.velocity[2] == pytest.approx(1.0 * DT, abs=1e-12)
+
+
+def test_acceleration_only_velocity_leads_the_vehicles_by_at_most_velocity_lead():
+    # The vehicle cannot follow (its speed limit, MPC_XY_VEL_MAX, holds it at rest here): 10 s
+    # at 1 m/s^2 must not wind the reference up to 10 m/s, or a braking command would take 10 s.
+    from vehicle.offboard import VELOCITY_LEAD
+    st = Stand(moving())
+    st.send(ACC_ONLY, afx=1.0, afy=0.0, afz=0.0)
+    for _ in range(1000):
+        ref = st.tick()
+    assert ref.velocity[0] == VELOCITY_LEAD
+    assert ref.acceleration[0] == 1.0            # still the commanded acceleration
+    st.send(ACC_ONLY, afx=-1.0, afy=0.0, afz=0.0)
+    for _ in range(110):                         # braking reverses within VELOCITY_LEAD / 1 m/s^2
+        ref = st.tick()
+    assert ref.velocity[0] == pytest.approx(VELOCITY_LEAD - 1.1, abs=1e-9)
 
 
 def test_a_new_offboard_stretch_starts_from_the_vehicles_velocity_again():

@@ -13,7 +13,9 @@ follows a curved setpoint stream without lag). Force setpoints (FORCE with an ac
 and a type_mask that ignores everything are refused.
 
 A reference moved by a velocity or an acceleration leads the vehicle by at most CARROT_LEAD
-(carrot_step), its speed is at most MAX_SPEED per axis, and it stops, without feed-forward, at
+(carrot_step), an integrated acceleration's velocity leads the vehicle's by at most
+VELOCITY_LEAD (nothing winds up while the speed limits hold the vehicle back), its speed is at
+most MAX_SPEED per axis, and it stops, without feed-forward, at
 the limits POSCTL's held point has (limits.py: MAX_ALTITUDE up, MAX_HORIZONTAL from the
 origin), saying so once a stretch ("Offboard: held at ..."); an integrated acceleration also
 stops at the ground.
@@ -59,6 +61,7 @@ MAX_SPEED = 30.0            # m/s, any axis
 MAX_YAW_RATE = 2.0 * math.pi  # rad/s
 MAX_ACCELERATION = 20.0     # m/s^2, any axis
 CARROT_LEAD = 2.0           # m: a velocity reference may lead the vehicle by at most this
+VELOCITY_LEAD = 1.0         # m/s: an integrated acceleration may lead the vehicle's velocity so
 # PX4's offboard setpoint messages that are not flown here (refused with a STATUSTEXT)
 UNFLOWN = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET")
 
@@ -289,7 +292,11 @@ class Offboard:
             elif math.isfinite(a):
                 # an acceleration only: the velocity from the vehicle's when the axis began so
                 w = self._acc_velocity[i]
-                w = (float(state.velocity[i]) if math.isnan(w) else w) + a * dt
+                v_now = float(state.velocity[i])
+                w = (v_now if math.isnan(w) else w) + a * dt
+                # no wind-up while the vehicle cannot follow (its speed limit): a braking
+                # command then acts within VELOCITY_LEAD / |a| instead of the whole stretch
+                w = min(v_now + VELOCITY_LEAD, max(v_now - VELOCITY_LEAD, w))
                 if abs(w) >= MAX_SPEED:          # at the speed cap: no more acceleration
                     w, a = math.copysign(MAX_SPEED, w), 0.0
                 self._acc_velocity[i] = w

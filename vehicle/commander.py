@@ -6,6 +6,8 @@ Modes are PX4's navigation states with PX4's custom_mode numbers (main << 16 | s
 
     POSCTL        3/0   hold the position where the mode was entered, moved by MANUAL_CONTROL
                         sticks (nav/posctl.py; without sticks it holds)
+    ORBIT         3/1   circle a point (nav/orbit.py), entered by MAV_CMD_DO_ORBIT only, armed
+                        and flying (_cmd_orbit); left as any mode is, by a mode change
     OFFBOARD      6/0   follow SET_POSITION_TARGET_LOCAL_NED (offboard.py)
     AUTO.TAKEOFF  4/2   climb to the takeoff altitude above the current point, then AUTO.LOITER
     AUTO.LOITER   4/3   hold a point (set on entry, moved by DO_REPOSITION)
@@ -37,7 +39,7 @@ from . import failsafe
 from .battery import Battery, ChargeState
 from .clock import SimClock
 from .commands import LATLON_FRAMES, Command, CommandService, Result, accepted, denied, \
-    rejected
+    rejected, unsupported
 from .failsafe import Failsafe
 from .frames import LocalTangentPlane, wrap_pi
 from .geofence import Geofence
@@ -46,8 +48,9 @@ from .limits import FORCE_ARM_MAGIC, MAX_ALTITUDE, MAX_HORIZONTAL, is_lat_lon, o
 from .link import mavlink
 from .manual import Sticks
 from .missions import MissionRunner, MissionService
-from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Posctl, Rtl, Situation,
-                  Takeoff, custom_mode_of, hold, nav_state_of)
+from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Orbit, Posctl, Rtl,
+                  Situation, Takeoff, custom_mode_of, hold, nav_state_of)
+from .nav import orbit as orbit_nav
 from .offboard import Offboard
 from .params import ParamTable
 from .personality import ARDUCOPTER_MODES, GUIDED_TIMEOUT, PX4, Personality
@@ -63,6 +66,11 @@ CONDITION_YAW_RATE = 60.0
 # ArduCopter modes it does not arm in (Mode::allows_arming; AUTO with AUTO_OPTIONS 0)
 _NOT_ARMABLE = {ARDUCOPTER_MODES[n]: n for n in ("AUTO", "RTL", "SMART_RTL", "LAND")}
 _MODE_NAMES = {1: "MANUAL", 2: "ALTCTL", 5: "ACRO", 7: "STABILIZED", 8: "RATTITUDE"}
+# the ArduPilot personality's answer to MAV_CMD_DO_ORBIT (STATUSTEXT: under 50 characters)
+_NO_ORBIT = "DO_ORBIT unsupported: ArduCopter has CIRCLE mode"
+# ORBIT_YAW_BEHAVIOUR values refused, and why
+_ORBIT_YAW_REFUSED = {2: "uncontrolled: the heading is always held here",
+                      4: "RC controlled: there is no RC here"}
 
 
 @dataclass
@@ -125,7 +133,8 @@ class Commander:
         self.modes: dict[NavState, Mode] = {
             NavState.POSCTL: Posctl(sticks, params, report), NavState.AUTO_LOITER: Loiter(),
             NavState.OFFBOARD: OffboardMode(offboard), NavState.AUTO_TAKEOFF: Takeoff(),
-            NavState.AUTO_LAND: Land(params), NavState.AUTO_RTL: Rtl(params)}
+            NavState.AUTO_LAND: Land(params), NavState.AUTO_RTL: Rtl(params),
+            NavState.ORBIT: Orbit(params)}
         if self.mission is not None:
             self.modes[NavState.AUTO_MISSION] = self.mission
         for cmd_id, handler in (
@@ -141,6 +150,9 @@ class Commander:
                 (mavlink.MAV_CMD_MISSION_START, self._cmd_mission_start),
                 (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, self._cmd_set_mission_current)):
             commands.register(cmd_id, handler)
+        # PX4 flies DO_ORBIT; ArduCopter has no such command (it circles in its CIRCLE mode)
+        commands.register(mavlink.MAV_CMD_DO_ORBIT, self._cmd_orbit if not personality.guided
+                          else lambda cmd: unsupported(_NO_ORBIT))
         if personality.guided:       # ArduCopter's; PX4 answers MAV_CMD_CONDITION_YAW UNSUPPORTED
             commands.register(mavlink.MAV_CMD_CONDITION_YAW, self._cmd_condition_yaw)
             if missions is not None:
@@ -511,7 +523,7 @@ class Commander:
         self._set_armed(False)
         shown = self.custom_mode
         if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL, NavState.AUTO_TAKEOFF,
-                        NavState.AUTO_MISSION):
+                        NavState.AUTO_MISSION, NavState.ORBIT):
             if self.nav is NavState.AUTO_MISSION and self.mission.mission_finished:
                 self.mission.restart()       # as PX4: a flown mission starts over next time
             self._switch(NavState.AUTO_LOITER, at=self.reference)
@@ -723,6 +735,84 @@ class Commander:
         else:
             self._switch(NavState.AUTO_LOITER, at=Reference((x, y, z), yaw))
         return accepted()
+
+    def _cmd_orbit(self, cmd: Command) -> Result:
+        """MAV_CMD_DO_ORBIT (PX4 multicopter; MAVSDK's do_orbit): param1 radius (m; its sign
+        the direction, + clockwise seen from above), param2 tangential speed (m/s), param3
+        ORBIT_YAW_BEHAVIOUR, param5/6 the centre's lat/lon, param7 its altitude AMSL (as PX4,
+        whatever the frame). NaN (COMMAND_INT: INT32_MAX for x/y) keeps what is flown when
+        already orbiting, else: radius RADIUS_MIN clockwise, DEFAULT_SPEED, the front to the
+        centre, the centre here, the altitude held. As PX4's commander, TEMPORARILY_REJECTED
+        when not flying ("Orbit command rejected"); and as FlightTaskOrbit, the radius within
+        RADIUS_MIN..MC_ORBIT_RAD_MAX ("Orbit radius limit exceeded") and the speed cut to
+        sqrt(2 m/s^2 r), said in the ACK's STATUSTEXT. Refused here where PX4 clamps or reads
+        something this vehicle cannot fly: a speed below 0 (the radius gives the direction)
+        or above SPEED_MAX or MPC_XY_VEL_MAX, headings 2 and 4, an unknown heading, a centre
+        out of range. A refusal changes nothing."""
+        if cmd.frame is not None and cmd.frame not in LATLON_FRAMES:
+            return denied(f"Orbit frame {cmd.frame} unsupported: use a global frame")
+        if not self.armed or self.landed:
+            return rejected("Orbit command rejected: not flying")
+        mode: Orbit = self.modes[NavState.ORBIT]
+        orbiting = self.nav is NavState.ORBIT
+        radius = cmd.p1 if math.isfinite(cmd.p1) else (
+            math.copysign(mode.radius, mode.speed) if orbiting else orbit_nav.RADIUS_MIN)
+        if not orbit_nav.RADIUS_MIN <= abs(radius) <= orbit_nav.RADIUS_MAX:
+            return denied(f"Orbit radius limit exceeded: {abs(radius):g} m, use "
+                          f"{orbit_nav.RADIUS_MIN:g}..{orbit_nav.RADIUS_MAX:g}")
+        speed = cmd.p2 if math.isfinite(cmd.p2) else (
+            abs(mode.speed) if orbiting else orbit_nav.DEFAULT_SPEED)
+        limit = min(orbit_nav.SPEED_MAX, self.params["MPC_XY_VEL_MAX"])
+        if not 0.0 <= speed <= limit:
+            return denied(f"Orbit speed {speed:g} m/s: use 0..{limit:g} (" + (
+                "MPC_XY_VEL_MAX)" if limit < orbit_nav.SPEED_MAX else "PX4's limit)"))
+        yaw = cmd.p3 if math.isfinite(cmd.p3) else (
+            mode.yaw_behaviour if orbiting else orbit_nav.YAW_TO_CENTRE)
+        if yaw == orbit_nav.YAW_UNCHANGED:
+            yaw = mode.yaw_behaviour if orbiting else orbit_nav.YAW_TO_CENTRE
+        if yaw in _ORBIT_YAW_REFUSED:
+            return denied(f"Orbit yaw {yaw:g} {_ORBIT_YAW_REFUSED[yaw]}"[:50])
+        if yaw not in (orbit_nav.YAW_TO_CENTRE, orbit_nav.YAW_INITIAL, orbit_nav.YAW_TANGENT):
+            return denied(f"Orbit yaw behaviour {yaw:g} unknown: use 0, 1, 3 or 5")
+        here = self.reference if orbiting else hold(self._state)
+        if math.isfinite(cmd.p5) and math.isfinite(cmd.p6):
+            if not is_lat_lon(cmd.p5, cmd.p6):
+                return denied(f"Orbit centre ({cmd.p5:g}, {cmd.p6:g}) is not a lat, lon")
+            cx, cy, _ = self.ltp.to_local(cmd.p5, cmd.p6, self.ltp.alt)
+        elif orbiting:
+            cx, cy = mode.centre
+        else:
+            cx, cy = here.position[0], here.position[1]
+        if math.isfinite(cmd.p7):
+            z = self.ltp.alt - cmd.p7
+        else:
+            z = mode.z if orbiting else here.position[2]
+        bad = out_of_range(cx, cy, z)
+        if not bad and math.hypot(cx, cy) + abs(radius) > MAX_HORIZONTAL:
+            bad = f"circle beyond {MAX_HORIZONTAL / 1000:g} km of the origin"
+        if bad:
+            return denied(f"Orbit {bad}"[:50])
+        flown = min(speed, math.sqrt(orbit_nav.CENTRIPETAL_MAX * abs(radius)))
+        note = "" if flown == speed else f"Orbit speed {speed:g} m/s: {flown:.2f} flown"
+        self.failsafe = Failsafe.NONE
+        if not orbiting:        # from the reference in force, with its velocity: no step
+            ref = self.reference
+            finite = all(math.isfinite(v) for v in ref.position + (ref.yaw,) + (
+                ref.velocity or ()))
+            self._switch(NavState.ORBIT, at=ref if finite else hold(self._state))
+        heading = float(self._state.yaw)     # what YAW_INITIAL holds (PX4: the yaw now)
+        mode.command((float(cx), float(cy)), float(z), abs(radius),
+                     math.copysign(flown, radius), int(yaw), float(heading))
+        return Result(mavlink.MAV_RESULT_ACCEPTED, note)
+
+    @property
+    def orbit(self) -> tuple[float, float, float, float] | None:
+        """While orbiting, (radius m signed + clockwise, centre north, east, down m) for
+        ORBIT_EXECUTION_STATUS; None otherwise."""
+        if self.nav is not NavState.ORBIT:
+            return None
+        m = self.modes[NavState.ORBIT]
+        return math.copysign(m.radius, m.speed), m.centre[0], m.centre[1], m.z
 
     @property
     def cruise_speed(self) -> float | None:

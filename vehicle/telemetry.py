@@ -70,6 +70,9 @@ DEFAULT_RATES = {
     "BATTERY_STATUS": 0.5,
     "TIMESYNC": 10.0,
     "MISSION_CURRENT": 1.0,    # PX4 ~1 Hz, and on every change (missions.py)
+    # PX4's onboard rate; sent only while orbiting (the commander's `orbit`), as PX4 sends it
+    # only while FlightTaskOrbit publishes orbit_status
+    "ORBIT_EXECUTION_STATUS": 5.0,
     # Off until asked (0 Hz): see the module docstring.
     "ODOMETRY": 0.0,
     "GPS_GLOBAL_ORIGIN": 0.0,
@@ -99,6 +102,10 @@ _NAN_COVARIANCE = [math.nan] * 21    # ODOMETRY: first element NaN = covariance 
 # MAVLink's command for SET_GPS_GLOBAL_ORIGIN (common.xml 2025; newer than pymavlink's dialect)
 MAV_CMD_DO_SET_GLOBAL_ORIGIN = 611
 _ORIGIN_FIXED = "Global origin refused: fixed by --home"
+# Streams left out of the link budget's plan: sent only in one mode (ORBIT_EXECUTION_STATUS,
+# 5 Hz of 40 bytes while orbiting), they would slow every other stream of a tight link all
+# the time for what is not sent, and change no flight without them.
+_UNPLANNED = frozenset({"ORBIT_EXECUTION_STATUS"})
 
 
 @dataclass
@@ -180,6 +187,7 @@ class Telemetry:
             "MISSION_CURRENT": sources.mission_current,
             "ODOMETRY": self.odometry, "GPS_GLOBAL_ORIGIN": self.gps_global_origin,
             "FLIGHT_INFORMATION": self.flight_information,
+            "ORBIT_EXECUTION_STATUS": self.orbit_execution_status,
         }
         ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
         self.streams = [_Stream(name, ids[name], builders[name],
@@ -315,7 +323,7 @@ class Telemetry:
         extra = 12 + 2 + (13 if link.signing_on else 0)     # header, CRC, signature
         fixed = wanted = 0.0
         for sl in slots.values():
-            if sl.period == 0.0:
+            if sl.period == 0.0 or sl.stream.name in _UNPLANNED:
                 continue
             size = mavlink.mavlink_map[sl.stream.msg_id].unpacker.size + extra
             # No stream goes out more than once per tick (at least 100 Hz): plan no more.
@@ -596,6 +604,19 @@ class Telemetry:
         flight_uuid is the flight number, armings since boot (PX4 counts in COM_FLIGHT_UUID)."""
         return encode.flight_information(self.clock.time_boot_ms, self._armed_us,
                                          self._takeoff_us, self._flights, self._landing_ms)
+
+    def orbit_execution_status(self):
+        """As PX4's stream of FlightTaskOrbit's orbit_status: the radius signed (+ clockwise),
+        the centre's lat/lon (degE7) in MAV_FRAME_GLOBAL and the circle's altitude AMSL; None
+        (nothing sent) when not orbiting."""
+        orbit = getattr(self.src.status, "orbit", None)
+        if orbit is None:
+            return None
+        radius, x, y, z = orbit
+        lat, lon, alt = self.src.ltp.to_global(x, y, z)
+        return encode.orbit_execution_status(self.clock.time_usec, radius,
+                                             mavlink.MAV_FRAME_GLOBAL, round(lat * 1e7),
+                                             round(lon * 1e7), alt)
 
     def timesync_request(self):
         return encode.timesync(0, self.clock.time_usec * 1000)

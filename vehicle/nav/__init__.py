@@ -1,7 +1,8 @@
 """The navigator: one class per flight mode, each turning the vehicle's situation into a Reference.
 
 As PX4's navigator/ (takeoff, loiter, mission, land, rtl) plus the two modes PX4 flies outside
-it (POSCTL holds like LOITER, moved by MANUAL_CONTROL sticks; OFFBOARD follows offboard.py). Every mode has
+it (POSCTL holds like LOITER, moved by MANUAL_CONTROL sticks; OFFBOARD follows offboard.py;
+ORBIT circles a point, PX4's FlightTaskOrbit). Every mode has
 
     enter(state, at) -> Reference | None   the reference in force on entry (None: keep the last)
     reference(situation) -> Reference      the reference for the next tick
@@ -15,9 +16,10 @@ from .land import Land
 from .loiter import Loiter
 from .mission import MissionMode
 from .offboard import OffboardMode
+from .orbit import Orbit
 from .posctl import Posctl
 from .rtl import Rtl
 from .takeoff import Takeoff
 
 __all__ = ["NavState", "Mode", "Situation", "custom_mode_of", "nav_state_of", "hold", "descend",
-           "Loiter", "Posctl", "Takeoff", "Land", "Rtl", "MissionMode", "OffboardMode"]
+           "Loiter", "Posctl", "Orbit", "Takeoff", "Land", "Rtl", "MissionMode", "OffboardMode"]

@@ -16,6 +16,7 @@ class NavState(Enum):
     """PX4 navigation states this vehicle flies, valued (main mode, sub mode)."""
 
     POSCTL = (3, 0)
+    ORBIT = (3, 1)          # PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT (px4_custom_mode.h)
     OFFBOARD = (6, 0)
     AUTO_TAKEOFF = (4, 2)
     AUTO_LOITER = (4, 3)

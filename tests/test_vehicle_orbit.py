@@ -75,7 +75,17 @@ def test_orbit_flies_its_circle_then_a_new_one_and_leaves_on_a_mode_change(clien
     assert (st.x, st.y) == (round(lat * 1e7), round(lon * 1e7))
     assert st.z == pytest.approx(492.0, abs=1e-3)
 
-    client.sim_sleep(10.0)                 # approach, climb and the speed ramp
+    # approach, climb and the speed ramp: the reference (10 Hz) never steps
+    targets, end = [], client.t + 10.0
+    while client.t < end:
+        m = client.recv(1.0)
+        if m is not None and m.get_type() == "POSITION_TARGET_LOCAL_NED":
+            targets.append((m.time_boot_ms / 1000.0, (m.vx, m.vy, m.vz)))
+    dv = max(math.dist(a[1], b[1]) / (b[0] - a[0]) for a, b in zip(targets, targets[1:]))
+    print(f"largest reference acceleration {dv:.2f} m/s^2")
+    # the 1 m/s^2 ramps (horizontal and the climb at once) and 1.5^2 / 3 going round, over
+    # 10 Hz samples: a step of the speed (1.5 m/s in one sample) would read 15 m/s^2
+    assert dv < 2.5
     s = _track(client, 14.0, (4.0, 0.0))
     radius_err = max(abs(d - 3.0) for _, _, d, _, _ in s)
     alt_err = max(abs(z + 4.0) for _, _, _, z, _ in s)
@@ -84,9 +94,9 @@ def test_orbit_flies_its_circle_then_a_new_one_and_leaves_on_a_mode_change(clien
     yaw_err = max(abs(math.remainder(y - (b + math.pi), 2 * math.pi)) for _, b, _, _, y in s)
     print(f"cw: radius error {radius_err:.3f} m, altitude {alt_err:.3f} m, "
           f"omega {omega:.4f} rad/s (0.5), yaw error {math.degrees(yaw_err):.1f} deg")
-    assert radius_err < 0.15
-    assert alt_err < 0.15
-    assert omega == pytest.approx(0.5, rel=0.03)
+    assert radius_err < 0.05
+    assert alt_err < 0.05
+    assert omega == pytest.approx(0.5, rel=0.01)
     # the heading lags its reference turning at 0.5 rad/s: the Reference carries no yaw-rate
     # feed-forward (PX4 sends v/r), and the science's yaw loop trails a ramp by ~0.6 s
     assert yaw_err < math.radians(25)
@@ -111,8 +121,8 @@ def test_orbit_flies_its_circle_then_a_new_one_and_leaves_on_a_mode_change(clien
     yaw_err = max(abs(math.remainder(y - yaw0, 2 * math.pi)) for *_, y in s)
     print(f"ccw: radius error {radius_err:.3f} m, omega {omega:.4f} rad/s (-0.75), "
           f"heading error {math.degrees(yaw_err):.2f} deg")
-    assert radius_err < 0.15
-    assert omega == pytest.approx(-0.75, rel=0.03)
+    assert radius_err < 0.05
+    assert omega == pytest.approx(-0.75, rel=0.01)
     assert yaw_err < math.radians(3)
 
     assert client.set_mode(4, 3).result == mavlink.MAV_RESULT_ACCEPTED    # AUTO.LOITER
@@ -194,3 +204,19 @@ def test_mavsdk_do_orbit_circles_the_point(drone):
     print("MAVSDK orbit distances:", f"{min(dist):.3f}..{max(dist):.3f}")
     assert max(abs(d - 2.0) for d in dist) < 0.15
     assert max(bearings) - min(bearings) > 1.0           # it goes round
+
+
+def test_a_geofence_breach_while_orbiting_holds_as_in_any_mode(client):
+    client.heartbeat()
+    client.mav.mav.param_set_send(client.sysid, 1, b"GF_MAX_HOR_DIST", 5.0,
+                                  mavlink.MAV_PARAM_TYPE_REAL32)
+    client.wait_type("PARAM_VALUE", lambda m: m.param_id == "GF_MAX_HOR_DIST")
+    client.takeoff()
+    lat, lon, _ = HOME.to_global(4.0, 0.0, 0.0)
+    # as PX4, an orbit is not checked against the fence: the circle reaches 7 m from home
+    assert _orbit_int(client, 3.0, 1.0, 0, lat, lon, NAN).result == mavlink.MAV_RESULT_ACCEPTED
+    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == ORBIT)
+    client.wait_type("HEARTBEAT", lambda m: m.custom_mode == LOITER, wall=60.0)  # GF_ACTION 2
+    assert any(t.startswith("Geofence breached") for t in client.texts), client.texts
+    x, y, _ = client.position()
+    assert 4.9 < math.hypot(x, y) < 5.6

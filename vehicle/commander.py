@@ -69,7 +69,7 @@ _MODE_NAMES = {1: "MANUAL", 2: "ALTCTL", 5: "ACRO", 7: "STABILIZED", 8: "RATTITU
 # the ArduPilot personality's answer to MAV_CMD_DO_ORBIT (STATUSTEXT: under 50 characters)
 _NO_ORBIT = "DO_ORBIT unsupported: ArduCopter has CIRCLE mode"
 # ORBIT_YAW_BEHAVIOUR values refused, and why
-_ORBIT_YAW_REFUSED = {2: "uncontrolled: the heading is always held here",
+_ORBIT_YAW_REFUSED = {2: "uncontrolled: a heading is always held",
                       4: "RC controlled: there is no RC here"}
 
 

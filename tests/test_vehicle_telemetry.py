@@ -199,3 +199,43 @@ def test_flight_information_times_arming_and_takeoff_and_counts_flights():
     finally:
         client.close()
         iv.stop()
+
+
+def test_flight_information_after_a_touch_and_go_times_the_new_takeoff():
+    """A landing without disarming, then a new takeoff (a touch-and-go): as PX4's commander,
+    which sets vehicle_status.takeoff_time at every takeoff it detects while armed, the
+    takeoff time is the new takeoff's and the landing time 0 again (this flight has not
+    landed); the arming time and the flight number stay (there was no new arming)."""
+    iv = InProcVehicle(params={"COM_DISARM_LAND": -1.0})     # no disarm after landing
+    client = Peer(iv)
+    nan = math.nan
+
+    def landed_state(state):
+        client.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE"
+                    and m.landed_state == state, wall=60)
+
+    def info():
+        client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_FLIGHT_INFORMATION)
+        return client.wait(lambda m: m.get_type() == "FLIGHT_INFORMATION")
+    try:
+        client.heartbeat()
+        client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        client.wait(lambda m: m.get_type() == "HEARTBEAT"
+                    and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, wall=30)
+        client.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+        landed_state(mavlink.MAV_LANDED_STATE_IN_AIR)
+        first = info()
+        client.command(mavlink.MAV_CMD_NAV_LAND, nan, nan, nan, nan, nan, nan, nan)
+        landed_state(mavlink.MAV_LANDED_STATE_ON_GROUND)
+        down = info()
+        assert down.takeoff_time_utc == first.takeoff_time_utc > 0
+        assert first.takeoff_time_utc < down.landing_time * 1000 < down.time_boot_ms * 1000
+        client.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+        landed_state(mavlink.MAV_LANDED_STATE_IN_AIR)
+        again = info()
+        assert (again.flight_uuid, again.arming_time_utc) == (1, first.arming_time_utc)
+        assert down.landing_time * 1000 < again.takeoff_time_utc < again.time_boot_ms * 1000
+        assert again.landing_time == 0
+    finally:
+        client.close()
+        iv.stop()

@@ -209,6 +209,7 @@ class Telemetry:
         # number (armings since boot), arming, takeoff (us) and landing (ms) times since boot.
         self._flight_armed = False
         self._flight_phase = 0        # 0 disarmed, 1 armed on the ground, 2 in the air, 3 landed
+        #                               (armed; a new takeoff goes back to 2)
         self._flights = 0
         self._armed_us = self._takeoff_us = self._landing_ms = 0
         commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._cmd_set_interval)
@@ -228,7 +229,7 @@ class Telemetry:
         now = self.clock.t + 1e-9
         conn = self.conn
         built = None
-        if self.src.status.armed != self._flight_armed or 0 < self._flight_phase < 3:
+        if self.src.status.armed != self._flight_armed or self._flight_phase:
             self._observe_flight()
         conn.expire_peers()
         if self._schedule_version != self._rates_version:
@@ -277,9 +278,12 @@ class Telemetry:
 
     def _observe_flight(self) -> None:
         """FLIGHT_INFORMATION's times, from the commander's status: arming, then takeoff (not
-        landed while armed), then landing (landed again). Called only when armed changed or
-        a takeoff or landing is awaited (phases 1 and 2): a tick disarmed or after landing
-        reads one attribute, an armed one before landing also `landed`."""
+        landed while armed), then landing (landed again), and after a landing without disarm
+        a new takeoff (a touch-and-go): its time, and the landing time 0 again, as PX4's
+        commander sets vehicle_status.takeoff_time at every takeoff it detects while armed
+        (the arming time and the flight number stay: there was no new arming). Called only
+        when armed changed or while armed: a tick disarmed reads one attribute, an armed one
+        also `landed`."""
         c = self.src.status
         armed = c.armed
         if armed != self._flight_armed:
@@ -292,8 +296,9 @@ class Telemetry:
             else:
                 self._flight_phase = 0
             return
-        if self._flight_phase == 1 and not c.landed:
+        if self._flight_phase != 2 and not c.landed:     # phase 1 or 3: a takeoff
             self._takeoff_us = self.clock.time_usec
+            self._landing_ms = 0
             self._flight_phase = 2
         elif self._flight_phase == 2 and c.landed:
             self._landing_ms = self.clock.time_boot_ms
@@ -592,7 +597,8 @@ class Telemetry:
 
     def flight_information(self):
         """Times since boot, as the message defines them (its *_utc names notwithstanding):
-        arming (us), takeoff (us), landing (ms), 0 until they happen and reset on arming;
+        arming (us), takeoff (us), landing (ms), 0 until they happen and reset on arming (a
+        takeoff after a landing without disarm: the new takeoff's time, landing 0 again);
         flight_uuid is the flight number, armings since boot (PX4 counts in COM_FLIGHT_UUID)."""
         return encode.flight_information(self.clock.time_boot_ms, self._armed_us,
                                          self._takeoff_us, self._flights, self._landing_ms)

@@ -130,15 +130,10 @@ def _cmd_plot(args) -> int:
 
 
 def _cmd_pack(args) -> int:
-    from vehicle.logs import pack_raw
-
-    from .plot import RAW_SUFFIXES, check_raw_log
+    from vehicle.logs import pack_raw, read_raw_header
 
     for log in args.logs:           # all of them before any is packed (and its files removed)
-        if not log.endswith(RAW_SUFFIXES):
-            raise ValueError(f"{log}: not an unpacked onboard log (expected STEM.onboard.json "
-                             "or STEM.onboard.f64)")
-        check_raw_log(log, data=True)
+        read_raw_header(log, data=True)
     for log in args.logs:
         print(f"wrote {pack_raw(log)}")
     return 0

@@ -7,73 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vehicle.logs import RAW_SUFFIXES, check_file, read_raw_header
+
 from .record import Track, read_tlog
 
-__all__ = ["plot_track", "plot_onboard", "plot_log", "check_file", "check_raw_log"]
-
-RAW_SUFFIXES = (".onboard.json", ".onboard.f64")
-
-
-def check_file(path: str | Path, what: str = "") -> None:
-    """ValueError, in one line naming `path`, unless it is a file there is (pymavlink opens
-    any other path as a serial port). `what` follows the path: what the file is for."""
-    path = Path(path)
-    why = "is a directory" if path.is_dir() else None if path.is_file() else \
-        "no such file" if not path.exists() else "not a regular file"
-    if why is not None:
-        raise ValueError(f"{path}: {why}{f' ({what})' if what else ''}")
-
-
-def check_raw_log(path: str | Path, data: bool = False) -> Path:
-    """Check the raw onboard log a killed vehicle leaves (vehicle.logs.OnboardLog: a JSON header
-    STEM.onboard.json with columns, units, meta and dtype, and the rows in STEM.onboard.f64),
-    named by either file, before it is read or packed; returns the header's path. ValueError in
-    one line naming the file and what is wrong with it. data: the .f64 must be there too (pack
-    would write an empty .npz and delete the header); a short file or a partial last row, what
-    a kill leaves, is accepted (load_raw drops the partial row)."""
-    import json
-
-    path = Path(path)
-    stem = path.name[: -len(".onboard.json")] if path.name.endswith(".onboard.json") else \
-        path.name[: -len(".onboard.f64")]
-    header = path.with_name(stem + ".onboard.json")
-    rows = path.with_name(stem + ".onboard.f64")
-    check_file(header, f"the header of {rows.name}" if path == rows else "")
-    try:
-        head = json.loads(header.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{header}: not an onboard log header (not valid JSON: {exc})") from None
-    keys = ("columns", "units", "meta", "dtype")
-    if not isinstance(head, dict):
-        raise ValueError(f"{header}: not an onboard log header (a JSON object with "
-                         f"{', '.join(keys)}; got {_short(head)})")
-    missing = [k for k in keys if k not in head]
-    if missing:
-        raise ValueError(f"{header}: not an onboard log header (no {', '.join(missing)})")
-    columns = head["columns"]
-    if not (isinstance(columns, list) and columns and all(isinstance(c, str) for c in columns)
-            and len(set(columns)) == len(columns)
-            and not set(columns) & {"columns", "units", "meta"}):
-        raise ValueError(f"{header}: columns: expected a list of distinct column names, got "
-                         f"{_short(columns)}")
-    for key in ("units", "meta"):
-        if not isinstance(head[key], dict):
-            raise ValueError(f"{header}: {key}: expected a JSON object, got {_short(head[key])}")
-    try:
-        ok = np.dtype(head["dtype"]).kind == "f"
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ValueError(f"{header}: dtype: expected a float type such as \"<f8\", got "
-                         f"{_short(head['dtype'])}")
-    if data:
-        check_file(rows, f"the rows of {header.name}")
-    return header
-
-
-def _short(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+__all__ = ["plot_track", "plot_onboard", "plot_log", "check_file"]
 
 
 def plot_track(track: Track, out: str | Path, title: str = "") -> Path:
@@ -175,7 +113,7 @@ def plot_log(path: str | Path, out: str | Path | None = None) -> list[Path]:
     """Figures from a .tlog or an onboard .npz; `out` defaults to the log's name with .png."""
     path = Path(path)
     if path.name.endswith(RAW_SUFFIXES):
-        check_raw_log(path)
+        read_raw_header(path)      # before matplotlib and the science are imported
         out = Path(out) if out else path.with_name(path.name.split(".onboard.")[0] + ".png")
         return plot_onboard(path, out)
     check_file(path)

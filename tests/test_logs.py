@@ -124,3 +124,24 @@ def test_pack_of_a_killed_vehicles_log_keeps_its_whole_rows(tmp_path):
     d = np.load(tmp_path / "k.npz")
     assert d["x"].tolist() == [1.0, 2.0] and d["t"].tolist() == [0.0, 0.001]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["k.npz"]
+
+
+@pytest.mark.parametrize("reader", ["load_raw", "load_onboard", "pack_raw"])
+def test_the_readers_check_a_raw_header_as_the_gcs_commands_do(tmp_path, reader):
+    """vehicle.logs is the one place a raw log is opened and checked (read_raw_header): its
+    readers refuse a damaged header with the one line fosmc-gcs prints (was: KeyError, or
+    pack_raw writing an .npz of no rows and deleting the header), and touch nothing."""
+    from vehicle import logs
+    (tmp_path / "e.onboard.json").write_text(json.dumps({**HEADER, "dtype": "<i2"}))
+    (tmp_path / "e.onboard.f64").write_bytes(np.zeros(4).tobytes())
+    with pytest.raises(ValueError) as err:
+        getattr(logs, reader)(tmp_path / "e.onboard.f64")
+    assert str(err.value) == (f"{tmp_path / 'e.onboard.json'}: dtype: expected a float type "
+                              "such as \"<f8\", got '<i2'")
+    (tmp_path / "e.onboard.f64").unlink()
+    (tmp_path / "e.onboard.json").write_text(json.dumps(HEADER))
+    if reader == "pack_raw":
+        with pytest.raises(ValueError, match=r"e\.onboard\.f64: no such file \(the rows of "
+                                             r"e\.onboard\.json\)$"):
+            logs.pack_raw(tmp_path / "e.onboard.json")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.onboard.json"]

@@ -28,7 +28,10 @@ import numpy as np
 # second (vehicle.app.LOG_FLUSH_PERIOD), which bounds what a kill can lose.
 _BUFFER = 1 << 20
 
-__all__ = ["TlogWriter", "OnboardLog", "load_raw", "load_onboard", "pack_raw", "log_stem"]
+__all__ = ["TlogWriter", "OnboardLog", "load_raw", "load_onboard", "pack_raw", "log_stem",
+           "read_raw_header", "check_file", "RAW_SUFFIXES"]
+
+RAW_SUFFIXES = (".onboard.json", ".onboard.f64")
 
 
 def log_stem(log_dir: str | Path, instance: int) -> Path:
@@ -116,11 +119,69 @@ def _header_of(path: str | Path) -> Path:
     return path
 
 
+def check_file(path: str | Path, what: str = "") -> None:
+    """ValueError, in one line naming `path`, unless it is a file there is (pymavlink opens
+    any other path as a serial port). `what` follows the path: what the file is for."""
+    path = Path(path)
+    why = "is a directory" if path.is_dir() else None if path.is_file() else \
+        "no such file" if not path.exists() else "not a regular file"
+    if why is not None:
+        raise ValueError(f"{path}: {why}{f' ({what})' if what else ''}")
+
+
+def read_raw_header(path: str | Path, data: bool = False) -> tuple[Path, dict]:
+    """Open and check the header of the raw onboard log a killed vehicle leaves (OnboardLog:
+    a JSON header STEM.onboard.json with columns, units, meta and dtype, and the rows in
+    STEM.onboard.f64), named by either file: the one place a raw log is opened, before it is
+    read, plotted or packed. Returns (the header's path, the header). ValueError in one line
+    naming the file and what is wrong with it. data: the .f64 must be there too (pack would
+    write an empty .npz and delete the header); a short file or a partial last row, what a
+    kill leaves, is accepted (load_raw drops the partial row)."""
+    header = _header_of(path)
+    rows = header.with_name(header.name[: -len(".json")] + ".f64")
+    check_file(header, f"the header of {rows.name}" if Path(path) == rows else "")
+    try:
+        head = json.loads(header.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{header}: not an onboard log header (not valid JSON: {exc})") from None
+    keys = ("columns", "units", "meta", "dtype")
+    if not isinstance(head, dict):
+        raise ValueError(f"{header}: not an onboard log header (a JSON object with "
+                         f"{', '.join(keys)}; got {_short(head)})")
+    missing = [k for k in keys if k not in head]
+    if missing:
+        raise ValueError(f"{header}: not an onboard log header (no {', '.join(missing)})")
+    columns = head["columns"]
+    if not (isinstance(columns, list) and columns and all(isinstance(c, str) for c in columns)
+            and len(set(columns)) == len(columns)
+            and not set(columns) & {"columns", "units", "meta"}):
+        raise ValueError(f"{header}: columns: expected a list of distinct column names, got "
+                         f"{_short(columns)}")
+    for key in ("units", "meta"):
+        if not isinstance(head[key], dict):
+            raise ValueError(f"{header}: {key}: expected a JSON object, got {_short(head[key])}")
+    try:
+        ok = np.dtype(head["dtype"]).kind == "f"
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{header}: dtype: expected a float type such as \"<f8\", got "
+                         f"{_short(head['dtype'])}")
+    if data:
+        check_file(rows, f"the rows of {header.name}")
+    return header, head
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def load_raw(header_path: str | Path) -> dict[str, np.ndarray]:
     """Read an unpacked onboard log (`<stem>.onboard.json` + `.f64`, or either path) into
-    column -> array. A row cut short by a kill is dropped."""
-    header_path = _header_of(header_path)
-    head = json.loads(header_path.read_text())
+    column -> array, its header checked (read_raw_header). A row cut short by a kill is
+    dropped."""
+    header_path, head = read_raw_header(header_path)
     raw = header_path.with_name(header_path.name[: -len(".json")] + ".f64")
     dtype = np.dtype(head["dtype"])
     n = len(head["columns"])
@@ -133,9 +194,10 @@ def load_raw(header_path: str | Path) -> dict[str, np.ndarray]:
 
 def pack_raw(header_path: str | Path) -> Path:
     """Turn an unpacked onboard log (what a killed vehicle leaves) into `<stem>.npz`, the same
-    file a normal stop writes, and remove the raw files; returns the .npz path."""
-    header_path = _header_of(header_path)
-    head = json.loads(header_path.read_text())
+    file a normal stop writes, and remove the raw files; returns the .npz path. The header
+    and the rows file are checked first (read_raw_header): nothing is written or removed
+    for a log that is not one."""
+    header_path, head = read_raw_header(header_path, data=True)
     data = load_raw(header_path)
     stem = header_path.with_name(header_path.name[: -len(".onboard.json")])
     out = stem.with_suffix(".npz")
@@ -153,5 +215,5 @@ def load_onboard(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
         d = np.load(path)
         return ({c: d[c] for c in d.files if c not in ("columns", "units", "meta")},
                 json.loads(str(d["meta"])))
-    head = json.loads(_header_of(path).read_text())
+    _, head = read_raw_header(path)
     return load_raw(path), head["meta"]

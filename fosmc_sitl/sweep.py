@@ -475,6 +475,34 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
         yield client
 
 
+# Bytes a worker process of the embedded cluster takes (resident, measured: 124 MiB idle with
+# this module imported, 193 MiB after a 2 s hover, which loads the compiled loop), rounded up;
+# a flight's own signals come on top (scenarios.check_memory). --workers is refused above
+# what this machine's memory holds of them.
+WORKER_BYTES = 200 * 2 ** 20
+
+
+def max_workers() -> int | None:
+    """The most worker processes this machine's memory holds (None: the system does not say)."""
+    from .scenarios import _memory
+    memory = _memory()
+    return None if memory is None else max(1, memory // WORKER_BYTES)
+
+
+def check_workers(workers: int | None) -> None:
+    """SpecError unless `workers` (--workers) is 1 or more and fits in this machine's memory."""
+    if workers is None:
+        return
+    if workers < 1:
+        raise SpecError(f"--workers {workers}: use 1 or more")
+    most = max_workers()
+    if most is not None and workers > most:
+        from .scenarios import _memory
+        raise SpecError(f"--workers {workers}: this machine holds at most {most} (its "
+                        f"{_memory() / 2 ** 30:.3g} GiB of memory / {WORKER_BYTES // 2 ** 20} "
+                        "MiB, what a worker process takes)")
+
+
 # seconds to connect to --scheduler (distributed's default is 30)
 _CONNECT_TIMEOUT = 10
 
@@ -961,8 +989,11 @@ def _parser(command: str) -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run on this Dask scheduler (e.g. tcp://host:8786) instead of an "
                         "embedded LocalCluster")
+    most = max_workers()
+    bound = "" if most is None else \
+        f"; at most {most}: this machine's memory / {WORKER_BYTES // 2 ** 20} MiB a worker takes"
     p.add_argument("--workers", type=int, default=None,
-                   help="embedded cluster: worker processes (default: one per core)")
+                   help=f"embedded cluster: worker processes (default: one per core{bound})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     if command == "sweep":
         p.add_argument("--yes", action="store_true",
@@ -980,8 +1011,7 @@ def main(argv: list[str]) -> int:
             text = Path(args.spec).read_text(encoding="utf-8")
         except OSError as exc:
             raise SpecError(f"{args.spec}: {exc.strerror}") from None
-        if args.workers is not None and args.workers < 1:
-            raise SpecError(f"--workers {args.workers}: use 1 or more")
+        check_workers(args.workers)
         # an empty value is no directory and no address (Path("") is the current directory,
         # and an empty address would quietly start the embedded cluster)
         if not args.out:

@@ -116,3 +116,36 @@ def test_a_spec_whose_flights_cannot_fit_in_memory_is_a_bad_spec(tmp_path, monke
         f"(its metrics' signals) and this machine has 1 GiB: at most {2**30 // 180 * 1e-3:.4g} "
         "s at this dt"), captured.err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_more_workers_than_this_machine_holds_is_one_line_and_exit_2(tmp_path, capsys,
+                                                                     command):
+    """--workers 100000 started that many processes: a count above this machine's memory /
+    the memory a worker process takes is refused before anything starts, and --help says the
+    bound; the bound itself passes this check (the bad SPEC after it is what is refused)."""
+    import os
+
+    from fosmc_sitl import sweep
+    memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    most = memory // (200 * 2 ** 20)
+    assert sweep.max_workers() == most
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n"
+                  if command == "sweep" else TUNE)
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    for n in (100000, most + 1):
+        assert cli.main([command, spec, "--out", str(out), "--workers", str(n)]) == 2
+        captured = capsys.readouterr()
+        assert captured.out == "" and captured.err == (
+            f"fosmc-sim {command}: error: --workers {n}: this machine holds at most {most} "
+            f"(its {memory / 2 ** 30:.3g} GiB of memory / 200 MiB, what a worker process "
+            "takes)\n")
+    assert time.monotonic() - t0 < 5.0 and not out.exists()
+    bad = _write(tmp_path, "scenario: hover\n", "bad.yaml")
+    assert cli.main([command, bad, "--out", str(out), "--workers", str(most)]) == 2
+    assert "--workers" not in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main([command, "--help"])
+    assert (f"at most {most}: this machine's memory / 200 MiB a worker takes"
+            in " ".join(capsys.readouterr().out.split()))

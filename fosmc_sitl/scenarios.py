@@ -199,13 +199,17 @@ def _memory() -> int | None:
         return None
 
 
-def check_memory(duration: float, dt: float, log: bool = False, runs: int = 1) -> None:
+def check_memory(duration: float, dt: float, log: bool = False, runs: int = 1,
+                 memory: int | None = None, has: str = "this machine has") -> None:
     """Refuse, before anything is allocated or flies, a run whose signals cannot fit in this
     machine's memory: `runs` runs of `duration` s at `dt` kept at once, each its whole log
     (`log`: run_scenario) or its metrics' signals only (run_scenario_metrics). ValueError
     says the longest duration that fits at this dt. A duration or dt that is no run at all
-    is left to the checks that say what is wrong with it (scenario_config's)."""
-    memory = _memory()
+    is left to the checks that say what is wrong with it (scenario_config's). `memory`
+    (bytes) and `has` (its words in the message): where the run flies instead of here (a
+    Dask worker's memory_limit: fosmc-sim sweep --scheduler)."""
+    if memory is None:
+        memory = _memory()
     if memory is None or not (isinstance(dt, (int, float)) and dt > 0.0
                               and 0.0 < duration and duration * 1.001 <= MAX_HORIZON):
         return
@@ -217,7 +221,7 @@ def check_memory(duration: float, dt: float, log: bool = False, runs: int = 1) -
             ("its log" if log else "its metrics' signals")
         runs_ = f"{runs} runs' " if runs > 1 else ""
         raise ValueError(f"duration={duration:g} s at dt={dt!r} s needs {need / 2**30:.3g} GiB "
-                         f"({runs_}{what}) and this machine has {memory / 2**30:.3g} GiB: at "
+                         f"({runs_}{what}) and {has} {memory / 2**30:.3g} GiB: at "
                          f"most {longest:.4g} s at this dt")
 
 
@@ -235,10 +239,12 @@ def check_late_from(late_from, duration: float, dt: float) -> None:
 
 def scenario_config(scenario: str, alpha: float = 0.6, controller: str = "fosmc",
                     surface: str = "corrected", duration: float | None = None,
-                    dt: float = 1e-3, params: dict | None = None, **config) -> LoopConfig:
+                    dt: float = 1e-3, params: dict | None = None, memory_check: bool = True,
+                    **config) -> LoopConfig:
     """The LoopConfig `run_scenario` flies: the scenario's own (hover: its disturbances, unless
     `disturbances` is given), then the science parameters `params` {NAME: value} over it
-    (ValueError names an unknown parameter or a value out of range)."""
+    (ValueError names an unknown parameter or a value out of range). memory_check False: the
+    run flies elsewhere (on a Dask scheduler's workers), whose memory the caller checks."""
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario={scenario!r} is not one of {SCENARIOS}")
     duration = DEFAULT_DURATION[scenario] if duration is None else float(duration)
@@ -250,7 +256,8 @@ def scenario_config(scenario: str, alpha: float = 0.6, controller: str = "fosmc"
     # LoopConfig checks dt (its range) before _steps divides by it
     cfg = LoopConfig(alpha=alpha, dt=dt, controller=controller, surface=surface, **config)
     _steps(duration, dt)          # at least the two periods a run's metrics need
-    check_memory(duration, dt)    # the least a run keeps: its metrics' signals
+    if memory_check:
+        check_memory(duration, dt)    # the least a run keeps: its metrics' signals
     if scenario == "hover" and "disturbances" not in config:
         cfg = apply_params(cfg, hover_disturbance_params())
     return apply_params(cfg, params) if params else cfg

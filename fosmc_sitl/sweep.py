@@ -164,8 +164,10 @@ class Flight:
     fixed: dict
 
 
-def _flight(spec: dict, where: str, compare: bool | None = None) -> Flight:
-    """The shared options; `compare`: the sweep's (None: a tune SPEC, which has none)."""
+def _flight(spec: dict, where: str, compare: bool | None = None, here: bool = True) -> Flight:
+    """The shared options; `compare`: the sweep's (None: a tune SPEC, which has none); `here`:
+    the flights fly on this machine (False: on a scheduler's workers, whose memory
+    check_workers_memory checks once connected)."""
     if "scenario" not in spec:
         raise SpecError(f"{where}: 'scenario' is required ({' | '.join(SCENARIOS)})")
     scenario = spec["scenario"]
@@ -177,9 +179,10 @@ def _flight(spec: dict, where: str, compare: bool | None = None) -> Flight:
     late = spec.get("late_from")
     late = None if late is None else _number(late, f"{where}: late_from")
     try:   # the metrics need 2 samples at or after it (the rule of fosmc-sim --late-from)
-        dt = scenario_config(scenario).dt
+        dt = scenario_config(scenario, memory_check=here).dt
         check_late_from(late, duration, dt)
-        check_memory(duration, dt)   # a flight's signals must fit where it flies
+        if here:
+            check_memory(duration, dt)   # a flight's signals must fit where it flies
     except ValueError as exc:
         raise SpecError(f"{where}: {exc}") from None
     controller = spec.get("controller", "fosmc")
@@ -191,7 +194,8 @@ def _flight(spec: dict, where: str, compare: bool | None = None) -> Flight:
         _controller_agrees(controller, "controller" in spec, compare, "fixed",
                            [fixed["FOS_CTRL"]])
     try:   # every run has all of fixed: they must be valid together
-        apply_params(scenario_config(scenario, controller=controller, duration=duration), fixed)
+        apply_params(scenario_config(scenario, controller=controller, duration=duration,
+                                     memory_check=here), fixed)
     except ValueError as exc:
         raise SpecError(f"{where}: fixed: {exc}") from None
     return Flight(scenario, duration, late, controller, fixed)
@@ -299,15 +303,16 @@ class SweepSpec:
         return int(index), controller, params
 
 
-def load_sweep_spec(text: str, yes: bool = False) -> SweepSpec:
-    """Parse and check a sweep SPEC (SWEEP_DOC); SpecError says the first thing wrong."""
+def load_sweep_spec(text: str, yes: bool = False, here: bool = True) -> SweepSpec:
+    """Parse and check a sweep SPEC (SWEEP_DOC); SpecError says the first thing wrong. `here`
+    False: the flights fly on a scheduler's workers (their memory: check_workers_memory)."""
     spec = _yaml(text)
     _keys(spec, ("scenario", "duration", "late_from", "controller", "fixed", "grid", "random",
                  "compare", "success_m"), "SPEC")
     compare = spec.get("compare", False)
     if not isinstance(compare, bool):
         raise SpecError(f"SPEC: compare: {compare!r} is not true or false")
-    flight = _flight(spec, "SPEC", compare)
+    flight = _flight(spec, "SPEC", compare, here)
     grid = {}
     raw_grid = _mapping(spec.get("grid") or {}, "SPEC: grid")
     if "grid" in spec and not raw_grid:
@@ -561,6 +566,26 @@ def _handshake(scheduler: str) -> None:
         raise
     except Exception as exc:   # e.g. a peer that answers with what is not distributed's
         raise OSError(f"{type(exc).__name__}: {exc}") from None
+
+
+def check_workers_memory(client, flight: Flight) -> None:
+    """SpecError when a flight's signals cannot fit in the smallest memory_limit the
+    scheduler reports for its workers (where the flights of --scheduler fly; this machine's
+    memory has nothing to do with them). Nothing to check when no worker reports a limit."""
+    try:
+        workers = client.scheduler_info(n_workers=-1).get("workers", {})
+    except TypeError:    # a distributed before n_workers: every worker
+        workers = client.scheduler_info().get("workers", {})
+    limits = [w.get("memory_limit") for w in workers.values()]
+    limits = [int(m) for m in limits if m]
+    if not limits:
+        return
+    try:
+        dt = scenario_config(flight.scenario, memory_check=False).dt
+        check_memory(flight.duration, dt, memory=min(limits),
+                     has="the smallest worker memory_limit the scheduler reports is")
+    except ValueError as exc:
+        raise SpecError(f"SPEC: {exc}") from None
 
 
 def _n_workers(client) -> int:
@@ -825,12 +850,13 @@ class TuneSpec:
     batch: int | None
 
 
-def load_tune_spec(text: str) -> TuneSpec:
-    """Parse and check a tune SPEC (TUNE_DOC); SpecError says the first thing wrong."""
+def load_tune_spec(text: str, here: bool = True) -> TuneSpec:
+    """Parse and check a tune SPEC (TUNE_DOC); SpecError says the first thing wrong. `here`:
+    as load_sweep_spec's."""
     spec = _yaml(text)
     _keys(spec, ("scenario", "duration", "late_from", "controller", "fixed", "gains",
                  "samples", "lambda", "trials", "seed", "batch", "held_out"), "SPEC")
-    flight = _flight(spec, "SPEC")
+    flight = _flight(spec, "SPEC", here=here)
     gains = _mapping(spec.get("gains") or {}, "SPEC: gains")
     if not gains:
         raise SpecError("SPEC: gains is empty: give NAME: [low, high] for the gains to tune")
@@ -1021,12 +1047,13 @@ def main(argv: list[str]) -> int:
             raise SpecError(f"--scheduler {args.scheduler!r}: an empty address; give one "
                             "such as tcp://host:8786, or no --scheduler for the embedded "
                             "cluster")
+        here = args.scheduler is None     # where the flights fly, whose memory they need
         if command == "sweep":
-            spec = load_sweep_spec(text, yes=args.yes)
+            spec = load_sweep_spec(text, yes=args.yes, here=here)
             if args.chunk is not None and args.chunk < 1:
                 raise SpecError(f"--chunk {args.chunk}: use 1 or more")
         else:
-            spec = load_tune_spec(text)
+            spec = load_tune_spec(text, here=here)
         _check_out(args.out)
         if command == "sweep":
             _same_spec(args.out, text)
@@ -1037,6 +1064,8 @@ def main(argv: list[str]) -> int:
         with contextlib.ExitStack() as stack:
             try:   # DIR is made once the cluster is up: a bad --scheduler leaves nothing
                 client = stack.enter_context(cluster(args.scheduler, args.workers))
+                if not here:
+                    check_workers_memory(client, spec.flight)
                 _make_out(args.out, text if command == "sweep" else None)
             except SpecError as exc:
                 print(f"fosmc-sim {command}: error: {exc}", file=sys.stderr)

@@ -508,3 +508,44 @@ def test_ctrl_c_stops_a_sweep_in_one_line_and_the_rerun_finishes_it(tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert (out / "results.nc").exists()
+
+
+def test_with_a_scheduler_the_memory_check_is_the_workers_memory_limit(tmp_path, monkeypatch,
+                                                                        capsys):
+    """--scheduler: the flights fly on its workers, so a SPEC's flights are checked against
+    the smallest worker memory_limit the scheduler reports, not this machine's memory (QA:
+    a SPEC this machine could not hold was refused although the workers held it, and one the
+    workers cannot hold went to them). A real LocalCluster of one 400 MiB worker."""
+    from distributed import LocalCluster
+
+    from fosmc_sitl import scenarios
+    limit = 400 * 2 ** 20
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, memory_limit=limit,
+                      dashboard_address=":0") as lc:
+        # this machine "has" 1 MiB: a 1 s flight (about 0.2 MB here) flies on the worker
+        monkeypatch.setattr(scenarios, "_memory", lambda: 2 ** 20)
+        small = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n",
+                       "small.yaml")
+        assert _sweep(small, tmp_path / "small", lc.scheduler_address) == 0
+        capsys.readouterr()
+        monkeypatch.undo()
+        # 3000 s needs 0.503 GiB: this machine has it, the worker does not
+        big = _write(tmp_path, "scenario: hover\nduration: 3000\ngrid: {UNC_MASS: [1.0]}\n",
+                     "big.yaml")
+        assert scenarios._memory() > 3e6 * 180
+        t0 = time.monotonic()
+        assert _sweep(big, tmp_path / "big", lc.scheduler_address) == 2
+        assert time.monotonic() - t0 < 10.0
+        captured = capsys.readouterr()
+        assert captured.out == "" and captured.err == (
+            f"fosmc-sim sweep: error: SPEC: duration=3000 s at dt=0.001 s needs "
+            f"{3e6 * 180 / 2 ** 30:.3g} GiB (its metrics' signals) and the smallest worker "
+            f"memory_limit the scheduler reports is {limit / 2 ** 30:.3g} GiB: at most "
+            f"{limit // 180 * 1e-3:.4g} s at this dt\n")
+        assert not (tmp_path / "big").exists()
+        tune = TUNE.replace("duration: 2", "duration: 3000")
+        assert cli.main(["tune", _write(tmp_path, tune, "tune.yaml"), "--out",
+                         str(tmp_path / "tune"), "--scheduler", lc.scheduler_address,
+                         "--no-progress"]) == 2
+        assert "the smallest worker memory_limit the scheduler reports is 0.391 GiB" in \
+            capsys.readouterr().err

@@ -51,7 +51,7 @@ import numpy as np
 from . import stages
 from .controllers import CONTROLLERS, SURFACES, Gains, Limits, Shaping
 from .fractional.bank import Bank, caputo_bank, integral_bank, reset_raw
-from .model import D_KIND, Disturbances, VehicleParams
+from .model import D_KIND, V_G, V_M, Disturbances, VehicleParams, disturbance_at
 from .references import Trajectory
 from .stages import CODE_OK, F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
     I_CTRL, I_GROUND, I_HASDIST, I_HASVEL, I_MODE, I_N, I_NONFINITE, I_PFRESH, I_SURF, \
@@ -510,6 +510,29 @@ class ClosedLoop:
         order) as plain floats, the same numbers as `outputs` holds: for a vehicle's streams,
         without copying the mixer's arrays."""
         return self._act.item(stages.ACT_UAPP, 0), self._pwm.tolist()
+
+    def specific_force(self) -> tuple[float, float, float]:
+        """What an accelerometer on the vehicle measures now (m/s^2, the paper's frame, ENU):
+        the force per mass of the thrust applied over the last period, along the body's up
+        axis, and of the disturbances' x, y, z terms d(t), which is eq. (3)'s translational
+        right-hand side without its -g; held at rest by the ground, the ground's reaction to
+        gravity, (0, 0, g). From the plant's own state, input and parameters (those of the
+        plant: UNC_MASS counts); it steps and writes nothing, so the flight's numbers stay
+        the same."""
+        VP = self._par.VP
+        if self.on_ground:
+            return 0.0, 0.0, float(VP[V_G])
+        phi, theta, psi = self._y[3:6].tolist()
+        T = self._act.item(stages.ACT_UAPP, 0) / float(VP[V_M])
+        d = np.zeros(6)
+        if self._I[I_HASDIST]:
+            disturbance_at(self._par.D, self.t, d)   # d(t) now, as the plant's last step took it
+        cph, sph = math.cos(phi), math.sin(phi)
+        cth, sth = math.cos(theta), math.sin(theta)
+        cps, sps = math.cos(psi), math.sin(psi)
+        return (T * (cph * sth * cps + sph * sps) + float(d[0]),
+                T * (cph * sth * sps - sph * cps) + float(d[1]),
+                T * cph * cth + float(d[2]))
 
     @property
     def history_horizon(self) -> float:

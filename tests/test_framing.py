@@ -107,8 +107,9 @@ def test_an_encoders_defaults_are_pymavlinks():
 
 @pytest.mark.skipif(not framing.available, reason="pymavlink without fastcrc")
 def test_the_vehicles_odometry_origin_and_flight_information_frame_as_pymavlinks():
-    """The frames of the vehicle's own ODOMETRY (NaN covariances), GPS_GLOBAL_ORIGIN and
-    FLIGHT_INFORMATION builders are pymavlink's to the bit and parse back to their fields."""
+    """The frames of the vehicle's own ODOMETRY (NaN covariances), GPS_GLOBAL_ORIGIN,
+    FLIGHT_INFORMATION and HIGHRES_IMU builders are pymavlink's to the bit and parse back to
+    their fields."""
     import dataclasses
     import math
 
@@ -121,7 +122,7 @@ def test_the_vehicles_odometry_origin_and_flight_information_frame_as_pymavlinks
                                       velocity=(0.5, 1.0, -0.25), rates=(0.01, 0.02, -0.03))
         packer = mavlink.MAVLink(None, srcSystem=v.opts.sysid, srcComponent=1)
         parser = mavlink.MAVLink(None)
-        for name in ("odometry", "gps_global_origin", "flight_information"):
+        for name in ("odometry", "gps_global_origin", "flight_information", "highres_imu"):
             packed = getattr(v.telemetry, name)()
             packer.seq = seq = 42
             expected = packed.message().pack(packer)

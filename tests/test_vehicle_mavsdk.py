@@ -206,3 +206,35 @@ def test_mavsdk_reads_odometry_the_origin_and_flight_information_as_from_px4(dro
     assert 0 < fi.duration_since_takeoff_ms < fi.duration_since_arming_ms < fi.time_boot_ms
     action.land()
     poll(lambda: not tel.armed(), 60, "disarmed after landing")
+
+
+def test_mavsdk_reads_the_imu_as_from_px4(drone):
+    """set_rate_imu (SET_MESSAGE_INTERVAL 105) then imu() and subscribe_imu read HIGHRES_IMU:
+    on the ground the accelerometer reads (0, 0, -9.81) m/s^2 in FRD, level at yaw 0 the
+    magnetometer the simple field (0.2, 0, 0.4) gauss, the standard atmosphere's temperature at
+    --home's 488 m; while the takeoff climbs faster, down is below -9.81 (thrust above the
+    weight)."""
+    v, system = drone
+    tel, action = Telemetry(system), Action(system)
+    poll(tel.health_all_ok, 180, "health_all_ok")
+    tel.set_rate_imu(50.0)
+    poll(lambda: tel.imu().timestamp_us > 0, 10, "an IMU reading")
+    imu = tel.imu()
+    acc, mag = imu.acceleration_frd, imu.magnetic_field_frd
+    assert (acc.forward_m_s2, acc.right_m_s2) == (0.0, 0.0)
+    assert acc.down_m_s2 == pytest.approx(-9.81, abs=1e-5)
+    assert imu.angular_velocity_frd.down_rad_s == 0.0
+    assert (mag.forward_gauss, mag.right_gauss, mag.down_gauss) == pytest.approx(
+        (0.2, 0.0, 0.4), abs=1e-6)
+    assert imu.temperature_degc == pytest.approx(15.0 - 0.0065 * 488.0, abs=0.01)
+    downs = []
+    tel.subscribe_imu(lambda reading, _: downs.append(reading.acceleration_frd.down_m_s2))
+    action.set_takeoff_altitude(ALT)
+    action.arm()
+    action.takeoff()
+    poll(lambda: tel.in_air() and -tel.position_velocity_ned().position.down_m > ALT - 0.1,
+         30, "takeoff altitude")
+    print(f"{len(downs)} readings, down {min(downs):.3f} .. {max(downs):.3f} m/s^2")
+    assert min(downs) < -9.81 - 0.5
+    action.land()
+    poll(lambda: not tel.armed(), 60, "disarmed after landing")

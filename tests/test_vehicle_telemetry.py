@@ -1,7 +1,7 @@
 """telemetry.py's pose streams at their edges: saturated and half-even rounded velocities in
 GLOBAL_POSITION_INT, and a non-finite state logged as a build error, never raised, the other
 streams still sent. The messages sent only when asked (PX4 serves them): ODOMETRY,
-GPS_GLOBAL_ORIGIN (SET_GPS_GLOBAL_ORIGIN refused), FLIGHT_INFORMATION; HIGHRES_IMU refused."""
+GPS_GLOBAL_ORIGIN (SET_GPS_GLOBAL_ORIGIN refused), FLIGHT_INFORMATION, HIGHRES_IMU."""
 import dataclasses
 import math
 import time
@@ -134,10 +134,6 @@ def test_odometry_streams_at_the_interval_asked_and_is_off_by_default(vehicle):
         _tick(v, state)
     odoms = of_type(peer.pump(0.5), "ODOMETRY")
     assert len(odoms) in (40, 41)                                       # 20 Hz for 2 s
-    # HIGHRES_IMU stays refused: the plant reports no specific force for an accelerometer
-    got = _ask(v, peer, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
-               20_000)
-    assert _acks(got, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL) == [mavlink.MAV_RESULT_UNSUPPORTED]
 
 
 def test_gps_global_origin_is_the_local_frames_origin_and_cannot_be_set(vehicle):
@@ -236,6 +232,67 @@ def test_flight_information_after_a_touch_and_go_times_the_new_takeoff():
         assert (again.flight_uuid, again.arming_time_utc) == (1, first.arming_time_utc)
         assert down.landing_time * 1000 < again.takeoff_time_utc < again.time_boot_ms * 1000
         assert again.landing_time == 0
+    finally:
+        client.close()
+        iv.stop()
+
+
+def _isa(alt):
+    """(hPa, degC) of the standard atmosphere at alt m AMSL, written out here."""
+    kelvin = 288.15 - 0.0065 * alt
+    return 1013.25 * (kelvin / 288.15) ** 5.255877, kelvin - 273.15
+
+
+def test_highres_imu_is_the_plants_specific_force_and_rates_on_request():
+    """HIGHRES_IMU (PX4 streams it; MAVSDK's set_rate_imu/imu read it): off by default, at the
+    interval asked. A real flight at --speedup 10: on the ground and at hover the accelerometer
+    reads the specific force (0, 0, -9.81) in the body FRD frame, while the takeoff climbs
+    faster its z is below that (thrust above the weight); gyro the body rates, the magnetometer
+    the simple field turned by the heading, pressure and temperature the standard atmosphere's
+    at the altitude."""
+    iv = InProcVehicle()
+    client = Peer(iv)
+    imu = lambda m: m.get_type() == "HIGHRES_IMU"    # noqa: E731
+    nan = math.nan
+    try:
+        client.heartbeat()
+        assert not any(imu(m) for m in client.pump(0.5))
+        client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+                       20_000)
+        ack = client.wait(lambda m: m.get_type() == "COMMAND_ACK"
+                          and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        ground = client.wait(imu)
+        assert ground.fields_updated == 0x1FFF
+        assert (ground.xacc, ground.yacc) == (0.0, 0.0) and ground.zacc == pytest.approx(-9.81)
+        client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        client.wait(lambda m: m.get_type() == "HEARTBEAT"
+                    and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, wall=30)
+        client.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+        climb = []
+        end = time.monotonic() + 3.0           # 30 s simulated: the climb, then the hover
+        while time.monotonic() < end:
+            client.heartbeat()                 # 2 s simulated apart: the peer stays live
+            climb += [m for m in client.pump(0.2) if imu(m)]
+        assert len(climb) > 500
+        assert min(m.zacc for m in climb) < -9.81 - 0.5     # accelerating upwards
+        pos = client.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT")
+        att = client.wait(lambda m: m.get_type() == "ATTITUDE")
+        hover = client.wait(imu)
+        assert abs(pos.vz) <= 2 and pos.relative_alt > 2000            # holding, in the air
+        assert hover.zacc == pytest.approx(-9.81, abs=0.05)
+        assert abs(hover.xacc) < 0.05 and abs(hover.yacc) < 0.05
+        assert max(abs(hover.xgyro - att.rollspeed), abs(hover.ygyro - att.pitchspeed),
+                   abs(hover.zgyro - att.yawspeed)) < 0.01
+        cy, sy = math.cos(att.yaw), math.sin(att.yaw)          # level: the field turned by yaw
+        assert (hover.xmag, hover.ymag, hover.zmag) == pytest.approx(
+            (0.2 * cy, -0.2 * sy, 0.4), abs=2e-3)
+        alt = pos.alt / 1000.0
+        hpa, degc = _isa(alt)
+        assert hover.pressure_alt == pytest.approx(alt, abs=0.05)
+        assert hover.abs_pressure == pytest.approx(hpa, abs=0.01)
+        assert hover.temperature == pytest.approx(degc, abs=0.01)
+        assert 0.0 <= hover.diff_pressure < 0.001                        # hPa: nearly still
     finally:
         client.close()
         iv.stop()

@@ -296,7 +296,8 @@ class Vehicle:
         self.telemetry = Telemetry(self.conn, self.commands, self.clock, Sources(
             state=lambda: self.state, actuators=self.actuators, battery=self.battery,
             status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message,
-            gps_ok=lambda: self.failures.gps_ok), personality=self.personality)
+            gps_ok=lambda: self.failures.gps_ok, specific_force=self.plant.specific_force),
+            personality=self.personality)
         if self.personality.stream_groups:        # ArduPilot's SRn_* and REQUEST_DATA_STREAM
             self.stream_rates = StreamRates(self.conn, self.table, self.telemetry,
                                             self.personality.stream_groups)

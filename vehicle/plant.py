@@ -129,6 +129,13 @@ class Plant:
                                                 armed.tolist()))
         return NedState(*read(*self._kinematics))
 
+    def specific_force(self) -> tuple[float, float, float]:
+        """What an accelerometer measures now, in NED (m/s^2): ClosedLoop.specific_force
+        (thrust and disturbance force per mass, or the ground's reaction at rest), ENU to NED;
+        about (0, 0, -g) at hover. Telemetry rotates it into the body (HIGHRES_IMU)."""
+        e, n, u = self.loop.specific_force()
+        return n, e, -u                                     # frames.enu_to_ned
+
     def actuators(self) -> Actuators:
         thrust, pwm = self.loop.thrust_pwm()
         return Actuators(tuple(pwm),

@@ -8,15 +8,19 @@ MAV_CMD_REQUEST_MESSAGE (512) sends any message below once, the legacy
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520) sends AUTOPILOT_VERSION. TIMESYNC requests are
 answered with simulated time in nanoseconds; PING requests are echoed to their sender.
 
-ODOMETRY, GPS_GLOBAL_ORIGIN and FLIGHT_INFORMATION are streams that are off until a client
-asks (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE): PX4's onboard link streams ODOMETRY at 30 Hz
-and GPS_GLOBAL_ORIGIN at 1 Hz (on change), but a default stream here would cost every link
-and every flight record its bytes (ODOMETRY is 246 bytes a frame, 7.4 kB/s per peer at 30 Hz:
-half again the 14.8 kB/s of the default streams).
+ODOMETRY, HIGHRES_IMU, GPS_GLOBAL_ORIGIN and FLIGHT_INFORMATION are streams that are off until
+a client asks (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE): PX4's onboard link streams ODOMETRY at
+30 Hz, HIGHRES_IMU at 50 Hz and GPS_GLOBAL_ORIGIN at 1 Hz (on change), but a default stream
+here would cost every link and every flight record its bytes (ODOMETRY is 246 bytes a frame,
+7.4 kB/s per peer at 30 Hz: half again the 14.8 kB/s of the default streams).
 The local origin is fixed by --home: the SET_GPS_GLOBAL_ORIGIN message is refused with a
 STATUSTEXT, MAV_CMD_DO_SET_GLOBAL_ORIGIN (611) with DENIED and the same text.
-HIGHRES_IMU is not sent: the plant does not report its specific force, which an
-accelerometer measures.
+HIGHRES_IMU is the plant's, without noise or bias: the accelerometer its specific force (the
+thrust and disturbance force per mass, the ground's reaction at rest) in the body FRD frame,
+the gyroscope its body rates; the magnetometer a fixed simple field (MAG_FIELD_NED: no
+declination, no model of the Earth's) rotated into the body; pressures, pressure altitude and
+temperature the standard atmosphere's at the altitude AMSL, diff_pressure the dynamic
+pressure of the ground speed (still air).
 
 Streams are checked once per tick, so the highest achievable rate is one message per tick
 (100 Hz with 10 ms ticks, the longest the loop uses); a schedule that accumulates its period
@@ -72,6 +76,7 @@ DEFAULT_RATES = {
     "MISSION_CURRENT": 1.0,    # PX4 ~1 Hz, and on every change (missions.py)
     # Off until asked (0 Hz): see the module docstring.
     "ODOMETRY": 0.0,
+    "HIGHRES_IMU": 0.0,
     "GPS_GLOBAL_ORIGIN": 0.0,
     "FLIGHT_INFORMATION": 0.0,
 }
@@ -96,6 +101,11 @@ PX4_COMPAT = (1, 15, 0)    # the PX4 release whose MAVLink behaviour is followed
 
 _INT32_MAX = 2**31 - 1    # MESSAGE_INTERVAL.interval_us is an int32
 _NAN_COVARIANCE = [math.nan] * 21    # ODOMETRY: first element NaN = covariance unknown
+# HIGHRES_IMU's magnetometer: a simple field in NED (gauss), the same everywhere: 0.2 G north,
+# 0.4 G down (about a mid-latitude field's, 63 deg inclination), no declination.
+MAG_FIELD_NED = (0.2, 0.0, 0.4)
+_IMU_FIELDS = (1 << 13) - 1    # fields_updated: acc, gyro, mag (bits 0-8), abs and diff
+#                                pressure, pressure_alt, temperature (9-12)
 # MAVLink's command for SET_GPS_GLOBAL_ORIGIN (common.xml 2025; newer than pymavlink's dialect)
 MAV_CMD_DO_SET_GLOBAL_ORIGIN = 611
 _ORIGIN_FIXED = "Global origin refused: fixed by --home"
@@ -148,6 +158,8 @@ class Sources:
     ltp: object
     mission_current: Callable[[], object]
     gps_ok: Callable[[], bool] = lambda: True     # False: no fix (injected GPS failure)
+    # the accelerometer's reading in NED, m/s^2 (Plant.specific_force); None: none to report
+    specific_force: Callable[[], tuple] | None = None
 
 
 _UNBUILT = object()
@@ -178,7 +190,8 @@ class Telemetry:
             "SYSTEM_TIME": self.system_time, "BATTERY_STATUS": self.battery_status,
             "TIMESYNC": self.timesync_request,
             "MISSION_CURRENT": sources.mission_current,
-            "ODOMETRY": self.odometry, "GPS_GLOBAL_ORIGIN": self.gps_global_origin,
+            "ODOMETRY": self.odometry, "HIGHRES_IMU": self.highres_imu,
+            "GPS_GLOBAL_ORIGIN": self.gps_global_origin,
             "FLIGHT_INFORMATION": self.flight_information,
         }
         ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
@@ -589,6 +602,26 @@ class Telemetry:
             n, e, d, s.quaternion, vx, vy, vz, p, q, r, _NAN_COVARIANCE, _NAN_COVARIANCE,
             0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT)
 
+    def highres_imu(self):
+        """The plant's IMU in the body FRD frame (the module docstring has what each field
+        is): accelerometer m/s^2 (about (0, 0, -9.81) at hover), gyroscope rad/s,
+        magnetometer gauss, pressures hPa, pressure altitude m, temperature degC."""
+        src = self.src
+        if src.specific_force is None:
+            return None
+        s = src.state()
+        rt = rotation_from_euler(s.roll, s.pitch, s.yaw).T     # NED to body: R^T
+        ax, ay, az = (rt @ src.specific_force()).tolist()
+        mx, my, mz = (rt @ MAG_FIELD_NED).tolist()
+        p, q, r = s.rates
+        _, _, alt = self._global(s)
+        pressure, kelvin = _standard_atmosphere(alt)
+        vn, ve, vd = s.velocity
+        dynamic = 0.5 * pressure / (_R_AIR * kelvin) * (vn * vn + ve * ve + vd * vd)
+        return encode.highres_imu(
+            self.clock.time_usec, ax, ay, az, p, q, r, mx, my, mz, pressure / 100.0,
+            dynamic / 100.0, alt, kelvin - 273.15, _IMU_FIELDS, 0)
+
     def gps_global_origin(self):
         """The local frame's origin (--home), set at boot: time_usec is the boot's UTC."""
         ltp = self.src.ltp
@@ -617,6 +650,17 @@ class Telemetry:
         uid = 0x464F534D_00000000 | self.conn.sysid    # "FOSM", unique per instance
         return encode.autopilot_version(
             self.personality.capabilities, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
+
+
+_R_AIR = 287.05287     # J/(kg K), dry air (ISA)
+
+
+def _standard_atmosphere(alt: float) -> tuple[float, float]:
+    """(pressure Pa, temperature K) of the ISA troposphere at `alt` m above mean sea level:
+    15 degC and 101325 Pa at sea level, -6.5 K per km (the formula PX4's baro altitude
+    inverts)."""
+    kelvin = 288.15 - 0.0065 * alt
+    return 101325.0 * (kelvin / 288.15) ** 5.255877, kelvin
 
 
 def _heading_cdeg(yaw: float) -> int:

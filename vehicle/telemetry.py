@@ -8,15 +8,19 @@ MAV_CMD_REQUEST_MESSAGE (512) sends any message below once, the legacy
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520) sends AUTOPILOT_VERSION. TIMESYNC requests are
 answered with simulated time in nanoseconds; PING requests are echoed to their sender.
 
-ODOMETRY, GPS_GLOBAL_ORIGIN and FLIGHT_INFORMATION are streams that are off until a client
-asks (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE): PX4's onboard link streams ODOMETRY at 30 Hz
-and GPS_GLOBAL_ORIGIN at 1 Hz (on change), but a default stream here would cost every link
-and every flight record its bytes (ODOMETRY is 246 bytes a frame, 7.4 kB/s per peer at 30 Hz:
-half again the 14.8 kB/s of the default streams).
+ODOMETRY, HIGHRES_IMU, GPS_GLOBAL_ORIGIN and FLIGHT_INFORMATION are streams that are off until
+a client asks (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE): PX4's onboard link streams ODOMETRY at
+30 Hz, HIGHRES_IMU at 50 Hz and GPS_GLOBAL_ORIGIN at 1 Hz (on change), but a default stream
+here would cost every link and every flight record its bytes (ODOMETRY is 246 bytes a frame,
+7.4 kB/s per peer at 30 Hz: half again the 14.8 kB/s of the default streams).
 The local origin is fixed by --home: the SET_GPS_GLOBAL_ORIGIN message is refused with a
 STATUSTEXT, MAV_CMD_DO_SET_GLOBAL_ORIGIN (611) with DENIED and the same text.
-HIGHRES_IMU is not sent: the plant does not report its specific force, which an
-accelerometer measures.
+HIGHRES_IMU is the plant's, without noise or bias: the accelerometer its specific force (the
+thrust and disturbance force per mass, the ground's reaction at rest) in the body FRD frame,
+the gyroscope its body rates; the magnetometer a fixed simple field (MAG_FIELD_NED: no
+declination, no model of the Earth's) rotated into the body; pressures, pressure altitude and
+temperature the standard atmosphere's at the altitude AMSL, diff_pressure the dynamic
+pressure of the ground speed (still air).
 
 Streams are checked once per tick, so the highest achievable rate is one message per tick
 (100 Hz with 10 ms ticks, the longest the loop uses); a schedule that accumulates its period
@@ -75,6 +79,7 @@ DEFAULT_RATES = {
     "ORBIT_EXECUTION_STATUS": 5.0,
     # Off until asked (0 Hz): see the module docstring.
     "ODOMETRY": 0.0,
+    "HIGHRES_IMU": 0.0,
     "GPS_GLOBAL_ORIGIN": 0.0,
     "FLIGHT_INFORMATION": 0.0,
 }
@@ -99,6 +104,11 @@ PX4_COMPAT = (1, 15, 0)    # the PX4 release whose MAVLink behaviour is followed
 
 _INT32_MAX = 2**31 - 1    # MESSAGE_INTERVAL.interval_us is an int32
 _NAN_COVARIANCE = [math.nan] * 21    # ODOMETRY: first element NaN = covariance unknown
+# HIGHRES_IMU's magnetometer: a simple field in NED (gauss), the same everywhere: 0.2 G north,
+# 0.4 G down (about a mid-latitude field's, 63 deg inclination), no declination.
+MAG_FIELD_NED = (0.2, 0.0, 0.4)
+_IMU_FIELDS = (1 << 13) - 1    # fields_updated: acc, gyro, mag (bits 0-8), abs and diff
+#                                pressure, pressure_alt, temperature (9-12)
 # MAVLink's command for SET_GPS_GLOBAL_ORIGIN (common.xml 2025; newer than pymavlink's dialect)
 MAV_CMD_DO_SET_GLOBAL_ORIGIN = 611
 _ORIGIN_FIXED = "Global origin refused: fixed by --home"
@@ -155,6 +165,8 @@ class Sources:
     ltp: object
     mission_current: Callable[[], object]
     gps_ok: Callable[[], bool] = lambda: True     # False: no fix (injected GPS failure)
+    # the accelerometer's reading in NED, m/s^2 (Plant.specific_force); None: none to report
+    specific_force: Callable[[], tuple] | None = None
 
 
 _UNBUILT = object()
@@ -185,7 +197,8 @@ class Telemetry:
             "SYSTEM_TIME": self.system_time, "BATTERY_STATUS": self.battery_status,
             "TIMESYNC": self.timesync_request,
             "MISSION_CURRENT": sources.mission_current,
-            "ODOMETRY": self.odometry, "GPS_GLOBAL_ORIGIN": self.gps_global_origin,
+            "ODOMETRY": self.odometry, "HIGHRES_IMU": self.highres_imu,
+            "GPS_GLOBAL_ORIGIN": self.gps_global_origin,
             "FLIGHT_INFORMATION": self.flight_information,
             "ORBIT_EXECUTION_STATUS": self.orbit_execution_status,
         }
@@ -217,6 +230,7 @@ class Telemetry:
         # number (armings since boot), arming, takeoff (us) and landing (ms) times since boot.
         self._flight_armed = False
         self._flight_phase = 0        # 0 disarmed, 1 armed on the ground, 2 in the air, 3 landed
+        #                               (armed; a new takeoff goes back to 2)
         self._flights = 0
         self._armed_us = self._takeoff_us = self._landing_ms = 0
         commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._cmd_set_interval)
@@ -236,7 +250,7 @@ class Telemetry:
         now = self.clock.t + 1e-9
         conn = self.conn
         built = None
-        if self.src.status.armed != self._flight_armed or 0 < self._flight_phase < 3:
+        if self.src.status.armed != self._flight_armed or self._flight_phase:
             self._observe_flight()
         conn.expire_peers()
         if self._schedule_version != self._rates_version:
@@ -285,9 +299,12 @@ class Telemetry:
 
     def _observe_flight(self) -> None:
         """FLIGHT_INFORMATION's times, from the commander's status: arming, then takeoff (not
-        landed while armed), then landing (landed again). Called only when armed changed or
-        a takeoff or landing is awaited (phases 1 and 2): a tick disarmed or after landing
-        reads one attribute, an armed one before landing also `landed`."""
+        landed while armed), then landing (landed again), and after a landing without disarm
+        a new takeoff (a touch-and-go): its time, and the landing time 0 again, as PX4's
+        commander sets vehicle_status.takeoff_time at every takeoff it detects while armed
+        (the arming time and the flight number stay: there was no new arming). Called only
+        when armed changed or while armed: a tick disarmed reads one attribute, an armed one
+        also `landed`."""
         c = self.src.status
         armed = c.armed
         if armed != self._flight_armed:
@@ -300,8 +317,9 @@ class Telemetry:
             else:
                 self._flight_phase = 0
             return
-        if self._flight_phase == 1 and not c.landed:
+        if self._flight_phase != 2 and not c.landed:     # phase 1 or 3: a takeoff
             self._takeoff_us = self.clock.time_usec
+            self._landing_ms = 0
             self._flight_phase = 2
         elif self._flight_phase == 2 and c.landed:
             self._landing_ms = self.clock.time_boot_ms
@@ -592,6 +610,26 @@ class Telemetry:
             n, e, d, s.quaternion, vx, vy, vz, p, q, r, _NAN_COVARIANCE, _NAN_COVARIANCE,
             0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT)
 
+    def highres_imu(self):
+        """The plant's IMU in the body FRD frame (the module docstring has what each field
+        is): accelerometer m/s^2 (about (0, 0, -9.81) at hover), gyroscope rad/s,
+        magnetometer gauss, pressures hPa, pressure altitude m, temperature degC."""
+        src = self.src
+        if src.specific_force is None:
+            return None
+        s = src.state()
+        rt = rotation_from_euler(s.roll, s.pitch, s.yaw).T     # NED to body: R^T
+        ax, ay, az = (rt @ src.specific_force()).tolist()
+        mx, my, mz = (rt @ MAG_FIELD_NED).tolist()
+        p, q, r = s.rates
+        _, _, alt = self._global(s)
+        pressure, kelvin = _standard_atmosphere(alt)
+        vn, ve, vd = s.velocity
+        dynamic = 0.5 * pressure / (_R_AIR * kelvin) * (vn * vn + ve * ve + vd * vd)
+        return encode.highres_imu(
+            self.clock.time_usec, ax, ay, az, p, q, r, mx, my, mz, pressure / 100.0,
+            dynamic / 100.0, alt, kelvin - 273.15, _IMU_FIELDS, 0)
+
     def gps_global_origin(self):
         """The local frame's origin (--home), set at boot: time_usec is the boot's UTC."""
         ltp = self.src.ltp
@@ -600,7 +638,8 @@ class Telemetry:
 
     def flight_information(self):
         """Times since boot, as the message defines them (its *_utc names notwithstanding):
-        arming (us), takeoff (us), landing (ms), 0 until they happen and reset on arming;
+        arming (us), takeoff (us), landing (ms), 0 until they happen and reset on arming (a
+        takeoff after a landing without disarm: the new takeoff's time, landing 0 again);
         flight_uuid is the flight number, armings since boot (PX4 counts in COM_FLIGHT_UUID)."""
         return encode.flight_information(self.clock.time_boot_ms, self._armed_us,
                                          self._takeoff_us, self._flights, self._landing_ms)
@@ -632,6 +671,17 @@ class Telemetry:
         uid = 0x464F534D_00000000 | self.conn.sysid    # "FOSM", unique per instance
         return encode.autopilot_version(
             self.personality.capabilities, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
+
+
+_R_AIR = 287.05287     # J/(kg K), dry air (ISA)
+
+
+def _standard_atmosphere(alt: float) -> tuple[float, float]:
+    """(pressure Pa, temperature K) of the ISA troposphere at `alt` m above mean sea level:
+    15 degC and 101325 Pa at sea level, -6.5 K per km (the formula PX4's baro altitude
+    inverts)."""
+    kelvin = 288.15 - 0.0065 * alt
+    return 101325.0 * (kelvin / 288.15) ** 5.255877, kelvin
 
 
 def _heading_cdeg(yaw: float) -> int:

@@ -46,8 +46,9 @@ def leave_running(instance: int) -> str:
             "(add --speedup 5)\n"
             f"  QGroundControl: just start it (the vehicle sends to UDP {p.gcs_remote}, as PX4 "
             "SITL does)\n"
-            f"  MAVSDK:         udpin://0.0.0.0:{p.api_remote}\n"
-            f"  MAVProxy:       mavproxy.py --master=udpin:127.0.0.1:{p.api_remote}\n"
+            f"  MAVSDK:         udpin://0.0.0.0:{p.api_remote}   (.venv/bin/pip install mavsdk)\n"
+            f"  MAVProxy:       mavproxy.py --master=udpin:127.0.0.1:{p.api_remote}   "
+            "(.venv/bin/pip install MAVProxy)\n"
             f"  fosmc-gcs:      .venv/bin/fosmc-gcs fly tests/data/square.plan"
             + (f" --instance {instance}" if instance else ""))
 

@@ -40,8 +40,11 @@ def test_demo_flies_the_spiral_through_mavlink_and_prints_the_metrics(tmp_path):
     assert _metric(out.stdout, "u_mu", "energy") > 0.0
     # the hints name this instance's ports (vehicle.ports; n >= 10: not PX4's 14540 + n)
     api = instance_ports(n).api_remote
-    assert f"MAVSDK:         udpin://0.0.0.0:{api}\n" in out.stdout
-    assert f"--master=udpin:127.0.0.1:{api}\n" in out.stdout and "QGroundControl" in out.stdout
+    # ... and how to install the clients the vehicle does not bring (QA: a fresh demo's
+    # .venv has neither, though the hints named them)
+    assert f"MAVSDK:         udpin://0.0.0.0:{api}   (.venv/bin/pip install mavsdk)\n" in out.stdout
+    assert (f"--master=udpin:127.0.0.1:{api}   (.venv/bin/pip install MAVProxy)\n"
+            in out.stdout) and "QGroundControl" in out.stdout
     assert f"fly tests/data/square.plan --instance {n}" in out.stdout
     assert fig.stat().st_size > 50_000
 

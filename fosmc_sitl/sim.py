@@ -10,7 +10,8 @@
 One `step(n)` runs n control periods inside one compiled call (stages.py); each period is
 
   1. reference: a setpoint approached at the speed limits and smoothed by a critically damped
-     second-order filter, or a scripted trajectory (references.py). Either gives q_d, q_d',
+     second-order filter (a setpoint's velocity, acceleration and yaw rate fed forward to
+     it), or a scripted trajectory (references.py). Either gives q_d, q_d',
      q_d'' exactly, and D^a q_d, D^a D^a q_d follow from them by product integration (never
      by differentiating a sampled signal). A fractional filter is not used here: its
      Mittag-Leffler tail left a 1.25 m step 7 cm short after 10 s at alpha = 0.6;
@@ -54,9 +55,9 @@ from .fractional.bank import Bank, caputo_bank, integral_bank, reset_raw
 from .model import D_KIND, Disturbances, VehicleParams
 from .references import Trajectory
 from .stages import CODE_OK, F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
-    I_CTRL, I_GROUND, I_HASDIST, I_HASVEL, I_MODE, I_N, I_NONFINITE, I_PFRESH, I_SURF, \
-    I_USEGROUND, N_A, N_C, N_I, SP_ACC, SP_CARROT, SP_TARGET, SP_VEL, SP_YAW, SP_YAWT, \
-    LoopBanks, LoopParams, LoopState
+    I_CTRL, I_GROUND, I_HASDIST, I_HASVEL, I_HASYAWRATE, I_MODE, I_N, I_NONFINITE, I_PFRESH, \
+    I_SURF, I_USEGROUND, N_A, N_C, N_I, SP_ACC, SP_CARROT, SP_TARGET, SP_VEL, SP_YAW, \
+    SP_YAWRATE, SP_YAWT, LoopBanks, LoopParams, LoopState
 
 __all__ = ["LoopConfig", "ClosedLoop", "BatchLoop", "ExitStatus", "VehicleState", "Outputs",
            "REC_COLUMNS"]
@@ -330,6 +331,7 @@ class ClosedLoop:
         self._I[I_GROUND] = 1 if (self.config.ground and p[2] <= 0.0) else 0
         self._I[I_NONFINITE] = 0
         self._I[I_HASVEL] = 0
+        self._I[I_HASYAWRATE] = 0
         self._I[I_PFRESH] = 1
         self._I[I_MODE] = 0
         self._sp[:] = 0.0
@@ -354,13 +356,17 @@ class ClosedLoop:
         self._F[F_TCTRL0] = self._F[F_TTRAJ] = 0.0
         self._diverged = False
 
-    def set_reference(self, position=None, yaw=None, velocity=None, acceleration=None) -> None:
+    def set_reference(self, position=None, yaw=None, velocity=None, acceleration=None,
+                      yaw_rate=None) -> None:
         """New setpoint in the paper frame: position (3,) m approached at the speed limits and
         smoothed by the fractional command filter; yaw rad (unwrapped to the nearest turn);
         velocity (3,) m/s moves the setpoint at that speed (clipped to the limits) until the
         next call, and acceleration (3,) m/s^2 (only with a velocity) changes that velocity;
         both are fed forward to the filter, so a setpoint stream that carries them is tracked
-        without the filter's lag. Leaves a scripted trajectory."""
+        without the filter's lag. yaw_rate rad/s (clipped to limits.max_yaw_rate) does the
+        same for yaw: it turns the yaw setpoint at that rate until the next call and is fed
+        forward to the filter. Leaves a scripted trajectory."""
+        rate = None if yaw_rate is None else _scalar("yaw_rate", yaw_rate)
         if self._I[I_MODE] == 1:
             self._I[I_MODE] = 0
             self._I[I_PFRESH] = 1
@@ -391,6 +397,14 @@ class ClosedLoop:
                 raise ValueError("an acceleration needs a velocity to feed forward with; "
                                  f"got acceleration={acceleration!r} and no velocity")
             self._I[I_HASVEL] = 0
+        if rate is not None:
+            top = self.config.limits.max_yaw_rate
+            self._sp[SP_YAWRATE] = min(top, max(-top, rate))
+            self._I[I_HASYAWRATE] = 1 if rate != 0.0 else 0
+            if yaw is None:
+                self._sp[SP_YAWT] = self._sp[SP_YAW]
+        else:
+            self._I[I_HASYAWRATE] = 0
 
     def set_trajectory(self, trajectory: Trajectory) -> None:
         """Fly a scripted trajectory (references.py). Its time origin is now, and moves with

@@ -42,15 +42,15 @@ from .references import scripted_at
 
 # Integer flags, LoopState.I (int64)
 I_N, I_GROUND, I_ARMED, I_MODE, I_CTRL, I_SURF, I_CFRESH, I_PFRESH, I_AONE, I_USEGROUND, \
-    I_NONFINITE, I_HASVEL, I_HASDIST = range(13)
-N_I_FLAGS = 13
+    I_NONFINITE, I_HASVEL, I_HASDIST, I_HASYAWRATE = range(14)
+N_I_FLAGS = 14
 # Floats, LoopState.F
 F_H, F_ALPHA, F_TCTRL0, F_G22, F_TTRAJ = range(5)
 N_F = 5
-# Setpoint vector, LoopState.sp (20,)
-SP_CARROT, SP_YAW, SP_TARGET, SP_VEL, SP_YAWT, SP_CVEL, SP_ACC, SP_AFF = \
-    0, 3, 4, 7, 10, 11, 14, 17
-N_SP = 20
+# Setpoint vector, LoopState.sp (22,); SP_YAWRATE, SP_YAWFF are the yaw's SP_VEL, SP_CVEL
+SP_CARROT, SP_YAW, SP_TARGET, SP_VEL, SP_YAWT, SP_CVEL, SP_ACC, SP_AFF, SP_YAWRATE, \
+    SP_YAWFF = 0, 3, 4, 7, 10, 11, 14, 17, 20, 21
+N_SP = 22
 
 # Signals of the order-alpha bank bA: plant slopes f (12), jump sums z (6), attitude filter (4).
 A_F, A_Z, A_AF, N_A = 0, 12, 18, 22
@@ -79,10 +79,10 @@ _GO, _TOUCHDOWN = -1, 3
 class LoopState(NamedTuple):
     """What one vehicle's loop remembers between periods (every array updated in place).
 
-    I int64 (12,) flags (I_*); F (5,) (F_*); y (12,) plant state (q1, q2 = D^a q1); y0 (12,)
+    I int64 (14,) flags (I_*); F (5,) (F_*); y (12,) plant state (q1, q2 = D^a q1); y0 (12,)
     the state at the lower terminal; qprev (6,) q1 one period earlier; mem (8, 22) (M_*);
     fa (6, 4) attitude filter rows: y0, y, slope (rows 3-5 spare); fp (2, 4)
-    setpoint filter (xi, xi') of x, y, z, yaw; act (5, 4) (ACT_*); sp (20,) setpoint (SP_*);
+    setpoint filter (xi, xi') of x, y, z, yaw; act (5, 4) (ACT_*); sp (22,) setpoint (SP_*);
     sv (6,) sliding variables; refs (3, 6) q_d, D^a q_d, D^a D^a q_d; aux (6,) the attitude
     extraction's output (u_mu, phi_d, theta_d, limited ux, uy, uz).
     """
@@ -191,13 +191,13 @@ _plant_pece = pece_stepper(_plant_f)
 
 
 @numba.njit(cache=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _setpoint_filter(fp, c, off, voff, aoff, w, z, h):
+def _setpoint_filter(fp, c, off, voff, aoff, yoff, w, z, h):
     """One Heun step of xi'' = w^2 (c - xi) + 2 z w (c' - xi') + c'' per axis (fp rows xi,
     xi'; input c[off:off + 4] held, its rate c' = c[voff:voff + 3] and acceleration
-    c'' = c[aoff:aoff + 3] for x, y, z, both 0 for yaw)."""
+    c'' = c[aoff:aoff + 3] for x, y, z; for yaw the rate c[yoff] and no acceleration)."""
     for i in range(fp.shape[1]):
         x, v = fp[0, i], fp[1, i]
-        vff = c[voff + i] if i < 3 else 0.0
+        vff = c[voff + i] if i < 3 else c[yoff]
         aff = c[aoff + i] if i < 3 else 0.0
         a0 = w * w * (c[off + i] - x) + 2.0 * z * w * (vff - v) + aff
         xp, vp = x + h * v, v + h * a0
@@ -279,6 +279,8 @@ def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
             sp[SP_CARROT] += dx / dist_xy * step_xy
             sp[SP_CARROT + 1] += dy / dist_xy * step_xy
         sp[SP_CARROT + 2] = _slew(sp[SP_CARROT + 2], sp[SP_TARGET + 2], L[L_VZ], h)
+        if I[I_HASYAWRATE] == 1:
+            sp[SP_YAWT] += sp[SP_YAWRATE] * h
         sp[SP_YAW] = _slew(sp[SP_YAW], sp[SP_YAWT], L[L_YAWRATE], h)
         # A setpoint with a velocity is a moving target: the filter is fed that velocity too,
         # so it follows a ramp without lag (otherwise 2 zeta / w seconds behind). The
@@ -299,6 +301,9 @@ def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
             else:
                 sp[SP_CVEL + i] = 0.0
                 sp[SP_AFF + i] = 0.0
+        # A yaw rate moves the yaw setpoint and is fed forward the same way (a heading that
+        # turns with an orbit or an offboard yaw rate was 2 zeta / w seconds behind).
+        sp[SP_YAWFF] = sp[SP_YAWRATE] if I[I_HASYAWRATE] == 1 else 0.0
     # sp[SP_CARROT:SP_CARROT + 4] is (x, y, z, yaw)
     if I[I_PFRESH] == 1:
         for i in range(4):
@@ -306,10 +311,11 @@ def _reference(t, h, armed, I, F, y, sp, fp, S, L, TR, q, dq, ddq):
             fp[1, i] = 0.0
         I[I_PFRESH] = 0
     else:
-        _setpoint_filter(fp, sp, SP_CARROT, SP_CVEL, SP_AFF, S[S_POS_W], S[S_POS_Z], h)
+        _setpoint_filter(fp, sp, SP_CARROT, SP_CVEL, SP_AFF, SP_YAWFF, S[S_POS_W], S[S_POS_Z],
+                         h)
     wn, zeta = S[S_POS_W], S[S_POS_Z]
     for i in range(4):
-        vff = sp[SP_CVEL + i] if i < 3 else 0.0
+        vff = sp[SP_CVEL + i] if i < 3 else sp[SP_YAWFF]
         aff = sp[SP_AFF + i] if i < 3 else 0.0
         q[i] = fp[0, i]
         dq[i] = fp[1, i]

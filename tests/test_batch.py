@@ -38,8 +38,9 @@ def prepare(i, loop):
 
 
 def new_setpoint(i, loop):
-    if i % 2 == 1:
-        loop.set_reference((0.5, -0.5, 1.2), yaw=0.2, velocity=(0.1, 0.0, 0.0))
+    if i % 2 == 1:   # vehicle 3 also turns at a yaw rate
+        loop.set_reference((0.5, -0.5, 1.2), yaw=0.2, velocity=(0.1, 0.0, 0.0),
+                           yaw_rate=0.4 if i == 3 else None)
 
 
 def fly_alone(i, config, chunks):

@@ -122,6 +122,50 @@ def test_acceleration_feed_forward_tracks_a_curve_that_velocity_alone_trails():
     assert worst[False] > 4 * worst[True]
 
 
+@pytest.mark.parametrize("alpha", [0.6, 1.0])
+def test_a_yaw_rate_feed_forward_tracks_a_turning_yaw_stream_that_yaw_alone_trails(alpha):
+    # A heading turning at 0.5 rad/s (an orbit of 2 m at 1 m/s), streamed at 5 Hz and read
+    # at the end of each 0.2 s against the heading the stream has reached then. Yaw alone
+    # is a staircase through the w = 3, zeta = 0.8 filter: 2 zeta / w = 0.53 s behind (15
+    # degrees) plus the staircase's 0.2 s, measured 22.8 degrees. With the rate fed forward
+    # the heading keeps up (measured 0.04 degrees).
+    worst = {}
+    for with_rate in (False, True):
+        loop = flying(alpha)
+        loop.set_reference((0.0, 0.0, 1.0), 0.0)
+        loop.step(5000)
+        errors = []
+        for k in range(100):
+            t = 0.2 * k
+            loop.set_reference((0.0, 0.0, 1.0), 0.5 * t, yaw_rate=0.5 if with_rate else None)
+            loop.step(200)
+            if t >= 10.0:
+                errors.append(math.remainder(loop.state.attitude[2] - 0.5 * (t + 0.2),
+                                             2 * math.pi))
+        worst[with_rate] = max(abs(e) for e in errors)
+    assert worst[False] > math.radians(20.0)
+    assert worst[True] < math.radians(0.5)
+
+
+def test_a_yaw_rate_alone_turns_the_heading_at_that_rate_clipped_to_the_limit():
+    loop = flying(1.0, limits=Limits(max_yaw_rate=1.0))
+    loop.set_reference((0.0, 0.0, 1.0), 0.0)
+    loop.step(4000)
+    loop.set_reference(yaw_rate=0.4)
+    loop.step(4000)
+    assert loop.state.rates[2] == pytest.approx(0.4, abs=1e-3)
+    loop.set_reference(yaw_rate=-3.0)          # beyond max_yaw_rate
+    loop.step(4000)
+    assert loop.state.rates[2] == pytest.approx(-1.0, abs=1e-3)
+    loop.set_reference(yaw_rate=None)          # no rate: the heading stops where it is
+    psi = loop.state.attitude[2]
+    loop.step(4000)
+    assert abs(loop.state.rates[2]) < 1e-3
+    assert loop.state.attitude[2] == pytest.approx(psi, abs=0.6)
+    with pytest.raises(ValueError, match="yaw_rate"):
+        loop.set_reference(yaw_rate=math.nan)
+
+
 def test_an_acceleration_without_a_velocity_is_refused():
     loop = flying(1.0)
     with pytest.raises(ValueError, match="needs a velocity"):

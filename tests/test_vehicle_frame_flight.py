@@ -5,6 +5,7 @@ Inside, the science flies the paper's ENU/FLU frame; only vehicle/frames.py conv
 axis swap anywhere would end the vehicle in the wrong place here.
 """
 import math
+import time
 
 import pytest
 
@@ -84,3 +85,39 @@ def test_north_east_up_and_yaw_east_end_where_they_should(client):
     assert p.y == pytest.approx(5.0, abs=0.3)
     assert p.z == pytest.approx(-5.0, abs=0.1)
     assert client.wait_type("HEARTBEAT").custom_mode == OFFBOARD
+
+
+POS_YAWRATE = 1528      # position + yaw rate, yaw ignored
+
+
+def test_an_offboard_yaw_rate_turns_the_heading_without_lag(client):
+    # 0.5 rad/s clockwise from above, holding position: the heading follows the integrated
+    # yaw setpoint (POSITION_TARGET_LOCAL_NED.yaw). Without the rate fed forward the command
+    # filter trailed it by ~0.65 s (measured 19.0 degrees); a sign slip in frames would turn
+    # it backwards.
+    client.takeoff()
+    for _ in range(10):
+        client.setpoint(0.0, 0.0, -2.5, 0.0)
+        client.pump(0.02)
+    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
+    fly_to(client, 0.0, 0.0, -2.5, 0.0, sim_seconds=5.0)
+    errors, rates, target, end = [], [], None, client.t + 14.0
+    while client.t < end:
+        client.setpoint(0.0, 0.0, -2.5, mask=POS_YAWRATE, yaw_rate=0.5)
+        stop = time.monotonic() + 0.02
+        while (left := stop - time.monotonic()) > 0.0:
+            m = client.recv(left)
+            if m is None or m.get_srcSystem() != client.sysid:
+                continue
+            if m.get_type() == "POSITION_TARGET_LOCAL_NED":
+                target = (m.time_boot_ms / 1000.0, m.yaw)
+            elif m.get_type() == "ATTITUDE" and target is not None and client.t > end - 8.0:
+                want = target[1] + 0.5 * (m.time_boot_ms / 1000.0 - target[0])
+                errors.append(math.remainder(m.yaw - want, 2 * math.pi))
+                rates.append(m.yawspeed)
+    worst = max(abs(e) for e in errors)
+    print(f"{len(errors)} samples: heading error {math.degrees(worst):.2f} deg, yaw speed "
+          f"{min(rates):.3f}..{max(rates):.3f} rad/s")
+    assert len(errors) > 50
+    assert worst < math.radians(1.0)        # measured 0.33 deg
+    assert min(rates) > 0.49 and max(rates) < 0.51

@@ -266,3 +266,20 @@ def test_acceleration_only_global_int_setpoint_is_taken():
     assert st.off.refused == 0
     assert st.off.setpoint.acceleration == pytest.approx((0.5, 0.0, -0.25))
     assert st.tick().velocity == pytest.approx((0.5 * DT, 0.0, -0.25 * DT), abs=1e-12)
+
+
+POS_YAWRATE = 1528      # position + yaw rate (yaw ignored)
+POS_YAW_YAWRATE = 504   # position + yaw + yaw rate
+
+
+def test_a_yaw_rate_is_integrated_and_fed_forward_in_the_reference():
+    st = Stand(state(yaw=0.1))
+    st.send(POS_YAWRATE, yaw_rate=0.4)
+    refs = [st.tick() for _ in range(10)]
+    assert [r.yaw_rate for r in refs] == [0.4] * 10
+    assert refs[-1].yaw == pytest.approx(0.1 + 0.4 * 10 * DT)
+    st.send(POS_YAW_YAWRATE, yaw=0.5, yaw_rate=-0.3)     # both: the angle, the rate fed forward
+    ref = st.tick()
+    assert (ref.yaw, ref.yaw_rate) == (0.5, -0.3)
+    st.send(POS_YAW, yaw=0.5)                            # no rate: none fed forward
+    assert st.tick().yaw_rate is None

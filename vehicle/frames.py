@@ -63,6 +63,11 @@ def yaw_enu_to_ned(psi: float) -> float:
     return wrap_pi(0.5 * math.pi - psi)
 
 
+def yaw_rate_ned_to_enu(yaw_rate: float) -> float:
+    """A MAVLink yaw rate (clockwise from above) to the paper's psi rate (counter-clockwise)."""
+    return -yaw_rate
+
+
 def rates_flu_to_frd(p: float, q: float, r: float) -> tuple[float, float, float]:
     """Body angular rates about FLU axes to rates about FRD axes (rad/s)."""
     return p, -q, -r

@@ -5,7 +5,9 @@ FORCE 512, YAW 1024, YAW_RATE 2048. Per axis: a position (with the velocity as f
 when both are given), else a velocity (integrated into the position reference), else an
 acceleration (PX4's acceleration setpoint, MAVSDK's set_acceleration_ned: integrated into the
 reference's velocity, from the vehicle's velocity when the axis began so, and that into its
-position), else hold. Yaw: an angle, else a rate (integrated), else hold (PX4, given neither,
+position), else hold. Yaw: an angle (with the rate as feed-forward when both are given), else
+a rate (integrated, and fed forward: the heading turns with it without the command filter's
+lag, as PX4 feeds its yawspeed setpoint forward), else hold (PX4, given neither,
 takes the heading it has as its yaw setpoint, as with MAVSDK's acceleration setpoint, which
 ignores both: the same while the vehicle holds its heading). An acceleration on an axis that
 also has a position or a velocity is fed forward with it (the science's reference shaping then
@@ -313,13 +315,14 @@ class Offboard:
             self._limit(moved, ff, aff)
         else:
             self._at_limit = False
+        yaw_rate = sp.yaw_rate if math.isfinite(sp.yaw_rate) else None
         if math.isfinite(sp.yaw):
             self._carrot_yaw = sp.yaw
-        elif math.isfinite(sp.yaw_rate):
-            self._carrot_yaw = _wrap(self._carrot_yaw + sp.yaw_rate * dt)
+        elif yaw_rate is not None:
+            self._carrot_yaw = _wrap(self._carrot_yaw + yaw_rate * dt)
         return Reference(tuple(float(c) for c in self._carrot), self._carrot_yaw,
                          tuple(ff) if (any_ff or any_aff) else None,
-                         tuple(aff) if any_aff else None)
+                         tuple(aff) if any_aff else None, yaw_rate)
 
 
 class _LocalOf:

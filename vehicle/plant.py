@@ -99,9 +99,10 @@ class Plant:
         acceleration = None
         if ref.velocity is not None and ref.acceleration is not None:
             acceleration = tuple(frames.ned_to_enu(ref.acceleration))
+        yaw_rate = None if ref.yaw_rate is None else frames.yaw_rate_ned_to_enu(ref.yaw_rate)
         self.loop.set_reference(tuple(frames.ned_to_enu(ref.position)),
                                 frames.yaw_ned_to_enu(ref.yaw), velocity=velocity,
-                                acceleration=acceleration)
+                                acceleration=acceleration, yaw_rate=yaw_rate)
 
     def update(self, **changes) -> None:
         """Change loop parameters in flight; ValueError (loop unchanged) if refused."""

@@ -57,14 +57,17 @@ class Reference:
     """What the commander asks of the controller: a LOCAL_NED pose, with optional velocity ff.
 
     position: m, shape (3,); yaw: rad from north; velocity: m/s feed-forward, shape (3,) or None;
-    acceleration: m/s^2 feed-forward (only with a velocity), shape (3,) or None.
+    acceleration: m/s^2 feed-forward (only with a velocity), shape (3,) or None; yaw_rate:
+    rad/s feed-forward of the heading (clockwise from above, as yaw) or None.
     """
 
     position: tuple[float, float, float]
     yaw: float
     velocity: tuple[float, float, float] | None = None
     acceleration: tuple[float, float, float] | None = None
+    yaw_rate: float | None = None
 
     def same_as(self, other: "Reference | None") -> bool:
         return (other is not None and self.position == other.position and self.yaw == other.yaw
-                and self.velocity == other.velocity and self.acceleration == other.acceleration)
+                and self.velocity == other.velocity and self.acceleration == other.acceleration
+                and self.yaw_rate == other.yaw_rate)

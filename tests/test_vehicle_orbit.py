@@ -97,9 +97,9 @@ def test_orbit_flies_its_circle_then_a_new_one_and_leaves_on_a_mode_change(clien
     assert radius_err < 0.05
     assert alt_err < 0.05
     assert omega == pytest.approx(0.5, rel=0.01)
-    # the heading lags its reference turning at 0.5 rad/s: the Reference carries no yaw-rate
-    # feed-forward (PX4 sends v/r), and the science's yaw loop trails a ramp by ~0.6 s
-    assert yaw_err < math.radians(25)
+    # the heading turns with the circle: the Reference feeds v/r forward as PX4's yawspeed
+    # setpoint (measured 0.1 deg; without it the command filter trailed by ~0.6 s, 19 deg)
+    assert yaw_err < math.radians(1)
     seen, start = 0, client.t                # PX4's onboard rate, 5 Hz
     while client.t < start + 4.0:
         m = client.recv(1.0)

@@ -8,7 +8,10 @@ at the tangential speed (+ clockwise seen from above, PX4's sign of the radius).
 the approach's velocity changes by at most RAMP_ACCEL per second (it slows down onto the circle
 along sqrt(2 a d)), the speed on the circle ramps up at RAMP_ACCEL from what it was, the
 altitude moves at up to MPC_Z_VEL_MAX with the same ramp, and the heading turns at up to
-MPC_YAWRAUTO_MAX. Velocity and acceleration go to the controller as feed-forward. A new
+MPC_YAWRAUTO_MAX. Velocity and acceleration go to the controller as feed-forward, and on the
+circle the heading's rate too (PX4's yawspeed setpoint v/r, facing the centre or along the
+circle; MPC_YAWRAUTO_MAX while turning onto it; none while holding a heading), so the heading
+turns with the circle instead of trailing it by the command filter's lag. A new
 DO_ORBIT while orbiting changes the circle from where the reference is, with its velocity.
 
 Headings (MAVLink's ORBIT_YAW_BEHAVIOUR): 0 the front to the centre (PX4's default,
@@ -143,17 +146,21 @@ class Orbit(Mode):
         c, sn = math.cos(self._theta), math.sin(self._theta)
         self._p = (cx + r * c, cy + r * sn)
         self._v = (-sp * sn, sp * c)
+        turning = sp / r            # rad/s: the bearing's rate, the heading's once it follows
         if self.yaw_behaviour == YAW_INITIAL:
-            want = self.heading
+            want, turning = self.heading, None
         elif self.yaw_behaviour == YAW_TANGENT:
             want = self._theta + math.copysign(math.pi / 2, sp if sp else self.speed)
         else:
             want = self._theta + math.pi                # the front to the centre
+        top, off = math.radians(self.params["MPC_YAWRAUTO_MAX"]), wrap_pi(want - prev.yaw)
+        if turning is not None and abs(off) > top * dt:   # still turning onto it, at the limit
+            turning = math.copysign(top, off)
+        yaw = self._slew(prev.yaw, want, dt)
         at = ds / dt if dt > 0 else 0.0
         cen = sp * sp / r
-        return Reference((self._p[0], self._p[1], z), self._slew(prev.yaw, want, dt),
-                         (self._v[0], self._v[1], vz),
-                         (-cen * c - at * sn, -cen * sn + at * c, 0.0))
+        return Reference((self._p[0], self._p[1], z), yaw, (self._v[0], self._v[1], vz),
+                         (-cen * c - at * sn, -cen * sn + at * c, 0.0), turning)
 
     def _slew(self, yaw: float, want: float, dt: float) -> float:
         """`yaw` turned toward `want` by at most MPC_YAWRAUTO_MAX for dt."""

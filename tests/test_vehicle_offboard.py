@@ -278,8 +278,11 @@ def test_a_yaw_rate_is_integrated_and_fed_forward_in_the_reference():
     refs = [st.tick() for _ in range(10)]
     assert [r.yaw_rate for r in refs] == [0.4] * 10
     assert refs[-1].yaw == pytest.approx(0.1 + 0.4 * 10 * DT)
-    st.send(POS_YAW_YAWRATE, yaw=0.5, yaw_rate=-0.3)     # both: the angle, the rate fed forward
-    ref = st.tick()
-    assert (ref.yaw, ref.yaw_rate) == (0.5, -0.3)
+    # both: the angle is held and its rate not fed forward. The loop turns its yaw point at a
+    # fed-forward rate until the next reference, and a setpoint held unchanged is one
+    # reference (Plant skips repeats): yaw 0.5 with yaw_rate -0.3 would turn round and round.
+    st.send(POS_YAW_YAWRATE, yaw=0.5, yaw_rate=-0.3)
+    refs = [st.tick() for _ in range(50)]
+    assert {(r.yaw, r.yaw_rate) for r in refs} == {(0.5, None)}
     st.send(POS_YAW, yaw=0.5)                            # no rate: none fed forward
     assert st.tick().yaw_rate is None

@@ -5,7 +5,7 @@ FORCE 512, YAW 1024, YAW_RATE 2048. Per axis: a position (with the velocity as f
 when both are given), else a velocity (integrated into the position reference), else an
 acceleration (PX4's acceleration setpoint, MAVSDK's set_acceleration_ned: integrated into the
 reference's velocity, from the vehicle's velocity when the axis began so, and that into its
-position), else hold. Yaw: an angle (with the rate as feed-forward when both are given), else
+position), else hold. Yaw: an angle (held: a rate given with it is not fed forward), else
 a rate (integrated, and fed forward: the heading turns with it without the command filter's
 lag, as PX4 feeds its yawspeed setpoint forward), else hold (PX4, given neither,
 takes the heading it has as its yaw setpoint, as with MAVSDK's acceleration setpoint, which
@@ -315,10 +315,14 @@ class Offboard:
             self._limit(moved, ff, aff)
         else:
             self._at_limit = False
-        yaw_rate = sp.yaw_rate if math.isfinite(sp.yaw_rate) else None
+        yaw_rate = None
         if math.isfinite(sp.yaw):
+            # an angle is held, its rate not fed forward: the loop turns its yaw point at a
+            # rate until the next reference, and a repeated setpoint sends none (Plant skips
+            # repeats), so yaw 1.0 with yaw_rate 0.5 would turn for as long as it is held
             self._carrot_yaw = sp.yaw
-        elif yaw_rate is not None:
+        elif math.isfinite(sp.yaw_rate):
+            yaw_rate = sp.yaw_rate
             self._carrot_yaw = _wrap(self._carrot_yaw + yaw_rate * dt)
         return Reference(tuple(float(c) for c in self._carrot), self._carrot_yaw,
                          tuple(ff) if (any_ff or any_aff) else None,

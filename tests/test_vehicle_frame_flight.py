@@ -121,3 +121,31 @@ def test_an_offboard_yaw_rate_turns_the_heading_without_lag(client):
     assert len(errors) > 50
     assert worst < math.radians(1.0)        # measured 0.33 deg
     assert min(rates) > 0.49 and max(rates) < 0.51
+
+
+POSITION_VELOCITY = 2496     # MAVSDK's set_position_velocity_ned: position, velocity, yaw
+
+
+def test_a_held_position_with_velocity_setpoint_stays_at_its_position(client):
+    """MAVSDK resends a held set_position_velocity_ned at 20 Hz with the same values. PX4
+    holds the position with the velocity as feed-forward; here each new setpoint is where the
+    reference starts again, and between two of them it moves on at the velocity. A repeated
+    one used to be no new reference at all, so the reference ran on at 0.5 m/s from the first:
+    5 m away after 10 s."""
+    client.takeoff()
+    for _ in range(10):
+        client.setpoint(0.0, 0.0, -2.5, 0.0)
+        client.pump(0.02)
+    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
+    fly_to(client, 0.0, 0.0, -2.5, 0.0, sim_seconds=5.0)
+    end = client.t + 10.0
+    while client.t < end:
+        client.setpoint(0.0, 0.0, -2.5, 0.0, vx=0.5, mask=POSITION_VELOCITY)
+        client.pump(0.02)
+    p = client.wait_type("LOCAL_POSITION_NED")
+    print(f"held position + velocity setpoint: x {p.x:.3f} m, vx {p.vx:.3f} m/s")
+    # PX4 settles where its position gain balances the feed-forward: 0.5 / MPC_XY_P 0.95 =
+    # 0.53 m ahead; here 0.39 m (setpoints 0.2 simulated s apart at 10x)
+    assert abs(p.x) < 1.0
+    assert abs(p.vx) < 0.1
+    assert abs(p.z + 2.5) < 0.1

@@ -158,6 +158,7 @@ class Offboard:
         self.received = 0
         self.refused = 0
         self.acc_fed = 0   # setpoints whose acceleration was fed forward
+        self.accepted = 0  # valid setpoints: a velocity moves the loop's point on from each
         self._last_report = -math.inf
         self._carrot = np.zeros(3)
         self._carrot_yaw = 0.0
@@ -259,6 +260,7 @@ class Offboard:
         if any(math.isfinite(a) for a in sp.acceleration):
             self.acc_fed += 1
         self.setpoint = sp
+        self.accepted += 1      # the stamp of its references
         self.last_valid_time = self.clock.t
 
     def begin(self, state: NedState) -> None:
@@ -326,7 +328,7 @@ class Offboard:
             self._carrot_yaw = _wrap(self._carrot_yaw + yaw_rate * dt)
         return Reference(tuple(float(c) for c in self._carrot), self._carrot_yaw,
                          tuple(ff) if (any_ff or any_aff) else None,
-                         tuple(aff) if any_aff else None, yaw_rate)
+                         tuple(aff) if any_aff else None, yaw_rate, self.accepted)
 
 
 class _LocalOf:

@@ -58,7 +58,11 @@ class Reference:
 
     position: m, shape (3,); yaw: rad from north; velocity: m/s feed-forward, shape (3,) or None;
     acceleration: m/s^2 feed-forward (only with a velocity), shape (3,) or None; yaw_rate:
-    rad/s feed-forward of the heading (clockwise from above, as yaw) or None.
+    rad/s feed-forward of the heading (clockwise from above, as yaw) or None; stamp: which
+    setpoint it comes from (offboard: the valid setpoints' count). The loop moves its point on
+    at a velocity feed-forward until the next reference, so with a velocity a new stamp is a
+    new reference even with the same values: a held position + velocity setpoint, resent, is
+    where the point starts again each time, as PX4 holds it.
     """
 
     position: tuple[float, float, float]
@@ -66,8 +70,10 @@ class Reference:
     velocity: tuple[float, float, float] | None = None
     acceleration: tuple[float, float, float] | None = None
     yaw_rate: float | None = None
+    stamp: int = 0
 
     def same_as(self, other: "Reference | None") -> bool:
         return (other is not None and self.position == other.position and self.yaw == other.yaw
                 and self.velocity == other.velocity and self.acceleration == other.acceleration
-                and self.yaw_rate == other.yaw_rate)
+                and self.yaw_rate == other.yaw_rate
+                and (self.velocity is None or self.stamp == other.stamp))

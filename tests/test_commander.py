@@ -944,3 +944,25 @@ def test_posctl_sticks_stay_within_the_vehicles_range_and_rearm_takes_off_at_65_
         assert MAX_ALTITUDE - 5.0 < b.v.state.altitude <= MAX_ALTITUDE + 0.5, b.v.state.altitude
     finally:
         b.close()
+
+
+def test_posctl_yaw_stick_turns_the_heading_without_lag():
+    """The yaw stick is a rate (PX4: yawspeed): fed forward with the turning yaw point, the
+    heading keeps up with it instead of trailing by the command filter's ~0.6 s."""
+    b = Bench(NAV_RCL_ACT=0)
+    try:
+        _armed_in_posctl(b)
+        _sticks(b, 3.0, z=1000)                           # takes off
+        _sticks(b, 2.0)
+        errors = []
+        for _ in range(40):                               # 2 s of a full right yaw stick
+            _sticks(b, 0.05, r=1000)
+            ref = b.v.plant._ref
+            errors.append(abs(math.remainder(b.v.state.yaw - ref.yaw, 2 * math.pi)))
+        late = max(errors[20:])
+        print(f"POSCTL yaw stick: heading error {math.degrees(late):.2f} deg in the last 1 s")
+        # full stick: MPC_YAWRAUTO_MAX 90 deg/s; 59 deg behind without the feed-forward,
+        # 3.9 deg with it (about one 20 Hz stick interval and a tick)
+        assert late < math.radians(6.0)
+    finally:
+        b.close()

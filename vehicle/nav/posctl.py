@@ -100,5 +100,7 @@ class Posctl(Loiter):
                                     carrot[1] * MAX_HORIZONTAL / far)
             vel = (0.0, 0.0, vel[2])
         rate = math.radians(self.params["MPC_YAWRAUTO_MAX"]) * yaw_stick
+        # the rate fed forward (PX4's yawspeed), so that the heading keeps up with the point
         return Reference(tuple(carrot), wrap_pi(yaw + rate * s.dt),
-                         (vel[0], vel[1], vel[2] if -MAX_ALTITUDE < carrot[2] < 0.0 else 0.0))
+                         (vel[0], vel[1], vel[2] if -MAX_ALTITUDE < carrot[2] < 0.0 else 0.0),
+                         yaw_rate=rate if rate != 0.0 else None)

@@ -20,7 +20,6 @@ every vehicle (vehicle/link.py Radio). The errors are measured afterwards from t
 from __future__ import annotations
 
 import math
-import struct
 import subprocess
 import sys
 import tempfile
@@ -315,7 +314,7 @@ def _start_swarm(first: int, count: int, speedup: float, alpha: float, spacing: 
     return spawn(cmd, stdout=out, stderr=subprocess.STDOUT)
 
 
-_INT_PARAMS = {"MAV_1_RATE"}     # INT32 on the vehicle: sent bytewise, as PX4 expects
+_INT_PARAMS = {"MAV_1_RATE"}     # INT32 on the vehicle: encoded by GroundLink.param_encode
 
 
 def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
@@ -324,11 +323,9 @@ def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
     for gl in links:
         for name, value in (("MAV_1_RATE", c.rate), ("RAD_1_LAT_MS", c.latency_ms),
                             ("RAD_1_LOSS_PCT", c.loss_pct)):
-            if name in _INT_PARAMS:
-                raw, kind = struct.unpack("<f", struct.pack("<i", int(value)))[0], \
-                    mavlink.MAV_PARAM_TYPE_INT32
-            else:
-                raw, kind = float(value), mavlink.MAV_PARAM_TYPE_REAL32
+            kind = mavlink.MAV_PARAM_TYPE_INT32 if name in _INT_PARAMS \
+                else mavlink.MAV_PARAM_TYPE_REAL32
+            raw = gl.param_encode(value, kind)
             for _ in range(200):
                 gl.drain()
                 gl.conn.mav.param_set_send(*gl.target, name.encode(), raw, kind)
@@ -337,7 +334,7 @@ def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
                                         m.param_id == n)
                 except GroundError:
                     continue
-                if gl.param_value(m) == float(int(value) if name in _INT_PARAMS else raw):
+                if gl.param_value(m) == float(int(value) if name in _INT_PARAMS else value):
                     break
             else:
                 raise GroundError(f"{name} = {value:g} was not confirmed by sysid "

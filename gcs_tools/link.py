@@ -165,6 +165,7 @@ class GroundLink:
         self.boot_timeout = boot_timeout
         self.source_system = source_system
         self.target: tuple[int, int] | None = None
+        self.autopilot: int | None = None   # MAV_AUTOPILOT of the target's heartbeat
         self.statustexts: list[str] = []
         self._latest: dict[str, object] = {}
         self._kept: deque = deque(maxlen=KEPT)   # drained for a state read, not yet polled
@@ -344,6 +345,10 @@ class GroundLink:
             self.conn.target_system, self.conn.target_component = self.target
         if self.target is not None and m.get_srcSystem() != self.target[0]:
             return None
+        if mtype == "HEARTBEAT" and self.target is not None \
+                and m.get_srcComponent() == self.target[1] \
+                and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+            self.autopilot = m.autopilot
         t = getattr(m, "time_boot_ms", None)
         if t is not None:
             t /= 1000.0
@@ -535,27 +540,50 @@ class GroundLink:
 
     # --- parameters ---------------------------------------------------------------------
 
-    @staticmethod
-    def param_value(m) -> float:
-        """The number a PARAM_VALUE carries: PX4 sends integer types bytewise in the float."""
-        if m.param_type in _INT_PARAM_TYPES:
+    @property
+    def c_cast(self) -> bool:
+        """Whether the vehicle carries integer parameters C-cast (the float is the integer's
+        value: ArduPilot, as pymavlink and MAVProxy take it) rather than bytewise (the int32's
+        four bytes in the float: PX4). From its heartbeat's autopilot."""
+        return self.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def _know_autopilot(self, timeout: float = 5.0) -> None:
+        """Wait for the target's heartbeat (a link given its target before one came): how the
+        vehicle encodes parameters depends on its autopilot."""
+        if self.autopilot is None:
+            self.wait(lambda: self.autopilot is not None, timeout,
+                      "an autopilot HEARTBEAT (its autopilot says how parameters are encoded)")
+
+    def param_value(self, m) -> float:
+        """The number a PARAM_VALUE carries: integer types bytewise in the float from PX4,
+        C-cast from ArduPilot (c_cast)."""
+        if m.param_type in _INT_PARAM_TYPES and not self.c_cast:
             return float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
         return float(m.param_value)
+
+    def param_encode(self, value: float, param_type: int) -> float:
+        """The float that carries `value` of type `param_type` in a PARAM_SET to this vehicle
+        (the inverse of param_value)."""
+        if param_type in _INT_PARAM_TYPES and not self.c_cast:
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return float(int(value)) if param_type in _INT_PARAM_TYPES else float(value)
 
     def param_get(self, name: str, timeout: float = 2.0, retries: int = 3) -> float:
         """A parameter's value, PARAM_REQUEST_READ sent up to 1 + `retries` times, `timeout`
         wall s each (MAVSDK and QGC also send it again)."""
-        return self.param_value(self._param_read(name, timeout, retries))
+        m = self._param_read(name, timeout, retries)
+        self._know_autopilot()
+        return self.param_value(m)
 
     def param_set(self, name: str, value: float, timeout: float = 2.0, retries: int = 3) -> float:
         """Set a parameter; return the value the vehicle reports back (unchanged if refused).
 
-        The parameter's type is read first, so integers go out bytewise as PX4 expects. Each
-        request is sent up to 1 + `retries` times, `timeout` wall s each."""
+        The parameter's type is read first, so integers go out as the vehicle's autopilot
+        expects (bytewise to PX4, C-cast to ArduPilot: param_encode). Each request is sent up
+        to 1 + `retries` times, `timeout` wall s each."""
         cur = self._param_read(name, timeout, retries)
-        raw = float(value)
-        if cur.param_type in _INT_PARAM_TYPES:
-            raw = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        self._know_autopilot()
+        raw = self.param_encode(value, cur.param_type)
         m = self._request(lambda: self.conn.mav.param_set_send(*self.target, name.encode(), raw,
                                                                cur.param_type),
                           "PARAM_VALUE", lambda m: m.param_id == name, timeout, retries,

@@ -9,6 +9,7 @@ import re
 import signal
 import socket
 import subprocess
+import struct
 import sys
 import time
 from pathlib import Path
@@ -302,3 +303,27 @@ def test_link_param_get_of_three_vehicles_started_one_after_the_other(sitl):
     # the first links sit unread while the others start
     vehicles = [sitl(speedup=20, params={"MIS_TAKEOFF_ALT": 2.0 + k}) for k in range(3)]
     assert [v.link.param_get("MIS_TAKEOFF_ALT") for v in vehicles] == [2.0, 3.0, 4.0]
+
+
+# ArduPilot carries integer parameters C-cast (the float is the value), PX4 bytewise: the
+# plugin's link read RTL_ALT 1500 as 1153138688 (1500.0's bits as an int32) and set nothing.
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_link_reads_and_sets_integer_parameters_as_the_autopilot_encodes_them(sitl, personality):
+    v = sitl(personality=personality, speedup=20)
+    gl = v.link
+    if personality == "ardupilot":
+        assert gl.param_get("RTL_ALT") == 1500.0
+        assert gl.param_set("RTL_ALT", 2000) == 2000.0
+        assert gl.param_get("RTL_ALT") == 2000.0
+        assert gl.param_get("RTL_RETURN_ALT") == 20.0        # the alias took it, in m
+    assert gl.param_get("NAV_DLL_ACT") == 0.0
+    assert gl.param_set("NAV_DLL_ACT", 2) == 2.0
+    assert gl.param_get("NAV_DLL_ACT") == 2.0
+    assert gl.param_set("MIS_TAKEOFF_ALT", 4.5) == 4.5
+    # what went over the wire, as a plain pymavlink client reads it
+    gl.drain()
+    gl.conn.mav.param_request_read_send(*gl.target, b"NAV_DLL_ACT", -1)
+    m = gl.wait_message("PARAM_VALUE", 5.0, condition=lambda m: m.param_id == "NAV_DLL_ACT")
+    assert m.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    wire = 2.0 if personality == "ardupilot" else struct.unpack("<f", struct.pack("<i", 2))[0]
+    assert m.param_value == wire

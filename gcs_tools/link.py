@@ -167,6 +167,7 @@ class GroundLink:
         self.target: tuple[int, int] | None = None
         self.autopilot: int | None = None   # MAV_AUTOPILOT of the target's heartbeat
         self.statustexts: list[str] = []
+        self._chunks: tuple[int, dict[int, str]] | None = None   # a chunked text's (id, parts)
         self._latest: dict[str, object] = {}
         self._kept: deque = deque(maxlen=KEPT)   # drained for a state read, not yet polled
         self._stale: set[str] = set()     # types whose newest message is older than a loss
@@ -361,11 +362,39 @@ class GroundLink:
         if mtype == "ATTITUDE":
             self._track_clock(m)
         if mtype == "STATUSTEXT":
-            self.statustexts.append(m.text)
+            self._take_text(m)
         return m
 
+    def _take_text(self, m) -> None:
+        """Keep a STATUSTEXT's text as a whole line in `statustexts`. MAVLink 2 sends a text
+        longer than 50 characters in chunks of one id (not 0), numbered by chunk_seq; a chunk
+        shorter than 50 characters (NUL-terminated) is the last. A chunked text left open is
+        closed by the next text of another id (its end lost, or a length of 50 * k)."""
+        chunk_id = getattr(m, "id", 0)
+        if self._chunks is not None and self._chunks[0] != chunk_id:
+            self._close_text()
+        if not chunk_id:
+            self.statustexts.append(m.text)
+            return
+        if self._chunks is None:
+            self._chunks = (chunk_id, {})
+        self._chunks[1][m.chunk_seq] = m.text
+        if len(m.text) < 50:
+            self._close_text()
+
+    def _open_text(self) -> str:
+        parts = self._chunks[1]
+        return "".join(parts[seq] for seq in sorted(parts))
+
+    def _close_text(self) -> None:
+        self.statustexts.append(self._open_text())
+        self._chunks = None
+
     def last_text(self, none: str = "no STATUSTEXT") -> str:
-        """The vehicle's newest STATUSTEXT (the reason of a refusal or a failsafe), or `none`."""
+        """The vehicle's newest STATUSTEXT (the reason of a refusal or a failsafe), or `none`:
+        a chunked text whole (its chunks so far while its last has not come)."""
+        if self._chunks is not None:
+            return self._open_text()
         return self.statustexts[-1] if self.statustexts else none
 
     def heartbeat_age(self) -> float:

@@ -90,3 +90,25 @@ def test_a_state_read_that_waits_after_a_loss_keeps_the_stream_ticking(sitl):
         assert 0.1 < waited < 1.0       # REFRESH_SIM 1 simulated s: 0.2 wall s
         assert len(ticks) > 10          # offboard setpoints go on meanwhile
         assert t0 <= ticks[0] and ticks[-1] - ticks[0] > 0.1
+
+
+# MAVLink 2 carries a text longer than 50 characters in STATUSTEXT chunks (id != 0, chunk_seq;
+# a chunk shorter than 50 ends it): last_text() gave the last chunk, ' setpoints only)'.
+def test_a_chunked_statustext_is_kept_as_one_line(sitl):
+    v = sitl(speedup=5)
+    gl = v.link
+    before = len(gl.statustexts)
+    gl.conn.mav.set_attitude_target_send(0, *gl.target, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                         0.5)
+    whole = ("Offboard setpoint refused: SET_ATTITUDE_TARGET unsupported (position, velocity, "
+             "acceleration and yaw setpoints only)")
+    chunks = []
+    t_end = time.monotonic() + 10.0
+    while whole not in gl.statustexts and time.monotonic() < t_end:
+        m = gl.poll()
+        if m is not None and m.get_type() == "STATUSTEXT" and m.id != 0:
+            chunks.append((m.id, m.chunk_seq, m.text))
+    assert [seq for _, seq, _ in chunks] == [0, 1, 2]       # it did come in three chunks
+    assert "".join(text for _, _, text in chunks) == whole
+    assert gl.last_text() == whole
+    assert gl.statustexts[before:] == [whole]

@@ -61,17 +61,16 @@ class VehicleExited(GroundError):
         self.returncode = returncode
 
 
-def _last_line(path) -> str:
-    """The last non-empty line of a child's output file ('' if none or unreadable)."""
+def _last_lines(path, count: int = 1) -> list[str]:
+    """The last `count` non-empty lines of a child's output file ([] if none or unreadable)."""
     try:
         with open(path, "rb") as f:
             f.seek(0, 2)
-            f.seek(max(0, f.tell() - 4096))
+            f.seek(max(0, f.tell() - 4096 * count))
             lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines()]
     except OSError:
-        return ""
-    lines = [ln for ln in lines if ln]
-    return lines[-1] if lines else ""
+        return []
+    return [ln for ln in lines if ln][-count:]
 
 
 def api_address(instance: int = 0) -> str:
@@ -194,25 +193,31 @@ class GroundLink:
                                           dialect="common", autoreconnect=True)
         return cls(conn, **kw)
 
-    def watch(self, proc, output=None) -> None:
-        """Fail every wait on this link (VehicleExited, with the last line of `output`, the
-        file the child writes to) as soon as `proc` (a subprocess.Popen: the vehicle this link
-        talks to) has exited: a vehicle that refused an option is not waited for until a
-        boot timeout."""
-        self._child = (proc, output)
+    def watch(self, proc, output=None, name: str = "the vehicle process",
+              lines: int = 1) -> None:
+        """Fail every wait on this link (VehicleExited: "`name` exited with code 2" or
+        "... exited (signal 9)", with the last `lines` lines of `output`, the file the child
+        writes to) as soon as `proc` (a subprocess.Popen: the vehicle this link talks to) has
+        exited: a vehicle that refused an option or was killed is not waited for until a
+        timeout."""
+        self._child = (proc, output, name, lines)
 
     def _check_child(self) -> None:
         now = time.monotonic()
         if self._child is None or now - self._child_checked < 0.05:
             return
         self._child_checked = now
-        proc, output = self._child
+        proc, output, name, count = self._child
         rc = proc.poll()
         if rc is None:
             return
-        said = _last_line(output) if output is not None else ""
-        raise VehicleExited(f"the vehicle process exited with code {rc}"
-                            + (f": {said}" if said else ""), rc)
+        said = _last_lines(output, count) if output is not None else []
+        how = f"(signal {-rc})" if rc < 0 else f"with code {rc}"
+        if count == 1 or not said:
+            tail = f": {said[0]}" if said else ""
+        else:
+            tail = "; its last console lines:\n" + "\n".join(f"  {ln}" for ln in said)
+        raise VehicleExited(f"{name} exited {how}{tail}", rc)
 
     def close(self) -> None:
         self.conn.close()

@@ -35,12 +35,13 @@ import pytest
 
 from pymavlink import mavutil
 
+from vehicle.logs import RAW_SUFFIXES
 from vehicle.personality import PERSONALITIES as _VEHICLE_PERSONALITIES
 from vehicle.ports import DISTINCT_SYSIDS, sysid_of
 from vehicle.ports import instance_ports as _layout
 
 from .children import spawn
-from .link import GroundError, GroundLink, PX4_MODES, instance_ports_free, mavlink
+from .link import GroundError, GroundLink, PX4_MODES, VehicleExited, instance_ports_free, mavlink
 
 __all__ = ["Sitl", "SitlError", "Reservation", "reserve_instance", "reserve_instances",
            "check_personality",
@@ -58,6 +59,7 @@ READY_WALL_S = 180.0        # the first start after a change to the science comp
 HOVER_SIM_S = 60.0          # simulated seconds from the takeoff command to a steady hover
 HOVER_WALL_S = 300.0
 HOVER_TOL_M = 0.1           # |altitude - MIS_TAKEOFF_ALT| (m) and |vz| (m/s) for "holding"
+CONSOLE_LINES = 5           # of a vehicle's console in the error when its process exited
 
 _LOCK_DIR = Path(tempfile.gettempdir()) / "fosmc-sitl-ports"
 
@@ -196,6 +198,7 @@ class Sitl:
         self._link: GroundLink | None = None
         self._listener = None
         self._out = None
+        self._stopped = False
 
     # --- addresses a user's own client takes ---
     @property
@@ -282,9 +285,14 @@ class Sitl:
 
     @property
     def link(self) -> GroundLink:
-        """A GroundLink (sysid 255, heartbeating) on this vehicle's GCS link, opened on first use."""
+        """A GroundLink (sysid 255, heartbeating) on this vehicle's GCS link, opened on first use.
+        Every wait on it fails at once (VehicleExited: "vehicle instance N exited (signal 9)"
+        and the console's last lines) when the vehicle process has exited."""
         if self._link is None:
             self._link = GroundLink.connect(f"udpout:127.0.0.1:{self.gcs_port}")
+            if self.proc is not None:
+                self._link.watch(self.proc, self.console, f"vehicle instance {self.instance}",
+                                 lines=CONSOLE_LINES)
             # Answer to this vehicle only, even before its first heartbeat arrives.
             self._link.target = (self.sysid, 1)
             self._link.conn.target_system, self._link.conn.target_component = self._link.target
@@ -317,6 +325,8 @@ class Sitl:
 
         try:
             gl.wait(holding, wall, f"a hover at {alt} m (LOITER, armed)", sim_timeout=sim_timeout)
+        except VehicleExited:
+            raise
         except GroundError as exc:
             pos = gl.position_ned()
             raise SitlError(f"vehicle instance {self.instance}: {exc}; mode {gl.mode}, "
@@ -324,16 +334,25 @@ class Sitl:
 
     # --- logs ---
     def log_files(self) -> dict[str, Path]:
-        """Where this vehicle's logs are: tlog, onboard (.npz, complete once stopped), events,
-        console. Only those that exist or will exist are given."""
+        """Where this vehicle's logs are: tlog, onboard, events, console. Only those that exist
+        are given, and the onboard .npz while the vehicle runs (it packs it when stopped). A
+        vehicle that was killed leaves its onboard log unpacked: "onboard" is then its
+        STEM.onboard.json and "onboard-data" its .f64 (`fosmc-gcs pack STEM.onboard.json`)."""
         files: dict[str, Path] = {}
         if self.log_dir is not None:
             tlogs = sorted(self.log_dir.glob(f"*_i{self.instance}*.tlog"))
             if tlogs:
                 stem = tlogs[-1].with_suffix("")
                 files["tlog"] = tlogs[-1]
-                files["onboard"] = stem.with_suffix(".npz")
-                files["events"] = stem.with_suffix(".log")
+                npz = stem.with_suffix(".npz")
+                raw = [stem.with_name(stem.name + suffix) for suffix in RAW_SUFFIXES]
+                if npz.exists() or self.alive():
+                    files["onboard"] = npz
+                elif raw[0].exists():
+                    files["onboard"], files["onboard-data"] = raw
+                events = stem.with_suffix(".log")
+                if events.exists():
+                    files["events"] = events
         if self.console is not None:
             files["console"] = self.console
         return files
@@ -345,6 +364,7 @@ class Sitl:
             if conn is not None:
                 conn.close()
         self._link = self._listener = None
+        self._stopped = True
         if self.proc is not None:
             _signal_group(self.proc, signal.SIGTERM)
             try:
@@ -388,7 +408,7 @@ def launch(*, state: str = "landed", attempts: int = 3, **kw) -> Sitl:
             return v
         except BaseException as exc:
             # our listener's bind failed, or the vehicle's (it exits saying "cannot bind")
-            lost_port = isinstance(exc, OSError) or (isinstance(exc, SitlError) and
+            lost_port = isinstance(exc, OSError) or (isinstance(exc, (SitlError, GroundError)) and
                                                      not v.alive() and
                                                      "cannot bind" in v.console_text())
             v.stop()
@@ -498,13 +518,18 @@ def pytest_runtest_makereport(item, call):
         return
     lines = []
     for v in vehicles:
-        lines.append(f"vehicle instance {v.instance} (sysid {v.sysid}, {v.pymavlink_url}):")
+        rc = v.proc.poll() if v.proc is not None else None
+        how = "" if rc is None or v._stopped else (f", exited (signal {-rc})" if rc < 0
+                                                    else f", exited with code {rc}")
+        lines.append(f"vehicle instance {v.instance} (sysid {v.sysid}, {v.pymavlink_url}{how}):")
         files = v.log_files()
         if "tlog" not in files:
             lines.append(f"  no .tlog in {v.log_dir}")
         for what, path in files.items():
             note = "" if path.exists() else "  (written when the vehicle stops)"
-            lines.append(f"  {what:8s} {path}{note}")
+            if what == "onboard" and path.name.endswith(RAW_SUFFIXES[0]):
+                note = f"  (unpacked: `fosmc-gcs pack {path}` writes the .npz)"
+            lines.append(f"  {what:12s} {path}{note}")
             # junitxml reads the report's copy of the item's properties
             report.user_properties.append((f"sitl-{v.instance}-{what}", str(path)))
     report.sections.append(("fosmc-sitl logs", "\n".join(lines)))

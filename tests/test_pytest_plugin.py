@@ -327,3 +327,39 @@ def test_link_reads_and_sets_integer_parameters_as_the_autopilot_encodes_them(si
     assert m.param_type == mavlink.MAV_PARAM_TYPE_INT32
     wire = 2.0 if personality == "ardupilot" else struct.unpack("<f", struct.pack("<i", 2))[0]
     assert m.param_value == wire
+
+
+@pytest.mark.slow
+def test_a_killed_vehicle_fails_the_link_at_once_and_the_report_names_its_raw_log(pytester):
+    # Before, the wait ran its full 20 s on the dead vehicle and the report named an onboard
+    # .npz that a killed vehicle never writes.
+    pytester.makepyfile("""
+        import os, signal, time
+
+        def test_killed(sitl):
+            v = sitl(speedup=20, params={"MIS_TAKEOFF_ALT": 3.0}, state="hovering")
+            v.link.land()
+            open("instance.txt", "w").write(str(v.instance))
+            os.kill(v.proc.pid, signal.SIGKILL)
+            t0 = time.monotonic()
+            try:
+                v.link.wait_landed_disarmed(timeout=20, sim_timeout=30)
+            finally:
+                open("took.txt", "w").write(str(time.monotonic() - t0))
+    """)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(failed=1)
+    text = result.stdout.str()
+    n = int((pytester.path / "instance.txt").read_text())
+    assert float((pytester.path / "took.txt").read_text()) < 2.0
+    assert f"VehicleExited: vehicle instance {n} exited (signal 9); its last console lines:" in text
+    assert "vehicle.commander INFO" in text.split(f"instance {n} exited (signal 9)")[1], text
+    logs = text.split("fosmc-sitl logs")[1]
+    assert f"vehicle instance {n} (sysid {n + 1}, udpin:127.0.0.1:{instance_ports(n).api_remote}" \
+           ", exited (signal 9)):" in logs
+    header = Path(re.search(r"^\s+onboard\s+(\S+)", logs, re.M).group(1))
+    data = Path(re.search(r"^\s+onboard-data\s+(\S+)", logs, re.M).group(1))
+    assert header.name.endswith(".onboard.json") and header.exists()
+    assert data.name.endswith(".onboard.f64") and data.stat().st_size > 0
+    assert f"(unpacked: `fosmc-gcs pack {header}` writes the .npz)" in logs
+    assert ".npz" not in logs.replace("writes the .npz", "")

@@ -30,9 +30,9 @@ def _say(line: str) -> None:
     print(f"fosmc-gcs: {line}", file=sys.stderr, flush=True)
 
 
-def _connect(args):
-    from .link import GroundError, GroundLink, api_address
-
+def _signing_key(args) -> bytes | None:
+    """The key of --signing-key FILE (None without it); a file that holds none: one line and
+    exit 2. Sets args.unsigned_to_signed for main()'s hint."""
     key = None
     if args.signing_key is not None:
         from vehicle.signing import load_key
@@ -45,6 +45,14 @@ def _connect(args):
             print(f"fosmc-gcs {args.command}: --signing-key {args.signing_key}: the file holds "
                   "no key (empty or all zero)", file=sys.stderr)
             sys.exit(2)
+    args.unsigned_to_signed = key is None       # read by main() for a hint
+    return key
+
+
+def _connect(args):
+    from .link import GroundError, GroundLink, api_address
+
+    key = _signing_key(args)
     try:
         # pymavlink's tcp: prints each refused attempt ("... sleeping"): its own line says it
         with contextlib.redirect_stdout(io.StringIO()):
@@ -53,7 +61,6 @@ def _connect(args):
     except OSError as exc:
         raise GroundError(f"--connect {args.connect}: {exc.strerror or exc}: is the vehicle "
                           "running?") from None
-    args.unsigned_to_signed = key is None       # read by main() for a hint
     _say(f"waiting for a heartbeat on {args.connect or api_address(args.instance)} "
          f"(up to --wait {args.wait:g} s)...")
     try:
@@ -179,11 +186,14 @@ def _cmd_formation(args) -> int:
     from fosmc_sitl.cli import check_plot_path
 
     check_plot_path(args.out, "--out")
+    key = _signing_key(args)
+    args.links = []     # filled by fly_formation, for main()'s hint
     f = fly_formation(count=args.count, shape=args.shape, spacing=args.spacing,
                       conditions=[LinkCondition(r, args.latency, args.loss) for r in rates],
                       segment=args.segment, alpha=args.alpha, speedup=args.speedup,
                       instance=args.instance, connect=args.connect, work_dir=args.work_dir,
-                      progress=_say, plan=args.plan, wait=args.wait)
+                      progress=_say, plan=args.plan, wait=args.wait, signing_key=key,
+                      key_file=args.signing_key, links_out=args.links)
     print(report(f))
     plot(f, args.out)
     print(f"figure: {args.out}  ({f.wall_seconds:.0f} s of wall time)")
@@ -209,9 +219,12 @@ def _parser() -> argparse.ArgumentParser:
                             "udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
         p.add_argument("--wait", type=checks.positive, default=10.0,
                        help="seconds to wait for the vehicle's heartbeat (default 10)")
+        signing_key_option(p)
+        return p
+
+    def signing_key_option(p):
         p.add_argument("--signing-key", default=None, metavar="FILE",
                        help="sign with the MAVLink 2 key in FILE (the vehicle's --signing-key)")
-        return p
 
     p = with_vehicle(sub.add_parser("fly", help="upload and fly a mission"))
     p.add_argument("mission", help=".plan (QGroundControl), .yaml/.yml or .json mission file")
@@ -288,6 +301,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--work-dir", default=None, help="where logs go (default: a temp folder)")
     p.add_argument("--out", default="fosmc-formation.png",
                    help="figure path (default fosmc-formation.png)")
+    signing_key_option(p)       # a swarm started here signs with it too
     p.set_defaults(run=_cmd_formation)
 
     p = sub.add_parser("plot", help="figures from a .tlog or an onboard .npz log")
@@ -306,8 +320,8 @@ def _parser() -> argparse.ArgumentParser:
 def _hinted(args, reason: str) -> str:
     """`reason`, with a hint when a link without a key met a vehicle that signs (it drops
     every unsigned command: they only time out)."""
-    gl = getattr(args, "link", None)
-    if getattr(args, "unsigned_to_signed", False) and gl is not None and gl.signed():
+    links = getattr(args, "links", None) or [gl for gl in [getattr(args, "link", None)] if gl]
+    if getattr(args, "unsigned_to_signed", False) and any(gl.signed() for gl in links):
         return f"{reason} (the vehicle signs its frames: give its key with --signing-key FILE)"
     return reason
 

@@ -306,11 +306,13 @@ def connected_homes(links: list[GroundLink], spacing: float,
 
 
 def _start_swarm(first: int, count: int, speedup: float, alpha: float, spacing: float,
-                 log_dir: Path, out, of_loss: float):
+                 log_dir: Path, out, of_loss: float, key_file=None):
     cmd = [sys.executable, "-m", "vehicle", "--instance", str(first), "--count", str(count),
            "--speedup", str(speedup), "--alpha", str(alpha), "--spacing", str(spacing),
            "--gcs-remote", "off", "--log-dir", str(log_dir),
            "--param", f"COM_OF_LOSS_T={of_loss}", "--param", f"MIS_TAKEOFF_ALT={ALTITUDE}"]
+    if key_file is not None:
+        cmd += ["--signing-key", str(key_file)]
     return spawn(cmd, stdout=out, stderr=subprocess.STDOUT)
 
 
@@ -398,7 +400,8 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
                   alpha: float = 0.6, speedup: float = 10.0, instance: int | None = None,
                   connect: bool = False, work_dir=None, timeout: float = 240.0,
                   progress=None, plan: str | Path | None = None,
-                  wait: float = 10.0) -> Formation:
+                  wait: float = 10.0, signing_key: bytes | None = None,
+                  key_file: str | Path | None = None, links_out: list | None = None) -> Formation:
     """Fly one formation; for each link condition a segment of `segment` simulated s whose
     first `settle` s are not measured (the followers take up the new condition).
 
@@ -410,7 +413,10 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     started here is waited for up to `timeout` (a first run compiles its loop).
     plan: the leader flies this mission (.plan, .yaml, .json) in AUTO.MISSION instead of the
     spiral; the segments run while it flies (a mission that lands early ends the measurement:
-    give it enough waypoints for len(conditions) x segment simulated seconds)."""
+    give it enough waypoints for len(conditions) x segment simulated seconds).
+    signing_key: the swarm's 32-byte MAVLink 2 key (every link signs with it); key_file: the
+    file it came from, the --signing-key of a swarm started here. links_out: a list the
+    GroundLinks are put in (a caller's error hint reads them)."""
     if count < 2:
         raise GroundError(f"--count {count}: a formation needs a leader and a follower (2+)")
     if not (math.isfinite(segment) and segment > settle >= 0.0):
@@ -427,12 +433,16 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     log_dir = work / f"logs-i{first}"
     homes = [(spacing * k, 0.0) for k in range(count)]    # (east, north) as started here
     links = [GroundLink.connect(api_address(first + k), boot_timeout=timeout,
-                                heartbeat_period=HEARTBEAT_WALL) for k in range(count)]
+                                heartbeat_period=HEARTBEAT_WALL, signing_key=signing_key)
+             for k in range(count)]
+    if links_out is not None:
+        links_out.extend(links)
     proc, out = None, None
     of_loss = max(2.0, 0.5 * speedup)   # README "At speedup": a wall hiccup is speedup x longer
     if not connect:
         out = open(work / f"swarm-i{first}.txt", "wb")
-        proc = _start_swarm(first, count, speedup, alpha, spacing, log_dir, out, of_loss)
+        proc = _start_swarm(first, count, speedup, alpha, spacing, log_dir, out, of_loss,
+                            key_file)
         for gl in links:
             gl.watch(proc, out.name)
     segments = []

@@ -38,6 +38,7 @@ def _gcs(*argv, cwd=None, timeout=60):
     (["formation", "--segment", "-1"], "--segment"),
     (["formation", "--segment", "4"], "segment 4 s"),      # not more than the 5 s settling
     (["formation", "--latency", "-5"], "--latency"),
+    (["formation", "--signing-key", "no-such-key"], "--signing-key"),
     (["formation", "--count", "1"], "count 2..200"),
     (["formation", "--count", "100000"], "count 2..200"),   # was exit 1 after a port scan
     # was "instance 10000: use 0..9999", an instance the user did not give

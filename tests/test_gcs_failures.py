@@ -301,6 +301,39 @@ def test_fly_to_a_signing_vehicle_without_its_key_says_so(start_vehicle, tmp_pat
                          "FILE)"), line
 
 
+@pytest.mark.slow
+def test_formation_flies_a_signed_swarm_with_its_key_and_says_so_without_it(tmp_path):
+    # Was: no --signing-key option, and without a key only "no COMMAND_ACK for command 512
+    # after 4 tries".
+    from gcs_tools.children import spawn
+    from gcs_tools.demo import stop_process
+    from gcs_tools.pytest_plugin import reserve_instances
+    key = tmp_path / "key"
+    key.write_text("ab" * 32)
+    hold = reserve_instances(2)
+    first = hold.instance
+    hold.release()
+    with open(tmp_path / "swarm.txt", "wb") as out:
+        swarm = spawn([sys.executable, "-m", "vehicle", "--instance", str(first), "--count", "2",
+                       "--speedup", "10", "--gcs-remote", "off", "--signing-key", str(key)],
+                      stdout=out, stderr=subprocess.STDOUT, cwd=ROOT)
+        try:
+            fly = ("formation", "--connect", "--instance", str(first), "--count", "2",
+                   "--segment", "6", "--rates", "100000", "--wait", "120",
+                   "--work-dir", str(tmp_path / "work"), "--out", str(tmp_path / "f.png"))
+            unsigned = _gcs(*fly, timeout=200)
+            signed = _gcs(*fly, "--signing-key", str(key), timeout=300)
+        finally:
+            stop_process(swarm)
+    assert unsigned.returncode == 1, unsigned.stderr
+    line, = _errors(unsigned.stderr)
+    # the first request it sends goes unanswered (COMMAND_ACK or PARAM_VALUE, by timing)
+    assert line.startswith("fosmc-gcs formation: no ") and line.endswith(
+        "(the vehicle signs its frames: give its key with --signing-key FILE)"), line
+    assert signed.returncode == 0, signed.stderr
+    assert "100000 B/s" in signed.stdout and (tmp_path / "f.png").stat().st_size > 0
+
+
 def test_fly_with_another_key_than_the_vehicles_says_the_key_may_not_match(start_vehicle,
                                                                            tmp_path):
     key, other = tmp_path / "key", tmp_path / "other"

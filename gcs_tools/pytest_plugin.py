@@ -41,7 +41,8 @@ from vehicle.ports import DISTINCT_SYSIDS, sysid_of
 from vehicle.ports import instance_ports as _layout
 
 from .children import spawn
-from .link import GroundError, GroundLink, PX4_MODES, VehicleExited, instance_ports_free, mavlink
+from .link import (GroundError, GroundLink, PX4_MODES, VehicleExited, instance_ports_free,
+                   mavlink)
 
 __all__ = ["Sitl", "SitlError", "Reservation", "reserve_instance", "reserve_instances",
            "check_personality",

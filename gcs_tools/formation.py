@@ -20,7 +20,6 @@ every vehicle (vehicle/link.py Radio). The errors are measured afterwards from t
 from __future__ import annotations
 
 import math
-import struct
 import subprocess
 import sys
 import tempfile
@@ -307,15 +306,17 @@ def connected_homes(links: list[GroundLink], spacing: float,
 
 
 def _start_swarm(first: int, count: int, speedup: float, alpha: float, spacing: float,
-                 log_dir: Path, out, of_loss: float):
+                 log_dir: Path, out, of_loss: float, key_file=None):
     cmd = [sys.executable, "-m", "vehicle", "--instance", str(first), "--count", str(count),
            "--speedup", str(speedup), "--alpha", str(alpha), "--spacing", str(spacing),
            "--gcs-remote", "off", "--log-dir", str(log_dir),
            "--param", f"COM_OF_LOSS_T={of_loss}", "--param", f"MIS_TAKEOFF_ALT={ALTITUDE}"]
+    if key_file is not None:
+        cmd += ["--signing-key", str(key_file)]
     return spawn(cmd, stdout=out, stderr=subprocess.STDOUT)
 
 
-_INT_PARAMS = {"MAV_1_RATE"}     # INT32 on the vehicle: sent bytewise, as PX4 expects
+_INT_PARAMS = {"MAV_1_RATE"}     # INT32 on the vehicle: encoded by GroundLink.param_encode
 
 
 def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
@@ -324,11 +325,9 @@ def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
     for gl in links:
         for name, value in (("MAV_1_RATE", c.rate), ("RAD_1_LAT_MS", c.latency_ms),
                             ("RAD_1_LOSS_PCT", c.loss_pct)):
-            if name in _INT_PARAMS:
-                raw, kind = struct.unpack("<f", struct.pack("<i", int(value)))[0], \
-                    mavlink.MAV_PARAM_TYPE_INT32
-            else:
-                raw, kind = float(value), mavlink.MAV_PARAM_TYPE_REAL32
+            kind = mavlink.MAV_PARAM_TYPE_INT32 if name in _INT_PARAMS \
+                else mavlink.MAV_PARAM_TYPE_REAL32
+            raw = gl.param_encode(value, kind)
             for _ in range(200):
                 gl.drain()
                 gl.conn.mav.param_set_send(*gl.target, name.encode(), raw, kind)
@@ -337,7 +336,7 @@ def _set_links(links: list[GroundLink], c: LinkCondition) -> None:
                                         m.param_id == n)
                 except GroundError:
                     continue
-                if gl.param_value(m) == float(int(value) if name in _INT_PARAMS else raw):
+                if gl.param_value(m) == float(int(value) if name in _INT_PARAMS else value):
                     break
             else:
                 raise GroundError(f"{name} = {value:g} was not confirmed by sysid "
@@ -401,7 +400,8 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
                   alpha: float = 0.6, speedup: float = 10.0, instance: int | None = None,
                   connect: bool = False, work_dir=None, timeout: float = 240.0,
                   progress=None, plan: str | Path | None = None,
-                  wait: float = 10.0) -> Formation:
+                  wait: float = 10.0, signing_key: bytes | None = None,
+                  key_file: str | Path | None = None, links_out: list | None = None) -> Formation:
     """Fly one formation; for each link condition a segment of `segment` simulated s whose
     first `settle` s are not measured (the followers take up the new condition).
 
@@ -413,7 +413,10 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     started here is waited for up to `timeout` (a first run compiles its loop).
     plan: the leader flies this mission (.plan, .yaml, .json) in AUTO.MISSION instead of the
     spiral; the segments run while it flies (a mission that lands early ends the measurement:
-    give it enough waypoints for len(conditions) x segment simulated seconds)."""
+    give it enough waypoints for len(conditions) x segment simulated seconds).
+    signing_key: the swarm's 32-byte MAVLink 2 key (every link signs with it); key_file: the
+    file it came from, the --signing-key of a swarm started here. links_out: a list the
+    GroundLinks are put in (a caller's error hint reads them)."""
     if count < 2:
         raise GroundError(f"--count {count}: a formation needs a leader and a follower (2+)")
     if not (math.isfinite(segment) and segment > settle >= 0.0):
@@ -430,12 +433,16 @@ def fly_formation(count: int = 3, shape: str = "line", spacing: float = 3.0,
     log_dir = work / f"logs-i{first}"
     homes = [(spacing * k, 0.0) for k in range(count)]    # (east, north) as started here
     links = [GroundLink.connect(api_address(first + k), boot_timeout=timeout,
-                                heartbeat_period=HEARTBEAT_WALL) for k in range(count)]
+                                heartbeat_period=HEARTBEAT_WALL, signing_key=signing_key)
+             for k in range(count)]
+    if links_out is not None:
+        links_out.extend(links)
     proc, out = None, None
     of_loss = max(2.0, 0.5 * speedup)   # README "At speedup": a wall hiccup is speedup x longer
     if not connect:
         out = open(work / f"swarm-i{first}.txt", "wb")
-        proc = _start_swarm(first, count, speedup, alpha, spacing, log_dir, out, of_loss)
+        proc = _start_swarm(first, count, speedup, alpha, spacing, log_dir, out, of_loss,
+                            key_file)
         for gl in links:
             gl.watch(proc, out.name)
     segments = []

@@ -61,17 +61,16 @@ class VehicleExited(GroundError):
         self.returncode = returncode
 
 
-def _last_line(path) -> str:
-    """The last non-empty line of a child's output file ('' if none or unreadable)."""
+def _last_lines(path, count: int = 1) -> list[str]:
+    """The last `count` non-empty lines of a child's output file ([] if none or unreadable)."""
     try:
         with open(path, "rb") as f:
             f.seek(0, 2)
-            f.seek(max(0, f.tell() - 4096))
+            f.seek(max(0, f.tell() - 4096 * count))
             lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines()]
     except OSError:
-        return ""
-    lines = [ln for ln in lines if ln]
-    return lines[-1] if lines else ""
+        return []
+    return [ln for ln in lines if ln][-count:]
 
 
 def api_address(instance: int = 0) -> str:
@@ -165,7 +164,9 @@ class GroundLink:
         self.boot_timeout = boot_timeout
         self.source_system = source_system
         self.target: tuple[int, int] | None = None
+        self.autopilot: int | None = None   # MAV_AUTOPILOT of the target's heartbeat
         self.statustexts: list[str] = []
+        self._chunks: tuple[int, dict[int, str]] | None = None   # a chunked text's (id, parts)
         self._latest: dict[str, object] = {}
         self._kept: deque = deque(maxlen=KEPT)   # drained for a state read, not yet polled
         self._stale: set[str] = set()     # types whose newest message is older than a loss
@@ -192,25 +193,31 @@ class GroundLink:
                                           dialect="common", autoreconnect=True)
         return cls(conn, **kw)
 
-    def watch(self, proc, output=None) -> None:
-        """Fail every wait on this link (VehicleExited, with the last line of `output`, the
-        file the child writes to) as soon as `proc` (a subprocess.Popen: the vehicle this link
-        talks to) has exited: a vehicle that refused an option is not waited for until a
-        boot timeout."""
-        self._child = (proc, output)
+    def watch(self, proc, output=None, name: str = "the vehicle process",
+              lines: int = 1) -> None:
+        """Fail every wait on this link (VehicleExited: "`name` exited with code 2" or
+        "... exited (signal 9)", with the last `lines` lines of `output`, the file the child
+        writes to) as soon as `proc` (a subprocess.Popen: the vehicle this link talks to) has
+        exited: a vehicle that refused an option or was killed is not waited for until a
+        timeout."""
+        self._child = (proc, output, name, lines)
 
     def _check_child(self) -> None:
         now = time.monotonic()
         if self._child is None or now - self._child_checked < 0.05:
             return
         self._child_checked = now
-        proc, output = self._child
+        proc, output, name, count = self._child
         rc = proc.poll()
         if rc is None:
             return
-        said = _last_line(output) if output is not None else ""
-        raise VehicleExited(f"the vehicle process exited with code {rc}"
-                            + (f": {said}" if said else ""), rc)
+        said = _last_lines(output, count) if output is not None else []
+        how = f"(signal {-rc})" if rc < 0 else f"with code {rc}"
+        if count == 1 or not said:
+            tail = f": {said[0]}" if said else ""
+        else:
+            tail = "; its last console lines:\n" + "\n".join(f"  {ln}" for ln in said)
+        raise VehicleExited(f"{name} exited {how}{tail}", rc)
 
     def close(self) -> None:
         self.conn.close()
@@ -344,6 +351,10 @@ class GroundLink:
             self.conn.target_system, self.conn.target_component = self.target
         if self.target is not None and m.get_srcSystem() != self.target[0]:
             return None
+        if mtype == "HEARTBEAT" and self.target is not None \
+                and m.get_srcComponent() == self.target[1] \
+                and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+            self.autopilot = m.autopilot
         t = getattr(m, "time_boot_ms", None)
         if t is not None:
             t /= 1000.0
@@ -356,11 +367,39 @@ class GroundLink:
         if mtype == "ATTITUDE":
             self._track_clock(m)
         if mtype == "STATUSTEXT":
-            self.statustexts.append(m.text)
+            self._take_text(m)
         return m
 
+    def _take_text(self, m) -> None:
+        """Keep a STATUSTEXT's text as a whole line in `statustexts`. MAVLink 2 sends a text
+        longer than 50 characters in chunks of one id (not 0), numbered by chunk_seq; a chunk
+        shorter than 50 characters (NUL-terminated) is the last. A chunked text left open is
+        closed by the next text of another id (its end lost, or a length of 50 * k)."""
+        chunk_id = getattr(m, "id", 0)
+        if self._chunks is not None and self._chunks[0] != chunk_id:
+            self._close_text()
+        if not chunk_id:
+            self.statustexts.append(m.text)
+            return
+        if self._chunks is None:
+            self._chunks = (chunk_id, {})
+        self._chunks[1][m.chunk_seq] = m.text
+        if len(m.text) < 50:
+            self._close_text()
+
+    def _open_text(self) -> str:
+        parts = self._chunks[1]
+        return "".join(parts[seq] for seq in sorted(parts))
+
+    def _close_text(self) -> None:
+        self.statustexts.append(self._open_text())
+        self._chunks = None
+
     def last_text(self, none: str = "no STATUSTEXT") -> str:
-        """The vehicle's newest STATUSTEXT (the reason of a refusal or a failsafe), or `none`."""
+        """The vehicle's newest STATUSTEXT (the reason of a refusal or a failsafe), or `none`:
+        a chunked text whole (its chunks so far while its last has not come)."""
+        if self._chunks is not None:
+            return self._open_text()
         return self.statustexts[-1] if self.statustexts else none
 
     def heartbeat_age(self) -> float:
@@ -535,27 +574,50 @@ class GroundLink:
 
     # --- parameters ---------------------------------------------------------------------
 
-    @staticmethod
-    def param_value(m) -> float:
-        """The number a PARAM_VALUE carries: PX4 sends integer types bytewise in the float."""
-        if m.param_type in _INT_PARAM_TYPES:
+    @property
+    def c_cast(self) -> bool:
+        """Whether the vehicle carries integer parameters C-cast (the float is the integer's
+        value: ArduPilot, as pymavlink and MAVProxy take it) rather than bytewise (the int32's
+        four bytes in the float: PX4). From its heartbeat's autopilot."""
+        return self.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def _know_autopilot(self, timeout: float = 5.0) -> None:
+        """Wait for the target's heartbeat (a link given its target before one came): how the
+        vehicle encodes parameters depends on its autopilot."""
+        if self.autopilot is None:
+            self.wait(lambda: self.autopilot is not None, timeout,
+                      "an autopilot HEARTBEAT (its autopilot says how parameters are encoded)")
+
+    def param_value(self, m) -> float:
+        """The number a PARAM_VALUE carries: integer types bytewise in the float from PX4,
+        C-cast from ArduPilot (c_cast)."""
+        if m.param_type in _INT_PARAM_TYPES and not self.c_cast:
             return float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
         return float(m.param_value)
+
+    def param_encode(self, value: float, param_type: int) -> float:
+        """The float that carries `value` of type `param_type` in a PARAM_SET to this vehicle
+        (the inverse of param_value)."""
+        if param_type in _INT_PARAM_TYPES and not self.c_cast:
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return float(int(value)) if param_type in _INT_PARAM_TYPES else float(value)
 
     def param_get(self, name: str, timeout: float = 2.0, retries: int = 3) -> float:
         """A parameter's value, PARAM_REQUEST_READ sent up to 1 + `retries` times, `timeout`
         wall s each (MAVSDK and QGC also send it again)."""
-        return self.param_value(self._param_read(name, timeout, retries))
+        m = self._param_read(name, timeout, retries)
+        self._know_autopilot()
+        return self.param_value(m)
 
     def param_set(self, name: str, value: float, timeout: float = 2.0, retries: int = 3) -> float:
         """Set a parameter; return the value the vehicle reports back (unchanged if refused).
 
-        The parameter's type is read first, so integers go out bytewise as PX4 expects. Each
-        request is sent up to 1 + `retries` times, `timeout` wall s each."""
+        The parameter's type is read first, so integers go out as the vehicle's autopilot
+        expects (bytewise to PX4, C-cast to ArduPilot: param_encode). Each request is sent up
+        to 1 + `retries` times, `timeout` wall s each."""
         cur = self._param_read(name, timeout, retries)
-        raw = float(value)
-        if cur.param_type in _INT_PARAM_TYPES:
-            raw = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        self._know_autopilot()
+        raw = self.param_encode(value, cur.param_type)
         m = self._request(lambda: self.conn.mav.param_set_send(*self.target, name.encode(), raw,
                                                                cur.param_type),
                           "PARAM_VALUE", lambda m: m.param_id == name, timeout, retries,

@@ -9,6 +9,7 @@ import re
 import signal
 import socket
 import subprocess
+import struct
 import sys
 import time
 from pathlib import Path
@@ -302,3 +303,63 @@ def test_link_param_get_of_three_vehicles_started_one_after_the_other(sitl):
     # the first links sit unread while the others start
     vehicles = [sitl(speedup=20, params={"MIS_TAKEOFF_ALT": 2.0 + k}) for k in range(3)]
     assert [v.link.param_get("MIS_TAKEOFF_ALT") for v in vehicles] == [2.0, 3.0, 4.0]
+
+
+# ArduPilot carries integer parameters C-cast (the float is the value), PX4 bytewise: the
+# plugin's link read RTL_ALT 1500 as 1153138688 (1500.0's bits as an int32) and set nothing.
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_link_reads_and_sets_integer_parameters_as_the_autopilot_encodes_them(sitl, personality):
+    v = sitl(personality=personality, speedup=20)
+    gl = v.link
+    if personality == "ardupilot":
+        assert gl.param_get("RTL_ALT") == 1500.0
+        assert gl.param_set("RTL_ALT", 2000) == 2000.0
+        assert gl.param_get("RTL_ALT") == 2000.0
+        assert gl.param_get("RTL_RETURN_ALT") == 20.0        # the alias took it, in m
+    assert gl.param_get("NAV_DLL_ACT") == 0.0
+    assert gl.param_set("NAV_DLL_ACT", 2) == 2.0
+    assert gl.param_get("NAV_DLL_ACT") == 2.0
+    assert gl.param_set("MIS_TAKEOFF_ALT", 4.5) == 4.5
+    # what went over the wire, as a plain pymavlink client reads it
+    gl.drain()
+    gl.conn.mav.param_request_read_send(*gl.target, b"NAV_DLL_ACT", -1)
+    m = gl.wait_message("PARAM_VALUE", 5.0, condition=lambda m: m.param_id == "NAV_DLL_ACT")
+    assert m.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    wire = 2.0 if personality == "ardupilot" else struct.unpack("<f", struct.pack("<i", 2))[0]
+    assert m.param_value == wire
+
+
+@pytest.mark.slow
+def test_a_killed_vehicle_fails_the_link_at_once_and_the_report_names_its_raw_log(pytester):
+    # Before, the wait ran its full 20 s on the dead vehicle and the report named an onboard
+    # .npz that a killed vehicle never writes.
+    pytester.makepyfile("""
+        import os, signal, time
+
+        def test_killed(sitl):
+            v = sitl(speedup=20, params={"MIS_TAKEOFF_ALT": 3.0}, state="hovering")
+            v.link.land()
+            open("instance.txt", "w").write(str(v.instance))
+            os.kill(v.proc.pid, signal.SIGKILL)
+            t0 = time.monotonic()
+            try:
+                v.link.wait_landed_disarmed(timeout=20, sim_timeout=30)
+            finally:
+                open("took.txt", "w").write(str(time.monotonic() - t0))
+    """)
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(failed=1)
+    text = result.stdout.str()
+    n = int((pytester.path / "instance.txt").read_text())
+    assert float((pytester.path / "took.txt").read_text()) < 2.0
+    assert f"VehicleExited: vehicle instance {n} exited (signal 9); its last console lines:" in text
+    assert "vehicle.commander INFO" in text.split(f"instance {n} exited (signal 9)")[1], text
+    logs = text.split("fosmc-sitl logs")[1]
+    assert f"vehicle instance {n} (sysid {n + 1}, udpin:127.0.0.1:{instance_ports(n).api_remote}" \
+           ", exited (signal 9)):" in logs
+    header = Path(re.search(r"^\s+onboard\s+(\S+)", logs, re.M).group(1))
+    data = Path(re.search(r"^\s+onboard-data\s+(\S+)", logs, re.M).group(1))
+    assert header.name.endswith(".onboard.json") and header.exists()
+    assert data.name.endswith(".onboard.f64") and data.stat().st_size > 0
+    assert f"(unpacked: `fosmc-gcs pack {header}` writes the .npz)" in logs
+    assert ".npz" not in logs.replace("writes the .npz", "")

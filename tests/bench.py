@@ -19,12 +19,12 @@ mavlink = mavutil.mavlink
 
 
 class Bench:
-    def __init__(self, **params: float):
+    def __init__(self, personality: str = "px4", **params: float):
         self.instance = free_instance()
         self.mav = mavutil.mavlink_connection(api_address(self.instance),
                                               source_system=245, source_component=190)
         self.v = Vehicle(VehicleOptions(instance=self.instance, speedup=None, gcs_remote=None,
-                                        params=dict(params)))
+                                        params=dict(params), personality=personality))
         self.sysid = self.v.opts.sysid
         self.texts: list[tuple[float, str]] = []      # (simulated s, STATUSTEXT)
         self.received: list[object] = []

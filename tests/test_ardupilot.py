@@ -80,14 +80,11 @@ def _full_table() -> ParamTable:
 _ALIASES = [
     ("WPNAV_SPEED", 500, "MPC_XY_VEL_MAX", 5.0),               # cm/s -> m/s
     ("WPNAV_SPEED_UP", 200, "MPC_Z_VEL_MAX", 2.0),
-    ("WPNAV_SPEED_DN", 150, "MPC_Z_VEL_MAX", 1.5),
     ("RTL_ALT", 1500, "RTL_RETURN_ALT", 15.0),                 # cm -> m
     ("LAND_SPEED", 50, "MPC_LAND_SPEED", 0.5),
     ("FS_GCS_ENABLE", 1, "NAV_DLL_ACT", 2),                    # RTL -> return
     ("BATT_LOW_VOLT", 4 * 3.6 + 0.2 * 4 * 0.45, "BAT_LOW_THR", 0.2),   # pack volts -> charge
     ("BATT_CRT_VOLT", 4 * 3.6 + 0.1 * 4 * 0.45, "BAT_CRIT_THR", 0.1),
-    ("BATT_FS_LOW_ACT", 1, "COM_LOW_BAT_ACT", 2),              # land -> land at critical
-    ("BATT_FS_LOW_ACT", 2, "COM_LOW_BAT_ACT", 1),              # RTL -> return
     ("FENCE_ACTION", 3, "GF_ACTION", 3),                       # SmartRTL -> return
     ("FENCE_ACTION", 2, "GF_ACTION", 5),                       # land -> land
     ("FENCE_ACTION", 4, "GF_ACTION", 2),                       # brake -> hold
@@ -165,7 +162,7 @@ def test_arming_check_and_sysid_thismav():
 
 def test_arducopter_names_refuse_values_with_no_meaning_here():
     t = _full_table()
-    for name, bad in (("BATT_FS_LOW_ACT", 5), ("FENCE_ACTION", 6), ("WPNAV_SPEED", 5),
+    for name, bad in (("FENCE_ACTION", 6), ("WPNAV_SPEED", 5),
                       ("FENCE_ENABLE", 2)):
         before = dict((n, t[n]) for n in t.linked(name))
         with pytest.raises(ValueError):
@@ -260,7 +257,7 @@ def test_pymavlink_sees_arducopter_and_sets_its_modes(sitl):
         texts = []
         assert _ack(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                     texts=texts) == mavlink.MAV_RESULT_DENIED
-        assert "Arming denied in LAND: switch to GUIDED" in texts
+        assert "Arm: LAND mode not armable" in texts      # ArduCopter's arm_checks
 
         m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                 mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
@@ -288,7 +285,7 @@ def test_arducopter_does_not_arm_in_auto_entered_on_the_ground(sitl):
         texts = []
         assert _ack(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                     texts=texts) == mavlink.MAV_RESULT_DENIED
-        assert "Arming denied in AUTO: switch to GUIDED" in texts
+        assert "Arm: AUTO mode not armable" in texts
         hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
         assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == 3
         m.set_mode("GUIDED")                     # the ArduCopter way: arm in GUIDED ...
@@ -686,3 +683,350 @@ def test_a_silent_ground_station_is_arducopters_gcs_failsafe_in_its_words(enable
         assert severities <= {mavlink.MAV_SEVERITY_WARNING}
     finally:
         v.stop()
+
+
+# -- ArduCopter's failsafes, speeds, mode and arming checks, fence and landing, on the bench
+# (tests/bench.py: the real vehicle ticked by hand in simulated time)
+
+def _ap_bench(**params):
+    from bench import Bench
+    return Bench("ardupilot", **params)
+
+
+def _ap_mode(b, name: str):
+    """DO_SET_MODE to ArduCopter mode `name`: (the ACK's result, the STATUSTEXTs with it)."""
+    n = len(b.texts)
+    ack = b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, ARDUCOPTER_MODES[name])
+    return ack.result, [t for _, t in b.texts[n:]]
+
+
+def _ap_north(b, north: float, alt: float | None = None):
+    """DO_REPOSITION (switching to a hold) to `north` m of home at `alt` m above home (None:
+    the altitude held)."""
+    from vehicle.frames import LocalTangentPlane
+    lat, lon, _ = LocalTangentPlane(*b.v.opts.home).to_global(north, 0.0, 0.0)
+    return b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon,
+                     math.nan if alt is None else alt, use_int=True,
+                     frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+
+
+def _ap_hover(b, altitude: float = 2.5):
+    """Armed in GUIDED (where ArduCopter arms), taken off to `altitude` m and holding."""
+    assert _ap_mode(b, "GUIDED")[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
+    assert b.takeoff(altitude).result == mavlink.MAV_RESULT_ACCEPTED
+    b.run_until(lambda: abs(b.v.state.altitude - altitude) < 0.02
+                and abs(b.v.state.velocity[2]) < 0.02, 40, "takeoff")
+
+
+def test_arducopters_two_battery_stages_act_after_batt_low_timer():
+    """QA: BATT_FS_LOW_ACT 2 did nothing at BATT_LOW_VOLT (PX4's warning only), and
+    BATT_FS_CRT_ACT did not exist. ArduCopter (AP_BattMonitor): the voltage below BATT_LOW_VOLT
+    for more than BATT_LOW_TIMER s -> "Battery 1 is low <V>V used <mAh> mAh", "Battery Failsafe"
+    and BATT_FS_LOW_ACT (2: RTL); below BATT_CRT_VOLT -> the critical stage, BATT_FS_CRT_ACT
+    (1: land). A 40 s pack: low (15 %) at 34 s of arming, critical (7 %) at 37.2 s, each 2 s
+    later here."""
+    import re
+    b = _ap_bench(SIM_BAT_DRAIN=40.0, SIM_BAT_MIN_PCT=0.0, BATT_FS_LOW_ACT=2,
+                  BATT_FS_CRT_ACT=1, BATT_LOW_TIMER=2, RTL_LOIT_TIME=0)
+    try:
+        t_arm = b.t
+        _ap_hover(b)
+        assert _ap_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        t_rtl = b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 40, "RTL")
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 10, "land")
+        period = 0.1 + b.tick_steps * 1e-3 + 1e-9           # the battery updates at 10 Hz
+        assert t_rtl - t_arm == pytest.approx(34.0 + 2.0, abs=period + 0.01)
+        assert t_land - t_arm == pytest.approx(37.2 + 2.0, abs=period + 0.01)
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["LAND"]
+        said = {text: t for t, text in b.texts}
+        for stage, t in (("low", t_rtl), ("critical", t_land)):
+            text = next(x for x in said if x.startswith(f"Battery 1 is {stage} "))
+            volts, mah = re.fullmatch(rf"Battery 1 is {stage} (\d+\.\d\d)V used (\d+) mAh",
+                                      text).groups()
+            assert float(volts) == pytest.approx(14.4 + 1.8 * (1 - (t - t_arm) / 40), abs=0.02)
+            assert int(mah) > 0 and said[text] == pytest.approx(t, abs=0.011)
+        assert [x for _, x in b.texts].count("Battery Failsafe") == 2
+        assert "Low battery level! Return advised" not in said       # PX4's words: gone
+        assert b.commander.system_status == mavlink.MAV_STATE_CRITICAL
+    finally:
+        b.close()
+
+
+def test_arducopters_battery_actions_priorities_and_ground_disarm():
+    """Copter::handle_battery_failsafe on what evaluate() sees: the actions' numbers, a
+    critical action less urgent than the low one taken not taken (Copter's priorities), a
+    landed vehicle disarmed whatever the action, 5 terminate: motors off."""
+    from vehicle import failsafe as fs
+
+    def bat(level, low=0, crt=0, warned=1, nav=NavState.AUTO_LOITER, landed=False):
+        i = fs.Inputs(100.0, nav, True, landed, battery=level, battery_warned=warned,
+                      battery_volts=14.5049, battery_mah=321.4)
+        return fs.evaluate(i, fs.Params(1.0, 5.0, 4, 10.0, 0, 0, 0, 2, low, crt))
+
+    a = bat(fs.LOW)                                  # 0: warn only, the failsafe in force
+    assert (a.nav, a.failsafe, a.disarm) == (None, fs.Failsafe.BATTERY, False)
+    assert a.texts == ((fs.WARNING, "Battery 1 is low 14.50V used 321 mAh"),
+                       (fs.WARNING, "Battery Failsafe"))
+    assert bat(fs.LOW, low=1).nav is NavState.AUTO_LAND
+    assert bat(fs.LOW, low=3).nav is NavState.AUTO_RTL            # SmartRTL: RTL here
+    assert bat(fs.LOW, low=7).nav is NavState.AUTO_LOITER         # brake: hold here
+    assert bat(fs.LOW, low=2, nav=NavState.AUTO_LAND).nav is None  # a landing goes on
+    a = bat(fs.CRITICAL_LEVEL, low=2, crt=3, warned=fs.LOW)       # SmartRTL after RTL: less urgent
+    assert (a.nav, [t for _, t in a.texts]) == (
+        None, ["Battery 1 is critical 14.50V used 321 mAh"])
+    a = bat(fs.CRITICAL_LEVEL, low=2, crt=5, warned=fs.LOW, nav=NavState.AUTO_RTL)
+    assert (a.disarm, a.failsafe) == (True, fs.Failsafe.BATTERY)
+    a = bat(fs.LOW, low=2, landed=True)
+    assert (a.disarm, a.nav, a.texts[1][1]) == (True, None, "Battery Failsafe - Disarming")
+    assert bat(fs.LOW, warned=fs.LOW) is None                     # once per level
+
+
+def _ap_mission(b, *legs):
+    """Upload an ArduPilot mission (item 0 home) of (command, north m, alt m) legs."""
+    from vehicle.frames import LocalTangentPlane
+    ltp = LocalTangentPlane(*b.v.opts.home)
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = [(rel, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, 0, 0, 0.0)]
+    for cmd, north, alt in legs:
+        lat, lon, _ = ltp.to_global(north, 0.0, 0.0)
+        items.append((rel, cmd, 0, 1, 0.0, 0.0, 0.0, math.nan, round(lat * 1e7),
+                      round(lon * 1e7), alt))
+    assert b.upload(items) == mavlink.MAV_MISSION_ACCEPTED
+
+
+def _leg_speed(b, north: float, seconds: float) -> float:
+    """The median horizontal speed (m/s) flown over the middle third of the way from here to
+    `north` m (the shaping overshoots its limit as it accelerates)."""
+    start = b.v.state.position[0]
+    third = (north - start) / 3.0
+    speeds = []
+    end = b.t + seconds
+    while b.t < end and b.v.state.position[0] < north - 1.0:
+        b.tick()
+        if start + third < b.v.state.position[0] < north - third:
+            speeds.append(math.hypot(*b.v.state.velocity[:2]))
+    assert b.v.state.position[0] >= north - 1.0, "not reached"
+    return sorted(speeds)[len(speeds) // 2]
+
+
+def test_auto_legs_fly_at_wpnav_speed_and_do_change_speed_is_not_capped_by_it():
+    """QA: with WPNAV_SPEED 1000 an AUTO leg flew MPC_XY_CRUISE's 5 m/s, and DO_CHANGE_SPEED
+    5 m/s under WPNAV_SPEED 200 flew 2 m/s, acked with no text. ArduCopter: WPNAV_SPEED is the
+    mission's speed; DO_CHANGE_SPEED sets it for the mission, not capped by WPNAV_SPEED
+    (AC_WPNav::set_speed_xy: only below 20 cm/s is it not taken); here capped at the vehicle's
+    20 m/s, said."""
+    b = _ap_bench(WPNAV_SPEED=800)
+    try:
+        assert (b.v.table["WPNAV_SPEED_UP"], b.v.table["LAND_SPEED"]) == (250, 50)
+        _ap_mission(b, (mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 5.0),
+                    (mavlink.MAV_CMD_NAV_WAYPOINT, 120.0, 5.0),
+                    (mavlink.MAV_CMD_NAV_WAYPOINT, 400.0, 5.0))
+        _ap_hover(b, 5.0)
+        assert _ap_mode(b, "AUTO")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert _leg_speed(b, 120.0, 60) == pytest.approx(8.0, abs=0.1)    # WPNAV_SPEED
+        ack = b.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 12.0, -1)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert _leg_speed(b, 250.0, 60) == pytest.approx(12.0, rel=0.04)  # above it: flown
+        assert b.v.table["WPNAV_SPEED"] == 800                 # the parameter is untouched
+        n = len(b.texts)
+        assert b.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 25.0, -1).result == \
+            mavlink.MAV_RESULT_ACCEPTED
+        b.run(1.0)
+        assert "Speed 25 m/s capped at 20 (vehicle limit)" in [t for _, t in b.texts[n:]]
+        ack = b.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 0.1, -1)
+        assert ack.result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "Change speed: 0.1 m/s below the 0.2 m/s minimum"
+    finally:
+        b.close()
+
+
+def test_wpnav_speed_default_and_a_mission_at_it():
+    """ArduCopter's WPNAV_SPEED_UP 250 cm/s is the default; WPNAV_SPEED is 500 (its
+    description: the model overshoots a stop from ArduCopter's 1000); an AUTO leg flies it."""
+    b = _ap_bench()
+    try:
+        assert (b.v.table["WPNAV_SPEED"], b.v.table["MPC_XY_VEL_MAX"]) == (500, 5.0)
+        assert "overshoots" in b.v.table.param("WPNAV_SPEED").doc
+        _ap_mission(b, (mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 5.0),
+                    (mavlink.MAV_CMD_NAV_WAYPOINT, 60.0, 5.0))
+        _ap_hover(b, 5.0)
+        assert _ap_mode(b, "AUTO")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert _leg_speed(b, 60.0, 60) == pytest.approx(5.0, abs=0.05)
+    finally:
+        b.close()
+
+
+def test_position_modes_are_refused_without_a_position_estimate():
+    """QA: LOITER was taken with the GPS failed. Copter::set_mode refuses a mode whose
+    requires_GPS() is true without a position: "Mode change to GUIDED failed: requires
+    position" (LAND needs none; the mode in force is kept)."""
+    b = _ap_bench(SYS_FAILURE_EN=1)
+    try:
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                         mavlink.FAILURE_TYPE_OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        for name, said in (("GUIDED", "GUIDED"), ("BRAKE", "BRAKE"), ("POSHOLD", "POSHOLD"),
+                           ("AUTO", "AUTO"), ("RTL", "RTL"), ("SMART_RTL", "SMARTRTL")):
+            result, texts = _ap_mode(b, name)
+            assert result == mavlink.MAV_RESULT_DENIED, name
+            assert texts == [f"Mode change to {said} failed: requires position"]
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["LOITER"]
+        _ap_mission(b, (mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 3.0))
+        for command, said in ((mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, "RTL"),
+                              (mavlink.MAV_CMD_MISSION_START, "AUTO")):
+            assert b.command(command).result == mavlink.MAV_RESULT_DENIED, command
+            assert b.texts[-1][1] == f"Mode change to {said} failed: requires position"
+        assert _ap_mode(b, "LOITER")[0] == mavlink.MAV_RESULT_ACCEPTED    # in force: kept
+        assert _ap_mode(b, "LAND")[0] == mavlink.MAV_RESULT_ACCEPTED      # needs none
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                         mavlink.FAILURE_TYPE_OK, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        assert _ap_mode(b, "GUIDED") == (mavlink.MAV_RESULT_ACCEPTED, [])
+    finally:
+        b.close()
+
+
+def test_arming_refusals_in_arducopters_words_and_prearm_said_every_30_s():
+    """QA: "Arming denied: no GPS fix". ArduCopter: "PreArm: Need Position Estimate" (its
+    mandatory GPS check), "PreArm: Battery 1 low voltage failsafe", "Arm: LAND mode not
+    armable" (arm_checks); a failing pre-arm check is said again every PREARM_DISPLAY_PERIOD
+    (30 s) while disarmed."""
+    b = _ap_bench(SYS_FAILURE_EN=1)
+    try:
+        t0 = b.t
+        b.run(3.0)
+        assert not [t for t in b.texts if t[1].startswith("PreArm")]       # all passing
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                         mavlink.FAILURE_TYPE_OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        n = len(b.texts)
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[n:][-1][1] == "PreArm: Need Position Estimate"
+        b.run(65.0)
+        said = [t for t, text in b.texts if text == "PreArm: Need Position Estimate"]
+        shown = said[1:]                 # after the ACK's: at the next 1 Hz check, then 30 s on
+        assert len(shown) == 3 and shown[0] - said[0] <= 1.0
+        assert [y - x for x, y in zip(shown, shown[1:])] == pytest.approx([30.0, 30.0],
+                                                                         abs=1.0)
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                         mavlink.FAILURE_TYPE_OK, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_BATTERY,
+                         mavlink.FAILURE_TYPE_WRONG, 0, 2).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "PreArm: Battery 1 low voltage failsafe"
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_BATTERY,
+                         mavlink.FAILURE_TYPE_OK, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        assert _ap_mode(b, "LAND")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "Arm: LAND mode not armable"
+        assert _ap_mode(b, "BRAKE")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "Arm: BRAKE mode not armable"
+        n = len(b.texts)
+        b.run(35.0)                                  # nothing fails: nothing said again
+        assert not [t for _, t in b.texts[n:] if t.startswith("PreArm")]
+    finally:
+        b.close()
+
+
+def _fence_bits_of(b) -> tuple[bool, bool, bool]:
+    b.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_SYS_STATUS)
+    b.exchange()
+    s, bit = b.last("SYS_STATUS"), mavlink.MAV_SYS_STATUS_GEOFENCE
+    return (bool(s.onboard_control_sensors_present & bit),
+            bool(s.onboard_control_sensors_enabled & bit),
+            bool(s.onboard_control_sensors_health & bit))
+
+
+def test_fence_defaults_types_and_fence_enable_0_breaches_nothing():
+    """QA: FENCE_RADIUS and FENCE_ALT_MAX defaulted to 0, and with FENCE_ENABLE 0 flying past
+    FENCE_RADIUS cleared SYS_STATUS's geofence health ("fence breach"). AC_Fence: 300 m and
+    100 m, FENCE_TYPE 7; nothing is checked while FENCE_ENABLE is 0; FENCE_TYPE's bits choose
+    which fences apply."""
+    b = _ap_bench()
+    try:
+        t = b.v.table
+        assert (t["FENCE_RADIUS"], t["FENCE_ALT_MAX"], t["FENCE_TYPE"]) == (300, 100, 7)
+        assert (t["GF_MAX_HOR_DIST"], t["GF_MAX_VER_DIST"]) == (300, 100)
+        with pytest.raises(ValueError, match="FENCE_TYPE bit 8 .* not simulated"):
+            t.set("FENCE_TYPE", 15)
+        t.set("FENCE_RADIUS", 10)
+        _ap_hover(b)
+        assert _ap_north(b, 20.0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: b.v.state.position[0] > 19.5, 30, "20 m north")
+        assert not [x for _, x in b.texts if "eofence" in x]
+        assert not b.commander.fence_breached
+        assert _fence_bits_of(b) == (True, False, True)      # present, off, healthy
+        t.set("FENCE_TYPE", 5)                   # ceiling and polygons: no circle
+        t.set("FENCE_ENABLE", 1)
+        b.run(2.0)
+        assert not b.commander.fence_breached and b.commander.nav is NavState.AUTO_LOITER
+        assert _fence_bits_of(b) == (True, True, True)
+        t.set("FENCE_TYPE", 7)                   # the circle again: breached, RTL
+        b.run(0.5)
+        assert b.commander.nav is NavState.AUTO_RTL
+        assert _fence_bits_of(b) == (True, True, False)
+    finally:
+        b.close()
+
+
+def test_auto_is_taken_for_a_mission_outside_the_fence_which_then_breaches():
+    """QA: `mode AUTO` was refused ("Mission denied: item 2 outside geofence"). ArduCopter
+    takes the mission and the fence acts where it is crossed (FENCE_ACTION 1: RTL)."""
+    b = _ap_bench(FENCE_ENABLE=1, FENCE_RADIUS=10)
+    try:
+        _ap_mission(b, (mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 3.0),
+                    (mavlink.MAV_CMD_NAV_WAYPOINT, 20.0, 3.0))
+        _ap_hover(b, 3.0)
+        result, texts = _ap_mode(b, "AUTO")
+        assert (result, texts) == (mavlink.MAV_RESULT_ACCEPTED, [])
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 30, "breach")
+        assert 10.0 < b.v.state.position[0] < 10.2
+        assert "Geofence breached: 10 m from home (max 10)" in [x for _, x in b.texts]
+    finally:
+        b.close()
+
+
+def _descent(b, seconds: float):
+    """(t, altitude, vz down, distance from home) every tick for `seconds` or until landed."""
+    rows = []
+    end = b.t + seconds
+    while b.t < end and b.commander.armed:
+        b.tick()
+        s = b.v.state
+        rows.append((b.t, s.altitude, s.velocity[2], math.hypot(*s.position[:2])))
+    return rows
+
+
+def _rate_between(rows, top: float, bottom: float) -> float:
+    vz = sorted(v for _, alt, v, _ in rows if bottom < alt < top)
+    return vz[len(vz) // 2]
+
+
+@pytest.mark.parametrize("mode", ["RTL", "LAND"])
+def test_rtl_loiters_rtl_loit_time_then_both_descend_fast_to_land_alt_low_then_land_speed(mode):
+    """QA: RTL from 15 m came down at a constant 0.70 m/s, with no pause over home.
+    ArduCopter: RTL holds over home RTL_LOIT_TIME (5 s), then RTL and LAND descend at
+    LAND_SPEED_HIGH (0: WPNAV_SPEED_DN, 150 cm/s) down to LAND_ALT_LOW (10 m), then at
+    LAND_SPEED (50 cm/s)."""
+    b = _ap_bench()
+    try:
+        _ap_hover(b, 15.0)
+        if mode == "RTL":
+            assert _ap_north(b, 4.0).result == mavlink.MAV_RESULT_ACCEPTED
+            b.run_until(lambda: abs(b.v.state.position[0] - 4.0) < 0.02, 20, "4 m north")
+        assert _ap_mode(b, mode)[0] == mavlink.MAV_RESULT_ACCEPTED
+        rows = _descent(b, 90.0)
+        assert not b.commander.armed                      # landed and disarmed
+        assert _rate_between(rows, 14.0, 11.0) == pytest.approx(1.5, abs=0.06)
+        assert _rate_between(rows, 8.0, 1.0) == pytest.approx(0.5, abs=0.03)
+        down = next(t for t, alt, _, _ in rows if alt < 14.9)
+        if mode == "RTL":
+            home = next(t for t, _, _, d in rows if d < 0.5)
+            assert down - home == pytest.approx(5.0, abs=0.3)         # RTL_LOIT_TIME
+        else:
+            assert down - rows[0][0] < 0.5                            # LAND: at once
+    finally:
+        b.close()

@@ -15,6 +15,7 @@ waiting the links are served, so commands are answered within one wait.
 from __future__ import annotations
 
 import contextvars
+import dataclasses
 import logging
 import math
 import os
@@ -278,7 +279,8 @@ class Vehicle:
                                    self.missions, MissionRunner(self.ltp), self.battery,
                                    gps_ok=lambda: self.failures.gps_ok,
                                    personality=self.personality,
-                                   sticks=Sticks(self.conn, self.clock, self.table))
+                                   sticks=Sticks(self.conn, self.clock, self.table),
+                                   lift_speed=self._lift_speed)
         # global targets: PX4's offboard (MAVSDK set_position_global) and ArduPilot's GUIDED
         self.offboard.take_global(
             self.ltp.to_local, lambda: self.ltp.alt - self.commander.home.position[2])
@@ -333,6 +335,12 @@ class Vehicle:
         log.info("logging to %s.{log,tlog,npz}", stem)
 
     # -- callbacks for the commander --------------------------------------------------------------
+    def _lift_speed(self, limit: float) -> None:
+        """The loop's horizontal speed limit (m/s) set to `limit` without touching
+        MPC_XY_VEL_MAX (the ArduPilot personality's DO_CHANGE_SPEED: Commander._lift_speed)."""
+        limits = self.plant.loop.config.limits
+        self.plant.update(limits=dataclasses.replace(limits, max_speed_xy=float(limit)))
+
     def report(self, severity: int, text: str) -> None:
         """A STATUSTEXT to every link and a log line."""
         log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO,

@@ -53,7 +53,8 @@ from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Orbit
 from .nav import orbit as orbit_nav
 from .offboard import Offboard
 from .params import ParamTable
-from .personality import ARDUCOPTER_MODES, GUIDED_TIMEOUT, PX4, Personality
+from .personality import ARDUCOPTER_MODES, ARDUCOPTER_NAMES, GUIDED_TIMEOUT, NEEDS_POSITION, PX4, \
+    Personality
 from .state import NedState, Reference
 
 __all__ = ["Commander", "NavState", "custom_mode_of", "nav_state_of"]
@@ -64,7 +65,13 @@ _BY_MODE = {s.value: s for s in NavState}
 # deg/s CONDITION_YAW turns at when its param2 is 0 (ArduCopter's ATC_SLEW_YAW default, 60 deg/s)
 CONDITION_YAW_RATE = 60.0
 # ArduCopter modes it does not arm in (Mode::allows_arming; AUTO with AUTO_OPTIONS 0)
-_NOT_ARMABLE = {ARDUCOPTER_MODES[n]: n for n in ("AUTO", "RTL", "SMART_RTL", "LAND")}
+_NOT_ARMABLE = {ARDUCOPTER_MODES[n]: n for n in ("AUTO", "RTL", "SMART_RTL", "LAND", "BRAKE")}
+# s between the repeats of a failing ArduCopter pre-arm check while disarmed (AP_Arming's
+# PREARM_DISPLAY_PERIOD)
+PREARM_DISPLAY_PERIOD = 30.0
+# m/s: the fastest DO_CHANGE_SPEED flown with the ArduPilot personality (the science's
+# MPC_XY_VEL_MAX range), and the slowest (AC_WPNav's WPNAV_WP_SPEED_MIN, 20 cm/s)
+SPEED_LIFT_MAX, WPNAV_WP_SPEED_MIN = 20.0, 0.2
 _MODE_NAMES = {1: "MANUAL", 2: "ALTCTL", 5: "ACRO", 7: "STABILIZED", 8: "RATTITUDE"}
 # the ArduPilot personality's answer to MAV_CMD_DO_ORBIT (STATUSTEXT: under 50 characters)
 _NO_ORBIT = "DO_ORBIT unsupported: ArduCopter has CIRCLE mode"
@@ -88,8 +95,12 @@ class Commander:
                  report: Callable[[int, str], None], set_armed: Callable[[bool], None],
                  missions: MissionService | None = None, runner: MissionRunner | None = None,
                  battery: Battery | None = None, gps_ok: Callable[[], bool] = lambda: True,
-                 personality: Personality = PX4, sticks: Sticks | None = None):
+                 personality: Personality = PX4, sticks: Sticks | None = None,
+                 lift_speed: Callable[[float], None] | None = None):
         self.clock = clock
+        # the loop's horizontal speed limit set to a value other than MPC_XY_VEL_MAX's (the
+        # ArduPilot personality's DO_CHANGE_SPEED: _lift_speed); None: never lifted
+        self._set_speed_limit = lift_speed
         self.personality = personality
         self._sticks = sticks                  # MANUAL_CONTROL in (None: not taken here)
         self._asked_mode: int | None = None   # ArduCopter mode last asked for (personality)
@@ -126,14 +137,21 @@ class Commander:
         self._fence_warned = False
         self.terminated = False       # flight termination: latched until the vehicle restarts
         self._battery_warned = 1      # MAV_BATTERY_CHARGE_STATE announced since arming
+        # ArduPilot: simulated s since the charge is below (low, critical), None: it is not
+        self._battery_below: list[float | None] = [None, None]
+        self._prearm_check_at = 0.0   # ArduPilot: next 1 Hz pre-arm check while disarmed
+        self._prearm_said_at = -math.inf
+        self._speed_lift: tuple = (None, None)    # ArduPilot: (limit lifted to, table version)
         self.missions = missions
         self._mission_generation = 0 if missions is None else missions.generation
+        descent = personality.descent(params)     # how LAND and RTL come down
         self.mission = None if missions is None else MissionMode(
-            runner or MissionRunner(ltp), missions, params, report)
+            runner or MissionRunner(ltp), missions, params, report, descent,
+            personality.mission_speed)
         self.modes: dict[NavState, Mode] = {
             NavState.POSCTL: Posctl(sticks, params, report), NavState.AUTO_LOITER: Loiter(),
             NavState.OFFBOARD: OffboardMode(offboard), NavState.AUTO_TAKEOFF: Takeoff(),
-            NavState.AUTO_LAND: Land(params), NavState.AUTO_RTL: Rtl(params),
+            NavState.AUTO_LAND: Land(params, descent), NavState.AUTO_RTL: Rtl(params, descent),
             NavState.ORBIT: Orbit(params)}
         if self.mission is not None:
             self.modes[NavState.AUTO_MISSION] = self.mission
@@ -214,6 +232,22 @@ class Commander:
         return self.params["GF_ACTION"] != 0
 
     @property
+    def fence_present(self) -> bool:
+        """SYS_STATUS's geofence present bit: always with PX4; with the ArduPilot personality
+        AC_Fence::present (FENCE_TYPE's fences configured: Geofence.present)."""
+        if not self.personality.ardupilot_modes:
+            return True
+        self._fence_zones()
+        return self.geofence.present(self.params)
+
+    @property
+    def fence_status_enabled(self) -> bool:
+        """SYS_STATUS's geofence enabled bit with the ArduPilot personality
+        (AC_Fence::sys_status_enabled): present, FENCE_ENABLE 1 and FENCE_ACTION not 0
+        (report only, GF_ACTION 1 here)."""
+        return self.params["GF_ACTION"] not in (0, 1) and self.fence_present
+
+    @property
     def armable(self) -> bool:
         return self._arm_refusal() is None
 
@@ -225,6 +259,8 @@ class Commander:
         self._check_mission_store()
         if self.personality.guided:
             self._guided()
+        if self.personality.ardupilot_modes:
+            self._arducopter(now)
         action = failsafe.evaluate(self._failsafe_inputs(now), self._failsafe_params())
         if action is not None:
             self._apply(action)
@@ -247,6 +283,42 @@ class Commander:
         self._publish_mission_state()
         return ref
 
+    def _arducopter(self, now: float) -> None:
+        """ArduCopter's own each tick: failing pre-arm checks said again every
+        PREARM_DISPLAY_PERIOD while disarmed (checked at 1 Hz, as AP_Arming::update), and the
+        loop's speed limit lifted for a DO_CHANGE_SPEED above WPNAV_SPEED."""
+        if not self.armed and now >= self._prearm_check_at:
+            self._prearm_check_at = now + 1.0
+            why = self._arducopter_prearm()
+            if why is not None and now - self._prearm_said_at >= PREARM_DISPLAY_PERIOD:
+                self._prearm_said_at = now
+                self._report(mavlink.MAV_SEVERITY_CRITICAL, why)
+        if self.personality.speed_lift and self._set_speed_limit is not None:
+            self._lift_speed()
+
+    def _lift_speed(self) -> None:
+        """The ArduPilot personality's DO_CHANGE_SPEED (command or mission item) above
+        MPC_XY_VEL_MAX (WPNAV_SPEED): ArduCopter flies it (AC_WPNav::set_speed_xy is not
+        capped by WPNAV_SPEED), so while it applies in AUTO or a hold (repositions) the loop's
+        horizontal limit is that speed, at most SPEED_LIFT_MAX ("capped" said once); otherwise
+        MPC_XY_VEL_MAX's own. Set again after any parameter change (which sets the limit
+        from MPC_XY_VEL_MAX)."""
+        limit = self.params["MPC_XY_VEL_MAX"]
+        speed = self.cruise_speed
+        if (speed is not None and speed > limit and self.armed
+                and self.nav in (NavState.AUTO_MISSION, NavState.AUTO_LOITER)):
+            if speed > SPEED_LIFT_MAX and self._speed_lift[0] != SPEED_LIFT_MAX:
+                self._report(mavlink.MAV_SEVERITY_WARNING,
+                             f"Speed {speed:g} m/s capped at {SPEED_LIFT_MAX:g} (vehicle limit)")
+            want = min(speed, SPEED_LIFT_MAX)
+        else:
+            want = None
+        version = getattr(self.params, "version", None)
+        if (want, version) == self._speed_lift or (want is None and self._speed_lift[0] is None):
+            return
+        self._set_speed_limit(limit if want is None else want)
+        self._speed_lift = (want, getattr(self.params, "version", None))
+
     def _failsafe_params(self) -> failsafe.Params:
         """The failsafe parameters, read again only after a parameter changed."""
         version = getattr(self.params, "version", None)
@@ -267,12 +339,39 @@ class Commander:
         i.gcs_seen = gcs_seen = self._gcs_seen_at
         i.gcs_silent_wall = 0.0 if gcs_seen is None else time.monotonic() - self._gcs_seen_wall
         i.link_lost = self.link_lost
-        i.battery = 1 if self.battery is None else int(self.battery.charge_state)
+        battery = self.battery
+        if battery is None:
+            i.battery = 1
+        elif self.personality.ardupilot_modes:
+            i.battery = self._arducopter_battery_level(now)
+            i.battery_volts, i.battery_mah = battery.voltage, battery.consumed_mah
+        else:
+            i.battery = int(battery.charge_state)
         i.battery_warned, i.gps_ok = self._battery_warned, self._gps_ok()
         i.fence, i.fence_warned = self._fence_breach(), self._fence_warned
         sticks = self._sticks
         i.manual_lost = sticks is not None and sticks.input is not None and not sticks.fresh()
         return i
+
+    def _arducopter_battery_level(self, now: float) -> int:
+        """The battery level ArduCopter's failsafe sees (AP_BattMonitor_Backend::
+        update_failsafes): LOW or CRITICAL once the voltage was below BATT_LOW_VOLT or
+        BATT_CRT_VOLT (the charge below BAT_LOW_THR, BAT_CRIT_THR, which they set) for more
+        than BATT_LOW_TIMER s, each level timed on its own; BATT_LOW_TIMER 0: never. PX4's
+        emergency level is ArduPilot's critical."""
+        raw = min(int(self.battery.charge_state), ChargeState.CRITICAL)
+        timer = self.params["BATT_LOW_TIMER"]
+        level = ChargeState.OK
+        for k, lvl in enumerate((ChargeState.LOW, ChargeState.CRITICAL)):
+            if raw < lvl:
+                self._battery_below[k] = None
+                continue
+            since = self._battery_below[k]
+            if since is None:
+                self._battery_below[k] = since = now
+            if timer > 0 and now - since > timer:
+                level = lvl
+        return int(level)
 
     def _apply(self, action: failsafe.Action) -> None:
         """Carry out what the failsafe decided (one action per tick)."""
@@ -300,7 +399,8 @@ class Commander:
             self._terminate()
         elif action.disarm and self.armed:
             self._disarm({Failsafe.DATALINK: "Disarmed: data link lost",
-                          Failsafe.MANUAL: "Disarmed: manual control lost"}.get(
+                          Failsafe.MANUAL: "Disarmed: manual control lost",
+                          Failsafe.BATTERY: "Disarmed: battery failsafe"}.get(
                               action.failsafe, "Disarmed: offboard lost"))
 
     def _guided(self) -> None:
@@ -322,16 +422,21 @@ class Commander:
             self._switch(NavState.OFFBOARD)
 
     def _fence_breach(self) -> str | None:
-        """Why the vehicle is outside the geofence now (None: inside, or not armed)."""
-        if not self.armed:
+        """Why the vehicle is outside the geofence now (None: inside, or not armed; with the
+        ArduPilot personality also while FENCE_ENABLE is 0: AC_Fence checks nothing then)."""
+        if not self.armed or (self.personality.ardupilot_modes and not self.fence_enabled):
             return None
         return self._fence_refusal(self._state.position)
 
-    def _fence_refusal(self, position) -> str | None:
-        """Why `position` (LOCAL_NED, m) is outside the geofence in force, or None."""
+    def _fence_zones(self) -> None:
+        """The geofence's zones from the fence list stored now."""
         if self.missions is not None and self.missions.fence_generation != self._fence_generation:
             self._fence_generation = self.missions.fence_generation
             self.geofence.load(self.missions.fence)
+
+    def _fence_refusal(self, position) -> str | None:
+        """Why `position` (LOCAL_NED, m) is outside the geofence in force, or None."""
+        self._fence_zones()
         return self.geofence.breach(position, self.home.position, self.params)
 
     def _on_heartbeat(self, msg, link) -> None:
@@ -389,7 +494,8 @@ class Commander:
             self.mission.restart()
         elif self.mission.mission_finished:
             return denied("Mission denied: already finished (upload or set an item first)")
-        outside = self._mission_outside_fence()
+        # ArduCopter takes the mission whatever the fence (AC_Fence checks where it flies)
+        outside = None if self.personality.ardupilot_modes else self._mission_outside_fence()
         if outside is not None:
             return denied(f"Mission denied: item {outside} outside geofence")
         self.failsafe = Failsafe.NONE
@@ -467,7 +573,29 @@ class Commander:
             state, altitude, yaw if math.isfinite(yaw) else state.yaw))
         return accepted()
 
+    def _arducopter_prearm(self) -> str | None:
+        """ArduCopter's failing pre-arm check of those this vehicle has, in its words
+        (AP_Arming_Copter::mandatory_gps_checks, AP_BattMonitor_Backend::arming_checks: the
+        voltage below BATT_LOW_VOLT or BATT_CRT_VOLT, no timer), or None."""
+        if not self._gps_ok():
+            return "PreArm: Need Position Estimate"
+        battery = self.battery
+        if battery is not None and battery.charge_state >= ChargeState.LOW:
+            low = battery.charge_state == ChargeState.LOW or self.params["BAT_LOW_THR"] > 0
+            return f"PreArm: Battery 1 {'low' if low else 'critical'} voltage failsafe"
+        return None
+
     def _arm_refusal(self) -> str | None:
+        """Why arming is refused now, or None: PX4's checks in its words, or ArduCopter's
+        ("PreArm: ..." for the pre-arm checks, "Arm: ..." for the arm-time mode check)."""
+        if self.personality.ardupilot_modes:
+            prearm = self._arducopter_prearm()
+            if prearm is not None:
+                return prearm
+            shown = self.custom_mode
+            if shown in _NOT_ARMABLE or self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL):
+                # AP_Arming_Copter::arm_checks: Mode::allows_arming (AUTO_OPTIONS 0)
+                return f"Arm: {ARDUCOPTER_NAMES.get(shown, self.nav.name)} mode not armable"
         if not self._gps_ok():
             return "Arming denied: no GPS fix"
         if self.battery is not None and self.battery.charge_state >= ChargeState.CRITICAL:
@@ -476,9 +604,6 @@ class Commander:
                     f"({100 * self.battery.remaining:.0f} %)")
         if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL):
             return f"Arming denied in {self.nav.name}: switch to a hold mode"
-        shown = self.custom_mode if self.personality.ardupilot_modes else None
-        if shown in _NOT_ARMABLE:          # ArduCopter's allows_arming (AUTO_OPTIONS 0)
-            return f"Arming denied in {_NOT_ARMABLE[shown]}: switch to GUIDED"
         if self.nav is NavState.OFFBOARD and not self.offboard.streaming(
                 self.params["COM_OF_LOSS_T"]):
             return "Arming denied: offboard without setpoints"
@@ -606,6 +731,10 @@ class Commander:
             if not (first == int(first) and 0 <= first < len(store.items)):
                 return denied(f"Mission start: no item {first:g} ({len(store.items)} items)")
             store.set_current(int(first))
+        if self.personality.ardupilot_modes and self.nav is not NavState.AUTO_MISSION:
+            refused = self._position_refusal(ARDUCOPTER_MODES["AUTO"])    # set_mode(AUTO)
+            if refused:
+                return denied(refused)
         return self.request_mode(NavState.AUTO_MISSION)
 
     def _cmd_set_mission_current(self, cmd: Command) -> Result:
@@ -620,7 +749,18 @@ class Commander:
         self.missions.set_current(int(seq))
         return accepted()
 
+    def _position_refusal(self, mode: int) -> str | None:
+        """ArduCopter's Copter::set_mode: a mode whose requires_GPS() is true is refused
+        without a position estimate (here: no GPS fix), in its words."""
+        if mode in NEEDS_POSITION and not self._gps_ok():
+            return f"Mode change to {ARDUCOPTER_NAMES[mode]} failed: requires position"
+        return None
+
     def _cmd_rtl(self, cmd: Command) -> Result:
+        if self.personality.ardupilot_modes and self.nav is not NavState.AUTO_RTL:
+            refused = self._position_refusal(ARDUCOPTER_MODES["RTL"])
+            if refused:
+                return denied(refused)
         return self.request_mode(NavState.AUTO_RTL)
 
     def _cmd_set_mode(self, cmd: Command) -> Result:
@@ -642,6 +782,10 @@ class Commander:
         nav = self.personality.ardupilot_nav(mode)
         if isinstance(nav, str):
             return denied(nav)
+        if mode != self.custom_mode:         # Copter::set_mode: the mode in force is kept
+            refused = self._position_refusal(mode)
+            if refused:
+                return denied(refused)
         if nav in (NavState.AUTO_LAND, NavState.AUTO_RTL) and (not self.armed or self.landed):
             # ArduCopter enters LAND (its init never fails) and RTL on the ground too; here the
             # navigator keeps holding and the mode is shown, refusing to arm as ArduCopter does
@@ -727,7 +871,7 @@ class Commander:
         self.failsafe = Failsafe.NONE
         speed = self.cruise_speed
         if speed is None:
-            speed = self.params["MPC_XY_CRUISE"]
+            speed = self.params[self.personality.mission_speed]
         if speed < self.params["MPC_XY_VEL_MAX"]:
             # flown there at the cruise speed (DO_CHANGE_SPEED or MPC_XY_CRUISE)
             self._switch(NavState.AUTO_LOITER, at=Reference(here.position, yaw))
@@ -896,6 +1040,10 @@ class Commander:
             return accepted()
         if not (math.isfinite(speed) and speed > 0.0):
             return denied(f"Change speed: {speed:g} m/s: use > 0, -1 or -2")
+        if self.personality.speed_lift and speed < WPNAV_WP_SPEED_MIN:
+            # AC_WPNav::set_speed_xy ignores it (WPNAV_WP_SPEED_MIN); here it is said
+            return denied(f"Change speed: {speed:g} m/s below the "
+                          f"{WPNAV_WP_SPEED_MIN:g} m/s minimum")
         self.mission.runner.speed = float(speed)
         return accepted()
 

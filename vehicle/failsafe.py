@@ -20,6 +20,13 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   level is announced as PX4 does; COM_LOW_BAT_ACT acts when flying: 0 warn only; 1 return at
   critical; 2 land at critical; 3 return at critical, land at emergency (PX4's numbers). A
   return is not started in AUTO.RTL or AUTO.LAND, a landing not in AUTO.LAND.
+  With the ArduPilot personality (BATT_FS_LOW_ACT in the table) ArduCopter's two stages
+  instead: the commander hands in the level whose voltage stayed below BATT_LOW_VOLT or
+  BATT_CRT_VOLT for BATT_LOW_TIMER; each new level says "Battery 1 is low|critical <V>V used
+  <mAh> mAh" and "Battery Failsafe", and BATT_FS_LOW_ACT or BATT_FS_CRT_ACT acts, ArduCopter's
+  numbers (0 none, 1 land, 2 RTL, 3/4 SmartRTL: RTL, 5 terminate: motors off, 6 RTL, 7 brake:
+  hold), unless a more urgent one acted at the low level (Copter's failsafe priorities). On
+  the ground the vehicle disarms ("Battery Failsafe - Disarming").
 - Geofence breach (geofence.py: the fence list, GF_MAX_HOR_DIST, GF_MAX_VER_DIST): said once
   per breach; GF_ACTION as PX4 numbers it: 0 none, 1 warning, 2 hold, 3 return, 4 terminate
   (motors off at once), 5 land. Back inside, a new breach is said and acted on again.
@@ -87,6 +94,8 @@ class Inputs:
     link_lost: bool = False
     battery: int = 1              # MAV_BATTERY_CHARGE_STATE now: 1 OK, 2 LOW, 3 CRITICAL, 4 EMERGENCY
     battery_warned: int = 1       # the highest level already announced since arming
+    battery_volts: float = 0.0    # V and mAh used: ArduCopter's battery text
+    battery_mah: float = 0.0
     gps_ok: bool = True           # a position fix (false: injected GPS failure)
     manual_lost: bool = False     # MANUAL_CONTROL sticks were taken and are stale now
     fence: str | None = None      # why the vehicle is outside the geofence (None: inside)
@@ -106,13 +115,19 @@ class Params:
     COM_LOW_BAT_ACT: int
     GF_ACTION: int
     NAV_RCL_ACT: int
+    # ArduCopter's battery actions (the ArduPilot personality); None: COM_LOW_BAT_ACT's rules
+    BATT_FS_LOW_ACT: int | None = None
+    BATT_FS_CRT_ACT: int | None = None
 
     @classmethod
     def of(cls, table: Mapping[str, float]) -> "Params":
+        ardupilot = "BATT_FS_LOW_ACT" in table
         return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"],
                    int(table["COM_OBL_RC_ACT"]), table["COM_DL_LOSS_T"],
                    int(table["NAV_DLL_ACT"]), int(table["COM_LOW_BAT_ACT"]),
-                   int(table["GF_ACTION"]), int(table["NAV_RCL_ACT"]))
+                   int(table["GF_ACTION"]), int(table["NAV_RCL_ACT"]),
+                   int(table["BATT_FS_LOW_ACT"]) if ardupilot else None,
+                   int(table["BATT_FS_CRT_ACT"]) if ardupilot else None)
 
 
 @dataclass(frozen=True)
@@ -235,6 +250,8 @@ def _battery(i: Inputs, p: Params) -> Action | None:
     """PX4's texts (commander's battery_failsafe): one per new level, while armed."""
     if not i.armed or i.battery <= i.battery_warned:
         return None
+    if p.BATT_FS_LOW_ACT is not None:
+        return _arducopter_battery(i, p)
     level = i.battery
     if level == LOW:
         return Action(i.active, texts=((CRITICAL, "Low battery level! Return advised"),),
@@ -250,6 +267,42 @@ def _battery(i: Inputs, p: Params) -> Action | None:
     what = "executing RTL" if nav is NavState.AUTO_RTL else "landing"
     return Action(Failsafe.BATTERY, nav, ((EMERGENCY if nav is NavState.AUTO_LAND else CRITICAL,
                                            f"{_NAME[level]}, {what}"),), battery_warned=level)
+
+
+# ArduCopter's BATT_FS_*_ACT -> the navigator mode (0 none and 5 terminate have none)
+_AP_BAT_NAV = {1: NavState.AUTO_LAND, 2: NavState.AUTO_RTL, 3: NavState.AUTO_RTL,
+               4: NavState.AUTO_RTL, 6: NavState.AUTO_RTL, 7: NavState.AUTO_LOITER}
+AP_BAT_TERMINATE = 5
+# Copter's battery_failsafe_priorities, most urgent first: a critical action less urgent than
+# the low one already taken is not taken
+_AP_BAT_PRIORITY = (5, 1, 7, 4, 2, 3, 6, 0)
+# what each action does not interrupt (RTL goes on in RTL, nothing replaces a landing)
+_AP_BAT_BUSY = {NavState.AUTO_RTL: (NavState.AUTO_RTL, NavState.AUTO_LAND),
+                NavState.AUTO_LAND: (NavState.AUTO_LAND,),
+                NavState.AUTO_LOITER: (NavState.AUTO_LAND,)}
+
+
+def _arducopter_battery(i: Inputs, p: Params) -> Action | None:
+    """AP_BattMonitor::check_failsafes and Copter::handle_battery_failsafe: i.battery is LOW or
+    CRITICAL_LEVEL, already held for BATT_LOW_TIMER (the commander's)."""
+    level = i.battery
+    critical = level >= CRITICAL_LEVEL
+    said = (WARNING, f"Battery 1 is {'critical' if critical else 'low'} "
+                     f"{i.battery_volts:.2f}V used {i.battery_mah:.0f} mAh")
+    act = p.BATT_FS_CRT_ACT if critical else p.BATT_FS_LOW_ACT
+    if critical and i.battery_warned >= LOW and (
+            _AP_BAT_PRIORITY.index(act) > _AP_BAT_PRIORITY.index(p.BATT_FS_LOW_ACT)):
+        return Action(i.active, texts=(said,), battery_warned=level)
+    if i.landed:
+        return Action(Failsafe.BATTERY, texts=(said, (WARNING, "Battery Failsafe - Disarming")),
+                      battery_warned=level, disarm=True)
+    texts = (said, (WARNING, "Battery Failsafe"))
+    if act == AP_BAT_TERMINATE:
+        return Action(Failsafe.BATTERY, None, texts, battery_warned=level, disarm=True)
+    nav = _AP_BAT_NAV.get(act)
+    if nav is None or i.nav in _AP_BAT_BUSY[nav]:
+        return Action(Failsafe.BATTERY, texts=texts, battery_warned=level)
+    return Action(Failsafe.BATTERY, nav, texts, battery_warned=level)
 
 
 def _position(i: Inputs) -> Action | None:

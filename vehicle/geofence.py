@@ -5,7 +5,10 @@ and _EXCLUSION 5002, param1 the polygon's vertex count, its vertices consecutive
 CIRCLE_INCLUSION 5003 and _EXCLUSION 5004, param1 the radius (m). As PX4's geofence, with any
 inclusion fence the vehicle must be inside one of them, and it must be inside no exclusion fence.
 GF_MAX_HOR_DIST and GF_MAX_VER_DIST (m, 0: off) limit the horizontal distance from home and the
-height above it. What a breach does is failsafe.py's (GF_ACTION).
+height above it. What a breach does is failsafe.py's (GF_ACTION). With the ArduPilot
+personality FENCE_TYPE's bits choose which apply, as AC_Fence's: 1 the ceiling
+(FENCE_ALT_MAX: GF_MAX_VER_DIST), 2 the circle (FENCE_RADIUS: GF_MAX_HOR_DIST), 4 the fence
+list; without FENCE_TYPE (PX4) all do.
 """
 from __future__ import annotations
 
@@ -18,13 +21,15 @@ from .limits import is_lat_lon
 from .link import mavlink
 
 __all__ = ["Geofence", "fence_item_refusal", "POLYGON_IN", "POLYGON_EX", "CIRCLE_IN",
-           "CIRCLE_EX"]
+           "CIRCLE_EX", "TYPE_ALT_MAX", "TYPE_CIRCLE", "TYPE_POLYGON"]
 
 POLYGON_IN = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION    # 5001
 POLYGON_EX = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION    # 5002
 CIRCLE_IN = mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION             # 5003
 CIRCLE_EX = mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION             # 5004
 _POLYGONS, _CIRCLES = (POLYGON_IN, POLYGON_EX), (CIRCLE_IN, CIRCLE_EX)
+TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON = 1, 2, 4      # AC_Fence's FENCE_TYPE bits
+_ALL_TYPES = TYPE_ALT_MAX | TYPE_CIRCLE | TYPE_POLYGON
 _FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 
@@ -97,7 +102,8 @@ class Geofence:
     def __init__(self, ltp: LocalTangentPlane):
         self.ltp = ltp
         self.zones: list[_Polygon | _Circle] = []
-        self._limits_of = (None, None, 0.0, 0.0)   # (table, its version, hor, ver): see breach
+        # (table, its version, hor, ver, FENCE_TYPE): see breach
+        self._limits_of = (None, None, 0.0, 0.0, _ALL_TYPES)
 
     def load(self, items: Sequence) -> None:
         """Build the zones from a fence list that fence_item_refusal() accepted."""
@@ -119,24 +125,43 @@ class Geofence:
         n, e, _ = self.ltp.to_local(it.x / 1e7, it.y / 1e7, self.ltp.alt)
         return float(n), float(e)
 
-    def breach(self, position, home, params: Mapping[str, float]) -> str | None:
-        """Why `position` (LOCAL_NED, m) is outside the fence, or None. Reasons fit a
-        STATUSTEXT after "Geofence breached: "."""
-        # GF_MAX_HOR_DIST and GF_MAX_VER_DIST are read again only after a parameter changed
-        # (the table's `version`; a plain mapping has none): the commander asks every tick.
+    def limits(self, params: Mapping[str, float]) -> tuple:
+        """(params, version, GF_MAX_HOR_DIST, GF_MAX_VER_DIST, FENCE_TYPE or all types),
+        read again only after a parameter changed."""
         limits = self._limits_of
         version = getattr(params, "version", None)
         if version is None or limits[1] != version or limits[0] is not params:
-            limits = self._limits_of = (params, version, params["GF_MAX_HOR_DIST"],
-                                        params["GF_MAX_VER_DIST"])
-        hor, ver = limits[2], limits[3]
+            limits = self._limits_of = (
+                params, version, params["GF_MAX_HOR_DIST"], params["GF_MAX_VER_DIST"],
+                int(params["FENCE_TYPE"]) if "FENCE_TYPE" in params else _ALL_TYPES)
+        return limits
+
+    def present(self, params: Mapping[str, float]) -> bool:
+        """A fence is configured (AC_Fence::present): the ceiling's bit, the circle's with a
+        radius, or the polygons' with a fence list stored."""
+        _, _, hor, _, types = self.limits(params)
+        return bool(types & TYPE_ALT_MAX or (types & TYPE_CIRCLE and hor > 0)
+                    or (types & TYPE_POLYGON and self.zones))
+
+    def breach(self, position, home, params: Mapping[str, float]) -> str | None:
+        """Why `position` (LOCAL_NED, m) is outside the fence, or None. Reasons fit a
+        STATUSTEXT after "Geofence breached: "."""
+        # GF_MAX_HOR_DIST, GF_MAX_VER_DIST (and FENCE_TYPE) are read again only after a
+        # parameter changed (the table's `version`; a plain mapping has none): the commander
+        # asks every tick.
+        limits = self.limits(params)
+        hor, ver, types = limits[2], limits[3], limits[4]
+        if not types & TYPE_CIRCLE:
+            hor = 0.0
+        if not types & TYPE_ALT_MAX:
+            ver = 0.0
         if hor > 0:
             distance = math.hypot(position[0] - home[0], position[1] - home[1])
             if distance > hor:
                 return f"{distance:.0f} m from home (max {hor:g})"
         if ver > 0 and home[2] - position[2] > ver:
             return f"{home[2] - position[2]:.0f} m above home (max {ver:g})"
-        if not self.zones:
+        if not self.zones or not types & TYPE_POLYGON:
             return None
         n, e = position[0], position[1]
         inclusions = [z for z in self.zones if z.inclusion]

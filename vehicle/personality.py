@@ -28,6 +28,10 @@ own (takeoff done, failsafe, landed) the shown mode is that navigator mode's Ard
 
 ArduPilot's parameter names are aliases of the PX4 parameters that do the same thing, with
 ArduPilot's units (RTL_ALT in cm, WPNAV_SPEED in cm/s ...): setting either name sets both.
+Those with no PX4 counterpart (ardupilot_params) drive ArduCopter's own behaviour where it
+differs: the two-stage battery failsafe (failsafe.py), RTL's and LAND's descent
+(nav/base.py ArduCopterDescent), the fence types (geofence.py); the commander refuses position
+modes without a fix and words arming refusals as ArduCopter ("PreArm: ...", "Arm: ...").
 """
 from __future__ import annotations
 
@@ -39,9 +43,10 @@ from .failsafe import LINK_ACTION, LINK_LOST, LINK_REGAINED
 from .link import mavlink
 from .params import INT32, Param
 from .nav import NavState, custom_mode_of
+from .nav.base import ArduCopterDescent, Descent
 
 __all__ = ["Personality", "Alias", "StreamGroup", "ardupilot_params", "PX4", "ARDUPILOT", "PERSONALITIES", "personality",
-           "ARDUCOPTER_MODES", "GUIDED_TIMEOUT"]
+           "ARDUCOPTER_MODES", "ARDUCOPTER_NAMES", "NEEDS_POSITION", "GUIDED_TIMEOUT"]
 
 
 @dataclass(frozen=True)
@@ -125,12 +130,18 @@ def _fence_enable_to(v, table):
 def _ardupilot_aliases() -> tuple[Alias, ...]:
     cm = _scale(100.0)
     return (
-        Alias("WPNAV_SPEED", "MPC_XY_VEL_MAX", *cm, "horizontal speed limit", "cm/s"),
-        # The controller has one vertical limit: climb and descent speeds are that one value.
+        # ArduCopter's mission speed, which also limits GUIDED and RTL: here the horizontal
+        # limit, and what AUTO legs and repositions fly at without DO_CHANGE_SPEED
+        Alias("WPNAV_SPEED", "MPC_XY_VEL_MAX", *cm,
+              "horizontal speed of AUTO missions, guided waypoints and RTL's return, and "
+              "GUIDED's limit (ArduCopter's default 1000; 500 here: the model stops on its "
+              "waypoint from 5 m/s, from 10 m/s it overshoots it by about 3 m, having no "
+              "WPNAV_ACCEL braking curve)", "cm/s"),
+        # The controller has one vertical limit: climbs and descents other than LAND's and
+        # RTL's (WPNAV_SPEED_DN, ardupilot_params) are held to it
         Alias("WPNAV_SPEED_UP", "MPC_Z_VEL_MAX", *cm,
-              "vertical speed limit (one limit: also sets WPNAV_SPEED_DN)", "cm/s"),
-        Alias("WPNAV_SPEED_DN", "MPC_Z_VEL_MAX", *cm,
-              "vertical speed limit (one limit: also sets WPNAV_SPEED_UP)", "cm/s"),
+              "vertical speed limit, climbs and descents (one limit here; LAND and RTL "
+              "descend at WPNAV_SPEED_DN)", "cm/s"),
         Alias("RTL_ALT", "RTL_RETURN_ALT", _rtl_alt, lambda m: m * 100.0,
               "return altitude above home (0: the current altitude)", "cm", integer=True,
               range=(0, 50000)),
@@ -151,11 +162,6 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
               "critical battery voltage (pack; 0 or at most 14.4 V: off); the simulated "
               "pack's voltage is linear in charge", "V",
               range=(0.0, _PACK_EMPTY + _PACK_SPAN), default=0.0),
-        # ArduPilot: 0 warn, 1 land, 2 RTL, 3 SmartRTL or RTL, 4 SmartRTL or land, 5 terminate.
-        Alias("BATT_FS_LOW_ACT", "COM_LOW_BAT_ACT", *_enum({0: 0, 1: 2, 2: 1, 3: 1, 4: 3},
-                                                           {0: 0, 1: 2, 2: 1, 3: 4}),
-              "battery failsafe: 0 warn, 1 land, 2 RTL, 3 SmartRTL (RTL here), 4 SmartRTL or "
-              "land (RTL, land at emergency here)", integer=True, values=(0, 1, 2, 3, 4)),
         # FENCE_ACTION onto GF_ACTION: 0 report only, 1 RTL, 2 land, 3 SmartRTL (RTL), 4 brake
         # (hold), 5 SmartRTL or land (RTL). PX4 has one switch, GF_ACTION (0: none), for both
         # ArduPilot names: while it is 0 FENCE_ACTION is kept (it reads as set, ArduCopter's
@@ -181,13 +187,53 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
     )
 
 
+# BATT_FS_LOW_ACT / BATT_FS_CRT_ACT, ArduCopter's numbers (AP_BattMonitor_Params.cpp)
+BATT_FS_ACTIONS = ("0 warn only, 1 land, 2 RTL, 3 SmartRTL or RTL, 4 SmartRTL or land (both RTL "
+                   "here: SMART_RTL returns straight), 5 terminate (motors off), 6 DO_LAND_START "
+                   "or RTL (RTL here), 7 brake or land (brake: hold here)")
+
+
+def _fence_type(v: float) -> None:
+    if int(v) & 8:
+        raise ValueError("FENCE_TYPE bit 8 (minimum altitude) is not simulated: use bits 1 "
+                         "(FENCE_ALT_MAX), 2 (FENCE_RADIUS), 4 (polygons)")
+
+
 def ardupilot_params(sysid: int) -> list[Param]:
     """ArduPilot parameters with no PX4 counterpart (the personality's `extra_params`)."""
     return [
+        # ArduCopter's two-stage battery failsafe (failsafe.py): each level acts after its
+        # voltage (BATT_LOW_VOLT, BATT_CRT_VOLT) was below for BATT_LOW_TIMER
+        Param("BATT_FS_LOW_ACT", 0, 0, 7, "low battery failsafe (BATT_LOW_VOLT): "
+              + BATT_FS_ACTIONS, type=INT32),
+        Param("BATT_FS_CRT_ACT", 0, 0, 7, "critical battery failsafe (BATT_CRT_VOLT): "
+              + BATT_FS_ACTIONS, type=INT32),
+        Param("BATT_LOW_TIMER", 10, 0, 120,
+              "s a battery voltage must stay below BATT_LOW_VOLT or BATT_CRT_VOLT before its "
+              "failsafe triggers (0: the voltage failsafes are off)", "s", type=INT32),
+        # RTL's and LAND's descent (nav/base.py ArduCopterDescent)
+        Param("WPNAV_SPEED_DN", 150, 10, 500,
+              "descent speed of LAND and RTL above LAND_ALT_LOW when LAND_SPEED_HIGH is 0 "
+              "(other descents are held to WPNAV_SPEED_UP, the one vertical limit here)",
+              "cm/s", type=INT32),
+        Param("LAND_SPEED_HIGH", 0, 0, 500,
+              "descent speed of LAND and RTL above LAND_ALT_LOW (0: WPNAV_SPEED_DN), never "
+              "below LAND_SPEED", "cm/s", type=INT32),
+        Param("LAND_ALT_LOW", 1000, 100, 10000,
+              "altitude above the ground below which LAND and RTL descend at LAND_SPEED", "cm",
+              type=INT32),
+        Param("RTL_LOIT_TIME", 5000, 0, 60000,
+              "time RTL holds over home at its return altitude before it lands", "ms",
+              type=INT32),
+        Param("FENCE_TYPE", 7, 0, 15,
+              "fences that apply when FENCE_ENABLE is 1, bits: 1 FENCE_ALT_MAX, 2 FENCE_RADIUS "
+              "(circle around home), 4 the uploaded polygons and circles", type=INT32,
+              apply=_fence_type),
         # SITL scripts' most common line, ARMING_CHECK 0: taken, and it changes nothing here
         Param("ARMING_CHECK", 1, 0, 2**31 - 1,
-              "pre-arm checks, ArduPilot's bitmask (1: all): stored, no effect; the one "
-              "check here, the GPS fix, always applies (force-arm skips it)", type=INT32),
+              "pre-arm checks, ArduPilot's bitmask (1: all): stored, no effect; the "
+              "checks here, the GPS fix and the battery, always apply (force-arm skips "
+              "them)", type=INT32),
         Param("SYSID_THISMAV", sysid, sysid, sysid,
               "MAVLink system id of this vehicle (read-only: 1 + --instance N)", type=INT32,
               set_with="--instance N (sysid 1+N)"),
@@ -209,6 +255,11 @@ class StreamGroup:
 ARDUCOPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
                     "RTL": 6, "LAND": 9, "POSHOLD": 16, "BRAKE": 17, "SMART_RTL": 21}
 _AC = ARDUCOPTER_MODES
+# What ArduCopter's Mode::name() says (STATUSTEXTs: "Mode change to SMARTRTL failed: ...")
+ARDUCOPTER_NAMES = {v: ("SMARTRTL" if n == "SMART_RTL" else n) for n, v in _AC.items()}
+# Modes whose requires_GPS() is true: Copter::set_mode refuses them without a position
+NEEDS_POSITION = frozenset(_AC[n] for n in ("AUTO", "GUIDED", "LOITER", "RTL", "POSHOLD",
+                                             "BRAKE", "SMART_RTL"))
 _HOLD = frozenset({NavState.AUTO_LOITER, NavState.POSCTL})
 # ArduCopter mode -> (the navigator mode it enters, the navigator modes it stays shown in)
 _AC_NAV = {
@@ -268,6 +319,14 @@ class Personality:
     # the failsafes' STATUSTEXTs in this autopilot's words: (texts, NAV_DLL_ACT) -> texts;
     # None keeps PX4's
     failsafe_texts: Callable[[tuple, int], tuple] | None = None
+    # the parameter AUTO legs and repositions fly at without DO_CHANGE_SPEED: PX4's cruise
+    # speed, or ArduCopter's WPNAV_SPEED (the horizontal limit, MPC_XY_VEL_MAX)
+    mission_speed: str = "MPC_XY_CRUISE"
+    # DO_CHANGE_SPEED above MPC_XY_VEL_MAX is flown (ArduCopter does not cap it by WPNAV_SPEED):
+    # the loop's horizontal limit is lifted to it while it applies (Commander._lift_speed)
+    speed_lift: bool = False
+    # how LAND and RTL come down (nav/base.py)
+    descent: type = Descent
 
     def default_hz(self, name: str, px4_hz: float) -> float:
         """The rate message `name` streams at from the start: PX4's `px4_hz`; with stream
@@ -342,8 +401,13 @@ ARDUPILOT = Personality(
     c_cast=True, aliases=_ardupilot_aliases(), ardupilot_modes=True, takeoff_relative=True,
     guided=True, mission_home_item=True, serial_ports=True, extra_params=ardupilot_params,
     # ArduCopter's RTL_ALT_DEF 1500 cm; FENCE_ENABLE 0 with FENCE_ACTION 1 (RTL) kept for
-    # when it is turned on (PX4 flies with GF_ACTION 2, hold)
-    defaults=(("RTL_ALT", 1500), ("FENCE_ACTION", 1), ("FENCE_ENABLE", 0)),
+    # when it is turned on (PX4 flies with GF_ACTION 2, hold); AC_Fence's 300 m radius and
+    # 100 m ceiling; AC_WPNav's WPNAV_SPEED_UP 250 cm/s, and WPNAV_SPEED 500 (its
+    # description says why not ArduCopter's 1000); LAND_SPEED 50 cm/s
+    defaults=(("RTL_ALT", 1500), ("FENCE_ACTION", 1), ("FENCE_ENABLE", 0),
+              ("FENCE_RADIUS", 300), ("FENCE_ALT_MAX", 100), ("WPNAV_SPEED", 500),
+              ("WPNAV_SPEED_UP", 250), ("LAND_SPEED", 50)),
+    mission_speed="MPC_XY_VEL_MAX", speed_lift=True, descent=ArduCopterDescent,
     failsafe_texts=arducopter_failsafe_texts,
     stream_groups=(
         # ArduPilot's groups (GCS_MAVLink_Parameters.cpp, the STREAM_*_msgs lists), of what is

@@ -476,8 +476,14 @@ class Telemetry:
             | (_PREARM if c.armable else 0) \
             | (0 if c.fence_breached else mavlink.MAV_SYS_STATUS_GEOFENCE)
         enabled = present
-        if self.personality.ardupilot_modes and not c.fence_enabled:
-            enabled &= ~mavlink.MAV_SYS_STATUS_GEOFENCE   # AC_Fence: enabled is FENCE_ENABLE
+        if self.personality.ardupilot_modes:
+            # AC_Fence's sys_status_present / _enabled: the fences FENCE_TYPE configures, on
+            # with FENCE_ENABLE 1 and an action (not report only); a breach is only seen then
+            if not c.fence_present:
+                present &= ~mavlink.MAV_SYS_STATUS_GEOFENCE
+                health |= mavlink.MAV_SYS_STATUS_GEOFENCE
+            enabled = present if c.fence_status_enabled \
+                else present & ~mavlink.MAV_SYS_STATUS_GEOFENCE
         b = self.src.battery
         return encode.sys_status(
             present, enabled, health, 0, round(b.voltage * 1000), _ca(b.current),

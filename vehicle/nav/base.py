@@ -9,7 +9,7 @@ from enum import Enum
 from ..state import NedState, Reference
 
 __all__ = ["NavState", "Situation", "Mode", "custom_mode_of", "nav_state_of", "hold", "descend",
-           "approach"]
+           "approach", "Descent", "ArduCopterDescent"]
 
 
 class NavState(Enum):
@@ -90,6 +90,41 @@ def descend(ref: Reference, dt: float, speed: float) -> Reference:
     x, y, z = ref.position
     z = min(0.0, z + speed * dt)
     return Reference((x, y, z), ref.yaw, (0.0, 0.0, speed if z < 0.0 else 0.0))
+
+
+class Descent:
+    """How LAND, RTL's last phase and a mission's LAND and RTL items come down: PX4's, at
+    MPC_LAND_SPEED all the way, with no pause over home."""
+
+    def __init__(self, params):
+        self.params = params
+
+    def speed(self, altitude: float) -> float:
+        """m/s of descent at `altitude` (m above the ground plane, the reference's)."""
+        return self.params["MPC_LAND_SPEED"]
+
+    def loiter_time(self) -> float:
+        """s RTL holds over home at its return altitude before it descends."""
+        return 0.0
+
+
+class ArduCopterDescent(Descent):
+    """ArduCopter's (Mode::land_run_vertical_control, ModeRTL's LoiterAtHome): RTL holds over
+    home for RTL_LOIT_TIME (ms); the descent is at LAND_SPEED_HIGH (cm/s; 0: WPNAV_SPEED_DN),
+    never slower than LAND_SPEED, down to LAND_ALT_LOW (cm), then at LAND_SPEED (MPC_LAND_SPEED
+    here). ArduCopter's square-root controller slows the fast descent smoothly into the slow
+    one; here the speed steps at LAND_ALT_LOW."""
+
+    def speed(self, altitude: float) -> float:
+        p = self.params
+        slow = p["MPC_LAND_SPEED"]
+        if altitude * 100.0 <= p["LAND_ALT_LOW"]:
+            return slow
+        fast = p["LAND_SPEED_HIGH"] or p["WPNAV_SPEED_DN"]
+        return max(fast / 100.0, slow)
+
+    def loiter_time(self) -> float:
+        return self.params["RTL_LOIT_TIME"] / 1000.0
 
 
 def approach(ref: Reference, target, yaw: float, speed: float | None, dt: float,

@@ -1,9 +1,10 @@
-"""AUTO.LAND: descend at MPC_LAND_SPEED from where the mode was entered (or the land point)."""
+"""AUTO.LAND: descend from where the mode was entered (or the land point) at MPC_LAND_SPEED, or
+as ArduCopter's LAND with that personality (base.ArduCopterDescent)."""
 from __future__ import annotations
 
 from typing import Mapping
 
-from .base import Mode, NavState, Situation, descend
+from .base import Descent, Mode, NavState, Situation, descend
 
 __all__ = ["Land"]
 
@@ -14,13 +15,15 @@ class Land(Mode):
 
     nav = NavState.AUTO_LAND
 
-    def __init__(self, params: Mapping[str, float]):
+    def __init__(self, params: Mapping[str, float], descent: Descent | None = None):
         super().__init__()
         self.params = params
+        self.descent = Descent(params) if descent is None else descent
 
     @property
     def landing(self) -> bool:
         return True
 
     def reference(self, s: Situation):
-        return descend(s.prev, s.dt, self.params["MPC_LAND_SPEED"])
+        prev = s.prev
+        return descend(prev, s.dt, self.descent.speed(-prev.position[2]))

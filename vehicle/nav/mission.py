@@ -16,7 +16,7 @@ from ..link import mavlink
 from ..missions import Current, Done, Goto, Land, MissionRunner, MissionService, Reached, \
     ReturnToLaunch, Takeoff, action_out_of_range
 from ..state import NedState, Reference
-from .base import Mode, NavState, Situation, approach, descend, hold
+from .base import Descent, Mode, NavState, Situation, approach, descend, hold
 from .rtl import Rtl, RtlPhase
 
 __all__ = ["MissionMode"]
@@ -28,10 +28,13 @@ class MissionMode(Mode):
     nav = NavState.AUTO_MISSION
 
     def __init__(self, runner: MissionRunner, store: MissionService,
-                 params: Mapping[str, float], report: Callable[[int, str], None]):
+                 params: Mapping[str, float], report: Callable[[int, str], None],
+                 descent: Descent | None = None, cruise: str = "MPC_XY_CRUISE"):
         super().__init__()
         self.runner, self.store, self.params, self._report = runner, store, params, report
-        self.rtl = Rtl(params)        # flies RETURN_TO_LAUNCH items
+        self.descent = Descent(params) if descent is None else descent   # LAND items
+        self.cruise = cruise          # the parameter legs fly at without DO_CHANGE_SPEED
+        self.rtl = Rtl(params, self.descent)        # flies RETURN_TO_LAUNCH items
         self.started = False          # flown (or paused) since the last upload or restart
         self._seq = -1                # the item the fields below belong to
         self._origin = (0.0, 0.0, 0.0)
@@ -115,7 +118,8 @@ class MissionMode(Mode):
                                         s.dt)
                 self._landing = True
                 ref = Reference((x, y, ref.position[2]), yaw)
-            return descend(Reference(ref.position, yaw), s.dt, self.params["MPC_LAND_SPEED"])
+            return descend(Reference(ref.position, yaw), s.dt,
+                           self.descent.speed(-ref.position[2]))
         if isinstance(action, ReturnToLaunch):
             self._landing = self.rtl.phase is RtlPhase.DESCEND
             return self.rtl.reference(s)
@@ -123,7 +127,8 @@ class MissionMode(Mode):
 
     def _toward(self, ref: Reference, target, yaw: float, speed: float | None,
                 dt: float) -> Reference:
-        """`target` approached at `speed` (DO_CHANGE_SPEED), else at MPC_XY_CRUISE."""
+        """`target` approached at `speed` (DO_CHANGE_SPEED), else at the cruise parameter
+        (MPC_XY_CRUISE; ArduPilot's WPNAV_SPEED, MPC_XY_VEL_MAX here)."""
         if speed is None:
-            speed = self.params["MPC_XY_CRUISE"]
+            speed = self.params[self.cruise]
         return approach(ref, target, yaw, speed, dt, self.params["MPC_XY_VEL_MAX"])

@@ -1,4 +1,7 @@
-"""AUTO.RTL: climb to RTL_RETURN_ALT (or stay higher), fly home at that altitude, land there."""
+"""AUTO.RTL: climb to RTL_RETURN_ALT (or stay higher), fly home at that altitude, land there.
+
+With the ArduPilot personality (base.ArduCopterDescent) it holds over home for RTL_LOIT_TIME
+first and comes down as ArduCopter's LAND does; PX4's descends at once at MPC_LAND_SPEED."""
 from __future__ import annotations
 
 import math
@@ -6,7 +9,7 @@ from enum import Enum
 from typing import Mapping
 
 from ..state import NedState, Reference
-from .base import Mode, NavState, Situation, descend, hold
+from .base import Descent, Mode, NavState, Situation, descend, hold
 
 __all__ = ["Rtl", "RtlPhase", "RTL_ARRIVED_WITHIN"]
 
@@ -17,6 +20,7 @@ class RtlPhase(Enum):
     CLIMB = 1
     RETURN = 2
     DESCEND = 3
+    LOITER = 4      # over home before DESCEND (ArduCopter's LoiterAtHome, RTL_LOIT_TIME)
 
 
 class Rtl(Mode):
@@ -24,11 +28,13 @@ class Rtl(Mode):
 
     nav = NavState.AUTO_RTL
 
-    def __init__(self, params: Mapping[str, float]):
+    def __init__(self, params: Mapping[str, float], descent: Descent | None = None):
         super().__init__()
         self.params = params
+        self.descent = Descent(params) if descent is None else descent
         self.phase = RtlPhase.CLIMB
         self.altitude = 0.0      # m: the return altitude above the ground plane
+        self._home_at = 0.0      # simulated s the vehicle arrived over home
 
     @property
     def landing(self) -> bool:
@@ -55,6 +61,13 @@ class Rtl(Mode):
         if self.phase is RtlPhase.RETURN:
             target = (hx, hy, hz - self.altitude)
             if math.hypot(state.position[0] - hx, state.position[1] - hy) < RTL_ARRIVED_WITHIN:
-                self.phase = RtlPhase.DESCEND
+                if self.descent.loiter_time() > 0.0:
+                    self.phase, self._home_at = RtlPhase.LOITER, s.t
+                else:
+                    self.phase = RtlPhase.DESCEND
             return Reference(target, ref.yaw)
-        return descend(ref, s.dt, self.params["MPC_LAND_SPEED"])
+        if self.phase is RtlPhase.LOITER:
+            if s.t - self._home_at >= self.descent.loiter_time():
+                self.phase = RtlPhase.DESCEND
+            return Reference(ref.position, ref.yaw)
+        return descend(ref, s.dt, self.descent.speed(-ref.position[2]))

@@ -285,3 +285,22 @@ def test_the_peers_loss_timeout_follows_com_dl_loss_t_set_at_run_time():
     table.set("COM_DL_LOSS_T", 40.0)
     assert conn.loss_timeout() == 40.0
     conn.close()
+
+
+@pytest.mark.parametrize("length", [51, 100, 150])
+def test_a_chunked_statustext_ends_with_a_short_chunk(length):
+    """MAVLink 2's STATUSTEXT: a chunk shorter than 50 characters (a NUL in text) is the last
+    of its id. A text of exactly 100 characters was two full chunks, so a receiver could not
+    tell it had ended until the next text came: it now ends with an empty chunk."""
+    from vehicle.link import Connection
+    conn = Connection([], sysid=1)
+    frames = []
+    conn.tap = frames.append
+    text = "".join(chr(ord("a") + k % 26) for k in range(length))
+    conn.statustext(mavlink.MAV_SEVERITY_INFO, text)
+    parser = mavlink.MAVLink(None)
+    chunks = [parser.decode(bytearray(f)) for f in frames]
+    assert len({c.id for c in chunks}) == 1 and chunks[0].id != 0
+    assert [c.chunk_seq for c in chunks] == list(range(len(chunks)))
+    assert all(len(c.text) == 50 for c in chunks[:-1]) and len(chunks[-1].text) < 50
+    assert "".join(c.text for c in chunks) == text

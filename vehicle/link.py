@@ -820,13 +820,14 @@ class Connection:
                 route.queue_paced(msgs, addr)
 
     def statustext(self, severity: int, text: str, link: Link | Route | None = None) -> None:
-        """A STATUSTEXT (PX4 style: at most 50 characters per message, longer text chunked)."""
+        """A STATUSTEXT (PX4 style: at most 50 characters per message, longer text chunked;
+        a chunk shorter than 50, empty after a text of whole chunks, is the last of its id)."""
         data = text.encode("ascii", "replace")
         if len(data) <= 50:
             self.send(self.packer.statustext_encode(severity, data), link)
             return
         self._text_id = getattr(self, "_text_id", 0) % 65535 + 1
-        for seq, start in enumerate(range(0, len(data), 50)):
+        for seq, start in enumerate(range(0, len(data) + 1, 50)):
             self.send(self.packer.statustext_encode(severity, data[start:start + 50],
                                                     self._text_id, seq), link)
 

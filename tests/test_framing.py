@@ -145,3 +145,30 @@ def test_the_vehicles_odometry_origin_and_flight_information_frame_as_pymavlinks
             mavlink.MAVLink_odometry_message.crc_extra, 0, 1, 1))[0].pose_covariance[0])
     finally:
         iv.stop()
+
+
+@pytest.mark.skipif(not framing.available, reason="pymavlink without fastcrc")
+def test_ardupilots_own_messages_frame_with_their_dialects_crc_extra():
+    """EKF_STATUS_REPORT and AHRS2 (ardupilotmega, not common) are encoded from ArduPilot's
+    dialect: framing.encode.<name> gives its pymavlink frame to the bit, with that dialect's
+    CRC extra, and ArduPilot's parser takes it (red before: no encoder, AttributeError)."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+    rng = random.Random(20261225)
+    packer = apm.MAVLink(None, srcSystem=9, srcComponent=1)
+    parser = apm.MAVLink(None)
+    for cls in (apm.MAVLink_ekf_status_report_message, apm.MAVLink_ahrs2_message):
+        assert cls.id not in mavlink.mavlink_map
+        name = cls.msgname.lower()
+        for zeros in (False, True):
+            reference = _random_message(cls, rng, zeros)
+            args = [getattr(reference, f) for f in cls.fieldnames]
+            packed = getattr(framing.encode, name)(*args)
+            assert packed.crc_extra == cls.crc_extra and packed.get_msgId() == cls.id
+            packer.seq = 7
+            expected = getattr(packer, f"{name}_encode")(*args).pack(packer)
+            ours = framing.frame(framing.payload_of(packed), cls.id, packed.crc_extra, 7, 9, 1)
+            assert ours == expected
+            got, = parser.parse_buffer(ours)
+            assert got.get_type() == cls.msgname
+    assert framing.message_class("EKF_STATUS_REPORT") is apm.MAVLink_ekf_status_report_message
+    assert framing.message_class("ATTITUDE") is mavlink.MAVLink_attitude_message

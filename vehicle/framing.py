@@ -16,15 +16,20 @@ stripped payload (packed by the generated encoder straight from its arguments, i
 which the links frame as any message (a signed link, or a reader of a field, gets pymavlink's
 own object from it). tests/test_framing.py checks it against pymavlink for every message of
 the dialect.
+
+The dialect is MAVLink's common set; a message only ArduPilot's dialect has (ardupilotmega:
+EKF_STATUS_REPORT, AHRS2, which the ArduPilot personality sends) is encoded from that dialect's
+class, with its own CRC extra.
 """
 from __future__ import annotations
 
 import inspect
 import struct
 
+from pymavlink.dialects.v20 import ardupilotmega as _ardupilot
 from pymavlink.dialects.v20 import common as _dialect
 
-__all__ = ["payload_of", "frame", "available", "encode", "Packed"]
+__all__ = ["payload_of", "frame", "available", "encode", "Packed", "message_class"]
 
 # The header after its magic byte (length, flags, seq, sysid, compid, msgid): the CRC covers
 # exactly these bytes and the payload, so no slice of the frame is copied for it.
@@ -128,13 +133,21 @@ class Packed:
         return getattr(self.message(), name)
 
 
+def message_class(name: str):
+    """pymavlink's class of message `name` (e.g. "ATTITUDE"): common's, else ArduPilot's."""
+    key = f"MAVLINK_MSG_ID_{name.upper()}"
+    dialect = _dialect if hasattr(_dialect, key) else _ardupilot
+    return dialect.mavlink_map[getattr(dialect, key)]
+
+
 def _encoder(name: str):
     """`encode.<name>`: pymavlink's `<name>_encode` arguments (and defaults) in, a Packed out.
     Generated once per message: each argument goes straight to its wire position of the
     message's struct (arrays expanded, char arrays as pymavlink packs them: the raw bytes),
     and the payload is packed and stripped there, once."""
-    cls = _dialect.mavlink_map[getattr(_dialect, f"MAVLINK_MSG_ID_{name.upper()}")]
-    params = list(inspect.signature(getattr(_dialect.MAVLink, f"{name}_encode"))
+    cls = message_class(name)
+    dialect = _dialect if hasattr(_dialect.MAVLink, f"{name}_encode") else _ardupilot
+    params = list(inspect.signature(getattr(dialect.MAVLink, f"{name}_encode"))
                   .parameters.values())[1:]
     if [p.name for p in params] != list(cls.fieldnames):
         raise ValueError(f"{name}_encode arguments {[p.name for p in params]} are not the "

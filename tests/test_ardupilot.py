@@ -8,11 +8,12 @@ import time
 
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from conftest import ROOT
 from vehicle.nav import NavState
 from vehicle.params import INT32, REAL32, Param, ParamTable
-from vehicle.personality import ARDUCOPTER_MODES, ARDUPILOT, PX4
+from vehicle.personality import ARDUCOPTER_MODES, ARDUCOPTER_UNFLOWN, ARDUPILOT, PX4
 
 mavlink = mavutil.mavlink
 SQUARE = ROOT / "tests" / "data" / "square.plan"
@@ -69,7 +70,9 @@ def _full_table() -> ParamTable:
               Param("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "fence radius", "m"),
               Param("GF_MAX_VER_DIST", 0.0, 0.0, 1000.0, "fence ceiling", "m"),
               Param("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "link loss timeout", "s"),
-              Param("COM_DISARM_PRFLT", 10.0, -1.0, 600.0, "preflight disarm", "s")):
+              Param("COM_DISARM_PRFLT", 10.0, -1.0, 600.0, "preflight disarm", "s"),
+              Param("NAV_ACC_RAD", 0.5, 0.05, 200.0, "acceptance radius", "m"),
+              Param("MPC_YAW_MODE", 0, 0, 5, "mission heading", type=INT32)):
         t.add(p)
     for a in ARDUPILOT.aliases:
         a.add_to(t)
@@ -96,6 +99,8 @@ _ALIASES = [
     ("DISARM_DELAY", 15, "COM_DISARM_PRFLT", 15.0),
     ("FENCE_RADIUS", 150, "GF_MAX_HOR_DIST", 150.0),
     ("FENCE_ALT_MAX", 40, "GF_MAX_VER_DIST", 40.0),
+    ("WPNAV_RADIUS", 300, "NAV_ACC_RAD", 3.0),                 # cm -> m
+    ("WP_YAW_BEHAVIOR", 0, "MPC_YAW_MODE", 5),                 # never change yaw -> fixed
 ]
 
 
@@ -179,13 +184,84 @@ def test_arducopter_modes_map_onto_the_navigators_and_show_what_was_asked():
     assert p.ardupilot_nav(ARDUCOPTER_MODES["SMART_RTL"]) is NavState.AUTO_RTL
     assert p.ardupilot_nav(ARDUCOPTER_MODES["LAND"]) is NavState.AUTO_LAND
     assert "needs a pilot's stick" in p.ardupilot_nav(ARDUCOPTER_MODES["STABILIZE"])
-    assert "unknown" in p.ardupilot_nav(13)
+    assert "unknown" in p.ardupilot_nav(12)                   # no ArduCopter mode 12
     # BRAKE holds and shows 17 while holding; on its own the hold shows LOITER
     assert p.custom_mode(NavState.AUTO_LOITER, 17) == 17
     assert p.custom_mode(NavState.AUTO_LOITER, None) == 5
     assert p.custom_mode(NavState.AUTO_TAKEOFF, 4) == 4       # takeoff in GUIDED stays GUIDED
     assert p.custom_mode(NavState.AUTO_RTL, 4) == 6           # GUIDED left: RTL shown
     assert PX4.custom_mode(NavState.AUTO_LOITER, 17) == (4 << 16) | (3 << 24)
+
+
+def test_real_arducopter_modes_not_flown_here_are_unsupported_not_unknown():
+    """QA: `mode CIRCLE` was "Mode 7 unknown; ArduCopter modes: ...", ACRO too: both are
+    ArduCopter modes (4.5's mode.h), only not flown here."""
+    assert ARDUPILOT.ardupilot_nav(7) == "Mode CIRCLE unsupported here"
+    assert ARDUPILOT.ardupilot_nav(1) == "Mode ACRO unsupported here"
+    assert ARDUPILOT.ardupilot_nav(13) == "Mode SPORT unsupported here"
+    for name, number in ARDUCOPTER_UNFLOWN.items():
+        assert ARDUPILOT.ardupilot_nav(number) == f"Mode {name} unsupported here"
+        assert name not in ARDUCOPTER_MODES and number not in ARDUCOPTER_MODES.values()
+    assert ARDUPILOT.ardupilot_nav(99).startswith("Mode 99 unknown; ArduCopter modes: ")
+
+
+def test_heartbeat_base_mode_is_arducopters():
+    """QA: base_mode was always 1/129. ArduCopter 4.5's GCS_MAVLINK_Copter::base_mode():
+    STABILIZE_ENABLED | MANUAL_INPUT_ENABLED | CUSTOM_MODE_ENABLED, GUIDED_ENABLED in the
+    position modes, SAFETY_ARMED while armed. PX4's is unchanged."""
+    m = ARDUCOPTER_MODES
+    for mode in ("AUTO", "GUIDED", "LOITER", "RTL", "POSHOLD", "BRAKE", "SMART_RTL"):
+        assert (ARDUPILOT.base_mode(m[mode], False), ARDUPILOT.base_mode(m[mode], True)) \
+            == (89, 217), mode
+    for mode in ("STABILIZE", "ALT_HOLD", "LAND"):
+        assert (ARDUPILOT.base_mode(m[mode], False), ARDUPILOT.base_mode(m[mode], True)) \
+            == (81, 209), mode
+    assert ARDUPILOT.base_mode(ARDUCOPTER_UNFLOWN["CIRCLE"], False) == 89
+    assert (PX4.base_mode(0, False), PX4.base_mode(0, True)) == (1, 129)
+
+
+# ArduCopter 4.5's name, default, type: SITL scripts' everyday parameters
+_SCRIPT_PARAMS = [("FS_THR_ENABLE", 1, INT32), ("FENCE_TYPE", 7, INT32),
+                  ("FENCE_MARGIN", 2.0, REAL32), ("RTL_LOIT_TIME", 5000, INT32),
+                  ("RTL_ALT_FINAL", 0, INT32), ("LAND_ALT_LOW", 1000, INT32),
+                  ("WPNAV_RADIUS", 200, INT32), ("WP_YAW_BEHAVIOR", 2, INT32),
+                  ("FRAME_CLASS", 1, INT32), ("BATT_MONITOR", 4, INT32),
+                  ("BATT_CAPACITY", 3300, INT32)]
+
+
+def test_sitl_scripts_parameters_exist_with_arducopters_defaults():
+    """QA: FS_THR_ENABLE, FENCE_TYPE ... answered "Unknown param". Each exists with
+    ArduCopter's default and type; WPNAV_RADIUS and WP_YAW_BEHAVIOR act (NAV_ACC_RAD,
+    MPC_YAW_MODE), the others say in their description that they are stored only."""
+    from inproc import InProcVehicle
+    iv = InProcVehicle(speedup=None, run=False, personality="ardupilot")
+    try:
+        t = iv.v.table
+        for name, default, ptype in _SCRIPT_PARAMS:
+            assert (t[name], t.param(name).type) == (default, ptype), name
+        for name in ("FS_THR_ENABLE", "FENCE_TYPE", "FENCE_MARGIN", "RTL_ALT_FINAL",
+                     "BATT_CAPACITY"):
+            assert "stored, no effect" in t.param(name).doc, name
+        t.set("FS_THR_ENABLE", 0)                # the everyday line: taken
+        assert t["FS_THR_ENABLE"] == 0
+        assert t["NAV_ACC_RAD"] == pytest.approx(2.0)       # WPNAV_RADIUS 200 cm
+        t.set("WPNAV_RADIUS", 350)
+        assert t["NAV_ACC_RAD"] == pytest.approx(3.5)
+        t.set("WP_YAW_BEHAVIOR", 0)              # never change yaw: PX4's yaw fixed
+        assert t["MPC_YAW_MODE"] == 5
+        t.set("WP_YAW_BEHAVIOR", 1)
+        assert (t["MPC_YAW_MODE"], t["WP_YAW_BEHAVIOR"]) == (0, 1)
+        with pytest.raises(ValueError):
+            t.set("WP_YAW_BEHAVIOR", 3)          # along the GPS course: not simulated
+        with pytest.raises(ValueError):
+            t.set("FRAME_CLASS", 2)              # read only: the simulated quad
+    finally:
+        iv.stop()
+    px4 = InProcVehicle(speedup=None, run=False)
+    try:
+        assert "FS_THR_ENABLE" not in px4.v.table and px4.v.table["NAV_ACC_RAD"] == 0.5
+    finally:
+        px4.stop()
 
 
 # -- a vehicle -------------------------------------------------------------------------------
@@ -686,3 +762,199 @@ def test_a_silent_ground_station_is_arducopters_gcs_failsafe_in_its_words(enable
         assert severities <= {mavlink.MAV_SEVERITY_WARNING}
     finally:
         v.stop()
+
+
+def _apm_client(v) -> mavutil.mavfile:
+    """A client parsing ArduPilot's dialect (ardupilotmega), as DroneKit and MAVProxy do:
+    EKF_STATUS_REPORT and AHRS2 are not in common (which the test session's links use)."""
+    m = mavutil.mavlink_connection(v.pymavlink_url, source_system=246, dialect="ardupilotmega")
+    m.wait_heartbeat(timeout=10)
+    m.target_system, m.target_component = v.sysid, 1
+    return m
+
+
+def _wait(m, until, wall: float = 20.0):
+    """The first message for which until(msg) is true (any type), within `wall` s."""
+    deadline = time.monotonic() + wall
+    while time.monotonic() < deadline:
+        msg = m.recv_match(blocking=True, timeout=0.5)
+        if msg is not None and until(msg):
+            return msg
+    raise AssertionError("not received")
+
+
+def test_dronekits_is_armable_comes_true_and_arducopters_messages_are_served(sitl):
+    """QA: no EKF_STATUS_REPORT, so DroneKit's is_armable (mode not INITIALISING, GPS
+    fix_type > 1, EKF_STATUS_REPORT's EKF_PRED_POS_HORIZ_ABS) never came true; REQUEST_MESSAGE
+    of ArduCopter's usual messages was UNSUPPORTED. A client that only listens sees the
+    EXTRA3 and EXT_STAT streams; without a fix the EKF flags say so."""
+    v = sitl(personality="ardupilot")
+    m = _apm_client(v)
+    try:
+        hb = _wait(m, lambda x: x.get_type() == "HEARTBEAT")
+        assert hb.base_mode == 89 and hb.custom_mode == 5       # LOITER, disarmed
+        fix = _wait(m, lambda x: x.get_type() == "GPS_RAW_INT")
+        ekf = _wait(m, lambda x: x.get_type() == "EKF_STATUS_REPORT")
+        assert fix.fix_type > 1 and ekf.flags & apm.EKF_PRED_POS_HORIZ_ABS   # is_armable
+        assert ekf.flags == 831 and ekf.pos_horiz_variance == 0.0
+        vib = _wait(m, lambda x: x.get_type() == "VIBRATION")
+        assert (vib.vibration_z, vib.clipping_0) == (0.0, 0)
+        nav = _wait(m, lambda x: x.get_type() == "NAV_CONTROLLER_OUTPUT")
+        assert (nav.wp_dist, nav.alt_error) == (0, pytest.approx(0.0, abs=0.05))
+        got = {}
+        for msg_id in (62, 65, 29, 27, 178, 241, 193):
+            m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id,
+                                    0, 0, 0, 0, 0, 0)
+            assert _ack(m, mavlink.MAV_CMD_REQUEST_MESSAGE) == mavlink.MAV_RESULT_ACCEPTED
+            msg = _wait(m, lambda x: x.get_msgId() == msg_id)
+            got[msg.get_type()] = msg
+        assert got["RC_CHANNELS"].chancount == 0 and got["RC_CHANNELS"].rssi == 255
+        assert got["SCALED_PRESSURE"].press_abs == pytest.approx(955.98, abs=0.5)   # 488 m
+        assert got["RAW_IMU"].zacc == -1000                      # at rest: -1 g, FRD
+        pos = _wait(m, lambda x: x.get_type() == "GLOBAL_POSITION_INT")
+        assert (got["AHRS2"].lat, got["AHRS2"].lng) == (pos.lat, pos.lon)
+        for msg_id, why in ((152, "MEMINFO: no flight computer memory simulated"),
+                            (125, "POWER_STATUS: no board supply simulated")):
+            texts = []
+            m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id,
+                                    0, 0, 0, 0, 0, 0)
+            assert _ack(m, mavlink.MAV_CMD_REQUEST_MESSAGE,
+                        texts=texts) == mavlink.MAV_RESULT_UNSUPPORTED
+            assert why in texts
+        m.param_set_send("SYS_FAILURE_EN", 1)
+        assert _param(m, "SYS_FAILURE_EN").param_value == 1
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_INJECT_FAILURE, 0,
+                                mavlink.FAILURE_UNIT_SENSOR_GPS, mavlink.FAILURE_TYPE_OFF,
+                                0, 0, 0, 0, 0)
+        assert _ack(m, mavlink.MAV_CMD_INJECT_FAILURE) == mavlink.MAV_RESULT_ACCEPTED
+        ekf = _wait(m, lambda x: x.get_type() == "EKF_STATUS_REPORT"
+                    and not x.flags & apm.EKF_PRED_POS_HORIZ_ABS)
+        assert ekf.flags == (apm.EKF_ATTITUDE | apm.EKF_VELOCITY_VERT
+                             | apm.EKF_POS_VERT_ABS | apm.EKF_CONST_POS_MODE)
+    finally:
+        m.close()
+
+
+def test_request_data_stream_extra3_and_ext_stat_carry_ekf_and_nav_output(sitl):
+    """QA: after REQUEST_DATA_STREAM EXTRA3, EXT_STAT, RAW_SENS, RC_CHAN at 1 Hz none of
+    EKF_STATUS_REPORT, VIBRATION, NAV_CONTROLLER_OUTPUT, RC_CHANNELS, RAW_IMU,
+    SCALED_PRESSURE arrived."""
+    v = sitl(personality="ardupilot")
+    m = _apm_client(v)
+    try:
+        for sid in (mavlink.MAV_DATA_STREAM_EXTRA3, mavlink.MAV_DATA_STREAM_EXTENDED_STATUS,
+                    mavlink.MAV_DATA_STREAM_RAW_SENSORS, mavlink.MAV_DATA_STREAM_RC_CHANNELS):
+            m.mav.request_data_stream_send(v.sysid, 1, sid, 2, 1)
+        assert _interval(m, "EKF_STATUS_REPORT") == 500_000
+        assert _interval(m, "VIBRATION") == 500_000
+        assert _interval(m, "NAV_CONTROLLER_OUTPUT") == 500_000
+        assert _interval(m, "RC_CHANNELS") == 500_000
+        seen = set()
+        deadline = time.monotonic() + 10
+        want = {"EKF_STATUS_REPORT", "VIBRATION", "NAV_CONTROLLER_OUTPUT", "RC_CHANNELS",
+                "RAW_IMU", "SCALED_PRESSURE"}
+        while time.monotonic() < deadline and not want <= seen:
+            msg = m.recv_match(blocking=True, timeout=0.5)
+            if msg is not None:
+                seen.add(msg.get_type())
+        assert want <= seen, want - seen
+    finally:
+        m.close()
+
+
+def test_parameter_list_sends_arducopters_banner_and_version(sitl):
+    """QA: no banner, and AUTOPILOT_VERSION said 1.15.0 (PX4's) under ARDUPILOTMEGA. Each
+    PARAM_REQUEST_LIST starts with ArduPilot's banner (GCS_Param.cpp send_banner): the
+    firmware, ArduCopter 4.5.7 followed here, and the frame."""
+    v = sitl(personality="ardupilot")
+    m = _apm_client(v)
+    try:
+        for _ in range(2):                        # on every request
+            m.mav.param_request_list_send(v.sysid, 1)
+            texts = []
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and "Frame: QUAD/X" not in texts:
+                t = m.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+                if t is not None:
+                    texts.append(t.text)
+            assert texts[-2:] == ["ArduCopter V4.5.7 (fosmc010)", "Frame: QUAD/X"], texts
+        m.mav.command_long_send(v.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        av = m.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5)
+        assert av.flight_sw_version == (4 << 24) | (5 << 16) | (7 << 8) | 255
+        assert bytes(av.flight_custom_version).rstrip(b"\0") == b"fosmc010"
+    finally:
+        m.close()
+
+
+@pytest.mark.slow
+def test_nav_controller_output_points_at_the_guided_target(sitl):
+    """MAVProxy's console takes WP distance and bearing from NAV_CONTROLLER_OUTPUT: flying in
+    GUIDED to a point 20 m east and 3 m higher, the bearing is 90 deg, the distance what is
+    left of the 20 m, the altitude error the reference's height above the vehicle."""
+    v = sitl(personality="ardupilot", params={"MIS_TAKEOFF_ALT": 5.0}, state="hovering")
+    m = _apm_client(v)
+    tgt = (v.sysid, 1)
+    try:
+        m.set_mode("GUIDED")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        hb = _wait(m, lambda x: x.get_type() == "HEARTBEAT" and x.custom_mode == 4)
+        assert hb.base_mode == 217                               # GUIDED, armed
+        seen = []
+
+        def until(d):
+            nav, pos = d.get("NAV_CONTROLLER_OUTPUT"), d["LOCAL_POSITION_NED"]
+            if nav is not None and 5.0 < pos.y < 15.0:
+                seen.append((nav, pos))
+            return pos.y > 15.0
+        _fly(m, until, lambda: m.mav.set_position_target_local_ned_send(
+            0, *tgt, mavlink.MAV_FRAME_LOCAL_NED, 3576, 0.0, 20.0, -8.0,
+            0, 0, 0, 0, 0, 0, 0, 0))
+        assert len(seen) > 3
+        for nav, pos in seen:
+            assert nav.target_bearing == 90
+            assert nav.wp_dist == pytest.approx(20.0 - pos.y, abs=1.5)
+            assert abs(nav.alt_error) < 3.5
+    finally:
+        m.close()
+
+
+@pytest.mark.slow
+def test_nav_controller_output_points_at_the_mission_item_in_auto(sitl):
+    """In AUTO, NAV_CONTROLLER_OUTPUT's distance and bearing are to the mission item's point
+    (ArduCopter's wp_distance, wp_bearing), not to the reference that leads the vehicle along
+    the leg: square.plan's legs are 5 m north, then 5 m east, then a landing there."""
+    from gcs_tools.fly import home_of
+    from gcs_tools.mission import load_mission, upload
+    v = sitl(personality="ardupilot")
+    upload(v.link, load_mission(SQUARE, home_of(v.link)))
+    m = _apm_client(v)
+    try:
+        m.set_mode("GUIDED")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        m.arducopter_arm()
+        assert _ack(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == mavlink.MAV_RESULT_ACCEPTED
+        m.set_mode("AUTO")
+        assert _ack(m, mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_ACCEPTED
+        corners = [(5.0, 0.0), (5.0, 5.0)]       # items 2 and 3 (and the landing), LOCAL_NED
+        samples = []
+
+        def until(d):
+            nav, pos, hb = d.get("NAV_CONTROLLER_OUTPUT"), d["LOCAL_POSITION_NED"], \
+                d.get("HEARTBEAT")
+            if nav is not None and hb is not None and hb.custom_mode == 3 and -pos.z > 4.5:
+                samples.append((nav, pos))
+            return len(samples) > 0 and pos.y > 4.0
+        _fly(m, until)
+        far = [(nav, pos) for nav, pos in samples if nav.wp_dist >= 3]
+        assert far, [n.wp_dist for n, _ in samples]
+        def points_at(nav, pos, corner) -> bool:
+            n, e = corner
+            bearing = math.degrees(math.atan2(e - pos.y, n - pos.x)) % 360
+            return (abs(math.hypot(n - pos.x, e - pos.y) - nav.wp_dist) < 1.0
+                    and abs((nav.target_bearing - bearing + 180) % 360 - 180) < 10)
+        for nav, pos in far:
+            assert any(points_at(nav, pos, c) for c in corners), (nav, pos)
+        assert len(far) >= 3
+    finally:
+        m.close()

@@ -101,7 +101,9 @@ def test_mavproxy_flies_an_ardupilot_session_as_typed(ardu, tmp_path):
     mp.expect(r"^(\w+> )?DISARMED", wall=120)
     x, y, z, _ = _local(mp)
     assert math.hypot(x, y) < 0.3 and abs(z) < 0.05       # landed at home
-    assert 19.0 < max(north) < 21.0                       # item 0 (home) was not flown
+    # item 0 (home, 200 m) was not flown; item 1 is reached within WPNAV_RADIUS (ArduCopter's
+    # 200 cm), the turn back starting there
+    assert 17.5 < max(north) < 21.0
     assert v.alive()
 
 

@@ -182,8 +182,7 @@ class Commander:
 
     @property
     def base_mode(self) -> int:
-        return mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        return self.personality.base_mode(self.custom_mode, self.armed)
 
     @property
     def system_status(self) -> int:

@@ -22,6 +22,22 @@ flown differently:
                               straight, as RTL does)
     LAND 9                    AUTO.LAND
 
+Every other ArduCopter 4.5 mode number (ACRO 1, CIRCLE 7, DRIFT 11 ... TURTLE 28:
+ARDUCOPTER_UNFLOWN) is refused as "Mode NAME unsupported here"; a number ArduCopter does not
+have, as unknown.
+
+HEARTBEAT base_mode is built as ArduCopter 4.5's GCS_MAVLINK_Copter::base_mode() builds it
+(Personality.base_mode): STABILIZE_ENABLED | MANUAL_INPUT_ENABLED | CUSTOM_MODE_ENABLED always,
+GUIDED_ENABLED in AUTO, GUIDED, LOITER, RTL, CIRCLE, POSHOLD, BRAKE, SMART_RTL, AVOID_ADSB and
+FOLLOW, SAFETY_ARMED while armed: 81 or 89 disarmed, 209 or 217 armed.
+
+The ArduCopter release followed is 4.5.7 (ARDUCOPTER_VERSION): AUTOPILOT_VERSION's
+flight_sw_version says it, and on every PARAM_REQUEST_LIST (and MAV_CMD_DO_SEND_BANNER) the
+vehicle sends ArduPilot's banner as STATUSTEXTs: "ArduCopter V4.5.7 (<this project's version,
+where ArduPilot has its git hash>)" and "Frame: QUAD/X" (GCS_MAVLINK::send_banner and
+GCS_MAVLINK_Copter's frame line; the board's system id and the RC output line a flight
+controller adds are not sent: there is neither).
+
 The mode shown in HEARTBEAT is the one asked for while the navigator flies a mode it maps onto
 (LOITER, POSHOLD and BRAKE all hold, each shows itself); when the commander changes mode on its
 own (takeoff done, failsafe, landed) the shown mode is that navigator mode's ArduCopter name.
@@ -37,11 +53,11 @@ from typing import Callable
 from .battery import BatteryConfig
 from .failsafe import LINK_ACTION, LINK_LOST, LINK_REGAINED
 from .link import mavlink
-from .params import INT32, Param
+from .params import INT32, REAL32, Param
 from .nav import NavState, custom_mode_of
 
 __all__ = ["Personality", "Alias", "StreamGroup", "ardupilot_params", "PX4", "ARDUPILOT", "PERSONALITIES", "personality",
-           "ARDUCOPTER_MODES", "GUIDED_TIMEOUT"]
+           "ARDUCOPTER_MODES", "ARDUCOPTER_UNFLOWN", "ARDUCOPTER_VERSION", "GUIDED_TIMEOUT"]
 
 
 @dataclass(frozen=True)
@@ -174,6 +190,15 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
         Alias("DISARM_DELAY", "COM_DISARM_PRFLT", lambda v: v, lambda v: max(v, 0.0),
               "auto-disarm when armed this long without taking off (0: never)", "s",
               integer=True, range=(0, 127)),
+        # ArduCopter's waypoint radius: the mission's acceptance radius when an item gives none
+        Alias("WPNAV_RADIUS", "NAV_ACC_RAD", *cm,
+              "waypoint radius: a mission waypoint is reached within it", "cm",
+              integer=True, range=(5, 1000)),
+        # 0 never change yaw (yaw fixed), 1 face the next waypoint, 2 the same but not in RTL
+        # (here the return faces home as any leg), 3 along the GPS course: not simulated
+        Alias("WP_YAW_BEHAVIOR", "MPC_YAW_MODE", *_enum({0: 5, 1: 0, 2: 0}, {5: 0, 0: 2}),
+              "mission heading: 0 never change yaw, 1 face the next waypoint, 2 face the "
+              "next waypoint (also in RTL here)", integer=True, values=(0, 1, 2)),
         Alias("FENCE_RADIUS", "GF_MAX_HOR_DIST", *_scale(1.0),
               "circular fence radius around home (0: none)", "m"),
         Alias("FENCE_ALT_MAX", "GF_MAX_VER_DIST", *_scale(1.0),
@@ -181,9 +206,53 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
     )
 
 
+def _stored(name: str, default: float, lo: float, hi: float, doc: str, unit: str = "",
+            integer: bool = True) -> Param:
+    """An ArduCopter parameter this vehicle keeps without acting on it (its description says
+    why): SITL scripts set them, and a set that fails stops a script."""
+    return Param(name, default, lo, hi, doc, unit, type=INT32 if integer else REAL32)
+
+
+def _arducopter_stored() -> list[Param]:
+    """ArduCopter's parameters (4.5 defaults and ranges) that exist here only to be set and
+    read: the common SITL script lines (FS_THR_ENABLE 0 ...). RTL_LOIT_TIME, LAND_ALT_LOW
+    and the BATT_* ones are kept in this block for what the RTL descent and the battery
+    failsafe do with them."""
+    return [
+        _stored("FS_THR_ENABLE", 1, 0, 7,
+                "throttle (RC) failsafe, ArduCopter's 0..7: stored, no effect (no RC "
+                "receiver here, so its signal is never lost)"),
+        _stored("FENCE_TYPE", 7, 0, 15,
+                "fence types bitmask (1 ceiling, 2 circle, 4 polygon, 8 floor): stored, no "
+                "effect; the ceiling FENCE_ALT_MAX, the circle FENCE_RADIUS and the "
+                "uploaded polygons always apply, there is no floor"),
+        _stored("FENCE_MARGIN", 2.0, 1.0, 10.0,
+                "distance inside the fence kept from it: stored, no effect (the fence acts "
+                "at its boundary)", "m", integer=False),
+        _stored("RTL_ALT_FINAL", 0, 0, 1000,
+                "altitude of the RTL's final descent: stored, no effect (an RTL lands, as "
+                "ArduCopter's 0)", "cm"),
+        _stored("RTL_LOIT_TIME", 5000, 0, 60000,
+                "time over home before the RTL's final descent: stored, no effect", "ms"),
+        _stored("LAND_ALT_LOW", 1000, 100, 10000,
+                "altitude below which LAND descends at LAND_SPEED: stored, no effect",
+                "cm"),
+        _stored("FRAME_CLASS", 1, 1, 1, "frame class: 1 Quad, the simulated airframe "
+                "(read only)"),
+        _stored("FRAME_TYPE", 1, 1, 1, "frame type: 1 X, the simulated airframe (read "
+                "only)"),
+        _stored("BATT_MONITOR", 4, 4, 4,
+                "battery monitor: 4 analog voltage and current, the simulated pack's "
+                "(read only, as ArduPilot SITL's)"),
+        _stored("BATT_CAPACITY", 3300, 0, 1_000_000,
+                "pack capacity: stored, no effect (the simulated pack drains as "
+                "SIM_BAT_DRAIN says)", "mAh"),
+    ]
+
+
 def ardupilot_params(sysid: int) -> list[Param]:
     """ArduPilot parameters with no PX4 counterpart (the personality's `extra_params`)."""
-    return [
+    return _arducopter_stored() + [
         # SITL scripts' most common line, ARMING_CHECK 0: taken, and it changes nothing here
         Param("ARMING_CHECK", 1, 0, 2**31 - 1,
               "pre-arm checks, ArduPilot's bitmask (1: all): stored, no effect; the one "
@@ -208,7 +277,22 @@ class StreamGroup:
 # ArduCopter custom_mode numbers (pymavlink mode_mapping_acm) this vehicle knows.
 ARDUCOPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
                     "RTL": 6, "LAND": 9, "POSHOLD": 16, "BRAKE": 17, "SMART_RTL": 21}
+# ArduCopter 4.5's other modes (mode.h Mode::Number): real modes, not flown here.
+ARDUCOPTER_UNFLOWN = {"ACRO": 1, "CIRCLE": 7, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
+                      "AUTOTUNE": 15, "THROW": 18, "AVOID_ADSB": 19, "GUIDED_NOGPS": 20,
+                      "FLOWHOLD": 22, "FOLLOW": 23, "ZIGZAG": 24, "SYSTEMID": 25,
+                      "AUTOROTATE": 26, "AUTO_RTL": 27, "TURTLE": 28}
+_UNFLOWN_NAME = {v: n for n, v in ARDUCOPTER_UNFLOWN.items()}
+# The ArduCopter release whose behaviour the personality follows (module docstring).
+ARDUCOPTER_VERSION = (4, 5, 7)
 _AC = ARDUCOPTER_MODES
+# GCS_MAVLINK_Copter::base_mode(): the modes with MAV_MODE_FLAG_GUIDED_ENABLED
+_AC_GUIDED_FLAG = frozenset({_AC["AUTO"], _AC["RTL"], _AC["LOITER"], _AC["GUIDED"],
+                             _AC["POSHOLD"], _AC["BRAKE"], _AC["SMART_RTL"],
+                             ARDUCOPTER_UNFLOWN["CIRCLE"], ARDUCOPTER_UNFLOWN["AVOID_ADSB"],
+                             ARDUCOPTER_UNFLOWN["FOLLOW"]})
+_AC_BASE = (mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 _HOLD = frozenset({NavState.AUTO_LOITER, NavState.POSCTL})
 # ArduCopter mode -> (the navigator mode it enters, the navigator modes it stays shown in)
 _AC_NAV = {
@@ -268,6 +352,14 @@ class Personality:
     # the failsafes' STATUSTEXTs in this autopilot's words: (texts, NAV_DLL_ACT) -> texts;
     # None keeps PX4's
     failsafe_texts: Callable[[tuple, int], tuple] | None = None
+    # AUTOPILOT_VERSION's flight_sw_version (major, minor, patch); None: telemetry.PX4_COMPAT
+    firmware: tuple[int, int, int] | None = None
+    # STATUSTEXTs sent on PARAM_REQUEST_LIST and MAV_CMD_DO_SEND_BANNER, "{own}" this
+    # project's version (telemetry.Telemetry.banner); () sends none
+    banner: tuple[str, ...] = ()
+    # (message name, why) of messages this autopilot sends that are not served here: the
+    # reason a REQUEST_MESSAGE or SET_MESSAGE_INTERVAL for one is refused with
+    unserved: tuple[tuple[str, str], ...] = ()
 
     def default_hz(self, name: str, px4_hz: float) -> float:
         """The rate message `name` streams at from the start: PX4's `px4_hz`; with stream
@@ -290,6 +382,15 @@ class Personality:
             return asked
         return _AC_SHOWN[nav]
 
+    def base_mode(self, custom_mode: int, armed: bool) -> int:
+        """HEARTBEAT base_mode: PX4's CUSTOM_MODE_ENABLED (| SAFETY_ARMED); ArduCopter's as
+        its GCS_MAVLINK_Copter::base_mode() (module docstring) from its custom_mode."""
+        armed_flag = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        if not self.ardupilot_modes:
+            return mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed_flag
+        guided = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED if custom_mode in _AC_GUIDED_FLAG else 0
+        return _AC_BASE | guided | armed_flag
+
     @staticmethod
     def shows(asked: int, nav: NavState) -> bool:
         entry = _AC_NAV.get(asked)
@@ -301,6 +402,8 @@ class Personality:
         if mode in _AC_REFUSED:
             return _AC_REFUSED[mode]
         entry = _AC_NAV.get(mode)
+        if entry is None and mode in _UNFLOWN_NAME:
+            return f"Mode {_UNFLOWN_NAME[mode]} unsupported here"
         if entry is None:
             known = ", ".join(f"{n} {v}" for n, v in ARDUCOPTER_MODES.items())
             return f"Mode {mode} unknown; ArduCopter modes: {known}"
@@ -343,33 +446,58 @@ ARDUPILOT = Personality(
     guided=True, mission_home_item=True, serial_ports=True, extra_params=ardupilot_params,
     # ArduCopter's RTL_ALT_DEF 1500 cm; FENCE_ENABLE 0 with FENCE_ACTION 1 (RTL) kept for
     # when it is turned on (PX4 flies with GF_ACTION 2, hold)
-    defaults=(("RTL_ALT", 1500), ("FENCE_ACTION", 1), ("FENCE_ENABLE", 0)),
+    # WPNAV_RADIUS 200 cm (PX4 flies with NAV_ACC_RAD 0.5 m); WP_YAW_BEHAVIOR 2 is PX4's
+    # MPC_YAW_MODE 0 already
+    defaults=(("RTL_ALT", 1500), ("FENCE_ACTION", 1), ("FENCE_ENABLE", 0),
+              ("WPNAV_RADIUS", 200)),
     failsafe_texts=arducopter_failsafe_texts,
     stream_groups=(
-        # ArduPilot's groups (GCS_MAVLink_Parameters.cpp, the STREAM_*_msgs lists), of what is
-        # streamed here. ArduPilot's position target (GLOBAL_INT) is in EXT_STAT: ours is the
-        # local one. What is in no ArduCopter group (ATTITUDE_QUATERNION, TIMESYNC,
+        # ArduPilot's groups (GCS_MAVLink_Copter.cpp, the STREAM_*_msgs lists), of what is
+        # streamed here (the rest: `unserved`). ArduPilot's position target (GLOBAL_INT) is in
+        # EXT_STAT: ours is the local one. What is in no ArduCopter group (ATTITUDE_QUATERNION, TIMESYNC,
         # EXTENDED_SYS_STATE, HOME_POSITION, and ACTUATOR_OUTPUT_STATUS, not an ArduPilot
         # message) is not streamed: only sent on request (Personality.default_hz).
         # ArduCopter's group defaults are all 0 (nothing until a ground station asks; MAVProxy
         # asks 4 Hz at connect); these keep the rates this vehicle streams as PX4 (ATTITUDE
         # 100 Hz capped at ArduPilot's 50), so that a script that only listens sees telemetry.
-        StreamGroup("RAW_SENS", mavlink.MAV_DATA_STREAM_RAW_SENSORS, (), 0),
+        StreamGroup("RAW_SENS", mavlink.MAV_DATA_STREAM_RAW_SENSORS,
+                    ("RAW_IMU", "SCALED_PRESSURE"), 0),
         StreamGroup("EXT_STAT", mavlink.MAV_DATA_STREAM_EXTENDED_STATUS,
-                    ("SYS_STATUS", "GPS_RAW_INT", "MISSION_CURRENT",
+                    ("SYS_STATUS", "GPS_RAW_INT", "MISSION_CURRENT", "NAV_CONTROLLER_OUTPUT",
                      "POSITION_TARGET_LOCAL_NED"), 5),
-        StreamGroup("RC_CHAN", mavlink.MAV_DATA_STREAM_RC_CHANNELS, ("SERVO_OUTPUT_RAW",), 10),
+        StreamGroup("RC_CHAN", mavlink.MAV_DATA_STREAM_RC_CHANNELS,
+                    ("SERVO_OUTPUT_RAW", "RC_CHANNELS"), 10),
         StreamGroup("RAW_CTRL", mavlink.MAV_DATA_STREAM_RAW_CONTROLLER, (), 0),
         StreamGroup("POSITION", mavlink.MAV_DATA_STREAM_POSITION,
                     ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"), 50),
-        StreamGroup("EXTRA1", mavlink.MAV_DATA_STREAM_EXTRA1, ("ATTITUDE",), 50),
+        StreamGroup("EXTRA1", mavlink.MAV_DATA_STREAM_EXTRA1, ("ATTITUDE", "AHRS2"), 50),
         StreamGroup("EXTRA2", mavlink.MAV_DATA_STREAM_EXTRA2, ("VFR_HUD",), 10),
-        StreamGroup("EXTRA3", mavlink.MAV_DATA_STREAM_EXTRA3, ("SYSTEM_TIME", "BATTERY_STATUS"),
-                    1),
+        StreamGroup("EXTRA3", mavlink.MAV_DATA_STREAM_EXTRA3,
+                    ("SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT", "VIBRATION"), 1),
         # PARAM_VALUE is paced by the link's budget here, ADS-B is not simulated: both only
         # exist as parameters (ArduPilot has no MAV_DATA_STREAM id for them either).
         StreamGroup("PARAMS", None, (), 0),
-        StreamGroup("ADSB", None, (), 0)))
+        StreamGroup("ADSB", None, (), 0)),
+    firmware=ARDUCOPTER_VERSION,
+    banner=("ArduCopter V{}.{}.{} ({{own}})".format(*ARDUCOPTER_VERSION), "Frame: QUAD/X"),
+    # STATUSTEXT carries 50 characters: each reason fits one
+    unserved=(
+        ("POWER_STATUS", "POWER_STATUS: no board supply simulated"),
+        ("MEMINFO", "MEMINFO: no flight computer memory simulated"),
+        ("RC_CHANNELS_RAW", "RC_CHANNELS_RAW: MAVLink 1 only; use RC_CHANNELS"),
+        ("SCALED_IMU2", "SCALED_IMU2: one IMU simulated; use RAW_IMU"),
+        ("SCALED_IMU3", "SCALED_IMU3: one IMU simulated; use RAW_IMU"),
+        ("SCALED_PRESSURE2", "SCALED_PRESSURE2: one barometer simulated"),
+        ("SCALED_PRESSURE3", "SCALED_PRESSURE3: one barometer simulated"),
+        ("SIMSTATE", "SIMSTATE: not sent; AHRS2 and ATTITUDE are the truth"),
+        ("AHRS", "AHRS: no gyro drift or error estimate simulated"),
+        ("WIND", "WIND: no wind estimate (still air)"),
+        ("FENCE_STATUS", "FENCE_STATUS: not served; see SYS_STATUS fence bits"),
+        ("POSITION_TARGET_GLOBAL_INT", "POSITION_TARGET_GLOBAL_INT: use the LOCAL_NED one"),
+        ("GPS_RTK", "GPS_RTK: no RTK GPS simulated"),
+        ("GPS2_RAW", "GPS2_RAW: one GPS simulated"),
+        ("DISTANCE_SENSOR", "DISTANCE_SENSOR: no rangefinder simulated"),
+        ("PID_TUNING", "PID_TUNING: the controller is not ArduPilot's PIDs")))
 
 # s of simulated time without a setpoint after which GUIDED stops (ArduCopter's mode_guided.cpp
 # times velocity and acceleration targets out after 3 s; a position target is kept: it is a

@@ -22,6 +22,25 @@ declination, no model of the Earth's) rotated into the body; pressures, pressure
 temperature the standard atmosphere's at the altitude AMSL, diff_pressure the dynamic
 pressure of the ground speed (still air).
 
+With the ArduPilot personality (vehicle/personality.py) the vehicle also serves the messages
+of ArduCopter's stream groups that have honest values here, streamed in their group and sent
+on request (ARDUPILOT_MESSAGES): EKF_STATUS_REPORT (EXTRA3; the estimate is the truth, so every
+variance is 0 and the flags are the good ones of a GPS-aided EKF, 831, while the GPS has a
+fix, and without it attitude, vertical velocity and position, constant-position mode: 165),
+VIBRATION (EXTRA3; 0 and no clipping: the simulated IMU does not vibrate),
+NAV_CONTROLLER_OUTPUT (EXT_STAT: the attitude flown as nav roll/pitch, the reference's yaw as
+nav bearing, bearing and horizontal distance to the current waypoint, the mission item's
+point, home in a return, else the reference's; altitude error the reference's altitude above
+the vehicle's, cross-track error the vehicle's distance across the reference's velocity),
+RC_CHANNELS (RC_CHAN: no RC here, so ArduPilot's no-receiver message: chancount 0, channels 0,
+RSSI 255 unknown), AHRS2 (EXTRA1: the attitude and position), RAW_IMU and SCALED_PRESSURE
+(RAW_SENS: HIGHRES_IMU's accelerometer in mG, gyroscope in mrad/s, magnetometer in mgauss,
+standard-atmosphere pressure and temperature, no differential pressure: no airspeed sensor).
+What ArduCopter sends and this vehicle does not (POWER_STATUS, MEMINFO ...:
+Personality.unserved) is refused by REQUEST_MESSAGE and SET_MESSAGE_INTERVAL with the reason
+as a STATUSTEXT. ArduPilot's banner (Personality.banner) goes out on every PARAM_REQUEST_LIST
+and on MAV_CMD_DO_SEND_BANNER.
+
 Streams are checked once per tick, so the highest achievable rate is one message per tick
 (100 Hz with 10 ms ticks, the longest the loop uses); a schedule that accumulates its period
 keeps the average rate exact for any rate below that.
@@ -39,15 +58,18 @@ import struct
 from dataclasses import dataclass
 from typing import Callable
 
+from pymavlink.dialects.v20 import ardupilotmega as _apm
+
 from .clock import SimClock
 from .commands import Command, CommandService, Result, accepted, denied, unsupported
-from .framing import encode
-from .frames import rotation_from_euler
+from .framing import encode, message_class
+from .frames import rotation_from_euler, wrap_pi
 from .link import STREAM_SHARE, Connection, Link, mavlink
+from .nav import NavState
 from .personality import PX4, Personality
 from .state import NedState
 
-__all__ = ["Telemetry", "Sources", "DEFAULT_RATES", "CAPABILITIES"]
+__all__ = ["Telemetry", "Sources", "DEFAULT_RATES", "CAPABILITIES", "ARDUPILOT_MESSAGES"]
 
 log = logging.getLogger("vehicle.telemetry")
 
@@ -84,6 +106,11 @@ DEFAULT_RATES = {
     "FLIGHT_INFORMATION": 0.0,
 }
 
+# Messages served only with a personality whose stream groups name them (ArduPilot's): off
+# until their group's rate says otherwise (see the module docstring).
+ARDUPILOT_MESSAGES = ("EKF_STATUS_REPORT", "VIBRATION", "NAV_CONTROLLER_OUTPUT", "RC_CHANNELS",
+                      "AHRS2", "RAW_IMU", "SCALED_PRESSURE")
+
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
             | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
@@ -112,6 +139,15 @@ _IMU_FIELDS = (1 << 13) - 1    # fields_updated: acc, gyro, mag (bits 0-8), abs 
 # MAVLink's command for SET_GPS_GLOBAL_ORIGIN (common.xml 2025; newer than pymavlink's dialect)
 MAV_CMD_DO_SET_GLOBAL_ORIGIN = 611
 _ORIGIN_FIXED = "Global origin refused: fixed by --home"
+# EKF_STATUS_REPORT flags (ardupilotmega EKF_STATUS_FLAGS): a GPS-aided estimate, and one
+# without a fix (attitude, vertical velocity and position, constant-position mode)
+_EKF_GOOD = (_apm.EKF_ATTITUDE | _apm.EKF_VELOCITY_HORIZ | _apm.EKF_VELOCITY_VERT
+             | _apm.EKF_POS_HORIZ_REL | _apm.EKF_POS_HORIZ_ABS | _apm.EKF_POS_VERT_ABS
+             | _apm.EKF_PRED_POS_HORIZ_REL | _apm.EKF_PRED_POS_HORIZ_ABS)
+_EKF_NO_FIX = (_apm.EKF_ATTITUDE | _apm.EKF_VELOCITY_VERT | _apm.EKF_POS_VERT_ABS
+               | _apm.EKF_CONST_POS_MODE)
+_G = 9.80665              # m/s^2 per g (RAW_IMU's milli-g)
+MAV_CMD_DO_SEND_BANNER = 42428    # ardupilotmega
 # Streams left out of the link budget's plan: sent only in one mode (ORBIT_EXECUTION_STATUS,
 # 5 Hz of 40 bytes while orbiting), they would slow every other stream of a tight link all
 # the time for what is not sent, and change no flight without them.
@@ -202,10 +238,16 @@ class Telemetry:
             "FLIGHT_INFORMATION": self.flight_information,
             "ORBIT_EXECUTION_STATUS": self.orbit_execution_status,
         }
-        ids = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in builders}
+        grouped = {m for g in personality.stream_groups for m in g.messages}
+        for name in ARDUPILOT_MESSAGES:
+            if name in grouped:
+                builders[name] = getattr(self, name.lower())
+        ids = {name: message_class(name).id for name in builders}
         self.streams = [_Stream(name, ids[name], builders[name],
-                                personality.default_hz(name, DEFAULT_RATES[name]))
+                                personality.default_hz(name, DEFAULT_RATES.get(name, 0.0)))
                         for name in builders]
+        # why a message this autopilot would send is not served (Personality.unserved)
+        self._unserved = {message_class(name).id: why for name, why in personality.unserved}
         if clock.speedup is not None and clock.speedup < 1.0:
             # Slower than real time, 1 Hz of simulated time would be slower than the 3 s
             # after which MAVSDK and QGC drop a vehicle: keep heartbeats at 1 Hz of wall time.
@@ -242,6 +284,9 @@ class Telemetry:
         conn.subscribe("PING", self._on_ping)
         commands.register(MAV_CMD_DO_SET_GLOBAL_ORIGIN, lambda cmd: denied(_ORIGIN_FIXED))
         conn.subscribe("SET_GPS_GLOBAL_ORIGIN", self._on_set_origin)
+        if personality.banner:
+            conn.subscribe("PARAM_REQUEST_LIST", self._on_param_list)
+            commands.register(MAV_CMD_DO_SEND_BANNER, self._cmd_send_banner)
 
     # -- schedule ----------------------------------------------------------------------------
     def update(self) -> None:
@@ -343,7 +388,7 @@ class Telemetry:
         for sl in slots.values():
             if sl.period == 0.0 or sl.stream.name in _UNPLANNED:
                 continue
-            size = mavlink.mavlink_map[sl.stream.msg_id].unpacker.size + extra
+            size = _class_of(sl.stream.msg_id).unpacker.size + extra
             # No stream goes out more than once per tick (at least 100 Hz): plan no more.
             rate = n_dest * size / max(sl.period, 1.0 / MAX_PLANNED_HZ)
             if sl.stream.name == "HEARTBEAT":
@@ -377,7 +422,7 @@ class Telemetry:
             return denied(f"Message interval {interval:g} us invalid: at most {_INT32_MAX}")
         slot = self._slots[cmd.link].get(int(msg_id))
         if slot is None:
-            return unsupported()
+            return unsupported(self._unserved.get(int(msg_id), ""))
         self._rates_version += 1
         if interval == -1:
             slot.set_rate(0.0, self.clock.t)
@@ -400,7 +445,7 @@ class Telemetry:
     def _cmd_get_interval(self, cmd: Command):
         msg_id = int(cmd.p1) if math.isfinite(cmd.p1) else -1
         if msg_id not in self._by_id:
-            return unsupported()
+            return unsupported(self._unserved.get(msg_id, ""))
         link = cmd.link
         return accepted(lambda: self.conn.send(
             encode.message_interval(msg_id, self.interval_us(msg_id, link)),
@@ -412,11 +457,11 @@ class Telemetry:
         if build is None and msg_id in self._by_id:
             build = self._by_id[msg_id].build
         if build is None:
-            return unsupported()
+            return unsupported(self._unserved.get(msg_id, ""))
         msg = build()
         if msg is None:          # nothing to report now (a position without a GPS fix)
             return Result(mavlink.MAV_RESULT_FAILED,
-                          f"{mavlink.mavlink_map[msg_id].msgname}: nothing to report now")
+                          f"{_class_of(msg_id).msgname}: nothing to report now")
         link = cmd.link
         return accepted(lambda: self.conn.send(msg, link))
 
@@ -435,7 +480,7 @@ class Telemetry:
         (ArduPilot's SRn_* and REQUEST_DATA_STREAM: vehicle/stream_rates.py)."""
         slots = self._slots[link]
         for name in names:
-            slots[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")].set_rate(hz, self.clock.t)
+            slots[message_class(name).id].set_rate(hz, self.clock.t)
         self._rates_version += 1
 
     def _on_timesync(self, msg, link: Link) -> None:
@@ -447,6 +492,25 @@ class Telemetry:
         if msg.target_system == 0 and msg.target_component == 0:   # a request: echo it back
             self.conn.send(encode.ping(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                        msg.get_srcComponent()), link)
+
+    def banner(self) -> list[str]:
+        """The personality's banner lines, "{own}" this project's version as in
+        AUTOPILOT_VERSION's flight_custom_version (where ArduPilot has its git hash)."""
+        own = self._own_version().rstrip(b"\0").decode()
+        return [line.format(own=own) for line in self.personality.banner]
+
+    def _send_banner(self, link: Link) -> None:
+        for line in self.banner():
+            self.conn.statustext(mavlink.MAV_SEVERITY_INFO, line, link)
+
+    def _on_param_list(self, msg, link: Link) -> None:
+        # ArduPilot's handle_param_request_list sends the banner first (GCS_Param.cpp)
+        if self.conn.is_for_us(msg):
+            self._send_banner(link)
+
+    def _cmd_send_banner(self, cmd: Command):
+        link = cmd.link
+        return accepted(lambda: self._send_banner(link))
 
     def _on_set_origin(self, msg, link: Link) -> None:
         # PX4 takes a new origin only before its estimator has one, and answers nothing but
@@ -665,12 +729,86 @@ class Telemetry:
         # PX4 release whose MAVLink behaviour this vehicle follows: QGC's PX4 plugin raises a
         # modal "upgrade your firmware" below 1.4.1, and 0 reads as "unknown" (-1.-1.-1).
         # This project's own version travels in flight_custom_version as ASCII.
-        major, minor, patch = PX4_COMPAT
+        # With the ArduPilot personality the ArduCopter release it follows (personality.py).
+        major, minor, patch = self.personality.firmware or PX4_COMPAT
         sw = (major << 24) | (minor << 16) | (patch << 8) | 255
-        own = ("fosmc" + "".join(str(v) for v in self.version)).encode()[:8].ljust(8, b"\0")
+        own = self._own_version()
         uid = 0x464F534D_00000000 | self.conn.sysid    # "FOSM", unique per instance
         return encode.autopilot_version(
             self.personality.capabilities, sw, 0, 0, 0, list(own), [0] * 8, [0] * 8, 0, 0, uid)
+
+    def _own_version(self) -> bytes:
+        """This project's version as 8 ASCII bytes ("fosmc010"), zero-padded."""
+        return ("fosmc" + "".join(str(v) for v in self.version)).encode()[:8].ljust(8, b"\0")
+
+    # -- ArduPilot's messages (ARDUPILOT_MESSAGES; the module docstring says what each is) --
+    def ekf_status_report(self):
+        flags = _EKF_GOOD if self.src.gps_ok() else _EKF_NO_FIX
+        return encode.ekf_status_report(flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def vibration(self):
+        return encode.vibration(self.clock.time_usec, 0.0, 0.0, 0.0, 0, 0, 0)
+
+    def nav_controller_output(self):
+        s = self.src.state()
+        c = self.src.status
+        ref = c.reference
+        goal = getattr(c.mode, "goal", None) if c.nav is NavState.AUTO_MISSION else None
+        if c.nav is NavState.AUTO_RTL:
+            goal = c.home.position
+        gx, gy, _ = goal if goal is not None else ref.position
+        n, e, d = s.position
+        dn, de = gx - n, gy - e
+        dist = math.hypot(dn, de)
+        bearing = round(math.degrees(math.atan2(de, dn))) % 360 if dist > 0.0 else 0
+        xtrack = 0.0
+        if ref.velocity is not None:
+            vn, ve, _ = ref.velocity
+            speed = math.hypot(vn, ve)
+            if speed > 0.0:       # the vehicle's offset from the reference across its track
+                xtrack = ((n - ref.position[0]) * ve - (e - ref.position[1]) * vn) / speed
+        return encode.nav_controller_output(
+            math.degrees(s.roll), math.degrees(s.pitch), round(math.degrees(wrap_pi(ref.yaw))),
+            bearing, min(round(dist), 65535), d - ref.position[2], 0.0, xtrack)
+
+    def rc_channels(self):
+        return encode.rc_channels(self.clock.time_boot_ms, 0, *([0] * 18), 255)
+
+    def ahrs2(self):
+        s = self.src.state()
+        if not self.src.gps_ok():
+            return encode.ahrs2(s.roll, s.pitch, s.yaw, 0.0, 0, 0)
+        lat, lon, alt = self._global(s)
+        return encode.ahrs2(s.roll, s.pitch, s.yaw, alt, round(lat * 1e7), round(lon * 1e7))
+
+    def raw_imu(self):
+        """HIGHRES_IMU's readings in RAW_IMU's units, as ArduPilot scales them: mG, mrad/s,
+        mgauss, and the temperature in cdegC."""
+        imu = self.highres_imu()
+        if imu is None:
+            return None
+        m = imu.message()
+        acc = [_int16(1000.0 * a / _G) for a in (m.xacc, m.yacc, m.zacc)]
+        gyro = [_int16(1000.0 * w) for w in (m.xgyro, m.ygyro, m.zgyro)]
+        mag = [_int16(1000.0 * b) for b in (m.xmag, m.ymag, m.zmag)]
+        return encode.raw_imu(m.time_usec, *acc, *gyro, *mag, 0, _int16(100.0 * m.temperature))
+
+    def scaled_pressure(self):
+        _, _, alt = self._global(self.src.state())
+        pressure, kelvin = _standard_atmosphere(alt)
+        return encode.scaled_pressure(self.clock.time_boot_ms, pressure / 100.0, 0.0,
+                                      _int16(100.0 * (kelvin - 273.15)), 0)
+
+
+def _class_of(msg_id: int):
+    """pymavlink's class of `msg_id`: common's, else ArduPilot's dialect's."""
+    cls = mavlink.mavlink_map.get(msg_id)
+    return cls if cls is not None else _apm.mavlink_map[msg_id]
+
+
+def _int16(v: float) -> int:
+    """A value rounded into int16, saturated."""
+    return max(-32768, min(32767, round(v)))
 
 
 _R_AIR = 287.05287     # J/(kg K), dry air (ISA)

@@ -37,6 +37,9 @@ class MissionMode(Mode):
         self._origin = (0.0, 0.0, 0.0)
         self._landing = False
         self._taking_off = False
+        # LOCAL_NED point the current item flies to (NAV_CONTROLLER_OUTPUT's waypoint), None
+        # while there is none (a hold, the mission's end)
+        self.goal: tuple[float, float, float] | None = None
 
     @property
     def taking_off(self) -> bool:
@@ -89,6 +92,7 @@ class MissionMode(Mode):
                              + (", landed" if s.landed else ", holding"))
         ox, oy, _ = self._origin
         self._taking_off = isinstance(action, Takeoff)
+        self.goal = _goal_of(action, ox, oy, s.home)
         bad = action_out_of_range(action)
         if bad:
             log.warning("mission item %d: %s", seq, bad)
@@ -127,3 +131,18 @@ class MissionMode(Mode):
         if speed is None:
             speed = self.params["MPC_XY_CRUISE"]
         return approach(ref, target, yaw, speed, dt, self.params["MPC_XY_VEL_MAX"])
+
+
+def _goal_of(action, ox: float, oy: float, home) -> tuple[float, float, float] | None:
+    """Where `action` flies to (LOCAL_NED): the takeoff's point above where it started, the
+    waypoint, the landing point (its ground: home's altitude), home for a return."""
+    if isinstance(action, Takeoff):
+        return (ox, oy, home[2] - action.altitude)
+    if isinstance(action, Goto):
+        return tuple(float(v) for v in action.position)
+    if isinstance(action, Land):
+        return (ox if math.isnan(action.north) else action.north,
+                oy if math.isnan(action.east) else action.east, home[2])
+    if isinstance(action, ReturnToLaunch):
+        return tuple(float(v) for v in home)
+    return None

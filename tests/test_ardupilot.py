@@ -205,6 +205,17 @@ def test_real_arducopter_modes_not_flown_here_are_unsupported_not_unknown():
     assert ARDUPILOT.ardupilot_nav(99).startswith("Mode 99 unknown; ArduCopter modes: ")
 
 
+def test_what_arducopter_sends_and_is_not_served_here_is_refused_in_one_statustext():
+    """Each message ArduCopter streams that this vehicle does not serve has its reason, in
+    one 50-character STATUSTEXT, and none of them is a stream here."""
+    from vehicle.telemetry import ARDUPILOT_MESSAGES, DEFAULT_RATES
+    assert {"POWER_STATUS", "MEMINFO", "RC_CHANNELS_RAW"} <= dict(ARDUPILOT.unserved).keys()
+    for name, why in ARDUPILOT.unserved:
+        assert why.startswith(f"{name}: ") and len(why) <= 50, why
+        assert name not in DEFAULT_RATES and name not in ARDUPILOT_MESSAGES
+    assert PX4.unserved == () and PX4.banner == ()
+
+
 def test_heartbeat_base_mode_is_arducopters():
     """QA: base_mode was always 1/129. ArduCopter 4.5's GCS_MAVLINK_Copter::base_mode():
     STABILIZE_ENABLED | MANUAL_INPUT_ENABLED | CUSTOM_MODE_ENABLED, GUIDED_ENABLED in the

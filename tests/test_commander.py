@@ -2,6 +2,7 @@
 the real plant, simulated time stepped by hand, so every timing is exact.
 """
 import math
+import time
 
 import pytest
 
@@ -240,7 +241,8 @@ def _charge_states(b):
 def test_battery_levels_warn_return_at_critical_and_land_at_emergency():
     """COM_LOW_BAT_ACT 3 with a 40 s pack drained to 0 %: low at 85 % of the drain (34 s after
     arming), critical at 93 % (37.2 s: return), emergency at 95 % (38 s: land)."""
-    b = Bench(SIM_BAT_DRAIN=40.0, SIM_BAT_MIN_PCT=0.0, COM_LOW_BAT_ACT=3, RTL_RETURN_ALT=3.0)
+    b = Bench(SIM_BAT_DRAIN=40.0, SIM_BAT_MIN_PCT=0.0, COM_LOW_BAT_ACT=3, RTL_RETURN_ALT=3.0,
+              COM_FAIL_ACT_T=0.0)                           # no hold first: at once
     try:
         t_arm = b.t
         b.fly_to_hover()
@@ -333,7 +335,7 @@ def test_a_weak_or_dead_motor_takes_its_thrust_away_through_the_mixer(kind, effi
 
 
 def test_a_battery_failure_forces_its_level_and_the_failsafe_acts():
-    b = Bench(SYS_FAILURE_EN=1, COM_LOW_BAT_ACT=2)
+    b = Bench(SYS_FAILURE_EN=1, COM_LOW_BAT_ACT=2, COM_FAIL_ACT_T=0.0)   # no hold first
     try:
         b.fly_to_hover()
         t0 = b.t
@@ -420,7 +422,7 @@ def _go_north(b, north: float):
 
 
 def test_flying_past_gf_max_hor_dist_returns_home_with_gf_action_3():
-    b = Bench(GF_ACTION=3, RTL_RETURN_ALT=3.0)
+    b = Bench(GF_ACTION=3, RTL_RETURN_ALT=3.0, COM_FAIL_ACT_T=0.0)     # no hold first
     try:
         b.fly_to_hover()
         assert _go_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
@@ -874,7 +876,7 @@ def test_a_reposition_in_a_local_frame_is_refused_for_its_frame(bench):
 def test_lost_sticks_in_flight_act_on_nav_rcl_act_as_px4(act, nav, text):
     """Review: POSCTL on sticks that stopped held for ever; PX4 runs its RC loss failsafe,
     NAV_RCL_ACT (default return), once COM_RC_LOSS_T passed."""
-    b = Bench(NAV_RCL_ACT=act)
+    b = Bench(NAV_RCL_ACT=act, COM_FAIL_ACT_T=0.0)     # no hold first: at once
     try:
         _armed_in_posctl(b)
         _sticks(b, 3.0, z=1000)                                   # take off
@@ -944,3 +946,45 @@ def test_posctl_sticks_stay_within_the_vehicles_range_and_rearm_takes_off_at_65_
         assert MAX_ALTITUDE - 5.0 < b.v.state.altitude <= MAX_ALTITUDE + 0.5, b.v.state.altitude
     finally:
         b.close()
+
+
+# --- QA 45: PX4's failsafe precedence, hold first, refusals without a position ----------------
+
+def _statustexts(b):
+    return [(m.severity, m.text) for m in b.received if m.get_type() == "STATUSTEXT"]
+
+
+def test_a_data_link_return_holds_com_fail_act_t_first_and_a_mode_change_takes_over():
+    """QA 45 M2: PX4 holds COM_FAIL_ACT_T (default 5 s) before a failsafe's return or landing,
+    saying "Failsafe activated: entering Hold for 5 seconds"; a mode change meanwhile is the
+    user taking over."""
+    b = Bench(NAV_DLL_ACT=2, COM_DL_LOSS_T=5.0)
+    try:
+        assert b.commander.params["COM_FAIL_ACT_T"] == 5.0          # PX4's default
+        b.fly_to_hover()
+        b.mav.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        b.exchange()
+        time.sleep(1.6)                                  # past the wall-clock beat grace
+        t_hold = b.run_until(lambda: b.commander.failsafe is Failsafe.DATALINK, 10, "link lost")
+        assert b.commander.nav is NavState.AUTO_LOITER
+        said = [t for _, t in b.texts]
+        assert said[-2:] == ["Data link lost", "Failsafe activated: entering Hold for 5 seconds"]
+        t_rtl = b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 10, "return")
+        assert t_rtl - t_hold == pytest.approx(5.0, abs=2 * b.tick_steps * 1e-3 + 1e-9)
+        assert b.texts[-1][1] == "Failsafe: data link lost, AUTO_RTL"
+    finally:
+        b.close()
+    b = Bench(NAV_DLL_ACT=2, COM_DL_LOSS_T=5.0)
+    try:
+        b.fly_to_hover()
+        b.mav.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        b.exchange()
+        time.sleep(1.6)
+        b.run_until(lambda: b.commander.failsafe is Failsafe.DATALINK, 10, "link lost")
+        b.run(2.0)
+        assert b.command(mavlink.MAV_CMD_NAV_LAND).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(6.0)                                       # the hold's end passed: no return
+        assert b.commander.nav is NavState.AUTO_LAND and b.commander.failsafe is Failsafe.NONE
+    finally:
+        b.close()
+

@@ -13,7 +13,8 @@ from vehicle.nav import NavState
 OFFB, LOITER, LAND, RTL = (NavState.OFFBOARD, NavState.AUTO_LOITER, NavState.AUTO_LAND,
                            NavState.AUTO_RTL)
 P = Params(COM_OF_LOSS_T=1.0, COM_OBL_HOLD_T=5.0, COM_OBL_RC_ACT=4, COM_DL_LOSS_T=10.0,
-           NAV_DLL_ACT=0, COM_LOW_BAT_ACT=0, GF_ACTION=2, NAV_RCL_ACT=2)
+           NAV_DLL_ACT=0, COM_LOW_BAT_ACT=0, GF_ACTION=2, NAV_RCL_ACT=2,
+           COM_FAIL_ACT_T=0.0)     # the table's actions at once; the hold first: its own tests
 OK, LOW, CRIT, EMERG = 1, 2, 3, 4     # MAV_BATTERY_CHARGE_STATE
 FLYING = dict(armed=True, landed=False)
 
@@ -122,15 +123,15 @@ CASES = [
     ("battery critical, COM_LOW_BAT_ACT 3: return",
      Inputs(5.0, OFFB, offboard_last=5.0, battery=CRIT, battery_warned=LOW, **FLYING),
      _with(COM_LOW_BAT_ACT=3), (Failsafe.BATTERY, RTL, "Critical battery level!, executing RTL")),
-    ("battery critical, already returning: no second return",
+    ("battery critical, already returning: no second return, the level said (PX4's words)",
      Inputs(5.0, RTL, battery=CRIT, battery_warned=LOW, **FLYING), _with(COM_LOW_BAT_ACT=3),
-     (Failsafe.NONE, None, None)),
+     (Failsafe.NONE, None, "Critical battery level, land now")),
     ("battery emergency, COM_LOW_BAT_ACT 3: land even while returning",
      Inputs(5.0, RTL, battery=EMERG, battery_warned=CRIT, **FLYING), _with(COM_LOW_BAT_ACT=3),
      (Failsafe.BATTERY, LAND, "Dangerous battery level!, landing")),
-    ("battery emergency, COM_LOW_BAT_ACT 1: keep returning",
+    ("battery emergency, COM_LOW_BAT_ACT 1: keep returning, the level said",
      Inputs(5.0, RTL, battery=EMERG, battery_warned=CRIT, **FLYING), _with(COM_LOW_BAT_ACT=1),
-     (Failsafe.NONE, None, None)),
+     (Failsafe.NONE, None, "Emergency battery level, land immediately")),
     ("battery emergency, COM_LOW_BAT_ACT 0: please land",
      Inputs(5.0, LOITER, battery=EMERG, battery_warned=CRIT, **FLYING), P,
      (Failsafe.NONE, None, "Dangerous battery level!, please land!")),
@@ -139,9 +140,10 @@ CASES = [
     ("GPS lost, already landing for it: nothing",
      Inputs(6.0, LAND, active=Failsafe.POSITION, gps_ok=False, **FLYING), P, None),
     ("GPS lost on the ground: nothing", Inputs(5.0, LOITER, True, True, gps_ok=False), P, None),
-    ("battery critical while landing without GPS: no return, keep landing",
+    ("battery critical while landing without GPS: no return, keep landing, the level said",
      Inputs(5.0, LAND, active=Failsafe.POSITION, gps_ok=False, battery=CRIT, battery_warned=LOW,
-            **FLYING), _with(COM_LOW_BAT_ACT=3), (Failsafe.POSITION, None, None)),
+            **FLYING), _with(COM_LOW_BAT_ACT=3),
+     (Failsafe.POSITION, None, "Critical battery level, land now")),
     ("inside the fence: nothing", Inputs(5.0, LOITER, **FLYING), P, None),
     ("fence breached, GF_ACTION 0: nothing said or done",
      Inputs(5.0, LOITER, fence="outside the inclusion fence", **FLYING), _with(GF_ACTION=0),
@@ -223,3 +225,140 @@ def test_offboard_loss_terminate_latches_and_disarm_does_not():
     assert terminate.texts[1][1] == "Flight termination"
     disarm = evaluate(lost, _with(COM_OBL_RC_ACT=7))
     assert (disarm.terminate, disarm.disarm) == (False, True)
+
+
+# --- PX4's ranking (FailsafeBase::getSelectedAction): the most severe action in force wins ---
+
+LOST = dict(gcs_seen=10.0, gcs_silent_wall=2.0)      # the data link lost at t 20.01
+
+
+def _flown(action):
+    return None if action is None else (action.failsafe, action.nav,
+                                        [text for _, text in action.texts])
+
+
+@pytest.mark.parametrize("name, inputs, params, expected", [
+    ("landing after offboard loss, link lost with NAV_DLL_ACT 2: said, still landing (QA H1)",
+     Inputs(20.01, LAND, active=Failsafe.OFFBOARD_LAND, active_since=15.0, **LOST, **FLYING),
+     _with(NAV_DLL_ACT=2), (Failsafe.OFFBOARD_LAND, None, ["Data link lost"])),
+    ("a user's landing (NAV_LAND), link lost with NAV_DLL_ACT 2: no return (QA t7)",
+     Inputs(20.01, LAND, **LOST, **FLYING), _with(NAV_DLL_ACT=2),
+     (Failsafe.NONE, None, ["Data link lost"])),
+    ("a user's landing, link lost with NAV_DLL_ACT 1: PX4 ignores the loss while landing",
+     Inputs(20.01, LAND, **LOST, **FLYING), _with(NAV_DLL_ACT=1),
+     (Failsafe.NONE, None, ["Data link lost"])),
+    ("battery return in force, link lost with NAV_DLL_ACT 1: the return goes on (QA t2)",
+     Inputs(20.01, RTL, active=Failsafe.BATTERY, active_since=15.0, **LOST, **FLYING),
+     _with(NAV_DLL_ACT=1), (Failsafe.BATTERY, None, ["Data link lost"])),
+    ("position landing, link lost with NAV_DLL_ACT 1: no hold without a position (QA t6)",
+     Inputs(20.01, LAND, active=Failsafe.POSITION, gps_ok=False, **LOST, **FLYING),
+     _with(NAV_DLL_ACT=1), (Failsafe.POSITION, None, ["Data link lost"])),
+    ("geofence hold during a battery landing: said, still landing",
+     Inputs(5.0, LAND, active=Failsafe.BATTERY, fence="6 m from home (max 5)", **FLYING), P,
+     (Failsafe.BATTERY, None, ["Geofence breached: 6 m from home (max 5)"])),
+    ("geofence return during a position landing: said, still landing",
+     Inputs(5.0, LAND, active=Failsafe.POSITION, gps_ok=False, fence="outside the inclusion "
+            "fence", **FLYING), _with(GF_ACTION=3),
+     (Failsafe.POSITION, None, ["Geofence breached: outside the inclusion fence"])),
+    ("geofence land during a data-link hold: more severe, lands",
+     Inputs(5.0, LOITER, active=Failsafe.DATALINK, fence="x", **FLYING), _with(GF_ACTION=5),
+     (Failsafe.GEOFENCE, LAND, ["Geofence breached: x"])),
+    ("geofence terminate during a battery landing: the most severe, terminates",
+     Inputs(5.0, LAND, active=Failsafe.BATTERY, fence="x", **FLYING), _with(GF_ACTION=4),
+     (Failsafe.GEOFENCE, None, ["Geofence breached: x", "Flight termination"])),
+    ("battery emergency land during a data-link return: more severe, lands",
+     Inputs(5.0, RTL, active=Failsafe.DATALINK, battery=EMERG, battery_warned=CRIT, **FLYING),
+     _with(COM_LOW_BAT_ACT=3), (Failsafe.BATTERY, LAND, ["Dangerous battery level!, landing"])),
+])
+def test_a_failsafe_never_replaces_a_more_severe_one_in_force(name, inputs, params, expected):
+    assert _flown(evaluate(inputs, params)) == expected
+
+
+@pytest.mark.parametrize("act", [1, 2])
+def test_a_hold_or_return_that_cannot_run_without_a_position_lands_instead(act):
+    # the data link lost without GPS, the position failsafe taken over by a mode (modeCanRun)
+    action = evaluate(Inputs(20.01, NavState.POSCTL, gps_ok=False, active=Failsafe.POSITION,
+                             **LOST, **FLYING), _with(NAV_DLL_ACT=act))
+    assert (action.failsafe, action.nav) == (Failsafe.DATALINK, LAND)
+
+
+# --- COM_FAIL_ACT_T: hold first, then the action (PX4's default 5 s) -------------------------
+
+HOLD5 = _with(NAV_DLL_ACT=2, COM_FAIL_ACT_T=5.0)
+
+
+def test_a_data_link_return_holds_com_fail_act_t_first_with_px4s_words():
+    action = evaluate(Inputs(20.01, OFFB, offboard_last=20.0, **LOST, **FLYING), HOLD5)
+    assert _flown(action) == (Failsafe.DATALINK, LOITER, [
+        "Data link lost", "Failsafe activated: entering Hold for 5 seconds"])
+    assert action.delayed.nav is RTL and action.link_lost is True
+    holding = Inputs(24.99, LOITER, active=Failsafe.DATALINK, active_since=20.01,
+                     delayed=action.delayed, link_lost=True, **LOST, **FLYING)
+    assert evaluate(holding, HOLD5) is None
+    holding.t = 25.01
+    assert _flown(evaluate(holding, HOLD5)) == (Failsafe.DATALINK, RTL, [
+        "Failsafe: data link lost, AUTO_RTL"])
+
+
+@pytest.mark.parametrize("name, inputs, params", [
+    ("a hold (NAV_DLL_ACT 1)", Inputs(20.01, LOITER, **LOST, **FLYING),
+     _with(NAV_DLL_ACT=1, COM_FAIL_ACT_T=5.0)),
+    ("terminate (NAV_DLL_ACT 5)", Inputs(20.01, LOITER, **LOST, **FLYING),
+     _with(NAV_DLL_ACT=5, COM_FAIL_ACT_T=5.0)),
+    ("disarm (NAV_DLL_ACT 6)", Inputs(20.01, LOITER, **LOST, **FLYING),
+     _with(NAV_DLL_ACT=6, COM_FAIL_ACT_T=5.0)),
+    ("the offboard loss (its own COM_OBL_HOLD_T)",
+     Inputs(25.0, LOITER, active=Failsafe.OFFBOARD_HOLD, active_since=20.0, offboard_last=19.0,
+            **FLYING), _with(COM_FAIL_ACT_T=5.0)),
+    ("the position loss (Hold cannot run)", Inputs(5.0, LOITER, gps_ok=False, **FLYING),
+     _with(COM_FAIL_ACT_T=5.0)),
+    ("COM_FAIL_ACT_T 0", Inputs(20.01, LOITER, **LOST, **FLYING), _with(NAV_DLL_ACT=2)),
+    ("a return already more severe than a hold",
+     Inputs(5.0, RTL, active=Failsafe.DATALINK, battery=EMERG, battery_warned=CRIT, **FLYING),
+     _with(COM_LOW_BAT_ACT=3, COM_FAIL_ACT_T=5.0)),
+])
+def test_holds_terminate_disarm_and_some_failsafes_act_without_the_hold_first(name, inputs,
+                                                                              params):
+    action = evaluate(inputs, params)
+    assert action.delayed is None and "Failsafe activated: entering Hold" not in str(
+        action.texts)
+
+
+def test_the_battery_and_geofence_returns_hold_first_too():
+    battery = evaluate(Inputs(5.0, LOITER, battery=CRIT, battery_warned=LOW, **FLYING),
+                       _with(COM_LOW_BAT_ACT=1, COM_FAIL_ACT_T=3.0))
+    assert (battery.nav, battery.delayed.nav, battery.texts[1][1]) == (
+        LOITER, RTL, "Failsafe activated: entering Hold for 3 seconds")
+    fence = evaluate(Inputs(5.0, LOITER, fence="x", **FLYING),
+                     _with(GF_ACTION=5, COM_FAIL_ACT_T=5.0))
+    assert (fence.failsafe, fence.nav, fence.delayed.nav) == (Failsafe.GEOFENCE, LOITER, LAND)
+
+
+# --- the geofence's action follows GF_ACTION and a new kind of breach (PX4's checkFailsafe) ---
+
+def test_a_raised_gf_action_acts_on_the_breach_in_force():
+    # QA t8: held for a horizontal breach (GF_ACTION 2), then GF_ACTION 4: terminate
+    held = Inputs(9.0, LOITER, active=Failsafe.GEOFENCE, fence="outside the inclusion fence",
+                  fence_warned=True, fence_acted=(2, "outside the inclusion fence"), **FLYING)
+    assert evaluate(held, P) is None
+    raised = evaluate(held, _with(GF_ACTION=4))
+    assert raised.terminate and raised.fence_acted == (4, "outside the inclusion fence")
+
+
+def test_a_vertical_breach_after_a_horizontal_one_is_said_and_acted_on():
+    held = Inputs(9.0, LOITER, active=Failsafe.GEOFENCE, fence="7 m above home (max 6)",
+                  fence_warned=True, fence_acted=(3, "outside the inclusion fence"), **FLYING)
+    action = evaluate(held, _with(GF_ACTION=3))
+    assert _flown(action) == (Failsafe.GEOFENCE, RTL, ["Geofence breached: 7 m above home (max 6)"])
+    assert action.fence_acted == (3, "vertical")
+    # the same vertical breach, its height changing: nothing more
+    held.fence_acted, held.fence = (3, "vertical"), "9 m above home (max 6)"
+    held.nav = RTL
+    assert evaluate(held, _with(GF_ACTION=3)) is None
+
+
+def test_the_battery_landing_texts_go_out_critical_as_px4s_failsafe_notification():
+    for level, act, warned in ((CRIT, 2, LOW), (EMERG, 3, CRIT)):
+        action = evaluate(Inputs(5.0, LOITER, battery=level, battery_warned=warned, **FLYING),
+                          _with(COM_LOW_BAT_ACT=act))
+        assert action.nav is LAND and action.texts[0][0] == 2, action.texts

@@ -280,6 +280,7 @@ def test_data_link_loss_is_timed_in_simulated_seconds_and_acts(client):
     # 20 simulated s are 2 wall s at 10x: past the 1.5 wall-second guard, so the simulated
     # timeout decides.
     _set(client, "COM_DL_LOSS_T", 20.0)
+    _set(client, "COM_FAIL_ACT_T", 0.0)                # no hold first: the timing is the loss's
     _set_int(client, "NAV_DLL_ACT", 3)                 # land
     client.drain()                                 # t_beat is the vehicle's time, not a backlog's
     client.heartbeat()
@@ -307,6 +308,28 @@ def test_data_link_loss_terminates_or_disarms_with_px4s_nav_dll_act_5_and_6(clie
                           & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, wall=20)
     assert hb.system_status == state
     assert "Data link lost" in client.texts and text in client.texts, client.texts
+
+
+def test_a_data_link_return_never_replaces_a_landing_in_progress(client):
+    """QA 45 H1: landing (NAV_LAND) from 2.5 m, the ground station went silent with
+    NAV_DLL_ACT 2: the return took over and the vehicle climbed to RTL_RETURN_ALT. PX4 ranks
+    Land above RTL ("If already landing, do not go into RTL") and ignores the data link while
+    landing: said, and the landing goes on down."""
+    client.takeoff()
+    client.heartbeat()
+    _set(client, "COM_DL_LOSS_T", 5.0)
+    _set(client, "MPC_LAND_SPEED", 0.1)                # 25 s down: the loss comes on the way
+    _set_int(client, "NAV_DLL_ACT", 2)                 # return
+    client.heartbeat()
+    assert client.command(mavlink.MAV_CMD_NAV_LAND).result == mavlink.MAV_RESULT_ACCEPTED
+    client.wait_type("STATUSTEXT", lambda m: m.text == "Data link lost", wall=20)
+    z_lost = client.position()[2]
+    assert z_lost < -0.3, z_lost                       # still in the air, landing
+    client.sim_sleep(3.0)
+    modes = {m.custom_mode for t, m in client.heartbeats if t >= client.t - 3.0}
+    assert modes == {LAND}, modes
+    assert client.position()[2] > z_lost + 0.2         # lower (NED z up towards 0)
+    assert not any("AUTO_RTL" in t for t in client.texts), client.texts
 
 
 def _set_int(client, name, value):

@@ -33,7 +33,8 @@ VEHICLE_SIDE = {"MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "COM_OBL_HOLD_T", "COM_DL_LO
                 "GF_MAX_VER_DIST", "MAV_0_RATE", "MAV_1_RATE",   # the links read these
                 "RAD_0_LAT_MS", "RAD_1_LAT_MS", "RAD_0_LOSS_PCT", "RAD_1_LOSS_PCT", "RAD_SEED",
                 "COM_OBL_RC_ACT", "COM_OBL_ACT", "MPC_XY_CRUISE", "COM_RC_IN_MODE",
-                "COM_RC_LOSS_T", "NAV_RCL_ACT", "CBRK_SUPPLY_CHK", "MIS_DIST_1WP", "RTL_DESCEND_ALT"}
+                "COM_RC_LOSS_T", "NAV_RCL_ACT", "CBRK_SUPPLY_CHK", "MIS_DIST_1WP", "RTL_DESCEND_ALT",
+                "COM_FAIL_ACT_T", "RTL_LAND_DELAY", "COM_RCL_EXCEPT"}
 # Values in the parameter's range that the science or the vehicle refuses, and why.
 REFUSED = [("FOS_R2_X", 1.6, "r1 > r2 is required"),       # twisting: r1 (0.6) > r2
            ("FOS_R1_PHI", 7.0, "r1 > r2 is required"),     # below r2 (7.5)

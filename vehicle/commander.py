@@ -32,7 +32,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 from . import failsafe
@@ -108,6 +108,7 @@ class Commander:
         self.detector = LandDetector()
         self.failsafe = Failsafe.NONE
         self._failsafe_at = 0.0
+        self._delayed: failsafe.Action | None = None   # held first (COM_FAIL_ACT_T), then flown
         self.home = Home((float(state.position[0]), float(state.position[1]),
                           float(state.position[2])))
         self.reference = hold(state)
@@ -124,6 +125,7 @@ class Commander:
         self.geofence = Geofence(ltp)
         self._fence_generation = 0
         self._fence_warned = False
+        self._fence_acted: tuple = ()     # (GF_ACTION, kind of breach) acted on
         self.terminated = False       # flight termination: latched until the vehicle restarts
         self._battery_warned = 1      # MAV_BATTERY_CHARGE_STATE announced since arming
         self.missions = missions
@@ -251,7 +253,10 @@ class Commander:
         """The failsafe parameters, read again only after a parameter changed."""
         version = getattr(self.params, "version", None)
         if version is None or version != self._fs_params[0]:
-            self._fs_params = (version, failsafe.Params.of(self.params))
+            p = failsafe.Params.of(self.params)
+            if self.personality is not PX4:    # ArduPilot acts at once: no hold first
+                p = replace(p, COM_FAIL_ACT_T=0.0)
+            self._fs_params = (version, p)
         return self._fs_params[1]
 
     def _failsafe_inputs(self, now: float) -> failsafe.Inputs:
@@ -262,6 +267,9 @@ class Commander:
         i.t, i.nav, i.armed = now, self.nav, self.armed
         i.landed = self.detector.landed
         i.active, i.active_since = self.failsafe, self._failsafe_at
+        if self.failsafe is Failsafe.NONE:
+            self._delayed = None           # taken over (a mode change) or over: nothing held
+        i.delayed, i.fence_acted = self._delayed, self._fence_acted
         # GUIDED has its own setpoint timeout (_guided), never PX4's offboard failsafe
         i.offboard_last = now if self.personality.guided else self.offboard.last_valid_time
         i.gcs_seen = gcs_seen = self._gcs_seen_at
@@ -282,6 +290,10 @@ class Commander:
             self._battery_warned = action.battery_warned
         if action.fence_warned is not None:
             self._fence_warned = action.fence_warned
+        if action.fence_acted is not None:
+            self._fence_acted = action.fence_acted
+        if action.delayed is not failsafe.KEEP:
+            self._delayed = action.delayed
         texts = action.texts
         if self.personality.failsafe_texts is not None:
             texts = self.personality.failsafe_texts(texts, self._failsafe_params().NAV_DLL_ACT)

@@ -19,10 +19,14 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
 - Low battery (PX4's battery warning, BAT_LOW_THR / BAT_CRIT_THR / BAT_EMERGEN_THR): each new
   level is announced as PX4 does; COM_LOW_BAT_ACT acts when flying: 0 warn only; 1 return at
   critical; 2 land at critical; 3 return at critical, land at emergency (PX4's numbers). A
-  return is not started in AUTO.RTL or AUTO.LAND, a landing not in AUTO.LAND.
+  return is not started in AUTO.RTL or AUTO.LAND, a landing not in AUTO.LAND; the level is
+  still said then, in the words of PX4's notifyUser ("Critical battery level, land now",
+  "Emergency battery level, land immediately").
 - Geofence breach (geofence.py: the fence list, GF_MAX_HOR_DIST, GF_MAX_VER_DIST): said once
   per breach; GF_ACTION as PX4 numbers it: 0 none, 1 warning, 2 hold, 3 return, 4 terminate
-  (motors off at once), 5 land. Back inside, a new breach is said and acted on again.
+  (motors off at once), 5 land. Back inside, a new breach is said and acted on again; so is a
+  new kind of breach while outside (vertical after horizontal, a fence zone), and a GF_ACTION
+  changed while outside is acted on (PX4's checkFailsafe: "Allow action to be updated").
 - Position loss (no GPS fix): when flying, land (PX4 descends without a position); nothing
   else acts until the fix is back.
 - Manual control loss: flying POSCTL on MANUAL_CONTROL sticks (manual.py) that fell silent for
@@ -31,12 +35,27 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   needs the sticks; the automatic modes and OFFBOARD fly on without them, as PX4's
   COM_RCL_EXCEPT leaves them by default, and a vehicle never given sticks has none to lose.
 
+Ranked as PX4's FailsafeBase::getSelectedAction ranks its actions (framework.h, rising
+severity: none, warn, hold, return, land, descend, disarm, terminate): a new failsafe whose
+action is not more severe than the one in force is only said (its flags kept, the mode left
+alone), so a landing is never turned into a return or a hold and a battery return never into a
+data-link hold. PX4's own exceptions too: already landing (AUTO.LAND asked for), a return
+becomes a warning and a data-link loss is not acted on; and as modeCanRun, a hold or return
+that cannot run without a position (no GPS) lands instead.
+
+Hold first (COM_FAIL_ACT_T, PX4's default 5 s): a return or landing of the data-link, manual
+control, battery or geofence failsafe starts with "Failsafe activated: entering Hold for N
+seconds" and AUTO.LOITER, and is flown when the hold is over; a mode change meanwhile takes
+over (PX4's user takeover). As PX4: holds, terminate and disarm act at once, as do the
+offboard loss (its own COM_OBL_HOLD_T) and the position loss (Hold cannot run), and a vehicle
+already doing something more severe than holding gets no delay. 0 (below 0.1) acts at once.
+
 evaluate() returns at most one Action per call; the commander calls it once per tick.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Mapping
 
@@ -81,6 +100,8 @@ class Inputs:
     landed: bool
     active: Failsafe = Failsafe.NONE
     active_since: float = 0.0
+    delayed: "Action | None" = None   # held first (COM_FAIL_ACT_T): the Action flown after
+    fence_acted: tuple = ()           # (GF_ACTION, kind of breach) the breach was acted on with
     offboard_last: float = -math.inf
     gcs_seen: float | None = None
     gcs_silent_wall: float = 0.0
@@ -106,13 +127,18 @@ class Params:
     COM_LOW_BAT_ACT: int
     GF_ACTION: int
     NAV_RCL_ACT: int
+    COM_FAIL_ACT_T: float
 
     @classmethod
     def of(cls, table: Mapping[str, float]) -> "Params":
         return cls(table["COM_OF_LOSS_T"], table["COM_OBL_HOLD_T"],
                    int(table["COM_OBL_RC_ACT"]), table["COM_DL_LOSS_T"],
                    int(table["NAV_DLL_ACT"]), int(table["COM_LOW_BAT_ACT"]),
-                   int(table["GF_ACTION"]), int(table["NAV_RCL_ACT"]))
+                   int(table["GF_ACTION"]), int(table["NAV_RCL_ACT"]),
+                   table["COM_FAIL_ACT_T"])
+
+
+KEEP = "keep"                     # Action.delayed: leave the hold-first Action as it is
 
 
 @dataclass(frozen=True)
@@ -128,6 +154,8 @@ class Action:
     fence_warned: bool | None = None
     terminate: bool = False       # flight termination: motors off (GF_ACTION 4)
     disarm: bool = False          # motors off now, not latched (COM_OBL_RC_ACT 7, NAV_DLL_ACT 6)
+    delayed: object = KEEP        # KEEP: the hold-first Action in force stays; else the new one
+    fence_acted: tuple | None = None
 
 
 # NAV_DLL_ACT and NAV_RCL_ACT number a loss's actions alike (PX4's): 1 hold, 2 return, 3 land,
@@ -142,10 +170,85 @@ MANUAL_ACTION = "Failsafe: manual control lost, "
 
 
 def evaluate(i: Inputs, p: Params) -> Action | None:
-    """The first failsafe that acts now, or None. The commander applies the Action and calls
-    again (the Action changes the inputs) until None."""
-    return (_datalink(i, p) or _position(i) or _geofence(i, p) or _battery(i, p)
-            or _manual(i, p) or _offboard(i, p))
+    """The first failsafe that acts now, or None, ranked against the one in force (_ranked).
+    The commander applies the Action and calls again (the Action changes the inputs) until
+    None."""
+    held = _hold_over(i, p)
+    if held is not None:
+        return held
+    action = (_datalink(i, p) or _position(i) or _geofence(i, p) or _battery(i, p)
+              or _manual(i, p) or _offboard(i, p))
+    return None if action is None else _ranked(i, p, action)
+
+
+# PX4's FailsafeBase::Action order (framework.h): a later one takes precedence
+WARN, HOLD, RTL, LAND, DESCEND, DISARM, TERMINATE = 1, 5, 6, 7, 8, 9, 10
+_NAV_RANK = {NavState.AUTO_LOITER: HOLD, NavState.AUTO_RTL: RTL, NavState.AUTO_LAND: LAND}
+# the failsafes whose return or landing holds first (PX4's UserTakeoverAllowed::Auto)
+_HOLD_FIRST = (Failsafe.DATALINK, Failsafe.MANUAL, Failsafe.BATTERY, Failsafe.GEOFENCE)
+HOLD_TEXT = "Failsafe activated: entering Hold for {} seconds"     # PX4's notifyUser
+
+
+def _rank(a: Action) -> int:
+    """How severe the action is, PX4's order: 0 none, WARN said only, .. TERMINATE."""
+    if a.terminate:
+        return TERMINATE
+    if a.disarm:
+        return DISARM
+    return WARN if a.nav is None else _NAV_RANK.get(a.nav, WARN)
+
+
+def _in_force(i: Inputs) -> int:
+    """The rank of the failsafe flown now (a hold-first counts as what follows it)."""
+    if i.active is Failsafe.NONE:
+        return 0
+    rank = _NAV_RANK.get(i.nav, WARN)
+    if i.delayed is not None:
+        rank = max(rank, _rank(i.delayed))
+    return rank
+
+
+def _said_only(i: Inputs, a: Action) -> Action:
+    """`a` subsumed by the failsafe in force: its first text and its flags, no mode change."""
+    failsafe = Failsafe.POSITION if a.failsafe is Failsafe.POSITION else i.active
+    return replace(a, failsafe=failsafe, nav=None, texts=a.texts[:1], terminate=False,
+                   disarm=False, delayed=KEEP)
+
+
+def _ranked(i: Inputs, p: Params, a: Action) -> Action:
+    """`a` as PX4's getSelectedAction would fly it: only a more severe action than the one in
+    force is taken; a hold or return that cannot run without a position lands (modeCanRun);
+    PX4's "already landing" rules; and a return or landing held first (COM_FAIL_ACT_T)."""
+    new = _rank(a)
+    if a.failsafe is Failsafe.NONE or new <= WARN:
+        return a                       # said only, a clear, setpoints back: not an action
+    if not i.gps_ok and a.nav in (NavState.AUTO_LOITER, NavState.AUTO_RTL):
+        a = replace(a, nav=NavState.AUTO_LAND)        # Hold and RTL need a position
+        new = LAND
+    user_landing = i.active is Failsafe.NONE and i.nav is NavState.AUTO_LAND
+    if user_landing and (a.failsafe is Failsafe.DATALINK or a.nav is NavState.AUTO_RTL):
+        return _said_only(i, a)        # PX4: no data-link failsafe, no return while landing
+    if new <= _in_force(i):
+        return _said_only(i, a)
+    held = _NAV_RANK.get(i.nav, WARN) if i.active is not Failsafe.NONE else 0
+    if (p.COM_FAIL_ACT_T >= 0.1 and a.failsafe in _HOLD_FIRST and new in (RTL, LAND)
+            and i.gps_ok and held <= HOLD):
+        seconds = int(p.COM_FAIL_ACT_T + 0.5)       # PX4 rounds so
+        hold = () if i.delayed is not None else ((CRITICAL, HOLD_TEXT.format(seconds)),)
+        return replace(a, nav=NavState.AUTO_LOITER, texts=(*a.texts[:1], *hold),
+                       delayed=replace(a, texts=a.texts[1:] or (
+                           (CRITICAL, f"Failsafe: hold over, {a.nav.name}"),),
+                           link_lost=None, battery_warned=None, fence_warned=None,
+                           fence_acted=None, delayed=None))
+    return replace(a, delayed=None)
+
+
+def _hold_over(i: Inputs, p: Params) -> Action | None:
+    """The hold-first over (COM_FAIL_ACT_T since it began): the action it held back."""
+    if (i.delayed is None or i.active is Failsafe.NONE or i.nav is not NavState.AUTO_LOITER
+            or i.t - i.active_since < p.COM_FAIL_ACT_T):
+        return None
+    return i.delayed
 
 
 def _loss_action(act: int, failsafe: Failsafe, lost: tuple[int, str], what: str,
@@ -229,6 +332,9 @@ _BAT_NAV = {0: (None, None), 1: (NavState.AUTO_RTL, NavState.AUTO_RTL),
 _ADVICE = {CRITICAL_LEVEL: "Critical battery level!, landing advised",
            EMERGENCY_LEVEL: "Dangerous battery level!, please land!"}
 _NAME = {CRITICAL_LEVEL: "Critical battery level!", EMERGENCY_LEVEL: "Dangerous battery level!"}
+# a new level while already returning or landing: PX4's notifyUser warnings (framework.cpp)
+_BUSY = {CRITICAL_LEVEL: (CRITICAL, "Critical battery level, land now"),
+         EMERGENCY_LEVEL: (EMERGENCY, "Emergency battery level, land immediately")}
 
 
 def _battery(i: Inputs, p: Params) -> Action | None:
@@ -246,10 +352,11 @@ def _battery(i: Inputs, p: Params) -> Action | None:
         return Action(i.active, texts=((EMERGENCY if level == EMERGENCY_LEVEL else CRITICAL,
                                         _ADVICE[level]),), battery_warned=level)
     if i.nav in busy:
-        return Action(i.active, battery_warned=level)
+        return Action(i.active, texts=(_BUSY[level],), battery_warned=level)
     what = "executing RTL" if nav is NavState.AUTO_RTL else "landing"
-    return Action(Failsafe.BATTERY, nav, ((EMERGENCY if nav is NavState.AUTO_LAND else CRITICAL,
-                                           f"{_NAME[level]}, {what}"),), battery_warned=level)
+    # CRITICAL as PX4's failsafe action notification ("Failsafe activated", critical)
+    return Action(Failsafe.BATTERY, nav, ((CRITICAL, f"{_NAME[level]}, {what}"),),
+                  battery_warned=level)
 
 
 def _position(i: Inputs) -> Action | None:
@@ -262,19 +369,29 @@ def _position(i: Inputs) -> Action | None:
 _GF_NAV = {2: NavState.AUTO_LOITER, 3: NavState.AUTO_RTL, 5: NavState.AUTO_LAND}
 
 
+def _fence_kind(why: str) -> str:
+    """The kind of breach a geofence reason names (geofence.breach's words)."""
+    if "above home" in why:
+        return "vertical"
+    return "horizontal" if "from home" in why else why
+
+
 def _geofence(i: Inputs, p: Params) -> Action | None:
     if i.fence is None:
-        return Action(i.active, fence_warned=False) if i.fence_warned else None
-    if i.fence_warned or not i.armed or i.landed:
+        return Action(i.active, fence_warned=False, fence_acted=()) if i.fence_warned else None
+    if not i.armed or i.landed:
         return None
     act = p.GF_ACTION
+    acted = (act, _fence_kind(i.fence))
+    if i.fence_warned and (not i.fence_acted or i.fence_acted == acted):
+        return None           # acted on (a breach warned before fence_acted is kept as is)
     if act == 0:
-        return Action(i.active, fence_warned=True)
+        return Action(i.active, fence_warned=True, fence_acted=acted)
     text = (CRITICAL, f"Geofence breached: {i.fence}")
     if act == 4:
         return Action(Failsafe.GEOFENCE, None, (text, (EMERGENCY, "Flight termination")),
-                      fence_warned=True, terminate=True)
+                      fence_warned=True, terminate=True, fence_acted=acted)
     nav = _GF_NAV.get(act)
     if nav is None:                                   # 1 warning (and unknown values)
-        return Action(i.active, texts=(text,), fence_warned=True)
-    return Action(Failsafe.GEOFENCE, nav, (text,), fence_warned=True)
+        return Action(i.active, texts=(text,), fence_warned=True, fence_acted=acted)
+    return Action(Failsafe.GEOFENCE, nav, (text,), fence_warned=True, fence_acted=acted)

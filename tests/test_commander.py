@@ -954,6 +954,32 @@ def _statustexts(b):
     return [(m.severity, m.text) for m in b.received if m.get_type() == "STATUSTEXT"]
 
 
+@pytest.mark.parametrize("cmd, params", [
+    (mavlink.MAV_CMD_DO_SET_MODE, (1, 4, 3)),                  # AUTO.LOITER
+    (mavlink.MAV_CMD_DO_SET_MODE, (1, 3, 0)),                  # POSCTL
+    (mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, ()),
+    (mavlink.MAV_CMD_NAV_TAKEOFF, ()),
+    (mavlink.MAV_CMD_DO_REPOSITION, (-1, 1, 0, math.nan, math.nan, math.nan, math.nan))])
+def test_modes_that_need_a_position_are_refused_during_the_position_loss_landing(cmd, params):
+    """QA 45 M1: ACCEPTED, then undone a tick later by the landing; PX4's modeCanRun refuses
+    Hold, Return, Position, Takeoff, Reposition without a position."""
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        assert b.command(INJECT, GPS, OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 1, "GPS-loss land")
+        b.run(0.5)
+        ack = b.command(cmd, *params)
+        assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        assert any(t.endswith("not possible: no position (no GPS)") for _, t in
+                   _statustexts(b)), _statustexts(b)
+        b.run(0.2)
+        assert b.commander.nav is NavState.AUTO_LAND
+        assert b.commander.failsafe is Failsafe.POSITION
+    finally:
+        b.close()
+
+
 def test_a_data_link_return_holds_com_fail_act_t_first_and_a_mode_change_takes_over():
     """QA 45 M2: PX4 holds COM_FAIL_ACT_T (default 5 s) before a failsafe's return or landing,
     saying "Failsafe activated: entering Hold for 5 seconds"; a mode change meanwhile is the

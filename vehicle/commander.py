@@ -397,6 +397,9 @@ class Commander:
         # (an ArduPilot mission of item 0 alone, home, has nothing to fly either)
         if self.mission is None or len(self.missions.items) <= self.missions.first:
             return denied("Mission denied: no mission uploaded")
+        refusal = self._position_refusal(NavState.AUTO_MISSION.name)
+        if refusal is not None:
+            return refusal
         if self.mission.mission_finished and self.landed:   # flown and landed: again from 0
             self.mission.restart()
         elif self.mission.mission_finished:
@@ -444,6 +447,9 @@ class Commander:
         """A mode change asked by a client: accepted, or refused with the reason."""
         if nav is self.nav:
             return accepted()
+        refusal = self._position_refusal(nav.name)
+        if refusal is not None:
+            return refusal
         if nav is NavState.OFFBOARD and not self.offboard.streaming(self.params["COM_OF_LOSS_T"]):
             return rejected("Offboard denied: no setpoints streaming")
         if nav is NavState.AUTO_TAKEOFF:
@@ -456,12 +462,24 @@ class Commander:
         self._switch(nav)
         return accepted()
 
+    def _position_refusal(self, what: str) -> Result | None:
+        """Armed without a position (no GPS: the position-loss landing), every mode but
+        AUTO.LAND is refused, TEMPORARILY_REJECTED with the reason: as PX4's modeCanRun, Hold,
+        Return, Position, Takeoff, Mission, Orbit, Offboard and a reposition need one. Refused
+        here rather than accepted and undone by the failsafe a tick later."""
+        if self.armed and not self._gps_ok():
+            return rejected(f"{what} not possible: no position (no GPS)")
+        return None
+
     def takeoff(self, altitude: float, yaw: float) -> Result:
         """Climb to `altitude` m above the current ground point, then hold. Like PX4, a
         request below MIS_TAKEOFF_ALT climbs to MIS_TAKEOFF_ALT (and says so), and one below
         the current altitude holds that altitude (navigator/takeoff.cpp: not going down)."""
         if not self.armed:
             return rejected("Takeoff denied: disarmed")
+        refusal = self._position_refusal(NavState.AUTO_TAKEOFF.name)
+        if refusal is not None:
+            return refusal
         if not altitude <= MAX_ALTITUDE:
             return denied(f"Takeoff altitude {altitude:g} m above the {MAX_ALTITUDE:g} m limit")
         minimum = self.params["MIS_TAKEOFF_ALT"]
@@ -709,6 +727,9 @@ class Commander:
             return denied(f"Reposition frame {cmd.frame} unsupported: use a global frame")
         if not self.armed or self.landed:
             return denied("Reposition denied: not flying")
+        refusal = self._position_refusal("Reposition")
+        if refusal is not None:
+            return refusal
         change_mode = math.isfinite(cmd.p2) and int(cmd.p2) & 1
         if not change_mode and self.nav not in (NavState.AUTO_LOITER, NavState.POSCTL):
             return denied("Reposition denied: not in hold (set param2 bit 1 to switch)")
@@ -765,6 +786,9 @@ class Commander:
             return denied(f"Orbit frame {cmd.frame} unsupported: use a global frame")
         if not self.armed or self.landed:
             return rejected("Orbit command rejected: not flying")
+        refusal = self._position_refusal(NavState.ORBIT.name)
+        if refusal is not None:
+            return refusal
         mode: Orbit = self.modes[NavState.ORBIT]
         orbiting = self.nav is NavState.ORBIT
         radius = cmd.p1 if math.isfinite(cmd.p1) else (

@@ -1014,3 +1014,20 @@ def test_a_data_link_return_holds_com_fail_act_t_first_and_a_mode_change_takes_o
     finally:
         b.close()
 
+
+def test_arming_refusals_go_out_critical_and_com_arm_wo_gps_0_asks_for_the_fix():
+    """QA 45 L2: "Arming denied: ..." at CRITICAL as PX4's mavlink_log_critical; and PX4's
+    COM_ARM_WO_GPS: 0 requires the GPS fix, 1 (default) leaves it to the mode, which needs a
+    position here."""
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.run(1.0)
+        assert b.command(INJECT, GPS, OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert (2, "Arming denied: AUTO_LOITER needs a position") in _statustexts(b)
+        b.commander.params.set("COM_ARM_WO_GPS", 0)
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert (2, "Arming denied: no GPS fix") in _statustexts(b)
+    finally:
+        b.close()

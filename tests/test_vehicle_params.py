@@ -34,7 +34,7 @@ VEHICLE_SIDE = {"MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "COM_OBL_HOLD_T", "COM_DL_LO
                 "RAD_0_LAT_MS", "RAD_1_LAT_MS", "RAD_0_LOSS_PCT", "RAD_1_LOSS_PCT", "RAD_SEED",
                 "COM_OBL_RC_ACT", "COM_OBL_ACT", "MPC_XY_CRUISE", "COM_RC_IN_MODE",
                 "COM_RC_LOSS_T", "NAV_RCL_ACT", "CBRK_SUPPLY_CHK", "MIS_DIST_1WP", "RTL_DESCEND_ALT",
-                "COM_FAIL_ACT_T", "RTL_LAND_DELAY", "COM_RCL_EXCEPT"}
+                "COM_FAIL_ACT_T", "RTL_LAND_DELAY", "COM_RCL_EXCEPT", "COM_ARM_WO_GPS"}
 # Values in the parameter's range that the science or the vehicle refuses, and why.
 REFUSED = [("FOS_R2_X", 1.6, "r1 > r2 is required"),       # twisting: r1 (0.6) > r2
            ("FOS_R1_PHI", 7.0, "r1 > r2 is required"),     # below r2 (7.5)
@@ -51,7 +51,9 @@ def _in_force(cfg):
 
 
 def _target(p):
-    target = p.max if p.type == INT32 else p.min + 0.37 * (min(p.max, p.value * 2 + 1) - p.min)
+    if p.type == INT32:                 # the other end when the default is the maximum
+        return int(p.max if p.value != p.max else p.min)
+    target = p.min + 0.37 * (min(p.max, p.value * 2 + 1) - p.min)
     return int(target) if p.type == INT32 else target
 
 

@@ -73,6 +73,11 @@ _ORBIT_YAW_REFUSED = {2: "uncontrolled: a heading is always held",
                       4: "RC controlled: there is no RC here"}
 
 
+def _arming_denied(reason: str) -> Result:
+    """An arming refusal, its reason at CRITICAL as PX4's mavlink_log_critical sends them."""
+    return Result(mavlink.MAV_RESULT_DENIED, reason, severity=mavlink.MAV_SEVERITY_CRITICAL)
+
+
 @dataclass
 class Home:
     """Home in LOCAL_NED (m); the local origin itself stays where the vehicle booted."""
@@ -499,7 +504,11 @@ class Commander:
 
     def _arm_refusal(self) -> str | None:
         if not self._gps_ok():
-            return "Arming denied: no GPS fix"
+            if self.params["COM_ARM_WO_GPS"] == 0:       # PX4: 0 requires the GPS lock
+                return "Arming denied: no GPS fix"
+            # 1 (PX4's default) allows arming without GPS, but PX4's mode check still needs
+            # the mode to run: every mode here flies on a position
+            return f"Arming denied: {self.nav.name} needs a position"
         if self.battery is not None and self.battery.charge_state >= ChargeState.CRITICAL:
             # PX4's batteryCheck: a critical or emergency warning fails arming in every mode
             return (f"Arming denied: battery level {self.battery.charge_state.name.lower()} "
@@ -518,10 +527,10 @@ class Commander:
         if self.armed:
             return accepted()
         if self.terminated:        # not even forced: PX4 latches termination until reboot
-            return denied("Arming denied: flight terminated (restart)")
+            return _arming_denied("Arming denied: flight terminated (restart)")
         reason = None if force else self._arm_refusal()
         if reason:
-            return denied(reason)
+            return _arming_denied(reason)
         self.armed = True
         self._battery_warned = 1
         self.detector.reset()

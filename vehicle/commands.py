@@ -48,6 +48,7 @@ class Result:
     code: int                # MAV_RESULT
     reason: str = ""         # STATUSTEXT sent with the ACK when not empty
     after: Callable[[], None] | None = None   # sent after the ACK (e.g. the requested message)
+    severity: int | None = None   # the reason's MAV_SEVERITY (None: INFO accepted, else WARNING)
 
 
 def accepted(after: Callable[[], None] | None = None) -> Result:
@@ -145,8 +146,10 @@ class CommandService:
                       " ".join(f"{v:.7g}" for v in params), cmd.source[0], cmd.source[1],
                       result.code, result.reason)
         if result.reason:
-            severity = (mavlink.MAV_SEVERITY_INFO if result.code == mavlink.MAV_RESULT_ACCEPTED
-                        else mavlink.MAV_SEVERITY_WARNING)
+            severity = result.severity
+            if severity is None:
+                severity = (mavlink.MAV_SEVERITY_INFO if result.code == mavlink.MAV_RESULT_ACCEPTED
+                            else mavlink.MAV_SEVERITY_WARNING)
             self.conn.statustext(severity, result.reason, cmd.link)
         self.conn.send(self.conn.packer.command_ack_encode(
             cmd.id, result.code, 0, 0, cmd.source[0], cmd.source[1]), cmd.link)

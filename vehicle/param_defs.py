@@ -188,4 +188,8 @@ def build_table(plant, sysid: int = 1) -> ParamTable:
                 "manual control loss exceptions: bit 0 mission, 1 hold, 2 offboard (no effect: "
                 "only POSCTL flies on the sticks here, so no other mode acts on their loss, "
                 "as if every bit were set)", type=INT32))
+    t.add(Param("COM_ARM_WO_GPS", 1, 0, 1,
+                "arming without GPS: 0 require a GPS fix, 1 allow (PX4's default; every mode "
+                "here needs a position, so arming without a fix is refused for the mode)",
+                type=INT32))
     return t

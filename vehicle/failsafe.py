@@ -211,7 +211,10 @@ def _in_force(i: Inputs) -> int:
 def _said_only(i: Inputs, a: Action) -> Action:
     """`a` subsumed by the failsafe in force: its first text and its flags, no mode change."""
     failsafe = Failsafe.POSITION if a.failsafe is Failsafe.POSITION else i.active
-    return replace(a, failsafe=failsafe, nav=None, texts=a.texts[:1], terminate=False,
+    texts = a.texts[:1]
+    if a.failsafe is Failsafe.BATTERY and a.battery_warned in _BUSY:
+        texts = (_BUSY[a.battery_warned],)        # the level, not a return it does not fly
+    return replace(a, failsafe=failsafe, nav=None, texts=texts, terminate=False,
                    disarm=False, delayed=KEEP)
 
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 from . import failsafe
@@ -80,6 +80,11 @@ _ORBIT_YAW_REFUSED = {2: "uncontrolled: a heading is always held",
                       4: "RC controlled: there is no RC here"}
 
 
+def _arming_denied(reason: str) -> Result:
+    """An arming refusal, its reason at CRITICAL as PX4's mavlink_log_critical sends them."""
+    return Result(mavlink.MAV_RESULT_DENIED, reason, severity=mavlink.MAV_SEVERITY_CRITICAL)
+
+
 @dataclass
 class Home:
     """Home in LOCAL_NED (m); the local origin itself stays where the vehicle booted."""
@@ -119,6 +124,7 @@ class Commander:
         self.detector = LandDetector()
         self.failsafe = Failsafe.NONE
         self._failsafe_at = 0.0
+        self._delayed: failsafe.Action | None = None   # held first (COM_FAIL_ACT_T), then flown
         self.home = Home((float(state.position[0]), float(state.position[1]),
                           float(state.position[2])))
         self.reference = hold(state)
@@ -135,6 +141,7 @@ class Commander:
         self.geofence = Geofence(ltp)
         self._fence_generation = 0
         self._fence_warned = False
+        self._fence_acted: tuple = ()     # (GF_ACTION, kind of breach) acted on
         self.terminated = False       # flight termination: latched until the vehicle restarts
         self._battery_warned = 1      # MAV_BATTERY_CHARGE_STATE announced since arming
         # ArduPilot: simulated s since the charge is below (low, critical), None: it is not
@@ -322,7 +329,10 @@ class Commander:
         """The failsafe parameters, read again only after a parameter changed."""
         version = getattr(self.params, "version", None)
         if version is None or version != self._fs_params[0]:
-            self._fs_params = (version, failsafe.Params.of(self.params))
+            p = failsafe.Params.of(self.params)
+            if self.personality is not PX4:    # ArduPilot acts at once: no hold first
+                p = replace(p, COM_FAIL_ACT_T=0.0)
+            self._fs_params = (version, p)
         return self._fs_params[1]
 
     def _failsafe_inputs(self, now: float) -> failsafe.Inputs:
@@ -333,6 +343,9 @@ class Commander:
         i.t, i.nav, i.armed = now, self.nav, self.armed
         i.landed = self.detector.landed
         i.active, i.active_since = self.failsafe, self._failsafe_at
+        if self.failsafe is Failsafe.NONE:
+            self._delayed = None           # taken over (a mode change) or over: nothing held
+        i.delayed, i.fence_acted = self._delayed, self._fence_acted
         # GUIDED has its own setpoint timeout (_guided), never PX4's offboard failsafe
         i.offboard_last = now if self.personality.guided else self.offboard.last_valid_time
         i.gcs_seen = gcs_seen = self._gcs_seen_at
@@ -380,6 +393,10 @@ class Commander:
             self._battery_warned = action.battery_warned
         if action.fence_warned is not None:
             self._fence_warned = action.fence_warned
+        if action.fence_acted is not None:
+            self._fence_acted = action.fence_acted
+        if action.delayed is not failsafe.KEEP:
+            self._delayed = action.delayed
         texts = action.texts
         if self.personality.failsafe_texts is not None:
             texts = self.personality.failsafe_texts(texts, self._failsafe_params().NAV_DLL_ACT)
@@ -489,6 +506,9 @@ class Commander:
         # (an ArduPilot mission of item 0 alone, home, has nothing to fly either)
         if self.mission is None or len(self.missions.items) <= self.missions.first:
             return denied("Mission denied: no mission uploaded")
+        refusal = self._no_position(NavState.AUTO_MISSION.name)
+        if refusal is not None:
+            return refusal
         if self.mission.mission_finished and self.landed:   # flown and landed: again from 0
             self.mission.restart()
         elif self.mission.mission_finished:
@@ -537,6 +557,9 @@ class Commander:
         """A mode change asked by a client: accepted, or refused with the reason."""
         if nav is self.nav:
             return accepted()
+        refusal = self._no_position(nav.name)
+        if refusal is not None:
+            return refusal
         if nav is NavState.OFFBOARD and not self.offboard.streaming(self.params["COM_OF_LOSS_T"]):
             return rejected("Offboard denied: no setpoints streaming")
         if nav is NavState.AUTO_TAKEOFF:
@@ -549,12 +572,25 @@ class Commander:
         self._switch(nav)
         return accepted()
 
+    def _no_position(self, what: str) -> Result | None:
+        """PX4, armed without a position (no GPS: the position-loss landing): every mode but
+        AUTO.LAND is refused, TEMPORARILY_REJECTED with the reason: as PX4's modeCanRun, Hold,
+        Return, Position, Takeoff, Mission, Orbit, Offboard and a reposition need one. Refused
+        here rather than accepted and undone by the failsafe a tick later. (The ArduPilot
+        personality refuses in ArduCopter's words, _position_refusal.)"""
+        if self.personality is PX4 and self.armed and not self._gps_ok():
+            return rejected(f"{what} not possible: no position (no GPS)")
+        return None
+
     def takeoff(self, altitude: float, yaw: float) -> Result:
         """Climb to `altitude` m above the current ground point, then hold. Like PX4, a
         request below MIS_TAKEOFF_ALT climbs to MIS_TAKEOFF_ALT (and says so), and one below
         the current altitude holds that altitude (navigator/takeoff.cpp: not going down)."""
         if not self.armed:
             return rejected("Takeoff denied: disarmed")
+        refusal = self._no_position(NavState.AUTO_TAKEOFF.name)
+        if refusal is not None:
+            return refusal
         if not altitude <= MAX_ALTITUDE:
             return denied(f"Takeoff altitude {altitude:g} m above the {MAX_ALTITUDE:g} m limit")
         minimum = self.params["MIS_TAKEOFF_ALT"]
@@ -596,7 +632,11 @@ class Commander:
                 # AP_Arming_Copter::arm_checks: Mode::allows_arming (AUTO_OPTIONS 0)
                 return f"Arm: {ARDUCOPTER_NAMES.get(shown, self.nav.name)} mode not armable"
         if not self._gps_ok():
-            return "Arming denied: no GPS fix"
+            if self.params["COM_ARM_WO_GPS"] == 0:       # PX4: 0 requires the GPS lock
+                return "Arming denied: no GPS fix"
+            # 1 (PX4's default) allows arming without GPS, but PX4's mode check still needs
+            # the mode to run: every mode here flies on a position
+            return f"Arming denied: {self.nav.name} needs a position"
         if self.battery is not None and self.battery.charge_state >= ChargeState.CRITICAL:
             # PX4's batteryCheck: a critical or emergency warning fails arming in every mode
             return (f"Arming denied: battery level {self.battery.charge_state.name.lower()} "
@@ -612,10 +652,10 @@ class Commander:
         if self.armed:
             return accepted()
         if self.terminated:        # not even forced: PX4 latches termination until reboot
-            return denied("Arming denied: flight terminated (restart)")
+            return _arming_denied("Arming denied: flight terminated (restart)")
         reason = None if force else self._arm_refusal()
         if reason:
-            return denied(reason)
+            return _arming_denied(reason)
         self.armed = True
         self._battery_warned = 1
         self.detector.reset()
@@ -840,6 +880,9 @@ class Commander:
             return denied(f"Reposition frame {cmd.frame} unsupported: use a global frame")
         if not self.armed or self.landed:
             return denied("Reposition denied: not flying")
+        refusal = self._no_position("Reposition")
+        if refusal is not None:
+            return refusal
         change_mode = math.isfinite(cmd.p2) and int(cmd.p2) & 1
         if not change_mode and self.nav not in (NavState.AUTO_LOITER, NavState.POSCTL):
             return denied("Reposition denied: not in hold (set param2 bit 1 to switch)")
@@ -896,6 +939,9 @@ class Commander:
             return denied(f"Orbit frame {cmd.frame} unsupported: use a global frame")
         if not self.armed or self.landed:
             return rejected("Orbit command rejected: not flying")
+        refusal = self._no_position(NavState.ORBIT.name)
+        if refusal is not None:
+            return refusal
         mode: Orbit = self.modes[NavState.ORBIT]
         orbiting = self.nav is NavState.ORBIT
         radius = cmd.p1 if math.isfinite(cmd.p1) else (

@@ -1,5 +1,6 @@
 """The command line: `fosmc-sitl --help` documents every option with its default; bad values
 are refused with a message saying what is accepted."""
+import math
 import subprocess
 import sys
 
@@ -219,3 +220,33 @@ def test_a_binary_params_file_is_named_and_said_not_to_be_text(tmp_path):
     err = refused("--params", str(f))
     assert f"--params {f}: not a text parameter file (byte 0xff at offset 18 is not " \
         "UTF-8)" in err, err
+
+
+@pytest.mark.parametrize("args,farthest,largest", [
+    (("--count", "2", "--spacing", "1e300"), "1e+300", "10000"),
+    (("--count", "3", "--spacing", "3e7"), "6e+07", "5000"),
+    (("--count", "7", "--grid", "--spacing", "4473"), "10001.9", "4472.135"),
+])
+def test_a_spacing_that_puts_a_home_out_of_the_vehicles_range_is_refused(args, farthest,
+                                                                         largest):
+    """QA 44 item 6: --spacing 1e300 put the second home at [32.2, 63.15] and flew (exit 0);
+    every home must stay within limits.MAX_HORIZONTAL (10 km) of the first, the vehicle's
+    range for any target. One line, exit 2, the largest spacing that fits."""
+    err = refused(*args)
+    assert f"the farthest home would be {farthest} m from the first" in err
+    assert "within 10000 m" in err and f"use --spacing {largest} or less" in err
+
+
+@pytest.mark.parametrize("count,grid,largest", [(2, False, 10000.0), (7, True, 4472.135),
+                                                (100, True, 785.6742), (10000, False, 1.0001)])
+def test_the_largest_spacing_named_fits_and_a_millimetre_more_does_not(count, grid, largest):
+    from vehicle.limits import MAX_HORIZONTAL
+    from vehicle.frames import LocalTangentPlane
+    from vehicle.swarm import spread_homes
+    home = (47.4, 8.5, 488.0)
+    ltp = LocalTangentPlane(*home)
+    homes = spread_homes(home, count, largest, grid)
+    far = max(math.hypot(*ltp.to_local(*h)[:2]) for h in homes)
+    assert MAX_HORIZONTAL - 1.0 < far <= MAX_HORIZONTAL + 1e-6, far
+    with pytest.raises(ValueError, match=f"use --spacing {largest:.7g} or less"):
+        spread_homes(home, count, largest + 0.001, grid)

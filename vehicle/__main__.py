@@ -146,7 +146,8 @@ def parser() -> argparse.ArgumentParser:
                     help="fly this many vehicles in one process on one clock: instances "
                          "N..N+count-1, each with its own links, parameters and logs")
     ap.add_argument("--spacing", type=float, default=None,
-                    help="with --count: metres between homes, eastwards on a line (default 5)")
+                    help="with --count: metres between homes, eastwards on a line (default 5); every "
+                         "home within 10 km of the first")
     ap.add_argument("--grid", action="store_true",
                     help="with --count: homes on a square grid instead of a line")
     ap.add_argument("--speedup", type=_speedup, default=1.0, metavar="X|max",

@@ -22,10 +22,11 @@ import threading
 from .app import LOG_VEHICLE, SPIN, Vehicle, VehicleOptions, _Boot, tick_steps
 from .clock import SimClock
 from .frames import LocalTangentPlane
+from .limits import MAX_HORIZONTAL
 from .link import mavlink
 from .ports import MAX_INSTANCE, sysid_of
 
-__all__ = ["Swarm", "spread_homes"]
+__all__ = ["Swarm", "spread_homes", "largest_spacing"]
 
 log = logging.getLogger("vehicle.swarm")
 
@@ -39,10 +40,39 @@ def spread_homes(home: tuple[float, float, float], count: int, spacing: float,
     if not (math.isfinite(spacing) and spacing > 0.0):
         raise ValueError(f"--spacing {spacing!r} m: use a finite number > 0 (metres between "
                          f"the {count} vehicles' homes)")
+    # Every home within the vehicle's range (limits.MAX_HORIZONTAL of the origin, as any
+    # target): 1e300 m put the second home at lat 32.2, lon 63.15 and flew.
+    far = _farthest(count, grid)
+    if far * spacing > MAX_HORIZONTAL:
+        raise ValueError(f"--spacing {spacing:g} m: the farthest home would be "
+                         f"{far * spacing:g} m from the first; every home must be within "
+                         f"{MAX_HORIZONTAL:g} m (vehicle/limits.py): use --spacing "
+                         f"{largest_spacing(count, grid):.7g} or less")
     ltp = LocalTangentPlane(*home)
-    cols = max(1, math.ceil(math.sqrt(count))) if grid else count
+    cols = _columns(count, grid)
     return [ltp.to_global(spacing * (k // cols), spacing * (k % cols), 0.0)
             for k in range(count)]
+
+
+def _columns(count: int, grid: bool) -> int:
+    return max(1, math.ceil(math.sqrt(count))) if grid else count
+
+
+def _farthest(count: int, grid: bool) -> float:
+    """The farthest home's distance from the first, in spacings."""
+    cols = _columns(count, grid)
+    return max(math.hypot(k // cols, k % cols) for k in range(count))
+
+
+def largest_spacing(count: int, grid: bool = False) -> float:
+    """The largest --spacing (to 7 significant digits, rounded down) that keeps every home of
+    `count` vehicles within MAX_HORIZONTAL of the first; inf for one vehicle."""
+    far = _farthest(count, grid)
+    if far == 0.0:
+        return math.inf
+    exact = MAX_HORIZONTAL / far
+    scale = 10.0 ** (math.floor(math.log10(exact)) - 6)
+    return math.floor(exact / scale) * scale
 
 
 def swarm_tick_steps(opts: VehicleOptions, count: int) -> int:

@@ -447,3 +447,140 @@ def test_the_swarms_batched_kernel_is_loaded_before_it_is_ready():
     assert out.returncode == 0, out.stderr
     before, after = map(int, out.stdout.split())
     assert before == after == 1, out.stdout
+
+
+def _signed_with(m, key: bytes) -> bool:
+    """Whether message `m` came in a MAVLink 2 frame signed with `key` (pymavlink's
+    get_signed() is False for every frame when the parser has no key)."""
+    import hashlib
+    frame = bytes(m.get_msgbuf())
+    return frame[0] == 0xFD and bool(frame[2] & 1) and \
+        hashlib.sha256(key + frame[:-6]).digest()[:6] == frame[-6:]
+
+
+class _Client:
+    """A pymavlink ground station on a socket of its own, talking to one vehicle's GCS port."""
+
+    def __init__(self, instance: int, key: bytes | None = None):
+        from pymavlink.dialects.v20 import common as v20
+        self.addr = ("127.0.0.1", instance_ports(instance).gcs_bind)
+        self.sysid = sysid_of(instance)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.mav = v20.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.parser = v20.MAVLink(None)
+        self.parser.robust_parsing = True
+        if key is not None:
+            self.sign(key)
+
+    def sign(self, key: bytes) -> None:
+        from vehicle.signing import wall_timestamp
+        self.mav.signing.secret_key, self.mav.signing.sign_outgoing = key, True
+        self.mav.signing.timestamp = max(self.mav.signing.timestamp, wall_timestamp())
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.addr)
+
+    def setup_signing(self, key: bytes) -> None:
+        from vehicle.signing import wall_timestamp
+        self.send(self.mav.setup_signing_encode(self.sysid, 1, list(key), wall_timestamp()))
+
+    def hello(self, pred=lambda m: True, wall: float = 60.0, what: str = "a frame"):
+        """Heartbeats (a ground station's) every 0.5 s until the vehicle sends what `pred`
+        takes (to this client's socket: a peer now)."""
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                0, 0, 0))
+            try:
+                return self.wait(pred, wall=0.5)
+            except AssertionError:
+                pass
+        raise AssertionError(f"sysid {self.sysid}: no {what} within {wall} s")
+
+    def wait(self, pred, wall: float = 20.0, what: str = ""):
+        end = time.monotonic() + wall
+        while time.monotonic() < end:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for m in self.parser.parse_buffer(data) or []:
+                if m.get_srcSystem() == self.sysid and pred(m):
+                    return m
+        raise AssertionError(f"sysid {self.sysid}: no {what} within {wall} s")
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+REFUSED = "Signing: a key change must be signed with the current key"
+
+
+def test_vehicles_sharing_a_key_file_agree_on_its_key_and_keep_it_across_a_restart(
+        swarm, tmp_path):
+    """QA 44 item 2: in a --count swarm on one empty --signing-key file, vehicle 0 took alpha
+    from an unsigned SETUP_SIGNING, then vehicle 1 took bravo from another and wrote it over
+    alpha: after a restart alpha was heard nowhere. The file is the key: a vehicle without one
+    reads the file again first, takes the key another vehicle wrote there, and refuses an
+    unsigned (or wrongly signed) change as any keyed vehicle does; one signed with it is
+    taken. After a restart every vehicle flies with the file's key."""
+    import hashlib
+    alpha, bravo, charlie = (hashlib.sha256(w).digest() for w in (b"alpha", b"bravo", b"c"))
+    path = tmp_path / "ekey"
+    path.write_bytes(b"")
+    s = swarm(3, "--signing-key", str(path))
+    i0 = s.i0
+    first, second, third = (_Client(n) for n in s.instances())
+    for c in (first, second, third):     # all flying, none with a key
+        c.hello(lambda m: m.get_type() == "HEARTBEAT" and m.system_status !=
+                mavlink.MAV_STATE_BOOT, wall=240.0, what="a flying HEARTBEAT")
+    first.setup_signing(alpha)
+    poll(lambda: path.read_bytes().strip() == alpha.hex().encode(), 30.0, "alpha in the file")
+    second.setup_signing(bravo)          # unsigned: vehicle 1 takes alpha from the file first
+    text = second.wait(lambda m: m.get_type() == "STATUSTEXT" and "Signing" in m.text,
+                       what="STATUSTEXT").text
+    assert text == REFUSED[:50]          # STATUSTEXT's 50 characters (the rest: a chunk)
+    second.sign(alpha)                   # a client with the file's key is its peer now
+    second.hello(lambda m: m.get_type() == "HEARTBEAT" and _signed_with(m, alpha), wall=20.0,
+                 what="a HEARTBEAT signed with alpha")
+    # Signed with another key, to a vehicle that has none yet: refused the same way.
+    third.sign(bravo)
+    third.setup_signing(charlie)
+    text = third.wait(lambda m: m.get_type() == "STATUSTEXT" and "Signing" in m.text,
+                      what="STATUSTEXT").text
+    assert text == REFUSED[:50]          # STATUSTEXT's 50 characters (the rest: a chunk)
+    assert path.read_bytes().strip() == alpha.hex().encode()
+    third.sign(alpha)                    # signed with the file's key: a change, taken
+    third.setup_signing(charlie)
+    poll(lambda: path.read_bytes().strip() == charlie.hex().encode(), 30.0, "c in the file")
+    log = s.log_path.read_text()
+    assert f"sysid {sysid_of(i0)} (i{i0}) vehicle.signing INFO signing key set; written to " \
+        in log, log[-3000:]
+    for n in (i0 + 1, i0 + 2):
+        assert log.count(f"sysid {sysid_of(n)} (i{n}) vehicle.signing INFO signing key "
+                         f"taken from {path}") == 1, log[-3000:]
+    for c in (first, second, third):
+        c.close()
+    s.stop()
+
+    again = swarm(3, "--signing-key", str(path))
+    for n in again.instances():          # every vehicle answers a client with the file's key
+        c = _Client(n, key=charlie)
+        for _ in range(60):              # until its links are up
+            c.send(c.mav.command_long_encode(c.sysid, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                             0, 0, 0, 0, 0, 0))
+            try:
+                c.wait(lambda m: m.get_type() == "AUTOPILOT_VERSION", wall=1.0)
+                break
+            except AssertionError:
+                pass
+        else:
+            raise AssertionError(f"instance {n}: no AUTOPILOT_VERSION for a client signing "
+                                 "with the file's key")
+        c.wait(lambda m: m.get_type() == "HEARTBEAT" and _signed_with(m, charlie),
+               what="a HEARTBEAT signed with the file's key")
+        c.close()
+

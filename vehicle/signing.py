@@ -3,7 +3,11 @@
 The key file (`fosmc-sitl --signing-key FILE`) holds the 32-byte secret: raw, as 64 hex
 characters, or as PX4's 40-byte file (key, then the uint64 timestamp). An empty file means "no
 key yet": the first SETUP_SIGNING (any link, unsigned) sets one and writes it there. Once a key
-is set, a change must come signed with it, and none is taken while armed. SETUP_SIGNING with an
+is set, a change must come signed with it, and none is taken while armed. The file is the key
+of every vehicle given it (a swarm, or several processes): one still without a key reads the
+file again at each SETUP_SIGNING, and if another vehicle wrote a key there, takes it and judges
+the SETUP_SIGNING as a change to it (signed with it, or refused). A signed change is written
+to the file too; the other vehicles take it at their next start. SETUP_SIGNING with an
 all-zero key and timestamp 0 switches signing off (ArduPilot's rule; pymavlink documents it).
 
 With a key, every link signs every frame and drops every unsigned frame except HEARTBEAT and
@@ -212,10 +216,15 @@ class Signing:
     def _on_setup(self, msg, link: Link) -> None:
         if not self.conn.is_for_us(msg):
             return
+        # The file is the key: vehicles sharing one (a swarm, several processes) agree on it.
+        # One without a key reads it again, so that a key another vehicle took from it is
+        # this one's too, and this SETUP_SIGNING is a change to it: signed with it, or refused.
+        adopted = self.key is None and self._adopt_file_key()
         reason = None
         if self.armed():
             reason = "no key change while armed"
-        elif self.key is not None and not msg.get_signed():
+        elif self.key is not None and not (self._signed_now(msg, link) if adopted
+                                           else msg.get_signed()):
             reason = "a key change must be signed with the current key"
         if reason is not None:
             self.changes_refused += 1
@@ -226,15 +235,53 @@ class Signing:
         key = bytes(msg.secret_key)[:32].ljust(32, b"\0")
         off = key == bytes(32) and msg.initial_timestamp == 0
         self.set_key(None if off else key, msg.initial_timestamp)
-        # Peers that spoke under the old key (or unsigned) must prove the new one again.
+        self._forget_peers()
+        self.conn.statustext(mavlink.MAV_SEVERITY_INFO,
+                             "Signing off" if off else "Signing key set", link)
+
+    def _forget_peers(self) -> None:
+        """Peers that spoke under the old key (or unsigned) must prove the new one again; the
+        one asking now keeps its place, to hear the answer."""
         asker = self.conn.serving
         for lk in self.conn.links:
             kept = lk.peers.get(asker.addr) if asker is not None and asker.link is lk else None
             lk.peers.clear()
             if kept is not None:
                 lk.peers[asker.addr] = kept
-        self.conn.statustext(mavlink.MAV_SEVERITY_INFO,
-                             "Signing off" if off else "Signing key set", link)
+
+    @staticmethod
+    def _signed_now(msg, link: Link) -> bool:
+        """Whether `msg`, parsed while this vehicle had no key (pymavlink then checks no
+        signature: get_signed() is False), is signed with the key the link has now, with a
+        timestamp it takes (link._Parser.check_signature: a refusal is counted)."""
+        frame = msg.get_msgbuf()
+        if not (frame[0] == mavlink.PROTOCOL_MARKER_V2 and frame[2] & mavlink.MAVLINK_IFLAG_SIGNED):
+            return False
+        return link.parser.check_signature(frame, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _adopt_file_key(self) -> bool:
+        """Take the key now in the key file, if another vehicle sharing it wrote one there
+        since this one started; whether it did. `msg` came in unchecked (no key then): the
+        caller checks its signature against the key taken (_signed_now)."""
+        if self.key_file is None:
+            return False
+        try:
+            key = load_key(self.key_file)
+        except (OSError, ValueError) as exc:
+            log.warning("SETUP_SIGNING: cannot read %s again (%s); judged without a key",
+                        self.key_file, exc)
+            return False
+        if key is None:
+            return False
+        self.key = key
+        start = max(self.timestamp, wall_timestamp())
+        for lk in self.conn.links:
+            configure_link(lk, key, start)
+        self._forget_peers()
+        log.info("signing key taken from %s (another vehicle sharing the file set it): "
+                 "unsigned frames other than HEARTBEAT and RADIO_STATUS are dropped",
+                 self.key_file)
+        return True
 
     def set_key(self, key: bytes | None, timestamp: int = 0) -> None:
         """Use `key` (None: signing off) on every link from now, and keep it in the key file."""

@@ -584,3 +584,43 @@ def test_vehicles_sharing_a_key_file_agree_on_its_key_and_keep_it_across_a_resta
                what="a HEARTBEAT signed with the file's key")
         c.close()
 
+
+def test_a_swarm_whose_port_is_taken_names_the_instance_and_leaves_no_logs(tmp_path):
+    """QA 44 item 7: with UDP 30725 held, `-i 720 --count 8 --log-dir l8` said "[Errno 98] api
+    link cannot bind UDP 127.0.0.1:30725 ...; Use --instance N or the port options" (which
+    --count refuses), without the instance, printed five unlabelled "stopped at t=0.00" lines
+    and left empty t=0 logs of i720..i724. Now: the instance and the port, another --instance
+    that is free, every line labelled, and no logs of vehicles that never flew."""
+    import re
+    r = _free_block(5)
+    i0, bad = r.instance, r.instance + 3
+    port = instance_ports(bad).api_bind
+    logs = tmp_path / "l5"
+    try:
+        r.release()                      # the swarm binds them itself
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+            held.bind(("127.0.0.1", port))
+            out = subprocess.run(
+                [sys.executable, "-m", "vehicle", "--instance", str(i0), "--count", "5",
+                 "--gcs-remote", "off", "--speedup", "max", "--duration", "1",
+                 "--log-dir", str(logs)], cwd=ROOT, timeout=180, capture_output=True, text=True)
+    finally:
+        r.release()
+    assert out.returncode == 2, out.stderr[-2000:]
+    lines = out.stderr.strip().splitlines()
+    last = lines[-1]
+    assert last.startswith(f"fosmc-sitl: instance {bad} (sysid {sysid_of(bad)}) of the swarm: "
+                           f"api link cannot bind UDP 127.0.0.1:{port} (Address already in "
+                           "use); is another instance running? Start the swarm from another "
+                           "--instance"), last
+    assert "port options" not in out.stderr and "Errno" not in out.stderr
+    hint = re.search(r"e\.g\. --instance (\d+) \(instances (\d+)\.\.(\d+) are free now\)", last)
+    assert hint is not None, last
+    j = int(hint.group(1))
+    assert j > bad and (int(hint.group(2)), int(hint.group(3))) == (j, j + 4)
+    for line in lines[:-1]:              # every line of a vehicle says which
+        assert re.match(r"\S+ \S+ sysid \d+ \(i\d+\) ", line), line
+    for n in range(i0, bad):
+        assert out.stderr.count(f"sysid {sysid_of(n)} (i{n}) vehicle INFO stopped at t=0.00") \
+            == 1, out.stderr[-3000:]
+    assert sorted(p.name for p in logs.glob("*")) == []

@@ -14,17 +14,21 @@ on one link is served at most `Link.receive`'s datagrams per tick, like any vehi
 from __future__ import annotations
 
 import dataclasses
+import errno
 import logging
 import math
 import selectors
+import socket
 import threading
+from pathlib import Path
 
 from .app import LOG_VEHICLE, SPIN, Vehicle, VehicleOptions, _Boot, tick_steps
 from .clock import SimClock
 from .frames import LocalTangentPlane
 from .limits import MAX_HORIZONTAL
 from .link import mavlink
-from .ports import MAX_INSTANCE, sysid_of
+from .personality import personality
+from .ports import MAX_INSTANCE, instance_ports, sysid_of
 
 __all__ = ["Swarm", "spread_homes", "largest_spacing"]
 
@@ -75,6 +79,61 @@ def largest_spacing(count: int, grid: bool = False) -> float:
     return math.floor(exact / scale) * scale
 
 
+def _taken_port(opts: VehicleOptions, n: int) -> str | None:
+    """The first port instance n binds that another socket holds now ("api link cannot bind
+    UDP 127.0.0.1:30725 (Address already in use)"), or None. Any other bind error is left to
+    the vehicle, whose links say what it is (an address not of this machine...)."""
+    ports = instance_ports(n)
+    binds = [("gcs", socket.SOCK_DGRAM, opts.gcs_port or ports.gcs_bind),
+             ("api", socket.SOCK_DGRAM, opts.api_port or ports.api_bind)]
+    if personality(opts.personality).serial_ports:
+        binds += [(f"serial{k}", socket.SOCK_STREAM, port) for k, port in enumerate(ports.serial)]
+    for name, kind, port in binds:
+        with socket.socket(socket.AF_INET, kind) as sock:
+            if kind == socket.SOCK_STREAM:      # as the TCP server (vehicle/tcp_link.py)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                sock.bind((opts.bind, port))
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:
+                    return None
+                udp = "UDP" if kind == socket.SOCK_DGRAM else "TCP"
+                return f"{name} link cannot bind {udp} {opts.bind}:{port} ({exc.strerror})"
+    return None
+
+
+def _elsewhere(opts: VehicleOptions, n: int, count: int, probes: int = 2000) -> str:
+    """What to do when instance n of a swarm of `count` is taken: another --instance (the
+    port options name one vehicle's ports, and --count refuses them), the first block of
+    `count` free instances after n if `probes` instance checks find one."""
+    hint = "Start the swarm from another --instance"
+    j = n + 1
+    while j + count - 1 <= MAX_INSTANCE and probes > 0:
+        for m in range(j, j + count):
+            probes -= 1
+            if _taken_port(opts, m) is not None:
+                j = m + 1
+                break
+        else:
+            return f"{hint}, e.g. --instance {j} (instances {j}..{j + count - 1} are free now)"
+    return hint
+
+
+def _close_unflown(v: Vehicle) -> None:
+    """Close a vehicle of a swarm that never started, and remove its logs: they hold its t=0
+    and nothing else, and would only stand beside the next run's."""
+    stem = None if v.onboard_log is None else v.onboard_log.stem
+    try:
+        v.close()
+    except Exception:
+        log.exception("closing sysid %d", v.opts.sysid)
+    if stem is None:
+        return
+    for suffix in (".log", ".tlog", ".npz", ".onboard.json", ".onboard.f64"):
+        Path(f"{stem}{suffix}").unlink(missing_ok=True)
+    log.info("the swarm did not start: its logs %s.* removed", stem)
+
+
 def swarm_tick_steps(opts: VehicleOptions, count: int) -> int:
     """Control periods per tick: a vehicle's own choice, stretched towards 10 ms as the swarm
     grows, so that the per-tick cost of N vehicles stays a small share of each tick."""
@@ -111,8 +170,16 @@ class Swarm:
                 n = opts.instance + k
                 # the GCS remote as for one vehicle: ports.gcs_remote, in Vehicle
                 LOG_VEHICLE.set(f"sysid {sysid_of(n)} (i{n}) ")   # = Vehicle.log_label
-                self.vehicles.append(Vehicle(dataclasses.replace(
-                    opts, instance=n, home=homes[k]), self.clock, boot))
+                try:
+                    taken = _taken_port(opts, n)
+                    if taken is not None:
+                        raise OSError(errno.EADDRINUSE, f"{taken}; is another instance "
+                                      f"running? {_elsewhere(opts, n, count)}")
+                    self.vehicles.append(Vehicle(dataclasses.replace(
+                        opts, instance=n, home=homes[k]), self.clock, boot))
+                except OSError as exc:       # which of the swarm's vehicles could not start
+                    raise OSError(f"instance {n} (sysid {sysid_of(n)}) of the swarm: "
+                                  f"{exc.strerror or exc}") from None   # no "[Errno 98]"
             LOG_VEHICLE.set("")
             # The batched kernel for this swarm, loaded (on a cold cache: compiled, ~5 s)
             # while the boot heartbeats go on: in the first paced tick it made every vehicle
@@ -123,7 +190,9 @@ class Swarm:
             LOG_VEHICLE.set("")
             boot.finish()
             for v in self.vehicles:
-                v.close()
+                LOG_VEHICLE.set(v.log_label)
+                _close_unflown(v)
+            LOG_VEHICLE.set("")
             raise
         LOG_VEHICLE.set("")
         boot.finish()

@@ -27,7 +27,6 @@ import re
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -38,6 +37,7 @@ from pymavlink import mavutil
 from vehicle.personality import PERSONALITIES as _VEHICLE_PERSONALITIES
 from vehicle.ports import DISTINCT_SYSIDS, sysid_of
 from vehicle.ports import instance_ports as _layout
+from vehicle.ports import lock_port as _port_lock
 
 from .children import spawn
 from .link import GroundError, GroundLink, PX4_MODES, instance_ports_free, mavlink
@@ -59,7 +59,7 @@ HOVER_SIM_S = 60.0          # simulated seconds from the takeoff command to a st
 HOVER_WALL_S = 300.0
 HOVER_TOL_M = 0.1           # |altitude - MIS_TAKEOFF_ALT| (m) and |vz| (m/s) for "holding"
 
-_LOCK_DIR = Path(tempfile.gettempdir()) / "fosmc-sitl-ports"
+_LOCK_DIR: Path | None = None      # the lock files' directory: None for vehicle.ports.lock_dir()
 
 
 class SitlError(RuntimeError):
@@ -103,22 +103,12 @@ class Reservation:
 
 def _lock_port(name: str):
     """An open, exclusively flock-ed file for port `name` ("udp-14541"), or None if another
-    process holds it."""
+    process holds it; SitlError if this user cannot lock at all (vehicle.ports.lock_port: the
+    files are per user)."""
     try:
-        import fcntl
-    except ImportError:         # no flock (Windows): the bind probe alone decides
-        return open(os.devnull, "rb")
-    _LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    try:
-        f = open(_LOCK_DIR / f"{name}.lock", "a+b")
-    except OSError:             # e.g. another user's lock file: treat the port as taken
-        return None
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        f.close()
-        return None
-    return f
+        return _port_lock(name, _LOCK_DIR)
+    except PermissionError as exc:
+        raise SitlError(str(exc)) from None
 
 
 def reserve_instance(candidates=None) -> Reservation:

@@ -1,7 +1,12 @@
 """PX4 SITL's ports and identities: GCS link 18570+N -> 14550-style remote, API link 14580+N ->
 14540+N, sysid 1+N, and each link answering whoever sends to it."""
+import os
+import shutil
 import socket
 import time
+from pathlib import Path
+
+import pytest
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -104,3 +109,74 @@ def test_the_gcs_remote_rule_is_14550_for_distinct_sysids_and_a_given_remote_alw
     assert gcs_remote(DISTINCT_SYSIDS) is None and gcs_remote(700, LAYOUT) is None
     assert gcs_remote(700, ("127.0.0.1", 14750)) == ("127.0.0.1", 14750)
     assert gcs_remote(3, None) is None
+
+
+def _as_another_user(fn) -> str:
+    """repr(fn()), or "ExcType: message", from a forked child running as user nobody (65534):
+    a second user of this host (root forks one; the modules are already imported)."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:                       # the child: never back into pytest
+        try:
+            os.close(r)
+            os.setgid(65534)
+            os.setuid(65534)
+            try:
+                out = repr(fn())
+            except Exception as exc:
+                out = f"{type(exc).__name__}: {exc}"
+            os.write(w, out.encode())
+        finally:
+            os._exit(0)
+    os.close(w)
+    data = b""
+    while chunk := os.read(r, 65536):
+        data += chunk
+    os.close(r)
+    os.waitpid(pid, 0)
+    return data.decode()
+
+
+needs_root = pytest.mark.skipif(not hasattr(os, "getuid") or os.getuid() != 0,
+                                reason="a second user is made by root forking one")
+
+
+@needs_root
+def test_a_second_user_on_the_host_takes_port_locks_too():
+    """QA 44: /tmp/fosmc-sitl-ports was made 0755 by its first user with 0644 lock files, so
+    another user's _lock_port could open none and every instance counted as taken."""
+    from gcs_tools.pytest_plugin import _lock_port
+    mine = _lock_port("udp-62001")           # this user makes its directory first
+    assert mine is not None
+    try:
+        assert _as_another_user(lambda: _lock_port("udp-62002") is not None) == "True"
+        assert _as_another_user(lambda: _lock_port("udp-62001") is not None) == "True"
+    finally:
+        mine.close()
+
+
+def test_a_lock_directory_this_user_cannot_write_is_said_to_be_so(monkeypatch):
+    """Not "taken": a PermissionError says which directory, which user, and where the locks
+    belong."""
+    import tempfile
+    from gcs_tools import pytest_plugin
+    from gcs_tools.pytest_plugin import SitlError
+    base = Path(tempfile.mkdtemp(prefix="sw-locks-"))
+    try:
+        base.chmod(0o755)
+        locked = base / "locks"
+        locked.mkdir(mode=0o755)
+        monkeypatch.setattr(pytest_plugin, "_LOCK_DIR", locked)
+        if os.getuid() == 0:             # root writes anywhere: ask as another user
+            out = _as_another_user(lambda: pytest_plugin._lock_port("udp-62003"))
+        else:
+            locked.chmod(0o555)
+            try:
+                out = repr(pytest_plugin._lock_port("udp-62003"))
+            except SitlError as exc:
+                out = f"SitlError: {exc}"
+        assert out.startswith(f"SitlError: cannot lock port udp-62003 in {locked}: "
+                              "Permission denied (this process is uid "), out
+        assert "each user locks in a directory of their own" in out
+    finally:
+        shutil.rmtree(base, ignore_errors=True)

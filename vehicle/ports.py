@@ -28,11 +28,16 @@ user running a real ArduPilot SITL alongside keeps its 5760.
 """
 from __future__ import annotations
 
+import errno
+import os
+import stat
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 __all__ = ["InstancePorts", "instance_ports", "sysid_of", "gcs_remote", "LAYOUT",
            "GCS_REMOTE_PORT", "MAX_INSTANCE", "DISTINCT_SYSIDS", "SERIAL_BASE",
-           "MAX_SERIAL_INSTANCE"]
+           "MAX_SERIAL_INSTANCE", "lock_dir", "lock_port"]
 
 GCS_REMOTE_PORT = 14550      # QGroundControl listens here
 PX4_INSTANCES = 10           # 0..9 keep PX4's API ports
@@ -96,3 +101,48 @@ def gcs_remote(n: int, given=LAYOUT) -> tuple[str, int] | None:
     if given is not LAYOUT:
         return given
     return ("127.0.0.1", GCS_REMOTE_PORT) if n < DISTINCT_SYSIDS else None
+
+
+# --- port locks ----------------------------------------------------------------------------
+# Processes that pick instances (the pytest plugin's reserve_instance) hold a flock on a file
+# per port, so that two never pick the same one. The files are per user: one directory shared
+# by every user was made 0755 by the first, whose 0644 files no other user could open, so for
+# them every instance counted as taken; a world-writable one would let any user hold, replace
+# or pre-create another's locks. Between users the bind probe alone decides, as it does for
+# any vehicle not started by a picker.
+
+def lock_dir() -> Path:
+    """This user's directory of port lock files: <tmp>/fosmc-sitl-ports-<uid> (mode 0700)."""
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    return Path(tempfile.gettempdir()) / f"fosmc-sitl-ports-{uid}"
+
+
+def lock_port(name: str, directory: str | Path | None = None):
+    """An open, exclusively flock-ed file for port `name` ("udp-14541") in `directory` (default
+    lock_dir()), or None if another process holds it. PermissionError, in one line, if this user
+    cannot make or open the lock file (the directory is not its own, or not writable)."""
+    try:
+        import fcntl
+    except ImportError:         # no flock (Windows): the bind probe alone decides
+        return open(os.devnull, "rb")
+    d = lock_dir() if directory is None else Path(directory)
+    uid = os.getuid()
+    try:
+        d.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = os.lstat(d)
+        if directory is None and (not stat.S_ISDIR(st.st_mode) or st.st_uid != uid):
+            raise PermissionError(errno.EACCES, f"not a directory of uid {uid} (owner "
+                                  f"{st.st_uid}, mode {stat.filemode(st.st_mode)})")
+        fd = os.open(d / f"{name}.lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0),
+                     0o600)
+    except PermissionError as exc:
+        raise PermissionError(f"cannot lock port {name} in {d}: {exc.strerror or exc} (this "
+                              f"process is uid {uid}); each user locks in a directory of "
+                              f"their own, {lock_dir()}: remove or fix that one") from None
+    f = os.fdopen(fd, "r+b")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:             # held by another process: the port is taken
+        f.close()
+        return None
+    return f

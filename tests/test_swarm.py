@@ -624,3 +624,45 @@ def test_a_swarm_whose_port_is_taken_names_the_instance_and_leaves_no_logs(tmp_p
         assert out.stderr.count(f"sysid {sysid_of(n)} (i{n}) vehicle INFO stopped at t=0.00") \
             == 1, out.stderr[-3000:]
     assert sorted(p.name for p in logs.glob("*")) == []
+
+
+def test_what_the_boot_thread_serves_is_logged_with_the_vehicles_label():
+    """QA 44 item 7: the first vehicle's "signing key set" line had no "sysid S (iN)" prefix:
+    a SETUP_SIGNING that came while the swarm booted was served by the boot thread, whose
+    lines carried no vehicle. Each connection it serves now logs under its vehicle's label."""
+    import logging
+    from vehicle.app import VehicleLabel, _Boot
+    from vehicle.link import Connection, LinkConfig
+    r = _free_block(1)
+    n = r.instance
+    r.release()
+    conn = Connection([LinkConfig("gcs", ("127.0.0.1", instance_ports(n).gcs_bind), None)],
+                      sysid=sysid_of(n))
+    seen = []
+    conn.subscribe("HEARTBEAT", lambda msg, link: logging.getLogger("vehicle.t").warning("hb"))
+
+    class Keep(logging.Handler):
+        def emit(self, record):
+            seen.append(record.vehicle)
+
+    keep = Keep()
+    keep.addFilter(VehicleLabel())
+    logging.getLogger("vehicle.t").addHandler(keep)
+    boot = _Boot()
+    boot.start()
+    try:
+        boot.add(conn)
+        boot.serve(conn, f"sysid {sysid_of(n)} (i{n}) ")
+        from pymavlink.dialects.v20 import common as v20
+        peer = v20.MAVLink(None, srcSystem=255, srcComponent=190)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(peer.heartbeat_encode(6, 8, 0, 0, 0).pack(peer),
+                     ("127.0.0.1", instance_ports(n).gcs_bind))
+            end = time.monotonic() + 10.0
+            while not seen and time.monotonic() < end:
+                time.sleep(0.05)
+    finally:
+        boot.finish()
+        conn.close()
+        logging.getLogger("vehicle.t").removeHandler(keep)
+    assert seen[:1] == [f"sysid {sysid_of(n)} (i{n}) "]

@@ -145,6 +145,7 @@ class _Boot(threading.Thread):
         self._beating: list[Connection] = []
         self._autopilot: dict[int, int] = {}     # id(conn) -> HEARTBEAT autopilot
         self._serving: list[Connection] = []
+        self._labels: dict[int, str] = {}        # id(conn) -> LOG_VEHICLE while serving it
 
     def add(self, conn: Connection, autopilot: int = mavlink.MAV_AUTOPILOT_PX4) -> None:
         """Heartbeat on `conn` from now on (one at once), as `autopilot` (the personality's)."""
@@ -153,7 +154,10 @@ class _Boot(threading.Thread):
         with self._lock:
             self._beating.append(conn)
 
-    def serve(self, conn: Connection) -> None:
+    def serve(self, conn: Connection, label: str = "") -> None:
+        """Receive and dispatch `conn` from now on; what it logs carries `label` (a swarm
+        vehicle's log_label: this thread is not the Swarm's, which sets it for its own calls)."""
+        self._labels[id(conn)] = label
         with self._lock:
             self._serving.append(conn)
 
@@ -179,8 +183,10 @@ class _Boot(threading.Thread):
             else:
                 self.done.wait(wait if not serving else min(wait, 0.01))
             for conn in serving:
+                LOG_VEHICLE.set(self._labels.get(id(conn), ""))
                 conn.poll()
                 conn.flush()
+            LOG_VEHICLE.set("")
             if time.monotonic() >= next_beat and not self.done.is_set():
                 next_beat += 1.0
                 for conn in beating:
@@ -226,7 +232,7 @@ class Vehicle:
         try:
             self._build(clock)
             self.commands.hold(BOOT_REASON, BOOT_COMMANDS)
-            boot.serve(self.conn)
+            boot.serve(self.conn, "" if own_boot else self.log_label)   # a swarm's: labelled
             # The one slow step (seconds on a first run): the link is served meanwhile.
             self.plant.warm_up()
         except BaseException:

@@ -252,7 +252,8 @@ def test_non_finite_setpoint_is_refused_and_last_valid_reference_kept(client):
     for _ in range(100):
         client.setpoint(NAN, 0.0, -2.5)               # x used but NaN
         client.setpoint(2.0, 0.0, 5.0)                # 5 m below the ground
-        client.setpoint(2.0, 0.0, -2.5, mask=1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048)  # accel only
+        # nothing used (an acceleration-only setpoint is flown since, as PX4 flies it)
+        client.setpoint(2.0, 0.0, -2.5, mask=1 | 2 | 4 | 8 | 16 | 32 | 64 | 128 | 256 | 1024 | 2048)
         client.pump(0.02)
         client.setpoint(2.0, 0.0, -2.5)               # keep the stream alive
     assert any("refused" in t for t in client.texts)

@@ -177,6 +177,54 @@ def test_setup_signing_first_unsigned_then_only_signed_and_never_armed(tmp_path)
         v.stop()
 
 
+def test_an_armed_vehicle_takes_no_key_from_a_shared_file_and_keeps_serving_unsigned(tmp_path):
+    """Review: a vehicle without a key read the shared key file again on any SETUP_SIGNING and
+    took the key another vehicle wrote there before it refused the change as armed, so anyone
+    could cut an unsigned ground station off a flying vehicle. Armed, nothing is taken."""
+    path = tmp_path / "key"
+    path.write_bytes(b"")
+    v = InProcVehicle(signing_key=path)
+    try:
+        gcs = Peer(v, sysid=200)                       # unsigned: the vehicle has no key
+        gcs.heartbeat()
+        gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 400 and m.result == 0)
+        path.write_text(KEY.hex() + "\n")             # another vehicle sharing it took KEY
+        gcs.send(gcs.mav.setup_signing_encode(v.sysid, 1, list(OTHER), wall_timestamp()))
+        gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "armed" in m.text)
+        assert v.v.signing.key is None
+        gcs.drain()
+        gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        gcs.wait(lambda m: m.get_type() == "AUTOPILOT_VERSION")   # still served unsigned
+        assert load_key(path) == KEY
+        gcs.close()
+    finally:
+        v.stop()
+
+
+def test_the_key_is_written_through_a_temporary_file_of_its_own(tmp_path):
+    """Review: the key was written through a fixed KEYFILE.tmp, opened without O_EXCL, so
+    vehicles sharing the file wrote into each other's, and a symlink left at that name sent
+    the key into whatever it pointed at. The temporary file is now new (mkstemp)."""
+    path = tmp_path / "key"
+    path.write_bytes(b"")
+    victim = tmp_path / "victim"
+    victim.write_text("not a key\n")
+    (tmp_path / "key.tmp").symlink_to(victim)
+    v = InProcVehicle(signing_key=path)
+    try:
+        anyone = Peer(v, sysid=200)
+        anyone.send(anyone.mav.setup_signing_encode(v.sysid, 1, list(KEY), wall_timestamp()))
+        anyone.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Signing key set")
+        assert load_key(path) == KEY and (path.stat().st_mode & 0o777) == 0o600
+        assert victim.read_text() == "not a key\n"
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["key", "key.timestamp", "key.tmp",
+                                                              "victim"]   # none left behind
+        anyone.close()
+    finally:
+        v.stop()
+
+
 def test_the_timestamp_never_goes_back_across_a_restart(keyfile):
     v = InProcVehicle(signing_key=keyfile)
     client = Peer(v, key=KEY)

@@ -26,9 +26,11 @@ wall clock went back.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import secrets
+import tempfile
 import time
 from pathlib import Path
 from typing import Callable
@@ -94,16 +96,21 @@ def _ts_path(path: Path) -> Path:
 
 
 def _write_private(path: Path, data: bytes) -> None:
-    """Write `data` to `path` atomically, readable by the owner only."""
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    """Write `data` to `path` atomically, readable by the owner only. The temporary file is
+    new and this process's own (mkstemp: O_EXCL, mode 0600), so vehicles sharing the file
+    never write into each other's, nor into one another user left there."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
-        os.write(fd, data)
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.chmod(tmp, 0o600)
-    os.replace(tmp, path)
+        try:
+            os.write(fd, data)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def write_new_key(path: Path) -> bytes:
@@ -219,13 +226,14 @@ class Signing:
         # The file is the key: vehicles sharing one (a swarm, several processes) agree on it.
         # One without a key reads it again, so that a key another vehicle took from it is
         # this one's too, and this SETUP_SIGNING is a change to it: signed with it, or refused.
-        adopted = self.key is None and self._adopt_file_key()
-        reason = None
-        if self.armed():
-            reason = "no key change while armed"
-        elif self.key is not None and not (self._signed_now(msg, link) if adopted
-                                           else msg.get_signed()):
-            reason = "a key change must be signed with the current key"
+        # Armed, nothing is taken (a key now would cut an unsigned ground station off in
+        # flight): the refusal comes first.
+        reason = "no key change while armed" if self.armed() else None
+        if reason is None:
+            adopted = self.key is None and self._adopt_file_key()
+            if self.key is not None and not (self._signed_now(msg, link) if adopted
+                                             else msg.get_signed()):
+                reason = "a key change must be signed with the current key"
         if reason is not None:
             self.changes_refused += 1
             log.warning("SETUP_SIGNING from %d/%d refused: %s", msg.get_srcSystem(),

@@ -570,8 +570,10 @@ def _handshake(scheduler: str) -> None:
 
 def check_workers_memory(client, flight: Flight) -> None:
     """SpecError when a flight's signals cannot fit in the smallest memory_limit the
-    scheduler reports for its workers (where the flights of --scheduler fly; this machine's
-    memory has nothing to do with them). Nothing to check when no worker reports a limit."""
+    scheduler reports for its workers: where the flights fly (for --scheduler this machine's
+    memory has nothing to do with them; the embedded cluster gives each worker its share of
+    it, and its nanny stops a worker that goes over). Nothing to check when no worker reports
+    a limit."""
     try:
         workers = client.scheduler_info(n_workers=-1).get("workers", {})
     except TypeError:    # a distributed before n_workers: every worker
@@ -1037,6 +1039,9 @@ def main(argv: list[str]) -> int:
             text = Path(args.spec).read_text(encoding="utf-8")
         except OSError as exc:
             raise SpecError(f"{args.spec}: {exc.strerror}") from None
+        if args.scheduler is not None and args.workers is not None:
+            raise SpecError(f"--workers {args.workers} is for the embedded cluster; with "
+                            "--scheduler the flights fly on that cluster's own workers")
         check_workers(args.workers)
         # an empty value is no directory and no address (Path("") is the current directory,
         # and an empty address would quietly start the embedded cluster)
@@ -1064,8 +1069,9 @@ def main(argv: list[str]) -> int:
         with contextlib.ExitStack() as stack:
             try:   # DIR is made once the cluster is up: a bad --scheduler leaves nothing
                 client = stack.enter_context(cluster(args.scheduler, args.workers))
-                if not here:
-                    check_workers_memory(client, spec.flight)
+                # where the flights fly: a scheduler's workers, and the embedded cluster's
+                # too, each of which has its share of this machine's memory
+                check_workers_memory(client, spec.flight)
                 _make_out(args.out, text if command == "sweep" else None)
             except SpecError as exc:
                 print(f"fosmc-sim {command}: error: {exc}", file=sys.stderr)

@@ -510,6 +510,33 @@ def test_ctrl_c_stops_a_sweep_in_one_line_and_the_rerun_finishes_it(tmp_path):
     assert (out / "results.nc").exists()
 
 
+def test_on_the_embedded_cluster_a_flight_must_fit_in_a_workers_share(tmp_path, capsys):
+    """Review: the embedded cluster gives each worker its share of this machine's memory
+    (distributed's memory_limit "auto"), and its nanny stops a worker that goes over, but a
+    flight was checked against the whole machine's. A flight needing 60 % of it,
+    on two workers: refused once the cluster is up, with the limit it used, and nothing
+    written."""
+    from fosmc_sitl import scenarios
+    per_second = 180 * 1000                       # bytes a simulated second at dt 1 ms
+    duration = int(0.6 * scenarios._memory() / per_second)
+    spec = _write(tmp_path, f"scenario: hover\nduration: {duration}\n"
+                            "grid: {UNC_MASS: [1.0]}\n")
+    assert cli.main(["sweep", spec, "--out", str(tmp_path / "out"), "--workers", "2",
+                     "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"fosmc-sim sweep: error: SPEC: duration={duration} s "), err
+    assert "the smallest worker memory_limit the scheduler reports is" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_workers_with_a_scheduler_is_one_line_and_exit_2(tmp_path, capsys):
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n")
+    assert _sweep(spec, tmp_path / "out", "tcp://127.0.0.1:9", "--workers", "500") == 2
+    assert capsys.readouterr().err == (
+        "fosmc-sim sweep: error: --workers 500 is for the embedded cluster; with --scheduler "
+        "the flights fly on that cluster's own workers\n")
+
+
 def test_with_a_scheduler_the_memory_check_is_the_workers_memory_limit(tmp_path, monkeypatch,
                                                                         capsys):
     """--scheduler: the flights fly on its workers, so a SPEC's flights are checked against

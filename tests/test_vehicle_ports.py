@@ -180,3 +180,17 @@ def test_a_lock_directory_this_user_cannot_write_is_said_to_be_so(monkeypatch):
         assert "each user locks in a directory of their own" in out
     finally:
         shutil.rmtree(base, ignore_errors=True)
+
+
+def test_a_file_where_the_lock_directory_belongs_is_said_to_be_so(monkeypatch, tmp_path):
+    """Review: the lock directory's name is predictable, and a file another user made there
+    raised FileExistsError as a traceback instead of the one-line error (TMPDIR is the way out:
+    the directory is under tempfile.gettempdir())."""
+    import tempfile
+    from vehicle.ports import lock_dir, lock_port
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    lock_dir().write_text("")
+    with pytest.raises(PermissionError) as info:
+        lock_port("udp-62004")
+    assert str(info.value).startswith(f"cannot lock port udp-62004 in {lock_dir()}: "), info.value
+    assert str(info.value).endswith("or set TMPDIR to a directory of yours")

@@ -120,7 +120,8 @@ def lock_dir() -> Path:
 def lock_port(name: str, directory: str | Path | None = None):
     """An open, exclusively flock-ed file for port `name` ("udp-14541") in `directory` (default
     lock_dir()), or None if another process holds it. PermissionError, in one line, if this user
-    cannot make or open the lock file (the directory is not its own, or not writable)."""
+    cannot make or open the lock file (the directory is not its own, not writable, or another
+    user made a file of its name in a shared /tmp)."""
     try:
         import fcntl
     except ImportError:         # no flock (Windows): the bind probe alone decides
@@ -135,10 +136,11 @@ def lock_port(name: str, directory: str | Path | None = None):
                                   f"{st.st_uid}, mode {stat.filemode(st.st_mode)})")
         fd = os.open(d / f"{name}.lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0),
                      0o600)
-    except PermissionError as exc:
+    except OSError as exc:      # not ours, not writable, or a file where it should be
         raise PermissionError(f"cannot lock port {name} in {d}: {exc.strerror or exc} (this "
                               f"process is uid {uid}); each user locks in a directory of "
-                              f"their own, {lock_dir()}: remove or fix that one") from None
+                              f"their own, {lock_dir()}: remove or fix that one, or set "
+                              "TMPDIR to a directory of yours") from None
     f = os.fdopen(fd, "r+b")
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)

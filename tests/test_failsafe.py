@@ -338,6 +338,48 @@ def test_the_battery_and_geofence_returns_hold_first_too():
     assert (fence.failsafe, fence.nav, fence.delayed.nav) == (Failsafe.GEOFENCE, LOITER, LAND)
 
 
+def _holding(delayed, **kw):
+    """Inputs held first since t 20.01 for `delayed`, at t 22 (the hold not over yet)."""
+    return Inputs(22.0, LOITER, active=delayed.failsafe, active_since=20.01, delayed=delayed,
+                  **FLYING, **kw)
+
+
+def test_a_cause_cleared_during_the_hold_cancels_what_it_held_back():
+    # the link back at t 22 ("Data link regained"): no return at t 25, the vehicle holds on
+    # (PX4 selects its action from the conditions in force each cycle)
+    lost = evaluate(Inputs(20.01, OFFB, offboard_last=20.0, **LOST, **FLYING), HOLD5)
+    back = _holding(lost.delayed, link_lost=True, gcs_seen=22.0)
+    regained = evaluate(back, HOLD5)
+    assert _flown(regained) == (Failsafe.DATALINK, None, ["Data link regained"])
+    assert regained.delayed is None and regained.link_lost is False
+    back.t, back.delayed, back.link_lost = 25.01, None, False
+    assert evaluate(back, HOLD5) is None
+    # back inside the fence during a GF_ACTION 3 hold: no return
+    fence_rtl = _with(GF_ACTION=3, COM_FAIL_ACT_T=5.0)
+    breach = evaluate(Inputs(20.01, OFFB, offboard_last=20.0, fence="x", **FLYING), fence_rtl)
+    assert (breach.nav, breach.delayed.nav) == (LOITER, RTL)
+    inside = evaluate(_holding(breach.delayed, fence_warned=True, fence_acted=(3, "x")),
+                      fence_rtl)
+    assert (inside.failsafe, inside.nav, inside.delayed) == (Failsafe.GEOFENCE, None, None)
+    # the sticks fresh again during a manual-control hold: no return either
+    sticks = evaluate(Inputs(20.01, NavState.POSCTL, manual_lost=True, **FLYING),
+                      _with(COM_FAIL_ACT_T=5.0))
+    assert sticks.delayed.nav is RTL
+    fresh = evaluate(_holding(sticks.delayed), _with(COM_FAIL_ACT_T=5.0))
+    assert (fresh.failsafe, fresh.nav, fresh.texts, fresh.delayed) == (
+        Failsafe.MANUAL, None, (), None)
+
+
+def test_a_cause_still_in_force_flies_what_the_hold_held_back():
+    # the same hold, the fence still breached at its end: the return
+    fence_rtl = _with(GF_ACTION=3, COM_FAIL_ACT_T=5.0)
+    breach = evaluate(Inputs(20.01, OFFB, offboard_last=20.0, fence="x", **FLYING), fence_rtl)
+    held = _holding(breach.delayed, fence="x", fence_warned=True, fence_acted=(3, "x"))
+    assert evaluate(held, fence_rtl) is None
+    held.t = 25.01
+    assert evaluate(held, fence_rtl).nav is RTL
+
+
 # --- the geofence's action follows GF_ACTION and a new kind of breach (PX4's checkFailsafe) ---
 
 def test_a_raised_gf_action_acts_on_the_breach_in_force():

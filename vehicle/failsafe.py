@@ -53,9 +53,11 @@ that cannot run without a position (no GPS) lands instead.
 Hold first (COM_FAIL_ACT_T, PX4's default 5 s): a return or landing of the data-link, manual
 control, battery or geofence failsafe starts with "Failsafe activated: entering Hold for N
 seconds" and AUTO.LOITER, and is flown when the hold is over; a mode change meanwhile takes
-over (PX4's user takeover). As PX4: holds, terminate and disarm act at once, as do the
-offboard loss (its own COM_OBL_HOLD_T) and the position loss (Hold cannot run), and a vehicle
-already doing something more severe than holding gets no delay. 0 (below 0.1) acts at once.
+over (PX4's user takeover), and its cause cleared meanwhile (the link regained, back inside
+the fence, the sticks fresh) nothing is flown: the vehicle holds on. As PX4: holds, terminate
+and disarm act at once, as do the offboard loss (its own COM_OBL_HOLD_T) and the position loss
+(Hold cannot run), and a vehicle already doing something more severe than holding gets no
+delay. 0 (below 0.1) acts at once.
 
 evaluate() returns at most one Action per call; the commander calls it once per tick.
 """
@@ -264,11 +266,23 @@ def _ranked(i: Inputs, p: Params, a: Action) -> Action:
 
 
 def _hold_over(i: Inputs, p: Params) -> Action | None:
-    """The hold-first over (COM_FAIL_ACT_T since it began): the action it held back."""
-    if (i.delayed is None or i.active is Failsafe.NONE or i.nav is not NavState.AUTO_LOITER
-            or i.t - i.active_since < p.COM_FAIL_ACT_T):
+    """The hold-first over (COM_FAIL_ACT_T since it began): the action it held back. Its
+    cause cleared meanwhile, nothing is (PX4 selects from the conditions in force each
+    cycle): the link regained and back inside the fence say so (_datalink, _geofence), the
+    sticks fresh again cancel it here; the vehicle holds on."""
+    if i.delayed is None or i.active is Failsafe.NONE or i.nav is not NavState.AUTO_LOITER:
+        return None
+    if i.delayed.failsafe is Failsafe.MANUAL and not i.manual_lost:
+        return Action(i.active, delayed=None)
+    if i.t - i.active_since < p.COM_FAIL_ACT_T:
         return None
     return i.delayed
+
+
+def _cancelled(i: Inputs, cause: Failsafe) -> object:
+    """Action.delayed for `cause` cleared: None (nothing held back any more) when the hold
+    first in force is its own, else KEEP. The vehicle holds on, as PX4 leaves it."""
+    return None if i.delayed is not None and i.delayed.failsafe is cause else KEEP
 
 
 def _loss_action(act: int, failsafe: Failsafe, lost: tuple[int, str], what: str,
@@ -301,8 +315,9 @@ def _datalink(i: Inputs, p: Params) -> Action | None:
     lost = i.t - i.gcs_seen > p.COM_DL_LOSS_T and i.gcs_silent_wall > GCS_BEAT_GRACE
     if lost == i.link_lost:
         return None
-    if not lost:
-        return Action(i.active, texts=((INFO, LINK_REGAINED),), link_lost=False)
+    if not lost:       # regained: a return or landing held back for the loss is not flown
+        return Action(i.active, texts=((INFO, LINK_REGAINED),), link_lost=False,
+                      delayed=_cancelled(i, Failsafe.DATALINK))
     lost_text = (CRITICAL, LINK_LOST)
     if i.armed and not i.landed:
         action = _loss_action(p.NAV_DLL_ACT, Failsafe.DATALINK, lost_text, LINK_ACTION,
@@ -435,8 +450,9 @@ def _fence_kind(why: str) -> str:
 
 
 def _geofence(i: Inputs, p: Params) -> Action | None:
-    if i.fence is None:
-        return Action(i.active, fence_warned=False, fence_acted=()) if i.fence_warned else None
+    if i.fence is None:       # back inside: a return or landing held back is not flown
+        return (Action(i.active, fence_warned=False, fence_acted=(),
+                       delayed=_cancelled(i, Failsafe.GEOFENCE)) if i.fence_warned else None)
     if not i.armed or i.landed:
         return None
     act = p.GF_ACTION

@@ -1037,6 +1037,53 @@ def test_a_data_link_return_holds_com_fail_act_t_first_and_a_mode_change_takes_o
         b.close()
 
 
+def test_the_data_link_regained_during_the_hold_first_cancels_the_return():
+    """Review: the link back 2 s into the 5 s hold ("Data link regained"), the vehicle holds on
+    (PX4 selects its action from the conditions in force); it returned at the hold's end."""
+    b = Bench(NAV_DLL_ACT=2, COM_DL_LOSS_T=5.0)
+    try:
+        b.fly_to_hover()
+        b.mav.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        b.exchange()
+        time.sleep(1.6)                                  # past the wall-clock beat grace
+        b.run_until(lambda: b.commander.failsafe is Failsafe.DATALINK, 10, "link lost")
+        b.run(2.0)
+        b.mav.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        b.exchange()
+        b.run_until(lambda: not b.commander.link_lost, 1, "link regained")
+        assert b.texts[-1][1] == "Data link regained"
+        for _ in range(8):                               # past the hold's end, the link kept
+            b.mav.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                     0, 0, 0)
+            b.exchange()
+            b.run(1.0)
+        assert b.commander.nav is NavState.AUTO_LOITER and b.commander.armed
+        assert "Failsafe: data link lost, AUTO_RTL" not in [t for _, t in b.texts]
+    finally:
+        b.close()
+
+
+def test_a_gf_action_raised_during_a_fence_hold_holds_its_own_com_fail_act_t_first():
+    """Review: held for a breach (GF_ACTION 2), GF_ACTION 3 announces "entering Hold for 5
+    seconds" and returns 5 s later; it returned on the next tick (the breach's timer)."""
+    b = Bench()                                       # GF_ACTION 2, COM_FAIL_ACT_T 5: PX4's
+    try:
+        b.fly_to_hover()
+        assert _go_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        assert b.upload(_fence_square(4.0), mavlink.MAV_MISSION_TYPE_FENCE) == \
+            mavlink.MAV_MISSION_ACCEPTED
+        b.run_until(lambda: b.commander.failsafe is Failsafe.GEOFENCE, 20, "hold on breach")
+        b.run(6.0)                                    # longer than COM_FAIL_ACT_T
+        b.commander.params.set("GF_ACTION", 3)
+        t_hold = b.run_until(lambda: b.texts[-1][1].startswith("Failsafe activated"), 2,
+                             "the hold first")
+        assert b.texts[-1][1] == "Failsafe activated: entering Hold for 5 seconds"
+        t_rtl = b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 10, "return")
+        assert t_rtl - t_hold == pytest.approx(5.0, abs=2 * b.tick_steps * 1e-3 + 1e-9)
+    finally:
+        b.close()
+
+
 def test_arming_refusals_go_out_critical_and_com_arm_wo_gps_0_asks_for_the_fix():
     """QA 45 L2: "Arming denied: ..." at CRITICAL as PX4's mavlink_log_critical; and PX4's
     COM_ARM_WO_GPS: 0 requires the GPS fix, 1 (default) leaves it to the mode, which needs a

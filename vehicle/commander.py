@@ -395,6 +395,10 @@ class Commander:
             self._fence_warned = action.fence_warned
         if action.fence_acted is not None:
             self._fence_acted = action.fence_acted
+        # a new hold first (none held before, as a GF_ACTION raised during a fence hold): its
+        # COM_FAIL_ACT_T counts from now, not from when the failsafe engaged
+        held_first = (action.delayed is not failsafe.KEEP and action.delayed is not None
+                      and self._delayed is None)
         if action.delayed is not failsafe.KEEP:
             self._delayed = action.delayed
         texts = action.texts
@@ -406,7 +410,7 @@ class Commander:
             self.modes[NavState.POSCTL].loss_reported()
         if action.nav is not None:
             self._switch(action.nav)
-        if action.failsafe is not self.failsafe:
+        if action.failsafe is not self.failsafe or held_first:
             self.failsafe = action.failsafe
             self._failsafe_at = self.clock.t
         for severity, text in texts[1:]:

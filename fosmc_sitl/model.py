@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 __all__ = ["VehicleParams", "Disturbance", "Disturbances", "CHANNELS", "plant_rhs",
-           "disturbance_at"]
+           "disturbance_at", "thrust_accel"]
 
 CHANNELS = ("x", "y", "z", "phi", "theta", "psi")
 MAX_TERMS = 4  # disturbance terms summed per channel
@@ -195,20 +195,30 @@ def disturbance_at(D, t, out):
 
 
 @numba.njit(cache=True)
-def plant_rhs(y, U, d, V, out):
-    """Right-hand side of eq. (3): out (12,) = (q2, a(q1, q2, U) + d). V: packed VehicleParams."""
-    m, Jx, Jy, Jz, g = V[V_M], V[V_JX], V[V_JY], V[V_JZ], V[V_G]
-    phi, theta, psi = y[3], y[4], y[5]
-    p2, t2, s2 = y[9], y[10], y[11]
+def thrust_accel(T, phi, theta, psi):
+    """The thrust's x, y, z terms of eq. (3): T (thrust per mass, m/s^2) along the body's up
+    axis at the attitude (phi, theta, psi). The one place they are computed: plant_rhs adds
+    -g and d(t) to them, the simulated accelerometer (ClosedLoop.specific_force) d(t)."""
     cph, sph = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
     cps, sps = math.cos(psi), math.sin(psi)
+    return (T * (cph * sth * cps + sph * sps),
+            T * (cph * sth * sps - sph * cps),
+            T * cph * cth)
+
+
+@numba.njit(cache=True)
+def plant_rhs(y, U, d, V, out):
+    """Right-hand side of eq. (3): out (12,) = (q2, a(q1, q2, U) + d). V: packed VehicleParams."""
+    m, Jx, Jy, Jz, g = V[V_M], V[V_JX], V[V_JY], V[V_JZ], V[V_G]
+    p2, t2, s2 = y[9], y[10], y[11]
     T = U[0] / m
     for i in range(6):
         out[i] = y[6 + i]
-    out[6] = T * (cph * sth * cps + sph * sps) + d[0]
-    out[7] = T * (cph * sth * sps - sph * cps) + d[1]
-    out[8] = T * cph * cth - g + d[2]
+    ax, ay, az = thrust_accel(T, y[3], y[4], y[5])
+    out[6] = ax + d[0]
+    out[7] = ay + d[1]
+    out[8] = az - g + d[2]
     out[9] = t2 * s2 * (Jy - Jz) / Jx + U[1] / Jx + d[3]
     out[10] = p2 * s2 * (Jz - Jx) / Jy + U[2] / Jy + d[4]
     out[11] = p2 * t2 * (Jx - Jy) / Jz + U[3] / Jz + d[5]

@@ -52,7 +52,8 @@ import numpy as np
 from . import stages
 from .controllers import CONTROLLERS, SURFACES, Gains, Limits, Shaping
 from .fractional.bank import Bank, caputo_bank, integral_bank, reset_raw
-from .model import D_KIND, V_G, V_M, Disturbances, VehicleParams, disturbance_at
+from .model import D_KIND, V_G, V_M, Disturbances, VehicleParams, disturbance_at, \
+    thrust_accel
 from .references import Trajectory
 from .stages import CODE_OK, F_ALPHA, F_G22, F_H, F_TCTRL0, F_TTRAJ, I_AONE, I_ARMED, I_CFRESH, \
     I_CTRL, I_GROUND, I_HASDIST, I_HASVEL, I_HASYAWRATE, I_MODE, I_N, I_NONFINITE, I_PFRESH, \
@@ -541,12 +542,8 @@ class ClosedLoop:
         d = np.zeros(6)
         if self._I[I_HASDIST]:
             disturbance_at(self._par.D, self.t, d)   # d(t) now, as the plant's last step took it
-        cph, sph = math.cos(phi), math.sin(phi)
-        cth, sth = math.cos(theta), math.sin(theta)
-        cps, sps = math.cos(psi), math.sin(psi)
-        return (T * (cph * sth * cps + sph * sps) + float(d[0]),
-                T * (cph * sth * sps - sph * cps) + float(d[1]),
-                T * cph * cth + float(d[2]))
+        ax, ay, az = thrust_accel(T, phi, theta, psi)   # the plant's own thrust terms
+        return ax + float(d[0]), ay + float(d[1]), az + float(d[2])
 
     @property
     def history_horizon(self) -> float:

@@ -47,7 +47,7 @@ from typing import Callable
 import numpy as np
 
 from .clock import SimClock
-from .limits import MAX_ALTITUDE, MAX_HORIZONTAL
+from .limits import MAX_ALTITUDE, MAX_HORIZONTAL, hold_in_range
 from .link import Connection, Link, mavlink
 from .state import Reference, NedState
 
@@ -203,21 +203,9 @@ class Offboard:
     def _limit(self, moved: list[bool], ff: list[float], aff: list[float]) -> None:
         """Stop the axes a velocity or an acceleration moved at POSCTL's limits (MAX_ALTITUDE,
         MAX_HORIZONTAL from the origin), without feed-forward there; say so once a stretch."""
-        c = self._carrot
-        stopped = []
-        if moved[2] and c[2] < -MAX_ALTITUDE:
-            c[2] = -MAX_ALTITUDE
-            stopped.append((2, f"the {MAX_ALTITUDE:.0f} m altitude limit"))
-        far = math.hypot(c[0], c[1])
-        if (moved[0] or moved[1]) and far > MAX_HORIZONTAL:
-            if moved[0] and moved[1]:
-                c[0], c[1] = c[0] * MAX_HORIZONTAL / far, c[1] * MAX_HORIZONTAL / far
-            else:                      # the other axis is a position or held: keep it
-                k = 0 if moved[0] else 1
-                c[k] = math.copysign(math.sqrt(max(0.0, MAX_HORIZONTAL ** 2 - c[1 - k] ** 2)),
-                                     c[k])
-            stopped += [(k, f"{MAX_HORIZONTAL:.0f} m from the origin") for k in (0, 1)
-                        if moved[k]]
+        stopped = [(k, f"the {MAX_ALTITUDE:.0f} m altitude limit" if k == 2
+                    else f"{MAX_HORIZONTAL:.0f} m from the origin")
+                   for k in hold_in_range(self._carrot, moved)]
         for i, _ in stopped:
             ff[i] = aff[i] = 0.0
             if not math.isnan(self._acc_velocity[i]):

@@ -17,7 +17,7 @@ import math
 from typing import Callable, Mapping
 
 from ..frames import wrap_pi
-from ..limits import MAX_ALTITUDE, MAX_HORIZONTAL
+from ..limits import MAX_ALTITUDE, hold_in_range
 from ..link import mavlink
 from ..manual import CENTRED, Sticks
 from ..offboard import carrot_step
@@ -93,11 +93,8 @@ class Posctl(Loiter):
             if v != 0.0:
                 carrot[i] = carrot_step(carrot[i], v, s.dt, float(pos[i]))
         # within the vehicle's range (limits.out_of_range), as every other target is
-        carrot[2] = max(-MAX_ALTITUDE, min(carrot[2], 0.0))
-        far = math.hypot(carrot[0], carrot[1])
-        if far > MAX_HORIZONTAL:
-            carrot[0], carrot[1] = (carrot[0] * MAX_HORIZONTAL / far,
-                                    carrot[1] * MAX_HORIZONTAL / far)
+        carrot[2] = min(carrot[2], 0.0)
+        if 0 in hold_in_range(carrot):
             vel = (0.0, 0.0, vel[2])
         rate = math.radians(self.params["MPC_YAWRAUTO_MAX"]) * yaw_stick
         # the rate fed forward (PX4's yawspeed), so that the heading keeps up with the point

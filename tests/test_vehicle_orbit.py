@@ -171,6 +171,27 @@ def test_orbit_refusals_say_why_and_change_nothing(client):
     assert math.dist(before, client.position()) < 0.05
 
 
+def test_a_tick_of_no_time_leaves_the_orbit_where_it_is_in_either_phase():
+    """dt 0 (nothing to divide by): the approach, as the circle, moves nothing and feeds
+    forward no acceleration."""
+    from vehicle.nav.base import Situation
+    from vehicle.nav.orbit import Orbit
+    from vehicle.state import NedState
+    s0 = NedState(position=(0.0, 0.0, -5.0), velocity=(0.0, 0.0, 0.0), roll=0.0, pitch=0.0,
+                  yaw=0.0, rates=(0.0, 0.0, 0.0), quaternion=(1.0, 0.0, 0.0, 0.0), armed=True)
+    o = Orbit({"MPC_Z_VEL_MAX": 1.0, "MPC_XY_CRUISE": 5.0, "MPC_YAWRAUTO_MAX": 45.0})
+    prev = o.enter(s0, None)
+    o.command((20.0, 0.0), -5.0, 5.0, 1.0, 0, 0.0)
+    ref = o.reference(Situation(s0, 0.0, prev, 0.0, True, False, (0.0, 0.0, 0.0)))
+    assert not o.circling
+    assert ref.position == (0.0, 0.0, -5.0) and ref.acceleration == (0.0, 0.0, 0.0)
+    o.command((5.0, 0.0), -5.0, 5.0, 1.0, 0, 0.0)     # the reference is on this circle
+    ref = o.reference(Situation(s0, 0.0, prev, 0.0, True, False, (0.0, 0.0, 0.0)))
+    assert o.circling
+    assert ref.position == pytest.approx((0.0, 0.0, -5.0), abs=1e-12)
+    assert ref.acceleration == (0.0, 0.0, 0.0)
+
+
 def test_ardupilot_refuses_do_orbit_naming_circle_mode(start_vehicle):
     c = Client(start_vehicle("--personality", "ardupilot"))
     c.heartbeat()

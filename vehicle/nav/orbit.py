@@ -137,8 +137,8 @@ class Orbit(Mode):
                 self._p, self._v = (x + vx * dt, y + vy * dt), (vx, vy)
                 yaw = self._slew(prev.yaw, math.atan2(-dy, -dx) if rho > 0.1 else prev.yaw,
                                  dt)
-                return Reference((self._p[0], self._p[1], z), yaw, (vx, vy, vz),
-                                 ((wx * k) / dt, (wy * k) / dt, 0.0))
+                acc = ((wx * k) / dt, (wy * k) / dt, 0.0) if dt > 0 else (0.0, 0.0, 0.0)
+                return Reference((self._p[0], self._p[1], z), yaw, (vx, vy, vz), acc)
         ds = max(-a * dt, min(a * dt, self.speed - self._s))
         self._s += ds
         sp = self._s

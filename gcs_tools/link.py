@@ -22,7 +22,7 @@ from typing import Callable
 
 from pymavlink import mavutil
 
-from vehicle.ports import instance_ports
+from vehicle.ports import bind_error, instance_ports
 from vehicle.limits import FORCE_ARM_MAGIC
 
 __all__ = ["GroundError", "VehicleExited", "GroundLink", "api_address", "gcs_address", "instance_ports_free",
@@ -79,27 +79,15 @@ def api_address(instance: int = 0) -> str:
     return f"udpin:127.0.0.1:{instance_ports(int(instance)).api_remote}"
 
 
-def _can_bind(kind: int, port: int) -> bool:
-    s = socket.socket(socket.AF_INET, kind)
-    try:
-        if kind == socket.SOCK_STREAM:      # a closed connection's TIME_WAIT does not hold it
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        s.bind(("127.0.0.1", port))
-    except OSError:
-        return False
-    finally:
-        s.close()
-    return True
-
-
 def instance_ports_free(instance: int) -> bool:
     """True when the ports of instance N can be bound on loopback now: its three UDP ports (the
     vehicle's GCS bind, API bind and its API client's port) and the TCP SERIAL ports the
     ardupilot personality listens on (vehicle.ports), so that neither a vehicle left running
     nor a real ArduPilot SITL started with -I N is taken for free."""
     p = instance_ports(instance)
-    return (all(_can_bind(socket.SOCK_DGRAM, port) for port in p.own)
-            and all(_can_bind(socket.SOCK_STREAM, port) for port in p.serial))
+    return (all(bind_error(socket.SOCK_DGRAM, "127.0.0.1", port) is None for port in p.own)
+            and all(bind_error(socket.SOCK_STREAM, "127.0.0.1", port) is None
+                    for port in p.serial))
 
 
 def free_instance(first: int = 0, last: int = 99) -> int:

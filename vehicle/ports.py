@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import errno
 import os
+import socket
 import stat
 import tempfile
 from dataclasses import dataclass
@@ -37,7 +38,7 @@ from pathlib import Path
 
 __all__ = ["InstancePorts", "instance_ports", "sysid_of", "gcs_remote", "LAYOUT",
            "GCS_REMOTE_PORT", "MAX_INSTANCE", "DISTINCT_SYSIDS", "SERIAL_BASE",
-           "MAX_SERIAL_INSTANCE", "lock_dir", "lock_port"]
+           "MAX_SERIAL_INSTANCE", "bind_error", "lock_dir", "lock_port"]
 
 GCS_REMOTE_PORT = 14550      # QGroundControl listens here
 PX4_INSTANCES = 10           # 0..9 keep PX4's API ports
@@ -101,6 +102,24 @@ def gcs_remote(n: int, given=LAYOUT) -> tuple[str, int] | None:
     if given is not LAYOUT:
         return given
     return ("127.0.0.1", GCS_REMOTE_PORT) if n < DISTINCT_SYSIDS else None
+
+
+# --- bind probe ----------------------------------------------------------------------------
+
+def bind_error(kind: int, host: str, port: int) -> OSError | None:
+    """Why a socket of `kind` (socket.SOCK_DGRAM for the UDP links, SOCK_STREAM for the TCP
+    SERIAL ports) cannot bind (host, port) now, or None if it can; the socket is closed again.
+    A TCP socket sets SO_REUSEADDR first, as the vehicle's TCP server does (tcp_link.py), so a
+    closed connection's TIME_WAIT does not hold the port. The one probe the swarm's taken-port
+    check and the ground tools' free_instance use."""
+    with socket.socket(socket.AF_INET, kind) as sock:
+        try:
+            if kind == socket.SOCK_STREAM:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((host, port))
+        except OSError as exc:
+            return exc
+    return None
 
 
 # --- port locks ----------------------------------------------------------------------------

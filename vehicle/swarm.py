@@ -28,7 +28,7 @@ from .frames import LocalTangentPlane
 from .limits import MAX_HORIZONTAL
 from .link import mavlink
 from .personality import personality
-from .ports import MAX_INSTANCE, instance_ports, sysid_of
+from .ports import MAX_INSTANCE, bind_error, instance_ports, sysid_of
 
 __all__ = ["Swarm", "spread_homes", "largest_spacing"]
 
@@ -89,16 +89,13 @@ def _taken_port(opts: VehicleOptions, n: int) -> str | None:
     if personality(opts.personality).serial_ports:
         binds += [(f"serial{k}", socket.SOCK_STREAM, port) for k, port in enumerate(ports.serial)]
     for name, kind, port in binds:
-        with socket.socket(socket.AF_INET, kind) as sock:
-            if kind == socket.SOCK_STREAM:      # as the TCP server (vehicle/tcp_link.py)
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                sock.bind((opts.bind, port))
-            except OSError as exc:
-                if exc.errno != errno.EADDRINUSE:
-                    return None
-                udp = "UDP" if kind == socket.SOCK_DGRAM else "TCP"
-                return f"{name} link cannot bind {udp} {opts.bind}:{port} ({exc.strerror})"
+        exc = bind_error(kind, opts.bind, port)
+        if exc is None:
+            continue
+        if exc.errno != errno.EADDRINUSE:
+            return None
+        udp = "UDP" if kind == socket.SOCK_DGRAM else "TCP"
+        return f"{name} link cannot bind {udp} {opts.bind}:{port} ({exc.strerror})"
     return None
 
 

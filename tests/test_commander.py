@@ -678,6 +678,14 @@ def _sticks(b, seconds: float, x=0, y=0, z=500, r=0, target=None) -> None:
         b.run(0.05)
 
 
+def _why(b) -> str:
+    """What a failed stick takeoff saw (seen once in a CI run: the vehicle never moved)."""
+    st = b.commander._sticks
+    return (f"nav {b.commander.nav}, armed {b.commander.armed}, landed {b.commander.landed}, "
+            f"sticks received {st.received}, input {st.input}, last at {st.last_time:.2f} s "
+            f"(now {b.t:.2f} s), texts {b.texts[-8:]}")
+
+
 def _armed_in_posctl(b) -> None:
     assert b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 3, 0).result == mavlink.MAV_RESULT_ACCEPTED
     assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
@@ -694,7 +702,7 @@ def test_posctl_flies_manual_control_sticks_as_px4_and_holds_when_they_stop():
         _sticks(b, 1.0, z=600)                            # above centre, below 65 %
         assert b.v.state.altitude < 0.05 and b.commander.landed
         _sticks(b, 3.0, z=1000)                           # full throttle: takes off
-        assert b.v.state.altitude > 1.0 and not b.commander.landed
+        assert b.v.state.altitude > 1.0 and not b.commander.landed, _why(b)
         _sticks(b, 3.0)                                   # centred: holds
         held = b.v.state.position
         _sticks(b, 3.0)
@@ -881,7 +889,7 @@ def test_lost_sticks_in_flight_act_on_nav_rcl_act_as_px4(act, nav, text):
         _armed_in_posctl(b)
         _sticks(b, 3.0, z=1000)                                   # take off
         _sticks(b, 2.0)
-        assert b.v.state.altitude > 1.0
+        assert b.v.state.altitude > 1.0, _why(b)
         b.run(2.0)                                                # the sticks stop
         texts = [t for _, t in b.texts]
         assert texts.count("Manual control lost") == 1 and text in texts, texts

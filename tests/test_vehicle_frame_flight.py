@@ -34,12 +34,17 @@ def fly_to(client, x, y, z, yaw, sim_seconds=10.0):
         client.pump(0.02)
 
 
-def test_north_east_up_and_yaw_east_end_where_they_should(client):
+def _offboard_at_takeoff(client):
+    """Take off, stream the takeoff point (PX4 wants setpoints before OFFBOARD), switch."""
     client.takeoff()
     for _ in range(10):
         client.setpoint(0.0, 0.0, -2.5, 0.0)
         client.pump(0.02)
     assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_north_east_up_and_yaw_east_end_where_they_should(client):
+    _offboard_at_takeoff(client)
 
     fly_to(client, 4.0, 0.0, -2.5, 0.0)                       # north
     p = client.wait_type("LOCAL_POSITION_NED")
@@ -95,11 +100,7 @@ def test_an_offboard_yaw_rate_turns_the_heading_without_lag(client):
     # yaw setpoint (POSITION_TARGET_LOCAL_NED.yaw). Without the rate fed forward the command
     # filter trailed it by ~0.65 s (measured 19.0 degrees); a sign slip in frames would turn
     # it backwards.
-    client.takeoff()
-    for _ in range(10):
-        client.setpoint(0.0, 0.0, -2.5, 0.0)
-        client.pump(0.02)
-    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
+    _offboard_at_takeoff(client)
     fly_to(client, 0.0, 0.0, -2.5, 0.0, sim_seconds=5.0)
     errors, rates, target, end = [], [], None, client.t + 14.0
     while client.t < end:
@@ -132,11 +133,7 @@ def test_a_held_position_with_velocity_setpoint_stays_at_its_position(client):
     reference starts again, and between two of them it moves on at the velocity. A repeated
     one used to be no new reference at all, so the reference ran on at 0.5 m/s from the first:
     5 m away after 10 s."""
-    client.takeoff()
-    for _ in range(10):
-        client.setpoint(0.0, 0.0, -2.5, 0.0)
-        client.pump(0.02)
-    assert client.set_mode(6).result == mavlink.MAV_RESULT_ACCEPTED
+    _offboard_at_takeoff(client)
     fly_to(client, 0.0, 0.0, -2.5, 0.0, sim_seconds=5.0)
     end = client.t + 10.0
     while client.t < end:

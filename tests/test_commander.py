@@ -832,6 +832,65 @@ def test_rtl_climbs_flies_home_and_lands():
         b.close()
 
 
+def _rtl_from_north(b):
+    """Hovering 3 m north of home at 2.5 m, then MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+    b.fly_to_hover()
+    _go_north(b, 3.0)
+    b.run(8.0)
+    assert b.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_rtl_land_delay_holds_at_rtl_descend_alt_over_home_then_lands():
+    # PX4's rtl_direct: return at 6 m, down to RTL_DESCEND_ALT 3 m, 4 s there, then land
+    b = Bench(RTL_RETURN_ALT=6.0, RTL_DESCEND_ALT=3.0, RTL_LAND_DELAY=4.0)
+    try:
+        _rtl_from_north(b)
+        b.run_until(lambda: b.v.state.position[2] < -5.4, 30, "climb to RTL_RETURN_ALT")
+        t_down = b.run_until(lambda: b.v.state.position[2] > -3.5, 60, "down to 3 m")
+        assert math.hypot(*b.v.state.position[:2]) < 0.3          # over home
+        b.run(3.0)
+        x, y, z = b.v.state.position
+        assert abs(z + 3.0) < 0.05 and math.hypot(x, y) < 0.3, (x, y, z)
+        assert b.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+        t_land = b.run_until(lambda: b.v.state.position[2] > -2.8, 10, "the landing")
+        # 0.5 m at 0.7 m/s to arrive, 4 s held, 0.2 m more at MPC_LAND_SPEED
+        assert 4.5 < t_land - t_down < 6.0, t_land - t_down
+        assert b.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_LANDING
+        b.run_until(lambda: not b.commander.armed, 30, "landed and disarmed")
+        assert math.hypot(*b.v.state.position[:2]) < 0.3
+    finally:
+        b.close()
+
+
+def test_rtl_land_delay_minus_1_loiters_at_rtl_descend_alt_for_ever():
+    b = Bench(RTL_RETURN_ALT=6.0, RTL_DESCEND_ALT=3.0, RTL_LAND_DELAY=-1.0)
+    try:
+        _rtl_from_north(b)
+        b.run_until(lambda: "RTL: completed, loitering" in [t for _, t in b.texts], 60,
+                    "the loiter at RTL_DESCEND_ALT")
+        b.run(30.0)
+        x, y, z = b.v.state.position
+        assert abs(z + 3.0) < 0.05 and math.hypot(x, y) < 0.3, (x, y, z)
+        assert b.commander.armed and b.commander.nav is NavState.AUTO_RTL
+        assert b.last("HEARTBEAT").custom_mode == (4 << 16) | (5 << 24)     # AUTO.RTL
+    finally:
+        b.close()
+
+
+def test_rtl_below_rtl_descend_alt_holds_at_its_return_altitude():
+    # RTL_DESCEND_ALT 30 (PX4's) above a 4 m return: PX4 holds at the lower of the two
+    b = Bench(RTL_RETURN_ALT=4.0, RTL_LAND_DELAY=3.0)
+    try:
+        _rtl_from_north(b)
+        t_home = b.run_until(lambda: math.hypot(*b.v.state.position[:2]) < 0.5, 40, "home")
+        b.run(2.0)
+        assert abs(b.v.state.position[2] + 4.0) < 0.05
+        t_land = b.run_until(lambda: b.v.state.position[2] > -3.8, 10, "the landing")
+        assert 3.0 < t_land - t_home < 4.5, t_land - t_home
+    finally:
+        b.close()
+
+
 def test_arming_checks_refuse_and_force_overrides(bench):
     for _ in range(4):
         bench.mav.mav.set_position_target_local_ned_send(

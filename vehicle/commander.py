@@ -15,7 +15,7 @@ Modes are PX4's navigation states with PX4's custom_mode numbers (main << 16 | s
                         SET_MODE 4/4 or MISSION_START (param1: the first item); refused
                         without a mission; DO_SET_MISSION_CURRENT moves the current item, in
                         flight too. Disarming after a finished mission resets it to item 0 (PX4).
-    AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there
+    AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there (RTL_LAND_DELAY)
     AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
 
 With the ArduPilot personality the custom_mode numbers are ArduCopter's, mapped onto these
@@ -158,7 +158,8 @@ class Commander:
         self.modes: dict[NavState, Mode] = {
             NavState.POSCTL: Posctl(sticks, params, report), NavState.AUTO_LOITER: Loiter(),
             NavState.OFFBOARD: OffboardMode(offboard), NavState.AUTO_TAKEOFF: Takeoff(),
-            NavState.AUTO_LAND: Land(params, descent), NavState.AUTO_RTL: Rtl(params, descent),
+            NavState.AUTO_LAND: Land(params, descent),
+            NavState.AUTO_RTL: Rtl(params, descent, report),
             NavState.ORBIT: Orbit(params)}
         if self.mission is not None:
             self.modes[NavState.AUTO_MISSION] = self.mission

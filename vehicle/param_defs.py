@@ -174,16 +174,19 @@ def build_table(plant, sysid: int = 1) -> ParamTable:
                 "largest distance from home to the first waypoint (no effect here: current "
                 "PX4 only warns)", "m"))
     t.add(Param("RTL_DESCEND_ALT", 30.0, 2.0, 100.0,
-                "return mode loiter altitude (no effect: RTL here descends from the return "
-                "altitude at MPC_LAND_SPEED)", "m"))
+                "return mode loiter altitude above home: with RTL_LAND_DELAY other than 0 the "
+                "return stops there (or at the return altitude, when lower) before landing",
+                "m"))
     # PX4's failsafe and arming settings (failsafe.py, commander.py), PX4's defaults and types
     t.add(Param("COM_FAIL_ACT_T", 5.0, 0.0, 25.0,
                 "failsafe hold first (simulated time): a return or landing of the data-link, "
                 "manual control, battery or geofence failsafe holds this long first (mode "
                 "changes take over meanwhile); below 0.1 acts at once. PX4 personality only", "s"))
     t.add(Param("RTL_LAND_DELAY", 0.0, -1.0, 300.0,
-                "return mode delay before landing (no effect: RTL here lands at once, as "
-                "PX4's 0)", "s"))
+                "return mode delay before landing, held at RTL_DESCEND_ALT over home "
+                "(simulated time): -1 holds there for ever, 0 lands at once without stopping. "
+                "PX4 1.14/1.15's semantics and default 0 (rtl_direct; older PX4 defaulted to "
+                "-1)", "s"))
     t.add(Param("COM_RCL_EXCEPT", 0, 0, 7,
                 "manual control loss exceptions: bit 0 mission, 1 hold, 2 offboard (no effect: "
                 "only POSCTL flies on the sticks here, so no other mode acts on their loss, "

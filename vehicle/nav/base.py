@@ -94,7 +94,8 @@ def descend(ref: Reference, dt: float, speed: float) -> Reference:
 
 class Descent:
     """How LAND, RTL's last phase and a mission's LAND and RTL items come down: PX4's, at
-    MPC_LAND_SPEED all the way, with no pause over home."""
+    MPC_LAND_SPEED all the way, with no pause over home at the return altitude; RTL stops at
+    RTL_DESCEND_ALT for RTL_LAND_DELAY when that is not 0 (PX4 >= 1.14's rtl_direct)."""
 
     def __init__(self, params):
         self.params = params
@@ -106,6 +107,16 @@ class Descent:
     def loiter_time(self) -> float:
         """s RTL holds over home at its return altitude before it descends."""
         return 0.0
+
+    def land_delay(self) -> float:
+        """s RTL holds at hold_altitude before it lands (RTL_LAND_DELAY; -1: for ever, 0: it
+        lands at once, the descent not stopped)."""
+        return self.params["RTL_LAND_DELAY"]
+
+    def hold_altitude(self, return_altitude: float) -> float:
+        """m above home RTL comes down to and holds at for land_delay(): RTL_DESCEND_ALT, never
+        above the return altitude (PX4's loiter altitude, min of the two)."""
+        return min(self.params["RTL_DESCEND_ALT"], return_altitude)
 
 
 class ArduCopterDescent(Descent):
@@ -125,6 +136,9 @@ class ArduCopterDescent(Descent):
 
     def loiter_time(self) -> float:
         return self.params["RTL_LOIT_TIME"] / 1000.0
+
+    def land_delay(self) -> float:
+        return 0.0          # RTL_ALT_FINAL 0: the descent goes on to the ground
 
 
 def approach(ref: Reference, target, yaw: float, speed: float | None, dt: float,

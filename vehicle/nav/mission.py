@@ -34,7 +34,7 @@ class MissionMode(Mode):
         self.runner, self.store, self.params, self._report = runner, store, params, report
         self.descent = Descent(params) if descent is None else descent   # LAND items
         self.cruise = cruise          # the parameter legs fly at without DO_CHANGE_SPEED
-        self.rtl = Rtl(params, self.descent)        # flies RETURN_TO_LAUNCH items
+        self.rtl = Rtl(params, self.descent, report)        # flies RETURN_TO_LAUNCH items
         self.started = False          # flown (or paused) since the last upload or restart
         self._seq = -1                # the item the fields below belong to
         self._origin = (0.0, 0.0, 0.0)

@@ -1,12 +1,19 @@
 """AUTO.RTL: climb to RTL_RETURN_ALT (or stay higher), fly home at that altitude, land there.
 
+PX4's (rtl_direct, PX4 >= 1.14: RTL_LAND_DELAY's default 0) descends over home at
+MPC_LAND_SPEED; with RTL_LAND_DELAY other than 0 it stops at RTL_DESCEND_ALT (or the return
+altitude, when lower), holds there RTL_LAND_DELAY s, then lands; -1 holds for ever ("RTL:
+completed, loitering"). With 0 the descent is not stopped: PX4 passes its loiter altitude
+without waiting, and here both legs fly at MPC_LAND_SPEED (PX4 flies the first at
+MPC_Z_V_AUTO_DN), so the flight is the one straight descent it always was.
+
 With the ArduPilot personality (base.ArduCopterDescent) it holds over home for RTL_LOIT_TIME
-first and comes down as ArduCopter's LAND does; PX4's descends at once at MPC_LAND_SPEED."""
+first and comes down as ArduCopter's LAND does, never stopping on the way."""
 from __future__ import annotations
 
 import math
 from enum import Enum
-from typing import Mapping
+from typing import Callable, Mapping
 
 from ..state import NedState, Reference
 from .base import Descent, Mode, NavState, Situation, descend, hold
@@ -14,6 +21,7 @@ from .base import Descent, Mode, NavState, Situation, descend, hold
 __all__ = ["Rtl", "RtlPhase", "RTL_ARRIVED_WITHIN"]
 
 RTL_ARRIVED_WITHIN = 0.5   # m: a phase's target counts as reached this close
+INFO = 6                   # MAV_SEVERITY_INFO (PX4's mavlink_log_info)
 
 
 class RtlPhase(Enum):
@@ -21,6 +29,8 @@ class RtlPhase(Enum):
     RETURN = 2
     DESCEND = 3
     LOITER = 4      # over home before DESCEND (ArduCopter's LoiterAtHome, RTL_LOIT_TIME)
+    LOITER_DOWN = 5     # PX4's: down to the hold altitude (RTL_DESCEND_ALT), not landing yet
+    LOITER_HOLD = 6     # PX4's: held there RTL_LAND_DELAY s (-1: for ever), then DESCEND
 
 
 class Rtl(Mode):
@@ -28,10 +38,12 @@ class Rtl(Mode):
 
     nav = NavState.AUTO_RTL
 
-    def __init__(self, params: Mapping[str, float], descent: Descent | None = None):
+    def __init__(self, params: Mapping[str, float], descent: Descent | None = None,
+                 report: Callable[[int, str], None] | None = None):
         super().__init__()
         self.params = params
         self.descent = Descent(params) if descent is None else descent
+        self._report = report        # (MAV_SEVERITY, text): "RTL: completed, loitering"
         self.phase = RtlPhase.CLIMB
         self.altitude = 0.0      # m: the return altitude above the ground plane
         self._home_at = 0.0      # simulated s the vehicle arrived over home
@@ -64,10 +76,30 @@ class Rtl(Mode):
                 if self.descent.loiter_time() > 0.0:
                     self.phase, self._home_at = RtlPhase.LOITER, s.t
                 else:
-                    self.phase = RtlPhase.DESCEND
+                    self.phase = self._down()
             return Reference(target, ref.yaw)
         if self.phase is RtlPhase.LOITER:
             if s.t - self._home_at >= self.descent.loiter_time():
+                self.phase = self._down()
+            return Reference(ref.position, ref.yaw)
+        if self.phase is RtlPhase.LOITER_DOWN:
+            floor = hz - self.descent.hold_altitude(self.altitude)     # NED z of the hold
+            down = descend(ref, s.dt, self.descent.speed(-ref.position[2]))
+            if down.position[2] < floor:
+                return down
+            if state.position[2] >= floor - RTL_ARRIVED_WITHIN:
+                self.phase, self._home_at = RtlPhase.LOITER_HOLD, s.t
+                if self.descent.land_delay() < 0.0 and self._report is not None:
+                    self._report(INFO, "RTL: completed, loitering")        # PX4's words
+            return Reference((ref.position[0], ref.position[1], floor), ref.yaw)
+        if self.phase is RtlPhase.LOITER_HOLD:
+            delay = self.descent.land_delay()
+            if delay >= 0.0 and s.t - self._home_at >= delay:
                 self.phase = RtlPhase.DESCEND
             return Reference(ref.position, ref.yaw)
         return descend(ref, s.dt, self.descent.speed(-ref.position[2]))
+
+    def _down(self) -> RtlPhase:
+        """The phase after arriving over home: the landing, or with RTL_LAND_DELAY other than
+        0 the descent to the hold altitude first."""
+        return RtlPhase.DESCEND if self.descent.land_delay() == 0.0 else RtlPhase.LOITER_DOWN

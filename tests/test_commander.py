@@ -891,6 +891,26 @@ def test_rtl_below_rtl_descend_alt_holds_at_its_return_altitude():
         b.close()
 
 
+def test_position_target_local_ned_reports_the_orbits_yaw_rate_as_px4s_stream():
+    # PX4's stream clears POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE (2048) for a finite
+    # yawspeed setpoint; the orbit facing its centre turns at v/r = 1 m/s / 2 m
+    b = Bench()
+    try:
+        b.fly_to_hover()
+        b.run(0.5)
+        held = b.last("POSITION_TARGET_LOCAL_NED")
+        assert held.type_mask & 2048 and held.yaw_rate == 0.0          # a hold: no yaw rate
+        assert b.command(mavlink.MAV_CMD_DO_ORBIT, 2.0, 1.0, 0, math.nan, math.nan, math.nan,
+                         math.nan).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(20.0)
+        pt = b.last("POSITION_TARGET_LOCAL_NED")
+        assert not pt.type_mask & 2048, pt.type_mask
+        assert pt.yaw_rate == pytest.approx(0.5, abs=1e-6)
+        assert pt.type_mask & 0b111 == 0 and pt.type_mask & 0b111000 == 0   # position, velocity
+    finally:
+        b.close()
+
+
 def test_arming_checks_refuse_and_force_overrides(bench):
     for _ in range(4):
         bench.mav.mav.set_position_target_local_ned_send(

@@ -122,9 +122,12 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSO
             | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
 _PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 
-# POSITION_TARGET_LOCAL_NED type_mask for "position + yaw" and "position + velocity + yaw".
-_TM_POS_YAW = 64 | 128 | 256 | 512 | 2048 | 8 | 16 | 32
-_TM_POS_VEL_YAW = 64 | 128 | 256 | 512 | 2048
+# POSITION_TARGET_LOCAL_NED type_mask for "position + yaw" and "position + velocity + yaw"; a
+# reference with a yaw rate (ORBIT, offboard yaw-rate setpoints, POSCTL's yaw stick) clears
+# _TM_YAW_RATE_IGNORE, as PX4's stream clears it for a finite yawspeed setpoint.
+_TM_YAW_RATE_IGNORE = 2048
+_TM_POS_YAW = 64 | 128 | 256 | 512 | _TM_YAW_RATE_IGNORE | 8 | 16 | 32
+_TM_POS_VEL_YAW = 64 | 128 | 256 | 512 | _TM_YAW_RATE_IGNORE
 
 MAX_PLANNED_HZ = 100.0   # one message per 10 ms tick: the most a stream gets at any tick length
 PX4_COMPAT = (1, 15, 0)    # the PX4 release whose MAVLink behaviour is followed (REFERENCE §4)
@@ -626,9 +629,12 @@ class Telemetry:
             mask, (vx, vy, vz) = _TM_POS_YAW, (0.0, 0.0, 0.0)
         else:
             mask, (vx, vy, vz) = _TM_POS_VEL_YAW, ref.velocity
+        yaw_rate = 0.0
+        if ref.yaw_rate is not None:
+            mask, yaw_rate = mask & ~_TM_YAW_RATE_IGNORE, ref.yaw_rate
         return encode.position_target_local_ned(
             self.clock.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz,
-            0.0, 0.0, 0.0, ref.yaw, 0.0)
+            0.0, 0.0, 0.0, ref.yaw, yaw_rate)
 
     def servo_output_raw(self):
         pwm = self.src.actuators().pwm

@@ -1171,6 +1171,32 @@ def test_a_gf_action_raised_during_a_fence_hold_holds_its_own_com_fail_act_t_fir
         b.close()
 
 
+def test_a_new_cause_during_the_hold_first_is_announced_with_the_holds_seconds_left():
+    """PX4 1.15 notifies every new failsafe action: the battery's landing 2 s into a geofence
+    hold says "entering Hold for 3 seconds" and lands when the hold ends, 5 s after it began;
+    it had no hold text and the hold started again."""
+    b = Bench(GF_ACTION=3, COM_LOW_BAT_ACT=2, SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        assert _go_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        assert b.upload(_fence_square(4.0), mavlink.MAV_MISSION_TYPE_FENCE) == \
+            mavlink.MAV_MISSION_ACCEPTED
+        t_hold = b.run_until(lambda: b.commander.failsafe is Failsafe.GEOFENCE, 20, "breach")
+        assert b.texts[-1][1] == "Failsafe activated: entering Hold for 5 seconds"
+        b.run(2.0)
+        assert b.command(INJECT, BATTERY, WRONG, 0, mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL
+                         ).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: b.commander.failsafe is Failsafe.BATTERY, 1, "critical battery")
+        b.run(0.1)
+        assert [t for _, t in b.texts[-2:]] == [
+            "Critical battery level!, landing", "Failsafe activated: entering Hold for 3 seconds"]
+        assert b.commander.nav is NavState.AUTO_LOITER
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 10, "the landing")
+        assert t_land - t_hold == pytest.approx(5.0, abs=2 * b.tick_steps * 1e-3 + 1e-9)
+    finally:
+        b.close()
+
+
 def test_arming_refusals_go_out_critical_and_com_arm_wo_gps_0_asks_for_the_fix():
     """QA 45 L2: "Arming denied: ..." at CRITICAL as PX4's mavlink_log_critical; and PX4's
     COM_ARM_WO_GPS: 0 requires the GPS fix, 1 (default) leaves it to the mode, which needs a

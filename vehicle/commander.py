@@ -400,6 +400,9 @@ class Commander:
         # COM_FAIL_ACT_T counts from now, not from when the failsafe engaged
         held_first = (action.delayed is not failsafe.KEEP and action.delayed is not None
                       and self._delayed is None)
+        # a new cause during a hold first: the hold in force goes on (PX4's _current_delay)
+        holding_on = (action.delayed is not failsafe.KEEP and action.delayed is not None
+                      and self._delayed is not None)
         if action.delayed is not failsafe.KEEP:
             self._delayed = action.delayed
         texts = action.texts
@@ -413,7 +416,8 @@ class Commander:
             self._switch(action.nav)
         if action.failsafe is not self.failsafe or held_first:
             self.failsafe = action.failsafe
-            self._failsafe_at = self.clock.t
+            if not holding_on:
+                self._failsafe_at = self.clock.t
         for severity, text in texts[1:]:
             self._report(severity, text)
         if action.terminate and self.armed:

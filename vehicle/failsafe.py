@@ -57,7 +57,9 @@ over (PX4's user takeover), and its cause cleared meanwhile (the link regained, 
 the fence, the sticks fresh) nothing is flown: the vehicle holds on. As PX4: holds, terminate
 and disarm act at once, as do the offboard loss (its own COM_OBL_HOLD_T) and the position loss
 (Hold cannot run), and a vehicle already doing something more severe than holding gets no
-delay. 0 (below 0.1) acts at once.
+delay. 0 (below 0.1) acts at once. A new such cause during the hold (the data link lost during
+a geofence hold, with a more severe action) is announced again, "entering Hold for N seconds"
+with the seconds left (PX4 1.15 notifies every new action), and is flown when that hold ends.
 
 evaluate() returns at most one Action per call; the commander calls it once per tick.
 """
@@ -255,8 +257,11 @@ def _ranked(i: Inputs, p: Params, a: Action) -> Action:
     held = _NAV_RANK.get(i.nav, WARN) if i.active is not Failsafe.NONE else 0
     if (p.COM_FAIL_ACT_T >= 0.1 and a.failsafe in _HOLD_FIRST and new in (RTL, LAND)
             and i.gps_ok and held <= HOLD):
-        seconds = int(p.COM_FAIL_ACT_T + 0.5)       # PX4 rounds so
-        hold = () if i.delayed is not None else ((CRITICAL, HOLD_TEXT.format(seconds)),)
+        # A new cause while a hold first is in force (PX4 1.15's _notification_required) is
+        # announced as the first was, with the hold's seconds left: the hold goes on, it does
+        # not start again (the commander keeps its start).
+        left = p.COM_FAIL_ACT_T - (i.t - i.active_since if i.delayed is not None else 0.0)
+        hold = ((CRITICAL, HOLD_TEXT.format(int(max(left, 0.0) + 0.5))),)  # PX4 rounds so
         return replace(a, nav=NavState.AUTO_LOITER, texts=(*a.texts[:1], *hold),
                        delayed=replace(a, texts=a.texts[1:] or (
                            (CRITICAL, f"Failsafe: hold over, {a.nav.name}"),),

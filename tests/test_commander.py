@@ -402,6 +402,31 @@ def test_gps_off_stops_the_position_streams_clears_the_fix_and_lands():
         b.close()
 
 
+def test_gps_off_in_flight_is_px4s_descend_as_a_ground_station_sees_it():
+    """PX4 flies NAVIGATION_STATE_DESCEND without a position: HEARTBEAT AUTO.LAND (4/6, as
+    px4_custom_mode.h maps it), "Failsafe activated: Autopilot disengaged, switching to
+    Descend" at CRITICAL; the vehicle comes straight down at MPC_LAND_SPEED. It said
+    "Failsafe: position lost (no GPS), landing"."""
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        assert b.command(INJECT, GPS, OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.received.clear()
+        b.run(1.0)
+        texts = [m for m in b.received if m.get_type() == "STATUSTEXT"]
+        said = [(m.severity, "".join(c.text for c in texts if c.id == m.id) if m.id else m.text)
+                for m in texts]                 # MAVLink 2 chunks of one text share an id
+        assert (mavlink.MAV_SEVERITY_CRITICAL,
+                "Failsafe activated: Autopilot disengaged, switching to Descend") in said, said
+        assert b.last("HEARTBEAT").custom_mode == (4 << 16) | (6 << 24)
+        z0 = b.v.state.position[2]
+        b.run(1.0)
+        assert b.v.state.position[2] - z0 == pytest.approx(0.7, abs=0.05)   # MPC_LAND_SPEED
+        b.run_until(lambda: not b.commander.armed, 30, "down and disarmed")
+    finally:
+        b.close()
+
+
 # --- the geofence -----------------------------------------------------------------------------
 
 def _fence_square(half: float):

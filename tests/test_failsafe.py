@@ -135,8 +135,9 @@ CASES = [
     ("battery emergency, COM_LOW_BAT_ACT 0: please land",
      Inputs(5.0, LOITER, battery=EMERG, battery_warned=CRIT, **FLYING), P,
      (Failsafe.NONE, None, "Dangerous battery level!, please land!")),
-    ("GPS lost in flight: land", Inputs(5.0, LOITER, gps_ok=False, **FLYING), P,
-     (Failsafe.POSITION, LAND, "Failsafe: position lost (no GPS), landing")),
+    ("GPS lost in flight: PX4's Descend, flown as AUTO.LAND (HEARTBEAT 4/6, as PX4's)",
+     Inputs(5.0, LOITER, gps_ok=False, **FLYING), P,
+     (Failsafe.POSITION, LAND, "Failsafe activated: Autopilot disengaged, switching to Descend")),
     ("GPS lost, already landing for it: nothing",
      Inputs(6.0, LAND, active=Failsafe.POSITION, gps_ok=False, **FLYING), P, None),
     ("GPS lost on the ground: nothing", Inputs(5.0, LOITER, True, True, gps_ok=False), P, None),
@@ -250,15 +251,16 @@ def _flown(action):
     ("battery return in force, link lost with NAV_DLL_ACT 1: the return goes on (QA t2)",
      Inputs(20.01, RTL, active=Failsafe.BATTERY, active_since=15.0, **LOST, **FLYING),
      _with(NAV_DLL_ACT=1), (Failsafe.BATTERY, None, ["Data link lost"])),
-    ("position landing, link lost with NAV_DLL_ACT 1: no hold without a position (QA t6)",
-     Inputs(20.01, LAND, active=Failsafe.POSITION, gps_ok=False, **LOST, **FLYING),
+    ("position Descend, link lost with NAV_DLL_ACT 1: no hold without a position (QA t6)",
+     Inputs(20.01, LAND, active=Failsafe.POSITION, gps_ok=False, descending=True, **LOST,
+            **FLYING),
      _with(NAV_DLL_ACT=1), (Failsafe.POSITION, None, ["Data link lost"])),
     ("geofence hold during a battery landing: said, still landing",
      Inputs(5.0, LAND, active=Failsafe.BATTERY, fence="6 m from home (max 5)", **FLYING), P,
      (Failsafe.BATTERY, None, ["Geofence breached: 6 m from home (max 5)"])),
-    ("geofence return during a position landing: said, still landing",
-     Inputs(5.0, LAND, active=Failsafe.POSITION, gps_ok=False, fence="outside the inclusion "
-            "fence", **FLYING), _with(GF_ACTION=3),
+    ("geofence return during a position Descend: said, still descending",
+     Inputs(5.0, LAND, active=Failsafe.POSITION, gps_ok=False, descending=True,
+            fence="outside the inclusion fence", **FLYING), _with(GF_ACTION=3),
      (Failsafe.POSITION, None, ["Geofence breached: outside the inclusion fence"])),
     ("geofence land during a data-link hold: more severe, lands",
      Inputs(5.0, LOITER, active=Failsafe.DATALINK, fence="x", **FLYING), _with(GF_ACTION=5),
@@ -279,11 +281,26 @@ def test_a_failsafe_never_replaces_a_more_severe_one_in_force(name, inputs, para
 
 
 @pytest.mark.parametrize("act", [1, 2])
-def test_a_hold_or_return_that_cannot_run_without_a_position_lands_instead(act):
+def test_a_hold_or_return_that_cannot_run_without_a_position_descends_instead(act):
     # the data link lost without GPS, the position failsafe taken over by a mode (modeCanRun)
     action = evaluate(Inputs(20.01, NavState.POSCTL, gps_ok=False, active=Failsafe.POSITION,
                              **LOST, **FLYING), _with(NAV_DLL_ACT=act))
-    assert (action.failsafe, action.nav) == (Failsafe.DATALINK, LAND)
+    assert (action.failsafe, action.nav, action.descend) == (Failsafe.DATALINK, LAND, True)
+    assert _flown(action)[2] == [
+        "Data link lost", "Failsafe activated: Autopilot disengaged, switching to Descend"]
+
+
+def test_a_descend_ranks_above_a_landing():
+    # PX4's order: land < descend. A battery landing during the position loss's Descend is
+    # only said (itself a Descend without GPS, not more severe): the Descend goes on
+    descending = Inputs(5.0, LAND, active=Failsafe.POSITION, gps_ok=False, descending=True,
+                        battery=CRIT, battery_warned=LOW, **FLYING)
+    action = evaluate(descending, _with(COM_LOW_BAT_ACT=2))
+    assert (action.failsafe, action.nav, action.descend) == (Failsafe.POSITION, None, False)
+    # the fix back, the Descend still flown: a data-link landing is below it, said only
+    back = Inputs(20.01, LAND, active=Failsafe.POSITION, descending=True, **LOST, **FLYING)
+    landing = evaluate(back, _with(NAV_DLL_ACT=3))
+    assert (landing.nav, landing.texts[0][1]) == (None, "Data link lost")
 
 
 # --- COM_FAIL_ACT_T: hold first, then the action (PX4's default 5 s) -------------------------

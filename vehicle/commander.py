@@ -125,6 +125,7 @@ class Commander:
         self.failsafe = Failsafe.NONE
         self._failsafe_at = 0.0
         self._delayed: failsafe.Action | None = None   # held first (COM_FAIL_ACT_T), then flown
+        self._descend = False      # the failsafe's AUTO.LAND is PX4's Descend (no position)
         self.home = Home((float(state.position[0]), float(state.position[1]),
                           float(state.position[2])))
         self.reference = hold(state)
@@ -361,6 +362,8 @@ class Commander:
         else:
             i.battery = int(battery.charge_state)
         i.battery_warned, i.gps_ok = self._battery_warned, self._gps_ok()
+        i.descending = (self._descend and self.nav is NavState.AUTO_LAND
+                        and self.failsafe is not Failsafe.NONE)
         i.fence, i.fence_warned = self._fence_breach(), self._fence_warned
         sticks = self._sticks
         i.manual_lost = sticks is not None and sticks.input is not None and not sticks.fresh()
@@ -413,6 +416,7 @@ class Commander:
         if action.failsafe is Failsafe.MANUAL:
             self.modes[NavState.POSCTL].loss_reported()
         if action.nav is not None:
+            self._descend = action.descend
             self._switch(action.nav)
         if action.failsafe is not self.failsafe or held_first:
             self.failsafe = action.failsafe

@@ -34,7 +34,10 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   (motors off at once), 5 land. Back inside, a new breach is said and acted on again; so is a
   new kind of breach while outside (vertical after horizontal, a fence zone), and a GF_ACTION
   changed while outside is acted on (PX4's checkFailsafe: "Allow action to be updated").
-- Position loss (no GPS fix): when flying, land (PX4 descends without a position); nothing
+- Position loss (no GPS fix): when flying, PX4's Descend (NAVIGATION_STATE_DESCEND): the
+  HEARTBEAT says AUTO.LAND (4/6, as px4_custom_mode.h maps DESCEND), the text is PX4's
+  "Failsafe activated: Autopilot disengaged, switching to Descend", and it ranks above a
+  landing; it is flown as AUTO.LAND, straight down at MPC_LAND_SPEED (Action.descend). Nothing
   else acts until the fix is back.
 - Manual control loss: flying POSCTL on MANUAL_CONTROL sticks (manual.py) that fell silent for
   COM_RC_LOSS_T -> "Manual control lost" and NAV_RCL_ACT, PX4's numbers: 0 none (POSCTL holds
@@ -47,8 +50,8 @@ With the PX4 personality, ranked as PX4's FailsafeBase::getSelectedAction ranks 
 new failsafe whose action is not more severe than the one in force is only said (its flags
 kept, the mode left alone), so a landing is never turned into a return or a hold and a battery return never into a
 data-link hold. PX4's own exceptions too: already landing (AUTO.LAND asked for), a return
-becomes a warning and a data-link loss is not acted on; and as modeCanRun, a hold or return
-that cannot run without a position (no GPS) lands instead.
+becomes a warning and a data-link loss is not acted on; and as modeCanRun, a hold, return or
+landing that cannot run without a position (no GPS) descends instead.
 
 Hold first (COM_FAIL_ACT_T, PX4's default 5 s): a return or landing of the data-link, manual
 control, battery or geofence failsafe starts with "Failsafe activated: entering Hold for N
@@ -122,6 +125,7 @@ class Inputs:
     battery_volts: float = 0.0    # V and mAh used: ArduCopter's battery text
     battery_mah: float = 0.0
     gps_ok: bool = True           # a position fix (false: injected GPS failure)
+    descending: bool = False      # the AUTO.LAND flown is a failsafe's Descend (Action.descend)
     manual_lost: bool = False     # MANUAL_CONTROL sticks were taken and are stale now
     fence: str | None = None      # why the vehicle is outside the geofence (None: inside)
     fence_warned: bool = False    # this breach was already acted on
@@ -175,6 +179,9 @@ class Action:
     disarm: bool = False          # motors off now, not latched (COM_OBL_RC_ACT 7, NAV_DLL_ACT 6)
     delayed: object = KEEP        # KEEP: the hold-first Action in force stays; else the new one
     fence_acted: tuple | None = None
+    # PX4's Descend (no position): flown as AUTO.LAND (the HEARTBEAT PX4 sends for it too),
+    # ranked DESCEND
+    descend: bool = False
 
 
 # NAV_DLL_ACT and NAV_RCL_ACT number a loss's actions alike (PX4's): 1 hold, 2 return, 3 land,
@@ -208,6 +215,8 @@ _NAV_RANK = {NavState.AUTO_LOITER: HOLD, NavState.AUTO_RTL: RTL, NavState.AUTO_L
 # the failsafes whose return or landing holds first (PX4's UserTakeoverAllowed::Auto)
 _HOLD_FIRST = (Failsafe.DATALINK, Failsafe.MANUAL, Failsafe.BATTERY, Failsafe.GEOFENCE)
 HOLD_TEXT = "Failsafe activated: entering Hold for {} seconds"     # PX4's notifyUser
+# PX4's notifyUser for the actions that leave position control (Descend): the event's words
+DESCEND_TEXT = "Failsafe activated: Autopilot disengaged, switching to Descend"
 
 
 def _rank(a: Action) -> int:
@@ -216,6 +225,8 @@ def _rank(a: Action) -> int:
         return TERMINATE
     if a.disarm:
         return DISARM
+    if a.descend:
+        return DESCEND
     return WARN if a.nav is None else _NAV_RANK.get(a.nav, WARN)
 
 
@@ -223,7 +234,7 @@ def _in_force(i: Inputs) -> int:
     """The rank of the failsafe flown now (a hold-first counts as what follows it)."""
     if i.active is Failsafe.NONE:
         return 0
-    rank = _NAV_RANK.get(i.nav, WARN)
+    rank = DESCEND if i.descending else _NAV_RANK.get(i.nav, WARN)
     if i.delayed is not None:
         rank = max(rank, _rank(i.delayed))
     return rank
@@ -236,19 +247,21 @@ def _said_only(i: Inputs, p: Params, a: Action) -> Action:
     if a.failsafe is Failsafe.BATTERY and a.battery_warned in _BUSY and p.BATT_FS_LOW_ACT is None:
         texts = (_BUSY[a.battery_warned],)        # the level, not a return it does not fly
     return replace(a, failsafe=failsafe, nav=None, texts=texts, terminate=False,
-                   disarm=False, delayed=KEEP)
+                   disarm=False, delayed=KEEP, descend=False)
 
 
 def _ranked(i: Inputs, p: Params, a: Action) -> Action:
     """`a` as PX4's getSelectedAction would fly it: only a more severe action than the one in
-    force is taken; a hold or return that cannot run without a position lands (modeCanRun);
-    PX4's "already landing" rules; and a return or landing held first (COM_FAIL_ACT_T)."""
+    force is taken; a hold, return or landing that cannot run without a position descends
+    (modeCanRun); PX4's "already landing" rules; and a return or landing held first (COM_FAIL_ACT_T)."""
     new = _rank(a)
     if a.failsafe is Failsafe.NONE or new <= WARN:
         return a                       # said only, a clear, setpoints back: not an action
-    if not i.gps_ok and a.nav in (NavState.AUTO_LOITER, NavState.AUTO_RTL):
-        a = replace(a, nav=NavState.AUTO_LAND)        # Hold and RTL need a position
-        new = LAND
+    if not i.gps_ok and a.nav in _NAV_RANK and not a.descend:
+        # Hold, RTL and Land need a position: PX4 falls back to Descend (getSelectedAction)
+        a = replace(a, nav=NavState.AUTO_LAND, descend=True,
+                    texts=(*a.texts[:1], (CRITICAL, DESCEND_TEXT)))
+        new = DESCEND
     user_landing = i.active is Failsafe.NONE and i.nav is NavState.AUTO_LAND
     if user_landing and (a.failsafe is Failsafe.DATALINK or a.nav is NavState.AUTO_RTL):
         return _said_only(i, p, a)        # PX4: no data-link failsafe, no return while landing
@@ -440,8 +453,8 @@ def _arducopter_battery(i: Inputs, p: Params) -> Action | None:
 def _position(i: Inputs) -> Action | None:
     if i.gps_ok or not i.armed or i.landed or i.active is Failsafe.POSITION:
         return None
-    return Action(Failsafe.POSITION, NavState.AUTO_LAND,
-                  ((CRITICAL, "Failsafe: position lost (no GPS), landing"),))
+    return Action(Failsafe.POSITION, NavState.AUTO_LAND, ((CRITICAL, DESCEND_TEXT),),
+                  descend=True)
 
 
 _GF_NAV = {2: NavState.AUTO_LOITER, 3: NavState.AUTO_RTL, 5: NavState.AUTO_LAND}

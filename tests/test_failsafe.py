@@ -425,3 +425,11 @@ def test_the_battery_landing_texts_go_out_critical_as_px4s_failsafe_notification
         action = evaluate(Inputs(5.0, LOITER, battery=level, battery_warned=warned, **FLYING),
                           _with(COM_LOW_BAT_ACT=act))
         assert action.nav is LAND and action.texts[0][0] == 2, action.texts
+
+
+def test_the_ardupilot_personality_still_lands_on_a_position_loss():
+    # PX4's Descend is the PX4 personality's: ArduCopter's table (BATT_FS_*) keeps the landing
+    ardupilot = _with(BATT_FS_LOW_ACT=0, BATT_FS_CRT_ACT=0)
+    action = evaluate(Inputs(5.0, LOITER, gps_ok=False, **FLYING), ardupilot)
+    assert (_flown(action), action.descend) == (
+        (Failsafe.POSITION, LAND, ["Failsafe: position lost (no GPS), landing"]), False)

@@ -202,7 +202,7 @@ def evaluate(i: Inputs, p: Params) -> Action | None:
     held = _hold_over(i, p)
     if held is not None:
         return held
-    action = (_datalink(i, p) or _position(i) or _geofence(i, p) or _battery(i, p)
+    action = (_datalink(i, p) or _position(i, p) or _geofence(i, p) or _battery(i, p)
               or _manual(i, p) or _offboard(i, p))
     if action is None or p.BATT_FS_LOW_ACT is not None:
         return action          # the ArduPilot personality: ArduCopter's own priorities
@@ -450,9 +450,12 @@ def _arducopter_battery(i: Inputs, p: Params) -> Action | None:
     return Action(Failsafe.BATTERY, nav, texts, battery_warned=level)
 
 
-def _position(i: Inputs) -> Action | None:
+def _position(i: Inputs, p: Params) -> Action | None:
     if i.gps_ok or not i.armed or i.landed or i.active is Failsafe.POSITION:
         return None
+    if p.BATT_FS_LOW_ACT is not None:        # the ArduPilot personality: a landing, as before
+        return Action(Failsafe.POSITION, NavState.AUTO_LAND,
+                      ((CRITICAL, "Failsafe: position lost (no GPS), landing"),))
     return Action(Failsafe.POSITION, NavState.AUTO_LAND, ((CRITICAL, DESCEND_TEXT),),
                   descend=True)
 

@@ -124,7 +124,8 @@ _PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 
 # POSITION_TARGET_LOCAL_NED type_mask for "position + yaw" and "position + velocity + yaw"; a
 # reference with a yaw rate (ORBIT, offboard yaw-rate setpoints, POSCTL's yaw stick) clears
-# _TM_YAW_RATE_IGNORE, as PX4's stream clears it for a finite yawspeed setpoint.
+# _TM_YAW_RATE_IGNORE, as PX4's stream clears it for a finite yawspeed setpoint (the ArduPilot
+# personality keeps it set, as before).
 _TM_YAW_RATE_IGNORE = 2048
 _TM_POS_YAW = 64 | 128 | 256 | 512 | _TM_YAW_RATE_IGNORE | 8 | 16 | 32
 _TM_POS_VEL_YAW = 64 | 128 | 256 | 512 | _TM_YAW_RATE_IGNORE
@@ -630,7 +631,7 @@ class Telemetry:
         else:
             mask, (vx, vy, vz) = _TM_POS_VEL_YAW, ref.velocity
         yaw_rate = 0.0
-        if ref.yaw_rate is not None:
+        if ref.yaw_rate is not None and not self.personality.ardupilot_modes:   # PX4's
             mask, yaw_rate = mask & ~_TM_YAW_RATE_IGNORE, ref.yaw_rate
         return encode.position_target_local_ned(
             self.clock.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz,

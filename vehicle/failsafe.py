@@ -253,7 +253,8 @@ def _said_only(i: Inputs, p: Params, a: Action) -> Action:
 def _ranked(i: Inputs, p: Params, a: Action) -> Action:
     """`a` as PX4's getSelectedAction would fly it: only a more severe action than the one in
     force is taken; a hold, return or landing that cannot run without a position descends
-    (modeCanRun); PX4's "already landing" rules; and a return or landing held first (COM_FAIL_ACT_T)."""
+    (modeCanRun); PX4's "already landing" rules; and a return or landing held first
+    (COM_FAIL_ACT_T)."""
     new = _rank(a)
     if a.failsafe is Failsafe.NONE or new <= WARN:
         return a                       # said only, a clear, setpoints back: not an action

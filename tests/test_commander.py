@@ -402,6 +402,31 @@ def test_gps_off_stops_the_position_streams_clears_the_fix_and_lands():
         b.close()
 
 
+def test_gps_off_in_flight_is_px4s_descend_as_a_ground_station_sees_it():
+    """PX4 flies NAVIGATION_STATE_DESCEND without a position: HEARTBEAT AUTO.LAND (4/6, as
+    px4_custom_mode.h maps it), "Failsafe activated: Autopilot disengaged, switching to
+    Descend" at CRITICAL; the vehicle comes straight down at MPC_LAND_SPEED. It said
+    "Failsafe: position lost (no GPS), landing"."""
+    b = Bench(SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        assert b.command(INJECT, GPS, OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.received.clear()
+        b.run(1.0)
+        texts = [m for m in b.received if m.get_type() == "STATUSTEXT"]
+        said = [(m.severity, "".join(c.text for c in texts if c.id == m.id) if m.id else m.text)
+                for m in texts]                 # MAVLink 2 chunks of one text share an id
+        assert (mavlink.MAV_SEVERITY_CRITICAL,
+                "Failsafe activated: Autopilot disengaged, switching to Descend") in said, said
+        assert b.last("HEARTBEAT").custom_mode == (4 << 16) | (6 << 24)
+        z0 = b.v.state.position[2]
+        b.run(1.0)
+        assert b.v.state.position[2] - z0 == pytest.approx(0.7, abs=0.05)   # MPC_LAND_SPEED
+        b.run_until(lambda: not b.commander.armed, 30, "down and disarmed")
+    finally:
+        b.close()
+
+
 # --- the geofence -----------------------------------------------------------------------------
 
 def _fence_square(half: float):
@@ -832,6 +857,85 @@ def test_rtl_climbs_flies_home_and_lands():
         b.close()
 
 
+def _rtl_from_north(b):
+    """Hovering 3 m north of home at 2.5 m, then MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+    b.fly_to_hover()
+    _go_north(b, 3.0)
+    b.run(8.0)
+    assert b.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_rtl_land_delay_holds_at_rtl_descend_alt_over_home_then_lands():
+    # PX4's rtl_direct: return at 6 m, down to RTL_DESCEND_ALT 3 m, 4 s there, then land
+    b = Bench(RTL_RETURN_ALT=6.0, RTL_DESCEND_ALT=3.0, RTL_LAND_DELAY=4.0)
+    try:
+        _rtl_from_north(b)
+        b.run_until(lambda: b.v.state.position[2] < -5.4, 30, "climb to RTL_RETURN_ALT")
+        t_down = b.run_until(lambda: b.v.state.position[2] > -3.5, 60, "down to 3 m")
+        assert math.hypot(*b.v.state.position[:2]) < 0.3          # over home
+        b.run(3.0)
+        x, y, z = b.v.state.position
+        assert abs(z + 3.0) < 0.05 and math.hypot(x, y) < 0.3, (x, y, z)
+        assert b.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+        t_land = b.run_until(lambda: b.v.state.position[2] > -2.8, 10, "the landing")
+        # 0.5 m at 0.7 m/s to arrive, 4 s held, 0.2 m more at MPC_LAND_SPEED
+        assert 4.5 < t_land - t_down < 6.0, t_land - t_down
+        assert b.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_LANDING
+        b.run_until(lambda: not b.commander.armed, 30, "landed and disarmed")
+        assert math.hypot(*b.v.state.position[:2]) < 0.3
+    finally:
+        b.close()
+
+
+def test_rtl_land_delay_minus_1_loiters_at_rtl_descend_alt_for_ever():
+    b = Bench(RTL_RETURN_ALT=6.0, RTL_DESCEND_ALT=3.0, RTL_LAND_DELAY=-1.0)
+    try:
+        _rtl_from_north(b)
+        b.run_until(lambda: "RTL: completed, loitering" in [t for _, t in b.texts], 60,
+                    "the loiter at RTL_DESCEND_ALT")
+        b.run(30.0)
+        x, y, z = b.v.state.position
+        assert abs(z + 3.0) < 0.05 and math.hypot(x, y) < 0.3, (x, y, z)
+        assert b.commander.armed and b.commander.nav is NavState.AUTO_RTL
+        assert b.last("HEARTBEAT").custom_mode == (4 << 16) | (5 << 24)     # AUTO.RTL
+    finally:
+        b.close()
+
+
+def test_rtl_below_rtl_descend_alt_holds_at_its_return_altitude():
+    # RTL_DESCEND_ALT 30 (PX4's) above a 4 m return: PX4 holds at the lower of the two
+    b = Bench(RTL_RETURN_ALT=4.0, RTL_LAND_DELAY=3.0)
+    try:
+        _rtl_from_north(b)
+        t_home = b.run_until(lambda: math.hypot(*b.v.state.position[:2]) < 0.5, 40, "home")
+        b.run(2.0)
+        assert abs(b.v.state.position[2] + 4.0) < 0.05
+        t_land = b.run_until(lambda: b.v.state.position[2] > -3.8, 10, "the landing")
+        assert 3.0 < t_land - t_home < 4.5, t_land - t_home
+    finally:
+        b.close()
+
+
+def test_position_target_local_ned_reports_the_orbits_yaw_rate_as_px4s_stream():
+    # PX4's stream clears POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE (2048) for a finite
+    # yawspeed setpoint; the orbit facing its centre turns at v/r = 1 m/s / 2 m
+    b = Bench()
+    try:
+        b.fly_to_hover()
+        b.run(0.5)
+        held = b.last("POSITION_TARGET_LOCAL_NED")
+        assert held.type_mask & 2048 and held.yaw_rate == 0.0          # a hold: no yaw rate
+        assert b.command(mavlink.MAV_CMD_DO_ORBIT, 2.0, 1.0, 0, math.nan, math.nan, math.nan,
+                         math.nan).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(20.0)
+        pt = b.last("POSITION_TARGET_LOCAL_NED")
+        assert not pt.type_mask & 2048, pt.type_mask
+        assert pt.yaw_rate == pytest.approx(0.5, abs=1e-6)
+        assert pt.type_mask & 0b111 == 0 and pt.type_mask & 0b111000 == 0   # position, velocity
+    finally:
+        b.close()
+
+
 def test_arming_checks_refuse_and_force_overrides(bench):
     for _ in range(4):
         bench.mav.mav.set_position_target_local_ned_send(
@@ -1088,6 +1192,32 @@ def test_a_gf_action_raised_during_a_fence_hold_holds_its_own_com_fail_act_t_fir
         assert b.texts[-1][1] == "Failsafe activated: entering Hold for 5 seconds"
         t_rtl = b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 10, "return")
         assert t_rtl - t_hold == pytest.approx(5.0, abs=2 * b.tick_steps * 1e-3 + 1e-9)
+    finally:
+        b.close()
+
+
+def test_a_new_cause_during_the_hold_first_is_announced_with_the_holds_seconds_left():
+    """PX4 1.15 notifies every new failsafe action: the battery's landing 2 s into a geofence
+    hold says "entering Hold for 3 seconds" and lands when the hold ends, 5 s after it began;
+    it had no hold text and the hold started again."""
+    b = Bench(GF_ACTION=3, COM_LOW_BAT_ACT=2, SYS_FAILURE_EN=1)
+    try:
+        b.fly_to_hover()
+        assert _go_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        assert b.upload(_fence_square(4.0), mavlink.MAV_MISSION_TYPE_FENCE) == \
+            mavlink.MAV_MISSION_ACCEPTED
+        t_hold = b.run_until(lambda: b.commander.failsafe is Failsafe.GEOFENCE, 20, "breach")
+        assert b.texts[-1][1] == "Failsafe activated: entering Hold for 5 seconds"
+        b.run(2.0)
+        assert b.command(INJECT, BATTERY, WRONG, 0, mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL
+                         ).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: b.commander.failsafe is Failsafe.BATTERY, 1, "critical battery")
+        b.run(0.1)
+        assert [t for _, t in b.texts[-2:]] == [
+            "Critical battery level!, landing", "Failsafe activated: entering Hold for 3 seconds"]
+        assert b.commander.nav is NavState.AUTO_LOITER
+        t_land = b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 10, "the landing")
+        assert t_land - t_hold == pytest.approx(5.0, abs=2 * b.tick_steps * 1e-3 + 1e-9)
     finally:
         b.close()
 

@@ -15,7 +15,7 @@ Modes are PX4's navigation states with PX4's custom_mode numbers (main << 16 | s
                         SET_MODE 4/4 or MISSION_START (param1: the first item); refused
                         without a mission; DO_SET_MISSION_CURRENT moves the current item, in
                         flight too. Disarming after a finished mission resets it to item 0 (PX4).
-    AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there
+    AUTO.RTL      4/5   climb to RTL_RETURN_ALT, fly home, land there (RTL_LAND_DELAY)
     AUTO.LAND     4/6   descend at MPC_LAND_SPEED; landed -> disarm after COM_DISARM_LAND
 
 With the ArduPilot personality the custom_mode numbers are ArduCopter's, mapped onto these
@@ -125,6 +125,7 @@ class Commander:
         self.failsafe = Failsafe.NONE
         self._failsafe_at = 0.0
         self._delayed: failsafe.Action | None = None   # held first (COM_FAIL_ACT_T), then flown
+        self._descend = False      # the failsafe's AUTO.LAND is PX4's Descend (no position)
         self.home = Home((float(state.position[0]), float(state.position[1]),
                           float(state.position[2])))
         self.reference = hold(state)
@@ -158,7 +159,8 @@ class Commander:
         self.modes: dict[NavState, Mode] = {
             NavState.POSCTL: Posctl(sticks, params, report), NavState.AUTO_LOITER: Loiter(),
             NavState.OFFBOARD: OffboardMode(offboard), NavState.AUTO_TAKEOFF: Takeoff(),
-            NavState.AUTO_LAND: Land(params, descent), NavState.AUTO_RTL: Rtl(params, descent),
+            NavState.AUTO_LAND: Land(params, descent),
+            NavState.AUTO_RTL: Rtl(params, descent, report),
             NavState.ORBIT: Orbit(params)}
         if self.mission is not None:
             self.modes[NavState.AUTO_MISSION] = self.mission
@@ -360,6 +362,8 @@ class Commander:
         else:
             i.battery = int(battery.charge_state)
         i.battery_warned, i.gps_ok = self._battery_warned, self._gps_ok()
+        i.descending = (self._descend and self.nav is NavState.AUTO_LAND
+                        and self.failsafe is not Failsafe.NONE)
         i.fence, i.fence_warned = self._fence_breach(), self._fence_warned
         sticks = self._sticks
         i.manual_lost = sticks is not None and sticks.input is not None and not sticks.fresh()
@@ -399,6 +403,9 @@ class Commander:
         # COM_FAIL_ACT_T counts from now, not from when the failsafe engaged
         held_first = (action.delayed is not failsafe.KEEP and action.delayed is not None
                       and self._delayed is None)
+        # a new cause during a hold first: the hold in force goes on (PX4's _current_delay)
+        holding_on = (action.delayed is not failsafe.KEEP and action.delayed is not None
+                      and self._delayed is not None)
         if action.delayed is not failsafe.KEEP:
             self._delayed = action.delayed
         texts = action.texts
@@ -409,10 +416,12 @@ class Commander:
         if action.failsafe is Failsafe.MANUAL:
             self.modes[NavState.POSCTL].loss_reported()
         if action.nav is not None:
+            self._descend = action.descend
             self._switch(action.nav)
         if action.failsafe is not self.failsafe or held_first:
             self.failsafe = action.failsafe
-            self._failsafe_at = self.clock.t
+            if not holding_on:
+                self._failsafe_at = self.clock.t
         for severity, text in texts[1:]:
             self._report(severity, text)
         if action.terminate and self.armed:

@@ -351,7 +351,7 @@ def test_a_flooded_vehicle_and_a_failsafe_never_disturb_their_neighbour(swarm):
 
 def test_a_vehicle_whose_tick_raises_is_taken_out_and_the_others_fly_on(tmp_path):
     from vehicle.app import VehicleOptions
-    from vehicle.swarm import Swarm as InProcessSwarm
+    from vehicle.swarm import Swarm as InProcessSwarm, stream_phase
 
     block = _free_block(3)
     i0 = block.instance
@@ -378,7 +378,7 @@ def test_a_swarm_flies_each_vehicle_bit_for_bit_as_it_flies_alone(alpha):
     """One BatchLoop call per tick flies every vehicle of the swarm; vehicle 0, taking off,
     ends exactly where the same vehicle flying alone ends."""
     from vehicle.app import Vehicle, VehicleOptions
-    from vehicle.swarm import Swarm as InProcessSwarm
+    from vehicle.swarm import Swarm as InProcessSwarm, stream_phase
 
     block = _free_block(3)
     try:
@@ -666,3 +666,62 @@ def test_what_the_boot_thread_serves_is_logged_with_the_vehicles_label():
         conn.close()
         logging.getLogger("vehicle.t").removeHandler(keep)
     assert seen[:1] == [f"sysid {sysid_of(n)} (i{n}) "]
+
+
+def test_a_swarms_vehicles_stream_at_the_same_rates_shifted_apart_in_time():
+    """Vehicle k's streams run at the rates of a vehicle alone, shifted by stream_phase(k) of
+    each period, so the swarm's 1 Hz SYSTEM_TIME and 5 Hz GPS_RAW_INT do not all go out on
+    one tick (vehicle 0 as alone: SYSTEM_TIME on the whole seconds)."""
+    from pymavlink.dialects.v20 import common as mav
+    from vehicle.app import VehicleOptions
+    from vehicle.swarm import Swarm as InProcessSwarm, stream_phase
+
+    count = 4
+    block = _free_block(count)
+    socks = []
+    try:
+        for k in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+            s.bind(("127.0.0.1", instance_ports(block.instance + k).api_remote))
+            s.setblocking(False)
+            socks.append(s)
+        sw = InProcessSwarm(VehicleOptions(instance=block.instance, speedup=None, duration=4.0,
+                                           gcs_remote=None), count)
+        sw.run()
+        seen = []          # per vehicle: {message: [sim ms]}
+        for s in socks:
+            parser, times = mav.MAVLink(None), {"SYSTEM_TIME": [], "GPS_RAW_INT": [],
+                                                "ATTITUDE": []}
+            while True:
+                try:
+                    data = s.recv(65535)
+                except BlockingIOError:
+                    break
+                for m in parser.parse_buffer(data) or []:
+                    if m.get_type() == "SYSTEM_TIME":
+                        times["SYSTEM_TIME"].append(m.time_boot_ms)
+                    elif m.get_type() == "GPS_RAW_INT":
+                        times["GPS_RAW_INT"].append(m.time_usec // 1000)
+                    elif m.get_type() == "ATTITUDE":
+                        times["ATTITUDE"].append(m.time_boot_ms)
+            seen.append(times)
+    finally:
+        for s in socks:
+            s.close()
+        block.release()
+    for k, times in enumerate(seen):
+        # the same rates as alone: 100 Hz, 1 Hz and 5 Hz over 4 s, each first sent at once
+        assert len(times["ATTITUDE"]) == pytest.approx(400, abs=2), (k, len(times["ATTITUDE"]))
+        assert len(times["SYSTEM_TIME"]) in (4, 5), (k, times["SYSTEM_TIME"])
+        assert len(times["GPS_RAW_INT"]) == pytest.approx(20, abs=1), (k, times["GPS_RAW_INT"])
+        # after the first, every SYSTEM_TIME 1 s apart, at the vehicle's phase of the second
+        # (to the 10 ms tick that sends it)
+        later = times["SYSTEM_TIME"][1:]
+        assert all(b - a == 1000 for a, b in zip(later, later[1:])), (k, later)
+        assert later[0] % 1000 == pytest.approx(1000 * stream_phase(k) % 1000, abs=10), \
+            (k, later)
+    assert seen[0]["SYSTEM_TIME"][1] % 1000 in (0, 10)
+    # four vehicles, four distinct ticks in the second and in the 5 Hz period
+    assert len({t["SYSTEM_TIME"][1] % 1000 for t in seen}) == count
+    assert len({t["GPS_RAW_INT"][2] % 200 for t in seen}) >= 3

@@ -213,9 +213,13 @@ class Telemetry:
 
     def __init__(self, conn: Connection, commands: CommandService, clock: SimClock,
                  sources: "Sources", version: tuple[int, int, int] = (0, 1, 0),
-                 personality: Personality = PX4):
+                 personality: Personality = PX4, phase: float = 0.0):
         """`sources`: what the streams report (each one only what it needs); `personality`:
-        the autopilot HEARTBEAT and AUTOPILOT_VERSION name (vehicle/personality.py)."""
+        the autopilot HEARTBEAT and AUTOPILOT_VERSION name (vehicle/personality.py); `phase`
+        (0 <= phase < 1): each stream is sent first at once, then at (phase + n) periods, and
+        after a pause (no destination, a stall) `phase` periods after it resumes (one period
+        with phase 0), so that the vehicles of a swarm do not all send their streams on the
+        same ticks (vehicle.swarm)."""
         self.conn = conn
         self.personality = personality
         self.clock = clock
@@ -262,7 +266,10 @@ class Telemetry:
             slots = {s.msg_id: _Slot(s) for s in self.streams}
             for slot in slots.values():
                 slot.set_rate(slot.stream.default_hz, 0.0)
+                if phase:        # sent on the first update, next at `phase` periods
+                    slot.next_due = (phase - 1.0) * slot.period
             self._slots[link] = slots
+        self._phase = phase
         # Messages that exist only on request.
         self._on_request = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version}
         self.build_errors = 0
@@ -334,7 +341,7 @@ class Telemetry:
                 period = slot.in_force
                 next_due += period
                 if next_due < now - period:   # after a rate change or a stall
-                    next_due = now + period
+                    next_due = now + period * (self._phase or 1.0)
                 slot.next_due = next_due
                 if next_due < earliest:
                     earliest = next_due

@@ -17,7 +17,9 @@ for each N:
   the vehicle's own clock fell behind (its closing log line);
 - the process's CPU share (user + sys over wall, 2 cores = 200 %), and this client's; and the
   process's CPU per simulated vehicle-second (CPU s / (N x slowest rate x wall s)): what a
-  loaded machine changes least, and 1000 ms over it is how many vehicles one core would hold.
+  loaded machine changes least, and 1000 ms over it is how many vehicles one core would hold;
+- late %: the share of ticks the vehicle's clock released more than 10 control periods (10 ms
+  of simulated time) behind its schedule (its closing log line's histogram).
 
 With `--base DIR` (another checkout, e.g. a `git archive` of main) each N runs from DIR and
 from this tree, one after the other, printed side by side.
@@ -176,10 +178,16 @@ def measure(count: int, seconds: float, warmup: float = 5.0, root: Path = ROOT) 
     rates = [(last[k][1] - first[k][1]) / (last[k][0] - first[k][0]) for k in range(count)]
     text = Path(log.name).read_text(errors="replace")
     fell = sum(int(m) for m in re.findall(r"fell behind (\d+) times", text[:]))
+    # the ticks released more than 10 control periods (10 ms) late, from the first vehicle's
+    # closing line (one clock: every vehicle's line is the same)
+    bins = re.search(r"by control periods <=1: (\d+), <=2: (\d+), <=5: (\d+), <=10: (\d+), "
+                     r"<=100: (\d+), more: (\d+)", text)
+    counts = [int(b) for b in bins.groups()] if bins else [0] * 6
+    late = 100.0 * sum(counts[4:]) / max(sum(counts), 1)
     return {"n": count, "rate": min(rates), "lag": worst_lag, "dgrams_s": datagrams / seconds,
             "frames_s": frames / seconds, "bad": bad, "fell": fell // max(count, 1),
             "kB_s": nbytes / seconds / 1e3, "cpu": 100.0 * cpu / (warmup + seconds),
-            "client": 100.0 * own / seconds}
+            "client": 100.0 * own / seconds, "late": late}
 
 
 def main() -> int:
@@ -193,14 +201,15 @@ def main() -> int:
                                                        ("new", ROOT)]
     print(f"{'tree':>4s} {'N':>5s} {'slowest rate':>13s} {'worst lag s':>12s} "
           f"{'fell behind':>11s} {'frames/s':>9s} {'datagrams/s':>11s} {'bad':>4s} {'kB/s':>6s} "
-          f"{'CPU %':>6s} {'client %':>8s} {'ms/veh-s':>8s}  held")
+          f"{'CPU %':>6s} {'client %':>8s} {'ms/veh-s':>8s} {'late %':>6s}  held")
     for n in (int(v) for v in args.sizes.split(",")):
         for name, root in trees:
             r = measure(n, args.seconds, root=root)
             held = r["rate"] >= 0.99 and r["lag"] < 0.1 and r["fell"] == 0
             print(f"{name:>4s} {r['n']:5d} {r['rate']:13.3f} {r['lag']:12.3f} {r['fell']:11d} "
                   f"{r['frames_s']:9.0f} {r['dgrams_s']:11.0f} {r['bad']:4d} {r['kB_s']:6.0f} "
-                  f"{r['cpu']:6.0f} {r['client']:8.0f} {10.0 * r['cpu'] / (n * r['rate']):8.2f}  "
+                  f"{r['cpu']:6.0f} {r['client']:8.0f} {10.0 * r['cpu'] / (n * r['rate']):8.2f} "
+                  f"{r['late']:6.1f}  "
                   f"{'yes' if held else 'no'}", flush=True)
     return 0
 

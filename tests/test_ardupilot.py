@@ -858,7 +858,7 @@ def test_arducopters_battery_actions_priorities_and_ground_disarm():
     assert bat(fs.LOW, low=1).nav is NavState.AUTO_LAND
     assert bat(fs.LOW, low=3).nav is NavState.AUTO_RTL            # SmartRTL: RTL here
     assert bat(fs.LOW, low=7).nav is NavState.AUTO_LOITER         # brake: hold here
-    assert bat(fs.LOW, low=2, nav=NavState.AUTO_LAND).nav is None  # a landing goes on
+    assert bat(fs.LOW, low=2, nav=NavState.AUTO_RTL).nav is None   # RTL in RTL goes on
     a = bat(fs.CRITICAL_LEVEL, low=2, crt=3, warned=fs.LOW)       # SmartRTL after RTL: less urgent
     assert (a.nav, [t for _, t in a.texts]) == (
         None, ["Battery 1 is critical 14.50V used 321 mAh"])
@@ -867,6 +867,81 @@ def test_arducopters_battery_actions_priorities_and_ground_disarm():
     a = bat(fs.LOW, low=2, landed=True)
     assert (a.disarm, a.nav, a.texts[1][1]) == (True, None, "Battery Failsafe - Disarming")
     assert bat(fs.LOW, warned=fs.LOW) is None                     # once per level
+
+
+def test_arducopters_failsafes_while_landing_land_on_only_as_its_rules_say():
+    """Copter::failsafe_gcs_on_event and handle_battery_failsafe on what evaluate() sees: a
+    GCS failsafe (FS_GCS_ENABLE 1, RTL) in LAND lands on with FS_OPTIONS 8 or after a battery
+    failsafe that landed, else returns (ArduCopter's default FS_OPTIONS 16 does not continue a
+    landing); in AUTO it flies on with FS_OPTIONS 2; an RTL in RTL changes nothing."""
+    from vehicle import failsafe as fs
+
+    def gcs(nav, landing, options=16, warned=1, low=0):
+        i = fs.Inputs(100.0, nav, True, False, gcs_seen=80.0, gcs_silent_wall=20.0,
+                      battery_warned=warned, landing=landing)
+        return fs.evaluate(i, fs.Params(1.0, 5.0, 4, 5.0, 2, 0, 0, 2, low, 0,
+                                        FS_OPTIONS=options))
+
+    land = NavState.AUTO_LAND
+    a = gcs(land, True, options=8)
+    assert (a.nav, a.texts) == (None, ((fs.WARNING, "GCS Failsafe - Continuing Landing"),))
+    assert (a.failsafe, a.link_lost) == (fs.Failsafe.DATALINK, True)
+    a = gcs(NavState.AUTO_RTL, True, options=8)             # RTL's descent: LAND from there
+    assert a.nav is land
+    a = gcs(land, True, warned=fs.LOW, low=1)                # the battery already landed
+    assert (a.nav, a.texts[0][1]) == (None, "GCS + Battery Failsafe - Continuing Landing")
+    assert gcs(land, True, warned=fs.LOW, low=2).nav is NavState.AUTO_RTL  # its RTL: no
+    assert gcs(land, True).nav is NavState.AUTO_RTL          # FS_OPTIONS 16: RTL, as AC's
+    a = gcs(NavState.AUTO_RTL, True)                         # RTL in RTL: goes on descending
+    assert (a.nav, a.failsafe) == (None, fs.Failsafe.DATALINK)
+    a = gcs(NavState.AUTO_MISSION, False, options=2)
+    assert (a.nav, a.texts[0][1]) == (None, "GCS Failsafe - Continuing Auto Mode")
+    assert gcs(NavState.AUTO_MISSION, False).nav is NavState.AUTO_RTL
+
+    def bat(nav, landing, options, low=2):
+        i = fs.Inputs(100.0, nav, True, False, battery=fs.LOW, landing=landing,
+                      battery_volts=14.6, battery_mah=300.0)
+        return fs.evaluate(i, fs.Params(1.0, 5.0, 4, 10.0, 0, 0, 0, 2, low, 0,
+                                        FS_OPTIONS=options))
+
+    a = bat(land, True, 8)
+    assert (a.nav, a.texts[1][1]) == (None, "Battery Failsafe - Continuing Landing")
+    assert bat(NavState.AUTO_RTL, True, 8).nav is land
+    assert bat(land, True, 8, low=0).texts[1][1] == "Battery Failsafe"   # 0: nothing to do
+    assert bat(land, True, 16).nav is NavState.AUTO_RTL      # ArduCopter's RTL replaces LAND
+    assert bat(NavState.AUTO_RTL, True, 16).nav is None      # RTL in RTL: goes on
+
+
+def _gcs_beats(b, seconds: float) -> None:
+    """Tick for `seconds` with a ground station heartbeating at 2 Hz of simulated time."""
+    end = b.t + seconds
+    while b.t < end:
+        b.mav.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        b.run(0.5)
+
+
+def test_a_gcs_failsafe_in_rtls_descent_goes_on_descending():
+    """QA: FS_GCS_ENABLE 1 (RTL) and the ground station silent while RTL descends over home:
+    the RTL started over and climbed back to RTL_ALT (15 m). ArduCopter's set_mode(RTL) in RTL
+    changes nothing: it says "GCS Failsafe" and goes on down, and lands."""
+    b = _ap_bench(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2, RTL_LOIT_TIME=0)
+    try:
+        _gcs_beats(b, 0.5)
+        _ap_hover(b, 15.0)
+        _gcs_beats(b, 0.5)
+        assert _ap_mode(b, "RTL")[0] == mavlink.MAV_RESULT_ACCEPTED
+        while b.v.state.altitude > 12.0:
+            _gcs_beats(b, 0.5)
+        top = b.v.state.altitude
+        time.sleep(1.6)                            # the 1.5 wall-s guard of a missed beat
+        n = len(b.texts)
+        rows = _descent(b, 40.0)
+        assert "GCS Failsafe" in [t for _, t in b.texts[n:]]
+        assert max(alt for _, alt, _, _ in rows) < top + 0.05, "climbed back"
+        assert not b.commander.armed                       # landed and disarmed, in RTL
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["RTL"]
+    finally:
+        b.close()
 
 
 def _ap_mission(b, *legs):

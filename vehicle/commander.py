@@ -342,6 +342,7 @@ class Commander:
         i = self._inputs
         i.t, i.nav, i.armed = now, self.nav, self.armed
         i.landed = self.detector.landed
+        i.landing = self.modes[self.nav].landing
         i.active, i.active_since = self.failsafe, self._failsafe_at
         if self.failsafe is Failsafe.NONE:
             self._delayed = None           # taken over (a mode change) or over: nothing held

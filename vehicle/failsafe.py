@@ -28,7 +28,11 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   <mAh> mAh" and "Battery Failsafe", and BATT_FS_LOW_ACT or BATT_FS_CRT_ACT acts, ArduCopter's
   numbers (0 none, 1 land, 2 RTL, 3/4 SmartRTL: RTL, 5 terminate: motors off, 6 RTL, 7 brake:
   hold), unless a more urgent one acted at the low level (Copter's failsafe priorities). On
-  the ground the vehicle disarms ("Battery Failsafe - Disarming").
+  the ground the vehicle disarms ("Battery Failsafe - Disarming"); while landing with
+  FS_OPTIONS bit 8 it lands on ("Battery Failsafe - Continuing Landing"). The ArduPilot
+  personality ranks with ArduCopter's rules, not PX4's (_arducopter_ranked): a failsafe
+  asking for the mode in force changes nothing, and a GCS failsafe while landing lands on
+  only as ArduCopter's does (FS_OPTIONS 8, or after a battery failsafe that landed).
 - Geofence breach (geofence.py: the fence list, GF_MAX_HOR_DIST, GF_MAX_VER_DIST): said once
   per breach; GF_ACTION as PX4 numbers it: 0 none, 1 warning, 2 hold, 3 return, 4 terminate
   (motors off at once), 5 land. Back inside, a new breach is said and acted on again; so is a
@@ -123,6 +127,7 @@ class Inputs:
     manual_lost: bool = False     # MANUAL_CONTROL sticks were taken and are stale now
     fence: str | None = None      # why the vehicle is outside the geofence (None: inside)
     fence_warned: bool = False    # this breach was already acted on
+    landing: bool = False         # the mode flown is landing (LAND, RTL's descent, a mission's)
 
 
 @dataclass(frozen=True)
@@ -142,6 +147,7 @@ class Params:
     BATT_FS_LOW_ACT: int | None = None
     BATT_FS_CRT_ACT: int | None = None
     COM_FAIL_ACT_T: float = 0.0    # the hold first; 0 here, the table's default is PX4's 5 s
+    FS_OPTIONS: int = 0            # ArduCopter's failsafe options bitmask (_arducopter_ranked)
 
     @classmethod
     def of(cls, table: Mapping[str, float]) -> "Params":
@@ -152,7 +158,8 @@ class Params:
                    int(table["GF_ACTION"]), int(table["NAV_RCL_ACT"]),
                    int(table["BATT_FS_LOW_ACT"]) if ardupilot else None,
                    int(table["BATT_FS_CRT_ACT"]) if ardupilot else None,
-                   table["COM_FAIL_ACT_T"])
+                   table["COM_FAIL_ACT_T"],
+                   int(table["FS_OPTIONS"]) if ardupilot else 0)
 
 
 KEEP = "keep"                     # Action.delayed: leave the hold-first Action as it is
@@ -195,8 +202,10 @@ def evaluate(i: Inputs, p: Params) -> Action | None:
         return held
     action = (_datalink(i, p) or _position(i) or _geofence(i, p) or _battery(i, p)
               or _manual(i, p) or _offboard(i, p))
-    if action is None or p.BATT_FS_LOW_ACT is not None:
-        return action          # the ArduPilot personality: ArduCopter's own priorities
+    if action is None:
+        return None
+    if p.BATT_FS_LOW_ACT is not None:      # the ArduPilot personality: ArduCopter's rules
+        return _arducopter_ranked(i, p, action)
     return _ranked(i, p, action)
 
 
@@ -263,6 +272,44 @@ def _ranked(i: Inputs, p: Params, a: Action) -> Action:
                            link_lost=None, battery_warned=None, fence_warned=None,
                            fence_acted=None, delayed=None))
     return replace(a, delayed=None)
+
+
+# FS_OPTIONS bits ArduCopter's GCS and battery failsafes read here (ArduCopter's
+# FailsafeOption); bits 1 and 4 (RC failsafe: no RC here), 16 (pilot-controlled modes: no pilot
+# here, LOITER and POSHOLD are holds) and 32 (gripper) are stored only
+FS_CONTINUE_AUTO_GCS, FS_CONTINUE_LANDING = 2, 8
+
+
+def _land_on(i: Inputs) -> NavState | None:
+    """ArduCopter's do_failsafe_action(LAND) while landing: LAND (from RTL's descent or a
+    mission's landing), nothing in LAND already (set_mode keeps the mode in force)."""
+    return None if i.nav is NavState.AUTO_LAND else NavState.AUTO_LAND
+
+
+def _arducopter_ranked(i: Inputs, p: Params, a: Action) -> Action:
+    """`a` as ArduCopter flies it, the ArduPilot personality's counterpart of _ranked
+    (Copter::failsafe_gcs_on_event, handle_battery_failsafe, do_failsafe_action). A GCS
+    failsafe while landing lands on after a battery failsafe as urgent as landing ("GCS +
+    Battery Failsafe - Continuing Landing") or with FS_OPTIONS 8 ("GCS Failsafe - Continuing
+    Landing"), and in AUTO flies the mission on with FS_OPTIONS 2 ("GCS Failsafe - Continuing
+    Auto Mode"); otherwise it acts, an RTL replacing a LAND too, as ArduCopter's. A mode
+    change to the mode in force changes nothing (Copter::set_mode): an RTL in RTL's descent
+    goes on descending, it does not start over with a climb."""
+    if a.failsafe is Failsafe.DATALINK and a.link_lost and (
+            a.nav is not None or a.terminate or a.disarm):
+        said = None
+        if i.landing and _battery_landed(i, p):
+            said, nav = "GCS + Battery Failsafe - Continuing Landing", _land_on(i)
+        elif i.landing and p.FS_OPTIONS & FS_CONTINUE_LANDING:
+            said, nav = "GCS Failsafe - Continuing Landing", _land_on(i)
+        elif i.nav is NavState.AUTO_MISSION and p.FS_OPTIONS & FS_CONTINUE_AUTO_GCS:
+            said, nav = "GCS Failsafe - Continuing Auto Mode", None
+        if said is not None:
+            return replace(a, nav=nav, texts=((WARNING, said),), terminate=False,
+                           disarm=False)
+    if a.nav is i.nav and a.nav in (NavState.AUTO_RTL, NavState.AUTO_LAND):
+        return replace(a, nav=None)
+    return a
 
 
 def _hold_over(i: Inputs, p: Params) -> Action | None:
@@ -403,10 +450,9 @@ AP_BAT_TERMINATE = 5
 # Copter's battery_failsafe_priorities, most urgent first: a critical action less urgent than
 # the low one already taken is not taken
 _AP_BAT_PRIORITY = (5, 1, 7, 4, 2, 3, 6, 0)
-# what each action does not interrupt (RTL goes on in RTL, nothing replaces a landing)
-_AP_BAT_BUSY = {NavState.AUTO_RTL: (NavState.AUTO_RTL, NavState.AUTO_LAND),
-                NavState.AUTO_LAND: (NavState.AUTO_LAND,),
-                NavState.AUTO_LOITER: (NavState.AUTO_LAND,)}
+# Copter's FAILSAFE_LAND_PRIORITY: a battery action this urgent or more (terminate, land) taken
+# makes a GCS failsafe while landing land on
+_AP_BAT_LAND_PRIORITY = _AP_BAT_PRIORITY.index(1)
 
 
 def _arducopter_battery(i: Inputs, p: Params) -> Action | None:
@@ -423,13 +469,26 @@ def _arducopter_battery(i: Inputs, p: Params) -> Action | None:
     if i.landed:
         return Action(Failsafe.BATTERY, texts=(said, (WARNING, "Battery Failsafe - Disarming")),
                       battery_warned=level, disarm=True)
+    if act != 0 and i.landing and p.FS_OPTIONS & FS_CONTINUE_LANDING:
+        return Action(Failsafe.BATTERY, _land_on(i),
+                      (said, (WARNING, "Battery Failsafe - Continuing Landing")),
+                      battery_warned=level)
     texts = (said, (WARNING, "Battery Failsafe"))
     if act == AP_BAT_TERMINATE:
         return Action(Failsafe.BATTERY, None, texts, battery_warned=level, disarm=True)
-    nav = _AP_BAT_NAV.get(act)
-    if nav is None or i.nav in _AP_BAT_BUSY[nav]:
-        return Action(Failsafe.BATTERY, texts=texts, battery_warned=level)
-    return Action(Failsafe.BATTERY, nav, texts, battery_warned=level)
+    # 2 RTL while already landing in LAND returns and climbs, as ArduCopter's without
+    # FS_OPTIONS 8; RTL in RTL goes on (_arducopter_ranked)
+    return Action(Failsafe.BATTERY, _AP_BAT_NAV.get(act), texts, battery_warned=level)
+
+
+def _battery_landed(i: Inputs, p: Params) -> bool:
+    """A battery failsafe as urgent as landing was taken (AP_BattMonitor::has_failsafed and
+    get_highest_failsafe_priority <= FAILSAFE_LAND_PRIORITY)."""
+    if i.battery_warned < LOW:
+        return False
+    taken = [p.BATT_FS_LOW_ACT] + ([p.BATT_FS_CRT_ACT] if i.battery_warned >= CRITICAL_LEVEL
+                                   else [])
+    return min(_AP_BAT_PRIORITY.index(a) for a in taken) <= _AP_BAT_LAND_PRIORITY
 
 
 def _position(i: Inputs) -> Action | None:

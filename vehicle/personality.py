@@ -289,6 +289,12 @@ def ardupilot_params(sysid: int) -> list[Param]:
               "fences that apply when FENCE_ENABLE is 1, bits: 1 FENCE_ALT_MAX, 2 FENCE_RADIUS "
               "(circle around home), 4 the uploaded polygons and circles", type=INT32,
               apply=_fence_type),
+        # ArduCopter's FailsafeOption bits (failsafe.py _arducopter_ranked)
+        Param("FS_OPTIONS", 16, 0, 63,
+              "failsafe options, ArduCopter's bitmask: 2 continue AUTO on GCS failsafe, 8 "
+              "continue landing on any failsafe (GCS, battery); 1 and 4 (RC failsafe), 16 "
+              "(pilot-controlled modes: LOITER, POSHOLD here hold with no pilot) and 32 "
+              "(gripper) are stored, no effect", type=INT32),
         # SITL scripts' most common line, ARMING_CHECK 0: taken, and it changes nothing here
         Param("ARMING_CHECK", 1, 0, 2**31 - 1,
               "pre-arm checks, ArduPilot's bitmask (1: all): stored, no effect; the "

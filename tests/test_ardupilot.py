@@ -240,7 +240,8 @@ _SCRIPT_PARAMS = [("FS_THR_ENABLE", 1, INT32), ("FENCE_TYPE", 7, INT32),
 def test_sitl_scripts_parameters_exist_with_arducopters_defaults():
     """QA: FS_THR_ENABLE, FENCE_TYPE ... answered "Unknown param". Each exists with
     ArduCopter's default and type; WPNAV_RADIUS and WP_YAW_BEHAVIOR act (NAV_ACC_RAD,
-    MPC_YAW_MODE), FENCE_TYPE, RTL_LOIT_TIME and LAND_ALT_LOW too (their own tests), the
+    MPC_YAW_MODE), FENCE_TYPE, RTL_LOIT_TIME, RTL_ALT_FINAL and LAND_ALT_LOW too (their own
+    tests), the
     others say in their description that they are stored only."""
     from inproc import InProcVehicle
     iv = InProcVehicle(speedup=None, run=False, personality="ardupilot")
@@ -248,7 +249,7 @@ def test_sitl_scripts_parameters_exist_with_arducopters_defaults():
         t = iv.v.table
         for name, default, ptype in _SCRIPT_PARAMS:
             assert (t[name], t.param(name).type) == (default, ptype), name
-        for name in ("FS_THR_ENABLE", "FENCE_MARGIN", "RTL_ALT_FINAL", "BATT_CAPACITY"):
+        for name in ("FS_THR_ENABLE", "FENCE_MARGIN", "BATT_CAPACITY"):
             assert "stored, no effect" in t.param(name).doc, name
         t.set("FS_THR_ENABLE", 0)                # the everyday line: taken
         assert t["FS_THR_ENABLE"] == 0
@@ -1190,6 +1191,30 @@ def test_rtl_loiters_rtl_loit_time_then_both_descend_fast_to_land_alt_low_then_l
             assert down - home == pytest.approx(5.0, abs=0.3)         # RTL_LOIT_TIME
         else:
             assert down - rows[0][0] < 0.5                            # LAND: at once
+    finally:
+        b.close()
+
+
+def test_rtl_alt_final_descends_to_it_over_home_and_holds_there():
+    """QA: RTL_ALT_FINAL was stored only (an RTL always landed). ArduCopter's FINAL_DESCENT:
+    after the return and RTL_LOIT_TIME, RTL_ALT_FINAL 300 cm comes down to 3 m over home and
+    holds there in RTL, armed; 0 lands (the test above). Its range is ArduCopter's 0..1000."""
+    b = _ap_bench(RTL_ALT_FINAL=300, RTL_LOIT_TIME=1000)
+    try:
+        assert b.v.table.param("RTL_ALT_FINAL").max == 1000
+        _ap_hover(b, 15.0)
+        assert _ap_north(b, 4.0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: abs(b.v.state.position[0] - 4.0) < 0.02, 20, "4 m north")
+        assert _ap_mode(b, "RTL")[0] == mavlink.MAV_RESULT_ACCEPTED
+        rows = _descent(b, 40.0)
+        assert b.commander.armed and not b.commander.landed
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["RTL"]
+        last = [(alt, d) for t, alt, _, d in rows if t > rows[-1][0] - 10.0]
+        assert min(a for a, _ in last) == pytest.approx(3.0, abs=0.05)
+        assert max(a for a, _ in last) == pytest.approx(3.0, abs=0.05)
+        assert max(d for _, d in last) < 0.1                        # over home
+        assert _rate_between(rows, 14.0, 11.0) == pytest.approx(1.5, abs=0.06)
+        assert "Landing detected" not in [t for _, t in b.texts]
     finally:
         b.close()
 

@@ -235,7 +235,8 @@ def _stored(name: str, default: float, lo: float, hi: float, doc: str, unit: str
 def _arducopter_stored() -> list[Param]:
     """ArduCopter's parameters (4.5 defaults and ranges) that exist here only to be set and
     read: the common SITL script lines (FS_THR_ENABLE 0 ...). Those with an effect here
-    (FENCE_TYPE, RTL_LOIT_TIME, LAND_ALT_LOW, BATT_FS_*) are in ardupilot_params."""
+    (FENCE_TYPE, RTL_LOIT_TIME, RTL_ALT_FINAL, LAND_ALT_LOW, BATT_FS_*, FS_OPTIONS) are in
+    ardupilot_params."""
     return [
         _stored("FS_THR_ENABLE", 1, 0, 7,
                 "throttle (RC) failsafe, ArduCopter's 0..7: stored, no effect (no RC "
@@ -243,9 +244,6 @@ def _arducopter_stored() -> list[Param]:
         _stored("FENCE_MARGIN", 2.0, 1.0, 10.0,
                 "distance inside the fence kept from it: stored, no effect (the fence acts "
                 "at its boundary)", "m", integer=False),
-        _stored("RTL_ALT_FINAL", 0, 0, 1000,
-                "altitude of the RTL's final descent: stored, no effect (an RTL lands, as "
-                "ArduCopter's 0)", "cm"),
         _stored("FRAME_CLASS", 1, 1, 1, "frame class: 1 Quad, the simulated airframe "
                 "(read only)"),
         _stored("FRAME_TYPE", 1, 1, 1, "frame type: 1 X, the simulated airframe (read "
@@ -282,6 +280,9 @@ def ardupilot_params(sysid: int) -> list[Param]:
         Param("LAND_ALT_LOW", 1000, 100, 10000,
               "altitude above the ground below which LAND and RTL descend at LAND_SPEED", "cm",
               type=INT32),
+        Param("RTL_ALT_FINAL", 0, 0, 1000,
+              "altitude above home RTL descends to after RTL_LOIT_TIME and holds at (0: "
+              "it lands)", "cm", type=INT32),
         Param("RTL_LOIT_TIME", 5000, 0, 60000,
               "time RTL holds over home at its return altitude before it lands", "ms",
               type=INT32),

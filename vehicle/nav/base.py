@@ -107,10 +107,15 @@ class Descent:
         """s RTL holds over home at its return altitude before it descends."""
         return 0.0
 
+    def final_altitude(self) -> float | None:
+        """m above home RTL comes down to and holds at instead of landing; None: it lands."""
+        return None
+
 
 class ArduCopterDescent(Descent):
     """ArduCopter's (Mode::land_run_vertical_control, ModeRTL's LoiterAtHome): RTL holds over
-    home for RTL_LOIT_TIME (ms); the descent is at LAND_SPEED_HIGH (cm/s; 0: WPNAV_SPEED_DN),
+    home for RTL_LOIT_TIME (ms), then lands, or with RTL_ALT_FINAL (cm) above 0 comes down
+    to that altitude over home and holds there (FINAL_DESCENT); the descent is at LAND_SPEED_HIGH (cm/s; 0: WPNAV_SPEED_DN),
     never slower than LAND_SPEED, down to LAND_ALT_LOW (cm), then at LAND_SPEED (MPC_LAND_SPEED
     here). ArduCopter's square-root controller slows the fast descent smoothly into the slow
     one; here the speed steps at LAND_ALT_LOW."""
@@ -125,6 +130,11 @@ class ArduCopterDescent(Descent):
 
     def loiter_time(self) -> float:
         return self.params["RTL_LOIT_TIME"] / 1000.0
+
+    def final_altitude(self) -> float | None:
+        """RTL_ALT_FINAL (cm; 0: land), ModeRTL's FINAL_DESCENT."""
+        cm = self.params["RTL_ALT_FINAL"]
+        return cm / 100.0 if cm > 0 else None
 
 
 def approach(ref: Reference, target, yaw: float, speed: float | None, dt: float,

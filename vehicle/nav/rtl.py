@@ -1,7 +1,9 @@
 """AUTO.RTL: climb to RTL_RETURN_ALT (or stay higher), fly home at that altitude, land there.
 
 With the ArduPilot personality (base.ArduCopterDescent) it holds over home for RTL_LOIT_TIME
-first and comes down as ArduCopter's LAND does; PX4's descends at once at MPC_LAND_SPEED."""
+first and comes down as ArduCopter's LAND does, or, with RTL_ALT_FINAL above 0, only down to
+that altitude, where it holds (ArduCopter's FINAL_DESCENT: the mode stays RTL, nothing lands);
+PX4's descends at once at MPC_LAND_SPEED."""
 from __future__ import annotations
 
 import math
@@ -21,6 +23,7 @@ class RtlPhase(Enum):
     RETURN = 2
     DESCEND = 3
     LOITER = 4      # over home before DESCEND (ArduCopter's LoiterAtHome, RTL_LOIT_TIME)
+    FINAL = 5       # down to RTL_ALT_FINAL over home and hold there (ArduCopter's FINAL_DESCENT)
 
 
 class Rtl(Mode):
@@ -64,10 +67,22 @@ class Rtl(Mode):
                 if self.descent.loiter_time() > 0.0:
                     self.phase, self._home_at = RtlPhase.LOITER, s.t
                 else:
-                    self.phase = RtlPhase.DESCEND
+                    self.phase = self._down()
             return Reference(target, ref.yaw)
         if self.phase is RtlPhase.LOITER:
             if s.t - self._home_at >= self.descent.loiter_time():
-                self.phase = RtlPhase.DESCEND
+                self.phase = self._down()
             return Reference(ref.position, ref.yaw)
+        if self.phase is RtlPhase.FINAL:
+            floor = hz - self.descent.final_altitude()      # NED z of the final altitude
+            if ref.position[2] >= floor:                    # there (or below it): hold it
+                return Reference((ref.position[0], ref.position[1], floor), ref.yaw)
+            down = descend(ref, s.dt, self.descent.speed(-ref.position[2]))
+            if down.position[2] >= floor:
+                return Reference((ref.position[0], ref.position[1], floor), ref.yaw)
+            return down
         return descend(ref, s.dt, self.descent.speed(-ref.position[2]))
+
+    def _down(self) -> RtlPhase:
+        """What follows the return (and the loiter over home): land, or the final descent."""
+        return RtlPhase.DESCEND if self.descent.final_altitude() is None else RtlPhase.FINAL

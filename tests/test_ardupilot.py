@@ -1152,6 +1152,55 @@ def test_auto_is_taken_for_a_mission_outside_the_fence_which_then_breaches():
         b.close()
 
 
+def _ap_param(b, name: str, value: float) -> None:
+    """PARAM_SET over UDP, and the vehicle's PARAM_VALUE back."""
+    b.mav.mav.param_set_send(b.sysid, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_INT32)
+    for _ in range(20):
+        b.exchange()
+        if b.v.table[name] == value:
+            return
+    raise AssertionError(f"{name} not set to {value:g}")
+
+
+def test_arming_check_0_skips_the_battery_check_and_says_so_but_not_position_or_mode():
+    """QA: ARMING_CHECK was stored only. ArduPilot's bits: the battery check runs with 1
+    (all) or 256 (battery) set, not with 0 or 2 (barometer only); armed with 0, ArduPilot
+    says "Warning: Arming Checks Disabled". The position check and the mode check run
+    whatever ARMING_CHECK (AP_Arming_Copter's mandatory checks, arm_checks)."""
+    b = _ap_bench(SYS_FAILURE_EN=1)
+    try:
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_BATTERY,
+                         mavlink.FAILURE_TYPE_WRONG, 0, 2).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        assert _ap_mode(b, "GUIDED")[0] == mavlink.MAV_RESULT_ACCEPTED
+        for checks, armed in ((1, False), (256, False), (257, False), (2, True), (0, True)):
+            _ap_param(b, "ARMING_CHECK", checks)
+            n = len(b.texts)
+            result = b.arm().result
+            said = [t for _, t in b.texts[n:]]
+            assert (result == mavlink.MAV_RESULT_ACCEPTED) == armed, (checks, said)
+            if not armed:
+                assert said[-1] == "PreArm: Battery 1 low voltage failsafe", checks
+                continue
+            b.exchange()
+            said = [t for _, t in b.texts[n:]]
+            assert ("Warning: Arming Checks Disabled" in said) == (checks == 0), (checks, said)
+            assert b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result \
+                == mavlink.MAV_RESULT_ACCEPTED
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                         mavlink.FAILURE_TYPE_OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED            # ARMING_CHECK 0
+        assert b.texts[-1][1] == "PreArm: Need Position Estimate"
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                         mavlink.FAILURE_TYPE_OK, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        assert _ap_mode(b, "LAND")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "Arm: LAND mode not armable"
+    finally:
+        b.close()
+
+
 def _descent(b, seconds: float):
     """(t, altitude, vz down, distance from home) every tick for `seconds` or until landed."""
     rows = []

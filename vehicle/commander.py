@@ -69,6 +69,8 @@ _NOT_ARMABLE = {ARDUCOPTER_MODES[n]: n for n in ("AUTO", "RTL", "SMART_RTL", "LA
 # s between the repeats of a failing ArduCopter pre-arm check while disarmed (AP_Arming's
 # PREARM_DISPLAY_PERIOD)
 PREARM_DISPLAY_PERIOD = 30.0
+# AP_Arming's ArmingChecks bits of the checks this vehicle runs (ARMING_CHECK)
+ARMING_CHECK_ALL, ARMING_CHECK_BATTERY = 1, 256
 # m/s: the fastest DO_CHANGE_SPEED flown with the ArduPilot personality (the science's
 # MPC_XY_VEL_MAX range), and the slowest (AC_WPNav's WPNAV_WP_SPEED_MIN, 20 cm/s)
 SPEED_LIFT_MAX, WPNAV_WP_SPEED_MIN = 20.0, 0.2
@@ -616,11 +618,16 @@ class Commander:
     def _arducopter_prearm(self) -> str | None:
         """ArduCopter's failing pre-arm check of those this vehicle has, in its words
         (AP_Arming_Copter::mandatory_gps_checks, AP_BattMonitor_Backend::arming_checks: the
-        voltage below BATT_LOW_VOLT or BATT_CRT_VOLT, no timer), or None."""
+        voltage below BATT_LOW_VOLT or BATT_CRT_VOLT, no timer), or None. ARMING_CHECK says
+        which run, ArduPilot's bits (ARMING_CHECK_ALL 1, ARMING_CHECK_BATTERY 256): the
+        position check is mandatory (Copter runs it with every check off), the battery's is
+        not."""
         if not self._gps_ok():
             return "PreArm: Need Position Estimate"
         battery = self.battery
-        if battery is not None and battery.charge_state >= ChargeState.LOW:
+        checks = int(self.params["ARMING_CHECK"])
+        if (battery is not None and checks & (ARMING_CHECK_ALL | ARMING_CHECK_BATTERY)
+                and battery.charge_state >= ChargeState.LOW):
             low = battery.charge_state == ChargeState.LOW or self.params["BAT_LOW_THR"] > 0
             return f"PreArm: Battery 1 {'low' if low else 'critical'} voltage failsafe"
         return None
@@ -642,7 +649,8 @@ class Commander:
             # 1 (PX4's default) allows arming without GPS, but PX4's mode check still needs
             # the mode to run: every mode here flies on a position
             return f"Arming denied: {self.nav.name} needs a position"
-        if self.battery is not None and self.battery.charge_state >= ChargeState.CRITICAL:
+        if (self.battery is not None and self.battery.charge_state >= ChargeState.CRITICAL
+                and not self.personality.ardupilot_modes):    # ArduCopter's: ARMING_CHECK's
             # PX4's batteryCheck: a critical or emergency warning fails arming in every mode
             return (f"Arming denied: battery level {self.battery.charge_state.name.lower()} "
                     f"({100 * self.battery.remaining:.0f} %)")
@@ -669,6 +677,10 @@ class Commander:
         if self.nav is not NavState.OFFBOARD:
             self.reference = hold(self._state)
         self._report(mavlink.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
+        if self.personality.ardupilot_modes and not force and self.params["ARMING_CHECK"] == 0:
+            # AP_Arming::arm, armed with every optional check skipped (a forced arm skips them
+            # all, and says nothing)
+            self._report(mavlink.MAV_SEVERITY_WARNING, "Warning: Arming Checks Disabled")
         return accepted()
 
     def disarm(self, force: bool = False) -> Result:

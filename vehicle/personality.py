@@ -296,11 +296,13 @@ def ardupilot_params(sysid: int) -> list[Param]:
               "continue landing on any failsafe (GCS, battery); 1 and 4 (RC failsafe), 16 "
               "(pilot-controlled modes: LOITER, POSHOLD here hold with no pilot) and 32 "
               "(gripper) are stored, no effect", type=INT32),
-        # SITL scripts' most common line, ARMING_CHECK 0: taken, and it changes nothing here
+        # SITL scripts' most common line, ARMING_CHECK 0 (commander._arducopter_prearm)
         Param("ARMING_CHECK", 1, 0, 2**31 - 1,
-              "pre-arm checks, ArduPilot's bitmask (1: all): stored, no effect; the "
-              "checks here, the GPS fix and the battery, always apply (force-arm skips "
-              "them)", type=INT32),
+              "pre-arm checks, ArduPilot's bitmask: 1 all, 256 battery (BATT_LOW_VOLT, "
+              "BATT_CRT_VOLT), 0 none (\"Warning: Arming Checks Disabled\" on arming); the "
+              "position check and the mode's always apply, as ArduCopter's; the other bits "
+              "name checks of hardware not simulated (force-arm skips them all)",
+              type=INT32),
         Param("SYSID_THISMAV", sysid, sysid, sysid,
               "MAVLink system id of this vehicle (read-only: 1 + --instance N)", type=INT32,
               set_with="--instance N (sysid 1+N)"),

@@ -240,8 +240,8 @@ _SCRIPT_PARAMS = [("FS_THR_ENABLE", 1, INT32), ("FENCE_TYPE", 7, INT32),
 def test_sitl_scripts_parameters_exist_with_arducopters_defaults():
     """QA: FS_THR_ENABLE, FENCE_TYPE ... answered "Unknown param". Each exists with
     ArduCopter's default and type; WPNAV_RADIUS and WP_YAW_BEHAVIOR act (NAV_ACC_RAD,
-    MPC_YAW_MODE), FENCE_TYPE, RTL_LOIT_TIME, RTL_ALT_FINAL and LAND_ALT_LOW too (their own
-    tests), the
+    MPC_YAW_MODE), FENCE_TYPE, RTL_LOIT_TIME, RTL_ALT_FINAL, LAND_ALT_LOW and BATT_CAPACITY
+    too (their own tests), the
     others say in their description that they are stored only."""
     from inproc import InProcVehicle
     iv = InProcVehicle(speedup=None, run=False, personality="ardupilot")
@@ -249,7 +249,7 @@ def test_sitl_scripts_parameters_exist_with_arducopters_defaults():
         t = iv.v.table
         for name, default, ptype in _SCRIPT_PARAMS:
             assert (t[name], t.param(name).type) == (default, ptype), name
-        for name in ("FS_THR_ENABLE", "FENCE_MARGIN", "BATT_CAPACITY"):
+        for name in ("FS_THR_ENABLE", "FENCE_MARGIN"):
             assert "stored, no effect" in t.param(name).doc, name
         t.set("FS_THR_ENABLE", 0)                # the everyday line: taken
         assert t["FS_THR_ENABLE"] == 0
@@ -837,6 +837,53 @@ def test_arducopters_two_battery_stages_act_after_batt_low_timer():
         assert [x for _, x in b.texts].count("Battery Failsafe") == 2
         assert "Low battery level! Return advised" not in said       # PX4's words: gone
         assert b.commander.system_status == mavlink.MAV_STATE_CRITICAL
+    finally:
+        b.close()
+
+
+def test_arducopters_capacity_failsafe_acts_on_the_mah_left_of_batt_capacity():
+    """QA: BATT_CAPACITY was stored only, BATT_LOW_MAH and BATT_CRT_MAH did not exist.
+    AP_BattMonitor: fewer mAh left of BATT_CAPACITY (100) than BATT_LOW_MAH (60) -> the low
+    stage at once (no BATT_LOW_TIMER), BATT_FS_LOW_ACT 2 RTL; fewer than BATT_CRT_MAH (30) ->
+    critical, BATT_FS_CRT_ACT 1 land; the voltage (a 1000 s pack) never low. Disarmed,
+    arming_checks refuse a pack already below BATT_LOW_MAH, and BATT_LOW_MAH below
+    BATT_CRT_MAH."""
+    import re
+    b = _ap_bench(SIM_BAT_DRAIN=1000.0, BATT_CAPACITY=100, BATT_LOW_MAH=60, BATT_CRT_MAH=30,
+                  BATT_FS_LOW_ACT=2, BATT_FS_CRT_ACT=1, RTL_LOIT_TIME=0)
+    try:
+        battery = b.commander.battery
+        _ap_hover(b)
+        assert _ap_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 60, "RTL")
+        used_low = battery.consumed_mah
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 60, "land")
+        used_critical = battery.consumed_mah
+        step = battery.current * 0.1 / 3.6 + 0.01         # mAh of one 10 Hz battery update
+        assert 40.0 < used_low < 40.0 + step
+        assert 70.0 < used_critical < 70.0 + step
+        said = [t for _, t in b.texts]
+        for stage, used in (("low", used_low), ("critical", used_critical)):
+            text = next(x for x in said if x.startswith(f"Battery 1 is {stage} "))
+            mah = re.fullmatch(rf"Battery 1 is {stage} \d+\.\d\dV used (\d+) mAh", text).group(1)
+            assert int(mah) == round(used)
+        assert said.count("Battery Failsafe") == 2
+        assert battery.remaining > 0.9                   # the voltage levels: far away
+    finally:
+        b.close()
+    b = _ap_bench(BATT_CAPACITY=50, BATT_LOW_MAH=60)
+    try:
+        assert _ap_mode(b, "GUIDED")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "PreArm: Battery 1 low capacity failsafe"
+        _ap_param(b, "BATT_LOW_MAH", 10)
+        _ap_param(b, "BATT_CRT_MAH", 20)
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        # 51 characters: two STATUSTEXT chunks, as ArduPilot's MAVLink 2 sends them
+        assert b.texts[-2][1] + b.texts[-1][1] == \
+            "PreArm: Battery 1 capacity failsafe critical >= low"
+        _ap_param(b, "BATT_CRT_MAH", 5)
+        assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
     finally:
         b.close()
 

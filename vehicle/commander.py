@@ -373,7 +373,8 @@ class Commander:
         update_failsafes): LOW or CRITICAL once the voltage was below BATT_LOW_VOLT or
         BATT_CRT_VOLT (the charge below BAT_LOW_THR, BAT_CRIT_THR, which they set) for more
         than BATT_LOW_TIMER s, each level timed on its own; BATT_LOW_TIMER 0: never. PX4's
-        emergency level is ArduPilot's critical."""
+        emergency level is ArduPilot's critical. The capacity levels (BATT_LOW_MAH,
+        BATT_CRT_MAH) count at once, as ArduPilot's: the higher of the two is the level."""
         raw = min(int(self.battery.charge_state), ChargeState.CRITICAL)
         timer = self.params["BATT_LOW_TIMER"]
         level = ChargeState.OK
@@ -386,7 +387,7 @@ class Commander:
                 self._battery_below[k] = since = now
             if timer > 0 and now - since > timer:
                 level = lvl
-        return int(level)
+        return int(max(level, self._arducopter_capacity_level()))
 
     def _apply(self, action: failsafe.Action) -> None:
         """Carry out what the failsafe decided (one action per tick)."""
@@ -624,13 +625,42 @@ class Commander:
         not."""
         if not self._gps_ok():
             return "PreArm: Need Position Estimate"
-        battery = self.battery
         checks = int(self.params["ARMING_CHECK"])
-        if (battery is not None and checks & (ARMING_CHECK_ALL | ARMING_CHECK_BATTERY)
-                and battery.charge_state >= ChargeState.LOW):
-            low = battery.charge_state == ChargeState.LOW or self.params["BAT_LOW_THR"] > 0
-            return f"PreArm: Battery 1 {'low' if low else 'critical'} voltage failsafe"
+        if self.battery is not None and checks & (ARMING_CHECK_ALL | ARMING_CHECK_BATTERY):
+            why = self._arducopter_battery_prearm()
+            if why is not None:
+                return f"PreArm: Battery 1 {why}"
         return None
+
+    def _arducopter_battery_prearm(self) -> str | None:
+        """AP_BattMonitor_Backend::arming_checks, in its order: low voltage, low capacity,
+        critical voltage, critical capacity, BATT_LOW_MAH below BATT_CRT_MAH."""
+        p, state = self.params, self.battery.charge_state
+        capacity = self._arducopter_capacity_level()
+        volts_low = state >= ChargeState.LOW and (state == ChargeState.LOW
+                                                  or p["BAT_LOW_THR"] > 0)
+        if volts_low:
+            return "low voltage failsafe"
+        if capacity >= ChargeState.LOW and (capacity == ChargeState.LOW or p["BATT_LOW_MAH"] > 0):
+            return "low capacity failsafe"
+        if state >= ChargeState.LOW:
+            return "critical voltage failsafe"
+        if capacity >= ChargeState.CRITICAL:
+            return "critical capacity failsafe"
+        if 0 < p["BATT_LOW_MAH"] < p["BATT_CRT_MAH"]:
+            return "capacity failsafe critical >= low"
+        return None
+
+    def _arducopter_capacity_level(self) -> ChargeState:
+        """AP_BattMonitor_Backend::check_failsafe_types' capacity levels: fewer mAh left of
+        BATT_CAPACITY than BATT_CRT_MAH (critical) or BATT_LOW_MAH (low), each 0: off."""
+        p = self.params
+        left = p["BATT_CAPACITY"] - self.battery.consumed_mah
+        if p["BATT_CRT_MAH"] > 0 and left < p["BATT_CRT_MAH"]:
+            return ChargeState.CRITICAL
+        if p["BATT_LOW_MAH"] > 0 and left < p["BATT_LOW_MAH"]:
+            return ChargeState.LOW
+        return ChargeState.OK
 
     def _arm_refusal(self) -> str | None:
         """Why arming is refused now, or None: PX4's checks in its words, or ArduCopter's

@@ -24,7 +24,8 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   "Emergency battery level, land immediately").
   With the ArduPilot personality (BATT_FS_LOW_ACT in the table) ArduCopter's two stages
   instead: the commander hands in the level whose voltage stayed below BATT_LOW_VOLT or
-  BATT_CRT_VOLT for BATT_LOW_TIMER; each new level says "Battery 1 is low|critical <V>V used
+  BATT_CRT_VOLT for BATT_LOW_TIMER, or whose mAh left of BATT_CAPACITY are below BATT_LOW_MAH
+  or BATT_CRT_MAH; each new level says "Battery 1 is low|critical <V>V used
   <mAh> mAh" and "Battery Failsafe", and BATT_FS_LOW_ACT or BATT_FS_CRT_ACT acts, ArduCopter's
   numbers (0 none, 1 land, 2 RTL, 3/4 SmartRTL: RTL, 5 terminate: motors off, 6 RTL, 7 brake:
   hold), unless a more urgent one acted at the low level (Copter's failsafe priorities). On

@@ -251,9 +251,6 @@ def _arducopter_stored() -> list[Param]:
         _stored("BATT_MONITOR", 4, 4, 4,
                 "battery monitor: 4 analog voltage and current, the simulated pack's "
                 "(read only, as ArduPilot SITL's)"),
-        _stored("BATT_CAPACITY", 3300, 0, 1_000_000,
-                "pack capacity: stored, no effect (the simulated pack drains as "
-                "SIM_BAT_DRAIN says)", "mAh"),
     ]
 
 
@@ -262,10 +259,23 @@ def ardupilot_params(sysid: int) -> list[Param]:
     return _arducopter_stored() + [
         # ArduCopter's two-stage battery failsafe (failsafe.py): each level acts after its
         # voltage (BATT_LOW_VOLT, BATT_CRT_VOLT) was below for BATT_LOW_TIMER
-        Param("BATT_FS_LOW_ACT", 0, 0, 7, "low battery failsafe (BATT_LOW_VOLT): "
+        Param("BATT_FS_LOW_ACT", 0, 0, 7, "low battery failsafe (BATT_LOW_VOLT, BATT_LOW_MAH): "
               + BATT_FS_ACTIONS, type=INT32),
-        Param("BATT_FS_CRT_ACT", 0, 0, 7, "critical battery failsafe (BATT_CRT_VOLT): "
+        Param("BATT_FS_CRT_ACT", 0, 0, 7, "critical battery failsafe (BATT_CRT_VOLT, "
+              "BATT_CRT_MAH): "
               + BATT_FS_ACTIONS, type=INT32),
+        # ... and its capacity levels: BATT_CAPACITY less the mAh used (the current proxy's,
+        # battery.py) below BATT_LOW_MAH or BATT_CRT_MAH, at once (no timer)
+        Param("BATT_CAPACITY", 3300, 0, 1_000_000,
+              "pack capacity, from which the mAh used are counted down for BATT_LOW_MAH and "
+              "BATT_CRT_MAH (the state of charge and the voltage still drain as "
+              "SIM_BAT_DRAIN says)", "mAh", type=INT32),
+        Param("BATT_LOW_MAH", 0.0, 0.0, 1_000_000.0,
+              "low battery failsafe (BATT_FS_LOW_ACT) when fewer mAh than this are left of "
+              "BATT_CAPACITY (0: off)", "mAh"),
+        Param("BATT_CRT_MAH", 0.0, 0.0, 1_000_000.0,
+              "critical battery failsafe (BATT_FS_CRT_ACT) when fewer mAh than this are left "
+              "of BATT_CAPACITY (0: off)", "mAh"),
         Param("BATT_LOW_TIMER", 10, 0, 120,
               "s a battery voltage must stay below BATT_LOW_VOLT or BATT_CRT_VOLT before its "
               "failsafe triggers (0: the voltage failsafes are off)", "s", type=INT32),

@@ -115,9 +115,9 @@ class Descent:
 class ArduCopterDescent(Descent):
     """ArduCopter's (Mode::land_run_vertical_control, ModeRTL's LoiterAtHome): RTL holds over
     home for RTL_LOIT_TIME (ms), then lands, or with RTL_ALT_FINAL (cm) above 0 comes down
-    to that altitude over home and holds there (FINAL_DESCENT); the descent is at LAND_SPEED_HIGH (cm/s; 0: WPNAV_SPEED_DN),
-    never slower than LAND_SPEED, down to LAND_ALT_LOW (cm), then at LAND_SPEED (MPC_LAND_SPEED
-    here). ArduCopter's square-root controller slows the fast descent smoothly into the slow
+    to that altitude over home and holds there (FINAL_DESCENT); the descent is at
+    LAND_SPEED_HIGH (cm/s; 0: WPNAV_SPEED_DN), never slower than LAND_SPEED, down to
+    LAND_ALT_LOW (cm), then at LAND_SPEED (MPC_LAND_SPEED here). ArduCopter's square-root controller slows the fast descent smoothly into the slow
     one; here the speed steps at LAND_ALT_LOW."""
 
     def speed(self, altitude: float) -> float:

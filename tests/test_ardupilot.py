@@ -1315,6 +1315,83 @@ def test_rtl_alt_final_descends_to_it_over_home_and_holds_there():
         b.close()
 
 
+def test_smart_rtl_path_is_recorded_at_srtl_accuracy_simplified_and_capped():
+    """AP_SmartRTL: a point once SRTL_ACCURACY (2 m) from the last, at 3 Hz; a straight run
+    simplifies to its ends, a corner is kept; the way back is reversed with home raised 2 m;
+    a buffer still full after simplifying deactivates SmartRTL ("SmartRTL deactivated:
+    buffer full"); SRTL_POINTS 0: none."""
+    from vehicle.nav.smart_rtl import SmartPath, simplify
+    said = []
+    params = {"SRTL_POINTS": 300, "SRTL_ACCURACY": 2.0}
+    path = SmartPath(params, lambda sev, text: said.append(text))
+    path.start(0.0, (0.0, 0.0, 0.0))
+    t = 0.0
+    for k in range(1, 61):                       # 1 m/s north for 30 s, then east, at 5 m up
+        t += 0.5
+        path.record(t, (min(k, 30) * 0.5 * 2, max(k - 30, 0) * 1.0, -5.0))
+    gaps = [math.dist(a, b) for a, b in zip(path.points[1:], path.points[2:])]
+    assert min(gaps) >= 2.0 and len(path.points) > 20
+    back = path.way_back()
+    assert back[0] == path.points[-1] and back[-1] == (0.0, 0.0, -2.0)
+    assert min(math.dist(p, (30.0, 0.0, -5.0)) for p in back) <= 1.0        # the corner kept
+    assert len(back) <= 4                        # last point, the corner, the climb, home
+    assert simplify([(0, 0, 0), (1, 0.4, 0), (2, 0, 0)], 0.5) == [(0, 0, 0), (2, 0, 0)]
+    assert simplify([(0, 0, 0), (1, 0.6, 0), (2, 0, 0)], 0.5) == [(0, 0, 0), (1, 0.6, 0),
+                                                                   (2, 0, 0)]
+    params["SRTL_POINTS"] = 5
+    path.start(0.0, (0.0, 0.0, 0.0))
+    for k in range(1, 20):                       # a zigzag: nothing to simplify away
+        path.record(k, (3.0 * k, 3.0 * (k % 2), 0.0))
+    assert said == ["SmartRTL deactivated: buffer full"] and path.way_back() is None
+    params["SRTL_POINTS"] = 0
+    path.start(0.0, (0.0, 0.0, 0.0))
+    assert path.way_back() is None
+
+
+def _ap_to(b, north: float, east: float):
+    """DO_REPOSITION to `north`, `east` m of home at the altitude held."""
+    from vehicle.frames import LocalTangentPlane
+    lat, lon, _ = LocalTangentPlane(*b.v.opts.home).to_global(north, east, 0.0)
+    return b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, math.nan,
+                     use_int=True, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+
+
+def test_smart_rtl_flies_back_along_the_path_flown_and_lands_at_home():
+    """QA: SMART_RTL flew as RTL: a climb to RTL_ALT (15 m) and straight home. ArduCopter's
+    SMART_RTL flies the recorded path back (through the corner at 20 m north, at the 5 m it
+    was flown at, no climb), then lands at home, shown as SMART_RTL; with no path
+    (SRTL_POINTS 0) it is refused as ModeSmartRTL::init fails."""
+    b = _ap_bench(SRTL_POINTS=0)
+    try:
+        _ap_hover(b, 5.0)
+        result, texts = _ap_mode(b, "SMART_RTL")
+        assert (result, texts[-1]) == (mavlink.MAV_RESULT_DENIED,
+                                       "Mode change to SMARTRTL failed: init failed")
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["GUIDED"]
+    finally:
+        b.close()
+    b = _ap_bench()
+    try:
+        _ap_hover(b, 5.0)
+        for north, east in ((20.0, 0.0), (20.0, 20.0)):
+            assert _ap_to(b, north, east).result == mavlink.MAV_RESULT_ACCEPTED
+            b.run_until(lambda: math.dist(b.v.state.position[:2], (north, east)) < 0.05, 30,
+                        f"{north}, {east}")
+        assert _ap_mode(b, "SMART_RTL")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["SMART_RTL"]
+        track = []
+        while b.commander.armed and b.t < 200.0:
+            b.tick()
+            track.append(tuple(float(v) for v in b.v.state.position))
+        assert not b.commander.armed and b.commander.custom_mode == ARDUCOPTER_MODES["SMART_RTL"]
+        assert min(math.dist(p[:2], (20.0, 0.0)) for p in track) < 2.5      # the corner
+        assert min(math.dist(p[:2], (10.0, 10.0)) for p in track) > 5.0     # not straight
+        assert max(-p[2] for p in track) < 5.3                               # no climb
+        assert math.hypot(*track[-1][:2]) < 0.5
+    finally:
+        b.close()
+
+
 def _apm_client(v) -> mavutil.mavfile:
     """A client parsing ArduPilot's dialect (ardupilotmega), as DroneKit and MAVProxy do:
     EKF_STATUS_REPORT and AHRS2 are not in common (which the test session's links use)."""

@@ -51,6 +51,7 @@ from .missions import MissionRunner, MissionService
 from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Orbit, Posctl, Rtl,
                   Situation, Takeoff, custom_mode_of, hold, nav_state_of)
 from .nav import orbit as orbit_nav
+from .nav.smart_rtl import SmartPath
 from .offboard import Offboard
 from .params import ParamTable
 from .personality import ARDUCOPTER_MODES, ARDUCOPTER_NAMES, GUIDED_TIMEOUT, NEEDS_POSITION, PX4, \
@@ -66,6 +67,7 @@ _BY_MODE = {s.value: s for s in NavState}
 CONDITION_YAW_RATE = 60.0
 # ArduCopter modes it does not arm in (Mode::allows_arming; AUTO with AUTO_OPTIONS 0)
 _NOT_ARMABLE = {ARDUCOPTER_MODES[n]: n for n in ("AUTO", "RTL", "SMART_RTL", "LAND", "BRAKE")}
+_SMART_RTL = ARDUCOPTER_MODES["SMART_RTL"]
 # s between the repeats of a failing ArduCopter pre-arm check while disarmed (AP_Arming's
 # PREARM_DISPLAY_PERIOD)
 PREARM_DISPLAY_PERIOD = 30.0
@@ -151,6 +153,8 @@ class Commander:
         self._prearm_check_at = 0.0   # ArduPilot: next 1 Hz pre-arm check while disarmed
         self._prearm_said_at = -math.inf
         self._speed_lift: tuple = (None, None)    # ArduPilot: (limit lifted to, table version)
+        # ArduCopter's SmartRTL path, recorded while armed (None: the PX4 personality)
+        self._smart = SmartPath(params, report) if personality.ardupilot_modes else None
         self.missions = missions
         self._mission_generation = 0 if missions is None else missions.generation
         descent = personality.descent(params)     # how LAND and RTL come down
@@ -272,6 +276,8 @@ class Commander:
         action = failsafe.evaluate(self._failsafe_inputs(now), self._failsafe_params())
         if action is not None:
             self._apply(action)
+        if self._smart is not None and self.armed and self._asked_mode != _SMART_RTL:
+            self._smart.record(now, state.position)
         if self.armed:
             event = self.detector.update(state, now, -self.reference.position[2])
             if event is LandEvent.LANDED:
@@ -703,6 +709,8 @@ class Commander:
         self._battery_warned = 1
         self.detector.reset()
         self._armed_at = self.clock.t
+        if self._smart is not None:
+            self._smart.start(self.clock.t, self._state.position)
         self._set_armed(True)
         if self.nav is not NavState.OFFBOARD:
             self.reference = hold(self._state)
@@ -880,6 +888,8 @@ class Commander:
         if mode == self._asked_mode and self.personality.shows(mode, self.nav):
             self._landed_mode = None
             return accepted()
+        if mode == _SMART_RTL and self.armed and not self.landed:
+            return self._smart_rtl()
         if mode == ARDUCOPTER_MODES["GUIDED"] and self.offboard.streaming(self.params["COM_OF_LOSS_T"]):
             nav = NavState.OFFBOARD      # GUIDED with setpoints already arriving follows them
         if nav is NavState.AUTO_LOITER and self.nav in (NavState.AUTO_LOITER, NavState.POSCTL):
@@ -890,6 +900,19 @@ class Commander:
             self._asked_mode = mode
             self._landed_mode = None
         return result
+
+    def _smart_rtl(self) -> Result:
+        """ArduCopter's SMART_RTL: back along the path recorded since arming (nav/smart_rtl.py),
+        then land over home; refused as ModeSmartRTL::init fails without a path (SRTL_POINTS
+        0, or the buffer full)."""
+        way_back = self._smart.way_back()
+        if way_back is None:
+            return denied("Mode change to SMARTRTL failed: init failed")
+        self.failsafe = Failsafe.NONE
+        self._switch(NavState.AUTO_RTL)
+        self.modes[NavState.AUTO_RTL].follow(way_back)
+        self._asked_mode, self._landed_mode = _SMART_RTL, None
+        return accepted()
 
     def _mode_by_number(self, main: int, sub: int) -> Result:
         if main in (3, 6):

@@ -8,8 +8,7 @@ One Personality is chosen at start and handed to the modules whose wire behaviou
     streams     ArduPilot's stream groups: SRn_* and REQUEST_DATA_STREAM (stream_rates.py)
     links       ArduPilot SITL's TCP SERIAL0..2 besides the UDP links (ports.py, tcp_link.py)
 
-ArduCopter's modes (pymavlink's mode_mapping_acm) map onto the navigator's modes; nothing is
-flown differently:
+ArduCopter's modes (pymavlink's mode_mapping_acm) map onto the navigator's modes:
 
     STABILIZE 0, ALT_HOLD 2   refused (MAV_RESULT_DENIED + STATUSTEXT): both fly a pilot's
                               stick, and there is no stick here
@@ -18,8 +17,9 @@ flown differently:
                               takeoff in GUIDED stays GUIDED
     LOITER 5, POSHOLD 16,     hold (AUTO.LOITER); with no sticks all three mean "stay here"
     BRAKE 17
-    RTL 6, SMART_RTL 21       AUTO.RTL (SMART_RTL retraces the path flown; here it returns
-                              straight, as RTL does)
+    RTL 6, SMART_RTL 21       AUTO.RTL; SMART_RTL flies back along the path recorded since
+                              arming (nav/smart_rtl.py, Rtl.follow) and lands, refused without
+                              one ("Mode change to SMARTRTL failed: init failed")
     LAND 9                    AUTO.LAND
 
 Every other ArduCopter 4.5 mode number (ACRO 1, CIRCLE 7, DRIFT 11 ... TURTLE 28:
@@ -215,7 +215,7 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
 
 # BATT_FS_LOW_ACT / BATT_FS_CRT_ACT, ArduCopter's numbers (AP_BattMonitor_Params.cpp)
 BATT_FS_ACTIONS = ("0 warn only, 1 land, 2 RTL, 3 SmartRTL or RTL, 4 SmartRTL or land (both RTL "
-                   "here: SMART_RTL returns straight), 5 terminate (motors off), 6 DO_LAND_START "
+                   "here: a failsafe's SmartRTL is not flown), 5 terminate (motors off), 6 DO_LAND_START "
                    "or RTL (RTL here), 7 brake or land (brake: hold here)")
 
 
@@ -296,6 +296,13 @@ def ardupilot_params(sysid: int) -> list[Param]:
         Param("RTL_LOIT_TIME", 5000, 0, 60000,
               "time RTL holds over home at its return altitude before it lands", "ms",
               type=INT32),
+        # SMART_RTL's path (nav/smart_rtl.py)
+        Param("SRTL_POINTS", 300, 0, 500,
+              "SMART_RTL: points of the path flown kept (0: SmartRTL off; taken at the next "
+              "arming)", type=INT32),
+        Param("SRTL_ACCURACY", 2.0, 0.0, 10.0,
+              "SMART_RTL: m between the path's points, and twice the distance the simplified "
+              "path keeps from the path flown", "m"),
         Param("FENCE_TYPE", 7, 0, 15,
               "fences that apply when FENCE_ENABLE is 1, bits: 1 FENCE_ALT_MAX, 2 FENCE_RADIUS "
               "(circle around home), 4 the uploaded polygons and circles", type=INT32,

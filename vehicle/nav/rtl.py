@@ -24,6 +24,7 @@ class RtlPhase(Enum):
     DESCEND = 3
     LOITER = 4      # over home before DESCEND (ArduCopter's LoiterAtHome, RTL_LOIT_TIME)
     FINAL = 5       # down to RTL_ALT_FINAL over home and hold there (ArduCopter's FINAL_DESCENT)
+    PATH = 6        # back along a recorded path (ArduCopter's SMART_RTL: follow)
 
 
 class Rtl(Mode):
@@ -38,6 +39,7 @@ class Rtl(Mode):
         self.phase = RtlPhase.CLIMB
         self.altitude = 0.0      # m: the return altitude above the ground plane
         self._home_at = 0.0      # simulated s the vehicle arrived over home
+        self._path: list = []    # SMART_RTL: the points still to fly back through
 
     @property
     def landing(self) -> bool:
@@ -50,8 +52,17 @@ class Rtl(Mode):
 
     def enter(self, state: NedState, at: Reference | None) -> Reference:
         self.finished = False
+        self._path = []
         self.start(state)
         return hold(state)
+
+    def follow(self, path) -> None:
+        """After enter(): fly back through `path` (LOCAL_NED points, m; smart_rtl.SmartPath's
+        way back, home last) instead of climbing and returning straight, each point reached
+        within NAV_ACC_RAD (ArduCopter's WPNAV_RADIUS), then come down as RTL does over home,
+        with no loiter (ArduCopter's SMART_RTL)."""
+        self._path = list(path)
+        self.phase = RtlPhase.PATH
 
     def reference(self, s: Situation) -> Reference:
         ref, state = s.prev, s.state
@@ -73,6 +84,13 @@ class Rtl(Mode):
             if s.t - self._home_at >= self.descent.loiter_time():
                 self.phase = self._down()
             return Reference(ref.position, ref.yaw)
+        if self.phase is RtlPhase.PATH:
+            target = self._path[0]
+            if math.dist(tuple(state.position), target) < self.params["NAV_ACC_RAD"]:
+                self._path.pop(0)
+                if not self._path:
+                    self.phase = self._down()
+            return Reference(target, ref.yaw)
         if self.phase is RtlPhase.FINAL:
             floor = hz - self.descent.final_altitude()      # NED z of the final altitude
             if ref.position[2] >= floor:                    # there (or below it): hold it

@@ -45,9 +45,11 @@ own (takeoff done, failsafe, landed) the shown mode is that navigator mode's Ard
 ArduPilot's parameter names are aliases of the PX4 parameters that do the same thing, with
 ArduPilot's units (RTL_ALT in cm, WPNAV_SPEED in cm/s ...): setting either name sets both.
 Those with no PX4 counterpart (ardupilot_params) drive ArduCopter's own behaviour where it
-differs: the two-stage battery failsafe (failsafe.py), RTL's and LAND's descent
-(nav/base.py ArduCopterDescent), the fence types (geofence.py); the commander refuses position
-modes without a fix and words arming refusals as ArduCopter ("PreArm: ...", "Arm: ...").
+differs: the two-stage battery failsafe by voltage and by capacity, and the failsafes' ranking
+with FS_OPTIONS (failsafe.py), RTL's and LAND's descent and RTL_ALT_FINAL (nav/base.py
+ArduCopterDescent), SMART_RTL's path (nav/smart_rtl.py), the fence types (geofence.py); the
+commander refuses position modes without a fix, runs the pre-arm checks ARMING_CHECK asks for
+and words arming refusals as ArduCopter ("PreArm: ...", "Arm: ...").
 """
 from __future__ import annotations
 

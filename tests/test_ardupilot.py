@@ -240,7 +240,8 @@ _SCRIPT_PARAMS = [("FS_THR_ENABLE", 1, INT32), ("FENCE_TYPE", 7, INT32),
 def test_sitl_scripts_parameters_exist_with_arducopters_defaults():
     """QA: FS_THR_ENABLE, FENCE_TYPE ... answered "Unknown param". Each exists with
     ArduCopter's default and type; WPNAV_RADIUS and WP_YAW_BEHAVIOR act (NAV_ACC_RAD,
-    MPC_YAW_MODE), FENCE_TYPE, RTL_LOIT_TIME and LAND_ALT_LOW too (their own tests), the
+    MPC_YAW_MODE), FENCE_TYPE, RTL_LOIT_TIME, RTL_ALT_FINAL, LAND_ALT_LOW and BATT_CAPACITY
+    too (their own tests), the
     others say in their description that they are stored only."""
     from inproc import InProcVehicle
     iv = InProcVehicle(speedup=None, run=False, personality="ardupilot")
@@ -248,7 +249,7 @@ def test_sitl_scripts_parameters_exist_with_arducopters_defaults():
         t = iv.v.table
         for name, default, ptype in _SCRIPT_PARAMS:
             assert (t[name], t.param(name).type) == (default, ptype), name
-        for name in ("FS_THR_ENABLE", "FENCE_MARGIN", "RTL_ALT_FINAL", "BATT_CAPACITY"):
+        for name in ("FS_THR_ENABLE", "FENCE_MARGIN"):
             assert "stored, no effect" in t.param(name).doc, name
         t.set("FS_THR_ENABLE", 0)                # the everyday line: taken
         assert t["FS_THR_ENABLE"] == 0
@@ -840,6 +841,53 @@ def test_arducopters_two_battery_stages_act_after_batt_low_timer():
         b.close()
 
 
+def test_arducopters_capacity_failsafe_acts_on_the_mah_left_of_batt_capacity():
+    """QA: BATT_CAPACITY was stored only, BATT_LOW_MAH and BATT_CRT_MAH did not exist.
+    AP_BattMonitor: fewer mAh left of BATT_CAPACITY (100) than BATT_LOW_MAH (60) -> the low
+    stage at once (no BATT_LOW_TIMER), BATT_FS_LOW_ACT 2 RTL; fewer than BATT_CRT_MAH (30) ->
+    critical, BATT_FS_CRT_ACT 1 land; the voltage (a 1000 s pack) never low. Disarmed,
+    arming_checks refuse a pack already below BATT_LOW_MAH, and BATT_LOW_MAH below
+    BATT_CRT_MAH."""
+    import re
+    b = _ap_bench(SIM_BAT_DRAIN=1000.0, BATT_CAPACITY=100, BATT_LOW_MAH=60, BATT_CRT_MAH=30,
+                  BATT_FS_LOW_ACT=2, BATT_FS_CRT_ACT=1, RTL_LOIT_TIME=0)
+    try:
+        battery = b.commander.battery
+        _ap_hover(b)
+        assert _ap_north(b, 8.0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_RTL, 60, "RTL")
+        used_low = battery.consumed_mah
+        b.run_until(lambda: b.commander.nav is NavState.AUTO_LAND, 60, "land")
+        used_critical = battery.consumed_mah
+        step = battery.current * 0.1 / 3.6 + 0.01         # mAh of one 10 Hz battery update
+        assert 40.0 < used_low < 40.0 + step
+        assert 70.0 < used_critical < 70.0 + step
+        said = [t for _, t in b.texts]
+        for stage, used in (("low", used_low), ("critical", used_critical)):
+            text = next(x for x in said if x.startswith(f"Battery 1 is {stage} "))
+            mah = re.fullmatch(rf"Battery 1 is {stage} \d+\.\d\dV used (\d+) mAh", text).group(1)
+            assert int(mah) == round(used)
+        assert said.count("Battery Failsafe") == 2
+        assert battery.remaining > 0.9                   # the voltage levels: far away
+    finally:
+        b.close()
+    b = _ap_bench(BATT_CAPACITY=50, BATT_LOW_MAH=60)
+    try:
+        assert _ap_mode(b, "GUIDED")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "PreArm: Battery 1 low capacity failsafe"
+        _ap_param(b, "BATT_LOW_MAH", 10)
+        _ap_param(b, "BATT_CRT_MAH", 20)
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        # 51 characters: two STATUSTEXT chunks, as ArduPilot's MAVLink 2 sends them
+        assert b.texts[-2][1] + b.texts[-1][1] == \
+            "PreArm: Battery 1 capacity failsafe critical >= low"
+        _ap_param(b, "BATT_CRT_MAH", 5)
+        assert b.arm().result == mavlink.MAV_RESULT_ACCEPTED
+    finally:
+        b.close()
+
+
 def test_arducopters_battery_actions_priorities_and_ground_disarm():
     """Copter::handle_battery_failsafe on what evaluate() sees: the actions' numbers, a
     critical action less urgent than the low one taken not taken (Copter's priorities), a
@@ -858,7 +906,7 @@ def test_arducopters_battery_actions_priorities_and_ground_disarm():
     assert bat(fs.LOW, low=1).nav is NavState.AUTO_LAND
     assert bat(fs.LOW, low=3).nav is NavState.AUTO_RTL            # SmartRTL: RTL here
     assert bat(fs.LOW, low=7).nav is NavState.AUTO_LOITER         # brake: hold here
-    assert bat(fs.LOW, low=2, nav=NavState.AUTO_LAND).nav is None  # a landing goes on
+    assert bat(fs.LOW, low=2, nav=NavState.AUTO_RTL).nav is None   # RTL in RTL goes on
     a = bat(fs.CRITICAL_LEVEL, low=2, crt=3, warned=fs.LOW)       # SmartRTL after RTL: less urgent
     assert (a.nav, [t for _, t in a.texts]) == (
         None, ["Battery 1 is critical 14.50V used 321 mAh"])
@@ -867,6 +915,81 @@ def test_arducopters_battery_actions_priorities_and_ground_disarm():
     a = bat(fs.LOW, low=2, landed=True)
     assert (a.disarm, a.nav, a.texts[1][1]) == (True, None, "Battery Failsafe - Disarming")
     assert bat(fs.LOW, warned=fs.LOW) is None                     # once per level
+
+
+def test_arducopters_failsafes_while_landing_land_on_only_as_its_rules_say():
+    """Copter::failsafe_gcs_on_event and handle_battery_failsafe on what evaluate() sees: a
+    GCS failsafe (FS_GCS_ENABLE 1, RTL) in LAND lands on with FS_OPTIONS 8 or after a battery
+    failsafe that landed, else returns (ArduCopter's default FS_OPTIONS 16 does not continue a
+    landing); in AUTO it flies on with FS_OPTIONS 2; an RTL in RTL changes nothing."""
+    from vehicle import failsafe as fs
+
+    def gcs(nav, landing, options=16, warned=1, low=0):
+        i = fs.Inputs(100.0, nav, True, False, gcs_seen=80.0, gcs_silent_wall=20.0,
+                      battery_warned=warned, landing=landing)
+        return fs.evaluate(i, fs.Params(1.0, 5.0, 4, 5.0, 2, 0, 0, 2, low, 0,
+                                        FS_OPTIONS=options))
+
+    land = NavState.AUTO_LAND
+    a = gcs(land, True, options=8)
+    assert (a.nav, a.texts) == (None, ((fs.WARNING, "GCS Failsafe - Continuing Landing"),))
+    assert (a.failsafe, a.link_lost) == (fs.Failsafe.DATALINK, True)
+    a = gcs(NavState.AUTO_RTL, True, options=8)             # RTL's descent: LAND from there
+    assert a.nav is land
+    a = gcs(land, True, warned=fs.LOW, low=1)                # the battery already landed
+    assert (a.nav, a.texts[0][1]) == (None, "GCS + Battery Failsafe - Continuing Landing")
+    assert gcs(land, True, warned=fs.LOW, low=2).nav is NavState.AUTO_RTL  # its RTL: no
+    assert gcs(land, True).nav is NavState.AUTO_RTL          # FS_OPTIONS 16: RTL, as AC's
+    a = gcs(NavState.AUTO_RTL, True)                         # RTL in RTL: goes on descending
+    assert (a.nav, a.failsafe) == (None, fs.Failsafe.DATALINK)
+    a = gcs(NavState.AUTO_MISSION, False, options=2)
+    assert (a.nav, a.texts[0][1]) == (None, "GCS Failsafe - Continuing Auto Mode")
+    assert gcs(NavState.AUTO_MISSION, False).nav is NavState.AUTO_RTL
+
+    def bat(nav, landing, options, low=2):
+        i = fs.Inputs(100.0, nav, True, False, battery=fs.LOW, landing=landing,
+                      battery_volts=14.6, battery_mah=300.0)
+        return fs.evaluate(i, fs.Params(1.0, 5.0, 4, 10.0, 0, 0, 0, 2, low, 0,
+                                        FS_OPTIONS=options))
+
+    a = bat(land, True, 8)
+    assert (a.nav, a.texts[1][1]) == (None, "Battery Failsafe - Continuing Landing")
+    assert bat(NavState.AUTO_RTL, True, 8).nav is land
+    assert bat(land, True, 8, low=0).texts[1][1] == "Battery Failsafe"   # 0: nothing to do
+    assert bat(land, True, 16).nav is NavState.AUTO_RTL      # ArduCopter's RTL replaces LAND
+    assert bat(NavState.AUTO_RTL, True, 16).nav is None      # RTL in RTL: goes on
+
+
+def _gcs_beats(b, seconds: float) -> None:
+    """Tick for `seconds` with a ground station heartbeating at 2 Hz of simulated time."""
+    end = b.t + seconds
+    while b.t < end:
+        b.mav.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        b.run(0.5)
+
+
+def test_a_gcs_failsafe_in_rtls_descent_goes_on_descending():
+    """QA: FS_GCS_ENABLE 1 (RTL) and the ground station silent while RTL descends over home:
+    the RTL started over and climbed back to RTL_ALT (15 m). ArduCopter's set_mode(RTL) in RTL
+    changes nothing: it says "GCS Failsafe" and goes on down, and lands."""
+    b = _ap_bench(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2, RTL_LOIT_TIME=0)
+    try:
+        _gcs_beats(b, 0.5)
+        _ap_hover(b, 15.0)
+        _gcs_beats(b, 0.5)
+        assert _ap_mode(b, "RTL")[0] == mavlink.MAV_RESULT_ACCEPTED
+        while b.v.state.altitude > 12.0:
+            _gcs_beats(b, 0.5)
+        top = b.v.state.altitude
+        time.sleep(1.6)                            # the 1.5 wall-s guard of a missed beat
+        n = len(b.texts)
+        rows = _descent(b, 40.0)
+        assert "GCS Failsafe" in [t for _, t in b.texts[n:]]
+        assert max(alt for _, alt, _, _ in rows) < top + 0.05, "climbed back"
+        assert not b.commander.armed                       # landed and disarmed, in RTL
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["RTL"]
+    finally:
+        b.close()
 
 
 def _ap_mission(b, *legs):
@@ -1076,6 +1199,55 @@ def test_auto_is_taken_for_a_mission_outside_the_fence_which_then_breaches():
         b.close()
 
 
+def _ap_param(b, name: str, value: float) -> None:
+    """PARAM_SET over UDP, and the vehicle's PARAM_VALUE back."""
+    b.mav.mav.param_set_send(b.sysid, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_INT32)
+    for _ in range(20):
+        b.exchange()
+        if b.v.table[name] == value:
+            return
+    raise AssertionError(f"{name} not set to {value:g}")
+
+
+def test_arming_check_0_skips_the_battery_check_and_says_so_but_not_position_or_mode():
+    """QA: ARMING_CHECK was stored only. ArduPilot's bits: the battery check runs with 1
+    (all) or 256 (battery) set, not with 0 or 2 (barometer only); armed with 0, ArduPilot
+    says "Warning: Arming Checks Disabled". The position check and the mode check run
+    whatever ARMING_CHECK (AP_Arming_Copter's mandatory checks, arm_checks)."""
+    b = _ap_bench(SYS_FAILURE_EN=1)
+    try:
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SYSTEM_BATTERY,
+                         mavlink.FAILURE_TYPE_WRONG, 0, 2).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        assert _ap_mode(b, "GUIDED")[0] == mavlink.MAV_RESULT_ACCEPTED
+        for checks, armed in ((1, False), (256, False), (257, False), (2, True), (0, True)):
+            _ap_param(b, "ARMING_CHECK", checks)
+            n = len(b.texts)
+            result = b.arm().result
+            said = [t for _, t in b.texts[n:]]
+            assert (result == mavlink.MAV_RESULT_ACCEPTED) == armed, (checks, said)
+            if not armed:
+                assert said[-1] == "PreArm: Battery 1 low voltage failsafe", checks
+                continue
+            b.exchange()
+            said = [t for _, t in b.texts[n:]]
+            assert ("Warning: Arming Checks Disabled" in said) == (checks == 0), (checks, said)
+            assert b.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result \
+                == mavlink.MAV_RESULT_ACCEPTED
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                         mavlink.FAILURE_TYPE_OFF, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED            # ARMING_CHECK 0
+        assert b.texts[-1][1] == "PreArm: Need Position Estimate"
+        assert b.command(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS,
+                         mavlink.FAILURE_TYPE_OK, 0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run(0.5)
+        assert _ap_mode(b, "LAND")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert b.arm().result == mavlink.MAV_RESULT_DENIED
+        assert b.texts[-1][1] == "Arm: LAND mode not armable"
+    finally:
+        b.close()
+
+
 def _descent(b, seconds: float):
     """(t, altitude, vz down, distance from home) every tick for `seconds` or until landed."""
     rows = []
@@ -1115,6 +1287,107 @@ def test_rtl_loiters_rtl_loit_time_then_both_descend_fast_to_land_alt_low_then_l
             assert down - home == pytest.approx(5.0, abs=0.3)         # RTL_LOIT_TIME
         else:
             assert down - rows[0][0] < 0.5                            # LAND: at once
+    finally:
+        b.close()
+
+
+def test_rtl_alt_final_descends_to_it_over_home_and_holds_there():
+    """QA: RTL_ALT_FINAL was stored only (an RTL always landed). ArduCopter's FINAL_DESCENT:
+    after the return and RTL_LOIT_TIME, RTL_ALT_FINAL 300 cm comes down to 3 m over home and
+    holds there in RTL, armed; 0 lands (the test above). Its range is ArduCopter's 0..1000."""
+    b = _ap_bench(RTL_ALT_FINAL=300, RTL_LOIT_TIME=1000)
+    try:
+        assert b.v.table.param("RTL_ALT_FINAL").max == 1000
+        _ap_hover(b, 15.0)
+        assert _ap_north(b, 4.0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: abs(b.v.state.position[0] - 4.0) < 0.02, 20, "4 m north")
+        assert _ap_mode(b, "RTL")[0] == mavlink.MAV_RESULT_ACCEPTED
+        rows = _descent(b, 40.0)
+        assert b.commander.armed and not b.commander.landed
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["RTL"]
+        last = [(alt, d) for t, alt, _, d in rows if t > rows[-1][0] - 10.0]
+        assert min(a for a, _ in last) == pytest.approx(3.0, abs=0.05)
+        assert max(a for a, _ in last) == pytest.approx(3.0, abs=0.05)
+        assert max(d for _, d in last) < 0.1                        # over home
+        assert _rate_between(rows, 14.0, 11.0) == pytest.approx(1.5, abs=0.06)
+        assert "Landing detected" not in [t for _, t in b.texts]
+    finally:
+        b.close()
+
+
+def test_smart_rtl_path_is_recorded_at_srtl_accuracy_simplified_and_capped():
+    """AP_SmartRTL: a point once SRTL_ACCURACY (2 m) from the last, at 3 Hz; a straight run
+    simplifies to its ends, a corner is kept; the way back is reversed with home raised 2 m;
+    a buffer still full after simplifying deactivates SmartRTL ("SmartRTL deactivated:
+    buffer full"); SRTL_POINTS 0: none."""
+    from vehicle.nav.smart_rtl import SmartPath, simplify
+    said = []
+    params = {"SRTL_POINTS": 300, "SRTL_ACCURACY": 2.0}
+    path = SmartPath(params, lambda sev, text: said.append(text))
+    path.start(0.0, (0.0, 0.0, 0.0))
+    t = 0.0
+    for k in range(1, 61):                       # 1 m/s north for 30 s, then east, at 5 m up
+        t += 0.5
+        path.record(t, (min(k, 30) * 0.5 * 2, max(k - 30, 0) * 1.0, -5.0))
+    gaps = [math.dist(a, b) for a, b in zip(path.points[1:], path.points[2:])]
+    assert min(gaps) >= 2.0 and len(path.points) > 20
+    back = path.way_back()
+    assert back[0] == path.points[-1] and back[-1] == (0.0, 0.0, -2.0)
+    assert min(math.dist(p, (30.0, 0.0, -5.0)) for p in back) <= 1.0        # the corner kept
+    assert len(back) <= 4                        # last point, the corner, the climb, home
+    assert simplify([(0, 0, 0), (1, 0.4, 0), (2, 0, 0)], 0.5) == [(0, 0, 0), (2, 0, 0)]
+    assert simplify([(0, 0, 0), (1, 0.6, 0), (2, 0, 0)], 0.5) == [(0, 0, 0), (1, 0.6, 0),
+                                                                   (2, 0, 0)]
+    params["SRTL_POINTS"] = 5
+    path.start(0.0, (0.0, 0.0, 0.0))
+    for k in range(1, 20):                       # a zigzag: nothing to simplify away
+        path.record(k, (3.0 * k, 3.0 * (k % 2), 0.0))
+    assert said == ["SmartRTL deactivated: buffer full"] and path.way_back() is None
+    params["SRTL_POINTS"] = 0
+    path.start(0.0, (0.0, 0.0, 0.0))
+    assert path.way_back() is None
+
+
+def _ap_to(b, north: float, east: float):
+    """DO_REPOSITION to `north`, `east` m of home at the altitude held."""
+    from vehicle.frames import LocalTangentPlane
+    lat, lon, _ = LocalTangentPlane(*b.v.opts.home).to_global(north, east, 0.0)
+    return b.command(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon, math.nan,
+                     use_int=True, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+
+
+def test_smart_rtl_flies_back_along_the_path_flown_and_lands_at_home():
+    """QA: SMART_RTL flew as RTL: a climb to RTL_ALT (15 m) and straight home. ArduCopter's
+    SMART_RTL flies the recorded path back (through the corner at 20 m north, at the 5 m it
+    was flown at, no climb), then lands at home, shown as SMART_RTL; with no path
+    (SRTL_POINTS 0) it is refused as ModeSmartRTL::init fails."""
+    b = _ap_bench(SRTL_POINTS=0)
+    try:
+        _ap_hover(b, 5.0)
+        result, texts = _ap_mode(b, "SMART_RTL")
+        assert (result, texts[-1]) == (mavlink.MAV_RESULT_DENIED,
+                                       "Mode change to SMARTRTL failed: init failed")
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["GUIDED"]
+    finally:
+        b.close()
+    b = _ap_bench()
+    try:
+        _ap_hover(b, 5.0)
+        for north, east in ((20.0, 0.0), (20.0, 20.0)):
+            assert _ap_to(b, north, east).result == mavlink.MAV_RESULT_ACCEPTED
+            b.run_until(lambda: math.dist(b.v.state.position[:2], (north, east)) < 0.05, 30,
+                        f"{north}, {east}")
+        assert _ap_mode(b, "SMART_RTL")[0] == mavlink.MAV_RESULT_ACCEPTED
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["SMART_RTL"]
+        track = []
+        while b.commander.armed and b.t < 200.0:
+            b.tick()
+            track.append(tuple(float(v) for v in b.v.state.position))
+        assert not b.commander.armed and b.commander.custom_mode == ARDUCOPTER_MODES["SMART_RTL"]
+        assert min(math.dist(p[:2], (20.0, 0.0)) for p in track) < 2.5      # the corner
+        assert min(math.dist(p[:2], (10.0, 10.0)) for p in track) > 5.0     # not straight
+        assert max(-p[2] for p in track) < 5.3                               # no climb
+        assert math.hypot(*track[-1][:2]) < 0.5
     finally:
         b.close()
 

@@ -51,6 +51,7 @@ from .missions import MissionRunner, MissionService
 from .nav import (Land, Loiter, MissionMode, Mode, NavState, OffboardMode, Orbit, Posctl, Rtl,
                   Situation, Takeoff, custom_mode_of, hold, nav_state_of)
 from .nav import orbit as orbit_nav
+from .nav.smart_rtl import SmartPath
 from .offboard import Offboard
 from .params import ParamTable
 from .personality import ARDUCOPTER_MODES, ARDUCOPTER_NAMES, GUIDED_TIMEOUT, NEEDS_POSITION, PX4, \
@@ -66,9 +67,12 @@ _BY_MODE = {s.value: s for s in NavState}
 CONDITION_YAW_RATE = 60.0
 # ArduCopter modes it does not arm in (Mode::allows_arming; AUTO with AUTO_OPTIONS 0)
 _NOT_ARMABLE = {ARDUCOPTER_MODES[n]: n for n in ("AUTO", "RTL", "SMART_RTL", "LAND", "BRAKE")}
+_SMART_RTL = ARDUCOPTER_MODES["SMART_RTL"]
 # s between the repeats of a failing ArduCopter pre-arm check while disarmed (AP_Arming's
 # PREARM_DISPLAY_PERIOD)
 PREARM_DISPLAY_PERIOD = 30.0
+# AP_Arming's ArmingChecks bits of the checks this vehicle runs (ARMING_CHECK)
+ARMING_CHECK_ALL, ARMING_CHECK_BATTERY = 1, 256
 # m/s: the fastest DO_CHANGE_SPEED flown with the ArduPilot personality (the science's
 # MPC_XY_VEL_MAX range), and the slowest (AC_WPNav's WPNAV_WP_SPEED_MIN, 20 cm/s)
 SPEED_LIFT_MAX, WPNAV_WP_SPEED_MIN = 20.0, 0.2
@@ -150,6 +154,8 @@ class Commander:
         self._prearm_check_at = 0.0   # ArduPilot: next 1 Hz pre-arm check while disarmed
         self._prearm_said_at = -math.inf
         self._speed_lift: tuple = (None, None)    # ArduPilot: (limit lifted to, table version)
+        # ArduCopter's SmartRTL path, recorded while armed (None: the PX4 personality)
+        self._smart = SmartPath(params, report) if personality.ardupilot_modes else None
         self.missions = missions
         self._mission_generation = 0 if missions is None else missions.generation
         descent = personality.descent(params)     # how LAND and RTL come down
@@ -272,6 +278,8 @@ class Commander:
         action = failsafe.evaluate(self._failsafe_inputs(now), self._failsafe_params())
         if action is not None:
             self._apply(action)
+        if self._smart is not None and self.armed and self._asked_mode != _SMART_RTL:
+            self._smart.record(now, state.position)
         if self.armed:
             event = self.detector.update(state, now, -self.reference.position[2])
             if event is LandEvent.LANDED:
@@ -344,6 +352,7 @@ class Commander:
         i = self._inputs
         i.t, i.nav, i.armed = now, self.nav, self.armed
         i.landed = self.detector.landed
+        i.landing = self.modes[self.nav].landing
         i.active, i.active_since = self.failsafe, self._failsafe_at
         if self.failsafe is Failsafe.NONE:
             self._delayed = None           # taken over (a mode change) or over: nothing held
@@ -374,7 +383,8 @@ class Commander:
         update_failsafes): LOW or CRITICAL once the voltage was below BATT_LOW_VOLT or
         BATT_CRT_VOLT (the charge below BAT_LOW_THR, BAT_CRIT_THR, which they set) for more
         than BATT_LOW_TIMER s, each level timed on its own; BATT_LOW_TIMER 0: never. PX4's
-        emergency level is ArduPilot's critical."""
+        emergency level is ArduPilot's critical. The capacity levels (BATT_LOW_MAH,
+        BATT_CRT_MAH) count at once, as ArduPilot's: the higher of the two is the level."""
         raw = min(int(self.battery.charge_state), ChargeState.CRITICAL)
         timer = self.params["BATT_LOW_TIMER"]
         level = ChargeState.OK
@@ -387,7 +397,7 @@ class Commander:
                 self._battery_below[k] = since = now
             if timer > 0 and now - since > timer:
                 level = lvl
-        return int(level)
+        return int(max(level, self._arducopter_capacity_level()))
 
     def _apply(self, action: failsafe.Action) -> None:
         """Carry out what the failsafe decided (one action per tick)."""
@@ -624,14 +634,48 @@ class Commander:
     def _arducopter_prearm(self) -> str | None:
         """ArduCopter's failing pre-arm check of those this vehicle has, in its words
         (AP_Arming_Copter::mandatory_gps_checks, AP_BattMonitor_Backend::arming_checks: the
-        voltage below BATT_LOW_VOLT or BATT_CRT_VOLT, no timer), or None."""
+        voltage below BATT_LOW_VOLT or BATT_CRT_VOLT, no timer), or None. ARMING_CHECK says
+        which run, ArduPilot's bits (ARMING_CHECK_ALL 1, ARMING_CHECK_BATTERY 256): the
+        position check is mandatory (Copter runs it with every check off), the battery's is
+        not."""
         if not self._gps_ok():
             return "PreArm: Need Position Estimate"
-        battery = self.battery
-        if battery is not None and battery.charge_state >= ChargeState.LOW:
-            low = battery.charge_state == ChargeState.LOW or self.params["BAT_LOW_THR"] > 0
-            return f"PreArm: Battery 1 {'low' if low else 'critical'} voltage failsafe"
+        checks = int(self.params["ARMING_CHECK"])
+        if self.battery is not None and checks & (ARMING_CHECK_ALL | ARMING_CHECK_BATTERY):
+            why = self._arducopter_battery_prearm()
+            if why is not None:
+                return f"PreArm: Battery 1 {why}"
         return None
+
+    def _arducopter_battery_prearm(self) -> str | None:
+        """AP_BattMonitor_Backend::arming_checks, in its order: low voltage, low capacity,
+        critical voltage, critical capacity, BATT_LOW_MAH below BATT_CRT_MAH."""
+        p, state = self.params, self.battery.charge_state
+        capacity = self._arducopter_capacity_level()
+        volts_low = state >= ChargeState.LOW and (state == ChargeState.LOW
+                                                  or p["BAT_LOW_THR"] > 0)
+        if volts_low:
+            return "low voltage failsafe"
+        if capacity >= ChargeState.LOW and (capacity == ChargeState.LOW or p["BATT_LOW_MAH"] > 0):
+            return "low capacity failsafe"
+        if state >= ChargeState.LOW:
+            return "critical voltage failsafe"
+        if capacity >= ChargeState.CRITICAL:
+            return "critical capacity failsafe"
+        if 0 < p["BATT_LOW_MAH"] < p["BATT_CRT_MAH"]:
+            return "capacity failsafe critical >= low"
+        return None
+
+    def _arducopter_capacity_level(self) -> ChargeState:
+        """AP_BattMonitor_Backend::check_failsafe_types' capacity levels: fewer mAh left of
+        BATT_CAPACITY than BATT_CRT_MAH (critical) or BATT_LOW_MAH (low), each 0: off."""
+        p = self.params
+        left = p["BATT_CAPACITY"] - self.battery.consumed_mah
+        if p["BATT_CRT_MAH"] > 0 and left < p["BATT_CRT_MAH"]:
+            return ChargeState.CRITICAL
+        if p["BATT_LOW_MAH"] > 0 and left < p["BATT_LOW_MAH"]:
+            return ChargeState.LOW
+        return ChargeState.OK
 
     def _arm_refusal(self) -> str | None:
         """Why arming is refused now, or None: PX4's checks in its words, or ArduCopter's
@@ -650,7 +694,8 @@ class Commander:
             # 1 (PX4's default) allows arming without GPS, but PX4's mode check still needs
             # the mode to run: every mode here flies on a position
             return f"Arming denied: {self.nav.name} needs a position"
-        if self.battery is not None and self.battery.charge_state >= ChargeState.CRITICAL:
+        if (self.battery is not None and self.battery.charge_state >= ChargeState.CRITICAL
+                and not self.personality.ardupilot_modes):    # ArduCopter's: ARMING_CHECK's
             # PX4's batteryCheck: a critical or emergency warning fails arming in every mode
             return (f"Arming denied: battery level {self.battery.charge_state.name.lower()} "
                     f"({100 * self.battery.remaining:.0f} %)")
@@ -673,10 +718,16 @@ class Commander:
         self._battery_warned = 1
         self.detector.reset()
         self._armed_at = self.clock.t
+        if self._smart is not None:
+            self._smart.start(self.clock.t, self._state.position)
         self._set_armed(True)
         if self.nav is not NavState.OFFBOARD:
             self.reference = hold(self._state)
         self._report(mavlink.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
+        if self.personality.ardupilot_modes and not force and self.params["ARMING_CHECK"] == 0:
+            # AP_Arming::arm, armed with every optional check skipped (a forced arm skips them
+            # all, and says nothing)
+            self._report(mavlink.MAV_SEVERITY_WARNING, "Warning: Arming Checks Disabled")
         return accepted()
 
     def disarm(self, force: bool = False) -> Result:
@@ -846,6 +897,8 @@ class Commander:
         if mode == self._asked_mode and self.personality.shows(mode, self.nav):
             self._landed_mode = None
             return accepted()
+        if mode == _SMART_RTL and self.armed and not self.landed:
+            return self._smart_rtl()
         if mode == ARDUCOPTER_MODES["GUIDED"] and self.offboard.streaming(self.params["COM_OF_LOSS_T"]):
             nav = NavState.OFFBOARD      # GUIDED with setpoints already arriving follows them
         if nav is NavState.AUTO_LOITER and self.nav in (NavState.AUTO_LOITER, NavState.POSCTL):
@@ -856,6 +909,19 @@ class Commander:
             self._asked_mode = mode
             self._landed_mode = None
         return result
+
+    def _smart_rtl(self) -> Result:
+        """ArduCopter's SMART_RTL: back along the path recorded since arming (nav/smart_rtl.py),
+        then land over home; refused as ModeSmartRTL::init fails without a path (SRTL_POINTS
+        0, or the buffer full)."""
+        way_back = self._smart.way_back()
+        if way_back is None:
+            return denied("Mode change to SMARTRTL failed: init failed")
+        self.failsafe = Failsafe.NONE
+        self._switch(NavState.AUTO_RTL)
+        self.modes[NavState.AUTO_RTL].follow(way_back)
+        self._asked_mode, self._landed_mode = _SMART_RTL, None
+        return accepted()
 
     def _mode_by_number(self, main: int, sub: int) -> Result:
         if main in (3, 6):

@@ -8,8 +8,7 @@ One Personality is chosen at start and handed to the modules whose wire behaviou
     streams     ArduPilot's stream groups: SRn_* and REQUEST_DATA_STREAM (stream_rates.py)
     links       ArduPilot SITL's TCP SERIAL0..2 besides the UDP links (ports.py, tcp_link.py)
 
-ArduCopter's modes (pymavlink's mode_mapping_acm) map onto the navigator's modes; nothing is
-flown differently:
+ArduCopter's modes (pymavlink's mode_mapping_acm) map onto the navigator's modes:
 
     STABILIZE 0, ALT_HOLD 2   refused (MAV_RESULT_DENIED + STATUSTEXT): both fly a pilot's
                               stick, and there is no stick here
@@ -18,8 +17,9 @@ flown differently:
                               takeoff in GUIDED stays GUIDED
     LOITER 5, POSHOLD 16,     hold (AUTO.LOITER); with no sticks all three mean "stay here"
     BRAKE 17
-    RTL 6, SMART_RTL 21       AUTO.RTL (SMART_RTL retraces the path flown; here it returns
-                              straight, as RTL does)
+    RTL 6, SMART_RTL 21       AUTO.RTL; SMART_RTL flies back along the path recorded since
+                              arming (nav/smart_rtl.py, Rtl.follow) and lands, refused without
+                              one ("Mode change to SMARTRTL failed: init failed")
     LAND 9                    AUTO.LAND
 
 Every other ArduCopter 4.5 mode number (ACRO 1, CIRCLE 7, DRIFT 11 ... TURTLE 28:
@@ -45,9 +45,11 @@ own (takeoff done, failsafe, landed) the shown mode is that navigator mode's Ard
 ArduPilot's parameter names are aliases of the PX4 parameters that do the same thing, with
 ArduPilot's units (RTL_ALT in cm, WPNAV_SPEED in cm/s ...): setting either name sets both.
 Those with no PX4 counterpart (ardupilot_params) drive ArduCopter's own behaviour where it
-differs: the two-stage battery failsafe (failsafe.py), RTL's and LAND's descent
-(nav/base.py ArduCopterDescent), the fence types (geofence.py); the commander refuses position
-modes without a fix and words arming refusals as ArduCopter ("PreArm: ...", "Arm: ...").
+differs: the two-stage battery failsafe by voltage and by capacity, and the failsafes' ranking
+with FS_OPTIONS (failsafe.py), RTL's and LAND's descent and RTL_ALT_FINAL (nav/base.py
+ArduCopterDescent), SMART_RTL's path (nav/smart_rtl.py), the fence types (geofence.py); the
+commander refuses position modes without a fix, runs the pre-arm checks ARMING_CHECK asks for
+and words arming refusals as ArduCopter ("PreArm: ...", "Arm: ...").
 """
 from __future__ import annotations
 
@@ -215,7 +217,7 @@ def _ardupilot_aliases() -> tuple[Alias, ...]:
 
 # BATT_FS_LOW_ACT / BATT_FS_CRT_ACT, ArduCopter's numbers (AP_BattMonitor_Params.cpp)
 BATT_FS_ACTIONS = ("0 warn only, 1 land, 2 RTL, 3 SmartRTL or RTL, 4 SmartRTL or land (both RTL "
-                   "here: SMART_RTL returns straight), 5 terminate (motors off), 6 DO_LAND_START "
+                   "here: a failsafe's SmartRTL is not flown), 5 terminate (motors off), 6 DO_LAND_START "
                    "or RTL (RTL here), 7 brake or land (brake: hold here)")
 
 
@@ -235,7 +237,8 @@ def _stored(name: str, default: float, lo: float, hi: float, doc: str, unit: str
 def _arducopter_stored() -> list[Param]:
     """ArduCopter's parameters (4.5 defaults and ranges) that exist here only to be set and
     read: the common SITL script lines (FS_THR_ENABLE 0 ...). Those with an effect here
-    (FENCE_TYPE, RTL_LOIT_TIME, LAND_ALT_LOW, BATT_FS_*) are in ardupilot_params."""
+    (FENCE_TYPE, RTL_LOIT_TIME, RTL_ALT_FINAL, LAND_ALT_LOW, BATT_FS_*, FS_OPTIONS) are in
+    ardupilot_params."""
     return [
         _stored("FS_THR_ENABLE", 1, 0, 7,
                 "throttle (RC) failsafe, ArduCopter's 0..7: stored, no effect (no RC "
@@ -243,9 +246,6 @@ def _arducopter_stored() -> list[Param]:
         _stored("FENCE_MARGIN", 2.0, 1.0, 10.0,
                 "distance inside the fence kept from it: stored, no effect (the fence acts "
                 "at its boundary)", "m", integer=False),
-        _stored("RTL_ALT_FINAL", 0, 0, 1000,
-                "altitude of the RTL's final descent: stored, no effect (an RTL lands, as "
-                "ArduCopter's 0)", "cm"),
         _stored("FRAME_CLASS", 1, 1, 1, "frame class: 1 Quad, the simulated airframe "
                 "(read only)"),
         _stored("FRAME_TYPE", 1, 1, 1, "frame type: 1 X, the simulated airframe (read "
@@ -253,9 +253,6 @@ def _arducopter_stored() -> list[Param]:
         _stored("BATT_MONITOR", 4, 4, 4,
                 "battery monitor: 4 analog voltage and current, the simulated pack's "
                 "(read only, as ArduPilot SITL's)"),
-        _stored("BATT_CAPACITY", 3300, 0, 1_000_000,
-                "pack capacity: stored, no effect (the simulated pack drains as "
-                "SIM_BAT_DRAIN says)", "mAh"),
     ]
 
 
@@ -264,10 +261,23 @@ def ardupilot_params(sysid: int) -> list[Param]:
     return _arducopter_stored() + [
         # ArduCopter's two-stage battery failsafe (failsafe.py): each level acts after its
         # voltage (BATT_LOW_VOLT, BATT_CRT_VOLT) was below for BATT_LOW_TIMER
-        Param("BATT_FS_LOW_ACT", 0, 0, 7, "low battery failsafe (BATT_LOW_VOLT): "
+        Param("BATT_FS_LOW_ACT", 0, 0, 7, "low battery failsafe (BATT_LOW_VOLT, BATT_LOW_MAH): "
               + BATT_FS_ACTIONS, type=INT32),
-        Param("BATT_FS_CRT_ACT", 0, 0, 7, "critical battery failsafe (BATT_CRT_VOLT): "
+        Param("BATT_FS_CRT_ACT", 0, 0, 7, "critical battery failsafe (BATT_CRT_VOLT, "
+              "BATT_CRT_MAH): "
               + BATT_FS_ACTIONS, type=INT32),
+        # ... and its capacity levels: BATT_CAPACITY less the mAh used (the current proxy's,
+        # battery.py) below BATT_LOW_MAH or BATT_CRT_MAH, at once (no timer)
+        Param("BATT_CAPACITY", 3300, 0, 1_000_000,
+              "pack capacity, from which the mAh used are counted down for BATT_LOW_MAH and "
+              "BATT_CRT_MAH (the state of charge and the voltage still drain as "
+              "SIM_BAT_DRAIN says)", "mAh", type=INT32),
+        Param("BATT_LOW_MAH", 0.0, 0.0, 1_000_000.0,
+              "low battery failsafe (BATT_FS_LOW_ACT) when fewer mAh than this are left of "
+              "BATT_CAPACITY (0: off)", "mAh"),
+        Param("BATT_CRT_MAH", 0.0, 0.0, 1_000_000.0,
+              "critical battery failsafe (BATT_FS_CRT_ACT) when fewer mAh than this are left "
+              "of BATT_CAPACITY (0: off)", "mAh"),
         Param("BATT_LOW_TIMER", 10, 0, 120,
               "s a battery voltage must stay below BATT_LOW_VOLT or BATT_CRT_VOLT before its "
               "failsafe triggers (0: the voltage failsafes are off)", "s", type=INT32),
@@ -282,18 +292,36 @@ def ardupilot_params(sysid: int) -> list[Param]:
         Param("LAND_ALT_LOW", 1000, 100, 10000,
               "altitude above the ground below which LAND and RTL descend at LAND_SPEED", "cm",
               type=INT32),
+        Param("RTL_ALT_FINAL", 0, 0, 1000,
+              "altitude above home RTL descends to after RTL_LOIT_TIME and holds at (0: "
+              "it lands)", "cm", type=INT32),
         Param("RTL_LOIT_TIME", 5000, 0, 60000,
               "time RTL holds over home at its return altitude before it lands", "ms",
               type=INT32),
+        # SMART_RTL's path (nav/smart_rtl.py)
+        Param("SRTL_POINTS", 300, 0, 500,
+              "SMART_RTL: points of the path flown kept (0: SmartRTL off; taken at the next "
+              "arming)", type=INT32),
+        Param("SRTL_ACCURACY", 2.0, 0.0, 10.0,
+              "SMART_RTL: m between the path's points, and twice the distance the simplified "
+              "path keeps from the path flown", "m"),
         Param("FENCE_TYPE", 7, 0, 15,
               "fences that apply when FENCE_ENABLE is 1, bits: 1 FENCE_ALT_MAX, 2 FENCE_RADIUS "
               "(circle around home), 4 the uploaded polygons and circles", type=INT32,
               apply=_fence_type),
-        # SITL scripts' most common line, ARMING_CHECK 0: taken, and it changes nothing here
+        # ArduCopter's FailsafeOption bits (failsafe.py _arducopter_ranked)
+        Param("FS_OPTIONS", 16, 0, 63,
+              "failsafe options, ArduCopter's bitmask: 2 continue AUTO on GCS failsafe, 8 "
+              "continue landing on any failsafe (GCS, battery); 1 and 4 (RC failsafe), 16 "
+              "(pilot-controlled modes: LOITER, POSHOLD here hold with no pilot) and 32 "
+              "(gripper) are stored, no effect", type=INT32),
+        # SITL scripts' most common line, ARMING_CHECK 0 (commander._arducopter_prearm)
         Param("ARMING_CHECK", 1, 0, 2**31 - 1,
-              "pre-arm checks, ArduPilot's bitmask (1: all): stored, no effect; the "
-              "checks here, the GPS fix and the battery, always apply (force-arm skips "
-              "them)", type=INT32),
+              "pre-arm checks, ArduPilot's bitmask: 1 all, 256 battery (BATT_LOW_VOLT, "
+              "BATT_CRT_VOLT), 0 none (\"Warning: Arming Checks Disabled\" on arming); the "
+              "position check and the mode's always apply, as ArduCopter's; the other bits "
+              "name checks of hardware not simulated (force-arm skips them all)",
+              type=INT32),
         Param("SYSID_THISMAV", sysid, sysid, sysid,
               "MAVLink system id of this vehicle (read-only: 1 + --instance N)", type=INT32,
               set_with="--instance N (sysid 1+N)"),

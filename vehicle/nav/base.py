@@ -108,6 +108,9 @@ class Descent:
         """s RTL holds over home at its return altitude before it descends."""
         return 0.0
 
+    # said once RTL holds at hold_altitude for ever (land_delay -1): PX4's words
+    loiter_text: str | None = "RTL: completed, loitering"
+
     def land_delay(self) -> float:
         """s RTL holds at hold_altitude before it lands (RTL_LAND_DELAY; -1: for ever, 0: it
         lands at once, the descent not stopped)."""
@@ -121,9 +124,10 @@ class Descent:
 
 class ArduCopterDescent(Descent):
     """ArduCopter's (Mode::land_run_vertical_control, ModeRTL's LoiterAtHome): RTL holds over
-    home for RTL_LOIT_TIME (ms); the descent is at LAND_SPEED_HIGH (cm/s; 0: WPNAV_SPEED_DN),
-    never slower than LAND_SPEED, down to LAND_ALT_LOW (cm), then at LAND_SPEED (MPC_LAND_SPEED
-    here). ArduCopter's square-root controller slows the fast descent smoothly into the slow
+    home for RTL_LOIT_TIME (ms), then lands, or with RTL_ALT_FINAL (cm) above 0 comes down
+    to that altitude over home and holds there (FINAL_DESCENT); the descent is at
+    LAND_SPEED_HIGH (cm/s; 0: WPNAV_SPEED_DN), never slower than LAND_SPEED, down to
+    LAND_ALT_LOW (cm), then at LAND_SPEED (MPC_LAND_SPEED here). ArduCopter's square-root controller slows the fast descent smoothly into the slow
     one; here the speed steps at LAND_ALT_LOW."""
 
     def speed(self, altitude: float) -> float:
@@ -137,8 +141,16 @@ class ArduCopterDescent(Descent):
     def loiter_time(self) -> float:
         return self.params["RTL_LOIT_TIME"] / 1000.0
 
+    loiter_text = None
+
     def land_delay(self) -> float:
-        return 0.0          # RTL_ALT_FINAL 0: the descent goes on to the ground
+        """ModeRTL's FINAL_DESCENT: with RTL_ALT_FINAL above 0 RTL comes down to it and holds
+        there (the mode stays RTL, nothing lands); 0 lands."""
+        return -1.0 if self.params["RTL_ALT_FINAL"] > 0 else 0.0
+
+    def hold_altitude(self, return_altitude: float) -> float:
+        """RTL_ALT_FINAL (cm), never above the return altitude."""
+        return min(self.params["RTL_ALT_FINAL"] / 100.0, return_altitude)
 
 
 def approach(ref: Reference, target, yaw: float, speed: float | None, dt: float,

@@ -8,7 +8,9 @@ without waiting, and here both legs fly at MPC_LAND_SPEED (PX4 flies the first a
 MPC_Z_V_AUTO_DN), so the flight is the one straight descent it always was.
 
 With the ArduPilot personality (base.ArduCopterDescent) it holds over home for RTL_LOIT_TIME
-first and comes down as ArduCopter's LAND does, never stopping on the way."""
+first and comes down as ArduCopter's LAND does, or, with RTL_ALT_FINAL above 0, only down to
+that altitude, where it holds (ArduCopter's FINAL_DESCENT: the mode stays RTL, nothing lands;
+the same hold as PX4's RTL_LAND_DELAY -1, base.ArduCopterDescent.land_delay)."""
 from __future__ import annotations
 
 import math
@@ -29,8 +31,11 @@ class RtlPhase(Enum):
     RETURN = 2
     DESCEND = 3
     LOITER = 4      # over home before DESCEND (ArduCopter's LoiterAtHome, RTL_LOIT_TIME)
-    LOITER_DOWN = 5     # PX4's: down to the hold altitude (RTL_DESCEND_ALT), not landing yet
-    LOITER_HOLD = 6     # PX4's: held there RTL_LAND_DELAY s (-1: for ever), then DESCEND
+    # down to the hold altitude (PX4's RTL_DESCEND_ALT, ArduCopter's RTL_ALT_FINAL), not
+    # landing yet; then held there (PX4's RTL_LAND_DELAY s, -1 and ArduCopter's: for ever)
+    LOITER_DOWN = 5
+    LOITER_HOLD = 6
+    PATH = 7        # back along a recorded path (ArduCopter's SMART_RTL: follow)
 
 
 class Rtl(Mode):
@@ -47,6 +52,7 @@ class Rtl(Mode):
         self.phase = RtlPhase.CLIMB
         self.altitude = 0.0      # m: the return altitude above the ground plane
         self._home_at = 0.0      # simulated s the vehicle arrived over home
+        self._path: list = []    # SMART_RTL: the points still to fly back through
 
     @property
     def landing(self) -> bool:
@@ -59,8 +65,17 @@ class Rtl(Mode):
 
     def enter(self, state: NedState, at: Reference | None) -> Reference:
         self.finished = False
+        self._path = []
         self.start(state)
         return hold(state)
+
+    def follow(self, path) -> None:
+        """After enter(): fly back through `path` (LOCAL_NED points, m; smart_rtl.SmartPath's
+        way back, home last) instead of climbing and returning straight, each point reached
+        within NAV_ACC_RAD (ArduCopter's WPNAV_RADIUS), then come down as RTL does over home,
+        with no loiter (ArduCopter's SMART_RTL)."""
+        self._path = list(path)
+        self.phase = RtlPhase.PATH
 
     def reference(self, s: Situation) -> Reference:
         ref, state = s.prev, s.state
@@ -89,17 +104,25 @@ class Rtl(Mode):
                 return down
             if state.position[2] >= floor - RTL_ARRIVED_WITHIN:
                 self.phase, self._home_at = RtlPhase.LOITER_HOLD, s.t
-                if self.descent.land_delay() < 0.0 and self._report is not None:
-                    self._report(INFO, "RTL: completed, loitering")        # PX4's words
+                text = self.descent.loiter_text
+                if self.descent.land_delay() < 0.0 and text and self._report is not None:
+                    self._report(INFO, text)
             return Reference((ref.position[0], ref.position[1], floor), ref.yaw)
         if self.phase is RtlPhase.LOITER_HOLD:
             delay = self.descent.land_delay()
             if delay >= 0.0 and s.t - self._home_at >= delay:
                 self.phase = RtlPhase.DESCEND
             return Reference(ref.position, ref.yaw)
+        if self.phase is RtlPhase.PATH:
+            target = self._path[0]
+            if math.dist(tuple(state.position), target) < self.params["NAV_ACC_RAD"]:
+                self._path.pop(0)
+                if not self._path:
+                    self.phase = self._down()
+            return Reference(target, ref.yaw)
         return descend(ref, s.dt, self.descent.speed(-ref.position[2]))
 
     def _down(self) -> RtlPhase:
-        """The phase after arriving over home: the landing, or with RTL_LAND_DELAY other than
-        0 the descent to the hold altitude first."""
+        """The phase after arriving over home (and its loiter there): the landing, or with a
+        land delay other than 0 the descent to the hold altitude first."""
         return RtlPhase.DESCEND if self.descent.land_delay() == 0.0 else RtlPhase.LOITER_DOWN

@@ -121,3 +121,40 @@ def test_mavproxy_over_tcp_serial0_flies_guided_as_with_ardupilot_sitl(sitl, tmp
     finally:
         mp.stop()
         print("\n".join(mp.lines[-40:]))
+
+
+# MAVProxy's fence points file: the breach return point first, then the polygon closed on itself
+FENCE_POINTS = """47.397742 8.545594
+47.398742 8.544594
+47.398742 8.546594
+47.396742 8.546594
+47.396742 8.544594
+47.398742 8.544594
+"""
+
+
+def test_mavproxy_wp_changealt_and_fence_load_with_its_return_point(ardu, tmp_path):
+    """`wp changealt` is a MISSION_WRITE_PARTIAL_LIST, which ArduPilot answers (it used to be
+    ignored: "Changed alt" and nothing changed); `fence load` sends the return point as a
+    FENCE_RETURN_POINT (5000), which used to refuse the whole fence (qa46)."""
+    v, mp = ardu
+    mp.expect(rf"Detected vehicle {v.sysid}:1", wall=60)
+    mp.expect(r"Received \d+ parameters", wall=60)
+    wp = tmp_path / "ardupilot.txt"
+    wp.write_text(WAYPOINTS)
+    mp.send(f"wp load {wp}")
+    mp.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED")
+    # MAVProxy asks for 1..2 (its end is one past), items it has: the transfer completes
+    mp.send("wp changealt 1 8")
+    mp.expect(r"Changed alt for WPs 1:1 to 8")
+    mp.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED")
+    mp.send("wp list")
+    mp.expect(r"^16 3 47\.39792190* 8\.5455940+ 8\.0+ ")          # item 1 now at 8 m
+    mp.expect(r"^16 3 47\.3977420+ 8\.5455940+ 5\.0+ ")          # item 2 kept
+    fence = tmp_path / "fence.txt"
+    fence.write_text(FENCE_POINTS)
+    mp.send(f"fence load {fence}")
+    mp.expect(r"Got MISSION_ACK: TYPE_FENCE: ACCEPTED")
+    mp.send("fence list")
+    mp.expect(r"Requesting 5 fence items")
+    assert v.alive()

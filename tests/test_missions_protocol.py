@@ -181,14 +181,6 @@ def _item(gl, seq, lat=47.3978, lon=8.5456):
                                       int(lat * 1e7), int(lon * 1e7), 5.0, 0)
 
 
-def test_out_of_order_item_ends_the_transfer_with_invalid_sequence(vehicle_and_gcs):
-    _, gl = vehicle_and_gcs
-    assert _raw_upload_start(gl, 3).seq == 0
-    _item(gl, 2)
-    ack = gl.wait_message("MISSION_ACK", 2.0)
-    assert ack.type == mavlink.MAV_MISSION_INVALID_SEQUENCE
-
-
 def test_a_repeated_item_is_a_retransmission_and_the_upload_completes(vehicle_and_gcs):
     ep, gl = vehicle_and_gcs
     _raw_upload_start(gl, 2)

@@ -278,7 +278,8 @@ class Vehicle:
         self.missions = MissionService(self.conn, home=(
             (lambda: self.ltp.to_global(*self.commander.home.position))
             if self.personality.mission_home_item else None),
-            reach=lambda it: item_out_of_range(it, self.ltp, self.commander.home.position[2]))
+            reach=lambda it: item_out_of_range(it, self.ltp, self.commander.home.position[2]),
+            ardupilot=self.personality.ardupilot_missions)
         self.battery = Battery(self.table)
         self.failures = Failures(self.commands, self.table,
                                  lambda eff: self.plant.update(motor_efficiency=eff),

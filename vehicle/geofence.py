@@ -4,6 +4,10 @@ Fence items (MAVLink MAV_CMD_NAV_FENCE_*, as PX4 stores them): POLYGON_VERTEX_IN
 and _EXCLUSION 5002, param1 the polygon's vertex count, its vertices consecutive items;
 CIRCLE_INCLUSION 5003 and _EXCLUSION 5004, param1 the radius (m). As PX4's geofence, with any
 inclusion fence the vehicle must be inside one of them, and it must be inside no exclusion fence.
+FENCE_RETURN_POINT 5000 (MAVProxy's `fence load` and QGC's breach return point) is taken,
+stored and downloaded, and bounds nothing: PX4's geofence skips it ("do we need to store
+this?") and ArduCopter's fence actions (RTL, LAND, brake) do not fly to it (ArduPlane's do),
+so a breach here does what GF_ACTION / FENCE_ACTION says.
 GF_MAX_HOR_DIST and GF_MAX_VER_DIST (m, 0: off) limit the horizontal distance from home and the
 height above it. What a breach does is failsafe.py's (GF_ACTION). With the ArduPilot
 personality FENCE_TYPE's bits choose which apply, as AC_Fence's: 1 the ceiling
@@ -21,12 +25,13 @@ from .limits import is_lat_lon
 from .link import mavlink
 
 __all__ = ["Geofence", "fence_item_refusal", "POLYGON_IN", "POLYGON_EX", "CIRCLE_IN",
-           "CIRCLE_EX", "TYPE_ALT_MAX", "TYPE_CIRCLE", "TYPE_POLYGON"]
+           "CIRCLE_EX", "RETURN_POINT", "TYPE_ALT_MAX", "TYPE_CIRCLE", "TYPE_POLYGON"]
 
 POLYGON_IN = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION    # 5001
 POLYGON_EX = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION    # 5002
 CIRCLE_IN = mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION             # 5003
 CIRCLE_EX = mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION             # 5004
+RETURN_POINT = mavlink.MAV_CMD_NAV_FENCE_RETURN_POINT              # 5000
 _POLYGONS, _CIRCLES = (POLYGON_IN, POLYGON_EX), (CIRCLE_IN, CIRCLE_EX)
 TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON = 1, 2, 4      # AC_Fence's FENCE_TYPE bits
 _ALL_TYPES = TYPE_ALT_MAX | TYPE_CIRCLE | TYPE_POLYGON
@@ -49,7 +54,7 @@ def _open_polygon(earlier: Sequence) -> tuple[int, int] | None:
 def fence_item_refusal(item, earlier: Sequence, count: int) -> tuple[int, str | None]:
     """(MAV_MISSION_RESULT, reason) for fence item `item` after `earlier` in a list of `count`."""
     ok = mavlink.MAV_MISSION_ACCEPTED
-    if item.command not in _POLYGONS + _CIRCLES:
+    if item.command not in _POLYGONS + _CIRCLES + (RETURN_POINT,):
         return mavlink.MAV_MISSION_UNSUPPORTED, f"fence item {item.seq}: command {item.command}"
     if item.frame not in _FRAMES:
         return mavlink.MAV_MISSION_UNSUPPORTED_FRAME, None
@@ -59,9 +64,11 @@ def fence_item_refusal(item, earlier: Sequence, count: int) -> tuple[int, str | 
     open_polygon = _open_polygon(earlier)
     if open_polygon is not None:            # a further vertex of the polygon being listed
         command, n = open_polygon
-        if item.command != command or p1 != n:
+        if item.command != command or p1 != n:      # (a return point among them too)
             return (mavlink.MAV_MISSION_INVALID_PARAM1,
                     f"fence item {item.seq}: polygon of {n} vertices unfinished")
+        return ok, None
+    if item.command == RETURN_POINT:
         return ok, None
     if item.command in _POLYGONS:
         if not (math.isfinite(p1) and p1 == int(p1) and 3 <= p1 <= count - item.seq):
@@ -117,7 +124,9 @@ class Geofence:
                     self._local(v) for v in items[k:k + n])))
                 k += n
             else:
-                zones.append(_Circle(it.command == CIRCLE_IN, self._local(it), float(it.param1)))
+                if it.command != RETURN_POINT:      # stored, bounds nothing
+                    zones.append(_Circle(it.command == CIRCLE_IN, self._local(it),
+                                         float(it.param1)))
                 k += 1
         self.zones = zones
 

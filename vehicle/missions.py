@@ -5,8 +5,18 @@ Protocol (https://mavlink.io/en/services/mission.html), vehicle side:
   MISSION_ACK. An item that does not answer our request within `item_timeout` wall seconds is
   asked again, up to `retries` times, then the transfer is cancelled (MISSION_ACK
   OPERATION_CANCELLED). The stored mission is replaced only when every item arrived and was valid.
-  A repeat of the item just received is a retransmission and is ignored (as PX4 does); any other
-  out-of-sequence item ends the transfer with INVALID_SEQUENCE.
+  As PX4's handle_mission_item_both: an item out of sequence (a repeat included) is ignored and
+  the overdue request asks again; an item of another mission_type is answered MAV_MISSION_ERROR
+  and the upload goes on; the last item of a finished upload sent again (the ground station
+  lost our ACK) is ACKed again. The float MISSION_ITEM is taken in reply as well (PX4 switches
+  to float mode, ArduPilot warns once "got MISSION_ITEM; GCS should send MISSION_ITEM_INT";
+  DroneKit uploads this way). A MISSION_COUNT from another client while an upload is in
+  progress is refused with MAV_MISSION_ERROR (PX4's "IGN MISSION_COUNT: Busy") and the upload
+  goes on; one from the uploader restarts it.
+- ArduPilot only: MISSION_WRITE_PARTIAL_LIST asks for items start..end and each replaces its
+  item in place as it arrives (MAVProxy `wp changealt`, `wp move`; PX4 ignores the message, as
+  the PX4 personality does), and MISSION_CLEAR_ALL is refused with MAV_MISSION_ERROR while AUTO
+  flies the mission (AP_Mission::clear()).
 - download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT -> MISSION_ITEM_INT,
   the legacy MISSION_REQUEST -> MISSION_ITEM (lat/lon in degrees, the INT frames named by
   their float ones), in kind as PX4's mavlink_mission.cpp answers (its `_int_mode`).
@@ -18,8 +28,9 @@ Protocol (https://mavlink.io/en/services/mission.html), vehicle side:
 - MISSION_CLEAR_ALL and MISSION_SET_CURRENT (MAV_CMD_DO_SET_MISSION_CURRENT: commander.py).
 - Fence list (MAV_MISSION_TYPE_FENCE): uploaded, stored and downloaded by the same protocol;
   its items are checked by geofence.py (inclusion/exclusion polygons and circles, 5001-5004)
-  and the geofence reads `fence`. Rally list: downloads answer an empty list, clears are
-  accepted, uploads of a non-empty list are refused with MAV_MISSION_UNSUPPORTED.
+  and the geofence reads `fence`; a FENCE_RETURN_POINT (5000) is stored and bounds nothing.
+  Rally list: downloads answer an empty list, clears are accepted, uploads of a non-empty list
+  are refused with MAV_MISSION_UNSUPPORTED and "rally points not supported here".
 - ArduPilot's convention (the `home` callable given: the ArduPilot personality): item 0 is
   home. An uploaded item 0 is stored but never flown (missions start at item 1), and a download
   answers item 0 with the vehicle's home (NAV_WAYPOINT, frame GLOBAL, AMSL), as ArduPilot does.
@@ -203,6 +214,21 @@ def _triple(it: "Item") -> jumps.Triple:
     return it.command, it.param1, it.param2
 
 
+def _e7(v: float, global_frame: bool) -> int:
+    """A float MISSION_ITEM's x or y as the Item stores it: degE7 in a global frame (a
+    non-finite one out of range, so that check() refuses it), else the param as an integer."""
+    if not math.isfinite(v):
+        return 2_000_000_000 if global_frame else 0
+    return int(round(v * 1e7)) if global_frame else int(round(v))
+
+
+def _item_from_float(m) -> "Item":
+    """The Item a float MISSION_ITEM carries (lat/lon in degrees in a global frame)."""
+    g = m.frame in _GLOBAL_FRAMES
+    return Item(m.seq, m.frame, m.command, m.autocontinue, m.param1, m.param2, m.param3,
+                m.param4, _e7(m.x, g), _e7(m.y, g), m.z)
+
+
 def _item_refusal(seq: int, item: "Item", result: int) -> str:
     """Which item and what of it was refused, to follow "Mission refused: " in one STATUSTEXT
     (50 characters)."""
@@ -270,14 +296,20 @@ class MissionService:
     def __init__(self, conn: Connection, item_timeout: float = 1.5, retries: int = 5,
                  wall: Callable[[], float] = time.monotonic,
                  home: Callable[[], tuple[float, float, float]] | None = None,
-                 reach: Callable[["Item"], tuple[int, str] | None] | None = None):
+                 reach: Callable[["Item"], tuple[int, str] | None] | None = None,
+                 ardupilot: bool = False):
         """home: (lat, lon, alt AMSL) of home now, for ArduPilot's item 0 (None: PX4's
         convention, item 0 is the first flown). reach: the refusal (MAV_MISSION_RESULT,
         reason) of an item whose target the vehicle would not fly (item_out_of_range), or
-        None; checked as each mission item arrives."""
+        None; checked as each mission item arrives. ardupilot: ArduPilot's
+        MissionItemProtocol rather than PX4's mavlink_mission.cpp where they differ
+        (MISSION_WRITE_PARTIAL_LIST, a clear while AUTO flies the mission, the warning on a
+        float MISSION_ITEM)."""
         self.conn, self.item_timeout, self.retries, self.wall = conn, item_timeout, retries, wall
         self._home = home
         self._reach = reach
+        self._ardupilot = ardupilot
+        self._float_warned = False
         self.generation = 0
         self.items: list[Item] = []
         self.fence: list[Item] = []           # MAV_MISSION_TYPE_FENCE (geofence.py reads it)
@@ -292,6 +324,11 @@ class MissionService:
         self._rx_peer: tuple[int, int] = (0, 0)
         self._rx_deadline = 0.0
         self._rx_tries = 0
+        # MISSION_WRITE_PARTIAL_LIST (ArduPilot): each item replaces a stored one at once
+        self._rx_partial = False
+        # the last upload that completed: (reply route, peer, last seq, mission_type), so that
+        # its last item sent again (the ground station lost our ACK) is ACKed again (PX4)
+        self._done: tuple | None = None
         # ArduPilot's guided "fly to here": a MISSION_ITEM(_INT) with current 2 outside an
         # upload goes to this (the commander's), which returns (MAV_MISSION_RESULT, reason)
         self.guided_item: Callable[[Item], tuple[int, str]] | None = None
@@ -303,7 +340,8 @@ class MissionService:
                               ("MISSION_REQUEST", self._on_request_float),
                               ("MISSION_CLEAR_ALL", self._on_clear),
                               ("MISSION_SET_CURRENT", self._on_set_current),
-                              ("MISSION_ACK", self._on_ack)):
+                              ("MISSION_ACK", self._on_ack),
+                              ("MISSION_WRITE_PARTIAL_LIST", self._on_write_partial)):
             conn.subscribe(name, handler)
 
     # -- helpers -------------------------------------------------------------------------------
@@ -339,7 +377,7 @@ class MissionService:
         return self.conn.reply_route(link) == self._rx_link
 
     def _end_upload(self) -> None:
-        self._rx, self._rx_link = None, None
+        self._rx, self._rx_link, self._rx_partial = None, None, False
 
     def current_message(self):
         """MISSION_CURRENT now: streamed at 1 Hz by telemetry and sent on every change."""
@@ -389,23 +427,67 @@ class MissionService:
         if self._unknown_type(m, link):
             return
         mtype = getattr(m, "mission_type", MISSION)
+        if self._rx is not None and not self._is_uploader(m, link):
+            # PX4: "IGN MISSION_COUNT: Busy" and MAV_MISSION_ERROR; the upload in progress
+            # goes on (told to the client refused, not to the one uploading)
+            log.warning("MISSION_COUNT from %d/%d refused: busy with an upload from %d/%d",
+                        m.get_srcSystem(), m.get_srcComponent(), *self._rx_peer)
+            self._ack(m, link, mavlink.MAV_MISSION_ERROR, mtype,
+                      "busy with another client's upload")
+            return
         if mtype == RALLY:           # no rally points here: an empty list is all there is
-            result = mavlink.MAV_MISSION_ACCEPTED if m.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
-            self._ack(m, link, result, mtype)
+            if m.count == 0:
+                self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
+            else:
+                self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED, mtype,
+                          "rally points not supported here")
             return
         if m.count > MAX_ITEMS:
             self._ack(m, link, mavlink.MAV_MISSION_NO_SPACE, mtype)
             return
         if m.count == 0:
+            self._end_upload()
             self._store([], mtype)
             self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
             return
+        self._begin_upload(m, link, [], m.count, mtype)
+
+    def _begin_upload(self, m, link: Link, rx: list, count: int, mtype: int,
+                      partial: bool = False) -> None:
         # Retries and the timeout go later to the peer that started the upload.
-        self._rx, self._rx_count, self._rx_type = [], m.count, mtype
+        self._rx, self._rx_count, self._rx_type = rx, count, mtype
+        self._rx_partial = partial
         self._rx_link = self.conn.reply_route(link)
         self._rx_peer = (m.get_srcSystem(), m.get_srcComponent())
         self._rx_tries = 0
+        self._done = None
         self._request()
+
+    def _on_write_partial(self, m, link: Link) -> None:
+        """ArduPilot's MISSION_WRITE_PARTIAL_LIST (MAVProxy's `wp changealt`, `wp move`):
+        items start..end (inclusive, as ArduPilot reads it) are asked for, and each replaces
+        the stored one as it arrives (one past the end is appended), the rest and the current
+        item kept, as ArduPilot's replace_cmd. MAVProxy sends end one past its last item, so
+        at the list's end the last request goes unanswered and the transfer times out with
+        the item already changed, as with ArduPilot. PX4 does not implement the message and
+        ignores it, as the PX4 personality does."""
+        if not self._for_us(m) or not self._ardupilot or self._unknown_type(m, link):
+            return
+        mtype = getattr(m, "mission_type", MISSION)
+        stored = self._list(mtype)
+        if mtype == RALLY or not (0 <= m.start_index <= m.end_index <= len(stored)):
+            # ArduPilot's words, then MAV_MISSION_ERROR
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING, "Flight plan update rejected",
+                                 link)
+            self.conn.send(self.conn.packer.mission_ack_encode(
+                m.get_srcSystem(), m.get_srcComponent(), mavlink.MAV_MISSION_ERROR, mtype), link)
+            return
+        if self._rx is not None and not self._is_uploader(m, link):
+            self._ack(m, link, mavlink.MAV_MISSION_ERROR, mtype,
+                      "busy with another client's upload")
+            return
+        self._begin_upload(m, link, list(stored[:m.start_index]), m.end_index + 1, mtype,
+                           partial=True)
 
     def _guided(self, m, link: Link, item: Callable[[], Item]) -> bool:
         """A MISSION_ITEM(_INT) with current 2 outside an upload, with a guided_item taker:
@@ -429,31 +511,52 @@ class MissionService:
                 m.seq, m.frame, m.command, m.autocontinue, m.param1, m.param2, m.param3,
                 m.param4, int(round(m.x * 1e7)), int(round(m.y * 1e7)), m.z)):
             return
-        # We ask with MISSION_REQUEST_INT; a float item is refused rather than guessed at.
-        if self._for_us(m) and self._rx is not None and self._from_uploader(link):
-            self._ack(m, link, mavlink.MAV_MISSION_UNSUPPORTED_FRAME, self._rx_type)
-            self._end_upload()
+        # The float MISSION_ITEM answers our MISSION_REQUEST_INT as well: PX4 switches to
+        # float mode for it, ArduPilot takes it and warns once (DroneKit uploads this way).
+        if self._ardupilot and self._rx is not None and self._for_us(m) \
+                and not self._float_warned:
+            self._float_warned = True
+            self.conn.statustext(mavlink.MAV_SEVERITY_WARNING,
+                                 "got MISSION_ITEM; GCS should send MISSION_ITEM_INT", link)
+        self._on_item(m, link, lambda: _item_from_float(m))
 
     def _on_item_int(self, m, link: Link) -> None:
         if self._guided(m, link, lambda: Item.from_msg(m)):
             return
-        if not self._for_us(m) or self._rx is None:
-            return  # (or a late retransmission after the transfer ended)
-        mtype = self._rx_type
-        if getattr(m, "mission_type", MISSION) != mtype:
+        self._on_item(m, link, lambda: Item.from_msg(m))
+
+    def _is_uploader(self, m, link: Link) -> bool:
+        return self._from_uploader(link) and \
+            (m.get_srcSystem(), m.get_srcComponent()) == self._rx_peer
+
+    def _on_item(self, m, link: Link, make: Callable[[], Item]) -> None:
+        """An upload item (MISSION_ITEM_INT or MISSION_ITEM), handled as PX4's
+        handle_mission_item_both: an item of another mission_type is answered
+        MAV_MISSION_ERROR and the upload goes on; one out of sequence is ignored (the overdue
+        request is sent again); the last item of a finished upload sent again is ACKed again
+        (the ground station lost the ACK)."""
+        if not self._for_us(m):
             return
+        mtype = getattr(m, "mission_type", MISSION)
         if self._rx is None:
-            return  # late retransmission after the transfer ended
-        if not self._from_uploader(link):
+            done = self._done
+            if done is not None and (self.conn.reply_route(link), (
+                    m.get_srcSystem(), m.get_srcComponent()), m.seq, mtype) == done:
+                self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
+            return  # (or a late retransmission after the transfer ended)
+        if not self._is_uploader(m, link):
             return  # another peer's item must not break this upload
-        expected = len(self._rx)
-        if m.seq == expected - 1:
-            return  # the item we already have, sent again
-        if m.seq != expected:
-            self._ack(m, link, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
-            self._end_upload()
+        if mtype != self._rx_type:
+            log.warning("mission item of mission_type %d ignored: the upload is of type %d",
+                        mtype, self._rx_type)
+            self.conn.send(self.conn.packer.mission_ack_encode(
+                m.get_srcSystem(), m.get_srcComponent(), mavlink.MAV_MISSION_ERROR,
+                self._rx_type), link)
             return
-        item = Item.from_msg(m)
+        mtype = self._rx_type
+        if m.seq != len(self._rx):
+            return  # a repeat, or out of sequence: the overdue request asks again
+        item = make()
         if mtype == FENCE:
             result, reason = fence_item_refusal(item, self._rx, self._rx_count)
         else:
@@ -477,13 +580,31 @@ class MissionService:
             return
         self._rx.append(item)
         self._rx_tries = 0
+        if self._rx_partial:               # a partial write: in force as it arrives
+            stored = list(self._list(mtype))
+            stored[m.seq:m.seq + 1] = [item]      # replaced, or appended one past the end
+            self._replace(stored, mtype)
         if len(self._rx) == self._rx_count:
-            items = self._rx
+            items, partial = self._rx, self._rx_partial
+            done = (self._rx_link, self._rx_peer, m.seq, mtype)
             self._end_upload()
-            self._store(items, mtype)
+            if not partial:
+                self._store(items, mtype)
+            self._done = done
             self._ack(m, link, mavlink.MAV_MISSION_ACCEPTED, mtype)
         else:
             self._request()
+
+    def _replace(self, items: list[Item], mtype: int) -> None:
+        """A partial write's result: stored with the current item kept (ArduPilot's
+        replace_cmd), no new mission for the commander to restart."""
+        if mtype == FENCE:
+            self._store(items, FENCE)
+            return
+        self.items = list(items)
+        self.current = min(max(self.current, self.first), len(self.items))
+        log.info("mission items replaced: %d items", len(items))
+        self.send_current()
 
     def _store(self, items: list[Item], mtype: int = MISSION) -> None:
         if mtype == FENCE:
@@ -563,6 +684,13 @@ class MissionService:
             return
         mtype = getattr(m, "mission_type", MISSION)
         if mtype != mavlink.MAV_MISSION_TYPE_ALL and self._unknown_type(m, link):
+            return
+        if self._ardupilot and mtype in (MISSION, mavlink.MAV_MISSION_TYPE_ALL) \
+                and self.state == mavlink.MISSION_STATE_ACTIVE:
+            # ArduPilot's AP_Mission::clear(): "do not allow clearing the mission while it is
+            # running"; the GCS gets MAV_MISSION_ERROR and AUTO flies on
+            self._ack(m, link, mavlink.MAV_MISSION_ERROR, mtype,
+                      "mission running in AUTO")
             return
         if mtype in (MISSION, mavlink.MAV_MISSION_TYPE_ALL):
             self._store([])

@@ -382,6 +382,9 @@ class Personality:
     # COM_OF_LOSS_T failsafe, no landing); SET_POSITION_TARGET_GLOBAL_INT is taken too.
     guided: bool = False
     mission_home_item: bool = False      # ArduPilot: mission item 0 is home, never flown
+    # ArduPilot's MissionItemProtocol where it differs from PX4's (missions.MissionService):
+    # MISSION_WRITE_PARTIAL_LIST, no clear while AUTO flies the mission
+    ardupilot_missions: bool = False
     # ArduPilot SITL's TCP SERIAL0..2 besides the UDP links (vehicle/ports.py, tcp_link.py)
     serial_ports: bool = False
     # SRn_<group> and REQUEST_DATA_STREAM (vehicle/stream_rates.py); () for PX4
@@ -493,7 +496,8 @@ ARDUPILOT = Personality(
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION,
     c_cast=True, aliases=_ardupilot_aliases(), ardupilot_modes=True, takeoff_relative=True,
-    guided=True, mission_home_item=True, serial_ports=True, extra_params=ardupilot_params,
+    guided=True, mission_home_item=True, ardupilot_missions=True, serial_ports=True,
+    extra_params=ardupilot_params,
     # ArduCopter's RTL_ALT_DEF 1500 cm; FENCE_ENABLE 0 with FENCE_ACTION 1 (RTL) kept for
     # when it is turned on (PX4 flies with GF_ACTION 2, hold); AC_Fence's 300 m radius and
     # 100 m ceiling; AC_WPNav's WPNAV_SPEED_UP 250 cm/s, and WPNAV_SPEED 500 (its

@@ -6,7 +6,8 @@ type, finiteness and range, applies the value (an `apply` callback may refuse wi
 e.g. when the science rejects it), and answers PARAM_VALUE with the value now in force. A refused
 set is answered with the unchanged value plus a STATUSTEXT saying why. Integer parameters use
 PX4's bytewise encoding (the int32's four bytes travel in the float field) or, for the ArduPilot
-personality, ArduPilot's C-cast (the float is the integer's value).
+personality, ArduPilot's C-cast (the float is the integer's value; a fractional one is cut to
+an integer as AP_Param::set_float does, 2000.7 to 2000, not refused).
 
 An alias (ParamTable.add_alias) is a second name for a parameter in other units or numbering
 (ArduPilot's RTL_ALT in cm for RTL_RETURN_ALT in m): setting either sets both, the target's
@@ -16,9 +17,12 @@ through the alias reads back as set, and both are listed.
 from __future__ import annotations
 
 import logging
+import math
 import struct
 from dataclasses import dataclass, field
 from typing import Callable
+
+import numpy as np
 
 from fosmc_sitl.parameters import as_sent, check_value
 
@@ -67,8 +71,21 @@ def encode_value(param: Param, c_cast: bool = False) -> float:
     return float(param.value)
 
 
+def ardupilot_int(raw: float) -> float:
+    """The integer ArduPilot's AP_Param::set_float makes of a PARAM_SET value for an AP_Int32:
+    0.01 added away from zero in float32, so that 2.9999999 is 3, clamped to int32, then cut
+    toward zero (2000.7 is 2000, -3.995 is -4). Non-finite values pass (refused later)."""
+    if not math.isfinite(raw):
+        return float(raw)
+    v = float(np.float32(raw) + np.float32(-0.01 if raw < 0 else 0.01))
+    return float(math.trunc(min(max(v, -2147483648.0), 2147483647.0)))
+
+
 def decode_value(raw: float, param_type: int, c_cast: bool = False) -> float:
-    """Inverse of encode_value for an incoming PARAM_SET."""
+    """Inverse of encode_value for an incoming PARAM_SET; with c_cast an integer parameter
+    takes a fractional value as ArduPilot does (ardupilot_int)."""
+    if c_cast and param_type == INT32:
+        return ardupilot_int(raw)
     if not c_cast and param_type in (INT32, mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT16,
                       mavlink.MAV_PARAM_TYPE_UINT16, mavlink.MAV_PARAM_TYPE_INT8,
                       mavlink.MAV_PARAM_TYPE_UINT8):

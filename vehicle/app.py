@@ -36,6 +36,7 @@ from .failures import Failures
 from .frames import LocalTangentPlane
 from .ftp import FtpService
 from .link import Connection, LinkConfig, mavlink
+from .log_transfer import LogTransfer
 from .manual import Sticks
 from .missions import MissionRunner, MissionService, item_out_of_range
 from .offboard import Offboard
@@ -302,6 +303,7 @@ class Vehicle:
         for name, value in self.personality.defaults:
             self.table.set(name, value)
         self.param_service = ParamService(self.conn, self.table, self.personality.c_cast)
+        self.log_transfer = LogTransfer(self.conn)     # an empty list: no onboard logs
         # MAVProxy asks @PARAM/param.pck over MAVLink FTP first: a NAK sends it to
         # PARAM_REQUEST_LIST at once instead of after its FTP timeout (vehicle/ftp.py).
         self.ftp = FtpService(self.conn)

@@ -4,9 +4,9 @@ The vehicle keeps no onboard logs a ground station could download over MAVLink (
 writes its .tlog and .npz to the local disk, read there). It still answers LOG_REQUEST_LIST as
 ArduPilot's AP_Logger and PX4's mavlink_log_handler do with nothing stored: one LOG_ENTRY with
 id 0 and num_logs 0, which QGC's Log Download and MAVProxy's `log list` read as an empty
-list, and MAVSDK's log_files as NO_LOGFILES, at once rather than after a timeout. LOG_REQUEST_DATA (there is no
-log of that id), LOG_ERASE (nothing to erase) and LOG_REQUEST_END change nothing and get no
-answer, as the protocol has none for them.
+list, and MAVSDK's log_files as NO_LOGFILES, at once rather than after a timeout.
+LOG_REQUEST_DATA (there is no log of that id), LOG_ERASE (nothing to erase) and
+LOG_REQUEST_END change nothing and get no answer, as the protocol has none for them.
 """
 from __future__ import annotations
 

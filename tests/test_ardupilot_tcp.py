@@ -342,11 +342,14 @@ def test_pymavlink_over_tcp_sets_guided_and_srn_rates_as_arducopter(sitl):
         assert all(abs((b - a) - 250) <= 20 for a, b in zip(t1[1:], t1[2:]))
         assert _fetch(m, "SR0_POSITION") == 2                 # SR0 untouched
 
-        # refused: above ArduPilot's 50 Hz, negative, NaN, a fraction; the old value answers
-        for bad in (51, -1, math.nan, 2.5):
+        # refused: above ArduPilot's 50 Hz, negative, NaN; the old value answers
+        for bad in (51, -1, math.nan):
             value, texts, _ = _set(m, "SR0_POSITION", bad)
             assert value == 2, bad
             assert any("SR0_POSITION" in t for t in texts), (bad, texts)
+        # a fraction is cut as ArduPilot's AP_Param::set_float cuts it, without a refusal
+        value, texts, _ = _set(m, "SR0_POSITION", 3.7)
+        assert value == 3 and not any("SR0_POSITION" in t for t in texts), (value, texts)
     finally:
         m.close()
         m1.close()

@@ -203,10 +203,18 @@ def test_a_rate_bomb_stays_within_the_budget_and_the_interval_is_answered_honest
         client.heartbeat()
         client.wait(lambda m: m.get_type() == "HEARTBEAT")
         ids = [s.msg_id for s in v.v.telemetry.streams]
-        for msg_id in ids:
+        for msg_id in ids[:-1]:
             client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1)
+        # The bomb's replies take the link's credit (what does not fit is dropped and
+        # counted, by design); when it is back the last SET is answered once, with what is in
+        # force after it. Sent with the bomb, its answer was dropped in 1 run of 6.
         client.pump(1.0)
-        last = ids[-1]     # the last SET is answered with what is in force after it
+        client.drain()
+        last = ids[-1]
+        client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, last, 1)
+        client.wait(lambda m: m.get_type() == "MESSAGE_INTERVAL" and m.message_id == last,
+                    what="the last SET_MESSAGE_INTERVAL's MESSAGE_INTERVAL")
+        client.pump(0.5)
         answered = [m.interval_us for m in of_type(client.got, "MESSAGE_INTERVAL")
                     if m.message_id == last]
         assert len(answered) == 1

@@ -668,11 +668,15 @@ def test_what_the_boot_thread_serves_is_logged_with_the_vehicles_label():
     assert seen[:1] == [f"sysid {sysid_of(n)} (i{n}) "]
 
 
-def test_a_swarms_vehicles_stream_at_the_same_rates_shifted_apart_in_time():
+@pytest.mark.parametrize("personality, attitude_hz", [("px4", 100), ("ardupilot", 50)])
+def test_a_swarms_vehicles_stream_at_the_same_rates_shifted_apart_in_time(personality,
+                                                                          attitude_hz):
     """Vehicle k's streams run at the rates of a vehicle alone, shifted by stream_phase(k) of
-    each period, so the swarm's 1 Hz SYSTEM_TIME and 5 Hz GPS_RAW_INT do not all go out on
-    one tick (vehicle 0 as alone: SYSTEM_TIME on the whole seconds)."""
-    from pymavlink.dialects.v20 import common as mav
+    each period, so the swarm's 1 Hz SYSTEM_TIME and GPS_RAW_INT do not all go out on one
+    tick (vehicle 0 as alone: SYSTEM_TIME on the whole seconds). The shift outlives a rate
+    set on every vehicle at once (ArduPilot's SRn_* at start; here GPS_RAW_INT to 4 Hz, as a
+    ground station's SET_MESSAGE_INTERVAL to each): a review found both undid it."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
     from vehicle.app import VehicleOptions
     from vehicle.swarm import Swarm as InProcessSwarm, stream_phase
 
@@ -687,7 +691,10 @@ def test_a_swarms_vehicles_stream_at_the_same_rates_shifted_apart_in_time():
             s.setblocking(False)
             socks.append(s)
         sw = InProcessSwarm(VehicleOptions(instance=block.instance, speedup=None, duration=4.0,
-                                           gcs_remote=None), count)
+                                           gcs_remote=None, personality=personality), count)
+        for v in sw.vehicles:
+            v.telemetry.set_rates(next(lk for lk in v.conn.links if lk.name == "api"),
+                                  ["GPS_RAW_INT"], 4.0)
         sw.run()
         seen = []          # per vehicle: {message: [sim ms]}
         for s in socks:
@@ -711,17 +718,20 @@ def test_a_swarms_vehicles_stream_at_the_same_rates_shifted_apart_in_time():
             s.close()
         block.release()
     for k, times in enumerate(seen):
-        # the same rates as alone: 100 Hz, 1 Hz and 5 Hz over 4 s, each first sent at once
-        assert len(times["ATTITUDE"]) == pytest.approx(400, abs=2), (k, len(times["ATTITUDE"]))
+        # the same rates as alone over 4 s, each first sent at once
+        assert len(times["ATTITUDE"]) == pytest.approx(4 * attitude_hz, abs=2), \
+            (k, len(times["ATTITUDE"]))
         assert len(times["SYSTEM_TIME"]) in (4, 5), (k, times["SYSTEM_TIME"])
-        assert len(times["GPS_RAW_INT"]) == pytest.approx(20, abs=1), (k, times["GPS_RAW_INT"])
-        # after the first, every SYSTEM_TIME 1 s apart, at the vehicle's phase of the second
-        # (to the 10 ms tick that sends it)
-        later = times["SYSTEM_TIME"][1:]
-        assert all(b - a == 1000 for a, b in zip(later, later[1:])), (k, later)
-        assert later[0] % 1000 == pytest.approx(1000 * stream_phase(k) % 1000, abs=10), \
-            (k, later)
+        assert len(times["GPS_RAW_INT"]) == pytest.approx(16, abs=1), (k, times["GPS_RAW_INT"])
+        # after the first, every SYSTEM_TIME 1 s apart and GPS_RAW_INT 250 ms apart, at the
+        # vehicle's phase of the period (to the 10 ms tick that sends it)
+        for name, period in (("SYSTEM_TIME", 1000), ("GPS_RAW_INT", 250)):
+            later = times[name][1:]
+            assert all(abs(b - a - period) <= 10 for a, b in zip(later, later[1:])), \
+                (k, name, later)
+            assert later[0] % period == pytest.approx(period * stream_phase(k) % period,
+                                                      abs=10), (k, name, later)
     assert seen[0]["SYSTEM_TIME"][1] % 1000 in (0, 10)
-    # four vehicles, four distinct ticks in the second and in the 5 Hz period
+    # four vehicles, four distinct ticks in the second and at least three in 250 ms
     assert len({t["SYSTEM_TIME"][1] % 1000 for t in seen}) == count
-    assert len({t["GPS_RAW_INT"][2] % 200 for t in seen}) >= 3
+    assert len({t["GPS_RAW_INT"][2] % 250 for t in seen}) >= 3

@@ -1392,6 +1392,27 @@ def test_smart_rtl_flies_back_along_the_path_flown_and_lands_at_home():
         b.close()
 
 
+def test_srtl_points_changed_in_flight_waits_for_the_next_arming():
+    """Review: record() read SRTL_POINTS on every point, so SRTL_POINTS 0 set while flying
+    (PARAM_SET) deactivated SmartRTL at the next point ("SmartRTL deactivated: buffer full")
+    and SMART_RTL was refused for the rest of the flight. AP_SmartRTL sizes its buffer once,
+    at arming, as the parameter says: the path flown 20 m north is still recorded and flown
+    back."""
+    b = _ap_bench()
+    try:
+        _ap_hover(b, 5.0)
+        _ap_param(b, "SRTL_POINTS", 0)
+        assert _ap_to(b, 20.0, 0.0).result == mavlink.MAV_RESULT_ACCEPTED
+        b.run_until(lambda: math.dist(b.v.state.position[:2], (20.0, 0.0)) < 0.05, 30, "20 m")
+        assert len(b.commander._smart.points) >= 9          # one each SRTL_ACCURACY 2 m
+        result, texts = _ap_mode(b, "SMART_RTL")
+        assert (result, b.commander.custom_mode) == (mavlink.MAV_RESULT_ACCEPTED,
+                                                      ARDUCOPTER_MODES["SMART_RTL"])
+        assert "SmartRTL deactivated: buffer full" not in [t for _, t in b.texts]
+    finally:
+        b.close()
+
+
 def _apm_client(v) -> mavutil.mavfile:
     """A client parsing ArduPilot's dialect (ardupilotmega), as DroneKit and MAVProxy do:
     EKF_STATUS_REPORT and AHRS2 are not in common (which the test session's links use)."""

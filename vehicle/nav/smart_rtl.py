@@ -65,12 +65,16 @@ class SmartPath:
         self._report = report
         self.points: list[Point] = []
         self.active = False
+        self._limit = 0
         self._next = 0.0
 
     def start(self, t: float, position) -> None:
-        """At arming: the path begins where the vehicle stands (AP_SmartRTL::set_home)."""
+        """At arming: the path begins where the vehicle stands (AP_SmartRTL::set_home), and
+        SRTL_POINTS is taken (AP_SmartRTL sizes its buffer once; a change waits for the next
+        arming)."""
         self.points = [tuple(float(v) for v in position)]
-        self.active = int(self.params["SRTL_POINTS"]) > 0
+        self._limit = int(self.params["SRTL_POINTS"])
+        self.active = self._limit > 0
         self._next = t
 
     def record(self, t: float, position) -> None:
@@ -82,10 +86,9 @@ class SmartPath:
         accuracy = self.params["SRTL_ACCURACY"]
         if math.dist(p, self.points[-1]) < accuracy:
             return
-        limit = int(self.params["SRTL_POINTS"])
-        if len(self.points) >= limit:
+        if len(self.points) >= self._limit:
             self.points = simplify(self.points, accuracy * 0.5)
-            if len(self.points) >= limit:
+            if len(self.points) >= self._limit:
                 self.active = False
                 self.points = []
                 self._report(mavlink.MAV_SEVERITY_WARNING, "SmartRTL deactivated: buffer full")

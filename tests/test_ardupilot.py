@@ -960,6 +960,30 @@ def test_arducopters_failsafes_while_landing_land_on_only_as_its_rules_say():
     assert bat(NavState.AUTO_RTL, True, 16).nav is None      # RTL in RTL: goes on
 
 
+def test_arducopters_ranking_compares_its_mode_numbers():
+    """The mode in force is ArduCopter's number, not the navigator's: a battery RTL
+    (BATT_FS_LOW_ACT 2) in SMART_RTL is RTL, shown RTL (set_mode(RTL) from 21); a SmartRTL
+    action (3) in SMART_RTL changes nothing (set_mode to the mode in force), nor in RTL (it is
+    flown as RTL here). The numbers are mode.h's: the autopilot modes are those whose
+    is_autopilot() is true."""
+    from vehicle import failsafe as fs
+
+    def bat(mode, low):
+        i = fs.Inputs(100.0, NavState.AUTO_RTL, True, False, battery=fs.LOW,
+                      battery_volts=14.5, battery_mah=321.0, mode=ARDUCOPTER_MODES[mode])
+        return fs.evaluate(i, fs.Params(1.0, 5.0, 4, 10.0, 0, 0, 0, 2, low, 0))
+
+    a = bat("SMART_RTL", 2)
+    assert (a.nav, a.mode) == (NavState.AUTO_RTL, ARDUCOPTER_MODES["RTL"])
+    assert (bat("SMART_RTL", 3).nav, bat("RTL", 3).nav, bat("RTL", 2).nav) == (None, None, None)
+    assert (fs.AC_RTL, fs.AC_LAND, fs.AC_SMART_RTL) == tuple(
+        ARDUCOPTER_MODES[n] for n in ("RTL", "LAND", "SMART_RTL"))
+    names = {**ARDUCOPTER_MODES, **ARDUCOPTER_UNFLOWN}
+    assert fs.AC_AUTOPILOT == {names[n] for n in (
+        "AUTO", "GUIDED", "RTL", "CIRCLE", "LAND", "AVOID_ADSB", "GUIDED_NOGPS", "SMART_RTL",
+        "FOLLOW", "ZIGZAG", "AUTOROTATE", "AUTO_RTL")}
+
+
 def _gcs_beats(b, seconds: float) -> None:
     """Tick for `seconds` with a ground station heartbeating at 2 Hz of simulated time."""
     end = b.t + seconds
@@ -988,6 +1012,65 @@ def test_a_gcs_failsafe_in_rtls_descent_goes_on_descending():
         assert max(alt for _, alt, _, _ in rows) < top + 0.05, "climbed back"
         assert not b.commander.armed                       # landed and disarmed, in RTL
         assert b.commander.custom_mode == ARDUCOPTER_MODES["RTL"]
+    finally:
+        b.close()
+
+
+def _gcs_silent(b, seconds: float) -> list[str]:
+    """The ground station falls silent (past the 1.5 wall-s guard of a missed beat) and
+    `seconds` are flown; the STATUSTEXTs meanwhile."""
+    time.sleep(1.6)
+    n = len(b.texts)
+    b.run(seconds)
+    return [t for _, t in b.texts[n:]]
+
+
+def test_a_gcs_failsafe_in_a_pilot_controlled_mode_flies_on_under_fs_options_16():
+    """Review: FS_GCS_ENABLE 1 and the ground station silent in LOITER returned. ArduCopter's
+    failsafe_gcs_on_event with its default FS_OPTIONS 16 continues in the modes that are not
+    Mode::is_autopilot (LOITER, POSHOLD, BRAKE): "GCS Failsafe - Continuing Pilot Control",
+    the mode kept, the point held. FS_OPTIONS 0: RTL, and GUIDED (an autopilot mode) RTLs
+    whatever FS_OPTIONS."""
+    for mode, options, after in (("LOITER", 16, "LOITER"), ("POSHOLD", 16, "POSHOLD"),
+                                 ("LOITER", 0, "RTL"), ("GUIDED", 16, "RTL")):
+        b = _ap_bench(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2, FS_OPTIONS=options)
+        try:
+            _gcs_beats(b, 0.5)
+            _ap_hover(b, 5.0)
+            _gcs_beats(b, 0.5)
+            assert _ap_mode(b, mode)[0] == mavlink.MAV_RESULT_ACCEPTED
+            _gcs_beats(b, 0.5)
+            texts = _gcs_silent(b, 5.0)
+            assert b.commander.link_lost, mode
+            assert b.commander.custom_mode == ARDUCOPTER_MODES[after], (mode, options)
+            if after == mode:
+                assert "GCS Failsafe - Continuing Pilot Control" in texts
+                assert math.hypot(*b.v.state.position[:2]) < 0.05
+                assert b.v.state.altitude == pytest.approx(5.0, abs=0.05)
+            else:
+                assert "GCS Failsafe - Continuing Pilot Control" not in texts
+        finally:
+            b.close()
+
+
+def test_a_gcs_failsafe_in_smart_rtl_is_rtl():
+    """Review: FS_GCS_ENABLE 1 (RTL) and the ground station silent in SMART_RTL was taken as
+    "the mode in force" (both are flown as the navigator's AUTO_RTL): nothing changed.
+    ArduCopter's set_mode(RTL) from SMART_RTL (21 -> 6) is a mode change: shown RTL, a climb
+    to RTL_ALT (15 m), then straight home."""
+    b = _ap_bench(FS_GCS_ENABLE=1, FS_GCS_TIMEOUT=2)
+    try:
+        _gcs_beats(b, 0.5)
+        _ap_hover(b, 5.0)
+        assert _ap_to(b, 20.0, 0.0).result == mavlink.MAV_RESULT_ACCEPTED
+        while math.dist(b.v.state.position[:2], (20.0, 0.0)) > 0.05 and b.t < 60.0:
+            _gcs_beats(b, 0.5)
+        assert _ap_mode(b, "SMART_RTL")[0] == mavlink.MAV_RESULT_ACCEPTED
+        _gcs_beats(b, 0.5)
+        texts = _gcs_silent(b, 8.0)
+        assert "GCS Failsafe" in texts
+        assert b.commander.custom_mode == ARDUCOPTER_MODES["RTL"]
+        assert b.v.state.altitude > 10.0                       # climbing to RTL_ALT 15 m
     finally:
         b.close()
 

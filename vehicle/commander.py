@@ -353,6 +353,7 @@ class Commander:
         i.t, i.nav, i.armed = now, self.nav, self.armed
         i.landed = self.detector.landed
         i.landing = self.modes[self.nav].landing
+        i.mode = self.custom_mode if self.personality.ardupilot_modes else None
         i.active, i.active_since = self.failsafe, self._failsafe_at
         if self.failsafe is Failsafe.NONE:
             self._delayed = None           # taken over (a mode change) or over: nothing held
@@ -428,6 +429,8 @@ class Commander:
         if action.nav is not None:
             self._descend = action.descend
             self._switch(action.nav)
+            if action.mode is not None:      # RTL from SMART_RTL: shown RTL, not SMART_RTL
+                self._asked_mode = action.mode
         if action.failsafe is not self.failsafe or held_first:
             self.failsafe = action.failsafe
             if not holding_on:

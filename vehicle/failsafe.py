@@ -32,8 +32,9 @@ a clock, the link or the plant; all times are simulated seconds but one (`gcs_si
   the ground the vehicle disarms ("Battery Failsafe - Disarming"); while landing with
   FS_OPTIONS bit 8 it lands on ("Battery Failsafe - Continuing Landing"). The ArduPilot
   personality ranks with ArduCopter's rules, not PX4's (_arducopter_ranked): a failsafe
-  asking for the mode in force changes nothing, and a GCS failsafe while landing lands on
-  only as ArduCopter's does (FS_OPTIONS 8, or after a battery failsafe that landed).
+  asking for the mode in force (ArduCopter's mode number, Inputs.mode) changes nothing, a GCS
+  failsafe while landing lands on only as ArduCopter's does (FS_OPTIONS 8, or after a battery
+  failsafe that landed), and one in a pilot-controlled mode flies on with FS_OPTIONS 16.
 - Geofence breach (geofence.py: the fence list, GF_MAX_HOR_DIST, GF_MAX_VER_DIST): said once
   per breach; GF_ACTION as PX4 numbers it: 0 none, 1 warning, 2 hold, 3 return, 4 terminate
   (motors off at once), 5 land. Back inside, a new breach is said and acted on again; so is a
@@ -135,6 +136,7 @@ class Inputs:
     fence: str | None = None      # why the vehicle is outside the geofence (None: inside)
     fence_warned: bool = False    # this breach was already acted on
     landing: bool = False         # the mode flown is landing (LAND, RTL's descent, a mission's)
+    mode: int | None = None       # ArduCopter's custom_mode shown (None: the one `nav` shows)
 
 
 @dataclass(frozen=True)
@@ -190,6 +192,7 @@ class Action:
     # PX4's Descend (no position): flown as AUTO.LAND (the HEARTBEAT PX4 sends for it too),
     # ranked DESCEND
     descend: bool = False
+    mode: int | None = None       # the ArduCopter mode entered, shown (None: the one nav shows)
 
 
 # NAV_DLL_ACT and NAV_RCL_ACT number a loss's actions alike (PX4's): 1 hold, 2 return, 3 land,
@@ -295,9 +298,18 @@ def _ranked(i: Inputs, p: Params, a: Action) -> Action:
 
 
 # FS_OPTIONS bits ArduCopter's GCS and battery failsafes read here (ArduCopter's
-# FailsafeOption); bits 1 and 4 (RC failsafe: no RC here), 16 (pilot-controlled modes: no pilot
-# here, LOITER and POSHOLD are holds) and 32 (gripper) are stored only
-FS_CONTINUE_AUTO_GCS, FS_CONTINUE_LANDING = 2, 8
+# FailsafeOption); bits 1 and 4 (RC failsafe: no RC here) and 32 (gripper) are stored only
+FS_CONTINUE_AUTO_GCS, FS_CONTINUE_LANDING, FS_CONTINUE_PILOT_GCS = 2, 8, 16
+# ArduCopter's mode numbers the ranking compares (personality.ARDUCOPTER_MODES; kept here, as
+# the severities are, so that this module needs nothing of the link)
+AC_RTL, AC_LAND, AC_SMART_RTL = 6, 9, 21
+_AC_MODE = {NavState.AUTO_RTL: AC_RTL, NavState.AUTO_LAND: AC_LAND}
+# Mode::is_autopilot() (ArduCopter's mode.h): AUTO, GUIDED, RTL, CIRCLE, LAND, AVOID_ADSB,
+# GUIDED_NOGPS, SMART_RTL, FOLLOW, ZIGZAG, AUTOROTATE, AUTO_RTL; the others (LOITER, POSHOLD,
+# BRAKE, ALT_HOLD, ...) are pilot-controlled, whether or not a pilot is there
+AC_AUTOPILOT = frozenset({3, 4, 6, 7, 9, 19, 20, 21, 23, 24, 26, 27})
+# BATT_FS_*_ACT 3 SmartRTL or RTL, 4 SmartRTL or land: flown as RTL here (_AP_BAT_NAV)
+_AP_BAT_SMART = (3, 4)
 
 
 def _land_on(i: Inputs) -> NavState | None:
@@ -312,9 +324,15 @@ def _arducopter_ranked(i: Inputs, p: Params, a: Action) -> Action:
     failsafe while landing lands on after a battery failsafe as urgent as landing ("GCS +
     Battery Failsafe - Continuing Landing") or with FS_OPTIONS 8 ("GCS Failsafe - Continuing
     Landing"), and in AUTO flies the mission on with FS_OPTIONS 2 ("GCS Failsafe - Continuing
-    Auto Mode"); otherwise it acts, an RTL replacing a LAND too, as ArduCopter's. A mode
-    change to the mode in force changes nothing (Copter::set_mode): an RTL in RTL's descent
-    goes on descending, it does not start over with a climb."""
+    Auto Mode"), and in a pilot-controlled mode (not Mode::is_autopilot: LOITER, POSHOLD,
+    BRAKE) flies on with FS_OPTIONS 16, ArduCopter's default ("GCS Failsafe - Continuing
+    Pilot Control"); otherwise it acts, an RTL replacing a LAND too, as ArduCopter's. A mode
+    change to the mode in force changes nothing (Copter::set_mode), compared as ArduCopter's
+    mode numbers: an RTL in RTL's descent goes on descending, it does not start over with a
+    climb, but an RTL in SMART_RTL is RTL (a climb to RTL_ALT, straight home). A SmartRTL
+    action (BATT_FS_*_ACT 3, 4) changes nothing in SMART_RTL, nor in RTL, as it flies RTL
+    here (ArduCopter's would switch to SMART_RTL)."""
+    mode = i.mode if i.mode is not None else _AC_MODE.get(i.nav)
     if a.failsafe is Failsafe.DATALINK and a.link_lost and (
             a.nav is not None or a.terminate or a.disarm):
         said = None
@@ -324,12 +342,20 @@ def _arducopter_ranked(i: Inputs, p: Params, a: Action) -> Action:
             said, nav = "GCS Failsafe - Continuing Landing", _land_on(i)
         elif i.nav is NavState.AUTO_MISSION and p.FS_OPTIONS & FS_CONTINUE_AUTO_GCS:
             said, nav = "GCS Failsafe - Continuing Auto Mode", None
+        elif p.FS_OPTIONS & FS_CONTINUE_PILOT_GCS and mode is not None \
+                and mode not in AC_AUTOPILOT:
+            said, nav = "GCS Failsafe - Continuing Pilot Control", None
         if said is not None:
             return replace(a, nav=nav, texts=((WARNING, said),), terminate=False,
                            disarm=False)
-    if a.nav is i.nav and a.nav in (NavState.AUTO_RTL, NavState.AUTO_LAND):
+    asked = _AC_MODE.get(a.nav)
+    if asked is None:
+        return a
+    smart = (a.failsafe is Failsafe.BATTERY and a.battery_warned is not None
+             and _ap_battery_act(a.battery_warned, p) in _AP_BAT_SMART)
+    if asked == mode or (smart and mode in (AC_RTL, AC_SMART_RTL)):
         return replace(a, nav=None)
-    return a
+    return replace(a, mode=asked)
 
 
 def _hold_over(i: Inputs, p: Params) -> Action | None:
@@ -482,7 +508,7 @@ def _arducopter_battery(i: Inputs, p: Params) -> Action | None:
     critical = level >= CRITICAL_LEVEL
     said = (WARNING, f"Battery 1 is {'critical' if critical else 'low'} "
                      f"{i.battery_volts:.2f}V used {i.battery_mah:.0f} mAh")
-    act = p.BATT_FS_CRT_ACT if critical else p.BATT_FS_LOW_ACT
+    act = _ap_battery_act(level, p)
     if critical and i.battery_warned >= LOW and (
             _AP_BAT_PRIORITY.index(act) > _AP_BAT_PRIORITY.index(p.BATT_FS_LOW_ACT)):
         return Action(i.active, texts=(said,), battery_warned=level)
@@ -499,6 +525,11 @@ def _arducopter_battery(i: Inputs, p: Params) -> Action | None:
     # 2 RTL while already landing in LAND returns and climbs, as ArduCopter's without
     # FS_OPTIONS 8; RTL in RTL goes on (_arducopter_ranked)
     return Action(Failsafe.BATTERY, _AP_BAT_NAV.get(act), texts, battery_warned=level)
+
+
+def _ap_battery_act(level: int, p: Params) -> int:
+    """BATT_FS_CRT_ACT at the critical level, BATT_FS_LOW_ACT below it."""
+    return p.BATT_FS_CRT_ACT if level >= CRITICAL_LEVEL else p.BATT_FS_LOW_ACT
 
 
 def _battery_landed(i: Inputs, p: Params) -> bool:

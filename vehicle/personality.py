@@ -312,9 +312,9 @@ def ardupilot_params(sysid: int) -> list[Param]:
         # ArduCopter's FailsafeOption bits (failsafe.py _arducopter_ranked)
         Param("FS_OPTIONS", 16, 0, 63,
               "failsafe options, ArduCopter's bitmask: 2 continue AUTO on GCS failsafe, 8 "
-              "continue landing on any failsafe (GCS, battery); 1 and 4 (RC failsafe), 16 "
-              "(pilot-controlled modes: LOITER, POSHOLD here hold with no pilot) and 32 "
-              "(gripper) are stored, no effect", type=INT32),
+              "continue landing on any failsafe (GCS, battery), 16 continue on GCS failsafe "
+              "in pilot-controlled modes (LOITER, POSHOLD, BRAKE); 1 and 4 (RC failsafe) and "
+              "32 (gripper) are stored, no effect", type=INT32),
         # SITL scripts' most common line, ARMING_CHECK 0 (commander._arducopter_prearm)
         Param("ARMING_CHECK", 1, 0, 2**31 - 1,
               "pre-arm checks, ArduPilot's bitmask: 1 all, 256 battery (BATT_LOW_VOLT, "

@@ -187,6 +187,67 @@ def test_ardupilot_write_partial_list_replaces_the_items_asked_for(personality):
         ep.close()
 
 
+def _partial_write(gl, seq, command, mission_type, params, north=0.0, east=0.0, alt=0.0):
+    """One item rewritten by MISSION_WRITE_PARTIAL_LIST; the MISSION_ACK and texts that follow."""
+    gl.conn.mav.mission_write_partial_list_send(*gl.target, seq, seq, mission_type)
+    assert gl.wait_message("MISSION_REQUEST_INT", 2.0).seq == seq
+    lat, lon = gm.local_to_global(HOME, north, east)
+    frame = mavlink.MAV_FRAME_GLOBAL if mission_type == FENCE else 6
+    gl.conn.mav.mission_item_int_send(*gl.target, seq, frame, command, 0, 1, *params,
+                                      round(lat * 1e7), round(lon * 1e7), alt, mission_type)
+    return _messages(gl, ["MISSION_ACK", "STATUSTEXT"], 0.5)
+
+
+def test_ardupilot_partial_write_refuses_a_fence_a_full_upload_would_refuse():
+    """Review: item 0 of a 3-vertex inclusion polygon rewritten as a circle was stored, leaving
+    a circle and a 2-vertex "polygon" that Geofence.load took; the whole list is checked now."""
+    pin = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+    ep = Served(lambda conn: MissionService(conn, item_timeout=0.2, retries=2, ardupilot=True))
+    gl = _ground(ep)
+    try:
+        gm.upload(gl, [fence_item(pin, 3, n, e) for n, e in ((0, 0), (10, 0), (0, 10))],
+                  mission_type=FENCE)
+        before = list(ep.service.fence)
+        got = _partial_write(gl, 0, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, FENCE,
+                             (20.0, 0.0, 0.0, 0.0))
+        acks = [m.type for m in got if m.get_type() == "MISSION_ACK"]
+        texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
+        assert acks == [mavlink.MAV_MISSION_INVALID_PARAM1], (acks, texts)
+        # the vertices after it no longer make a polygon (the text in two chunks)
+        assert "".join(texts) == ("Mission refused: fence item 1: 3 vertices (3.., within "
+                                  "the list)"), texts
+        assert ep.service.fence == before                           # the fence stays
+        # a rewrite that keeps the fence whole is taken: a vertex moved
+        got = _partial_write(gl, 2, pin, FENCE, (3.0, 0.0, 0.0, 0.0), north=0, east=12)
+        assert [m.type for m in got if m.get_type() == "MISSION_ACK"] == [
+            mavlink.MAV_MISSION_ACCEPTED]
+        assert ep.service.fence[2].y != before[2].y
+    finally:
+        gl.close()
+        ep.close()
+
+
+def test_ardupilot_partial_write_refuses_a_do_jump_loop_left_without_a_waypoint():
+    """Review: the only waypoint inside a DO_JUMP loop rewritten as a DO_* command was stored;
+    the DO_JUMP after it is checked again now, as a full upload checks it."""
+    items = square(alt=5.0)                              # takeoff, 3 waypoints, land
+    items.insert(3, gm.MissionItem(mavlink.MAV_CMD_DO_JUMP, 6, (2.0, 1.0, 0, 0), 0, 0, 0))
+    ep = Served(lambda conn: MissionService(conn, item_timeout=0.2, retries=2, ardupilot=True))
+    gl = _ground(ep)
+    try:
+        gm.upload(gl, items)                             # DO_JUMP 3 -> 2: waypoint 2 the loop
+        before = [(it.command, it.z) for it in ep.service.items]
+        got = _partial_write(gl, 2, mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, (1.0, 3.0, -1.0, 0.0))
+        acks = [m.type for m in got if m.get_type() == "MISSION_ACK"]
+        texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
+        assert acks == [mavlink.MAV_MISSION_INVALID_PARAM1], (acks, texts)
+        assert texts == ["Mission refused: DO_JUMP 3->2: no waypoint in loop"], texts
+        assert [(it.command, it.z) for it in ep.service.items] == before
+    finally:
+        gl.close()
+        ep.close()
+
+
 # -- 4. a lost final ACK, items out of sequence or of another type ---------------------------
 
 def test_the_last_item_sent_again_after_the_ack_is_acked_again(served):

@@ -229,6 +229,25 @@ def _item_from_float(m) -> "Item":
                 m.param4, _e7(m.x, g), _e7(m.y, g), m.z)
 
 
+def _list_refusal(items: list["Item"], mtype: int) -> tuple[int, str] | None:
+    """The first refusal (MAV_MISSION_RESULT, reason) a whole upload of `items` would meet in
+    what depends on the other items (a fence's shapes, a DO_JUMP's loop), or None: a partial
+    write's result is checked as a full list, so it cannot store what an upload would refuse."""
+    if mtype == FENCE:
+        for k, it in enumerate(items):
+            result, reason = fence_item_refusal(it, items[:k], len(items))
+            if result != mavlink.MAV_MISSION_ACCEPTED:
+                return result, reason or _item_refusal(k, it, result)
+        return None
+    triples = [_triple(it) for it in items]
+    for k, it in enumerate(items):
+        if it.command == DO_JUMP:
+            bad = jumps.refusal(k, triples, len(items))
+            if bad:
+                return _JUMP_RESULT[bad[0]], bad[1]
+    return None
+
+
 def _item_refusal(seq: int, item: "Item", result: int) -> str:
     """Which item and what of it was refused, to follow "Mission refused: " in one STATUSTEXT
     (50 characters)."""
@@ -578,12 +597,21 @@ class MissionService:
             self._ack(m, link, result, mtype, reason)
             self._end_upload()
             return
-        self._rx.append(item)
-        self._rx_tries = 0
         if self._rx_partial:               # a partial write: in force as it arrives
             stored = list(self._list(mtype))
             stored[m.seq:m.seq + 1] = [item]      # replaced, or appended one past the end
+            bad = _list_refusal(stored, mtype)
+            if bad is not None:
+                # the list it would make is one a full upload would refuse (a polygon cut
+                # short, a DO_JUMP loop left without a waypoint): the stored list stays
+                result, reason = bad
+                log.warning("partial write of item %d refused: %s", m.seq, reason)
+                self._ack(m, link, result, mtype, reason)
+                self._end_upload()
+                return
             self._replace(stored, mtype)
+        self._rx.append(item)
+        self._rx_tries = 0
         if len(self._rx) == self._rx_count:
             items, partial = self._rx, self._rx_partial
             done = (self._rx_link, self._rx_peer, m.seq, mtype)

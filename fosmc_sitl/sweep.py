@@ -392,11 +392,18 @@ def fly(scenario: str, controller: str, params: dict, duration: float,
     """One flight: exactly `fosmc-sim SCENARIO --json --controller C --param ...
     --duration D --late-from L` (the JSON object it prints)."""
     from .cli import result_json
+    result, changed = _flown(scenario, controller, params, duration)
+    return result_json(result, late_from, changed)
+
+
+def _flown(scenario: str, controller: str, params: dict, duration: float):
+    """(the flight's ScenarioMetrics, the params that differ from the scenario's own);
+    ValueError only for what the science refuses before flying (e.g. r1 <= r2)."""
     from .scenarios import run_scenario_metrics  # as fosmc-sim --json flies (no log kept)
     defaults = scenario_defaults(scenario, controller=controller, duration=duration)
     result = run_scenario_metrics(scenario, controller=controller, duration=duration,
                                   params=params)
-    return result_json(result, late_from, changed_params(defaults, params))
+    return result, changed_params(defaults, params)
 
 
 def _row(obj: dict) -> np.ndarray:
@@ -421,20 +428,26 @@ def run_chunk(flight: dict, runs: list) -> tuple[np.ndarray, np.ndarray, list]:
     """Fly `runs` [(index, controller, params)] of `flight` (Flight fields as a dict): the
     indices (k,), the VARIABLES (k, len(VARIABLES)) and the exit statuses (k strings).
 
-    A combination of values the science refuses (e.g. r1 <= r2) is the status "REFUSED".
-    This is the one place a batched loop (many vehicles per compiled call) goes."""
+    A combination of values the science refuses (e.g. r1 <= r2) is the status "REFUSED",
+    and only that: a flight that stopped (DIVERGED, HORIZON) before late_from keeps its
+    status, its metrics NaN (there are none over t >= late_from; fosmc-sim says so and exits
+    1). This is the one place a batched loop (many vehicles per compiled call) goes."""
+    from .cli import result_json
     idx = np.array([r[0] for r in runs], dtype=np.int64)
     rows = np.full((len(runs), len(VARIABLES)), math.nan)
     status = []
     for k, (_, controller, params) in enumerate(runs):
         try:
-            obj = fly(flight["scenario"], controller, params, flight["duration"],
-                      flight["late_from"])
+            result, changed = _flown(flight["scenario"], controller, params,
+                                     flight["duration"])
         except ValueError:
             status.append("REFUSED")
             continue
-        rows[k] = _row(obj)
-        status.append(obj["exit_status"])
+        status.append(result.status.name)
+        try:
+            rows[k] = _row(result_json(result, flight["late_from"], changed))
+        except ValueError:   # no samples at or after late_from: the status says why
+            pass
     return idx, rows, status
 
 

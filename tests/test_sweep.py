@@ -174,6 +174,21 @@ def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, t
     assert (tmp_path / "out" / "robustness.png").stat().st_size > 10_000
 
 
+def test_a_flight_that_diverges_before_late_from_is_diverged_not_refused(scheduler,
+                                                                        tmp_path):
+    """QA: twisting at mass 0.5 diverges after 406 s (fosmc-sim hover --controller twisting
+    --param UNC_MASS=0.5 --duration 420 --late-from 410 says so, exit 1): the sweep stored
+    it as REFUSED (the late_from check's ValueError taken for the science's refusal). Its
+    status is DIVERGED, its metrics NaN (none over t >= 410 s)."""
+    spec = _write(tmp_path, "scenario: hover\nduration: 420\nlate_from: 410\n"
+                            "controller: twisting\ngrid: {UNC_MASS: [0.5, 1.0]}\n")
+    assert _sweep(spec, tmp_path / "out", scheduler) == 0
+    ds = xr.open_dataset(tmp_path / "out" / "results.nc", engine="scipy").load()
+    assert list(ds["exit_status"].values) == ["DIVERGED", "OK"]
+    assert np.isnan(ds["rmse_z"].sel(UNC_MASS=0.5)) and ds["rmse_z"].sel(UNC_MASS=1.0) < 0.01
+    assert list(ds["success"].values) == [False, True]
+
+
 @pytest.mark.parametrize("text", [
     "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [0.8, 1.0, 1.2]}\n",
     "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n",

@@ -21,6 +21,7 @@ import os
 import re
 import signal
 import sys
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -72,7 +73,10 @@ DIR/results.nc (netCDF, xarray) has dimensions
 <tv|energy|hf_share>_<u_mu|u_phi|u_theta|u_psi>, exit_status, success, and each random
 parameter's draws on "sample"; the SPEC text and the package version are attributes.
 DIR/robustness.png draws success rate and error quantiles against each swept parameter.
-Re-run with the same SPEC and DIR, a sweep flies only the runs that are missing (DIR/parts/).
+Re-run with the same SPEC and DIR, a sweep flies only the runs that are missing (DIR/parts/;
+a part that is not whole is removed with one line and flown again). exit_status: OK,
+DIVERGED, HORIZON, NONFINITE_CONTROL, or REFUSED (values the science refuses together, e.g.
+r1 <= r2); a flight that stopped before late_from has NaN metrics.
 Exit 0 when the sweep ran (failed flights are data), 2 for a bad SPEC (nothing runs)."""
 
 TUNE_DOC = """SPEC (YAML):
@@ -611,18 +615,30 @@ def _n_workers(client) -> int:
 # sweep: resume from DIR/parts, results.nc, robustness.png, summary
 # ---------------------------------------------------------------------------------------
 def _done(parts: Path) -> dict[int, tuple]:
+    """{index: (values, status)} of the runs saved in `parts`. A part that cannot be read
+    whole (a disk that filled, a file copied in part) is removed, said in one line on
+    stderr, and its runs are missing: they fly again."""
     done = {}
     for f in sorted(parts.glob("part-*.npz")):
-        with np.load(f) as z:
-            for i, row, st in zip(z["index"], z["values"], z["status"]):
-                done[int(i)] = (row, str(st))
+        try:
+            with np.load(f) as z:
+                got = {int(i): (row, str(st))
+                       for i, row, st in zip(z["index"], z["values"], z["status"])}
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            print(f"fosmc-sim sweep: {f} is not a whole part ({type(exc).__name__}: {exc}); "
+                  "removed, its runs fly again", file=sys.stderr)
+            f.unlink()
+            continue
+        done.update(got)
     return done
 
 
 def _save_part(parts: Path, idx, rows, status) -> None:
     name = parts / f"part-{int(idx[0]):09d}-{len(idx)}.npz"
-    tmp = name.with_suffix(".tmp.npz")
-    np.savez(tmp, index=idx, values=rows, status=np.array(status, dtype="U32"))
+    # written under a name _done does not read (np.savez given a file object adds no .npz)
+    tmp = parts / f".{name.name}.tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, index=idx, values=rows, status=np.array(status, dtype="U32"))
     os.replace(tmp, name)   # a part is there whole or not at all (an interrupt mid-write)
 
 
@@ -637,6 +653,8 @@ def run_sweep(spec: SweepSpec, out: Path, client, progress=True, chunk: int | No
     from tqdm import tqdm
     parts = out / "parts"
     parts.mkdir(parents=True, exist_ok=True)
+    for tmp in parts.glob(".part-*.tmp"):   # a write an interrupt or a kill cut short
+        tmp.unlink()
     done = _done(parts)
     missing = [i for i in range(spec.n_runs) if i not in done]
     if missing:

@@ -139,6 +139,42 @@ def test_a_rerun_flies_only_the_missing_runs(swept, scheduler, tmp_path):
         np.testing.assert_array_equal(after[var].values, before[var].values)
 
 
+def test_a_part_cut_short_is_flown_again_and_its_temp_file_is_never_read(scheduler,
+                                                                         tmp_path, capsys):
+    """QA: a kill during np.savez left part-...-N.tmp.npz, which the resume's part-*.npz
+    matched: BadZipFile, a traceback, exit 1. The temp name is one resume does not read
+    (and removes), and a part that is not whole is removed in one line and flown again."""
+    from fosmc_sitl import sweep
+    text = "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [0.8, 0.9, 1.0, 1.1]}\n"
+    out = tmp_path / "out"
+    assert _sweep(_write(tmp_path, text), out, scheduler, "--chunk", "2") == 0
+    before = xr.open_dataset(out / "results.nc", engine="scipy").load()
+    parts = out / "parts"
+    first, second = sorted(parts.glob("part-*.npz"))
+    # an interrupt between the write and the rename: the writer's own temp file is left
+    with np.load(first) as z:
+        saved = (z["index"], z["values"], list(z["status"]))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sweep.os, "replace", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
+        with pytest.raises(KeyboardInterrupt):
+            sweep._save_part(parts, *saved)
+    left = [p for p in parts.iterdir() if p.name not in (first.name, second.name)]
+    assert len(left) == 1 and not left[0].match("part-*.npz")
+    # the QA's case: the old temp name, 300 bytes of a part, and the part itself gone
+    (parts / (second.stem + ".tmp.npz")).write_bytes(second.read_bytes()[:300])
+    second.unlink()
+    (out / "results.nc").unlink()
+    capsys.readouterr()
+    assert _sweep(_write(tmp_path, text), out, scheduler, "--chunk", "2") == 0
+    err = capsys.readouterr().err
+    assert err == (f"fosmc-sim sweep: {parts / (second.stem + '.tmp.npz')} is not a whole "
+                   "part (BadZipFile: File is not a zip file); removed, its runs fly again\n")
+    assert sorted(p.name for p in parts.iterdir()) == [first.name, second.name]
+    after = xr.open_dataset(out / "results.nc", engine="scipy").load()
+    for var in VARIABLES:
+        np.testing.assert_array_equal(after[var].values, before[var].values)
+
+
 def test_a_dir_of_another_spec_is_refused(swept, scheduler, tmp_path, capsys):
     out, _ = swept
     rc = _sweep(_write(tmp_path, SPEC.replace("seed: 5", "seed: 6")), out, scheduler)

@@ -378,19 +378,63 @@ def console() -> None:
     flight = not (argv and argv[0] in ("sweep", "tune"))
     if not flight:
         gc.freeze()
-        rc = main(argv)
+        rc = _main_or_interrupted(argv)
         gc.freeze()
         sys.stdout.flush()
         sys.exit(rc)
     gc.disable()
     _fast_start()
-    rc = main(argv)
+    rc = _main_or_interrupted(argv)
     try:
         sys.stdout.flush()
         sys.stderr.flush()
     except BaseException:  # e.g. a closed pipe: let the interpreter report it as it would
         sys.exit(rc)
     os._exit(rc)
+
+
+def _main_or_interrupted(argv: list[str]) -> int:
+    """main(argv); a Ctrl-C its own handling does not see (a SPEC being read, a flight
+    flying) is one line and exit 130, as the shell's, not a traceback. The heavy imports are
+    done first with SIGINT held (hold_sigint): numpy turns a KeyboardInterrupt in its import
+    into an ImportError and its traceback, and the threads they start (OpenBLAS's) keep
+    SIGINT blocked, so none of them takes one held later (sweep.cluster)."""
+    sweeping = bool(argv) and argv[0] in ("sweep", "tune")
+    try:
+        release = hold_sigint()
+        try:
+            if sweeping:
+                import distributed  # noqa: F401
+
+                from . import sweep  # noqa: F401
+            else:
+                from . import scenarios  # noqa: F401
+        finally:
+            release()
+        return main(argv)
+    except KeyboardInterrupt:
+        print(f"fosmc-sim {argv[0]}: interrupted" if sweeping else "fosmc-sim: interrupted",
+              file=sys.stderr)
+        return 130
+
+
+def hold_sigint():
+    """Ignore SIGINT and block it in this thread (what the threads it starts inherit), and
+    return the function that restores both, raising KeyboardInterrupt for a SIGINT that came
+    meanwhile: Linux keeps a blocked signal pending although it is ignored, as long as no
+    thread of the process that does not block it takes it. Processes started meanwhile keep
+    the ignore (a spawned Python does), not the block. Without pthread_sigmask (Windows):
+    ignored only, and one that came meanwhile is lost."""
+    import signal
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if not hasattr(signal, "pthread_sigmask"):
+        return lambda: signal.signal(signal.SIGINT, previous)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def release():
+        signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)   # a held SIGINT is raised here
+    return release
 
 
 def _fast_start() -> None:

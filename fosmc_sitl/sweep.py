@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .cli import OneLineParser
+from .cli import OneLineParser, hold_sigint
 from .metrics import AXES, INPUTS
 from .parameters import apply_params, check_value, definition, format_params
 from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, check_late_from, \
@@ -482,18 +482,27 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     n = workers or os.cpu_count() or 1
     # Ctrl-C reaches the whole process group: the worker processes ignore it (started while
     # SIGINT is ignored, which a spawned Python keeps), so only this process stops, says so in
-    # one line and closes the cluster, instead of every worker printing its traceback.
+    # one line and closes the cluster, instead of every worker printing its traceback. A
+    # Ctrl-C while the cluster starts is held and raised once it is up (cli.hold_sigint;
+    # ignored alone, it was lost and the whole sweep ran). multiprocessing's resource
+    # tracker is started first: starting it unblocks SIGINT in the thread that does (the
+    # nanny's, inside the hold), and the threads that thread starts would take the held one.
     # Their logs are silenced below CRITICAL: a worker that loses the scheduler while the
     # cluster closes after Ctrl-C logs an ERROR ("Failed to communicate with scheduler during
     # heartbeat", seen on a loaded machine), and a flight's own failure comes back through
     # its future as data, never through a log.
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                          dashboard_address=":0", silence_logs=logging.CRITICAL)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    with lc, Client(lc) as client:
+    if hasattr(signal, "pthread_sigmask"):
+        from multiprocessing import resource_tracker
+        resource_tracker.ensure_running()
+    with contextlib.ExitStack() as stack:
+        held = hold_sigint()
+        try:
+            lc = stack.enter_context(LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                silence_logs=logging.CRITICAL))
+            client = stack.enter_context(Client(lc))
+        finally:
+            held()   # a Ctrl-C held meanwhile is raised here: the stack closes the cluster
         yield client
 
 
@@ -796,7 +805,8 @@ def plot_robustness(ds, spec: SweepSpec, path: Path) -> None:
     fig.suptitle(f"{spec.flight.scenario}, {spec.flight.duration:g} s, fixed "
                  f"{spec.flight.fixed or '{}'}: success = OK and max error < "
                  f"{spec.success_m:g} m on x, y, z")
-    fig.savefig(path, dpi=110)
+    with _replacing(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -832,9 +842,21 @@ def summary(ds, spec: SweepSpec) -> str:
 
 
 def _write_nc(ds, path: Path) -> None:
-    tmp = path.with_suffix(".tmp.nc")
-    ds.to_netcdf(tmp, engine="scipy")   # netCDF3 needs no HDF5; xarray reads it back
-    os.replace(tmp, path)
+    with _replacing(path) as tmp:
+        ds.to_netcdf(tmp, engine="scipy")   # netCDF3 needs no HDF5; xarray reads it back
+
+
+@contextlib.contextmanager
+def _replacing(path: Path):
+    """A temporary path beside `path` (its suffix kept: matplotlib reads the format from it),
+    renamed to `path` when the block ends: an interrupt leaves the old file or none, never
+    half of one."""
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _check_out(out: Path) -> None:
@@ -1012,7 +1034,7 @@ def run_tune(spec: TuneSpec, client, progress=True):
 
 
 def _write_csv(path: Path, records: list) -> None:
-    with open(path, "w", newline="") as f:
+    with _replacing(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(records[0]))
         w.writeheader()
         w.writerows(records)
@@ -1030,7 +1052,8 @@ def plot_convergence(records: list, path: Path) -> None:
     ax.set_ylabel("cost (mean over samples)")
     ax.set_title("ITAE(x) + ITAE(y) + ITAE(z) + lambda TV(u)")
     ax.legend()
-    fig.savefig(path, dpi=110)
+    with _replacing(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -1112,7 +1135,7 @@ def main(argv: list[str]) -> int:
             return _tune(spec, args, client)
     except KeyboardInterrupt:
         saved = f" (finished chunks are in {args.out / 'parts'}: the same command " \
-            "continues)" if command == "sweep" else ""
+            "continues)" if command == "sweep" and (args.out / "parts").is_dir() else ""
         print(f"fosmc-sim {command}: interrupted{saved}", file=sys.stderr)
         return 130
 
@@ -1135,11 +1158,12 @@ def _tune(spec: TuneSpec, args, client) -> int:
         print(f"fosmc-sim tune: no trial's flights ended OK ({len(records)} trials, see "
               f"{out / 'trials.csv'}): widen or move the gain bounds", file=sys.stderr)
         return 1
-    (out / "best.params").write_text(format_params(
-        best, comment=f"fosmc-sim tune: best of {len(records)} trials (trial "
-                      f"{study.best_trial.number}), cost {study.best_value:.6g}\n"
-                      f"scenario {spec.flight.scenario}, {spec.flight.duration:g} s; "
-                      "load with fosmc-sim --params FILE or fosmc-sitl --params FILE"))
+    with _replacing(out / "best.params") as tmp:
+        tmp.write_text(format_params(
+            best, comment=f"fosmc-sim tune: best of {len(records)} trials (trial "
+                          f"{study.best_trial.number}), cost {study.best_value:.6g}\n"
+                          f"scenario {spec.flight.scenario}, {spec.flight.duration:g} s; "
+                          "load with fosmc-sim --params FILE or fosmc-sitl --params FILE"))
     print(f"best of {len(records)} trials: cost {study.best_value:.6g} (trial "
           f"{study.best_trial.number})")
     for name, v in best.items():

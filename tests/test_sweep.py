@@ -561,6 +561,61 @@ def test_ctrl_c_stops_a_sweep_in_one_line_and_the_rerun_finishes_it(tmp_path):
     assert (out / "results.nc").exists()
 
 
+def _children(pid):
+    """The pids of `pid`'s child processes (Linux /proc)."""
+    out = []
+    for d in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                if d.isdigit() and int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(d))
+        except (OSError, IndexError, ValueError):
+            pass
+    return out
+
+
+def _numpy_loaded(pid):
+    try:
+        with open(f"/proc/{pid}/maps") as f:
+            return "_multiarray_umath" in f.read()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("moment", ["imports", "cluster start"])
+def test_ctrl_c_at_any_moment_is_one_line_and_exit_130_and_nothing_written(tmp_path, moment):
+    """QA: a Ctrl-C while the embedded cluster started was ignored (SIGINT set to SIG_IGN
+    then) and the whole sweep ran, exit 0; one while the modules imported was a
+    KeyboardInterrupt traceback. Both are one line and exit 130, with no results. The
+    moments are seen, not guessed: numpy mapped in the process (it imports the sweep), and
+    the cluster's first worker process started (before DIR is made)."""
+    import signal
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\n"
+                            "grid: {UNC_MASS: [0.8, 0.9, 1.0, 1.1]}\n")
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "fosmc_sitl.cli", "sweep", spec, "--out",
+                          str(out), "--workers", "2", "--no-progress"],
+                         start_new_session=True, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        ready = (lambda: _numpy_loaded(p.pid)) if moment == "imports" else \
+            (lambda: _children(p.pid))
+        deadline = time.monotonic() + 60
+        while not ready() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert p.poll() is None and not out.exists()
+        os.killpg(p.pid, signal.SIGINT)     # as a terminal's Ctrl-C: the whole group
+        got, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, err
+    assert err.splitlines() == ["fosmc-sim sweep: interrupted"], err
+    assert got == ""
+    assert not (out / "results.nc").exists() and not (out / "parts").exists()
+
+
 def test_on_the_embedded_cluster_a_flight_must_fit_in_a_workers_share(tmp_path, capsys):
     """Review: the embedded cluster gives each worker its share of this machine's memory
     (distributed's memory_limit "auto"), and its nanny stops a worker that goes over, but a

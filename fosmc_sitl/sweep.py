@@ -1093,6 +1093,9 @@ def main(argv: list[str]) -> int:
             text = Path(args.spec).read_text(encoding="utf-8")
         except OSError as exc:
             raise SpecError(f"{args.spec}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:   # as fosmc-sim --params says it
+            raise SpecError(f"{args.spec}: not a text SPEC (byte 0x{exc.object[exc.start]:02x} "
+                            f"at offset {exc.start} is not UTF-8)") from None
         if args.scheduler is not None and args.workers is not None:
             raise SpecError(f"--workers {args.workers} is for the embedded cluster; with "
                             "--scheduler the flights fly on that cluster's own workers")

@@ -319,6 +319,19 @@ def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, 
 
 
 @pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_a_spec_that_is_not_utf8_is_one_line_and_exit_2(tmp_path, capsys, command):
+    """QA: a Latin-1 SPEC gave UnicodeDecodeError's traceback and exit 1."""
+    spec = tmp_path / "latin1.yaml"
+    spec.write_bytes(b"scenario: hov\xe9r\n")
+    rc = cli.main([command, str(spec), "--out", str(tmp_path / "o"), "--no-progress"])
+    captured = capsys.readouterr()
+    assert rc == 2 and captured.out == "" and captured.err == (
+        f"fosmc-sim {command}: error: {spec}: not a text SPEC (byte 0xe9 at offset 13 is not "
+        "UTF-8)\n")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
 def test_an_out_that_is_a_file_is_refused_in_one_line(tmp_path, capsys, command):
     spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n"
                   if command == "sweep" else TUNE)

@@ -65,7 +65,7 @@ SWEEP_DOC = """SPEC (YAML):
     DIST_X_AMP: {normal: [0.2, 0.05]}
 
 Names are fosmc-sim's --param names (the vehicle's), with their ranges; numbers may be
-written 1e-4 or 1e1 (YAML 1.2 floats). FOS_CTRL may only repeat `controller` (as fosmc-sim
+written 1e-4 or 1e1 (YAML 1.2 floats); a key given twice is refused. FOS_CTRL may only repeat `controller` (as fosmc-sim
 --controller with --param FOS_CTRL): choose the controller there, both with compare: true.
 DIR/results.nc (netCDF, xarray) has dimensions
 [controller,] grid names, [sample]; variables
@@ -358,7 +358,24 @@ def load_sweep_spec(text: str, yes: bool = False, here: bool = True) -> SweepSpe
 class _SpecLoader(yaml.SafeLoader):
     """yaml.SafeLoader reading the YAML 1.2 floats that YAML 1.1 leaves strings: `1e-4`,
     `1e1`, `1.5e3`, `.5e-2` (1.1 wants a dot and a signed exponent). Only that: a string that
-    is no decimal number stays a string, and integers stay integers."""
+    is no decimal number stays a string, and integers stay integers. A key given twice in a
+    mapping is refused (SafeLoader keeps the last one silently; YAML 1.2 forbids it)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":   # <<: *anchor may be overridden
+                continue
+            key = self.construct_object(key_node, deep=True)
+            line = key_node.start_mark.line + 1
+            try:
+                if key in seen:
+                    raise SpecError(f"SPEC: {key!r} is given twice (lines {seen[key]} and "
+                                    f"{line}): give it once")
+                seen[key] = line
+            except TypeError:   # an unhashable key: SafeLoader's own message says so
+                pass
+        return super().construct_mapping(node, deep)
 
 
 _FLOAT = "tag:yaml.org,2002:float"

@@ -306,6 +306,11 @@ def test_a_sweep_of_one_grid_dimension_draws_its_figure_and_prints_its_summary(
      "[mean, std]}"),
     ("scenario: hover\ngrid: {UNC_MASS: [1.0]}\nrandom: {samples: 2}\n",
      "SPEC: random: no parameter to draw"),
+    # a key given twice was taken last, silently: this swept UNC_INERTIA alone (QA)
+    ("scenario: hover\ngrid: {UNC_MASS: [1.0]}\ngrid: {UNC_INERTIA: [1.0]}\n",
+     "SPEC: 'grid' is given twice (lines 2 and 3): give it once"),
+    ("scenario: hover\ngrid:\n  UNC_MASS: [1.0]\n  UNC_MASS: [0.8]\n",
+     "SPEC: 'UNC_MASS' is given twice (lines 3 and 4): give it once"),
 ])
 def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, text,
                                                               message):
@@ -520,6 +525,7 @@ def test_a_random_parameter_drawn_all_equal_is_one_point_of_the_figure(scheduler
     (TUNE.replace("  n: 2\n", "  n: 1\n").replace("  UNC_MASS: {uniform: [0.9, 1.1]}\n", ""),
      "SPEC: held_out: 1 and no parameter drawn in samples: every held-out flight would be "
      "the tuning run itself; give samples a parameter to draw, or leave held_out out\n"),
+    (TUNE + "trials: 7\n", "SPEC: 'trials' is given twice (lines "),
 ])
 def test_a_bad_tune_spec_gets_one_line_and_exit_2(tmp_path, capsys, text, message):
     rc = cli.main(["tune", _write(tmp_path, text), "--out", str(tmp_path / "o"),

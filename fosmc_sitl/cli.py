@@ -8,7 +8,7 @@
     fosmc-sim tune SPEC.yaml --out DIR    # gain tuning with Optuna on Dask (tune --help)
 
 The exit code is 0 when the run ended OK, 1 when it diverged or reached its horizon, 2 on a
-usage error. --json prints one object (schema in the issue, documented in main's help).
+usage error, 130 on Ctrl-C, 141 when stdout's reader went away (| head). --json prints one object (schema in the issue, documented in main's help).
 """
 from __future__ import annotations
 
@@ -380,13 +380,19 @@ def console() -> None:
         gc.freeze()
         rc = _main_or_interrupted(argv)
         gc.freeze()
-        sys.stdout.flush()
+        try:
+            sys.stdout.flush()
+        except BrokenPipeError:
+            rc = _reader_gone()
         sys.exit(rc)
     gc.disable()
     _fast_start()
     rc = _main_or_interrupted(argv)
     try:
         sys.stdout.flush()
+    except BrokenPipeError:
+        rc = _reader_gone()
+    try:
         sys.stderr.flush()
     except BaseException:  # e.g. a closed pipe: let the interpreter report it as it would
         sys.exit(rc)
@@ -416,6 +422,26 @@ def _main_or_interrupted(argv: list[str]) -> int:
         print(f"fosmc-sim {argv[0]}: interrupted" if sweeping else "fosmc-sim: interrupted",
               file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return _reader_gone()
+
+
+# The exit code of a Unix tool whose reader went away (128 + SIGPIPE, what a shell shows for
+# `yes | head -1`'s yes)
+_EXIT_PIPE = 141
+
+
+def _reader_gone() -> int:
+    """stdout's reader went away (fosmc-sim hover | head -1): exit quietly, as a Unix tool
+    killed by SIGPIPE does, instead of BrokenPipeError's traceback. stdout is pointed at
+    /dev/null so that the interpreter's own last flush has nothing left to fail on. (Python
+    ignores SIGPIPE, which the sockets of a sweep's cluster need: it is not made fatal.)"""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return _EXIT_PIPE
 
 
 def hold_sigint():

@@ -452,6 +452,23 @@ def test_a_short_demo_reports_its_last_two_thirds(tmp_path, capsys):
     assert f"{fo.metrics(1.0)['metrics']['x']['rmse']:.3e}" in out
 
 
+@pytest.mark.parametrize("argv", [["hover", "--duration", "1"], ["spiral", "--duration", "1"],
+                                  ["demo", "--duration", "3"]])
+def test_a_reader_that_goes_away_ends_fosmc_sim_quietly(tmp_path, argv):
+    """QA: fosmc-sim hover | head -1 ended with BrokenPipeError's traceback, exit 1. As a
+    Unix tool killed by SIGPIPE: nothing on stderr, exit 141 (128 + SIGPIPE). The pipe's
+    reader is closed before the flight ends, so every write meets it closed."""
+    import subprocess
+    import sys
+    if argv[0] == "demo":
+        argv = argv + ["--plot", str(tmp_path / "demo.png")]
+    p = subprocess.Popen([sys.executable, "-m", "fosmc_sitl.cli", *argv],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 141 and err == ""
+
+
 def test_help_states_the_dt_default():
     from fosmc_sitl.cli import _parser
     text = " ".join(_parser().format_help().split())

@@ -323,6 +323,20 @@ def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, 
     assert not out.exists()
 
 
+def test_a_reader_that_goes_away_ends_a_sweep_quietly_with_its_files_written(scheduler,
+                                                                            tmp_path):
+    """QA: fosmc-sim sweep ... | head gave BrokenPipeError's traceback, exit 1 (the files were
+    written). As a Unix tool: nothing on stderr, exit 141 (128 + SIGPIPE)."""
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n")
+    p = subprocess.Popen([sys.executable, "-m", "fosmc_sitl.cli", "sweep", spec, "--out",
+                          str(tmp_path / "o"), "--scheduler", scheduler, "--no-progress"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 141 and err == ""
+    assert (tmp_path / "o" / "results.nc").exists()
+
+
 @pytest.mark.parametrize("command", ["sweep", "tune"])
 def test_a_spec_that_is_not_utf8_is_one_line_and_exit_2(tmp_path, capsys, command):
     """QA: a Latin-1 SPEC gave UnicodeDecodeError's traceback and exit 1."""

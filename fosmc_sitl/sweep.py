@@ -743,8 +743,9 @@ def _unit(var: str) -> str:
         return "1"
     base = "m" if target in ("x", "y", "z") else ("rad" if target in AXES else
                                                  ("N" if target == "u_mu" else "N m"))
+    squared = " ".join(f"{u}^2" for u in base.split())   # (N m)^2 is N^2 m^2
     return {"rmse": base, "max_error": base, "iae": f"{base} s", "itae": f"{base} s^2",
-            "settling_time": "s", "tv": base, "energy": f"{base}^2 s"}[metric]
+            "settling_time": "s", "tv": base, "energy": f"{squared} s"}[metric]
 
 
 def position_error(ds):

@@ -79,6 +79,18 @@ def test_results_have_the_documented_dims_coords_variables_and_attributes(swept)
     assert ds.attrs["spec"] == SPEC and ds.attrs["fosmc_sitl_version"] == __version__
 
 
+def test_the_units_of_results_are_those_of_the_metrics(swept):
+    """QA: the torque energies (the integral of u^2 dt, u in N m) said N m^2 s."""
+    _, ds = swept
+    units = {v: ds[v].attrs["units"] for v in VARIABLES}
+    assert units["energy_u_mu"] == "N^2 s"
+    assert units["energy_u_phi"] == units["energy_u_theta"] == units["energy_u_psi"] == \
+        "N^2 m^2 s"
+    assert units["tv_u_psi"] == "N m" and units["itae_z"] == "m s^2"
+    assert units["iae_phi"] == "rad s" and units["settling_time_x"] == "s"
+    assert units["hf_share_u_mu"] == "1"
+
+
 def test_success_is_ok_and_the_late_max_error_under_success_m(swept):
     _, ds = swept
     err = np.maximum(np.maximum(ds.max_error_x, ds.max_error_y), ds.max_error_z)

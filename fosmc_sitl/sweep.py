@@ -564,6 +564,22 @@ def _scheme(scheduler: str) -> str | None:
         return None
 
 
+def _check_port(scheduler: str) -> None:
+    """SpecError when a TCP or TLS `scheduler` address has a port outside 1..65535 (which
+    a connection to it reported as "Connection refused"; fosmc-gcs --connect checks the
+    same). Any other fault of the address is left to Client, which says what it is."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+    try:
+        scheme, loc = parse_address(scheduler)
+        if scheme not in ("tcp", "tls"):
+            return
+        port = parse_host_port(loc)[1]
+    except ValueError:
+        return
+    if not 1 <= port <= 65535:
+        raise SpecError(f"--scheduler {scheduler}: port {port} is outside 1..65535")
+
+
 def _refuse_fast(scheduler: str) -> None:
     """Raise ConnectionRefusedError at once when `scheduler` is a TCP address whose port
     refuses connections (a typo, a scheduler not started yet): distributed's Client retries
@@ -1127,6 +1143,8 @@ def main(argv: list[str]) -> int:
             raise SpecError(f"--scheduler {args.scheduler!r}: an empty address; give one "
                             "such as tcp://host:8786, or no --scheduler for the embedded "
                             "cluster")
+        if args.scheduler is not None:
+            _check_port(args.scheduler)
         here = args.scheduler is None     # where the flights fly, whose memory they need
         if command == "sweep":
             spec = load_sweep_spec(text, yes=args.yes, here=here)

@@ -680,6 +680,18 @@ def test_on_the_embedded_cluster_a_flight_must_fit_in_a_workers_share(tmp_path, 
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("port", [99999, 0])
+def test_a_scheduler_port_outside_1_65535_is_said_so(tmp_path, capsys, port):
+    """QA: tcp://127.0.0.1:99999 was reported as "Connection refused"."""
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n")
+    assert _sweep(spec, tmp_path / "out", f"tcp://127.0.0.1:{port}") == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == (
+        f"fosmc-sim sweep: error: --scheduler tcp://127.0.0.1:{port}: port {port} is outside "
+        "1..65535\n")
+    assert not (tmp_path / "out").exists()
+
+
 def test_workers_with_a_scheduler_is_one_line_and_exit_2(tmp_path, capsys):
     spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n")
     assert _sweep(spec, tmp_path / "out", "tcp://127.0.0.1:9", "--workers", "500") == 2

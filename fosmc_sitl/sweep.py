@@ -514,9 +514,11 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     with contextlib.ExitStack() as stack:
         held = hold_sigint()
         try:
+            # the dashboard on loopback, as the scheduler and the workers are (":0" is every
+            # interface: anyone on the network could see and drive the cluster)
             lc = stack.enter_context(LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                silence_logs=logging.CRITICAL))
+                n_workers=n, threads_per_worker=1, processes=True,
+                dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL))
             client = stack.enter_context(Client(lc))
         finally:
             held()   # a Ctrl-C held meanwhile is raised here: the stack closes the cluster

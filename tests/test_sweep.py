@@ -661,6 +661,22 @@ def test_ctrl_c_at_any_moment_is_one_line_and_exit_130_and_nothing_written(tmp_p
     assert not (out / "results.nc").exists() and not (out / "parts").exists()
 
 
+def test_the_embedded_cluster_listens_on_loopback_only_its_dashboard_too():
+    """QA: the dashboard listened on 0.0.0.0 (dashboard_address=":0"), the scheduler and the
+    workers on 127.0.0.1."""
+    import psutil
+
+    from fosmc_sitl.sweep import cluster
+    with cluster(None, 1) as client:
+        info = client.scheduler_info()
+        port = info["services"]["dashboard"]
+        listening = {c.laddr.port: c.laddr.ip for c in psutil.Process().net_connections("tcp")
+                     if c.status == psutil.CONN_LISTEN}
+        assert listening[port] == "127.0.0.1"
+        assert client.scheduler.address.startswith("tcp://127.0.0.1:")
+        assert all(w.startswith("tcp://127.0.0.1:") for w in info["workers"])
+
+
 def test_on_the_embedded_cluster_a_flight_must_fit_in_a_workers_share(tmp_path, capsys):
     """Review: the embedded cluster gives each worker its share of this machine's memory
     (distributed's memory_limit "auto"), and its nanny stops a worker that goes over, but a

@@ -3,7 +3,8 @@
     fosmc-sim hover|spiral [--controller fosmc|twisting] [--surface corrected|printed]
               [--alpha A] [--duration T] [--dt H] [--late-from T0] [--plot FILE.png]
               [--json] [--compare] [--param NAME=VALUE ...] [--params FILE]
-    fosmc-sim demo [--plot FILE.png]   # spiral at alpha = 0.6, FO-SMC vs twisting, one figure
+    fosmc-sim demo [--duration T] [--dt H] [--late-from T0] [--plot FILE.png]
+                                       # spiral at alpha = 0.6, FO-SMC vs twisting, one figure
     fosmc-sim sweep SPEC.yaml --out DIR   # robustness sweep on Dask (fosmc-sim sweep --help)
     fosmc-sim tune SPEC.yaml --out DIR    # gain tuning with Optuna on Dask (tune --help)
 
@@ -259,6 +260,8 @@ def main(argv=None) -> int:
         run_scenario_metrics, scenario_defaults
     out = sys.stdout
     try:
+        if args.scenario == "demo":
+            _demo_options(args)
         params = _science_only(read_params_file(args.params), args.params) \
             if args.params is not None else {}
         params.update(dict(args.param))
@@ -266,8 +269,6 @@ def main(argv=None) -> int:
         if args.plot is not None:
             check_plot_path(args.plot)
         if args.scenario == "demo":
-            if params:
-                raise ValueError("--param/--params apply to hover and spiral, not demo")
             return _demo(args, out)
         flight = dict(alpha=args.alpha, surface=args.surface, duration=args.duration,
                       dt=args.dt)
@@ -324,6 +325,21 @@ def main(argv=None) -> int:
         from .plots import plot_result
         plot_result(result, args.plot)
     return 0 if result.status.name in ("OK", "NONFINITE_CONTROL") else 1
+
+
+def _demo_options(args) -> None:
+    """ValueError for an option demo does not use (it was silently dropped: --json printed
+    the table): demo flies FO-SMC against twisting at alpha = 0.6, corrected surface."""
+    given = [name for name, on in (
+        ("--controller", args.controller is not None), ("--surface", args.surface is not None),
+        ("--alpha", args.alpha is not None), ("--json", args.json),
+        ("--compare", args.compare),
+        ("--param/--params", bool(args.param) or args.params is not None)) if on]
+    if given:
+        verb = "apply" if "/" in given[0] else "applies"
+        raise ValueError(f"{given[0]} {verb} to hover and spiral, not demo (it flies FO-SMC "
+                         "against twisting at alpha = 0.6; demo takes --duration, --dt, "
+                         "--late-from, --plot)")
 
 
 def _demo(args, out) -> int:

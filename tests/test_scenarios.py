@@ -441,6 +441,22 @@ def test_an_empty_path_is_refused_and_nothing_is_written(tmp_path, monkeypatch, 
     assert flights == [] and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("option", [["--alpha", "1"], ["--json"], ["--controller", "fosmc"],
+                                    ["--surface", "printed"], ["--compare"],
+                                    ["--param", "UNC_MASS=1.1"]])
+def test_demo_refuses_the_options_it_does_not_use(tmp_path, capsys, option):
+    """QA: demo --alpha 1 --json flew alpha = 0.6 and printed its table, exit 0 (only --param
+    was refused). Every option demo does not use is one line and exit 2, nothing flown."""
+    png = tmp_path / "demo.png"
+    assert main(["demo", "--duration", "3", *option, "--plot", str(png)]) == 2
+    out, err = capsys.readouterr()
+    name = "--param/--params apply" if option[0] == "--param" else f"{option[0]} applies"
+    assert out == "" and err == (
+        f"fosmc-sim: error: {name} to hover and spiral, not demo (it flies FO-SMC against "
+        "twisting at alpha = 0.6; demo takes --duration, --dt, --late-from, --plot)\n")
+    assert not png.exists()
+
+
 def test_a_short_demo_reports_its_last_two_thirds(tmp_path, capsys):
     """As fosmc-gcs demo (gcs_tools.demo.late_from): t >= 20 s, or the last two thirds of a
     shorter spiral: 1 s of a 3 s one, the metrics of that window."""

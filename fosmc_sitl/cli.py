@@ -323,7 +323,7 @@ def main(argv=None) -> int:
         out.write("\n")
     if args.plot is not None:
         from .plots import plot_result
-        plot_result(result, args.plot)
+        plot_result(results, args.plot)   # with --compare both, one figure
     return 0 if result.status.name in ("OK", "NONFINITE_CONTROL") else 1
 
 
@@ -366,7 +366,7 @@ def _demo(args, out) -> int:
     out.write("\n")
     path = args.plot or "fosmc-demo.png"
     from .plots import plot_result
-    plot_result(fo, path)
+    plot_result([fo, tw], path)
     out.write(f"figure: {path}\n")
     return 0 if fo.status.name == "OK" else 1
 

@@ -94,6 +94,34 @@ def test_cli_table_and_plot(tmp_path, capsys):
     assert png.stat().st_size > 20000
 
 
+@pytest.mark.parametrize("argv, title", [
+    (["spiral", "--duration", "2", "--compare"],
+     "spiral: fosmc (corrected surface) OK vs twisting OK, alpha = 0.6, dt = 0.001 s"),
+    (["demo", "--duration", "3"],
+     "spiral: fosmc (corrected surface) OK vs twisting OK, alpha = 0.6, dt = 0.001 s"),
+    (["hover", "--duration", "2"],
+     "hover: fosmc (corrected surface), alpha = 0.6, dt = 0.001 s, OK"),
+])
+def test_the_figure_draws_every_controller_flown(tmp_path, capsys, argv, title):
+    """QA: --compare --plot and demo drew the first controller only, although --help says
+    "write the figures" and demo's usage "FO-SMC vs twisting, one figure". One figure, each
+    run in its colour: the title (kept in the PNG) and every panel name both."""
+    from PIL import Image
+
+    from fosmc_sitl import plots
+    png = tmp_path / "f.png"
+    assert main([*argv, "--plot", str(png)]) == 0
+    assert Image.open(png).text["Title"] == title
+    runs = [run_scenario(argv[0] if argv[0] != "demo" else "spiral", controller=c, duration=2.0)
+            for c in (("fosmc", "twisting") if "vs" in title else ("fosmc",))]
+    fig, _ = plots._figure(runs if len(runs) > 1 else runs[0])
+    x_panel = fig.axes[1]
+    want = ["x_d", "fosmc", "twisting"] if len(runs) > 1 else ["x_d", "x"]
+    assert [line.get_label() for line in x_panel.get_lines()] == want
+    if len(runs) > 1:   # the twisting line is the twisting flight's x
+        np.testing.assert_array_equal(x_panel.get_lines()[2].get_ydata(), runs[1].column("x"))
+
+
 def test_cli_rejects_an_invalid_order_with_the_accepted_range(capsys):
     assert main(["hover", "--alpha", "1.5"]) == 2
     assert "0 < alpha <= 1" in capsys.readouterr().err

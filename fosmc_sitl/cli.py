@@ -9,7 +9,8 @@
     fosmc-sim tune SPEC.yaml --out DIR    # gain tuning with Optuna on Dask (tune --help)
 
 The exit code is 0 when the run ended OK, 1 when it diverged or reached its horizon, 2 on a
-usage error, 130 on Ctrl-C, 141 when stdout's reader went away (| head). --json prints one object (schema in the issue, documented in main's help).
+usage error, 130 on Ctrl-C, 141 when stdout's reader went away (| head). --json prints one
+object (schema in the issue, documented in main's help).
 """
 from __future__ import annotations
 

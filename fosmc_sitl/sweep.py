@@ -65,8 +65,9 @@ SWEEP_DOC = """SPEC (YAML):
     DIST_X_AMP: {normal: [0.2, 0.05]}
 
 Names are fosmc-sim's --param names (the vehicle's), with their ranges; numbers may be
-written 1e-4 or 1e1 (YAML 1.2 floats); a key given twice is refused. FOS_CTRL may only repeat `controller` (as fosmc-sim
---controller with --param FOS_CTRL): choose the controller there, both with compare: true.
+written 1e-4 or 1e1 (YAML 1.2 floats); a key given twice is refused. FOS_CTRL may only
+repeat `controller` (as fosmc-sim --controller with --param FOS_CTRL): choose the
+controller there, both with compare: true.
 DIR/results.nc (netCDF, xarray) has dimensions
 [controller,] grid names, [sample]; variables
 <rmse|iae|itae|max_error|settling_time>_<x|y|z|phi|theta|psi>,

@@ -3,12 +3,14 @@
     fosmc-sim hover|spiral [--controller fosmc|twisting] [--surface corrected|printed]
               [--alpha A] [--duration T] [--dt H] [--late-from T0] [--plot FILE.png]
               [--json] [--compare] [--param NAME=VALUE ...] [--params FILE]
-    fosmc-sim demo [--plot FILE.png]   # spiral at alpha = 0.6, FO-SMC vs twisting, one figure
+    fosmc-sim demo [--duration T] [--dt H] [--late-from T0] [--plot FILE.png]
+                                       # spiral at alpha = 0.6, FO-SMC vs twisting, one figure
     fosmc-sim sweep SPEC.yaml --out DIR   # robustness sweep on Dask (fosmc-sim sweep --help)
     fosmc-sim tune SPEC.yaml --out DIR    # gain tuning with Optuna on Dask (tune --help)
 
 The exit code is 0 when the run ended OK, 1 when it diverged or reached its horizon, 2 on a
-usage error. --json prints one object (schema in the issue, documented in main's help).
+usage error, 130 on Ctrl-C, 141 when stdout's reader went away (| head). --json prints one
+object (schema in the issue, documented in main's help).
 """
 from __future__ import annotations
 
@@ -259,6 +261,8 @@ def main(argv=None) -> int:
         run_scenario_metrics, scenario_defaults
     out = sys.stdout
     try:
+        if args.scenario == "demo":
+            _demo_options(args)
         params = _science_only(read_params_file(args.params), args.params) \
             if args.params is not None else {}
         params.update(dict(args.param))
@@ -266,8 +270,6 @@ def main(argv=None) -> int:
         if args.plot is not None:
             check_plot_path(args.plot)
         if args.scenario == "demo":
-            if params:
-                raise ValueError("--param/--params apply to hover and spiral, not demo")
             return _demo(args, out)
         flight = dict(alpha=args.alpha, surface=args.surface, duration=args.duration,
                       dt=args.dt)
@@ -322,8 +324,23 @@ def main(argv=None) -> int:
         out.write("\n")
     if args.plot is not None:
         from .plots import plot_result
-        plot_result(result, args.plot)
+        plot_result(results, args.plot)   # with --compare both, one figure
     return 0 if result.status.name in ("OK", "NONFINITE_CONTROL") else 1
+
+
+def _demo_options(args) -> None:
+    """ValueError for an option demo does not use (it was silently dropped: --json printed
+    the table): demo flies FO-SMC against twisting at alpha = 0.6, corrected surface."""
+    given = [name for name, on in (
+        ("--controller", args.controller is not None), ("--surface", args.surface is not None),
+        ("--alpha", args.alpha is not None), ("--json", args.json),
+        ("--compare", args.compare),
+        ("--param/--params", bool(args.param) or args.params is not None)) if on]
+    if given:
+        verb = "apply" if "/" in given[0] else "applies"
+        raise ValueError(f"{given[0]} {verb} to hover and spiral, not demo (it flies FO-SMC "
+                         "against twisting at alpha = 0.6; demo takes --duration, --dt, "
+                         "--late-from, --plot)")
 
 
 def _demo(args, out) -> int:
@@ -350,7 +367,7 @@ def _demo(args, out) -> int:
     out.write("\n")
     path = args.plot or "fosmc-demo.png"
     from .plots import plot_result
-    plot_result(fo, path)
+    plot_result([fo, tw], path)
     out.write(f"figure: {path}\n")
     return 0 if fo.status.name == "OK" else 1
 
@@ -378,19 +395,89 @@ def console() -> None:
     flight = not (argv and argv[0] in ("sweep", "tune"))
     if not flight:
         gc.freeze()
-        rc = main(argv)
+        rc = _main_or_interrupted(argv)
         gc.freeze()
-        sys.stdout.flush()
+        try:
+            sys.stdout.flush()
+        except BrokenPipeError:
+            rc = _reader_gone()
         sys.exit(rc)
     gc.disable()
     _fast_start()
-    rc = main(argv)
+    rc = _main_or_interrupted(argv)
     try:
         sys.stdout.flush()
+    except BrokenPipeError:
+        rc = _reader_gone()
+    try:
         sys.stderr.flush()
     except BaseException:  # e.g. a closed pipe: let the interpreter report it as it would
         sys.exit(rc)
     os._exit(rc)
+
+
+def _main_or_interrupted(argv: list[str]) -> int:
+    """main(argv); a Ctrl-C its own handling does not see (a SPEC being read, a flight
+    flying) is one line and exit 130, as the shell's, not a traceback. The heavy imports are
+    done first with SIGINT held (hold_sigint): numpy turns a KeyboardInterrupt in its import
+    into an ImportError and its traceback, and the threads they start (OpenBLAS's) keep
+    SIGINT blocked, so none of them takes one held later (sweep.cluster)."""
+    sweeping = bool(argv) and argv[0] in ("sweep", "tune")
+    try:
+        release = hold_sigint()
+        try:
+            if sweeping:
+                import distributed  # noqa: F401
+
+                from . import sweep  # noqa: F401
+            else:
+                from . import scenarios  # noqa: F401
+        finally:
+            release()
+        return main(argv)
+    except KeyboardInterrupt:
+        print(f"fosmc-sim {argv[0]}: interrupted" if sweeping else "fosmc-sim: interrupted",
+              file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return _reader_gone()
+
+
+# The exit code of a Unix tool whose reader went away (128 + SIGPIPE, what a shell shows for
+# `yes | head -1`'s yes)
+_EXIT_PIPE = 141
+
+
+def _reader_gone() -> int:
+    """stdout's reader went away (fosmc-sim hover | head -1): exit quietly, as a Unix tool
+    killed by SIGPIPE does, instead of BrokenPipeError's traceback. stdout is pointed at
+    /dev/null so that the interpreter's own last flush has nothing left to fail on. (Python
+    ignores SIGPIPE, which the sockets of a sweep's cluster need: it is not made fatal.)"""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return _EXIT_PIPE
+
+
+def hold_sigint():
+    """Ignore SIGINT and block it in this thread (what the threads it starts inherit), and
+    return the function that restores both, raising KeyboardInterrupt for a SIGINT that came
+    meanwhile: Linux keeps a blocked signal pending although it is ignored, as long as no
+    thread of the process that does not block it takes it. Processes started meanwhile keep
+    the ignore (a spawned Python does), not the block. Without pthread_sigmask (Windows):
+    ignored only, and one that came meanwhile is lost."""
+    import signal
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if not hasattr(signal, "pthread_sigmask"):
+        return lambda: signal.signal(signal.SIGINT, previous)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def release():
+        signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)   # a held SIGINT is raised here
+    return release
 
 
 def _fast_start() -> None:

@@ -21,13 +21,14 @@ import os
 import re
 import signal
 import sys
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from .cli import OneLineParser
+from .cli import OneLineParser, hold_sigint
 from .metrics import AXES, INPUTS
 from .parameters import apply_params, check_value, definition, format_params
 from .scenarios import DEFAULT_DURATION, SCENARIOS, changed_params, check_late_from, \
@@ -64,15 +65,19 @@ SWEEP_DOC = """SPEC (YAML):
     DIST_X_AMP: {normal: [0.2, 0.05]}
 
 Names are fosmc-sim's --param names (the vehicle's), with their ranges; numbers may be
-written 1e-4 or 1e1 (YAML 1.2 floats). FOS_CTRL may only repeat `controller` (as fosmc-sim
---controller with --param FOS_CTRL): choose the controller there, both with compare: true.
+written 1e-4 or 1e1 (YAML 1.2 floats); a key given twice is refused. FOS_CTRL may only
+repeat `controller` (as fosmc-sim --controller with --param FOS_CTRL): choose the
+controller there, both with compare: true.
 DIR/results.nc (netCDF, xarray) has dimensions
 [controller,] grid names, [sample]; variables
 <rmse|iae|itae|max_error|settling_time>_<x|y|z|phi|theta|psi>,
 <tv|energy|hf_share>_<u_mu|u_phi|u_theta|u_psi>, exit_status, success, and each random
 parameter's draws on "sample"; the SPEC text and the package version are attributes.
 DIR/robustness.png draws success rate and error quantiles against each swept parameter.
-Re-run with the same SPEC and DIR, a sweep flies only the runs that are missing (DIR/parts/).
+Re-run with the same SPEC and DIR, a sweep flies only the runs that are missing (DIR/parts/;
+a part that is not whole is removed with one line and flown again). exit_status: OK,
+DIVERGED, HORIZON, NONFINITE_CONTROL, or REFUSED (values the science refuses together, e.g.
+r1 <= r2); a flight that stopped before late_from has NaN metrics.
 Exit 0 when the sweep ran (failed flights are data), 2 for a bad SPEC (nothing runs)."""
 
 TUNE_DOC = """SPEC (YAML):
@@ -354,7 +359,24 @@ def load_sweep_spec(text: str, yes: bool = False, here: bool = True) -> SweepSpe
 class _SpecLoader(yaml.SafeLoader):
     """yaml.SafeLoader reading the YAML 1.2 floats that YAML 1.1 leaves strings: `1e-4`,
     `1e1`, `1.5e3`, `.5e-2` (1.1 wants a dot and a signed exponent). Only that: a string that
-    is no decimal number stays a string, and integers stay integers."""
+    is no decimal number stays a string, and integers stay integers. A key given twice in a
+    mapping is refused (SafeLoader keeps the last one silently; YAML 1.2 forbids it)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":   # <<: *anchor may be overridden
+                continue
+            key = self.construct_object(key_node, deep=True)
+            line = key_node.start_mark.line + 1
+            try:
+                if key in seen:
+                    raise SpecError(f"SPEC: {key!r} is given twice (lines {seen[key]} and "
+                                    f"{line}): give it once")
+                seen[key] = line
+            except TypeError:   # an unhashable key: SafeLoader's own message says so
+                pass
+        return super().construct_mapping(node, deep)
 
 
 _FLOAT = "tag:yaml.org,2002:float"
@@ -392,11 +414,18 @@ def fly(scenario: str, controller: str, params: dict, duration: float,
     """One flight: exactly `fosmc-sim SCENARIO --json --controller C --param ...
     --duration D --late-from L` (the JSON object it prints)."""
     from .cli import result_json
+    result, changed = _flown(scenario, controller, params, duration)
+    return result_json(result, late_from, changed)
+
+
+def _flown(scenario: str, controller: str, params: dict, duration: float):
+    """(the flight's ScenarioMetrics, the params that differ from the scenario's own);
+    ValueError only for what the science refuses before flying (e.g. r1 <= r2)."""
     from .scenarios import run_scenario_metrics  # as fosmc-sim --json flies (no log kept)
     defaults = scenario_defaults(scenario, controller=controller, duration=duration)
     result = run_scenario_metrics(scenario, controller=controller, duration=duration,
                                   params=params)
-    return result_json(result, late_from, changed_params(defaults, params))
+    return result, changed_params(defaults, params)
 
 
 def _row(obj: dict) -> np.ndarray:
@@ -421,20 +450,26 @@ def run_chunk(flight: dict, runs: list) -> tuple[np.ndarray, np.ndarray, list]:
     """Fly `runs` [(index, controller, params)] of `flight` (Flight fields as a dict): the
     indices (k,), the VARIABLES (k, len(VARIABLES)) and the exit statuses (k strings).
 
-    A combination of values the science refuses (e.g. r1 <= r2) is the status "REFUSED".
-    This is the one place a batched loop (many vehicles per compiled call) goes."""
+    A combination of values the science refuses (e.g. r1 <= r2) is the status "REFUSED",
+    and only that: a flight that stopped (DIVERGED, HORIZON) before late_from keeps its
+    status, its metrics NaN (there are none over t >= late_from; fosmc-sim says so and exits
+    1). This is the one place a batched loop (many vehicles per compiled call) goes."""
+    from .cli import result_json
     idx = np.array([r[0] for r in runs], dtype=np.int64)
     rows = np.full((len(runs), len(VARIABLES)), math.nan)
     status = []
     for k, (_, controller, params) in enumerate(runs):
         try:
-            obj = fly(flight["scenario"], controller, params, flight["duration"],
-                      flight["late_from"])
+            result, changed = _flown(flight["scenario"], controller, params,
+                                     flight["duration"])
         except ValueError:
             status.append("REFUSED")
             continue
-        rows[k] = _row(obj)
-        status.append(obj["exit_status"])
+        status.append(result.status.name)
+        try:
+            rows[k] = _row(result_json(result, flight["late_from"], changed))
+        except ValueError:   # no samples at or after late_from: the status says why
+            pass
     return idx, rows, status
 
 
@@ -465,18 +500,29 @@ def cluster(scheduler: str | None = None, workers: int | None = None):
     n = workers or os.cpu_count() or 1
     # Ctrl-C reaches the whole process group: the worker processes ignore it (started while
     # SIGINT is ignored, which a spawned Python keeps), so only this process stops, says so in
-    # one line and closes the cluster, instead of every worker printing its traceback.
+    # one line and closes the cluster, instead of every worker printing its traceback. A
+    # Ctrl-C while the cluster starts is held and raised once it is up (cli.hold_sigint;
+    # ignored alone, it was lost and the whole sweep ran). multiprocessing's resource
+    # tracker is started first: starting it unblocks SIGINT in the thread that does (the
+    # nanny's, inside the hold), and the threads that thread starts would take the held one.
     # Their logs are silenced below CRITICAL: a worker that loses the scheduler while the
     # cluster closes after Ctrl-C logs an ERROR ("Failed to communicate with scheduler during
     # heartbeat", seen on a loaded machine), and a flight's own failure comes back through
     # its future as data, never through a log.
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                          dashboard_address=":0", silence_logs=logging.CRITICAL)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    with lc, Client(lc) as client:
+    if hasattr(signal, "pthread_sigmask"):
+        from multiprocessing import resource_tracker
+        resource_tracker.ensure_running()
+    with contextlib.ExitStack() as stack:
+        held = hold_sigint()
+        try:
+            # the dashboard on loopback, as the scheduler and the workers are (":0" is every
+            # interface: anyone on the network could see and drive the cluster)
+            lc = stack.enter_context(LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True,
+                dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL))
+            client = stack.enter_context(Client(lc))
+        finally:
+            held()   # a Ctrl-C held meanwhile is raised here: the stack closes the cluster
         yield client
 
 
@@ -519,6 +565,22 @@ def _scheme(scheduler: str) -> str | None:
         return parse_address(scheduler)[0]
     except ValueError:
         return None
+
+
+def _check_port(scheduler: str) -> None:
+    """SpecError when a TCP or TLS `scheduler` address has a port outside 1..65535 (which
+    a connection to it reported as "Connection refused"; fosmc-gcs --connect checks the
+    same). Any other fault of the address is left to Client, which says what it is."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+    try:
+        scheme, loc = parse_address(scheduler)
+        if scheme not in ("tcp", "tls"):
+            return
+        port = parse_host_port(loc)[1]
+    except ValueError:
+        return
+    if not 1 <= port <= 65535:
+        raise SpecError(f"--scheduler {scheduler}: port {port} is outside 1..65535")
 
 
 def _refuse_fast(scheduler: str) -> None:
@@ -598,18 +660,30 @@ def _n_workers(client) -> int:
 # sweep: resume from DIR/parts, results.nc, robustness.png, summary
 # ---------------------------------------------------------------------------------------
 def _done(parts: Path) -> dict[int, tuple]:
+    """{index: (values, status)} of the runs saved in `parts`. A part that cannot be read
+    whole (a disk that filled, a file copied in part) is removed, said in one line on
+    stderr, and its runs are missing: they fly again."""
     done = {}
     for f in sorted(parts.glob("part-*.npz")):
-        with np.load(f) as z:
-            for i, row, st in zip(z["index"], z["values"], z["status"]):
-                done[int(i)] = (row, str(st))
+        try:
+            with np.load(f) as z:
+                got = {int(i): (row, str(st))
+                       for i, row, st in zip(z["index"], z["values"], z["status"])}
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            print(f"fosmc-sim sweep: {f} is not a whole part ({type(exc).__name__}: {exc}); "
+                  "removed, its runs fly again", file=sys.stderr)
+            f.unlink()
+            continue
+        done.update(got)
     return done
 
 
 def _save_part(parts: Path, idx, rows, status) -> None:
     name = parts / f"part-{int(idx[0]):09d}-{len(idx)}.npz"
-    tmp = name.with_suffix(".tmp.npz")
-    np.savez(tmp, index=idx, values=rows, status=np.array(status, dtype="U32"))
+    # written under a name _done does not read (np.savez given a file object adds no .npz)
+    tmp = parts / f".{name.name}.tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, index=idx, values=rows, status=np.array(status, dtype="U32"))
     os.replace(tmp, name)   # a part is there whole or not at all (an interrupt mid-write)
 
 
@@ -624,6 +698,8 @@ def run_sweep(spec: SweepSpec, out: Path, client, progress=True, chunk: int | No
     from tqdm import tqdm
     parts = out / "parts"
     parts.mkdir(parents=True, exist_ok=True)
+    for tmp in parts.glob(".part-*.tmp"):   # a write an interrupt or a kill cut short
+        tmp.unlink()
     done = _done(parts)
     missing = [i for i in range(spec.n_runs) if i not in done]
     if missing:
@@ -686,8 +762,9 @@ def _unit(var: str) -> str:
         return "1"
     base = "m" if target in ("x", "y", "z") else ("rad" if target in AXES else
                                                  ("N" if target == "u_mu" else "N m"))
+    squared = " ".join(f"{u}^2" for u in base.split())   # (N m)^2 is N^2 m^2
     return {"rmse": base, "max_error": base, "iae": f"{base} s", "itae": f"{base} s^2",
-            "settling_time": "s", "tv": base, "energy": f"{base}^2 s"}[metric]
+            "settling_time": "s", "tv": base, "energy": f"{squared} s"}[metric]
 
 
 def position_error(ds):
@@ -765,7 +842,8 @@ def plot_robustness(ds, spec: SweepSpec, path: Path) -> None:
     fig.suptitle(f"{spec.flight.scenario}, {spec.flight.duration:g} s, fixed "
                  f"{spec.flight.fixed or '{}'}: success = OK and max error < "
                  f"{spec.success_m:g} m on x, y, z")
-    fig.savefig(path, dpi=110)
+    with _replacing(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -801,9 +879,21 @@ def summary(ds, spec: SweepSpec) -> str:
 
 
 def _write_nc(ds, path: Path) -> None:
-    tmp = path.with_suffix(".tmp.nc")
-    ds.to_netcdf(tmp, engine="scipy")   # netCDF3 needs no HDF5; xarray reads it back
-    os.replace(tmp, path)
+    with _replacing(path) as tmp:
+        ds.to_netcdf(tmp, engine="scipy")   # netCDF3 needs no HDF5; xarray reads it back
+
+
+@contextlib.contextmanager
+def _replacing(path: Path):
+    """A temporary path beside `path` (its suffix kept: matplotlib reads the format from it),
+    renamed to `path` when the block ends: an interrupt leaves the old file or none, never
+    half of one."""
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _check_out(out: Path) -> None:
@@ -981,7 +1071,7 @@ def run_tune(spec: TuneSpec, client, progress=True):
 
 
 def _write_csv(path: Path, records: list) -> None:
-    with open(path, "w", newline="") as f:
+    with _replacing(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(records[0]))
         w.writeheader()
         w.writerows(records)
@@ -999,7 +1089,8 @@ def plot_convergence(records: list, path: Path) -> None:
     ax.set_ylabel("cost (mean over samples)")
     ax.set_title("ITAE(x) + ITAE(y) + ITAE(z) + lambda TV(u)")
     ax.legend()
-    fig.savefig(path, dpi=110)
+    with _replacing(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -1039,6 +1130,9 @@ def main(argv: list[str]) -> int:
             text = Path(args.spec).read_text(encoding="utf-8")
         except OSError as exc:
             raise SpecError(f"{args.spec}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:   # as fosmc-sim --params says it
+            raise SpecError(f"{args.spec}: not a text SPEC (byte 0x{exc.object[exc.start]:02x} "
+                            f"at offset {exc.start} is not UTF-8)") from None
         if args.scheduler is not None and args.workers is not None:
             raise SpecError(f"--workers {args.workers} is for the embedded cluster; with "
                             "--scheduler the flights fly on that cluster's own workers")
@@ -1052,6 +1146,8 @@ def main(argv: list[str]) -> int:
             raise SpecError(f"--scheduler {args.scheduler!r}: an empty address; give one "
                             "such as tcp://host:8786, or no --scheduler for the embedded "
                             "cluster")
+        if args.scheduler is not None:
+            _check_port(args.scheduler)
         here = args.scheduler is None     # where the flights fly, whose memory they need
         if command == "sweep":
             spec = load_sweep_spec(text, yes=args.yes, here=here)
@@ -1081,7 +1177,7 @@ def main(argv: list[str]) -> int:
             return _tune(spec, args, client)
     except KeyboardInterrupt:
         saved = f" (finished chunks are in {args.out / 'parts'}: the same command " \
-            "continues)" if command == "sweep" else ""
+            "continues)" if command == "sweep" and (args.out / "parts").is_dir() else ""
         print(f"fosmc-sim {command}: interrupted{saved}", file=sys.stderr)
         return 130
 
@@ -1104,11 +1200,12 @@ def _tune(spec: TuneSpec, args, client) -> int:
         print(f"fosmc-sim tune: no trial's flights ended OK ({len(records)} trials, see "
               f"{out / 'trials.csv'}): widen or move the gain bounds", file=sys.stderr)
         return 1
-    (out / "best.params").write_text(format_params(
-        best, comment=f"fosmc-sim tune: best of {len(records)} trials (trial "
-                      f"{study.best_trial.number}), cost {study.best_value:.6g}\n"
-                      f"scenario {spec.flight.scenario}, {spec.flight.duration:g} s; "
-                      "load with fosmc-sim --params FILE or fosmc-sitl --params FILE"))
+    with _replacing(out / "best.params") as tmp:
+        tmp.write_text(format_params(
+            best, comment=f"fosmc-sim tune: best of {len(records)} trials (trial "
+                          f"{study.best_trial.number}), cost {study.best_value:.6g}\n"
+                          f"scenario {spec.flight.scenario}, {spec.flight.duration:g} s; "
+                          "load with fosmc-sim --params FILE or fosmc-sitl --params FILE"))
     print(f"best of {len(records)} trials: cost {study.best_value:.6g} (trial "
           f"{study.best_trial.number})")
     for name, v in best.items():

@@ -94,6 +94,34 @@ def test_cli_table_and_plot(tmp_path, capsys):
     assert png.stat().st_size > 20000
 
 
+@pytest.mark.parametrize("argv, title", [
+    (["spiral", "--duration", "2", "--compare"],
+     "spiral: fosmc (corrected surface) OK vs twisting OK, alpha = 0.6, dt = 0.001 s"),
+    (["demo", "--duration", "3"],
+     "spiral: fosmc (corrected surface) OK vs twisting OK, alpha = 0.6, dt = 0.001 s"),
+    (["hover", "--duration", "2"],
+     "hover: fosmc (corrected surface), alpha = 0.6, dt = 0.001 s, OK"),
+])
+def test_the_figure_draws_every_controller_flown(tmp_path, capsys, argv, title):
+    """QA: --compare --plot and demo drew the first controller only, although --help says
+    "write the figures" and demo's usage "FO-SMC vs twisting, one figure". One figure, each
+    run in its colour: the title (kept in the PNG) and every panel name both."""
+    from PIL import Image
+
+    from fosmc_sitl import plots
+    png = tmp_path / "f.png"
+    assert main([*argv, "--plot", str(png)]) == 0
+    assert Image.open(png).text["Title"] == title
+    runs = [run_scenario(argv[0] if argv[0] != "demo" else "spiral", controller=c, duration=2.0)
+            for c in (("fosmc", "twisting") if "vs" in title else ("fosmc",))]
+    fig, _ = plots._figure(runs if len(runs) > 1 else runs[0])
+    x_panel = fig.axes[1]
+    want = ["x_d", "fosmc", "twisting"] if len(runs) > 1 else ["x_d", "x"]
+    assert [line.get_label() for line in x_panel.get_lines()] == want
+    if len(runs) > 1:   # the twisting line is the twisting flight's x
+        np.testing.assert_array_equal(x_panel.get_lines()[2].get_ydata(), runs[1].column("x"))
+
+
 def test_cli_rejects_an_invalid_order_with_the_accepted_range(capsys):
     assert main(["hover", "--alpha", "1.5"]) == 2
     assert "0 < alpha <= 1" in capsys.readouterr().err
@@ -441,6 +469,22 @@ def test_an_empty_path_is_refused_and_nothing_is_written(tmp_path, monkeypatch, 
     assert flights == [] and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("option", [["--alpha", "1"], ["--json"], ["--controller", "fosmc"],
+                                    ["--surface", "printed"], ["--compare"],
+                                    ["--param", "UNC_MASS=1.1"]])
+def test_demo_refuses_the_options_it_does_not_use(tmp_path, capsys, option):
+    """QA: demo --alpha 1 --json flew alpha = 0.6 and printed its table, exit 0 (only --param
+    was refused). Every option demo does not use is one line and exit 2, nothing flown."""
+    png = tmp_path / "demo.png"
+    assert main(["demo", "--duration", "3", *option, "--plot", str(png)]) == 2
+    out, err = capsys.readouterr()
+    name = "--param/--params apply" if option[0] == "--param" else f"{option[0]} applies"
+    assert out == "" and err == (
+        f"fosmc-sim: error: {name} to hover and spiral, not demo (it flies FO-SMC against "
+        "twisting at alpha = 0.6; demo takes --duration, --dt, --late-from, --plot)\n")
+    assert not png.exists()
+
+
 def test_a_short_demo_reports_its_last_two_thirds(tmp_path, capsys):
     """As fosmc-gcs demo (gcs_tools.demo.late_from): t >= 20 s, or the last two thirds of a
     shorter spiral: 1 s of a 3 s one, the metrics of that window."""
@@ -450,6 +494,23 @@ def test_a_short_demo_reports_its_last_two_thirds(tmp_path, capsys):
     assert "metrics over t >= 1 s\n" in out and png.exists()
     fo = run_scenario("spiral", alpha=0.6, duration=3.0)
     assert f"{fo.metrics(1.0)['metrics']['x']['rmse']:.3e}" in out
+
+
+@pytest.mark.parametrize("argv", [["hover", "--duration", "1"], ["spiral", "--duration", "1"],
+                                  ["demo", "--duration", "3"]])
+def test_a_reader_that_goes_away_ends_fosmc_sim_quietly(tmp_path, argv):
+    """QA: fosmc-sim hover | head -1 ended with BrokenPipeError's traceback, exit 1. As a
+    Unix tool killed by SIGPIPE: nothing on stderr, exit 141 (128 + SIGPIPE). The pipe's
+    reader is closed before the flight ends, so every write meets it closed."""
+    import subprocess
+    import sys
+    if argv[0] == "demo":
+        argv = argv + ["--plot", str(tmp_path / "demo.png")]
+    p = subprocess.Popen([sys.executable, "-m", "fosmc_sitl.cli", *argv],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 141 and err == ""
 
 
 def test_help_states_the_dt_default():

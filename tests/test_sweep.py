@@ -79,6 +79,18 @@ def test_results_have_the_documented_dims_coords_variables_and_attributes(swept)
     assert ds.attrs["spec"] == SPEC and ds.attrs["fosmc_sitl_version"] == __version__
 
 
+def test_the_units_of_results_are_those_of_the_metrics(swept):
+    """QA: the torque energies (the integral of u^2 dt, u in N m) said N m^2 s."""
+    _, ds = swept
+    units = {v: ds[v].attrs["units"] for v in VARIABLES}
+    assert units["energy_u_mu"] == "N^2 s"
+    assert units["energy_u_phi"] == units["energy_u_theta"] == units["energy_u_psi"] == \
+        "N^2 m^2 s"
+    assert units["tv_u_psi"] == "N m" and units["itae_z"] == "m s^2"
+    assert units["iae_phi"] == "rad s" and units["settling_time_x"] == "s"
+    assert units["hf_share_u_mu"] == "1"
+
+
 def test_success_is_ok_and_the_late_max_error_under_success_m(swept):
     _, ds = swept
     err = np.maximum(np.maximum(ds.max_error_x, ds.max_error_y), ds.max_error_z)
@@ -139,6 +151,42 @@ def test_a_rerun_flies_only_the_missing_runs(swept, scheduler, tmp_path):
         np.testing.assert_array_equal(after[var].values, before[var].values)
 
 
+def test_a_part_cut_short_is_flown_again_and_its_temp_file_is_never_read(scheduler,
+                                                                         tmp_path, capsys):
+    """QA: a kill during np.savez left part-...-N.tmp.npz, which the resume's part-*.npz
+    matched: BadZipFile, a traceback, exit 1. The temp name is one resume does not read
+    (and removes), and a part that is not whole is removed in one line and flown again."""
+    from fosmc_sitl import sweep
+    text = "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [0.8, 0.9, 1.0, 1.1]}\n"
+    out = tmp_path / "out"
+    assert _sweep(_write(tmp_path, text), out, scheduler, "--chunk", "2") == 0
+    before = xr.open_dataset(out / "results.nc", engine="scipy").load()
+    parts = out / "parts"
+    first, second = sorted(parts.glob("part-*.npz"))
+    # an interrupt between the write and the rename: the writer's own temp file is left
+    with np.load(first) as z:
+        saved = (z["index"], z["values"], list(z["status"]))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sweep.os, "replace", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt))
+        with pytest.raises(KeyboardInterrupt):
+            sweep._save_part(parts, *saved)
+    left = [p for p in parts.iterdir() if p.name not in (first.name, second.name)]
+    assert len(left) == 1 and not left[0].match("part-*.npz")
+    # the QA's case: the old temp name, 300 bytes of a part, and the part itself gone
+    (parts / (second.stem + ".tmp.npz")).write_bytes(second.read_bytes()[:300])
+    second.unlink()
+    (out / "results.nc").unlink()
+    capsys.readouterr()
+    assert _sweep(_write(tmp_path, text), out, scheduler, "--chunk", "2") == 0
+    err = capsys.readouterr().err
+    assert err == (f"fosmc-sim sweep: {parts / (second.stem + '.tmp.npz')} is not a whole "
+                   "part (BadZipFile: File is not a zip file); removed, its runs fly again\n")
+    assert sorted(p.name for p in parts.iterdir()) == [first.name, second.name]
+    after = xr.open_dataset(out / "results.nc", engine="scipy").load()
+    for var in VARIABLES:
+        np.testing.assert_array_equal(after[var].values, before[var].values)
+
+
 def test_a_dir_of_another_spec_is_refused(swept, scheduler, tmp_path, capsys):
     out, _ = swept
     rc = _sweep(_write(tmp_path, SPEC.replace("seed: 5", "seed: 6")), out, scheduler)
@@ -172,6 +220,21 @@ def test_failed_flights_are_data_and_compare_adds_the_twisting_runs(scheduler, t
               for c in ("twisting", "fosmc"))
     assert tw != fo
     assert (tmp_path / "out" / "robustness.png").stat().st_size > 10_000
+
+
+def test_a_flight_that_diverges_before_late_from_is_diverged_not_refused(scheduler,
+                                                                        tmp_path):
+    """QA: twisting at mass 0.5 diverges after 406 s (fosmc-sim hover --controller twisting
+    --param UNC_MASS=0.5 --duration 420 --late-from 410 says so, exit 1): the sweep stored
+    it as REFUSED (the late_from check's ValueError taken for the science's refusal). Its
+    status is DIVERGED, its metrics NaN (none over t >= 410 s)."""
+    spec = _write(tmp_path, "scenario: hover\nduration: 420\nlate_from: 410\n"
+                            "controller: twisting\ngrid: {UNC_MASS: [0.5, 1.0]}\n")
+    assert _sweep(spec, tmp_path / "out", scheduler) == 0
+    ds = xr.open_dataset(tmp_path / "out" / "results.nc", engine="scipy").load()
+    assert list(ds["exit_status"].values) == ["DIVERGED", "OK"]
+    assert np.isnan(ds["rmse_z"].sel(UNC_MASS=0.5)) and ds["rmse_z"].sel(UNC_MASS=1.0) < 0.01
+    assert list(ds["success"].values) == [False, True]
 
 
 @pytest.mark.parametrize("text", [
@@ -255,6 +318,11 @@ def test_a_sweep_of_one_grid_dimension_draws_its_figure_and_prints_its_summary(
      "[mean, std]}"),
     ("scenario: hover\ngrid: {UNC_MASS: [1.0]}\nrandom: {samples: 2}\n",
      "SPEC: random: no parameter to draw"),
+    # a key given twice was taken last, silently: this swept UNC_INERTIA alone (QA)
+    ("scenario: hover\ngrid: {UNC_MASS: [1.0]}\ngrid: {UNC_INERTIA: [1.0]}\n",
+     "SPEC: 'grid' is given twice (lines 2 and 3): give it once"),
+    ("scenario: hover\ngrid:\n  UNC_MASS: [1.0]\n  UNC_MASS: [0.8]\n",
+     "SPEC: 'UNC_MASS' is given twice (lines 3 and 4): give it once"),
 ])
 def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, text,
                                                               message):
@@ -265,6 +333,33 @@ def test_a_bad_spec_gets_one_line_and_exit_2_and_nothing_runs(tmp_path, capsys, 
     assert captured.err.startswith("fosmc-sim sweep: error: SPEC")
     assert captured.err.count("\n") == 1 and message in captured.err
     assert not out.exists()
+
+
+def test_a_reader_that_goes_away_ends_a_sweep_quietly_with_its_files_written(scheduler,
+                                                                            tmp_path):
+    """QA: fosmc-sim sweep ... | head gave BrokenPipeError's traceback, exit 1 (the files were
+    written). As a Unix tool: nothing on stderr, exit 141 (128 + SIGPIPE)."""
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n")
+    p = subprocess.Popen([sys.executable, "-m", "fosmc_sitl.cli", "sweep", spec, "--out",
+                          str(tmp_path / "o"), "--scheduler", scheduler, "--no-progress"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 141 and err == ""
+    assert (tmp_path / "o" / "results.nc").exists()
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_a_spec_that_is_not_utf8_is_one_line_and_exit_2(tmp_path, capsys, command):
+    """QA: a Latin-1 SPEC gave UnicodeDecodeError's traceback and exit 1."""
+    spec = tmp_path / "latin1.yaml"
+    spec.write_bytes(b"scenario: hov\xe9r\n")
+    rc = cli.main([command, str(spec), "--out", str(tmp_path / "o"), "--no-progress"])
+    captured = capsys.readouterr()
+    assert rc == 2 and captured.out == "" and captured.err == (
+        f"fosmc-sim {command}: error: {spec}: not a text SPEC (byte 0xe9 at offset 13 is not "
+        "UTF-8)\n")
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("command", ["sweep", "tune"])
@@ -456,6 +551,7 @@ def test_a_random_parameter_drawn_all_equal_is_one_point_of_the_figure(scheduler
     (TUNE.replace("  n: 2\n", "  n: 1\n").replace("  UNC_MASS: {uniform: [0.9, 1.1]}\n", ""),
      "SPEC: held_out: 1 and no parameter drawn in samples: every held-out flight would be "
      "the tuning run itself; give samples a parameter to draw, or leave held_out out\n"),
+    (TUNE + "trials: 7\n", "SPEC: 'trials' is given twice (lines "),
 ])
 def test_a_bad_tune_spec_gets_one_line_and_exit_2(tmp_path, capsys, text, message):
     rc = cli.main(["tune", _write(tmp_path, text), "--out", str(tmp_path / "o"),
@@ -510,6 +606,77 @@ def test_ctrl_c_stops_a_sweep_in_one_line_and_the_rerun_finishes_it(tmp_path):
     assert (out / "results.nc").exists()
 
 
+def _children(pid):
+    """The pids of `pid`'s child processes (Linux /proc)."""
+    out = []
+    for d in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                if d.isdigit() and int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(d))
+        except (OSError, IndexError, ValueError):
+            pass
+    return out
+
+
+def _numpy_loaded(pid):
+    try:
+        with open(f"/proc/{pid}/maps") as f:
+            return "_multiarray_umath" in f.read()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("moment", ["imports", "cluster start"])
+def test_ctrl_c_at_any_moment_is_one_line_and_exit_130_and_nothing_written(tmp_path, moment):
+    """QA: a Ctrl-C while the embedded cluster started was ignored (SIGINT set to SIG_IGN
+    then) and the whole sweep ran, exit 0; one while the modules imported was a
+    KeyboardInterrupt traceback. Both are one line and exit 130, with no results. The
+    moments are seen, not guessed: numpy mapped in the process (it imports the sweep), and
+    the cluster's first worker process started (before DIR is made)."""
+    import signal
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\n"
+                            "grid: {UNC_MASS: [0.8, 0.9, 1.0, 1.1]}\n")
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "fosmc_sitl.cli", "sweep", spec, "--out",
+                          str(out), "--workers", "2", "--no-progress"],
+                         start_new_session=True, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        ready = (lambda: _numpy_loaded(p.pid)) if moment == "imports" else \
+            (lambda: _children(p.pid))
+        deadline = time.monotonic() + 60
+        while not ready() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert p.poll() is None and not out.exists()
+        os.killpg(p.pid, signal.SIGINT)     # as a terminal's Ctrl-C: the whole group
+        got, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, err
+    assert err.splitlines() == ["fosmc-sim sweep: interrupted"], err
+    assert got == ""
+    assert not (out / "results.nc").exists() and not (out / "parts").exists()
+
+
+def test_the_embedded_cluster_listens_on_loopback_only_its_dashboard_too():
+    """QA: the dashboard listened on 0.0.0.0 (dashboard_address=":0"), the scheduler and the
+    workers on 127.0.0.1."""
+    import psutil
+
+    from fosmc_sitl.sweep import cluster
+    with cluster(None, 1) as client:
+        info = client.scheduler_info()
+        port = info["services"]["dashboard"]
+        listening = {c.laddr.port: c.laddr.ip for c in psutil.Process().net_connections("tcp")
+                     if c.status == psutil.CONN_LISTEN}
+        assert listening[port] == "127.0.0.1"
+        assert client.scheduler.address.startswith("tcp://127.0.0.1:")
+        assert all(w.startswith("tcp://127.0.0.1:") for w in info["workers"])
+
+
 def test_on_the_embedded_cluster_a_flight_must_fit_in_a_workers_share(tmp_path, capsys):
     """Review: the embedded cluster gives each worker its share of this machine's memory
     (distributed's memory_limit "auto"), and its nanny stops a worker that goes over, but a
@@ -526,6 +693,18 @@ def test_on_the_embedded_cluster_a_flight_must_fit_in_a_workers_share(tmp_path, 
     err = capsys.readouterr().err
     assert err.startswith(f"fosmc-sim sweep: error: SPEC: duration={duration} s "), err
     assert "the smallest worker memory_limit the scheduler reports is" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("port", [99999, 0])
+def test_a_scheduler_port_outside_1_65535_is_said_so(tmp_path, capsys, port):
+    """QA: tcp://127.0.0.1:99999 was reported as "Connection refused"."""
+    spec = _write(tmp_path, "scenario: hover\nduration: 1\ngrid: {UNC_MASS: [1.0]}\n")
+    assert _sweep(spec, tmp_path / "out", f"tcp://127.0.0.1:{port}") == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err == (
+        f"fosmc-sim sweep: error: --scheduler tcp://127.0.0.1:{port}: port {port} is outside "
+        "1..65535\n")
     assert not (tmp_path / "out").exists()
 
 

@@ -351,7 +351,7 @@ def test_a_flooded_vehicle_and_a_failsafe_never_disturb_their_neighbour(swarm):
 
 def test_a_vehicle_whose_tick_raises_is_taken_out_and_the_others_fly_on(tmp_path):
     from vehicle.app import VehicleOptions
-    from vehicle.swarm import Swarm as InProcessSwarm, stream_phase
+    from vehicle.swarm import Swarm as InProcessSwarm
 
     block = _free_block(3)
     i0 = block.instance
@@ -378,7 +378,7 @@ def test_a_swarm_flies_each_vehicle_bit_for_bit_as_it_flies_alone(alpha):
     """One BatchLoop call per tick flies every vehicle of the swarm; vehicle 0, taking off,
     ends exactly where the same vehicle flying alone ends."""
     from vehicle.app import Vehicle, VehicleOptions
-    from vehicle.swarm import Swarm as InProcessSwarm, stream_phase
+    from vehicle.swarm import Swarm as InProcessSwarm
 
     block = _free_block(3)
     try:
@@ -666,72 +666,3 @@ def test_what_the_boot_thread_serves_is_logged_with_the_vehicles_label():
         conn.close()
         logging.getLogger("vehicle.t").removeHandler(keep)
     assert seen[:1] == [f"sysid {sysid_of(n)} (i{n}) "]
-
-
-@pytest.mark.parametrize("personality, attitude_hz", [("px4", 100), ("ardupilot", 50)])
-def test_a_swarms_vehicles_stream_at_the_same_rates_shifted_apart_in_time(personality,
-                                                                          attitude_hz):
-    """Vehicle k's streams run at the rates of a vehicle alone, shifted by stream_phase(k) of
-    each period, so the swarm's 1 Hz SYSTEM_TIME and GPS_RAW_INT do not all go out on one
-    tick (vehicle 0 as alone: SYSTEM_TIME on the whole seconds). The shift outlives a rate
-    set on every vehicle at once (ArduPilot's SRn_* at start; here GPS_RAW_INT to 4 Hz, as a
-    ground station's SET_MESSAGE_INTERVAL to each): a review found both undid it."""
-    from pymavlink.dialects.v20 import ardupilotmega as mav
-    from vehicle.app import VehicleOptions
-    from vehicle.swarm import Swarm as InProcessSwarm, stream_phase
-
-    count = 4
-    block = _free_block(count)
-    socks = []
-    try:
-        for k in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-            s.bind(("127.0.0.1", instance_ports(block.instance + k).api_remote))
-            s.setblocking(False)
-            socks.append(s)
-        sw = InProcessSwarm(VehicleOptions(instance=block.instance, speedup=None, duration=4.0,
-                                           gcs_remote=None, personality=personality), count)
-        for v in sw.vehicles:
-            v.telemetry.set_rates(next(lk for lk in v.conn.links if lk.name == "api"),
-                                  ["GPS_RAW_INT"], 4.0)
-        sw.run()
-        seen = []          # per vehicle: {message: [sim ms]}
-        for s in socks:
-            parser, times = mav.MAVLink(None), {"SYSTEM_TIME": [], "GPS_RAW_INT": [],
-                                                "ATTITUDE": []}
-            while True:
-                try:
-                    data = s.recv(65535)
-                except BlockingIOError:
-                    break
-                for m in parser.parse_buffer(data) or []:
-                    if m.get_type() == "SYSTEM_TIME":
-                        times["SYSTEM_TIME"].append(m.time_boot_ms)
-                    elif m.get_type() == "GPS_RAW_INT":
-                        times["GPS_RAW_INT"].append(m.time_usec // 1000)
-                    elif m.get_type() == "ATTITUDE":
-                        times["ATTITUDE"].append(m.time_boot_ms)
-            seen.append(times)
-    finally:
-        for s in socks:
-            s.close()
-        block.release()
-    for k, times in enumerate(seen):
-        # the same rates as alone over 4 s, each first sent at once
-        assert len(times["ATTITUDE"]) == pytest.approx(4 * attitude_hz, abs=2), \
-            (k, len(times["ATTITUDE"]))
-        assert len(times["SYSTEM_TIME"]) in (4, 5), (k, times["SYSTEM_TIME"])
-        assert len(times["GPS_RAW_INT"]) == pytest.approx(16, abs=1), (k, times["GPS_RAW_INT"])
-        # after the first, every SYSTEM_TIME 1 s apart and GPS_RAW_INT 250 ms apart, at the
-        # vehicle's phase of the period (to the 10 ms tick that sends it)
-        for name, period in (("SYSTEM_TIME", 1000), ("GPS_RAW_INT", 250)):
-            later = times[name][1:]
-            assert all(abs(b - a - period) <= 10 for a, b in zip(later, later[1:])), \
-                (k, name, later)
-            assert later[0] % period == pytest.approx(period * stream_phase(k) % period,
-                                                      abs=10), (k, name, later)
-    assert seen[0]["SYSTEM_TIME"][1] % 1000 in (0, 10)
-    # four vehicles, four distinct ticks in the second and at least three in 250 ms
-    assert len({t["SYSTEM_TIME"][1] % 1000 for t in seen}) == count
-    assert len({t["GPS_RAW_INT"][2] % 250 for t in seen}) >= 3

@@ -204,11 +204,9 @@ class Vehicle:
     """The vehicle process's contents; `run()` flies until stopped."""
 
     def __init__(self, opts: VehicleOptions, clock: SimClock | None = None,
-                 boot: _Boot | None = None, stream_phase: float = 0.0):
+                 boot: _Boot | None = None):
         """clock, boot: shared by the vehicles of a swarm (vehicle.swarm), which then calls
-        ready() once all are built; alone, the vehicle makes its own and is ready on return.
-        stream_phase: the fraction of each stream's period by which its schedule is shifted
-        (a swarm's, vehicle.swarm.stream_phase; 0 alone)."""
+        ready() once all are built; alone, the vehicle makes its own and is ready on return."""
         self.opts = opts
         self.log_label = f"sysid {opts.sysid} (i{opts.instance}) "   # in a swarm's lines
         self.t_start = time.perf_counter()
@@ -234,7 +232,6 @@ class Vehicle:
         self.tlog = self.onboard_log = self._log_handler = None
         self._stop = threading.Event()
         try:
-            self._stream_phase = stream_phase
             self._build(clock)
             self.commands.hold(BOOT_REASON, BOOT_COMMANDS)
             boot.serve(self.conn, "" if own_boot else self.log_label)   # a swarm's: labelled
@@ -311,7 +308,7 @@ class Vehicle:
             state=lambda: self.state, actuators=self.actuators, battery=self.battery,
             status=self.commander, ltp=self.ltp, mission_current=self.missions.current_message,
             gps_ok=lambda: self.failures.gps_ok, specific_force=self.plant.specific_force),
-            personality=self.personality, phase=self._stream_phase)
+            personality=self.personality)
         if self.personality.stream_groups:        # ArduPilot's SRn_* and REQUEST_DATA_STREAM
             self.stream_rates = StreamRates(self.conn, self.table, self.telemetry,
                                             self.personality.stream_groups)

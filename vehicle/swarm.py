@@ -7,12 +7,6 @@ decides, one BatchLoop call flies all of them (each its own loop, bit for bit as
 clock advances once, then each publishes. `--speedup`
 paces them together, and at `--speedup max` they advance together.
 
-Each vehicle streams at the same rates, but vehicle k's schedule is shifted by a fraction
-`stream_phase(k)` of each stream's period (vehicle 0 unshifted, as alone), as the vehicles of
-PX4's one-process-per-vehicle SITL are by their start times. In step, every 1, 5 and 10 Hz stream
-of all vehicles came due on the same ticks: at 100 vehicles those ticks took 16-19 ms against a
-median of 7 ms, and the swarm fell behind real time on them with 20 % of the core to spare.
-
 One bad vehicle never stops the others: a vehicle whose tick raises is reported, closed (its
 logs packed) and left out; its failsafes and crashes are its own commander's business; a flood
 on one link is served at most `Link.receive`'s datagrams per tick, like any vehicle's.
@@ -36,18 +30,9 @@ from .link import mavlink
 from .personality import personality
 from .ports import MAX_INSTANCE, bind_error, instance_ports, sysid_of
 
-__all__ = ["Swarm", "spread_homes", "largest_spacing", "stream_phase"]
+__all__ = ["Swarm", "spread_homes", "largest_spacing"]
 
 log = logging.getLogger("vehicle.swarm")
-
-_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
-
-
-def stream_phase(k: int) -> float:
-    """The fraction of a period by which the k-th vehicle's streams are shifted: k times the
-    golden ratio, modulo 1, which spreads any number of vehicles evenly over the period
-    (0 for the first vehicle)."""
-    return (k * _GOLDEN) % 1.0
 
 
 def spread_homes(home: tuple[float, float, float], count: int, spacing: float,
@@ -188,8 +173,7 @@ class Swarm:
                         raise OSError(errno.EADDRINUSE, f"{taken}; is another instance "
                                       f"running? {_elsewhere(opts, n, count)}")
                     self.vehicles.append(Vehicle(dataclasses.replace(
-                        opts, instance=n, home=homes[k]), self.clock, boot,
-                        stream_phase=stream_phase(k)))
+                        opts, instance=n, home=homes[k]), self.clock, boot))
                 except OSError as exc:       # which of the swarm's vehicles could not start
                     raise OSError(f"instance {n} (sysid {sysid_of(n)}) of the swarm: "
                                   f"{exc.strerror or exc}") from None   # no "[Errno 98]"

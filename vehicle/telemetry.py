@@ -174,7 +174,6 @@ class _Slot:
     """One stream's schedule on one link (PX4 keeps message intervals per link)."""
 
     stream: _Stream
-    phase: float = 0.0        # the fraction of a period the schedule is shifted by (a swarm's)
     period: float = 0.0       # s of sim time; 0 = disabled
     next_due: float = 0.0
     in_force: float = 0.0     # the period after the link's budget scaling
@@ -185,12 +184,9 @@ class _Slot:
         self.build = self.stream.build
 
     def set_rate(self, hz: float, now: float) -> None:
-        """From `now` at `hz`: sent on the next update, then `phase` periods after `now` (one
-        period with phase 0) and on from there, so that a rate set on every vehicle of a swarm
-        at once keeps them shifted apart."""
         self.period = min(1.0 / hz, self.stream.longest) if hz > 0 else 0.0
         self.in_force = self.period
-        self.next_due = now + (self.phase - 1.0) * self.period if self.phase else now
+        self.next_due = now
 
 
 @dataclass(frozen=True)
@@ -221,13 +217,9 @@ class Telemetry:
 
     def __init__(self, conn: Connection, commands: CommandService, clock: SimClock,
                  sources: "Sources", version: tuple[int, int, int] = (0, 1, 0),
-                 personality: Personality = PX4, phase: float = 0.0):
+                 personality: Personality = PX4):
         """`sources`: what the streams report (each one only what it needs); `personality`:
-        the autopilot HEARTBEAT and AUTOPILOT_VERSION name (vehicle/personality.py); `phase`
-        (0 <= phase < 1): each stream is sent first at once, then at (phase + n) periods, and
-        after a rate change or a pause (no destination, a stall) `phase` periods after it
-        (one period with phase 0), so that the vehicles of a swarm do not all send their
-        streams on the same ticks (vehicle.swarm)."""
+        the autopilot HEARTBEAT and AUTOPILOT_VERSION name (vehicle/personality.py)."""
         self.conn = conn
         self.personality = personality
         self.clock = clock
@@ -271,7 +263,7 @@ class Telemetry:
         self._schedule_version = -1   # _schedule: (link, [earliest due, enabled slots])
         self._schedule = []
         for link in conn.links:
-            slots = {s.msg_id: _Slot(s, phase) for s in self.streams}
+            slots = {s.msg_id: _Slot(s) for s in self.streams}
             for slot in slots.values():
                 slot.set_rate(slot.stream.default_hz, 0.0)
             self._slots[link] = slots
@@ -346,7 +338,7 @@ class Telemetry:
                 period = slot.in_force
                 next_due += period
                 if next_due < now - period:   # after a rate change or a stall
-                    next_due = now + period * (slot.phase or 1.0)
+                    next_due = now + period
                 slot.next_due = next_due
                 if next_due < earliest:
                     earliest = next_due

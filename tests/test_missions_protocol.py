@@ -1,60 +1,33 @@
 """The mission protocol over a real loopback UDP socket: vehicle-side MissionService against
 the ground-side client in gcs_tools (and raw pymavlink for the error cases)."""
 import math
-import threading
-import time
 
 import pytest
 from pymavlink import mavutil
 
 from gcs_tools import mission as gm
-from gcs_tools.link import GroundError, GroundLink
-from vehicle.link import Connection, LinkConfig
+from gcs_tools.link import GroundError
 from vehicle.missions import Done, Goto, Land, MissionService, Takeoff
+from served import Served, ground
 
 mavlink = mavutil.mavlink
 HOME = (47.397742, 8.545594, 488.0)
 
 
-class Endpoint:
-    """A Connection + MissionService served by a thread, heartbeating like an autopilot.
-
-    Not a ground client: the vehicle's side of the mission protocol alone, so that its timeouts
-    and retries can be set short and driven by GroundLink or raw pymavlink frames."""
+class Endpoint(Served):
+    """A MissionService served alone (served.Served): the vehicle's side of the mission
+    protocol, not a ground client, so that its timeouts and retries can be set short and
+    driven by GroundLink or raw pymavlink frames."""
 
     def __init__(self, item_timeout=0.2, retries=2):
-        self.conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
-        self.port = self.conn.links[0].sock.getsockname()[1]
-        self.service = MissionService(self.conn, item_timeout=item_timeout, retries=retries)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        last = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now - last > 0.2:
-                last = now
-                self.conn.send(self.conn.packer.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, 0, 3))
-            self.conn.poll()
-            self.service.update()
-            self.conn.flush()
-            self.conn.wait(0.005)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2)
-        self.conn.close()
+        super().__init__(lambda conn: MissionService(conn, item_timeout=item_timeout,
+                                                     retries=retries))
 
 
 @pytest.fixture
 def vehicle_and_gcs():
     ep = Endpoint()
-    gl = GroundLink.connect(f"udpout:127.0.0.1:{ep.port}", source_system=245)
-    gl.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-    gl.wait_heartbeat(5.0)
+    gl = ground(ep)
     yield ep, gl
     gl.close()
     ep.close()

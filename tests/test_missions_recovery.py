@@ -4,7 +4,6 @@ ArduPilot's MISSION_WRITE_PARTIAL_LIST (MAVProxy `wp changealt`), a lost final A
 of sequence or of another type, a second client's upload, a clear while AUTO flies, rally
 uploads."""
 import math
-import threading
 import time
 
 import numpy as np
@@ -12,52 +11,13 @@ import pytest
 from pymavlink import mavutil
 
 from gcs_tools import mission as gm
-from gcs_tools.link import GroundLink
+from served import Served, ground
 from test_missions_protocol import HOME, FENCE, fence_item, square
 from vehicle.geofence import Geofence
 from vehicle.frames import LocalTangentPlane
-from vehicle.link import Connection, LinkConfig
 from vehicle.missions import MissionService
 
 mavlink = mavutil.mavlink
-
-
-class Served:
-    """A Connection whose services (built by `make(conn)`) a thread serves, heartbeating."""
-
-    def __init__(self, make):
-        self.conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
-        self.port = self.conn.links[0].sock.getsockname()[1]
-        self.service = make(self.conn)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        last = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now - last > 0.2:
-                last = now
-                self.conn.send(self.conn.packer.heartbeat_encode(
-                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, 0, 3))
-            self.conn.poll()
-            if hasattr(self.service, "update"):
-                self.service.update()
-            self.conn.flush()
-            self.conn.wait(0.005)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2)
-        self.conn.close()
-
-
-def _ground(ep, source_system=245) -> GroundLink:
-    gl = GroundLink.connect(f"udpout:127.0.0.1:{ep.port}", source_system=source_system)
-    gl.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-    gl.wait_heartbeat(5.0)
-    return gl
 
 
 @pytest.fixture(params=["px4", "ardupilot"])
@@ -72,7 +32,7 @@ def served(personality):
     ep = Served(lambda conn: MissionService(
         conn, item_timeout=0.2, retries=2, ardupilot=ap,
         home=(lambda: HOME) if ap else None))
-    gl = _ground(ep)
+    gl = ground(ep)
     yield ep, gl
     gl.close()
     ep.close()
@@ -154,7 +114,7 @@ def test_a_fence_return_point_is_stored_downloaded_and_bounds_nothing(served):
 def test_ardupilot_write_partial_list_replaces_the_items_asked_for(personality):
     ap = personality == "ardupilot"
     ep = Served(lambda conn: MissionService(conn, item_timeout=0.2, retries=2, ardupilot=ap))
-    gl = _ground(ep)
+    gl = ground(ep)
     try:
         gm.upload(gl, square(alt=5.0))
         gl.conn.mav.mission_write_partial_list_send(*gl.target, 2, 2, 0)
@@ -203,7 +163,7 @@ def test_ardupilot_partial_write_refuses_a_fence_a_full_upload_would_refuse():
     a circle and a 2-vertex "polygon" that Geofence.load took; the whole list is checked now."""
     pin = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
     ep = Served(lambda conn: MissionService(conn, item_timeout=0.2, retries=2, ardupilot=True))
-    gl = _ground(ep)
+    gl = ground(ep)
     try:
         gm.upload(gl, [fence_item(pin, 3, n, e) for n, e in ((0, 0), (10, 0), (0, 10))],
                   mission_type=FENCE)
@@ -233,7 +193,7 @@ def test_ardupilot_partial_write_refuses_a_do_jump_loop_left_without_a_waypoint(
     items = square(alt=5.0)                              # takeoff, 3 waypoints, land
     items.insert(3, gm.MissionItem(mavlink.MAV_CMD_DO_JUMP, 6, (2.0, 1.0, 0, 0), 0, 0, 0))
     ep = Served(lambda conn: MissionService(conn, item_timeout=0.2, retries=2, ardupilot=True))
-    gl = _ground(ep)
+    gl = ground(ep)
     try:
         gm.upload(gl, items)                             # DO_JUMP 3 -> 2: waypoint 2 the loop
         before = [(it.command, it.z) for it in ep.service.items]
@@ -294,7 +254,7 @@ def test_an_item_of_another_mission_type_gets_mission_error_and_the_upload_goes_
 
 def test_a_second_clients_count_is_refused_busy_and_the_first_upload_goes_on(served):
     ep, a = served
-    b = _ground(ep, source_system=246)
+    b = ground(ep, source_system=246)
     try:
         a.conn.mav.mission_count_send(*a.target, 2, 0)
         assert a.wait_message("MISSION_REQUEST_INT", 2.0).seq == 0

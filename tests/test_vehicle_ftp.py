@@ -2,45 +2,20 @@
 with the spec's NAK (https://mavlink.io/en/services/ftp.html), so that a ground station's
 `@PARAM/param.pck` download fails fast and it falls back to PARAM_REQUEST_LIST."""
 import struct
-import threading
-import time
 
 import pytest
 from pymavlink import mavutil
 
+from served import Served
 from vehicle.ftp import FtpService
-from vehicle.link import Connection, LinkConfig
 
 mavlink = mavutil.mavlink
 HEADER = struct.Struct("<HBBBBBBI")
 
 
-class Endpoint:
-    """A Connection with FtpService, served by a thread."""
-
-    def __init__(self):
-        self.conn = Connection([LinkConfig("test", ("127.0.0.1", 0), None)], sysid=1)
-        self.port = self.conn.links[0].sock.getsockname()[1]
-        self.service = FtpService(self.conn)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        while not self._stop.is_set():
-            self.conn.poll()
-            self.conn.flush()
-            self.conn.wait(0.005)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2)
-        self.conn.close()
-
-
 @pytest.fixture
 def gcs():
-    ep = Endpoint()
+    ep = Served(FtpService, heartbeat=False)
     c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ep.port}", source_system=255,
                                    source_component=190)
     yield ep, c

@@ -410,13 +410,12 @@ class Commander:
             self._fence_warned = action.fence_warned
         if action.fence_acted is not None:
             self._fence_acted = action.fence_acted
-        # a new hold first (none held before, as a GF_ACTION raised during a fence hold): its
-        # COM_FAIL_ACT_T counts from now, not from when the failsafe engaged
-        held_first = (action.delayed is not failsafe.KEEP and action.delayed is not None
-                      and self._delayed is None)
-        # a new cause during a hold first: the hold in force goes on (PX4's _current_delay)
-        holding_on = (action.delayed is not failsafe.KEEP and action.delayed is not None
-                      and self._delayed is not None)
+        # A hold first asked for: a new one (none held before, as a GF_ACTION raised during a
+        # fence hold) counts COM_FAIL_ACT_T from now, not from when the failsafe engaged; a
+        # new cause during one in force lets that hold go on (PX4's _current_delay).
+        holds = action.delayed is not failsafe.KEEP and action.delayed is not None
+        held_first = holds and self._delayed is None
+        holding_on = holds and self._delayed is not None
         if action.delayed is not failsafe.KEEP:
             self._delayed = action.delayed
         texts = action.texts

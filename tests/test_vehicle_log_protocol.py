@@ -1,7 +1,7 @@
 """The MAVLink log protocol over real UDP: LOG_REQUEST_LIST answered with no logs (qa46)."""
 from pymavlink import mavutil
 
-from test_missions_recovery import Served, _ground
+from served import Served, ground
 from vehicle.log_transfer import LogTransfer
 
 mavlink = mavutil.mavlink
@@ -11,7 +11,7 @@ def test_log_request_list_is_answered_with_no_logs():
     """One LOG_ENTRY, num_logs 0 (ArduPilot's AP_Logger, PX4's log handler with none): MAVSDK's
     get_entries() an empty list at once, not TIMEOUT."""
     ep = Served(LogTransfer)
-    gl = _ground(ep)
+    gl = ground(ep)
     try:
         gl.conn.mav.log_request_list_send(*gl.target, 0, 0xFFFF)
         e = gl.wait_message("LOG_ENTRY", 2.0)

@@ -3,7 +3,7 @@ it as AP_Param::set_float does, PX4 refuses the type."""
 import pytest
 from pymavlink import mavutil
 
-from test_missions_recovery import Served, _ground
+from served import Served, ground
 from vehicle.params import INT32, REAL32, Param, ParamService, ParamTable
 
 mavlink = mavutil.mavlink
@@ -17,7 +17,7 @@ def test_ardupilot_cuts_a_fractional_integer_value_as_set_float_does(sent, expec
         t.add(Param("RTL_ALT", 1500, -10_000, 10_000, "test", type=INT32))
         return ParamService(conn, t, c_cast=True)
     ep = Served(make)
-    gl = _ground(ep)
+    gl = ground(ep)
     try:
         gl.conn.mav.param_set_send(*gl.target, b"RTL_ALT", sent, mavlink.MAV_PARAM_TYPE_REAL32)
         p = gl.wait_message("PARAM_VALUE", 2.0)
@@ -35,7 +35,7 @@ def test_px4_still_refuses_a_float_for_an_integer_parameter():
         t.add(Param("MIS_TAKEOFF_ALT", 2.5, 0, 100, "test", type=REAL32))
         return ParamService(conn, t, c_cast=False)
     ep = Served(make)
-    gl = _ground(ep)
+    gl = ground(ep)
     try:
         gl.conn.mav.param_set_send(*gl.target, b"NAV_DLL_ACT", 2.7, mavlink.MAV_PARAM_TYPE_REAL32)
         assert gl.wait_message("STATUSTEXT", 2.0).text == "Param refused: NAV_DLL_ACT is INT32"
